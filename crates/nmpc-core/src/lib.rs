@@ -1,0 +1,13 @@
+//! Pure math of the robust NMPC loop of Merabet & Gu (2009), "Robust nonlinear predictive
+//! control based on state estimation for robot manipulator", as restated and fixed by
+//! `shared/DESIGN.md`. Nothing here does I/O beyond writing to a caller's `Write`, and nothing
+//! here imports the IPC layer.
+
+pub mod row;
+
+/// A joint-space vector of `N` joints.
+pub type Vector<const N: usize> = nalgebra::SVector<f64, N>;
+/// An `N x N` joint-space matrix.
+pub type Matrix<const N: usize> = nalgebra::SMatrix<f64, N, N>;
+
+pub use row::{csv_header, parse_row, CsvWriter, Row};

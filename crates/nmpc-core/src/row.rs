@@ -1,0 +1,194 @@
+//! The row recorded for every tick (DESIGN.md section 5) and its CSV form.
+
+use std::io::{self, Write};
+
+use crate::Vector;
+
+/// What is recorded for tick k: t_k, q(t_k), q'(t_k), q^_k, v^_k, qr(t_k), qr'(t_k), u_k, eta^_k.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Row<const N: usize> {
+    /// Tick time t_k = k h, in s.
+    pub t: f64,
+    /// True joint angles q(t_k), rad.
+    pub q: Vector<N>,
+    /// True joint velocities q'(t_k), rad/s.
+    pub dq: Vector<N>,
+    /// Observer angle estimate q^_k, rad.
+    pub qhat: Vector<N>,
+    /// Observer velocity state v^_k, rad/s.
+    pub dqhat: Vector<N>,
+    /// Reference angle qr(t_k), rad.
+    pub qr: Vector<N>,
+    /// Reference velocity qr'(t_k), rad/s.
+    pub dqr: Vector<N>,
+    /// Applied torque u_k, N m.
+    pub u: Vector<N>,
+    /// Disturbance estimate eta^_k, N m.
+    pub eta: Vector<N>,
+}
+
+impl<const N: usize> Row<N> {
+    /// All values of the row in CSV column order.
+    pub fn values(&self) -> impl Iterator<Item = f64> + '_ {
+        std::iter::once(self.t).chain(
+            [
+                &self.q, &self.dq, &self.qhat, &self.dqhat, &self.qr, &self.dqr, &self.u, &self.eta,
+            ]
+            .into_iter()
+            .flat_map(|v| v.iter().copied()),
+        )
+    }
+
+    /// True when any value is non-finite or exceeds `limit` in magnitude (DESIGN.md section 5).
+    pub fn diverged(&self, limit: f64) -> bool {
+        self.values().any(|x| !x.is_finite() || x.abs() > limit)
+    }
+
+    /// Tracking error q - qr, rad.
+    pub fn tracking_error(&self) -> Vector<N> {
+        self.q - self.qr
+    }
+
+    /// Observer angle error q - q^, rad.
+    pub fn observer_angle_error(&self) -> Vector<N> {
+        self.q - self.qhat
+    }
+
+    /// Observer velocity error q' - v^, rad/s.
+    pub fn observer_velocity_error(&self) -> Vector<N> {
+        self.dq - self.dqhat
+    }
+}
+
+/// The CSV header for an n-joint trajectory:
+/// `t,q1,q2,dq1,dq2,qhat1,qhat2,dqhat1,dqhat2,qr1,qr2,dqr1,dqr2,u1,u2,eta1,eta2` for n = 2.
+pub fn csv_header(n: usize) -> String {
+    let mut s = String::from("t");
+    for name in ["q", "dq", "qhat", "dqhat", "qr", "dqr", "u", "eta"] {
+        for i in 1..=n {
+            s.push(',');
+            s.push_str(name);
+            s.push_str(&i.to_string());
+        }
+    }
+    s
+}
+
+/// Writes trajectory rows as CSV. Values use Rust's default `f64` formatting, which is the
+/// shortest text that reads back to the same bits, so a CSV round-trips bit-exactly.
+pub struct CsvWriter<W: Write> {
+    out: W,
+    line: String,
+}
+
+impl<W: Write> CsvWriter<W> {
+    /// Writes the header for `n` joints and returns the writer.
+    pub fn new(mut out: W, n: usize) -> io::Result<Self> {
+        writeln!(out, "{}", csv_header(n))?;
+        Ok(Self {
+            out,
+            line: String::with_capacity(512),
+        })
+    }
+
+    /// Appends one row.
+    pub fn write_row<const N: usize>(&mut self, row: &Row<N>) -> io::Result<()> {
+        use std::fmt::Write as _;
+        self.line.clear();
+        for (i, x) in row.values().enumerate() {
+            if i > 0 {
+                self.line.push(',');
+            }
+            // Writing into a String cannot fail.
+            let _ = write!(self.line, "{x}");
+        }
+        self.line.push('\n');
+        self.out.write_all(self.line.as_bytes())
+    }
+
+    /// Flushes and returns the inner writer.
+    pub fn finish(mut self) -> io::Result<W> {
+        self.out.flush()?;
+        Ok(self.out)
+    }
+}
+
+/// Parses one CSV data line back into a row (the inverse of [`CsvWriter::write_row`]).
+pub fn parse_row<const N: usize>(line: &str) -> Option<Row<N>> {
+    let vals: Vec<f64> = line
+        .trim_end()
+        .split(',')
+        .map(|s| s.parse::<f64>().ok())
+        .collect::<Option<Vec<_>>>()?;
+    if vals.len() != 1 + 8 * N {
+        return None;
+    }
+    let v = |block: usize| Vector::<N>::from_fn(|i, _| vals[1 + block * N + i]);
+    Some(Row {
+        t: vals[0],
+        q: v(0),
+        dq: v(1),
+        qhat: v(2),
+        dqhat: v(3),
+        qr: v(4),
+        dqr: v(5),
+        u: v(6),
+        eta: v(7),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn header_matches_the_contract_for_two_joints() {
+        assert_eq!(
+            csv_header(2),
+            "t,q1,q2,dq1,dq2,qhat1,qhat2,dqhat1,dqhat2,qr1,qr2,dqr1,dqr2,u1,u2,eta1,eta2"
+        );
+    }
+
+    #[test]
+    fn rows_round_trip_bit_exact() {
+        let row = Row::<2> {
+            t: 0.1 + 0.2,
+            q: Vector::<2>::new(1.0 / 3.0, -2.7e7),
+            dq: Vector::<2>::new(1e-300, f64::MIN_POSITIVE),
+            qhat: Vector::<2>::new(0.1, 0.1),
+            dqhat: Vector::<2>::new(-0.0, 5e-324),
+            qr: Vector::<2>::new(std::f64::consts::PI, 0.8),
+            dqr: Vector::<2>::new(1.0, 123456789.123456789),
+            u: Vector::<2>::new(2.7e7, -1.0),
+            eta: Vector::<2>::new(0.0, 3.85e-7),
+        };
+        let mut w = CsvWriter::new(Vec::new(), 2).unwrap();
+        w.write_row(&row).unwrap();
+        let text = String::from_utf8(w.finish().unwrap()).unwrap();
+        let line = text.lines().nth(1).unwrap();
+        let back: Row<2> = parse_row(line).unwrap();
+        for (a, b) in row.values().zip(back.values()) {
+            assert_eq!(a.to_bits(), b.to_bits(), "{a} read back as {b}");
+        }
+    }
+
+    #[test]
+    fn divergence_is_non_finite_or_beyond_the_limit() {
+        let mut row = Row::<2> {
+            t: 0.0,
+            q: Vector::<2>::zeros(),
+            dq: Vector::<2>::zeros(),
+            qhat: Vector::<2>::zeros(),
+            dqhat: Vector::<2>::zeros(),
+            qr: Vector::<2>::zeros(),
+            dqr: Vector::<2>::zeros(),
+            u: Vector::<2>::new(2.7e7, 0.0),
+            eta: Vector::<2>::zeros(),
+        };
+        assert!(!row.diverged(1e8));
+        row.u[1] = -1.5e8;
+        assert!(row.diverged(1e8));
+        row.u[1] = f64::NAN;
+        assert!(row.diverged(1e8));
+    }
+}
