@@ -1,1 +1,77 @@
-fn main() {}
+//! `launch`: the project's front door.
+//!
+//! - `launch scenarios`: the built-in scenarios.
+//! - `launch simulate`: the whole algorithm in one process, no IPC (the reference).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod output;
+mod simulate;
+
+/// Exit code for bad arguments or a bad scenario file.
+pub const EXIT_USAGE: u8 = 2;
+
+#[derive(Parser, Debug)]
+#[command(name = "launch", version, about = "Robust NMPC for a two-link arm (Merabet & Gu 2009)")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// List the built-in scenarios.
+    Scenarios,
+    /// Run a scenario in one process with no IPC: the reference the other modes are held to.
+    Simulate(SimulateArgs),
+}
+
+/// Arguments shared by the commands that run a scenario.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ScenarioArgs {
+    /// A built-in scenario name or a scenario TOML file.
+    #[arg(long, default_value = nmpc_core::DEFAULT_SCENARIO)]
+    pub scenario: String,
+    /// Override the scenario's duration, s.
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Output directory (default: runs/<scenario>/<mode>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(clap::Args, Debug)]
+struct SimulateArgs {
+    #[command(flatten)]
+    common: ScenarioArgs,
+    /// Skip the PNG plots.
+    #[arg(long)]
+    no_plots: bool,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Scenarios => {
+            for (name, text) in nmpc_core::scenario::BUILTIN {
+                let desc = nmpc_core::Scenario::from_toml(text, name)
+                    .map(|s| s.file.description)
+                    .unwrap_or_else(|e| format!("(invalid: {e})"));
+                let mark = if *name == nmpc_core::DEFAULT_SCENARIO { " (default)" } else { "" };
+                println!("{name:<28} {desc}{mark}");
+            }
+            ExitCode::SUCCESS
+        }
+        Command::Simulate(args) => simulate::run(&args.common, !args.no_plots),
+    }
+}

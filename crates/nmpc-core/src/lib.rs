@@ -1,13 +1,29 @@
 //! Pure math of the robust NMPC loop of Merabet & Gu (2009), "Robust nonlinear predictive
 //! control based on state estimation for robot manipulator", as restated and fixed by
-//! `shared/DESIGN.md`. Nothing here does I/O beyond writing to a caller's `Write`, and nothing
-//! here imports the IPC layer.
+//! `shared/DESIGN.md`. Nothing here does I/O beyond reading a scenario file and writing to a
+//! caller's `Write`, and nothing here imports the IPC layer.
 
+pub mod assess;
+pub mod controller;
+pub mod disturbance;
+pub mod estimator;
+pub mod lyapunov;
+pub mod model;
+pub mod observer;
+pub mod plant;
+pub mod reference;
+pub mod report;
 pub mod row;
+pub mod scenario;
+pub mod sim;
+pub mod stages;
 
 /// A joint-space vector of `N` joints.
 pub type Vector<const N: usize> = nalgebra::SVector<f64, N>;
 /// An `N x N` joint-space matrix.
 pub type Matrix<const N: usize> = nalgebra::SMatrix<f64, N, N>;
 
+pub use assess::{Assessment, Assessor, Status};
 pub use row::{csv_header, parse_row, CsvWriter, Row};
+pub use scenario::{Scenario, ScenarioError, DEFAULT_SCENARIO, JOINTS};
+pub use sim::{simulate, SimOutcome};

@@ -1,1 +1,112 @@
-//! placeholder
+//! Message ABI and typed iceoryx2 (0.10) helpers for the NMPC processes.
+//!
+//! * [`abi`]: the versioned, fixed-size, `#[repr(C)]` zero-copy messages ([`Measurement`],
+//!   [`Estimate`], [`Command`], [`Truth`], [`Control`]) with their common [`Header`].
+//! * [`topics`]: [`RunId`] (which also yields the iceoryx2 prefix that isolates a run) and
+//!   [`Topics`] (`<run>/measurement`, ...).
+//! * [`ipc`]: [`create_node`], [`ServiceQos`], and the [`Publisher`]/[`Subscriber`] pair
+//!   that couples each publish-subscribe port with an event port for wake-ups.
+//! * [`wait`]: [`WaitCtx`]/[`Waiter`]: a WaitSet with the subscribers' listeners plus a
+//!   timerfd, i.e. "wait for the next sample, but not past this absolute deadline".
+//! * [`admin`]: list/clean dead nodes and remove a run's shared memory (launcher, monitor).
+//!
+//! ## Wake-up design
+//!
+//! iceoryx2 publish-subscribe has no wake-up of its own. Each topic therefore is two services
+//! with the same name: publish-subscribe (the data, in shared memory) and event (the wake-up).
+//! [`Publisher::publish`] does `loan_uninit -> write_payload -> send` and then
+//! `Notifier::notify`; the subscriber's process waits in a `WaitSet` on the `Listener` of the
+//! event service (a unix datagram socket underneath) and on a `timerfd` armed with the absolute
+//! deadline. On wake-up it drains the listener and takes the sample from the subscriber.
+//!
+//! ```no_run
+//! use nmpc_msgs::*;
+//! # fn main() -> Result<(), IpcError> {
+//! let run = RunId::new("demo")?;
+//! let node = create_node(&run, "controller")?;
+//! let topics = run.topics();
+//! let estimates = Subscriber::<Estimate>::create(&node, &topics, SubscriberOptions::for_loop())?;
+//! let commands = Publisher::<Command>::create(&node, &topics)?;
+//! let ctx = WaitCtx::new()?;
+//! let waiter = ctx.waiter(&[estimates.listener()])?;
+//! let deadline = nmpc_rt::now_ns() + 1_000_000;
+//! match waiter.recv_until(&estimates, deadline)? {
+//!     Recv::Sample(est) => {
+//!         let mut cmd = Command { header: Header::new(est.header.seq, est.header.sample_time_ns), ..Command::default() };
+//!         cmd.u = JointVec::from([1.0, 2.0]);
+//!         commands.publish(&cmd)?;
+//!     }
+//!     Recv::DeadlineReached | Recv::PublisherGone => {}
+//!     Recv::TerminationRequested => return Ok(()),
+//! }
+//! # Ok(()) }
+//! ```
+
+#![warn(missing_docs)]
+
+pub mod abi;
+pub mod admin;
+pub mod error;
+pub mod ipc;
+pub mod topics;
+pub mod wait;
+
+pub use abi::{
+    flag, to_flag, Command, Control, ControlCommand, Estimate, Header, JointVec, Measurement,
+    TimingMode, TooManyJoints, Truth, ABI_VERSION, MAX_JOINTS, NO_SEQ,
+};
+pub use admin::{
+    cleanup_dead_nodes, list_nodes, remove_run_resources, run_files, CleanupReport, NodeInfo,
+    NodeLiveness, RemovalReport, SHM_DIR,
+};
+pub use error::IpcError;
+pub use ipc::{
+    create_node, run_config, Published, Publisher, ServiceQos, Subscriber, SubscriberOptions,
+    Svc, EVENT_PUBLISHER_DEAD, EVENT_PUBLISHER_DROPPED, EVENT_SAMPLE, LOOP_BUFFER,
+    MONITOR_BUFFER,
+};
+pub use topics::{RunId, Topic, Topics, MAX_RUN_ID_LEN};
+pub use wait::{Recv, SeqRecv, TimerFd, WaitCtx, WaitEvent, Waiter};
+
+/// The iceoryx2 crate this ABI is built on, re-exported so that other crates use the very
+/// same version (`nmpc_msgs::iceoryx2::prelude::*`).
+pub use iceoryx2;
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// A message type of this ABI: fixed-size, `Copy`, zero-copy, bound to one [`Topic`].
+pub trait Message: Copy + core::fmt::Debug + ZeroCopySend + Send + 'static {
+    /// The topic that carries this message.
+    const TOPIC: Topic;
+    /// The common header.
+    fn header(&self) -> &Header;
+    /// The common header, mutable.
+    fn header_mut(&mut self) -> &mut Header;
+}
+
+macro_rules! impl_message {
+    ($t:ty, $topic:expr) => {
+        impl Message for $t {
+            const TOPIC: Topic = $topic;
+            fn header(&self) -> &Header {
+                &self.header
+            }
+            fn header_mut(&mut self) -> &mut Header {
+                &mut self.header
+            }
+        }
+    };
+}
+
+impl_message!(Measurement, Topic::Measurement);
+impl_message!(Estimate, Topic::Estimate);
+impl_message!(Command, Topic::Command);
+impl_message!(Truth, Topic::Truth);
+impl_message!(Control, Topic::Control);
+
+/// The iceoryx2 type name of `T` (the `#[type_name]` it was derived with).
+pub fn type_name_of<T: ZeroCopySend>() -> &'static str {
+    // SAFETY: `type_name` only returns a string; the unsafety of the trait concerns the layout
+    // contract of implementors, which the derive upholds for our `#[repr(C)]` types.
+    unsafe { <T as ZeroCopySend>::type_name() }
+}

@@ -1,0 +1,300 @@
+//! The monitor's assessment of a run: tracking and observer errors against the scenario's
+//! bounds, divergence, and the figures a report gives. Fed one row at a time, so the
+//! monitor process and the simulation share it.
+
+use serde::Serialize;
+
+use crate::row::Row;
+use crate::scenario::Bounds;
+
+/// The verdict of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Status {
+    /// Every bound held and nothing diverged.
+    Ok,
+    /// A tracking or observer error left its bound in the window.
+    BoundsViolated,
+    /// A value became non-finite or exceeded the divergence limit.
+    Diverged,
+}
+
+impl Status {
+    /// The process exit code for this status: 0 for ok, 1 otherwise.
+    pub fn exit_code(self) -> i32 {
+        match self {
+            Status::Ok => 0,
+            Status::BoundsViolated | Status::Diverged => 1,
+        }
+    }
+}
+
+/// The first time a bound was exceeded.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Violation {
+    /// Time of the tick, s.
+    pub t_s: f64,
+    /// Which bound: `tracking_error_rad`, `observer_angle_error_rad` or
+    /// `observer_velocity_error_rad_s`.
+    pub bound: &'static str,
+    /// Joint, 1-based.
+    pub joint: usize,
+    /// The error's magnitude.
+    pub value: f64,
+    /// The bound it exceeded.
+    pub limit: f64,
+}
+
+/// The assessment of a run so far.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Assessment {
+    /// The verdict.
+    pub status: Status,
+    /// Rows assessed.
+    pub ticks: u64,
+    /// Rows inside the bounds window.
+    pub window_ticks: u64,
+    /// Time of the first diverged row, s.
+    pub diverged_at_s: Option<f64>,
+    /// The first bound violation in the window.
+    pub first_violation: Option<Violation>,
+    /// Violating rows per bound (tracking, observer angle, observer velocity).
+    pub violation_ticks: ViolationCounts,
+    /// RMS of q - qr per joint over the window, rad.
+    pub tracking_rms_rad: Vec<f64>,
+    /// Max |q - qr| per joint over the window, rad.
+    pub tracking_max_rad: Vec<f64>,
+    /// Max |q - q^| per joint over the window, rad.
+    pub observer_angle_max_rad: Vec<f64>,
+    /// Max |q' - v^| per joint over the window, rad/s.
+    pub observer_velocity_max_rad_s: Vec<f64>,
+    /// Max |q - qr| per joint over the whole run, rad.
+    pub tracking_max_all_rad: Vec<f64>,
+    /// Max |u| per joint over the whole run, N m.
+    pub torque_max_n_m: Vec<f64>,
+    /// Max |u| per joint over the window, N m.
+    pub torque_max_window_n_m: Vec<f64>,
+    /// The bounds checked.
+    pub bounds: Bounds,
+}
+
+/// Rows in the window that exceeded each bound.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
+pub struct ViolationCounts {
+    /// |q - qr| over its bound.
+    pub tracking: u64,
+    /// |q - q^| over its bound.
+    pub observer_angle: u64,
+    /// |q' - v^| over its bound.
+    pub observer_velocity: u64,
+}
+
+/// Accumulates rows into an [`Assessment`].
+#[derive(Debug, Clone)]
+pub struct Assessor<const N: usize> {
+    bounds: Bounds,
+    ticks: u64,
+    window_ticks: u64,
+    sum_sq: [f64; N],
+    track_max: [f64; N],
+    track_max_all: [f64; N],
+    obs_q_max: [f64; N],
+    obs_v_max: [f64; N],
+    u_max: [f64; N],
+    u_max_window: [f64; N],
+    diverged_at: Option<f64>,
+    first_violation: Option<Violation>,
+    counts: ViolationCounts,
+}
+
+impl<const N: usize> Assessor<N> {
+    /// An empty assessment against `bounds`.
+    pub fn new(bounds: Bounds) -> Self {
+        Self {
+            bounds,
+            ticks: 0,
+            window_ticks: 0,
+            sum_sq: [0.0; N],
+            track_max: [0.0; N],
+            track_max_all: [0.0; N],
+            obs_q_max: [0.0; N],
+            obs_v_max: [0.0; N],
+            u_max: [0.0; N],
+            u_max_window: [0.0; N],
+            diverged_at: None,
+            first_violation: None,
+            counts: ViolationCounts::default(),
+        }
+    }
+
+    /// True when `t` lies in the bounds window.
+    #[inline]
+    pub fn in_window(&self, t: f64) -> bool {
+        t >= self.bounds.window_start_s && t <= self.bounds.window_end_s
+    }
+
+    /// Adds one row.
+    pub fn push(&mut self, row: &Row<N>) {
+        self.ticks += 1;
+        if self.diverged_at.is_none() && row.diverged(self.bounds.divergence_limit) {
+            self.diverged_at = Some(row.t);
+        }
+        let e = row.tracking_error();
+        let eq = row.observer_angle_error();
+        let ev = row.observer_velocity_error();
+        let in_window = self.in_window(row.t);
+        if in_window {
+            self.window_ticks += 1;
+        }
+        let mut over = [false; 3];
+        for i in 0..N {
+            let (ae, aq, av, au) = (e[i].abs(), eq[i].abs(), ev[i].abs(), row.u[i].abs());
+            self.track_max_all[i] = nan_max(self.track_max_all[i], ae);
+            self.u_max[i] = nan_max(self.u_max[i], au);
+            if !in_window {
+                continue;
+            }
+            self.sum_sq[i] += e[i] * e[i];
+            self.track_max[i] = nan_max(self.track_max[i], ae);
+            self.obs_q_max[i] = nan_max(self.obs_q_max[i], aq);
+            self.obs_v_max[i] = nan_max(self.obs_v_max[i], av);
+            self.u_max_window[i] = nan_max(self.u_max_window[i], au);
+            let checks = [
+                ("tracking_error_rad", ae, self.bounds.tracking_error_rad),
+                ("observer_angle_error_rad", aq, self.bounds.observer_angle_error_rad),
+                (
+                    "observer_velocity_error_rad_s",
+                    av,
+                    self.bounds.observer_velocity_error_rad_s,
+                ),
+            ];
+            for (j, (bound, value, limit)) in checks.into_iter().enumerate() {
+                // A NaN error is a violation too (it also counts as a divergence).
+                if !(value <= limit) {
+                    over[j] = true;
+                    if self.first_violation.is_none() {
+                        self.first_violation = Some(Violation {
+                            t_s: row.t,
+                            bound,
+                            joint: i + 1,
+                            value,
+                            limit,
+                        });
+                    }
+                }
+            }
+        }
+        self.counts.tracking += over[0] as u64;
+        self.counts.observer_angle += over[1] as u64;
+        self.counts.observer_velocity += over[2] as u64;
+    }
+
+    /// The assessment of the rows so far.
+    pub fn finish(&self) -> Assessment {
+        let status = if self.diverged_at.is_some() {
+            Status::Diverged
+        } else if self.first_violation.is_some() {
+            Status::BoundsViolated
+        } else {
+            Status::Ok
+        };
+        let n = self.window_ticks.max(1) as f64;
+        Assessment {
+            status,
+            ticks: self.ticks,
+            window_ticks: self.window_ticks,
+            diverged_at_s: self.diverged_at,
+            first_violation: self.first_violation.clone(),
+            violation_ticks: self.counts,
+            tracking_rms_rad: self.sum_sq.iter().map(|s| (s / n).sqrt()).collect(),
+            tracking_max_rad: self.track_max.to_vec(),
+            observer_angle_max_rad: self.obs_q_max.to_vec(),
+            observer_velocity_max_rad_s: self.obs_v_max.to_vec(),
+            tracking_max_all_rad: self.track_max_all.to_vec(),
+            torque_max_n_m: self.u_max.to_vec(),
+            torque_max_window_n_m: self.u_max_window.to_vec(),
+            bounds: self.bounds,
+        }
+    }
+}
+
+/// max that lets a NaN through (so a NaN error is never hidden by a smaller finite one).
+#[inline]
+fn nan_max(a: f64, b: f64) -> f64 {
+    if a.is_nan() || b.is_nan() {
+        f64::NAN
+    } else {
+        a.max(b)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Vector;
+
+    fn bounds() -> Bounds {
+        Bounds {
+            window_start_s: 1.0,
+            window_end_s: 2.0,
+            tracking_error_rad: 1e-3,
+            observer_angle_error_rad: 1e-3,
+            observer_velocity_error_rad_s: 1e-2,
+            divergence_limit: 1e8,
+        }
+    }
+
+    fn row(t: f64, e: f64) -> Row<2> {
+        Row {
+            t,
+            q: Vector::<2>::new(e, 0.0),
+            dq: Vector::<2>::zeros(),
+            qhat: Vector::<2>::new(e, 0.0),
+            dqhat: Vector::<2>::zeros(),
+            qr: Vector::<2>::zeros(),
+            dqr: Vector::<2>::zeros(),
+            u: Vector::<2>::new(1.0, -2.0),
+            eta: Vector::<2>::zeros(),
+        }
+    }
+
+    #[test]
+    fn errors_outside_the_window_do_not_violate() {
+        let mut a = Assessor::<2>::new(bounds());
+        a.push(&row(0.5, 0.5));
+        a.push(&row(1.5, 1e-4));
+        let r = a.finish();
+        assert_eq!(r.status, Status::Ok);
+        assert_eq!(r.window_ticks, 1);
+        assert_eq!(r.tracking_max_rad[0], 1e-4);
+        assert_eq!(r.tracking_max_all_rad[0], 0.5);
+        assert_eq!(r.torque_max_n_m, vec![1.0, 2.0]);
+    }
+
+    #[test]
+    fn the_first_violation_is_reported_with_its_time() {
+        let mut a = Assessor::<2>::new(bounds());
+        a.push(&row(1.2, 2e-3));
+        a.push(&row(1.3, 3e-3));
+        let r = a.finish();
+        assert_eq!(r.status, Status::BoundsViolated);
+        let v = r.first_violation.unwrap();
+        assert_eq!((v.t_s, v.bound, v.joint, v.value), (1.2, "tracking_error_rad", 1, 2e-3));
+        assert_eq!(r.violation_ticks.tracking, 2);
+        assert_eq!(r.status.exit_code(), 1);
+    }
+
+    #[test]
+    fn divergence_wins_and_rms_is_over_the_window() {
+        let mut a = Assessor::<2>::new(bounds());
+        a.push(&row(1.0, 3e-4));
+        a.push(&row(1.1, 4e-4));
+        let r = a.finish();
+        assert!((r.tracking_rms_rad[0] - (12.5e-8f64).sqrt()).abs() < 1e-15);
+        a.push(&row(1.2, f64::NAN));
+        let r = a.finish();
+        assert_eq!(r.status, Status::Diverged);
+        assert_eq!(r.diverged_at_s, Some(1.2));
+        assert!(r.tracking_max_rad[0].is_nan());
+    }
+}

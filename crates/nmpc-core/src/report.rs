@@ -1,0 +1,179 @@
+//! `report.json`: the summary of a run that every mode writes.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+
+use serde::Serialize;
+
+use crate::assess::{Assessment, Status, Violation, ViolationCounts};
+use crate::scenario::{Bounds, Scenario};
+
+/// Tracking error figures over the bounds window.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TrackingError {
+    /// RMS of q - qr per joint, rad.
+    pub rms_rad: Vec<f64>,
+    /// Max |q - qr| per joint, rad.
+    pub max_rad: Vec<f64>,
+    /// Max |q - qr| per joint over the whole run (start-up transient included), rad.
+    pub max_whole_run_rad: Vec<f64>,
+}
+
+/// Observer error figures over the bounds window.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ObserverError {
+    /// Max |q - q^| per joint, rad.
+    pub max_angle_rad: Vec<f64>,
+    /// Max |q' - v^| per joint, rad/s.
+    pub max_velocity_rad_s: Vec<f64>,
+}
+
+/// The report of one run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunReport {
+    /// Scenario name.
+    pub scenario: String,
+    /// Where the scenario came from (`builtin:NAME` or a path).
+    pub scenario_source: String,
+    /// `simulate`, `lockstep` or `realtime`.
+    pub mode: String,
+    /// Ticks the run was to have (N = round(duration / h)).
+    pub ticks: u64,
+    /// Rows recorded and assessed.
+    pub ticks_recorded: u64,
+    /// Period h, us.
+    pub period_us: f64,
+    /// The verdict.
+    pub status: Status,
+    /// Time of the first diverged row, s.
+    pub diverged_at_s: Option<f64>,
+    /// The first bound violation.
+    pub first_violation: Option<Violation>,
+    /// Rows of the window over each bound.
+    pub violation_ticks: ViolationCounts,
+    /// Rows in the bounds window.
+    pub window_ticks: u64,
+    /// Tracking error.
+    pub tracking_error: TrackingError,
+    /// Observer error.
+    pub observer_error: ObserverError,
+    /// Max |u| per joint over the whole run, N m (the first torque after start is
+    /// about 2.7e7 N m: 0.1 rad of observer error times k1).
+    pub max_torque_n_m: Vec<f64>,
+    /// Max |u| per joint over the bounds window, N m.
+    pub max_torque_window_n_m: Vec<f64>,
+    /// The bounds checked.
+    pub bounds: Bounds,
+    /// Wall-clock time of the run, s.
+    pub wall_time_s: f64,
+    /// Mode-specific sections (`timing`, `samples`, ...).
+    #[serde(flatten)]
+    pub extra: BTreeMap<String, serde_json::Value>,
+}
+
+impl RunReport {
+    /// A report of `assessment` for a run of `scenario` in `mode`.
+    pub fn new(scenario: &Scenario, mode: &str, a: &Assessment, wall_time_s: f64) -> Self {
+        Self {
+            scenario: scenario.file.name.clone(),
+            scenario_source: scenario.source.clone(),
+            mode: mode.to_string(),
+            ticks: scenario.ticks,
+            ticks_recorded: a.ticks,
+            period_us: scenario.file.period_us,
+            status: a.status,
+            diverged_at_s: a.diverged_at_s,
+            first_violation: a.first_violation.clone(),
+            violation_ticks: a.violation_ticks,
+            window_ticks: a.window_ticks,
+            tracking_error: TrackingError {
+                rms_rad: a.tracking_rms_rad.clone(),
+                max_rad: a.tracking_max_rad.clone(),
+                max_whole_run_rad: a.tracking_max_all_rad.clone(),
+            },
+            observer_error: ObserverError {
+                max_angle_rad: a.observer_angle_max_rad.clone(),
+                max_velocity_rad_s: a.observer_velocity_max_rad_s.clone(),
+            },
+            max_torque_n_m: a.torque_max_n_m.clone(),
+            max_torque_window_n_m: a.torque_max_window_n_m.clone(),
+            bounds: a.bounds,
+            wall_time_s,
+            extra: BTreeMap::new(),
+        }
+    }
+
+    /// Writes the report as pretty JSON. Non-finite numbers are written as `null`
+    /// (JSON has no NaN).
+    pub fn write_json(&self, out: impl Write) -> serde_json::Result<()> {
+        serde_json::to_writer_pretty(out, self)
+    }
+
+    /// A short human-readable summary table.
+    pub fn summary(&self) -> String {
+        let v = |xs: &[f64]| {
+            xs.iter()
+                .map(|x| format!("{x:>11.3e}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        let mut s = String::new();
+        let status = match self.status {
+            Status::Ok => "ok".to_string(),
+            Status::BoundsViolated => {
+                let f = self.first_violation.as_ref();
+                format!(
+                    "BOUNDS VIOLATED{}",
+                    f.map(|f| format!(
+                        " (first at t = {:.4} s: {} joint {} = {:.3e} > {:.3e})",
+                        f.t_s, f.bound, f.joint, f.value, f.limit
+                    ))
+                    .unwrap_or_default()
+                )
+            }
+            Status::Diverged => format!(
+                "DIVERGED at t = {:.4} s",
+                self.diverged_at_s.unwrap_or(f64::NAN)
+            ),
+        };
+        s.push_str(&format!(
+            "scenario {} ({}), {} ticks of {} us, recorded {}\n",
+            self.scenario, self.mode, self.ticks, self.period_us, self.ticks_recorded
+        ));
+        s.push_str(&format!("status   {status}\n"));
+        s.push_str(&format!(
+            "window   [{}, {}] s, {} ticks\n",
+            self.bounds.window_start_s, self.bounds.window_end_s, self.window_ticks
+        ));
+        s.push_str("                                 per joint       bound\n");
+        s.push_str(&format!(
+            "tracking rms        rad    {}\n",
+            v(&self.tracking_error.rms_rad)
+        ));
+        s.push_str(&format!(
+            "tracking max        rad    {}  {:>10.1e}\n",
+            v(&self.tracking_error.max_rad),
+            self.bounds.tracking_error_rad
+        ));
+        s.push_str(&format!(
+            "observer angle max  rad    {}  {:>10.1e}\n",
+            v(&self.observer_error.max_angle_rad),
+            self.bounds.observer_angle_error_rad
+        ));
+        s.push_str(&format!(
+            "observer vel max    rad/s  {}  {:>10.1e}\n",
+            v(&self.observer_error.max_velocity_rad_s),
+            self.bounds.observer_velocity_error_rad_s
+        ));
+        s.push_str(&format!(
+            "torque max (run)    N m    {}\n",
+            v(&self.max_torque_n_m)
+        ));
+        s.push_str(&format!(
+            "torque max (window) N m    {}\n",
+            v(&self.max_torque_window_n_m)
+        ));
+        s.push_str(&format!("wall time {:.3} s\n", self.wall_time_s));
+        s
+    }
+}

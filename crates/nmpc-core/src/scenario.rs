@@ -1,0 +1,774 @@
+//! Scenario files: everything a run sets, as typed TOML (`deny_unknown_fields`, units in the
+//! key names), validated once at load into a [`Scenario`].
+
+use std::path::Path;
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::controller::{Nmpc, NmpcGains};
+use crate::disturbance::{Disturbance, Pulse};
+use crate::estimator::EstimatorLaw;
+use crate::lyapunov::solve_lyapunov;
+use crate::model::{Friction, Payload, TwoLinkArm};
+use crate::observer::HighGainObserver;
+use crate::reference::Reference;
+use crate::{Matrix, Vector};
+
+/// Joints of the arm the scenarios describe (the paper's two-link arm).
+pub const JOINTS: usize = 2;
+
+/// The built-in scenarios: name and TOML text.
+pub const BUILTIN: &[(&str, &str)] = &[
+    ("paper-nominal", include_str!("../scenarios/paper-nominal.toml")),
+    ("paper-disturbance-none", include_str!("../scenarios/paper-disturbance-none.toml")),
+    ("paper-disturbance-lyapunov", include_str!("../scenarios/paper-disturbance-lyapunov.toml")),
+    ("paper-disturbance-integral", include_str!("../scenarios/paper-disturbance-integral.toml")),
+    ("paper-mismatch-lyapunov", include_str!("../scenarios/paper-mismatch-lyapunov.toml")),
+    ("paper-mismatch-integral", include_str!("../scenarios/paper-mismatch-integral.toml")),
+    ("step-disturbance-none", include_str!("../scenarios/step-disturbance-none.toml")),
+];
+
+/// The scenario run when none is named.
+pub const DEFAULT_SCENARIO: &str = "paper-disturbance-integral";
+
+/// Why a scenario could not be loaded. Every variant names its source (file or built-in).
+#[derive(Debug, Error)]
+pub enum ScenarioError {
+    /// The file could not be read.
+    #[error("{source_name}: cannot read: {error}")]
+    Io {
+        /// The file.
+        source_name: String,
+        /// The OS error.
+        error: std::io::Error,
+    },
+    /// The TOML is malformed, has an unknown key or a value of the wrong type.
+    #[error("{source_name}: {message}")]
+    Parse {
+        /// The file.
+        source_name: String,
+        /// The parser's message, with line, column, key and value.
+        message: String,
+    },
+    /// A value is out of its range or inconsistent with another.
+    #[error("{source_name}: `{key}` = {value}: {reason}")]
+    Invalid {
+        /// The file.
+        source_name: String,
+        /// The dotted key, e.g. `observer.ka_per_s`.
+        key: String,
+        /// The offending value as written.
+        value: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// No built-in scenario has this name and no file exists at this path.
+    #[error("no built-in scenario `{0}` and no such file (built in: {list})", list = builtin_names().join(", "))]
+    Unknown(String),
+}
+
+/// Names of the built-in scenarios.
+pub fn builtin_names() -> Vec<&'static str> {
+    BUILTIN.iter().map(|(n, _)| *n).collect()
+}
+
+/// A scenario file as written (see `scenarios/*.toml` for the annotated built-ins).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioFile {
+    /// Name used in reports.
+    pub name: String,
+    /// One line on what the scenario shows.
+    #[serde(default)]
+    pub description: String,
+    /// Length of the run, s.
+    pub duration_s: f64,
+    /// Control period h, us (10 kHz = 100 us).
+    #[serde(default = "default_period_us")]
+    pub period_us: f64,
+    /// The nominal model D0, C0, G0 used by the controller and the observer.
+    #[serde(default = "TwoLinkArm::paper_nominal")]
+    pub model: TwoLinkArm,
+    /// The true plant.
+    #[serde(default)]
+    pub plant: PlantConfig,
+    /// External disturbance pulses b(t).
+    #[serde(default)]
+    pub disturbance: Vec<PulseConfig>,
+    /// The reference trajectory.
+    pub reference: ReferenceConfig,
+    /// The NMPC law.
+    #[serde(default)]
+    pub controller: ControllerConfig,
+    /// The disturbance estimator.
+    pub estimator: EstimatorConfig,
+    /// The high-gain observer.
+    #[serde(default)]
+    pub observer: ObserverConfig,
+    /// Initial state of the true arm.
+    #[serde(default)]
+    pub initial: InitialConfig,
+    /// The monitor's bounds.
+    pub bounds: BoundsConfig,
+}
+
+fn default_period_us() -> f64 {
+    100.0
+}
+
+/// The true plant: the nominal model plus a payload on link 2, with friction.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantConfig {
+    /// Parameter mismatch added to the nominal model's link 2 (default: none).
+    #[serde(default)]
+    pub payload: Payload,
+    /// Friction Fr = Fc sign(q') + Fv q' (default: none).
+    #[serde(default)]
+    pub friction: FrictionConfig,
+    /// RK4 substeps per period (DESIGN.md: 10).
+    #[serde(default = "default_substeps")]
+    pub substeps: u32,
+}
+
+impl Default for PlantConfig {
+    fn default() -> Self {
+        Self {
+            payload: Payload::default(),
+            friction: FrictionConfig::default(),
+            substeps: default_substeps(),
+        }
+    }
+}
+
+fn default_substeps() -> u32 {
+    10
+}
+
+/// Diagonal friction coefficients.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct FrictionConfig {
+    /// Fc per joint, N m (default 0).
+    #[serde(default)]
+    pub coulomb_n_m: Option<Vec<f64>>,
+    /// Fv per joint, N m s / rad (default 0).
+    #[serde(default)]
+    pub viscous_n_m_s_per_rad: Option<Vec<f64>>,
+}
+
+/// A disturbance pulse b on [start_s, end_s).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PulseConfig {
+    /// Torque per joint, N m.
+    pub torque_n_m: Vec<f64>,
+    /// Start, s (inclusive).
+    pub start_s: f64,
+    /// End, s (exclusive).
+    pub end_s: f64,
+}
+
+/// Which reference.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ReferenceKind {
+    /// qr_i = a_i sin(w t).
+    Sine,
+    /// A quintic step to a_i over `rise_time_s`, held after.
+    Step,
+}
+
+/// The reference trajectory.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReferenceConfig {
+    /// `sine` or `step`.
+    pub kind: ReferenceKind,
+    /// a_i, rad.
+    pub amplitude_rad: Vec<f64>,
+    /// w, rad/s (sine only).
+    #[serde(default)]
+    pub omega_rad_s: Option<f64>,
+    /// Rise time, s (step only).
+    #[serde(default)]
+    pub rise_time_s: Option<f64>,
+}
+
+/// The NMPC law.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// Prediction horizon T = T2 - T1, s (paper: 1e-3).
+    #[serde(default = "default_horizon")]
+    pub horizon_s: f64,
+    /// Optional per-joint symmetric torque limit, N m.
+    #[serde(default)]
+    pub torque_limit_n_m: Option<Vec<f64>>,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            horizon_s: default_horizon(),
+            torque_limit_n_m: None,
+        }
+    }
+}
+
+fn default_horizon() -> f64 {
+    1e-3
+}
+
+/// Which estimator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EstimatorKind {
+    /// eta^ = 0.
+    None,
+    /// (35).
+    Lyapunov,
+    /// (36).
+    Integral,
+}
+
+/// The disturbance estimator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimatorConfig {
+    /// `none`, `lyapunov` or `integral`.
+    pub kind: EstimatorKind,
+    /// lyapunov: P given literally as its diagonal (2n values; paper: 1e6).
+    #[serde(default)]
+    pub p_diag: Option<Vec<f64>>,
+    /// lyapunov: P solved from this Q (diagonal, 2n values) by (18).
+    #[serde(default)]
+    pub q_diag: Option<Vec<f64>>,
+    /// lyapunov: Gamma's diagonal (n values; paper: 1).
+    #[serde(default)]
+    pub gamma_diag: Option<Vec<f64>>,
+    /// integral: L's diagonal, N m s / rad (paper: 100, or 70 with mismatch).
+    #[serde(default)]
+    pub l_n_m_s_per_rad: Option<Vec<f64>>,
+}
+
+/// The high-gain observer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObserverConfig {
+    /// ka, 1/s (paper: 1e4).
+    #[serde(default = "default_ka")]
+    pub ka_per_s: f64,
+    /// kb, 1/s^2 (paper: 1e8).
+    #[serde(default = "default_kb")]
+    pub kb_per_s2: f64,
+    /// q^(0), rad (paper: 0.1).
+    #[serde(default = "default_qhat0")]
+    pub initial_q_rad: Vec<f64>,
+    /// v^(0), rad/s (paper: 0).
+    #[serde(default = "zeros")]
+    pub initial_v_rad_s: Vec<f64>,
+}
+
+impl Default for ObserverConfig {
+    fn default() -> Self {
+        Self {
+            ka_per_s: default_ka(),
+            kb_per_s2: default_kb(),
+            initial_q_rad: default_qhat0(),
+            initial_v_rad_s: zeros(),
+        }
+    }
+}
+
+fn default_ka() -> f64 {
+    1e4
+}
+fn default_kb() -> f64 {
+    1e8
+}
+fn default_qhat0() -> Vec<f64> {
+    vec![0.1; JOINTS]
+}
+fn zeros() -> Vec<f64> {
+    vec![0.0; JOINTS]
+}
+
+/// Initial state of the true arm.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InitialConfig {
+    /// q(0), rad.
+    #[serde(default = "zeros")]
+    pub q_rad: Vec<f64>,
+    /// q'(0), rad/s.
+    #[serde(default = "zeros")]
+    pub dq_rad_s: Vec<f64>,
+}
+
+impl Default for InitialConfig {
+    fn default() -> Self {
+        Self {
+            q_rad: zeros(),
+            dq_rad_s: zeros(),
+        }
+    }
+}
+
+/// The monitor's bounds and the window they apply in.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoundsConfig {
+    /// Start of the window the bounds apply in, s.
+    pub window_start_s: f64,
+    /// End of the window, s (default: the end of the run).
+    #[serde(default)]
+    pub window_end_s: Option<f64>,
+    /// Largest allowed |q_i - qr_i| in the window, rad.
+    pub tracking_error_rad: f64,
+    /// Largest allowed |q_i - q^_i| in the window, rad.
+    pub observer_angle_error_rad: f64,
+    /// Largest allowed |q'_i - v^_i| in the window, rad/s.
+    pub observer_velocity_error_rad_s: f64,
+    /// Any recorded value beyond this magnitude (or non-finite) is a divergence.
+    #[serde(default = "default_divergence")]
+    pub divergence_limit: f64,
+}
+
+fn default_divergence() -> f64 {
+    1e8
+}
+
+/// The validated bounds, in the form the monitor checks.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Bounds {
+    /// Window start, s.
+    pub window_start_s: f64,
+    /// Window end, s.
+    pub window_end_s: f64,
+    /// Max |e_q|, rad.
+    pub tracking_error_rad: f64,
+    /// Max |q - q^|, rad.
+    pub observer_angle_error_rad: f64,
+    /// Max |q' - v^|, rad/s.
+    pub observer_velocity_error_rad_s: f64,
+    /// Divergence limit.
+    pub divergence_limit: f64,
+}
+
+/// A validated scenario: everything the loop needs, typed.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    /// The file as written (for reports).
+    pub file: ScenarioFile,
+    /// Where it came from: a path or `builtin:NAME`.
+    pub source: String,
+    /// Period h, s.
+    pub h: f64,
+    /// Ticks N = round(duration / h).
+    pub ticks: u64,
+    /// The nominal model (controller and observer).
+    pub model: TwoLinkArm,
+    /// The true arm.
+    pub plant_model: TwoLinkArm,
+    /// The true friction.
+    pub friction: Friction<JOINTS>,
+    /// Plant RK4 substeps per period.
+    pub substeps: u32,
+    /// b(t).
+    pub disturbance: Disturbance<JOINTS>,
+    /// qr(t).
+    pub reference: Reference<JOINTS>,
+    /// The NMPC law.
+    pub controller: Nmpc<JOINTS>,
+    /// The estimator law.
+    pub estimator: EstimatorLaw<JOINTS>,
+    /// The observer gains.
+    pub observer: HighGainObserver,
+    /// q^(0).
+    pub observer_q0: Vector<JOINTS>,
+    /// v^(0).
+    pub observer_v0: Vector<JOINTS>,
+    /// q(0).
+    pub q0: Vector<JOINTS>,
+    /// q'(0).
+    pub dq0: Vector<JOINTS>,
+    /// The monitor's bounds.
+    pub bounds: Bounds,
+}
+
+impl Scenario {
+    /// A built-in scenario by name, or a TOML file by path.
+    pub fn load(name_or_path: &str) -> Result<Self, ScenarioError> {
+        if let Some((name, text)) = BUILTIN.iter().find(|(n, _)| *n == name_or_path) {
+            return Self::from_toml(text, &format!("builtin:{name}"));
+        }
+        let path = Path::new(name_or_path);
+        if path.exists() {
+            return Self::from_file(path);
+        }
+        Err(ScenarioError::Unknown(name_or_path.to_string()))
+    }
+
+    /// A scenario from a TOML file.
+    pub fn from_file(path: &Path) -> Result<Self, ScenarioError> {
+        let source_name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|error| ScenarioError::Io {
+            source_name: source_name.clone(),
+            error,
+        })?;
+        Self::from_toml(&text, &source_name)
+    }
+
+    /// A scenario from TOML text; `source_name` names it in errors.
+    pub fn from_toml(text: &str, source_name: &str) -> Result<Self, ScenarioError> {
+        let file: ScenarioFile = toml::from_str(text).map_err(|e| ScenarioError::Parse {
+            source_name: source_name.to_string(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        Self::validate(file, source_name, None)
+    }
+
+    /// The control period as a `Duration`.
+    pub fn period(&self) -> Duration {
+        Duration::from_secs_f64(self.h)
+    }
+
+    /// t_k = k h (DESIGN.md section 5: computed as `k as f64 * h`).
+    #[inline]
+    pub fn time_of(&self, k: u64) -> f64 {
+        k as f64 * self.h
+    }
+
+    /// Replaces the duration (e.g. `--duration`). The bounds window keeps its start and is
+    /// clipped to the shorter run; it may then be empty, which the assessment reports.
+    pub fn with_duration(self, duration_s: f64) -> Result<Self, ScenarioError> {
+        let source = self.source.clone();
+        Self::validate(self.file, &source, Some(duration_s))
+    }
+
+    fn validate(
+        file: ScenarioFile,
+        source_name: &str,
+        duration_override: Option<f64>,
+    ) -> Result<Self, ScenarioError> {
+        let v = Validator { source_name };
+        v.positive("duration_s", file.duration_s)?;
+        let duration_s = match duration_override {
+            Some(d) => {
+                if !(d.is_finite() && d > 0.0) {
+                    return Err(v.invalid("--duration", d, "must be a number of seconds greater than 0"));
+                }
+                d
+            }
+            None => file.duration_s,
+        };
+        v.positive("period_us", file.period_us)?;
+        // Division, not multiplication by 1e-6: 100 us gives h = 1e-4 exactly as an f64.
+        let h = file.period_us / 1e6;
+        let ticks = (duration_s / h).round();
+        if ticks < 1.0 || ticks > 1e12 {
+            return Err(v.invalid(
+                "duration_s",
+                duration_s,
+                format!("gives {ticks} ticks of {} us; need 1 to 1e12", file.period_us),
+            ));
+        }
+        let ticks = ticks as u64;
+
+        let model = v.arm("model", &file.model)?;
+        let p = &file.plant.payload;
+        v.finite("plant.payload.delta_mass_kg", p.delta_mass_kg)?;
+        v.finite("plant.payload.delta_com_m", p.delta_com_m)?;
+        v.finite("plant.payload.delta_inertia_kg_m2", p.delta_inertia_kg_m2)?;
+        let plant_model = v.arm("plant (model + payload)", &model.with_payload(p))?;
+        if file.plant.substeps == 0 || file.plant.substeps > 1000 {
+            return Err(v.invalid("plant.substeps", file.plant.substeps, "must be 1 to 1000"));
+        }
+        let friction = Friction {
+            coulomb: v.vector_or_zero(
+                "plant.friction.coulomb_n_m",
+                file.plant.friction.coulomb_n_m.as_deref(),
+                Sign::NonNegative,
+            )?,
+            viscous: v.vector_or_zero(
+                "plant.friction.viscous_n_m_s_per_rad",
+                file.plant.friction.viscous_n_m_s_per_rad.as_deref(),
+                Sign::NonNegative,
+            )?,
+        };
+
+        let mut pulses = Vec::new();
+        for (i, p) in file.disturbance.iter().enumerate() {
+            let key = |k: &str| format!("disturbance[{i}].{k}");
+            let torque = v.vector(&key("torque_n_m"), &p.torque_n_m, Sign::Any)?;
+            v.finite(&key("start_s"), p.start_s)?;
+            v.finite(&key("end_s"), p.end_s)?;
+            if p.end_s <= p.start_s {
+                return Err(v.invalid(&key("end_s"), p.end_s, "must be after start_s"));
+            }
+            pulses.push(Pulse {
+                torque,
+                start: p.start_s,
+                end: p.end_s,
+            });
+        }
+
+        let r = &file.reference;
+        let amplitude = v.vector("reference.amplitude_rad", &r.amplitude_rad, Sign::Any)?;
+        let reference = match r.kind {
+            ReferenceKind::Sine => {
+                v.only_for("reference.rise_time_s", r.rise_time_s.is_some(), "kind = \"step\"")?;
+                let omega = r.omega_rad_s.ok_or_else(|| {
+                    v.invalid("reference.omega_rad_s", "(missing)", "required for kind = \"sine\"")
+                })?;
+                v.finite("reference.omega_rad_s", omega)?;
+                Reference::Sine { amplitude, omega }
+            }
+            ReferenceKind::Step => {
+                v.only_for("reference.omega_rad_s", r.omega_rad_s.is_some(), "kind = \"sine\"")?;
+                let rise = r.rise_time_s.ok_or_else(|| {
+                    v.invalid("reference.rise_time_s", "(missing)", "required for kind = \"step\"")
+                })?;
+                v.positive("reference.rise_time_s", rise)?;
+                Reference::Step {
+                    amplitude,
+                    rise_time: rise,
+                }
+            }
+        };
+
+        let c = &file.controller;
+        v.positive("controller.horizon_s", c.horizon_s)?;
+        let gains = NmpcGains::from_horizon(c.horizon_s);
+        let torque_limit = match &c.torque_limit_n_m {
+            None => None,
+            Some(l) => Some(v.vector("controller.torque_limit_n_m", l, Sign::Positive)?),
+        };
+        let controller = Nmpc {
+            gains,
+            torque_limit,
+        };
+
+        let e = &file.estimator;
+        let estimator = match e.kind {
+            EstimatorKind::None => {
+                v.only_for("estimator.p_diag", e.p_diag.is_some(), "kind = \"lyapunov\"")?;
+                v.only_for("estimator.q_diag", e.q_diag.is_some(), "kind = \"lyapunov\"")?;
+                v.only_for("estimator.gamma_diag", e.gamma_diag.is_some(), "kind = \"lyapunov\"")?;
+                v.only_for("estimator.l_n_m_s_per_rad", e.l_n_m_s_per_rad.is_some(), "kind = \"integral\"")?;
+                EstimatorLaw::None
+            }
+            EstimatorKind::Lyapunov => {
+                v.only_for("estimator.l_n_m_s_per_rad", e.l_n_m_s_per_rad.is_some(), "kind = \"integral\"")?;
+                let p = match (&e.p_diag, &e.q_diag) {
+                    (Some(p), None) => {
+                        let d = v.slice("estimator.p_diag", p, 2 * JOINTS, Sign::Positive)?;
+                        nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_vec(d))
+                    }
+                    (None, Some(q)) => {
+                        let d = v.slice("estimator.q_diag", q, 2 * JOINTS, Sign::Positive)?;
+                        let q = nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_vec(d));
+                        solve_lyapunov(&gains.a1(JOINTS), &q).map_err(|err| {
+                            v.invalid("estimator.q_diag", format!("{:?}", e.q_diag), err.to_string())
+                        })?
+                    }
+                    (Some(_), Some(_)) => {
+                        return Err(v.invalid(
+                            "estimator.q_diag",
+                            format!("{:?}", e.q_diag),
+                            "give either p_diag (P literally) or q_diag (P from (18)), not both",
+                        ))
+                    }
+                    (None, None) => {
+                        return Err(v.invalid(
+                            "estimator.p_diag",
+                            "(missing)",
+                            "kind = \"lyapunov\" needs p_diag (P literally) or q_diag (P from (18))",
+                        ))
+                    }
+                };
+                let gamma = match &e.gamma_diag {
+                    Some(g) => v.vector("estimator.gamma_diag", g, Sign::Positive)?,
+                    None => Vector::repeat(1.0),
+                };
+                let gamma_inv = Matrix::from_diagonal(&gamma.map(|g| 1.0 / g));
+                EstimatorLaw::lyapunov(&p, gamma_inv)
+            }
+            EstimatorKind::Integral => {
+                v.only_for("estimator.p_diag", e.p_diag.is_some(), "kind = \"lyapunov\"")?;
+                v.only_for("estimator.q_diag", e.q_diag.is_some(), "kind = \"lyapunov\"")?;
+                v.only_for("estimator.gamma_diag", e.gamma_diag.is_some(), "kind = \"lyapunov\"")?;
+                let l = e.l_n_m_s_per_rad.as_ref().ok_or_else(|| {
+                    v.invalid("estimator.l_n_m_s_per_rad", "(missing)", "required for kind = \"integral\"")
+                })?;
+                let l = v.vector("estimator.l_n_m_s_per_rad", l, Sign::Positive)?;
+                EstimatorLaw::Integral {
+                    l: Matrix::from_diagonal(&l),
+                    gains,
+                }
+            }
+        };
+
+        let o = &file.observer;
+        v.positive("observer.ka_per_s", o.ka_per_s)?;
+        v.positive("observer.kb_per_s2", o.kb_per_s2)?;
+        let observer = HighGainObserver {
+            ka: o.ka_per_s,
+            kb: o.kb_per_s2,
+        };
+        let observer_q0 = v.vector("observer.initial_q_rad", &o.initial_q_rad, Sign::Any)?;
+        let observer_v0 = v.vector("observer.initial_v_rad_s", &o.initial_v_rad_s, Sign::Any)?;
+        let q0 = v.vector("initial.q_rad", &file.initial.q_rad, Sign::Any)?;
+        let dq0 = v.vector("initial.dq_rad_s", &file.initial.dq_rad_s, Sign::Any)?;
+
+        let b = &file.bounds;
+        let file_end = file.duration_s;
+        v.finite("bounds.window_start_s", b.window_start_s)?;
+        if b.window_start_s < 0.0 || b.window_start_s >= file_end {
+            return Err(v.invalid(
+                "bounds.window_start_s",
+                b.window_start_s,
+                format!("must be in [0, {file_end}) s, the scenario's duration_s"),
+            ));
+        }
+        let window_end_s = match b.window_end_s {
+            None => file_end,
+            Some(end) => {
+                v.finite("bounds.window_end_s", end)?;
+                if end <= b.window_start_s {
+                    return Err(v.invalid("bounds.window_end_s", end, "must be after window_start_s"));
+                }
+                end
+            }
+        };
+        // A shorter run (--duration) clips the window; it may then be empty.
+        let window_end_s = window_end_s.min(ticks as f64 * h);
+        v.positive("bounds.tracking_error_rad", b.tracking_error_rad)?;
+        v.positive("bounds.observer_angle_error_rad", b.observer_angle_error_rad)?;
+        v.positive("bounds.observer_velocity_error_rad_s", b.observer_velocity_error_rad_s)?;
+        v.positive("bounds.divergence_limit", b.divergence_limit)?;
+        let bounds = Bounds {
+            window_start_s: b.window_start_s,
+            window_end_s,
+            tracking_error_rad: b.tracking_error_rad,
+            observer_angle_error_rad: b.observer_angle_error_rad,
+            observer_velocity_error_rad_s: b.observer_velocity_error_rad_s,
+            divergence_limit: b.divergence_limit,
+        };
+
+        Ok(Self {
+            source: source_name.to_string(),
+            h,
+            ticks,
+            model,
+            plant_model,
+            friction,
+            substeps: file.plant.substeps,
+            disturbance: Disturbance { pulses },
+            reference,
+            controller,
+            estimator,
+            observer,
+            observer_q0,
+            observer_v0,
+            q0,
+            dq0,
+            bounds,
+            file,
+        })
+    }
+}
+
+#[derive(Clone, Copy)]
+enum Sign {
+    Any,
+    NonNegative,
+    Positive,
+}
+
+struct Validator<'a> {
+    source_name: &'a str,
+}
+
+impl Validator<'_> {
+    fn invalid(&self, key: &str, value: impl std::fmt::Display, reason: impl Into<String>) -> ScenarioError {
+        ScenarioError::Invalid {
+            source_name: self.source_name.to_string(),
+            key: key.to_string(),
+            value: value.to_string(),
+            reason: reason.into(),
+        }
+    }
+
+    fn finite(&self, key: &str, x: f64) -> Result<(), ScenarioError> {
+        if x.is_finite() {
+            Ok(())
+        } else {
+            Err(self.invalid(key, x, "must be a finite number"))
+        }
+    }
+
+    fn positive(&self, key: &str, x: f64) -> Result<(), ScenarioError> {
+        self.finite(key, x)?;
+        if x > 0.0 {
+            Ok(())
+        } else {
+            Err(self.invalid(key, x, "must be greater than 0"))
+        }
+    }
+
+    fn only_for(&self, key: &str, present: bool, kind: &str) -> Result<(), ScenarioError> {
+        if present {
+            Err(self.invalid(key, "(set)", format!("applies only with {kind}")))
+        } else {
+            Ok(())
+        }
+    }
+
+    fn slice(&self, key: &str, xs: &[f64], len: usize, sign: Sign) -> Result<Vec<f64>, ScenarioError> {
+        if xs.len() != len {
+            return Err(self.invalid(key, format!("{xs:?}"), format!("needs {len} values, has {}", xs.len())));
+        }
+        for &x in xs {
+            self.finite(key, x).map_err(|_| self.invalid(key, format!("{xs:?}"), "every value must be finite"))?;
+            let ok = match sign {
+                Sign::Any => true,
+                Sign::NonNegative => x >= 0.0,
+                Sign::Positive => x > 0.0,
+            };
+            if !ok {
+                let what = match sign {
+                    Sign::NonNegative => "every value must be 0 or more",
+                    _ => "every value must be greater than 0",
+                };
+                return Err(self.invalid(key, format!("{xs:?}"), what));
+            }
+        }
+        Ok(xs.to_vec())
+    }
+
+    fn vector(&self, key: &str, xs: &[f64], sign: Sign) -> Result<Vector<JOINTS>, ScenarioError> {
+        Ok(Vector::from_vec(self.slice(key, xs, JOINTS, sign)?))
+    }
+
+    fn vector_or_zero(&self, key: &str, xs: Option<&[f64]>, sign: Sign) -> Result<Vector<JOINTS>, ScenarioError> {
+        xs.map_or(Ok(Vector::zeros()), |xs| self.vector(key, xs, sign))
+    }
+
+    fn arm(&self, key: &str, arm: &TwoLinkArm) -> Result<TwoLinkArm, ScenarioError> {
+        for (name, l) in [("link1", &arm.link1), ("link2", &arm.link2)] {
+            self.positive(&format!("{key}.{name}.mass_kg"), l.mass_kg)?;
+            self.positive(&format!("{key}.{name}.length_m"), l.length_m)?;
+            self.positive(&format!("{key}.{name}.inertia_kg_m2"), l.inertia_kg_m2)?;
+            self.finite(&format!("{key}.{name}.com_m"), l.com_m)?;
+            if l.com_m < 0.0 {
+                return Err(self.invalid(&format!("{key}.{name}.com_m"), l.com_m, "must be 0 or more"));
+            }
+        }
+        self.finite(&format!("{key}.gravity_m_s2"), arm.gravity_m_s2)?;
+        Ok(*arm)
+    }
+}

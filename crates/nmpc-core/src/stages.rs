@@ -1,0 +1,194 @@
+//! The three stages of the loop, each a pure state machine that one process (or the
+//! in-process simulation) drives in the order of DESIGN.md section 5.
+
+use crate::controller::{clip, Nmpc, Torque};
+use crate::disturbance::Disturbance;
+use crate::estimator::Estimator;
+use crate::model::{ArmModel, TwoLinkArm};
+use crate::observer::{HighGainObserver, ObserverState};
+use crate::plant::ArmPlant;
+use crate::reference::{RefPoint, Reference};
+use crate::scenario::{Scenario, JOINTS};
+use crate::Vector;
+
+/// The plant stage: the true arm, its disturbance and the zero-order hold of step 6.
+#[derive(Debug, Clone)]
+pub struct PlantStage<const N: usize, M> {
+    /// The true arm and its state.
+    pub arm: ArmPlant<N, M>,
+    /// b(t).
+    pub disturbance: Disturbance<N>,
+    /// Period h, s.
+    pub h: f64,
+    /// RK4 substeps per period.
+    pub substeps: u32,
+    /// Magnitude beyond which a command is refused.
+    pub limit: f64,
+}
+
+impl PlantStage<JOINTS, TwoLinkArm> {
+    /// The plant of a scenario at its initial state.
+    pub fn new(s: &Scenario) -> Self {
+        Self {
+            arm: ArmPlant {
+                model: s.plant_model,
+                friction: s.friction,
+                q: s.q0,
+                dq: s.dq0,
+            },
+            disturbance: s.disturbance.clone(),
+            h: s.h,
+            substeps: s.substeps,
+            limit: s.bounds.divergence_limit,
+        }
+    }
+}
+
+impl<const N: usize, M: ArmModel<N>> PlantStage<N, M> {
+    /// Step 1: the measured angle y_k = q(t_k) (exact).
+    #[inline]
+    pub fn measure(&self) -> Vector<N> {
+        self.arm.q
+    }
+
+    /// True when the plant may integrate `u`: every entry finite and within the limit.
+    #[inline]
+    pub fn accepts(&self, u: &Vector<N>) -> bool {
+        u.iter().all(|x| x.is_finite() && x.abs() <= self.limit)
+    }
+
+    /// Step 6: integrates from t_k to t_{k+1} with u_k + b(t_k) held; returns b(t_k).
+    #[inline]
+    pub fn advance(&mut self, t_k: f64, u: &Vector<N>) -> Vector<N> {
+        let b = self.disturbance.at(t_k);
+        self.arm.advance(&(u + b), self.h, self.substeps);
+        b
+    }
+}
+
+/// The observer stage: step 2.
+#[derive(Debug, Clone)]
+pub struct ObserverStage<const N: usize, M> {
+    /// The nominal model.
+    pub model: M,
+    /// The gains.
+    pub observer: HighGainObserver,
+    /// x^_k after the last update.
+    pub x: ObserverState<N>,
+    /// y of the last update.
+    pub y_prev: Option<Vector<N>>,
+    /// Period h, s.
+    pub h: f64,
+}
+
+impl ObserverStage<JOINTS, TwoLinkArm> {
+    /// The observer of a scenario at its initial estimate.
+    pub fn new(s: &Scenario) -> Self {
+        Self {
+            model: s.model,
+            observer: s.observer,
+            x: ObserverState {
+                q: s.observer_q0,
+                v: s.observer_v0,
+            },
+            y_prev: None,
+            h: s.h,
+        }
+    }
+}
+
+impl<const N: usize, M: ArmModel<N>> ObserverStage<N, M> {
+    /// Step 2 for tick k with y_k and the u_{k-1} + eta^_{k-1} that the plant applied over
+    /// [t_{k-1}, t_k). The first update keeps the initial estimate.
+    #[inline]
+    pub fn update(&mut self, y: &Vector<N>, u_eta_prev: &Vector<N>) -> ObserverState<N> {
+        if let Some(y_prev) = self.y_prev {
+            self.x = self
+                .observer
+                .step(&self.model, &self.x, &y_prev, y, u_eta_prev, self.h);
+        }
+        self.y_prev = Some(*y);
+        self.x
+    }
+
+    /// Starts over from a measurement (a restarted observer): q^ = y, v^ = 0.
+    pub fn restart_from(&mut self, y: &Vector<N>) {
+        self.x = ObserverState {
+            q: *y,
+            v: Vector::zeros(),
+        };
+        self.y_prev = Some(*y);
+    }
+}
+
+/// What the controller stage outputs for tick k.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CommandOut<const N: usize> {
+    /// The (clipped) torque u_k, N m.
+    pub torque: Torque<N>,
+    /// eta^_k, N m.
+    pub eta: Vector<N>,
+    /// The reference at t_k.
+    pub reference: RefPoint<N>,
+}
+
+/// The controller stage: steps 3 to 5.
+#[derive(Debug, Clone)]
+pub struct ControllerStage<const N: usize, M> {
+    /// The nominal model.
+    pub model: M,
+    /// The NMPC law.
+    pub nmpc: Nmpc<N>,
+    /// The estimator and its state.
+    pub estimator: Estimator<N>,
+    /// qr(t).
+    pub reference: Reference<N>,
+    /// Period h, s.
+    pub h: f64,
+    /// Which joints the previous command clipped.
+    pub last_clipped: [bool; N],
+}
+
+impl ControllerStage<JOINTS, TwoLinkArm> {
+    /// The controller of a scenario.
+    pub fn new(s: &Scenario) -> Self {
+        Self {
+            model: s.model,
+            nmpc: s.controller,
+            estimator: Estimator::new(s.estimator),
+            reference: s.reference,
+            h: s.h,
+            last_clipped: [false; JOINTS],
+        }
+    }
+}
+
+impl<const N: usize, M: ArmModel<N>> ControllerStage<N, M> {
+    /// Steps 3-5 for tick k at t_k = k h with the estimate x^_k.
+    #[inline]
+    pub fn update(&mut self, k: u64, t_k: f64, x: &ObserverState<N>) -> CommandOut<N> {
+        let r = self.reference.at(t_k);
+        // Conditional integration: joints whose previous torque was clipped do not integrate.
+        let frozen = self.last_clipped;
+        let eta = self
+            .estimator
+            .update(&self.model, k, self.h, &x.q, &x.v, &r, &frozen);
+        let torque = self.nmpc.torque(&self.model, &x.q, &x.v, &r, &eta);
+        self.last_clipped = torque.clipped;
+        CommandOut {
+            torque,
+            eta,
+            reference: r,
+        }
+    }
+
+    /// Resumes a restarted controller from what the plant says it last applied (u, eta^)
+    /// and the current estimate, so that the integral state is not lost.
+    pub fn resume(&mut self, t_k: f64, x: &ObserverState<N>, applied_u: &Vector<N>, applied_eta: &Vector<N>) {
+        let r = self.reference.at(t_k);
+        self.estimator
+            .resume_from(applied_eta, &(x.q - r.q), &(x.v - r.dq));
+        // The plant applied a clipped torque exactly at the limit.
+        self.last_clipped = clip(*applied_u * 2.0, self.nmpc.torque_limit.as_ref()).clipped;
+    }
+}

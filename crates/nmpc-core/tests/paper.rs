@@ -1,0 +1,189 @@
+//! The paper's claims, and the closed loop's predicted behaviour, as tests on the built-in
+//! scenarios (DESIGN.md section 5, "what the model predicts").
+
+use nmpc_core::model::ArmModel;
+use nmpc_core::observer::ObserverState;
+use nmpc_core::stages::{ControllerStage, PlantStage};
+use nmpc_core::{simulate, Row, Scenario, Status, Vector, JOINTS};
+
+fn run(name: &str) -> (Scenario, Vec<Row<JOINTS>>, nmpc_core::SimOutcome) {
+    let s = Scenario::load(name).unwrap();
+    let mut rows = Vec::with_capacity(s.ticks as usize);
+    let out = simulate(&s, |r| rows.push(*r));
+    (s, rows, out)
+}
+
+fn mean_abs_error(rows: &[Row<JOINTS>], from: f64, to: f64) -> Vector<JOINTS> {
+    let sel: Vec<_> = rows.iter().filter(|r| r.t >= from && r.t <= to).collect();
+    assert!(!sel.is_empty());
+    sel.iter()
+        .fold(Vector::zeros(), |acc, r| acc + r.tracking_error().abs())
+        / sel.len() as f64
+}
+
+#[test]
+fn every_builtin_scenario_loads() {
+    for name in nmpc_core::scenario::builtin_names() {
+        let s = Scenario::load(name).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(s.h, 1e-4, "{name}: h must be exactly 1e-4");
+        assert_eq!(s.ticks, 60_000, "{name}");
+    }
+}
+
+/// With the true state fed back, no observer and no disturbance, (34) makes the tracking
+/// error obey e'' + k2 e' + k1 e = 0. At h = 1 us (so that the zero-order hold is negligible
+/// against the 0.8 ms time constant) the simulated error follows the analytic solution.
+#[test]
+fn true_state_feedback_error_decays_as_the_analytic_solution() {
+    let mut s = Scenario::load("paper-nominal").unwrap();
+    s.h = 1e-6;
+    let mut plant = PlantStage::new(&s);
+    plant.substeps = 1;
+    let mut ctrl = ControllerStage::new(&s);
+    // Constant reference qr = 0 (a sine of zero amplitude) and an initial error e0.
+    ctrl.reference = nmpc_core::reference::Reference::Sine {
+        amplitude: Vector::zeros(),
+        omega: 1.0,
+    };
+    let e0 = Vector::<JOINTS>::new(0.01, -0.02);
+    plant.arm.q = e0;
+    let (k1, k2) = (s.controller.gains.k1, s.controller.gains.k2);
+    // Underdamped: e(t) = e^{-a t} (e0 cos(w t) + (a e0 / w) sin(w t)), a = k2/2.
+    let a = k2 / 2.0;
+    let w = (k1 - a * a).sqrt();
+    let mut worst: f64 = 0.0;
+    let steps = 5_000; // 5 ms, about six time constants
+    for k in 0..steps {
+        let t = k as f64 * s.h;
+        let analytic = e0 * ((-a * t).exp() * ((w * t).cos() + a / w * (w * t).sin()));
+        worst = worst.max((plant.arm.q - analytic).abs().max());
+        let x = ObserverState {
+            q: plant.arm.q,
+            v: plant.arm.dq,
+        };
+        let cmd = ctrl.update(k, t, &x);
+        plant.advance(t, &cmd.torque.u);
+    }
+    let scale = e0.abs().max();
+    assert!(worst < 1e-3 * scale, "worst deviation {worst} rad of {scale}");
+    // And the error is gone: e^{-1250 * 5e-3} = 0.2 %.
+    assert!(plant.arm.q.abs().max() < 5e-3 * scale, "e(5 ms) = {}", plant.arm.q);
+}
+
+/// Without compensation, a constant disturbance leaves the steady error
+/// e = (1/kb) (1 + (k2 ka + kb) / k1) D0(q)^-1 b = 3.85e-7 D0^-1 b (the observer's bias
+/// carried through the control law). Checked on the step reference once the arm has
+/// settled, where it is exact.
+#[test]
+fn uncompensated_disturbance_leaves_the_predicted_steady_error() {
+    let (s, rows, out) = run("step-disturbance-none");
+    assert_eq!(out.diverged_at, None);
+    let (k1, k2) = (s.controller.gains.k1, s.controller.gains.k2);
+    let (ka, kb) = (s.observer.ka, s.observer.kb);
+    let factor = (1.0 + (k2 * ka + kb) / k1) / kb;
+    assert!((factor - 3.85e-7).abs() < 1e-9, "factor {factor}");
+    let b = s.disturbance.at(3.0);
+    let q_final = Vector::<JOINTS>::new(1.0, 0.8);
+    let d0 = s.model.inertia(&q_final);
+    let predicted = d0.try_inverse().unwrap() * b * factor;
+    let at = |t: f64| rows[(t / s.h).round() as usize];
+    for t in [2.5, 3.0, 3.9] {
+        let e = at(t).tracking_error();
+        for i in 0..JOINTS {
+            let rel = (e[i] - predicted[i]).abs() / predicted[i].abs();
+            assert!(rel < 1e-3, "t = {t}: e{} = {:e}, predicted {:e}", i + 1, e[i], predicted[i]);
+        }
+    }
+    // Before the disturbance and after it ends the arm sits on the reference.
+    assert!(at(5.5).tracking_error().abs().max() < 1e-8);
+}
+
+/// The integral estimator (36) removes the steady error: mean |e| over [2 s, 4 s] is at
+/// least 100 times smaller than without compensation.
+#[test]
+fn integral_estimator_removes_the_steady_error() {
+    let (_, none, _) = run("paper-disturbance-none");
+    let (_, integral, out) = run("paper-disturbance-integral");
+    assert_eq!(out.diverged_at, None);
+    let e_none = mean_abs_error(&none, 2.0, 4.0);
+    let e_int = mean_abs_error(&integral, 2.0, 4.0);
+    for i in 0..JOINTS {
+        assert!(e_none[i] > 1e-7, "the disturbance does leave an error: {e_none}");
+        assert!(
+            e_int[i] * 100.0 < e_none[i],
+            "joint {}: integral {:e} vs none {:e}",
+            i + 1,
+            e_int[i],
+            e_none[i]
+        );
+    }
+    // And it has learnt the disturbance: eta^ = b = 10 N m in [2 s, 4 s).
+    let eta = integral[30_000].eta;
+    assert!((eta - Vector::repeat(10.0)).abs().max() < 0.05, "eta^ = {eta}");
+}
+
+/// The observer converges: from 0.1 rad of initial error to below a micro-radian within
+/// 50 ms, in every scenario that does not diverge.
+#[test]
+fn observer_converges() {
+    for name in ["paper-nominal", "paper-disturbance-none", "paper-disturbance-integral", "paper-mismatch-integral"] {
+        let (_, rows, _) = run(name);
+        let e0 = rows[0].observer_angle_error().abs().max();
+        assert!((e0 - 0.1).abs() < 1e-12, "{name}: initial observer error {e0}");
+        let late = rows[500..]
+            .iter()
+            .map(|r| r.observer_angle_error().abs().max())
+            .fold(0.0, f64::max);
+        assert!(late < 2e-5, "{name}: observer angle error after 50 ms {late}");
+        let settled = rows[(1.0 / 1e-4) as usize..]
+            .iter()
+            .map(|r| r.observer_angle_error().abs().max())
+            .fold(0.0, f64::max);
+        assert!(settled < 1e-6, "{name}: observer angle error after 1 s {settled}");
+    }
+}
+
+/// The paper's literal P = 1e6 I in the Lyapunov estimator diverges: the simulation
+/// stops at the first diverged row and the assessment says so with its time.
+#[test]
+fn literal_lyapunov_p_diverges_and_is_reported() {
+    for name in ["paper-disturbance-lyapunov", "paper-mismatch-lyapunov"] {
+        let (s, rows, out) = run(name);
+        let k = out.diverged_at.unwrap_or_else(|| panic!("{name} did not diverge"));
+        assert_eq!(rows.len() as u64, k + 1);
+        assert!(rows.last().unwrap().diverged(s.bounds.divergence_limit));
+        assert!(rows[..k as usize].iter().all(|r| !r.diverged(s.bounds.divergence_limit)));
+        let mut a = nmpc_core::Assessor::new(s.bounds);
+        rows.iter().for_each(|r| a.push(r));
+        let a = a.finish();
+        assert_eq!(a.status, Status::Diverged);
+        assert_eq!(a.diverged_at_s, Some(s.time_of(k)));
+    }
+}
+
+#[test]
+fn simulation_is_deterministic() {
+    let (_, a, _) = run("paper-mismatch-integral");
+    let (_, b, _) = run("paper-mismatch-integral");
+    assert!(a == b);
+}
+
+#[test]
+fn torque_limit_clips_and_the_integrator_does_not_wind_up() {
+    // A 300 N m limit clips the start-up transient. With conditional integration the loop
+    // settles; the report of what it does is the test's subject, so check it converges.
+    let text = nmpc_core::scenario::BUILTIN
+        .iter()
+        .find(|(n, _)| *n == "paper-disturbance-integral")
+        .unwrap()
+        .1
+        .replace("horizon_s = 1e-3", "horizon_s = 1e-3\ntorque_limit_n_m = [300.0, 300.0]");
+    let s = Scenario::from_toml(&text, "limited").unwrap();
+    let mut rows = Vec::new();
+    let out = simulate(&s, |r| rows.push(*r));
+    assert_eq!(out.diverged_at, None);
+    assert!(rows.iter().all(|r| r.u.abs().max() <= 300.0));
+    assert!(rows[..100].iter().any(|r| r.u.abs().max() == 300.0), "the limit was hit");
+    let late = mean_abs_error(&rows, 3.0, 4.0);
+    assert!(late.max() < 1e-6, "settled error {late}");
+}

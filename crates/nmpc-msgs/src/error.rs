@@ -1,0 +1,164 @@
+//! [`IpcError`]: every failure of the helper layer, wrapping iceoryx2's own error types.
+
+use iceoryx2::node::{NodeCleanupFailure, NodeCreationFailure, NodeListFailure};
+use iceoryx2::port::listener::{ListenerCreateError, ListenerWaitError};
+use iceoryx2::port::notifier::{NotifierCreateError, NotifierNotifyError};
+use iceoryx2::port::publisher::PublisherCreateError;
+use iceoryx2::port::subscriber::SubscriberCreateError;
+use iceoryx2::port::{LoanError, ReceiveError, SendError};
+use iceoryx2::service::builder::event::EventOpenOrCreateError;
+use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
+use iceoryx2::waitset::{WaitSetAttachmentError, WaitSetCreateError, WaitSetRunError};
+
+/// Failure of an `nmpc-msgs` helper.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    /// A run id that is not 1..=40 ASCII letters/digits.
+    #[error("invalid run id {0:?}: use 1..=40 ASCII letters and digits")]
+    InvalidRunId(String),
+    /// A name iceoryx2 rejected (service, node or prefix).
+    #[error("invalid {what} {value:?}")]
+    InvalidName {
+        /// Which kind of name.
+        what: &'static str,
+        /// The rejected value.
+        value: String,
+    },
+    /// Node creation failed.
+    #[error("creating node {name:?} failed: {source}")]
+    NodeCreate {
+        /// Node name.
+        name: String,
+        /// iceoryx2's error.
+        #[source]
+        source: NodeCreationFailure,
+    },
+    /// Opening/creating the publish-subscribe service failed (incl. an incompatible type,
+    /// i.e. another ABI version, or incompatible QoS).
+    #[error("open_or_create publish-subscribe service {service:?} failed: {source:?}")]
+    PubSubService {
+        /// Service name.
+        service: String,
+        /// iceoryx2's error.
+        #[source]
+        source: PublishSubscribeOpenOrCreateError,
+    },
+    /// Opening/creating the event service failed.
+    #[error("open_or_create event service {service:?} failed: {source:?}")]
+    EventService {
+        /// Service name.
+        service: String,
+        /// iceoryx2's error.
+        #[source]
+        source: EventOpenOrCreateError,
+    },
+    /// Creating the publisher failed. A second publisher on a service is refused with
+    /// `PublisherCreateError::ExceedsMaxSupportedPublishers` (see [`IpcError::is_publisher_taken`]).
+    #[error("creating publisher on {service:?} failed: {source:?}")]
+    PublisherCreate {
+        /// Service name.
+        service: String,
+        /// iceoryx2's error.
+        #[source]
+        source: PublisherCreateError,
+    },
+    /// Creating the subscriber failed (e.g. buffer larger than the service allows).
+    #[error("creating subscriber on {service:?} failed: {source:?}")]
+    SubscriberCreate {
+        /// Service name.
+        service: String,
+        /// iceoryx2's error.
+        #[source]
+        source: SubscriberCreateError,
+    },
+    /// Creating the event notifier failed.
+    #[error("creating notifier on {service:?} failed: {source:?}")]
+    NotifierCreate {
+        /// Service name.
+        service: String,
+        /// iceoryx2's error.
+        #[source]
+        source: NotifierCreateError,
+    },
+    /// Creating the event listener failed.
+    #[error("creating listener on {service:?} failed: {source:?}")]
+    ListenerCreate {
+        /// Service name.
+        service: String,
+        /// iceoryx2's error.
+        #[source]
+        source: ListenerCreateError,
+    },
+    /// `loan_uninit` failed.
+    #[error("loan failed: {0:?}")]
+    Loan(#[source] LoanError),
+    /// `send` failed.
+    #[error("send failed: {0:?}")]
+    Send(#[source] SendError),
+    /// `notify` failed.
+    #[error("notify failed: {0:?}")]
+    Notify(#[source] NotifierNotifyError),
+    /// `receive` failed.
+    #[error("receive failed: {0:?}")]
+    Receive(#[source] ReceiveError),
+    /// Draining a listener failed.
+    #[error("listener wait failed: {0:?}")]
+    ListenerWait(#[source] ListenerWaitError),
+    /// Creating the WaitSet failed.
+    #[error("creating WaitSet failed: {0:?}")]
+    WaitSetCreate(#[source] WaitSetCreateError),
+    /// Attaching to the WaitSet failed.
+    #[error("attaching to WaitSet failed: {0:?}")]
+    WaitSetAttach(#[source] WaitSetAttachmentError),
+    /// Waiting on the WaitSet failed.
+    #[error("WaitSet wait failed: {0:?}")]
+    WaitSetRun(#[source] WaitSetRunError),
+    /// A timerfd call failed.
+    #[error("timerfd {op} failed: {source}")]
+    Timer {
+        /// The call.
+        op: &'static str,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// Listing nodes failed.
+    #[error("listing nodes failed: {0:?}")]
+    NodeList(#[source] NodeListFailure),
+    /// Cleaning a dead node failed.
+    #[error("cleaning dead node failed: {0:?}")]
+    NodeCleanup(#[source] NodeCleanupFailure),
+    /// [`remove_run_resources`](crate::remove_run_resources) refused because nodes of the run
+    /// are still alive.
+    #[error("run {run} still has {alive} live node(s); stop them first")]
+    RunStillAlive {
+        /// The run.
+        run: String,
+        /// Number of live nodes.
+        alive: usize,
+    },
+    /// A filesystem operation failed.
+    #[error("{op} {path:?} failed: {source}")]
+    Io {
+        /// The operation.
+        op: &'static str,
+        /// The path.
+        path: std::path::PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+impl IpcError {
+    /// True when a publisher was refused because the service already has its one publisher.
+    pub fn is_publisher_taken(&self) -> bool {
+        matches!(
+            self,
+            IpcError::PublisherCreate {
+                source: PublisherCreateError::ExceedsMaxSupportedPublishers,
+                ..
+            }
+        )
+    }
+}

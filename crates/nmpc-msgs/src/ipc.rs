@@ -1,0 +1,420 @@
+//! Node creation with a per-run prefix, service settings, and typed publisher/subscriber
+//! wrappers that pair each publish-subscribe port with an event port for wake-ups.
+
+use core::fmt::Debug;
+
+use iceoryx2::config::Config;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+
+use crate::error::IpcError;
+use crate::topics::{RunId, Topic, Topics};
+use crate::Message;
+
+/// The iceoryx2 service flavour used everywhere: inter-process, single-threaded ports.
+pub type Svc = ipc::Service;
+
+/// Event id sent by [`Publisher::publish`] after each sample.
+pub const EVENT_SAMPLE: EventId = EventId::new(0);
+/// Event id emitted by iceoryx2 when the publisher's notifier is dropped (clean shutdown).
+pub const EVENT_PUBLISHER_DROPPED: EventId = EventId::new(1);
+/// Event id emitted by iceoryx2 when the publisher's process was found dead (emitted by the
+/// process that cleans the dead node up, e.g. the launcher).
+pub const EVENT_PUBLISHER_DEAD: EventId = EventId::new(2);
+
+/// Default depth of a loop subscriber (observer, controller, plant): small, because a loop
+/// only wants the newest sample; stale ones are discarded by sequence number.
+pub const LOOP_BUFFER: usize = 4;
+
+/// Default depth of the monitor's subscribers: 8192 samples = 0.8 s at 10 kHz, so a monitor
+/// that runs a few ms (or a few hundred ms) late loses nothing.
+pub const MONITOR_BUFFER: usize = 8192;
+
+/// Builds the iceoryx2 [`Config`] of a run: the built-in defaults (no config file is read, so
+/// runs are reproducible) with `global.prefix = run.prefix()`.
+///
+/// The prefix isolates runs: two runs on one machine, or parallel tests, never see each
+/// other's services, nodes or shared memory.
+pub fn run_config(run: &RunId) -> Result<Config, IpcError> {
+    let mut config = Config::default();
+    let prefix = run.prefix();
+    config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|_| IpcError::InvalidName {
+        what: "iceoryx2 prefix",
+        value: prefix.clone(),
+    })?;
+    Ok(config)
+}
+
+/// Creates an iceoryx2 node for `run` named `name` (e.g. `"plant"`).
+///
+/// Node creation also cleans up dead nodes of the same prefix (iceoryx2's
+/// `cleanup_dead_nodes_on_creation`), which can take tens of milliseconds: create nodes before
+/// the real-time loop, never inside it. Termination signals (SIGINT/SIGTERM) are captured by
+/// iceoryx2 and reported through the [`Waiter`](crate::Waiter).
+pub fn create_node(run: &RunId, name: &str) -> Result<Node<Svc>, IpcError> {
+    let config = run_config(run)?;
+    let node_name = NodeName::new(name).map_err(|_| IpcError::InvalidName {
+        what: "node name",
+        value: name.to_owned(),
+    })?;
+    NodeBuilder::new()
+        .config(&config)
+        .name(&node_name)
+        .create::<Svc>()
+        .map_err(|source| IpcError::NodeCreate {
+            name: name.to_owned(),
+            source,
+        })
+}
+
+/// Service-level settings of one topic. Every process of a run must open a topic with the
+/// same values (the first opener creates the service with them; later openers are checked
+/// against them), so they come from [`ServiceQos::for_topic`] unless a test overrides them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ServiceQos {
+    /// 1: a second publisher is refused (`PublisherCreateError::ExceedsMaxSupportedPublishers`).
+    pub max_publishers: usize,
+    /// Subscribers the service supports (loop consumer + monitor + spares).
+    pub max_subscribers: usize,
+    /// Nodes that may open the service.
+    pub max_nodes: usize,
+    /// Largest buffer a subscriber may ask for (the monitor's).
+    pub subscriber_max_buffer_size: usize,
+    /// Samples a subscriber may hold borrowed at once.
+    pub subscriber_max_borrowed_samples: usize,
+    /// Samples kept for late-joining subscribers (0 for the loop topics).
+    pub history_size: usize,
+    /// Event listeners the paired event service supports.
+    pub max_listeners: usize,
+    /// Samples a publisher may have loaned at once.
+    pub publisher_max_loaned_samples: usize,
+}
+
+impl ServiceQos {
+    /// The settings used for `topic` in this system.
+    ///
+    /// All topics: one publisher, safe overflow on (a full subscriber buffer drops its oldest
+    /// sample; the publisher never blocks), `DiscardData` backpressure. `Control` keeps a
+    /// history of 16 so a process that subscribes after the launcher's `Start` still gets it.
+    /// The publisher preallocates `max_subscribers * (buffer + borrowed) + history + loaned`
+    /// samples: for `Truth` (392 B) that is about 13 MB of shared memory.
+    pub fn for_topic(topic: Topic) -> Self {
+        Self {
+            max_publishers: 1,
+            max_subscribers: 4,
+            max_nodes: 8,
+            subscriber_max_buffer_size: MONITOR_BUFFER,
+            subscriber_max_borrowed_samples: 2,
+            history_size: if topic == Topic::Control { 16 } else { 0 },
+            max_listeners: 4,
+            publisher_max_loaned_samples: 2,
+        }
+    }
+}
+
+/// Options of one subscriber port.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SubscriberOptions {
+    /// Receive buffer depth (<= the service's `subscriber_max_buffer_size`). With safe overflow,
+    /// when full the oldest sample is overwritten.
+    pub buffer_size: usize,
+    /// Samples of history to request on connect (<= the service's `history_size` and
+    /// `buffer_size`); only `Control` keeps history.
+    pub history_request: usize,
+}
+
+impl SubscriberOptions {
+    /// Options for a loop process ([`LOOP_BUFFER`], no history).
+    pub fn for_loop() -> Self {
+        Self {
+            buffer_size: LOOP_BUFFER,
+            history_request: 0,
+        }
+    }
+
+    /// Options for the monitor ([`MONITOR_BUFFER`], no history).
+    pub fn for_monitor() -> Self {
+        Self {
+            buffer_size: MONITOR_BUFFER,
+            history_request: 0,
+        }
+    }
+
+    /// Options for control messages: buffer 16, full history.
+    pub fn for_control() -> Self {
+        Self {
+            buffer_size: 16,
+            history_request: 16,
+        }
+    }
+}
+
+fn service_name(name: &str) -> Result<ServiceName, IpcError> {
+    ServiceName::new(name).map_err(|_| IpcError::InvalidName {
+        what: "service name",
+        value: name.to_owned(),
+    })
+}
+
+fn open_pubsub<M: Message>(
+    node: &Node<Svc>,
+    name: &str,
+    qos: &ServiceQos,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, M, ()>, IpcError>
+{
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<M>()
+        .max_publishers(qos.max_publishers)
+        .max_subscribers(qos.max_subscribers)
+        .max_nodes(qos.max_nodes)
+        .subscriber_max_buffer_size(qos.subscriber_max_buffer_size)
+        .subscriber_max_borrowed_samples(qos.subscriber_max_borrowed_samples)
+        .history_size(qos.history_size)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|source| IpcError::PubSubService {
+            service: name.to_owned(),
+            source,
+        })
+}
+
+fn open_event(
+    node: &Node<Svc>,
+    name: &str,
+    qos: &ServiceQos,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<Svc>, IpcError> {
+    node.service_builder(&service_name(name)?)
+        .event()
+        .max_notifiers(qos.max_publishers)
+        .max_listeners(qos.max_listeners)
+        .max_nodes(qos.max_nodes)
+        .event_id_max_value(EVENT_PUBLISHER_DEAD.as_value())
+        .notifier_dropped_event(EVENT_PUBLISHER_DROPPED)
+        .notifier_dead_event(EVENT_PUBLISHER_DEAD)
+        .open_or_create()
+        .map_err(|source| IpcError::EventService {
+            service: name.to_owned(),
+            source,
+        })
+}
+
+/// What [`Publisher::publish`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Published {
+    /// The `publish_time_ns` stamped into the header (CLOCK_MONOTONIC ns).
+    pub publish_time_ns: u64,
+    /// Subscribers the sample was delivered to.
+    pub delivered: usize,
+}
+
+/// The one publisher of a topic, paired with the notifier that wakes its subscribers.
+pub struct Publisher<M: Message> {
+    publisher: iceoryx2::port::publisher::Publisher<Svc, M, ()>,
+    notifier: Notifier<Svc>,
+    service: String,
+}
+
+impl<M: Message> Debug for Publisher<M> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Publisher")
+            .field("service", &self.service)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<M: Message> Publisher<M> {
+    /// Opens (or creates) the topic of `M` in `topics` and creates its publisher, with
+    /// [`ServiceQos::for_topic`].
+    ///
+    /// Refused with [`IpcError::PublisherCreate`]
+    /// (`ExceedsMaxSupportedPublishers`, see [`IpcError::is_publisher_taken`]) when the topic
+    /// already has a publisher.
+    pub fn create(node: &Node<Svc>, topics: &Topics) -> Result<Self, IpcError> {
+        Self::create_with_qos(node, topics, &ServiceQos::for_topic(M::TOPIC))
+    }
+
+    /// Like [`Publisher::create`] with explicit service settings.
+    pub fn create_with_qos(
+        node: &Node<Svc>,
+        topics: &Topics,
+        qos: &ServiceQos,
+    ) -> Result<Self, IpcError> {
+        let name = topics.service_name_of::<M>();
+        let pubsub = open_pubsub::<M>(node, &name, qos)?;
+        let event = open_event(node, &name, qos)?;
+        // The publisher first: it is the port whose count is limited to one, so a second
+        // publisher is refused before it could create a notifier.
+        let publisher = pubsub
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .max_loaned_samples(qos.publisher_max_loaned_samples)
+            .create()
+            .map_err(|source| IpcError::PublisherCreate {
+                service: name.clone(),
+                source,
+            })?;
+        let notifier = event
+            .notifier_builder()
+            .default_event_id(EVENT_SAMPLE)
+            .create()
+            .map_err(|source| IpcError::NotifierCreate {
+                service: name.clone(),
+                source,
+            })?;
+        Ok(Self {
+            publisher,
+            notifier,
+            service: name,
+        })
+    }
+
+    /// Publishes `msg` zero-copy and wakes the subscribers.
+    ///
+    /// Stamps `header.publish_time_ns = now_ns()`, then `loan_uninit` -> `write_payload` ->
+    /// `send` (the payload is written once, into shared memory), then `notify`. Never blocks:
+    /// a full subscriber buffer drops its oldest sample (safe overflow).
+    pub fn publish(&self, msg: &M) -> Result<Published, IpcError> {
+        let sample = self.publisher.loan_uninit().map_err(IpcError::Loan)?;
+        let mut m = *msg;
+        let publish_time_ns = nmpc_rt::now_ns();
+        m.header_mut().publish_time_ns = publish_time_ns;
+        let delivered = sample.write_payload(m).send().map_err(IpcError::Send)?;
+        self.notifier.notify().map_err(IpcError::Notify)?;
+        Ok(Published {
+            publish_time_ns,
+            delivered,
+        })
+    }
+
+    /// The service name.
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+
+    /// The underlying iceoryx2 publisher.
+    pub fn raw(&self) -> &iceoryx2::port::publisher::Publisher<Svc, M, ()> {
+        &self.publisher
+    }
+
+    /// The underlying iceoryx2 notifier.
+    pub fn notifier(&self) -> &Notifier<Svc> {
+        &self.notifier
+    }
+}
+
+/// A subscriber of a topic, paired with the event listener a [`Waiter`](crate::Waiter) waits on.
+pub struct Subscriber<M: Message> {
+    subscriber: iceoryx2::port::subscriber::Subscriber<Svc, M, ()>,
+    listener: Listener<Svc>,
+    service: String,
+}
+
+impl<M: Message> Debug for Subscriber<M> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Subscriber")
+            .field("service", &self.service)
+            .field("buffer_size", &self.subscriber.buffer_size())
+            .finish_non_exhaustive()
+    }
+}
+
+impl<M: Message> Subscriber<M> {
+    /// Opens (or creates) the topic of `M` and creates a subscriber plus its listener, with
+    /// [`ServiceQos::for_topic`].
+    pub fn create(
+        node: &Node<Svc>,
+        topics: &Topics,
+        options: SubscriberOptions,
+    ) -> Result<Self, IpcError> {
+        Self::create_with_qos(node, topics, options, &ServiceQos::for_topic(M::TOPIC))
+    }
+
+    /// Like [`Subscriber::create`] with explicit service settings.
+    pub fn create_with_qos(
+        node: &Node<Svc>,
+        topics: &Topics,
+        options: SubscriberOptions,
+        qos: &ServiceQos,
+    ) -> Result<Self, IpcError> {
+        let name = topics.service_name_of::<M>();
+        let pubsub = open_pubsub::<M>(node, &name, qos)?;
+        let event = open_event(node, &name, qos)?;
+        let mut builder = pubsub.subscriber_builder().buffer_size(options.buffer_size);
+        if options.history_request > 0 {
+            builder = builder.history_request(options.history_request);
+        }
+        let subscriber = builder
+            .create()
+            .map_err(|source| IpcError::SubscriberCreate {
+                service: name.clone(),
+                source,
+            })?;
+        let listener =
+            event
+                .listener_builder()
+                .create()
+                .map_err(|source| IpcError::ListenerCreate {
+                    service: name.clone(),
+                    source,
+                })?;
+        Ok(Self {
+            subscriber,
+            listener,
+            service: name,
+        })
+    }
+
+    /// Takes the oldest buffered sample, copied out (messages are a few hundred bytes).
+    pub fn try_recv(&self) -> Result<Option<M>, IpcError> {
+        Ok(self
+            .subscriber
+            .receive()
+            .map_err(IpcError::Receive)?
+            .map(|s| *s.payload()))
+    }
+
+    /// Takes the oldest buffered sample as a zero-copy borrow of shared memory (release it
+    /// quickly: at most `subscriber_max_borrowed_samples` may be held).
+    pub fn try_recv_sample(&self) -> Result<Option<Sample<Svc, M, ()>>, IpcError> {
+        self.subscriber.receive().map_err(IpcError::Receive)
+    }
+
+    /// Drains the buffer and returns the newest sample and how many older ones were skipped.
+    pub fn try_recv_latest(&self) -> Result<Option<(M, usize)>, IpcError> {
+        let mut latest = None;
+        let mut skipped = 0usize;
+        while let Some(m) = self.try_recv()? {
+            if latest.replace(m).is_some() {
+                skipped += 1;
+            }
+        }
+        Ok(latest.map(|m| (m, skipped)))
+    }
+
+    /// Calls `f` for every buffered sample, oldest first; returns how many there were.
+    pub fn drain(&self, mut f: impl FnMut(&M)) -> Result<usize, IpcError> {
+        let mut n = 0;
+        while let Some(s) = self.try_recv_sample()? {
+            f(s.payload());
+            n += 1;
+        }
+        Ok(n)
+    }
+
+    /// The event listener to attach to a [`WaitCtx`](crate::WaitCtx).
+    pub fn listener(&self) -> &Listener<Svc> {
+        &self.listener
+    }
+
+    /// The service name.
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+
+    /// The underlying iceoryx2 subscriber.
+    pub fn raw(&self) -> &iceoryx2::port::subscriber::Subscriber<Svc, M, ()> {
+        &self.subscriber
+    }
+}

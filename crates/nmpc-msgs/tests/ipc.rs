@@ -1,0 +1,398 @@
+//! Integration tests of the iceoryx2 helper layer. Every test uses its own `RunId::unique`
+//! (hence its own iceoryx2 prefix), so tests run in parallel without seeing each other.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command as Proc, Stdio};
+use std::time::Duration;
+
+use nmpc_msgs::iceoryx2::prelude::ZeroCopySend;
+use nmpc_msgs::iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
+use nmpc_msgs::*;
+use nmpc_rt::now_ns;
+
+fn run(tag: &str) -> RunId {
+    RunId::unique(tag).unwrap()
+}
+
+fn measurement(k: u64) -> Measurement {
+    Measurement {
+        header: Header::new(k, k * 100_000),
+        y: JointVec::from([0.1 * k as f64, -0.2]),
+        applied_u: JointVec::from([1.0, 2.0]),
+        applied_eta: JointVec::from([0.0, 0.5]),
+        applied_seq: k.wrapping_sub(1),
+        ..Measurement::default()
+    }
+}
+
+#[test]
+fn publish_then_receive_with_header_stamp() {
+    let run = run("pubrecv");
+    let node = create_node(&run, "t").unwrap();
+    let topics = run.topics();
+    let sub = Subscriber::<Measurement>::create(&node, &topics, SubscriberOptions::for_loop())
+        .unwrap();
+    let publisher = Publisher::<Measurement>::create(&node, &topics).unwrap();
+    assert_eq!(publisher.service(), format!("{run}/measurement"));
+
+    let before = now_ns();
+    let p = publisher.publish(&measurement(7)).unwrap();
+    assert_eq!(p.delivered, 1);
+    assert!(p.publish_time_ns >= before);
+
+    let ctx = WaitCtx::new().unwrap();
+    let waiter = ctx.waiter(&[sub.listener()]).unwrap();
+    let got = waiter
+        .recv_until(&sub, now_ns() + 100_000_000)
+        .unwrap()
+        .sample()
+        .expect("sample");
+    let mut expect = measurement(7);
+    expect.header.publish_time_ns = p.publish_time_ns;
+    assert_eq!(got, expect);
+    assert_eq!(got.header.abi_version, ABI_VERSION);
+    assert!(sub.try_recv().unwrap().is_none());
+}
+
+#[test]
+fn second_publisher_is_refused() {
+    let run = run("twopub");
+    let node = create_node(&run, "a").unwrap();
+    let other_node = create_node(&run, "b").unwrap();
+    let topics = run.topics();
+    let _first = Publisher::<Command>::create(&node, &topics).unwrap();
+    for n in [&node, &other_node] {
+        let err = Publisher::<Command>::create(n, &topics).unwrap_err();
+        assert!(err.is_publisher_taken(), "unexpected error: {err}");
+        assert!(
+            err.to_string().contains("ExceedsMaxSupportedPublishers"),
+            "{err}"
+        );
+    }
+    // Dropping the first frees the slot.
+    drop(_first);
+    Publisher::<Command>::create(&other_node, &topics).unwrap();
+}
+
+/// Same layout as `Measurement` but another ABI version: must not open the service.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("nmpc::Measurement::v2")]
+struct MeasurementV2 {
+    inner: Measurement,
+}
+
+impl Message for MeasurementV2 {
+    const TOPIC: Topic = Topic::Measurement;
+    fn header(&self) -> &Header {
+        &self.inner.header
+    }
+    fn header_mut(&mut self) -> &mut Header {
+        &mut self.inner.header
+    }
+}
+
+#[test]
+fn other_abi_version_is_refused() {
+    let run = run("abi");
+    let node = create_node(&run, "t").unwrap();
+    let topics = run.topics();
+    let _v1 = Publisher::<Measurement>::create(&node, &topics).unwrap();
+    let err = Subscriber::<MeasurementV2>::create(&node, &topics, SubscriberOptions::for_loop())
+        .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            IpcError::PubSubService {
+                source: PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+                    PublishSubscribeOpenError::IncompatibleTypes
+                ),
+                ..
+            }
+        ),
+        "{err}"
+    );
+}
+
+#[test]
+fn wait_is_bounded_by_an_absolute_deadline_with_us_precision() {
+    let run = run("deadline");
+    let node = create_node(&run, "t").unwrap();
+    let sub =
+        Subscriber::<Estimate>::create(&node, &run.topics(), SubscriberOptions::for_loop())
+            .unwrap();
+    let ctx = WaitCtx::new().unwrap();
+    let waiter = ctx.waiter(&[sub.listener()]).unwrap();
+    let mut worst = 0u64;
+    for i in 0..20u64 {
+        let deadline = now_ns() + 200_000 + i * 13_000; // 200..450 us: far below 1 ms
+        let r = waiter.recv_until(&sub, deadline).unwrap();
+        let woke = now_ns();
+        assert_eq!(r, Recv::DeadlineReached);
+        assert!(woke >= deadline, "returned {} ns early", deadline - woke);
+        worst = worst.max(woke - deadline);
+    }
+    eprintln!("worst deadline overshoot: {} us", worst / 1000);
+    // iceoryx2's own timeouts are millisecond-granular; ours must not be.
+    assert!(worst < 1_000_000, "overshoot {worst} ns");
+    // A deadline in the past returns at once.
+    let t = now_ns();
+    assert_eq!(
+        waiter.recv_until(&sub, 1).unwrap(),
+        Recv::<Estimate>::DeadlineReached
+    );
+    assert!(now_ns() - t < 5_000_000);
+}
+
+#[test]
+fn cross_thread_wakeup_and_stale_sequence_discard() {
+    let run = run("wake");
+    let node = create_node(&run, "t").unwrap();
+    let topics = run.topics();
+    let sub = Subscriber::<Command>::create(&node, &topics, SubscriberOptions::for_loop())
+        .unwrap();
+    let ctx = WaitCtx::new().unwrap();
+    let waiter = ctx.waiter(&[sub.listener()]).unwrap();
+
+    let topics2 = topics.clone();
+    let run2 = run.clone();
+    let handle = std::thread::spawn(move || {
+        let node = create_node(&run2, "pub").unwrap();
+        let p = Publisher::<Command>::create(&node, &topics2).unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+        // Two late answers to earlier ticks, then the wanted one.
+        for k in [3u64, 4, 5] {
+            let c = Command {
+                header: Header::new(k, k * 100_000),
+                u: JointVec::from([k as f64]),
+                ..Command::default()
+            };
+            p.publish(&c).unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    });
+    let r = waiter
+        .recv_seq_until(&sub, 5, now_ns() + 2_000_000_000)
+        .unwrap();
+    assert_eq!(r.discarded, 2);
+    match r.outcome {
+        Recv::Sample(c) => {
+            assert_eq!(c.header.seq, 5);
+            assert_eq!(c.u.as_slice(), &[5.0]);
+            let latency = now_ns() - c.header.publish_time_ns;
+            assert!(latency < 100_000_000, "latency {latency} ns");
+        }
+        other => panic!("unexpected {other:?}"),
+    }
+    handle.join().unwrap();
+}
+
+#[test]
+fn dropped_publisher_is_reported() {
+    let run = run("gone");
+    let node = create_node(&run, "t").unwrap();
+    let topics = run.topics();
+    let sub = Subscriber::<Truth>::create(&node, &topics, SubscriberOptions::for_monitor())
+        .unwrap();
+    let ctx = WaitCtx::new().unwrap();
+    let waiter = ctx.waiter(&[sub.listener()]).unwrap();
+    let p = Publisher::<Truth>::create(&node, &topics).unwrap();
+    p.publish(&Truth::default()).unwrap();
+    drop(p);
+    // The buffered sample comes first, then the drop is reported instead of a timeout.
+    let first = waiter.recv_until(&sub, now_ns() + 1_000_000_000).unwrap();
+    assert!(matches!(first, Recv::Sample(_)), "{first:?}");
+    let t = now_ns();
+    assert_eq!(
+        waiter.recv_until(&sub, now_ns() + 1_000_000_000).unwrap(),
+        Recv::PublisherGone
+    );
+    assert!(now_ns() - t < 500_000_000);
+}
+
+#[test]
+fn monitor_buffer_keeps_everything_and_publisher_never_blocks() {
+    let run = run("deep");
+    let node = create_node(&run, "t").unwrap();
+    let topics = run.topics();
+    let monitor =
+        Subscriber::<Measurement>::create(&node, &topics, SubscriberOptions::for_monitor())
+            .unwrap();
+    let lagging = Subscriber::<Measurement>::create(&node, &topics, SubscriberOptions::for_loop())
+        .unwrap();
+    let p = Publisher::<Measurement>::create(&node, &topics).unwrap();
+    let n = 5_000u64; // 0.5 s of samples at 10 kHz, nobody reading
+    let start = now_ns();
+    for k in 0..n {
+        p.publish(&measurement(k)).unwrap();
+    }
+    let elapsed = now_ns() - start;
+    assert!(
+        elapsed < 2_000_000_000,
+        "publishing blocked: {elapsed} ns for {n} samples"
+    );
+    // The monitor lost nothing and sees them in order.
+    let mut next = 0u64;
+    let count = monitor
+        .drain(|m| {
+            assert_eq!(m.header.seq, next);
+            next += 1;
+        })
+        .unwrap();
+    assert_eq!(count as u64, n);
+    // The loop subscriber's small buffer overflowed safely: it holds the newest LOOP_BUFFER.
+    let (latest, skipped) = lagging.try_recv_latest().unwrap().unwrap();
+    assert_eq!(latest.header.seq, n - 1);
+    assert_eq!(skipped, LOOP_BUFFER - 1);
+}
+
+#[test]
+fn waiter_on_several_listeners() {
+    let run = run("multi");
+    let node = create_node(&run, "t").unwrap();
+    let topics = run.topics();
+    let s1 = Subscriber::<Measurement>::create(&node, &topics, SubscriberOptions::for_monitor())
+        .unwrap();
+    let s2 = Subscriber::<Command>::create(&node, &topics, SubscriberOptions::for_monitor())
+        .unwrap();
+    let ctx = WaitCtx::new().unwrap();
+    let waiter = ctx.waiter(&[s1.listener(), s2.listener()]).unwrap();
+    let p2 = Publisher::<Command>::create(&node, &topics).unwrap();
+    p2.publish(&Command::default()).unwrap();
+    assert_eq!(
+        waiter.wait_until(now_ns() + 1_000_000_000).unwrap(),
+        WaitEvent::Notified
+    );
+    assert!(s1.try_recv().unwrap().is_none());
+    assert!(s2.try_recv().unwrap().is_some());
+    // Drained: the next wait times out.
+    assert_eq!(
+        waiter.wait_until(now_ns() + 2_000_000).unwrap(),
+        WaitEvent::DeadlineReached
+    );
+}
+
+#[test]
+fn control_history_reaches_late_subscribers() {
+    let run = run("ctl");
+    let node = create_node(&run, "launcher").unwrap();
+    let topics = run.topics();
+    let p = Publisher::<Control>::create(&node, &topics).unwrap();
+    let start = Control::start(0, TimingMode::Lockstep, now_ns(), 100_000, 10);
+    p.publish(&start).unwrap();
+    let late = Subscriber::<Control>::create(&node, &topics, SubscriberOptions::for_control())
+        .unwrap();
+    // History is delivered on the publisher's next update; a notify-free poll loop is enough.
+    let ctx = WaitCtx::new().unwrap();
+    let waiter = ctx.waiter(&[late.listener()]).unwrap();
+    p.publish(&Control::stop(1, ControlCommand::Stop)).unwrap();
+    let first = waiter
+        .recv_until(&late, now_ns() + 1_000_000_000)
+        .unwrap()
+        .sample()
+        .unwrap();
+    assert_eq!(first.command(), Ok(ControlCommand::Start));
+    assert_eq!(first.mode(), Ok(TimingMode::Lockstep));
+    let second = late.try_recv().unwrap().unwrap();
+    assert_eq!(second.command(), Ok(ControlCommand::Stop));
+}
+
+#[test]
+fn clean_shutdown_leaves_no_files() {
+    let run = run("clean");
+    {
+        let node = create_node(&run, "t").unwrap();
+        let topics = run.topics();
+        let _p = Publisher::<Truth>::create(&node, &topics).unwrap();
+        let _s = Subscriber::<Truth>::create(&node, &topics, SubscriberOptions::for_monitor())
+            .unwrap();
+        let files = run_files(&run).unwrap();
+        assert!(
+            files.iter().any(|f| f.starts_with(SHM_DIR)),
+            "no shm files while running: {files:?}"
+        );
+        assert_eq!(list_nodes(&run).unwrap().len(), 1);
+    }
+    assert_eq!(run_files(&run).unwrap(), Vec::<std::path::PathBuf>::new());
+    assert!(list_nodes(&run).unwrap().is_empty());
+}
+
+/// Child side of `killed_process_is_cleaned_up`: only does something when spawned by it.
+#[test]
+#[ignore = "helper process for killed_process_is_cleaned_up"]
+fn helper_child_process() {
+    let Ok(id) = std::env::var("NMPC_MSGS_CHILD_RUN") else {
+        return;
+    };
+    let run = RunId::new(&id).unwrap();
+    let node = create_node(&run, "victim").unwrap();
+    let topics = run.topics();
+    let _p = Publisher::<Measurement>::create(&node, &topics).unwrap();
+    let _s = Subscriber::<Command>::create(&node, &topics, SubscriberOptions::for_loop()).unwrap();
+    println!("READY");
+    std::thread::sleep(Duration::from_secs(60));
+}
+
+#[test]
+fn killed_process_is_cleaned_up() {
+    let run = run("kill");
+    let shm_before: Vec<_> = run_files(&run).unwrap();
+    assert!(shm_before.is_empty());
+
+    let mut child = Proc::new(std::env::current_exe().unwrap())
+        .args([
+            "--exact",
+            "helper_child_process",
+            "--ignored",
+            "--nocapture",
+            "--test-threads=1",
+        ])
+        .env("NMPC_MSGS_CHILD_RUN", run.as_str())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    assert!(lines.any(|l| l.map(|l| l.contains("READY")).unwrap_or(false)));
+
+    // A live node refuses removal.
+    let nodes = list_nodes(&run).unwrap();
+    assert_eq!(nodes.len(), 1);
+    assert_eq!(nodes[0].liveness, NodeLiveness::Alive);
+    assert_eq!(nodes[0].name.as_deref(), Some("victim"));
+    assert_eq!(nodes[0].pid, Some(child.id() as i32));
+    assert!(matches!(
+        remove_run_resources(&run),
+        Err(IpcError::RunStillAlive { alive: 1, .. })
+    ));
+
+    child.kill().unwrap(); // SIGKILL: no cleanup in the child
+    child.wait().unwrap();
+    let leftovers = run_files(&run).unwrap();
+    assert!(!leftovers.is_empty(), "the killed child left nothing?");
+    let nodes = list_nodes(&run).unwrap();
+    assert_eq!(nodes.len(), 1);
+    assert_eq!(nodes[0].liveness, NodeLiveness::Dead);
+
+    // While dead, the command topic's publisher slot is still free (the dead node held only
+    // a subscriber there) and a new process can take over the measurement topic after cleanup.
+    let report = cleanup_dead_nodes(&run).unwrap();
+    assert_eq!(report.cleaned.len(), 1, "{report:?}");
+    assert!(report.failed.is_empty());
+    assert!(list_nodes(&run).unwrap().is_empty());
+    {
+        let node = create_node(&run, "successor").unwrap();
+        Publisher::<Measurement>::create(&node, &run.topics()).unwrap();
+    }
+
+    let removal = remove_run_resources(&run).unwrap();
+    let after = run_files(&run).unwrap();
+    eprintln!(
+        "leftovers after kill: {}, removed by sweep: {:?}, after: {after:?}",
+        leftovers.len(),
+        removal.removed
+    );
+    assert!(after.is_empty(), "{after:?}");
+}

@@ -1,0 +1,430 @@
+//! The figures of one run: angles, torques, observer errors, disturbance estimates.
+
+use std::path::{Path, PathBuf};
+
+use nmpc_core::Row;
+use plotters::prelude::*;
+
+use crate::axis::{Axis, AXIS_CAP};
+use crate::canvas::{ensure_dir, render, Area, DrawError};
+use crate::decimate::decimate;
+use crate::panel::{draw_panel, titled, Band, Line, Panel, PALETTE, TITLE_SIZE};
+use crate::{PlotError, Window, DIVERGENCE_LIMIT, ZOOM_AFTER_S};
+
+/// Pixel size of one panel.
+const PANEL_W: u32 = 720;
+const PANEL_H: u32 = 330;
+/// Height of the figure title strip.
+const TITLE_H: u32 = TITLE_SIZE + 26;
+/// A panel row gets a zoomed twin when its full range is this many times the range after
+/// the first [`ZOOM_AFTER_S`].
+const AUTO_ZOOM_RATIO: f64 = 10.0;
+
+/// Reads one joint's value of a signal from a row.
+type Getter<const N: usize> = fn(&Row<N>, usize) -> f64;
+
+/// One line of a panel, per joint.
+struct Trace<const N: usize> {
+    /// The legend label for joint `i` (1-based).
+    label: fn(usize) -> String,
+    get: Getter<N>,
+    color: RGBColor,
+    width: u32,
+}
+
+/// When a panel row is repeated over t >= t0 + ZOOM_AFTER_S.
+#[derive(Clone, Copy, PartialEq)]
+enum Zoom {
+    /// Never (the angles: their scale is set by the reference).
+    Never,
+    /// When the first milliseconds dominate the range.
+    Auto,
+    /// Always (the torques: the first one is about 2.7e7 N m).
+    Always,
+}
+
+/// A row of panels, one per joint.
+struct PanelRow<const N: usize> {
+    /// The caption for joint `i` (1-based).
+    caption: fn(usize) -> String,
+    y_label: &'static str,
+    traces: Vec<Trace<N>>,
+    zoom: Zoom,
+}
+
+/// What every figure of a run shares: time span, divergence, windows.
+struct RunInfo<'a, const N: usize> {
+    rows: &'a [Row<N>],
+    t_lo: f64,
+    t_hi: f64,
+    /// Rows `..range_end` set the axis ranges (the rows before divergence).
+    range_end: usize,
+    diverged_at: Option<f64>,
+    bands: Vec<Band>,
+}
+
+/// Writes `angles.png`, `torques.png`, `observer_errors.png` and `eta.png` for `rows` into
+/// `out_dir` (created if missing) and returns their paths, in that order.
+///
+/// Each figure has one column of panels per joint, in the manner of figures 2-7 of Merabet &
+/// Gu (2009):
+/// - `angles.png`: q_i with the reference qr_i, and below it the tracking error
+///   e_i = q_i - qr_i;
+/// - `torques.png`: the applied torque u_i over the whole run, and below it over
+///   t >= t0 + 10 ms (the first torque after start is about 2.7e7 N m, the rest hundreds);
+/// - `observer_errors.png`: q_i - qhat_i and dq_i - dqhat_i;
+/// - `eta.png`: the disturbance estimate eta_i.
+///
+/// A row of panels whose range is dominated by the first 10 ms (more than 10 times the range
+/// after them) is followed by the same panels over t >= t0 + 10 ms. Every panel shades the
+/// windows in `marks` (in the rows' time base, labelled inside at the top).
+///
+/// Long runs are decimated per pixel column (first, min, max, last), so single-sample spikes
+/// stay visible. Non-finite points are skipped (they break the line). When the run diverges
+/// (a row with a non-finite value or one beyond [`DIVERGENCE_LIMIT`] in magnitude, as in
+/// `Row::diverged`), the axis ranges come from the rows before it, the rest of the run is
+/// shaded grey and labelled "diverged", and values beyond the axes are drawn at its edge.
+///
+/// Errors: [`PlotError::NoData`] for no rows, no joints, or no finite time stamp; the
+/// others when a file cannot be drawn or written (naming it).
+pub fn plot_run<const N: usize>(
+    rows: &[Row<N>],
+    title: &str,
+    out_dir: &Path,
+    marks: &[Window],
+) -> Result<Vec<PathBuf>, PlotError> {
+    ensure_dir(out_dir)?;
+    let paths: Vec<PathBuf> = ["angles.png", "torques.png", "observer_errors.png", "eta.png"]
+        .iter()
+        .map(|name| out_dir.join(name))
+        .collect();
+    let no_data = |reason: &str| PlotError::NoData {
+        path: paths[0].clone(),
+        reason: reason.to_string(),
+    };
+    if rows.is_empty() {
+        return Err(no_data("the run has no rows"));
+    }
+    if N == 0 {
+        return Err(no_data("the rows have no joints"));
+    }
+    let (t_lo, t_hi) = rows
+        .iter()
+        .map(|r| r.t)
+        .filter(|t| t.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), t| {
+            (a.min(t), b.max(t))
+        });
+    if !(t_lo <= t_hi) {
+        return Err(no_data("no row has a finite time stamp"));
+    }
+    let (t_lo, t_hi) = if t_hi > t_lo {
+        (t_lo, t_hi)
+    } else {
+        (t_lo - 5e-4, t_hi + 5e-4)
+    };
+
+    let diverged = rows.iter().position(|r| r.diverged(DIVERGENCE_LIMIT));
+    let range_end = match diverged {
+        Some(k) if k > 0 => k,
+        _ => rows.len(),
+    };
+    let diverged_at = diverged
+        .map(|k| rows[k].t)
+        .filter(|t| t.is_finite())
+        .or(diverged.map(|_| t_hi));
+
+    let mut bands: Vec<Band> = marks
+        .iter()
+        .enumerate()
+        .filter(|(_, w)| w.start_s.is_finite() && w.end_s.is_finite())
+        .map(|(i, w)| Band {
+            x0: w.start_s.min(w.end_s),
+            x1: w.start_s.max(w.end_s),
+            label: w.label.clone(),
+            color: Some(i),
+        })
+        .collect();
+    if let Some(t) = diverged_at {
+        bands.push(Band {
+            x0: t,
+            x1: t_hi,
+            label: format!("diverged at t = {}", crate::axis::format_number(t)),
+            color: None,
+        });
+    }
+    let info = RunInfo {
+        rows,
+        t_lo,
+        t_hi,
+        range_end,
+        diverged_at,
+        bands,
+    };
+
+    let figures: [(&str, Vec<PanelRow<N>>); 4] = [
+        ("joint angles and tracking errors", angle_rows()),
+        ("applied torques", torque_rows()),
+        ("observer estimation errors", observer_rows()),
+        ("disturbance estimates", eta_rows()),
+    ];
+    // Two cores: draw the figures in parallel, report the first failure in file order.
+    let results: Vec<Result<(), PlotError>> = std::thread::scope(|s| {
+        let handles: Vec<_> = figures
+            .iter()
+            .zip(&paths)
+            .map(|((what, panel_rows), path)| {
+                let info = &info;
+                s.spawn(move || {
+                    let heading = match (title.is_empty(), info.diverged_at) {
+                        (true, None) => format!("{}{}", what[..1].to_uppercase(), &what[1..]),
+                        (false, None) => format!("{title}: {what}"),
+                        (true, Some(t)) => format!("{what} (diverged at t = {t:.4} s)"),
+                        (false, Some(t)) => format!("{title}: {what} (diverged at t = {t:.4} s)"),
+                    };
+                    draw_figure(path, &heading, info, panel_rows)
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .zip(&paths)
+            .map(|(h, path)| {
+                h.join().unwrap_or_else(|_| {
+                    Err(PlotError::Draw {
+                        path: path.clone(),
+                        message: "the drawing thread panicked".to_string(),
+                    })
+                })
+            })
+            .collect()
+    });
+    for r in results {
+        r?;
+    }
+    Ok(paths)
+}
+
+fn angle_rows<const N: usize>() -> Vec<PanelRow<N>> {
+    vec![
+        PanelRow {
+            caption: |i| format!("Joint {i}: angle q{i} and reference qr{i}"),
+            y_label: "angle [rad]",
+            traces: vec![
+                Trace {
+                    label: |i| format!("q{i} (true)"),
+                    get: |r, i| r.q[i],
+                    color: PALETTE[0],
+                    width: 2,
+                },
+                Trace {
+                    label: |i| format!("qr{i} (reference)"),
+                    get: |r, i| r.qr[i],
+                    color: PALETTE[1],
+                    width: 1,
+                },
+            ],
+            zoom: Zoom::Never,
+        },
+        PanelRow {
+            caption: |i| format!("Joint {i}: tracking error e{i} = q{i} - qr{i}"),
+            y_label: "error [rad]",
+            traces: vec![Trace {
+                label: |i| format!("e{i}"),
+                get: |r, i| r.q[i] - r.qr[i],
+                color: PALETTE[2],
+                width: 1,
+            }],
+            zoom: Zoom::Auto,
+        },
+    ]
+}
+
+fn torque_rows<const N: usize>() -> Vec<PanelRow<N>> {
+    vec![PanelRow {
+        caption: |i| format!("Joint {i}: applied torque u{i}"),
+        y_label: "torque [N m]",
+        traces: vec![Trace {
+            label: |i| format!("u{i}"),
+            get: |r, i| r.u[i],
+            color: PALETTE[0],
+            width: 1,
+        }],
+        zoom: Zoom::Always,
+    }]
+}
+
+fn observer_rows<const N: usize>() -> Vec<PanelRow<N>> {
+    vec![
+        PanelRow {
+            caption: |i| format!("Joint {i}: observer angle error q{i} - qhat{i}"),
+            y_label: "error [rad]",
+            traces: vec![Trace {
+                label: |i| format!("q{i} - qhat{i}"),
+                get: |r, i| r.q[i] - r.qhat[i],
+                color: PALETTE[4],
+                width: 1,
+            }],
+            zoom: Zoom::Auto,
+        },
+        PanelRow {
+            caption: |i| format!("Joint {i}: observer velocity error dq{i} - dqhat{i}"),
+            y_label: "error [rad/s]",
+            traces: vec![Trace {
+                label: |i| format!("dq{i} - dqhat{i}"),
+                get: |r, i| r.dq[i] - r.dqhat[i],
+                color: PALETTE[3],
+                width: 1,
+            }],
+            zoom: Zoom::Auto,
+        },
+    ]
+}
+
+fn eta_rows<const N: usize>() -> Vec<PanelRow<N>> {
+    vec![PanelRow {
+        caption: |i| format!("Joint {i}: disturbance estimate eta{i}"),
+        y_label: "eta [N m]",
+        traces: vec![Trace {
+            label: |i| format!("eta{i}"),
+            get: |r, i| r.eta[i],
+            color: PALETTE[5],
+            width: 1,
+        }],
+        zoom: Zoom::Auto,
+    }]
+}
+
+/// Min and max of the finite values (within the axis cap) of `traces` for joint `joint`,
+/// over the rows that set ranges with t in `t0..=t1`.
+fn value_range<const N: usize>(
+    info: &RunInfo<'_, N>,
+    traces: &[Trace<N>],
+    joint: usize,
+    t0: f64,
+    t1: f64,
+) -> Option<(f64, f64)> {
+    let mut lo = f64::INFINITY;
+    let mut hi = f64::NEG_INFINITY;
+    for r in &info.rows[..info.range_end] {
+        if !(r.t >= t0 && r.t <= t1) {
+            continue;
+        }
+        for tr in traces {
+            let v = (tr.get)(r, joint);
+            if v.is_finite() && v.abs() <= AXIS_CAP {
+                lo = lo.min(v);
+                hi = hi.max(v);
+            }
+        }
+    }
+    (lo <= hi).then_some((lo, hi))
+}
+
+/// The y axis for a value range: 5 % padding, a default when there is no data.
+fn y_axis(range: Option<(f64, f64)>) -> Axis {
+    match range {
+        Some((lo, hi)) => {
+            let pad = (hi - lo) * 0.05;
+            Axis::linear(lo - pad, hi + pad)
+        }
+        None => Axis::linear(-1.0, 1.0),
+    }
+}
+
+/// Draws one figure: each panel row (and its zoomed twin, when wanted) for every joint.
+fn draw_figure<const N: usize>(
+    path: &Path,
+    heading: &str,
+    info: &RunInfo<'_, N>,
+    panel_rows: &[PanelRow<N>],
+) -> Result<(), PlotError> {
+    let zoom_from = info.t_lo + ZOOM_AFTER_S;
+    let can_zoom = zoom_from < info.t_hi
+        && info.rows[..info.range_end]
+            .iter()
+            .filter(|r| r.t >= zoom_from && r.t <= info.t_hi)
+            .take(2)
+            .count()
+            >= 2;
+
+    // (panel row, zoomed) in drawing order.
+    let mut layout: Vec<(&PanelRow<N>, bool)> = Vec::new();
+    for pr in panel_rows {
+        layout.push((pr, false));
+        let zoom = can_zoom
+            && match pr.zoom {
+                Zoom::Never => false,
+                Zoom::Always => true,
+                Zoom::Auto => (0..N).any(|j| {
+                    let span = |r: Option<(f64, f64)>| r.map_or(0.0, |(a, b)| b - a);
+                    let full = span(value_range(info, &pr.traces, j, info.t_lo, info.t_hi));
+                    let late = span(value_range(info, &pr.traces, j, zoom_from, info.t_hi));
+                    full > AUTO_ZOOM_RATIO * late
+                }),
+            };
+        if zoom {
+            layout.push((pr, true));
+        }
+    }
+
+    let width = PANEL_W * N as u32;
+    let height = TITLE_H + PANEL_H * layout.len() as u32;
+    render(path, (width, height), |root: &Area<'_>| -> Result<(), DrawError> {
+        let body = titled(root, heading)?;
+        let areas = body.split_evenly((layout.len(), N));
+        for (k, (pr, zoomed)) in layout.iter().enumerate() {
+            let (t0, t1) = if *zoomed {
+                (zoom_from, info.t_hi)
+            } else {
+                (info.t_lo, info.t_hi)
+            };
+            for j in 0..N {
+                let area = &areas[k * N + j];
+                let joint = j + 1;
+                let x = Axis::linear(t0, t1);
+                let y = y_axis(value_range(info, &pr.traces, j, t0, t1));
+                let columns = (PANEL_W as usize).saturating_sub(100);
+                let lines: Vec<Line> = pr
+                    .traces
+                    .iter()
+                    .map(|tr| Line {
+                        label: (tr.label)(joint),
+                        color: tr.color,
+                        width: tr.width,
+                        segments: decimate(
+                            info.rows.iter().map(|r| (r.t, (tr.get)(r, j))),
+                            t0,
+                            t1,
+                            columns,
+                        ),
+                    })
+                    .collect();
+                let mut caption = (pr.caption)(joint);
+                if *zoomed {
+                    caption.push_str(&format!(
+                        " (t >= {} s)",
+                        crate::axis::format_number(zoom_from)
+                    ));
+                }
+                let no_data = lines.iter().all(|l| l.segments.is_empty());
+                draw_panel(
+                    area,
+                    &Panel {
+                        caption: &caption,
+                        x_label: "t [s]",
+                        y_label: pr.y_label,
+                        x,
+                        y,
+                        lines: &lines,
+                        bands: &info.bands,
+                        hlines: &[],
+                        note: no_data.then_some("no finite data"),
+                        legend_at: SeriesLabelPosition::UpperRight,
+                    },
+                )?;
+            }
+        }
+        Ok(())
+    })
+}
