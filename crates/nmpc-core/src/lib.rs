@@ -7,6 +7,7 @@ pub mod assess;
 pub mod controller;
 pub mod disturbance;
 pub mod estimator;
+pub mod gate;
 pub mod lyapunov;
 pub mod model;
 pub mod observer;

@@ -22,8 +22,6 @@ pub struct PlantStage<const N: usize, M> {
     pub h: f64,
     /// RK4 substeps per period.
     pub substeps: u32,
-    /// Magnitude beyond which a command is refused.
-    pub limit: f64,
 }
 
 impl PlantStage<JOINTS, TwoLinkArm> {
@@ -39,7 +37,6 @@ impl PlantStage<JOINTS, TwoLinkArm> {
             disturbance: s.disturbance.clone(),
             h: s.h,
             substeps: s.substeps,
-            limit: s.bounds.divergence_limit,
         }
     }
 }
@@ -49,12 +46,6 @@ impl<const N: usize, M: ArmModel<N>> PlantStage<N, M> {
     #[inline]
     pub fn measure(&self) -> Vector<N> {
         self.arm.q
-    }
-
-    /// True when the plant may integrate `u`: every entry finite and within the limit.
-    #[inline]
-    pub fn accepts(&self, u: &Vector<N>) -> bool {
-        u.iter().all(|x| x.is_finite() && x.abs() <= self.limit)
     }
 
     /// Step 6: integrates from t_k to t_{k+1} with u_k + b(t_k) held; returns b(t_k).

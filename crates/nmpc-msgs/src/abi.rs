@@ -499,6 +499,9 @@ mod layout {
         let mut bad = s;
         bad.command = 77;
         assert_eq!(bad.command(), Err(77));
-        assert_eq!(Control::stop(1, ControlCommand::Stop).command(), Ok(ControlCommand::Stop));
+        assert_eq!(
+            Control::stop(1, ControlCommand::Stop).command(),
+            Ok(ControlCommand::Stop)
+        );
     }
 }

@@ -229,3 +229,39 @@ pub fn remove_run_resources(run: &RunId) -> Result<RemovalReport, IpcError> {
     }
     Ok(report)
 }
+
+/// Calls [`remove_run_resources`] when dropped (errors are logged with `tracing`, not raised).
+///
+/// Declare it **before** the run's nodes so that it is dropped after them:
+/// ```no_run
+/// # fn main() -> Result<(), nmpc_msgs::IpcError> {
+/// let run = nmpc_msgs::RunId::new("demo")?;
+/// let _cleanup = nmpc_msgs::RemoveOnDrop::new(run.clone());
+/// let node = nmpc_msgs::create_node(&run, "launcher")?;
+/// // ... run ...
+/// # Ok(()) }
+/// ```
+#[derive(Debug)]
+pub struct RemoveOnDrop {
+    run: RunId,
+}
+
+impl RemoveOnDrop {
+    /// Guards `run`.
+    pub fn new(run: RunId) -> Self {
+        Self { run }
+    }
+
+    /// The guarded run.
+    pub fn run(&self) -> &RunId {
+        &self.run
+    }
+}
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        if let Err(e) = remove_run_resources(&self.run) {
+            tracing::warn!("removing resources of run {} failed: {e}", self.run);
+        }
+    }
+}

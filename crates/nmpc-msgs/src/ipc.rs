@@ -33,12 +33,17 @@ pub const LOOP_BUFFER: usize = 4;
 pub const MONITOR_BUFFER: usize = 8192;
 
 /// Builds the iceoryx2 [`Config`] of a run: the built-in defaults (no config file is read, so
-/// runs are reproducible) with `global.prefix = run.prefix()`.
+/// runs are reproducible) with `global.prefix = run.prefix()` and
+/// `global.node.cleanup_dead_nodes_on_destruction = false`.
 ///
 /// The prefix isolates runs: two runs on one machine, or parallel tests, never see each
 /// other's services, nodes or shared memory.
 pub fn run_config(run: &RunId) -> Result<Config, IpcError> {
     let mut config = Config::default();
+    // Dead nodes are cleaned when a node is created (crash recovery) and by the launcher; not
+    // when a node is dropped, where peers that shut down at the same moment look "dead" for an
+    // instant and get raced.
+    config.global.node.cleanup_dead_nodes_on_destruction = false;
     let prefix = run.prefix();
     config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|_| IpcError::InvalidName {
         what: "iceoryx2 prefix",
@@ -99,7 +104,7 @@ impl ServiceQos {
     /// sample; the publisher never blocks), `DiscardData` backpressure. `Control` keeps a
     /// history of 16 so a process that subscribes after the launcher's `Start` still gets it.
     /// The publisher preallocates `max_subscribers * (buffer + borrowed) + history + loaned`
-    /// samples: for `Truth` (392 B) that is about 13 MB of shared memory.
+    /// samples: about 12 MB of shared memory for `Truth` (312 B), 39 MB for all five topics.
     pub fn for_topic(topic: Topic) -> Self {
         Self {
             max_publishers: 1,
@@ -162,8 +167,7 @@ fn open_pubsub<M: Message>(
     node: &Node<Svc>,
     name: &str,
     qos: &ServiceQos,
-) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, M, ()>, IpcError>
-{
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, M, ()>, IpcError> {
     node.service_builder(&service_name(name)?)
         .publish_subscribe::<M>()
         .max_publishers(qos.max_publishers)

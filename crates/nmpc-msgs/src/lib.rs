@@ -57,13 +57,12 @@ pub use abi::{
 };
 pub use admin::{
     cleanup_dead_nodes, list_nodes, remove_run_resources, run_files, CleanupReport, NodeInfo,
-    NodeLiveness, RemovalReport, SHM_DIR,
+    NodeLiveness, RemovalReport, RemoveOnDrop, SHM_DIR,
 };
 pub use error::IpcError;
 pub use ipc::{
-    create_node, run_config, Published, Publisher, ServiceQos, Subscriber, SubscriberOptions,
-    Svc, EVENT_PUBLISHER_DEAD, EVENT_PUBLISHER_DROPPED, EVENT_SAMPLE, LOOP_BUFFER,
-    MONITOR_BUFFER,
+    create_node, run_config, Published, Publisher, ServiceQos, Subscriber, SubscriberOptions, Svc,
+    EVENT_PUBLISHER_DEAD, EVENT_PUBLISHER_DROPPED, EVENT_SAMPLE, LOOP_BUFFER, MONITOR_BUFFER,
 };
 pub use topics::{RunId, Topic, Topics, MAX_RUN_ID_LEN};
 pub use wait::{Recv, SeqRecv, TimerFd, WaitCtx, WaitEvent, Waiter};

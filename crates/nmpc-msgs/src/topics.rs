@@ -190,8 +190,18 @@ mod tests {
     #[test]
     fn run_id_validation() {
         assert!(RunId::new("run42").is_ok());
-        for bad in ["", "a_b", "a.b", "a/b", "ä", &"x".repeat(MAX_RUN_ID_LEN + 1)] {
-            assert!(matches!(RunId::new(bad), Err(IpcError::InvalidRunId(_))), "{bad}");
+        for bad in [
+            "",
+            "a_b",
+            "a.b",
+            "a/b",
+            "ä",
+            &"x".repeat(MAX_RUN_ID_LEN + 1),
+        ] {
+            assert!(
+                matches!(RunId::new(bad), Err(IpcError::InvalidRunId(_))),
+                "{bad}"
+            );
         }
         let a = RunId::unique("t").unwrap();
         let b = RunId::unique("t").unwrap();

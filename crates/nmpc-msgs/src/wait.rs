@@ -355,14 +355,10 @@ impl Waiter<'_> {
             match r.event {
                 WaitEvent::Notified if !r.publisher_gone => continue,
                 WaitEvent::Notified => {
-                    return Ok(sub
-                        .try_recv()?
-                        .map_or(Recv::PublisherGone, Recv::Sample))
+                    return Ok(sub.try_recv()?.map_or(Recv::PublisherGone, Recv::Sample))
                 }
                 WaitEvent::DeadlineReached => {
-                    return Ok(sub
-                        .try_recv()?
-                        .map_or(Recv::DeadlineReached, Recv::Sample))
+                    return Ok(sub.try_recv()?.map_or(Recv::DeadlineReached, Recv::Sample))
                 }
                 WaitEvent::TerminationRequested => return Ok(Recv::TerminationRequested),
             }

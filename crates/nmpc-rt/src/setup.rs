@@ -346,7 +346,10 @@ mod tests {
     #[test]
     fn pin_to_missing_core_is_refused() {
         let err = pin_to_core(100_000).unwrap_err();
-        assert!(matches!(err, RtError::NoSuchCore { core: 100_000, .. }), "{err}");
+        assert!(
+            matches!(err, RtError::NoSuchCore { core: 100_000, .. }),
+            "{err}"
+        );
     }
 
     #[test]
