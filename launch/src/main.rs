@@ -15,7 +15,11 @@ mod simulate;
 pub const EXIT_USAGE: u8 = 2;
 
 #[derive(Parser, Debug)]
-#[command(name = "launch", version, about = "Robust NMPC for a two-link arm (Merabet & Gu 2009)")]
+#[command(
+    name = "launch",
+    version,
+    about = "Robust NMPC for a two-link arm (Merabet & Gu 2009)"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -67,7 +71,11 @@ fn main() -> ExitCode {
                 let desc = nmpc_core::Scenario::from_toml(text, name)
                     .map(|s| s.file.description)
                     .unwrap_or_else(|e| format!("(invalid: {e})"));
-                let mark = if *name == nmpc_core::DEFAULT_SCENARIO { " (default)" } else { "" };
+                let mark = if *name == nmpc_core::DEFAULT_SCENARIO {
+                    " (default)"
+                } else {
+                    ""
+                };
                 println!("{name:<28} {desc}{mark}");
             }
             ExitCode::SUCCESS

@@ -25,7 +25,8 @@ pub fn out_dir(args: &ScenarioArgs, scenario: &Scenario, mode: &str) -> Result<P
         .out
         .clone()
         .unwrap_or_else(|| Path::new("runs").join(&scenario.file.name).join(mode));
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating output directory {}", dir.display()))?;
+    std::fs::create_dir_all(&dir)
+        .with_context(|| format!("creating output directory {}", dir.display()))?;
     Ok(dir)
 }
 
@@ -40,8 +41,19 @@ pub fn write_report(dir: &Path, report: &RunReport) -> Result<PathBuf> {
 }
 
 /// Draws the run's plots into `dir`, marking the bounds window.
-pub fn write_plots(dir: &Path, scenario: &Scenario, rows: &[Row<JOINTS>], mode: &str) -> Result<Vec<PathBuf>> {
-    //PLOT
-    let _ = (dir, scenario, rows, mode);
-    Ok(vec![])
+pub fn write_plots(
+    dir: &Path,
+    scenario: &Scenario,
+    rows: &[Row<JOINTS>],
+    mode: &str,
+) -> Result<Vec<PathBuf>> {
+    let b = &scenario.bounds;
+    let marks = [nmpc_plot::Window {
+        start_s: b.window_start_s,
+        end_s: b.window_end_s,
+        label: "bounds window".into(),
+    }];
+    let title = format!("{} ({mode})", scenario.file.name);
+    nmpc_plot::plot_run(rows, &title, dir, &marks)
+        .with_context(|| format!("plotting into {}", dir.display()))
 }

@@ -34,7 +34,8 @@ pub fn run(args: &ScenarioArgs, plots: bool) -> ExitCode {
 fn run_scenario(args: &ScenarioArgs, scenario: &nmpc_core::Scenario, plots: bool) -> Result<u8> {
     let dir = out_dir(args, scenario, "simulate")?;
     let csv_path = dir.join("trajectory.csv");
-    let file = File::create(&csv_path).with_context(|| format!("creating {}", csv_path.display()))?;
+    let file =
+        File::create(&csv_path).with_context(|| format!("creating {}", csv_path.display()))?;
     let mut csv = CsvWriter::new(BufWriter::with_capacity(1 << 20, file), JOINTS)?;
     let mut assessor = Assessor::<JOINTS>::new(scenario.bounds);
     let mut rows: Vec<Row<JOINTS>> = Vec::with_capacity(scenario.ticks as usize);
@@ -53,7 +54,8 @@ fn run_scenario(args: &ScenarioArgs, scenario: &nmpc_core::Scenario, plots: bool
     if let Some(e) = io_error {
         return Err(e).with_context(|| format!("writing {}", csv_path.display()));
     }
-    csv.finish().with_context(|| format!("writing {}", csv_path.display()))?;
+    csv.finish()
+        .with_context(|| format!("writing {}", csv_path.display()))?;
     let assessment = assessor.finish();
     let mut report = RunReport::new(scenario, "simulate", &assessment, wall);
     report.extra.insert(

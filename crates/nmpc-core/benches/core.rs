@@ -19,8 +19,14 @@ fn steps(c: &mut Criterion) {
     };
     c.bench_function("observer_step", |b| {
         b.iter(|| {
-            obs.observer
-                .step(&obs.model, black_box(&x), black_box(&y0), black_box(&y1), black_box(&u), obs.h)
+            obs.observer.step(
+                &obs.model,
+                black_box(&x),
+                black_box(&y0),
+                black_box(&y1),
+                black_box(&u),
+                obs.h,
+            )
         })
     });
 

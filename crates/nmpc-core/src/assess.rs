@@ -161,7 +161,11 @@ impl<const N: usize> Assessor<N> {
             self.u_max_window[i] = nan_max(self.u_max_window[i], au);
             let checks = [
                 ("tracking_error_rad", ae, self.bounds.tracking_error_rad),
-                ("observer_angle_error_rad", aq, self.bounds.observer_angle_error_rad),
+                (
+                    "observer_angle_error_rad",
+                    aq,
+                    self.bounds.observer_angle_error_rad,
+                ),
                 (
                     "observer_velocity_error_rad_s",
                     av,
@@ -170,7 +174,7 @@ impl<const N: usize> Assessor<N> {
             ];
             for (j, (bound, value, limit)) in checks.into_iter().enumerate() {
                 // A NaN error is a violation too (it also counts as a divergence).
-                if !(value <= limit) {
+                if value.is_nan() || value > limit {
                     over[j] = true;
                     if self.first_violation.is_none() {
                         self.first_violation = Some(Violation {
@@ -279,7 +283,10 @@ mod tests {
         let r = a.finish();
         assert_eq!(r.status, Status::BoundsViolated);
         let v = r.first_violation.unwrap();
-        assert_eq!((v.t_s, v.bound, v.joint, v.value), (1.2, "tracking_error_rad", 1, 2e-3));
+        assert_eq!(
+            (v.t_s, v.bound, v.joint, v.value),
+            (1.2, "tracking_error_rad", 1, 2e-3)
+        );
         assert_eq!(r.violation_ticks.tracking, 2);
         assert_eq!(r.status.exit_code(), 1);
     }

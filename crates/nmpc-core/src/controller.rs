@@ -152,7 +152,12 @@ mod tests {
         let q = Vector::<2>::new(0.1, 0.1);
         let dy = model.dynamics(&q, &Vector::zeros());
         let expect = dy.d * (Vector::<2>::repeat(-c.gains.k1 * 0.1) + r.dq * c.gains.k2) + dy.g;
-        assert!((t.u - expect).abs().max() < 1e-6, "u0 = {} vs {}", t.u, expect);
+        assert!(
+            (t.u - expect).abs().max() < 1e-6,
+            "u0 = {} vs {}",
+            t.u,
+            expect
+        );
         assert!(t.u.abs().max() > 1e6, "u0 = {}", t.u);
     }
 

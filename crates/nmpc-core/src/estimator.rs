@@ -5,6 +5,7 @@ use nalgebra::DMatrix;
 
 use crate::controller::NmpcGains;
 use crate::model::{solve, ArmModel};
+use crate::observer::ObserverState;
 use crate::reference::RefPoint;
 use crate::{Matrix, Vector};
 
@@ -74,13 +75,13 @@ impl<const N: usize> Estimator<N> {
         model: &M,
         k: u64,
         h: f64,
-        qhat: &Vector<N>,
-        vhat: &Vector<N>,
+        x: &ObserverState<N>,
         r: &RefPoint<N>,
         frozen: &[bool; N],
     ) -> Vector<N> {
-        let e_q = qhat - r.q;
-        let e_v = vhat - r.dq;
+        let qhat = &x.q;
+        let e_q = x.q - r.q;
+        let e_v = x.v - r.dq;
         match self.law {
             EstimatorLaw::None => {}
             EstimatorLaw::Lyapunov {
@@ -134,6 +135,10 @@ mod tests {
         }
     }
 
+    fn st(q: Vector<2>, v: Vector<2>) -> ObserverState<2> {
+        ObserverState { q, v }
+    }
+
     fn integral() -> Estimator<2> {
         Estimator::new(EstimatorLaw::Integral {
             l: Matrix::<2>::identity() * 100.0,
@@ -146,11 +151,28 @@ mod tests {
         let m = TwoLinkArm::paper_nominal();
         let mut e = integral();
         let q = Vector::<2>::new(0.1, 0.1);
-        let eta = e.update(&m, 0, 1e-4, &q, &Vector::zeros(), &r0(), &[false; 2]);
+        let eta = e.update(
+            &m,
+            0,
+            1e-4,
+            &st(q, Vector::<2>::zeros()),
+            &r0(),
+            &[false; 2],
+        );
         // eta_0 = L k2 e_q = 100 * 2500 * 0.1.
-        assert!((eta - Vector::<2>::repeat(25_000.0)).abs().max() < 1e-9, "{eta}");
+        assert!(
+            (eta - Vector::<2>::repeat(25_000.0)).abs().max() < 1e-9,
+            "{eta}"
+        );
         assert_eq!(e.z, Vector::<2>::zeros());
-        let eta = e.update(&m, 1, 1e-4, &q, &Vector::zeros(), &r0(), &[false; 2]);
+        let eta = e.update(
+            &m,
+            1,
+            1e-4,
+            &st(q, Vector::<2>::zeros()),
+            &r0(),
+            &[false; 2],
+        );
         let k1 = NmpcGains::from_horizon(1e-3).k1;
         assert!((e.z - Vector::<2>::repeat(1e-5)).abs().max() < 1e-18);
         assert!((eta[0] - 100.0 * (250.0 + k1 * 1e-5)).abs() < 1e-6);
@@ -161,7 +183,14 @@ mod tests {
         let m = TwoLinkArm::paper_nominal();
         let mut e = integral();
         let q = Vector::<2>::new(0.1, 0.1);
-        e.update(&m, 1, 1e-4, &q, &Vector::zeros(), &r0(), &[true, false]);
+        e.update(
+            &m,
+            1,
+            1e-4,
+            &st(q, Vector::<2>::zeros()),
+            &r0(),
+            &[true, false],
+        );
         assert_eq!(e.z[0], 0.0);
         assert!(e.z[1] > 0.0);
     }
@@ -172,9 +201,23 @@ mod tests {
         let p = DMatrix::<f64>::identity(4, 4) * 1e6;
         let mut e = Estimator::new(EstimatorLaw::lyapunov(&p, Matrix::<2>::identity()));
         let v = Vector::<2>::new(0.01, 0.0);
-        let eta0 = e.update(&m, 0, 1e-4, &Vector::zeros(), &v, &r0(), &[false; 2]);
+        let eta0 = e.update(
+            &m,
+            0,
+            1e-4,
+            &st(Vector::<2>::zeros(), v),
+            &r0(),
+            &[false; 2],
+        );
         assert_eq!(eta0, Vector::<2>::zeros());
-        let eta1 = e.update(&m, 1, 1e-4, &Vector::zeros(), &v, &r0(), &[false; 2]);
+        let eta1 = e.update(
+            &m,
+            1,
+            1e-4,
+            &st(Vector::<2>::zeros(), v),
+            &r0(),
+            &[false; 2],
+        );
         let d0 = m.inertia(&Vector::zeros());
         let expect = d0.try_inverse().unwrap() * v * (1e6 * 1e-4);
         assert!((eta1 - expect).abs().max() < 1e-12, "{eta1} vs {expect}");
@@ -187,13 +230,13 @@ mod tests {
         let q = Vector::<2>::new(0.01, -0.02);
         let v = Vector::<2>::new(0.3, 0.1);
         for k in 0..50 {
-            a.update(&m, k, 1e-4, &q, &v, &r0(), &[false; 2]);
+            a.update(&m, k, 1e-4, &st(q, v), &r0(), &[false; 2]);
         }
         let mut b = integral();
         b.resume_from(&a.eta, &q, &v);
         assert!((b.z - a.z).abs().max() < 1e-15, "{} vs {}", b.z, a.z);
-        let ea = a.update(&m, 50, 1e-4, &q, &v, &r0(), &[false; 2]);
-        let eb = b.update(&m, 50, 1e-4, &q, &v, &r0(), &[false; 2]);
+        let ea = a.update(&m, 50, 1e-4, &st(q, v), &r0(), &[false; 2]);
+        let eb = b.update(&m, 50, 1e-4, &st(q, v), &r0(), &[false; 2]);
         assert!((ea - eb).abs().max() < 1e-6 * ea.abs().max());
     }
 }

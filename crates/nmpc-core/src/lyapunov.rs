@@ -7,7 +7,9 @@ use thiserror::Error;
 #[derive(Debug, Error, PartialEq)]
 pub enum LyapunovError {
     /// A and Q must be square and of one size.
-    #[error("A is {a_rows}x{a_cols} and Q is {q_rows}x{q_cols}: both must be square and of one size")]
+    #[error(
+        "A is {a_rows}x{a_cols} and Q is {q_rows}x{q_cols}: both must be square and of one size"
+    )]
     Shape {
         /// Rows of A.
         a_rows: usize,
@@ -74,15 +76,24 @@ mod tests {
     #[test]
     fn scalar_case() {
         // a = -2: -4 p = -q -> p = q / 4.
-        let p = solve_lyapunov(&DMatrix::from_element(1, 1, -2.0), &DMatrix::from_element(1, 1, 3.0));
+        let p = solve_lyapunov(
+            &DMatrix::from_element(1, 1, -2.0),
+            &DMatrix::from_element(1, 1, 3.0),
+        );
         assert!((p.unwrap()[(0, 0)] - 0.75).abs() < 1e-15);
     }
 
     #[test]
     fn rejects_bad_shapes_and_singular_systems() {
         let a = DMatrix::<f64>::zeros(2, 3);
-        assert!(matches!(solve_lyapunov(&a, &DMatrix::identity(2, 2)), Err(LyapunovError::Shape { .. })));
+        assert!(matches!(
+            solve_lyapunov(&a, &DMatrix::identity(2, 2)),
+            Err(LyapunovError::Shape { .. })
+        ));
         let a = DMatrix::<f64>::zeros(2, 2);
-        assert_eq!(solve_lyapunov(&a, &DMatrix::identity(2, 2)), Err(LyapunovError::Singular));
+        assert_eq!(
+            solve_lyapunov(&a, &DMatrix::identity(2, 2)),
+            Err(LyapunovError::Singular)
+        );
     }
 }

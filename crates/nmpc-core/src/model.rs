@@ -250,7 +250,11 @@ mod tests {
         let expect_c = Matrix::<2>::new(-5.0, -7.5, 2.5, 0.0);
         assert!((dy.d - expect_d).abs().max() < EPS, "D = {}", dy.d);
         assert!((dy.c - expect_c).abs().max() < EPS, "C = {}", dy.c);
-        assert!((dy.g[0] - 98.1).abs() < EPS && dy.g[1].abs() < EPS, "G = {}", dy.g);
+        assert!(
+            (dy.g[0] - 98.1).abs() < EPS && dy.g[1].abs() < EPS,
+            "G = {}",
+            dy.g
+        );
 
         // At q = (pi/3, 0): cos q2 = 1; D11 = 2.5 + 5*1.25 + 2*2.5 + 1.25 = 15.0,
         // D12 = 1.25 + 2.5 + 5/12, G1 = 10*9.81*0.5 + 2.5*9.81*cos(pi/3) = 49.05 + 12.2625.

@@ -37,8 +37,8 @@ impl HighGainObserver {
     ) -> ObserverState<N> {
         let innov = y - x.q;
         let dy = model.dynamics(&x.q, &x.v);
-        let acc = solve(&dy.d, &(u_eta - dy.c * x.v - dy.g))
-            .unwrap_or_else(|| Vector::repeat(f64::NAN));
+        let acc =
+            solve(&dy.d, &(u_eta - dy.c * x.v - dy.g)).unwrap_or_else(|| Vector::repeat(f64::NAN));
         ObserverState {
             q: x.v + innov * self.ka,
             v: acc + innov * self.kb,

@@ -21,11 +21,8 @@ impl<const N: usize, M: ArmModel<N>> ArmPlant<N, M> {
     #[inline]
     pub fn acceleration(&self, q: &Vector<N>, dq: &Vector<N>, tau: &Vector<N>) -> Vector<N> {
         let dy = self.model.dynamics(q, dq);
-        solve(
-            &dy.d,
-            &(tau - dy.c * dq - dy.g - self.friction.torque(dq)),
-        )
-        .unwrap_or_else(|| Vector::repeat(f64::NAN))
+        solve(&dy.d, &(tau - dy.c * dq - dy.g - self.friction.torque(dq)))
+            .unwrap_or_else(|| Vector::repeat(f64::NAN))
     }
 
     /// Integrates over one period `h` with `tau` held (zero-order hold), with `substeps`
@@ -76,7 +73,10 @@ mod tests {
                 p.advance(&Vector::zeros(), 1e-4, 10);
                 worst = worst.max((p.energy() - e0).abs());
             }
-            assert!(worst < 1e-9 * e0.abs().max(1.0), "energy drift {worst} J of {e0} J");
+            assert!(
+                worst < 1e-9 * e0.abs().max(1.0),
+                "energy drift {worst} J of {e0} J"
+            );
             assert!(p.dq.abs().max() > 0.1, "it did move");
         }
     }

@@ -80,8 +80,16 @@ mod tests {
         let (a, b, c) = (r.at(t - dt), r.at(t), r.at(t + dt));
         let dq = (c.q - a.q) / (2.0 * dt);
         let ddq = (c.dq - a.dq) / (2.0 * dt);
-        assert!((dq - b.dq).abs().max() < 1e-6, "qr' at {t}: {dq} vs {}", b.dq);
-        assert!((ddq - b.ddq).abs().max() < 1e-5, "qr'' at {t}: {ddq} vs {}", b.ddq);
+        assert!(
+            (dq - b.dq).abs().max() < 1e-6,
+            "qr' at {t}: {dq} vs {}",
+            b.dq
+        );
+        assert!(
+            (ddq - b.ddq).abs().max() < 1e-5,
+            "qr'' at {t}: {ddq} vs {}",
+            b.ddq
+        );
     }
 
     #[test]

@@ -32,7 +32,14 @@ impl<const N: usize> Row<N> {
     pub fn values(&self) -> impl Iterator<Item = f64> + '_ {
         std::iter::once(self.t).chain(
             [
-                &self.q, &self.dq, &self.qhat, &self.dqhat, &self.qr, &self.dqr, &self.u, &self.eta,
+                &self.q,
+                &self.dq,
+                &self.qhat,
+                &self.dqhat,
+                &self.qr,
+                &self.dqr,
+                &self.u,
+                &self.eta,
             ]
             .into_iter()
             .flat_map(|v| v.iter().copied()),
@@ -158,7 +165,7 @@ mod tests {
             qhat: Vector::<2>::new(0.1, 0.1),
             dqhat: Vector::<2>::new(-0.0, 5e-324),
             qr: Vector::<2>::new(std::f64::consts::PI, 0.8),
-            dqr: Vector::<2>::new(1.0, 123456789.123456789),
+            dqr: Vector::<2>::new(1.0, 123456789.12345679),
             u: Vector::<2>::new(2.7e7, -1.0),
             eta: Vector::<2>::new(0.0, 3.85e-7),
         };

@@ -21,13 +21,34 @@ pub const JOINTS: usize = 2;
 
 /// The built-in scenarios: name and TOML text.
 pub const BUILTIN: &[(&str, &str)] = &[
-    ("paper-nominal", include_str!("../scenarios/paper-nominal.toml")),
-    ("paper-disturbance-none", include_str!("../scenarios/paper-disturbance-none.toml")),
-    ("paper-disturbance-lyapunov", include_str!("../scenarios/paper-disturbance-lyapunov.toml")),
-    ("paper-disturbance-integral", include_str!("../scenarios/paper-disturbance-integral.toml")),
-    ("paper-mismatch-lyapunov", include_str!("../scenarios/paper-mismatch-lyapunov.toml")),
-    ("paper-mismatch-integral", include_str!("../scenarios/paper-mismatch-integral.toml")),
-    ("step-disturbance-none", include_str!("../scenarios/step-disturbance-none.toml")),
+    (
+        "paper-nominal",
+        include_str!("../scenarios/paper-nominal.toml"),
+    ),
+    (
+        "paper-disturbance-none",
+        include_str!("../scenarios/paper-disturbance-none.toml"),
+    ),
+    (
+        "paper-disturbance-lyapunov",
+        include_str!("../scenarios/paper-disturbance-lyapunov.toml"),
+    ),
+    (
+        "paper-disturbance-integral",
+        include_str!("../scenarios/paper-disturbance-integral.toml"),
+    ),
+    (
+        "paper-mismatch-lyapunov",
+        include_str!("../scenarios/paper-mismatch-lyapunov.toml"),
+    ),
+    (
+        "paper-mismatch-integral",
+        include_str!("../scenarios/paper-mismatch-integral.toml"),
+    ),
+    (
+        "step-disturbance-none",
+        include_str!("../scenarios/step-disturbance-none.toml"),
+    ),
 ];
 
 /// The scenario run when none is named.
@@ -459,7 +480,11 @@ impl Scenario {
         let duration_s = match duration_override {
             Some(d) => {
                 if !(d.is_finite() && d > 0.0) {
-                    return Err(v.invalid("--duration", d, "must be a number of seconds greater than 0"));
+                    return Err(v.invalid(
+                        "--duration",
+                        d,
+                        "must be a number of seconds greater than 0",
+                    ));
                 }
                 d
             }
@@ -469,11 +494,14 @@ impl Scenario {
         // Division, not multiplication by 1e-6: 100 us gives h = 1e-4 exactly as an f64.
         let h = file.period_us / 1e6;
         let ticks = (duration_s / h).round();
-        if ticks < 1.0 || ticks > 1e12 {
+        if !(1.0..=1e12).contains(&ticks) {
             return Err(v.invalid(
                 "duration_s",
                 duration_s,
-                format!("gives {ticks} ticks of {} us; need 1 to 1e12", file.period_us),
+                format!(
+                    "gives {ticks} ticks of {} us; need 1 to 1e12",
+                    file.period_us
+                ),
             ));
         }
         let ticks = ticks as u64;
@@ -520,17 +548,33 @@ impl Scenario {
         let amplitude = v.vector("reference.amplitude_rad", &r.amplitude_rad, Sign::Any)?;
         let reference = match r.kind {
             ReferenceKind::Sine => {
-                v.only_for("reference.rise_time_s", r.rise_time_s.is_some(), "kind = \"step\"")?;
+                v.only_for(
+                    "reference.rise_time_s",
+                    r.rise_time_s.is_some(),
+                    "kind = \"step\"",
+                )?;
                 let omega = r.omega_rad_s.ok_or_else(|| {
-                    v.invalid("reference.omega_rad_s", "(missing)", "required for kind = \"sine\"")
+                    v.invalid(
+                        "reference.omega_rad_s",
+                        "(missing)",
+                        "required for kind = \"sine\"",
+                    )
                 })?;
                 v.finite("reference.omega_rad_s", omega)?;
                 Reference::Sine { amplitude, omega }
             }
             ReferenceKind::Step => {
-                v.only_for("reference.omega_rad_s", r.omega_rad_s.is_some(), "kind = \"sine\"")?;
+                v.only_for(
+                    "reference.omega_rad_s",
+                    r.omega_rad_s.is_some(),
+                    "kind = \"sine\"",
+                )?;
                 let rise = r.rise_time_s.ok_or_else(|| {
-                    v.invalid("reference.rise_time_s", "(missing)", "required for kind = \"step\"")
+                    v.invalid(
+                        "reference.rise_time_s",
+                        "(missing)",
+                        "required for kind = \"step\"",
+                    )
                 })?;
                 v.positive("reference.rise_time_s", rise)?;
                 Reference::Step {
@@ -555,14 +599,34 @@ impl Scenario {
         let e = &file.estimator;
         let estimator = match e.kind {
             EstimatorKind::None => {
-                v.only_for("estimator.p_diag", e.p_diag.is_some(), "kind = \"lyapunov\"")?;
-                v.only_for("estimator.q_diag", e.q_diag.is_some(), "kind = \"lyapunov\"")?;
-                v.only_for("estimator.gamma_diag", e.gamma_diag.is_some(), "kind = \"lyapunov\"")?;
-                v.only_for("estimator.l_n_m_s_per_rad", e.l_n_m_s_per_rad.is_some(), "kind = \"integral\"")?;
+                v.only_for(
+                    "estimator.p_diag",
+                    e.p_diag.is_some(),
+                    "kind = \"lyapunov\"",
+                )?;
+                v.only_for(
+                    "estimator.q_diag",
+                    e.q_diag.is_some(),
+                    "kind = \"lyapunov\"",
+                )?;
+                v.only_for(
+                    "estimator.gamma_diag",
+                    e.gamma_diag.is_some(),
+                    "kind = \"lyapunov\"",
+                )?;
+                v.only_for(
+                    "estimator.l_n_m_s_per_rad",
+                    e.l_n_m_s_per_rad.is_some(),
+                    "kind = \"integral\"",
+                )?;
                 EstimatorLaw::None
             }
             EstimatorKind::Lyapunov => {
-                v.only_for("estimator.l_n_m_s_per_rad", e.l_n_m_s_per_rad.is_some(), "kind = \"integral\"")?;
+                v.only_for(
+                    "estimator.l_n_m_s_per_rad",
+                    e.l_n_m_s_per_rad.is_some(),
+                    "kind = \"integral\"",
+                )?;
                 let p = match (&e.p_diag, &e.q_diag) {
                     (Some(p), None) => {
                         let d = v.slice("estimator.p_diag", p, 2 * JOINTS, Sign::Positive)?;
@@ -572,7 +636,11 @@ impl Scenario {
                         let d = v.slice("estimator.q_diag", q, 2 * JOINTS, Sign::Positive)?;
                         let q = nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_vec(d));
                         solve_lyapunov(&gains.a1(JOINTS), &q).map_err(|err| {
-                            v.invalid("estimator.q_diag", format!("{:?}", e.q_diag), err.to_string())
+                            v.invalid(
+                                "estimator.q_diag",
+                                format!("{:?}", e.q_diag),
+                                err.to_string(),
+                            )
                         })?
                     }
                     (Some(_), Some(_)) => {
@@ -582,13 +650,11 @@ impl Scenario {
                             "give either p_diag (P literally) or q_diag (P from (18)), not both",
                         ))
                     }
-                    (None, None) => {
-                        return Err(v.invalid(
-                            "estimator.p_diag",
-                            "(missing)",
-                            "kind = \"lyapunov\" needs p_diag (P literally) or q_diag (P from (18))",
-                        ))
-                    }
+                    (None, None) => return Err(v.invalid(
+                        "estimator.p_diag",
+                        "(missing)",
+                        "kind = \"lyapunov\" needs p_diag (P literally) or q_diag (P from (18))",
+                    )),
                 };
                 let gamma = match &e.gamma_diag {
                     Some(g) => v.vector("estimator.gamma_diag", g, Sign::Positive)?,
@@ -598,11 +664,27 @@ impl Scenario {
                 EstimatorLaw::lyapunov(&p, gamma_inv)
             }
             EstimatorKind::Integral => {
-                v.only_for("estimator.p_diag", e.p_diag.is_some(), "kind = \"lyapunov\"")?;
-                v.only_for("estimator.q_diag", e.q_diag.is_some(), "kind = \"lyapunov\"")?;
-                v.only_for("estimator.gamma_diag", e.gamma_diag.is_some(), "kind = \"lyapunov\"")?;
+                v.only_for(
+                    "estimator.p_diag",
+                    e.p_diag.is_some(),
+                    "kind = \"lyapunov\"",
+                )?;
+                v.only_for(
+                    "estimator.q_diag",
+                    e.q_diag.is_some(),
+                    "kind = \"lyapunov\"",
+                )?;
+                v.only_for(
+                    "estimator.gamma_diag",
+                    e.gamma_diag.is_some(),
+                    "kind = \"lyapunov\"",
+                )?;
                 let l = e.l_n_m_s_per_rad.as_ref().ok_or_else(|| {
-                    v.invalid("estimator.l_n_m_s_per_rad", "(missing)", "required for kind = \"integral\"")
+                    v.invalid(
+                        "estimator.l_n_m_s_per_rad",
+                        "(missing)",
+                        "required for kind = \"integral\"",
+                    )
                 })?;
                 let l = v.vector("estimator.l_n_m_s_per_rad", l, Sign::Positive)?;
                 EstimatorLaw::Integral {
@@ -639,7 +721,11 @@ impl Scenario {
             Some(end) => {
                 v.finite("bounds.window_end_s", end)?;
                 if end <= b.window_start_s {
-                    return Err(v.invalid("bounds.window_end_s", end, "must be after window_start_s"));
+                    return Err(v.invalid(
+                        "bounds.window_end_s",
+                        end,
+                        "must be after window_start_s",
+                    ));
                 }
                 end
             }
@@ -647,8 +733,14 @@ impl Scenario {
         // A shorter run (--duration) clips the window; it may then be empty.
         let window_end_s = window_end_s.min(ticks as f64 * h);
         v.positive("bounds.tracking_error_rad", b.tracking_error_rad)?;
-        v.positive("bounds.observer_angle_error_rad", b.observer_angle_error_rad)?;
-        v.positive("bounds.observer_velocity_error_rad_s", b.observer_velocity_error_rad_s)?;
+        v.positive(
+            "bounds.observer_angle_error_rad",
+            b.observer_angle_error_rad,
+        )?;
+        v.positive(
+            "bounds.observer_velocity_error_rad_s",
+            b.observer_velocity_error_rad_s,
+        )?;
         v.positive("bounds.divergence_limit", b.divergence_limit)?;
         let bounds = Bounds {
             window_start_s: b.window_start_s,
@@ -694,7 +786,12 @@ struct Validator<'a> {
 }
 
 impl Validator<'_> {
-    fn invalid(&self, key: &str, value: impl std::fmt::Display, reason: impl Into<String>) -> ScenarioError {
+    fn invalid(
+        &self,
+        key: &str,
+        value: impl std::fmt::Display,
+        reason: impl Into<String>,
+    ) -> ScenarioError {
         ScenarioError::Invalid {
             source_name: self.source_name.to_string(),
             key: key.to_string(),
@@ -728,12 +825,23 @@ impl Validator<'_> {
         }
     }
 
-    fn slice(&self, key: &str, xs: &[f64], len: usize, sign: Sign) -> Result<Vec<f64>, ScenarioError> {
+    fn slice(
+        &self,
+        key: &str,
+        xs: &[f64],
+        len: usize,
+        sign: Sign,
+    ) -> Result<Vec<f64>, ScenarioError> {
         if xs.len() != len {
-            return Err(self.invalid(key, format!("{xs:?}"), format!("needs {len} values, has {}", xs.len())));
+            return Err(self.invalid(
+                key,
+                format!("{xs:?}"),
+                format!("needs {len} values, has {}", xs.len()),
+            ));
         }
         for &x in xs {
-            self.finite(key, x).map_err(|_| self.invalid(key, format!("{xs:?}"), "every value must be finite"))?;
+            self.finite(key, x)
+                .map_err(|_| self.invalid(key, format!("{xs:?}"), "every value must be finite"))?;
             let ok = match sign {
                 Sign::Any => true,
                 Sign::NonNegative => x >= 0.0,
@@ -754,7 +862,12 @@ impl Validator<'_> {
         Ok(Vector::from_vec(self.slice(key, xs, JOINTS, sign)?))
     }
 
-    fn vector_or_zero(&self, key: &str, xs: Option<&[f64]>, sign: Sign) -> Result<Vector<JOINTS>, ScenarioError> {
+    fn vector_or_zero(
+        &self,
+        key: &str,
+        xs: Option<&[f64]>,
+        sign: Sign,
+    ) -> Result<Vector<JOINTS>, ScenarioError> {
         xs.map_or(Ok(Vector::zeros()), |xs| self.vector(key, xs, sign))
     }
 
@@ -765,7 +878,11 @@ impl Validator<'_> {
             self.positive(&format!("{key}.{name}.inertia_kg_m2"), l.inertia_kg_m2)?;
             self.finite(&format!("{key}.{name}.com_m"), l.com_m)?;
             if l.com_m < 0.0 {
-                return Err(self.invalid(&format!("{key}.{name}.com_m"), l.com_m, "must be 0 or more"));
+                return Err(self.invalid(
+                    &format!("{key}.{name}.com_m"),
+                    l.com_m,
+                    "must be 0 or more",
+                ));
             }
         }
         self.finite(&format!("{key}.gravity_m_s2"), arm.gravity_m_s2)?;

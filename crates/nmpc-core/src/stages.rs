@@ -163,7 +163,7 @@ impl<const N: usize, M: ArmModel<N>> ControllerStage<N, M> {
         let frozen = self.last_clipped;
         let eta = self
             .estimator
-            .update(&self.model, k, self.h, &x.q, &x.v, &r, &frozen);
+            .update(&self.model, k, self.h, x, &r, &frozen);
         let torque = self.nmpc.torque(&self.model, &x.q, &x.v, &r, &eta);
         self.last_clipped = torque.clipped;
         CommandOut {
@@ -175,7 +175,13 @@ impl<const N: usize, M: ArmModel<N>> ControllerStage<N, M> {
 
     /// Resumes a restarted controller from what the plant says it last applied (u, eta^)
     /// and the current estimate, so that the integral state is not lost.
-    pub fn resume(&mut self, t_k: f64, x: &ObserverState<N>, applied_u: &Vector<N>, applied_eta: &Vector<N>) {
+    pub fn resume(
+        &mut self,
+        t_k: f64,
+        x: &ObserverState<N>,
+        applied_u: &Vector<N>,
+        applied_eta: &Vector<N>,
+    ) {
         let r = self.reference.at(t_k);
         self.estimator
             .resume_from(applied_eta, &(x.q - r.q), &(x.v - r.dq));

@@ -65,9 +65,16 @@ fn true_state_feedback_error_decays_as_the_analytic_solution() {
         plant.advance(t, &cmd.torque.u);
     }
     let scale = e0.abs().max();
-    assert!(worst < 1e-3 * scale, "worst deviation {worst} rad of {scale}");
+    assert!(
+        worst < 1e-3 * scale,
+        "worst deviation {worst} rad of {scale}"
+    );
     // And the error is gone: e^{-1250 * 5e-3} = 0.2 %.
-    assert!(plant.arm.q.abs().max() < 5e-3 * scale, "e(5 ms) = {}", plant.arm.q);
+    assert!(
+        plant.arm.q.abs().max() < 5e-3 * scale,
+        "e(5 ms) = {}",
+        plant.arm.q
+    );
 }
 
 /// Without compensation, a constant disturbance leaves the steady error
@@ -91,7 +98,13 @@ fn uncompensated_disturbance_leaves_the_predicted_steady_error() {
         let e = at(t).tracking_error();
         for i in 0..JOINTS {
             let rel = (e[i] - predicted[i]).abs() / predicted[i].abs();
-            assert!(rel < 1e-3, "t = {t}: e{} = {:e}, predicted {:e}", i + 1, e[i], predicted[i]);
+            assert!(
+                rel < 1e-3,
+                "t = {t}: e{} = {:e}, predicted {:e}",
+                i + 1,
+                e[i],
+                predicted[i]
+            );
         }
     }
     // Before the disturbance and after it ends the arm sits on the reference.
@@ -108,7 +121,10 @@ fn integral_estimator_removes_the_steady_error() {
     let e_none = mean_abs_error(&none, 2.0, 4.0);
     let e_int = mean_abs_error(&integral, 2.0, 4.0);
     for i in 0..JOINTS {
-        assert!(e_none[i] > 1e-7, "the disturbance does leave an error: {e_none}");
+        assert!(
+            e_none[i] > 1e-7,
+            "the disturbance does leave an error: {e_none}"
+        );
         assert!(
             e_int[i] * 100.0 < e_none[i],
             "joint {}: integral {:e} vs none {:e}",
@@ -119,27 +135,44 @@ fn integral_estimator_removes_the_steady_error() {
     }
     // And it has learnt the disturbance: eta^ = b = 10 N m in [2 s, 4 s).
     let eta = integral[30_000].eta;
-    assert!((eta - Vector::repeat(10.0)).abs().max() < 0.05, "eta^ = {eta}");
+    assert!(
+        (eta - Vector::repeat(10.0)).abs().max() < 0.05,
+        "eta^ = {eta}"
+    );
 }
 
 /// The observer converges: from 0.1 rad of initial error to below a micro-radian within
 /// 50 ms, in every scenario that does not diverge.
 #[test]
 fn observer_converges() {
-    for name in ["paper-nominal", "paper-disturbance-none", "paper-disturbance-integral", "paper-mismatch-integral"] {
+    for name in [
+        "paper-nominal",
+        "paper-disturbance-none",
+        "paper-disturbance-integral",
+        "paper-mismatch-integral",
+    ] {
         let (_, rows, _) = run(name);
         let e0 = rows[0].observer_angle_error().abs().max();
-        assert!((e0 - 0.1).abs() < 1e-12, "{name}: initial observer error {e0}");
+        assert!(
+            (e0 - 0.1).abs() < 1e-12,
+            "{name}: initial observer error {e0}"
+        );
         let late = rows[500..]
             .iter()
             .map(|r| r.observer_angle_error().abs().max())
             .fold(0.0, f64::max);
-        assert!(late < 2e-5, "{name}: observer angle error after 50 ms {late}");
+        assert!(
+            late < 2e-5,
+            "{name}: observer angle error after 50 ms {late}"
+        );
         let settled = rows[(1.0 / 1e-4) as usize..]
             .iter()
             .map(|r| r.observer_angle_error().abs().max())
             .fold(0.0, f64::max);
-        assert!(settled < 1e-6, "{name}: observer angle error after 1 s {settled}");
+        assert!(
+            settled < 1e-6,
+            "{name}: observer angle error after 1 s {settled}"
+        );
     }
 }
 
@@ -149,10 +182,14 @@ fn observer_converges() {
 fn literal_lyapunov_p_diverges_and_is_reported() {
     for name in ["paper-disturbance-lyapunov", "paper-mismatch-lyapunov"] {
         let (s, rows, out) = run(name);
-        let k = out.diverged_at.unwrap_or_else(|| panic!("{name} did not diverge"));
+        let k = out
+            .diverged_at
+            .unwrap_or_else(|| panic!("{name} did not diverge"));
         assert_eq!(rows.len() as u64, k + 1);
         assert!(rows.last().unwrap().diverged(s.bounds.divergence_limit));
-        assert!(rows[..k as usize].iter().all(|r| !r.diverged(s.bounds.divergence_limit)));
+        assert!(rows[..k as usize]
+            .iter()
+            .all(|r| !r.diverged(s.bounds.divergence_limit)));
         let mut a = nmpc_core::Assessor::new(s.bounds);
         rows.iter().for_each(|r| a.push(r));
         let a = a.finish();
@@ -177,13 +214,19 @@ fn torque_limit_clips_and_the_integrator_does_not_wind_up() {
         .find(|(n, _)| *n == "paper-disturbance-integral")
         .unwrap()
         .1
-        .replace("horizon_s = 1e-3", "horizon_s = 1e-3\ntorque_limit_n_m = [300.0, 300.0]");
+        .replace(
+            "horizon_s = 1e-3",
+            "horizon_s = 1e-3\ntorque_limit_n_m = [300.0, 300.0]",
+        );
     let s = Scenario::from_toml(&text, "limited").unwrap();
     let mut rows = Vec::new();
     let out = simulate(&s, |r| rows.push(*r));
     assert_eq!(out.diverged_at, None);
     assert!(rows.iter().all(|r| r.u.abs().max() <= 300.0));
-    assert!(rows[..100].iter().any(|r| r.u.abs().max() == 300.0), "the limit was hit");
+    assert!(
+        rows[..100].iter().any(|r| r.u.abs().max() == 300.0),
+        "the limit was hit"
+    );
     let late = mean_abs_error(&rows, 3.0, 4.0);
     assert!(late.max() < 1e-6, "settled error {late}");
 }

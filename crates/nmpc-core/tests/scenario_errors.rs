@@ -14,7 +14,10 @@ fn load(text: &str) -> Result<Scenario, ScenarioError> {
 }
 
 fn message(text: &str) -> String {
-    load(text).map(|_| ()).expect_err("must be refused").to_string()
+    load(text)
+        .map(|_| ())
+        .expect_err("must be refused")
+        .to_string()
 }
 
 #[test]
@@ -28,13 +31,19 @@ fn unknown_key_is_named() {
 #[test]
 fn wrong_type_is_named() {
     let m = message(&base().replace("duration_s = 6.0", "duration_s = \"six\""));
-    assert!(m.contains("bad.toml") && m.contains("duration_s") && m.contains("six"), "{m}");
+    assert!(
+        m.contains("bad.toml") && m.contains("duration_s") && m.contains("six"),
+        "{m}"
+    );
 }
 
 #[test]
 fn negative_period_is_named() {
     let m = message(&base().replace("period_us = 100.0", "period_us = -100.0"));
-    assert!(m.contains("bad.toml") && m.contains("`period_us` = -100"), "{m}");
+    assert!(
+        m.contains("bad.toml") && m.contains("`period_us` = -100"),
+        "{m}"
+    );
     assert!(m.contains("greater than 0"), "{m}");
 }
 
@@ -42,11 +51,31 @@ fn negative_period_is_named() {
 fn impossible_values_are_named() {
     let cases = [
         ("ka_per_s = 1e4", "ka_per_s = 0.0", "observer.ka_per_s"),
-        ("amplitude_rad = [1.0, 0.8]", "amplitude_rad = [1.0]", "reference.amplitude_rad"),
-        ("window_start_s = 0.5", "window_start_s = 7.0", "bounds.window_start_s"),
-        ("tracking_error_rad = 1e-4", "tracking_error_rad = -1e-4", "bounds.tracking_error_rad"),
-        ("horizon_s = 1e-3", "horizon_s = 1e-3\ntorque_limit_n_m = [100.0, 0.0]", "controller.torque_limit_n_m"),
-        ("omega_rad_s = 1.0", "omega_rad_s = 1.0\nrise_time_s = 1.0", "reference.rise_time_s"),
+        (
+            "amplitude_rad = [1.0, 0.8]",
+            "amplitude_rad = [1.0]",
+            "reference.amplitude_rad",
+        ),
+        (
+            "window_start_s = 0.5",
+            "window_start_s = 7.0",
+            "bounds.window_start_s",
+        ),
+        (
+            "tracking_error_rad = 1e-4",
+            "tracking_error_rad = -1e-4",
+            "bounds.tracking_error_rad",
+        ),
+        (
+            "horizon_s = 1e-3",
+            "horizon_s = 1e-3\ntorque_limit_n_m = [100.0, 0.0]",
+            "controller.torque_limit_n_m",
+        ),
+        (
+            "omega_rad_s = 1.0",
+            "omega_rad_s = 1.0\nrise_time_s = 1.0",
+            "reference.rise_time_s",
+        ),
         ("kind = \"none\"", "kind = \"lyapunov\"", "estimator.p_diag"),
         ("duration_s = 6.0", "duration_s = nan", "duration_s"),
     ];
@@ -60,8 +89,14 @@ fn impossible_values_are_named() {
 
 #[test]
 fn unknown_name_lists_the_builtins() {
-    let m = Scenario::load("no-such-scenario").map(|_| ()).unwrap_err().to_string();
-    assert!(m.contains("no-such-scenario") && m.contains("paper-nominal"), "{m}");
+    let m = Scenario::load("no-such-scenario")
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        m.contains("no-such-scenario") && m.contains("paper-nominal"),
+        "{m}"
+    );
 }
 
 #[test]
@@ -70,12 +105,21 @@ fn missing_file_is_named() {
         .map(|_| ())
         .unwrap_err()
         .to_string();
-    assert!(m.contains("/nonexistent/x.toml") && m.contains("cannot read"), "{m}");
+    assert!(
+        m.contains("/nonexistent/x.toml") && m.contains("cannot read"),
+        "{m}"
+    );
 }
 
 #[test]
 fn lyapunov_p_from_q_is_accepted() {
-    let text = base().replace("kind = \"none\"", "kind = \"lyapunov\"\nq_diag = [1.0, 1.0, 1.0, 1.0]");
+    let text = base().replace(
+        "kind = \"none\"",
+        "kind = \"lyapunov\"\nq_diag = [1.0, 1.0, 1.0, 1.0]",
+    );
     let s = load(&text).unwrap();
-    assert!(matches!(s.estimator, nmpc_core::estimator::EstimatorLaw::Lyapunov { .. }));
+    assert!(matches!(
+        s.estimator,
+        nmpc_core::estimator::EstimatorLaw::Lyapunov { .. }
+    ));
 }

@@ -272,6 +272,8 @@ pub struct Truth {
     pub applied_u: JointVec,
     /// Disturbance `b(t_k)` held over the same interval.
     pub disturbance: JointVec,
+    /// The `eta^` that came with the applied torque (recorded as `eta^_k` of the row).
+    pub applied_eta: JointVec,
     /// `seq` of the command whose torque is applied ([`NO_SEQ`] if none yet).
     pub applied_seq: u64,
     /// `CLOCK_MONOTONIC` ns when the plant woke for tick `k`.
@@ -286,8 +288,34 @@ pub struct Truth {
     pub integration_ns: u64,
     /// 1 when command `k` missed its deadline (the torque was held).
     pub deadline_miss: u32,
-    /// Reserved, 0.
-    pub _pad: u32,
+    /// Why the torque was held: a [`HoldReason`] as `u32` (0 when command `k` was applied).
+    pub hold_reason: u32,
+}
+
+/// Why a plant held its torque instead of applying command `k` ([`Truth::hold_reason`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum HoldReason {
+    /// Command `k` was applied.
+    Applied = 0,
+    /// No command `k` arrived within the budget (a deadline miss).
+    Missing = 1,
+    /// Command `k` had a NaN or infinite entry.
+    NotFinite = 2,
+    /// Command `k` exceeded the divergence or torque limit.
+    OutOfRange = 3,
+}
+
+impl HoldReason {
+    /// The reason from its `u32` form (unknown values read as `Missing`).
+    pub fn from_u32(v: u32) -> Self {
+        match v {
+            0 => Self::Applied,
+            2 => Self::NotFinite,
+            3 => Self::OutOfRange,
+            _ => Self::Missing,
+        }
+    }
 }
 
 impl Truth {
@@ -414,7 +442,7 @@ mod layout {
         assert_eq!(size_of::<Measurement>(), 32 + 3 * 56 + 8 + 8);
         assert_eq!(size_of::<Estimate>(), 32 + 2 * 56 + 16);
         assert_eq!(size_of::<Command>(), 32 + 2 * 56 + 8 + 16);
-        assert_eq!(size_of::<Truth>(), 32 + 4 * 56 + 6 * 8 + 8);
+        assert_eq!(size_of::<Truth>(), 32 + 5 * 56 + 6 * 8 + 8);
         assert_eq!(size_of::<Control>(), 32 + 8 + 4 * 8);
         for a in [
             align_of::<Header>(),
@@ -438,8 +466,8 @@ mod layout {
         assert_eq!(offset_of!(Estimate, measurement_received_ns), 32 + 2 * 56);
         assert_eq!(offset_of!(Command, clipped_mask), 32 + 2 * 56);
         assert_eq!(offset_of!(Command, estimate_received_ns), 32 + 2 * 56 + 8);
-        assert_eq!(offset_of!(Truth, applied_seq), 32 + 4 * 56);
-        assert_eq!(offset_of!(Truth, deadline_miss), 32 + 4 * 56 + 6 * 8);
+        assert_eq!(offset_of!(Truth, applied_seq), 32 + 5 * 56);
+        assert_eq!(offset_of!(Truth, deadline_miss), 32 + 5 * 56 + 6 * 8);
         assert_eq!(offset_of!(Control, t0_ns), 40);
     }
 

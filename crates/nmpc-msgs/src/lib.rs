@@ -52,8 +52,8 @@ pub mod topics;
 pub mod wait;
 
 pub use abi::{
-    flag, to_flag, Command, Control, ControlCommand, Estimate, Header, JointVec, Measurement,
-    TimingMode, TooManyJoints, Truth, ABI_VERSION, MAX_JOINTS, NO_SEQ,
+    flag, to_flag, Command, Control, ControlCommand, Estimate, Header, HoldReason, JointVec,
+    Measurement, TimingMode, TooManyJoints, Truth, ABI_VERSION, MAX_JOINTS, NO_SEQ,
 };
 pub use admin::{
     cleanup_dead_nodes, list_nodes, remove_run_resources, run_files, CleanupReport, NodeInfo,

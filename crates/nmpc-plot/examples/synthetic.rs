@@ -22,11 +22,13 @@ fn synthetic_run(n: usize) -> Vec<Row<2>> {
                 let qr = a[i] * t.sin();
                 let dqr = a[i] * t.cos();
                 let e = 0.02 * s * (-t / 0.5).exp() * (8.0 * t).sin() + 2e-4 * s * dist;
-                let de = 0.02 * s * (-t / 0.5).exp() * (8.0 * (8.0 * t).cos() - 2.0 * (8.0 * t).sin());
+                let de =
+                    0.02 * s * (-t / 0.5).exp() * (8.0 * (8.0 * t).cos() - 2.0 * (8.0 * t).sin());
                 let q = qr + e;
                 let dq = dqr + de;
                 let qhat = q + 0.1 * (-t / 3e-4).exp() + 1e-6 * (3.0 * t).sin();
-                let dqhat = dq - 300.0 * s * (-t / 5e-4).exp() * (t / 2e-4).sin() + 1e-4 * (2.0 * t).cos();
+                let dqhat =
+                    dq - 300.0 * s * (-t / 5e-4).exp() * (t / 2e-4).sin() + 1e-4 * (2.0 * t).cos();
                 let u = if k == 0 {
                     2.7e7 * s
                 } else {
@@ -84,7 +86,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for f in &files {
         println!("wrote {}", f.display());
     }
-    println!("plot_run of {n} rows: {:.1} ms", run_time.as_secs_f64() * 1e3);
+    println!(
+        "plot_run of {n} rows: {:.1} ms",
+        run_time.as_secs_f64() * 1e3
+    );
 
     let mut diverged = rows.clone();
     let k0 = diverged.len() * 3 / 4;
@@ -118,8 +123,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         },
     ];
     let lat_path = out.join("latency.png");
-    plot_latency(&latency, "Loop latency by percentile (synthetic)", Some(100.0), &lat_path)?;
-    println!("wrote {} in {:.1} ms", lat_path.display(), start.elapsed().as_secs_f64() * 1e3);
+    plot_latency(
+        &latency,
+        "Loop latency by percentile (synthetic)",
+        Some(100.0),
+        &lat_path,
+    )?;
+    println!(
+        "wrote {} in {:.1} ms",
+        lat_path.display(),
+        start.elapsed().as_secs_f64() * 1e3
+    );
 
     let rss: Vec<(f64, f64)> = (0..3600)
         .map(|s| (s as f64, 12.0 + 0.3 * (1.0 - (-(s as f64) / 300.0).exp())))
@@ -131,7 +145,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .map(|i| (i as f64 * 10.0, 22.0 + ((i as f64) * 0.7).sin()))
         .collect();
     let rss_path = out.join("rss.png");
-    plot_series(&rss_path, "Resident set size over the soak", "RSS [MiB]", &[("monitor".to_string(), rss)], false)?;
+    plot_series(
+        &rss_path,
+        "Resident set size over the soak",
+        "RSS [MiB]",
+        &[("monitor".to_string(), rss)],
+        false,
+    )?;
     let soak_path = out.join("soak_percentiles.png");
     plot_series(
         &soak_path,

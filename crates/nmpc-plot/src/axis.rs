@@ -114,8 +114,18 @@ impl Axis {
     /// The label of an axis value.
     pub(crate) fn label(&self, v: f64) -> String {
         match self.scale {
-            Scale::Linear => format_linear(v, self.step),
-            Scale::Log10 => format_number(10f64.powf(v)),
+            Scale::Linear => {
+                let sci = self.lo.abs().max(self.hi.abs()) >= 1e5 || self.step < 1e-3;
+                format_linear(v, self.step, sci)
+            }
+            Scale::Log10 => {
+                // A wide log axis labels every tick as a power, not "10000" next to "1e8".
+                if (self.hi > 5.0 || self.lo < -3.0) && v.abs() >= 4.0 - 1e-9 {
+                    trim_exp(format!("{:.2e}", 10f64.powf(v)))
+                } else {
+                    format_number(10f64.powf(v))
+                }
+            }
             Scale::Percentile => {
                 if self.max_at.is_some_and(|m| (v - m).abs() < 1e-9) {
                     return "max".to_string();
@@ -187,21 +197,15 @@ pub(crate) fn sane_bounds(lo: f64, hi: f64) -> (f64, f64) {
     (lo, hi)
 }
 
-/// A 1-2-5 step giving about `target` intervals over `span`.
+/// The smallest 1-2-5 step giving at most about 1.4 `target` intervals over `span`.
 fn nice_step(span: f64, target: f64) -> f64 {
     let raw = span / target;
     let mag = 10f64.powf(raw.log10().floor());
-    let norm = raw / mag;
-    let m = if norm <= 1.0 {
-        1.0
-    } else if norm <= 2.0 {
-        2.0
-    } else if norm <= 5.0 {
-        5.0
-    } else {
-        10.0
-    };
-    m * mag
+    [1.0, 2.0, 5.0]
+        .into_iter()
+        .map(|m| m * mag)
+        .find(|step| span / step <= target * 1.4)
+        .unwrap_or(10.0 * mag)
 }
 
 /// Minor intervals per major one for a 1-2-5 step.
@@ -216,12 +220,12 @@ fn minor_divisions(step: f64) -> f64 {
 
 /// The multiples of `step` within `lo..=hi` (at most a few hundred).
 fn multiples(lo: f64, hi: f64, step: f64) -> Vec<f64> {
-    if !(step > 0.0) || !step.is_finite() {
+    if !(step.is_finite() && step > 0.0) {
         return Vec::new();
     }
     let first = (lo / step - 1e-9).ceil();
     let last = (hi / step + 1e-9).floor();
-    if !(last >= first) || last - first > 500.0 {
+    if first.is_nan() || last.is_nan() || last < first || last - first > 500.0 {
         return Vec::new();
     }
     let mut out = Vec::new();
@@ -258,13 +262,13 @@ fn log_ticks(lo: f64, hi: f64) -> (Vec<f64>, Vec<f64>) {
         return (major, Vec::new());
     }
     let minor_all = with(&[2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0]);
-    for mantissas in [
-        &[1.0][..],
-        &[1.0, 2.0, 5.0][..],
-        &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0][..],
+    for (mantissas, least) in [
+        (&[1.0][..], 4),
+        (&[1.0, 2.0, 5.0][..], 3),
+        (&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0][..], 3),
     ] {
         let major = with(mantissas);
-        if major.len() >= 3 {
+        if major.len() >= least {
             let minor = if mantissas.len() == 1 {
                 minor_all
             } else {
@@ -275,7 +279,7 @@ fn log_ticks(lo: f64, hi: f64) -> (Vec<f64>, Vec<f64>) {
     }
     // Less than a factor of about 3: linear ticks in value space.
     let (a, b) = (10f64.powf(lo), 10f64.powf(hi));
-    let step = nice_step(b - a, 5.0);
+    let step = nice_step(b - a, 6.0);
     let major = multiples(a, b, step)
         .into_iter()
         .filter(|&v| v > 0.0)
@@ -285,17 +289,18 @@ fn log_ticks(lo: f64, hi: f64) -> (Vec<f64>, Vec<f64>) {
     (major, Vec::new())
 }
 
-/// A linear tick label: as many decimals as the step needs, scientific when large or small.
-fn format_linear(v: f64, step: f64) -> String {
+/// A linear tick label: as many decimals as the step needs; scientific when `sci` (set per
+/// axis, so that "-50000" never stands next to "-1e5").
+fn format_linear(v: f64, step: f64, sci: bool) -> String {
     if v == 0.0 {
         return "0".to_string();
     }
     let mag = v.abs();
-    if !(step > 0.0) {
+    if !(step.is_finite() && step > 0.0) {
         return format_number(v);
     }
     let step_exp = step.log10().floor();
-    if mag >= 1e5 || mag < 1e-3 {
+    if sci {
         let digits = (mag.log10().floor() - step_exp).clamp(0.0, 8.0) as usize;
         return trim_exp(format!("{v:.digits$e}"));
     }
@@ -349,7 +354,10 @@ mod tests {
         assert_eq!(a.major, vec![0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0]);
         assert_eq!(a.label(20.0), "20");
         let b = Axis::linear(-0.12, 0.0);
-        assert!(b.major.iter().all(|v| (v * 50.0).round() == v * 50.0 || v.abs() < 1e-12));
+        assert!(b
+            .major
+            .iter()
+            .all(|v| (v * 50.0).round() == v * 50.0 || v.abs() < 1e-12));
         assert_eq!(b.label(-0.1), "-0.10");
     }
 
@@ -372,13 +380,22 @@ mod tests {
             (-1e300, 1e300),
         ] {
             let (a, b) = sane_bounds(lo, hi);
-            assert!(a.is_finite() && b.is_finite() && b > a, "{lo} {hi} -> {a} {b}");
+            assert!(
+                a.is_finite() && b.is_finite() && b > a,
+                "{lo} {hi} -> {a} {b}"
+            );
         }
     }
 
     #[test]
     fn log_ticks_exist_on_short_ranges() {
-        for (lo, hi) in [(1.0, 2.0), (1.3, 1.9), (2.0, 2.05), (0.0, 6.0), (-5.0, 30.0)] {
+        for (lo, hi) in [
+            (1.0, 2.0),
+            (1.3, 1.9),
+            (2.0, 2.05),
+            (0.0, 6.0),
+            (-5.0, 30.0),
+        ] {
             let a = Axis::log10(lo, hi);
             assert!(a.major.len() >= 2, "{lo}..{hi}: {:?}", a.major);
         }
@@ -405,13 +422,5 @@ mod tests {
         assert_eq!(a.map(&-1e30, (0, 100)), 0);
         assert_eq!(a.map(&f64::NAN, (0, 100)), 0);
         assert_eq!(a.map(&0.5, (100, 0)), 50);
-    }
-}
-#[cfg(test)]
-mod debug_tests {
-    #[test]
-    fn dbg_log() {
-        let a = super::Axis::log10(21f64.log10(), 45f64.log10());
-        eprintln!("{:?}", a);
     }
 }

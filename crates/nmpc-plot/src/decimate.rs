@@ -151,7 +151,10 @@ mod tests {
             (f64::INFINITY, 0.0),
         ];
         let segs = decimate(pts, 0.0, 4.0, 100);
-        assert_eq!(segs, vec![vec![(0.0, 1.0), (1.0, 2.0)], vec![(3.0, 1.0), (4.0, 1.0)]]);
+        assert_eq!(
+            segs,
+            vec![vec![(0.0, 1.0), (1.0, 2.0)], vec![(3.0, 1.0), (4.0, 1.0)]]
+        );
     }
 
     #[test]

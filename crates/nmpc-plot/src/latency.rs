@@ -11,13 +11,20 @@ use crate::{LatencySeries, PlotError};
 
 /// Pixel size of a latency plot.
 const SIZE: (u32, u32) = (1200, 720);
+/// The x axis ends at 99.999999 % at most (8 decades of 1 / (1 - p)); higher percentiles
+/// are drawn at its end.
+const MAX_DECADES: f64 = 8.0;
+/// The y axis spans 1e-3 µs to 1e9 µs at most; values beyond are drawn at its edge.
+const Y_DECADES: (f64, f64) = (-3.0, 9.0);
 
 /// Draws a percentile distribution of latencies to `path` (a PNG; its directory is created
 /// if missing).
 ///
 /// The x axis is log10(1 / (1 - p)), labelled "0%", "50%", "90%", "99%", "99.9%", ... up
-/// to the highest percentile given; a point at p = 100 is drawn at an extra tick "max". The
-/// y axis is the latency in µs on a log scale (values <= 0 are drawn at its bottom). One
+/// to the highest percentile given (99.999999 % at most, higher ones are drawn there); a
+/// point at p = 100 is drawn at an extra tick "max". The y axis is the latency in µs on a
+/// log scale in whole decades, within 1e-3..1e9 µs (values <= 0 or beyond are drawn at its
+/// edge). One
 /// line per series; a dashed red line at `budget_us` when it is given (and positive).
 /// Percentiles outside 0..=100 and non-finite values are skipped.
 ///
@@ -46,8 +53,7 @@ pub fn plot_latency(
     if cleaned.iter().all(Vec::is_empty) {
         return Err(PlotError::NoData {
             path: path.to_path_buf(),
-            reason: "no series has a finite percentile in 0..=100 with a finite value"
-                .to_string(),
+            reason: "no series has a finite percentile in 0..=100 with a finite value".to_string(),
         });
     }
 
@@ -56,11 +62,11 @@ pub fn plot_latency(
         .iter()
         .flatten()
         .filter(|(p, _)| *p < 100.0)
-        .map(|(p, _)| percentile_position(*p).min(12.0))
+        .map(|(p, _)| percentile_position(*p).min(MAX_DECADES))
         .fold(0.0f64, f64::max);
     let decades = (top - 1e-9).ceil().max(2.0);
     let has_max = cleaned.iter().flatten().any(|(p, _)| *p >= 100.0);
-    let max_at = has_max.then_some(decades + 0.5);
+    let max_at = has_max.then_some(decades + 0.6);
     let x = Axis::percentile(max_at.unwrap_or(decades), max_at);
 
     // y axis: whole decades around the positive values and the budget.
@@ -74,9 +80,11 @@ pub fn plot_latency(
         (a.min(v), b.max(v))
     });
     let (lo, hi) = if vmin <= vmax {
-        let lo = (vmin.log10() - 0.05).floor();
-        let hi = (vmax.log10() + 0.05).ceil();
-        (lo, hi.max(lo + 1.0))
+        let lo = (vmin.log10() - 0.05)
+            .floor()
+            .clamp(Y_DECADES.0, Y_DECADES.1 - 1.0);
+        let hi = (vmax.log10() + 0.05).ceil().clamp(lo + 1.0, Y_DECADES.1);
+        (lo, hi)
     } else {
         (0.0, 3.0)
     };

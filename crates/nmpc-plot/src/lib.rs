@@ -8,6 +8,8 @@
 //! No function panics on bad data: non-finite values are skipped, huge ones are drawn at the
 //! edge of the axes, and empty inputs give [`PlotError::NoData`].
 
+#![warn(missing_docs)]
+
 mod axis;
 mod canvas;
 mod decimate;

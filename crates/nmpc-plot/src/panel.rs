@@ -4,7 +4,7 @@ use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 
 use crate::axis::Axis;
-use crate::canvas::{Area, DrawError, FONT};
+use crate::canvas::{Area, Canvas, DrawError, FONT};
 
 /// Text sizes, in pixels.
 pub(crate) const TITLE_SIZE: u32 = 24;
@@ -97,9 +97,10 @@ pub(crate) fn draw_panel(area: &Area<'_>, panel: &Panel<'_>) -> Result<(), DrawE
 
     let (ylo, yhi) = (panel.y.lo(), panel.y.hi());
     let (xlo, xhi) = (panel.x.lo(), panel.x.hi());
+    let mut labels: Vec<(f64, &Band)> = Vec::new();
     for band in panel.bands {
         let (x0, x1) = (band.x0.max(xlo), band.x1.min(xhi));
-        if !(x0 <= x1) {
+        if x0.is_nan() || x1.is_nan() || x0 > x1 {
             continue;
         }
         let fill = match band.color {
@@ -111,12 +112,10 @@ pub(crate) fn draw_panel(area: &Area<'_>, panel: &Panel<'_>) -> Result<(), DrawE
             fill.filled(),
         )))?;
         if !band.label.is_empty() {
-            let style = TextStyle::from((FONT, LABEL_SIZE).into_font()).color(&RGBColor(60, 60, 60));
-            chart.draw_series(std::iter::once(
-                EmptyElement::at((x0, yhi)) + Text::new(band.label.clone(), (3, 3), style),
-            ))?;
+            labels.push((x0, band));
         }
     }
+    draw_band_labels(area, &chart, &labels)?;
 
     for hline in panel.hlines {
         let color = hline.color;
@@ -133,27 +132,47 @@ pub(crate) fn draw_panel(area: &Area<'_>, panel: &Panel<'_>) -> Result<(), DrawE
             });
     }
 
+    let base = area.get_base_pixel();
     for line in panel.lines {
         let style = line.color.stroke_width(line.width);
-        let mut labelled = false;
+        let thin = line.color.stroke_width(1);
+        // The legend entry, on an empty series.
+        let label = if line.segments.is_empty() {
+            format!("{} (no finite data)", line.label)
+        } else {
+            line.label.clone()
+        };
+        chart
+            .draw_series(LineSeries::new(std::iter::empty(), style))?
+            .label(label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], style));
+        let w = line.width.max(1) as i32;
+        let shift = (w - 1) / 2;
         for seg in &line.segments {
-            let annotation = if seg.len() == 1 {
-                chart.draw_series(std::iter::once(Circle::new(seg[0], 1, style.filled())))?
-            } else {
-                chart.draw_series(LineSeries::new(seg.iter().copied(), style))?
-            };
-            if !labelled {
-                annotation
-                    .label(line.label.clone())
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], style));
-                labelled = true;
+            let mut px: Vec<(i32, i32)> = seg
+                .iter()
+                .map(|p| {
+                    let (x, y) = chart.backend_coord(p);
+                    (x - base.0, y - base.1)
+                })
+                .collect();
+            px = pixel_m4(&px);
+            if px.len() == 1 {
+                area.draw(&Circle::new(px[0], 2, style.filled()))?;
+                continue;
             }
-        }
-        if !labelled {
-            chart
-                .draw_series(LineSeries::new(std::iter::empty(), style))?
-                .label(format!("{} (no finite data)", line.label))
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], style));
+            // Plotters strokes wide lines as polygons, whose joins spike where a decimated
+            // line turns back within a pixel column: a wide line is 1-pixel lines side by side.
+            for ox in 0..w {
+                for oy in 0..w {
+                    area.draw(&PathElement::new(
+                        px.iter()
+                            .map(|&(x, y)| (x + ox - shift, y + oy - shift))
+                            .collect::<Vec<_>>(),
+                        thin,
+                    ))?;
+                }
+            }
         }
     }
 
@@ -177,7 +196,100 @@ pub(crate) fn draw_panel(area: &Area<'_>, panel: &Panel<'_>) -> Result<(), DrawE
     Ok(())
 }
 
+/// Labels the shaded bands inside the plot: windows at the top, from their start, stacked in
+/// rows so that labels never overlap; the diverged tail at the bottom (clear of the legend at
+/// the upper right). A label that would run past the right edge is moved left to end there.
+fn draw_band_labels<'a>(
+    area: &Area<'a>,
+    chart: &ChartContext<'a, Canvas<'a>, Cartesian2d<Axis, Axis>>,
+    labels: &[(f64, &Band)],
+) -> Result<(), DrawError> {
+    let style = TextStyle::from((FONT, LABEL_SIZE).into_font()).color(&RGBColor(60, 60, 60));
+    let base = area.get_base_pixel();
+    let (xr, yr) = chart.plotting_area().get_pixel_range();
+    let (left, right) = (xr.start - base.0, xr.end - base.0);
+    let (top, bottom) = (yr.start - base.1, yr.end - base.1);
+    let row_h = LABEL_SIZE as i32 + 3;
+    // Occupied x spans per row at the top.
+    let mut rows: Vec<Vec<(i32, i32)>> = Vec::new();
+    for (x0, band) in labels {
+        let (w, _) = area.estimate_text_size(&band.label, &style)?;
+        let w = w as i32;
+        let start = chart.backend_coord(&(*x0, 0.0)).0 - base.0 + 3;
+        let x = start.min(right - w - 3).max(left + 3);
+        let y = match band.color {
+            Some(_) => {
+                let span = (x - 4, x + w + 4);
+                let free =
+                    |row: &Vec<(i32, i32)>| row.iter().all(|&(a, b)| span.1 <= a || b <= span.0);
+                let k = match rows.iter().position(free) {
+                    Some(k) => k,
+                    None => {
+                        rows.push(Vec::new());
+                        rows.len() - 1
+                    }
+                };
+                rows[k].push(span);
+                top + 3 + k as i32 * row_h
+            }
+            None => bottom - row_h - 1,
+        };
+        area.draw(&Text::new(band.label.clone(), (x, y), style.clone()))?;
+    }
+    Ok(())
+}
+
 /// Splits `root` into a title strip and the rest; draws `title` centred in the strip.
 pub(crate) fn titled<'a>(root: &Area<'a>, title: &str) -> Result<Area<'a>, DrawError> {
     Ok(root.titled(title, (FONT, TITLE_SIZE))?)
+}
+
+/// The first, lowest, highest and last point of each run of points in the same pixel column,
+/// in their order: the same pixels as the whole polyline, at most four points a column.
+pub(crate) fn pixel_m4(px: &[(i32, i32)]) -> Vec<(i32, i32)> {
+    let mut out = Vec::with_capacity(px.len().min(4096));
+    let mut start = 0;
+    while start < px.len() {
+        let col = px[start].0;
+        let mut end = start + 1;
+        while end < px.len() && px[end].0 == col {
+            end += 1;
+        }
+        let run = &px[start..end];
+        let (mut lo, mut hi) = (0, 0);
+        for (i, p) in run.iter().enumerate() {
+            if p.1 < run[lo].1 {
+                lo = i;
+            }
+            if p.1 > run[hi].1 {
+                hi = i;
+            }
+        }
+        let mut keep = [0, lo, hi, run.len() - 1];
+        keep.sort_unstable();
+        let mut prev = usize::MAX;
+        for k in keep {
+            if k != prev && out.last() != Some(&run[k]) {
+                out.push(run[k]);
+            }
+            prev = k;
+        }
+        start = end;
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::pixel_m4;
+
+    #[test]
+    fn pixel_m4_keeps_extremes_per_column() {
+        let px = [(0, 5), (0, 1), (0, 9), (0, 4), (1, 4), (2, 3), (2, 3)];
+        assert_eq!(
+            pixel_m4(&px),
+            vec![(0, 5), (0, 1), (0, 9), (0, 4), (1, 4), (2, 3)]
+        );
+        assert!(pixel_m4(&[]).is_empty());
+    }
 }

@@ -1,6 +1,7 @@
 //! The figures of one run: angles, torques, observer errors, disturbance estimates.
 
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
 use nmpc_core::Row;
 use plotters::prelude::*;
@@ -50,6 +51,8 @@ struct PanelRow<const N: usize> {
     y_label: &'static str,
     traces: Vec<Trace<N>>,
     zoom: Zoom,
+    /// Whether the full-run panels name the largest value of their first trace.
+    show_peak: bool,
 }
 
 /// What every figure of a run shares: time span, divergence, windows.
@@ -70,8 +73,9 @@ struct RunInfo<'a, const N: usize> {
 /// Gu (2009):
 /// - `angles.png`: q_i with the reference qr_i, and below it the tracking error
 ///   e_i = q_i - qr_i;
-/// - `torques.png`: the applied torque u_i over the whole run, and below it over
-///   t >= t0 + 10 ms (the first torque after start is about 2.7e7 N m, the rest hundreds);
+/// - `torques.png`: the applied torque u_i over the whole run (its caption names the peak),
+///   and below it over t >= t0 + 10 ms (the first torque after start is about 2.7e7 N m,
+///   the rest hundreds);
 /// - `observer_errors.png`: q_i - qhat_i and dq_i - dqhat_i;
 /// - `eta.png`: the disturbance estimate eta_i.
 ///
@@ -94,10 +98,15 @@ pub fn plot_run<const N: usize>(
     marks: &[Window],
 ) -> Result<Vec<PathBuf>, PlotError> {
     ensure_dir(out_dir)?;
-    let paths: Vec<PathBuf> = ["angles.png", "torques.png", "observer_errors.png", "eta.png"]
-        .iter()
-        .map(|name| out_dir.join(name))
-        .collect();
+    let paths: Vec<PathBuf> = [
+        "angles.png",
+        "torques.png",
+        "observer_errors.png",
+        "eta.png",
+    ]
+    .iter()
+    .map(|name| out_dir.join(name))
+    .collect();
     let no_data = |reason: &str| PlotError::NoData {
         path: paths[0].clone(),
         reason: reason.to_string(),
@@ -115,7 +124,7 @@ pub fn plot_run<const N: usize>(
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), t| {
             (a.min(t), b.max(t))
         });
-    if !(t_lo <= t_hi) {
+    if t_lo > t_hi {
         return Err(no_data("no row has a finite time stamp"));
     }
     let (t_lo, t_hi) = if t_hi > t_lo {
@@ -148,8 +157,9 @@ pub fn plot_run<const N: usize>(
     if let Some(t) = diverged_at {
         bands.push(Band {
             x0: t,
-            x1: t_hi,
-            label: format!("diverged at t = {}", crate::axis::format_number(t)),
+            // To the right edge of the plot, past the last row.
+            x1: f64::INFINITY,
+            label: format!("diverged (t ≥ {} s)", crate::axis::format_number(t)),
             color: None,
         });
     }
@@ -168,31 +178,54 @@ pub fn plot_run<const N: usize>(
         ("observer estimation errors", observer_rows()),
         ("disturbance estimates", eta_rows()),
     ];
-    // Two cores: draw the figures in parallel, report the first failure in file order.
+    let heading = |what: &str| {
+        let mut h = if title.is_empty() {
+            let mut c = what.chars();
+            c.next()
+                .map(|f| f.to_uppercase().chain(c).collect())
+                .unwrap_or_default()
+        } else {
+            format!("{title}: {what}")
+        };
+        if let Some(t) = info.diverged_at {
+            h.push_str(&format!(" (diverged at t = {t:.4} s)"));
+        }
+        h
+    };
+    // Draw the figures in parallel (a thread that cannot be started draws in this one) and
+    // report the first failure in file order.
+    let jobs: Vec<_> = figures
+        .iter()
+        .zip(&paths)
+        .map(|((what, panel_rows), path)| {
+            let info = &info;
+            let heading = heading(what);
+            let job = move || draw_figure(path, &heading, info, panel_rows);
+            (Mutex::new(Some(job)), path)
+        })
+        .collect();
+    let take = |job: &Mutex<Option<_>>| job.lock().ok().and_then(|mut j| j.take());
     let results: Vec<Result<(), PlotError>> = std::thread::scope(|s| {
-        let handles: Vec<_> = figures
+        let handles: Vec<_> = jobs
             .iter()
-            .zip(&paths)
-            .map(|((what, panel_rows), path)| {
-                let info = &info;
-                s.spawn(move || {
-                    let heading = match (title.is_empty(), info.diverged_at) {
-                        (true, None) => format!("{}{}", what[..1].to_uppercase(), &what[1..]),
-                        (false, None) => format!("{title}: {what}"),
-                        (true, Some(t)) => format!("{what} (diverged at t = {t:.4} s)"),
-                        (false, Some(t)) => format!("{title}: {what} (diverged at t = {t:.4} s)"),
-                    };
-                    draw_figure(path, &heading, info, panel_rows)
-                })
+            .map(|(job, _)| {
+                std::thread::Builder::new()
+                    .name("nmpc-plot".to_string())
+                    .spawn_scoped(s, || take(job).map(|f| f()))
+                    .ok()
             })
             .collect();
         handles
             .into_iter()
-            .zip(&paths)
-            .map(|(h, path)| {
-                h.join().unwrap_or_else(|_| {
+            .zip(&jobs)
+            .map(|(handle, (job, path))| {
+                let outcome = match handle {
+                    Some(h) => h.join().ok().flatten(),
+                    None => take(job).map(|f| f()),
+                };
+                outcome.unwrap_or_else(|| {
                     Err(PlotError::Draw {
-                        path: path.clone(),
+                        path: (*path).clone(),
                         message: "the drawing thread panicked".to_string(),
                     })
                 })
@@ -225,6 +258,7 @@ fn angle_rows<const N: usize>() -> Vec<PanelRow<N>> {
                 },
             ],
             zoom: Zoom::Never,
+            show_peak: false,
         },
         PanelRow {
             caption: |i| format!("Joint {i}: tracking error e{i} = q{i} - qr{i}"),
@@ -236,6 +270,7 @@ fn angle_rows<const N: usize>() -> Vec<PanelRow<N>> {
                 width: 1,
             }],
             zoom: Zoom::Auto,
+            show_peak: false,
         },
     ]
 }
@@ -251,6 +286,7 @@ fn torque_rows<const N: usize>() -> Vec<PanelRow<N>> {
             width: 1,
         }],
         zoom: Zoom::Always,
+        show_peak: true,
     }]
 }
 
@@ -266,6 +302,7 @@ fn observer_rows<const N: usize>() -> Vec<PanelRow<N>> {
                 width: 1,
             }],
             zoom: Zoom::Auto,
+            show_peak: false,
         },
         PanelRow {
             caption: |i| format!("Joint {i}: observer velocity error dq{i} - dqhat{i}"),
@@ -277,6 +314,7 @@ fn observer_rows<const N: usize>() -> Vec<PanelRow<N>> {
                 width: 1,
             }],
             zoom: Zoom::Auto,
+            show_peak: false,
         },
     ]
 }
@@ -292,6 +330,7 @@ fn eta_rows<const N: usize>() -> Vec<PanelRow<N>> {
             width: 1,
         }],
         zoom: Zoom::Auto,
+        show_peak: false,
     }]
 }
 
@@ -319,6 +358,20 @@ fn value_range<const N: usize>(
         }
     }
     (lo <= hi).then_some((lo, hi))
+}
+
+/// The time and value of the largest finite |value| of `get` for joint `joint`, over the
+/// rows that set ranges.
+fn peak<const N: usize>(info: &RunInfo<'_, N>, get: Getter<N>, joint: usize) -> Option<(f64, f64)> {
+    info.rows[..info.range_end]
+        .iter()
+        .filter(|r| r.t.is_finite())
+        .map(|r| (r.t, get(r, joint)))
+        .filter(|(_, v)| v.is_finite())
+        .fold(None, |best: Option<(f64, f64)>, (t, v)| match best {
+            Some((_, b)) if b.abs() >= v.abs() => best,
+            _ => Some((t, v)),
+        })
 }
 
 /// The y axis for a value range: 5 % padding, a default when there is no data.
@@ -370,61 +423,78 @@ fn draw_figure<const N: usize>(
 
     let width = PANEL_W * N as u32;
     let height = TITLE_H + PANEL_H * layout.len() as u32;
-    render(path, (width, height), |root: &Area<'_>| -> Result<(), DrawError> {
-        let body = titled(root, heading)?;
-        let areas = body.split_evenly((layout.len(), N));
-        for (k, (pr, zoomed)) in layout.iter().enumerate() {
-            let (t0, t1) = if *zoomed {
-                (zoom_from, info.t_hi)
-            } else {
-                (info.t_lo, info.t_hi)
-            };
-            for j in 0..N {
-                let area = &areas[k * N + j];
-                let joint = j + 1;
-                let x = Axis::linear(t0, t1);
-                let y = y_axis(value_range(info, &pr.traces, j, t0, t1));
-                let columns = (PANEL_W as usize).saturating_sub(100);
-                let lines: Vec<Line> = pr
-                    .traces
-                    .iter()
-                    .map(|tr| Line {
-                        label: (tr.label)(joint),
-                        color: tr.color,
-                        width: tr.width,
-                        segments: decimate(
-                            info.rows.iter().map(|r| (r.t, (tr.get)(r, j))),
-                            t0,
-                            t1,
-                            columns,
-                        ),
-                    })
-                    .collect();
-                let mut caption = (pr.caption)(joint);
-                if *zoomed {
-                    caption.push_str(&format!(
-                        " (t >= {} s)",
-                        crate::axis::format_number(zoom_from)
-                    ));
+    render(
+        path,
+        (width, height),
+        |root: &Area<'_>| -> Result<(), DrawError> {
+            let body = titled(root, heading)?;
+            let areas = body.split_evenly((layout.len(), N));
+            for (k, (pr, zoomed)) in layout.iter().enumerate() {
+                // A little room on the sides, so a spike at the first or last row is not
+                // drawn on the axis.
+                let pad = (info.t_hi - info.t_lo) * 0.01;
+                let (t0, t1) = if *zoomed {
+                    (zoom_from, info.t_hi + pad)
+                } else {
+                    (info.t_lo - pad, info.t_hi + pad)
+                };
+                for j in 0..N {
+                    let area = &areas[k * N + j];
+                    let joint = j + 1;
+                    let x = Axis::linear(t0, t1);
+                    let y = y_axis(value_range(info, &pr.traces, j, t0, t1));
+                    // Twice the pixel columns; the panel reduces to exact pixels when drawing.
+                    let columns = 2 * PANEL_W as usize;
+                    let lines: Vec<Line> = pr
+                        .traces
+                        .iter()
+                        .map(|tr| Line {
+                            label: (tr.label)(joint),
+                            color: tr.color,
+                            width: tr.width,
+                            segments: decimate(
+                                info.rows.iter().map(|r| (r.t, (tr.get)(r, j))),
+                                t0,
+                                t1,
+                                columns,
+                            ),
+                        })
+                        .collect();
+                    let mut caption = (pr.caption)(joint);
+                    if pr.show_peak && !*zoomed {
+                        if let Some((t, v)) = peak(info, pr.traces[0].get, j) {
+                            caption.push_str(&format!(
+                                ", peak {} at t = {} s",
+                                crate::axis::format_number(v),
+                                crate::axis::format_number(t)
+                            ));
+                        }
+                    }
+                    if *zoomed {
+                        caption.push_str(&format!(
+                            " (t ≥ {} s)",
+                            crate::axis::format_number(zoom_from)
+                        ));
+                    }
+                    let no_data = lines.iter().all(|l| l.segments.is_empty());
+                    draw_panel(
+                        area,
+                        &Panel {
+                            caption: &caption,
+                            x_label: "t [s]",
+                            y_label: pr.y_label,
+                            x,
+                            y,
+                            lines: &lines,
+                            bands: &info.bands,
+                            hlines: &[],
+                            note: no_data.then_some("no finite data"),
+                            legend_at: SeriesLabelPosition::UpperRight,
+                        },
+                    )?;
                 }
-                let no_data = lines.iter().all(|l| l.segments.is_empty());
-                draw_panel(
-                    area,
-                    &Panel {
-                        caption: &caption,
-                        x_label: "t [s]",
-                        y_label: pr.y_label,
-                        x,
-                        y,
-                        lines: &lines,
-                        bands: &info.bands,
-                        hlines: &[],
-                        note: no_data.then_some("no finite data"),
-                        legend_at: SeriesLabelPosition::UpperRight,
-                    },
-                )?;
             }
-        }
-        Ok(())
-    })
+            Ok(())
+        },
+    )
 }

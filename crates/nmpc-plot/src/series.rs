@@ -14,7 +14,7 @@ use crate::PlotError;
 const SIZE: (u32, u32) = (1200, 680);
 
 /// Draws `series` (name, (x, y) points) as lines against time: [`plot_xy`] with the x axis
-/// labelled "t [s]".
+/// labelled `t [s]`.
 pub fn plot_series(
     path: &Path,
     title: &str,
@@ -28,7 +28,8 @@ pub fn plot_series(
 /// Draws `series` (name, (x, y) points, in drawing order) as lines to `path` (a PNG; its
 /// directory is created if missing), with a log10 y axis when `log_y`.
 ///
-/// Non-finite points (and, with `log_y`, points with y <= 0) are skipped and break the line.
+/// Non-finite points, points beyond 1e15 in magnitude and, with `log_y`, points with y <= 0
+/// are skipped and break the line.
 /// Long series in x order are decimated per pixel column (first, min, max, last).
 ///
 /// Errors: [`PlotError::NoData`] when no series has a usable point; the others when the
@@ -45,17 +46,22 @@ pub fn plot_xy(
         x.is_finite()
             && y.is_finite()
             && x.abs() <= AXIS_CAP
-            && if log_y { y > 0.0 } else { y.abs() <= AXIS_CAP }
+            && y.abs() <= AXIS_CAP
+            && (!log_y || y > 0.0)
     };
     let ty = |y: f64| if log_y { y.log10() } else { y };
     let mut xr = (f64::INFINITY, f64::NEG_INFINITY);
     let mut yr = (f64::INFINITY, f64::NEG_INFINITY);
-    for p in series.iter().flat_map(|(_, pts)| pts.iter()).filter(|p| usable(p)) {
+    for p in series
+        .iter()
+        .flat_map(|(_, pts)| pts.iter())
+        .filter(|p| usable(p))
+    {
         xr = (xr.0.min(p.0), xr.1.max(p.0));
         let y = ty(p.1);
         yr = (yr.0.min(y), yr.1.max(y));
     }
-    if !(xr.0 <= xr.1) {
+    if xr.0 > xr.1 {
         return Err(PlotError::NoData {
             path: path.to_path_buf(),
             reason: if log_y {
@@ -73,7 +79,8 @@ pub fn plot_xy(
     } else {
         Axis::linear(yr.0 - pad, yr.1 + pad)
     };
-    let columns = SIZE.0 as usize;
+    // Twice the pixel columns; the panel reduces to exact pixels when drawing.
+    let columns = 2 * SIZE.0 as usize;
     let lines: Vec<Line> = series
         .iter()
         .enumerate()

@@ -1,0 +1,133 @@
+//! What every process of the loop shares: the command line the launcher passes, loading the
+//! scenario, logging and the real-time setup. Kept out of the loops themselves.
+
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::{Args, ValueEnum};
+use nmpc_core::Scenario;
+use nmpc_msgs::{RunId, TimingMode};
+use nmpc_rt::{RtConfig, RtReport};
+
+/// Exit code for bad arguments or a bad scenario (clap uses 2 too).
+pub const EXIT_USAGE: i32 = 2;
+
+/// How the plant paces the loop (DESIGN.md section 6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Mode {
+    /// Absolute deadlines t0 + k h; a late command is a deadline miss.
+    Realtime,
+    /// No clock: the plant waits for every command (a watchdog fails a dead peer).
+    Lockstep,
+}
+
+impl Mode {
+    /// The name used in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Realtime => "realtime",
+            Mode::Lockstep => "lockstep",
+        }
+    }
+
+    /// The ABI's form.
+    pub fn timing(self) -> TimingMode {
+        match self {
+            Mode::Realtime => TimingMode::Realtime,
+            Mode::Lockstep => TimingMode::Lockstep,
+        }
+    }
+}
+
+/// The arguments every process takes (the launcher passes them).
+#[derive(Args, Debug, Clone)]
+pub struct NodeArgs {
+    /// The run's id: it names the iceoryx2 prefix `nmpc_<run>.` that isolates this run.
+    #[arg(long)]
+    pub run: String,
+    /// A built-in scenario name or a scenario TOML file.
+    #[arg(long, default_value = nmpc_core::DEFAULT_SCENARIO)]
+    pub scenario: String,
+    /// Override the scenario's duration, s.
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Timing mode.
+    #[arg(long, value_enum, default_value_t = Mode::Realtime)]
+    pub mode: Mode,
+    /// SCHED_FIFO priority (1-99) for the loop thread; none keeps normal scheduling.
+    #[arg(long)]
+    pub priority: Option<i32>,
+    /// Pin the loop thread to this CPU.
+    #[arg(long)]
+    pub cpu: Option<usize>,
+    /// mlockall(MCL_CURRENT | MCL_FUTURE) and prefault the stack.
+    #[arg(long)]
+    pub mlock: bool,
+    /// Timer slack of the loop thread, ns (normal scheduling only; 1 is the minimum).
+    #[arg(long)]
+    pub timer_slack_ns: Option<u64>,
+}
+
+impl NodeArgs {
+    /// The run id.
+    pub fn run_id(&self) -> Result<RunId> {
+        RunId::new(&self.run).with_context(|| format!("--run {:?}", self.run))
+    }
+
+    /// The validated scenario (with `--duration` applied).
+    pub fn scenario(&self) -> Result<Scenario, nmpc_core::ScenarioError> {
+        let s = Scenario::load(&self.scenario)?;
+        match self.duration {
+            Some(d) => s.with_duration(d),
+            None => Ok(s),
+        }
+    }
+
+    /// The real-time setup these arguments ask for.
+    pub fn rt_config(&self) -> RtConfig {
+        RtConfig {
+            priority: self.priority,
+            core: self.cpu,
+            mlock: self.mlock,
+            dma_latency: false,
+            prefault_stack_bytes: if self.mlock { 512 * 1024 } else { 0 },
+            timer_slack_ns: self.timer_slack_ns,
+        }
+    }
+
+    /// Applies the real-time setup, logging what the system refused (the run goes on).
+    /// Call before creating the iceoryx2 node so that mlockall covers its shared memory.
+    /// Keep the report alive for the whole run.
+    pub fn apply_rt(&self, who: &str) -> RtReport {
+        let report = nmpc_rt::apply(&self.rt_config());
+        report.log(who);
+        report
+    }
+}
+
+/// Starts logging to stderr (RUST_LOG filters; default `info`), prefixed by the process role.
+pub fn init_logging() {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+/// Loads the scenario or exits with [`EXIT_USAGE`] and a message naming what was wrong.
+pub fn scenario_or_exit(args: &NodeArgs, who: &str) -> Scenario {
+    match args.scenario() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("{who}: error: {e}");
+            std::process::exit(EXIT_USAGE);
+        }
+    }
+}
+
+/// Nanoseconds of a `Duration`, saturating.
+pub fn ns(d: Duration) -> u64 {
+    u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
+}
