@@ -1,15 +1,14 @@
 //! `launch simulate`: the whole algorithm in one process with no IPC.
 
-use std::fs::File;
-use std::io::BufWriter;
 use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
 use nmpc_core::report::RunReport;
-use nmpc_core::{simulate, Assessor, CsvWriter, Row, JOINTS};
+use nmpc_core::{simulate, Assessor, Row, Scenario, JOINTS};
+use nmpc_node::outputs::{trajectory_writer, write_plots, write_report};
 
-use crate::output::{load_scenario, out_dir, write_plots, write_report};
+use crate::output::{load_scenario, out_dir};
 use crate::{ScenarioArgs, EXIT_USAGE};
 
 /// Runs the command; prints the summary and returns 0 (bounds held), 1 (violated or
@@ -31,12 +30,9 @@ pub fn run(args: &ScenarioArgs, plots: bool) -> ExitCode {
     }
 }
 
-fn run_scenario(args: &ScenarioArgs, scenario: &nmpc_core::Scenario, plots: bool) -> Result<u8> {
+fn run_scenario(args: &ScenarioArgs, scenario: &Scenario, plots: bool) -> Result<u8> {
     let dir = out_dir(args, scenario, "simulate")?;
-    let csv_path = dir.join("trajectory.csv");
-    let file =
-        File::create(&csv_path).with_context(|| format!("creating {}", csv_path.display()))?;
-    let mut csv = CsvWriter::new(BufWriter::with_capacity(1 << 20, file), JOINTS)?;
+    let (csv_path, mut csv) = trajectory_writer(&dir)?;
     let mut assessor = Assessor::<JOINTS>::new(scenario.bounds);
     let mut rows: Vec<Row<JOINTS>> = Vec::with_capacity(scenario.ticks as usize);
     let mut io_error = None;
@@ -64,7 +60,7 @@ fn run_scenario(args: &ScenarioArgs, scenario: &nmpc_core::Scenario, plots: bool
     );
     write_report(&dir, &report)?;
     if plots {
-        write_plots(&dir, scenario, &rows, "simulate")?;
+        write_plots(&dir, scenario, &rows, "simulate", &[])?;
     }
     print!("{}", report.summary());
     println!("output   {}", dir.display());

@@ -1,6 +1,8 @@
 //! What every process of the loop shares: the command line the launcher passes, loading the
 //! scenario, logging and the real-time setup. Kept out of the loops themselves.
 
+pub mod outputs;
+
 use std::time::Duration;
 
 use anyhow::{Context, Result};
