@@ -1,1 +1,94 @@
-//! Helpers for the system tests that start the real processes.
+//! Helpers for the system tests: find the built binaries, run `launch`, read its outputs.
+//!
+//! The binaries are the workspace's own, built beside the test executable
+//! (`cargo build --release --workspace --bins` first; the README's test command does).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The directory holding the workspace's binaries for this test build's profile.
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable");
+    // target/<profile>/deps/<test> -> target/<profile>
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("target directory")
+        .to_path_buf()
+}
+
+/// The path of a workspace binary, checked to exist.
+pub fn bin(name: &str) -> PathBuf {
+    let p = bin_dir().join(name);
+    assert!(
+        p.exists(),
+        "{} is missing: run `cargo build --release --workspace --bins` before the tests",
+        p.display()
+    );
+    p
+}
+
+/// Checks that the four process binaries `launch run` starts are built.
+pub fn require_loop_binaries() {
+    for name in ["plant-proc", "observer-proc", "controller-proc", "monitor"] {
+        bin(name);
+    }
+}
+
+/// Runs `launch` with `args`, returning its output.
+pub fn launch(args: &[&str]) -> Output {
+    Command::new(bin("launch"))
+        .args(args)
+        .output()
+        .expect("running launch")
+}
+
+/// A unique run id for this test process.
+pub fn run_id(tag: &str) -> String {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static N: AtomicU32 = AtomicU32::new(0);
+    format!("t{tag}{}n{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed))
+}
+
+/// Reads `report.json` from an output directory.
+pub fn report(dir: &Path) -> serde_json::Value {
+    let path = dir.join("report.json");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// The files of a run left in shared memory (`/dev/shm`, `/tmp/iceoryx2`).
+pub fn leftovers(run: &str) -> Vec<PathBuf> {
+    let id = nmpc_msgs::RunId::new(run).expect("run id");
+    nmpc_msgs::run_files(&id).expect("listing run files")
+}
+
+/// Panics with the process output when `out` did not exit with `code`.
+pub fn assert_exit(out: &Output, code: i32, what: &str) {
+    assert_eq!(
+        out.status.code(),
+        Some(code),
+        "{what}: exit {:?}\n--- stdout\n{}\n--- stderr\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// `trajectory.csv` of a directory.
+pub fn trajectory(dir: &Path) -> String {
+    let path = dir.join("trajectory.csv");
+    std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// The first line where two CSV texts differ, for a readable failure.
+pub fn first_difference(a: &str, b: &str) -> Option<(usize, String, String)> {
+    let (mut la, mut lb) = (a.lines(), b.lines());
+    let mut i = 0;
+    loop {
+        match (la.next(), lb.next()) {
+            (None, None) => return None,
+            (x, y) if x == y => i += 1,
+            (x, y) => return Some((i, x.unwrap_or("<end>").into(), y.unwrap_or("<end>").into())),
+        }
+    }
+}

@@ -2,6 +2,7 @@
 //!
 //! - `launch scenarios`: the built-in scenarios.
 //! - `launch simulate`: the whole algorithm in one process, no IPC (the reference).
+//! - `launch run`: the four processes over iceoryx2 (the default when no command is given).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -9,6 +10,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod output;
+mod run;
 mod simulate;
 
 /// Exit code for bad arguments or a bad scenario file.
@@ -21,8 +23,9 @@ pub const EXIT_USAGE: u8 = 2;
     about = "Robust NMPC for a two-link arm (Merabet & Gu 2009)"
 )]
 struct Cli {
+    /// What to do (default: `run`, the default scenario in realtime mode).
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
 #[derive(Subcommand, Debug)]
@@ -31,6 +34,8 @@ enum Command {
     Scenarios,
     /// Run a scenario in one process with no IPC: the reference the other modes are held to.
     Simulate(SimulateArgs),
+    /// Run a scenario as four processes over iceoryx2 (plant, observer, controller, monitor).
+    Run(run::RunArgs),
 }
 
 /// Arguments shared by the commands that run a scenario.
@@ -65,7 +70,13 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    match cli.command {
+    let command = cli
+        .command
+        .unwrap_or_else(|| match Cli::parse_from(["launch", "run"]).command {
+            Some(c) => c,
+            None => unreachable!("`launch run` parses to the run command"),
+        });
+    match command {
         Command::Scenarios => {
             for (name, text) in nmpc_core::scenario::BUILTIN {
                 let desc = nmpc_core::Scenario::from_toml(text, name)
@@ -81,5 +92,6 @@ fn main() -> ExitCode {
             ExitCode::SUCCESS
         }
         Command::Simulate(args) => simulate::run(&args.common, !args.no_plots),
+        Command::Run(args) => run::run(&args),
     }
 }

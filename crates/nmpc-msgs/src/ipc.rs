@@ -13,6 +13,11 @@ use crate::error::IpcError;
 use crate::topics::{RunId, Topic, Topics};
 use crate::Message;
 
+/// The publish-subscribe service of a topic carrying `M`.
+type PubSubFactory<M> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, M, ()>;
+/// The event service paired with a topic.
+type EventFactory = iceoryx2::service::port_factory::event::PortFactory<Svc>;
+
 /// The iceoryx2 service flavour used everywhere: inter-process, single-threaded ports.
 pub type Svc = ipc::Service;
 
@@ -167,7 +172,7 @@ fn open_pubsub<M: Message>(
     node: &Node<Svc>,
     name: &str,
     qos: &ServiceQos,
-) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, M, ()>, IpcError> {
+) -> Result<PubSubFactory<M>, IpcError> {
     node.service_builder(&service_name(name)?)
         .publish_subscribe::<M>()
         .max_publishers(qos.max_publishers)
@@ -184,11 +189,7 @@ fn open_pubsub<M: Message>(
         })
 }
 
-fn open_event(
-    node: &Node<Svc>,
-    name: &str,
-    qos: &ServiceQos,
-) -> Result<iceoryx2::service::port_factory::event::PortFactory<Svc>, IpcError> {
+fn open_event(node: &Node<Svc>, name: &str, qos: &ServiceQos) -> Result<EventFactory, IpcError> {
     node.service_builder(&service_name(name)?)
         .event()
         .max_notifiers(qos.max_publishers)
@@ -204,6 +205,108 @@ fn open_event(
         })
 }
 
+/// How many ports a topic has right now, as iceoryx2's dynamic service config reports them
+/// (a port counts from its creation until it is dropped, or until a dead process's ports are
+/// cleaned up).
+///
+/// A subscriber created before a sample is sent receives it: the publisher connects to every
+/// subscriber registered in the service inside `send()`, and the samples wait in that
+/// connection until the subscriber's first `receive()` maps it. So "the expected counts are
+/// reached" is the condition for starting a run without losing its first samples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct PortCounts {
+    /// Publishers of the publish-subscribe service (0 or 1 here).
+    pub publishers: usize,
+    /// Subscribers of the publish-subscribe service.
+    pub subscribers: usize,
+    /// Notifiers of the paired event service (one per [`Publisher`]).
+    pub notifiers: usize,
+    /// Listeners of the paired event service (one per [`Subscriber`]).
+    pub listeners: usize,
+}
+
+impl PortCounts {
+    /// True when the topic has `publishers` publishers (with their notifiers) and at least
+    /// `subscribers` subscribers (with their listeners). Extra subscribers (a second monitor,
+    /// a test probe) are allowed; a missing or extra publisher is not.
+    pub fn satisfies(&self, publishers: usize, subscribers: usize) -> bool {
+        self.publishers == publishers
+            && self.notifiers == publishers
+            && self.subscribers >= subscribers
+            && self.listeners >= subscribers
+    }
+}
+
+impl core::fmt::Display for PortCounts {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(
+            f,
+            "{} publisher(s) / {} notifier(s), {} subscriber(s) / {} listener(s)",
+            self.publishers, self.notifiers, self.subscribers, self.listeners
+        )
+    }
+}
+
+fn counts_of<M: Message>(pubsub: &PubSubFactory<M>, event: &EventFactory) -> PortCounts {
+    let ps = pubsub.dynamic_config();
+    let ev = event.dynamic_config();
+    PortCounts {
+        publishers: ps.number_of_publishers(),
+        subscribers: ps.number_of_subscribers(),
+        notifiers: ev.number_of_notifiers(),
+        listeners: ev.number_of_listeners(),
+    }
+}
+
+/// A handle on a topic's two services that owns no port: for a process that must watch who is
+/// connected to a topic it neither publishes nor subscribes (the plant watching `estimate`
+/// before it starts a run). Opening it creates the services with [`ServiceQos::for_topic`] if
+/// nobody has yet.
+pub struct TopicWatch<M: Message> {
+    pubsub: PubSubFactory<M>,
+    event: EventFactory,
+    service: String,
+}
+
+impl<M: Message> Debug for TopicWatch<M> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("TopicWatch")
+            .field("service", &self.service)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<M: Message> TopicWatch<M> {
+    /// Opens (or creates) the topic of `M` in `topics` with [`ServiceQos::for_topic`].
+    pub fn open(node: &Node<Svc>, topics: &Topics) -> Result<Self, IpcError> {
+        Self::open_with_qos(node, topics, &ServiceQos::for_topic(M::TOPIC))
+    }
+
+    /// Like [`TopicWatch::open`] with explicit service settings.
+    pub fn open_with_qos(
+        node: &Node<Svc>,
+        topics: &Topics,
+        qos: &ServiceQos,
+    ) -> Result<Self, IpcError> {
+        let name = topics.service_name_of::<M>();
+        Ok(Self {
+            pubsub: open_pubsub::<M>(node, &name, qos)?,
+            event: open_event(node, &name, qos)?,
+            service: name,
+        })
+    }
+
+    /// The topic's port counts now (reads shared memory; no system call).
+    pub fn counts(&self) -> PortCounts {
+        counts_of(&self.pubsub, &self.event)
+    }
+
+    /// The service name.
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+}
+
 /// What [`Publisher::publish`] did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Published {
@@ -217,6 +320,9 @@ pub struct Published {
 pub struct Publisher<M: Message> {
     publisher: iceoryx2::port::publisher::Publisher<Svc, M, ()>,
     notifier: Notifier<Svc>,
+    // The services, kept for their dynamic config (port counts); dropped after the ports.
+    pubsub: PubSubFactory<M>,
+    event: EventFactory,
     service: String,
 }
 
@@ -270,6 +376,8 @@ impl<M: Message> Publisher<M> {
         Ok(Self {
             publisher,
             notifier,
+            pubsub,
+            event,
             service: name,
         })
     }
@@ -306,12 +414,31 @@ impl<M: Message> Publisher<M> {
     pub fn notifier(&self) -> &Notifier<Svc> {
         &self.notifier
     }
+
+    /// Subscribers connected to this topic now (all processes; reads shared memory). Samples
+    /// published from now on reach each of them.
+    pub fn subscriber_count(&self) -> usize {
+        self.pubsub.dynamic_config().number_of_subscribers()
+    }
+
+    /// Event listeners of this topic now (one per [`Subscriber`]): who will be woken.
+    pub fn listener_count(&self) -> usize {
+        self.event.dynamic_config().number_of_listeners()
+    }
+
+    /// All port counts of this topic now.
+    pub fn counts(&self) -> PortCounts {
+        counts_of(&self.pubsub, &self.event)
+    }
 }
 
 /// A subscriber of a topic, paired with the event listener a [`Waiter`](crate::Waiter) waits on.
 pub struct Subscriber<M: Message> {
     subscriber: iceoryx2::port::subscriber::Subscriber<Svc, M, ()>,
     listener: Listener<Svc>,
+    // The services, kept for their dynamic config (port counts); dropped after the ports.
+    pubsub: PubSubFactory<M>,
+    event: EventFactory,
     service: String,
 }
 
@@ -366,6 +493,8 @@ impl<M: Message> Subscriber<M> {
         Ok(Self {
             subscriber,
             listener,
+            pubsub,
+            event,
             service: name,
         })
     }
@@ -420,5 +549,20 @@ impl<M: Message> Subscriber<M> {
     /// The underlying iceoryx2 subscriber.
     pub fn raw(&self) -> &iceoryx2::port::subscriber::Subscriber<Svc, M, ()> {
         &self.subscriber
+    }
+
+    /// Publishers of this topic now (0 or 1; reads shared memory).
+    pub fn publisher_count(&self) -> usize {
+        self.pubsub.dynamic_config().number_of_publishers()
+    }
+
+    /// Event notifiers of this topic now (one per [`Publisher`]).
+    pub fn notifier_count(&self) -> usize {
+        self.event.dynamic_config().number_of_notifiers()
+    }
+
+    /// All port counts of this topic now.
+    pub fn counts(&self) -> PortCounts {
+        counts_of(&self.pubsub, &self.event)
     }
 }

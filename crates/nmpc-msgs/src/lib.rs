@@ -5,7 +5,9 @@
 //! * [`topics`]: [`RunId`] (which also yields the iceoryx2 prefix that isolates a run) and
 //!   [`Topics`] (`<run>/measurement`, ...).
 //! * [`ipc`]: [`create_node`], [`ServiceQos`], and the [`Publisher`]/[`Subscriber`] pair
-//!   that couples each publish-subscribe port with an event port for wake-ups.
+//!   that couples each publish-subscribe port with an event port for wake-ups, and
+//!   [`PortCounts`]/[`TopicWatch`] to see who is connected to a topic (the plant waits for the
+//!   expected counts before it starts a run).
 //! * [`wait`]: [`WaitCtx`]/[`Waiter`]: a WaitSet with the subscribers' listeners plus a
 //!   timerfd, i.e. "wait for the next sample, but not past this absolute deadline".
 //! * [`admin`]: list/clean dead nodes and remove a run's shared memory (launcher, monitor).
@@ -61,8 +63,9 @@ pub use admin::{
 };
 pub use error::IpcError;
 pub use ipc::{
-    create_node, run_config, Published, Publisher, ServiceQos, Subscriber, SubscriberOptions, Svc,
-    EVENT_PUBLISHER_DEAD, EVENT_PUBLISHER_DROPPED, EVENT_SAMPLE, LOOP_BUFFER, MONITOR_BUFFER,
+    create_node, run_config, PortCounts, Published, Publisher, ServiceQos, Subscriber,
+    SubscriberOptions, Svc, TopicWatch, EVENT_PUBLISHER_DEAD, EVENT_PUBLISHER_DROPPED,
+    EVENT_SAMPLE, LOOP_BUFFER, MONITOR_BUFFER,
 };
 pub use topics::{RunId, Topic, Topics, MAX_RUN_ID_LEN};
 pub use wait::{Recv, SeqRecv, TimerFd, WaitCtx, WaitEvent, Waiter};

@@ -447,3 +447,85 @@ fn shared_memory_footprint_is_bounded() {
     // Five publishers with MONITOR_BUFFER-deep subscriber queues: keep it well below RAM.
     assert!(total < 200_000_000, "{total} bytes");
 }
+
+#[test]
+fn port_counts_follow_ports_and_watchers_own_none() {
+    let (run, _cleanup) = run("counts");
+    let node = create_node(&run, "plant").unwrap();
+    let peer = create_node(&run, "peer").unwrap();
+    let topics = run.topics();
+    let watch = TopicWatch::<Estimate>::open(&node, &topics).unwrap();
+    assert_eq!(watch.service(), format!("{run}/estimate"));
+    assert_eq!(watch.counts(), PortCounts::default());
+    assert!(!watch.counts().satisfies(1, 0));
+
+    let p = Publisher::<Estimate>::create(&peer, &topics).unwrap();
+    assert_eq!((p.subscriber_count(), p.listener_count()), (0, 0));
+    assert!(watch.counts().satisfies(1, 0));
+    let s1 = Subscriber::<Estimate>::create(&peer, &topics, SubscriberOptions::for_loop()).unwrap();
+    let s2 =
+        Subscriber::<Estimate>::create(&node, &topics, SubscriberOptions::for_monitor()).unwrap();
+    let expect = PortCounts {
+        publishers: 1,
+        subscribers: 2,
+        notifiers: 1,
+        listeners: 2,
+    };
+    for counts in [watch.counts(), p.counts(), s1.counts(), s2.counts()] {
+        assert_eq!(counts, expect);
+    }
+    assert_eq!((p.subscriber_count(), p.listener_count()), (2, 2));
+    assert_eq!((s1.publisher_count(), s1.notifier_count()), (1, 1));
+    assert!(expect.satisfies(1, 2) && expect.satisfies(1, 1));
+    assert!(!expect.satisfies(1, 3) && !expect.satisfies(0, 2));
+    assert_eq!(
+        expect.to_string(),
+        "1 publisher(s) / 1 notifier(s), 2 subscriber(s) / 2 listener(s)"
+    );
+
+    drop(s1);
+    assert_eq!(p.subscriber_count(), 1);
+    assert_eq!(p.listener_count(), 1);
+    drop(p);
+    assert_eq!(s2.publisher_count(), 0);
+    assert_eq!(watch.counts().subscribers, 1);
+}
+
+/// A subscriber that never called `receive()` still gets every sample published after it was
+/// counted: the publisher connects in `send()`. This is what lets the plant start right after
+/// the expected counts are reached without losing tick 0.
+#[test]
+fn samples_published_as_soon_as_counted_are_not_lost() {
+    let (run, _cleanup) = run("first");
+    let topics = run.topics();
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let (go_tx, go_rx) = std::sync::mpsc::channel::<()>();
+    let (run2, topics2) = (run.clone(), topics.clone());
+    let consumer = std::thread::spawn(move || {
+        let node = create_node(&run2, "consumer").unwrap();
+        let sub = Subscriber::<Measurement>::create(&node, &topics2, SubscriberOptions::for_loop())
+            .unwrap();
+        let ctx = WaitCtx::new().unwrap();
+        let waiter = ctx.waiter(&[sub.listener()]).unwrap();
+        ready_tx.send(()).unwrap();
+        go_rx.recv().unwrap();
+        // Nothing received before the publisher started: the very first receive gets tick 0.
+        let mut seen = Vec::new();
+        for k in 0..3u64 {
+            match waiter.recv_until(&sub, now_ns() + 1_000_000_000).unwrap() {
+                Recv::Sample(m) => seen.push(m.header.seq),
+                other => panic!("tick {k}: {other:?}"),
+            }
+        }
+        seen
+    });
+    ready_rx.recv().unwrap();
+    let node = create_node(&run, "producer").unwrap();
+    let p = Publisher::<Measurement>::create(&node, &topics).unwrap();
+    assert!(p.counts().satisfies(1, 1));
+    for k in 0..3 {
+        assert_eq!(p.publish(&measurement(k)).unwrap().delivered, 1);
+    }
+    go_tx.send(()).unwrap();
+    assert_eq!(consumer.join().unwrap(), vec![0, 1, 2]);
+}

@@ -1,0 +1,508 @@
+//! `launch run`: starts the four processes of the loop, supervises them, and cleans up.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitCode, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use nmpc_msgs::RunId;
+use serde::Deserialize;
+use tracing::{info, warn};
+
+use crate::output::{load_scenario, out_dir};
+use crate::{ScenarioArgs, EXIT_USAGE};
+
+/// Timing mode of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RunMode {
+    /// The plant paced by absolute deadlines; late commands are deadline misses.
+    Realtime,
+    /// No clock: deterministic, as fast as the machine allows.
+    Lockstep,
+}
+
+impl RunMode {
+    fn name(self) -> &'static str {
+        match self {
+            RunMode::Realtime => "realtime",
+            RunMode::Lockstep => "lockstep",
+        }
+    }
+}
+
+/// `launch run` arguments.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub common: ScenarioArgs,
+    /// Timing mode.
+    #[arg(long, value_enum, default_value_t = RunMode::Realtime)]
+    pub mode: RunMode,
+    /// Real-time placement file (TOML; see `launch/rt-default.toml`). Default: the three loop
+    /// processes on CPU 1 under SCHED_FIFO, the monitor on CPU 0, mlockall, dma latency 0.
+    #[arg(long)]
+    pub rt_config: Option<PathBuf>,
+    /// No real-time setup at all: normal scheduling, no pinning, no mlock, no dma latency.
+    #[arg(long)]
+    pub no_rt: bool,
+    /// Skip the PNG plots.
+    #[arg(long)]
+    pub no_plots: bool,
+    /// Run id (names the iceoryx2 prefix); default: a unique one.
+    #[arg(long)]
+    pub run_id: Option<String>,
+}
+
+/// Placement and scheduling of one process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessRt {
+    /// SCHED_FIFO priority (1-99); none keeps normal scheduling.
+    #[serde(default)]
+    pub priority: Option<i32>,
+    /// CPU to pin to; none leaves the affinity alone.
+    #[serde(default)]
+    pub cpu: Option<usize>,
+}
+
+/// The real-time setup of a run.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RtPlan {
+    /// The plant.
+    #[serde(default)]
+    pub plant: ProcessRt,
+    /// The observer.
+    #[serde(default)]
+    pub observer: ProcessRt,
+    /// The controller.
+    #[serde(default)]
+    pub controller: ProcessRt,
+    /// The monitor.
+    #[serde(default)]
+    pub monitor: ProcessRt,
+    /// mlockall in every process.
+    #[serde(default)]
+    pub mlock: bool,
+    /// Hold /dev/cpu_dma_latency at 0 for the run.
+    #[serde(default)]
+    pub dma_latency: bool,
+    /// Timer slack of normally scheduled loop processes, ns.
+    #[serde(default)]
+    pub timer_slack_ns: Option<u64>,
+    /// How long after its wake-up deadline the plant waits for command k, us.
+    #[serde(default = "default_budget")]
+    pub budget_us: u64,
+}
+
+fn default_budget() -> u64 {
+    80
+}
+
+impl RtPlan {
+    /// The measured best on this 2-core VM (DEVELOPERS.md): the three loop processes together
+    /// on the last CPU under SCHED_FIFO, the monitor on CPU 0, mlockall, dma latency 0.
+    pub fn default_for(cpus: usize) -> Self {
+        let loop_cpu = cpus.saturating_sub(1);
+        Self {
+            plant: ProcessRt {
+                priority: Some(80),
+                cpu: Some(loop_cpu),
+            },
+            observer: ProcessRt {
+                priority: Some(79),
+                cpu: Some(loop_cpu),
+            },
+            controller: ProcessRt {
+                priority: Some(79),
+                cpu: Some(loop_cpu),
+            },
+            monitor: ProcessRt {
+                priority: None,
+                cpu: Some(0),
+            },
+            mlock: true,
+            dma_latency: true,
+            timer_slack_ns: None,
+            budget_us: default_budget(),
+        }
+    }
+
+    /// Nothing real-time: the system's defaults.
+    pub fn none() -> Self {
+        Self {
+            plant: ProcessRt::default(),
+            observer: ProcessRt::default(),
+            controller: ProcessRt::default(),
+            monitor: ProcessRt::default(),
+            mlock: false,
+            dma_latency: false,
+            timer_slack_ns: None,
+            budget_us: default_budget(),
+        }
+    }
+
+    /// Reads a placement file.
+    pub fn from_file(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
+        let plan: Self = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.to_string().trim_end()))?;
+        plan.validate(path)?;
+        Ok(plan)
+    }
+
+    fn validate(&self, path: &Path) -> Result<()> {
+        let cpus = available_cpus();
+        for (name, p) in self.processes() {
+            if let Some(prio) = p.priority {
+                if !(1..=99).contains(&prio) {
+                    bail!("{}: `{name}.priority` = {prio}: must be 1 to 99", path.display());
+                }
+            }
+            if let Some(cpu) = p.cpu {
+                if cpu >= cpus {
+                    bail!(
+                        "{}: `{name}.cpu` = {cpu}: this machine has CPUs 0 to {}",
+                        path.display(),
+                        cpus - 1
+                    );
+                }
+            }
+        }
+        if self.budget_us == 0 {
+            bail!("{}: `budget_us` = 0: must be greater than 0", path.display());
+        }
+        Ok(())
+    }
+
+    fn processes(&self) -> [(&'static str, ProcessRt); 4] {
+        [
+            ("plant", self.plant),
+            ("observer", self.observer),
+            ("controller", self.controller),
+            ("monitor", self.monitor),
+        ]
+    }
+}
+
+/// Number of CPUs this process may run on.
+pub fn available_cpus() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+fn install_signal_handlers() {
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        let mut sa: libc::sigaction = std::mem::zeroed();
+        sa.sa_sigaction = on_signal as *const () as usize;
+        libc::sigemptyset(&mut sa.sa_mask);
+        libc::sigaction(libc::SIGINT, &sa, std::ptr::null_mut());
+        libc::sigaction(libc::SIGTERM, &sa, std::ptr::null_mut());
+    }
+}
+
+/// Where the process binaries are: beside this one.
+fn binary(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("locating the launch binary")?;
+    let dir = exe.parent().context("the launch binary has no directory")?;
+    let path = dir.join(name);
+    if !path.exists() {
+        bail!(
+            "{} not found beside {}: build every binary first (cargo build --release --workspace --bins)",
+            path.display(),
+            exe.display()
+        );
+    }
+    Ok(path)
+}
+
+/// One started process.
+struct Proc {
+    name: &'static str,
+    child: Child,
+    status: Option<ExitStatus>,
+}
+
+impl Proc {
+    fn poll(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none() {
+            if let Ok(Some(s)) = self.child.try_wait() {
+                self.status = Some(s);
+            }
+        }
+        self.status
+    }
+
+    fn signal(&mut self, sig: libc::c_int) {
+        if self.poll().is_none() {
+            // SAFETY: kill(2) on our own child's pid.
+            unsafe {
+                libc::kill(self.child.id() as libc::pid_t, sig);
+            }
+        }
+    }
+
+    fn wait_for(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let end = Instant::now() + timeout;
+        while Instant::now() < end {
+            if let Some(s) = self.poll() {
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        self.poll()
+    }
+
+    fn stop(&mut self, grace: Duration) -> ExitStatus {
+        self.signal(libc::SIGTERM);
+        if let Some(s) = self.wait_for(grace) {
+            return s;
+        }
+        warn!(process = self.name, "did not stop on SIGTERM; killing it");
+        let _ = self.child.kill();
+        let s = self.child.wait().expect("waiting for a killed child");
+        self.status = Some(s);
+        s
+    }
+}
+
+/// Runs the command: 0 when the bounds held, 1 when not (or the run failed), 2 on bad input.
+pub fn run(args: &RunArgs) -> ExitCode {
+    let scenario = match load_scenario(&args.common) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(EXIT_USAGE);
+        }
+    };
+    let plan = if args.no_rt {
+        RtPlan::none()
+    } else if let Some(path) = &args.rt_config {
+        match RtPlan::from_file(path) {
+            Ok(p) => p,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                return ExitCode::from(EXIT_USAGE);
+            }
+        }
+    } else {
+        RtPlan::default_for(available_cpus())
+    };
+    match supervise(args, &scenario, &plan) {
+        Ok(code) => ExitCode::from(code),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn supervise(args: &RunArgs, scenario: &nmpc_core::Scenario, plan: &RtPlan) -> Result<u8> {
+    let mode = args.mode.name();
+    let dir = out_dir(&args.common, scenario, mode)?;
+    let run = match &args.run_id {
+        Some(id) => RunId::new(id).with_context(|| format!("--run-id {id:?}"))?,
+        None => RunId::unique("r").context("making a run id")?,
+    };
+    write_iox2_config(&dir, &run)?;
+    if available_cpus() < 2 {
+        warn!("one CPU only: every process shares it; expect deadline misses");
+    }
+    let _dma = if plan.dma_latency {
+        match nmpc_rt::DmaLatencyGuard::zero() {
+            Ok(g) => Some(g),
+            Err(e) => {
+                warn!("cannot hold /dev/cpu_dma_latency at 0 ({e}); the run goes on without it");
+                None
+            }
+        }
+    } else {
+        None
+    };
+    install_signal_handlers();
+
+    let common = |rt: &ProcessRt| -> Vec<String> {
+        let mut a = vec![
+            "--run".into(),
+            run.as_str().to_string(),
+            "--scenario".into(),
+            args.common.scenario.clone(),
+            "--mode".into(),
+            mode.into(),
+        ];
+        if let Some(d) = args.common.duration {
+            a.extend(["--duration".into(), d.to_string()]);
+        }
+        if let Some(p) = rt.priority {
+            a.extend(["--priority".into(), p.to_string()]);
+        }
+        if let Some(c) = rt.cpu {
+            a.extend(["--cpu".into(), c.to_string()]);
+        }
+        if plan.mlock {
+            a.push("--mlock".into());
+        }
+        if let (Some(ns), None) = (plan.timer_slack_ns, rt.priority) {
+            a.extend(["--timer-slack-ns".into(), ns.to_string()]);
+        }
+        a
+    };
+    let mut monitor_args = common(&plan.monitor);
+    monitor_args.extend(["--out".into(), dir.display().to_string()]);
+    if args.no_plots {
+        monitor_args.push("--no-plots".into());
+    }
+    let mut plant_args = common(&plan.plant);
+    plant_args.extend(["--budget-us".into(), plan.budget_us.to_string()]);
+
+    info!(run = run.as_str(), mode, scenario = %scenario.file.name, ticks = scenario.ticks, "starting the loop");
+    let started = Instant::now();
+    let spawn = |name: &'static str, bin: &str, argv: Vec<String>| -> Result<Proc> {
+        let child = Command::new(binary(bin)?)
+            .args(&argv)
+            .stdin(Stdio::null())
+            .spawn()
+            .with_context(|| format!("starting {bin}"))?;
+        Ok(Proc {
+            name,
+            child,
+            status: None,
+        })
+    };
+    let mut procs = Vec::new();
+    let result = (|| -> Result<()> {
+        procs.push(spawn("monitor", "monitor", monitor_args)?);
+        procs.push(spawn("controller", "controller-proc", common(&plan.controller))?);
+        procs.push(spawn("observer", "observer-proc", common(&plan.observer))?);
+        procs.push(spawn("plant", "plant-proc", plant_args)?);
+        Ok(())
+    })();
+    if let Err(e) = result {
+        for p in &mut procs {
+            p.stop(Duration::from_secs(2));
+        }
+        cleanup(&run);
+        return Err(e);
+    }
+    let [monitor, controller, observer, plant] = procs.as_mut_slice() else {
+        unreachable!("four processes were started")
+    };
+
+    // Supervise until the plant ends the run.
+    let mut forwarded = false;
+    let plant_status = loop {
+        if let Some(s) = plant.poll() {
+            break s;
+        }
+        if STOP.load(Ordering::SeqCst) && !forwarded {
+            info!("stop requested: ending the run after the current tick");
+            plant.signal(libc::SIGTERM);
+            forwarded = true;
+        }
+        for p in [&mut *monitor, &mut *controller, &mut *observer] {
+            if p.status.is_none() {
+                if let Some(s) = p.poll() {
+                    warn!(process = p.name, status = %s, "exited before the plant ended the run");
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    if !plant_status.success() {
+        warn!(status = %plant_status, "the plant ended the run with a failure");
+    }
+    // The monitor drains and writes its outputs after the plant's stop; a plant that died
+    // without one leaves the monitor waiting: tell it to finish.
+    let monitor_status = match monitor.wait_for(Duration::from_secs(if plant_status.success() { 120 } else { 2 })) {
+        Some(s) => s,
+        None => monitor.stop(Duration::from_secs(60)),
+    };
+    for p in [&mut *controller, &mut *observer] {
+        let s = p.stop(Duration::from_secs(2));
+        if !s.success() {
+            warn!(process = p.name, status = %s, "exited with a failure");
+        }
+    }
+    let wall = started.elapsed();
+    cleanup(&run);
+    info!(wall_s = wall.as_secs_f64(), out = %dir.display(), "run finished");
+    if !plant_status.success() {
+        return Ok(1);
+    }
+    match monitor_status.code() {
+        Some(0) => Ok(0),
+        Some(1) => Ok(1),
+        other => {
+            warn!(?other, "the monitor failed");
+            Ok(1)
+        }
+    }
+}
+
+/// Writes `DIR/config/iceoryx2.toml` with the run's iceoryx2 config (its prefix), so that
+/// `cd DIR && iox2 service list` (iceoryx2-cli) shows this run's services while it runs.
+fn write_iox2_config(dir: &Path, run: &RunId) -> Result<()> {
+    let config = nmpc_msgs::run_config(run).context("building the run's iceoryx2 config")?;
+    let text = toml::to_string(&config).context("writing the run's iceoryx2 config")?;
+    let cdir = dir.join("config");
+    std::fs::create_dir_all(&cdir).with_context(|| format!("creating {}", cdir.display()))?;
+    let path = cdir.join("iceoryx2.toml");
+    std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+/// Cleans the dead nodes of the run and removes every shared-memory file it left.
+fn cleanup(run: &RunId) {
+    match nmpc_msgs::remove_run_resources(run) {
+        Ok(r) => {
+            if !r.removed.is_empty() {
+                info!(files = r.removed.len(), "removed leftover shared memory of the run");
+            }
+        }
+        Err(e) => warn!("cleaning the run's shared memory: {e}"),
+    }
+    match nmpc_msgs::run_files(run) {
+        Ok(left) if left.is_empty() => {}
+        Ok(left) => warn!(files = ?left, "shared memory of the run is left behind"),
+        Err(e) => warn!("listing the run's shared memory: {e}"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_placement_file_is_the_default() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("rt-default.toml");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let plan: RtPlan = toml::from_str(&text).unwrap();
+        assert_eq!(plan, RtPlan::default_for(2));
+    }
+
+    #[test]
+    fn bad_placement_is_named() {
+        let dir = std::env::temp_dir().join(format!("rtplan-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let cases = [
+            ("[plant]\npriority = 120\n", "plant.priority"),
+            ("[monitor]\ncpu = 4096\n", "monitor.cpu"),
+            ("budget_us = 0\n", "budget_us"),
+            ("[plant]\nprio = 3\n", "prio"),
+            ("mlock = \"yes\"\n", "mlock"),
+        ];
+        for (text, key) in cases {
+            let path = dir.join("bad.toml");
+            std::fs::write(&path, text).unwrap();
+            let e = format!("{:#}", RtPlan::from_file(&path).unwrap_err());
+            assert!(e.contains("bad.toml") && e.contains(key), "{text}: {e}");
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

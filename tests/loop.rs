@@ -1,0 +1,214 @@
+//! The real-time loop as four real processes, started by `launch run`.
+//!
+//! These tests pin FIFO processes to one CPU: they run one at a time (the nextest group
+//! `realtime`, see `.config/nextest.toml`). They assert function, not timing: every tick
+//! ran, every sample is accounted for, the trajectory is the simulation's. The run's report
+//! gives the timing figures.
+
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use system_tests::{
+    assert_exit, bin, first_difference, launch, leftovers, report, require_loop_binaries, run_id,
+    trajectory,
+};
+
+fn simulate(scenario: &str, duration: Option<&str>, dir: &Path) -> String {
+    let mut args = vec!["simulate", "--scenario", scenario, "--no-plots", "--out", dir.to_str().unwrap()];
+    if let Some(d) = duration {
+        args.extend(["--duration", d]);
+    }
+    let out = launch(&args);
+    assert!(out.status.code().is_some_and(|c| c <= 1), "simulate {scenario}: {out:?}");
+    trajectory(dir)
+}
+
+fn run(scenario: &str, mode: &str, duration: Option<&str>, dir: &Path, extra: &[&str]) -> (std::process::Output, String) {
+    require_loop_binaries();
+    let id = run_id("run");
+    let mut args = vec![
+        "run",
+        "--scenario",
+        scenario,
+        "--mode",
+        mode,
+        "--no-plots",
+        "--run-id",
+        &id,
+        "--out",
+        dir.to_str().unwrap(),
+    ];
+    if let Some(d) = duration {
+        args.extend(["--duration", d]);
+    }
+    args.extend_from_slice(extra);
+    let out = launch(&args);
+    let left = leftovers(&id);
+    assert!(left.is_empty(), "shared memory left behind by run {id}: {left:?}");
+    (out, id)
+}
+
+fn assert_identical(a: &str, b: &str, what: &str) {
+    if let Some((line, x, y)) = first_difference(a, b) {
+        panic!("{what}: first difference at line {line}:\n  {x}\n  {y}");
+    }
+}
+
+fn samples_lost(r: &serde_json::Value) -> u64 {
+    r["samples"]["lost"].as_u64().unwrap_or_else(|| panic!("samples.lost missing in {r}"))
+}
+
+#[test]
+fn lockstep_is_byte_identical_to_simulate() {
+    let sim = tempfile::tempdir().unwrap();
+    let dist = tempfile::tempdir().unwrap();
+    let expected = simulate("paper-disturbance-integral", None, sim.path());
+    let (out, _) = run("paper-disturbance-integral", "lockstep", None, dist.path(), &[]);
+    assert_exit(&out, 0, "lockstep run");
+    assert_identical(&trajectory(dist.path()), &expected, "lockstep vs simulate");
+    let r = report(dist.path());
+    assert_eq!(r["mode"], "lockstep");
+    assert_eq!(r["status"], "ok");
+    assert_eq!(r["ticks_recorded"], 60_000);
+    assert_eq!(samples_lost(&r), 0);
+}
+
+#[test]
+fn realtime_matches_simulate_unless_a_deadline_was_missed() {
+    let sim = tempfile::tempdir().unwrap();
+    let dist = tempfile::tempdir().unwrap();
+    let expected = simulate("paper-disturbance-integral", Some("2"), sim.path());
+    let (out, _) = run("paper-disturbance-integral", "realtime", Some("2"), dist.path(), &[]);
+    let r = report(dist.path());
+    assert!(out.status.code().is_some_and(|c| c <= 1), "{out:?}");
+    assert_eq!(r["ticks_recorded"], 20_000);
+    assert_eq!(samples_lost(&r), 0);
+    let got = trajectory(dist.path());
+    let misses = r["timing"]["deadline_misses"].as_u64().expect("timing.deadline_misses");
+    if misses == 0 {
+        assert_identical(&got, &expected, "realtime without a miss vs simulate");
+    } else {
+        // With misses the report says which ticks; up to the first one the runs agree.
+        let ticks: Vec<u64> = r["timing"]["deadline_miss_ticks"]
+            .as_array()
+            .expect("timing.deadline_miss_ticks")
+            .iter()
+            .map(|v| v.as_u64().unwrap())
+            .collect();
+        assert_eq!(ticks.len() as u64, misses.min(1000), "{r}");
+        let first = ticks[0] as usize;
+        let (line, _, _) = first_difference(&got, &expected).expect("a missed tick changes the run");
+        // Line 0 is the header; the row of tick k is line k + 1. A miss at tick k holds
+        // torque k - 1 over [t_k, t_k+1), which shows in row k (u_k) first.
+        assert!(line > first, "first difference at line {line} before the first miss {first}");
+        eprintln!("{misses} deadline misses (first at tick {first}): trajectory identical up to it");
+    }
+}
+
+#[test]
+fn a_ten_second_realtime_run_completes_every_tick() {
+    let dist = tempfile::tempdir().unwrap();
+    let (out, _) = run("paper-disturbance-integral", "realtime", Some("10"), dist.path(), &[]);
+    assert!(out.status.code().is_some_and(|c| c <= 1), "{out:?}");
+    let r = report(dist.path());
+    assert_eq!(r["ticks"], 100_000);
+    assert_eq!(r["ticks_recorded"], 100_000);
+    assert_eq!(samples_lost(&r), 0, "{}", r["samples"]);
+    let lat = &r["timing"]["loop_latency_us"];
+    for key in ["p50", "p90", "p99", "p99_9", "p99_99", "max"] {
+        let v = lat[key].as_f64().unwrap_or_else(|| panic!("loop_latency_us.{key} in {lat}"));
+        assert!(v > 0.0, "loop_latency_us.{key} = {v}");
+    }
+    assert_eq!(lat["count"], 100_000);
+    assert!(lat["p50"].as_f64() <= lat["p99"].as_f64() && lat["p99"].as_f64() <= lat["max"].as_f64());
+    for h in ["wake_lateness_us", "observer_compute_us", "controller_compute_us", "plant_integration_us"] {
+        assert_eq!(r["timing"][h]["count"], 100_000, "{h}");
+    }
+    for f in ["loop_latency.hgrm"] {
+        assert!(dist.path().join(f).exists(), "{f} missing");
+    }
+}
+
+#[test]
+fn a_diverging_controller_is_flagged_and_never_integrated() {
+    let dist = tempfile::tempdir().unwrap();
+    let (out, _) = run("paper-disturbance-lyapunov", "lockstep", None, dist.path(), &[]);
+    assert_exit(&out, 1, "lyapunov run");
+    let r = report(dist.path());
+    let status = r["status"].as_str().unwrap();
+    assert!(status == "diverged" || status == "bounds_violated", "{status}");
+    // Whatever the controller sent, the plant integrated only finite torques within the limit.
+    let csv = trajectory(dist.path());
+    for line in csv.lines().skip(1) {
+        let vals: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
+        for u in &vals[13..15] {
+            assert!(u.is_finite() && u.abs() <= 1e8, "applied torque {u} in {line}");
+        }
+        for q in &vals[1..5] {
+            assert!(q.is_finite(), "non-finite state in {line}");
+        }
+    }
+}
+
+#[test]
+fn two_runs_at_once_do_not_cross_talk() {
+    require_loop_binaries();
+    let scenarios = ["paper-nominal", "paper-mismatch-integral"];
+    let dirs: Vec<_> = scenarios.iter().map(|_| tempfile::tempdir().unwrap()).collect();
+    let ids: Vec<_> = scenarios.iter().map(|_| run_id("pair")).collect();
+    // Both at once, from two threads.
+    let handles: Vec<_> = scenarios
+        .iter()
+        .zip(&dirs)
+        .zip(&ids)
+        .map(|((s, d), id)| {
+            let (s, d, id) = (s.to_string(), d.path().to_path_buf(), id.clone());
+            std::thread::spawn(move || {
+                Command::new(bin("launch"))
+                    .args(["run", "--scenario", &s, "--mode", "lockstep", "--duration", "1", "--no-rt", "--no-plots"])
+                    .args(["--run-id", &id, "--out", d.to_str().unwrap()])
+                    .output()
+                    .unwrap()
+            })
+        })
+        .collect();
+    for (((h, s), d), id) in handles.into_iter().zip(scenarios).zip(&dirs).zip(&ids) {
+        let out = h.join().unwrap();
+        assert_exit(&out, 0, s);
+        let sim = tempfile::tempdir().unwrap();
+        let expected = simulate(s, Some("1"), sim.path());
+        assert_identical(&trajectory(d.path()), &expected, s);
+        assert!(leftovers(id).is_empty(), "{id} left shared memory");
+    }
+}
+
+#[test]
+fn ctrl_c_ends_the_run_with_a_report_and_no_leftovers() {
+    require_loop_binaries();
+    let dir = tempfile::tempdir().unwrap();
+    let id = run_id("int");
+    let mut child = Command::new(bin("launch"))
+        .args(["run", "--no-plots", "--run-id", &id, "--out", dir.path().to_str().unwrap()])
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(2500));
+    // SAFETY: signalling our own child.
+    unsafe {
+        libc::kill(child.id() as libc::pid_t, libc::SIGINT);
+    }
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(start.elapsed() < Duration::from_secs(30), "launch did not stop on SIGINT");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(status.code().is_some_and(|c| c <= 1), "{status}");
+    let r = report(dir.path());
+    let ticks = r["ticks_recorded"].as_u64().unwrap();
+    assert!(ticks > 0 && ticks < 60_000, "recorded {ticks}");
+    assert_eq!(samples_lost(&r), 0, "{}", r["samples"]);
+    assert!(leftovers(&id).is_empty(), "shared memory left behind");
+}

@@ -1,0 +1,80 @@
+//! `launch simulate` and `launch scenarios` as a user runs them.
+
+use system_tests::{assert_exit, launch, report, trajectory};
+
+#[test]
+fn simulate_writes_the_trajectory_report_and_plots() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = launch(&["simulate", "--scenario", "paper-nominal", "--out", dir.path().to_str().unwrap()]);
+    assert_exit(&out, 0, "simulate paper-nominal");
+    let csv = trajectory(dir.path());
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        "t,q1,q2,dq1,dq2,qhat1,qhat2,dqhat1,dqhat2,qr1,qr2,dqr1,dqr2,u1,u2,eta1,eta2"
+    );
+    assert_eq!(lines.count(), 60_000);
+    let r = report(dir.path());
+    assert_eq!(r["scenario"], "paper-nominal");
+    assert_eq!(r["mode"], "simulate");
+    assert_eq!(r["status"], "ok");
+    assert_eq!(r["ticks"], 60_000);
+    assert!(r["tracking_error"]["rms_rad"][0].as_f64().unwrap() < 1e-6);
+    for png in ["angles.png", "torques.png", "observer_errors.png", "eta.png"] {
+        let bytes = std::fs::read(dir.path().join(png)).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{png}");
+    }
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("status   ok"), "{stdout}");
+}
+
+#[test]
+fn a_diverging_scenario_exits_1_and_says_when() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = launch(&[
+        "simulate",
+        "--scenario",
+        "paper-disturbance-lyapunov",
+        "--no-plots",
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert_exit(&out, 1, "simulate paper-disturbance-lyapunov");
+    let r = report(dir.path());
+    assert_eq!(r["status"], "diverged");
+    let t = r["diverged_at_s"].as_f64().unwrap();
+    assert!(t > 0.0 && t < 6.0, "{t}");
+    assert!(String::from_utf8_lossy(&out.stdout).contains("DIVERGED at t ="));
+}
+
+#[test]
+fn bad_input_exits_2_naming_what_was_wrong() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.toml");
+    let text = nmpc_core::scenario::BUILTIN[0].1.replace("period_us = 100.0", "period_us = -5.0");
+    std::fs::write(&bad, text).unwrap();
+    let out = launch(&["simulate", "--scenario", bad.to_str().unwrap()]);
+    assert_exit(&out, 2, "bad scenario");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bad.toml") && err.contains("period_us") && err.contains("-5"), "{err}");
+    assert_exit(&launch(&["simulate", "--duration", "abc"]), 2, "bad --duration");
+    assert_exit(&launch(&["simulate", "--duration", "-1"]), 2, "negative --duration");
+    assert_exit(&launch(&["simulate", "--scenario", "nope"]), 2, "unknown scenario");
+}
+
+#[test]
+fn scenarios_lists_the_builtins() {
+    let out = launch(&["scenarios"]);
+    assert_exit(&out, 0, "scenarios");
+    let s = String::from_utf8_lossy(&out.stdout);
+    for name in [
+        "paper-nominal",
+        "paper-disturbance-none",
+        "paper-disturbance-lyapunov",
+        "paper-disturbance-integral",
+        "paper-mismatch-lyapunov",
+        "paper-mismatch-integral",
+    ] {
+        assert!(s.contains(name), "{name} missing from\n{s}");
+    }
+}
