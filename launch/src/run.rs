@@ -354,7 +354,12 @@ fn supervise(args: &RunArgs, scenario: &nmpc_core::Scenario, plan: &RtPlan) -> R
         a
     };
     let mut monitor_args = common(&plan.monitor);
-    monitor_args.extend(["--out".into(), dir.display().to_string()]);
+    monitor_args.extend([
+        "--out".into(),
+        dir.display().to_string(),
+        "--budget-us".into(),
+        plan.budget_us.to_string(),
+    ]);
     if args.no_plots {
         monitor_args.push("--no-plots".into());
     }

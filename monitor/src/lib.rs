@@ -1,0 +1,20 @@
+//! The monitor of a run (docs/processes.md): it listens to every topic and never takes part
+//! in the loop.
+//!
+//! * [`seqs`]: per-topic sequence accounting (received, gaps, missing seqs).
+//! * [`assemble`]: the row of tick k from truth k and estimate k, in tick order (pure).
+//! * [`timing`]: the HdrHistograms of the loop's latencies, with coordinated omission
+//!   handled (a deadline miss is recorded, not dropped).
+//! * [`hgrm`]: HdrHistogram's percentile-distribution text format (`.hgrm`).
+//! * [`report`]: the `timing`, `samples` and `run` sections of `report.json`, and the
+//!   printed timing table.
+//! * [`monitor`]: the process itself: the polling loop over iceoryx2 and the outputs.
+
+#![warn(missing_docs)]
+
+pub mod assemble;
+pub mod hgrm;
+pub mod monitor;
+pub mod report;
+pub mod seqs;
+pub mod timing;

@@ -1,0 +1,628 @@
+//! The monitor process: subscribes to every topic of the run, polls them with a plain sleep
+//! (normal scheduling, no wake-ups: it is never in the loop), and writes the run's outputs.
+//!
+//! 1. Waits for `Control::start` (t0, period, N, mode; `control` keeps a history, so a start
+//!    sent before the monitor subscribed still arrives). The loop topics are not read before
+//!    it: their samples wait in the 8192-deep buffers.
+//! 2. Every `--poll-us`: drains control, measurement, estimate, command, truth (in the loop's
+//!    causal order), feeding the sequence accounts, the [`Assembler`] (rows -> CSV,
+//!    [`Assessor`], plot rows) and the [`Timing`] histograms.
+//! 3. On the plant's stop (or abort), drains until every expected sample has arrived or
+//!    `--drain-ms` passed. On SIGINT/SIGTERM (iceoryx2 captures them; [`Node::wait`] reports
+//!    `TerminationRequest`), waits the same drain time for the plant's stop, then ends the run
+//!    as `terminated`; a second signal ends it at once.
+//! 4. Writes `trajectory.csv` (streamed), `report.json`, one `.hgrm` per histogram,
+//!    `latency.png` and the run figures, prints the summary and the timing table.
+
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use nmpc_core::report::RunReport;
+use nmpc_core::{Assessor, CsvWriter, Row, Scenario, JOINTS};
+use nmpc_msgs::iceoryx2::node::{Node, NodeWaitFailure};
+use nmpc_msgs::{
+    create_node, Command, Control, ControlCommand, Estimate, Measurement, RunId, Subscriber,
+    SubscriberOptions, Svc, TimingMode, Truth,
+};
+use nmpc_node::{outputs, NodeArgs, EXIT_USAGE};
+use nmpc_rt::now_ns;
+use tracing::{info, warn};
+
+use crate::assemble::Assembler;
+use crate::hgrm;
+use crate::report::{exit_code, samples_section, timing_table, End, RunInfo};
+use crate::seqs::{Accept, SeqTracker};
+use crate::timing::{Hist, Timing};
+
+/// The monitor's command line: the shared [`NodeArgs`] plus its own options.
+#[derive(Parser, Debug, Clone)]
+#[command(
+    name = "monitor",
+    version,
+    about = "Listens to every topic of a run (never in the loop): trajectory, assessment, latency histograms"
+)]
+pub struct Cli {
+    /// The arguments every process of the run takes.
+    #[command(flatten)]
+    pub node: NodeArgs,
+    /// Directory for the run's outputs (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Poll interval, us: the sleep between two drains of every subscriber.
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    pub poll_us: u64,
+    /// The plant's budget (plant-proc --budget-us), us: a missed tick's loop latency is
+    /// recorded as at least this.
+    #[arg(long, default_value_t = 80, value_parser = clap::value_parser!(u64).range(1..))]
+    pub budget_us: u64,
+    /// Skip the PNG figures.
+    #[arg(long)]
+    pub no_plots: bool,
+    /// How long to wait for the plant's start, ms (0: for ever). Then the run ends as
+    /// `no_start`.
+    #[arg(long, default_value_t = 60_000)]
+    pub start_timeout_ms: u64,
+    /// After the start, end the run as `stalled` when no sample arrives for this long, ms
+    /// (at least twice the plant's watchdog plus 1 s; 0: never).
+    #[arg(long, default_value_t = 10_000)]
+    pub stall_timeout_ms: u64,
+    /// After the stop (or a termination signal), how long to wait for samples still in
+    /// flight, ms.
+    #[arg(long, default_value_t = 500)]
+    pub drain_ms: u64,
+}
+
+/// Parses the command line and runs the monitor; returns the process exit code: 0 (bounds
+/// held, run complete), 1 (violated, diverged, aborted or ticks lost; or a runtime error),
+/// 2 (bad arguments or scenario).
+pub fn main_with_args() -> i32 {
+    let cli = Cli::parse();
+    nmpc_node::init_logging();
+    let scenario = nmpc_node::scenario_or_exit(&cli.node, "monitor");
+    let run = match cli.node.run_id() {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("monitor: error: {e:#}");
+            return EXIT_USAGE;
+        }
+    };
+    if let Err(e) = outputs::create_dir(&cli.out) {
+        eprintln!("monitor: error: {e:#}");
+        return EXIT_USAGE;
+    }
+    match run_monitor(&cli, &scenario, &run) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("monitor: error: {e:#}");
+            1
+        }
+    }
+}
+
+/// The five subscribers.
+struct Subs {
+    measurement: Subscriber<Measurement>,
+    estimate: Subscriber<Estimate>,
+    command: Subscriber<Command>,
+    truth: Subscriber<Truth>,
+    control: Subscriber<Control>,
+}
+
+impl Subs {
+    fn create(node: &Node<Svc>, run: &RunId) -> Result<Self> {
+        let t = run.topics();
+        let mon = SubscriberOptions::for_monitor();
+        Ok(Self {
+            measurement: Subscriber::create(node, &t, mon).context("subscribing to measurement")?,
+            estimate: Subscriber::create(node, &t, mon).context("subscribing to estimate")?,
+            command: Subscriber::create(node, &t, mon).context("subscribing to command")?,
+            truth: Subscriber::create(node, &t, mon).context("subscribing to truth")?,
+            control: Subscriber::create(node, &t, SubscriberOptions::for_control())
+                .context("subscribing to control")?,
+        })
+    }
+}
+
+/// Where rows go: the CSV (streamed), the assessment, and the rows kept for the figures.
+struct RowSink {
+    csv: Option<CsvWriter<BufWriter<File>>>,
+    csv_path: PathBuf,
+    io_error: Option<std::io::Error>,
+    assessor: Assessor<JOINTS>,
+    rows: Vec<Row<JOINTS>>,
+    keep_rows: bool,
+}
+
+impl RowSink {
+    #[inline]
+    fn push(&mut self, row: &Row<JOINTS>) {
+        self.assessor.push(row);
+        if self.keep_rows {
+            self.rows.push(*row);
+        }
+        if let Some(csv) = &mut self.csv {
+            if let Err(e) = csv.write_row(row) {
+                self.io_error = Some(e);
+                self.csv = None;
+            }
+        }
+    }
+
+    fn finish(&mut self) -> Result<()> {
+        if let Some(e) = self.io_error.take() {
+            return Err(e).with_context(|| format!("writing {}", self.csv_path.display()));
+        }
+        if let Some(csv) = self.csv.take() {
+            csv.finish()
+                .with_context(|| format!("writing {}", self.csv_path.display()))?;
+        }
+        Ok(())
+    }
+}
+
+/// Topic indices of [`Session::seqs`].
+const MEAS: usize = 0;
+const EST: usize = 1;
+const CMD: usize = 2;
+const TRUTH: usize = 3;
+/// Names of the loop topics, in [`Session::seqs`] order.
+const TOPIC_NAMES: [&str; 4] = ["measurement", "estimate", "command", "truth"];
+
+/// Everything the monitor accumulates once the run has started.
+struct Session<'s> {
+    seqs: [SeqTracker; 4],
+    assembler: Assembler<'s>,
+    timing: Timing,
+    sink: RowSink,
+    /// `now_ns()` after the last poll that found a loop sample.
+    last_sample_ns: u64,
+}
+
+impl<'s> Session<'s> {
+    fn new(scenario: &'s Scenario, start: &Control, cli: &Cli, sink: RowSink) -> Self {
+        let n = start.n_ticks;
+        Self {
+            seqs: std::array::from_fn(|_| SeqTracker::new(n)),
+            assembler: Assembler::new(scenario, n),
+            timing: Timing::new(cli.budget_us * 1000, start.period_ns),
+            sink,
+            last_sample_ns: now_ns(),
+        }
+    }
+
+    #[inline]
+    fn accept(&mut self, topic: usize, seq: u64) -> bool {
+        self.seqs[topic].accept(seq) == Accept::New
+    }
+
+    fn on_measurement(&mut self, m: &Measurement) {
+        if self.accept(MEAS, m.header.seq) {
+            self.timing.on_measurement(m);
+        }
+    }
+
+    fn on_estimate(&mut self, e: &Estimate) {
+        if self.accept(EST, e.header.seq) {
+            self.timing.on_estimate(e);
+            let Self {
+                assembler, sink, ..
+            } = self;
+            assembler.push_estimate(e, &mut |_, row| sink.push(row));
+        }
+    }
+
+    fn on_command(&mut self, c: &Command) {
+        if self.accept(CMD, c.header.seq) {
+            self.timing.on_command(c);
+        }
+    }
+
+    fn on_truth(&mut self, t: &Truth) {
+        if self.accept(TRUTH, t.header.seq) {
+            self.timing.on_truth(t);
+            let Self {
+                assembler, sink, ..
+            } = self;
+            assembler.push_truth(t, &mut |_, row| sink.push(row));
+        }
+    }
+
+    /// True when every loop topic has delivered (or proven lost) seqs `0..expected`.
+    fn has_all(&self, expected: u64) -> bool {
+        self.seqs.iter().all(|s| s.has_all(expected))
+    }
+
+    /// Ticks completed: the plant's count, or more if truths beyond it were seen.
+    fn completed(&self, announced: u64) -> u64 {
+        announced.max(self.seqs[TRUTH].next())
+    }
+
+    fn finish(&mut self, completed: u64) {
+        let Self {
+            assembler, sink, ..
+        } = self;
+        assembler.finish(completed, &mut |_, row| sink.push(row));
+        self.timing.finish();
+        for s in &mut self.seqs {
+            s.finish(completed);
+        }
+    }
+}
+
+/// Drains every subscriber once: control first, then the loop topics in causal order.
+fn drain_all(subs: &Subs, session: &mut Session<'_>, ctl: &mut ControlState) -> Result<()> {
+    subs.control.drain(|c| ctl.on_control(c))?;
+    let n = subs.measurement.drain(|m| session.on_measurement(m))?
+        + subs.estimate.drain(|e| session.on_estimate(e))?
+        + subs.command.drain(|c| session.on_command(c))?
+        + subs.truth.drain(|t| session.on_truth(t))?;
+    if n > 0 {
+        session.last_sample_ns = now_ns();
+    }
+    Ok(())
+}
+
+/// What the control topic said.
+#[derive(Debug, Default)]
+struct ControlState {
+    received: u64,
+    start: Option<Control>,
+    /// Stop or abort, with its tick count.
+    end: Option<(End, u64)>,
+}
+
+impl ControlState {
+    fn on_control(&mut self, c: &Control) {
+        self.received += 1;
+        match c.command() {
+            Ok(ControlCommand::Start) => {
+                if self.start.is_none() {
+                    self.start = Some(*c);
+                } else {
+                    warn!(seq = c.header.seq, "a second start is ignored");
+                }
+            }
+            Ok(ControlCommand::Stop) if self.end.is_none() => {
+                self.end = Some((End::Stop, c.n_ticks));
+            }
+            Ok(ControlCommand::Abort) if self.end.is_none() => {
+                self.end = Some((End::Abort, c.n_ticks));
+            }
+            Ok(_) => {}
+            Err(raw) => warn!(command = raw, "unknown control command ignored"),
+        }
+    }
+}
+
+/// Sleeps one poll interval; `true` when a termination signal was reported.
+fn sleep(node: &Node<Svc>, poll: Duration) -> bool {
+    match node.wait(poll) {
+        Ok(()) => false,
+        Err(NodeWaitFailure::TerminationRequest) => true,
+        // Some signal cut the sleep short; if it was SIGINT/SIGTERM the next call says so.
+        Err(NodeWaitFailure::Interrupt) => false,
+    }
+}
+
+fn mode_name(start: Option<&Control>, cli: &Cli) -> &'static str {
+    match start.map(Control::mode) {
+        Some(Ok(TimingMode::Realtime)) => "realtime",
+        Some(Ok(TimingMode::Lockstep)) => "lockstep",
+        _ => cli.node.mode.name(),
+    }
+}
+
+fn run_monitor(cli: &Cli, scenario: &Scenario, run: &RunId) -> Result<i32> {
+    let _rt = cli.node.apply_rt("monitor");
+    let node = create_node(run, "monitor").context("creating the monitor's node")?;
+    // iceoryx2 installs its SIGINT/SIGTERM capture lazily, at the first check: do it now, so
+    // a signal before the first poll is reported too instead of killing the process.
+    let mut termination_requested = sleep(&node, Duration::ZERO);
+    let subs = Subs::create(&node, run)?;
+    let poll = Duration::from_micros(cli.poll_us);
+    info!(run = run.as_str(), out = %cli.out.display(), "monitor ready, waiting for the start");
+
+    // 1. The start.
+    let mut ctl = ControlState::default();
+    let waiting_since = now_ns();
+    let no_start_end = loop {
+        subs.control.drain(|c| ctl.on_control(c))?;
+        if ctl.start.is_some() {
+            break None;
+        }
+        if let Some((end, _)) = ctl.end {
+            break Some(end);
+        }
+        if termination_requested {
+            break Some(End::Terminated);
+        }
+        if cli.start_timeout_ms > 0 && now_ns() - waiting_since > cli.start_timeout_ms * 1_000_000 {
+            warn!(timeout_ms = cli.start_timeout_ms, "no start from the plant");
+            break Some(End::NoStart);
+        }
+        termination_requested = sleep(&node, poll);
+    };
+    if let Some(end) = no_start_end {
+        return without_start(cli, scenario, run, &ctl, end, termination_requested);
+    }
+    let start = ctl.start.expect("the loop ends with a start");
+    check_start(&start, scenario, cli);
+    info!(
+        t0_ns = start.t0_ns,
+        period_ns = start.period_ns,
+        n_ticks = start.n_ticks,
+        mode = mode_name(Some(&start), cli),
+        "run started"
+    );
+
+    // 2. The run.
+    let (csv_path, csv) = outputs::trajectory_writer(&cli.out)?;
+    let keep_rows = !cli.no_plots;
+    let sink = RowSink {
+        csv: Some(csv),
+        csv_path,
+        io_error: None,
+        assessor: Assessor::new(scenario.bounds),
+        // Preallocated for the whole run (the scenario's count bounds a corrupt start's).
+        rows: if keep_rows {
+            Vec::with_capacity(usize::try_from(start.n_ticks.min(scenario.ticks)).unwrap_or(0))
+        } else {
+            Vec::new()
+        },
+        keep_rows,
+    };
+    let mut session = Session::new(scenario, &start, cli, sink);
+    let drain_ns = cli.drain_ms * 1_000_000;
+    let stall_ns = if cli.stall_timeout_ms == 0 {
+        u64::MAX
+    } else {
+        (cli.stall_timeout_ms * 1_000_000).max(2 * start.watchdog_ns + 1_000_000_000)
+    };
+    let mut drain_deadline: Option<u64> = termination_requested.then(|| now_ns() + drain_ns);
+    let mut ended_at_ns = None;
+    let end = loop {
+        drain_all(&subs, &mut session, &mut ctl)?;
+        let now = now_ns();
+        if let Some((end, n)) = ctl.end {
+            ended_at_ns.get_or_insert(now);
+            let deadline = *drain_deadline.get_or_insert(now + drain_ns);
+            if session.has_all(session.completed(n)) || now >= deadline {
+                break end;
+            }
+        } else if let Some(deadline) = drain_deadline {
+            if now >= deadline {
+                warn!("terminated, and no stop from the plant within the drain time");
+                break End::Terminated;
+            }
+        } else if now.saturating_sub(session.last_sample_ns) > stall_ns {
+            warn!(
+                stall_ms = stall_ns / 1_000_000,
+                "no sample for the stall timeout: ending the run"
+            );
+            break End::Stalled;
+        }
+        if sleep(&node, poll) {
+            if termination_requested {
+                // A second signal: stop waiting.
+                drain_all(&subs, &mut session, &mut ctl)?;
+                break ctl.end.map_or(End::Terminated, |(e, _)| e);
+            }
+            termination_requested = true;
+            info!("termination requested: draining, then writing the outputs");
+            let t = now_ns();
+            drain_deadline = Some(drain_deadline.map_or(t + drain_ns, |d| d.min(t + drain_ns)));
+        }
+    };
+    let ended_at_ns = ended_at_ns.unwrap_or_else(now_ns);
+    let announced = ctl.end.map_or(0, |(_, n)| n);
+    let completed = session.completed(announced);
+    if matches!(ctl.end, Some((End::Stop, n)) if n != completed) {
+        warn!(
+            stop_n_ticks = announced,
+            truths = completed,
+            "the plant's stop count disagrees with the truths received"
+        );
+    }
+    session.finish(completed);
+    session.sink.finish()?;
+    let wall_s = ended_at_ns.saturating_sub(start.t0_ns) as f64 / 1e9;
+    let info = RunInfo {
+        id: run.as_str().to_string(),
+        t0_ns: Some(start.t0_ns),
+        period_ns: Some(start.period_ns),
+        n_ticks_planned: Some(start.n_ticks),
+        n_ticks_completed: completed,
+        end,
+        aborted: end.is_abort(),
+        termination_requested,
+        poll_us: cli.poll_us,
+    };
+    write_outputs(
+        cli,
+        scenario,
+        &session,
+        &ctl,
+        &info,
+        mode_name(Some(&start), cli),
+        wall_s,
+    )
+}
+
+/// Warns when the plant's start disagrees with the scenario the monitor loaded.
+fn check_start(start: &Control, scenario: &Scenario, cli: &Cli) {
+    let h_ns = (scenario.h * 1e9).round() as u64;
+    if start.period_ns != h_ns {
+        warn!(
+            plant_ns = start.period_ns,
+            scenario_ns = h_ns,
+            "the plant's period differs from the scenario's"
+        );
+    }
+    if start.n_ticks != scenario.ticks {
+        warn!(
+            plant = start.n_ticks,
+            scenario = scenario.ticks,
+            "the plant's tick count differs from the scenario's"
+        );
+    }
+    let mode = mode_name(Some(start), cli);
+    if mode != cli.node.mode.name() {
+        warn!(
+            plant = mode,
+            monitor = cli.node.mode.name(),
+            "the plant runs another mode than --mode"
+        );
+    }
+}
+
+/// The outputs of a run that never started: an empty trajectory and a report saying why.
+fn without_start(
+    cli: &Cli,
+    scenario: &Scenario,
+    run: &RunId,
+    ctl: &ControlState,
+    end: End,
+    termination_requested: bool,
+) -> Result<i32> {
+    let (csv_path, csv) = outputs::trajectory_writer(&cli.out)?;
+    let sink = RowSink {
+        csv: Some(csv),
+        csv_path,
+        io_error: None,
+        assessor: Assessor::new(scenario.bounds),
+        rows: Vec::new(),
+        keep_rows: false,
+    };
+    let placeholder = Control::start(0, cli.node.mode.timing(), 0, 0, 0);
+    let mut session = Session::new(scenario, &placeholder, cli, sink);
+    session.finish(0);
+    session.sink.finish()?;
+    let info = RunInfo {
+        id: run.as_str().to_string(),
+        t0_ns: None,
+        period_ns: None,
+        n_ticks_planned: None,
+        n_ticks_completed: 0,
+        end,
+        aborted: true,
+        termination_requested,
+        poll_us: cli.poll_us,
+    };
+    warn!(end = ?end, "the run never started");
+    write_outputs(
+        cli,
+        scenario,
+        &session,
+        ctl,
+        &info,
+        mode_name(None, cli),
+        0.0,
+    )
+}
+
+/// Writes every output and prints the summary; returns the exit code.
+fn write_outputs(
+    cli: &Cli,
+    scenario: &Scenario,
+    session: &Session<'_>,
+    ctl: &ControlState,
+    info: &RunInfo,
+    mode: &str,
+    wall_s: f64,
+) -> Result<i32> {
+    let dir = &cli.out;
+    let assessment = session.sink.assessor.finish();
+    let topics: Vec<(&str, _)> = TOPIC_NAMES
+        .iter()
+        .zip(&session.seqs)
+        .map(|(name, s)| (*name, s.stats()))
+        .collect();
+    let asm = session.assembler.stats();
+    let samples = samples_section(&topics, ctl.received, asm);
+    let mut report = RunReport::new(scenario, mode, &assessment, wall_s);
+    report
+        .extra
+        .insert("timing".into(), session.timing.section());
+    report.extra.insert("samples".into(), samples.clone());
+    report.extra.insert(
+        "run".into(),
+        serde_json::to_value(info).context("serializing the run section")?,
+    );
+    outputs::write_report(dir, &report)?;
+    for h in Hist::ALL {
+        write_hgrm(dir, &session.timing, h)?;
+    }
+    if !cli.no_plots {
+        plot_latency(dir, &session.timing, scenario, mode, info);
+        if session.sink.rows.is_empty() {
+            warn!("no rows: no run figures");
+        } else if let Err(e) = outputs::write_plots(dir, scenario, &session.sink.rows, mode, &[]) {
+            warn!("run figures: {e:#}");
+        }
+    }
+    print!("{}", report.summary());
+    print!(
+        "{}",
+        timing_table(&session.timing, &samples, info.n_ticks_completed)
+    );
+    println!(
+        "run      {} (end: {}{}), {} of {} ticks completed",
+        info.id,
+        info.end.name(),
+        if info.termination_requested {
+            ", termination requested"
+        } else {
+            ""
+        },
+        info.n_ticks_completed,
+        info.n_ticks_planned.unwrap_or(0)
+    );
+    println!("output   {}", dir.display());
+    Ok(exit_code(assessment.status, info.end, asm.lost_ticks))
+}
+
+fn write_hgrm(dir: &Path, timing: &Timing, h: Hist) -> Result<()> {
+    let path = dir.join(format!("{}.hgrm", h.stem()));
+    let f = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+    let mut w = BufWriter::new(f);
+    hgrm::write_distribution(
+        timing.hist(h),
+        hgrm::TICKS_PER_HALF_DISTANCE,
+        hgrm::NS_PER_US,
+        &mut w,
+    )
+    .and_then(|()| std::io::Write::flush(&mut w))
+    .with_context(|| format!("writing {}", path.display()))
+}
+
+/// `latency.png`: the loop latency and the hops as percentile distributions, the period as
+/// the budget line. A failure is logged, not fatal.
+fn plot_latency(dir: &Path, timing: &Timing, scenario: &Scenario, mode: &str, info: &RunInfo) {
+    let series: Vec<nmpc_plot::LatencySeries> = Hist::LATENCIES
+        .iter()
+        .map(|&h| nmpc_plot::LatencySeries {
+            name: h.label().to_string(),
+            percentiles: hgrm::percentile_series(timing.hist(h), hgrm::NS_PER_US),
+        })
+        .collect();
+    if series.iter().all(|s| s.percentiles.is_empty()) {
+        warn!("no latencies recorded: no latency.png");
+        return;
+    }
+    let period_us = info
+        .period_ns
+        .map_or(scenario.h * 1e6, |ns| ns as f64 / 1e3);
+    let title = format!(
+        "{} ({mode}): latency by percentile, {} ticks",
+        scenario.file.name, info.n_ticks_completed
+    );
+    if let Err(e) =
+        nmpc_plot::plot_latency(&series, &title, Some(period_us), &dir.join("latency.png"))
+    {
+        warn!("latency.png: {e}");
+    }
+}

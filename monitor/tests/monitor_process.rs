@@ -1,0 +1,497 @@
+//! The monitor binary end to end, without the other processes: the test plays plant,
+//! observer and controller itself, publishing a run built from `nmpc_core::simulate`, and
+//! checks the monitor's outputs against the simulation.
+
+use std::path::Path;
+use std::process::{Child, Command as Process, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use monitor::hgrm;
+use nmpc_core::{simulate, Assessor, CsvWriter, Row, Scenario, Vector, JOINTS};
+use nmpc_msgs::{
+    create_node, remove_run_resources, run_files, Command, Control, ControlCommand, Estimate,
+    Header, HoldReason, JointVec, Measurement, Publisher, RemoveOnDrop, RunId, TimingMode, Truth,
+};
+use nmpc_rt::now_ns;
+use serde_json::Value;
+
+const SCENARIO: &str = "paper-disturbance-integral";
+const DURATION: &str = "0.3";
+const BUDGET_US: u64 = 80;
+
+fn scenario() -> Scenario {
+    Scenario::load(SCENARIO)
+        .unwrap()
+        .with_duration(DURATION.parse().unwrap())
+        .unwrap()
+}
+
+/// The simulation's rows and its CSV.
+fn simulated(s: &Scenario) -> (Vec<Row<JOINTS>>, String) {
+    let mut rows = Vec::new();
+    simulate(s, |r| rows.push(*r));
+    let mut w = CsvWriter::new(Vec::new(), JOINTS).unwrap();
+    for r in &rows {
+        w.write_row(r).unwrap();
+    }
+    (rows, String::from_utf8(w.finish().unwrap()).unwrap())
+}
+
+fn jv(v: &Vector<JOINTS>) -> JointVec {
+    JointVec::from_slice(v.as_slice()).unwrap()
+}
+
+/// The test's stand-in for plant, observer and controller: the five publishers of a run.
+struct FakeLoop {
+    measurement: Publisher<Measurement>,
+    estimate: Publisher<Estimate>,
+    command: Publisher<Command>,
+    truth: Publisher<Truth>,
+    control: Publisher<Control>,
+    _node: nmpc_msgs::iceoryx2::node::Node<nmpc_msgs::Svc>,
+}
+
+impl FakeLoop {
+    fn new(run: &RunId) -> Self {
+        let node = create_node(run, "fakeloop").unwrap();
+        let t = run.topics();
+        Self {
+            measurement: Publisher::create(&node, &t).unwrap(),
+            estimate: Publisher::create(&node, &t).unwrap(),
+            command: Publisher::create(&node, &t).unwrap(),
+            truth: Publisher::create(&node, &t).unwrap(),
+            control: Publisher::create(&node, &t).unwrap(),
+            _node: node,
+        }
+    }
+
+    /// Waits until the monitor subscribed to every topic.
+    fn wait_for_monitor(&self, child: &mut Child) {
+        let start = Instant::now();
+        loop {
+            let counts = [
+                self.measurement.subscriber_count(),
+                self.estimate.subscriber_count(),
+                self.command.subscriber_count(),
+                self.truth.subscriber_count(),
+                self.control.subscriber_count(),
+            ];
+            if counts.iter().all(|&c| c >= 1) {
+                return;
+            }
+            if let Some(s) = child.try_wait().unwrap() {
+                panic!("the monitor exited before it subscribed: {s}");
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(30),
+                "the monitor did not subscribe: {counts:?}"
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    fn start(&self, n: u64) {
+        self.control
+            .publish(&Control::start(
+                0,
+                TimingMode::Realtime,
+                now_ns(),
+                100_000,
+                n,
+            ))
+            .unwrap();
+    }
+
+    fn stop(&self, n: u64) {
+        let mut stop = Control::stop(1, ControlCommand::Stop);
+        stop.n_ticks = n;
+        self.control.publish(&stop).unwrap();
+    }
+
+    /// Publishes tick `k` as the loop would: measurement, estimate, command, truth. With
+    /// `skip_estimate` estimate k is not sent; with `miss` the truth reports a deadline miss
+    /// and command k comes after it.
+    fn tick(&self, k: u64, rows: &[Row<JOINTS>], skip_estimate: bool, miss: bool) {
+        let r = &rows[k as usize];
+        let prev = k.checked_sub(1).map(|p| &rows[p as usize]);
+        let t_ns = k * 100_000;
+        let wake = now_ns();
+        let m = Measurement {
+            header: Header::new(k, t_ns),
+            y: jv(&r.q),
+            applied_u: prev.map_or(JointVec::zeros(JOINTS), |p| jv(&p.u)),
+            applied_eta: prev.map_or(JointVec::zeros(JOINTS), |p| jv(&p.eta)),
+            applied_seq: k.checked_sub(1).unwrap_or(nmpc_msgs::NO_SEQ),
+            ..Measurement::default()
+        };
+        let m_pub = self.measurement.publish(&m).unwrap().publish_time_ns;
+        if !skip_estimate {
+            let e = Estimate {
+                header: Header::new(k, t_ns),
+                qhat: jv(&r.qhat),
+                vhat: jv(&r.dqhat),
+                measurement_received_ns: now_ns(),
+                compute_ns: 1_500,
+            };
+            self.estimate.publish(&e).unwrap();
+        }
+        let c = Command {
+            header: Header::new(k, t_ns),
+            u: jv(&r.u),
+            eta: jv(&r.eta),
+            estimate_received_ns: now_ns(),
+            compute_ns: 4_000,
+            ..Command::default()
+        };
+        if !miss {
+            self.command.publish(&c).unwrap();
+        }
+        let tr = Truth {
+            header: Header::new(k, t_ns),
+            q: jv(&r.q),
+            qdot: jv(&r.dq),
+            applied_u: jv(&r.u),
+            disturbance: JointVec::zeros(JOINTS),
+            applied_eta: jv(&r.eta),
+            applied_seq: k,
+            wake_ns: wake,
+            wake_lateness_ns: 700,
+            measurement_published_ns: m_pub,
+            command_received_ns: if miss { 0 } else { now_ns() },
+            integration_ns: 9_000,
+            deadline_miss: u32::from(miss),
+            hold_reason: if miss {
+                HoldReason::Missing as u32
+            } else {
+                HoldReason::Applied as u32
+            },
+        };
+        self.truth.publish(&tr).unwrap();
+        if miss {
+            std::thread::sleep(Duration::from_micros(200));
+            self.command.publish(&c).unwrap();
+        }
+    }
+}
+
+fn spawn_monitor(run: &RunId, dir: &Path, extra: &[&str]) -> Child {
+    Process::new(env!("CARGO_BIN_EXE_monitor"))
+        .args([
+            "--run",
+            run.as_str(),
+            "--scenario",
+            SCENARIO,
+            "--duration",
+            DURATION,
+        ])
+        .args(["--mode", "realtime", "--out", dir.to_str().unwrap()])
+        .args(["--budget-us", &BUDGET_US.to_string()])
+        .args(extra)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("starting the monitor")
+}
+
+/// Waits for the monitor's exit; returns its status and output.
+fn finish(child: Child) -> (ExitStatus, String) {
+    let start = Instant::now();
+    let pid = child.id();
+    let waiter = std::thread::spawn(move || child.wait_with_output().unwrap());
+    while !waiter.is_finished() {
+        if start.elapsed() > Duration::from_secs(60) {
+            // SAFETY: killing our own child that did not exit.
+            unsafe {
+                libc::kill(pid as libc::pid_t, libc::SIGKILL);
+            }
+            panic!("the monitor did not exit within 60 s");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let out = waiter.join().unwrap();
+    let text = format!(
+        "--- stdout\n{}\n--- stderr\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status, text)
+}
+
+fn report(dir: &Path) -> Value {
+    let text = std::fs::read_to_string(dir.join("report.json")).unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
+fn csv(dir: &Path) -> String {
+    std::fs::read_to_string(dir.join("trajectory.csv")).unwrap()
+}
+
+/// Removes the run's shared memory and checks nothing is left.
+fn cleanup(run: &RunId, fake: Option<FakeLoop>) {
+    drop(fake);
+    remove_run_resources(run).unwrap();
+    let left = run_files(run).unwrap();
+    assert!(left.is_empty(), "files of run {run} left: {left:?}");
+    let shm: Vec<_> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&run.prefix()))
+        .collect();
+    assert!(shm.is_empty(), "/dev/shm has {shm:?}");
+}
+
+#[test]
+fn a_complete_run_gives_the_simulation_s_trajectory_and_every_figure() {
+    let s = scenario();
+    let (rows, expected_csv) = simulated(&s);
+    let n = rows.len() as u64;
+    assert_eq!(n, s.ticks);
+    let mut assessor = Assessor::<JOINTS>::new(s.bounds);
+    rows.iter().for_each(|r| assessor.push(r));
+    let expected_status = assessor.finish().status;
+
+    let run = RunId::unique("monok").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    // Cleans up after a failed assertion too (declared first: dropped after the node).
+    let _guard = RemoveOnDrop::new(run.clone());
+    let fake = FakeLoop::new(&run);
+    let mut child = spawn_monitor(&run, dir.path(), &[]);
+    fake.wait_for_monitor(&mut child);
+    fake.start(n);
+    const MISS_TICK: u64 = 5;
+    for k in 0..n {
+        fake.tick(k, &rows, false, k == MISS_TICK);
+        if k % 500 == 499 {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+    fake.stop(n);
+    let (status, out) = finish(child);
+    assert_eq!(
+        status.code(),
+        Some(expected_status.exit_code()),
+        "status {expected_status:?}\n{out}"
+    );
+
+    let got = csv(dir.path());
+    assert!(
+        got == expected_csv,
+        "trajectory.csv differs from the simulation's\n{out}"
+    );
+    let r = report(dir.path());
+    assert_eq!(r["mode"], "realtime");
+    assert_eq!(r["ticks_recorded"], n);
+    assert_eq!(r["status"], serde_json::to_value(expected_status).unwrap());
+    let samples = &r["samples"];
+    assert_eq!(samples["lost"], 0, "{samples}");
+    assert_eq!(samples["lost_ticks"], 0);
+    assert_eq!(samples["published"], 4 * n);
+    assert_eq!(samples["received"], 4 * n);
+    for topic in ["measurement", "estimate", "command", "truth"] {
+        assert_eq!(samples[topic]["published"], n, "{topic}");
+        assert_eq!(samples[topic]["received"], n, "{topic}");
+        assert_eq!(samples[topic]["lost"], 0, "{topic}");
+        assert_eq!(samples[topic]["gaps"], 0, "{topic}");
+    }
+    assert_eq!(samples["control"]["received"], 2);
+    let timing = &r["timing"];
+    assert_eq!(timing["deadline_misses"], 1);
+    assert_eq!(
+        timing["deadline_miss_ticks"],
+        serde_json::json!([MISS_TICK])
+    );
+    assert_eq!(timing["hold_reasons"]["missing"], 1);
+    assert_eq!(timing["hold_reasons"]["applied"], n - 1);
+    // The miss is in the loop latency (coordinated omission): count = every tick, and its
+    // latency (its command came 200 us after its truth) is at least the budget.
+    let lat = &timing["loop_latency_us"];
+    assert_eq!(lat["count"], n);
+    assert!(lat["max"].as_f64().unwrap() >= BUDGET_US as f64, "{lat}");
+    assert!(lat["p50"].as_f64().unwrap() <= lat["p99"].as_f64().unwrap());
+    for key in [
+        "wake_lateness_us",
+        "observer_compute_us",
+        "controller_compute_us",
+        "plant_integration_us",
+        "hop_measurement_observer_us",
+        "hop_estimate_controller_us",
+    ] {
+        assert_eq!(timing[key]["count"], n, "{key}");
+    }
+    // The missed command was discarded by the plant: no command -> plant hop for it.
+    assert_eq!(timing["hop_command_plant_us"]["count"], n - 1);
+    assert_eq!(r["run"]["n_ticks_completed"], n);
+    assert_eq!(r["run"]["aborted"], false);
+    assert_eq!(r["run"]["end"], "stop");
+    for stem in [
+        "loop_latency",
+        "hop_measurement_observer",
+        "hop_estimate_controller",
+        "hop_command_plant",
+        "observer_compute",
+        "controller_compute",
+        "plant_integration",
+        "wake_lateness",
+    ] {
+        let text = std::fs::read_to_string(dir.path().join(format!("{stem}.hgrm"))).unwrap();
+        let p = hgrm::parse(&text).unwrap_or_else(|| panic!("{stem}.hgrm:\n{text}"));
+        let expected_count = if stem == "hop_command_plant" {
+            n - 1
+        } else {
+            n
+        };
+        assert_eq!(p.total_count, expected_count, "{stem}");
+        assert_eq!(
+            p.lines.last().unwrap().total_count,
+            expected_count,
+            "{stem}"
+        );
+    }
+    // latency.png and the run figures (those `launch simulate` draws too).
+    let mut pngs: Vec<String> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".png"))
+        .collect();
+    pngs.sort();
+    assert!(pngs.contains(&"latency.png".to_string()), "{pngs:?}\n{out}");
+    assert!(pngs.len() >= 2, "run figures missing: {pngs:?}\n{out}");
+    assert!(out.contains("timing (us)"), "{out}");
+    cleanup(&run, Some(fake));
+}
+
+#[test]
+fn a_lost_estimate_is_counted_and_its_row_is_missing() {
+    let s = scenario();
+    let (rows, expected_csv) = simulated(&s);
+    let n = rows.len() as u64;
+    const SKIP: u64 = 7;
+    let run = RunId::unique("monlost").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    // Cleans up after a failed assertion too (declared first: dropped after the node).
+    let _guard = RemoveOnDrop::new(run.clone());
+    let fake = FakeLoop::new(&run);
+    let mut child = spawn_monitor(&run, dir.path(), &["--no-plots"]);
+    fake.wait_for_monitor(&mut child);
+    fake.start(n);
+    for k in 0..n {
+        fake.tick(k, &rows, k == SKIP, false);
+    }
+    fake.stop(n);
+    let (status, out) = finish(child);
+    assert_eq!(
+        status.code(),
+        Some(1),
+        "a tick without a row fails the run\n{out}"
+    );
+
+    let r = report(dir.path());
+    let samples = &r["samples"];
+    assert_eq!(samples["estimate"]["lost"], 1, "{samples}");
+    assert_eq!(samples["estimate"]["gaps"], 1);
+    assert_eq!(
+        samples["estimate"]["missing_seqs"],
+        serde_json::json!([SKIP])
+    );
+    assert_eq!(samples["estimate"]["received"], n - 1);
+    assert_eq!(samples["lost"], 1);
+    assert_eq!(samples["lost_ticks"], 1);
+    assert_eq!(samples["lost_tick_list"], serde_json::json!([SKIP]));
+    assert_eq!(r["ticks_recorded"], n - 1);
+    // The CSV is the simulation's without row SKIP (line SKIP + 1 after the header).
+    let expected: Vec<&str> = expected_csv
+        .lines()
+        .enumerate()
+        .filter(|(i, _)| *i as u64 != SKIP + 1)
+        .map(|(_, l)| l)
+        .collect();
+    let got = csv(dir.path());
+    assert_eq!(got.lines().collect::<Vec<_>>(), expected);
+    assert!(!dir.path().join("latency.png").exists(), "--no-plots");
+    assert!(dir.path().join("loop_latency.hgrm").exists());
+    cleanup(&run, Some(fake));
+}
+
+#[test]
+fn sigterm_without_a_stop_still_writes_the_report() {
+    let s = scenario();
+    let (rows, _) = simulated(&s);
+    let run = RunId::unique("monterm").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    // Cleans up after a failed assertion too (declared first: dropped after the node).
+    let _guard = RemoveOnDrop::new(run.clone());
+    let fake = FakeLoop::new(&run);
+    let mut child = spawn_monitor(&run, dir.path(), &["--no-plots", "--drain-ms", "200"]);
+    fake.wait_for_monitor(&mut child);
+    fake.start(rows.len() as u64);
+    const SENT: u64 = 100;
+    for k in 0..SENT {
+        fake.tick(k, &rows, false, false);
+    }
+    std::thread::sleep(Duration::from_millis(50));
+    // SAFETY: signalling our own child; iceoryx2's handler is installed before it subscribed.
+    assert_eq!(
+        unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) },
+        0
+    );
+    let (status, out) = finish(child);
+    assert_eq!(status.code(), Some(1), "{out}");
+    let r = report(dir.path());
+    assert_eq!(r["run"]["end"], "terminated", "{}", r["run"]);
+    assert_eq!(r["run"]["aborted"], true);
+    assert_eq!(r["run"]["termination_requested"], true);
+    assert_eq!(r["run"]["n_ticks_completed"], SENT);
+    assert_eq!(r["ticks_recorded"], SENT);
+    assert_eq!(r["samples"]["lost"], 0, "{}", r["samples"]);
+    assert_eq!(r["timing"]["loop_latency_us"]["count"], SENT);
+    cleanup(&run, Some(fake));
+}
+
+#[test]
+fn no_start_ends_with_a_report_after_the_start_timeout() {
+    let run = RunId::unique("monnostart").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let _guard = RemoveOnDrop::new(run.clone());
+    let child = spawn_monitor(
+        &run,
+        dir.path(),
+        &["--no-plots", "--start-timeout-ms", "300"],
+    );
+    let (status, out) = finish(child);
+    assert_eq!(status.code(), Some(1), "{out}");
+    let r = report(dir.path());
+    assert_eq!(r["run"]["end"], "no_start");
+    assert_eq!(r["run"]["aborted"], true);
+    assert_eq!(r["ticks_recorded"], 0);
+    assert_eq!(csv(dir.path()).lines().count(), 1, "header only");
+    cleanup(&run, None);
+}
+
+#[test]
+fn bad_arguments_exit_with_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().to_str().unwrap();
+    let cases: [&[&str]; 5] = [
+        &["--run", "ok1", "--out", out_dir, "--poll-us", "0"],
+        &["--run", "ok1", "--out", out_dir, "--budget-us", "x"],
+        &[
+            "--run",
+            "ok1",
+            "--out",
+            out_dir,
+            "--scenario",
+            "no-such-scenario",
+        ],
+        &["--run", "bad_id", "--out", out_dir],
+        &["--run", "ok1"],
+    ];
+    for args in cases {
+        let out = Process::new(env!("CARGO_BIN_EXE_monitor"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {out:?}");
+    }
+}
