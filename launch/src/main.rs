@@ -9,9 +9,11 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod bench;
 mod output;
 mod run;
 mod simulate;
+mod soak;
 
 /// Exit code for bad arguments or a bad scenario file.
 pub const EXIT_USAGE: u8 = 2;
@@ -36,6 +38,10 @@ enum Command {
     Simulate(SimulateArgs),
     /// Run a scenario as four processes over iceoryx2 (plant, observer, controller, monitor).
     Run(run::RunArgs),
+    /// Run the loop for hours with per-interval latency logs and growth verdicts.
+    Soak(soak::SoakArgs),
+    /// The characterization matrix: the loop under each placement and scheduling.
+    Bench(bench::BenchArgs),
 }
 
 /// Arguments shared by the commands that run a scenario.
@@ -93,5 +99,7 @@ fn main() -> ExitCode {
         }
         Command::Simulate(args) => simulate::run(&args.common, !args.no_plots),
         Command::Run(args) => run::run(&args),
+        Command::Soak(args) => soak::run(&args),
+        Command::Bench(args) => bench::run(&args),
     }
 }

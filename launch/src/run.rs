@@ -23,7 +23,8 @@ pub enum RunMode {
 }
 
 impl RunMode {
-    fn name(self) -> &'static str {
+    /// The name used in reports and directories.
+    pub fn name(self) -> &'static str {
         match self {
             RunMode::Realtime => "realtime",
             RunMode::Lockstep => "lockstep",
@@ -145,8 +146,10 @@ impl RtPlan {
 
     /// Reads a placement file.
     pub fn from_file(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
-        let plan: Self = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.to_string().trim_end()))?;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("{}: cannot read", path.display()))?;
+        let plan: Self = toml::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.to_string().trim_end()))?;
         plan.validate(path)?;
         Ok(plan)
     }
@@ -156,7 +159,10 @@ impl RtPlan {
         for (name, p) in self.processes() {
             if let Some(prio) = p.priority {
                 if !(1..=99).contains(&prio) {
-                    bail!("{}: `{name}.priority` = {prio}: must be 1 to 99", path.display());
+                    bail!(
+                        "{}: `{name}.priority` = {prio}: must be 1 to 99",
+                        path.display()
+                    );
                 }
             }
             if let Some(cpu) = p.cpu {
@@ -170,7 +176,10 @@ impl RtPlan {
             }
         }
         if self.budget_us == 0 {
-            bail!("{}: `budget_us` = 0: must be greater than 0", path.display());
+            bail!(
+                "{}: `budget_us` = 0: must be greater than 0",
+                path.display()
+            );
         }
         Ok(())
     }
@@ -304,13 +313,74 @@ pub fn run(args: &RunArgs) -> ExitCode {
 }
 
 fn supervise(args: &RunArgs, scenario: &nmpc_core::Scenario, plan: &RtPlan) -> Result<u8> {
-    let mode = args.mode.name();
-    let dir = out_dir(&args.common, scenario, mode)?;
+    let dir = out_dir(&args.common, scenario, args.mode.name())?;
     let run = match &args.run_id {
         Some(id) => RunId::new(id).with_context(|| format!("--run-id {id:?}"))?,
         None => RunId::unique("r").context("making a run id")?,
     };
-    write_iox2_config(&dir, &run)?;
+    let spec = LaunchSpec {
+        scenario: args.common.scenario.clone(),
+        duration: args.common.duration,
+        mode: args.mode,
+        plan: plan.clone(),
+        dir,
+        run,
+        no_plots: args.no_plots,
+        monitor_extra: Vec::new(),
+        plant_extra: Vec::new(),
+    };
+    info!(scenario = %scenario.file.name, ticks = scenario.ticks, "starting the loop");
+    Ok(launch_loop(&spec, &mut |_| {})?.code)
+}
+
+/// Everything one start of the four processes needs.
+#[derive(Debug, Clone)]
+pub struct LaunchSpec {
+    /// The scenario name or file, as the children are to load it.
+    pub scenario: String,
+    /// `--duration` override, s.
+    pub duration: Option<f64>,
+    /// Timing mode.
+    pub mode: RunMode,
+    /// Placement and scheduling.
+    pub plan: RtPlan,
+    /// Output directory (exists).
+    pub dir: PathBuf,
+    /// The run's id.
+    pub run: RunId,
+    /// Skip the run figures.
+    pub no_plots: bool,
+    /// Extra monitor arguments.
+    pub monitor_extra: Vec<String>,
+    /// Extra plant arguments.
+    pub plant_extra: Vec<String>,
+}
+
+/// A started process, as the supervision hook sees it.
+#[derive(Debug, Clone, Copy)]
+pub struct ChildInfo {
+    /// Role: plant, observer, controller or monitor.
+    pub name: &'static str,
+    /// OS process id.
+    pub pid: u32,
+    /// Still running (not yet reaped).
+    pub running: bool,
+}
+
+/// How a start of the loop ended.
+#[derive(Debug, Clone, Copy)]
+pub struct LaunchOutcome {
+    /// 0 bounds held, 1 violated, diverged or failed.
+    pub code: u8,
+    /// Wall time from start to cleanup.
+    pub wall: Duration,
+}
+
+/// Starts the four processes, supervises them until the plant ends the run (calling `hook`
+/// about every 10 ms with the processes), stops the rest, and removes the run's shared memory.
+pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Result<LaunchOutcome> {
+    let (plan, run, dir, mode) = (&spec.plan, &spec.run, &spec.dir, spec.mode.name());
+    write_iox2_config(dir, run)?;
     if available_cpus() < 2 {
         warn!("one CPU only: every process shares it; expect deadline misses");
     }
@@ -332,11 +402,11 @@ fn supervise(args: &RunArgs, scenario: &nmpc_core::Scenario, plan: &RtPlan) -> R
             "--run".into(),
             run.as_str().to_string(),
             "--scenario".into(),
-            args.common.scenario.clone(),
+            spec.scenario.clone(),
             "--mode".into(),
             mode.into(),
         ];
-        if let Some(d) = args.common.duration {
+        if let Some(d) = spec.duration {
             a.extend(["--duration".into(), d.to_string()]);
         }
         if let Some(p) = rt.priority {
@@ -360,20 +430,32 @@ fn supervise(args: &RunArgs, scenario: &nmpc_core::Scenario, plan: &RtPlan) -> R
         "--budget-us".into(),
         plan.budget_us.to_string(),
     ]);
-    if args.no_plots {
+    if spec.no_plots {
         monitor_args.push("--no-plots".into());
     }
+    monitor_args.extend(spec.monitor_extra.iter().cloned());
     let mut plant_args = common(&plan.plant);
     plant_args.extend(["--budget-us".into(), plan.budget_us.to_string()]);
+    plant_args.extend(spec.plant_extra.iter().cloned());
 
-    info!(run = run.as_str(), mode, scenario = %scenario.file.name, ticks = scenario.ticks, "starting the loop");
+    info!(run = run.as_str(), mode, out = %dir.display(), "starting plant, observer, controller and monitor");
     let started = Instant::now();
     let spawn = |name: &'static str, bin: &str, argv: Vec<String>| -> Result<Proc> {
-        let child = Command::new(binary(bin)?)
-            .args(&argv)
-            .stdin(Stdio::null())
-            .spawn()
-            .with_context(|| format!("starting {bin}"))?;
+        let mut cmd = Command::new(binary(bin)?);
+        cmd.args(&argv).stdin(Stdio::null());
+        // A launcher that dies (even by SIGKILL) ends its run: each child gets SIGTERM, the
+        // plant stops after its tick and the monitor writes what it has.
+        // SAFETY: prctl is async-signal-safe and touches only the child being exec'd.
+        unsafe {
+            use std::os::unix::process::CommandExt;
+            cmd.pre_exec(|| {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+        let child = cmd.spawn().with_context(|| format!("starting {bin}"))?;
         Ok(Proc {
             name,
             child,
@@ -383,7 +465,11 @@ fn supervise(args: &RunArgs, scenario: &nmpc_core::Scenario, plan: &RtPlan) -> R
     let mut procs = Vec::new();
     let result = (|| -> Result<()> {
         procs.push(spawn("monitor", "monitor", monitor_args)?);
-        procs.push(spawn("controller", "controller-proc", common(&plan.controller))?);
+        procs.push(spawn(
+            "controller",
+            "controller-proc",
+            common(&plan.controller),
+        )?);
         procs.push(spawn("observer", "observer-proc", common(&plan.observer))?);
         procs.push(spawn("plant", "plant-proc", plant_args)?);
         Ok(())
@@ -392,39 +478,53 @@ fn supervise(args: &RunArgs, scenario: &nmpc_core::Scenario, plan: &RtPlan) -> R
         for p in &mut procs {
             p.stop(Duration::from_secs(2));
         }
-        cleanup(&run);
+        cleanup(run);
         return Err(e);
     }
-    let [monitor, controller, observer, plant] = procs.as_mut_slice() else {
-        unreachable!("four processes were started")
+    let infos = |procs: &mut [Proc]| -> Vec<ChildInfo> {
+        procs
+            .iter_mut()
+            .map(|p| ChildInfo {
+                name: p.name,
+                pid: p.child.id(),
+                running: p.poll().is_none(),
+            })
+            .collect()
     };
-
-    // Supervise until the plant ends the run.
     let mut forwarded = false;
+    let mut reported = [false; 4];
+    // Supervise until the plant ends the run.
     let plant_status = loop {
-        if let Some(s) = plant.poll() {
+        if let Some(s) = procs[3].poll() {
             break s;
         }
         if STOP.load(Ordering::SeqCst) && !forwarded {
             info!("stop requested: ending the run after the current tick");
-            plant.signal(libc::SIGTERM);
+            procs[3].signal(libc::SIGTERM);
             forwarded = true;
         }
-        for p in [&mut *monitor, &mut *controller, &mut *observer] {
-            if p.status.is_none() {
+        for (i, p) in procs[..3].iter_mut().enumerate() {
+            if !reported[i] {
                 if let Some(s) = p.poll() {
                     warn!(process = p.name, status = %s, "exited before the plant ended the run");
+                    reported[i] = true;
                 }
             }
         }
+        hook(&infos(&mut procs));
         std::thread::sleep(Duration::from_millis(10));
+    };
+    hook(&infos(&mut procs));
+    let [monitor, controller, observer, _plant] = procs.as_mut_slice() else {
+        unreachable!("four processes were started")
     };
     if !plant_status.success() {
         warn!(status = %plant_status, "the plant ended the run with a failure");
     }
     // The monitor drains and writes its outputs after the plant's stop; a plant that died
     // without one leaves the monitor waiting: tell it to finish.
-    let monitor_status = match monitor.wait_for(Duration::from_secs(if plant_status.success() { 120 } else { 2 })) {
+    let grace = Duration::from_secs(if plant_status.success() { 120 } else { 2 });
+    let monitor_status = match monitor.wait_for(grace) {
         Some(s) => s,
         None => monitor.stop(Duration::from_secs(60)),
     };
@@ -435,19 +535,21 @@ fn supervise(args: &RunArgs, scenario: &nmpc_core::Scenario, plan: &RtPlan) -> R
         }
     }
     let wall = started.elapsed();
-    cleanup(&run);
+    cleanup(run);
     info!(wall_s = wall.as_secs_f64(), out = %dir.display(), "run finished");
-    if !plant_status.success() {
-        return Ok(1);
-    }
-    match monitor_status.code() {
-        Some(0) => Ok(0),
-        Some(1) => Ok(1),
-        other => {
-            warn!(?other, "the monitor failed");
-            Ok(1)
+    let code = if !plant_status.success() {
+        1
+    } else {
+        match monitor_status.code() {
+            Some(0) => 0,
+            Some(1) => 1,
+            other => {
+                warn!(?other, "the monitor failed");
+                1
+            }
         }
-    }
+    };
+    Ok(LaunchOutcome { code, wall })
 }
 
 /// Writes `DIR/config/iceoryx2.toml` with the run's iceoryx2 config (its prefix), so that
@@ -467,7 +569,10 @@ fn cleanup(run: &RunId) {
     match nmpc_msgs::remove_run_resources(run) {
         Ok(r) => {
             if !r.removed.is_empty() {
-                info!(files = r.removed.len(), "removed leftover shared memory of the run");
+                info!(
+                    files = r.removed.len(),
+                    "removed leftover shared memory of the run"
+                );
             }
         }
         Err(e) => warn!("cleaning the run's shared memory: {e}"),

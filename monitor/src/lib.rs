@@ -8,6 +8,8 @@
 //! * [`hgrm`]: HdrHistogram's percentile-distribution text format (`.hgrm`).
 //! * [`report`]: the `timing`, `samples` and `run` sections of `report.json`, and the
 //!   printed timing table.
+//! * [`soak`]: soak mode (`--soak-interval-s`): per-interval HdrHistogram log and JSON lines,
+//!   in bounded memory.
 //! * [`monitor`]: the process itself: the polling loop over iceoryx2 and the outputs.
 
 #![warn(missing_docs)]
@@ -17,4 +19,5 @@ pub mod hgrm;
 pub mod monitor;
 pub mod report;
 pub mod seqs;
+pub mod soak;
 pub mod timing;

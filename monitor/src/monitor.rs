@@ -13,6 +13,12 @@
 //!    as `terminated`; a second signal ends it at once.
 //! 4. Writes `trajectory.csv` (streamed), `report.json`, one `.hgrm` per histogram,
 //!    `latency.png` and the run figures, prints the summary and the timing table.
+//!
+//! Soak mode (`--soak-interval-s S`, for runs of hours): bounded memory. No
+//! `trajectory.csv`, no rows kept, no run figures; rows still feed the [`Assessor`] and the
+//! whole-run histograms are kept as always (`report.json`, `.hgrm`, `latency.png`). Every
+//! interval of S s of sample time is written when complete to `latency.hlog` and
+//! `intervals.jsonl` ([`crate::soak`]), so a killed soak leaves both readable.
 
 use std::fs::File;
 use std::io::BufWriter;
@@ -36,6 +42,7 @@ use crate::assemble::Assembler;
 use crate::hgrm;
 use crate::report::{exit_code, samples_section, timing_table, End, RunInfo};
 use crate::seqs::{Accept, SeqTracker};
+use crate::soak::{Grid, Soak};
 use crate::timing::{Hist, Timing};
 
 /// The monitor's command line: the shared [`NodeArgs`] plus its own options.
@@ -43,7 +50,18 @@ use crate::timing::{Hist, Timing};
 #[command(
     name = "monitor",
     version,
-    about = "Listens to every topic of a run (never in the loop): trajectory, assessment, latency histograms"
+    about = "Listens to every topic of a run (never in the loop): trajectory, assessment, latency histograms",
+    long_about = "Listens to every topic of a run (never in the loop): trajectory, assessment, latency histograms.\n\n\
+Writes into --out: trajectory.csv, report.json, one .hgrm per latency histogram, latency.png \
+and the run figures.\n\n\
+Soak mode (--soak-interval-s S), for runs of hours in bounded memory: no trajectory.csv, no \
+run figures; report.json, the .hgrm files and latency.png as usual, plus, written as soon as \
+each interval of S s of sample time is complete (and fdatasync'ed, so a killed soak leaves \
+them readable up to the last complete interval): latency.hlog (an HdrHistogram interval log, \
+tags loop_latency, hop_measurement_observer, hop_estimate_controller, hop_command_plant, \
+wake_lateness, values in ns) and intervals.jsonl (one JSON object per interval: ticks, lost, \
+misses, holds, loop latency and wake lateness percentiles in us, tracking and observer error \
+maxima, bounds_ok)."
 )]
 pub struct Cli {
     /// The arguments every process of the run takes.
@@ -74,15 +92,52 @@ pub struct Cli {
     /// flight, ms.
     #[arg(long, default_value_t = 500)]
     pub drain_ms: u64,
+    /// Soak mode: write latency.hlog and intervals.jsonl every S s of sample time (at least
+    /// the scenario's period), keep memory bounded (no trajectory.csv, no run figures).
+    #[arg(long, value_name = "S", value_parser = parse_interval_s)]
+    pub soak_interval_s: Option<f64>,
+}
+
+/// `--soak-interval-s`: a finite number of seconds > 0 (at most ~584 years, in ns a u64).
+fn parse_interval_s(s: &str) -> std::result::Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("{e}"))?;
+    if v.is_finite() && v > 0.0 && v * 1e9 < u64::MAX as f64 {
+        Ok(v)
+    } else {
+        Err("must be a number of seconds greater than 0".into())
+    }
+}
+
+impl Cli {
+    /// The soak interval in ns (rounded), in soak mode.
+    pub fn soak_interval_ns(&self) -> Option<u64> {
+        self.soak_interval_s.map(|s| (s * 1e9).round() as u64)
+    }
+}
+
+/// The scenario's period, ns.
+fn period_ns(scenario: &Scenario) -> u64 {
+    (scenario.h * 1e9).round() as u64
 }
 
 /// Parses the command line and runs the monitor; returns the process exit code: 0 (bounds
-/// held, run complete), 1 (violated, diverged, aborted or ticks lost; or a runtime error),
-/// 2 (bad arguments or scenario).
+/// held, run complete), 1 (violated, diverged, aborted or ticks lost; a soak file that could
+/// not be written; or a runtime error), 2 (bad arguments or scenario, or a soak interval
+/// shorter than the period).
 pub fn main_with_args() -> i32 {
     let cli = Cli::parse();
     nmpc_node::init_logging();
     let scenario = nmpc_node::scenario_or_exit(&cli.node, "monitor");
+    if let Some(s_ns) = cli.soak_interval_ns() {
+        if Grid::new(period_ns(&scenario), s_ns, scenario.ticks).is_none() {
+            eprintln!(
+                "monitor: error: --soak-interval-s {} is shorter than the scenario's period ({} s)",
+                cli.soak_interval_s.unwrap_or_default(),
+                scenario.h
+            );
+            return EXIT_USAGE;
+        }
+    }
     let run = match cli.node.run_id() {
         Ok(r) => r,
         Err(e) => {
@@ -127,7 +182,8 @@ impl Subs {
     }
 }
 
-/// Where rows go: the CSV (streamed), the assessment, and the rows kept for the figures.
+/// Where rows go: the CSV (streamed; none in soak mode), the assessment, and the rows kept
+/// for the figures (none in soak mode or with `--no-plots`).
 struct RowSink {
     csv: Option<CsvWriter<BufWriter<File>>>,
     csv_path: PathBuf,
@@ -139,7 +195,10 @@ struct RowSink {
 
 impl RowSink {
     #[inline]
-    fn push(&mut self, row: &Row<JOINTS>) {
+    fn push(&mut self, k: u64, row: &Row<JOINTS>, soak: &mut Option<Soak>) {
+        if let Some(s) = soak {
+            s.on_row(k, row);
+        }
         self.assessor.push(row);
         if self.keep_rows {
             self.rows.push(*row);
@@ -178,18 +237,27 @@ struct Session<'s> {
     assembler: Assembler<'s>,
     timing: Timing,
     sink: RowSink,
+    /// Soak mode's intervals.
+    soak: Option<Soak>,
     /// `now_ns()` after the last poll that found a loop sample.
     last_sample_ns: u64,
 }
 
 impl<'s> Session<'s> {
-    fn new(scenario: &'s Scenario, start: &Control, cli: &Cli, sink: RowSink) -> Self {
+    fn new(
+        scenario: &'s Scenario,
+        start: &Control,
+        cli: &Cli,
+        sink: RowSink,
+        soak: Option<Soak>,
+    ) -> Self {
         let n = start.n_ticks;
         Self {
             seqs: std::array::from_fn(|_| SeqTracker::new(n)),
             assembler: Assembler::new(scenario, n),
             timing: Timing::new(cli.budget_us * 1000, start.period_ns),
             sink,
+            soak,
             last_sample_ns: now_ns(),
         }
     }
@@ -201,33 +269,62 @@ impl<'s> Session<'s> {
 
     fn on_measurement(&mut self, m: &Measurement) {
         if self.accept(MEAS, m.header.seq) {
-            self.timing.on_measurement(m);
+            self.timing.on_measurement_with(m, &mut self.soak);
         }
     }
 
     fn on_estimate(&mut self, e: &Estimate) {
         if self.accept(EST, e.header.seq) {
-            self.timing.on_estimate(e);
             let Self {
-                assembler, sink, ..
+                assembler,
+                timing,
+                sink,
+                soak,
+                ..
             } = self;
-            assembler.push_estimate(e, &mut |_, row| sink.push(row));
+            timing.on_estimate_with(e, soak);
+            assembler.push_estimate(e, &mut |k, row| sink.push(k, row, soak));
         }
     }
 
     fn on_command(&mut self, c: &Command) {
         if self.accept(CMD, c.header.seq) {
-            self.timing.on_command(c);
+            self.timing.on_command_with(c, &mut self.soak);
         }
     }
 
     fn on_truth(&mut self, t: &Truth) {
         if self.accept(TRUTH, t.header.seq) {
-            self.timing.on_truth(t);
             let Self {
-                assembler, sink, ..
+                assembler,
+                timing,
+                sink,
+                soak,
+                ..
             } = self;
-            assembler.push_truth(t, &mut |_, row| sink.push(row));
+            timing.on_truth_with(t, soak);
+            if let Some(s) = soak {
+                s.on_truth(t);
+            }
+            assembler.push_truth(t, &mut |k, row| sink.push(k, row, soak));
+        }
+    }
+
+    /// Soak mode: writes every interval that became complete (all its ticks settled by the
+    /// assembler, every loop topic past its end).
+    fn write_complete_intervals(&mut self) {
+        let Some(soak) = &mut self.soak else {
+            return;
+        };
+        let settled = self
+            .seqs
+            .iter()
+            .map(SeqTracker::next)
+            .fold(self.assembler.next_tick(), u64::min);
+        while let Some(end) = soak.complete_end(settled) {
+            // Command seqs are past `end`: no command can resolve these misses any more.
+            self.timing.resolve_misses_before(end, soak);
+            soak.close_complete(end);
         }
     }
 
@@ -243,12 +340,18 @@ impl<'s> Session<'s> {
 
     fn finish(&mut self, completed: u64) {
         let Self {
-            assembler, sink, ..
+            assembler,
+            sink,
+            soak,
+            ..
         } = self;
-        assembler.finish(completed, &mut |_, row| sink.push(row));
-        self.timing.finish();
+        assembler.finish(completed, &mut |k, row| sink.push(k, row, soak));
+        self.timing.finish_with(&mut self.soak);
         for s in &mut self.seqs {
             s.finish(completed);
+        }
+        if let Some(soak) = &mut self.soak {
+            soak.finish(completed, self.assembler.next_tick());
         }
     }
 }
@@ -262,6 +365,7 @@ fn drain_all(subs: &Subs, session: &mut Session<'_>, ctl: &mut ControlState) -> 
         + subs.truth.drain(|t| session.on_truth(t))?;
     if n > 0 {
         session.last_sample_ns = now_ns();
+        session.write_complete_intervals();
     }
     Ok(())
 }
@@ -360,10 +464,25 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, run: &RunId) -> Result<i32> {
     );
 
     // 2. The run.
-    let (csv_path, csv) = outputs::trajectory_writer(&cli.out)?;
-    let keep_rows = !cli.no_plots;
+    let soak = match cli.soak_interval_ns() {
+        Some(s_ns) => Some(create_soak(
+            cli,
+            scenario,
+            s_ns,
+            start.n_ticks,
+            start.t0_ns,
+        )?),
+        None => None,
+    };
+    let (csv_path, csv) = if soak.is_some() {
+        (cli.out.join("trajectory.csv"), None)
+    } else {
+        let (p, w) = outputs::trajectory_writer(&cli.out)?;
+        (p, Some(w))
+    };
+    let keep_rows = !cli.no_plots && soak.is_none();
     let sink = RowSink {
-        csv: Some(csv),
+        csv,
         csv_path,
         io_error: None,
         assessor: Assessor::new(scenario.bounds),
@@ -375,7 +494,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, run: &RunId) -> Result<i32> {
         },
         keep_rows,
     };
-    let mut session = Session::new(scenario, &start, cli, sink);
+    let mut session = Session::new(scenario, &start, cli, sink, soak);
     let drain_ns = cli.drain_ms * 1_000_000;
     let stall_ns = if cli.stall_timeout_ms == 0 {
         u64::MAX
@@ -452,6 +571,30 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, run: &RunId) -> Result<i32> {
     )
 }
 
+/// Soak mode's files and intervals for `n_ticks` ticks from `t0_ns` (CLOCK_MONOTONIC), by
+/// the scenario's period (the sample time of the rows).
+fn create_soak(
+    cli: &Cli,
+    scenario: &Scenario,
+    interval_ns: u64,
+    n_ticks: u64,
+    t0_ns: u64,
+) -> Result<Soak> {
+    let grid = Grid::new(period_ns(scenario), interval_ns, n_ticks)
+        .context("the soak interval is shorter than the period")?;
+    let soak = Soak::create(
+        &cli.out,
+        grid,
+        scenario.bounds,
+        crate::soak::wall_time_of(t0_ns),
+    )?;
+    info!(
+        interval_s = interval_ns as f64 / 1e9,
+        "soak mode: latency.hlog and intervals.jsonl per interval, no trajectory.csv"
+    );
+    Ok(soak)
+}
+
 /// Warns when the plant's start disagrees with the scenario the monitor loaded.
 fn check_start(start: &Control, scenario: &Scenario, cli: &Cli) {
     let h_ns = (scenario.h * 1e9).round() as u64;
@@ -488,9 +631,19 @@ fn without_start(
     end: End,
     termination_requested: bool,
 ) -> Result<i32> {
-    let (csv_path, csv) = outputs::trajectory_writer(&cli.out)?;
+    // Soak mode: the (empty) interval files still exist; no trajectory.
+    let soak = match cli.soak_interval_ns() {
+        Some(s_ns) => Some(create_soak(cli, scenario, s_ns, 0, now_ns())?),
+        None => None,
+    };
+    let (csv_path, csv) = if soak.is_some() {
+        (cli.out.join("trajectory.csv"), None)
+    } else {
+        let (p, w) = outputs::trajectory_writer(&cli.out)?;
+        (p, Some(w))
+    };
     let sink = RowSink {
-        csv: Some(csv),
+        csv,
         csv_path,
         io_error: None,
         assessor: Assessor::new(scenario.bounds),
@@ -498,7 +651,7 @@ fn without_start(
         keep_rows: false,
     };
     let placeholder = Control::start(0, cli.node.mode.timing(), 0, 0, 0);
-    let mut session = Session::new(scenario, &placeholder, cli, sink);
+    let mut session = Session::new(scenario, &placeholder, cli, sink, soak);
     session.finish(0);
     session.sink.finish()?;
     let info = RunInfo {
@@ -552,13 +705,18 @@ fn write_outputs(
         "run".into(),
         serde_json::to_value(info).context("serializing the run section")?,
     );
+    if let Some(soak) = &session.soak {
+        report.extra.insert("soak".into(), soak.section());
+    }
     outputs::write_report(dir, &report)?;
     for h in Hist::ALL {
         write_hgrm(dir, &session.timing, h)?;
     }
     if !cli.no_plots {
         plot_latency(dir, &session.timing, scenario, mode, info);
-        if session.sink.rows.is_empty() {
+        if session.soak.is_some() {
+            // Soak mode keeps no rows: no run figures.
+        } else if session.sink.rows.is_empty() {
             warn!("no rows: no run figures");
         } else if let Err(e) = outputs::write_plots(dir, scenario, &session.sink.rows, mode, &[]) {
             warn!("run figures: {e:#}");
@@ -581,8 +739,23 @@ fn write_outputs(
         info.n_ticks_completed,
         info.n_ticks_planned.unwrap_or(0)
     );
+    let mut code = exit_code(assessment.status, info.end, asm.lost_ticks);
+    if let Some(soak) = &session.soak {
+        println!(
+            "soak     {} intervals of {} s in {} and {}{}",
+            soak.intervals_written(),
+            soak.grid().interval_ns as f64 / 1e9,
+            crate::soak::HLOG_FILE,
+            crate::soak::JSONL_FILE,
+            soak.error()
+                .map_or(String::new(), |e| format!(" (write error: {e})"))
+        );
+        if soak.error().is_some() {
+            code = 1;
+        }
+    }
     println!("output   {}", dir.display());
-    Ok(exit_code(assessment.status, info.end, asm.lost_ticks))
+    Ok(code)
 }
 
 fn write_hgrm(dir: &Path, timing: &Timing, h: Hist) -> Result<()> {

@@ -22,6 +22,10 @@
 //! Pairs are joined in a ring of [`RING_TICKS`] slots allocated once; a sample whose tick's
 //! slot was already taken by a newer tick (seconds late) still feeds its own histograms but
 //! joins nothing.
+//!
+//! The `*_with` methods also pass every value recorded, with the tick it belongs to, to a
+//! [`TickValues`] tap (soak mode's per-interval histograms, [`crate::soak`]); the plain
+//! methods pass them to `()`, which ignores them.
 
 use hdrhistogram::Histogram;
 use nmpc_msgs::{Command, Estimate, HoldReason, Measurement, Truth, NO_SEQ};
@@ -131,6 +135,27 @@ pub fn miss_latency_ns(
 ) -> u64 {
     let end = command_published_ns.unwrap_or_else(|| wake_ns.saturating_add(budget_ns));
     end.saturating_sub(measurement_published_ns).max(budget_ns)
+}
+
+/// Receives every value the [`Timing`] records, with the tick it belongs to (the soak's
+/// per-interval histograms). `()` ignores them.
+pub trait TickValues {
+    /// `ns` was recorded into histogram `h` for tick `k`.
+    fn value(&mut self, h: Hist, k: u64, ns: u64);
+}
+
+impl TickValues for () {
+    #[inline(always)]
+    fn value(&mut self, _h: Hist, _k: u64, _ns: u64) {}
+}
+
+impl<T: TickValues> TickValues for Option<T> {
+    #[inline]
+    fn value(&mut self, h: Hist, k: u64, ns: u64) {
+        if let Some(t) = self {
+            t.value(h, k, ns);
+        }
+    }
 }
 
 const MEAS: u8 = 1;
@@ -246,19 +271,27 @@ impl Timing {
     }
 
     #[inline]
-    fn record(&mut self, h: Hist, ns: u64) {
+    fn record<T: TickValues + ?Sized>(&mut self, h: Hist, k: u64, ns: u64, tap: &mut T) {
         self.hists[h.index()].saturating_record(ns);
+        tap.value(h, k, ns);
     }
 
-    /// Records `to - from`; a negative interval (clocks are CLOCK_MONOTONIC of one machine,
-    /// so only a bad stamp) is recorded as 0 and counted.
+    /// Records `to - from` for tick `k`; a negative interval (clocks are CLOCK_MONOTONIC of
+    /// one machine, so only a bad stamp) is recorded as 0 and counted.
     #[inline]
-    fn interval(&mut self, h: Hist, from: u64, to: u64) {
+    fn interval<T: TickValues + ?Sized>(
+        &mut self,
+        h: Hist,
+        k: u64,
+        from: u64,
+        to: u64,
+        tap: &mut T,
+    ) {
         match to.checked_sub(from) {
-            Some(d) => self.record(h, d),
+            Some(d) => self.record(h, k, d, tap),
             None => {
                 self.negative += 1;
-                self.record(h, 0);
+                self.record(h, k, 0, tap);
             }
         }
     }
@@ -266,7 +299,7 @@ impl Timing {
     /// The slot of tick `k`, taking it over from an older tick (whose pending miss is then
     /// resolved without a command); `None` when a newer tick holds it.
     #[inline]
-    fn slot(&mut self, k: u64) -> Option<usize> {
+    fn slot<T: TickValues + ?Sized>(&mut self, k: u64, tap: &mut T) -> Option<usize> {
         let i = (k & self.mask) as usize;
         let old = self.ring[i];
         if old.k == k {
@@ -276,26 +309,39 @@ impl Timing {
             return None;
         }
         if old.flags & MISS != 0 {
-            self.resolve_miss(old.miss_meas_pub, None, old.miss_wake);
+            self.resolve_miss(old.k, old.miss_meas_pub, None, old.miss_wake, tap);
         }
         self.ring[i] = Slot { k, ..FREE };
         Some(i)
     }
 
     #[inline]
-    fn resolve_miss(&mut self, meas_pub: u64, cmd_pub: Option<u64>, wake_ns: u64) {
+    fn resolve_miss<T: TickValues + ?Sized>(
+        &mut self,
+        k: u64,
+        meas_pub: u64,
+        cmd_pub: Option<u64>,
+        wake_ns: u64,
+        tap: &mut T,
+    ) {
         if cmd_pub.is_some() {
             self.miss_by_command += 1;
         } else {
             self.miss_by_budget += 1;
         }
         let v = miss_latency_ns(meas_pub, cmd_pub, wake_ns, self.budget_ns);
-        self.record(Hist::Loop, v);
+        self.record(Hist::Loop, k, v, tap);
     }
 
     /// Adds measurement `m`.
     pub fn on_measurement(&mut self, m: &Measurement) {
-        let Some(i) = self.slot(m.header.seq) else {
+        self.on_measurement_with(m, &mut ());
+    }
+
+    /// [`Timing::on_measurement`], telling `tap` every value recorded.
+    pub fn on_measurement_with<T: TickValues + ?Sized>(&mut self, m: &Measurement, tap: &mut T) {
+        let k = m.header.seq;
+        let Some(i) = self.slot(k, tap) else {
             return;
         };
         let s = &mut self.ring[i];
@@ -303,14 +349,26 @@ impl Timing {
         s.flags |= MEAS;
         let s = *s;
         if s.flags & EST != 0 {
-            self.interval(Hist::HopMeasurementObserver, s.meas_pub, s.est_meas_recv);
+            self.interval(
+                Hist::HopMeasurementObserver,
+                k,
+                s.meas_pub,
+                s.est_meas_recv,
+                tap,
+            );
         }
     }
 
     /// Adds estimate `e`.
     pub fn on_estimate(&mut self, e: &Estimate) {
-        self.record(Hist::ObserverCompute, e.compute_ns);
-        let Some(i) = self.slot(e.header.seq) else {
+        self.on_estimate_with(e, &mut ());
+    }
+
+    /// [`Timing::on_estimate`], telling `tap` every value recorded.
+    pub fn on_estimate_with<T: TickValues + ?Sized>(&mut self, e: &Estimate, tap: &mut T) {
+        let k = e.header.seq;
+        self.record(Hist::ObserverCompute, k, e.compute_ns, tap);
+        let Some(i) = self.slot(k, tap) else {
             return;
         };
         let s = &mut self.ring[i];
@@ -319,17 +377,35 @@ impl Timing {
         s.flags |= EST;
         let s = *s;
         if s.flags & MEAS != 0 {
-            self.interval(Hist::HopMeasurementObserver, s.meas_pub, s.est_meas_recv);
+            self.interval(
+                Hist::HopMeasurementObserver,
+                k,
+                s.meas_pub,
+                s.est_meas_recv,
+                tap,
+            );
         }
         if s.flags & CMD != 0 {
-            self.interval(Hist::HopEstimateController, s.est_pub, s.cmd_est_recv);
+            self.interval(
+                Hist::HopEstimateController,
+                k,
+                s.est_pub,
+                s.cmd_est_recv,
+                tap,
+            );
         }
     }
 
     /// Adds command `c` (resolving the pending miss of its tick, if any).
     pub fn on_command(&mut self, c: &Command) {
-        self.record(Hist::ControllerCompute, c.compute_ns);
-        let Some(i) = self.slot(c.header.seq) else {
+        self.on_command_with(c, &mut ());
+    }
+
+    /// [`Timing::on_command`], telling `tap` every value recorded.
+    pub fn on_command_with<T: TickValues + ?Sized>(&mut self, c: &Command, tap: &mut T) {
+        let k = c.header.seq;
+        self.record(Hist::ControllerCompute, k, c.compute_ns, tap);
+        let Some(i) = self.slot(k, tap) else {
             return;
         };
         let s = &mut self.ring[i];
@@ -340,35 +416,46 @@ impl Timing {
         s.flags &= !MISS;
         let s = *s;
         if s.flags & EST != 0 {
-            self.interval(Hist::HopEstimateController, s.est_pub, s.cmd_est_recv);
+            self.interval(
+                Hist::HopEstimateController,
+                k,
+                s.est_pub,
+                s.cmd_est_recv,
+                tap,
+            );
         }
         if s.flags & TRUTH_RECV != 0 {
-            self.interval(Hist::HopCommandPlant, s.cmd_pub, s.truth_cmd_recv);
+            self.interval(Hist::HopCommandPlant, k, s.cmd_pub, s.truth_cmd_recv, tap);
         }
         if miss {
-            self.resolve_miss(s.miss_meas_pub, Some(s.cmd_pub), s.miss_wake);
+            self.resolve_miss(k, s.miss_meas_pub, Some(s.cmd_pub), s.miss_wake, tap);
         }
     }
 
     /// Adds truth `t`: the plant's own timing, the loop latency (or the miss), the hold.
     pub fn on_truth(&mut self, t: &Truth) {
+        self.on_truth_with(t, &mut ());
+    }
+
+    /// [`Timing::on_truth`], telling `tap` every value recorded.
+    pub fn on_truth_with<T: TickValues + ?Sized>(&mut self, t: &Truth, tap: &mut T) {
         let k = t.header.seq;
-        self.record(Hist::PlantIntegration, t.integration_ns);
-        self.record(Hist::WakeLateness, t.wake_lateness_ns);
+        self.record(Hist::PlantIntegration, k, t.integration_ns, tap);
+        self.record(Hist::WakeLateness, k, t.wake_lateness_ns, tap);
         if self.period_ns > 0 && t.wake_lateness_ns > self.period_ns {
             self.overruns += 1;
             self.overrun_ticks.push(k);
         }
         let reason = HoldReason::from_u32(t.hold_reason) as usize;
         self.holds[reason] += 1;
-        let slot = self.slot(k);
+        let slot = self.slot(k, tap);
         if t.is_miss() {
             self.misses += 1;
             self.miss_ticks.push(k);
             match slot {
                 Some(i) if self.ring[i].flags & CMD != 0 => {
                     let cmd_pub = self.ring[i].cmd_pub;
-                    self.resolve_miss(t.measurement_published_ns, Some(cmd_pub), t.wake_ns);
+                    self.resolve_miss(k, t.measurement_published_ns, Some(cmd_pub), t.wake_ns, tap);
                 }
                 Some(i) => {
                     let s = &mut self.ring[i];
@@ -376,7 +463,7 @@ impl Timing {
                     s.miss_meas_pub = t.measurement_published_ns;
                     s.miss_wake = t.wake_ns;
                 }
-                None => self.resolve_miss(t.measurement_published_ns, None, t.wake_ns),
+                None => self.resolve_miss(k, t.measurement_published_ns, None, t.wake_ns, tap),
             }
             return;
         }
@@ -386,8 +473,10 @@ impl Timing {
         }
         self.interval(
             Hist::Loop,
+            k,
             t.measurement_published_ns,
             t.command_received_ns,
+            tap,
         );
         if let Some(i) = slot {
             let s = &mut self.ring[i];
@@ -395,18 +484,31 @@ impl Timing {
             s.flags |= TRUTH_RECV;
             let s = *s;
             if s.flags & CMD != 0 {
-                self.interval(Hist::HopCommandPlant, s.cmd_pub, s.truth_cmd_recv);
+                self.interval(Hist::HopCommandPlant, k, s.cmd_pub, s.truth_cmd_recv, tap);
             }
         }
     }
 
     /// Ends the run: every miss still waiting for its command is recorded without it.
     pub fn finish(&mut self) {
+        self.finish_with(&mut ());
+    }
+
+    /// [`Timing::finish`], telling `tap` every value recorded.
+    pub fn finish_with<T: TickValues + ?Sized>(&mut self, tap: &mut T) {
+        self.resolve_misses_before(u64::MAX, tap);
+    }
+
+    /// Records, without their command, the pending misses of the ticks below `end`. Call it
+    /// only once the command topic has passed `end` (every command below it arrived or is
+    /// proven lost), so that no command can resolve them any more: the values are then those
+    /// the slot's reuse or [`Timing::finish`] would record. Scans the ring (O(ring)).
+    pub fn resolve_misses_before<T: TickValues + ?Sized>(&mut self, end: u64, tap: &mut T) {
         for i in 0..self.ring.len() {
             let s = self.ring[i];
-            if s.flags & MISS != 0 {
+            if s.flags & MISS != 0 && s.k < end {
                 self.ring[i].flags &= !MISS;
-                self.resolve_miss(s.miss_meas_pub, None, s.miss_wake);
+                self.resolve_miss(s.k, s.miss_meas_pub, None, s.miss_wake, tap);
             }
         }
     }

@@ -1,9 +1,11 @@
 //! The monitor binary end to end, without the other processes: the test plays plant,
 //! observer and controller itself, publishing a run built from `nmpc_core::simulate`, and
-//! checks the monitor's outputs against the simulation.
+//! checks the monitor's outputs against the simulation. Soak mode too: a 3.5 s run at
+//! `--soak-interval-s 1`, and one whose monitor is SIGKILLed after 2.5 intervals.
 
 use std::path::Path;
 use std::process::{Child, Command as Process, ExitStatus, Stdio};
+use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use monitor::hgrm;
@@ -13,6 +15,7 @@ use nmpc_msgs::{
     Header, HoldReason, JointVec, Measurement, Publisher, RemoveOnDrop, RunId, TimingMode, Truth,
 };
 use nmpc_rt::now_ns;
+use nmpc_soak::hlog::{read_hlog, LOOP_LATENCY, SOAK_TAGS};
 use serde_json::Value;
 
 const SCENARIO: &str = "paper-disturbance-integral";
@@ -175,6 +178,10 @@ impl FakeLoop {
 }
 
 fn spawn_monitor(run: &RunId, dir: &Path, extra: &[&str]) -> Child {
+    spawn_monitor_for(run, dir, DURATION, extra)
+}
+
+fn spawn_monitor_for(run: &RunId, dir: &Path, duration: &str, extra: &[&str]) -> Child {
     Process::new(env!("CARGO_BIN_EXE_monitor"))
         .args([
             "--run",
@@ -182,7 +189,7 @@ fn spawn_monitor(run: &RunId, dir: &Path, extra: &[&str]) -> Child {
             "--scenario",
             SCENARIO,
             "--duration",
-            DURATION,
+            duration,
         ])
         .args(["--mode", "realtime", "--out", dir.to_str().unwrap()])
         .args(["--budget-us", &BUDGET_US.to_string()])
@@ -494,4 +501,328 @@ fn bad_arguments_exit_with_2() {
             .unwrap();
         assert_eq!(out.status.code(), Some(2), "{args:?}: {out:?}");
     }
+}
+
+// ---- Soak mode ----
+
+/// 3.5 s of sample time: 35 000 ticks, 4 intervals of 1 s (the last one 0.5 s).
+const SOAK_DURATION: &str = "3.5";
+const SOAK_INTERVAL: &str = "1";
+const TICKS_PER_INTERVAL: u64 = 10_000;
+
+fn soak_scenario() -> Scenario {
+    Scenario::load(SCENARIO)
+        .unwrap()
+        .with_duration(SOAK_DURATION.parse().unwrap())
+        .unwrap()
+}
+
+/// The simulation's rows of the soak scenario (computed once: a few seconds in debug).
+fn soak_rows() -> &'static [Row<JOINTS>] {
+    static ROWS: OnceLock<Vec<Row<JOINTS>>> = OnceLock::new();
+    ROWS.get_or_init(|| {
+        let mut rows = Vec::new();
+        simulate(&soak_scenario(), |r| rows.push(*r));
+        rows
+    })
+}
+
+/// Publishes ticks `from..to` at twice real time (20 ticks a millisecond), so that the
+/// monitor's 8192-deep buffers never overflow however slow a debug build is.
+fn publish_paced(
+    fake: &FakeLoop,
+    rows: &[Row<JOINTS>],
+    from: u64,
+    to: u64,
+    skip_estimate: u64,
+    miss: u64,
+) {
+    let t0 = Instant::now();
+    for k in from..to {
+        fake.tick(k, rows, k == skip_estimate, k == miss);
+        if k % 20 == 19 {
+            let due = t0 + Duration::from_micros((k + 1 - from) * 50);
+            if let Some(d) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(d);
+            }
+        }
+    }
+}
+
+fn jsonl(dir: &Path) -> Vec<Value> {
+    std::fs::read_to_string(dir.join("intervals.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect()
+}
+
+/// Per-interval maxima and bounds of `rows` (all but `skip`), as the monitor computes them.
+struct Expected {
+    tracking_max: Vec<[f64; JOINTS]>,
+    bounds_ok: Vec<bool>,
+}
+
+fn expected_intervals(
+    s: &Scenario,
+    rows: &[Row<JOINTS>],
+    skip: u64,
+    n_intervals: usize,
+) -> Expected {
+    let mut e = Expected {
+        tracking_max: vec![[0.0; JOINTS]; n_intervals],
+        bounds_ok: vec![true; n_intervals],
+    };
+    let b = &s.bounds;
+    for (k, r) in rows.iter().enumerate() {
+        if k as u64 == skip {
+            continue;
+        }
+        let i = k / TICKS_PER_INTERVAL as usize;
+        let in_window = r.t >= b.window_start_s && r.t <= b.window_end_s;
+        let (te, qe, ve) = (
+            r.tracking_error(),
+            r.observer_angle_error(),
+            r.observer_velocity_error(),
+        );
+        for j in 0..JOINTS {
+            e.tracking_max[i][j] = e.tracking_max[i][j].max(te[j].abs());
+            if in_window
+                && !(te[j].abs() <= b.tracking_error_rad
+                    && qe[j].abs() <= b.observer_angle_error_rad
+                    && ve[j].abs() <= b.observer_velocity_error_rad_s)
+            {
+                e.bounds_ok[i] = false;
+            }
+        }
+    }
+    e
+}
+
+#[test]
+fn a_soak_run_writes_an_hlog_and_a_json_line_per_interval_and_no_trajectory() {
+    let s = soak_scenario();
+    let rows = soak_rows();
+    let n = rows.len() as u64;
+    assert_eq!(n, 35_000);
+    // The last tick of interval 0 misses its deadline, its command comes after its truth:
+    // interval 0 must wait for it (coordinated omission). Estimate SKIP is lost.
+    const MISS_TICK: u64 = TICKS_PER_INTERVAL - 1;
+    const SKIP: u64 = 25_000;
+    let mut assessor = Assessor::<JOINTS>::new(s.bounds);
+    rows.iter()
+        .enumerate()
+        .filter(|(k, _)| *k as u64 != SKIP)
+        .for_each(|(_, r)| assessor.push(r));
+    let expected_status = assessor.finish().status;
+    let expected = expected_intervals(&s, rows, SKIP, 4);
+
+    let run = RunId::unique("monsoak").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let _guard = RemoveOnDrop::new(run.clone());
+    let fake = FakeLoop::new(&run);
+    let mut child = spawn_monitor_for(
+        &run,
+        dir.path(),
+        SOAK_DURATION,
+        &["--soak-interval-s", SOAK_INTERVAL],
+    );
+    fake.wait_for_monitor(&mut child);
+    fake.start(n);
+    publish_paced(&fake, rows, 0, n, SKIP, MISS_TICK);
+    fake.stop(n);
+    let (status, out) = finish(child);
+    assert_eq!(status.code(), Some(1), "a lost tick fails the run\n{out}");
+    assert!(out.contains("soak     4 intervals of 1 s"), "{out}");
+
+    // Bounded memory: no trajectory, no run figures (latency.png only).
+    assert!(!dir.path().join("trajectory.csv").exists(), "{out}");
+    let pngs: Vec<String> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".png"))
+        .collect();
+    assert_eq!(pngs, vec!["latency.png".to_string()], "{out}");
+
+    // report.json: complete, whole-run figures as in a normal run.
+    let r = report(dir.path());
+    assert_eq!(r["status"], serde_json::to_value(expected_status).unwrap());
+    assert_eq!(r["ticks_recorded"], n - 1);
+    assert_eq!(r["run"]["end"], "stop");
+    assert_eq!(r["run"]["n_ticks_completed"], n);
+    assert_eq!(r["samples"]["lost"], 1, "{}", r["samples"]);
+    assert_eq!(r["samples"]["lost_tick_list"], serde_json::json!([SKIP]));
+    assert_eq!(r["timing"]["loop_latency_us"]["count"], n);
+    assert_eq!(r["timing"]["deadline_misses"], 1);
+    // The window is [0.5 s, 3.5 s): 30 000 ticks, less the lost one.
+    assert_eq!(r["window_ticks"], 29_999);
+    assert!(r["tracking_error"].is_object() && r["observer_error"].is_object());
+    let soak = &r["soak"];
+    assert_eq!(soak["interval_s"], 1.0, "{soak}");
+    assert_eq!(soak["intervals_written"], 4);
+    assert_eq!(soak["intervals_closed_early"], 0);
+    assert!(soak["error"].is_null());
+    let hgrm_text = std::fs::read_to_string(dir.path().join("loop_latency.hgrm")).unwrap();
+    assert_eq!(hgrm::parse(&hgrm_text).unwrap().total_count, n);
+
+    // latency.hlog: 4 intervals of every tag; the loop latency counts sum to the ticks.
+    let c = read_hlog(&dir.path().join("latency.hlog")).unwrap();
+    assert_eq!(c.tags, SOAK_TAGS.to_vec());
+    assert_eq!(c.truncated_tail_bytes, 0);
+    assert!(!c.dropped_incomplete_interval);
+    assert_eq!(c.intervals.len(), 4);
+    let sizes = [10_000u64, 10_000, 10_000, 5_000];
+    for (i, iv) in c.intervals.iter().enumerate() {
+        assert_eq!(iv.start_offset, Duration::from_secs(i as u64), "{i}");
+        let len = if i == 3 { 500 } else { 1000 };
+        assert_eq!(iv.length, Duration::from_millis(len), "{i}");
+        let count = |tag: &str| iv.histogram(tag).unwrap().len();
+        assert_eq!(count(LOOP_LATENCY), sizes[i], "interval {i}");
+        assert_eq!(count("wake_lateness"), sizes[i], "interval {i}");
+        // The missed command was discarded by the plant; the lost estimate joins nothing.
+        let cp = sizes[i] - u64::from(i == 0);
+        assert_eq!(count("hop_command_plant"), cp, "interval {i}");
+        let est = sizes[i] - u64::from(i == 2);
+        assert_eq!(count("hop_measurement_observer"), est, "interval {i}");
+        assert_eq!(count("hop_estimate_controller"), est, "interval {i}");
+    }
+    let merged = c.merged(LOOP_LATENCY).unwrap();
+    assert_eq!(merged.len(), n);
+    // The miss (its command 200 us after its truth) is in interval 0, at least the budget.
+    let max0 = c.intervals[0].histogram(LOOP_LATENCY).unwrap().max();
+    assert!(max0 >= BUDGET_US * 1000, "{max0}");
+
+    // intervals.jsonl: 4 lines.
+    let l = jsonl(dir.path());
+    assert_eq!(l.len(), 4, "{l:?}");
+    let ticks: Vec<u64> = l.iter().map(|v| v["ticks"].as_u64().unwrap()).collect();
+    assert_eq!(ticks, vec![10_000, 10_000, 9_999, 5_000]);
+    let lost: Vec<u64> = l.iter().map(|v| v["lost"].as_u64().unwrap()).collect();
+    assert_eq!(lost, vec![0, 0, 1, 0]);
+    let misses: Vec<u64> = l.iter().map(|v| v["misses"].as_u64().unwrap()).collect();
+    assert_eq!(misses, vec![1, 0, 0, 0]);
+    let mut last_wall = 0;
+    for (i, v) in l.iter().enumerate() {
+        assert_eq!(v["index"], i, "{v}");
+        assert_eq!(v["start_s"], i as f64);
+        assert_eq!(v["length_s"], if i == 3 { 0.5 } else { 1.0 });
+        assert_eq!(v["holds"]["missing"], u64::from(i == 0));
+        assert_eq!(v["holds"]["applied"], sizes[i] - u64::from(i == 0));
+        let lat = &v["loop_latency_us"];
+        assert_eq!(lat["count"], sizes[i]);
+        for key in ["p50", "p99", "p99_9", "max"] {
+            assert!(lat[key].as_f64().unwrap() > 0.0, "{key}: {v}");
+        }
+        assert!(lat["p50"].as_f64() <= lat["p99"].as_f64());
+        assert!(lat["p99_9"].as_f64() <= lat["max"].as_f64());
+        assert_eq!(v["wake_lateness_us"]["max"], 0.7, "{v}");
+        for j in 0..JOINTS {
+            let got = v["tracking_max_rad"][j].as_f64().unwrap();
+            let want = expected.tracking_max[i][j];
+            assert!(
+                (got - want).abs() <= 1e-12 * want.abs().max(1e-12),
+                "{i}.{j}: {got} {want}"
+            );
+            assert!(v["observer_angle_max_rad"][j].as_f64().is_some());
+            assert!(v["observer_velocity_max_rad_s"][j].as_f64().is_some());
+        }
+        assert_eq!(v["bounds_ok"], expected.bounds_ok[i], "{i}: {v}");
+        assert_eq!(v["closed_early"], false);
+        let wall = v["wall_time_ns"].as_u64().unwrap();
+        assert!(wall >= last_wall);
+        last_wall = wall;
+    }
+    // Interval 0 (before the window starts at 0.5 s) has its window rows only from 0.5 s on.
+    assert_eq!(l[0]["window_ticks"], 5_000);
+    assert_eq!(l[1]["window_ticks"], 10_000);
+    cleanup(&run, Some(fake));
+}
+
+#[test]
+fn a_soak_killed_mid_way_leaves_its_complete_intervals_readable() {
+    let rows = soak_rows();
+    let n = rows.len() as u64;
+    let run = RunId::unique("monsoakkill").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let _guard = RemoveOnDrop::new(run.clone());
+    let fake = FakeLoop::new(&run);
+    let mut child = spawn_monitor_for(
+        &run,
+        dir.path(),
+        SOAK_DURATION,
+        &["--soak-interval-s", SOAK_INTERVAL],
+    );
+    fake.wait_for_monitor(&mut child);
+    fake.start(n);
+    // 2.5 intervals' worth of ticks, then nothing (no stop).
+    let sent = 2 * TICKS_PER_INTERVAL + TICKS_PER_INTERVAL / 2;
+    publish_paced(&fake, rows, 0, sent, u64::MAX, u64::MAX);
+    let lines = |dir: &Path| {
+        std::fs::read_to_string(dir.join("intervals.jsonl")).map_or(0, |t| t.lines().count())
+    };
+    let t = Instant::now();
+    while lines(dir.path()) < 2 {
+        assert!(
+            t.elapsed() < Duration::from_secs(30),
+            "2 intervals not written"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // Time for a (wrong) third interval to show, then the kill.
+    std::thread::sleep(Duration::from_millis(300));
+    // SAFETY: killing our own child.
+    assert_eq!(
+        unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGKILL) },
+        0
+    );
+    let (status, out) = finish(child);
+    assert_eq!(status.code(), None, "killed by a signal\n{out}");
+
+    let c = read_hlog(&dir.path().join("latency.hlog")).unwrap();
+    assert_eq!(c.intervals.len(), 2, "{out}");
+    assert_eq!(c.truncated_tail_bytes, 0);
+    for (i, iv) in c.intervals.iter().enumerate() {
+        assert_eq!(iv.start_offset, Duration::from_secs(i as u64));
+        assert_eq!(
+            iv.histogram(LOOP_LATENCY).unwrap().len(),
+            TICKS_PER_INTERVAL
+        );
+    }
+    let l = jsonl(dir.path());
+    assert_eq!(l.len(), 2);
+    for (i, v) in l.iter().enumerate() {
+        assert_eq!(v["index"], i);
+        assert_eq!(v["ticks"], TICKS_PER_INTERVAL);
+        assert_eq!(v["lost"], 0);
+    }
+    assert!(!dir.path().join("trajectory.csv").exists());
+    assert!(
+        !dir.path().join("report.json").exists(),
+        "killed before the end"
+    );
+    cleanup(&run, Some(fake));
+}
+
+#[test]
+fn a_soak_interval_shorter_than_the_period_is_a_usage_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().to_str().unwrap();
+    for bad in ["0.00001", "0", "-1", "nan", "inf", "x"] {
+        let out = Process::new(env!("CARGO_BIN_EXE_monitor"))
+            .args(["--run", "ok1", "--out", out_dir, "--soak-interval-s", bad])
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{bad}: {out:?}");
+    }
+    let help = Process::new(env!("CARGO_BIN_EXE_monitor"))
+        .arg("--help")
+        .output()
+        .unwrap();
+    let help = String::from_utf8_lossy(&help.stdout);
+    assert!(help.contains("--soak-interval-s <S>"), "{help}");
+    assert!(
+        help.contains("latency.hlog") && help.contains("intervals.jsonl"),
+        "{help}"
+    );
 }

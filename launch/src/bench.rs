@@ -1,0 +1,397 @@
+//! `launch bench`: the characterization matrix. The realtime loop under each placement,
+//! scheduling, dma-latency and wake strategy, with cyclictest beside it for the timer floor.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use nmpc_msgs::RunId;
+use serde::Serialize;
+use tracing::{info, warn};
+
+use crate::run::{available_cpus, launch_loop, LaunchSpec, ProcessRt, RtPlan, RunMode};
+use crate::soak::parse_duration;
+use crate::EXIT_USAGE;
+
+/// `launch bench` arguments.
+#[derive(clap::Args, Debug, Clone)]
+pub struct BenchArgs {
+    /// Length of each configuration's run.
+    #[arg(long, default_value = "30s", value_parser = parse_duration)]
+    pub duration: Duration,
+    /// The scenario each configuration runs.
+    #[arg(long, default_value = nmpc_core::DEFAULT_SCENARIO)]
+    pub scenario: String,
+    /// Output directory (default: runs/bench).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Only the configurations whose names contain one of these (comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    pub only: Vec<String>,
+    /// Run a CPU and memory stress beside every configuration.
+    #[arg(long)]
+    pub stress: bool,
+}
+
+/// One configuration of the matrix.
+#[derive(Debug, Clone)]
+pub struct BenchConfig {
+    /// Short name.
+    pub name: String,
+    /// What it sets.
+    pub description: String,
+    /// Placement and scheduling.
+    pub plan: RtPlan,
+    /// Extra plant arguments (the wake strategy).
+    pub plant_extra: Vec<String>,
+}
+
+/// The matrix: placement x scheduling x dma latency x wake strategy, around the default.
+pub fn matrix(cpus: usize) -> Vec<BenchConfig> {
+    let base = RtPlan::default_for(cpus);
+    let other = 0;
+    let mut v = vec![BenchConfig {
+        name: "one-core-fifo-dma".into(),
+        description: "loop on one CPU, SCHED_FIFO, dma latency 0, event wake (the default)".into(),
+        plan: base.clone(),
+        plant_extra: vec![],
+    }];
+    v.push(BenchConfig {
+        name: "one-core-fifo-dma-spin".into(),
+        description: "as the default, the plant spins up to 20 us on the command before it blocks"
+            .into(),
+        plan: base.clone(),
+        plant_extra: vec!["--spin-us".into(), "20".into()],
+    });
+    v.push(BenchConfig {
+        name: "one-core-fifo".into(),
+        description: "loop on one CPU, SCHED_FIFO, no dma latency request".into(),
+        plan: RtPlan {
+            dma_latency: false,
+            ..base.clone()
+        },
+        plant_extra: vec![],
+    });
+    let unprio = |p: ProcessRt| ProcessRt {
+        priority: None,
+        ..p
+    };
+    v.push(BenchConfig {
+        name: "one-core-normal-dma".into(),
+        description: "loop on one CPU, normal scheduling, dma latency 0".into(),
+        plan: RtPlan {
+            plant: unprio(base.plant),
+            observer: unprio(base.observer),
+            controller: unprio(base.controller),
+            ..base.clone()
+        },
+        plant_extra: vec![],
+    });
+    if cpus >= 2 {
+        let on = |p: ProcessRt, cpu: usize| ProcessRt {
+            cpu: Some(cpu),
+            ..p
+        };
+        v.push(BenchConfig {
+            name: "split-fifo-dma".into(),
+            description: format!(
+                "plant on CPU {}, observer and controller on CPU {other}, SCHED_FIFO, dma latency 0",
+                cpus - 1
+            ),
+            plan: RtPlan {
+                observer: on(base.observer, other),
+                controller: on(base.controller, other),
+                ..base.clone()
+            },
+            plant_extra: vec![],
+        });
+    }
+    v.push(BenchConfig {
+        name: "unpinned-normal".into(),
+        description: "no real-time setup at all (the system's defaults)".into(),
+        plan: RtPlan::none(),
+        plant_extra: vec![],
+    });
+    v
+}
+
+/// The figures of one configuration.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchRow {
+    /// Configuration name.
+    pub name: String,
+    /// What it sets.
+    pub description: String,
+    /// Exit code of the run.
+    pub exit_code: u8,
+    /// Ticks recorded.
+    pub ticks: u64,
+    /// Loop latency percentiles, us: p50, p99, p99.9, p99.99, max.
+    pub loop_latency_us: BTreeMap<String, f64>,
+    /// Deadline misses.
+    pub deadline_misses: u64,
+    /// Deadline misses per million ticks.
+    pub misses_per_million: f64,
+    /// CPU use per process, percent of one CPU over the run.
+    pub cpu_percent: BTreeMap<String, f64>,
+    /// Where the run's outputs are.
+    pub dir: PathBuf,
+}
+
+/// Runs the command.
+pub fn run(args: &BenchArgs) -> ExitCode {
+    match bench(args) {
+        Ok(code) => ExitCode::from(code),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(EXIT_USAGE)
+        }
+    }
+}
+
+fn bench(args: &BenchArgs) -> Result<u8> {
+    let secs = args.duration.as_secs_f64();
+    nmpc_core::Scenario::load(&args.scenario)
+        .and_then(|s| s.with_duration(secs))
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| Path::new("runs").join("bench"));
+    nmpc_node::outputs::create_dir(&dir)?;
+    let configs: Vec<_> = matrix(available_cpus())
+        .into_iter()
+        .filter(|c| args.only.is_empty() || args.only.iter().any(|o| c.name.contains(o.as_str())))
+        .collect();
+    if configs.is_empty() {
+        anyhow::bail!("--only {:?} matches no configuration", args.only);
+    }
+    let _stress = if args.stress {
+        Some(
+            nmpc_soak::stress::start(&nmpc_soak::stress::StressConfig::default())
+                .context("starting the stress")?,
+        )
+    } else {
+        None
+    };
+    let mut rows = Vec::new();
+    for c in &configs {
+        info!(config = %c.name, seconds = secs, "bench configuration");
+        let cdir = dir.join(&c.name);
+        nmpc_node::outputs::create_dir(&cdir)?;
+        let spec = LaunchSpec {
+            scenario: args.scenario.clone(),
+            duration: Some(secs),
+            mode: RunMode::Realtime,
+            plan: c.plan.clone(),
+            dir: cdir.clone(),
+            run: RunId::unique("b").context("making a run id")?,
+            no_plots: true,
+            monitor_extra: vec![],
+            plant_extra: c.plant_extra.clone(),
+        };
+        let mut cpu: BTreeMap<String, f64> = BTreeMap::new();
+        let mut last_sample = std::time::Instant::now();
+        let outcome = launch_loop(&spec, &mut |children| {
+            if last_sample.elapsed() < Duration::from_millis(500) {
+                return;
+            }
+            last_sample = std::time::Instant::now();
+            for ch in children.iter().filter(|ch| ch.running) {
+                if let Ok(s) = nmpc_soak::procstat::sample(ch.pid) {
+                    cpu.insert(ch.name.to_string(), s.cpu_total_s());
+                }
+            }
+        })?;
+        let report: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(cdir.join("report.json"))
+                .with_context(|| format!("{}/report.json", cdir.display()))?,
+        )?;
+        let t = &report["timing"];
+        let lat = &t["loop_latency_us"];
+        let ticks = report["ticks_recorded"].as_u64().unwrap_or(0);
+        let misses = t["deadline_misses"].as_u64().unwrap_or(0);
+        let wall = outcome.wall.as_secs_f64();
+        rows.push(BenchRow {
+            name: c.name.clone(),
+            description: c.description.clone(),
+            exit_code: outcome.code,
+            ticks,
+            loop_latency_us: ["p50", "p90", "p99", "p99_9", "p99_99", "max"]
+                .iter()
+                .filter_map(|k| Some((k.to_string(), lat[*k].as_f64()?)))
+                .collect(),
+            deadline_misses: misses,
+            misses_per_million: if ticks > 0 {
+                misses as f64 * 1e6 / ticks as f64
+            } else {
+                f64::NAN
+            },
+            cpu_percent: cpu
+                .into_iter()
+                .map(|(k, v)| (k, 100.0 * v / wall))
+                .collect(),
+            dir: cdir,
+        });
+    }
+    let floor = cyclictest_floor(args.duration.min(Duration::from_secs(30)));
+    write_outputs(&dir, &rows, floor.as_ref())?;
+    Ok(0)
+}
+
+/// cyclictest's percentiles on the loop's CPU, when it is installed.
+fn cyclictest_floor(duration: Duration) -> Option<BTreeMap<String, f64>> {
+    let Some(prog) = nmpc_soak::cyclictest::find_cyclictest() else {
+        warn!(
+            "cyclictest is not installed (apt-get install rt-tests): no timer floor in the table"
+        );
+        return None;
+    };
+    let mut cfg = nmpc_soak::cyclictest::CyclictestConfig::for_duration(duration);
+    cfg.affinity = Some(available_cpus().saturating_sub(1));
+    info!(
+        seconds = duration.as_secs_f64(),
+        "cyclictest for the timer floor"
+    );
+    match nmpc_soak::cyclictest::run_cyclictest(&prog, &cfg) {
+        Ok(run) => {
+            let p = &run.result.combined.percentiles;
+            Some(BTreeMap::from([
+                ("p50".to_string(), p.p50_us),
+                ("p99".to_string(), p.p99_us),
+                ("p99_9".to_string(), p.p999_us),
+                ("p99_99".to_string(), p.p9999_us),
+                ("max".to_string(), p.max_us),
+            ]))
+        }
+        Err(e) => {
+            warn!("cyclictest failed: {e}");
+            None
+        }
+    }
+}
+
+/// The best configuration: fewest misses per million, then the lowest p99.99.
+pub fn best(rows: &[BenchRow]) -> Option<&BenchRow> {
+    rows.iter().filter(|r| r.ticks > 0).min_by(|a, b| {
+        let key = |r: &BenchRow| {
+            (
+                r.misses_per_million,
+                r.loop_latency_us
+                    .get("p99_99")
+                    .copied()
+                    .unwrap_or(f64::INFINITY),
+            )
+        };
+        key(a)
+            .partial_cmp(&key(b))
+            .unwrap_or(std::cmp::Ordering::Equal)
+    })
+}
+
+fn write_outputs(
+    dir: &Path,
+    rows: &[BenchRow],
+    floor: Option<&BTreeMap<String, f64>>,
+) -> Result<()> {
+    let f = |m: &BTreeMap<String, f64>, k: &str| {
+        m.get(k).map_or("-".to_string(), |v| format!("{v:.1}"))
+    };
+    let mut md = String::new();
+    let _ = writeln!(md, "| configuration | p50 us | p99 us | p99.9 us | p99.99 us | max us | misses per million | CPU % (plant / observer / controller / monitor) |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|");
+    for r in rows {
+        let l = &r.loop_latency_us;
+        let cpu = ["plant", "observer", "controller", "monitor"]
+            .iter()
+            .map(|p| {
+                r.cpu_percent
+                    .get(*p)
+                    .map_or("-".into(), |v| format!("{v:.0}"))
+            })
+            .collect::<Vec<_>>()
+            .join(" / ");
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {} | {:.0} | {} |",
+            r.name,
+            f(l, "p50"),
+            f(l, "p99"),
+            f(l, "p99_9"),
+            f(l, "p99_99"),
+            f(l, "max"),
+            r.misses_per_million,
+            cpu
+        );
+    }
+    if let Some(fl) = floor {
+        let _ = writeln!(
+            md,
+            "| cyclictest (timer floor, wake-up latency) | {} | {} | {} | {} | {} | - | - |",
+            f(fl, "p50"),
+            f(fl, "p99"),
+            f(fl, "p99_9"),
+            f(fl, "p99_99"),
+            f(fl, "max")
+        );
+    }
+    let _ = writeln!(md);
+    for r in rows {
+        let _ = writeln!(md, "- `{}`: {}", r.name, r.description);
+    }
+    if let Some(b) = best(rows) {
+        let _ = writeln!(
+            md,
+            "\nBest: `{}` (fewest misses per million, then lowest p99.99).",
+            b.name
+        );
+    }
+    std::fs::write(dir.join("bench.md"), &md)
+        .with_context(|| format!("writing {}/bench.md", dir.display()))?;
+    let json = serde_json::json!({ "configurations": rows, "cyclictest_us": floor, "best": best(rows).map(|b| &b.name) });
+    std::fs::write(dir.join("bench.json"), serde_json::to_string_pretty(&json)?)
+        .with_context(|| format!("writing {}/bench.json", dir.display()))?;
+    let pct = [
+        ("p50", 50.0),
+        ("p90", 90.0),
+        ("p99", 99.0),
+        ("p99_9", 99.9),
+        ("p99_99", 99.99),
+        ("max", 100.0),
+    ];
+    let mut series: Vec<nmpc_plot::LatencySeries> = rows
+        .iter()
+        .map(|r| nmpc_plot::LatencySeries {
+            name: r.name.clone(),
+            percentiles: pct
+                .iter()
+                .filter_map(|(k, p)| Some((*p, *r.loop_latency_us.get(*k)?)))
+                .collect(),
+        })
+        .collect();
+    if let Some(fl) = floor {
+        series.push(nmpc_plot::LatencySeries {
+            name: "cyclictest".into(),
+            percentiles: pct
+                .iter()
+                .filter_map(|(k, p)| Some((*p, *fl.get(*k)?)))
+                .collect(),
+        });
+    }
+    series.retain(|s| !s.percentiles.is_empty());
+    if !series.is_empty() {
+        nmpc_plot::plot_latency(
+            &series,
+            "loop latency per configuration",
+            Some(100.0),
+            &dir.join("bench_latency.png"),
+        )
+        .context("plotting bench_latency.png")?;
+    }
+    print!("{md}");
+    println!("output   {}", dir.display());
+    Ok(())
+}
