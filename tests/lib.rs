@@ -46,7 +46,11 @@ pub fn launch(args: &[&str]) -> Output {
 pub fn run_id(tag: &str) -> String {
     use std::sync::atomic::{AtomicU32, Ordering};
     static N: AtomicU32 = AtomicU32::new(0);
-    format!("t{tag}{}n{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed))
+    format!(
+        "t{tag}{}n{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    )
 }
 
 /// Reads `report.json` from an output directory.

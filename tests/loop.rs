@@ -15,16 +15,32 @@ use system_tests::{
 };
 
 fn simulate(scenario: &str, duration: Option<&str>, dir: &Path) -> String {
-    let mut args = vec!["simulate", "--scenario", scenario, "--no-plots", "--out", dir.to_str().unwrap()];
+    let mut args = vec![
+        "simulate",
+        "--scenario",
+        scenario,
+        "--no-plots",
+        "--out",
+        dir.to_str().unwrap(),
+    ];
     if let Some(d) = duration {
         args.extend(["--duration", d]);
     }
     let out = launch(&args);
-    assert!(out.status.code().is_some_and(|c| c <= 1), "simulate {scenario}: {out:?}");
+    assert!(
+        out.status.code().is_some_and(|c| c <= 1),
+        "simulate {scenario}: {out:?}"
+    );
     trajectory(dir)
 }
 
-fn run(scenario: &str, mode: &str, duration: Option<&str>, dir: &Path, extra: &[&str]) -> (std::process::Output, String) {
+fn run(
+    scenario: &str,
+    mode: &str,
+    duration: Option<&str>,
+    dir: &Path,
+    extra: &[&str],
+) -> (std::process::Output, String) {
     require_loop_binaries();
     let id = run_id("run");
     let mut args = vec![
@@ -45,7 +61,10 @@ fn run(scenario: &str, mode: &str, duration: Option<&str>, dir: &Path, extra: &[
     args.extend_from_slice(extra);
     let out = launch(&args);
     let left = leftovers(&id);
-    assert!(left.is_empty(), "shared memory left behind by run {id}: {left:?}");
+    assert!(
+        left.is_empty(),
+        "shared memory left behind by run {id}: {left:?}"
+    );
     (out, id)
 }
 
@@ -56,7 +75,9 @@ fn assert_identical(a: &str, b: &str, what: &str) {
 }
 
 fn samples_lost(r: &serde_json::Value) -> u64 {
-    r["samples"]["lost"].as_u64().unwrap_or_else(|| panic!("samples.lost missing in {r}"))
+    r["samples"]["lost"]
+        .as_u64()
+        .unwrap_or_else(|| panic!("samples.lost missing in {r}"))
 }
 
 #[test]
@@ -64,7 +85,13 @@ fn lockstep_is_byte_identical_to_simulate() {
     let sim = tempfile::tempdir().unwrap();
     let dist = tempfile::tempdir().unwrap();
     let expected = simulate("paper-disturbance-integral", None, sim.path());
-    let (out, _) = run("paper-disturbance-integral", "lockstep", None, dist.path(), &[]);
+    let (out, _) = run(
+        "paper-disturbance-integral",
+        "lockstep",
+        None,
+        dist.path(),
+        &[],
+    );
     assert_exit(&out, 0, "lockstep run");
     assert_identical(&trajectory(dist.path()), &expected, "lockstep vs simulate");
     let r = report(dist.path());
@@ -79,13 +106,21 @@ fn realtime_matches_simulate_unless_a_deadline_was_missed() {
     let sim = tempfile::tempdir().unwrap();
     let dist = tempfile::tempdir().unwrap();
     let expected = simulate("paper-disturbance-integral", Some("2"), sim.path());
-    let (out, _) = run("paper-disturbance-integral", "realtime", Some("2"), dist.path(), &[]);
+    let (out, _) = run(
+        "paper-disturbance-integral",
+        "realtime",
+        Some("2"),
+        dist.path(),
+        &[],
+    );
     let r = report(dist.path());
     assert!(out.status.code().is_some_and(|c| c <= 1), "{out:?}");
     assert_eq!(r["ticks_recorded"], 20_000);
     assert_eq!(samples_lost(&r), 0);
     let got = trajectory(dist.path());
-    let misses = r["timing"]["deadline_misses"].as_u64().expect("timing.deadline_misses");
+    let misses = r["timing"]["deadline_misses"]
+        .as_u64()
+        .expect("timing.deadline_misses");
     if misses == 0 {
         assert_identical(&got, &expected, "realtime without a miss vs simulate");
     } else {
@@ -98,18 +133,30 @@ fn realtime_matches_simulate_unless_a_deadline_was_missed() {
             .collect();
         assert_eq!(ticks.len() as u64, misses.min(1000), "{r}");
         let first = ticks[0] as usize;
-        let (line, _, _) = first_difference(&got, &expected).expect("a missed tick changes the run");
+        let (line, _, _) =
+            first_difference(&got, &expected).expect("a missed tick changes the run");
         // Line 0 is the header; the row of tick k is line k + 1. A miss at tick k holds
         // torque k - 1 over [t_k, t_k+1), which shows in row k (u_k) first.
-        assert!(line > first, "first difference at line {line} before the first miss {first}");
-        eprintln!("{misses} deadline misses (first at tick {first}): trajectory identical up to it");
+        assert!(
+            line > first,
+            "first difference at line {line} before the first miss {first}"
+        );
+        eprintln!(
+            "{misses} deadline misses (first at tick {first}): trajectory identical up to it"
+        );
     }
 }
 
 #[test]
 fn a_ten_second_realtime_run_completes_every_tick() {
     let dist = tempfile::tempdir().unwrap();
-    let (out, _) = run("paper-disturbance-integral", "realtime", Some("10"), dist.path(), &[]);
+    let (out, _) = run(
+        "paper-disturbance-integral",
+        "realtime",
+        Some("10"),
+        dist.path(),
+        &[],
+    );
     assert!(out.status.code().is_some_and(|c| c <= 1), "{out:?}");
     let r = report(dist.path());
     assert_eq!(r["ticks"], 100_000);
@@ -117,12 +164,21 @@ fn a_ten_second_realtime_run_completes_every_tick() {
     assert_eq!(samples_lost(&r), 0, "{}", r["samples"]);
     let lat = &r["timing"]["loop_latency_us"];
     for key in ["p50", "p90", "p99", "p99_9", "p99_99", "max"] {
-        let v = lat[key].as_f64().unwrap_or_else(|| panic!("loop_latency_us.{key} in {lat}"));
+        let v = lat[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("loop_latency_us.{key} in {lat}"));
         assert!(v > 0.0, "loop_latency_us.{key} = {v}");
     }
     assert_eq!(lat["count"], 100_000);
-    assert!(lat["p50"].as_f64() <= lat["p99"].as_f64() && lat["p99"].as_f64() <= lat["max"].as_f64());
-    for h in ["wake_lateness_us", "observer_compute_us", "controller_compute_us", "plant_integration_us"] {
+    assert!(
+        lat["p50"].as_f64() <= lat["p99"].as_f64() && lat["p99"].as_f64() <= lat["max"].as_f64()
+    );
+    for h in [
+        "wake_lateness_us",
+        "observer_compute_us",
+        "controller_compute_us",
+        "plant_integration_us",
+    ] {
         assert_eq!(r["timing"][h]["count"], 100_000, "{h}");
     }
     for f in ["loop_latency.hgrm"] {
@@ -133,17 +189,29 @@ fn a_ten_second_realtime_run_completes_every_tick() {
 #[test]
 fn a_diverging_controller_is_flagged_and_never_integrated() {
     let dist = tempfile::tempdir().unwrap();
-    let (out, _) = run("paper-disturbance-lyapunov", "lockstep", None, dist.path(), &[]);
+    let (out, _) = run(
+        "paper-disturbance-lyapunov",
+        "lockstep",
+        None,
+        dist.path(),
+        &[],
+    );
     assert_exit(&out, 1, "lyapunov run");
     let r = report(dist.path());
     let status = r["status"].as_str().unwrap();
-    assert!(status == "diverged" || status == "bounds_violated", "{status}");
+    assert!(
+        status == "diverged" || status == "bounds_violated",
+        "{status}"
+    );
     // Whatever the controller sent, the plant integrated only finite torques within the limit.
     let csv = trajectory(dist.path());
     for line in csv.lines().skip(1) {
         let vals: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
         for u in &vals[13..15] {
-            assert!(u.is_finite() && u.abs() <= 1e8, "applied torque {u} in {line}");
+            assert!(
+                u.is_finite() && u.abs() <= 1e8,
+                "applied torque {u} in {line}"
+            );
         }
         for q in &vals[1..5] {
             assert!(q.is_finite(), "non-finite state in {line}");
@@ -155,7 +223,10 @@ fn a_diverging_controller_is_flagged_and_never_integrated() {
 fn two_runs_at_once_do_not_cross_talk() {
     require_loop_binaries();
     let scenarios = ["paper-nominal", "paper-mismatch-integral"];
-    let dirs: Vec<_> = scenarios.iter().map(|_| tempfile::tempdir().unwrap()).collect();
+    let dirs: Vec<_> = scenarios
+        .iter()
+        .map(|_| tempfile::tempdir().unwrap())
+        .collect();
     let ids: Vec<_> = scenarios.iter().map(|_| run_id("pair")).collect();
     // Both at once, from two threads.
     let handles: Vec<_> = scenarios
@@ -166,7 +237,17 @@ fn two_runs_at_once_do_not_cross_talk() {
             let (s, d, id) = (s.to_string(), d.path().to_path_buf(), id.clone());
             std::thread::spawn(move || {
                 Command::new(bin("launch"))
-                    .args(["run", "--scenario", &s, "--mode", "lockstep", "--duration", "1", "--no-rt", "--no-plots"])
+                    .args([
+                        "run",
+                        "--scenario",
+                        &s,
+                        "--mode",
+                        "lockstep",
+                        "--duration",
+                        "1",
+                        "--no-rt",
+                        "--no-plots",
+                    ])
                     .args(["--run-id", &id, "--out", d.to_str().unwrap()])
                     .output()
                     .unwrap()
@@ -189,7 +270,14 @@ fn ctrl_c_ends_the_run_with_a_report_and_no_leftovers() {
     let dir = tempfile::tempdir().unwrap();
     let id = run_id("int");
     let mut child = Command::new(bin("launch"))
-        .args(["run", "--no-plots", "--run-id", &id, "--out", dir.path().to_str().unwrap()])
+        .args([
+            "run",
+            "--no-plots",
+            "--run-id",
+            &id,
+            "--out",
+            dir.path().to_str().unwrap(),
+        ])
         .spawn()
         .unwrap();
     std::thread::sleep(Duration::from_millis(2500));
@@ -202,7 +290,10 @@ fn ctrl_c_ends_the_run_with_a_report_and_no_leftovers() {
         if let Some(s) = child.try_wait().unwrap() {
             break s;
         }
-        assert!(start.elapsed() < Duration::from_secs(30), "launch did not stop on SIGINT");
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "launch did not stop on SIGINT"
+        );
         std::thread::sleep(Duration::from_millis(20));
     };
     assert!(status.code().is_some_and(|c| c <= 1), "{status}");

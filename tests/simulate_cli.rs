@@ -5,7 +5,13 @@ use system_tests::{assert_exit, launch, report, trajectory};
 #[test]
 fn simulate_writes_the_trajectory_report_and_plots() {
     let dir = tempfile::tempdir().unwrap();
-    let out = launch(&["simulate", "--scenario", "paper-nominal", "--out", dir.path().to_str().unwrap()]);
+    let out = launch(&[
+        "simulate",
+        "--scenario",
+        "paper-nominal",
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
     assert_exit(&out, 0, "simulate paper-nominal");
     let csv = trajectory(dir.path());
     let mut lines = csv.lines();
@@ -20,7 +26,12 @@ fn simulate_writes_the_trajectory_report_and_plots() {
     assert_eq!(r["status"], "ok");
     assert_eq!(r["ticks"], 60_000);
     assert!(r["tracking_error"]["rms_rad"][0].as_f64().unwrap() < 1e-6);
-    for png in ["angles.png", "torques.png", "observer_errors.png", "eta.png"] {
+    for png in [
+        "angles.png",
+        "torques.png",
+        "observer_errors.png",
+        "eta.png",
+    ] {
         let bytes = std::fs::read(dir.path().join(png)).unwrap();
         assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{png}");
     }
@@ -51,15 +62,32 @@ fn a_diverging_scenario_exits_1_and_says_when() {
 fn bad_input_exits_2_naming_what_was_wrong() {
     let dir = tempfile::tempdir().unwrap();
     let bad = dir.path().join("bad.toml");
-    let text = nmpc_core::scenario::BUILTIN[0].1.replace("period_us = 100.0", "period_us = -5.0");
+    let text = nmpc_core::scenario::BUILTIN[0]
+        .1
+        .replace("period_us = 100.0", "period_us = -5.0");
     std::fs::write(&bad, text).unwrap();
     let out = launch(&["simulate", "--scenario", bad.to_str().unwrap()]);
     assert_exit(&out, 2, "bad scenario");
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("bad.toml") && err.contains("period_us") && err.contains("-5"), "{err}");
-    assert_exit(&launch(&["simulate", "--duration", "abc"]), 2, "bad --duration");
-    assert_exit(&launch(&["simulate", "--duration", "-1"]), 2, "negative --duration");
-    assert_exit(&launch(&["simulate", "--scenario", "nope"]), 2, "unknown scenario");
+    assert!(
+        err.contains("bad.toml") && err.contains("period_us") && err.contains("-5"),
+        "{err}"
+    );
+    assert_exit(
+        &launch(&["simulate", "--duration", "abc"]),
+        2,
+        "bad --duration",
+    );
+    assert_exit(
+        &launch(&["simulate", "--duration", "-1"]),
+        2,
+        "negative --duration",
+    );
+    assert_exit(
+        &launch(&["simulate", "--scenario", "nope"]),
+        2,
+        "unknown scenario",
+    );
 }
 
 #[test]

@@ -92,13 +92,14 @@ pub struct RtPlan {
     /// Timer slack of normally scheduled loop processes, ns.
     #[serde(default)]
     pub timer_slack_ns: Option<u64>,
-    /// How long after its wake-up deadline the plant waits for command k, us.
+    /// How long after publishing measurement k the plant waits for command k, us (the loop's
+    /// latency budget: the period).
     #[serde(default = "default_budget")]
     pub budget_us: u64,
 }
 
 fn default_budget() -> u64 {
-    80
+    100
 }
 
 impl RtPlan {

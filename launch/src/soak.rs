@@ -77,6 +77,9 @@ pub fn parse_duration(text: &str) -> Result<Duration, String> {
     Ok(Duration::from_secs_f64(secs))
 }
 
+/// RSS and open fds per process name, sampled when an interval completed.
+type ProcSamples = (BTreeMap<String, u64>, BTreeMap<String, u64>);
+
 /// The run's per-interval lines, read as they appear, with /proc samples taken as each
 /// interval completes.
 struct Follower {
@@ -85,7 +88,7 @@ struct Follower {
     partial: String,
     intervals: Vec<serde_json::Value>,
     proc_log: File,
-    samples: BTreeMap<usize, (BTreeMap<String, u64>, BTreeMap<String, u64>)>,
+    samples: BTreeMap<usize, ProcSamples>,
     started: Instant,
     total: Duration,
     last_progress: Instant,

@@ -75,7 +75,7 @@ pub struct Cli {
     pub poll_us: u64,
     /// The plant's budget (plant-proc --budget-us), us: a missed tick's loop latency is
     /// recorded as at least this.
-    #[arg(long, default_value_t = 80, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
     pub budget_us: u64,
     /// Skip the PNG figures.
     #[arg(long)]

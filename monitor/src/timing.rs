@@ -16,7 +16,8 @@
 //! `command_received_ns`. Dropping it would hide exactly the slow ticks (coordinated
 //! omission), so its loop latency is recorded as [`miss_latency_ns`]: from the measurement's
 //! publication to the command's publication if the monitor saw command k (it may come after
-//! truth k, so the tick waits for it), else to `wake_ns + budget`, and never less than the
+//! truth k, so the tick waits for it), else to the end of the plant's wait (publication +
+//! budget), and never less than the
 //! budget that expired. Misses are also counted and listed.
 //!
 //! Pairs are joined in a ring of [`RING_TICKS`] slots allocated once; a sample whose tick's
@@ -125,7 +126,8 @@ impl Hist {
 
 /// The loop latency recorded for a deadline miss (coordinated omission): from
 /// `measurement_published_ns` to the command's publication if it was seen, else to
-/// `wake_ns + budget_ns`; never less than `budget_ns`, the budget that expired.
+/// the end of the plant's wait, `measurement_published_ns + budget_ns`; never less than
+/// `budget_ns`, the budget that expired.
 #[inline]
 pub fn miss_latency_ns(
     measurement_published_ns: u64,
@@ -133,7 +135,10 @@ pub fn miss_latency_ns(
     wake_ns: u64,
     budget_ns: u64,
 ) -> u64 {
-    let end = command_published_ns.unwrap_or_else(|| wake_ns.saturating_add(budget_ns));
+    // The plant's wait ends `budget` after it published measurement k.
+    let _ = wake_ns;
+    let end =
+        command_published_ns.unwrap_or_else(|| measurement_published_ns.saturating_add(budget_ns));
     end.saturating_sub(measurement_published_ns).max(budget_ns)
 }
 

@@ -1,1 +1,305 @@
-fn main() {}
+//! `plant-proc`: the true two-link arm of a run (docs/processes.md).
+//!
+//! ```text
+//! plant-proc --run ID [--scenario NAME|FILE] [--duration S] [--mode realtime|lockstep]
+//!            [--priority N] [--cpu C] [--mlock] [--timer-slack-ns NS]
+//!            [--budget-us US] [--watchdog-ms MS] [--start-timeout-ms MS]
+//! ```
+//!
+//! It waits (polling every 1 ms, at most `--start-timeout-ms`) until every topic of the run has
+//! its ports, publishes `Control::start` (tick 0 due 5 ms later in realtime), runs ticks
+//! `0..N` ([`ticks::run`]), publishes `Control::stop` with the ticks it completed, and prints a
+//! summary. The math is `nmpc_core::stages::PlantStage` behind `nmpc_core::gate::CommandGate`.
+//!
+//! Exit codes: 0 the run completed (or was terminated by SIGINT/SIGTERM after finishing the tick
+//! in progress), 1 the run failed (start timeout, a silent peer in lockstep, an IPC error),
+//! 2 bad arguments or scenario.
+
+mod diagnose;
+mod startup;
+mod ticks;
+
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use nmpc_core::gate::CommandGate;
+use nmpc_core::stages::PlantStage;
+use nmpc_core::Scenario;
+use nmpc_msgs::iceoryx2::prelude::SignalHandlingMode;
+use nmpc_msgs::{
+    Command, Control, ControlCommand, Estimate, Measurement, PortCounts, Publisher, RunId,
+    Subscriber, SubscriberOptions, TopicWatch, Truth, WaitCtx,
+};
+use nmpc_node::{wire, Mode, NodeArgs, EXIT_USAGE};
+use nmpc_rt::now_ns;
+use tracing::{error, info, warn};
+
+use crate::startup::StartWait;
+use crate::ticks::{End, Incoming, Plan, PlantStats, Ports};
+
+#[global_allocator]
+static ALLOC: nmpc_rt::CountingAlloc = nmpc_rt::CountingAlloc;
+
+/// How far ahead of now tick 0 is scheduled in realtime mode.
+const START_LEAD_NS: u64 = 5_000_000;
+
+/// The plant process of a run.
+#[derive(Parser, Debug)]
+#[command(
+    name = "plant-proc",
+    version,
+    about = "The plant: the true two-link arm of a run"
+)]
+struct Args {
+    #[command(flatten)]
+    node: NodeArgs,
+    /// Realtime: how long after publishing measurement k the plant waits for command k, us
+    /// (the loop-latency budget; a later command is a deadline miss).
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
+    budget_us: u64,
+    /// Lockstep: how long the plant waits for any command before failing the run as a dead
+    /// peer, ms.
+    #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..))]
+    watchdog_ms: u64,
+    /// How long the plant waits for every peer to connect before tick 0, ms.
+    #[arg(long, default_value_t = 20000, value_parser = clap::value_parser!(u64).range(1..))]
+    start_timeout_ms: u64,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    nmpc_node::init_logging();
+    let scenario = nmpc_node::scenario_or_exit(&args.node, "plant");
+    let run_id = match args.node.run_id() {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("plant: error: {e:#}");
+            return ExitCode::from(EXIT_USAGE as u8);
+        }
+    };
+    // Before the node, so that mlockall covers its shared memory. Kept alive for the run.
+    let _rt = args.node.apply_rt("plant");
+    match run(&args, &scenario, &run_id) {
+        Ok(code) => code,
+        Err(e) => {
+            error!("plant: run failed: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: &Args, scenario: &Scenario, run_id: &RunId) -> Result<ExitCode> {
+    let node = nmpc_msgs::create_node(run_id, "plant")?;
+    let topics = run_id.topics();
+    let measurement = Publisher::<Measurement>::create(&node, &topics)?;
+    let truth = Publisher::<Truth>::create(&node, &topics)?;
+    let control = Publisher::<Control>::create(&node, &topics)?;
+    let command = Subscriber::<Command>::create(&node, &topics, SubscriberOptions::for_loop())?;
+    let estimate = TopicWatch::<Estimate>::open(&node, &topics)?;
+    let ctx = WaitCtx::new()?;
+    let grace_ctx = WaitCtx::with_signal_handling(SignalHandlingMode::Disabled)?;
+    let waiter = ctx.waiter(&[command.listener()])?;
+    let grace = grace_ctx.waiter(&[command.listener()])?;
+
+    let period_ns = wire::period_ns(scenario.h);
+    let mode = args.node.mode;
+    let budget_ns = args.budget_us * 1_000;
+    if mode == Mode::Realtime && budget_ns > period_ns {
+        warn!(
+            "plant: --budget-us {} is above the period ({} us): a slow command delays the next ticks",
+            args.budget_us,
+            period_ns / 1_000
+        );
+    }
+    let counts = || -> [PortCounts; 5] {
+        [
+            measurement.counts(),
+            estimate.counts(),
+            command.counts(),
+            truth.counts(),
+            control.counts(),
+        ]
+    };
+
+    info!(
+        "plant: run {run_id}, scenario {} ({} ticks of {} us, {}), waiting up to {} ms for the peers",
+        scenario.source,
+        scenario.ticks,
+        period_ns / 1_000,
+        mode.name(),
+        args.start_timeout_ms
+    );
+    match startup::wait_for_peers(&node, Duration::from_millis(args.start_timeout_ms), counts) {
+        StartWait::Ready { waited } => {
+            // Set up every connection now rather than in tick 0.
+            let t = now_ns();
+            measurement.connect()?;
+            truth.connect()?;
+            control.connect()?;
+            command.connect()?;
+            info!(
+                "plant: every peer connected after {} ms (connections set up in {} us)",
+                waited.as_millis(),
+                (now_ns() - t) / 1_000
+            );
+        }
+        StartWait::TimedOut(now) => {
+            for line in startup::describe_missing(&now) {
+                error!("plant: not connected: {line}");
+            }
+            error!(
+                "plant: the peers did not connect within {} ms; aborting",
+                args.start_timeout_ms
+            );
+            publish_end(&control, ControlCommand::Abort, 0)?;
+            return Ok(ExitCode::FAILURE);
+        }
+        StartWait::Terminated => {
+            info!("plant: termination requested before the start");
+            publish_end(&control, ControlCommand::Stop, 0)?;
+            return Ok(ExitCode::SUCCESS);
+        }
+    }
+
+    let mut plant = PlantStage::new(scenario);
+    let mut gate = CommandGate::new(
+        scenario.bounds.divergence_limit,
+        scenario.controller.torque_limit,
+    );
+    let mut stats = PlantStats::default();
+    let t0_ns = match mode {
+        Mode::Realtime => now_ns() + START_LEAD_NS,
+        Mode::Lockstep => now_ns(),
+    };
+    let plan = Plan {
+        mode,
+        n_ticks: scenario.ticks,
+        period_ns,
+        t0_ns,
+        budget_ns,
+        watchdog_ns: args.watchdog_ms * 1_000_000,
+    };
+    let mut start = Control::start(0, mode.timing(), t0_ns, period_ns, plan.n_ticks);
+    if mode == Mode::Lockstep {
+        start.watchdog_ns = plan.watchdog_ns;
+    }
+    let ports = Ports {
+        measurement: &measurement,
+        truth: &truth,
+        command: &command,
+        waiter: &waiter,
+        grace: &grace,
+    };
+    control
+        .publish(&start)
+        .context("publishing Control::start")?;
+    info!(
+        "plant: started {} ticks ({}, budget {} us, watchdog {} ms)",
+        plan.n_ticks,
+        mode.name(),
+        args.budget_us,
+        args.watchdog_ms
+    );
+
+    let allocs_before = nmpc_rt::allocations();
+    let result = ticks::run(&plan, scenario, &ports, &mut plant, &mut gate, &mut stats);
+    let loop_allocs = nmpc_rt::allocations() - allocs_before;
+
+    let (completed, end) = match result {
+        Ok(r) => r,
+        Err(e) => {
+            error!("plant: IPC failure in tick {}: {e}", stats.ticks);
+            publish_end(&control, ControlCommand::Abort, stats.ticks)?;
+            summary(&stats, &plan, loop_allocs);
+            return Ok(ExitCode::FAILURE);
+        }
+    };
+    let code = match end {
+        End::Completed => {
+            publish_end(&control, ControlCommand::Stop, completed)?;
+            ExitCode::SUCCESS
+        }
+        End::Terminated => {
+            info!("plant: termination requested: stopped after {completed} ticks");
+            publish_end(&control, ControlCommand::Stop, completed)?;
+            ExitCode::SUCCESS
+        }
+        End::Failed(f) => {
+            error!(
+                "plant: {}",
+                explain(&f, args.watchdog_ms, run_id, &estimate, &command)
+            );
+            publish_end(&control, ControlCommand::Abort, completed)?;
+            ExitCode::FAILURE
+        }
+    };
+    summary(&stats, &plan, loop_allocs);
+    Ok(code)
+}
+
+/// Publishes `Stop`/`Abort` with the ticks completed.
+fn publish_end(control: &Publisher<Control>, what: ControlCommand, n_ticks: u64) -> Result<()> {
+    let mut msg = Control::stop(1, what);
+    msg.n_ticks = n_ticks;
+    control
+        .publish(&msg)
+        .with_context(|| format!("publishing Control::{what:?}"))?;
+    Ok(())
+}
+
+/// The error line of a lockstep failure, naming the silent peer.
+fn explain(
+    f: &ticks::Failure,
+    watchdog_ms: u64,
+    run_id: &RunId,
+    estimate: &TopicWatch<Estimate>,
+    command: &Subscriber<Command>,
+) -> String {
+    if let Incoming::Unexpected { seq } = f.incoming {
+        return format!(
+            "protocol error: waiting for command {} got command {seq}",
+            f.tick
+        );
+    }
+    let nodes = nmpc_msgs::list_nodes(run_id).unwrap_or_default();
+    let evidence = diagnose::Evidence {
+        tick: f.tick,
+        watchdog_ms,
+        waited_ms: f.waited_ns / 1_000_000,
+        command_publisher_gone: f.incoming == Incoming::PublisherGone,
+        estimate_publishers: estimate.counts().publishers,
+        command_publishers: command.publisher_count(),
+        measurement_delivered: f.measurement_delivered,
+        observer: diagnose::PeerState::of(&nodes, "observer", diagnose::proc_state),
+        controller: diagnose::PeerState::of(&nodes, "controller", diagnose::proc_state),
+    };
+    diagnose::diagnose(&evidence)
+}
+
+/// The one summary line after the loop.
+fn summary(s: &PlantStats, plan: &Plan, loop_allocs: u64) {
+    let lateness = if plan.mode == Mode::Realtime {
+        format!(
+            "; wake lateness {}; {} tick(s) a period or more behind",
+            s.lateness, s.behind
+        )
+    } else {
+        String::new()
+    };
+    info!(
+        "plant: summary: {} of {} ticks ({}), deadline misses {}, holds {} (not finite {}, out of range {}), late commands discarded {}, unexpected {}; loop latency {}; integration {}{lateness}; allocations in loop {loop_allocs}",
+        s.ticks,
+        plan.n_ticks,
+        plan.mode.name(),
+        s.misses,
+        s.holds(),
+        s.holds_not_finite,
+        s.holds_out_of_range,
+        s.discarded,
+        s.unexpected,
+        s.loop_latency,
+        s.integration,
+    );
+}

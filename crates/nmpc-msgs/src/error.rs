@@ -5,6 +5,7 @@ use iceoryx2::port::listener::{ListenerCreateError, ListenerWaitError};
 use iceoryx2::port::notifier::{NotifierCreateError, NotifierNotifyError};
 use iceoryx2::port::publisher::PublisherCreateError;
 use iceoryx2::port::subscriber::SubscriberCreateError;
+use iceoryx2::port::update_connections::ConnectionFailure;
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use iceoryx2::service::builder::event::EventOpenOrCreateError;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
@@ -98,6 +99,15 @@ pub enum IpcError {
     /// `notify` failed.
     #[error("notify failed: {0:?}")]
     Notify(#[source] NotifierNotifyError),
+    /// Establishing a port's connections (`update_connections`) failed.
+    #[error("updating the connections of {service:?} failed: {source:?}")]
+    Connect {
+        /// Service name.
+        service: String,
+        /// iceoryx2's error.
+        #[source]
+        source: ConnectionFailure,
+    },
     /// `receive` failed.
     #[error("receive failed: {0:?}")]
     Receive(#[source] ReceiveError),

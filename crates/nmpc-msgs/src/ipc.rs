@@ -6,6 +6,7 @@ use core::fmt::Debug;
 use iceoryx2::config::Config;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 
@@ -415,6 +416,19 @@ impl<M: Message> Publisher<M> {
         &self.notifier
     }
 
+    /// Connects to every subscriber and listener the topic has now, instead of in the next
+    /// [`Publisher::publish`] (which connects to new ones itself: this only moves the cost).
+    /// Setting up a connection opens and maps shared memory, tens of microseconds or more: call
+    /// it once the peers are there and before the first tick, so that tick 0 does not pay.
+    pub fn connect(&self) -> Result<(), IpcError> {
+        let err = |source| IpcError::Connect {
+            service: self.service.clone(),
+            source,
+        };
+        self.publisher.update_connections().map_err(err)?;
+        self.notifier.update_connections().map_err(err)
+    }
+
     /// Subscribers connected to this topic now (all processes; reads shared memory). Samples
     /// published from now on reach each of them.
     pub fn subscriber_count(&self) -> usize {
@@ -549,6 +563,18 @@ impl<M: Message> Subscriber<M> {
     /// The underlying iceoryx2 subscriber.
     pub fn raw(&self) -> &iceoryx2::port::subscriber::Subscriber<Svc, M, ()> {
         &self.subscriber
+    }
+
+    /// Connects to the topic's publisher now (maps its data segment), instead of in the next
+    /// receive: call it once the publisher is there and before the first tick. Samples already
+    /// sent stay buffered.
+    pub fn connect(&self) -> Result<(), IpcError> {
+        self.subscriber
+            .update_connections()
+            .map_err(|source| IpcError::Connect {
+                service: self.service.clone(),
+                source,
+            })
     }
 
     /// Publishers of this topic now (0 or 1; reads shared memory).

@@ -507,6 +507,8 @@ fn samples_published_as_soon_as_counted_are_not_lost() {
             .unwrap();
         let ctx = WaitCtx::new().unwrap();
         let waiter = ctx.waiter(&[sub.listener()]).unwrap();
+        // No publisher yet: connecting is a no-op that must not fail.
+        sub.connect().unwrap();
         ready_tx.send(()).unwrap();
         go_rx.recv().unwrap();
         // Nothing received before the publisher started: the very first receive gets tick 0.
@@ -523,6 +525,8 @@ fn samples_published_as_soon_as_counted_are_not_lost() {
     let node = create_node(&run, "producer").unwrap();
     let p = Publisher::<Measurement>::create(&node, &topics).unwrap();
     assert!(p.counts().satisfies(1, 1));
+    // Connecting ahead of the first publish changes nothing but when the cost is paid.
+    p.connect().unwrap();
     for k in 0..3 {
         assert_eq!(p.publish(&measurement(k)).unwrap().delivered, 1);
     }

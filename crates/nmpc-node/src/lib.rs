@@ -1,7 +1,12 @@
 //! What every process of the loop shares: the command line the launcher passes, loading the
-//! scenario, logging and the real-time setup. Kept out of the loops themselves.
+//! scenario, logging and the real-time setup (kept out of the loops themselves), and
+//! [`wire`], the pure per-tick adapters between the stages' values and the messages, and
+//! [`follower`], the loop of the observer and the controller.
 
+pub mod follower;
+pub mod latency;
 pub mod outputs;
+pub mod wire;
 
 use std::time::Duration;
 

@@ -8,6 +8,8 @@
 //!   [`RtError`] carrying the OS error, so a caller can warn and go on.
 //! * [`config`]: a serde [`RtConfig`] and [`apply`], which runs the configured steps in a sensible
 //!   order and returns an [`RtReport`] of what succeeded and what the OS refused.
+//! * [`alloc`]: [`CountingAlloc`], a counting global allocator, so that a loop can show that it
+//!   makes no allocation.
 //!
 //! Machine notes that shaped this crate: a `SCHED_FIFO` thread that is busy for more than
 //! `sched_rt_runtime_us` (0.95 s of every second by default) is throttled for the rest of the
@@ -18,10 +20,12 @@
 
 #![warn(missing_docs)]
 
+pub mod alloc;
 pub mod clock;
 pub mod config;
 pub mod setup;
 
+pub use alloc::{allocations, CountingAlloc};
 pub use clock::{now_ns, sleep_until_ns, Pacer, Wake};
 pub use config::{apply, RtConfig, RtReport, RtStep, RtStepKind};
 pub use setup::{

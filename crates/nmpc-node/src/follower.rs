@@ -1,0 +1,319 @@
+//! The loop of a process that follows the plant (observer, controller): on every input sample
+//! of tick `k` (measurement, estimate) run one pure step and publish its output of tick `k`
+//! (estimate, command), until the plant's `Control::stop`/`Abort` or a termination request.
+//!
+//! One [`Waiter`] holds both listeners (input and control). It is used through
+//! [`Waiter::wait_until`] rather than `recv_until(input)`, which would drain a control
+//! notification while looking only at the input subscriber. Each wake-up drains the input
+//! subscriber first (every sample in order: the stages need every tick), then the control one.
+//! The subscribers are drained once before the first wait, and on the plant's `Start` (sent
+//! once every peer is there, ahead of tick 0) the input and output ports set up their
+//! connections, so that tick 0 does not pay for them. No logging inside [`follow`]; no
+//! allocation of its own (iceoryx2's loan and WaitSet make a few small ones per tick).
+
+use core::fmt;
+
+use nmpc_msgs::{
+    Control, IpcError, Message, Publisher, Subscriber, SubscriberOptions, WaitEvent, Waiter,
+};
+use nmpc_rt::now_ns;
+
+use crate::latency::LatencyStats;
+use crate::wire::{control_event, ControlEvent};
+
+/// Depth of a follower's input buffer: 1024 ticks (0.1 s at 10 kHz).
+///
+/// Not [`nmpc_msgs::LOOP_BUFFER`] (4): the observer and the controller need *every* tick in
+/// order (the observer integrates from `y_{k-1}` to `y_k`, the integral estimator sums every
+/// `e_q`). When the loop's CPU stalls, the plant catches up on the ticks it owes at a higher
+/// priority than its followers, so they wake to a backlog; with 4 slots the oldest would be
+/// overwritten and the observer would jump a gap (which, with its high gains, can make the
+/// loop diverge). A deeper buffer costs no shared memory (the publisher sizes its pool from
+/// the service's maximum) and lets the followers work through the backlog in order.
+pub const FOLLOWER_BUFFER: usize = 1024;
+
+/// The subscriber options of a follower's input ([`FOLLOWER_BUFFER`] deep, no history).
+pub fn input_options() -> SubscriberOptions {
+    SubscriberOptions {
+        buffer_size: FOLLOWER_BUFFER,
+        history_request: 0,
+    }
+}
+
+/// How long one wait lasts when nothing arrives (then the loop checks whether its publisher is
+/// gone, and waits again). Not a poll: the wait ends at once on a notification.
+pub const IDLE_WAIT_NS: u64 = 1_000_000_000;
+
+/// What a step made of one input sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Step<Out> {
+    /// Publish this output; `missed` input ticks were skipped before this one (0 normally).
+    Publish {
+        /// The output of this tick.
+        output: Out,
+        /// Its compute time, ns.
+        compute_ns: u64,
+        /// Input ticks that never arrived before this one.
+        missed: u64,
+    },
+    /// The input was invalid (wrong joint count, not finite): skipped, no output.
+    Invalid,
+    /// The input's seq did not progress (a duplicate or older sample): skipped.
+    Stale,
+}
+
+/// The ports of a follower (all created before the loop).
+pub struct FollowerPorts<'a, 'w, In: Message, Out: Message> {
+    /// The input topic (measurement or estimate).
+    pub input: &'a Subscriber<In>,
+    /// The run's control topic.
+    pub control: &'a Subscriber<Control>,
+    /// The output topic (estimate or command).
+    pub output: &'a Publisher<Out>,
+    /// A waiter with `input` and `control`'s listeners attached.
+    pub waiter: &'a Waiter<'w>,
+}
+
+/// How a follower's loop ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FollowerEnd {
+    /// The plant's `Control::stop` after `n_ticks` ticks.
+    Stopped {
+        /// Ticks the plant completed.
+        n_ticks: u64,
+    },
+    /// The plant's `Control::abort` (the run failed elsewhere).
+    Aborted {
+        /// Ticks the plant completed.
+        n_ticks: u64,
+    },
+    /// SIGINT/SIGTERM.
+    Terminated,
+    /// The input's publisher went away without a stop (after the run had started).
+    PublisherGone,
+}
+
+impl FollowerEnd {
+    /// 0 for a stop, an abort (the failure is the plant's to report) or a termination; 1 when
+    /// the plant vanished without a stop.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            FollowerEnd::PublisherGone => 1,
+            _ => 0,
+        }
+    }
+}
+
+impl fmt::Display for FollowerEnd {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            FollowerEnd::Stopped { n_ticks } => {
+                write!(f, "stopped by the plant after {n_ticks} ticks")
+            }
+            FollowerEnd::Aborted { n_ticks } => {
+                write!(f, "aborted by the plant after {n_ticks} ticks")
+            }
+            FollowerEnd::Terminated => write!(f, "termination requested"),
+            FollowerEnd::PublisherGone => write!(f, "the input's publisher is gone without a stop"),
+        }
+    }
+}
+
+/// What a follower counted.
+#[derive(Debug, Clone, Default)]
+pub struct FollowerStats {
+    /// Inputs handled (outputs published).
+    pub handled: u64,
+    /// Invalid inputs skipped.
+    pub invalid: u64,
+    /// Stale inputs skipped.
+    pub stale: u64,
+    /// Input ticks that never arrived (gaps in the seqs).
+    pub missed: u64,
+    /// Control messages with an unknown command.
+    pub unknown_control: u64,
+    /// The plant's `Start`, once seen.
+    pub start: Option<Control>,
+    /// When the `Start` was received (CLOCK_MONOTONIC ns) and how long setting up the
+    /// connections then took, ns.
+    pub start_received_ns: u64,
+    /// See [`FollowerStats::start_received_ns`].
+    pub connect_ns: u64,
+    /// Compute time of the step, ns.
+    pub compute: LatencyStats,
+}
+
+impl FollowerStats {
+    /// The summary line's body.
+    pub fn summary(&self) -> String {
+        let start = match &self.start {
+            Some(c) => format!(
+                "start seen {:.1} ms before tick 0, connections set up in {:.1} us",
+                c.t0_ns.saturating_sub(self.start_received_ns) as f64 / 1e6,
+                self.connect_ns as f64 / 1e3
+            ),
+            None => "no start seen".to_string(),
+        };
+        format!(
+            "{} handled, {} invalid skipped, {} stale skipped, {} input tick(s) missed, {} unknown control message(s); compute {}; {start}",
+            self.handled, self.invalid, self.stale, self.missed, self.unknown_control, self.compute
+        )
+    }
+}
+
+/// Runs the follower loop: `step(input, received_ns)` for every input sample, publishing what
+/// it returns, until a stop, an abort, a termination request or a vanished publisher.
+pub fn follow<In: Message, Out: Message>(
+    ports: &FollowerPorts<'_, '_, In, Out>,
+    stats: &mut FollowerStats,
+    mut step: impl FnMut(&In, u64) -> Step<Out>,
+) -> Result<FollowerEnd, IpcError> {
+    let mut started = false;
+    let mut idle = false;
+    loop {
+        while let Some(input) = ports.input.try_recv()? {
+            let received_ns = now_ns();
+            started = true;
+            match step(&input, received_ns) {
+                Step::Publish {
+                    output,
+                    compute_ns,
+                    missed,
+                } => {
+                    ports.output.publish(&output)?;
+                    stats.handled += 1;
+                    stats.missed += missed;
+                    stats.compute.record(compute_ns);
+                }
+                Step::Invalid => stats.invalid += 1,
+                Step::Stale => stats.stale += 1,
+            }
+        }
+        while let Some(c) = ports.control.try_recv()? {
+            match control_event(&c) {
+                ControlEvent::Start => {
+                    // Once, before tick 0 (due 5 ms after the start in realtime): every peer
+                    // is there now, so set up the connections that tick 0 would pay for.
+                    let t = now_ns();
+                    ports.input.connect()?;
+                    ports.output.connect()?;
+                    stats.start_received_ns = t;
+                    stats.connect_ns = now_ns().saturating_sub(t);
+                    started = true;
+                    stats.start = Some(c);
+                }
+                ControlEvent::Stop { n_ticks } => return Ok(FollowerEnd::Stopped { n_ticks }),
+                ControlEvent::Abort { n_ticks } => return Ok(FollowerEnd::Aborted { n_ticks }),
+                ControlEvent::Unknown => stats.unknown_control += 1,
+            }
+        }
+        if idle && started && ports.input.publisher_count() == 0 {
+            return Ok(FollowerEnd::PublisherGone);
+        }
+        match ports
+            .waiter
+            .wait_until(now_ns().saturating_add(IDLE_WAIT_NS))?
+        {
+            WaitEvent::Notified => idle = false,
+            WaitEvent::DeadlineReached => idle = true,
+            WaitEvent::TerminationRequested => return Ok(FollowerEnd::Terminated),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nmpc_msgs::{
+        ControlCommand, Estimate, Header, Measurement, RemoveOnDrop, RunId, SubscriberOptions,
+        TimingMode, WaitCtx,
+    };
+
+    #[test]
+    fn follows_inputs_in_order_until_the_stop() {
+        let run = RunId::unique("follow").unwrap();
+        let _cleanup = RemoveOnDrop::new(run.clone());
+        let topics = run.topics();
+        let node = nmpc_msgs::create_node(&run, "observer").unwrap();
+        let input =
+            Subscriber::<Measurement>::create(&node, &topics, SubscriberOptions::for_loop())
+                .unwrap();
+        let control =
+            Subscriber::<Control>::create(&node, &topics, SubscriberOptions::for_control())
+                .unwrap();
+        let output = Publisher::<Estimate>::create(&node, &topics).unwrap();
+        let probe =
+            Subscriber::<Estimate>::create(&node, &topics, SubscriberOptions::for_monitor())
+                .unwrap();
+        let ctx = WaitCtx::new().unwrap();
+        let waiter = ctx.waiter(&[input.listener(), control.listener()]).unwrap();
+
+        let plant_run = run.clone();
+        let plant = std::thread::spawn(move || {
+            let node = nmpc_msgs::create_node(&plant_run, "plant").unwrap();
+            let topics = plant_run.topics();
+            let m = Publisher::<Measurement>::create(&node, &topics).unwrap();
+            let c = Publisher::<Control>::create(&node, &topics).unwrap();
+            c.publish(&Control::start(0, TimingMode::Lockstep, 0, 100_000, 4))
+                .unwrap();
+            for k in [0u64, 1, 1, 3] {
+                std::thread::sleep(std::time::Duration::from_millis(5));
+                let mut msg = Measurement {
+                    header: Header::new(k, k * 100_000),
+                    ..Measurement::default()
+                };
+                if k == 3 {
+                    msg.y = nmpc_msgs::JointVec::from([f64::NAN]);
+                }
+                m.publish(&msg).unwrap();
+            }
+            std::thread::sleep(std::time::Duration::from_millis(5));
+            let mut stop = Control::stop(1, ControlCommand::Stop);
+            stop.n_ticks = 4;
+            c.publish(&stop).unwrap();
+            // Stay until the follower has seen the stop.
+            std::thread::sleep(std::time::Duration::from_millis(200));
+        });
+
+        let ports = FollowerPorts {
+            input: &input,
+            control: &control,
+            output: &output,
+            waiter: &waiter,
+        };
+        let mut stats = FollowerStats::default();
+        let mut last = None;
+        let end = follow(&ports, &mut stats, |m: &Measurement, received_ns| {
+            let k = m.header.seq;
+            if m.y.as_slice().iter().any(|x| !x.is_finite()) {
+                return Step::Invalid;
+            }
+            if last.is_some_and(|l| k <= l) {
+                return Step::Stale;
+            }
+            last = Some(k);
+            Step::Publish {
+                output: Estimate {
+                    header: Header::new(k, m.header.sample_time_ns),
+                    measurement_received_ns: received_ns,
+                    ..Estimate::default()
+                },
+                compute_ns: 7,
+                missed: 0,
+            }
+        })
+        .unwrap();
+        plant.join().unwrap();
+        assert_eq!(end, FollowerEnd::Stopped { n_ticks: 4 });
+        assert_eq!(end.exit_code(), 0);
+        assert_eq!((stats.handled, stats.stale, stats.invalid), (2, 1, 1));
+        assert!(stats.start.is_some());
+        assert_eq!(stats.compute.max(), 7);
+        let mut seqs = Vec::new();
+        probe.drain(|e| seqs.push(e.header.seq)).unwrap();
+        assert_eq!(seqs, [0, 1]);
+        assert!(stats
+            .summary()
+            .starts_with("2 handled, 1 invalid skipped, 1 stale skipped"));
+    }
+}

@@ -1,0 +1,642 @@
+//! The pure per-tick adapters between `nmpc-core`'s stage outputs and `nmpc-msgs`' ABI v1
+//! messages, and back: what the loop processes (and a monitor) do with a message besides
+//! sending it. No I/O, no clock, no allocation: every function here is a plain value
+//! transformation, unit-tested below (round trips are bit-exact).
+
+use nmpc_core::gate::{Applied, Reject};
+use nmpc_core::observer::ObserverState;
+use nmpc_core::stages::CommandOut;
+use nmpc_core::{Row, Scenario, Vector, JOINTS};
+use nmpc_msgs::{
+    to_flag, Command, Control, ControlCommand, Estimate, Header, HoldReason, JointVec, Measurement,
+    Truth, MAX_JOINTS, NO_SEQ,
+};
+
+const _: () = assert!(
+    JOINTS <= MAX_JOINTS,
+    "the ABI holds at most MAX_JOINTS joints"
+);
+
+/// The model's joint vector as the ABI's fixed-capacity form.
+#[inline]
+pub fn joints(v: &Vector<JOINTS>) -> JointVec {
+    let a: [f64; JOINTS] = (*v).into();
+    JointVec::from(a)
+}
+
+/// The ABI's joint vector as the model's, `None` unless it holds exactly [`JOINTS`] joints.
+#[inline]
+pub fn vector(v: &JointVec) -> Option<Vector<JOINTS>> {
+    v.to_array::<JOINTS>().map(Vector::<JOINTS>::from)
+}
+
+/// Like [`vector`], and `None` as well when an entry is NaN or infinite.
+#[inline]
+pub fn finite_vector(v: &JointVec) -> Option<Vector<JOINTS>> {
+    vector(v).filter(|x| x.iter().all(|e| e.is_finite()))
+}
+
+/// `round(h * 1e9)`: the period in ns of a scenario (100_000 for 10 kHz).
+#[inline]
+pub fn period_ns(h: f64) -> u64 {
+    (h * 1e9).round() as u64
+}
+
+/// What the plant applied over one period: the input of the next measurement.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AppliedTick {
+    /// The torque integrated, N m.
+    pub u: Vector<JOINTS>,
+    /// The eta^ that came with it, N m.
+    pub eta: Vector<JOINTS>,
+    /// `seq` of the command whose torque it is ([`NO_SEQ`] before any was applied).
+    pub seq: u64,
+    /// True when it was a hold rather than command `k` itself.
+    pub held: bool,
+}
+
+impl AppliedTick {
+    /// Before tick 0: nothing applied yet (zeros, [`NO_SEQ`], not a hold).
+    pub fn none() -> Self {
+        Self {
+            u: Vector::zeros(),
+            eta: Vector::zeros(),
+            seq: NO_SEQ,
+            held: false,
+        }
+    }
+
+    /// What tick `k` applied, from the gate's verdict and the seq applied before it: `k` when
+    /// command `k` itself went through, the previous seq on a hold.
+    pub fn after_gate(k: u64, applied: &Applied<JOINTS>, previous_seq: u64) -> Self {
+        Self {
+            u: applied.u,
+            eta: applied.eta,
+            seq: if applied.held.is_none() {
+                k
+            } else {
+                previous_seq
+            },
+            held: applied.held.is_some(),
+        }
+    }
+
+    /// `u + eta^`, the torque the observer's model sees.
+    #[inline]
+    pub fn u_eta(&self) -> Vector<JOINTS> {
+        self.u + self.eta
+    }
+}
+
+/// The [`HoldReason`] of the gate's verdict.
+#[inline]
+pub fn hold_reason(held: Option<Reject>) -> HoldReason {
+    match held {
+        None => HoldReason::Applied,
+        Some(Reject::Missing) => HoldReason::Missing,
+        Some(Reject::NotFinite) => HoldReason::NotFinite,
+        Some(Reject::OutOfRange) => HoldReason::OutOfRange,
+    }
+}
+
+/// Measurement `k`: `y_k` and what was applied over `[t_{k-1}, t_k)` (`prev`;
+/// [`AppliedTick::none`] at `k = 0`). `publish_time_ns` is stamped by the publisher.
+#[inline]
+pub fn measurement(
+    k: u64,
+    sample_time_ns: u64,
+    y: &Vector<JOINTS>,
+    prev: &AppliedTick,
+) -> Measurement {
+    Measurement {
+        header: Header::new(k, sample_time_ns),
+        y: joints(y),
+        applied_u: joints(&prev.u),
+        applied_eta: joints(&prev.eta),
+        applied_seq: prev.seq,
+        torque_held: to_flag(prev.held),
+        _pad: 0,
+    }
+}
+
+/// Why an incoming loop message was not used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Invalid {
+    /// A joint array does not hold exactly [`JOINTS`] joints.
+    WrongJointCount,
+    /// An entry is NaN or infinite.
+    NotFinite,
+}
+
+/// What the observer needs from measurement `k`: `y_k` and `u_{k-1} + eta^_{k-1}`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObserverInput {
+    /// `y_k`, rad.
+    pub y: Vector<JOINTS>,
+    /// The applied `u + eta^` over `[t_{k-1}, t_k)`, N m.
+    pub u_eta: Vector<JOINTS>,
+}
+
+fn checked(v: &JointVec) -> Result<Vector<JOINTS>, Invalid> {
+    let x = vector(v).ok_or(Invalid::WrongJointCount)?;
+    if x.iter().all(|e| e.is_finite()) {
+        Ok(x)
+    } else {
+        Err(Invalid::NotFinite)
+    }
+}
+
+/// Validates measurement `k` (joint counts, finite values) and extracts the observer's input.
+#[inline]
+pub fn observer_input(m: &Measurement) -> Result<ObserverInput, Invalid> {
+    let y = checked(&m.y)?;
+    let u = checked(&m.applied_u)?;
+    let eta = checked(&m.applied_eta)?;
+    Ok(ObserverInput { y, u_eta: u + eta })
+}
+
+/// Estimate `k` from the observer state after the update of tick `k`.
+#[inline]
+pub fn estimate(
+    k: u64,
+    sample_time_ns: u64,
+    x: &ObserverState<JOINTS>,
+    measurement_received_ns: u64,
+    compute_ns: u64,
+) -> Estimate {
+    Estimate {
+        header: Header::new(k, sample_time_ns),
+        qhat: joints(&x.q),
+        vhat: joints(&x.v),
+        measurement_received_ns,
+        compute_ns,
+    }
+}
+
+/// Validates estimate `k` and extracts `x^_k`.
+#[inline]
+pub fn observer_state(e: &Estimate) -> Result<ObserverState<JOINTS>, Invalid> {
+    Ok(ObserverState {
+        q: checked(&e.qhat)?,
+        v: checked(&e.vhat)?,
+    })
+}
+
+/// Command `k` from the controller stage's output for tick `k`.
+#[inline]
+pub fn command(
+    k: u64,
+    sample_time_ns: u64,
+    out: &CommandOut<JOINTS>,
+    estimate_received_ns: u64,
+    compute_ns: u64,
+) -> Command {
+    let mut c = Command {
+        header: Header::new(k, sample_time_ns),
+        u: joints(&out.torque.u),
+        eta: joints(&out.eta),
+        clipped_mask: 0,
+        _pad: 0,
+        estimate_received_ns,
+        compute_ns,
+    };
+    for (i, &clipped) in out.torque.clipped.iter().enumerate() {
+        c.set_clipped(i, clipped);
+    }
+    c
+}
+
+/// The `(u, eta^)` of a command for the plant's [`CommandGate`](nmpc_core::gate::CommandGate).
+/// The gate itself judges finiteness and range; a command with the wrong joint count cannot
+/// be judged and reads as `None` (the gate then holds, as for a missing command).
+#[inline]
+pub fn gate_input(c: &Command) -> Option<(Vector<JOINTS>, Vector<JOINTS>)> {
+    Some((vector(&c.u)?, vector(&c.eta)?))
+}
+
+/// The plant's timing of one tick (all `CLOCK_MONOTONIC` ns; see [`Truth`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct TickTiming {
+    /// When the plant woke for the tick.
+    pub wake_ns: u64,
+    /// How late it woke (0 in lockstep).
+    pub wake_lateness_ns: u64,
+    /// When measurement `k` was published.
+    pub measurement_published_ns: u64,
+    /// When command `k` was received (0 when it was not).
+    pub command_received_ns: u64,
+    /// The plant's integration time.
+    pub integration_ns: u64,
+}
+
+/// Everything the plant knows about tick `k` once it has integrated it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantTick {
+    /// `q(t_k)`: the true angles before integrating tick `k`.
+    pub q: Vector<JOINTS>,
+    /// `q'(t_k)`.
+    pub qdot: Vector<JOINTS>,
+    /// What was applied over `[t_k, t_{k+1})`.
+    pub applied: AppliedTick,
+    /// Why it was held, if it was.
+    pub hold: HoldReason,
+    /// `b(t_k)`, held over the same interval.
+    pub disturbance: Vector<JOINTS>,
+    /// The plant's timing of the tick.
+    pub timing: TickTiming,
+}
+
+/// Truth `k`: the state before integrating tick `k`, what was applied over `[t_k, t_{k+1})`,
+/// `b(t_k)`, the timing, and whether command `k` missed its deadline (only a missing command
+/// is a deadline miss; an invalid one is a hold with its own [`HoldReason`]).
+#[inline]
+pub fn truth(k: u64, sample_time_ns: u64, tick: &PlantTick) -> Truth {
+    let timing = &tick.timing;
+    Truth {
+        header: Header::new(k, sample_time_ns),
+        q: joints(&tick.q),
+        qdot: joints(&tick.qdot),
+        applied_u: joints(&tick.applied.u),
+        disturbance: joints(&tick.disturbance),
+        applied_eta: joints(&tick.applied.eta),
+        applied_seq: tick.applied.seq,
+        wake_ns: timing.wake_ns,
+        wake_lateness_ns: timing.wake_lateness_ns,
+        measurement_published_ns: timing.measurement_published_ns,
+        command_received_ns: timing.command_received_ns,
+        integration_ns: timing.integration_ns,
+        deadline_miss: to_flag(tick.hold == HoldReason::Missing),
+        hold_reason: tick.hold as u32,
+    }
+}
+
+/// The recorded row of tick `k` (DESIGN.md section 5) from truth `k` and estimate `k`:
+/// `t_k = time_of(k)` and the reference at `t_k` from the scenario, `q, q'` and the applied
+/// `u, eta^` from the truth, `q^, v^` from the estimate. `None` when the two are not of the
+/// same tick or a joint array has the wrong count.
+pub fn row(s: &Scenario, truth: &Truth, estimate: &Estimate) -> Option<Row<JOINTS>> {
+    let k = truth.header.seq;
+    if estimate.header.seq != k {
+        return None;
+    }
+    let t = s.time_of(k);
+    let r = s.reference.at(t);
+    Some(Row {
+        t,
+        q: vector(&truth.q)?,
+        dq: vector(&truth.qdot)?,
+        qhat: vector(&estimate.qhat)?,
+        dqhat: vector(&estimate.vhat)?,
+        qr: r.q,
+        dqr: r.dq,
+        u: vector(&truth.applied_u)?,
+        eta: vector(&truth.applied_eta)?,
+    })
+}
+
+/// What a [`Control`] message asks a follower to do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ControlEvent {
+    /// The run starts.
+    Start,
+    /// The plant stopped after `n_ticks` ticks.
+    Stop {
+        /// Ticks completed.
+        n_ticks: u64,
+    },
+    /// The run failed after `n_ticks` ticks.
+    Abort {
+        /// Ticks completed.
+        n_ticks: u64,
+    },
+    /// An unknown command value.
+    Unknown,
+}
+
+/// Decodes a [`Control`] message.
+#[inline]
+pub fn control_event(c: &Control) -> ControlEvent {
+    match c.command() {
+        Ok(ControlCommand::Start) => ControlEvent::Start,
+        Ok(ControlCommand::Stop) => ControlEvent::Stop { n_ticks: c.n_ticks },
+        Ok(ControlCommand::Abort) => ControlEvent::Abort { n_ticks: c.n_ticks },
+        Err(_) => ControlEvent::Unknown,
+    }
+}
+
+/// What a sequence number says about a stream that should count `0, 1, 2, ...`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SeqVerdict {
+    /// The next one (or the first one seen).
+    Next,
+    /// Newer than the next one: `missed` sequence numbers never arrived.
+    Gap {
+        /// How many were skipped.
+        missed: u64,
+    },
+    /// Not newer than the last accepted one (a duplicate or a late, older sample).
+    Stale,
+}
+
+/// Tracks the last accepted sequence number of a stream.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct SeqTracker {
+    last: Option<u64>,
+}
+
+impl SeqTracker {
+    /// A tracker that has seen nothing.
+    pub const fn new() -> Self {
+        Self { last: None }
+    }
+
+    /// Judges `seq`; [`SeqVerdict::Next`] and [`SeqVerdict::Gap`] accept it.
+    pub fn accept(&mut self, seq: u64) -> SeqVerdict {
+        let verdict = match self.last {
+            None if seq == 0 => SeqVerdict::Next,
+            None => SeqVerdict::Gap { missed: seq },
+            Some(last) if seq <= last => SeqVerdict::Stale,
+            Some(last) if seq == last + 1 => SeqVerdict::Next,
+            Some(last) => SeqVerdict::Gap {
+                missed: seq - last - 1,
+            },
+        };
+        if verdict != SeqVerdict::Stale {
+            self.last = Some(seq);
+        }
+        verdict
+    }
+
+    /// The last accepted sequence number.
+    pub fn last(&self) -> Option<u64> {
+        self.last
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nmpc_core::controller::Torque;
+    use nmpc_core::gate::CommandGate;
+    use nmpc_core::reference::RefPoint;
+
+    fn v(a: f64, b: f64) -> Vector<JOINTS> {
+        Vector::<JOINTS>::new(a, b)
+    }
+
+    fn same(a: &Vector<JOINTS>, b: &Vector<JOINTS>) -> bool {
+        a.iter()
+            .zip(b.iter())
+            .all(|(x, y)| x.to_bits() == y.to_bits())
+    }
+
+    #[test]
+    fn joint_vectors_round_trip_bit_exact() {
+        for x in [
+            v(1.0 / 3.0, -2.7e7),
+            v(-0.0, 5e-324),
+            v(f64::MAX, f64::MIN_POSITIVE),
+        ] {
+            let j = joints(&x);
+            assert_eq!(j.len(), JOINTS);
+            assert!(same(&vector(&j).unwrap(), &x));
+        }
+        assert_eq!(vector(&JointVec::from([1.0, 2.0, 3.0])), None);
+        assert_eq!(vector(&JointVec::zeros(1)), None);
+        assert_eq!(finite_vector(&JointVec::from([1.0, f64::NAN])), None);
+        assert_eq!(
+            finite_vector(&JointVec::from([1.0, 2.0])),
+            Some(v(1.0, 2.0))
+        );
+        assert_eq!(period_ns(1e-4), 100_000);
+        assert_eq!(period_ns(250e-6), 250_000);
+    }
+
+    #[test]
+    fn measurement_zero_carries_nothing_applied() {
+        let m = measurement(0, 0, &v(0.0, 0.0), &AppliedTick::none());
+        assert_eq!(m.header.seq, 0);
+        assert_eq!(m.applied_seq, NO_SEQ);
+        assert!(!m.is_hold());
+        assert_eq!(m.applied_u.as_slice(), &[0.0, 0.0]);
+        assert_eq!(m.applied_eta.as_slice(), &[0.0, 0.0]);
+        let input = observer_input(&m).unwrap();
+        assert_eq!(input.u_eta, v(0.0, 0.0));
+    }
+
+    #[test]
+    fn measurement_round_trips_what_the_plant_applied() {
+        let prev = AppliedTick {
+            u: v(2.7e7, -1.5),
+            eta: v(0.25, 1.0 / 7.0),
+            seq: 41,
+            held: true,
+        };
+        let y = v(0.1 + 0.2, -1e-9);
+        let m = measurement(42, 4_200_000, &y, &prev);
+        assert_eq!((m.header.seq, m.header.sample_time_ns), (42, 4_200_000));
+        assert_eq!(m.applied_seq, 41);
+        assert!(m.is_hold());
+        let input = observer_input(&m).unwrap();
+        assert!(same(&input.y, &y));
+        // The same additions as the simulation's `u + eta` (bit-exact).
+        assert!(same(&input.u_eta, &prev.u_eta()));
+        assert!(same(&input.u_eta, &(prev.u + prev.eta)));
+    }
+
+    #[test]
+    fn invalid_measurements_are_named() {
+        let mut m = measurement(1, 0, &v(0.0, 0.0), &AppliedTick::none());
+        m.y[1] = f64::INFINITY;
+        assert_eq!(observer_input(&m), Err(Invalid::NotFinite));
+        m.y = JointVec::from([0.0]);
+        assert_eq!(observer_input(&m), Err(Invalid::WrongJointCount));
+        let mut m = measurement(1, 0, &v(0.0, 0.0), &AppliedTick::none());
+        m.applied_eta[0] = f64::NAN;
+        assert_eq!(observer_input(&m), Err(Invalid::NotFinite));
+    }
+
+    #[test]
+    fn estimate_round_trips() {
+        let x = ObserverState {
+            q: v(0.1, 0.1),
+            v: v(-3.0e3, 1.0 / 3.0),
+        };
+        let e = estimate(7, 700_000, &x, 123, 456);
+        assert_eq!((e.header.seq, e.header.sample_time_ns), (7, 700_000));
+        assert_eq!((e.measurement_received_ns, e.compute_ns), (123, 456));
+        let back = observer_state(&e).unwrap();
+        assert!(same(&back.q, &x.q) && same(&back.v, &x.v));
+        let mut bad = e;
+        bad.vhat[0] = f64::NAN;
+        assert_eq!(observer_state(&bad), Err(Invalid::NotFinite));
+        bad.qhat = JointVec::zeros(3);
+        assert_eq!(observer_state(&bad), Err(Invalid::WrongJointCount));
+    }
+
+    #[test]
+    fn command_round_trips_with_its_clip_mask() {
+        let r = RefPoint {
+            q: v(0.0, 0.0),
+            dq: v(1.0, 0.8),
+            ddq: v(0.0, 0.0),
+        };
+        let out = CommandOut {
+            torque: Torque {
+                u: v(500.0, -12.5),
+                clipped: [true, false],
+            },
+            eta: v(10.0, 1e-7),
+            reference: r,
+        };
+        let c = command(3, 300_000, &out, 11, 22);
+        assert_eq!(c.header.seq, 3);
+        assert!(c.is_clipped(0) && !c.is_clipped(1));
+        assert_eq!(c.clipped_mask, 1);
+        assert_eq!((c.estimate_received_ns, c.compute_ns), (11, 22));
+        let (u, eta) = gate_input(&c).unwrap();
+        assert!(same(&u, &out.torque.u) && same(&eta, &out.eta));
+        let mut bad = c;
+        bad.u = JointVec::from([1.0]);
+        assert_eq!(gate_input(&bad), None);
+    }
+
+    #[test]
+    fn applied_tick_follows_the_gate() {
+        let mut gate = CommandGate::<JOINTS>::new(1e8, None);
+        let (u, eta) = (v(1.0, 2.0), v(0.5, 0.25));
+        let a0 = gate.apply(Some((&u, &eta)));
+        let t0 = AppliedTick::after_gate(0, &a0, NO_SEQ);
+        assert_eq!((t0.seq, t0.held, t0.u, t0.eta), (0, false, u, eta));
+        assert_eq!(hold_reason(a0.held), HoldReason::Applied);
+        // Tick 1 is missing: tick 0's torque is held, with its seq.
+        let a1 = gate.apply(None);
+        let t1 = AppliedTick::after_gate(1, &a1, t0.seq);
+        assert_eq!((t1.seq, t1.held, t1.u, t1.eta), (0, true, u, eta));
+        assert_eq!(hold_reason(a1.held), HoldReason::Missing);
+        let nan = v(f64::NAN, 0.0);
+        let a2 = gate.apply(Some((&nan, &eta)));
+        assert_eq!(hold_reason(a2.held), HoldReason::NotFinite);
+        let huge = v(2e8, 0.0);
+        assert_eq!(
+            hold_reason(gate.apply(Some((&huge, &eta))).held),
+            HoldReason::OutOfRange
+        );
+        // Nothing applied yet and the first command missing: zeros with NO_SEQ.
+        let mut fresh = CommandGate::<JOINTS>::new(1e8, None);
+        let t = AppliedTick::after_gate(0, &fresh.apply(None), NO_SEQ);
+        assert_eq!((t.seq, t.held, t.u), (NO_SEQ, true, v(0.0, 0.0)));
+    }
+
+    #[test]
+    fn truth_flags_only_a_missing_command_as_a_deadline_miss() {
+        let applied = AppliedTick {
+            u: v(1.0, 2.0),
+            eta: v(3.0, 4.0),
+            seq: 9,
+            held: true,
+        };
+        let timing = TickTiming {
+            wake_ns: 1,
+            wake_lateness_ns: 2,
+            measurement_published_ns: 3,
+            command_received_ns: 0,
+            integration_ns: 5,
+        };
+        let mut tick = PlantTick {
+            q: v(0.5, 0.6),
+            qdot: v(0.7, 0.8),
+            applied,
+            hold: HoldReason::Missing,
+            disturbance: v(10.0, 10.0),
+            timing,
+        };
+        let t = truth(10, 1_000_000, &tick);
+        assert!(t.is_miss());
+        assert_eq!(HoldReason::from_u32(t.hold_reason), HoldReason::Missing);
+        assert_eq!(t.applied_seq, 9);
+        assert_eq!(t.disturbance.as_slice(), &[10.0, 10.0]);
+        assert_eq!(t.applied_eta.as_slice(), &[3.0, 4.0]);
+        assert_eq!(
+            (t.wake_ns, t.wake_lateness_ns, t.measurement_published_ns),
+            (1, 2, 3)
+        );
+        assert_eq!((t.command_received_ns, t.integration_ns), (0, 5));
+        for (hold, miss) in [
+            (HoldReason::Applied, false),
+            (HoldReason::NotFinite, false),
+            (HoldReason::OutOfRange, false),
+        ] {
+            tick.hold = hold;
+            let t = truth(0, 0, &tick);
+            assert_eq!(t.is_miss(), miss);
+            assert_eq!(HoldReason::from_u32(t.hold_reason), hold);
+        }
+    }
+
+    #[test]
+    fn rows_come_from_truth_estimate_and_the_scenario() {
+        let s = Scenario::load(nmpc_core::DEFAULT_SCENARIO).unwrap();
+        let k = 1234;
+        let applied = AppliedTick {
+            u: v(1.0, 2.0),
+            eta: v(3.0, 4.0),
+            seq: k,
+            held: false,
+        };
+        let tick = PlantTick {
+            q: v(0.5, 0.6),
+            qdot: v(0.7, 0.8),
+            applied,
+            hold: HoldReason::Applied,
+            disturbance: v(0.0, 0.0),
+            timing: TickTiming::default(),
+        };
+        let tr = truth(k, k * 100_000, &tick);
+        let x = ObserverState {
+            q: v(0.51, 0.61),
+            v: v(0.71, 0.81),
+        };
+        let est = estimate(k, k * 100_000, &x, 0, 0);
+        let row = row(&s, &tr, &est).unwrap();
+        let t = s.time_of(k);
+        assert_eq!(row.t.to_bits(), t.to_bits());
+        let r = s.reference.at(t);
+        assert!(same(&row.qr, &r.q) && same(&row.dqr, &r.dq));
+        assert!(same(&row.q, &v(0.5, 0.6)) && same(&row.dq, &v(0.7, 0.8)));
+        assert!(same(&row.qhat, &x.q) && same(&row.dqhat, &x.v));
+        assert!(same(&row.u, &applied.u) && same(&row.eta, &applied.eta));
+        let other = estimate(k + 1, 0, &x, 0, 0);
+        assert!(super::row(&s, &tr, &other).is_none());
+    }
+
+    #[test]
+    fn control_events() {
+        use nmpc_msgs::TimingMode;
+        let start = Control::start(0, TimingMode::Realtime, 1, 100_000, 5);
+        assert_eq!(control_event(&start), ControlEvent::Start);
+        let mut stop = Control::stop(1, ControlCommand::Stop);
+        stop.n_ticks = 5;
+        assert_eq!(control_event(&stop), ControlEvent::Stop { n_ticks: 5 });
+        let mut abort = Control::stop(1, ControlCommand::Abort);
+        abort.n_ticks = 2;
+        assert_eq!(control_event(&abort), ControlEvent::Abort { n_ticks: 2 });
+        abort.command = 99;
+        assert_eq!(control_event(&abort), ControlEvent::Unknown);
+    }
+
+    #[test]
+    fn seq_tracker_accepts_progress_only() {
+        let mut t = SeqTracker::new();
+        assert_eq!(t.last(), None);
+        assert_eq!(t.accept(0), SeqVerdict::Next);
+        assert_eq!(t.accept(1), SeqVerdict::Next);
+        assert_eq!(t.accept(1), SeqVerdict::Stale);
+        assert_eq!(t.accept(0), SeqVerdict::Stale);
+        assert_eq!(t.accept(4), SeqVerdict::Gap { missed: 2 });
+        assert_eq!(t.last(), Some(4));
+        assert_eq!(t.accept(5), SeqVerdict::Next);
+        let mut late_start = SeqTracker::new();
+        assert_eq!(late_start.accept(3), SeqVerdict::Gap { missed: 3 });
+    }
+}

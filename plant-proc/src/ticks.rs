@@ -1,0 +1,385 @@
+//! The plant's loop over ticks `0..N` (docs/processes.md step 4): no allocation, no logging,
+//! no node or port creation in here; every wait is bounded by a timerfd or `clock_nanosleep`.
+
+use nmpc_core::gate::CommandGate;
+use nmpc_core::model::TwoLinkArm;
+use nmpc_core::stages::PlantStage;
+use nmpc_core::{Scenario, JOINTS};
+use nmpc_msgs::{
+    Command, IpcError, Measurement, Publisher, Recv, SeqRecv, Subscriber, Truth, Waiter,
+};
+use nmpc_node::latency::LatencyStats;
+use nmpc_node::wire::{self, AppliedTick, PlantTick, TickTiming};
+use nmpc_node::Mode;
+use nmpc_rt::{now_ns, Pacer};
+
+/// The timing plan of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Plan {
+    /// Realtime or lockstep.
+    pub mode: Mode,
+    /// Ticks `N`.
+    pub n_ticks: u64,
+    /// `h` in ns.
+    pub period_ns: u64,
+    /// When tick 0 is due (realtime; informational in lockstep).
+    pub t0_ns: u64,
+    /// Realtime: how long after publishing measurement `k` the plant waits for command `k`
+    /// (the loop-latency budget).
+    pub budget_ns: u64,
+    /// Lockstep: how long the plant waits for command `k` before the run fails.
+    pub watchdog_ns: u64,
+}
+
+impl Plan {
+    /// When the wait for command `k` ends: `budget` (realtime) or `watchdog` (lockstep) after
+    /// measurement `k` was published. The realtime budget is a budget on the loop latency,
+    /// not on the wake-up: a plant that woke late still gives the loop its whole budget, and
+    /// catches up on the next ticks (the simulated arm integrates exactly h per tick whatever
+    /// the wall clock says).
+    #[inline]
+    pub fn command_deadline(&self, _pacer: &Pacer, _k: u64, measurement_published_ns: u64) -> u64 {
+        match self.mode {
+            Mode::Realtime => measurement_published_ns.saturating_add(self.budget_ns),
+            Mode::Lockstep => measurement_published_ns.saturating_add(self.watchdog_ns),
+        }
+    }
+}
+
+/// What the wait for command `k` produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Incoming {
+    /// Command `k`.
+    Command(Command),
+    /// No command `k`: the deadline passed.
+    Timeout,
+    /// The controller's publisher is gone and nothing is buffered.
+    PublisherGone,
+    /// A SIGINT/SIGTERM ended the wait.
+    Terminated,
+    /// A command of a *newer* seq (the plant fell behind its controller: cannot happen in this
+    /// protocol, where command `k` answers measurement `k`).
+    Unexpected {
+        /// Its seq.
+        seq: u64,
+    },
+}
+
+impl Incoming {
+    /// Classifies the outcome of `recv_seq_until(command, k, ..)`.
+    pub fn classify(outcome: &Recv<Command>, k: u64) -> Self {
+        match outcome {
+            Recv::Sample(c) if c.header.seq == k => Incoming::Command(*c),
+            Recv::Sample(c) => Incoming::Unexpected { seq: c.header.seq },
+            Recv::DeadlineReached => Incoming::Timeout,
+            Recv::PublisherGone => Incoming::PublisherGone,
+            Recv::TerminationRequested => Incoming::Terminated,
+        }
+    }
+
+    /// The command, if command `k` came.
+    pub fn command(&self) -> Option<&Command> {
+        match self {
+            Incoming::Command(c) => Some(c),
+            _ => None,
+        }
+    }
+}
+
+/// Why a run failed inside the loop (lockstep only: a realtime plant holds and goes on).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Failure {
+    /// The tick whose command did not come.
+    pub tick: u64,
+    /// What the wait ended with.
+    pub incoming: Incoming,
+    /// How long the plant waited, ns.
+    pub waited_ns: u64,
+    /// Subscribers that measurement `tick` was delivered to.
+    pub measurement_delivered: usize,
+}
+
+/// How the loop ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum End {
+    /// All `N` ticks ran.
+    Completed,
+    /// A termination request; the tick in progress was finished.
+    Terminated,
+    /// The run failed (lockstep: a silent peer).
+    Failed(Failure),
+}
+
+/// Counters and histograms of the loop (preallocated before it; recording never allocates).
+#[derive(Debug, Clone, Default)]
+pub struct PlantStats {
+    /// Ticks completed (truth published).
+    pub ticks: u64,
+    /// Deadline misses: command `k` did not arrive in time (held).
+    pub misses: u64,
+    /// Holds because command `k` was not finite.
+    pub holds_not_finite: u64,
+    /// Holds because command `k` was out of range.
+    pub holds_out_of_range: u64,
+    /// Late commands of older ticks discarded.
+    pub discarded: u64,
+    /// Commands with a newer seq than expected.
+    pub unexpected: u64,
+    /// Ticks that woke a whole period or more behind their deadline (caught up, not skipped).
+    pub behind: u64,
+    /// Wake-up lateness, ns (realtime).
+    pub lateness: LatencyStats,
+    /// Loop latency: command `k` received - measurement `k` published, ns (received ones).
+    pub loop_latency: LatencyStats,
+    /// Integration time, ns.
+    pub integration: LatencyStats,
+}
+
+impl PlantStats {
+    /// Records completed tick `tick`.
+    #[inline]
+    pub fn record(&mut self, tick: &PlantTick, period_ns: u64, mode: Mode) {
+        use nmpc_msgs::HoldReason;
+        self.ticks += 1;
+        match tick.hold {
+            HoldReason::Applied => {}
+            HoldReason::Missing => self.misses += 1,
+            HoldReason::NotFinite => self.holds_not_finite += 1,
+            HoldReason::OutOfRange => self.holds_out_of_range += 1,
+        }
+        let t = &tick.timing;
+        if mode == Mode::Realtime {
+            self.lateness.record(t.wake_lateness_ns);
+            if t.wake_lateness_ns >= period_ns {
+                self.behind += 1;
+            }
+        }
+        if t.command_received_ns != 0 {
+            self.loop_latency.record(
+                t.command_received_ns
+                    .saturating_sub(t.measurement_published_ns),
+            );
+        }
+        self.integration.record(t.integration_ns);
+    }
+
+    /// Holds of any reason (misses included).
+    pub fn holds(&self) -> u64 {
+        self.misses + self.holds_not_finite + self.holds_out_of_range
+    }
+}
+
+/// The ports and waiters the loop uses (all created before it).
+pub struct Ports<'a, 'w> {
+    /// Measurement publisher.
+    pub measurement: &'a Publisher<Measurement>,
+    /// Truth publisher.
+    pub truth: &'a Publisher<Truth>,
+    /// Command subscriber.
+    pub command: &'a Subscriber<Command>,
+    /// Waiter on the command listener that reports termination requests.
+    pub waiter: &'a Waiter<'w>,
+    /// Waiter on the command listener that ignores signals: used once, to finish the tick in
+    /// progress after a termination request.
+    pub grace: &'a Waiter<'w>,
+}
+
+/// Runs ticks `0..plan.n_ticks`. Returns how it ended and how many ticks completed.
+///
+/// Per tick (realtime): sleep until `t0 + k h`; publish measurement `k`; wait for command `k`
+/// until `t0 + k h + budget` (older commands are discarded); pass it through the gate (a
+/// missing or invalid command holds the last applied torque); integrate; publish truth `k`.
+/// A plant that wakes late still runs every tick, at once, recording the lateness. Lockstep:
+/// no clock; the wait is bounded by the watchdog, and a silent peer fails the run.
+pub fn run(
+    plan: &Plan,
+    scenario: &Scenario,
+    ports: &Ports<'_, '_>,
+    plant: &mut PlantStage<JOINTS, TwoLinkArm>,
+    gate: &mut CommandGate<JOINTS>,
+    stats: &mut PlantStats,
+) -> Result<(u64, End), IpcError> {
+    let mut pacer = Pacer::new(plan.t0_ns, plan.period_ns);
+    let mut prev = AppliedTick::none();
+    for k in 0..plan.n_ticks {
+        let (wake_ns, wake_lateness_ns) = match plan.mode {
+            Mode::Realtime => {
+                let w = pacer.wait_tick(k);
+                (w.woke_ns, w.lateness_ns)
+            }
+            Mode::Lockstep => (now_ns(), 0),
+        };
+        let sample_time_ns = pacer.sample_time_ns(k);
+
+        // Step 1: measure and publish y_k with what was applied over [t_{k-1}, t_k).
+        let y = plant.measure();
+        let published =
+            ports
+                .measurement
+                .publish(&wire::measurement(k, sample_time_ns, &y, &prev))?;
+
+        // Wait for command k.
+        let deadline = plan.command_deadline(&pacer, k, published.publish_time_ns);
+        let first = ports.waiter.recv_seq_until(ports.command, k, deadline)?;
+        let mut discarded = first.discarded;
+        let mut terminate = false;
+        let mut got: SeqRecv<Command> = first;
+        if matches!(first.outcome, Recv::TerminationRequested) {
+            // Finish this tick: wait for its command as usual (the signal-blind waiter), then
+            // stop after it.
+            terminate = true;
+            got = ports.grace.recv_seq_until(ports.command, k, deadline)?;
+            discarded += got.discarded;
+        }
+        let received_ns = now_ns();
+        stats.discarded += u64::from(discarded);
+        let incoming = Incoming::classify(&got.outcome, k);
+        if let Incoming::Unexpected { .. } = incoming {
+            stats.unexpected += 1;
+        }
+        if plan.mode == Mode::Lockstep && !terminate && incoming.command().is_none() {
+            let failure = Failure {
+                tick: k,
+                incoming,
+                waited_ns: received_ns.saturating_sub(published.publish_time_ns),
+                measurement_delivered: published.delivered,
+            };
+            return Ok((k, End::Failed(failure)));
+        }
+
+        // The gate: command k if present and valid, else the last applied torque, held.
+        let input = incoming.command().and_then(wire::gate_input);
+        let verdict = gate.apply(input.as_ref().map(|(u, eta)| (u, eta)));
+        let applied = AppliedTick::after_gate(k, &verdict, prev.seq);
+
+        // Step 6: integrate from t_k to t_{k+1} with u_k + b(t_k) held.
+        let (q, qdot) = (plant.arm.q, plant.arm.dq);
+        let t_k = scenario.time_of(k);
+        let integration_start = now_ns();
+        let disturbance = plant.advance(t_k, &applied.u);
+        let integration_ns = now_ns().saturating_sub(integration_start);
+
+        let tick = PlantTick {
+            q,
+            qdot,
+            applied,
+            hold: wire::hold_reason(verdict.held),
+            disturbance,
+            timing: TickTiming {
+                wake_ns,
+                wake_lateness_ns,
+                measurement_published_ns: published.publish_time_ns,
+                command_received_ns: if input.is_some() { received_ns } else { 0 },
+                integration_ns,
+            },
+        };
+        ports
+            .truth
+            .publish(&wire::truth(k, sample_time_ns, &tick))?;
+        stats.record(&tick, plan.period_ns, plan.mode);
+        prev = applied;
+        if terminate {
+            return Ok((k + 1, End::Terminated));
+        }
+    }
+    Ok((plan.n_ticks, End::Completed))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nmpc_msgs::{Header, HoldReason};
+
+    fn cmd(seq: u64) -> Command {
+        Command {
+            header: Header::new(seq, 0),
+            ..Command::default()
+        }
+    }
+
+    #[test]
+    fn classifies_every_outcome() {
+        assert_eq!(
+            Incoming::classify(&Recv::Sample(cmd(5)), 5),
+            Incoming::Command(cmd(5))
+        );
+        assert_eq!(
+            Incoming::classify(&Recv::Sample(cmd(6)), 5),
+            Incoming::Unexpected { seq: 6 }
+        );
+        assert_eq!(
+            Incoming::classify(&Recv::DeadlineReached, 5),
+            Incoming::Timeout
+        );
+        assert_eq!(
+            Incoming::classify(&Recv::PublisherGone, 5),
+            Incoming::PublisherGone
+        );
+        assert_eq!(
+            Incoming::classify(&Recv::TerminationRequested, 5),
+            Incoming::Terminated
+        );
+        assert!(Incoming::Timeout.command().is_none());
+        assert_eq!(Incoming::Command(cmd(1)).command(), Some(&cmd(1)));
+    }
+
+    #[test]
+    fn command_deadlines_per_mode() {
+        let pacer = Pacer::new(1_000_000, 100_000);
+        let mut plan = Plan {
+            mode: Mode::Realtime,
+            n_ticks: 10,
+            period_ns: 100_000,
+            t0_ns: 1_000_000,
+            budget_ns: 80_000,
+            watchdog_ns: 2_000_000_000,
+        };
+        // Realtime: the loop's budget from when measurement k was published, whenever the
+        // plant woke.
+        assert_eq!(plan.command_deadline(&pacer, 3, 1_310_000), 1_390_000);
+        assert_eq!(plan.command_deadline(&pacer, 3, 9_999_999), 10_079_999);
+        plan.mode = Mode::Lockstep;
+        assert_eq!(plan.command_deadline(&pacer, 3, 5_000), 2_000_005_000);
+        plan.watchdog_ns = u64::MAX;
+        assert_eq!(plan.command_deadline(&pacer, 3, 5_000), u64::MAX);
+    }
+
+    #[test]
+    fn stats_count_misses_holds_and_catch_up() {
+        let mut s = PlantStats::default();
+        let mut tick = PlantTick {
+            q: nmpc_core::Vector::zeros(),
+            qdot: nmpc_core::Vector::zeros(),
+            applied: AppliedTick::none(),
+            hold: HoldReason::Applied,
+            disturbance: nmpc_core::Vector::zeros(),
+            timing: TickTiming {
+                wake_ns: 0,
+                wake_lateness_ns: 5_000,
+                measurement_published_ns: 100,
+                command_received_ns: 30_100,
+                integration_ns: 2_000,
+            },
+        };
+        s.record(&tick, 100_000, Mode::Realtime);
+        tick.hold = HoldReason::Missing;
+        tick.timing.command_received_ns = 0;
+        tick.timing.wake_lateness_ns = 250_000;
+        s.record(&tick, 100_000, Mode::Realtime);
+        tick.hold = HoldReason::NotFinite;
+        s.record(&tick, 100_000, Mode::Realtime);
+        tick.hold = HoldReason::OutOfRange;
+        s.record(&tick, 100_000, Mode::Lockstep);
+        assert_eq!(s.ticks, 4);
+        assert_eq!(
+            (s.misses, s.holds_not_finite, s.holds_out_of_range),
+            (1, 1, 1)
+        );
+        assert_eq!(s.holds(), 3);
+        assert_eq!(s.behind, 2);
+        assert_eq!(s.lateness.count(), 3);
+        assert_eq!(s.loop_latency.count(), 1);
+        assert_eq!(s.loop_latency.max(), 30_000);
+        assert_eq!(s.integration.count(), 4);
+    }
+}
