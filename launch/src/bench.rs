@@ -60,13 +60,6 @@ pub fn matrix(cpus: usize) -> Vec<BenchConfig> {
         plant_extra: vec![],
     }];
     v.push(BenchConfig {
-        name: "one-core-fifo-dma-spin".into(),
-        description: "as the default, the plant spins up to 20 us on the command before it blocks"
-            .into(),
-        plan: base.clone(),
-        plant_extra: vec!["--spin-us".into(), "20".into()],
-    });
-    v.push(BenchConfig {
         name: "one-core-fifo".into(),
         description: "loop on one CPU, SCHED_FIFO, no dma latency request".into(),
         plan: RtPlan {
@@ -107,6 +100,16 @@ pub fn matrix(cpus: usize) -> Vec<BenchConfig> {
                 ..base.clone()
             },
             plant_extra: vec![],
+        });
+        let split = v
+            .last()
+            .map(|c| c.plan.clone())
+            .unwrap_or_else(|| base.clone());
+        v.push(BenchConfig {
+            name: "split-fifo-dma-spin".into(),
+            description: "split as above, and the plant polls up to 20 us for the command before it blocks (spin-then-wait)".into(),
+            plan: split,
+            plant_extra: vec!["--spin-us".into(), "20".into()],
         });
     }
     v.push(BenchConfig {

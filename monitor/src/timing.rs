@@ -667,9 +667,9 @@ mod tests {
     fn the_coordinated_omission_rule() {
         // Command seen: its publication ends the interval.
         assert_eq!(miss_latency_ns(1_000, Some(200_000), 0, BUDGET), 199_000);
-        // Not seen: wake + budget (a measurement stamped before the wake only in this test:
-        // normally it comes after, and the floor below applies).
-        assert_eq!(miss_latency_ns(1_000, None, 10_000, BUDGET), 89_000);
+        // Not seen: the plant's wait ended a budget after the measurement's publication,
+        // whenever the plant woke.
+        assert_eq!(miss_latency_ns(1_000, None, 10_000, BUDGET), BUDGET);
         assert_eq!(miss_latency_ns(1_000, None, 500, BUDGET), BUDGET);
         // Never less than the budget that expired (a command published early but late at
         // the plant, or a measurement stamped after the wake).

@@ -59,6 +59,10 @@ struct Args {
     /// (the loop-latency budget; a later command is a deadline miss).
     #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
     budget_us: u64,
+    /// Realtime wake strategy: poll for command k up to this long before blocking (0: event
+    /// wake only). At most half the period, so a FIFO plant stays clear of RT throttling.
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=50))]
+    spin_us: u64,
     /// Lockstep: how long the plant waits for any command before failing the run as a dead
     /// peer, ms.
     #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..))]
@@ -180,6 +184,11 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId) -> Result<ExitCode> {
         t0_ns,
         budget_ns,
         watchdog_ns: args.watchdog_ms * 1_000_000,
+        spin_ns: if mode == Mode::Realtime {
+            args.spin_us * 1_000
+        } else {
+            0
+        },
     };
     let mut start = Control::start(0, mode.timing(), t0_ns, period_ns, plan.n_ticks);
     if mode == Mode::Lockstep {

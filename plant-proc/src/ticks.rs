@@ -29,6 +29,10 @@ pub struct Plan {
     pub budget_ns: u64,
     /// Lockstep: how long the plant waits for command `k` before the run fails.
     pub watchdog_ns: u64,
+    /// Wake strategy: poll for command `k` for up to this long before blocking in the
+    /// WaitSet (0: event wake only). Bounded far below the period, so a FIFO plant never
+    /// keeps its CPU busy long enough for RT throttling.
+    pub spin_ns: u64,
 }
 
 impl Plan {
@@ -184,6 +188,38 @@ pub struct Ports<'a, 'w> {
     pub grace: &'a Waiter<'w>,
 }
 
+/// The bounded spin of the spin-then-wait strategy: polls for command `k` until `until_ns`,
+/// dropping older commands. `None` when it did not arrive (the caller then blocks).
+fn spin_for_command(
+    commands: &nmpc_msgs::Subscriber<Command>,
+    k: u64,
+    until_ns: u64,
+) -> Result<Option<SeqRecv<Command>>, IpcError> {
+    let mut discarded = 0u32;
+    loop {
+        while let Some(cmd) = commands.try_recv()? {
+            if cmd.header.seq == k {
+                return Ok(Some(SeqRecv {
+                    outcome: Recv::Sample(cmd),
+                    discarded,
+                }));
+            }
+            if cmd.header.seq < k {
+                discarded = discarded.saturating_add(1);
+            } else {
+                return Ok(Some(SeqRecv {
+                    outcome: Recv::Sample(cmd),
+                    discarded,
+                }));
+            }
+        }
+        if now_ns() >= until_ns {
+            return Ok(None);
+        }
+        std::hint::spin_loop();
+    }
+}
+
 /// Runs ticks `0..plan.n_ticks`. Returns how it ended and how many ticks completed.
 ///
 /// Per tick (realtime): sleep until `t0 + k h`; publish measurement `k`; wait for command `k`
@@ -220,7 +256,22 @@ pub fn run(
 
         // Wait for command k.
         let deadline = plan.command_deadline(&pacer, k, published.publish_time_ns);
-        let first = ports.waiter.recv_seq_until(ports.command, k, deadline)?;
+        let spun = if plan.spin_ns > 0 {
+            spin_for_command(
+                ports.command,
+                k,
+                published
+                    .publish_time_ns
+                    .saturating_add(plan.spin_ns)
+                    .min(deadline),
+            )?
+        } else {
+            None
+        };
+        let first = match spun {
+            Some(got) => got,
+            None => ports.waiter.recv_seq_until(ports.command, k, deadline)?,
+        };
         let mut discarded = first.discarded;
         let mut terminate = false;
         let mut got: SeqRecv<Command> = first;
@@ -333,6 +384,7 @@ mod tests {
             t0_ns: 1_000_000,
             budget_ns: 80_000,
             watchdog_ns: 2_000_000_000,
+            spin_ns: 0,
         };
         // Realtime: the loop's budget from when measurement k was published, whenever the
         // plant woke.

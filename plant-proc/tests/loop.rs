@@ -383,9 +383,11 @@ fn a_stalled_observer_works_through_its_backlog_in_order() {
     // 30 ms (300 ticks) without the observer: the plant holds and goes on; the observer then
     // finds 300 measurements waiting and must handle every one of them, in order.
     let observer = procs.iter().find(|p| p.role == "observer").unwrap();
+    let stopped_at = std::time::Instant::now();
     observer.signal(libc::SIGSTOP);
     std::thread::sleep(Duration::from_millis(30));
     observer.signal(libc::SIGCONT);
+    let stopped = stopped_at.elapsed();
     run_to_end(&mut monitor, &mut procs, Duration::from_secs(30));
     assert_eq!(
         exit_codes(&procs),
@@ -398,7 +400,15 @@ fn a_stalled_observer_works_through_its_backlog_in_order() {
         logs(&procs)
     );
     let got = &monitor.got;
-    assert!(got.misses() >= 250, "only {} misses", got.misses());
+    // Every tick of the stop misses: each waits its whole 100 us budget after its
+    // measurement, so the stop covers at least stopped / (budget + integration) ticks; allow
+    // for the signals landing a few ms late by asking for half of that.
+    let expected = (stopped.as_nanos() / 210_000) as u64;
+    assert!(
+        got.misses() >= expected,
+        "only {} misses in a {stopped:?} stop (expected at least {expected})",
+        got.misses()
+    );
     let observer_log = procs
         .iter()
         .find(|p| p.role == "observer")
