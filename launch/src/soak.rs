@@ -93,6 +93,7 @@ struct Follower {
     total: Duration,
     last_progress: Instant,
     tty: bool,
+    printed_intervals: usize,
 }
 
 impl Follower {
@@ -110,7 +111,9 @@ impl Follower {
             started: Instant::now(),
             total,
             last_progress: Instant::now(),
+            // SAFETY: isatty only inspects the descriptor.
             tty: unsafe { libc::isatty(2) } == 1,
+            printed_intervals: 0,
         })
     }
 
@@ -130,6 +133,8 @@ impl Follower {
             let mut procs = serde_json::Map::new();
             for c in children.iter().filter(|c| c.running) {
                 match nmpc_soak::procstat::sample(c.pid) {
+                    // An exiting process (a zombie: RSS 0, no fds) says nothing of growth.
+                    Ok(s) if s.is_zombie() => {}
                     Ok(s) => {
                         rss.insert(c.name.to_string(), s.rss_bytes);
                         fds.insert(c.name.to_string(), s.open_fds);
@@ -191,7 +196,7 @@ impl Follower {
         out
     }
 
-    fn progress(&self) {
+    fn progress(&mut self) {
         let ticks: u64 = self
             .intervals
             .iter()
@@ -214,7 +219,9 @@ impl Follower {
         );
         if self.tty {
             eprint!("\r{line}   ");
-        } else if self.intervals.len() % 6 == 1 {
+        } else if self.intervals.len() > self.printed_intervals {
+            // Not a terminal (a log file): one line per completed interval.
+            self.printed_intervals = self.intervals.len();
             eprintln!("{line}");
         }
     }
