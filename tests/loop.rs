@@ -181,7 +181,13 @@ fn a_ten_second_realtime_run_completes_every_tick() {
     ] {
         assert_eq!(r["timing"][h]["count"], 100_000, "{h}");
     }
-    for f in ["loop_latency.hgrm"] {
+    for f in [
+        "loop_latency.hgrm",
+        "hop_measurement_observer.hgrm",
+        "hop_estimate_controller.hgrm",
+        "hop_command_plant.hgrm",
+        "wake_lateness.hgrm",
+    ] {
         assert!(dist.path().join(f).exists(), "{f} missing");
     }
 }
