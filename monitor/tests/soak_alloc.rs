@@ -6,8 +6,6 @@
 //!
 //! Its own test binary: the counting allocator is process-wide.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::SystemTime;
 
 use monitor::assemble::Assembler;
@@ -16,35 +14,8 @@ use monitor::timing::Timing;
 use nmpc_core::{Assessor, Scenario, JOINTS};
 use nmpc_msgs::{Command, Estimate, Header, HoldReason, JointVec, Measurement, Truth};
 
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-struct Counting;
-
-// SAFETY: every call is forwarded unchanged to `System`.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: forwarded with the caller's layout.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: forwarded with the caller's layout.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: allocated by `System` through us with `layout`.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: forwarded unchanged.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: nmpc_rt::CountingAlloc = nmpc_rt::CountingAlloc;
 
 const H: u64 = 100_000;
 
@@ -170,37 +141,37 @@ fn the_per_tick_soak_path_does_not_allocate() {
     for k in 0..100 {
         t.tick(k);
     }
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let before = nmpc_rt::allocations();
     for k in 100..9_900 {
         t.tick(k);
         if k % 10 == 0 {
             t.write_complete();
         }
     }
-    let in_ticks = ALLOCATIONS.load(Ordering::Relaxed) - before;
+    let in_ticks = nmpc_rt::allocations() - before;
     assert_eq!(in_ticks, 0, "allocations in 9 800 ticks of one interval");
     assert_eq!(t.soak.as_ref().unwrap().intervals_written(), 0);
 
     // Crossing into the next interval writes interval 0 (that allocates, once per interval),
     // and the ticks after it again do not.
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let before = nmpc_rt::allocations();
     for k in 9_900..10_100 {
         t.tick(k);
         t.write_complete();
     }
     assert_eq!(t.soak.as_ref().unwrap().intervals_written(), 1);
     assert!(
-        ALLOCATIONS.load(Ordering::Relaxed) > before,
+        nmpc_rt::allocations() > before,
         "the counter counts (writing an interval allocates)"
     );
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let before = nmpc_rt::allocations();
     for k in 10_100..19_900 {
         t.tick(k);
         if k % 10 == 0 {
             t.write_complete();
         }
     }
-    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed) - before, 0);
+    assert_eq!(nmpc_rt::allocations() - before, 0);
     let text = std::fs::read_to_string(dir.path().join("intervals.jsonl")).unwrap();
     let line: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
     assert_eq!(line["ticks"], 10_000);
