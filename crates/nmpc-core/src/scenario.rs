@@ -597,36 +597,38 @@ impl Scenario {
         };
 
         let e = &file.estimator;
+        // Each optional key belongs to one kind; set with another, it is refused.
+        for (key, present, owner) in [
+            (
+                "estimator.p_diag",
+                e.p_diag.is_some(),
+                EstimatorKind::Lyapunov,
+            ),
+            (
+                "estimator.q_diag",
+                e.q_diag.is_some(),
+                EstimatorKind::Lyapunov,
+            ),
+            (
+                "estimator.gamma_diag",
+                e.gamma_diag.is_some(),
+                EstimatorKind::Lyapunov,
+            ),
+            (
+                "estimator.l_n_m_s_per_rad",
+                e.l_n_m_s_per_rad.is_some(),
+                EstimatorKind::Integral,
+            ),
+        ] {
+            let kind = match owner {
+                EstimatorKind::Lyapunov => "kind = \"lyapunov\"",
+                _ => "kind = \"integral\"",
+            };
+            v.only_for(key, present && e.kind != owner, kind)?;
+        }
         let estimator = match e.kind {
-            EstimatorKind::None => {
-                v.only_for(
-                    "estimator.p_diag",
-                    e.p_diag.is_some(),
-                    "kind = \"lyapunov\"",
-                )?;
-                v.only_for(
-                    "estimator.q_diag",
-                    e.q_diag.is_some(),
-                    "kind = \"lyapunov\"",
-                )?;
-                v.only_for(
-                    "estimator.gamma_diag",
-                    e.gamma_diag.is_some(),
-                    "kind = \"lyapunov\"",
-                )?;
-                v.only_for(
-                    "estimator.l_n_m_s_per_rad",
-                    e.l_n_m_s_per_rad.is_some(),
-                    "kind = \"integral\"",
-                )?;
-                EstimatorLaw::None
-            }
+            EstimatorKind::None => EstimatorLaw::None,
             EstimatorKind::Lyapunov => {
-                v.only_for(
-                    "estimator.l_n_m_s_per_rad",
-                    e.l_n_m_s_per_rad.is_some(),
-                    "kind = \"integral\"",
-                )?;
                 let p = match (&e.p_diag, &e.q_diag) {
                     (Some(p), None) => {
                         let d = v.slice("estimator.p_diag", p, 2 * JOINTS, Sign::Positive)?;
@@ -664,21 +666,6 @@ impl Scenario {
                 EstimatorLaw::lyapunov(&p, gamma_inv)
             }
             EstimatorKind::Integral => {
-                v.only_for(
-                    "estimator.p_diag",
-                    e.p_diag.is_some(),
-                    "kind = \"lyapunov\"",
-                )?;
-                v.only_for(
-                    "estimator.q_diag",
-                    e.q_diag.is_some(),
-                    "kind = \"lyapunov\"",
-                )?;
-                v.only_for(
-                    "estimator.gamma_diag",
-                    e.gamma_diag.is_some(),
-                    "kind = \"lyapunov\"",
-                )?;
                 let l = e.l_n_m_s_per_rad.as_ref().ok_or_else(|| {
                     v.invalid(
                         "estimator.l_n_m_s_per_rad",

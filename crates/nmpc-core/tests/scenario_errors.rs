@@ -77,6 +77,21 @@ fn impossible_values_are_named() {
             "reference.rise_time_s",
         ),
         ("kind = \"none\"", "kind = \"lyapunov\"", "estimator.p_diag"),
+        (
+            "kind = \"none\"",
+            "kind = \"none\"\ngamma_diag = [1.0, 1.0]",
+            "estimator.gamma_diag",
+        ),
+        (
+            "kind = \"none\"",
+            "kind = \"integral\"\nl_n_m_s_per_rad = [1.0, 1.0]\nq_diag = [1.0, 1.0, 1.0, 1.0]",
+            "estimator.q_diag",
+        ),
+        (
+            "kind = \"none\"",
+            "kind = \"lyapunov\"\np_diag = [1.0, 1.0, 1.0, 1.0]\nl_n_m_s_per_rad = [1.0, 1.0]",
+            "estimator.l_n_m_s_per_rad",
+        ),
         ("duration_s = 6.0", "duration_s = nan", "duration_s"),
     ];
     for (from, to, key) in cases {
