@@ -24,7 +24,9 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use nmpc_core::faults::{Process, TickFaults};
 use nmpc_core::gate::CommandGate;
+use nmpc_core::safe::SafeSupervisor;
 use nmpc_core::stages::PlantStage;
 use nmpc_core::Scenario;
 use nmpc_msgs::iceoryx2::prelude::SignalHandlingMode;
@@ -76,6 +78,11 @@ fn main() -> ExitCode {
     let args = Args::parse();
     nmpc_node::init_logging();
     let scenario = nmpc_node::scenario_or_exit(&args.node, "plant");
+    let faults = nmpc_node::tick_faults_or_exit(&args.node, &scenario, Process::Plant);
+    if args.node.restarted {
+        eprintln!("plant: error: --restarted: a plant cannot be restarted (it holds the true arm's state)");
+        return ExitCode::from(EXIT_USAGE as u8);
+    }
     let run_id = match args.node.run_id() {
         Ok(r) => r,
         Err(e) => {
@@ -85,7 +92,7 @@ fn main() -> ExitCode {
     };
     // Before the node, so that mlockall covers its shared memory. Kept alive for the run.
     let _rt = args.node.apply_rt("plant");
-    match run(&args, &scenario, &run_id) {
+    match run(&args, &scenario, &run_id, &faults) {
         Ok(code) => code,
         Err(e) => {
             error!("plant: run failed: {e:#}");
@@ -94,7 +101,7 @@ fn main() -> ExitCode {
     }
 }
 
-fn run(args: &Args, scenario: &Scenario, run_id: &RunId) -> Result<ExitCode> {
+fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) -> Result<ExitCode> {
     let node = nmpc_msgs::create_node(run_id, "plant")?;
     let topics = run_id.topics();
     let measurement = Publisher::<Measurement>::create(&node, &topics)?;
@@ -172,6 +179,13 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId) -> Result<ExitCode> {
         scenario.bounds.divergence_limit,
         scenario.controller.torque_limit,
     );
+    let sf = &scenario.safety;
+    let mut supervisor = SafeSupervisor::new(
+        sf.safe_after_ticks,
+        sf.safe_mode,
+        sf.damping,
+        scenario.controller.torque_limit,
+    );
     let mut stats = PlantStats::default();
     let t0_ns = match mode {
         Mode::Realtime => now_ns() + START_LEAD_NS,
@@ -213,7 +227,14 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId) -> Result<ExitCode> {
     );
 
     let allocs_before = nmpc_rt::allocations();
-    let result = ticks::run(&plan, scenario, &ports, &mut plant, &mut gate, &mut stats);
+    let mut safety = ticks::Safety {
+        gate: &mut gate,
+        supervisor: &mut supervisor,
+        model: scenario.model,
+        faults,
+    };
+    let result = ticks::run(&plan, scenario, &ports, &mut plant, &mut safety, &mut stats);
+    let safe_entries = supervisor.entries;
     let loop_allocs = nmpc_rt::allocations() - allocs_before;
 
     let (completed, end) = match result {
@@ -221,7 +242,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId) -> Result<ExitCode> {
         Err(e) => {
             error!("plant: IPC failure in tick {}: {e}", stats.ticks);
             publish_end(&control, ControlCommand::Abort, stats.ticks)?;
-            summary(&stats, &plan, loop_allocs);
+            summary(&stats, &plan, loop_allocs, safe_entries);
             return Ok(ExitCode::FAILURE);
         }
     };
@@ -244,7 +265,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId) -> Result<ExitCode> {
             ExitCode::FAILURE
         }
     };
-    summary(&stats, &plan, loop_allocs);
+    summary(&stats, &plan, loop_allocs, safe_entries);
     Ok(code)
 }
 
@@ -288,7 +309,7 @@ fn explain(
 }
 
 /// The one summary line after the loop.
-fn summary(s: &PlantStats, plan: &Plan, loop_allocs: u64) {
+fn summary(s: &PlantStats, plan: &Plan, loop_allocs: u64, safe_entries: u64) {
     let lateness = if plan.mode == Mode::Realtime {
         format!(
             "; wake lateness {}; {} tick(s) a period or more behind",
@@ -298,7 +319,7 @@ fn summary(s: &PlantStats, plan: &Plan, loop_allocs: u64) {
         String::new()
     };
     info!(
-        "plant: summary: {} of {} ticks ({}), deadline misses {}, holds {} (not finite {}, out of range {}), late commands discarded {}, unexpected {}; loop latency {}; integration {}{lateness}; allocations in loop {loop_allocs}",
+        "plant: summary: {} of {} ticks ({}), deadline misses {}, holds {} (not finite {}, out of range {}, stale {}, rejected by the controller {}), safe state {} tick(s) in {} entry(ies), non-finite torques blocked {}, faults injected: dropped {} delayed {} corrupted {}, late commands discarded {}, unexpected {}; loop latency {}; integration {}{lateness}; allocations in loop {loop_allocs}",
         s.ticks,
         plan.n_ticks,
         plan.mode.name(),
@@ -306,6 +327,14 @@ fn summary(s: &PlantStats, plan: &Plan, loop_allocs: u64) {
         s.holds(),
         s.holds_not_finite,
         s.holds_out_of_range,
+        s.holds_stale,
+        s.holds_rejected,
+        s.safe_ticks,
+        safe_entries,
+        s.nonfinite_blocked,
+        s.dropped,
+        s.delayed,
+        s.corrupted,
         s.discarded,
         s.unexpected,
         s.loop_latency,

@@ -1,8 +1,10 @@
 //! The plant's loop over ticks `0..N` (docs/processes.md step 4): no allocation, no logging,
 //! no node or port creation in here; every wait is bounded by a timerfd or `clock_nanosleep`.
 
+use nmpc_core::faults::{TickAction, TickFaults};
 use nmpc_core::gate::CommandGate;
 use nmpc_core::model::TwoLinkArm;
+use nmpc_core::safe::{PlantMode, SafeSupervisor};
 use nmpc_core::stages::PlantStage;
 use nmpc_core::{Scenario, JOINTS};
 use nmpc_msgs::{
@@ -125,6 +127,21 @@ pub struct PlantStats {
     pub holds_not_finite: u64,
     /// Holds because command `k` was out of range.
     pub holds_out_of_range: u64,
+    /// Holds because command `k` did not answer tick `k` (sample time, causality).
+    pub holds_stale: u64,
+    /// Holds because the controller marked command `k` as rejected.
+    pub holds_rejected: u64,
+    /// Ticks in the safe state.
+    pub safe_ticks: u64,
+    /// Torques that were not finite after the gate and the safe state (never integrated:
+    /// replaced by zero). Always 0 unless there is a bug.
+    pub nonfinite_blocked: u64,
+    /// Ticks whose measurement a drop fault withheld.
+    pub dropped: u64,
+    /// Ticks whose measurement a corrupt fault spoiled.
+    pub corrupted: u64,
+    /// Ticks a delay fault slowed.
+    pub delayed: u64,
     /// Late commands of older ticks discarded.
     pub discarded: u64,
     /// Commands with a newer seq than expected.
@@ -150,6 +167,11 @@ impl PlantStats {
             HoldReason::Missing => self.misses += 1,
             HoldReason::NotFinite => self.holds_not_finite += 1,
             HoldReason::OutOfRange => self.holds_out_of_range += 1,
+            HoldReason::Stale => self.holds_stale += 1,
+            HoldReason::Rejected => self.holds_rejected += 1,
+        }
+        if tick.applied.mode == PlantMode::Safe {
+            self.safe_ticks += 1;
         }
         let t = &tick.timing;
         if mode == Mode::Realtime {
@@ -169,7 +191,11 @@ impl PlantStats {
 
     /// Holds of any reason (misses included).
     pub fn holds(&self) -> u64 {
-        self.misses + self.holds_not_finite + self.holds_out_of_range
+        self.misses
+            + self.holds_not_finite
+            + self.holds_out_of_range
+            + self.holds_stale
+            + self.holds_rejected
     }
 }
 
@@ -220,6 +246,19 @@ fn spin_for_command(
     }
 }
 
+/// The plant's safety: the gate (per command), the safe-state supervisor (over ticks), the
+/// nominal model the safe torque comes from, and the plant's own in-process faults.
+pub struct Safety<'a> {
+    /// Validates each command's values and holds the last valid torque.
+    pub gate: &'a mut CommandGate<JOINTS>,
+    /// Counts ticks without a valid command; the safe state.
+    pub supervisor: &'a mut SafeSupervisor<JOINTS>,
+    /// The nominal model (gravity compensation of the safe state).
+    pub model: TwoLinkArm,
+    /// The plant's delay, drop and corrupt faults.
+    pub faults: &'a TickFaults,
+}
+
 /// Runs ticks `0..plan.n_ticks`. Returns how it ended and how many ticks completed.
 ///
 /// Per tick (realtime): sleep until `t0 + k h`; publish measurement `k`; wait for command `k`
@@ -232,7 +271,7 @@ pub fn run(
     scenario: &Scenario,
     ports: &Ports<'_, '_>,
     plant: &mut PlantStage<JOINTS, TwoLinkArm>,
-    gate: &mut CommandGate<JOINTS>,
+    safety: &mut Safety<'_>,
     stats: &mut PlantStats,
 ) -> Result<(u64, End), IpcError> {
     let mut pacer = Pacer::new(plan.t0_ns, plan.period_ns);
@@ -247,12 +286,34 @@ pub fn run(
         };
         let sample_time_ns = pacer.sample_time_ns(k);
 
-        // Step 1: measure and publish y_k with what was applied over [t_{k-1}, t_k).
+        // Step 1: measure and publish y_k with what was applied over [t_{k-1}, t_k)
+        // (unless a fault of the plant's own plan delays, drops or corrupts it).
         let y = plant.measure();
-        let published =
-            ports
-                .measurement
-                .publish(&wire::measurement(k, sample_time_ns, &y, &prev))?;
+        let mut msg = wire::measurement(k, sample_time_ns, &y, &prev);
+        let fault = safety.faults.at(k).map(|(a, _)| a);
+        let published = match fault {
+            Some(TickAction::Drop) => {
+                stats.dropped += 1;
+                nmpc_msgs::Published {
+                    publish_time_ns: now_ns(),
+                    delivered: 0,
+                }
+            }
+            other => {
+                match other {
+                    Some(TickAction::Delay { extra_ns, mode }) => {
+                        stats.delayed += 1;
+                        nmpc_node::burn(extra_ns, mode);
+                    }
+                    Some(TickAction::Corrupt(v)) => {
+                        stats.corrupted += 1;
+                        msg.y[0] = v;
+                    }
+                    _ => {}
+                }
+                ports.measurement.publish(&msg)?
+            }
+        };
 
         // Wait for command k.
         let deadline = plan.command_deadline(&pacer, k, published.publish_time_ns);
@@ -298,13 +359,25 @@ pub fn run(
             return Ok((k, End::Failed(failure)));
         }
 
-        // The gate: command k if present and valid, else the last applied torque, held.
-        let input = incoming.command().and_then(wire::gate_input);
-        let verdict = gate.apply(input.as_ref().map(|(u, eta)| (u, eta)));
-        let applied = AppliedTick::after_gate(k, &verdict, prev.seq);
+        // The gate: command k if present and valid (of tick k, published after measurement
+        // k, marked valid by the controller, finite, within the limits), else the last
+        // applied torque, held; then the safe state after `safe_after_ticks` such ticks.
+        let judged = match incoming.command() {
+            Some(c) => wire::judge_command(c, sample_time_ns, published.publish_time_ns),
+            None => Err(nmpc_core::gate::Reject::Missing),
+        };
+        let verdict = safety.gate.apply_checked(judged);
+        let (q, qdot) = (plant.arm.q, plant.arm.dq);
+        let safe = safety.supervisor.step(&safety.model, &verdict, &q, &qdot);
+        let mut applied = AppliedTick::after_safety(k, &verdict, &safe, prev.seq);
+        if !applied.u.iter().all(|x| x.is_finite()) {
+            // Unreachable by construction (the gate and the safe torque are finite); a last
+            // line of defence: a NaN never reaches the integrator.
+            stats.nonfinite_blocked += 1;
+            applied.u = nmpc_core::Vector::zeros();
+        }
 
         // Step 6: integrate from t_k to t_{k+1} with u_k + b(t_k) held.
-        let (q, qdot) = (plant.arm.q, plant.arm.dq);
         let t_k = scenario.time_of(k);
         let integration_start = now_ns();
         let disturbance = plant.advance(t_k, &applied.u);
@@ -320,7 +393,11 @@ pub fn run(
                 wake_ns,
                 wake_lateness_ns,
                 measurement_published_ns: published.publish_time_ns,
-                command_received_ns: if input.is_some() { received_ns } else { 0 },
+                command_received_ns: if incoming.command().is_some() {
+                    received_ns
+                } else {
+                    0
+                },
                 integration_ns,
             },
         };

@@ -13,6 +13,12 @@ pub enum Reject {
     NotFinite,
     /// A torque entry exceeds the divergence limit or the scenario's torque limit.
     OutOfRange,
+    /// The command does not answer this tick (wrong sample time, or published before the
+    /// measurement it would answer).
+    Stale,
+    /// The controller itself marked the command as not to be applied (its estimate was stale
+    /// or invalid).
+    Rejected,
 }
 
 /// The torque a plant applies over one period, and why.
@@ -69,10 +75,14 @@ impl<const N: usize> CommandGate<N> {
     /// The torque for this tick: the command when it is present and valid, else the last
     /// applied torque, held.
     pub fn apply(&mut self, cmd: Option<(&Vector<N>, &Vector<N>)>) -> Applied<N> {
-        let verdict = match cmd {
-            None => Err(Reject::Missing),
-            Some((u, eta)) => self.check(u, eta).map(|()| (*u, *eta)),
-        };
+        self.apply_checked(cmd.ok_or(Reject::Missing).map(|(u, eta)| (*u, *eta)))
+    }
+
+    /// Like [`CommandGate::apply`], for a command that the caller has already judged on what
+    /// the gate cannot see (presence, seq, sample time, the controller's status): `Err` holds
+    /// with that reason, `Ok` is then checked for finiteness and range.
+    pub fn apply_checked(&mut self, cmd: Result<(Vector<N>, Vector<N>), Reject>) -> Applied<N> {
+        let verdict = cmd.and_then(|(u, eta)| self.check(&u, &eta).map(|()| (u, eta)));
         self.last = match verdict {
             Ok((u, eta)) => Applied { u, eta, held: None },
             Err(why) => Applied {

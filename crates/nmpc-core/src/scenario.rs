@@ -10,6 +10,7 @@ use thiserror::Error;
 use crate::controller::{Nmpc, NmpcGains};
 use crate::disturbance::{Disturbance, Pulse};
 use crate::estimator::EstimatorLaw;
+use crate::faults::{FaultConfig, FaultPlan, FaultPlanFile, RestartTable, Safety, SafetyConfig};
 use crate::lyapunov::solve_lyapunov;
 use crate::model::{Friction, Payload, TwoLinkArm};
 use crate::observer::HighGainObserver;
@@ -133,6 +134,15 @@ pub struct ScenarioFile {
     pub initial: InitialConfig,
     /// The monitor's bounds.
     pub bounds: BoundsConfig,
+    /// What the loop processes do about missing or invalid inputs (defaults if absent).
+    #[serde(default)]
+    pub safety: SafetyConfig,
+    /// The scenario's own fault plan (`launch run --faults FILE` replaces it).
+    #[serde(default)]
+    pub fault: Vec<FaultConfig>,
+    /// Restart policies of the scenario's own fault plan.
+    #[serde(default)]
+    pub restart: RestartTable,
 }
 
 fn default_period_us() -> f64 {
@@ -418,6 +428,8 @@ pub struct Scenario {
     pub dq0: Vector<JOINTS>,
     /// The monitor's bounds.
     pub bounds: Bounds,
+    /// The loop's safety settings.
+    pub safety: Safety,
 }
 
 impl Scenario {
@@ -738,8 +750,24 @@ impl Scenario {
             divergence_limit: b.divergence_limit,
         };
 
+        let safety = Safety::validate(&file.safety, &v)?;
+        // The scenario's own fault plan must be valid too (checked now, built when asked).
+        FaultPlan::validate(
+            &FaultPlanFile {
+                name: None,
+                description: String::new(),
+                fault: file.fault.clone(),
+                restart: file.restart,
+            },
+            source_name,
+            &file.name,
+            h,
+            ticks as f64 * h,
+        )?;
+
         Ok(Self {
             source: source_name.to_string(),
+            safety,
             h,
             ticks,
             model,
@@ -762,18 +790,18 @@ impl Scenario {
 }
 
 #[derive(Clone, Copy)]
-enum Sign {
+pub(crate) enum Sign {
     Any,
     NonNegative,
     Positive,
 }
 
-struct Validator<'a> {
-    source_name: &'a str,
+pub(crate) struct Validator<'a> {
+    pub(crate) source_name: &'a str,
 }
 
 impl Validator<'_> {
-    fn invalid(
+    pub(crate) fn invalid(
         &self,
         key: &str,
         value: impl std::fmt::Display,
@@ -787,7 +815,7 @@ impl Validator<'_> {
         }
     }
 
-    fn finite(&self, key: &str, x: f64) -> Result<(), ScenarioError> {
+    pub(crate) fn finite(&self, key: &str, x: f64) -> Result<(), ScenarioError> {
         if x.is_finite() {
             Ok(())
         } else {
@@ -795,7 +823,7 @@ impl Validator<'_> {
         }
     }
 
-    fn positive(&self, key: &str, x: f64) -> Result<(), ScenarioError> {
+    pub(crate) fn positive(&self, key: &str, x: f64) -> Result<(), ScenarioError> {
         self.finite(key, x)?;
         if x > 0.0 {
             Ok(())
@@ -804,7 +832,12 @@ impl Validator<'_> {
         }
     }
 
-    fn only_for(&self, key: &str, present: bool, kind: &str) -> Result<(), ScenarioError> {
+    pub(crate) fn only_for(
+        &self,
+        key: &str,
+        present: bool,
+        kind: &str,
+    ) -> Result<(), ScenarioError> {
         if present {
             Err(self.invalid(key, "(set)", format!("applies only with {kind}")))
         } else {
@@ -812,7 +845,7 @@ impl Validator<'_> {
         }
     }
 
-    fn slice(
+    pub(crate) fn slice(
         &self,
         key: &str,
         xs: &[f64],
@@ -845,11 +878,16 @@ impl Validator<'_> {
         Ok(xs.to_vec())
     }
 
-    fn vector(&self, key: &str, xs: &[f64], sign: Sign) -> Result<Vector<JOINTS>, ScenarioError> {
+    pub(crate) fn vector(
+        &self,
+        key: &str,
+        xs: &[f64],
+        sign: Sign,
+    ) -> Result<Vector<JOINTS>, ScenarioError> {
         Ok(Vector::from_vec(self.slice(key, xs, JOINTS, sign)?))
     }
 
-    fn vector_or_zero(
+    pub(crate) fn vector_or_zero(
         &self,
         key: &str,
         xs: Option<&[f64]>,
@@ -858,7 +896,7 @@ impl Validator<'_> {
         xs.map_or(Ok(Vector::zeros()), |xs| self.vector(key, xs, sign))
     }
 
-    fn arm(&self, key: &str, arm: &TwoLinkArm) -> Result<TwoLinkArm, ScenarioError> {
+    pub(crate) fn arm(&self, key: &str, arm: &TwoLinkArm) -> Result<TwoLinkArm, ScenarioError> {
         for (name, l) in [("link1", &arm.link1), ("link2", &arm.link2)] {
             self.positive(&format!("{key}.{name}.mass_kg"), l.mass_kg)?;
             self.positive(&format!("{key}.{name}.length_m"), l.length_m)?;

@@ -102,12 +102,31 @@ impl<const N: usize, M: ArmModel<N>> ObserverStage<N, M> {
         self.x
     }
 
-    /// Starts over from a measurement (a restarted observer): q^ = y, v^ = 0.
-    pub fn restart_from(&mut self, y: &Vector<N>) {
-        self.x = ObserverState {
-            q: *y,
-            v: Vector::zeros(),
-        };
+    /// Step 2 without a measurement (measurement k missing or rejected): the model's own
+    /// prediction from t_{k-1} to t_k with u_{k-1} + eta^_{k-1} held (the observer (31) with
+    /// zero gains). The next correction interpolates y from the predicted angle.
+    #[inline]
+    pub fn predict(&mut self, u_eta_prev: &Vector<N>) -> ObserverState<N> {
+        let open_loop = HighGainObserver { ka: 0.0, kb: 0.0 };
+        self.x = open_loop.step(
+            &self.model,
+            &self.x,
+            &self.x.q,
+            &self.x.q,
+            u_eta_prev,
+            self.h,
+        );
+        self.y_prev = Some(self.x.q);
+        self.x
+    }
+
+    /// Starts over from measurements (a restarted observer): q^ = y_k and, when the
+    /// measurement of the tick before is known, v^ = (y_k - y_{k-1}) / h (else 0). With the
+    /// difference quotient the velocity error is O(h q''), a few 1e-4 rad/s, instead of the
+    /// whole joint speed: the controller's first commands after the restart stay sane.
+    pub fn restart_from(&mut self, y: &Vector<N>, y_before: Option<&Vector<N>>) {
+        let v = y_before.map_or_else(Vector::zeros, |yb| (y - yb) / self.h);
+        self.x = ObserverState { q: *y, v };
         self.y_prev = Some(*y);
     }
 }

@@ -18,7 +18,7 @@ use core::fmt;
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of this ABI; also stored in every [`Header`] and part of every type name.
-pub const ABI_VERSION: u32 = 1;
+pub const ABI_VERSION: u32 = 2;
 
 /// Fixed capacity of every joint array.
 pub const MAX_JOINTS: usize = 6;
@@ -29,7 +29,7 @@ pub const NO_SEQ: u64 = u64::MAX;
 /// Common header of every message.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("nmpc::Header::v1")]
+#[type_name("nmpc::Header::v2")]
 pub struct Header {
     /// Sequence number: the tick `k` for loop messages, a counter for [`Control`].
     pub seq: u64,
@@ -72,7 +72,7 @@ pub struct TooManyJoints {
 /// corrupt count can never index out of bounds.
 #[repr(C)]
 #[derive(Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("nmpc::JointVec::v1")]
+#[type_name("nmpc::JointVec::v2")]
 pub struct JointVec {
     count: u32,
     _pad: u32,
@@ -169,7 +169,7 @@ pub const fn to_flag(b: bool) -> u32 {
 /// `plant -> observer, monitor`: measurement `k`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("nmpc::Measurement::v1")]
+#[type_name("nmpc::Measurement::v2")]
 pub struct Measurement {
     /// `seq = k`, `sample_time_ns = t_k`.
     pub header: Header,
@@ -185,8 +185,8 @@ pub struct Measurement {
     pub applied_seq: u64,
     /// 1 when that torque was a hold because command `k - 1` missed its deadline.
     pub torque_held: u32,
-    /// Reserved, 0.
-    pub _pad: u32,
+    /// The plant's [`PlantState`] over `[t_{k-1}, t_k)` as `u32`.
+    pub plant_state: u32,
 }
 
 impl Measurement {
@@ -199,7 +199,7 @@ impl Measurement {
 /// `observer -> controller, monitor`: estimate `k`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("nmpc::Estimate::v1")]
+#[type_name("nmpc::Estimate::v2")]
 pub struct Estimate {
     /// `seq = k`, `sample_time_ns = t_k`.
     pub header: Header,
@@ -211,12 +211,80 @@ pub struct Estimate {
     pub measurement_received_ns: u64,
     /// Observer compute time for tick `k` in ns.
     pub compute_ns: u64,
+    /// How this estimate was made: an [`EstimateStatus`] as `u32`.
+    pub status: u32,
+    /// Measurements missing (never received) just before this one, predicted over.
+    pub missed: u32,
+}
+
+/// How the observer made estimate `k` ([`Estimate::status`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum EstimateStatus {
+    /// Corrected by measurement `k` (normal).
+    Corrected = 0,
+    /// Measurement `k` was invalid (not finite, out of range, wrong joint count): rejected;
+    /// the estimate is the model's prediction from `k - 1`.
+    Predicted = 1,
+    /// A restarted observer's first estimate: initialised from measurement `k`.
+    Restarted = 2,
+}
+
+impl EstimateStatus {
+    /// From the `u32` form (unknown values read as `Predicted`: not a corrected estimate).
+    pub fn from_u32(v: u32) -> Self {
+        match v {
+            0 => Self::Corrected,
+            2 => Self::Restarted,
+            _ => Self::Predicted,
+        }
+    }
+}
+
+impl Estimate {
+    /// The decoded status.
+    pub fn status(&self) -> EstimateStatus {
+        EstimateStatus::from_u32(self.status)
+    }
+}
+
+/// What the controller made of estimate `k` ([`Command::status`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum CommandStatus {
+    /// A valid command.
+    Valid = 0,
+    /// A valid command, the first of a restarted controller (its estimator resumed from the
+    /// plant's applied eta^).
+    Resumed = 1,
+    /// Estimate `k` came too late (stale): rejected, no torque computed (u = 0, do not apply).
+    StaleEstimate = 2,
+    /// Estimate `k` was invalid (not finite, wrong joint count): rejected (u = 0, do not
+    /// apply).
+    InvalidEstimate = 3,
+}
+
+impl CommandStatus {
+    /// From the `u32` form (unknown values read as `InvalidEstimate`: never applied).
+    pub fn from_u32(v: u32) -> Self {
+        match v {
+            0 => Self::Valid,
+            1 => Self::Resumed,
+            2 => Self::StaleEstimate,
+            _ => Self::InvalidEstimate,
+        }
+    }
+
+    /// True for a command to apply.
+    pub fn is_valid(self) -> bool {
+        matches!(self, Self::Valid | Self::Resumed)
+    }
 }
 
 /// `controller -> plant, monitor`: command `k`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("nmpc::Command::v1")]
+#[type_name("nmpc::Command::v2")]
 pub struct Command {
     /// `seq = k`, `sample_time_ns = t_k`.
     pub header: Header,
@@ -226,8 +294,8 @@ pub struct Command {
     pub eta: JointVec,
     /// Bit `i` set when joint `i`'s torque was clipped by the limit.
     pub clipped_mask: u32,
-    /// Reserved, 0.
-    pub _pad: u32,
+    /// A [`CommandStatus`] as `u32`: whether this command is to be applied at all.
+    pub status: u32,
     /// `CLOCK_MONOTONIC` ns when estimate `k` was received by the controller.
     pub estimate_received_ns: u64,
     /// Controller compute time for tick `k` in ns.
@@ -235,6 +303,11 @@ pub struct Command {
 }
 
 impl Command {
+    /// The decoded status.
+    pub fn status(&self) -> CommandStatus {
+        CommandStatus::from_u32(self.status)
+    }
+
     /// True when joint `i`'s torque was clipped.
     pub fn is_clipped(&self, i: usize) -> bool {
         i < 32 && self.clipped_mask & (1 << i) != 0
@@ -260,7 +333,7 @@ impl Command {
 /// `plant -> monitor`: ground truth and the plant's timing of tick `k`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("nmpc::Truth::v1")]
+#[type_name("nmpc::Truth::v2")]
 pub struct Truth {
     /// `seq = k`, `sample_time_ns = t_k`.
     pub header: Header,
@@ -290,6 +363,33 @@ pub struct Truth {
     pub deadline_miss: u32,
     /// Why the torque was held: a [`HoldReason`] as `u32` (0 when command `k` was applied).
     pub hold_reason: u32,
+    /// The plant's [`PlantState`] over `[t_k, t_{k+1})` as `u32`.
+    pub plant_state: u32,
+    /// Consecutive ticks up to `k` without a valid command (0 when command `k` was applied).
+    pub invalid_streak: u32,
+}
+
+/// What the plant applies ([`Truth::plant_state`], [`Measurement::plant_state`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum PlantState {
+    /// Command `k` applied.
+    Normal = 0,
+    /// No valid command: the last valid torque held (fewer than `safe_after_ticks` in a row).
+    Holding = 1,
+    /// The safe state (`safe_after_ticks` or more without a valid command).
+    Safe = 2,
+}
+
+impl PlantState {
+    /// From the `u32` form (unknown values read as `Safe`).
+    pub fn from_u32(v: u32) -> Self {
+        match v {
+            0 => Self::Normal,
+            1 => Self::Holding,
+            _ => Self::Safe,
+        }
+    }
 }
 
 /// Why a plant held its torque instead of applying command `k` ([`Truth::hold_reason`]).
@@ -304,6 +404,11 @@ pub enum HoldReason {
     NotFinite = 2,
     /// Command `k` exceeded the divergence or torque limit.
     OutOfRange = 3,
+    /// Command `k` did not belong to tick `k` (sample time) or was published before
+    /// measurement `k` (it cannot answer it).
+    Stale = 4,
+    /// The controller marked command `k` as rejected (its estimate was stale or invalid).
+    Rejected = 5,
 }
 
 impl HoldReason {
@@ -313,6 +418,8 @@ impl HoldReason {
             0 => Self::Applied,
             2 => Self::NotFinite,
             3 => Self::OutOfRange,
+            4 => Self::Stale,
+            5 => Self::Rejected,
             _ => Self::Missing,
         }
     }
@@ -373,7 +480,7 @@ impl TryFrom<u32> for TimingMode {
 /// `launcher -> everyone`: run control.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("nmpc::Control::v1")]
+#[type_name("nmpc::Control::v2")]
 pub struct Control {
     /// `seq` counts control messages of the run; `sample_time_ns` is 0.
     pub header: Header,
@@ -440,9 +547,9 @@ mod layout {
         assert_eq!(size_of::<Header>(), 32);
         assert_eq!(size_of::<JointVec>(), 8 + 8 * MAX_JOINTS);
         assert_eq!(size_of::<Measurement>(), 32 + 3 * 56 + 8 + 8);
-        assert_eq!(size_of::<Estimate>(), 32 + 2 * 56 + 16);
+        assert_eq!(size_of::<Estimate>(), 32 + 2 * 56 + 16 + 8);
         assert_eq!(size_of::<Command>(), 32 + 2 * 56 + 8 + 16);
-        assert_eq!(size_of::<Truth>(), 32 + 5 * 56 + 6 * 8 + 8);
+        assert_eq!(size_of::<Truth>(), 32 + 5 * 56 + 6 * 8 + 16);
         assert_eq!(size_of::<Control>(), 32 + 8 + 4 * 8);
         for a in [
             align_of::<Header>(),
@@ -482,7 +589,7 @@ mod layout {
             type_name_of::<Truth>(),
             type_name_of::<Control>(),
         ];
-        assert_eq!(names[2], "nmpc::Measurement::v1");
+        assert_eq!(names[2], "nmpc::Measurement::v2");
         for n in names {
             assert!(n.starts_with("nmpc::"), "{n}");
             assert!(n.ends_with(&format!("::v{ABI_VERSION}")), "{n}");

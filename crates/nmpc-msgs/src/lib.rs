@@ -54,8 +54,9 @@ pub mod topics;
 pub mod wait;
 
 pub use abi::{
-    flag, to_flag, Command, Control, ControlCommand, Estimate, Header, HoldReason, JointVec,
-    Measurement, TimingMode, TooManyJoints, Truth, ABI_VERSION, MAX_JOINTS, NO_SEQ,
+    flag, to_flag, Command, CommandStatus, Control, ControlCommand, Estimate, EstimateStatus,
+    Header, HoldReason, JointVec, Measurement, PlantState, TimingMode, TooManyJoints, Truth,
+    ABI_VERSION, MAX_JOINTS, NO_SEQ,
 };
 pub use admin::{
     cleanup_dead_nodes, list_nodes, remove_run_resources, run_files, CleanupReport, NodeInfo,

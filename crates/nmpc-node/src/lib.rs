@@ -12,6 +12,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
+use nmpc_core::faults::{DelayMode, FaultPlan, Process, TickFaults};
 use nmpc_core::Scenario;
 use nmpc_msgs::{RunId, TimingMode};
 use nmpc_rt::{RtConfig, RtReport};
@@ -73,6 +74,16 @@ pub struct NodeArgs {
     /// Timer slack of the loop thread, ns (normal scheduling only; 1 is the minimum).
     #[arg(long)]
     pub timer_slack_ns: Option<u64>,
+    /// A fault plan file (TOML); it replaces the scenario's own `[[fault]]` plan. Each
+    /// process injects its own delay, drop and corrupt faults by tick; the launcher injects
+    /// kill and stop.
+    #[arg(long)]
+    pub faults: Option<std::path::PathBuf>,
+    /// This process replaces one that died (the launcher's respawn): the observer starts
+    /// from the current measurements, the controller resumes its estimator from what the
+    /// plant says it applied, the monitor reports the ticks it missed.
+    #[arg(long)]
+    pub restarted: bool,
 }
 
 impl NodeArgs {
@@ -88,6 +99,11 @@ impl NodeArgs {
             Some(d) => s.with_duration(d),
             None => Ok(s),
         }
+    }
+
+    /// The run's fault plan: `--faults FILE` if given, else the scenario's own.
+    pub fn fault_plan(&self, s: &Scenario) -> Result<FaultPlan, nmpc_core::ScenarioError> {
+        FaultPlan::resolve(s, self.faults.as_deref())
     }
 
     /// The real-time setup these arguments ask for.
@@ -130,6 +146,33 @@ pub fn scenario_or_exit(args: &NodeArgs, who: &str) -> Scenario {
         Err(e) => {
             eprintln!("{who}: error: {e}");
             std::process::exit(EXIT_USAGE);
+        }
+    }
+}
+
+/// The in-process faults of `who` (its delay, drop and corrupt entries) or exits with
+/// [`EXIT_USAGE`] and a message naming the file, key and value.
+pub fn tick_faults_or_exit(args: &NodeArgs, s: &Scenario, who: Process) -> TickFaults {
+    match args.fault_plan(s) {
+        Ok(plan) => plan.tick_faults(who),
+        Err(e) => {
+            eprintln!("{}: error: {e}", who.name());
+            std::process::exit(EXIT_USAGE);
+        }
+    }
+}
+
+/// Burns a delay fault's extra time: sleeps (`clock_nanosleep` to an absolute deadline) or
+/// spins. Bounded by the plan's `extra_us` (at most 1 s).
+#[inline]
+pub fn burn(extra_ns: u64, mode: DelayMode) {
+    let until = nmpc_rt::now_ns().saturating_add(extra_ns);
+    match mode {
+        DelayMode::Sleep => nmpc_rt::sleep_until_ns(until),
+        DelayMode::Spin => {
+            while nmpc_rt::now_ns() < until {
+                std::hint::spin_loop();
+            }
         }
     }
 }

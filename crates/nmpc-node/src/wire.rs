@@ -1,15 +1,16 @@
-//! The pure per-tick adapters between `nmpc-core`'s stage outputs and `nmpc-msgs`' ABI v1
+//! The pure per-tick adapters between `nmpc-core`'s stage outputs and `nmpc-msgs`' ABI v2
 //! messages, and back: what the loop processes (and a monitor) do with a message besides
 //! sending it. No I/O, no clock, no allocation: every function here is a plain value
 //! transformation, unit-tested below (round trips are bit-exact).
 
 use nmpc_core::gate::{Applied, Reject};
 use nmpc_core::observer::ObserverState;
+use nmpc_core::safe::{PlantMode, SafeOutput};
 use nmpc_core::stages::CommandOut;
 use nmpc_core::{Row, Scenario, Vector, JOINTS};
 use nmpc_msgs::{
-    to_flag, Command, Control, ControlCommand, Estimate, Header, HoldReason, JointVec, Measurement,
-    Truth, MAX_JOINTS, NO_SEQ,
+    to_flag, Command, CommandStatus, Control, ControlCommand, Estimate, EstimateStatus, Header,
+    HoldReason, JointVec, Measurement, PlantState, Truth, MAX_JOINTS, NO_SEQ,
 };
 
 const _: () = assert!(
@@ -53,6 +54,10 @@ pub struct AppliedTick {
     pub seq: u64,
     /// True when it was a hold rather than command `k` itself.
     pub held: bool,
+    /// Normal, holding or safe.
+    pub mode: PlantMode,
+    /// Consecutive ticks without a valid command up to this one.
+    pub streak: u32,
 }
 
 impl AppliedTick {
@@ -63,6 +68,8 @@ impl AppliedTick {
             eta: Vector::zeros(),
             seq: NO_SEQ,
             held: false,
+            mode: PlantMode::Normal,
+            streak: 0,
         }
     }
 
@@ -78,6 +85,29 @@ impl AppliedTick {
                 previous_seq
             },
             held: applied.held.is_some(),
+            mode: if applied.held.is_none() {
+                PlantMode::Normal
+            } else {
+                PlantMode::Holding
+            },
+            streak: 0,
+        }
+    }
+
+    /// What tick `k` applied after the gate and the safe-state supervisor: the supervisor's
+    /// torque (the gate's, or the safe torque) and its mode.
+    pub fn after_safety(
+        k: u64,
+        gate: &Applied<JOINTS>,
+        safe: &SafeOutput<JOINTS>,
+        previous_seq: u64,
+    ) -> Self {
+        Self {
+            u: safe.u,
+            eta: safe.eta,
+            mode: safe.mode,
+            streak: safe.streak,
+            ..Self::after_gate(k, gate, previous_seq)
         }
     }
 
@@ -96,6 +126,18 @@ pub fn hold_reason(held: Option<Reject>) -> HoldReason {
         Some(Reject::Missing) => HoldReason::Missing,
         Some(Reject::NotFinite) => HoldReason::NotFinite,
         Some(Reject::OutOfRange) => HoldReason::OutOfRange,
+        Some(Reject::Stale) => HoldReason::Stale,
+        Some(Reject::Rejected) => HoldReason::Rejected,
+    }
+}
+
+/// The ABI's [`PlantState`] of a [`PlantMode`].
+#[inline]
+pub fn plant_state(mode: PlantMode) -> PlantState {
+    match mode {
+        PlantMode::Normal => PlantState::Normal,
+        PlantMode::Holding => PlantState::Holding,
+        PlantMode::Safe => PlantState::Safe,
     }
 }
 
@@ -115,7 +157,7 @@ pub fn measurement(
         applied_eta: joints(&prev.eta),
         applied_seq: prev.seq,
         torque_held: to_flag(prev.held),
-        _pad: 0,
+        plant_state: plant_state(prev.mode) as u32,
     }
 }
 
@@ -126,6 +168,8 @@ pub enum Invalid {
     WrongJointCount,
     /// An entry is NaN or infinite.
     NotFinite,
+    /// A measured angle is beyond the safety's `measurement_limit_rad`.
+    OutOfRange,
 }
 
 /// What the observer needs from measurement `k`: `y_k` and `u_{k-1} + eta^_{k-1}`.
@@ -155,7 +199,25 @@ pub fn observer_input(m: &Measurement) -> Result<ObserverInput, Invalid> {
     Ok(ObserverInput { y, u_eta: u + eta })
 }
 
-/// Estimate `k` from the observer state after the update of tick `k`.
+/// Like [`observer_input`], and rejects a measured angle beyond `limit_rad` as out of range.
+#[inline]
+pub fn observer_input_within(m: &Measurement, limit_rad: f64) -> Result<ObserverInput, Invalid> {
+    let input = observer_input(m)?;
+    if input.y.iter().any(|y| y.abs() > limit_rad) {
+        return Err(Invalid::OutOfRange);
+    }
+    Ok(input)
+}
+
+/// The applied `u + eta^` of a measurement, when it is readable (the observer's prediction
+/// input when `y` itself is rejected).
+#[inline]
+pub fn applied_u_eta(m: &Measurement) -> Option<Vector<JOINTS>> {
+    Some(checked(&m.applied_u).ok()? + checked(&m.applied_eta).ok()?)
+}
+
+/// Estimate `k` from the observer state after the update of tick `k` (a normal, corrected
+/// one; see [`estimate_with`]).
 #[inline]
 pub fn estimate(
     k: u64,
@@ -164,12 +226,36 @@ pub fn estimate(
     measurement_received_ns: u64,
     compute_ns: u64,
 ) -> Estimate {
+    estimate_with(
+        k,
+        sample_time_ns,
+        x,
+        measurement_received_ns,
+        compute_ns,
+        EstimateStatus::Corrected,
+        0,
+    )
+}
+
+/// Estimate `k` with its status and the measurements missing just before it.
+#[inline]
+pub fn estimate_with(
+    k: u64,
+    sample_time_ns: u64,
+    x: &ObserverState<JOINTS>,
+    measurement_received_ns: u64,
+    compute_ns: u64,
+    status: EstimateStatus,
+    missed: u32,
+) -> Estimate {
     Estimate {
         header: Header::new(k, sample_time_ns),
         qhat: joints(&x.q),
         vhat: joints(&x.v),
         measurement_received_ns,
         compute_ns,
+        status: status as u32,
+        missed,
     }
 }
 
@@ -196,7 +282,7 @@ pub fn command(
         u: joints(&out.torque.u),
         eta: joints(&out.eta),
         clipped_mask: 0,
-        _pad: 0,
+        status: CommandStatus::Valid as u32,
         estimate_received_ns,
         compute_ns,
     };
@@ -204,6 +290,46 @@ pub fn command(
         c.set_clipped(i, clipped);
     }
     c
+}
+
+/// Command `k` that says estimate `k` was rejected (`status` stale or invalid): zero torque
+/// and eta^, never to be applied (the plant holds with [`HoldReason::Rejected`]).
+#[inline]
+pub fn rejected_command(
+    k: u64,
+    sample_time_ns: u64,
+    status: CommandStatus,
+    estimate_received_ns: u64,
+) -> Command {
+    Command {
+        header: Header::new(k, sample_time_ns),
+        u: joints(&Vector::zeros()),
+        eta: joints(&Vector::zeros()),
+        clipped_mask: 0,
+        status: status as u32,
+        estimate_received_ns,
+        compute_ns: 0,
+    }
+}
+
+/// The plant's judgement of command `k` before its values: it must be of tick `k`
+/// (`sample_time_ns`), published no earlier than measurement `k` (`not_before_ns`: a command
+/// cannot answer a measurement it predates), and marked valid by the controller. Then its
+/// `(u, eta^)` go to the gate, which judges finiteness and range; a wrong joint count reads as
+/// not finite.
+#[inline]
+pub fn judge_command(
+    c: &Command,
+    sample_time_ns: u64,
+    not_before_ns: u64,
+) -> Result<(Vector<JOINTS>, Vector<JOINTS>), Reject> {
+    if !c.status().is_valid() {
+        return Err(Reject::Rejected);
+    }
+    if c.header.sample_time_ns != sample_time_ns || c.header.publish_time_ns < not_before_ns {
+        return Err(Reject::Stale);
+    }
+    gate_input(c).ok_or(Reject::NotFinite)
 }
 
 /// The `(u, eta^)` of a command for the plant's [`CommandGate`](nmpc_core::gate::CommandGate).
@@ -267,6 +393,8 @@ pub fn truth(k: u64, sample_time_ns: u64, tick: &PlantTick) -> Truth {
         integration_ns: timing.integration_ns,
         deadline_miss: to_flag(tick.hold == HoldReason::Missing),
         hold_reason: tick.hold as u32,
+        plant_state: plant_state(tick.applied.mode) as u32,
+        invalid_streak: tick.applied.streak,
     }
 }
 

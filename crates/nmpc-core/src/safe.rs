@@ -1,0 +1,192 @@
+//! The plant's safe state: what it applies after `safe_after_ticks` consecutive ticks without
+//! a valid command, and how it leaves it (on the first valid command).
+//!
+//! Before the safe state, a tick without a valid command holds the last valid torque (the
+//! [`CommandGate`](crate::gate::CommandGate)); from the `safe_after_ticks`-th such tick on,
+//! the plant applies its [`SafeMode`]:
+//! - `hold`: the last valid torque, still;
+//! - `gravity-damping`: `G0(q) - K_d q'` from the nominal model (the arm carries its own
+//!   weight and comes to rest), clipped to the torque limit;
+//! - `zero-torque`: nothing.
+//!
+//! The eta^ passed on with a safe torque is the last valid command's: the disturbance
+//! estimate is still the best the loop has, so the observer (which models `u + eta^`) and a
+//! restarted controller (which resumes its estimator from it) keep it.
+
+use crate::faults::SafeMode;
+use crate::gate::Applied;
+use crate::model::ArmModel;
+use crate::Vector;
+
+/// The plant's state as to its commands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PlantMode {
+    /// Command `k` applied.
+    Normal,
+    /// No valid command for fewer than `safe_after_ticks` ticks: the last valid torque held.
+    Holding,
+    /// The safe state.
+    Safe,
+}
+
+/// What the plant applies for one tick after the safety check.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SafeOutput<const N: usize> {
+    /// The torque to integrate, N m.
+    pub u: Vector<N>,
+    /// The eta^ passed on with it, N m.
+    pub eta: Vector<N>,
+    /// The mode of this tick.
+    pub mode: PlantMode,
+    /// Consecutive ticks without a valid command, this one included (0 when applied).
+    pub streak: u32,
+}
+
+/// Counts ticks without a valid command and switches to the safe state.
+#[derive(Debug, Clone)]
+pub struct SafeSupervisor<const N: usize> {
+    after: u32,
+    mode: SafeMode,
+    damping: Vector<N>,
+    torque_limit: Option<Vector<N>>,
+    streak: u32,
+    /// Ticks spent in the safe state.
+    pub safe_ticks: u64,
+    /// Times the safe state was entered.
+    pub entries: u64,
+}
+
+impl<const N: usize> SafeSupervisor<N> {
+    /// A supervisor entering `mode` after `after` ticks (>= 1) without a valid command.
+    pub fn new(
+        after: u32,
+        mode: SafeMode,
+        damping: Vector<N>,
+        torque_limit: Option<Vector<N>>,
+    ) -> Self {
+        Self {
+            after: after.max(1),
+            mode,
+            damping,
+            torque_limit,
+            streak: 0,
+            safe_ticks: 0,
+            entries: 0,
+        }
+    }
+
+    /// The torque of this tick from the gate's verdict and the arm's state `(q, q')`.
+    #[inline]
+    pub fn step<M: ArmModel<N>>(
+        &mut self,
+        model: &M,
+        gate: &Applied<N>,
+        q: &Vector<N>,
+        dq: &Vector<N>,
+    ) -> SafeOutput<N> {
+        if gate.held.is_none() {
+            self.streak = 0;
+            return SafeOutput {
+                u: gate.u,
+                eta: gate.eta,
+                mode: PlantMode::Normal,
+                streak: 0,
+            };
+        }
+        self.streak = self.streak.saturating_add(1);
+        if self.streak < self.after {
+            return SafeOutput {
+                u: gate.u,
+                eta: gate.eta,
+                mode: PlantMode::Holding,
+                streak: self.streak,
+            };
+        }
+        if self.streak == self.after {
+            self.entries += 1;
+        }
+        self.safe_ticks += 1;
+        let u = match self.mode {
+            SafeMode::Hold => gate.u,
+            SafeMode::ZeroTorque => Vector::zeros(),
+            SafeMode::GravityDamping => {
+                let g = model.dynamics(q, &Vector::zeros()).g;
+                let mut u = g - self.damping.component_mul(dq);
+                if let Some(lim) = &self.torque_limit {
+                    for (x, l) in u.iter_mut().zip(lim.iter()) {
+                        *x = x.clamp(-l, *l);
+                    }
+                }
+                u
+            }
+        };
+        SafeOutput {
+            u,
+            eta: gate.eta,
+            mode: PlantMode::Safe,
+            streak: self.streak,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gate::Reject;
+    use crate::model::TwoLinkArm;
+
+    fn held(u: Vector<2>) -> Applied<2> {
+        Applied {
+            u,
+            eta: Vector::<2>::new(1.0, 2.0),
+            held: Some(Reject::Missing),
+        }
+    }
+
+    #[test]
+    fn enters_after_the_configured_ticks_and_leaves_on_a_valid_command() {
+        let arm = TwoLinkArm::paper_nominal();
+        let damping = Vector::<2>::new(5.0, 3.0);
+        let mut s = SafeSupervisor::new(3, SafeMode::GravityDamping, damping, None);
+        let q = Vector::<2>::new(0.3, -0.2);
+        let dq = Vector::<2>::new(1.0, -2.0);
+        let last = Vector::<2>::new(7.0, 8.0);
+        let a = s.step(&arm, &held(last), &q, &dq);
+        assert_eq!((a.mode, a.streak, a.u), (PlantMode::Holding, 1, last));
+        let a = s.step(&arm, &held(last), &q, &dq);
+        assert_eq!((a.mode, a.streak), (PlantMode::Holding, 2));
+        let a = s.step(&arm, &held(last), &q, &dq);
+        assert_eq!((a.mode, a.streak), (PlantMode::Safe, 3));
+        let g = arm.dynamics(&q, &Vector::zeros()).g;
+        assert_eq!(a.u, g - Vector::<2>::new(5.0, -6.0));
+        // The disturbance estimate is passed on unchanged.
+        assert_eq!(a.eta, Vector::<2>::new(1.0, 2.0));
+        assert_eq!(s.step(&arm, &held(last), &q, &dq).mode, PlantMode::Safe);
+        assert_eq!((s.entries, s.safe_ticks), (1, 2));
+        let ok = Applied {
+            u: Vector::<2>::new(-1.0, 1.0),
+            eta: Vector::zeros(),
+            held: None,
+        };
+        let a = s.step(&arm, &ok, &q, &dq);
+        assert_eq!((a.mode, a.streak, a.u), (PlantMode::Normal, 0, ok.u));
+        // One missing command after leaving is a hold again, not the safe state.
+        assert_eq!(s.step(&arm, &held(ok.u), &q, &dq).mode, PlantMode::Holding);
+    }
+
+    #[test]
+    fn hold_and_zero_modes_and_the_limit() {
+        let arm = TwoLinkArm::paper_nominal();
+        let (q, dq) = (Vector::<2>::new(0.5, 0.5), Vector::<2>::new(0.0, 0.0));
+        let last = Vector::<2>::new(7.0, 8.0);
+        let mut hold = SafeSupervisor::new(1, SafeMode::Hold, Vector::zeros(), None);
+        let a = hold.step(&arm, &held(last), &q, &dq);
+        assert_eq!((a.mode, a.u), (PlantMode::Safe, last));
+        let mut zero = SafeSupervisor::new(1, SafeMode::ZeroTorque, Vector::zeros(), None);
+        assert_eq!(zero.step(&arm, &held(last), &q, &dq).u, Vector::zeros());
+        let lim = Vector::<2>::new(0.5, 0.5);
+        let mut g = SafeSupervisor::new(1, SafeMode::GravityDamping, Vector::zeros(), Some(lim));
+        let a = g.step(&arm, &held(last), &q, &dq);
+        assert!(a.u.iter().all(|x| x.abs() <= 0.5), "{:?}", a.u);
+    }
+}
