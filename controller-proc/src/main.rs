@@ -19,11 +19,13 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use clap::Parser;
+use nmpc_core::faults::{Process, TickAction, TickFaults};
 use nmpc_core::model::TwoLinkArm;
 use nmpc_core::stages::ControllerStage;
 use nmpc_core::{Scenario, JOINTS};
 use nmpc_msgs::{
-    Command, Control, Estimate, Publisher, RunId, Subscriber, SubscriberOptions, WaitCtx,
+    Command, CommandStatus, Control, Estimate, Measurement, Publisher, RunId, Subscriber,
+    SubscriberOptions, TimingMode, WaitCtx,
 };
 use nmpc_node::follower::{self, follow, FollowerPorts, FollowerStats, Step};
 use nmpc_node::wire::{self, SeqTracker, SeqVerdict};
@@ -50,39 +52,129 @@ struct Controller<'s> {
     scenario: &'s Scenario,
     stage: ControllerStage<JOINTS, TwoLinkArm>,
     seq: SeqTracker,
+    /// Restarted and not yet resumed.
+    resume_pending: bool,
+    /// The controller's own delay, drop and corrupt faults.
+    faults: TickFaults,
+    /// Fault counters: delayed, dropped, corrupted ticks.
+    injected: [u64; 3],
+    /// Estimates rejected: stale, invalid.
+    rejected: [u64; 2],
+    /// How the resume went: the measurement seq it resumed from (None: none was there, the
+    /// estimator started from zero).
+    resumed_from: Option<Option<u64>>,
 }
 
 impl<'s> Controller<'s> {
-    fn new(scenario: &'s Scenario) -> Self {
+    fn new(scenario: &'s Scenario, faults: TickFaults, restarted: bool) -> Self {
         Self {
             scenario,
             stage: ControllerStage::new(scenario),
             seq: SeqTracker::new(),
+            resume_pending: restarted,
+            faults,
+            injected: [0; 3],
+            rejected: [0; 2],
+            resumed_from: None,
         }
     }
 
-    /// Estimate `k` -> command `k`. `clock` reads CLOCK_MONOTONIC ns (a parameter so that
-    /// tests can fake it).
+    /// Estimate `k` -> command `k`. `start` is the plant's `Control::start` (t0, h, mode);
+    /// `latest` the newest measurement (only looked at by a restarted controller, to resume);
+    /// `clock` reads CLOCK_MONOTONIC ns (a parameter so that tests can fake it).
+    ///
+    /// - Invalid estimate (not finite, wrong joint count, an angle beyond
+    ///   `safety.measurement_limit_rad`): rejected, command `k` says so
+    ///   (`status = InvalidEstimate`, zero torque; the plant holds).
+    /// - Stale estimate (realtime: received more than `safety.stale_estimate_ticks` periods
+    ///   after `t0 + k h`, e.g. a backlog after the observer was stopped): rejected the same
+    ///   way (`status = StaleEstimate`). A rejected estimate does not update the estimator:
+    ///   the integral state is frozen over the outage (no wind-up from errors the controller
+    ///   could not act on).
+    /// - A restarted controller resumes its estimator from the `eta^` (and `u`) that the
+    ///   newest measurement says the plant applied, with the current estimate's errors, so
+    ///   the integral state is carried over (`ControllerStage::resume`); its first command
+    ///   says `Resumed`.
     fn step(
         &mut self,
         e: &Estimate,
         received_ns: u64,
+        start: Option<&Control>,
+        latest: Option<&Measurement>,
         mut clock: impl FnMut() -> u64,
     ) -> Step<Command> {
-        let Ok(x) = wire::observer_state(e) else {
-            return Step::Invalid;
-        };
         let k = e.header.seq;
         let missed = match self.seq.accept(k) {
             SeqVerdict::Stale => return Step::Stale,
             SeqVerdict::Next => 0,
             SeqVerdict::Gap { missed } => missed,
         };
-        let start = clock();
-        let out = self.stage.update(k, self.scenario.time_of(k), &x);
-        let compute_ns = clock().saturating_sub(start);
+        let reject = |status: CommandStatus| Step::Publish {
+            output: wire::rejected_command(k, e.header.sample_time_ns, status, received_ns),
+            compute_ns: 0,
+            missed,
+        };
+        let limit = self.scenario.safety.measurement_limit_rad;
+        let x = match wire::observer_state(e) {
+            Ok(x) if x.q.iter().all(|q| q.abs() <= limit) => x,
+            _ => {
+                self.rejected[1] += 1;
+                return reject(CommandStatus::InvalidEstimate);
+            }
+        };
+        if let Some(c) = start.filter(|c| c.mode() == Ok(TimingMode::Realtime)) {
+            let stale_after =
+                k.saturating_add(u64::from(self.scenario.safety.stale_estimate_ticks));
+            let due = c
+                .t0_ns
+                .saturating_add(stale_after.saturating_mul(c.period_ns));
+            if received_ns > due {
+                self.rejected[0] += 1;
+                return reject(CommandStatus::StaleEstimate);
+            }
+        }
+        let begin = clock();
+        let t_k = self.scenario.time_of(k);
+        let mut status = CommandStatus::Valid;
+        if self.resume_pending {
+            let applied = latest.and_then(|m| {
+                Some((
+                    m.header.seq,
+                    wire::finite_vector(&m.applied_u)?,
+                    wire::finite_vector(&m.applied_eta)?,
+                ))
+            });
+            if let Some((seq, u, eta)) = applied {
+                self.stage.resume(t_k, &x, &u, &eta);
+                self.resumed_from = Some(Some(seq));
+            } else {
+                self.resumed_from = Some(None);
+            }
+            self.resume_pending = false;
+            status = CommandStatus::Resumed;
+        }
+        let out = self.stage.update(k, t_k, &x);
+        let mut output = wire::command(k, e.header.sample_time_ns, &out, received_ns, 0);
+        output.status = status as u32;
+        match self.faults.at(k).map(|(a, _)| a) {
+            Some(TickAction::Drop) => {
+                self.injected[1] += 1;
+                return Step::Withheld;
+            }
+            Some(TickAction::Delay { extra_ns, mode }) => {
+                self.injected[0] += 1;
+                nmpc_node::burn(extra_ns, mode);
+            }
+            Some(TickAction::Corrupt(v)) => {
+                self.injected[2] += 1;
+                output.u[0] = v;
+            }
+            None => {}
+        }
+        let compute_ns = clock().saturating_sub(begin);
+        output.compute_ns = compute_ns;
         Step::Publish {
-            output: wire::command(k, e.header.sample_time_ns, &out, received_ns, compute_ns),
+            output,
             compute_ns,
             missed,
         }
@@ -93,6 +185,7 @@ fn main() -> ExitCode {
     let args = Args::parse();
     nmpc_node::init_logging();
     let scenario = nmpc_node::scenario_or_exit(&args.node, "controller");
+    let faults = nmpc_node::tick_faults_or_exit(&args.node, &scenario, Process::Controller);
     let run_id = match args.node.run_id() {
         Ok(r) => r,
         Err(e) => {
@@ -102,7 +195,7 @@ fn main() -> ExitCode {
     };
     // Before the node, so that mlockall covers its shared memory. Kept alive for the run.
     let _rt = args.node.apply_rt("controller");
-    match run(&scenario, &run_id) {
+    match run(&scenario, &run_id, faults, args.node.restarted) {
         Ok(code) => code,
         Err(e) => {
             error!("controller: run failed: {e:#}");
@@ -111,12 +204,27 @@ fn main() -> ExitCode {
     }
 }
 
-fn run(scenario: &Scenario, run_id: &RunId) -> Result<ExitCode> {
+fn run(
+    scenario: &Scenario,
+    run_id: &RunId,
+    faults: TickFaults,
+    restarted: bool,
+) -> Result<ExitCode> {
     let node = nmpc_msgs::create_node(run_id, "controller")?;
     let topics = run_id.topics();
     let commands = Publisher::<Command>::create(&node, &topics)?;
     // Every estimate, in order (see FOLLOWER_BUFFER).
     let estimates = Subscriber::<Estimate>::create(&node, &topics, follower::input_options())?;
+    // A restarted controller reads the measurements too, once: what the plant applied.
+    let measurements = if restarted {
+        Some(Subscriber::<Measurement>::create(
+            &node,
+            &topics,
+            SubscriberOptions::for_loop(),
+        )?)
+    } else {
+        None
+    };
     // Control last: the plant starts once every control subscriber is there.
     let control = Subscriber::<Control>::create(&node, &topics, SubscriberOptions::for_control())?;
     let ctx = WaitCtx::new()?;
@@ -127,16 +235,30 @@ fn run(scenario: &Scenario, run_id: &RunId) -> Result<ExitCode> {
         output: &commands,
         waiter: &waiter,
     };
-    let mut controller = Controller::new(scenario);
+    let mut controller = Controller::new(scenario, faults, restarted);
+    let mut latest: Option<Measurement> = None;
     let mut stats = FollowerStats::default();
     info!(
-        "controller: run {run_id}, scenario {}: waiting for estimates",
-        scenario.source
+        "controller: run {run_id}, scenario {}{}: waiting for estimates",
+        scenario.source,
+        if restarted {
+            " (restarted: resuming the estimator from the plant's applied eta^)"
+        } else {
+            ""
+        }
     );
 
     let allocs_before = nmpc_rt::allocations();
-    let end = follow(&ports, &mut stats, |e, received_ns| {
-        controller.step(e, received_ns, nmpc_rt::now_ns)
+    let end = follow(&ports, &mut stats, |e, received_ns, start| {
+        if controller.resume_pending {
+            if let Some(sub) = &measurements {
+                // Once, for the first estimate: the newest measurement wins.
+                while let Ok(Some(m)) = sub.try_recv() {
+                    latest = Some(m);
+                }
+            }
+        }
+        controller.step(e, received_ns, start, latest.as_ref(), nmpc_rt::now_ns)
     });
     let loop_allocs = nmpc_rt::allocations() - allocs_before;
 
@@ -154,9 +276,22 @@ fn run(scenario: &Scenario, run_id: &RunId) -> Result<ExitCode> {
             ExitCode::FAILURE
         }
     };
+    let resumed = match controller.resumed_from {
+        None => String::new(),
+        Some(Some(seq)) => format!("; resumed the estimator from measurement {seq}"),
+        Some(None) => {
+            "; restarted without a measurement to resume from: the estimator started from zero"
+                .into()
+        }
+    };
     info!(
-        "controller: summary: {}; allocations in loop {loop_allocs}",
-        stats.summary()
+        "controller: summary: {}; estimates rejected: stale {} invalid {}; faults injected: delayed {} dropped {} corrupted {}{resumed}; allocations in loop {loop_allocs}",
+        stats.summary(),
+        controller.rejected[0],
+        controller.rejected[1],
+        controller.injected[0],
+        controller.injected[1],
+        controller.injected[2],
     );
     Ok(code)
 }
@@ -166,6 +301,7 @@ mod tests {
     use super::*;
     use nmpc_core::observer::ObserverState;
     use nmpc_core::Vector;
+    use nmpc_node::wire::AppliedTick;
 
     fn fake_clock() -> impl FnMut() -> u64 {
         let mut t = 0;
@@ -185,12 +321,13 @@ mod tests {
     #[test]
     fn steps_like_the_stage_at_t_k_from_the_tick_index() {
         let s = Scenario::load("paper-disturbance-integral").unwrap();
-        let mut c = Controller::new(&s);
+        let mut c = Controller::new(&s, TickFaults::none(), false);
         let mut reference = ControllerStage::new(&s);
         for k in 0..4u64 {
             // A header time that disagrees with k h: the controller must not use it.
             let e = wire::estimate(k, 12_345 + k, &x(1e-3 * k as f64), 9, 0);
-            let Step::Publish { output, missed, .. } = c.step(&e, 77, fake_clock()) else {
+            let Step::Publish { output, missed, .. } = c.step(&e, 77, None, None, fake_clock())
+            else {
                 panic!("tick {k} not handled");
             };
             let out = reference.update(k, s.time_of(k), &x(1e-3 * k as f64));
@@ -207,9 +344,9 @@ mod tests {
     #[test]
     fn clip_mask_and_skips() {
         let s = Scenario::load("paper-disturbance-integral").unwrap();
-        let mut c = Controller::new(&s);
+        let mut c = Controller::new(&s, TickFaults::none(), false);
         let e0 = wire::estimate(0, 0, &x(0.0), 0, 0);
-        let Step::Publish { output, .. } = c.step(&e0, 0, fake_clock()) else {
+        let Step::Publish { output, .. } = c.step(&e0, 0, None, None, fake_clock()) else {
             panic!("tick 0 not handled");
         };
         // No torque limit in this scenario: nothing is ever clipped.
@@ -224,21 +361,144 @@ mod tests {
                 "horizon_s = 1e-3\ntorque_limit_n_m = [500.0, 1e9]",
             );
         let limited = Scenario::from_toml(&text, "limited").unwrap();
-        let mut c2 = Controller::new(&limited);
-        let Step::Publish { output, .. } = c2.step(&e0, 0, fake_clock()) else {
+        let mut c2 = Controller::new(&limited, TickFaults::none(), false);
+        let Step::Publish { output, .. } = c2.step(&e0, 0, None, None, fake_clock()) else {
             panic!("tick 0 not handled");
         };
         // The first torque is about 2.7e7 N m on joint 1: clipped to the limit there only.
         assert_eq!(output.clipped_mask, 0b01, "{output:?}");
         assert_eq!(output.u[0].abs(), 500.0);
-        assert_eq!(c.step(&e0, 0, fake_clock()), Step::Stale);
+        assert_eq!(c.step(&e0, 0, None, None, fake_clock()), Step::Stale);
         let mut bad = wire::estimate(1, 0, &x(0.0), 0, 0);
         bad.vhat[1] = f64::INFINITY;
-        assert_eq!(c.step(&bad, 0, fake_clock()), Step::Invalid);
-        let e2 = wire::estimate(2, 0, &x(0.0), 0, 0);
+        let Step::Publish { output, .. } = c.step(&bad, 0, None, None, fake_clock()) else {
+            panic!("a rejected estimate is answered");
+        };
+        assert_eq!(output.status(), CommandStatus::InvalidEstimate);
+        assert_eq!(output.header.seq, 1);
+        let e3 = wire::estimate(3, 0, &x(0.0), 0, 0);
         assert!(matches!(
-            c.step(&e2, 0, fake_clock()),
+            c.step(&e3, 0, None, None, fake_clock()),
             Step::Publish { missed: 1, .. }
         ));
+    }
+
+    #[test]
+    fn a_stale_estimate_is_rejected_and_freezes_the_estimator() {
+        let s = Scenario::load("paper-disturbance-integral").unwrap();
+        let mut c = Controller::new(&s, TickFaults::none(), false);
+        let mut reference = ControllerStage::new(&s);
+        let start = Control::start(0, TimingMode::Realtime, 1_000_000, 100_000, 100);
+        let stale = u64::from(s.safety.stale_estimate_ticks);
+        // Estimate 0 on time, estimate 1 too late, estimate 2 on time again.
+        let on_time = |k: u64| 1_000_000 + k * 100_000 + 30_000;
+        let late = 1_000_000 + (1 + stale) * 100_000 + 1;
+        for (k, received, valid) in [
+            (0u64, on_time(0), true),
+            (1, late, false),
+            (2, on_time(2), true),
+        ] {
+            let e = wire::estimate(k, k * 100_000, &x(1e-3 * k as f64), 0, 0);
+            let Step::Publish { output, .. } =
+                c.step(&e, received, Some(&start), None, fake_clock())
+            else {
+                panic!("tick {k}");
+            };
+            if valid {
+                let out = reference.update(k, s.time_of(k), &x(1e-3 * k as f64));
+                assert_eq!(output.status(), CommandStatus::Valid);
+                assert_eq!(wire::gate_input(&output).unwrap().1, out.eta, "tick {k}");
+            } else {
+                assert_eq!(output.status(), CommandStatus::StaleEstimate);
+                assert!(output.u.as_slice().iter().all(|u| *u == 0.0));
+            }
+        }
+        assert_eq!(c.rejected, [1, 0]);
+        // Lockstep never calls an estimate stale.
+        let lock = Control::start(0, TimingMode::Lockstep, 0, 100_000, 100);
+        let e = wire::estimate(3, 0, &x(0.0), 0, 0);
+        let Step::Publish { output, .. } = c.step(&e, u64::MAX, Some(&lock), None, fake_clock())
+        else {
+            panic!()
+        };
+        assert_eq!(output.status(), CommandStatus::Valid);
+    }
+
+    #[test]
+    fn a_restarted_controller_resumes_from_the_applied_eta() {
+        let s = Scenario::load("paper-disturbance-integral").unwrap();
+        // A controller that ran 2000 ticks has built up its integral state.
+        let mut first = Controller::new(&s, TickFaults::none(), false);
+        let xs = |k: u64| x(1e-4 * ((k % 7) as f64));
+        let mut last = None;
+        for k in 0..2000u64 {
+            let e = wire::estimate(k, 0, &xs(k), 0, 0);
+            if let Step::Publish { output, .. } = first.step(&e, 0, None, None, fake_clock()) {
+                last = Some(output);
+            }
+        }
+        let last = last.unwrap();
+        let (u, eta) = wire::gate_input(&last).unwrap();
+        assert!(
+            eta.abs().max() > 1e-3,
+            "the integral state is not trivial: {eta}"
+        );
+        // The plant applied that command: measurement 2000 says so.
+        let applied = AppliedTick {
+            u,
+            eta,
+            seq: 1999,
+            ..AppliedTick::none()
+        };
+        let m = wire::measurement(2000, 0, &nmpc_core::Vector::zeros(), &applied);
+        let mut restarted = Controller::new(&s, TickFaults::none(), true);
+        let mut fresh = Controller::new(&s, TickFaults::none(), false);
+        let e = wire::estimate(2000, 0, &xs(2000), 0, 0);
+        let Step::Publish { output, .. } = restarted.step(&e, 0, None, Some(&m), fake_clock())
+        else {
+            panic!()
+        };
+        assert_eq!(output.status(), CommandStatus::Resumed);
+        assert_eq!(restarted.resumed_from, Some(Some(2000)));
+        let Step::Publish { output: cold, .. } = fresh.step(&e, 0, None, None, fake_clock()) else {
+            panic!()
+        };
+        // Resumed: eta^ continues from the applied one; a cold start would begin from 0.
+        let resumed_eta = wire::gate_input(&output).unwrap().1;
+        let cold_eta = wire::gate_input(&cold).unwrap().1;
+        assert!(
+            (resumed_eta - eta).abs().max() < 1e-2 * eta.abs().max(),
+            "{resumed_eta} vs {eta}"
+        );
+        assert!(
+            (cold_eta - eta).abs().max() > 0.5 * eta.abs().max(),
+            "{cold_eta} vs {eta}"
+        );
+    }
+
+    #[test]
+    fn injects_its_own_corrupt_and_drop_faults() {
+        let s = Scenario::load("paper-disturbance-integral").unwrap();
+        let plan = nmpc_core::faults::FaultPlan::from_toml(
+            "[[fault]]\nkind = \"corrupt\"\ntarget = \"controller\"\nstart_s = 0.0001\nticks = 1\n\
+             [[fault]]\nkind = \"drop\"\ntarget = \"controller\"\nstart_s = 0.0002\nticks = 1\n",
+            "t.toml",
+            "t",
+            s.h,
+            1.0,
+        )
+        .unwrap();
+        let mut c = Controller::new(&s, plan.tick_faults(Process::Controller), false);
+        let mut out = Vec::new();
+        for k in 0..4u64 {
+            let e = wire::estimate(k, 0, &x(0.0), 0, 0);
+            out.push(match c.step(&e, 0, None, None, fake_clock()) {
+                Step::Publish { output, .. } => Some(output.u[0].is_nan()),
+                Step::Withheld => None,
+                other => panic!("{other:?}"),
+            });
+        }
+        assert_eq!(out, [Some(false), Some(true), None, Some(false)]);
+        assert_eq!(c.injected, [0, 1, 1]);
     }
 }

@@ -7,8 +7,9 @@
 //!
 //! On measurement `k`: `ObserverStage::update(y_k, applied_u + applied_eta)` and publish
 //! estimate `k` (with the measurement's receive time and the update's compute time). An
-//! invalid measurement (wrong joint count, not finite, seq not progressing) is skipped and
-//! counted. Exits on the plant's `Control::stop`/`Abort` or SIGINT/SIGTERM with a summary.
+//! invalid measurement (wrong joint count, not finite, beyond `safety.measurement_limit_rad`)
+//! is rejected and predicted over (`status = Predicted`); missing ones are predicted over; a
+//! restarted observer (`--restarted`) initialises from the next two measurements. Exits on the plant's `Control::stop`/`Abort` or SIGINT/SIGTERM with a summary.
 //!
 //! Exit codes: 0 stopped/aborted/terminated, 1 run failure (IPC error, or the plant vanished
 //! without a stop), 2 bad arguments or scenario.
@@ -17,11 +18,13 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use clap::Parser;
+use nmpc_core::faults::{Process, TickAction, TickFaults};
 use nmpc_core::model::TwoLinkArm;
 use nmpc_core::stages::ObserverStage;
-use nmpc_core::{Scenario, JOINTS};
+use nmpc_core::{Scenario, Vector, JOINTS};
 use nmpc_msgs::{
-    Control, Estimate, Measurement, Publisher, RunId, Subscriber, SubscriberOptions, WaitCtx,
+    Control, Estimate, EstimateStatus, Measurement, Publisher, RunId, Subscriber,
+    SubscriberOptions, WaitCtx,
 };
 use nmpc_node::follower::{self, follow, FollowerPorts, FollowerStats, Step};
 use nmpc_node::wire::{self, SeqTracker, SeqVerdict};
@@ -43,49 +46,156 @@ struct Args {
     node: NodeArgs,
 }
 
+/// Longest gap of missing measurements the observer predicts over; a longer one (a stopped
+/// observer that lost its backlog, say) restarts it from the measurements instead: 0.1 s of
+/// open-loop prediction is already far from the arm.
+const MAX_PREDICTED_GAP: u64 = 1000;
+
 /// The observer's per-tick work, a pure function of its state and the measurement.
 struct Observer {
     stage: ObserverStage<JOINTS, TwoLinkArm>,
     seq: SeqTracker,
+    /// The scenario's `safety.measurement_limit_rad`.
+    limit_rad: f64,
+    /// The last applied `u + eta^` seen (the prediction input when a measurement is lost).
+    u_eta: Vector<JOINTS>,
+    /// Restarting: the first valid measurement (seq, y) of a restarted observer, kept to
+    /// seed the velocity from the second.
+    restart: Restart,
+    /// The observer's own delay, drop and corrupt faults.
+    faults: TickFaults,
+    /// Fault counters: delayed, dropped, corrupted ticks.
+    injected: [u64; 3],
+    /// Measurements rejected (invalid) and predicted over.
+    rejected: u64,
+    /// Missing measurements predicted over.
+    predicted_gap: u64,
+}
+
+/// A restarted observer's state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Restart {
+    /// Not restarting (a normal start, or done).
+    No,
+    /// Restarted, no valid measurement yet.
+    Waiting,
+    /// Restarted; this measurement seeds the velocity.
+    Seeded(u64, Vector<JOINTS>),
 }
 
 impl Observer {
-    fn new(s: &Scenario) -> Self {
+    fn new(s: &Scenario, faults: TickFaults, restarted: bool) -> Self {
         Self {
             stage: ObserverStage::new(s),
             seq: SeqTracker::new(),
+            limit_rad: s.safety.measurement_limit_rad,
+            u_eta: Vector::zeros(),
+            restart: if restarted {
+                Restart::Waiting
+            } else {
+                Restart::No
+            },
+            faults,
+            injected: [0; 3],
+            rejected: 0,
+            predicted_gap: 0,
         }
     }
 
     /// Measurement `k` -> estimate `k`. `clock` reads CLOCK_MONOTONIC ns (a parameter so that
     /// tests can fake it).
+    ///
+    /// - Invalid measurement (not finite, beyond `measurement_limit_rad`, wrong joint count):
+    ///   rejected; the estimate is the model's prediction (`status = Predicted`).
+    /// - Missing measurements before `k` (a seq gap): predicted over, one tick each, then `k`
+    ///   corrects as usual (`missed` says how many); a gap over [`MAX_PREDICTED_GAP`] restarts.
+    /// - Restarted (`--restarted`): the first valid measurement seeds the velocity and is not
+    ///   answered; the second initialises q^ = y_k, v^ = (y_k - y_{k-1}) / h
+    ///   (`status = Restarted`).
     fn step(
         &mut self,
         m: &Measurement,
         received_ns: u64,
         mut clock: impl FnMut() -> u64,
     ) -> Step<Estimate> {
-        let Ok(input) = wire::observer_input(m) else {
-            return Step::Invalid;
-        };
-        let missed = match self.seq.accept(m.header.seq) {
+        let k = m.header.seq;
+        let missed = match self.seq.accept(k) {
             SeqVerdict::Stale => return Step::Stale,
             SeqVerdict::Next => 0,
-            // Issue for later: across a gap the observer integrates one step from an older y;
-            // it should keep predicting over the missing ticks instead.
             SeqVerdict::Gap { missed } => missed,
         };
         let start = clock();
-        let x = self.stage.update(&input.y, &input.u_eta);
+        let input = wire::observer_input_within(m, self.limit_rad);
+        let (x, status) = match (self.restart, input) {
+            (Restart::Waiting, Ok(i)) => {
+                self.restart = Restart::Seeded(k, i.y);
+                self.u_eta = i.u_eta;
+                return Step::Withheld;
+            }
+            (Restart::Waiting, Err(_)) => return Step::Invalid,
+            (Restart::Seeded(k0, y0), Ok(i)) => {
+                let before = (k0 + 1 == k).then_some(&y0);
+                self.stage.restart_from(&i.y, before);
+                self.u_eta = i.u_eta;
+                self.restart = Restart::No;
+                (self.stage.x, EstimateStatus::Restarted)
+            }
+            (Restart::Seeded(..), Err(_)) => {
+                self.restart = Restart::Waiting;
+                return Step::Invalid;
+            }
+            (Restart::No, Ok(i)) if missed > MAX_PREDICTED_GAP => {
+                self.stage.restart_from(&i.y, None);
+                self.u_eta = i.u_eta;
+                (self.stage.x, EstimateStatus::Restarted)
+            }
+            (Restart::No, Ok(i)) => {
+                for _ in 0..missed {
+                    self.stage.predict(&self.u_eta);
+                }
+                self.predicted_gap += missed;
+                self.u_eta = i.u_eta;
+                (self.stage.update(&i.y, &i.u_eta), EstimateStatus::Corrected)
+            }
+            (Restart::No, Err(_)) => {
+                for _ in 0..missed.min(MAX_PREDICTED_GAP) {
+                    self.stage.predict(&self.u_eta);
+                }
+                if let Some(u_eta) = wire::applied_u_eta(m) {
+                    self.u_eta = u_eta;
+                }
+                self.rejected += 1;
+                (self.stage.predict(&self.u_eta), EstimateStatus::Predicted)
+            }
+        };
+        let mut output = wire::estimate_with(
+            k,
+            m.header.sample_time_ns,
+            &x,
+            received_ns,
+            0,
+            status,
+            u32::try_from(missed).unwrap_or(u32::MAX),
+        );
+        match self.faults.at(k).map(|(a, _)| a) {
+            Some(TickAction::Drop) => {
+                self.injected[1] += 1;
+                return Step::Withheld;
+            }
+            Some(TickAction::Delay { extra_ns, mode }) => {
+                self.injected[0] += 1;
+                nmpc_node::burn(extra_ns, mode);
+            }
+            Some(TickAction::Corrupt(v)) => {
+                self.injected[2] += 1;
+                output.qhat[0] = v;
+            }
+            None => {}
+        }
         let compute_ns = clock().saturating_sub(start);
+        output.compute_ns = compute_ns;
         Step::Publish {
-            output: wire::estimate(
-                m.header.seq,
-                m.header.sample_time_ns,
-                &x,
-                received_ns,
-                compute_ns,
-            ),
+            output,
             compute_ns,
             missed,
         }
@@ -96,6 +206,7 @@ fn main() -> ExitCode {
     let args = Args::parse();
     nmpc_node::init_logging();
     let scenario = nmpc_node::scenario_or_exit(&args.node, "observer");
+    let faults = nmpc_node::tick_faults_or_exit(&args.node, &scenario, Process::Observer);
     let run_id = match args.node.run_id() {
         Ok(r) => r,
         Err(e) => {
@@ -105,7 +216,7 @@ fn main() -> ExitCode {
     };
     // Before the node, so that mlockall covers its shared memory. Kept alive for the run.
     let _rt = args.node.apply_rt("observer");
-    match run(&scenario, &run_id) {
+    match run(&scenario, &run_id, faults, args.node.restarted) {
         Ok(code) => code,
         Err(e) => {
             error!("observer: run failed: {e:#}");
@@ -114,7 +225,12 @@ fn main() -> ExitCode {
     }
 }
 
-fn run(scenario: &Scenario, run_id: &RunId) -> Result<ExitCode> {
+fn run(
+    scenario: &Scenario,
+    run_id: &RunId,
+    faults: TickFaults,
+    restarted: bool,
+) -> Result<ExitCode> {
     let node = nmpc_msgs::create_node(run_id, "observer")?;
     let topics = run_id.topics();
     let estimates = Publisher::<Estimate>::create(&node, &topics)?;
@@ -131,15 +247,20 @@ fn run(scenario: &Scenario, run_id: &RunId) -> Result<ExitCode> {
         output: &estimates,
         waiter: &waiter,
     };
-    let mut observer = Observer::new(scenario);
+    let mut observer = Observer::new(scenario, faults, restarted);
     let mut stats = FollowerStats::default();
     info!(
-        "observer: run {run_id}, scenario {}: waiting for measurements",
-        scenario.source
+        "observer: run {run_id}, scenario {}{}: waiting for measurements",
+        scenario.source,
+        if restarted {
+            " (restarted: initialising from the next two measurements)"
+        } else {
+            ""
+        }
     );
 
     let allocs_before = nmpc_rt::allocations();
-    let end = follow(&ports, &mut stats, |m, received_ns| {
+    let end = follow(&ports, &mut stats, |m, received_ns, _| {
         observer.step(m, received_ns, nmpc_rt::now_ns)
     });
     let loop_allocs = nmpc_rt::allocations() - allocs_before;
@@ -159,8 +280,13 @@ fn run(scenario: &Scenario, run_id: &RunId) -> Result<ExitCode> {
         }
     };
     info!(
-        "observer: summary: {}; allocations in loop {loop_allocs}",
-        stats.summary()
+        "observer: summary: {}; measurements rejected and predicted over {}, missing ones predicted over {}; faults injected: delayed {} dropped {} corrupted {}; allocations in loop {loop_allocs}",
+        stats.summary(),
+        observer.rejected,
+        observer.predicted_gap,
+        observer.injected[0],
+        observer.injected[1],
+        observer.injected[2],
     );
     Ok(code)
 }
@@ -186,13 +312,13 @@ mod tests {
     #[test]
     fn steps_like_the_stage_and_stamps_the_estimate() {
         let s = scenario();
-        let mut obs = Observer::new(&s);
+        let mut obs = Observer::new(&s, TickFaults::none(), false);
         let mut reference = ObserverStage::new(&s);
         let prev = AppliedTick {
             u: Vector::<JOINTS>::new(2.7e7, -3.0),
             eta: Vector::<JOINTS>::new(0.5, 0.25),
             seq: 0,
-            held: false,
+            ..AppliedTick::none()
         };
         for k in 0..3u64 {
             let y = Vector::<JOINTS>::new(1e-3 * k as f64, -2e-3 * k as f64);
@@ -222,25 +348,112 @@ mod tests {
         }
     }
 
+    fn publish(step: Step<Estimate>) -> (Estimate, u64) {
+        match step {
+            Step::Publish { output, missed, .. } => (output, missed),
+            other => panic!("expected an estimate, got {other:?}"),
+        }
+    }
+
     #[test]
-    fn skips_invalid_and_stale_measurements_and_counts_gaps() {
+    fn rejects_invalid_measurements_and_predicts_over_them_and_over_gaps() {
         let s = scenario();
-        let mut obs = Observer::new(&s);
+        let mut obs = Observer::new(&s, TickFaults::none(), false);
+        let mut reference = ObserverStage::new(&s);
         let zero = Vector::<JOINTS>::zeros();
         let m0 = wire::measurement(0, 0, &zero, &AppliedTick::none());
-        assert!(matches!(
-            obs.step(&m0, 0, fake_clock()),
-            Step::Publish { .. }
-        ));
+        let (e0, _) = publish(obs.step(&m0, 0, fake_clock()));
+        reference.update(&zero, &zero);
+        assert_eq!(e0.status(), EstimateStatus::Corrected);
         assert_eq!(obs.step(&m0, 0, fake_clock()), Step::Stale);
-        let mut bad = wire::measurement(1, 0, &zero, &AppliedTick::none());
-        bad.y[0] = f64::NAN;
-        assert_eq!(obs.step(&bad, 0, fake_clock()), Step::Invalid);
-        // The invalid one did not consume seq 1; seq 3 then misses 1 and 2.
-        let m3 = wire::measurement(3, 0, &zero, &AppliedTick::none());
-        assert!(matches!(
-            obs.step(&m3, 0, fake_clock()),
-            Step::Publish { missed: 2, .. }
-        ));
+        for (bad, what) in [
+            (f64::NAN, "nan"),
+            (f64::INFINITY, "inf"),
+            (1e6, "out of range"),
+        ] {
+            let k = obs.seq.last().unwrap() + 1;
+            let mut m = wire::measurement(k, 0, &zero, &AppliedTick::none());
+            m.y[0] = bad;
+            let (e, _) = publish(obs.step(&m, 0, fake_clock()));
+            assert_eq!(e.status(), EstimateStatus::Predicted, "{what}");
+            assert_eq!(e.header.seq, k);
+            let x = reference.predict(&zero);
+            assert_eq!(wire::observer_state(&e).unwrap(), x, "{what}");
+        }
+        // Seq 6 after 3: 4 and 5 are predicted over, then 6 corrects.
+        let y = Vector::<JOINTS>::new(1e-3, 0.0);
+        let m6 = wire::measurement(6, 0, &y, &AppliedTick::none());
+        let (e6, missed) = publish(obs.step(&m6, 0, fake_clock()));
+        assert_eq!(
+            (missed, e6.missed, e6.status()),
+            (2, 2, EstimateStatus::Corrected)
+        );
+        reference.predict(&zero);
+        reference.predict(&zero);
+        assert_eq!(
+            wire::observer_state(&e6).unwrap(),
+            reference.update(&y, &zero)
+        );
+        assert!(wire::observer_state(&e6)
+            .unwrap()
+            .q
+            .iter()
+            .all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn a_restarted_observer_starts_from_two_measurements() {
+        let s = scenario();
+        let mut obs = Observer::new(&s, TickFaults::none(), true);
+        let y1 = Vector::<JOINTS>::new(0.5, -0.25);
+        let y2 = Vector::<JOINTS>::new(0.5001, -0.2502);
+        let m1 = wire::measurement(500, 0, &y1, &AppliedTick::none());
+        assert_eq!(obs.step(&m1, 0, fake_clock()), Step::Withheld);
+        let m2 = wire::measurement(501, 0, &y2, &AppliedTick::none());
+        let (e, _) = publish(obs.step(&m2, 0, fake_clock()));
+        assert_eq!(e.status(), EstimateStatus::Restarted);
+        let x = wire::observer_state(&e).unwrap();
+        assert_eq!(x.q, y2);
+        let v = (y2 - y1) / s.h;
+        assert!((x.v - v).abs().max() < 1e-9, "{} vs {v}", x.v);
+        // Then it runs as usual.
+        let m3 = wire::measurement(502, 0, &y2, &AppliedTick::none());
+        assert_eq!(
+            publish(obs.step(&m3, 0, fake_clock())).0.status(),
+            EstimateStatus::Corrected
+        );
+    }
+
+    #[test]
+    fn injects_its_own_drop_and_corrupt_faults_by_tick() {
+        let s = scenario();
+        let plan = nmpc_core::faults::FaultPlan::from_toml(
+            "[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 0.0001\nticks = 2\n\
+             [[fault]]\nkind = \"corrupt\"\ntarget = \"observer\"\nstart_s = 0.0003\nticks = 1\nvalue = \"inf\"\n",
+            "t.toml",
+            "t",
+            s.h,
+            1.0,
+        )
+        .unwrap();
+        let mut obs = Observer::new(&s, plan.tick_faults(Process::Observer), false);
+        let zero = Vector::<JOINTS>::zeros();
+        let mut got = Vec::new();
+        for k in 0..5u64 {
+            let m = wire::measurement(k, 0, &zero, &AppliedTick::none());
+            got.push(match obs.step(&m, 0, fake_clock()) {
+                Step::Publish { output, .. } => Some(output.qhat[0]),
+                Step::Withheld => None,
+                other => panic!("{other:?}"),
+            });
+        }
+        let shape: Vec<_> = got.iter().map(|v| v.map(|x| x.is_finite())).collect();
+        assert_eq!(
+            shape,
+            [Some(true), None, None, Some(false), Some(true)],
+            "{got:?}"
+        );
+        assert_eq!(got[3], Some(f64::INFINITY));
+        assert_eq!(obs.injected, [0, 2, 1]);
     }
 }

@@ -58,6 +58,9 @@ pub enum Step<Out> {
     },
     /// The input was invalid (wrong joint count, not finite): skipped, no output.
     Invalid,
+    /// An output was made but is withheld (a drop fault, or a restarted observer's first
+    /// measurement, which only seeds its velocity): nothing published.
+    Withheld,
     /// The input's seq did not progress (a duplicate or older sample): skipped.
     Stale,
 }
@@ -89,7 +92,9 @@ pub enum FollowerEnd {
     },
     /// SIGINT/SIGTERM.
     Terminated,
-    /// The input's publisher went away without a stop (after the run had started).
+    /// The plant (the control topic's publisher) went away without a stop, after the run had
+    /// started. A vanished *input* publisher is not an end: a killed observer (or controller)
+    /// may be respawned, and its followers wait for it.
     PublisherGone,
 }
 
@@ -114,7 +119,7 @@ impl fmt::Display for FollowerEnd {
                 write!(f, "aborted by the plant after {n_ticks} ticks")
             }
             FollowerEnd::Terminated => write!(f, "termination requested"),
-            FollowerEnd::PublisherGone => write!(f, "the input's publisher is gone without a stop"),
+            FollowerEnd::PublisherGone => write!(f, "the plant is gone without a stop"),
         }
     }
 }
@@ -128,6 +133,8 @@ pub struct FollowerStats {
     pub invalid: u64,
     /// Stale inputs skipped.
     pub stale: u64,
+    /// Outputs withheld (drop faults, a restart's first input).
+    pub withheld: u64,
     /// Input ticks that never arrived (gaps in the seqs).
     pub missed: u64,
     /// Control messages with an unknown command.
@@ -155,18 +162,19 @@ impl FollowerStats {
             None => "no start seen".to_string(),
         };
         format!(
-            "{} handled, {} invalid skipped, {} stale skipped, {} input tick(s) missed, {} unknown control message(s); compute {}; {start}",
-            self.handled, self.invalid, self.stale, self.missed, self.unknown_control, self.compute
+            "{} handled, {} invalid skipped, {} stale skipped, {} withheld, {} input tick(s) missed, {} unknown control message(s); compute {}; {start}",
+            self.handled, self.invalid, self.stale, self.withheld, self.missed, self.unknown_control, self.compute
         )
     }
 }
 
-/// Runs the follower loop: `step(input, received_ns)` for every input sample, publishing what
-/// it returns, until a stop, an abort, a termination request or a vanished publisher.
+/// Runs the follower loop: `step(input, received_ns, start)` for every input sample
+/// (`start`: the plant's `Control::start` once seen), publishing what it returns, until a
+/// stop, an abort, a termination request or a vanished plant.
 pub fn follow<In: Message, Out: Message>(
     ports: &FollowerPorts<'_, '_, In, Out>,
     stats: &mut FollowerStats,
-    mut step: impl FnMut(&In, u64) -> Step<Out>,
+    mut step: impl FnMut(&In, u64, Option<&Control>) -> Step<Out>,
 ) -> Result<FollowerEnd, IpcError> {
     let mut started = false;
     let mut idle = false;
@@ -174,7 +182,7 @@ pub fn follow<In: Message, Out: Message>(
         while let Some(input) = ports.input.try_recv()? {
             let received_ns = now_ns();
             started = true;
-            match step(&input, received_ns) {
+            match step(&input, received_ns, stats.start.as_ref()) {
                 Step::Publish {
                     output,
                     compute_ns,
@@ -187,6 +195,7 @@ pub fn follow<In: Message, Out: Message>(
                 }
                 Step::Invalid => stats.invalid += 1,
                 Step::Stale => stats.stale += 1,
+                Step::Withheld => stats.withheld += 1,
             }
         }
         while let Some(c) = ports.control.try_recv()? {
@@ -207,7 +216,7 @@ pub fn follow<In: Message, Out: Message>(
                 ControlEvent::Unknown => stats.unknown_control += 1,
             }
         }
-        if idle && started && ports.input.publisher_count() == 0 {
+        if idle && started && ports.control.publisher_count() == 0 {
             return Ok(FollowerEnd::PublisherGone);
         }
         match ports
@@ -283,7 +292,7 @@ mod tests {
         };
         let mut stats = FollowerStats::default();
         let mut last = None;
-        let end = follow(&ports, &mut stats, |m: &Measurement, received_ns| {
+        let end = follow(&ports, &mut stats, |m: &Measurement, received_ns, _| {
             let k = m.header.seq;
             if m.y.as_slice().iter().any(|x| !x.is_finite()) {
                 return Step::Invalid;
@@ -314,6 +323,6 @@ mod tests {
         assert_eq!(seqs, [0, 1]);
         assert!(stats
             .summary()
-            .starts_with("2 handled, 1 invalid skipped, 1 stale skipped"));
+            .starts_with("2 handled, 1 invalid skipped, 1 stale skipped, 0 withheld"));
     }
 }
