@@ -12,7 +12,7 @@ use std::sync::Mutex;
 use std::time::Duration;
 
 use nmpc_core::Scenario;
-use nmpc_msgs::{ControlCommand, HoldReason, RemoveOnDrop, RunId};
+use nmpc_msgs::{ControlCommand, HoldReason, PlantState, RemoveOnDrop, RunId};
 use support::*;
 
 const SCENARIO: &str = "paper-disturbance-integral";
@@ -248,8 +248,8 @@ fn realtime_run_runs_every_tick() {
             assert_eq!(t.command_received_ns, 0);
         }
         // Any hold (a miss, or an invalid command of a diverging loop) keeps the previous
-        // tick's torque.
-        if *k > 0 {
+        // tick's torque, until the safe state takes over.
+        if *k > 0 && PlantState::from_u32(t.plant_state) == PlantState::Holding {
             let (prev, _) = &got.truths[&(k - 1)];
             assert_eq!(t.applied_u, prev.applied_u, "tick {k} did not hold");
             assert_eq!(t.applied_seq, prev.applied_seq);
@@ -260,7 +260,15 @@ fn realtime_run_runs_every_tick() {
     // With no miss the trajectory is the simulation's, bit for bit. With misses it is the
     // simulation's with the plant holding on exactly those ticks, bit for bit (the observer
     // and the controller still handle every tick, only late).
-    let replay = replay_with_misses(&scenario, |k| got.truths[&k].0.is_miss());
+    let replay = replay_with(
+        &scenario,
+        |k| HoldReason::from_u32(got.truths[&k].0.hold_reason) != HoldReason::Applied,
+        |k| {
+            got.command_by_seq
+                .get(&k)
+                .is_some_and(|c| !c.status().is_valid())
+        },
+    );
     // Up to the replay's divergence, if it diverges (then an observer may skip a non-finite
     // measurement, so stop at the first tick without an estimate too).
     let with_estimate = (0..n).find(|k| !got.estimates.contains_key(k)).unwrap_or(n);
@@ -416,7 +424,7 @@ fn a_stalled_observer_works_through_its_backlog_in_order() {
         .stderr();
     assert!(
         observer_log.contains(&format!("{n} handled, "))
-            && observer_log.contains("0 stale skipped, 0 input tick(s) missed"),
+            && observer_log.contains("0 stale skipped, 0 withheld, 0 input tick(s) missed"),
         "{observer_log}"
     );
     let controller_log = procs
@@ -425,7 +433,7 @@ fn a_stalled_observer_works_through_its_backlog_in_order() {
         .unwrap()
         .stderr();
     assert!(
-        controller_log.contains("0 stale skipped, 0 input tick(s) missed"),
+        controller_log.contains("0 stale skipped, 0 withheld, 0 input tick(s) missed"),
         "{controller_log}"
     );
     // An estimate of every tick, once. (Whether the loop stays stable through 300 held

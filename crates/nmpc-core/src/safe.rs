@@ -179,13 +179,17 @@ mod tests {
         let arm = TwoLinkArm::paper_nominal();
         let (q, dq) = (Vector::<2>::new(0.5, 0.5), Vector::<2>::new(0.0, 0.0));
         let last = Vector::<2>::new(7.0, 8.0);
-        let mut hold = SafeSupervisor::new(1, SafeMode::Hold, Vector::zeros(), None);
+        let mut hold = SafeSupervisor::new(1, SafeMode::Hold, Vector::<2>::zeros(), None);
         let a = hold.step(&arm, &held(last), &q, &dq);
         assert_eq!((a.mode, a.u), (PlantMode::Safe, last));
-        let mut zero = SafeSupervisor::new(1, SafeMode::ZeroTorque, Vector::zeros(), None);
-        assert_eq!(zero.step(&arm, &held(last), &q, &dq).u, Vector::zeros());
+        let mut zero = SafeSupervisor::new(1, SafeMode::ZeroTorque, Vector::<2>::zeros(), None);
+        assert_eq!(
+            zero.step(&arm, &held(last), &q, &dq).u,
+            Vector::<2>::zeros()
+        );
         let lim = Vector::<2>::new(0.5, 0.5);
-        let mut g = SafeSupervisor::new(1, SafeMode::GravityDamping, Vector::zeros(), Some(lim));
+        let mut g =
+            SafeSupervisor::new(1, SafeMode::GravityDamping, Vector::<2>::zeros(), Some(lim));
         let a = g.step(&arm, &held(last), &q, &dq);
         assert!(a.u.iter().all(|x| x.abs() <= 0.5), "{:?}", a.u);
     }

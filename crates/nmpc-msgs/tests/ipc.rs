@@ -82,7 +82,7 @@ fn second_publisher_is_refused() {
 /// Same layout as `Measurement` but another ABI version: must not open the service.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("nmpc::Measurement::v2")]
+#[type_name("nmpc::Measurement::v99")]
 struct MeasurementV2 {
     inner: Measurement,
 }

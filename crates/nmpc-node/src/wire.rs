@@ -559,6 +559,8 @@ mod tests {
             eta: v(0.25, 1.0 / 7.0),
             seq: 41,
             held: true,
+            mode: PlantMode::Normal,
+            streak: 0,
         };
         let y = v(0.1 + 0.2, -1e-9);
         let m = measurement(42, 4_200_000, &y, &prev);
@@ -663,6 +665,8 @@ mod tests {
             eta: v(3.0, 4.0),
             seq: 9,
             held: true,
+            mode: PlantMode::Normal,
+            streak: 0,
         };
         let timing = TickTiming {
             wake_ns: 1,
@@ -711,6 +715,8 @@ mod tests {
             eta: v(3.0, 4.0),
             seq: k,
             held: false,
+            mode: PlantMode::Normal,
+            streak: 0,
         };
         let tick = PlantTick {
             q: v(0.5, 0.6),

@@ -296,30 +296,61 @@ pub fn simulated_rows(s: &Scenario) -> Vec<Row<JOINTS>> {
 /// since the observer and the controller still see every tick (they only answer late), and
 /// the plant holds through the same gate. Stops after the first diverged row.
 pub fn replay_with_misses(s: &Scenario, missed: impl Fn(u64) -> bool) -> Vec<Row<JOINTS>> {
-    use nmpc_core::gate::CommandGate;
+    replay_with(s, missed, |_| false)
+}
+
+/// [`replay_with_misses`] where the controller also rejected some estimates (`rejected(k)`:
+/// it did not update its estimator, and command `k` was not applied), with the plant's safe
+/// state after `safety.safe_after_ticks` ticks without a valid command, as the plant does.
+pub fn replay_with(
+    s: &Scenario,
+    held: impl Fn(u64) -> bool,
+    rejected: impl Fn(u64) -> bool,
+) -> Vec<Row<JOINTS>> {
+    use nmpc_core::gate::{CommandGate, Reject};
+    use nmpc_core::safe::SafeSupervisor;
     use nmpc_core::stages::{ControllerStage, ObserverStage, PlantStage};
     use nmpc_node::wire::AppliedTick;
     let mut plant = PlantStage::new(s);
     let mut observer = ObserverStage::new(s);
     let mut controller = ControllerStage::new(s);
     let mut gate = CommandGate::new(s.bounds.divergence_limit, s.controller.torque_limit);
+    let sf = &s.safety;
+    let mut safe = SafeSupervisor::new(
+        sf.safe_after_ticks,
+        sf.safe_mode,
+        sf.damping,
+        s.controller.torque_limit,
+    );
     let mut prev = AppliedTick::none();
     let mut rows = Vec::with_capacity(s.ticks as usize);
     for k in 0..s.ticks {
         let t = s.time_of(k);
         let y = plant.measure();
         let x = observer.update(&y, &prev.u_eta());
-        let out = controller.update(k, t, &x);
-        let verdict = gate.apply((!missed(k)).then_some((&out.torque.u, &out.eta)));
-        let applied = AppliedTick::after_gate(k, &verdict, prev.seq);
+        let cmd = if rejected(k) {
+            Err(Reject::Rejected)
+        } else {
+            let out = controller.update(k, t, &x);
+            if held(k) {
+                Err(Reject::Missing)
+            } else {
+                Ok((out.torque.u, out.eta))
+            }
+        };
+        let verdict = gate.apply_checked(cmd);
+        let (q, dq) = (plant.arm.q, plant.arm.dq);
+        let out = safe.step(&s.model, &verdict, &q, &dq);
+        let applied = AppliedTick::after_safety(k, &verdict, &out, prev.seq);
+        let r = s.reference.at(t);
         let row = Row {
             t,
-            q: plant.arm.q,
-            dq: plant.arm.dq,
+            q,
+            dq,
             qhat: x.q,
             dqhat: x.v,
-            qr: out.reference.q,
-            dqr: out.reference.dq,
+            qr: r.q,
+            dqr: r.dq,
             u: applied.u,
             eta: applied.eta,
         };

@@ -1,0 +1,1242 @@
+//! What the faults of a run did: one [`FaultOutcome`] per fault of the plan and the run-level
+//! checks, from the monitor's per-tick records ([`TickRecord`]) and the launcher's
+//! supervision log ([`SupervisorEvent`]). Pure: no IPC, no clock, no I/O.
+//!
+//! # Definitions
+//!
+//! For fault `i` of the plan (sorted by start):
+//!
+//! - **injected tick**: the tick of the launcher's `injected` event for a kill or a stop (the
+//!   planned `start_tick` when the log has none); the planned `start_tick` for the faults the
+//!   target injects itself (delay, drop, corrupt: exact in ticks).
+//! - **window**: `[injected tick, next fault's injected tick)`, the last fault's to the end of
+//!   the run (the ticks the plant completed). Every per-fault count is over the window.
+//! - **ended tick**: when the fault's own action is over. Stop: the `continued` event's tick
+//!   (SIGCONT; the planned end without a record). Delay, drop, corrupt: `start + ticks`.
+//!   Kill: the first tick after the injection at which the target's output is back: the first
+//!   estimate (observer) or command (controller) marked as a restarted process's
+//!   (`Restarted`, `Resumed`), else the first one at or after the launcher's `restarted`
+//!   event; for the monitor, the `restarted` event's tick (else the first tick the monitor
+//!   saw). `None` if it never came back (a killed plant never does).
+//! - **detected**: the first tick at or after the injection (in the window) at which some
+//!   process reported something: the observer (estimate `Predicted`, or measurements missed
+//!   before it), the controller (command `StaleEstimate` or `InvalidEstimate`), the plant
+//!   (a deadline miss, a hold, or its safe state), the launcher (an unexpected `exited`
+//!   event of the target), or else the monitor itself (a sample missing from a topic). The
+//!   earliest wins; within one tick, in the loop's causal order: observer, controller, plant,
+//!   launcher, monitor.
+//! - **recovered tick**: the first tick `r` of the window, `r >= ended tick`, such that every
+//!   tick from `r` to the window's end has the plant out of its safe state and the errors
+//!   within the scenario's bounds (`tracking_error_rad`, `observer_angle_error_rad`,
+//!   `observer_velocity_error_rad_s`; checked where the scenario checks them, in its bounds
+//!   window; a non-finite error is never within). Ticks whose errors are unknown (no row:
+//!   truth or estimate missing) do not count against it, but `r` itself is a tick with known
+//!   errors, and the fault counts as **recovered** only when at least
+//!   `min(`[`CONFIRM_TICKS`]`, window end - r)` ticks with known errors follow from `r` on.
+//!   Otherwise the fault did not recover and `recovered_tick` is `None`.
+//! - A killed plant never recovers: the run ended with it.
+//!
+//! Run level:
+//!
+//! - **disturbed span** of a fault: `[injected, recovered)`, or the whole window when it did
+//!   not recover. Outside every disturbed span the loop must be clean:
+//! - **unexplained gaps**: ticks missing from a topic outside every disturbed span and
+//!   outside the ticks a restarted monitor missed before it started (`[0, monitor_start)`):
+//!   0 in a good run.
+//! - **bounds outside faults**: the bounds held on every tick with known errors of the
+//!   scenario's bounds window outside every disturbed span.
+//! - **non-finite applied torques**: truths whose applied torque is not finite (a NaN that
+//!   reached the integrator): 0 in a good run.
+//! - **safe-state ticks**: over the whole run.
+
+use serde::Serialize;
+
+use crate::faults::{
+    Fault, FaultAction, FaultKind, FaultOutcome, FaultPlan, Process, SamplesLost,
+    SupervisorEvent, SupervisorEventKind,
+};
+use crate::row::Row;
+use crate::scenario::Bounds;
+
+/// A recovery counts once at least this many ticks with known errors (or the rest of the
+/// window, if shorter) confirm it: 0.1 s at 10 kHz.
+pub const CONFIRM_TICKS: u64 = 1000;
+
+/// At most this many unexplained-gap ticks are listed; the counts are exact.
+pub const GAP_LIST_LIMIT: usize = 100;
+
+/// A loop topic, as seen by the monitor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Topic {
+    /// Measurement `k` (plant).
+    Measurement,
+    /// Estimate `k` (observer).
+    Estimate,
+    /// Command `k` (controller).
+    Command,
+    /// Truth `k` (plant).
+    Truth,
+}
+
+impl Topic {
+    /// Every topic, in the loop's causal order.
+    pub const ALL: [Topic; 4] = [
+        Topic::Measurement,
+        Topic::Estimate,
+        Topic::Command,
+        Topic::Truth,
+    ];
+
+    fn bit(self) -> u8 {
+        1 << self as u8
+    }
+
+    /// Its name in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Topic::Measurement => "measurement",
+            Topic::Estimate => "estimate",
+            Topic::Command => "command",
+            Topic::Truth => "truth",
+        }
+    }
+}
+
+/// What the plant applied over tick `k` (the ABI's `PlantState`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PlantState {
+    /// Command `k` applied.
+    #[default]
+    Normal,
+    /// The last valid torque held.
+    Holding,
+    /// The safe state.
+    Safe,
+}
+
+/// Why the plant held its torque at tick `k` (the ABI's `HoldReason`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum HoldReason {
+    /// Command `k` was applied.
+    #[default]
+    Applied,
+    /// No command `k` arrived in time (a deadline miss).
+    Missing,
+    /// Command `k` was not finite.
+    NotFinite,
+    /// Command `k` was out of range.
+    OutOfRange,
+    /// Command `k` did not answer tick `k`.
+    Stale,
+    /// The controller marked command `k` as rejected.
+    Rejected,
+}
+
+impl HoldReason {
+    /// True for a hold of a command that arrived but could not be applied.
+    pub fn is_invalid_command(self) -> bool {
+        matches!(
+            self,
+            HoldReason::NotFinite | HoldReason::OutOfRange | HoldReason::Stale | HoldReason::Rejected
+        )
+    }
+}
+
+/// How the observer made estimate `k` (the ABI's `EstimateStatus`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum EstimateStatus {
+    /// Corrected by measurement `k`.
+    #[default]
+    Corrected,
+    /// Measurement `k` rejected or missing: predicted.
+    Predicted,
+    /// A restarted observer's first estimate.
+    Restarted,
+}
+
+/// What the controller made of estimate `k` (the ABI's `CommandStatus`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum CommandStatus {
+    /// A valid command.
+    #[default]
+    Valid,
+    /// A restarted controller's first command.
+    Resumed,
+    /// Estimate `k` came too late: rejected.
+    StaleEstimate,
+    /// Estimate `k` was invalid: rejected.
+    InvalidEstimate,
+}
+
+impl CommandStatus {
+    /// True when the controller rejected its estimate.
+    pub fn is_rejected(self) -> bool {
+        matches!(
+            self,
+            CommandStatus::StaleEstimate | CommandStatus::InvalidEstimate
+        )
+    }
+}
+
+/// What the monitor knows of one tick (24 bytes; one per tick of the run, preallocated).
+///
+/// The statuses mean something only when their topic arrived ([`TickRecord::arrived`]); the
+/// errors are NaN when unknown (no row for the tick) and `+inf` when the row had a
+/// non-finite value.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickRecord {
+    arrived: u8,
+    /// Truth `k`: command `k` missed its deadline.
+    pub deadline_miss: bool,
+    /// Truth `k`: its applied torque had a non-finite entry.
+    pub applied_nonfinite: bool,
+    /// Truth `k`: why the torque was held.
+    pub hold: HoldReason,
+    /// Truth `k`: the plant's state.
+    pub plant_state: PlantState,
+    /// Estimate `k`: how it was made.
+    pub estimate: EstimateStatus,
+    /// Estimate `k`: measurements missing just before it (saturated).
+    pub measurements_missed: u16,
+    /// Command `k`: what the controller made of estimate `k`.
+    pub command: CommandStatus,
+    /// max_i |q_i - qr_i|, rad.
+    pub tracking_error: f32,
+    /// max_i |q^_i - q_i|, rad.
+    pub observer_angle_error: f32,
+    /// max_i |v^_i - q'_i|, rad/s.
+    pub observer_velocity_error: f32,
+    /// The loop latency recorded for tick `k`, us (NaN when unknown).
+    pub loop_latency_us: f32,
+}
+
+impl Default for TickRecord {
+    fn default() -> Self {
+        Self::UNKNOWN
+    }
+}
+
+/// max_i |x_i|, `+inf` if any entry is not finite.
+fn max_abs(v: impl Iterator<Item = f64>) -> f32 {
+    v.fold(0.0f32, |m, x| {
+        if x.is_finite() {
+            m.max(x.abs() as f32)
+        } else {
+            f32::INFINITY
+        }
+    })
+}
+
+impl TickRecord {
+    /// Nothing known.
+    pub const UNKNOWN: Self = Self {
+        arrived: 0,
+        deadline_miss: false,
+        applied_nonfinite: false,
+        hold: HoldReason::Applied,
+        plant_state: PlantState::Normal,
+        estimate: EstimateStatus::Corrected,
+        measurements_missed: 0,
+        command: CommandStatus::Valid,
+        tracking_error: f32::NAN,
+        observer_angle_error: f32::NAN,
+        observer_velocity_error: f32::NAN,
+        loop_latency_us: f32::NAN,
+    };
+
+    /// True when the monitor got `topic`'s sample of this tick.
+    #[inline]
+    pub fn arrived(&self, topic: Topic) -> bool {
+        self.arrived & topic.bit() != 0
+    }
+
+    /// Notes that `topic`'s sample of this tick arrived.
+    #[inline]
+    pub fn mark(&mut self, topic: Topic) {
+        self.arrived |= topic.bit();
+    }
+
+    /// Sets the errors from the tick's row.
+    #[inline]
+    pub fn set_row<const N: usize>(&mut self, row: &Row<N>) {
+        self.tracking_error = max_abs((0..N).map(|i| row.q[i] - row.qr[i]));
+        self.observer_angle_error = max_abs((0..N).map(|i| row.qhat[i] - row.q[i]));
+        self.observer_velocity_error = max_abs((0..N).map(|i| row.dqhat[i] - row.dq[i]));
+    }
+
+    /// True when the tick's errors are known (it has a row).
+    #[inline]
+    pub fn errors_known(&self) -> bool {
+        !(self.tracking_error.is_nan()
+            || self.observer_angle_error.is_nan()
+            || self.observer_velocity_error.is_nan())
+    }
+
+    /// True when the errors are known and within `b` (not checking the bounds window).
+    fn within(&self, b: &Bounds) -> bool {
+        self.errors_known()
+            && f64::from(self.tracking_error) <= b.tracking_error_rad
+            && f64::from(self.observer_angle_error) <= b.observer_angle_error_rad
+            && f64::from(self.observer_velocity_error) <= b.observer_velocity_error_rad_s
+    }
+
+    /// True when the plant said it was in its safe state.
+    fn safe(&self) -> bool {
+        self.arrived(Topic::Truth) && self.plant_state == PlantState::Safe
+    }
+
+    /// The process that reported something wrong at this tick, in causal order.
+    fn reported_by(&self) -> Option<&'static str> {
+        if self.arrived(Topic::Estimate)
+            && (self.estimate == EstimateStatus::Predicted || self.measurements_missed > 0)
+        {
+            return Some("observer");
+        }
+        if self.arrived(Topic::Command) && self.command.is_rejected() {
+            return Some("controller");
+        }
+        if self.arrived(Topic::Truth)
+            && (self.deadline_miss
+                || self.hold != HoldReason::Applied
+                || self.plant_state != PlantState::Normal)
+        {
+            return Some("plant");
+        }
+        None
+    }
+}
+
+/// Whether the bounds held outside the faults' disturbed spans.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct BoundsOutsideFaults {
+    /// True when no checked tick exceeded a bound.
+    pub held: bool,
+    /// Ticks checked: known errors, in the bounds window, outside every disturbed span.
+    pub checked_ticks: u64,
+    /// Those that exceeded a bound (or had a non-finite error).
+    pub violating_ticks: u64,
+    /// The first of them.
+    pub first_violating_tick: Option<u64>,
+}
+
+/// Ticks missing from a topic outside every fault's disturbed span.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct UnexplainedGaps {
+    /// Per topic.
+    pub per_topic: SamplesLost,
+    /// The sum.
+    pub total: u64,
+    /// The first [`GAP_LIST_LIMIT`] ticks with a missing sample.
+    pub ticks: Vec<u64>,
+}
+
+/// Everything [`analyze`] found.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FaultAnalysis {
+    /// One entry per fault, in plan order.
+    pub faults: Vec<FaultOutcome>,
+    /// Samples missing outside the faults (and outside what a restarted monitor missed).
+    pub unexplained_gaps: UnexplainedGaps,
+    /// Truths whose applied torque was not finite.
+    pub nonfinite_applied: u64,
+    /// Ticks the plant spent in its safe state over the run.
+    pub safe_state_ticks: u64,
+    /// The bounds outside the faults.
+    pub bounds_outside_faults: BoundsOutsideFaults,
+    /// True when every fault recovered.
+    pub all_recovered: bool,
+}
+
+impl FaultAnalysis {
+    /// True when the run passes: every fault recovered, the bounds held outside them, no
+    /// sample is missing unexplained and no non-finite torque was applied.
+    pub fn passed(&self) -> bool {
+        self.all_recovered
+            && self.bounds_outside_faults.held
+            && self.unexplained_gaps.total == 0
+            && self.nonfinite_applied == 0
+    }
+}
+
+/// The topic a process publishes its output on (`None`: the monitor publishes nothing).
+fn output_topic(p: Process) -> Option<Topic> {
+    match p {
+        Process::Plant => Some(Topic::Truth),
+        Process::Observer => Some(Topic::Estimate),
+        Process::Controller => Some(Topic::Command),
+        Process::Monitor => None,
+    }
+}
+
+/// The run as [`analyze`] sees it.
+struct Run<'a> {
+    records: &'a [TickRecord],
+    events: &'a [SupervisorEvent],
+    bounds: &'a Bounds,
+    h: f64,
+    n: u64,
+    monitor_start: u64,
+}
+
+impl Run<'_> {
+    #[inline]
+    fn rec(&self, k: u64) -> &TickRecord {
+        usize::try_from(k)
+            .ok()
+            .and_then(|i| self.records.get(i))
+            .unwrap_or(&TickRecord::UNKNOWN)
+    }
+
+    /// True when the scenario bounds the errors at tick `k`.
+    fn in_bounds_window(&self, k: u64) -> bool {
+        let t = k as f64 * self.h;
+        t >= self.bounds.window_start_s && t <= self.bounds.window_end_s
+    }
+
+    /// True when tick `k` has known errors and they are within the bounds (or the scenario
+    /// does not bound them at `k`).
+    fn errors_ok(&self, k: u64) -> bool {
+        let r = self.rec(k);
+        !self.in_bounds_window(k) || r.within(self.bounds)
+    }
+
+    /// The events of process `p` at ticks in `[a, b)`.
+    fn events_of(
+        &self,
+        p: Process,
+        a: u64,
+        b: u64,
+    ) -> impl Iterator<Item = (u64, &SupervisorEventKind)> + '_ {
+        self.events.iter().filter_map(move |e| match e.tick {
+            Some(t) if e.process == p && t >= a && t < b => Some((t, &e.event)),
+            _ => None,
+        })
+    }
+
+    fn injected_event(&self, f: &Fault) -> Option<u64> {
+        self.events.iter().find_map(|e| match e.event {
+            SupervisorEventKind::Injected { fault, .. } if fault == f.index => e.tick,
+            _ => None,
+        })
+    }
+
+    fn continued_event(&self, f: &Fault) -> Option<u64> {
+        self.events.iter().find_map(|e| match e.event {
+            SupervisorEventKind::Continued { fault } if fault == f.index => e.tick,
+            _ => None,
+        })
+    }
+}
+
+/// Analyses the faults of `plan` over a run of `n_ticks` completed ticks of period `h`.
+///
+/// `records[k]` is what the monitor knows of tick `k` (ticks beyond the slice are unknown);
+/// `events` the launcher's supervision log (empty when there is none); `monitor_start` the
+/// first tick a restarted monitor saw (0 otherwise): ticks before it are neither lost nor
+/// analysed. See the module documentation for the definitions.
+pub fn analyze(
+    records: &[TickRecord],
+    plan: &FaultPlan,
+    events: &[SupervisorEvent],
+    bounds: &Bounds,
+    h: f64,
+    n_ticks: u64,
+    monitor_start: u64,
+) -> FaultAnalysis {
+    let run = Run {
+        records,
+        events,
+        bounds,
+        h,
+        n: n_ticks,
+        monitor_start: monitor_start.min(n_ticks),
+    };
+    let injected: Vec<(u64, bool)> = plan
+        .faults
+        .iter()
+        .map(|f| {
+            if f.in_process() {
+                (f.start_tick, true)
+            } else {
+                match run.injected_event(f) {
+                    Some(t) => (t, true),
+                    None => (f.start_tick, false),
+                }
+            }
+        })
+        .collect();
+    let mut faults = Vec::with_capacity(plan.faults.len());
+    let mut spans = Vec::with_capacity(plan.faults.len());
+    for (i, f) in plan.faults.iter().enumerate() {
+        let (inj, recorded) = injected[i];
+        let next = injected.get(i + 1).map_or(run.n, |&(t, _)| t);
+        let a = inj.min(run.n);
+        let b = next.clamp(a, run.n);
+        let o = outcome(&run, f, inj, recorded, a, b);
+        spans.push((a, o.recovered_tick.unwrap_or(b)));
+        faults.push(o);
+    }
+    let in_span = |k: u64| spans.iter().any(|&(a, e)| k >= a && k < e);
+
+    let mut gaps = UnexplainedGaps {
+        per_topic: SamplesLost::default(),
+        total: 0,
+        ticks: Vec::new(),
+    };
+    let mut bounds_out = BoundsOutsideFaults {
+        held: true,
+        checked_ticks: 0,
+        violating_ticks: 0,
+        first_violating_tick: None,
+    };
+    let (mut nonfinite, mut safe) = (0, 0);
+    for k in 0..run.n {
+        let r = run.rec(k);
+        nonfinite += u64::from(r.arrived(Topic::Truth) && r.applied_nonfinite);
+        safe += u64::from(r.safe());
+        if k < run.monitor_start || in_span(k) {
+            continue;
+        }
+        let mut missing = false;
+        for t in Topic::ALL {
+            if !r.arrived(t) {
+                missing = true;
+                *lost_of(&mut gaps.per_topic, t) += 1;
+                gaps.total += 1;
+            }
+        }
+        if missing && gaps.ticks.len() < GAP_LIST_LIMIT {
+            gaps.ticks.push(k);
+        }
+        if r.errors_known() && run.in_bounds_window(k) {
+            bounds_out.checked_ticks += 1;
+            if !r.within(bounds) {
+                bounds_out.violating_ticks += 1;
+                bounds_out.first_violating_tick.get_or_insert(k);
+                bounds_out.held = false;
+            }
+        }
+    }
+    FaultAnalysis {
+        all_recovered: faults.iter().all(|o| o.recovered),
+        faults,
+        unexplained_gaps: gaps,
+        nonfinite_applied: nonfinite,
+        safe_state_ticks: safe,
+        bounds_outside_faults: bounds_out,
+    }
+}
+
+fn lost_of(s: &mut SamplesLost, t: Topic) -> &mut u64 {
+    match t {
+        Topic::Measurement => &mut s.measurement,
+        Topic::Estimate => &mut s.estimate,
+        Topic::Command => &mut s.command,
+        Topic::Truth => &mut s.truth,
+    }
+}
+
+/// `max` that keeps an infinity and skips a NaN (unknown).
+fn worst(m: f64, x: f32) -> f64 {
+    if x.is_nan() {
+        m
+    } else if m.is_nan() {
+        f64::from(x)
+    } else {
+        m.max(f64::from(x))
+    }
+}
+
+/// The outcome of fault `f`, injected at `inj` (`recorded`: by the launcher's log or exactly
+/// by tick), over its window `[a, b)`.
+fn outcome(run: &Run<'_>, f: &Fault, inj: u64, recorded: bool, a: u64, b: u64) -> FaultOutcome {
+    let mut notes: Vec<String> = Vec::new();
+    if !recorded {
+        notes.push(format!(
+            "no launcher record of the injection: the planned tick {} is used",
+            f.start_tick
+        ));
+    }
+    if inj >= run.n {
+        notes.push(format!(
+            "never injected: the run ended at tick {} before it",
+            run.n
+        ));
+    }
+
+    // Ended.
+    let ended = match f.action {
+        FaultAction::Delay { ticks, .. }
+        | FaultAction::Drop { ticks }
+        | FaultAction::Corrupt { ticks, .. } => Some(f.start_tick.saturating_add(ticks)),
+        FaultAction::Stop { .. } => match run.continued_event(f) {
+            Some(t) => Some(t),
+            None => {
+                let planned = inj.saturating_add(f.active_ticks(run.h));
+                notes.push(format!(
+                    "no launcher record of the SIGCONT: the planned end, tick {planned}, is used"
+                ));
+                Some(planned)
+            }
+        },
+        FaultAction::Kill => back_after_kill(run, f, a, b),
+    };
+    if f.kind == FaultKind::Kill && f.target != Process::Plant && ended.is_none() {
+        let why = run
+            .events_of(f.target, a, b)
+            .find_map(|(_, e)| match e {
+                SupervisorEventKind::NotRestarted { reason } => Some(reason.clone()),
+                _ => None,
+            });
+        notes.push(match why {
+            Some(r) => format!("the {} was not restarted: {r}", f.target.name()),
+            None => format!("the {} never came back", f.target.name()),
+        });
+    }
+
+    // Detected.
+    let mut detected: Option<(u64, &'static str)> = None;
+    for k in a..b {
+        let r = run.rec(k);
+        if let Some(who) = r.reported_by() {
+            detected = Some((k, who));
+            break;
+        }
+        if k >= run.monitor_start && Topic::ALL.iter().any(|&t| !r.arrived(t)) {
+            detected = Some((k, "monitor"));
+            break;
+        }
+    }
+    let launcher = run.events_of(f.target, a, b).find_map(|(t, e)| match e {
+        SupervisorEventKind::Exited {
+            expected: false, ..
+        } => Some(t),
+        _ => None,
+    });
+    if let Some(t) = launcher {
+        // Ties go to the loop's processes; the monitor's own finding only when earlier.
+        match detected {
+            Some((k, who)) if k < t || (k == t && who != "monitor") => {}
+            _ => detected = Some((t, "launcher")),
+        }
+    }
+
+    // Window counts.
+    let (mut tr, mut oq, mut ov) = (f64::NAN, f64::NAN, f64::NAN);
+    let (mut misses, mut invalid, mut safe, mut predicted, mut rejected) = (0, 0, 0, 0, 0);
+    let mut lost = SamplesLost::default();
+    for k in a..b {
+        let r = run.rec(k);
+        tr = worst(tr, r.tracking_error);
+        oq = worst(oq, r.observer_angle_error);
+        ov = worst(ov, r.observer_velocity_error);
+        if r.arrived(Topic::Truth) {
+            misses += u64::from(r.deadline_miss);
+            invalid += u64::from(r.hold.is_invalid_command());
+            safe += u64::from(r.plant_state == PlantState::Safe);
+        }
+        if r.arrived(Topic::Estimate) {
+            predicted += u64::from(r.estimate == EstimateStatus::Predicted)
+                + u64::from(r.measurements_missed);
+        }
+        if r.arrived(Topic::Command) {
+            rejected += u64::from(r.command.is_rejected());
+        }
+        if k >= run.monitor_start {
+            for t in Topic::ALL {
+                if !r.arrived(t) {
+                    *lost_of(&mut lost, t) += 1;
+                }
+            }
+        }
+    }
+    let restarts = run
+        .events_of(f.target, a, b)
+        .filter(|(_, e)| matches!(e, SupervisorEventKind::Restarted { .. }))
+        .count() as u32;
+
+    // Recovered.
+    let recovered_tick = if f.kind == FaultKind::Kill && f.target == Process::Plant {
+        notes.push(format!("the plant died: the run ended at tick {}", run.n));
+        None
+    } else {
+        ended.and_then(|e| recovery(run, e.max(a), b, &mut notes))
+    };
+
+    let latency = detected.map(|(k, _)| k.saturating_sub(inj));
+    let recovery_ticks = recovered_tick.map(|r| r.saturating_sub(inj));
+    FaultOutcome {
+        index: f.index,
+        kind: f.kind.name().to_string(),
+        target: f.target.name().to_string(),
+        start_s: f.start_s,
+        injected_tick: inj,
+        ended_tick: ended,
+        detected_tick: detected.map(|(k, _)| k),
+        detected_by: detected.map(|(_, who)| who.to_string()),
+        detection_latency_ticks: latency,
+        recovered_tick,
+        recovery_ticks,
+        recovery_s: recovery_ticks.map(|t| t as f64 * run.h),
+        recovered: recovered_tick.is_some(),
+        max_tracking_error_rad: tr,
+        max_observer_angle_error_rad: oq,
+        max_observer_velocity_error_rad_s: ov,
+        deadline_misses: misses,
+        invalid_commands: invalid,
+        safe_state_ticks: safe,
+        observer_predicted_ticks: predicted,
+        controller_rejected_ticks: rejected,
+        samples_lost: lost,
+        restarts,
+        window_end_tick: b,
+        note: notes.join("; "),
+    }
+}
+
+/// The first tick at or after a kill at which the target's output is back.
+fn back_after_kill(run: &Run<'_>, f: &Fault, a: u64, b: u64) -> Option<u64> {
+    let restarted_event = run
+        .events_of(f.target, a, b)
+        .find_map(|(t, e)| matches!(e, SupervisorEventKind::Restarted { .. }).then_some(t));
+    let Some(topic) = output_topic(f.target) else {
+        // The monitor: back when the launcher respawned it, or when this monitor started.
+        return restarted_event.or((run.monitor_start > a).then_some(run.monitor_start));
+    };
+    if f.target == Process::Plant {
+        return None;
+    }
+    let marked = (a + 1..b).find(|&k| {
+        let r = run.rec(k);
+        r.arrived(topic)
+            && match f.target {
+                Process::Observer => r.estimate == EstimateStatus::Restarted,
+                _ => r.command == CommandStatus::Resumed,
+            }
+    });
+    marked.or_else(|| restarted_event.and_then(|t| (t..b).find(|&k| run.rec(k).arrived(topic))))
+}
+
+/// The recovered tick in `[from, b)` (see the module documentation), noting why there is
+/// none.
+fn recovery(run: &Run<'_>, from: u64, b: u64, notes: &mut Vec<String>) -> Option<u64> {
+    if from >= b {
+        notes.push("no tick left in the window after the fault ended".to_string());
+        return None;
+    }
+    // The shortest clean suffix of the window.
+    let mut start = from;
+    for k in (from..b).rev() {
+        let r = run.rec(k);
+        if r.safe() || (r.errors_known() && !run.errors_ok(k)) {
+            start = k + 1;
+            break;
+        }
+    }
+    let Some(r) = (start..b).find(|&k| run.rec(k).errors_known()) else {
+        notes.push(if start == b {
+            "not recovered by the end of its window".to_string()
+        } else {
+            format!("no tick with known errors from tick {start} to the window's end")
+        });
+        return None;
+    };
+    let known = (r..b).filter(|&k| run.rec(k).errors_known()).count() as u64;
+    let need = CONFIRM_TICKS.min(b - r);
+    if known < need {
+        notes.push(format!(
+            "recovery from tick {r} not confirmed: {known} ticks with known errors follow, {need} needed"
+        ));
+        return None;
+    }
+    Some(r)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::faults::FaultPlan;
+
+    const H: f64 = 1e-4;
+    const N: u64 = 20_000;
+
+    fn bounds() -> Bounds {
+        Bounds {
+            window_start_s: 0.1,
+            window_end_s: N as f64 * H,
+            tracking_error_rad: 1e-4,
+            observer_angle_error_rad: 1e-5,
+            observer_velocity_error_rad_s: 1e-2,
+            divergence_limit: 1e8,
+        }
+    }
+
+    fn plan(text: &str) -> FaultPlan {
+        FaultPlan::from_toml(text, "plan.toml", "plan", H, N as f64 * H).unwrap()
+    }
+
+    /// A clean tick: every topic, small errors.
+    fn good() -> TickRecord {
+        let mut r = TickRecord::UNKNOWN;
+        for t in Topic::ALL {
+            r.mark(t);
+        }
+        r.tracking_error = 1e-6;
+        r.observer_angle_error = 1e-7;
+        r.observer_velocity_error = 1e-4;
+        r.loop_latency_us = 20.0;
+        r
+    }
+
+    fn clean_run() -> Vec<TickRecord> {
+        vec![good(); N as usize]
+    }
+
+    fn ev(tick: u64, process: Process, event: SupervisorEventKind) -> SupervisorEvent {
+        SupervisorEvent {
+            t_ns: tick * 100_000,
+            tick: Some(tick),
+            process,
+            event,
+        }
+    }
+
+    /// Ticks `[from, to)` lose `topic` (no sample, no row).
+    fn lose(rs: &mut [TickRecord], from: u64, to: u64, topic: Topic) {
+        for r in &mut rs[from as usize..to as usize] {
+            *r = TickRecord {
+                arrived: r.arrived & !topic.bit(),
+                tracking_error: f32::NAN,
+                observer_angle_error: f32::NAN,
+                observer_velocity_error: f32::NAN,
+                ..*r
+            };
+        }
+    }
+
+    /// Ticks `[from, to)` have errors `e` times the bounds.
+    fn off(rs: &mut [TickRecord], from: u64, to: u64, e: f32) {
+        for r in &mut rs[from as usize..to as usize] {
+            r.tracking_error = 1e-4 * e;
+            r.observer_angle_error = 1e-5 * e;
+        }
+    }
+
+    fn plant_holds(rs: &mut [TickRecord], from: u64, to: u64, reason: HoldReason, safe_after: u64) {
+        for k in from..to {
+            let r = &mut rs[k as usize];
+            r.hold = reason;
+            r.deadline_miss = reason == HoldReason::Missing;
+            r.plant_state = if k - from >= safe_after {
+                PlantState::Safe
+            } else {
+                PlantState::Holding
+            };
+        }
+    }
+
+    fn run(rs: &[TickRecord], p: &FaultPlan, events: &[SupervisorEvent]) -> FaultAnalysis {
+        analyze(rs, p, events, &bounds(), H, N, 0)
+    }
+
+    #[test]
+    fn a_clean_run_without_faults_passes() {
+        let a = run(&clean_run(), &FaultPlan::empty(), &[]);
+        assert!(a.passed(), "{a:#?}");
+        assert!(a.faults.is_empty());
+        assert_eq!(a.bounds_outside_faults.checked_ticks, N - 1000);
+        // A lost estimate outside every fault is unexplained, and so is an error beyond
+        // the bounds.
+        let mut rs = clean_run();
+        lose(&mut rs, 500, 502, Topic::Estimate);
+        off(&mut rs, 3000, 3001, 2.0);
+        rs[4000].applied_nonfinite = true;
+        let a = run(&rs, &FaultPlan::empty(), &[]);
+        assert_eq!(a.unexplained_gaps.per_topic.estimate, 2);
+        assert_eq!(a.unexplained_gaps.total, 2);
+        assert_eq!(a.unexplained_gaps.ticks, vec![500, 501]);
+        assert!(!a.bounds_outside_faults.held);
+        assert_eq!(a.bounds_outside_faults.first_violating_tick, Some(3000));
+        assert_eq!(a.nonfinite_applied, 1);
+        assert!(!a.passed());
+    }
+
+    #[test]
+    fn an_observer_drop_is_detected_by_the_plant_and_recovers() {
+        let p = plan("[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 0.5\nticks = 20\n");
+        let mut rs = clean_run();
+        // No estimates, hence no commands: the plant holds, then enters its safe state.
+        lose(&mut rs, 5000, 5020, Topic::Estimate);
+        lose(&mut rs, 5000, 5020, Topic::Command);
+        plant_holds(&mut rs, 5000, 5020, HoldReason::Missing, 10);
+        off(&mut rs, 5020, 5300, 3.0);
+        let a = run(&rs, &p, &[]);
+        let o = &a.faults[0];
+        assert_eq!((o.kind.as_str(), o.target.as_str()), ("drop", "observer"));
+        assert_eq!(o.injected_tick, 5000);
+        assert_eq!(o.ended_tick, Some(5020));
+        assert_eq!(o.detected_tick, Some(5000));
+        assert_eq!(o.detected_by.as_deref(), Some("plant"));
+        assert_eq!(o.detection_latency_ticks, Some(0));
+        assert_eq!(o.recovered_tick, Some(5300));
+        assert_eq!(o.recovery_ticks, Some(300));
+        assert!((o.recovery_s.unwrap() - 0.03).abs() < 1e-12);
+        assert!(o.recovered);
+        assert_eq!(o.deadline_misses, 20);
+        assert_eq!(o.safe_state_ticks, 10);
+        assert_eq!(o.invalid_commands, 0);
+        assert_eq!(o.samples_lost.estimate, 20);
+        assert_eq!(o.samples_lost.command, 20);
+        assert_eq!(o.samples_lost.total(), 40);
+        assert_eq!(o.window_end_tick, N);
+        assert!((o.max_tracking_error_rad - 3e-4).abs() < 1e-9);
+        assert_eq!(a.safe_state_ticks, 10);
+        // The losses and the errors lie inside the fault: the run passes.
+        assert_eq!(a.unexplained_gaps.total, 0);
+        assert!(a.bounds_outside_faults.held);
+        assert!(a.passed(), "{a:#?}");
+    }
+
+    #[test]
+    fn a_corrupt_measurement_is_detected_by_the_observer() {
+        let p = plan("[[fault]]\nkind = \"corrupt\"\ntarget = \"plant\"\nstart_s = 0.5\nticks = 5\n");
+        let mut rs = clean_run();
+        for r in &mut rs[5000..5005] {
+            r.estimate = EstimateStatus::Predicted;
+        }
+        off(&mut rs, 5003, 5010, 1.5);
+        let a = run(&rs, &p, &[]);
+        let o = &a.faults[0];
+        assert_eq!(o.detected_by.as_deref(), Some("observer"));
+        assert_eq!(o.detected_tick, Some(5000));
+        assert_eq!(o.observer_predicted_ticks, 5);
+        assert_eq!(o.ended_tick, Some(5005));
+        assert_eq!(o.recovered_tick, Some(5010));
+        assert!(a.passed());
+    }
+
+    #[test]
+    fn a_corrupt_estimate_is_rejected_by_the_controller_and_the_plant_holds() {
+        let p = plan("[[fault]]\nkind = \"corrupt\"\ntarget = \"observer\"\nstart_s = 0.5\nticks = 3\n");
+        let mut rs = clean_run();
+        for k in 5000..5003 {
+            rs[k].command = CommandStatus::InvalidEstimate;
+            // The monitor's row has the NaN estimate: an infinite observer error.
+            rs[k].observer_angle_error = f32::INFINITY;
+        }
+        plant_holds(&mut rs, 5000, 5003, HoldReason::Rejected, 10);
+        let a = run(&rs, &p, &[]);
+        let o = &a.faults[0];
+        assert_eq!(o.detected_by.as_deref(), Some("controller"));
+        assert_eq!(o.controller_rejected_ticks, 3);
+        assert_eq!(o.invalid_commands, 3);
+        assert_eq!(o.deadline_misses, 0);
+        assert_eq!(o.max_observer_angle_error_rad, f64::INFINITY);
+        assert_eq!(o.recovered_tick, Some(5003));
+        assert!(a.passed());
+    }
+
+    #[test]
+    fn a_delay_nobody_reports_is_undetected_and_recovers_at_its_end() {
+        let p = plan("[[fault]]\nkind = \"delay\"\ntarget = \"controller\"\nstart_s = 0.5\nticks = 100\nextra_us = 20\n");
+        let a = run(&clean_run(), &p, &[]);
+        let o = &a.faults[0];
+        assert_eq!(o.detected_tick, None);
+        assert_eq!(o.detected_by, None);
+        assert_eq!(o.recovered_tick, Some(5100));
+        assert!(a.passed());
+    }
+
+    #[test]
+    fn a_stop_uses_the_launcher_s_ticks_and_recovery_must_hold_to_the_window_s_end() {
+        let p = plan(
+            "[[fault]]\nkind = \"stop\"\ntarget = \"observer\"\nstart_s = 0.5\nduration_s = 0.01\n\
+             [[fault]]\nkind = \"drop\"\ntarget = \"controller\"\nstart_s = 1.5\nticks = 10\n",
+        );
+        let mut rs = clean_run();
+        lose(&mut rs, 5002, 5105, Topic::Estimate);
+        lose(&mut rs, 5002, 5106, Topic::Command);
+        plant_holds(&mut rs, 5002, 5106, HoldReason::Missing, 10);
+        // Errors settle, then a relapse at 6000 before the next fault: the recovery counts
+        // from after it.
+        off(&mut rs, 5106, 5500, 10.0);
+        off(&mut rs, 6000, 6001, 2.0);
+        lose(&mut rs, 15000, 15010, Topic::Command);
+        plant_holds(&mut rs, 15000, 15010, HoldReason::Missing, 10);
+        let events = [
+            ev(
+                5001,
+                Process::Observer,
+                SupervisorEventKind::Injected {
+                    fault: 0,
+                    signal: "SIGSTOP".into(),
+                },
+            ),
+            ev(5101, Process::Observer, SupervisorEventKind::Continued { fault: 0 }),
+        ];
+        let a = run(&rs, &p, &events);
+        let o = &a.faults[0];
+        assert_eq!(o.injected_tick, 5001);
+        assert_eq!(o.ended_tick, Some(5101));
+        assert_eq!(o.window_end_tick, 15000);
+        // The monitor sees estimate 5002 missing in the same tick as the plant's miss: the
+        // plant, a process, wins the tie.
+        assert_eq!(o.detected_tick, Some(5002));
+        assert_eq!(o.detected_by.as_deref(), Some("plant"));
+        assert_eq!(o.detection_latency_ticks, Some(1));
+        assert_eq!(o.recovered_tick, Some(6001));
+        assert_eq!(o.safe_state_ticks, 104 - 10);
+        assert!(o.note.is_empty(), "{}", o.note);
+        let o2 = &a.faults[1];
+        assert_eq!(o2.injected_tick, 15000);
+        assert_eq!(o2.recovered_tick, Some(15010));
+        assert!(a.passed(), "{a:#?}");
+
+        // Without the log, the planned ticks stand in, and the notes say so.
+        let a = run(&rs, &p, &[]);
+        let o = &a.faults[0];
+        assert_eq!((o.injected_tick, o.ended_tick), (5000, Some(5100)));
+        assert!(o.note.contains("no launcher record"), "{}", o.note);
+    }
+
+    #[test]
+    fn a_short_confirmation_or_a_relapse_at_the_end_is_not_a_recovery() {
+        let p = plan("[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 1.9\nticks = 10\n");
+        // The fault ends 90 ticks before the run does: all 90 must be known.
+        let mut rs = clean_run();
+        lose(&mut rs, 19_000, 19_010, Topic::Estimate);
+        lose(&mut rs, 19_950, 19_951, Topic::Estimate);
+        let a = run(&rs, &p, &[]);
+        assert!(!a.faults[0].recovered);
+        assert!(a.faults[0].note.contains("not confirmed"), "{}", a.faults[0].note);
+        // Its disturbed span runs to the end of the run: the lost tick is not unexplained.
+        assert_eq!(a.unexplained_gaps.total, 0);
+        assert!(!a.passed());
+
+        let mut rs = clean_run();
+        off(&mut rs, 19_999, 20_000, 2.0);
+        let a = run(&rs, &p, &[]);
+        assert!(!a.faults[0].recovered);
+        assert!(a.faults[0].note.contains("not recovered"), "{}", a.faults[0].note);
+
+        // A plant in its safe state to the end never recovers either.
+        let mut rs = clean_run();
+        plant_holds(&mut rs, 19_000, 20_000, HoldReason::Missing, 10);
+        assert!(!run(&rs, &p, &[]).faults[0].recovered);
+    }
+
+    #[test]
+    fn a_killed_controller_is_back_with_its_first_resumed_command() {
+        let p = plan(
+            "[[fault]]\nkind = \"kill\"\ntarget = \"controller\"\nstart_s = 0.5\n\
+             [restart.controller]\npolicy = \"on-crash\"\n",
+        );
+        let mut rs = clean_run();
+        lose(&mut rs, 5001, 5400, Topic::Command);
+        plant_holds(&mut rs, 5001, 5400, HoldReason::Missing, 10);
+        rs[5400].command = CommandStatus::Resumed;
+        off(&mut rs, 5400, 5600, 4.0);
+        let events = [
+            ev(
+                5000,
+                Process::Controller,
+                SupervisorEventKind::Injected {
+                    fault: 0,
+                    signal: "SIGKILL".into(),
+                },
+            ),
+            ev(
+                5003,
+                Process::Controller,
+                SupervisorEventKind::Exited {
+                    status: "signal 9 (SIGKILL)".into(),
+                    expected: false,
+                },
+            ),
+            ev(
+                5150,
+                Process::Controller,
+                SupervisorEventKind::Restarted { attempt: 1, pid: 7 },
+            ),
+        ];
+        let a = run(&rs, &p, &events);
+        let o = &a.faults[0];
+        assert_eq!(o.ended_tick, Some(5400));
+        assert_eq!(o.detected_by.as_deref(), Some("plant"));
+        assert_eq!(o.detected_tick, Some(5001));
+        assert_eq!(o.restarts, 1);
+        assert_eq!(o.recovered_tick, Some(5600));
+        assert_eq!(o.samples_lost.command, 399);
+        assert!(a.passed(), "{a:#?}");
+
+        // Not marked as resumed (an older controller): the first command after the
+        // launcher's respawn counts.
+        rs[5400].command = CommandStatus::Valid;
+        assert_eq!(run(&rs, &p, &events).faults[0].ended_tick, Some(5400));
+
+        // Never restarted: it never ends, never recovers, and the note says why.
+        let mut rs = clean_run();
+        lose(&mut rs, 5001, N, Topic::Command);
+        plant_holds(&mut rs, 5001, N, HoldReason::Missing, 10);
+        let events = [
+            events[0].clone(),
+            events[1].clone(),
+            ev(
+                5003,
+                Process::Controller,
+                SupervisorEventKind::NotRestarted {
+                    reason: "policy never".into(),
+                },
+            ),
+        ];
+        let a = run(&rs, &p, &events);
+        let o = &a.faults[0];
+        assert_eq!(o.ended_tick, None);
+        assert!(!o.recovered);
+        assert!(o.note.contains("not restarted: policy never"), "{}", o.note);
+        assert!(!a.passed());
+    }
+
+    #[test]
+    fn the_launcher_detects_a_death_nobody_in_the_loop_noticed_yet() {
+        let p = plan("[[fault]]\nkind = \"kill\"\ntarget = \"observer\"\nstart_s = 0.5\n");
+        let mut rs = clean_run();
+        // The monitor loses the observer's output from 5004 on; the launcher saw it die
+        // at 5002.
+        lose(&mut rs, 5004, N, Topic::Estimate);
+        let events = [ev(
+            5002,
+            Process::Observer,
+            SupervisorEventKind::Exited {
+                status: "signal 9 (SIGKILL)".into(),
+                expected: false,
+            },
+        )];
+        let o = &run(&rs, &p, &events).faults[0];
+        assert_eq!(o.detected_by.as_deref(), Some("launcher"));
+        assert_eq!(o.detected_tick, Some(5002));
+        assert_eq!(o.detection_latency_ticks, Some(2));
+        assert!(o.note.contains("never came back"), "{}", o.note);
+    }
+
+    #[test]
+    fn a_killed_plant_never_recovers() {
+        let p = plan("[[fault]]\nkind = \"kill\"\ntarget = \"plant\"\nstart_s = 0.5\n");
+        let rs = clean_run();
+        let events = [
+            ev(
+                5000,
+                Process::Plant,
+                SupervisorEventKind::Injected {
+                    fault: 0,
+                    signal: "SIGKILL".into(),
+                },
+            ),
+            ev(
+                5001,
+                Process::Plant,
+                SupervisorEventKind::Exited {
+                    status: "signal 9 (SIGKILL)".into(),
+                    expected: false,
+                },
+            ),
+        ];
+        // The run ended with the plant, after 5001 ticks.
+        let a = analyze(&rs, &p, &events, &bounds(), H, 5001, 0);
+        let o = &a.faults[0];
+        assert!(!o.recovered);
+        assert_eq!(o.ended_tick, None);
+        assert_eq!(o.detected_by.as_deref(), Some("launcher"));
+        assert!(
+            o.note.contains("the plant died: the run ended at tick 5001"),
+            "{}",
+            o.note
+        );
+        assert_eq!(o.window_end_tick, 5001);
+        assert!(!a.passed());
+    }
+
+    #[test]
+    fn a_restarted_monitor_s_missed_ticks_are_neither_lost_nor_unexplained() {
+        let p = plan("[[fault]]\nkind = \"kill\"\ntarget = \"monitor\"\nstart_s = 0.5\n");
+        let mut rs = clean_run();
+        for r in &mut rs[..5600] {
+            *r = TickRecord::UNKNOWN;
+        }
+        let events = [
+            ev(
+                5000,
+                Process::Monitor,
+                SupervisorEventKind::Injected {
+                    fault: 0,
+                    signal: "SIGKILL".into(),
+                },
+            ),
+            ev(
+                5001,
+                Process::Monitor,
+                SupervisorEventKind::Exited {
+                    status: "signal 9 (SIGKILL)".into(),
+                    expected: false,
+                },
+            ),
+            ev(
+                5100,
+                Process::Monitor,
+                SupervisorEventKind::Restarted { attempt: 1, pid: 9 },
+            ),
+        ];
+        let a = analyze(&rs, &p, &events, &bounds(), H, N, 5600);
+        let o = &a.faults[0];
+        assert_eq!(o.ended_tick, Some(5100));
+        assert_eq!(o.detected_by.as_deref(), Some("launcher"));
+        assert_eq!(o.samples_lost.total(), 0);
+        // The first tick with known errors.
+        assert_eq!(o.recovered_tick, Some(5600));
+        assert_eq!(a.unexplained_gaps.total, 0);
+        assert_eq!(a.bounds_outside_faults.checked_ticks, N - 5600);
+        assert!(a.passed(), "{a:#?}");
+
+        // Without a Restarted event, the monitor's own start is when it was back.
+        let a = analyze(&rs, &p, &events[..2], &bounds(), H, N, 5600);
+        assert_eq!(a.faults[0].ended_tick, Some(5600));
+        // And without any fault, the missed ticks are not gaps either.
+        let a = analyze(&rs, &FaultPlan::empty(), &[], &bounds(), H, N, 5600);
+        assert!(a.passed(), "{a:#?}");
+    }
+
+    #[test]
+    fn a_fault_after_the_run_s_end_was_never_injected() {
+        let p = plan("[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 1.5\nticks = 10\n");
+        let a = analyze(&clean_run(), &p, &[], &bounds(), H, 10_000, 0);
+        let o = &a.faults[0];
+        assert!(!o.recovered);
+        assert!(o.note.contains("never injected"), "{}", o.note);
+        assert_eq!(o.window_end_tick, 10_000);
+    }
+
+    #[test]
+    fn the_record_s_errors_come_from_the_row() {
+        use crate::Vector;
+        let row = Row::<2> {
+            t: 0.0,
+            q: Vector::<2>::new(1.0, 2.0),
+            dq: Vector::<2>::new(0.5, 0.0),
+            qhat: Vector::<2>::new(1.0, 2.5),
+            dqhat: Vector::<2>::new(0.0, f64::NAN),
+            qr: Vector::<2>::new(0.75, 2.0),
+            dqr: Vector::<2>::zeros(),
+            u: Vector::<2>::zeros(),
+            eta: Vector::<2>::zeros(),
+        };
+        let mut r = TickRecord::UNKNOWN;
+        assert!(!r.errors_known());
+        r.set_row(&row);
+        assert!(r.errors_known());
+        assert_eq!(r.tracking_error, 0.25);
+        assert_eq!(r.observer_angle_error, 0.5);
+        assert_eq!(r.observer_velocity_error, f32::INFINITY);
+        assert!(!r.within(&bounds()));
+        assert_eq!(std::mem::size_of::<TickRecord>(), 24);
+    }
+}
