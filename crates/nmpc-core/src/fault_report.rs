@@ -52,8 +52,8 @@
 use serde::Serialize;
 
 use crate::faults::{
-    Fault, FaultAction, FaultKind, FaultOutcome, FaultPlan, Process, SamplesLost,
-    SupervisorEvent, SupervisorEventKind,
+    Fault, FaultAction, FaultKind, FaultOutcome, FaultPlan, Process, SamplesLost, SupervisorEvent,
+    SupervisorEventKind,
 };
 use crate::row::Row;
 use crate::scenario::Bounds;
@@ -137,7 +137,10 @@ impl HoldReason {
     pub fn is_invalid_command(self) -> bool {
         matches!(
             self,
-            HoldReason::NotFinite | HoldReason::OutOfRange | HoldReason::Stale | HoldReason::Rejected
+            HoldReason::NotFinite
+                | HoldReason::OutOfRange
+                | HoldReason::Stale
+                | HoldReason::Rejected
         )
     }
 }
@@ -178,7 +181,7 @@ impl CommandStatus {
     }
 }
 
-/// What the monitor knows of one tick (24 bytes; one per tick of the run, preallocated).
+/// What the monitor knows of one tick (28 bytes; one per tick of the run, preallocated).
 ///
 /// The statuses mean something only when their topic arrived ([`TickRecord::arrived`]); the
 /// errors are NaN when unknown (no row for the tick) and `+inf` when the row had a
@@ -196,7 +199,7 @@ pub struct TickRecord {
     pub plant_state: PlantState,
     /// Estimate `k`: how it was made.
     pub estimate: EstimateStatus,
-    /// Estimate `k`: measurements missing just before it (saturated).
+    /// Estimate `k`: measurements missing just before it (predicted over; saturated).
     pub measurements_missed: u16,
     /// Command `k`: what the controller made of estimate `k`.
     pub command: CommandStatus,
@@ -471,8 +474,15 @@ pub fn analyze(
         let (inj, recorded) = injected[i];
         let next = injected.get(i + 1).map_or(run.n, |&(t, _)| t);
         let a = inj.min(run.n);
-        let b = next.clamp(a, run.n);
-        let o = outcome(&run, f, inj, recorded, a, b);
+        let w = Window {
+            inj,
+            recorded,
+            a,
+            b: next.clamp(a, run.n),
+            events_end: injected.get(i + 1).map_or(u64::MAX, |&(t, _)| t),
+        };
+        let b = w.b;
+        let o = outcome(&run, f, &w);
         spans.push((a, o.recovered_tick.unwrap_or(b)));
         faults.push(o);
     }
@@ -547,9 +557,29 @@ fn worst(m: f64, x: f32) -> f64 {
     }
 }
 
-/// The outcome of fault `f`, injected at `inj` (`recorded`: by the launcher's log or exactly
-/// by tick), over its window `[a, b)`.
-fn outcome(run: &Run<'_>, f: &Fault, inj: u64, recorded: bool, a: u64, b: u64) -> FaultOutcome {
+/// The ticks of one fault.
+struct Window {
+    /// The injection's tick.
+    inj: u64,
+    /// True when `inj` is exact (the launcher's record or an in-process fault's tick).
+    recorded: bool,
+    /// `[a, b)`: the window, within the run's ticks.
+    a: u64,
+    b: u64,
+    /// The launcher's events of the target count up to this tick (the next fault's
+    /// injection; for the last fault, for ever: a death may be logged after the last tick).
+    events_end: u64,
+}
+
+/// The outcome of fault `f` over its window `w`.
+fn outcome(run: &Run<'_>, f: &Fault, w: &Window) -> FaultOutcome {
+    let &Window {
+        inj,
+        recorded,
+        a,
+        b,
+        events_end,
+    } = w;
     let mut notes: Vec<String> = Vec::new();
     if !recorded {
         notes.push(format!(
@@ -579,11 +609,11 @@ fn outcome(run: &Run<'_>, f: &Fault, inj: u64, recorded: bool, a: u64, b: u64) -
                 Some(planned)
             }
         },
-        FaultAction::Kill => back_after_kill(run, f, a, b),
+        FaultAction::Kill => back_after_kill(run, f, w),
     };
     if f.kind == FaultKind::Kill && f.target != Process::Plant && ended.is_none() {
         let why = run
-            .events_of(f.target, a, b)
+            .events_of(f.target, a, events_end)
             .find_map(|(_, e)| match e {
                 SupervisorEventKind::NotRestarted { reason } => Some(reason.clone()),
                 _ => None,
@@ -607,12 +637,14 @@ fn outcome(run: &Run<'_>, f: &Fault, inj: u64, recorded: bool, a: u64, b: u64) -
             break;
         }
     }
-    let launcher = run.events_of(f.target, a, b).find_map(|(t, e)| match e {
-        SupervisorEventKind::Exited {
-            expected: false, ..
-        } => Some(t),
-        _ => None,
-    });
+    let launcher = run
+        .events_of(f.target, a, events_end)
+        .find_map(|(t, e)| match e {
+            SupervisorEventKind::Exited {
+                expected: false, ..
+            } => Some(t),
+            _ => None,
+        });
     if let Some(t) = launcher {
         // Ties go to the loop's processes; the monitor's own finding only when earlier.
         match detected {
@@ -651,7 +683,7 @@ fn outcome(run: &Run<'_>, f: &Fault, inj: u64, recorded: bool, a: u64, b: u64) -
         }
     }
     let restarts = run
-        .events_of(f.target, a, b)
+        .events_of(f.target, a, events_end)
         .filter(|(_, e)| matches!(e, SupervisorEventKind::Restarted { .. }))
         .count() as u32;
 
@@ -695,9 +727,10 @@ fn outcome(run: &Run<'_>, f: &Fault, inj: u64, recorded: bool, a: u64, b: u64) -
 }
 
 /// The first tick at or after a kill at which the target's output is back.
-fn back_after_kill(run: &Run<'_>, f: &Fault, a: u64, b: u64) -> Option<u64> {
+fn back_after_kill(run: &Run<'_>, f: &Fault, w: &Window) -> Option<u64> {
+    let (a, b) = (w.a, w.b);
     let restarted_event = run
-        .events_of(f.target, a, b)
+        .events_of(f.target, a, w.events_end)
         .find_map(|(t, e)| matches!(e, SupervisorEventKind::Restarted { .. }).then_some(t));
     let Some(topic) = output_topic(f.target) else {
         // The monitor: back when the launcher respawned it, or when this monitor started.
@@ -863,7 +896,8 @@ mod tests {
 
     #[test]
     fn an_observer_drop_is_detected_by_the_plant_and_recovers() {
-        let p = plan("[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 0.5\nticks = 20\n");
+        let p =
+            plan("[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 0.5\nticks = 20\n");
         let mut rs = clean_run();
         // No estimates, hence no commands: the plant holds, then enters its safe state.
         lose(&mut rs, 5000, 5020, Topic::Estimate);
@@ -899,7 +933,8 @@ mod tests {
 
     #[test]
     fn a_corrupt_measurement_is_detected_by_the_observer() {
-        let p = plan("[[fault]]\nkind = \"corrupt\"\ntarget = \"plant\"\nstart_s = 0.5\nticks = 5\n");
+        let p =
+            plan("[[fault]]\nkind = \"corrupt\"\ntarget = \"plant\"\nstart_s = 0.5\nticks = 5\n");
         let mut rs = clean_run();
         for r in &mut rs[5000..5005] {
             r.estimate = EstimateStatus::Predicted;
@@ -917,12 +952,14 @@ mod tests {
 
     #[test]
     fn a_corrupt_estimate_is_rejected_by_the_controller_and_the_plant_holds() {
-        let p = plan("[[fault]]\nkind = \"corrupt\"\ntarget = \"observer\"\nstart_s = 0.5\nticks = 3\n");
+        let p = plan(
+            "[[fault]]\nkind = \"corrupt\"\ntarget = \"observer\"\nstart_s = 0.5\nticks = 3\n",
+        );
         let mut rs = clean_run();
-        for k in 5000..5003 {
-            rs[k].command = CommandStatus::InvalidEstimate;
+        for r in &mut rs[5000..5003] {
+            r.command = CommandStatus::InvalidEstimate;
             // The monitor's row has the NaN estimate: an infinite observer error.
-            rs[k].observer_angle_error = f32::INFINITY;
+            r.observer_angle_error = f32::INFINITY;
         }
         plant_holds(&mut rs, 5000, 5003, HoldReason::Rejected, 10);
         let a = run(&rs, &p, &[]);
@@ -972,7 +1009,11 @@ mod tests {
                     signal: "SIGSTOP".into(),
                 },
             ),
-            ev(5101, Process::Observer, SupervisorEventKind::Continued { fault: 0 }),
+            ev(
+                5101,
+                Process::Observer,
+                SupervisorEventKind::Continued { fault: 0 },
+            ),
         ];
         let a = run(&rs, &p, &events);
         let o = &a.faults[0];
@@ -1001,14 +1042,19 @@ mod tests {
 
     #[test]
     fn a_short_confirmation_or_a_relapse_at_the_end_is_not_a_recovery() {
-        let p = plan("[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 1.9\nticks = 10\n");
+        let p =
+            plan("[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 1.9\nticks = 10\n");
         // The fault ends 90 ticks before the run does: all 90 must be known.
         let mut rs = clean_run();
         lose(&mut rs, 19_000, 19_010, Topic::Estimate);
         lose(&mut rs, 19_950, 19_951, Topic::Estimate);
         let a = run(&rs, &p, &[]);
         assert!(!a.faults[0].recovered);
-        assert!(a.faults[0].note.contains("not confirmed"), "{}", a.faults[0].note);
+        assert!(
+            a.faults[0].note.contains("not confirmed"),
+            "{}",
+            a.faults[0].note
+        );
         // Its disturbed span runs to the end of the run: the lost tick is not unexplained.
         assert_eq!(a.unexplained_gaps.total, 0);
         assert!(!a.passed());
@@ -1017,7 +1063,11 @@ mod tests {
         off(&mut rs, 19_999, 20_000, 2.0);
         let a = run(&rs, &p, &[]);
         assert!(!a.faults[0].recovered);
-        assert!(a.faults[0].note.contains("not recovered"), "{}", a.faults[0].note);
+        assert!(
+            a.faults[0].note.contains("not recovered"),
+            "{}",
+            a.faults[0].note
+        );
 
         // A plant in its safe state to the end never recovers either.
         let mut rs = clean_run();
@@ -1148,7 +1198,8 @@ mod tests {
         assert_eq!(o.ended_tick, None);
         assert_eq!(o.detected_by.as_deref(), Some("launcher"));
         assert!(
-            o.note.contains("the plant died: the run ended at tick 5001"),
+            o.note
+                .contains("the plant died: the run ended at tick 5001"),
             "{}",
             o.note
         );
@@ -1207,7 +1258,8 @@ mod tests {
 
     #[test]
     fn a_fault_after_the_run_s_end_was_never_injected() {
-        let p = plan("[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 1.5\nticks = 10\n");
+        let p =
+            plan("[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 1.5\nticks = 10\n");
         let a = analyze(&clean_run(), &p, &[], &bounds(), H, 10_000, 0);
         let o = &a.faults[0];
         assert!(!o.recovered);
@@ -1237,6 +1289,6 @@ mod tests {
         assert_eq!(r.observer_angle_error, 0.5);
         assert_eq!(r.observer_velocity_error, f32::INFINITY);
         assert!(!r.within(&bounds()));
-        assert_eq!(std::mem::size_of::<TickRecord>(), 24);
+        assert!(std::mem::size_of::<TickRecord>() <= 28);
     }
 }

@@ -7,6 +7,7 @@ pub mod assess;
 pub mod controller;
 pub mod disturbance;
 pub mod estimator;
+pub mod fault_report;
 pub mod faults;
 pub mod gate;
 pub mod lyapunov;
