@@ -140,7 +140,7 @@ struct Bucket {
     rows: u64,
     lost: u64,
     misses: u64,
-    holds: [u64; 4],
+    holds: [u64; HoldReason::COUNT],
     window_rows: u64,
     bounds_ok: bool,
     tracking_max: [f64; JOINTS],
@@ -160,7 +160,7 @@ impl Bucket {
             rows: 0,
             lost: 0,
             misses: 0,
-            holds: [0; 4],
+            holds: [0; HoldReason::COUNT],
             window_rows: 0,
             bounds_ok: true,
             tracking_max: [0.0; JOINTS],
@@ -179,7 +179,7 @@ impl Bucket {
         self.rows = 0;
         self.lost = 0;
         self.misses = 0;
-        self.holds = [0; 4];
+        self.holds = [0; HoldReason::COUNT];
         self.window_rows = 0;
         self.bounds_ok = true;
         self.tracking_max = [0.0; JOINTS];
@@ -248,6 +248,10 @@ pub struct Holds {
     pub not_finite: u64,
     /// Command k out of range.
     pub out_of_range: u64,
+    /// Command k not of tick k.
+    pub stale: u64,
+    /// Command k marked rejected by the controller.
+    pub rejected: u64,
 }
 
 /// One line of `intervals.jsonl`.
@@ -319,6 +323,8 @@ impl IntervalLine {
                 missing: b.holds[HoldReason::Missing as usize],
                 not_finite: b.holds[HoldReason::NotFinite as usize],
                 out_of_range: b.holds[HoldReason::OutOfRange as usize],
+                stale: b.holds[HoldReason::Stale as usize],
+                rejected: b.holds[HoldReason::Rejected as usize],
             },
             loop_latency_us: LatencySummary {
                 p50: q(0.5),

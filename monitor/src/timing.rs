@@ -208,7 +208,7 @@ pub struct Timing {
     miss_ticks: FirstN,
     overruns: u64,
     overrun_ticks: FirstN,
-    holds: [u64; 4],
+    holds: [u64; 6],
     negative: u64,
     unstamped: u64,
     miss_by_command: u64,
@@ -252,7 +252,7 @@ impl Timing {
             miss_ticks: FirstN::new(),
             overruns: 0,
             overrun_ticks: FirstN::new(),
-            holds: [0; 4],
+            holds: [0; 6],
             negative: 0,
             unstamped: 0,
             miss_by_command: 0,
@@ -452,7 +452,9 @@ impl Timing {
             self.overrun_ticks.push(k);
         }
         let reason = HoldReason::from_u32(t.hold_reason) as usize;
-        self.holds[reason] += 1;
+        if let Some(n) = self.holds.get_mut(reason) {
+            *n += 1;
+        }
         let slot = self.slot(k, tap);
         if t.is_miss() {
             self.misses += 1;
@@ -541,6 +543,8 @@ impl Timing {
                 "missing": self.holds[HoldReason::Missing as usize],
                 "not_finite": self.holds[HoldReason::NotFinite as usize],
                 "out_of_range": self.holds[HoldReason::OutOfRange as usize],
+                "stale": self.holds[HoldReason::Stale as usize],
+                "rejected": self.holds[HoldReason::Rejected as usize],
             }),
         );
         m.insert("negative_intervals".into(), json!(self.negative));
@@ -730,6 +734,39 @@ mod tests {
         // A second finish records nothing twice.
         t.finish();
         assert_eq!(t.hist(Hist::Loop).len(), 3);
+    }
+
+    #[test]
+    fn every_hold_reason_of_abi_v2_is_counted() {
+        let mut t = Timing::new(BUDGET, H);
+        for (k, reason) in [
+            HoldReason::Stale,
+            HoldReason::Rejected,
+            HoldReason::Rejected,
+            HoldReason::NotFinite,
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            t.on_truth(&Truth {
+                header: hdr(k as u64, 0),
+                measurement_published_ns: 1_000,
+                command_received_ns: 21_000,
+                hold_reason: reason as u32,
+                ..Truth::default()
+            });
+        }
+        // An unknown reason reads as missing.
+        t.on_truth(&Truth {
+            header: hdr(4, 0),
+            hold_reason: 99,
+            ..Truth::default()
+        });
+        let s = t.section();
+        assert_eq!(s["hold_reasons"]["stale"], 1);
+        assert_eq!(s["hold_reasons"]["rejected"], 2);
+        assert_eq!(s["hold_reasons"]["not_finite"], 1);
+        assert_eq!(s["hold_reasons"]["missing"], 1);
     }
 
     #[test]

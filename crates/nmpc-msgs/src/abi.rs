@@ -412,6 +412,9 @@ pub enum HoldReason {
 }
 
 impl HoldReason {
+    /// How many reasons there are (array sizes indexed by `reason as usize`).
+    pub const COUNT: usize = 6;
+
     /// The reason from its `u32` form (unknown values read as `Missing`).
     pub fn from_u32(v: u32) -> Self {
         match v {
