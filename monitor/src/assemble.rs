@@ -15,6 +15,9 @@
 //! more than that many ticks ahead of the oldest unsettled tick (a peer stalled for seconds
 //! while the others went on), the oldest tick is settled early with what it has, so memory
 //! stays bounded; a half that arrives after its tick was settled is counted as `late`.
+//!
+//! A restarted monitor starts late: [`Assembler::start_at`] makes tick `k0` the first one;
+//! halves of earlier ticks are ignored (`before_start`), and those ticks are not lost.
 
 use nmpc_core::{Row, Scenario, Vector, JOINTS};
 use nmpc_msgs::{Estimate, JointVec, Truth, NO_SEQ};
@@ -77,6 +80,8 @@ pub struct AssemblyStats {
     pub out_of_range: u64,
     /// Samples that arrived after their tick was settled (ring overflow).
     pub late: u64,
+    /// Samples ignored because their tick was before the first ([`Assembler::start_at`]).
+    pub before_start: u64,
     /// Samples whose joint count was not [`JOINTS`] (their missing entries read as NaN, which
     /// the assessment reports as a divergence).
     pub malformed: u64,
@@ -88,6 +93,8 @@ pub struct Assembler<'s> {
     n_ticks: u64,
     slots: Vec<Slot>,
     mask: u64,
+    /// The first tick of the run as seen here (0, or a restarted monitor's first).
+    first: u64,
     /// The oldest unsettled tick: every tick below it has a row or is lost.
     next: u64,
     /// One past the highest estimate seq seen.
@@ -139,11 +146,22 @@ impl<'s> Assembler<'s> {
             n_ticks,
             slots: vec![FREE; cap],
             mask: cap as u64 - 1,
+            first: 0,
             next: 0,
             est_next: 0,
             truth_next: 0,
             stats: AssemblyStats::default(),
         }
+    }
+
+    /// Makes `k0` the first tick (a restarted monitor: earlier ticks ran before it started
+    /// and are neither rows nor lost). Call before the first sample.
+    pub fn start_at(&mut self, k0: u64) {
+        let k0 = k0.min(self.n_ticks);
+        self.first = k0;
+        self.next = self.next.max(k0);
+        self.est_next = self.est_next.max(k0);
+        self.truth_next = self.truth_next.max(k0);
     }
 
     /// The counts so far.
@@ -199,6 +217,10 @@ impl<'s> Assembler<'s> {
     fn admit<F: FnMut(u64, &Row<JOINTS>)>(&mut self, k: u64, half: Half, out: &mut F) -> bool {
         if k >= self.n_ticks {
             self.stats.out_of_range += 1;
+            return false;
+        }
+        if k < self.first {
+            self.stats.before_start += 1;
             return false;
         }
         let seen = match half {
@@ -502,6 +524,27 @@ mod tests {
         assert_eq!(h.ticks(), vec![0, 4]);
         // Truth 3 never came and truth 4 proves it: nothing changes (tick 3 was settled).
         assert_eq!(h.a.stats().lost_ticks, 3);
+    }
+
+    #[test]
+    fn an_assembler_started_late_ignores_the_ticks_before_and_loses_none_of_them() {
+        let s = scenario();
+        let mut h = Harness::new(&s, 10);
+        h.a.start_at(4);
+        assert_eq!(h.a.next_tick(), 4);
+        // Halves of ticks before the start, still buffered, are ignored.
+        h.e(&est(3));
+        h.t(&truth(3));
+        for k in 4..7 {
+            h.t(&truth(k));
+            h.e(&est(k));
+        }
+        h.finish(8);
+        assert_eq!(h.ticks(), vec![4, 5, 6]);
+        assert_eq!(h.lost(), &[7]);
+        assert_eq!(h.a.stats().before_start, 2);
+        assert_eq!(h.a.stats().lost_ticks, 1);
+        assert_eq!(h.a.stats().late, 0);
     }
 
     #[test]

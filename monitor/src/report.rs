@@ -135,8 +135,8 @@ pub fn timing_table(timing: &Timing, samples: &Value, ticks: u64) -> String {
     }
     let holds = &t["hold_reasons"];
     s.push_str(&format!(
-        "deadline misses {} of {ticks} ticks (budget {} us), overruns {}, holds: missing {}, not finite {}, out of range {}\n",
-        t["deadline_misses"], t["budget_us"], t["overruns"], holds["missing"], holds["not_finite"], holds["out_of_range"]
+        "deadline misses {} of {ticks} ticks (budget {} us), overruns {}, holds: missing {}, not finite {}, out of range {}, stale {}, rejected {}\n",
+        t["deadline_misses"], t["budget_us"], t["overruns"], holds["missing"], holds["not_finite"], holds["out_of_range"], holds["stale"], holds["rejected"]
     ));
     let lost_of = |topic: &str| samples[topic]["lost"].as_u64().unwrap_or(0);
     s.push_str(&format!(

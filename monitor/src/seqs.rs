@@ -5,6 +5,10 @@
 //! *oldest* samples. So a sample whose seq is above the next expected one proves that the
 //! seqs in between are lost (a gap), and one below it is a duplicate (or, never in practice,
 //! a reordering) and is ignored.
+//!
+//! A restarted monitor subscribes mid-run: [`SeqTracker::start_at`] makes its account begin
+//! at the first tick it can see whole; seqs below it were published while the monitor was
+//! down and are neither received nor lost (`missed_before_start`).
 
 use serde::Serialize;
 
@@ -61,12 +65,17 @@ pub enum Accept {
     Duplicate,
     /// A seq at or beyond the run's planned ticks: ignore the sample.
     OutOfRange,
+    /// A seq below the account's first ([`SeqTracker::start_at`]): published before the
+    /// monitor started; ignore the sample.
+    BeforeStart,
 }
 
 /// Sequence accounting of one topic.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SeqTracker {
     limit: u64,
+    first: u64,
+    before_start: u64,
     next: u64,
     received: u64,
     duplicates: u64,
@@ -82,6 +91,8 @@ impl SeqTracker {
     pub fn new(limit: u64) -> Self {
         Self {
             limit,
+            first: 0,
+            before_start: 0,
             next: 0,
             received: 0,
             duplicates: 0,
@@ -93,6 +104,14 @@ impl SeqTracker {
         }
     }
 
+    /// Begins the account at seq `first` instead of 0 (a restarted monitor: the seqs below
+    /// were published before it subscribed). Call before the first [`SeqTracker::accept`].
+    pub fn start_at(&mut self, first: u64) {
+        let first = first.min(self.limit);
+        self.first = first;
+        self.next = self.next.max(first);
+    }
+
     /// Accounts for a sample with `seq`. A seq above the next expected one records the seqs
     /// in between as missing (one gap).
     #[inline]
@@ -100,6 +119,10 @@ impl SeqTracker {
         if seq >= self.limit {
             self.out_of_range += 1;
             return Accept::OutOfRange;
+        }
+        if seq < self.first {
+            self.before_start += 1;
+            return Accept::BeforeStart;
         }
         if seq < self.next {
             self.duplicates += 1;
@@ -147,6 +170,8 @@ impl SeqTracker {
     pub fn stats(&self) -> TopicStats {
         TopicStats {
             published: self.expected.unwrap_or(self.next),
+            missed_before_start: self.first,
+            ignored_before_start: self.before_start,
             received: self.received,
             lost: self.missing,
             gaps: self.gaps,
@@ -162,6 +187,11 @@ impl SeqTracker {
 pub struct TopicStats {
     /// Samples the publisher sent (for the loop topics: the ticks the plant completed).
     pub published: u64,
+    /// Seqs `0..missed_before_start` were published before a restarted monitor started:
+    /// neither received nor lost (`published = missed_before_start + received + lost`).
+    pub missed_before_start: u64,
+    /// Samples of those seqs that still arrived (buffered before the start), ignored.
+    pub ignored_before_start: u64,
     /// Distinct samples received.
     pub received: u64,
     /// Samples never received (`published - received`).
@@ -197,6 +227,29 @@ mod tests {
         assert_eq!(s.duplicates, 2);
         assert_eq!(s.out_of_range, 1);
         assert_eq!(s.published, s.received + s.lost);
+    }
+
+    #[test]
+    fn an_account_started_late_neither_receives_nor_loses_the_seqs_before() {
+        let mut t = SeqTracker::new(100);
+        t.start_at(40);
+        assert_eq!(t.next(), 40);
+        assert!(t.has_all(40));
+        assert_eq!(t.accept(39), Accept::BeforeStart);
+        assert_eq!(t.accept(40), Accept::New);
+        assert_eq!(t.accept(42), Accept::New);
+        assert_eq!(t.accept(41), Accept::Duplicate);
+        t.finish(50);
+        let s = t.stats();
+        assert_eq!(s.published, 50);
+        assert_eq!(s.missed_before_start, 40);
+        assert_eq!(s.received, 2);
+        assert_eq!(s.lost, 8);
+        assert_eq!(s.missing_seqs, vec![41, 43, 44, 45, 46, 47, 48, 49]);
+        assert_eq!(s.published, s.missed_before_start + s.received + s.lost);
+        // The samples before the start are ignored, not counted as duplicates.
+        assert_eq!(s.duplicates, 1);
+        assert_eq!(s.ignored_before_start, 1);
     }
 
     #[test]

@@ -12,7 +12,8 @@ use monitor::hgrm;
 use nmpc_core::{simulate, Assessor, CsvWriter, Row, Scenario, Vector, JOINTS};
 use nmpc_msgs::{
     create_node, remove_run_resources, run_files, Command, Control, ControlCommand, Estimate,
-    Header, HoldReason, JointVec, Measurement, Publisher, RemoveOnDrop, RunId, TimingMode, Truth,
+    Header, HoldReason, JointVec, Measurement, PlantState, Publisher, RemoveOnDrop, RunId,
+    TimingMode, Truth,
 };
 use nmpc_rt::now_ns;
 use nmpc_soak::hlog::{read_hlog, LOOP_LATENCY, SOAK_TAGS};
@@ -135,6 +136,7 @@ impl FakeLoop {
                 vhat: jv(&r.dqhat),
                 measurement_received_ns: now_ns(),
                 compute_ns: 1_500,
+                ..Estimate::default()
             };
             self.estimate.publish(&e).unwrap();
         }
@@ -168,6 +170,12 @@ impl FakeLoop {
             } else {
                 HoldReason::Applied as u32
             },
+            plant_state: if miss {
+                PlantState::Holding as u32
+            } else {
+                PlantState::Normal as u32
+            },
+            invalid_streak: u32::from(miss),
         };
         self.truth.publish(&tr).unwrap();
         if miss {

@@ -45,6 +45,7 @@ impl Tick<'_> {
             vhat: JointVec::from([0.0, 0.0]),
             measurement_received_ns: base + 3_000,
             compute_ns: 5_000,
+            ..Estimate::default()
         };
         let c = Command {
             header: hdr(base + 30_000 + if miss { 100_000 } else { 0 }),
