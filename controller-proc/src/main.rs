@@ -87,7 +87,8 @@ impl<'s> Controller<'s> {
     ///   `safety.measurement_limit_rad`): rejected, command `k` says so
     ///   (`status = InvalidEstimate`, zero torque; the plant holds).
     /// - Stale estimate (realtime: received more than `safety.stale_estimate_ticks` periods
-    ///   after `t0 + k h`, e.g. a backlog after the observer was stopped): rejected the same
+    ///   after the plant published measurement `k`, e.g. a backlog after the observer was
+    ///   stopped): rejected the same
     ///   way (`status = StaleEstimate`). A rejected estimate does not update the estimator:
     ///   the integral state is frozen over the outage (no wind-up from errors the controller
     ///   could not act on).
@@ -122,13 +123,13 @@ impl<'s> Controller<'s> {
                 return reject(CommandStatus::InvalidEstimate);
             }
         };
-        if let Some(c) = start.filter(|c| c.mode() == Ok(TimingMode::Realtime)) {
-            let stale_after =
-                k.saturating_add(u64::from(self.scenario.safety.stale_estimate_ticks));
-            let due = c
-                .t0_ns
-                .saturating_add(stale_after.saturating_mul(c.period_ns));
-            if received_ns > due {
+        let realtime = start.is_some_and(|c| c.mode() == Ok(TimingMode::Realtime));
+        if realtime && e.measurement_published_ns != 0 {
+            // The age of the estimate's input: since the plant published measurement k (not
+            // since t0 + k h, which a plant catching up after a late wake-up is behind too).
+            let period = start.map_or(0, |c| c.period_ns);
+            let limit = u64::from(self.scenario.safety.stale_estimate_ticks).saturating_mul(period);
+            if received_ns.saturating_sub(e.measurement_published_ns) > limit {
                 self.rejected[0] += 1;
                 return reject(CommandStatus::StaleEstimate);
             }
@@ -390,15 +391,18 @@ mod tests {
         let mut reference = ControllerStage::new(&s);
         let start = Control::start(0, TimingMode::Realtime, 1_000_000, 100_000, 100);
         let stale = u64::from(s.safety.stale_estimate_ticks);
-        // Estimate 0 on time, estimate 1 too late, estimate 2 on time again.
-        let on_time = |k: u64| 1_000_000 + k * 100_000 + 30_000;
-        let late = 1_000_000 + (1 + stale) * 100_000 + 1;
-        for (k, received, valid) in [
-            (0u64, on_time(0), true),
-            (1, late, false),
-            (2, on_time(2), true),
+        // Estimate 0 on time, estimate 1 too late, estimate 2 on time again (its measurement
+        // published late, by a plant catching up: it is the age that counts, not t0 + k h).
+        let published = |k: u64| 1_000_000 + k * 100_000;
+        let late = published(1) + stale * 100_000 + 1;
+        let caught_up = published(2) + 5_000_000;
+        for (k, m_pub, received, valid) in [
+            (0u64, published(0), published(0) + 30_000, true),
+            (1, published(1), late, false),
+            (2, caught_up, caught_up + 30_000, true),
         ] {
-            let e = wire::estimate(k, k * 100_000, &x(1e-3 * k as f64), 0, 0);
+            let mut e = wire::estimate(k, k * 100_000, &x(1e-3 * k as f64), 0, 0);
+            e.measurement_published_ns = m_pub;
             let Step::Publish { output, .. } =
                 c.step(&e, received, Some(&start), None, fake_clock())
             else {
@@ -416,7 +420,8 @@ mod tests {
         assert_eq!(c.rejected, [1, 0]);
         // Lockstep never calls an estimate stale.
         let lock = Control::start(0, TimingMode::Lockstep, 0, 100_000, 100);
-        let e = wire::estimate(3, 0, &x(0.0), 0, 0);
+        let mut e = wire::estimate(3, 0, &x(0.0), 0, 0);
+        e.measurement_published_ns = 1;
         let Step::Publish { output, .. } = c.step(&e, u64::MAX, Some(&lock), None, fake_clock())
         else {
             panic!()

@@ -192,6 +192,7 @@ impl Observer {
             }
             None => {}
         }
+        output.measurement_published_ns = m.header.publish_time_ns;
         let compute_ns = clock().saturating_sub(start);
         output.compute_ns = compute_ns;
         Step::Publish {

@@ -295,9 +295,9 @@ pub struct SafetyConfig {
     /// Joint damping of `gravity-damping`, N m s/rad.
     #[serde(default = "default_damping")]
     pub damping_n_m_s_per_rad: Vec<f64>,
-    /// Realtime: the controller rejects estimate `k` when it gets it later than this many
-    /// periods after `t0 + k h` (it is stale: the plant has moved on), and says so in its
-    /// command.
+    /// Realtime: the controller rejects estimate `k` when it gets it more than this many
+    /// periods after the plant published measurement `k` (it is stale: the plant has moved
+    /// on), and says so in its command.
     #[serde(default = "default_stale_estimate_ticks")]
     pub stale_estimate_ticks: u32,
     /// The observer rejects a measured angle beyond this magnitude, rad (as out of range).

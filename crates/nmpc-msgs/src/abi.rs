@@ -209,6 +209,9 @@ pub struct Estimate {
     pub vhat: JointVec,
     /// `CLOCK_MONOTONIC` ns when measurement `k` was received by the observer.
     pub measurement_received_ns: u64,
+    /// `CLOCK_MONOTONIC` ns when measurement `k` was published by the plant (its header's
+    /// publish time; 0 when unknown): the age of the estimate's input.
+    pub measurement_published_ns: u64,
     /// Observer compute time for tick `k` in ns.
     pub compute_ns: u64,
     /// How this estimate was made: an [`EstimateStatus`] as `u32`.
@@ -550,7 +553,7 @@ mod layout {
         assert_eq!(size_of::<Header>(), 32);
         assert_eq!(size_of::<JointVec>(), 8 + 8 * MAX_JOINTS);
         assert_eq!(size_of::<Measurement>(), 32 + 3 * 56 + 8 + 8);
-        assert_eq!(size_of::<Estimate>(), 32 + 2 * 56 + 16 + 8);
+        assert_eq!(size_of::<Estimate>(), 32 + 2 * 56 + 24 + 8);
         assert_eq!(size_of::<Command>(), 32 + 2 * 56 + 8 + 16);
         assert_eq!(size_of::<Truth>(), 32 + 5 * 56 + 6 * 8 + 16);
         assert_eq!(size_of::<Control>(), 32 + 8 + 4 * 8);

@@ -253,6 +253,7 @@ pub fn estimate_with(
         qhat: joints(&x.q),
         vhat: joints(&x.v),
         measurement_received_ns,
+        measurement_published_ns: 0,
         compute_ns,
         status: status as u32,
         missed,
