@@ -1,6 +1,7 @@
 //! PNG figures for the robust NMPC arm: the run figures of Merabet & Gu (2009) (angles and
 //! tracking errors, torques, observer errors, disturbance estimates), latency percentile
-//! distributions in the manner of HdrHistogram's plotter, and generic x/y line plots.
+//! distributions in the manner of HdrHistogram's plotter, generic x/y line plots, and
+//! stacked time traces with shaded windows.
 //!
 //! Everything is drawn with plotters into memory and written as an RGB PNG; text uses
 //! DejaVu Sans embedded in the crate (`assets/`, Bitstream Vera license) through plotters'
@@ -22,7 +23,7 @@ use std::path::PathBuf;
 
 pub use latency::plot_latency;
 pub use run::plot_run;
-pub use series::{plot_series, plot_xy};
+pub use series::{plot_series, plot_traces, plot_xy, TracePanel};
 
 /// A run diverges at the first row with a non-finite value or one beyond this magnitude
 /// (DESIGN.md section 5); [`plot_run`] takes its axis ranges from the rows before.

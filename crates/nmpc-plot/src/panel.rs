@@ -49,6 +49,24 @@ pub(crate) struct Band {
     pub(crate) color: Option<usize>,
 }
 
+impl Band {
+    /// The windows `marks` as bands (a window with a non-finite end is left out), coloured in
+    /// order.
+    pub(crate) fn windows(marks: &[crate::Window]) -> Vec<Band> {
+        marks
+            .iter()
+            .enumerate()
+            .filter(|(_, w)| w.start_s.is_finite() && w.end_s.is_finite())
+            .map(|(i, w)| Band {
+                x0: w.start_s.min(w.end_s),
+                x1: w.start_s.max(w.end_s),
+                label: w.label.clone(),
+                color: Some(i),
+            })
+            .collect()
+    }
+}
+
 /// A dashed horizontal reference line (a latency budget).
 pub(crate) struct HLine {
     pub(crate) y: f64,

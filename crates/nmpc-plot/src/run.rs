@@ -143,17 +143,7 @@ pub fn plot_run<const N: usize>(
         .filter(|t| t.is_finite())
         .or(diverged.map(|_| t_hi));
 
-    let mut bands: Vec<Band> = marks
-        .iter()
-        .enumerate()
-        .filter(|(_, w)| w.start_s.is_finite() && w.end_s.is_finite())
-        .map(|(i, w)| Band {
-            x0: w.start_s.min(w.end_s),
-            x1: w.start_s.max(w.end_s),
-            label: w.label.clone(),
-            color: Some(i),
-        })
-        .collect();
+    let mut bands = Band::windows(marks);
     if let Some(t) = diverged_at {
         bands.push(Band {
             x0: t,

@@ -5,7 +5,10 @@ use std::fs::File;
 use std::path::Path;
 
 use nmpc_core::{Row, Vector};
-use nmpc_plot::{plot_latency, plot_run, plot_series, plot_xy, LatencySeries, PlotError, Window};
+use nmpc_plot::{
+    plot_latency, plot_run, plot_series, plot_traces, plot_xy, LatencySeries, PlotError,
+    TracePanel, Window,
+};
 
 /// A damped sine tracking run of `n` rows at 10 kHz, with a first torque of 2.7e7 N m.
 fn damped_sine(n: usize) -> Vec<Row<2>> {
@@ -347,4 +350,86 @@ fn plot_series_survives_bad_values() {
     let one = vec![(1.0, 1.0)];
     plot_series(&path, "one", "y", &[("one".to_string(), one)], false).unwrap();
     check_png(&path);
+}
+
+/// Pixels of the first window's shade (the first band colour at 28 % on white).
+fn shaded_pixels(path: &Path) -> usize {
+    let decoder = png::Decoder::new(File::open(path).unwrap());
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    reader.next_frame(&mut buf).unwrap();
+    buf.chunks(3)
+        .filter(|p| p[0] >= 250 && (226..=236).contains(&p[1]) && (210..=224).contains(&p[2]))
+        .count()
+}
+
+#[test]
+fn plot_traces_stacks_its_panels_and_shades_the_windows() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("faults.png");
+    let latency: Vec<(f64, f64)> = (0..60_000)
+        .map(|k| {
+            let t = f64::from(k) * 1e-4;
+            (
+                t,
+                if (15_000..15_020).contains(&k) {
+                    100.0
+                } else {
+                    20.0
+                },
+            )
+        })
+        .collect();
+    let errors: Vec<(f64, f64)> = (0..60_000)
+        .map(|k| {
+            let t = f64::from(k) * 1e-4;
+            let e = match k {
+                15_000..=15_019 => f64::NAN,
+                15_020..=15_500 => 1e-3 * (-(f64::from(k) - 15_020.0) / 100.0).exp(),
+                30_000 => f64::INFINITY,
+                _ => 1e-7,
+            };
+            (t, e)
+        })
+        .collect();
+    let panels = [
+        TracePanel {
+            caption: "loop latency per tick".into(),
+            y_label: "latency [us]".into(),
+            series: vec![("loop".into(), latency)],
+            log_y: false,
+        },
+        TracePanel {
+            caption: "errors per tick".into(),
+            y_label: "error".into(),
+            series: vec![
+                ("tracking".into(), errors.clone()),
+                ("observer".into(), errors),
+            ],
+            log_y: true,
+        },
+    ];
+    let marks = [Window::new(1.5, 1.56, "drop observer")];
+    plot_traces(&path, "faults", &panels, &marks).unwrap();
+    let (w, h) = check_png(&path);
+    assert_eq!(w, 1200);
+    assert!(h > 2 * 380, "{h}");
+    assert!(shaded_pixels(&path) > 500, "no shaded window");
+    plot_traces(&path, "faults", &panels, &[]).unwrap();
+    assert!(shaded_pixels(&path) < 50, "a shade without a window");
+
+    // A panel without data is drawn empty; no data anywhere is an error naming the file.
+    let empty = TracePanel {
+        caption: "nothing".into(),
+        y_label: "y".into(),
+        series: vec![("none".into(), vec![(0.0, f64::NAN), (1.0, -1.0)])],
+        log_y: true,
+    };
+    plot_traces(&path, "half", &[panels[0].clone(), empty.clone()], &marks).unwrap();
+    check_png(&path);
+    let err = plot_traces(&path, "none", &[empty], &marks).unwrap_err();
+    assert!(matches!(err, PlotError::NoData { .. }), "{err}");
+    assert_eq!(err.path(), path.as_path());
+    let err = plot_traces(&path, "none", &[], &marks).unwrap_err();
+    assert!(matches!(err, PlotError::NoData { .. }), "{err}");
 }
