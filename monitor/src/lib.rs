@@ -8,6 +8,8 @@
 //! * [`hgrm`]: HdrHistogram's percentile-distribution text format (`.hgrm`).
 //! * [`report`]: the `timing`, `samples` and `run` sections of `report.json`, and the
 //!   printed timing table.
+//! * [`faults`]: fault injection's side of the monitor: per-tick records, the `faults`
+//!   section, the fault table, `faults.png`.
 //! * [`soak`]: soak mode (`--soak-interval-s`): per-interval HdrHistogram log and JSON lines,
 //!   in bounded memory.
 //! * [`monitor`]: the process itself: the polling loop over iceoryx2 and the outputs.
@@ -15,6 +17,7 @@
 #![warn(missing_docs)]
 
 pub mod assemble;
+pub mod faults;
 pub mod hgrm;
 pub mod monitor;
 pub mod report;

@@ -14,6 +14,21 @@
 //! 4. Writes `trajectory.csv` (streamed), `report.json`, one `.hgrm` per histogram,
 //!    `latency.png` and the run figures, prints the summary and the timing table.
 //!
+//! A plant that dies sends no stop: once truths have arrived, when nothing arrives for
+//! [`PLANT_GONE_QUIET_MS`] and the truth publisher is gone (or the plant's node is dead),
+//! the run ends as `plant_gone`.
+//!
+//! Faults (the run's plan, `--faults FILE` or the scenario's own; a bad plan exits 2 before
+//! subscribing): the monitor keeps one [`TickRecord`](nmpc_core::fault_report::TickRecord)
+//! per tick, reads the launcher's `supervisor.jsonl` at the end, and adds the `faults`
+//! section ([`FaultsReport`]), the fault table, the fault windows in the figures and
+//! `faults.png`; the exit code is then [`fault_exit_code`]'s.
+//!
+//! A restarted monitor (`--restarted`) subscribes mid-run. It subscribes to measurement
+//! last, so every sample of a tick whose measurement it received reaches it; it reads the
+//! loop topics only from the first measurement `k0` it gets, and reports `[0, k0)` as
+//! missed while it was down (`run.missed_ticks`), neither lost nor a failure.
+//!
 //! Soak mode (`--soak-interval-s S`, for runs of hours): bounded memory. No
 //! `trajectory.csv`, no rows kept, no run figures; rows still feed the [`Assessor`] and the
 //! whole-run histograms are kept as always (`report.json`, `.hgrm`, `latency.png`). Every
@@ -27,20 +42,22 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use nmpc_core::faults::FaultPlan;
 use nmpc_core::report::RunReport;
 use nmpc_core::{Assessor, CsvWriter, Row, Scenario, JOINTS};
 use nmpc_msgs::iceoryx2::node::{Node, NodeWaitFailure};
 use nmpc_msgs::{
-    create_node, Command, Control, ControlCommand, Estimate, Measurement, RunId, Subscriber,
-    SubscriberOptions, Svc, TimingMode, Truth,
+    create_node, Command, Control, ControlCommand, Estimate, Measurement, NodeLiveness, RunId,
+    Subscriber, SubscriberOptions, Svc, TimingMode, Truth,
 };
 use nmpc_node::{outputs, NodeArgs, EXIT_USAGE};
 use nmpc_rt::now_ns;
 use tracing::{info, warn};
 
 use crate::assemble::Assembler;
+use crate::faults::{plot_faults, FaultsReport, Recorder, SupervisorLog, Taps};
 use crate::hgrm;
-use crate::report::{exit_code, samples_section, timing_table, End, RunInfo};
+use crate::report::{exit_code, fault_exit_code, samples_section, timing_table, End, RunInfo};
 use crate::seqs::{Accept, SeqTracker};
 use crate::soak::{Grid, Soak};
 use crate::timing::{Hist, Timing};
@@ -61,7 +78,17 @@ them readable up to the last complete interval): latency.hlog (an HdrHistogram i
 tags loop_latency, hop_measurement_observer, hop_estimate_controller, hop_command_plant, \
 wake_lateness, values in ns) and intervals.jsonl (one JSON object per interval: ticks, lost, \
 misses, holds, loop latency and wake lateness percentiles in us, tracking and observer error \
-maxima, bounds_ok)."
+maxima, bounds_ok).\n\n\
+With a fault plan (--faults FILE, or the scenario's own [[fault]] tables): report.json gets a \
+`faults` section (per fault: injection, detection, end, recovery, worst errors, misses, \
+safe-state ticks, lost samples; run level: unexplained gaps, bounds outside the faults, \
+non-finite torques), a fault table is printed, the figures shade the fault windows and \
+faults.png traces the loop latency and the errors per tick; the exit code is 0 only when \
+every fault recovered and the run was clean outside them. The launcher's supervisor.jsonl \
+in --out is read at the end.\n\n\
+--restarted: the monitor replaces one that died; it reports the ticks it missed \
+(run.missed_ticks), neither lost nor a failure. A plant that vanishes without a stop ends \
+the run as plant_gone."
 )]
 pub struct Cli {
     /// The arguments every process of the run takes.
@@ -128,6 +155,13 @@ pub fn main_with_args() -> i32 {
     let cli = Cli::parse();
     nmpc_node::init_logging();
     let scenario = nmpc_node::scenario_or_exit(&cli.node, "monitor");
+    let plan = match cli.node.fault_plan(&scenario) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("monitor: error: {e}");
+            return EXIT_USAGE;
+        }
+    };
     if let Some(s_ns) = cli.soak_interval_ns() {
         if Grid::new(period_ns(&scenario), s_ns, scenario.ticks).is_none() {
             eprintln!(
@@ -149,7 +183,7 @@ pub fn main_with_args() -> i32 {
         eprintln!("monitor: error: {e:#}");
         return EXIT_USAGE;
     }
-    match run_monitor(&cli, &scenario, &run) {
+    match run_monitor(&cli, &scenario, &plan, &run) {
         Ok(code) => code,
         Err(e) => {
             eprintln!("monitor: error: {e:#}");
@@ -168,16 +202,25 @@ struct Subs {
 }
 
 impl Subs {
+    /// Subscribes against the loop's causal order, measurement last: every sample of a
+    /// tick published after its measurement reached the monitor is delivered (what a
+    /// restarted monitor relies on).
     fn create(node: &Node<Svc>, run: &RunId) -> Result<Self> {
         let t = run.topics();
         let mon = SubscriberOptions::for_monitor();
+        let control = Subscriber::create(node, &t, SubscriberOptions::for_control())
+            .context("subscribing to control")?;
+        let truth = Subscriber::create(node, &t, mon).context("subscribing to truth")?;
+        let command = Subscriber::create(node, &t, mon).context("subscribing to command")?;
+        let estimate = Subscriber::create(node, &t, mon).context("subscribing to estimate")?;
+        let measurement =
+            Subscriber::create(node, &t, mon).context("subscribing to measurement")?;
         Ok(Self {
-            measurement: Subscriber::create(node, &t, mon).context("subscribing to measurement")?,
-            estimate: Subscriber::create(node, &t, mon).context("subscribing to estimate")?,
-            command: Subscriber::create(node, &t, mon).context("subscribing to command")?,
-            truth: Subscriber::create(node, &t, mon).context("subscribing to truth")?,
-            control: Subscriber::create(node, &t, SubscriberOptions::for_control())
-                .context("subscribing to control")?,
+            measurement,
+            estimate,
+            command,
+            truth,
+            control,
         })
     }
 }
@@ -241,17 +284,31 @@ struct Session<'s> {
     soak: Option<Soak>,
     /// `now_ns()` after the last poll that found a loop sample.
     last_sample_ns: u64,
+    /// The run's fault plan.
+    plan: &'s FaultPlan,
+    /// One record per tick when the plan has faults (not in soak mode).
+    records: Recorder,
+    /// The first tick this monitor sees: 0, or a restarted monitor's first measurement
+    /// (`None` until it came; the other loop topics are not read before).
+    first_tick: Option<u64>,
 }
 
 impl<'s> Session<'s> {
     fn new(
         scenario: &'s Scenario,
+        plan: &'s FaultPlan,
         start: &Control,
         cli: &Cli,
         sink: RowSink,
         soak: Option<Soak>,
     ) -> Self {
         let n = start.n_ticks;
+        let records = if plan.faults.is_empty() || soak.is_some() {
+            Recorder::off()
+        } else {
+            // Preallocated for the whole run (the scenario's count bounds a corrupt start's).
+            Recorder::new(n.min(scenario.ticks))
+        };
         Self {
             seqs: std::array::from_fn(|_| SeqTracker::new(n)),
             assembler: Assembler::new(scenario, n),
@@ -259,7 +316,39 @@ impl<'s> Session<'s> {
             sink,
             soak,
             last_sample_ns: now_ns(),
+            plan,
+            records,
+            first_tick: (!cli.node.restarted).then_some(0),
         }
+    }
+
+    /// A restarted monitor's first tick `k0`: the accounts begin there.
+    fn begin_at(&mut self, k0: u64) {
+        for s in &mut self.seqs {
+            s.start_at(k0);
+        }
+        self.assembler.start_at(k0);
+        self.first_tick = Some(k0);
+        info!(
+            first_tick = k0,
+            "restarted monitor: the ticks before were missed"
+        );
+    }
+
+    /// The ticks a restarted monitor missed, as `[from, to)` ranges, for a run of
+    /// `completed` ticks.
+    fn missed_ticks(&self, completed: u64) -> Vec<[u64; 2]> {
+        let k0 = self.first_tick.unwrap_or(completed);
+        if k0 > 0 {
+            vec![[0, k0]]
+        } else {
+            Vec::new()
+        }
+    }
+
+    /// True once a truth arrived.
+    fn truths_seen(&self) -> bool {
+        self.seqs[TRUTH].received() > 0
     }
 
     #[inline]
@@ -268,8 +357,18 @@ impl<'s> Session<'s> {
     }
 
     fn on_measurement(&mut self, m: &Measurement) {
+        if self.first_tick.is_none() {
+            self.begin_at(m.header.seq);
+        }
         if self.accept(MEAS, m.header.seq) {
-            self.timing.on_measurement_with(m, &mut self.soak);
+            let Self {
+                timing,
+                soak,
+                records,
+                ..
+            } = self;
+            timing.on_measurement_with(m, &mut Taps { soak, records });
+            records.on_measurement(m);
         }
     }
 
@@ -280,16 +379,28 @@ impl<'s> Session<'s> {
                 timing,
                 sink,
                 soak,
+                records,
                 ..
             } = self;
-            timing.on_estimate_with(e, soak);
-            assembler.push_estimate(e, &mut |k, row| sink.push(k, row, soak));
+            timing.on_estimate_with(e, &mut Taps { soak, records });
+            records.on_estimate(e);
+            assembler.push_estimate(e, &mut |k, row| {
+                sink.push(k, row, soak);
+                records.on_row(k, row);
+            });
         }
     }
 
     fn on_command(&mut self, c: &Command) {
         if self.accept(CMD, c.header.seq) {
-            self.timing.on_command_with(c, &mut self.soak);
+            let Self {
+                timing,
+                soak,
+                records,
+                ..
+            } = self;
+            timing.on_command_with(c, &mut Taps { soak, records });
+            records.on_command(c);
         }
     }
 
@@ -300,13 +411,18 @@ impl<'s> Session<'s> {
                 timing,
                 sink,
                 soak,
+                records,
                 ..
             } = self;
-            timing.on_truth_with(t, soak);
+            timing.on_truth_with(t, &mut Taps { soak, records });
+            records.on_truth(t);
             if let Some(s) = soak {
                 s.on_truth(t);
             }
-            assembler.push_truth(t, &mut |k, row| sink.push(k, row, soak));
+            assembler.push_truth(t, &mut |k, row| {
+                sink.push(k, row, soak);
+                records.on_row(k, row);
+            });
         }
     }
 
@@ -343,10 +459,15 @@ impl<'s> Session<'s> {
             assembler,
             sink,
             soak,
+            records,
+            timing,
             ..
         } = self;
-        assembler.finish(completed, &mut |k, row| sink.push(k, row, soak));
-        self.timing.finish_with(&mut self.soak);
+        assembler.finish(completed, &mut |k, row| {
+            sink.push(k, row, soak);
+            records.on_row(k, row);
+        });
+        timing.finish_with(&mut Taps { soak, records });
         for s in &mut self.seqs {
             s.finish(completed);
         }
@@ -359,10 +480,13 @@ impl<'s> Session<'s> {
 /// Drains every subscriber once: control first, then the loop topics in causal order.
 fn drain_all(subs: &Subs, session: &mut Session<'_>, ctl: &mut ControlState) -> Result<()> {
     subs.control.drain(|c| ctl.on_control(c))?;
-    let n = subs.measurement.drain(|m| session.on_measurement(m))?
-        + subs.estimate.drain(|e| session.on_estimate(e))?
-        + subs.command.drain(|c| session.on_command(c))?
-        + subs.truth.drain(|t| session.on_truth(t))?;
+    let mut n = subs.measurement.drain(|m| session.on_measurement(m))?;
+    // A restarted monitor reads the other topics once it knows its first tick.
+    if session.first_tick.is_some() {
+        n += subs.estimate.drain(|e| session.on_estimate(e))?
+            + subs.command.drain(|c| session.on_command(c))?
+            + subs.truth.drain(|t| session.on_truth(t))?;
+    }
     if n > 0 {
         session.last_sample_ns = now_ns();
         session.write_complete_intervals();
@@ -420,7 +544,32 @@ fn mode_name(start: Option<&Control>, cli: &Cli) -> &'static str {
     }
 }
 
-fn run_monitor(cli: &Cli, scenario: &Scenario, run: &RunId) -> Result<i32> {
+/// After the first truth: how long without any sample before the monitor checks whether
+/// the plant vanished, ms.
+pub const PLANT_GONE_QUIET_MS: u64 = 200;
+
+/// How often the monitor checks, while the run is quiet, whether the plant vanished, ms.
+const PLANT_GONE_CHECK_MS: u64 = 100;
+
+/// True when the plant is gone: its truth publisher vanished (it was dropped, or the
+/// launcher cleaned up its dead node), or iceoryx2 lists every node named `plant` as dead.
+fn plant_vanished(truth: &Subscriber<Truth>, run: &RunId) -> bool {
+    if truth.publisher_count() == 0 {
+        return true;
+    }
+    match nmpc_msgs::list_nodes(run) {
+        Ok(nodes) => {
+            let mut plants = nodes
+                .iter()
+                .filter(|n| n.name.as_deref() == Some("plant"))
+                .peekable();
+            plants.peek().is_some() && plants.all(|n| n.liveness == NodeLiveness::Dead)
+        }
+        Err(_) => false,
+    }
+}
+
+fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) -> Result<i32> {
     let _rt = cli.node.apply_rt("monitor");
     let node = create_node(run, "monitor").context("creating the monitor's node")?;
     // iceoryx2 installs its SIGINT/SIGTERM capture lazily, at the first check: do it now, so
@@ -451,7 +600,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, run: &RunId) -> Result<i32> {
         termination_requested = sleep(&node, poll);
     };
     if let Some(end) = no_start_end {
-        return without_start(cli, scenario, run, &ctl, end, termination_requested);
+        return without_start(cli, scenario, plan, run, &ctl, end, termination_requested);
     }
     let start = ctl.start.expect("the loop ends with a start");
     check_start(&start, scenario, cli);
@@ -494,7 +643,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, run: &RunId) -> Result<i32> {
         },
         keep_rows,
     };
-    let mut session = Session::new(scenario, &start, cli, sink, soak);
+    let mut session = Session::new(scenario, plan, &start, cli, sink, soak);
     let drain_ns = cli.drain_ms * 1_000_000;
     let stall_ns = if cli.stall_timeout_ms == 0 {
         u64::MAX
@@ -503,6 +652,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, run: &RunId) -> Result<i32> {
     };
     let mut drain_deadline: Option<u64> = termination_requested.then(|| now_ns() + drain_ns);
     let mut ended_at_ns = None;
+    let mut next_gone_check = 0u64;
     let end = loop {
         drain_all(&subs, &mut session, &mut ctl)?;
         let now = now_ns();
@@ -514,15 +664,35 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, run: &RunId) -> Result<i32> {
             }
         } else if let Some(deadline) = drain_deadline {
             if now >= deadline {
+                if session.truths_seen() && plant_vanished(&subs.truth, run) {
+                    warn!("terminated, and the plant vanished without a stop");
+                    break End::PlantGone;
+                }
                 warn!("terminated, and no stop from the plant within the drain time");
                 break End::Terminated;
             }
-        } else if now.saturating_sub(session.last_sample_ns) > stall_ns {
-            warn!(
-                stall_ms = stall_ns / 1_000_000,
-                "no sample for the stall timeout: ending the run"
-            );
-            break End::Stalled;
+        } else {
+            let quiet = now.saturating_sub(session.last_sample_ns);
+            if quiet > PLANT_GONE_QUIET_MS * 1_000_000
+                && now >= next_gone_check
+                && session.truths_seen()
+            {
+                next_gone_check = now + PLANT_GONE_CHECK_MS * 1_000_000;
+                if plant_vanished(&subs.truth, run) {
+                    warn!(
+                        quiet_ms = quiet / 1_000_000,
+                        "the plant vanished without a stop: ending the run"
+                    );
+                    break End::PlantGone;
+                }
+            }
+            if quiet > stall_ns {
+                warn!(
+                    stall_ms = stall_ns / 1_000_000,
+                    "no sample for the stall timeout: ending the run"
+                );
+                break End::Stalled;
+            }
         }
         if sleep(&node, poll) {
             if termination_requested {
@@ -548,6 +718,13 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, run: &RunId) -> Result<i32> {
     }
     session.finish(completed);
     session.sink.finish()?;
+    let log = SupervisorLog::read(&cli.out);
+    // A plant whose death the launcher logged, without its stop, is gone whatever the
+    // monitor saw of its ports.
+    let end = match end {
+        End::Terminated | End::Stalled if log.plant_exit().is_some() => End::PlantGone,
+        e => e,
+    };
     let wall_s = ended_at_ns.saturating_sub(start.t0_ns) as f64 / 1e9;
     let info = RunInfo {
         id: run.as_str().to_string(),
@@ -559,16 +736,30 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, run: &RunId) -> Result<i32> {
         aborted: end.is_abort(),
         termination_requested,
         poll_us: cli.poll_us,
+        monitor_restarted: cli.node.restarted,
+        missed_ticks: session.missed_ticks(completed),
     };
     write_outputs(
         cli,
         scenario,
         &session,
         &ctl,
-        &info,
-        mode_name(Some(&start), cli),
-        wall_s,
+        Ending {
+            info,
+            mode: mode_name(Some(&start), cli),
+            wall_s,
+            log,
+        },
     )
+}
+
+/// How the run ended, for [`write_outputs`].
+struct Ending<'a> {
+    info: RunInfo,
+    mode: &'a str,
+    wall_s: f64,
+    /// The launcher's supervision log, read at the end.
+    log: SupervisorLog,
 }
 
 /// Soak mode's files and intervals for `n_ticks` ticks from `t0_ns` (CLOCK_MONOTONIC), by
@@ -626,6 +817,7 @@ fn check_start(start: &Control, scenario: &Scenario, cli: &Cli) {
 fn without_start(
     cli: &Cli,
     scenario: &Scenario,
+    plan: &FaultPlan,
     run: &RunId,
     ctl: &ControlState,
     end: End,
@@ -651,7 +843,7 @@ fn without_start(
         keep_rows: false,
     };
     let placeholder = Control::start(0, cli.node.mode.timing(), 0, 0, 0);
-    let mut session = Session::new(scenario, &placeholder, cli, sink, soak);
+    let mut session = Session::new(scenario, plan, &placeholder, cli, sink, soak);
     session.finish(0);
     session.sink.finish()?;
     let info = RunInfo {
@@ -664,6 +856,8 @@ fn without_start(
         aborted: true,
         termination_requested,
         poll_us: cli.poll_us,
+        monitor_restarted: cli.node.restarted,
+        missed_ticks: Vec::new(),
     };
     warn!(end = ?end, "the run never started");
     write_outputs(
@@ -671,9 +865,12 @@ fn without_start(
         scenario,
         &session,
         ctl,
-        &info,
-        mode_name(None, cli),
-        0.0,
+        Ending {
+            info,
+            mode: mode_name(None, cli),
+            wall_s: 0.0,
+            log: SupervisorLog::read(&cli.out),
+        },
     )
 }
 
@@ -683,11 +880,30 @@ fn write_outputs(
     scenario: &Scenario,
     session: &Session<'_>,
     ctl: &ControlState,
-    info: &RunInfo,
-    mode: &str,
-    wall_s: f64,
+    ending: Ending<'_>,
 ) -> Result<i32> {
+    let Ending {
+        info,
+        mode,
+        wall_s,
+        log,
+    } = ending;
+    let info = &info;
     let dir = &cli.out;
+    if let Some(e) = &log.error {
+        warn!("{e}");
+    }
+    let faults = (!session.plan.faults.is_empty()).then(|| {
+        FaultsReport::new(
+            session.plan,
+            scenario,
+            &session.records,
+            log,
+            info.n_ticks_completed,
+            session.first_tick.unwrap_or(info.n_ticks_completed),
+            info.end == End::PlantGone,
+        )
+    });
     let assessment = session.sink.assessor.finish();
     let topics: Vec<(&str, _)> = TOPIC_NAMES
         .iter()
@@ -708,6 +924,12 @@ fn write_outputs(
     if let Some(soak) = &session.soak {
         report.extra.insert("soak".into(), soak.section());
     }
+    report.extra.insert(
+        "faults".into(),
+        faults
+            .as_ref()
+            .map_or(serde_json::Value::Null, FaultsReport::section),
+    );
     outputs::write_report(dir, &report)?;
     for h in Hist::ALL {
         write_hgrm(dir, &session.timing, h)?;
@@ -718,8 +940,27 @@ fn write_outputs(
             // Soak mode keeps no rows: no run figures.
         } else if session.sink.rows.is_empty() {
             warn!("no rows: no run figures");
-        } else if let Err(e) = outputs::write_plots(dir, scenario, &session.sink.rows, mode, &[]) {
-            warn!("run figures: {e:#}");
+        } else {
+            let windows = faults.as_ref().map_or_else(Vec::new, FaultsReport::windows);
+            if let Err(e) = outputs::write_plots(dir, scenario, &session.sink.rows, mode, &windows)
+            {
+                warn!("run figures: {e:#}");
+            }
+            if faults.as_ref().is_some_and(|f| f.analysis.is_some()) {
+                let title = format!(
+                    "{} ({mode}): faults of plan {:?}",
+                    scenario.file.name, session.plan.name
+                );
+                if let Err(e) = plot_faults(
+                    &dir.join("faults.png"),
+                    &title,
+                    session.records.records(),
+                    scenario.h,
+                    &windows,
+                ) {
+                    warn!("faults.png: {e}");
+                }
+            }
         }
     }
     print!("{}", report.summary());
@@ -727,6 +968,9 @@ fn write_outputs(
         "{}",
         timing_table(&session.timing, &samples, info.n_ticks_completed)
     );
+    if let Some(f) = &faults {
+        print!("{}", f.table());
+    }
     println!(
         "run      {} (end: {}{}), {} of {} ticks completed",
         info.id,
@@ -739,7 +983,10 @@ fn write_outputs(
         info.n_ticks_completed,
         info.n_ticks_planned.unwrap_or(0)
     );
-    let mut code = exit_code(assessment.status, info.end, asm.lost_ticks);
+    let mut code = match faults.as_ref().and_then(FaultsReport::passed) {
+        Some(passed) => fault_exit_code(passed, info.end),
+        None => exit_code(assessment.status, info.end, asm.lost_ticks),
+    };
     if let Some(soak) = &session.soak {
         println!(
             "soak     {} intervals of {} s in {} and {}{}",

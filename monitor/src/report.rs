@@ -22,10 +22,14 @@ pub enum End {
     Stalled,
     /// The run never started (no `Control::start`).
     NoStart,
+    /// The plant vanished without a stop (its truth publisher is gone, or the launcher
+    /// logged its death, and nothing arrived any more).
+    PlantGone,
 }
 
 impl End {
-    /// Its name in the report (`stop`, `abort`, `terminated`, `stalled`, `no_start`).
+    /// Its name in the report (`stop`, `abort`, `terminated`, `stalled`, `no_start`,
+    /// `plant_gone`).
     pub fn name(self) -> &'static str {
         match self {
             End::Stop => "stop",
@@ -33,6 +37,7 @@ impl End {
             End::Terminated => "terminated",
             End::Stalled => "stalled",
             End::NoStart => "no_start",
+            End::PlantGone => "plant_gone",
         }
     }
 
@@ -63,6 +68,11 @@ pub struct RunInfo {
     pub termination_requested: bool,
     /// The monitor's poll interval, us.
     pub poll_us: u64,
+    /// True for a restarted monitor (`--restarted`).
+    pub monitor_restarted: bool,
+    /// The ticks a restarted monitor missed before it started, as `[from, to)` ranges
+    /// (neither received nor lost); empty otherwise.
+    pub missed_ticks: Vec<[u64; 2]>,
 }
 
 /// The `samples` section: per loop topic its account, `control`'s count, and the totals.
@@ -103,6 +113,19 @@ pub fn exit_code(status: nmpc_core::Status, end: End, lost_ticks: u64) -> i32 {
         1
     } else {
         0
+    }
+}
+
+/// The exit code of a run with a fault plan: 0 when the faults passed (every fault
+/// recovered, the bounds held outside them, no unexplained gap, no non-finite torque
+/// applied: [`nmpc_core::fault_report::FaultAnalysis::passed`]) and the run ended with the
+/// plant's stop; else 1. The bounds and the lost ticks inside the faults are expected: the
+/// plain [`exit_code`] does not apply.
+pub fn fault_exit_code(passed: bool, end: End) -> i32 {
+    if passed && !end.is_abort() {
+        0
+    } else {
+        1
     }
 }
 
@@ -260,12 +283,20 @@ mod tests {
             aborted: false,
             termination_requested: false,
             poll_us: 1000,
+            monitor_restarted: true,
+            missed_ticks: vec![[0, 4]],
         };
         let v = serde_json::to_value(&r).unwrap();
         assert_eq!(v["end"], "stop");
         for key in ["t0_ns", "n_ticks_planned", "n_ticks_completed", "aborted"] {
             assert!(!v[key].is_null(), "{key}");
         }
+        assert_eq!(v["monitor_restarted"], true);
+        assert_eq!(v["missed_ticks"], json!([[0, 4]]));
+        assert_eq!(fault_exit_code(true, End::Stop), 0);
+        assert_eq!(fault_exit_code(false, End::Stop), 1);
+        assert_eq!(fault_exit_code(true, End::PlantGone), 1);
+        assert_eq!(fault_exit_code(true, End::Terminated), 1);
         use nmpc_core::Status;
         assert_eq!(exit_code(Status::Ok, End::Stop, 0), 0);
         assert_eq!(exit_code(Status::BoundsViolated, End::Stop, 0), 1);
@@ -278,6 +309,7 @@ mod tests {
             End::Terminated,
             End::Stalled,
             End::NoStart,
+            End::PlantGone,
         ] {
             assert_eq!(serde_json::to_value(e).unwrap(), json!(e.name()));
         }

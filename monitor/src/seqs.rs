@@ -138,6 +138,12 @@ impl SeqTracker {
         Accept::New
     }
 
+    /// Distinct samples received so far.
+    #[inline]
+    pub fn received(&self) -> u64 {
+        self.received
+    }
+
     /// One past the highest seq received (0 if none): every seq below it has either been
     /// received or is proven lost.
     #[inline]

@@ -183,6 +183,37 @@ impl FakeLoop {
             self.command.publish(&c).unwrap();
         }
     }
+
+    /// Publishes tick `k` of an observer that drops its output: measurement `k`, no
+    /// estimate, hence no command, and a truth that holds the torque (the `streak`-th tick
+    /// in a row without a command).
+    fn tick_dropped(&self, k: u64, rows: &[Row<JOINTS>], streak: u32) {
+        let r = &rows[k as usize];
+        let t_ns = k * 100_000;
+        let m = Measurement {
+            header: Header::new(k, t_ns),
+            y: jv(&r.q),
+            ..Measurement::default()
+        };
+        let m_pub = self.measurement.publish(&m).unwrap().publish_time_ns;
+        let tr = Truth {
+            header: Header::new(k, t_ns),
+            q: jv(&r.q),
+            qdot: jv(&r.dq),
+            applied_u: jv(&r.u),
+            disturbance: JointVec::zeros(JOINTS),
+            applied_eta: jv(&r.eta),
+            applied_seq: k.saturating_sub(u64::from(streak)),
+            wake_ns: now_ns(),
+            measurement_published_ns: m_pub,
+            deadline_miss: 1,
+            hold_reason: HoldReason::Missing as u32,
+            plant_state: PlantState::Holding as u32,
+            invalid_streak: streak,
+            ..Truth::default()
+        };
+        self.truth.publish(&tr).unwrap();
+    }
 }
 
 fn spawn_monitor(run: &RunId, dir: &Path, extra: &[&str]) -> Child {
@@ -509,6 +540,208 @@ fn bad_arguments_exit_with_2() {
             .unwrap();
         assert_eq!(out.status.code(), Some(2), "{args:?}: {out:?}");
     }
+    // A bad fault plan: exit 2 before subscribing, naming the file and the key.
+    let plan = dir.path().join("bad-plan.toml");
+    std::fs::write(
+        &plan,
+        "[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 0.1\n",
+    )
+    .unwrap();
+    let missing = dir.path().join("no-such-plan.toml");
+    for (file, expect) in [(&plan, "fault[0].ticks"), (&missing, "no-such-plan.toml")] {
+        let out = Process::new(env!("CARGO_BIN_EXE_monitor"))
+            .args(["--run", "ok1", "--out", out_dir, "--faults"])
+            .arg(file)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(err.contains(expect), "{expect} in {err}");
+    }
+}
+
+// ---- Faults ----
+
+/// A plan file in `dir`.
+fn plan_file(dir: &Path, text: &str) -> String {
+    let path = dir.join("plan.toml");
+    std::fs::write(&path, text).unwrap();
+    path.to_str().unwrap().to_string()
+}
+
+#[test]
+fn an_observer_drop_of_the_plan_is_detected_recovered_and_plotted() {
+    let s = scenario();
+    let (rows, _) = simulated(&s);
+    let n = rows.len() as u64;
+    let run = RunId::unique("mondrop").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let plan_dir = tempfile::tempdir().unwrap();
+    let plan = plan_file(
+        plan_dir.path(),
+        "name = \"drop5\"\n[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 0.01\nticks = 5\n",
+    );
+    let _guard = RemoveOnDrop::new(run.clone());
+    let fake = FakeLoop::new(&run);
+    let mut child = spawn_monitor(&run, dir.path(), &["--faults", &plan]);
+    fake.wait_for_monitor(&mut child);
+    fake.start(n);
+    for k in 0..n {
+        if (100..105).contains(&k) {
+            fake.tick_dropped(k, &rows, (k - 99) as u32);
+        } else {
+            fake.tick(k, &rows, false, false);
+        }
+        if k % 500 == 499 {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+    fake.stop(n);
+    let (status, out) = finish(child);
+    // The losses are the fault's: the run passes.
+    assert_eq!(status.code(), Some(0), "{out}");
+    let r = report(dir.path());
+    let f = &r["faults"];
+    assert_eq!(f["plan"], "drop5", "{f}");
+    assert_eq!(f["analyzed"], true);
+    assert_eq!(f["passed"], true, "{f}");
+    assert_eq!(f["unexplained_gaps"]["total"], 0);
+    assert_eq!(f["nonfinite_applied"], 0);
+    let o = &f["faults"][0];
+    assert_eq!(o["injected_tick"], 100);
+    assert_eq!(o["ended_tick"], 105);
+    assert_eq!(o["detected_by"], "plant", "{o}");
+    assert_eq!(o["detected_tick"], 100);
+    assert_eq!(o["deadline_misses"], 5);
+    assert_eq!(o["samples_lost"]["estimate"], 5);
+    assert_eq!(o["samples_lost"]["command"], 5);
+    assert_eq!(o["recovered"], true, "{o}");
+    // The plain account still shows the loss.
+    assert_eq!(r["samples"]["lost_ticks"], 5);
+    assert!(out.contains("drop observer"), "{out}");
+    assert!(dir.path().join("faults.png").exists(), "{out}");
+    assert!(dir.path().join("angles.png").exists(), "{out}");
+    cleanup(&run, Some(fake));
+}
+
+#[test]
+fn a_plant_that_vanishes_ends_the_run_as_plant_gone() {
+    let s = scenario();
+    let (rows, _) = simulated(&s);
+    let run = RunId::unique("mongone").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let plan_dir = tempfile::tempdir().unwrap();
+    let plan = plan_file(
+        plan_dir.path(),
+        "[[fault]]\nkind = \"kill\"\ntarget = \"plant\"\nstart_s = 0.01\n",
+    );
+    // What the launcher logs of the kill.
+    std::fs::write(
+        dir.path().join("supervisor.jsonl"),
+        "{\"t_ns\":1,\"tick\":100,\"process\":\"plant\",\"event\":{\"kind\":\"injected\",\"fault\":0,\"signal\":\"SIGKILL\"}}\n\
+         {\"t_ns\":2,\"tick\":101,\"process\":\"plant\",\"event\":{\"kind\":\"exited\",\"status\":\"signal 9 (SIGKILL)\",\"expected\":false}}\n",
+    )
+    .unwrap();
+    let _guard = RemoveOnDrop::new(run.clone());
+    let fake = FakeLoop::new(&run);
+    let mut child = spawn_monitor(&run, dir.path(), &["--no-plots", "--faults", &plan]);
+    fake.wait_for_monitor(&mut child);
+    fake.start(rows.len() as u64);
+    const SENT: u64 = 100;
+    for k in 0..SENT {
+        fake.tick(k, &rows, false, false);
+    }
+    // The plant vanishes without a stop: its publishers go.
+    let gone_at = Instant::now();
+    drop(fake);
+    let (status, out) = finish(child);
+    assert!(
+        gone_at.elapsed() < Duration::from_secs(5),
+        "the monitor took {:?} to notice\n{out}",
+        gone_at.elapsed()
+    );
+    assert_eq!(status.code(), Some(1), "{out}");
+    let r = report(dir.path());
+    assert_eq!(r["run"]["end"], "plant_gone", "{}", r["run"]);
+    assert_eq!(r["run"]["aborted"], true);
+    assert_eq!(r["run"]["n_ticks_completed"], SENT);
+    assert_eq!(r["samples"]["lost"], 0);
+    let f = &r["faults"];
+    assert_eq!(f["plant_died"]["source"], "supervisor.jsonl", "{f}");
+    assert_eq!(f["plant_died"]["tick"], 101);
+    let o = &f["faults"][0];
+    assert_eq!(o["recovered"], false);
+    assert_eq!(o["detected_by"], "launcher", "{o}");
+    let note = o["note"].as_str().unwrap();
+    assert!(
+        note.contains("the plant died: the run ended at tick 100"),
+        "{note}"
+    );
+    assert!(out.contains("the plant died at tick 101"), "{out}");
+    cleanup(&run, None);
+}
+
+#[test]
+fn a_restarted_monitor_reports_the_ticks_it_missed_and_loses_none() {
+    let s = scenario();
+    let (rows, expected_csv) = simulated(&s);
+    let n = rows.len() as u64;
+    const MISSED: u64 = 1000;
+    let run = RunId::unique("monrestart").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let _guard = RemoveOnDrop::new(run.clone());
+    let fake = FakeLoop::new(&run);
+    // The first monitor's part of the run: nobody listens.
+    fake.start(n);
+    for k in 0..MISSED {
+        fake.tick(k, &rows, false, false);
+    }
+    let mut child = spawn_monitor(&run, dir.path(), &["--no-plots", "--restarted"]);
+    fake.wait_for_monitor(&mut child);
+    for k in MISSED..n {
+        fake.tick(k, &rows, false, false);
+        if k % 500 == 499 {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+    fake.stop(n);
+    let (status, out) = finish(child);
+    let r = report(dir.path());
+    assert_eq!(r["run"]["monitor_restarted"], true, "{}", r["run"]);
+    assert_eq!(
+        r["run"]["missed_ticks"],
+        serde_json::json!([[0, MISSED]]),
+        "{}",
+        r["run"]
+    );
+    assert_eq!(r["run"]["end"], "stop");
+    let samples = &r["samples"];
+    assert_eq!(samples["lost"], 0, "{samples}");
+    assert_eq!(samples["lost_ticks"], 0, "{samples}");
+    for topic in ["measurement", "estimate", "command", "truth"] {
+        assert_eq!(samples[topic]["published"], n, "{topic}");
+        assert_eq!(samples[topic]["missed_before_start"], MISSED, "{topic}");
+        assert_eq!(samples[topic]["received"], n - MISSED, "{topic}");
+    }
+    assert_eq!(r["ticks_recorded"], n - MISSED);
+    // The trajectory is the simulation's from the first tick the monitor saw.
+    let expected: Vec<&str> = expected_csv
+        .lines()
+        .enumerate()
+        .filter(|(i, _)| *i == 0 || *i as u64 > MISSED)
+        .map(|(_, l)| l)
+        .collect();
+    assert_eq!(csv(dir.path()).lines().collect::<Vec<_>>(), expected);
+    let mut assessor = Assessor::<JOINTS>::new(s.bounds);
+    rows[MISSED as usize..]
+        .iter()
+        .for_each(|r| assessor.push(r));
+    assert_eq!(
+        status.code(),
+        Some(assessor.finish().status.exit_code()),
+        "missed ticks are not a failure\n{out}"
+    );
+    cleanup(&run, Some(fake));
 }
 
 // ---- Soak mode ----

@@ -1,0 +1,846 @@
+//! The monitor's side of fault injection: one [`TickRecord`] per tick (filled from the loop
+//! topics and the assembled rows, preallocated), the launcher's supervision log read at the
+//! end, and from them (by [`nmpc_core::fault_report::analyze`]) the `faults` section of
+//! `report.json`, the printed fault table, the fault windows of the figures and
+//! `faults.png`.
+
+use std::path::Path;
+
+use nmpc_core::fault_report::{self as fr, analyze, FaultAnalysis, TickRecord, Topic};
+use nmpc_core::faults::{
+    read_supervisor_log, FaultPlan, Process, SupervisorEvent, SupervisorEventKind, SUPERVISOR_LOG,
+};
+use nmpc_core::{Row, Scenario, JOINTS};
+use nmpc_msgs::{
+    Command, CommandStatus, Estimate, EstimateStatus, HoldReason, Measurement, PlantState, Truth,
+};
+use serde::Serialize;
+use serde_json::{json, Value};
+
+use crate::timing::{Hist, TickValues};
+
+/// The per-tick records of a run (none when off: no faults, or soak mode).
+#[derive(Debug, Default)]
+pub struct Recorder {
+    on: bool,
+    records: Vec<TickRecord>,
+}
+
+impl Recorder {
+    /// Records for ticks `0..n_ticks`, allocated here (nothing is allocated later).
+    pub fn new(n_ticks: u64) -> Self {
+        Self {
+            on: true,
+            records: vec![TickRecord::UNKNOWN; usize::try_from(n_ticks).unwrap_or(0)],
+        }
+    }
+
+    /// No records.
+    pub fn off() -> Self {
+        Self::default()
+    }
+
+    /// True when it keeps records.
+    pub fn is_on(&self) -> bool {
+        self.on
+    }
+
+    /// The records.
+    pub fn records(&self) -> &[TickRecord] {
+        &self.records
+    }
+
+    #[inline]
+    fn at(&mut self, k: u64) -> Option<&mut TickRecord> {
+        usize::try_from(k)
+            .ok()
+            .and_then(|i| self.records.get_mut(i))
+    }
+
+    /// Measurement `k` arrived.
+    #[inline]
+    pub fn on_measurement(&mut self, m: &Measurement) {
+        if let Some(r) = self.at(m.header.seq) {
+            r.mark(Topic::Measurement);
+        }
+    }
+
+    /// Estimate `k` arrived.
+    #[inline]
+    pub fn on_estimate(&mut self, e: &Estimate) {
+        if let Some(r) = self.at(e.header.seq) {
+            r.mark(Topic::Estimate);
+            r.estimate = estimate_status(e.status());
+            r.measurements_missed = u16::try_from(e.missed).unwrap_or(u16::MAX);
+        }
+    }
+
+    /// Command `k` arrived.
+    #[inline]
+    pub fn on_command(&mut self, c: &Command) {
+        if let Some(r) = self.at(c.header.seq) {
+            r.mark(Topic::Command);
+            r.command = command_status(c.status());
+        }
+    }
+
+    /// Truth `k` arrived.
+    #[inline]
+    pub fn on_truth(&mut self, t: &Truth) {
+        if let Some(r) = self.at(t.header.seq) {
+            r.mark(Topic::Truth);
+            r.deadline_miss = t.is_miss();
+            r.applied_nonfinite = t.applied_u.as_slice().iter().any(|u| !u.is_finite());
+            r.hold = hold_reason(HoldReason::from_u32(t.hold_reason));
+            r.plant_state = plant_state(PlantState::from_u32(t.plant_state));
+        }
+    }
+
+    /// Row `k` was assembled.
+    #[inline]
+    pub fn on_row(&mut self, k: u64, row: &Row<JOINTS>) {
+        if let Some(r) = self.at(k) {
+            r.set_row(row);
+        }
+    }
+}
+
+/// The values the [`crate::timing::Timing`] records go to the soak's intervals and the loop
+/// latency of each tick to its record.
+pub struct Taps<'a, T: TickValues> {
+    /// Soak mode's intervals (or nothing).
+    pub soak: &'a mut T,
+    /// The per-tick records.
+    pub records: &'a mut Recorder,
+}
+
+impl<T: TickValues> TickValues for Taps<'_, T> {
+    #[inline]
+    fn value(&mut self, h: Hist, k: u64, ns: u64) {
+        self.soak.value(h, k, ns);
+        if h == Hist::Loop {
+            if let Some(r) = self.records.at(k) {
+                r.loop_latency_us = ns as f32 / 1e3;
+            }
+        }
+    }
+}
+
+fn estimate_status(s: EstimateStatus) -> fr::EstimateStatus {
+    match s {
+        EstimateStatus::Corrected => fr::EstimateStatus::Corrected,
+        EstimateStatus::Predicted => fr::EstimateStatus::Predicted,
+        EstimateStatus::Restarted => fr::EstimateStatus::Restarted,
+    }
+}
+
+fn command_status(s: CommandStatus) -> fr::CommandStatus {
+    match s {
+        CommandStatus::Valid => fr::CommandStatus::Valid,
+        CommandStatus::Resumed => fr::CommandStatus::Resumed,
+        CommandStatus::StaleEstimate => fr::CommandStatus::StaleEstimate,
+        CommandStatus::InvalidEstimate => fr::CommandStatus::InvalidEstimate,
+    }
+}
+
+fn hold_reason(h: HoldReason) -> fr::HoldReason {
+    match h {
+        HoldReason::Applied => fr::HoldReason::Applied,
+        HoldReason::Missing => fr::HoldReason::Missing,
+        HoldReason::NotFinite => fr::HoldReason::NotFinite,
+        HoldReason::OutOfRange => fr::HoldReason::OutOfRange,
+        HoldReason::Stale => fr::HoldReason::Stale,
+        HoldReason::Rejected => fr::HoldReason::Rejected,
+    }
+}
+
+fn plant_state(s: PlantState) -> fr::PlantState {
+    match s {
+        PlantState::Normal => fr::PlantState::Normal,
+        PlantState::Holding => fr::PlantState::Holding,
+        PlantState::Safe => fr::PlantState::Safe,
+    }
+}
+
+/// The launcher's supervision log (`supervisor.jsonl` in the run's directory) as read at the
+/// end of the run.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SupervisorLog {
+    /// True when the file was there.
+    pub present: bool,
+    /// Its events.
+    pub events: Vec<SupervisorEvent>,
+    /// Lines that did not parse (a torn last line).
+    pub malformed: usize,
+    /// Why it could not be read, if it was there but unreadable.
+    pub error: Option<String>,
+}
+
+impl SupervisorLog {
+    /// Reads `dir/supervisor.jsonl`; a missing file is no log, not an error.
+    pub fn read(dir: &Path) -> Self {
+        let path = dir.join(SUPERVISOR_LOG);
+        match std::fs::read_to_string(&path) {
+            Ok(text) => {
+                let (events, malformed) = read_supervisor_log(&text);
+                Self {
+                    present: true,
+                    events,
+                    malformed,
+                    error: None,
+                }
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Self::default(),
+            Err(e) => Self {
+                error: Some(format!("reading {}: {e}", path.display())),
+                ..Self::default()
+            },
+        }
+    }
+
+    /// The launcher's record of the plant's unexpected exit, if any.
+    pub fn plant_exit(&self) -> Option<&SupervisorEvent> {
+        self.events.iter().find(|e| {
+            e.process == Process::Plant
+                && matches!(
+                    e.event,
+                    SupervisorEventKind::Exited {
+                        expected: false,
+                        ..
+                    }
+                )
+        })
+    }
+}
+
+/// How the plant died (the run ended without its stop).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlantDeath {
+    /// The tick the launcher logged, or the ticks completed when only the monitor saw it.
+    pub tick: Option<u64>,
+    /// The exit status the launcher logged.
+    pub status: Option<String>,
+    /// Who says so: `supervisor.jsonl` or `monitor` (the truth publisher vanished).
+    pub source: &'static str,
+}
+
+impl PlantDeath {
+    /// The plant's death from the log, else from the monitor's own finding that the truth
+    /// publisher vanished after `completed` ticks (`plant_gone`).
+    pub fn find(log: &SupervisorLog, plant_gone: bool, completed: u64) -> Option<Self> {
+        if let Some(e) = log.plant_exit() {
+            let status = match &e.event {
+                SupervisorEventKind::Exited { status, .. } => Some(status.clone()),
+                _ => None,
+            };
+            return Some(Self {
+                tick: e.tick,
+                status,
+                source: SUPERVISOR_LOG,
+            });
+        }
+        plant_gone.then_some(Self {
+            tick: Some(completed),
+            status: None,
+            source: "monitor",
+        })
+    }
+}
+
+/// What the monitor reports about the faults of a run.
+#[derive(Debug)]
+pub struct FaultsReport<'p> {
+    /// The run's plan.
+    pub plan: &'p FaultPlan,
+    /// The analysis (`None` in soak mode, which keeps no per-tick records).
+    pub analysis: Option<FaultAnalysis>,
+    /// The supervision log.
+    pub log: SupervisorLog,
+    /// The plant's death, if it died.
+    pub plant_death: Option<PlantDeath>,
+    /// The period, s.
+    pub h: f64,
+}
+
+impl<'p> FaultsReport<'p> {
+    /// Analyses `records` of a run of `completed` ticks of `scenario` against `plan`.
+    /// `monitor_start` is the first tick a restarted monitor saw (0 otherwise); `records`
+    /// off means no analysis (soak mode).
+    pub fn new(
+        plan: &'p FaultPlan,
+        scenario: &Scenario,
+        records: &Recorder,
+        log: SupervisorLog,
+        completed: u64,
+        monitor_start: u64,
+        plant_gone: bool,
+    ) -> Self {
+        let analysis = records.is_on().then(|| {
+            analyze(
+                records.records(),
+                plan,
+                &log.events,
+                &scenario.bounds,
+                scenario.h,
+                completed,
+                monitor_start,
+            )
+        });
+        let plant_death = PlantDeath::find(&log, plant_gone, completed);
+        Self {
+            plan,
+            analysis,
+            log,
+            plant_death,
+            h: scenario.h,
+        }
+    }
+
+    /// `Some(true)` when the faults passed ([`FaultAnalysis::passed`]), `None` when not
+    /// analysed.
+    pub fn passed(&self) -> Option<bool> {
+        self.analysis.as_ref().map(FaultAnalysis::passed)
+    }
+
+    /// The `faults` section of `report.json`.
+    pub fn section(&self) -> Value {
+        let mut m = serde_json::Map::new();
+        m.insert("plan".into(), json!(self.plan.name));
+        m.insert("source".into(), json!(self.plan.source));
+        m.insert("description".into(), json!(self.plan.description));
+        m.insert(
+            "supervisor_log".into(),
+            json!({
+                "present": self.log.present,
+                "events": self.log.events.len(),
+                "malformed_lines": self.log.malformed,
+                "error": self.log.error,
+            }),
+        );
+        m.insert(
+            "plant_died".into(),
+            serde_json::to_value(&self.plant_death).unwrap_or(Value::Null),
+        );
+        match &self.analysis {
+            Some(a) => {
+                m.insert("analyzed".into(), json!(true));
+                let v = serde_json::to_value(a).unwrap_or(Value::Null);
+                if let Value::Object(fields) = v {
+                    m.extend(fields);
+                }
+                m.insert("passed".into(), json!(a.passed()));
+            }
+            None => {
+                m.insert("analyzed".into(), json!(false));
+                m.insert(
+                    "reason".into(),
+                    json!("soak mode keeps no per-tick records: no fault analysis"),
+                );
+            }
+        }
+        Value::Object(m)
+    }
+
+    /// The windows of the figures: fault `i` from its injection to its recovery (else the
+    /// end of its action, else the end of its window), labelled `fault i: kind target`.
+    pub fn windows(&self) -> Vec<nmpc_plot::Window> {
+        let Some(a) = &self.analysis else {
+            return Vec::new();
+        };
+        a.faults
+            .iter()
+            .map(|o| {
+                let end = o
+                    .recovered_tick
+                    .or(o.ended_tick)
+                    .unwrap_or(o.window_end_tick)
+                    .max(o.injected_tick + 1);
+                nmpc_plot::Window::new(
+                    o.injected_tick as f64 * self.h,
+                    end as f64 * self.h,
+                    format!("fault {}: {} {}", o.index, o.kind, o.target),
+                )
+            })
+            .collect()
+    }
+
+    /// The printed fault table: one line per fault, then the run-level checks.
+    pub fn table(&self) -> String {
+        let mut s = String::new();
+        let n = self.plan.faults.len();
+        let log = if self.log.present {
+            format!("{} events in {SUPERVISOR_LOG}", self.log.events.len())
+        } else {
+            format!("no {SUPERVISOR_LOG}")
+        };
+        let Some(a) = &self.analysis else {
+            s.push_str(&format!(
+                "faults   plan {:?} ({}): {n} fault(s), not analysed in soak mode; {log}\n",
+                self.plan.name, self.plan.source
+            ));
+            return s;
+        };
+        let recovered = a.faults.iter().filter(|o| o.recovered).count();
+        s.push_str(&format!(
+            "faults   plan {:?} ({}): {n} fault(s), {recovered} recovered; {log}\n",
+            self.plan.name, self.plan.source
+        ));
+        s.push_str(&format!(
+            "{:>3}  {:<20}{:>9}  {:<11}{:>7}{:>12}{:>11}{:>11}{:>11}{:>8}{:>6}{:>7}  {}\n",
+            "#",
+            "fault",
+            "injected",
+            "detected by",
+            "+ticks",
+            "recovery ms",
+            "track max",
+            "obs q max",
+            "obs v max",
+            "misses",
+            "safe",
+            "lost",
+            "recovered"
+        ));
+        for o in &a.faults {
+            s.push_str(&format!(
+                "{:>3}  {:<20}{:>9}  {:<11}{:>7}{:>12}{}{}{}{:>8}{:>6}{:>7}  {}\n",
+                o.index,
+                format!("{} {}", o.kind, o.target),
+                o.injected_tick,
+                o.detected_by.as_deref().unwrap_or("-"),
+                o.detection_latency_ticks
+                    .map_or_else(|| "-".to_string(), |t| t.to_string()),
+                o.recovery_s
+                    .map_or_else(|| "-".to_string(), |r| format!("{:.3}", r * 1e3)),
+                fmt_err(o.max_tracking_error_rad),
+                fmt_err(o.max_observer_angle_error_rad),
+                fmt_err(o.max_observer_velocity_error_rad_s),
+                o.deadline_misses,
+                o.safe_state_ticks,
+                o.samples_lost.total(),
+                if o.recovered { "yes" } else { "no" }
+            ));
+            if !o.note.is_empty() {
+                s.push_str(&format!("     note: {}\n", o.note));
+            }
+        }
+        let b = &a.bounds_outside_faults;
+        let g = &a.unexplained_gaps;
+        s.push_str(&format!(
+            "outside the faults: bounds {} ({} ticks checked{}), unexplained gaps {} (measurement {}, estimate {}, command {}, truth {}), non-finite torques applied {}, safe-state ticks in the run {}\n",
+            if b.held { "held" } else { "VIOLATED" },
+            b.checked_ticks,
+            b.first_violating_tick
+                .map_or_else(String::new, |k| format!(", {} over, first at tick {k}", b.violating_ticks)),
+            g.total,
+            g.per_topic.measurement,
+            g.per_topic.estimate,
+            g.per_topic.command,
+            g.per_topic.truth,
+            a.nonfinite_applied,
+            a.safe_state_ticks
+        ));
+        if let Some(d) = &self.plant_death {
+            s.push_str(&format!(
+                "the plant died{}{} (from {})\n",
+                d.tick.map_or_else(String::new, |k| format!(" at tick {k}")),
+                d.status
+                    .as_ref()
+                    .map_or_else(String::new, |st| format!(": {st}")),
+                d.source
+            ));
+        }
+        s
+    }
+}
+
+/// An error maximum in a table cell: `-` when unknown.
+fn fmt_err(v: f64) -> String {
+    if v.is_nan() {
+        format!("{:>11}", "-")
+    } else {
+        format!("{v:>11.2e}")
+    }
+}
+
+/// `faults.png`: the loop latency per tick, and the tracking and observer errors per tick on
+/// a log axis, against time, with the fault windows shaded.
+pub fn plot_faults(
+    path: &Path,
+    title: &str,
+    records: &[TickRecord],
+    h: f64,
+    windows: &[nmpc_plot::Window],
+) -> Result<(), nmpc_plot::PlotError> {
+    let t = |k: usize| k as f64 * h;
+    let series = |get: fn(&TickRecord) -> f32| -> Vec<(f64, f64)> {
+        records
+            .iter()
+            .enumerate()
+            .map(|(k, r)| (t(k), f64::from(get(r))))
+            .collect()
+    };
+    let panels = [
+        nmpc_plot::TracePanel {
+            caption: "loop latency per tick (a missed tick: its latency as recorded)".into(),
+            y_label: "latency [us]".into(),
+            series: vec![("loop".into(), series(|r| r.loop_latency_us))],
+            log_y: false,
+        },
+        nmpc_plot::TracePanel {
+            caption: "errors per tick, max over the joints".into(),
+            y_label: "error [rad, rad/s]".into(),
+            series: vec![
+                (
+                    "tracking |q - qr| [rad]".into(),
+                    series(|r| r.tracking_error),
+                ),
+                (
+                    "observer |q^ - q| [rad]".into(),
+                    series(|r| r.observer_angle_error),
+                ),
+                (
+                    "observer |v^ - q'| [rad/s]".into(),
+                    series(|r| r.observer_velocity_error),
+                ),
+            ],
+            log_y: true,
+        },
+    ];
+    nmpc_plot::plot_traces(path, title, &panels, windows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::timing::Timing;
+    use nmpc_core::{Vector, DEFAULT_SCENARIO};
+    use nmpc_msgs::{Header, JointVec};
+
+    const N: u64 = 3000;
+
+    fn scenario() -> Scenario {
+        let mut s = Scenario::load(DEFAULT_SCENARIO)
+            .unwrap()
+            .with_duration(N as f64 * 1e-4)
+            .unwrap();
+        // Bounds over the whole (short) run.
+        s.bounds.window_start_s = 0.0;
+        s
+    }
+
+    fn plan(s: &Scenario, text: &str) -> FaultPlan {
+        FaultPlan::from_toml(text, "plan.toml", "drop", s.h, N as f64 * s.h).unwrap()
+    }
+
+    fn row(s: &Scenario, k: u64, err: f64) -> Row<JOINTS> {
+        let t = s.time_of(k);
+        let r = s.reference.at(t);
+        Row {
+            t,
+            q: r.q + Vector::<JOINTS>::repeat(err),
+            dq: r.dq,
+            qhat: r.q + Vector::<JOINTS>::repeat(err),
+            dqhat: r.dq,
+            qr: r.q,
+            dqr: r.dq,
+            u: Vector::<JOINTS>::zeros(),
+            eta: Vector::<JOINTS>::zeros(),
+        }
+    }
+
+    /// A run of `N` ticks through the recorder as the monitor feeds it; the observer drops
+    /// its output over `drop` (so there is no command either, the plant holds and then goes
+    /// safe after 10 ticks), and the tracking error is `after` for 50 ticks after it.
+    fn recorded(s: &Scenario, drop: std::ops::Range<u64>, after: f64) -> Recorder {
+        let mut rec = Recorder::new(N);
+        for k in 0..N {
+            let h = Header::new(k, k * 100_000);
+            rec.on_measurement(&Measurement {
+                header: h,
+                ..Measurement::default()
+            });
+            let dropped = drop.contains(&k);
+            if !dropped {
+                rec.on_estimate(&Estimate {
+                    header: h,
+                    missed: u32::from(k == drop.end),
+                    ..Estimate::default()
+                });
+                rec.on_command(&Command {
+                    header: h,
+                    ..Command::default()
+                });
+            }
+            let streak = if dropped { k - drop.start + 1 } else { 0 };
+            rec.on_truth(&Truth {
+                header: h,
+                applied_u: JointVec::from([1.0, 2.0]),
+                deadline_miss: u32::from(dropped),
+                hold_reason: if dropped {
+                    HoldReason::Missing as u32
+                } else {
+                    HoldReason::Applied as u32
+                },
+                plant_state: match streak {
+                    0 => PlantState::Normal as u32,
+                    1..=10 => PlantState::Holding as u32,
+                    _ => PlantState::Safe as u32,
+                },
+                invalid_streak: streak as u32,
+                ..Truth::default()
+            });
+            if !dropped {
+                let e = if (drop.end..drop.end + 50).contains(&k) {
+                    after
+                } else {
+                    1e-6
+                };
+                rec.on_row(k, &row(s, k, e));
+            }
+        }
+        rec
+    }
+
+    #[test]
+    fn the_recorder_reads_the_messages_and_the_rows() {
+        let s = scenario();
+        let mut rec = Recorder::new(4);
+        let h = Header::new(1, 0);
+        rec.on_estimate(&Estimate {
+            header: h,
+            status: EstimateStatus::Predicted as u32,
+            missed: 70_000,
+            ..Estimate::default()
+        });
+        rec.on_command(&Command {
+            header: h,
+            status: CommandStatus::StaleEstimate as u32,
+            ..Command::default()
+        });
+        rec.on_truth(&Truth {
+            header: h,
+            applied_u: JointVec::from([f64::NAN, 0.0]),
+            hold_reason: HoldReason::Rejected as u32,
+            plant_state: PlantState::Safe as u32,
+            ..Truth::default()
+        });
+        rec.on_row(1, &row(&s, 1, 2e-3));
+        // Beyond the records: ignored, no panic.
+        rec.on_truth(&Truth {
+            header: Header::new(99, 0),
+            ..Truth::default()
+        });
+        let r = rec.records()[1];
+        assert!(r.arrived(Topic::Estimate) && r.arrived(Topic::Command) && r.arrived(Topic::Truth));
+        assert!(!r.arrived(Topic::Measurement));
+        assert_eq!(r.estimate, fr::EstimateStatus::Predicted);
+        assert_eq!(r.measurements_missed, u16::MAX);
+        assert_eq!(r.command, fr::CommandStatus::StaleEstimate);
+        assert_eq!(r.hold, fr::HoldReason::Rejected);
+        assert_eq!(r.plant_state, fr::PlantState::Safe);
+        assert!(r.applied_nonfinite);
+        assert!((f64::from(r.tracking_error) - 2e-3).abs() < 1e-9);
+        let r0 = rec.records()[0];
+        assert!(!r0.errors_known() && Topic::ALL.iter().all(|&t| !r0.arrived(t)));
+
+        // The loop latency comes through the timing's tap.
+        let mut timing = Timing::new(80_000, 100_000);
+        let mut none = ();
+        timing.on_truth_with(
+            &Truth {
+                header: Header::new(2, 0),
+                measurement_published_ns: 1_000,
+                command_received_ns: 31_000,
+                ..Truth::default()
+            },
+            &mut Taps {
+                soak: &mut none,
+                records: &mut rec,
+            },
+        );
+        assert!((rec.records()[2].loop_latency_us - 30.0).abs() < 0.05);
+        assert!(!Recorder::off().is_on());
+    }
+
+    #[test]
+    fn the_faults_section_the_table_and_the_windows_of_a_recovered_drop() {
+        let s = scenario();
+        let p = plan(
+            &s,
+            "[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 0.1\nticks = 20\n",
+        );
+        let rec = recorded(&s, 1000..1020, 5e-4);
+        let f = FaultsReport::new(&p, &s, &rec, SupervisorLog::default(), N, 0, false);
+        assert_eq!(f.passed(), Some(true));
+        let v = f.section();
+        for key in [
+            "plan",
+            "source",
+            "supervisor_log",
+            "plant_died",
+            "analyzed",
+            "faults",
+            "unexplained_gaps",
+            "nonfinite_applied",
+            "safe_state_ticks",
+            "bounds_outside_faults",
+            "all_recovered",
+            "passed",
+        ] {
+            assert!(v.get(key).is_some(), "{key} in {v}");
+        }
+        assert_eq!(v["plan"], "drop");
+        assert_eq!(v["source"], "plan.toml");
+        assert_eq!(v["supervisor_log"]["present"], false);
+        assert_eq!(v["plant_died"], Value::Null);
+        assert_eq!(v["analyzed"], true);
+        assert_eq!(v["passed"], true);
+        assert_eq!(v["all_recovered"], true);
+        assert_eq!(v["nonfinite_applied"], 0);
+        assert_eq!(v["safe_state_ticks"], 10);
+        assert_eq!(v["unexplained_gaps"]["total"], 0);
+        assert_eq!(v["unexplained_gaps"]["per_topic"]["estimate"], 0);
+        assert_eq!(v["bounds_outside_faults"]["held"], true);
+        let o = &v["faults"][0];
+        assert_eq!(o["kind"], "drop");
+        assert_eq!(o["target"], "observer");
+        assert_eq!(o["injected_tick"], 1000);
+        assert_eq!(o["ended_tick"], 1020);
+        assert_eq!(o["detected_by"], "plant");
+        assert_eq!(o["detection_latency_ticks"], 0);
+        // 50 ticks beyond the bounds after the drop: recovered 70 ticks after the injection.
+        assert_eq!(o["recovered_tick"], 1070);
+        assert_eq!(o["recovered"], true);
+        assert_eq!(o["deadline_misses"], 20);
+        assert_eq!(o["safe_state_ticks"], 10);
+        assert_eq!(o["observer_predicted_ticks"], 1);
+        assert_eq!(o["samples_lost"]["estimate"], 20);
+        assert_eq!(o["samples_lost"]["command"], 20);
+        assert_eq!(o["window_end_tick"], N);
+
+        let t = f.table();
+        assert!(
+            t.contains("plan \"drop\" (plan.toml): 1 fault(s), 1 recovered"),
+            "{t}"
+        );
+        let line = t
+            .lines()
+            .find(|l| l.contains("drop observer"))
+            .unwrap_or_else(|| panic!("{t}"));
+        for cell in ["1000", "plant", "7.000", "5.00e-4", "20", "10", "40", "yes"] {
+            assert!(line.contains(cell), "{cell} in {line}");
+        }
+        assert!(t.contains("outside the faults: bounds held"), "{t}");
+
+        let w = f.windows();
+        assert_eq!(w.len(), 1);
+        assert!((w[0].start_s - 0.1).abs() < 1e-12 && (w[0].end_s - 0.107).abs() < 1e-12);
+        assert_eq!(w[0].label, "fault 0: drop observer");
+
+        // Not recovered by the end: the run fails, and the table says no.
+        let rec = recorded(&s, 1000..1020, 5e-4);
+        let p = plan(
+            &s,
+            "[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 0.1\nticks = 20\n\
+             [[fault]]\nkind = \"delay\"\ntarget = \"controller\"\nstart_s = 0.1025\nticks = 1\nextra_us = 5\n",
+        );
+        let f = FaultsReport::new(&p, &s, &rec, SupervisorLog::default(), N, 0, false);
+        assert_eq!(f.passed(), Some(false));
+        let t = f.table();
+        assert!(
+            t.lines()
+                .any(|l| l.contains("drop observer") && l.ends_with("no")),
+            "{t}"
+        );
+        assert!(
+            t.contains("note: not recovered by the end of its window"),
+            "{t}"
+        );
+    }
+
+    #[test]
+    fn a_dead_plant_and_soak_mode_are_said_so() {
+        let s = scenario();
+        let p = plan(
+            &s,
+            "[[fault]]\nkind = \"kill\"\ntarget = \"plant\"\nstart_s = 0.1\n",
+        );
+        let line = |e: SupervisorEventKind| SupervisorEvent {
+            t_ns: 0,
+            tick: Some(1001),
+            process: Process::Plant,
+            event: e,
+        };
+        let log = SupervisorLog {
+            present: true,
+            events: vec![line(SupervisorEventKind::Exited {
+                status: "signal 9 (SIGKILL)".into(),
+                expected: false,
+            })],
+            malformed: 1,
+            error: None,
+        };
+        let rec = recorded(&s, 0..0, 0.0);
+        let f = FaultsReport::new(&p, &s, &rec, log, 1001, 0, true);
+        assert_eq!(f.passed(), Some(false));
+        let v = f.section();
+        assert_eq!(v["plant_died"]["tick"], 1001);
+        assert_eq!(v["plant_died"]["status"], "signal 9 (SIGKILL)");
+        assert_eq!(v["plant_died"]["source"], "supervisor.jsonl");
+        assert_eq!(v["supervisor_log"]["malformed_lines"], 1);
+        let note = v["faults"][0]["note"].as_str().unwrap();
+        assert!(
+            note.contains("the plant died: the run ended at tick 1001"),
+            "{note}"
+        );
+        assert!(
+            f.table().contains(
+                "the plant died at tick 1001: signal 9 (SIGKILL) (from supervisor.jsonl)"
+            ),
+            "{}",
+            f.table()
+        );
+        // Without the log, the monitor's own finding.
+        let f = FaultsReport::new(&p, &s, &rec, SupervisorLog::default(), 1001, 0, true);
+        assert_eq!(f.section()["plant_died"]["source"], "monitor");
+
+        let f = FaultsReport::new(
+            &p,
+            &s,
+            &Recorder::off(),
+            SupervisorLog::default(),
+            N,
+            0,
+            false,
+        );
+        assert_eq!(f.passed(), None);
+        assert_eq!(f.section()["analyzed"], false);
+        assert!(f.windows().is_empty());
+        assert!(
+            f.table().contains("not analysed in soak mode"),
+            "{}",
+            f.table()
+        );
+    }
+
+    #[test]
+    fn the_supervisor_log_is_read_from_the_run_directory() {
+        let dir = tempfile::tempdir().unwrap();
+        let log = SupervisorLog::read(dir.path());
+        assert!(!log.present && log.events.is_empty() && log.error.is_none());
+        let e = SupervisorEvent {
+            t_ns: 7,
+            tick: Some(3),
+            process: Process::Observer,
+            event: SupervisorEventKind::Continued { fault: 0 },
+        };
+        let text = format!("{}\n{{\"t_ns\": 1", serde_json::to_string(&e).unwrap());
+        std::fs::write(dir.path().join(SUPERVISOR_LOG), text).unwrap();
+        let log = SupervisorLog::read(dir.path());
+        assert!(log.present);
+        assert_eq!(log.events, vec![e]);
+        assert_eq!(log.malformed, 1);
+        assert!(log.plant_exit().is_none());
+    }
+}
