@@ -157,9 +157,12 @@ pub fn run(args: &BenchArgs) -> ExitCode {
 
 fn bench(args: &BenchArgs) -> Result<u8> {
     let secs = args.duration.as_secs_f64();
-    nmpc_core::Scenario::load(&args.scenario)
+    let scenario = nmpc_core::Scenario::load(&args.scenario)
         .and_then(|s| s.with_duration(secs))
         .map_err(|e| anyhow::anyhow!("{e}"))?;
+    // The scenario's own fault plan, if it has one (each child reads it from the scenario).
+    let faults =
+        nmpc_core::faults::FaultPlan::of_scenario(&scenario).map_err(|e| anyhow::anyhow!("{e}"))?;
     let dir = args
         .out
         .clone()
@@ -195,6 +198,8 @@ fn bench(args: &BenchArgs) -> Result<u8> {
             no_plots: true,
             monitor_extra: vec![],
             plant_extra: c.plant_extra.clone(),
+            faults: faults.clone(),
+            faults_file: None,
         };
         let mut cpu: BTreeMap<String, f64> = BTreeMap::new();
         let mut last_sample = std::time::Instant::now();

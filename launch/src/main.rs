@@ -2,7 +2,9 @@
 //!
 //! - `launch scenarios`: the built-in scenarios.
 //! - `launch simulate`: the whole algorithm in one process, no IPC (the reference).
-//! - `launch run`: the four processes over iceoryx2 (the default when no command is given).
+//! - `launch run`: the four processes over iceoryx2 (the default when no command is given),
+//!   optionally with a fault plan (`--faults NAME|FILE`).
+//! - `launch faults`: the shipped fault plans.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -10,10 +12,12 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod faults;
 mod output;
 mod run;
 mod simulate;
 mod soak;
+mod supervise;
 
 /// Exit code for bad arguments or a bad scenario file.
 pub const EXIT_USAGE: u8 = 2;
@@ -34,6 +38,8 @@ struct Cli {
 enum Command {
     /// List the built-in scenarios.
     Scenarios,
+    /// List the shipped fault plans (for `launch run --faults NAME`).
+    Faults,
     /// Run a scenario in one process with no IPC: the reference the other modes are held to.
     Simulate(SimulateArgs),
     /// Run a scenario as four processes over iceoryx2 (plant, observer, controller, monitor).
@@ -94,6 +100,28 @@ fn main() -> ExitCode {
                     ""
                 };
                 println!("{name:<28} {desc}{mark}");
+            }
+            ExitCode::SUCCESS
+        }
+        Command::Faults => {
+            let scenario = nmpc_core::Scenario::load(nmpc_core::DEFAULT_SCENARIO);
+            for (name, text) in faults::SHIPPED {
+                let desc = scenario
+                    .as_ref()
+                    .map_err(|e| e.to_string())
+                    .and_then(|s| {
+                        nmpc_core::faults::FaultPlan::from_toml(
+                            text,
+                            &format!("faults:{name}"),
+                            name,
+                            s.h,
+                            s.ticks as f64 * s.h,
+                        )
+                        .map_err(|e| e.to_string())
+                    })
+                    .map(|p| p.description)
+                    .unwrap_or_else(|e| format!("(invalid: {e})"));
+                println!("{name:<20} {desc}");
             }
             ExitCode::SUCCESS
         }

@@ -1,16 +1,19 @@
 //! `launch run`: starts the four processes of the loop, supervises them, and cleans up.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitCode, ExitStatus, Stdio};
+use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
+use nmpc_core::faults::{FaultPlan, Process};
 use nmpc_msgs::RunId;
 use serde::Deserialize;
-use tracing::{info, warn};
+use tracing::{error, info, warn};
 
+use crate::faults::{RunFaults, SupervisorLog};
 use crate::output::{load_scenario, out_dir};
+use crate::supervise::{remove_stale_restart_files, Proc, Supervisor};
 use crate::{ScenarioArgs, EXIT_USAGE};
 
 /// Timing mode of a run.
@@ -53,6 +56,11 @@ pub struct RunArgs {
     /// Run id (names the iceoryx2 prefix); default: a unique one.
     #[arg(long)]
     pub run_id: Option<String>,
+    /// A fault plan: a shipped plan's name (`launch faults` lists them) or a TOML file. It
+    /// replaces the scenario's own `[[fault]]` plan; every process gets it as
+    /// `--faults <out>/faults.toml`. Lockstep runs take delay and corrupt faults only.
+    #[arg(long, value_name = "NAME|FILE")]
+    pub faults: Option<String>,
 }
 
 /// Placement and scheduling of one process.
@@ -217,71 +225,6 @@ fn install_signal_handlers() {
     }
 }
 
-/// Where the process binaries are: beside this one.
-fn binary(name: &str) -> Result<PathBuf> {
-    let exe = std::env::current_exe().context("locating the launch binary")?;
-    let dir = exe.parent().context("the launch binary has no directory")?;
-    let path = dir.join(name);
-    if !path.exists() {
-        bail!(
-            "{} not found beside {}: build every binary first (cargo build --release --workspace --bins)",
-            path.display(),
-            exe.display()
-        );
-    }
-    Ok(path)
-}
-
-/// One started process.
-struct Proc {
-    name: &'static str,
-    child: Child,
-    status: Option<ExitStatus>,
-}
-
-impl Proc {
-    fn poll(&mut self) -> Option<ExitStatus> {
-        if self.status.is_none() {
-            if let Ok(Some(s)) = self.child.try_wait() {
-                self.status = Some(s);
-            }
-        }
-        self.status
-    }
-
-    fn signal(&mut self, sig: libc::c_int) {
-        if self.poll().is_none() {
-            // SAFETY: kill(2) on our own child's pid.
-            unsafe {
-                libc::kill(self.child.id() as libc::pid_t, sig);
-            }
-        }
-    }
-
-    fn wait_for(&mut self, timeout: Duration) -> Option<ExitStatus> {
-        let end = Instant::now() + timeout;
-        while Instant::now() < end {
-            if let Some(s) = self.poll() {
-                return Some(s);
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        self.poll()
-    }
-
-    fn stop(&mut self, grace: Duration) -> ExitStatus {
-        self.signal(libc::SIGTERM);
-        if let Some(s) = self.wait_for(grace) {
-            return s;
-        }
-        warn!(process = self.name, "did not stop on SIGTERM; killing it");
-        let _ = self.child.kill();
-        let s = self.child.wait().expect("waiting for a killed child");
-        self.status = Some(s);
-        s
-    }
-}
-
 /// Runs the command: 0 when the bounds held, 1 when not (or the run failed), 2 on bad input.
 pub fn run(args: &RunArgs) -> ExitCode {
     let scenario = match load_scenario(&args.common) {
@@ -304,7 +247,14 @@ pub fn run(args: &RunArgs) -> ExitCode {
     } else {
         RtPlan::default_for(available_cpus())
     };
-    match supervise(args, &scenario, &plan) {
+    let faults = match crate::faults::resolve(args.faults.as_deref(), &scenario, args.mode) {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(EXIT_USAGE);
+        }
+    };
+    match supervise(args, &scenario, &plan, faults) {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
             eprintln!("error: {e:#}");
@@ -313,8 +263,15 @@ pub fn run(args: &RunArgs) -> ExitCode {
     }
 }
 
-fn supervise(args: &RunArgs, scenario: &nmpc_core::Scenario, plan: &RtPlan) -> Result<u8> {
+fn supervise(
+    args: &RunArgs,
+    scenario: &nmpc_core::Scenario,
+    plan: &RtPlan,
+    faults: RunFaults,
+) -> Result<u8> {
     let dir = out_dir(&args.common, scenario, args.mode.name())?;
+    let faults_file = crate::faults::write_plan(&dir, faults.text.as_deref())
+        .with_context(|| format!("writing {}", dir.join(crate::faults::PLAN_FILE).display()))?;
     let run = match &args.run_id {
         Some(id) => RunId::new(id).with_context(|| format!("--run-id {id:?}"))?,
         None => RunId::unique("r").context("making a run id")?,
@@ -329,7 +286,23 @@ fn supervise(args: &RunArgs, scenario: &nmpc_core::Scenario, plan: &RtPlan) -> R
         no_plots: args.no_plots,
         monitor_extra: Vec::new(),
         plant_extra: Vec::new(),
+        faults: faults.plan,
+        faults_file,
     };
+    if !spec.faults.faults.is_empty() {
+        let f = &spec.faults;
+        let desc = if f.description.is_empty() {
+            String::new()
+        } else {
+            format!(": {}", f.description)
+        };
+        info!(
+            "fault plan {} ({}, {} fault(s)){desc}",
+            f.name,
+            f.source,
+            f.faults.len()
+        );
+    }
     info!(scenario = %scenario.file.name, ticks = scenario.ticks, "starting the loop");
     Ok(launch_loop(&spec, &mut |_| {})?.code)
 }
@@ -355,6 +328,12 @@ pub struct LaunchSpec {
     pub monitor_extra: Vec<String>,
     /// Extra plant arguments.
     pub plant_extra: Vec<String>,
+    /// The run's fault plan (validated against the scenario): the launcher injects its kill
+    /// and stop faults and applies its restart policies.
+    pub faults: FaultPlan,
+    /// Passed to every child as `--faults FILE` (none: the scenario's own plan applies and
+    /// each child reads it from the scenario).
+    pub faults_file: Option<PathBuf>,
 }
 
 /// A started process, as the supervision hook sees it.
@@ -378,10 +357,22 @@ pub struct LaunchOutcome {
 }
 
 /// Starts the four processes, supervises them until the plant ends the run (calling `hook`
-/// about every 10 ms with the processes), stops the rest, and removes the run's shared memory.
+/// every 2 to 10 ms with the processes), stops the rest, and removes the run's shared memory.
+///
+/// Supervision ([`Supervisor`]): the plan's kill and stop faults are sent on time, crashed
+/// processes are respawned as the plan's restart policies say, and every event goes to
+/// `<dir>/supervisor.jsonl`. The code is the monitor's (0 bounds held, 1 not), or 1 when the
+/// plant died or the run failed otherwise.
 pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Result<LaunchOutcome> {
     let (plan, run, dir, mode) = (&spec.plan, &spec.run, &spec.dir, spec.mode.name());
     write_iox2_config(dir, run)?;
+    let log = SupervisorLog::create(dir).with_context(|| {
+        format!(
+            "creating {}",
+            dir.join(nmpc_core::faults::SUPERVISOR_LOG).display()
+        )
+    })?;
+    remove_stale_restart_files(dir);
     if available_cpus() < 2 {
         warn!("one CPU only: every process shares it; expect deadline misses");
     }
@@ -422,6 +413,9 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
         if let (Some(ns), None) = (plan.timer_slack_ns, rt.priority) {
             a.extend(["--timer-slack-ns".into(), ns.to_string()]);
         }
+        if let Some(f) = &spec.faults_file {
+            a.extend(["--faults".into(), f.display().to_string()]);
+        }
         a
     };
     let mut monitor_args = common(&plan.monitor);
@@ -441,111 +435,57 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
 
     info!(run = run.as_str(), mode, out = %dir.display(), "starting plant, observer, controller and monitor");
     let started = Instant::now();
-    let spawn = |name: &'static str, bin: &str, argv: Vec<String>| -> Result<Proc> {
-        let mut cmd = Command::new(binary(bin)?);
-        cmd.args(&argv).stdin(Stdio::null());
-        // A launcher that dies (even by SIGKILL) ends its run: each child gets SIGTERM, the
-        // plant stops after its tick and the monitor writes what it has.
-        // SAFETY: prctl is async-signal-safe and touches only the child being exec'd.
-        unsafe {
-            use std::os::unix::process::CommandExt;
-            cmd.pre_exec(|| {
-                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong) != 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-                Ok(())
-            });
-        }
-        let child = cmd.spawn().with_context(|| format!("starting {bin}"))?;
-        Ok(Proc {
-            name,
-            child,
-            status: None,
-        })
-    };
     let mut procs = Vec::new();
-    let result = (|| -> Result<()> {
-        procs.push(spawn("monitor", "monitor", monitor_args)?);
-        procs.push(spawn(
-            "controller",
+    let spawned = (|| -> Result<()> {
+        procs.push(Proc::start(Process::Monitor, "monitor", monitor_args)?);
+        procs.push(Proc::start(
+            Process::Controller,
             "controller-proc",
             common(&plan.controller),
         )?);
-        procs.push(spawn("observer", "observer-proc", common(&plan.observer))?);
-        procs.push(spawn("plant", "plant-proc", plant_args)?);
+        procs.push(Proc::start(
+            Process::Observer,
+            "observer-proc",
+            common(&plan.observer),
+        )?);
+        procs.push(Proc::start(Process::Plant, "plant-proc", plant_args)?);
         Ok(())
     })();
-    if let Err(e) = result {
+    if let Err(e) = spawned {
         for p in &mut procs {
             p.stop(Duration::from_secs(2));
         }
         cleanup(run);
         return Err(e);
     }
-    let infos = |procs: &mut [Proc]| -> Vec<ChildInfo> {
-        procs
-            .iter_mut()
-            .map(|p| ChildInfo {
-                name: p.name,
-                pid: p.child.id(),
-                running: p.poll().is_none(),
-            })
-            .collect()
-    };
-    let mut forwarded = false;
-    let mut reported = [false; 4];
-    // Supervise until the plant ends the run.
-    let plant_status = loop {
-        if let Some(s) = procs[3].poll() {
-            break s;
-        }
-        if STOP.load(Ordering::SeqCst) && !forwarded {
-            info!("stop requested: ending the run after the current tick");
-            procs[3].signal(libc::SIGTERM);
-            forwarded = true;
-        }
-        for (i, p) in procs[..3].iter_mut().enumerate() {
-            if !reported[i] {
-                if let Some(s) = p.poll() {
-                    warn!(process = p.name, status = %s, "exited before the plant ended the run");
-                    reported[i] = true;
-                }
-            }
-        }
-        hook(&infos(&mut procs));
-        std::thread::sleep(Duration::from_millis(10));
-    };
-    hook(&infos(&mut procs));
-    let [monitor, controller, observer, _plant] = procs.as_mut_slice() else {
-        unreachable!("four processes were started")
-    };
-    if !plant_status.success() {
-        warn!(status = %plant_status, "the plant ended the run with a failure");
-    }
-    // The monitor drains and writes its outputs after the plant's stop; a plant that died
-    // without one leaves the monitor waiting: tell it to finish.
-    let grace = Duration::from_secs(if plant_status.success() { 120 } else { 2 });
-    let monitor_status = match monitor.wait_for(grace) {
-        Some(s) => s,
-        None => monitor.stop(Duration::from_secs(60)),
-    };
-    for p in [&mut *controller, &mut *observer] {
-        let s = p.stop(Duration::from_secs(2));
-        if !s.success() {
-            warn!(process = p.name, status = %s, "exited with a failure");
-        }
-    }
+    let mut sup = Supervisor::new(procs, &spec.faults, dir, run, log);
+    sup.watch_control();
+    // Ours again, whatever iceoryx2 may have installed for its node.
+    install_signal_handlers();
+    let plant_status = sup.until_plant_ends(&|| STOP.load(Ordering::SeqCst), hook);
+    let infos = sup.infos();
+    hook(&infos);
+    let monitor_status = sup.finish(plant_status);
+    let failure = sup.failure().map(str::to_string);
+    sup.release_ipc();
     let wall = started.elapsed();
     cleanup(run);
     info!(wall_s = wall.as_secs_f64(), out = %dir.display(), "run finished");
-    let code = if !plant_status.success() {
+    let code = if let Some(why) = failure {
+        error!("the run failed: {why}");
+        1
+    } else if !plant_status.success() {
         1
     } else {
-        match monitor_status.code() {
+        match monitor_status.and_then(|s| s.code()) {
             Some(0) => 0,
             Some(1) => 1,
-            other => {
-                warn!(?other, "the monitor failed");
+            _ => {
+                warn!(
+                    "the monitor failed ({})",
+                    monitor_status
+                        .map_or_else(|| "not reaped".to_string(), crate::faults::status_text)
+                );
                 1
             }
         }

@@ -285,6 +285,9 @@ fn soak(args: &SoakArgs) -> Result<u8> {
             args.interval.as_secs_f64().to_string(),
         ],
         plant_extra: Vec::new(),
+        faults: nmpc_core::faults::FaultPlan::of_scenario(&scenario)
+            .map_err(|e| anyhow::anyhow!("{e}"))?,
+        faults_file: None,
     };
     let stress = if args.stress {
         Some(start_stress(args.duration)?)

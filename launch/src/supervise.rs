@@ -1,0 +1,761 @@
+//! Supervision of a run's four processes: polling them, injecting the plan's signal faults on
+//! time, respawning the ones that crash, and the end of the run. Every event goes to the
+//! supervision log ([`SupervisorLog`]) and to the console.
+//!
+//! The launcher is not real-time: it sleeps (`clock_nanosleep` to an absolute time) until the
+//! next due action or 2 ms while anything is pending, 10 ms otherwise; nothing here blocks
+//! for long, and every wait is bounded.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use nmpc_core::faults::{FaultAction, FaultPlan, Process, SupervisorEvent, SupervisorEventKind};
+use nmpc_msgs::iceoryx2::prelude::Node;
+use nmpc_msgs::{Control, ControlCommand, RunId, Subscriber, SubscriberOptions, Svc, TimingMode};
+use tracing::{debug, error, info, warn};
+
+use crate::faults::{decide, status_text, wake_at, Decision, Due, Schedule, Start, SupervisorLog};
+use crate::run::ChildInfo;
+
+/// Where the process binaries are: beside this one.
+pub fn binary(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("locating the launch binary")?;
+    let dir = exe.parent().context("the launch binary has no directory")?;
+    let path = dir.join(name);
+    if !path.exists() {
+        anyhow::bail!(
+            "{} not found beside {}: build every binary first (cargo build --release --workspace --bins)",
+            path.display(),
+            exe.display()
+        );
+    }
+    Ok(path)
+}
+
+fn spawn_child(bin: &str, argv: &[String]) -> Result<Child> {
+    let mut cmd = Command::new(binary(bin)?);
+    cmd.args(argv).stdin(Stdio::null());
+    // A launcher that dies (even by SIGKILL) ends its run: each child gets SIGTERM, the
+    // plant stops after its tick and the monitor writes what it has.
+    // SAFETY: prctl is async-signal-safe and touches only the child being exec'd.
+    unsafe {
+        use std::os::unix::process::CommandExt;
+        cmd.pre_exec(|| {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    cmd.spawn().with_context(|| format!("starting {bin}"))
+}
+
+/// One process of the run (the current one of its role, after any respawn).
+pub struct Proc {
+    /// Its role.
+    pub role: Process,
+    bin: &'static str,
+    /// Its arguments as first started (a respawn adds `--restarted`).
+    argv: Vec<String>,
+    child: Child,
+    status: Option<ExitStatus>,
+    /// Respawns so far.
+    restarts: u32,
+    /// The stop fault that SIGSTOPped it and has not yet SIGCONTed it.
+    stopped_by: Option<usize>,
+    /// Its exit is in the log.
+    exit_logged: bool,
+    /// The launcher ended it (SIGTERM or SIGKILL at the end of the run).
+    ended_by_launcher: bool,
+    /// A kill fault was sent and its death not yet seen.
+    killed: bool,
+}
+
+impl Proc {
+    /// Starts `bin` with `argv`.
+    pub fn start(role: Process, bin: &'static str, argv: Vec<String>) -> Result<Self> {
+        let child = spawn_child(bin, &argv)?;
+        Ok(Self {
+            role,
+            bin,
+            argv,
+            child,
+            status: None,
+            restarts: 0,
+            stopped_by: None,
+            exit_logged: false,
+            ended_by_launcher: false,
+            killed: false,
+        })
+    }
+
+    /// Its process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Its exit status once it has exited (reaps it; never blocks; a stopped process has not
+    /// exited).
+    pub fn poll(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none() {
+            if let Ok(Some(s)) = self.child.try_wait() {
+                self.status = Some(s);
+            }
+        }
+        self.status
+    }
+
+    /// Sends `sig` if it still runs; true when sent.
+    fn signal(&mut self, sig: libc::c_int) -> bool {
+        if self.poll().is_some() {
+            return false;
+        }
+        // SAFETY: kill(2) on our own child's pid, not yet reaped (so not reused).
+        let rc = unsafe { libc::kill(self.child.id() as libc::pid_t, sig) };
+        if rc != 0 {
+            warn!(
+                process = self.role.name(),
+                "kill({}, {}): {}",
+                self.child.id(),
+                crate::faults::signal_name(sig),
+                std::io::Error::last_os_error()
+            );
+        }
+        rc == 0
+    }
+
+    fn wait_for(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let end = Instant::now() + timeout;
+        while Instant::now() < end {
+            if let Some(s) = self.poll() {
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        self.poll()
+    }
+
+    /// SIGTERM, `grace` to exit, then SIGKILL and 5 s more (a process in an uninterruptible
+    /// sleep may take that long; after that it is left to the kernel, with a warning).
+    pub fn stop(&mut self, grace: Duration) -> Option<ExitStatus> {
+        if let Some(s) = self.poll() {
+            return Some(s);
+        }
+        self.ended_by_launcher = true;
+        self.signal(libc::SIGCONT);
+        self.signal(libc::SIGTERM);
+        if let Some(s) = self.wait_for(grace) {
+            return Some(s);
+        }
+        warn!(
+            process = self.role.name(),
+            "did not stop within {} ms of SIGTERM; killing it",
+            grace.as_millis()
+        );
+        self.signal(libc::SIGKILL);
+        let s = self.wait_for(Duration::from_secs(5));
+        if s.is_none() {
+            error!(
+                process = self.role.name(),
+                pid = self.pid(),
+                "still there 5 s after SIGKILL; leaving it"
+            );
+        }
+        s
+    }
+}
+
+/// The launcher's own subscription to the run's `Control` topic: how it learns t0 and the
+/// period (from the plant's `Start`, kept in the topic's history) and the end of the run (the
+/// plant's `Stop` or `Abort`). Dropped before the run's shared memory is removed.
+struct ControlWatch {
+    // Declared before the node: dropped first.
+    sub: Subscriber<Control>,
+    _node: Node<Svc>,
+}
+
+/// What the supervision does for one run.
+pub struct Supervisor<'a> {
+    /// Indexed by [`Process::index`].
+    procs: Vec<Proc>,
+    plan: &'a FaultPlan,
+    dir: &'a Path,
+    run: &'a RunId,
+    log: SupervisorLog,
+    schedule: Schedule,
+    start: Option<Start>,
+    control: Option<ControlWatch>,
+    control_failed: bool,
+    /// The plant ended the run (published `Stop`/`Abort`, or exited).
+    run_ended: bool,
+    /// SIGINT/SIGTERM reached the launcher.
+    stop_requested: bool,
+    /// Why the run failed whatever the monitor says.
+    failure: Option<String>,
+}
+
+impl<'a> Supervisor<'a> {
+    /// Supervises `procs` (one per role, any order).
+    pub fn new(
+        mut procs: Vec<Proc>,
+        plan: &'a FaultPlan,
+        dir: &'a Path,
+        run: &'a RunId,
+        log: SupervisorLog,
+    ) -> Self {
+        procs.sort_by_key(|p| p.role.index());
+        debug_assert!(procs.iter().map(|p| p.role).eq(Process::ALL));
+        Self {
+            procs,
+            plan,
+            dir,
+            run,
+            log,
+            schedule: Schedule::default(),
+            start: None,
+            control: None,
+            control_failed: false,
+            run_ended: false,
+            stop_requested: false,
+            failure: None,
+        }
+    }
+
+    fn proc(&mut self, p: Process) -> &mut Proc {
+        &mut self.procs[p.index()]
+    }
+
+    /// Why the run failed whatever the monitor says, if it did.
+    pub fn failure(&self) -> Option<&str> {
+        self.failure.as_deref()
+    }
+
+    /// The processes, for the caller's hook.
+    pub fn infos(&mut self) -> Vec<ChildInfo> {
+        self.procs
+            .iter_mut()
+            .map(|p| ChildInfo {
+                name: p.role.name(),
+                pid: p.pid(),
+                running: p.poll().is_none(),
+            })
+            .collect()
+    }
+
+    /// Creates the launcher's node and its `Control` subscriber (after the children are
+    /// spawned; the topic's history brings a `Start` published before). Without it the
+    /// launcher cannot time signal faults: a plan with some fails the run.
+    pub fn watch_control(&mut self) {
+        let made = nmpc_msgs::create_node(self.run, "launcher").and_then(|node| {
+            let sub = Subscriber::<Control>::create(
+                &node,
+                &self.run.topics(),
+                SubscriberOptions::for_control(),
+            )?;
+            Ok(ControlWatch { sub, _node: node })
+        });
+        match made {
+            Ok(w) => self.control = Some(w),
+            Err(e) => {
+                self.control_failed = true;
+                if self.plan.signal_faults().next().is_some() {
+                    let why = format!(
+                        "cannot subscribe to the run's control topic ({e}): without the plant's t0 the launcher cannot time the plan's kill and stop faults"
+                    );
+                    error!("{why}; the run goes on without them and fails");
+                    self.failure = Some(why);
+                } else {
+                    warn!("cannot subscribe to the run's control topic ({e}): supervision events will have no tick");
+                }
+            }
+        }
+    }
+
+    /// Takes every control message that arrived (never blocks).
+    fn poll_control(&mut self) {
+        let Some(w) = &self.control else { return };
+        let mut msgs = Vec::new();
+        if let Err(e) = w.sub.drain(|m| msgs.push(*m)) {
+            if !self.control_failed {
+                warn!("reading the run's control topic: {e}");
+                self.control_failed = true;
+            }
+        }
+        for m in msgs {
+            match m.command() {
+                Ok(ControlCommand::Start) if self.start.is_none() => {
+                    if m.period_ns == 0 {
+                        warn!("the plant's Start has period 0: ignored");
+                        continue;
+                    }
+                    let start = Start {
+                        t0_ns: m.t0_ns,
+                        period_ns: m.period_ns,
+                        realtime: m.mode() == Ok(TimingMode::Realtime),
+                    };
+                    debug!(t0_ns = m.t0_ns, period_ns = m.period_ns, "the run started");
+                    self.start = Some(start);
+                    if !self.stop_requested && !self.run_ended {
+                        self.schedule.push_injections(self.plan, &start);
+                    }
+                }
+                Ok(ControlCommand::Stop | ControlCommand::Abort) => {
+                    if !self.run_ended {
+                        debug!(ticks = m.n_ticks, command = ?m.command(), "the plant ended the run");
+                    }
+                    self.run_ended = true;
+                }
+                _ => {}
+            }
+        }
+    }
+
+    fn record(&mut self, process: Process, event: SupervisorEventKind) {
+        let t_ns = nmpc_rt::now_ns();
+        let tick = self.start.and_then(|s| s.tick_at(t_ns));
+        self.log.record(&SupervisorEvent {
+            t_ns,
+            tick,
+            process,
+            event,
+        });
+    }
+
+    fn tick_now(&self) -> Option<u64> {
+        self.start.and_then(|s| s.tick_at(nmpc_rt::now_ns()))
+    }
+
+    /// Supervises until the plant exits; returns its status. `stop_requested` says whether
+    /// SIGINT/SIGTERM reached the launcher.
+    pub fn until_plant_ends(
+        &mut self,
+        stop_requested: &dyn Fn() -> bool,
+        hook: &mut dyn FnMut(&[ChildInfo]),
+    ) -> ExitStatus {
+        loop {
+            self.poll_control();
+            if stop_requested() && !self.stop_requested {
+                info!("stop requested: ending the run after the current tick");
+                self.stop_requested = true;
+                self.drop_pending("a stop was requested");
+                self.continue_all();
+                self.proc(Process::Plant).signal(libc::SIGTERM);
+            }
+            let now = nmpc_rt::now_ns();
+            while let Some((at, due)) = self.schedule.pop_due(now) {
+                self.execute(at, due);
+            }
+            if self.proc(Process::Plant).poll().is_some() {
+                self.run_ended = true;
+            }
+            for p in Process::ALL {
+                let proc = self.proc(p);
+                if proc.poll().is_some() && !proc.exit_logged {
+                    self.on_exit(p);
+                }
+            }
+            if let Some(s) = self.proc(Process::Plant).status {
+                return s;
+            }
+            let infos = self.infos();
+            hook(&infos);
+            // Something is or may become due: wake every 2 ms at least (a killed process's
+            // death is to be seen within 2 ms, not 10).
+            let busy = !self.schedule.is_empty()
+                || self.procs.iter().any(|p| p.killed)
+                || (self.start.is_none()
+                    && self.control.is_some()
+                    && self.plan.signal_faults().next().is_some());
+            nmpc_rt::sleep_until_ns(wake_at(nmpc_rt::now_ns(), self.schedule.next_due(), busy));
+        }
+    }
+
+    fn execute(&mut self, at_ns: u64, due: Due) {
+        match due {
+            Due::Inject { fault } => self.inject(at_ns, fault),
+            Due::Continue { fault } => {
+                let target = self.plan.faults[fault].target;
+                let p = self.proc(target);
+                if p.stopped_by == Some(fault) {
+                    p.stopped_by = None;
+                    if p.signal(libc::SIGCONT) {
+                        self.record(target, SupervisorEventKind::Continued { fault });
+                    }
+                }
+            }
+            Due::Restart { process, attempt } => self.respawn(process, attempt),
+        }
+    }
+
+    fn inject(&mut self, at_ns: u64, fault: usize) {
+        let f = self.plan.faults[fault];
+        let (sig, name) = match f.action {
+            FaultAction::Kill => (libc::SIGKILL, "SIGKILL"),
+            FaultAction::Stop { .. } => (libc::SIGSTOP, "SIGSTOP"),
+            _ => return,
+        };
+        let p = self.proc(f.target);
+        if p.poll().is_some() || !p.signal(sig) {
+            warn!(
+                "fault[{fault}] ({} the {} at {} s) not injected: the {} is not running",
+                f.kind.name(),
+                f.target.name(),
+                f.start_s,
+                f.target.name()
+            );
+            return;
+        }
+        let sent = nmpc_rt::now_ns();
+        debug!(
+            fault,
+            late_us = sent.saturating_sub(at_ns) / 1_000,
+            "signal fault sent"
+        );
+        p.killed = f.action == FaultAction::Kill;
+        if let FaultAction::Stop { duration_ns } = f.action {
+            p.stopped_by = Some(fault);
+            self.schedule
+                .push(sent.saturating_add(duration_ns), Due::Continue { fault });
+        }
+        self.record(
+            f.target,
+            SupervisorEventKind::Injected {
+                fault,
+                signal: name.into(),
+            },
+        );
+    }
+
+    /// A process exited: log it, then end the run (the plant) or decide on a respawn.
+    fn on_exit(&mut self, p: Process) {
+        // A Stop the plant published just before this exit decides whether it was expected.
+        self.poll_control();
+        let ended = self.run_ended || self.stop_requested;
+        let proc = self.proc(p);
+        proc.exit_logged = true;
+        proc.killed = false;
+        let Some(status) = proc.status else { return };
+        let by_launcher = proc.ended_by_launcher;
+        let restarts = proc.restarts;
+        if let Some(fault) = proc.stopped_by.take() {
+            self.schedule.remove(|d| *d == Due::Continue { fault });
+        }
+        let expected = by_launcher || (ends_normally(p, status) && (ended || p == Process::Plant));
+        self.record(
+            p,
+            SupervisorEventKind::Exited {
+                status: status_text(status),
+                expected,
+            },
+        );
+        if p == Process::Plant {
+            if !status.success() {
+                let at = self.tick_now().map_or_else(
+                    || "before the start".to_string(),
+                    |k| format!("at tick {k}"),
+                );
+                error!(
+                    "the plant died ({}) {at}: the run ended",
+                    status_text(status)
+                );
+                if let Decision::NotRestarted(reason) =
+                    decide(p, self.plan.restart.of(p), restarts, ended, false)
+                {
+                    self.record(p, SupervisorEventKind::NotRestarted { reason });
+                }
+                // So that the others' listeners hear that its publishers are gone.
+                self.clean(p);
+            }
+            return;
+        }
+        if expected {
+            return;
+        }
+        match decide(
+            p,
+            self.plan.restart.of(p),
+            restarts,
+            ended,
+            status.success(),
+        ) {
+            Decision::Restart { attempt, delay_ns } => {
+                let died = nmpc_rt::now_ns();
+                // First, so that the new process's publishers are not refused (each service
+                // allows one) by the ports of the dead one.
+                self.clean(p);
+                info!(
+                    "supervisor: {}: restart {attempt} due {:.1} ms after its death",
+                    p.name(),
+                    delay_ns as f64 * 1e-6
+                );
+                self.schedule.push(
+                    died.saturating_add(delay_ns),
+                    Due::Restart {
+                        process: p,
+                        attempt,
+                    },
+                );
+            }
+            Decision::NotRestarted(reason) => {
+                self.record(p, SupervisorEventKind::NotRestarted { reason });
+            }
+        }
+    }
+
+    /// Removes the stale resources of the run's dead nodes.
+    fn clean(&mut self, p: Process) {
+        let t = nmpc_rt::now_ns();
+        match nmpc_msgs::cleanup_dead_nodes(self.run) {
+            Ok(r) => {
+                for (node, why) in &r.failed {
+                    warn!(
+                        "cannot clean dead node {} ({}): {why}",
+                        node.id,
+                        node.name.as_deref().unwrap_or("?")
+                    );
+                }
+                let took_ns = nmpc_rt::now_ns().saturating_sub(t);
+                self.record(
+                    p,
+                    SupervisorEventKind::Cleaned {
+                        dead_nodes: r.cleaned.len(),
+                        took_ns,
+                    },
+                );
+            }
+            Err(e) => warn!(
+                "cleaning the run's dead nodes: {e} (a restarted process cleans them when it creates its node)"
+            ),
+        }
+    }
+
+    fn respawn(&mut self, p: Process, attempt: u32) {
+        if self.run_ended || self.stop_requested {
+            self.record(
+                p,
+                SupervisorEventKind::NotRestarted {
+                    reason: "the run ended before its restart was due".into(),
+                },
+            );
+            return;
+        }
+        if p == Process::Monitor {
+            keep_trajectory(self.dir, attempt);
+        }
+        let proc = self.proc(p);
+        let mut argv = proc.argv.clone();
+        argv.push("--restarted".into());
+        match spawn_child(proc.bin, &argv) {
+            Ok(child) => {
+                let pid = child.id();
+                proc.child = child;
+                proc.status = None;
+                proc.exit_logged = false;
+                proc.ended_by_launcher = false;
+                proc.killed = false;
+                proc.restarts = attempt;
+                self.record(p, SupervisorEventKind::Restarted { attempt, pid });
+            }
+            Err(e) => {
+                error!("respawning the {}: {e:#}", p.name());
+                self.record(
+                    p,
+                    SupervisorEventKind::NotRestarted {
+                        reason: format!("respawning failed: {e:#}"),
+                    },
+                );
+            }
+        }
+    }
+
+    /// Drops every pending injection and restart (`why` says why); pending SIGCONTs are left
+    /// to [`Supervisor::continue_all`].
+    fn drop_pending(&mut self, why: &str) {
+        for (_, due) in self.schedule.take_all() {
+            match due {
+                Due::Inject { fault } => {
+                    let f = self.plan.faults[fault];
+                    warn!(
+                        "fault[{fault}] ({} the {} at {} s) not injected: {why} first",
+                        f.kind.name(),
+                        f.target.name(),
+                        f.start_s
+                    );
+                }
+                Due::Restart { process, .. } => self.record(
+                    process,
+                    SupervisorEventKind::NotRestarted {
+                        reason: format!("{why} before its restart was due"),
+                    },
+                ),
+                Due::Continue { .. } => {}
+            }
+        }
+    }
+
+    /// SIGCONTs every process a stop fault stopped and nothing has continued yet (a stopped
+    /// process would not act on SIGTERM).
+    fn continue_all(&mut self) {
+        self.schedule.remove(|d| matches!(d, Due::Continue { .. }));
+        for p in Process::ALL {
+            let proc = self.proc(p);
+            if let Some(fault) = proc.stopped_by.take() {
+                if proc.signal(libc::SIGCONT) {
+                    self.record(p, SupervisorEventKind::Continued { fault });
+                }
+            }
+        }
+    }
+
+    /// Logs the exits of the end of the run.
+    fn poll_end(&mut self) {
+        for p in Process::ALL {
+            let proc = self.proc(p);
+            if proc.poll().is_some() && !proc.exit_logged {
+                self.on_exit(p);
+            }
+        }
+    }
+
+    /// The end of the run, after the plant exited with `plant`: pending faults and restarts
+    /// are dropped, stopped processes continued, the monitor gets time to finish (120 s after
+    /// a clean plant, 2 s after a dead one, then SIGTERM), observer and controller are
+    /// stopped. Returns the monitor's status (None: it could not be reaped).
+    pub fn finish(&mut self, plant: ExitStatus) -> Option<ExitStatus> {
+        self.run_ended = true;
+        self.poll_control();
+        self.drop_pending("the run ended");
+        self.continue_all();
+        let grace = Duration::from_secs(if plant.success() { 120 } else { 2 });
+        let until = Instant::now() + grace;
+        loop {
+            self.poll_end();
+            if self.proc(Process::Monitor).status.is_some() || Instant::now() >= until {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        if self.proc(Process::Monitor).status.is_none() {
+            if plant.success() {
+                warn!(
+                    "the monitor has not finished {} s after the plant: telling it to (SIGTERM)",
+                    grace.as_secs()
+                );
+            } else {
+                info!(
+                    "the plant sent no stop: telling the monitor to finish (SIGTERM, after {} s)",
+                    grace.as_secs()
+                );
+            }
+            self.proc(Process::Monitor).stop(Duration::from_secs(60));
+        }
+        for p in [Process::Controller, Process::Observer] {
+            self.proc(p).stop(Duration::from_secs(2));
+        }
+        self.poll_end();
+        self.proc(Process::Monitor).status
+    }
+
+    /// Releases the launcher's iceoryx2 node (before the run's shared memory is removed).
+    pub fn release_ipc(&mut self) {
+        self.control = None;
+    }
+}
+
+/// True when `status` is a normal end of `p`'s run: exit status 0, or for the monitor 0 or 1
+/// (its verdict: bounds held or not). Before the run ends, a normal end is still unexpected.
+pub fn ends_normally(p: Process, status: ExitStatus) -> bool {
+    matches!(
+        (p, status.code()),
+        (Process::Monitor, Some(0 | 1)) | (_, Some(0))
+    )
+}
+
+/// The monitor's trajectory file (`nmpc_node::outputs::trajectory_writer`).
+const TRAJECTORY: &str = "trajectory.csv";
+
+/// Before a restarted monitor writes its `trajectory.csv`, the dead one's is kept as
+/// `trajectory.before-restart-<attempt>.csv`.
+fn keep_trajectory(dir: &Path, attempt: u32) {
+    let from = dir.join(TRAJECTORY);
+    let to = dir.join(restart_trajectory_name(attempt));
+    match std::fs::rename(&from, &to) {
+        Ok(()) => info!("kept {} as {}", from.display(), to.display()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => warn!(
+            "cannot rename {} to {}: {e}; the restarted monitor overwrites it",
+            from.display(),
+            to.display()
+        ),
+    }
+}
+
+/// `trajectory.before-restart-<attempt>.csv`.
+pub fn restart_trajectory_name(attempt: u32) -> String {
+    format!("trajectory.before-restart-{attempt}.csv")
+}
+
+/// Removes the `trajectory.before-restart-*.csv` an earlier run left in `dir` (so that they
+/// are not taken for this run's).
+pub fn remove_stale_restart_files(dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let name = name.to_string_lossy();
+        if name.starts_with("trajectory.before-restart-") && name.ends_with(".csv") {
+            if let Err(err) = std::fs::remove_file(e.path()) {
+                warn!("cannot remove {}: {err}", e.path().display());
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::process::ExitStatusExt;
+
+    #[test]
+    fn a_monitor_verdict_is_a_normal_end_a_signal_never() {
+        let code = |c: i32| ExitStatus::from_raw(c << 8);
+        let sig = ExitStatus::from_raw;
+        assert!(ends_normally(Process::Monitor, code(1)));
+        assert!(ends_normally(Process::Monitor, code(0)));
+        assert!(!ends_normally(Process::Monitor, code(2)));
+        assert!(!ends_normally(Process::Controller, code(1)));
+        assert!(ends_normally(Process::Observer, code(0)));
+        assert!(!ends_normally(Process::Plant, sig(libc::SIGKILL)));
+        assert!(!ends_normally(Process::Monitor, sig(libc::SIGTERM)));
+    }
+
+    #[test]
+    fn stale_restart_trajectories_are_removed_and_nothing_else() {
+        let dir = std::env::temp_dir().join(format!("launch-stale-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for name in [
+            "trajectory.csv",
+            "trajectory.before-restart-1.csv",
+            "trajectory.before-restart-2.csv",
+            "report.json",
+        ] {
+            std::fs::write(dir.join(name), "x").unwrap();
+        }
+        remove_stale_restart_files(&dir);
+        let mut left: Vec<String> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        left.sort();
+        assert_eq!(left, ["report.json", "trajectory.csv"]);
+        keep_trajectory(&dir, 1);
+        assert!(dir.join(restart_trajectory_name(1)).exists());
+        assert!(!dir.join("trajectory.csv").exists());
+        // Nothing to keep: nothing happens.
+        keep_trajectory(&dir, 2);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
