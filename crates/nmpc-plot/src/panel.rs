@@ -24,6 +24,9 @@ pub(crate) const PALETTE: [RGBColor; 8] = [
     RGBColor(23, 190, 207),
 ];
 
+/// The narrowest a shaded window is drawn, pixels.
+const MIN_BAND_PX: f64 = 3.0;
+
 /// Fills of the shaded time windows.
 const BAND_COLORS: [RGBColor; 4] = [
     RGBColor(255, 170, 120),
@@ -115,12 +118,17 @@ pub(crate) fn draw_panel(area: &Area<'_>, panel: &Panel<'_>) -> Result<(), DrawE
 
     let (ylo, yhi) = (panel.y.lo(), panel.y.hi());
     let (xlo, xhi) = (panel.x.lo(), panel.x.hi());
+    // A band is at least MIN_BAND_PX wide, so that a window of a few ticks in a run of
+    // seconds is still seen.
+    let px = chart.plotting_area().get_pixel_range().0;
+    let min_w = (xhi - xlo) * MIN_BAND_PX / f64::from((px.end - px.start).max(1));
     let mut labels: Vec<(f64, &Band)> = Vec::new();
     for band in panel.bands {
         let (x0, x1) = (band.x0.max(xlo), band.x1.min(xhi));
         if x0.is_nan() || x1.is_nan() || x0 > x1 {
             continue;
         }
+        let x1 = x1.max((x0 + min_w).min(xhi));
         let fill = match band.color {
             Some(i) => BAND_COLORS[i % BAND_COLORS.len()].mix(0.28),
             None => RGBColor(120, 120, 120).mix(0.22),

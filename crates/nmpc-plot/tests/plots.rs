@@ -417,6 +417,10 @@ fn plot_traces_stacks_its_panels_and_shades_the_windows() {
     assert!(shaded_pixels(&path) > 500, "no shaded window");
     plot_traces(&path, "faults", &panels, &[]).unwrap();
     assert!(shaded_pixels(&path) < 50, "a shade without a window");
+    // A window of one tick in 6 s is still drawn (a few pixels wide).
+    plot_traces(&path, "faults", &panels, &[Window::new(1.5, 1.5001, "")]).unwrap();
+    let n = shaded_pixels(&path);
+    assert!(n > 300, "a narrow window is not seen: {n}");
 
     // A panel without data is drawn empty; no data anywhere is an error naming the file.
     let empty = TracePanel {
