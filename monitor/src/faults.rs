@@ -341,8 +341,9 @@ impl<'p> FaultsReport<'p> {
         Value::Object(m)
     }
 
-    /// The windows of the figures: fault `i` from its injection to its recovery (else the
-    /// end of its action, else the end of its window), labelled `fault i: kind target`.
+    /// The windows of the figures: fault `i` from its injection to its recovery, labelled
+    /// `fault i: kind target`; one that did not recover, to the end of its window (its
+    /// disturbed span), labelled `... (not recovered)`.
     pub fn windows(&self) -> Vec<nmpc_plot::Window> {
         let Some(a) = &self.analysis else {
             return Vec::new();
@@ -350,15 +351,14 @@ impl<'p> FaultsReport<'p> {
         a.faults
             .iter()
             .map(|o| {
-                let end = o
-                    .recovered_tick
-                    .or(o.ended_tick)
-                    .unwrap_or(o.window_end_tick)
-                    .max(o.injected_tick + 1);
+                let (end, what) = match o.recovered_tick {
+                    Some(r) => (r, ""),
+                    None => (o.window_end_tick, " (not recovered)"),
+                };
                 nmpc_plot::Window::new(
                     o.injected_tick as f64 * self.h,
-                    end as f64 * self.h,
-                    format!("fault {}: {} {}", o.index, o.kind, o.target),
+                    end.max(o.injected_tick + 1) as f64 * self.h,
+                    format!("fault {}: {} {}{what}", o.index, o.kind, o.target),
                 )
             })
             .collect()
@@ -386,7 +386,7 @@ impl<'p> FaultsReport<'p> {
             self.plan.name, self.plan.source
         ));
         s.push_str(&format!(
-            "{:>3}  {:<20}{:>9}  {:<11}{:>7}{:>12}{:>11}{:>11}{:>11}{:>8}{:>6}{:>7}  {}\n",
+            "{:>3}  {:<20}{:>9}  {:<12}{:>7}{:>13}{:>11}{:>11}{:>11}{:>8}{:>6}{:>7}  {}\n",
             "#",
             "fault",
             "injected",
@@ -403,7 +403,7 @@ impl<'p> FaultsReport<'p> {
         ));
         for o in &a.faults {
             s.push_str(&format!(
-                "{:>3}  {:<20}{:>9}  {:<11}{:>7}{:>12}{}{}{}{:>8}{:>6}{:>7}  {}\n",
+                "{:>3}  {:<20}{:>9}  {:<12}{:>7}{:>13}{}{}{}{:>8}{:>6}{:>7}  {}\n",
                 o.index,
                 format!("{} {}", o.kind, o.target),
                 o.injected_tick,
@@ -440,6 +440,33 @@ impl<'p> FaultsReport<'p> {
             a.nonfinite_applied,
             a.safe_state_ticks
         ));
+        let mut failed = Vec::new();
+        if recovered < a.faults.len() {
+            failed.push(format!(
+                "{} of {} not recovered",
+                a.faults.len() - recovered,
+                a.faults.len()
+            ));
+        }
+        if !b.held {
+            failed.push("bounds violated outside the faults".to_string());
+        }
+        if g.total > 0 {
+            failed.push(format!("{} unexplained gap(s)", g.total));
+        }
+        if a.nonfinite_applied > 0 {
+            failed.push(format!(
+                "{} non-finite torque(s) applied",
+                a.nonfinite_applied
+            ));
+        }
+        if failed.is_empty() {
+            s.push_str(
+                "faults   passed: every fault recovered and the run was clean outside them\n",
+            );
+        } else {
+            s.push_str(&format!("faults   FAILED: {}\n", failed.join(", ")));
+        }
         if let Some(d) = &self.plant_death {
             s.push_str(&format!(
                 "the plant died{}{} (from {})\n",
@@ -732,6 +759,7 @@ mod tests {
             assert!(line.contains(cell), "{cell} in {line}");
         }
         assert!(t.contains("outside the faults: bounds held"), "{t}");
+        assert!(t.contains("faults   passed"), "{t}");
 
         let w = f.windows();
         assert_eq!(w.len(), 1);
@@ -757,6 +785,7 @@ mod tests {
             t.contains("note: not recovered by the end of its window"),
             "{t}"
         );
+        assert!(t.contains("faults   FAILED: 1 of 2 not recovered"), "{t}");
     }
 
     #[test]
