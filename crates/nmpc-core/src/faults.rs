@@ -707,7 +707,7 @@ impl FaultPlan {
                 action,
             });
         }
-        faults.sort_by(|a, b| a.start_tick.cmp(&b.start_tick));
+        faults.sort_by_key(|f| f.start_tick);
         for w in faults.windows(2) {
             let (a, b) = (&w[0], &w[1]);
             if b.start_tick < a.start_tick + a.active_ticks(h) {

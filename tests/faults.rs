@@ -1,0 +1,283 @@
+//! Fault injection with the real processes: one test per shipped fault plan, each started by
+//! `launch run --faults NAME` on the default scenario (`paper-disturbance-integral`, cut to
+//! 3 s; every plan injects at 1.5 s).
+//!
+//! Pass/fail comes from the run's report (`report.json`, section `faults`), never from
+//! timing: the loop recovers (errors back within the scenario's bounds and the plant out of
+//! its safe state), no NaN or infinity ever reaches the plant's integrator, every seq gap is
+//! explained by a fault, and no shared memory of the run is left behind. These tests pin FIFO
+//! processes to one CPU: they run one at a time (nextest group `realtime`).
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+use system_tests::{launch, leftovers, report, require_loop_binaries, run_id};
+
+/// The scenario's `safety.safe_after_ticks` (the default).
+const SAFE_AFTER_TICKS: u64 = 10;
+
+struct FaultRun {
+    out: std::process::Output,
+    dir: PathBuf,
+    report: Value,
+    wall: Duration,
+    _tmp: tempfile::TempDir,
+}
+
+impl FaultRun {
+    fn log(&self) -> String {
+        format!(
+            "exit {:?}\n--- stdout\n{}\n--- stderr (tail)\n{}",
+            self.out.status,
+            String::from_utf8_lossy(&self.out.stdout),
+            tail(&String::from_utf8_lossy(&self.out.stderr), 60)
+        )
+    }
+
+    fn faults(&self) -> &Value {
+        let f = &self.report["faults"];
+        assert!(f.is_object(), "no faults section in the report\n{}", self.log());
+        f
+    }
+
+    /// The outcome of the plan's only fault.
+    fn fault(&self) -> &Value {
+        let list = self.faults()["faults"].as_array().expect("faults.faults");
+        assert_eq!(list.len(), 1, "{}", self.log());
+        &list[0]
+    }
+
+    fn u(&self, v: &Value, key: &str) -> u64 {
+        v[key]
+            .as_u64()
+            .unwrap_or_else(|| panic!("`{key}` missing or not a count in {v}\n{}", self.log()))
+    }
+}
+
+fn tail(s: &str, n: usize) -> String {
+    let lines: Vec<&str> = s.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join("\n")
+}
+
+/// Runs a shipped plan for 3 s in realtime; checks that no shared memory is left behind.
+fn run_plan(plan: &str) -> FaultRun {
+    require_loop_binaries();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("out");
+    let id = run_id("fault");
+    let started = Instant::now();
+    let out = launch(&[
+        "run",
+        "--faults",
+        plan,
+        "--duration",
+        "3",
+        "--no-plots",
+        "--run-id",
+        &id,
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    let wall = started.elapsed();
+    let left = leftovers(&id);
+    assert!(
+        left.is_empty(),
+        "{plan}: shared memory left behind by run {id}: {left:?}"
+    );
+    let report = report(&dir);
+    FaultRun {
+        out,
+        dir,
+        report,
+        wall,
+        _tmp: tmp,
+    }
+}
+
+/// What every recovering plan must show.
+fn assert_recovered(r: &FaultRun, plan: &str) {
+    let f = r.faults();
+    let fault = r.fault();
+    assert_eq!(
+        r.out.status.code(),
+        Some(0),
+        "{plan}: the run must pass\n{}",
+        r.log()
+    );
+    assert_eq!(fault["recovered"], true, "{plan}: {fault}\n{}", r.log());
+    assert_eq!(f["all_recovered"], true, "{plan}: {f}");
+    assert_eq!(
+        r.u(f, "nonfinite_applied"),
+        0,
+        "{plan}: a non-finite torque reached the integrator"
+    );
+    assert_eq!(
+        r.u(&f["unexplained_gaps"], "total"),
+        0,
+        "{plan}: seq gaps no fault explains: {}",
+        f["unexplained_gaps"]
+    );
+    assert_eq!(
+        f["bounds_outside_faults"]["held"], true,
+        "{plan}: the bounds did not hold outside the fault: {}",
+        f["bounds_outside_faults"]
+    );
+    let injected = r.u(fault, "injected_tick");
+    // Planned at 1.5 s = tick 15000; a signal lands within a few ms of it.
+    assert!(
+        (15_000..15_000 + 200).contains(&injected),
+        "{plan}: injected at tick {injected}"
+    );
+    let recovery = fault["recovery_s"].as_f64().expect("recovery_s");
+    assert!(
+        recovery <= 0.5,
+        "{plan}: recovered only after {recovery} s: {fault}"
+    );
+    assert!(
+        fault["detected_tick"].as_u64().is_some(),
+        "{plan}: nobody detected the fault: {fault}"
+    );
+}
+
+#[test]
+fn controller_kill_and_restart_recovers_within_half_a_second() {
+    let r = run_plan("controller-kill");
+    assert_recovered(&r, "controller-kill");
+    let fault = r.fault();
+    assert_eq!(fault["kind"], "kill");
+    assert_eq!(fault["target"], "controller");
+    assert_eq!(r.u(fault, "restarts"), 1, "{fault}");
+    // Without a controller the plant held, then went to its safe state.
+    assert!(r.u(fault, "deadline_misses") >= SAFE_AFTER_TICKS, "{fault}");
+    assert!(r.u(fault, "safe_state_ticks") > 0, "{fault}");
+    let by = fault["detected_by"].as_str().unwrap();
+    assert!(by == "plant" || by == "launcher", "{fault}");
+    assert!(r.u(fault, "detection_latency_ticks") <= 2, "{fault}");
+    let log = std::fs::read_to_string(r.dir.join("supervisor.jsonl")).unwrap();
+    assert!(log.contains("\"restarted\""), "{log}");
+}
+
+#[test]
+fn observer_stop_puts_the_plant_in_its_safe_state_and_out_again() {
+    let r = run_plan("observer-stop");
+    assert_recovered(&r, "observer-stop");
+    let fault = r.fault();
+    let detected = r.u(fault, "detected_tick");
+    assert!(
+        r.u(fault, "detection_latency_ticks") <= 2,
+        "the plant misses the first command after the stop: {fault}"
+    );
+    let entered = r.u(fault, "safe_entered_tick");
+    assert!(
+        entered >= detected && entered - detected < SAFE_AFTER_TICKS + 2,
+        "safe state entered at {entered}, detected at {detected}: {fault}"
+    );
+    let ended = r.u(fault, "ended_tick");
+    let left = r.u(fault, "safe_left_tick");
+    assert!(
+        left >= ended,
+        "left the safe state at {left}, before the observer was continued at {ended}"
+    );
+    // About 500 ticks stopped: the plant spent most of them in its safe state.
+    assert!(r.u(fault, "safe_state_ticks") >= 400, "{fault}");
+    assert_eq!(r.u(fault, "restarts"), 0);
+}
+
+#[test]
+fn observer_kill_and_restart_recovers() {
+    let r = run_plan("observer-kill");
+    assert_recovered(&r, "observer-kill");
+    let fault = r.fault();
+    assert_eq!(r.u(fault, "restarts"), 1, "{fault}");
+    assert!(r.u(fault, "safe_state_ticks") > 0, "{fault}");
+}
+
+#[test]
+fn controller_delay_misses_deadlines_and_recovers() {
+    let r = run_plan("controller-delay");
+    assert_recovered(&r, "controller-delay");
+    let fault = r.fault();
+    // 150 us extra in a 100 us budget: every delayed tick's command is late.
+    assert!(r.u(fault, "deadline_misses") >= 100, "{fault}");
+    assert_eq!(fault["detected_by"], "plant", "{fault}");
+}
+
+#[test]
+fn observer_drop_holds_then_goes_safe_and_accounts_for_every_lost_estimate() {
+    let r = run_plan("observer-drop");
+    assert_recovered(&r, "observer-drop");
+    let fault = r.fault();
+    // 20 estimates never published: lost, and explained by the fault.
+    assert_eq!(r.u(&fault["samples_lost"], "estimate"), 20, "{fault}");
+    assert!(r.u(fault, "deadline_misses") >= 20, "{fault}");
+    // 20 ticks without a command: holds for 9, the safe state from the 10th.
+    assert!(
+        r.u(fault, "safe_state_ticks") >= 20 - SAFE_AFTER_TICKS + 1,
+        "{fault}"
+    );
+}
+
+#[test]
+fn controller_corrupt_nan_is_held_and_never_integrated() {
+    let r = run_plan("controller-corrupt");
+    assert_recovered(&r, "controller-corrupt");
+    let fault = r.fault();
+    assert_eq!(r.u(fault, "invalid_commands"), 5, "{fault}");
+    assert_eq!(fault["detected_by"], "plant", "{fault}");
+    assert_eq!(r.u(fault, "detection_latency_ticks"), 0, "{fault}");
+    assert_eq!(r.u(fault, "safe_state_ticks"), 0, "{fault}");
+}
+
+#[test]
+fn plant_corrupt_measurement_is_rejected_and_predicted_over() {
+    let r = run_plan("plant-corrupt");
+    assert_recovered(&r, "plant-corrupt");
+    let fault = r.fault();
+    assert_eq!(r.u(fault, "observer_predicted_ticks"), 5, "{fault}");
+    assert_eq!(fault["detected_by"], "observer", "{fault}");
+    assert_eq!(r.u(fault, "detection_latency_ticks"), 0, "{fault}");
+}
+
+#[test]
+fn monitor_kill_leaves_the_loop_alone_and_the_restarted_monitor_reports_what_it_missed() {
+    let r = run_plan("monitor-kill");
+    assert_recovered(&r, "monitor-kill");
+    let run = &r.report["run"];
+    assert_eq!(run["monitor_restarted"], true, "{run}");
+    let missed = run["missed_ticks"].to_string();
+    assert!(missed.contains('0'), "the ticks before the restart: {missed}");
+    // The killed monitor's trajectory was kept aside.
+    let kept: Vec<_> = std::fs::read_dir(&r.dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("trajectory.before-restart"))
+        .collect();
+    assert_eq!(kept.len(), 1, "{kept:?}");
+}
+
+#[test]
+fn plant_kill_ends_the_run_with_a_clear_report_not_a_hang() {
+    let r = run_plan("plant-kill");
+    assert_eq!(r.out.status.code(), Some(1), "{}", r.log());
+    assert!(
+        r.wall < Duration::from_secs(30),
+        "took {:?}: the run must end promptly after the plant died",
+        r.wall
+    );
+    let fault = r.fault();
+    assert_eq!(fault["recovered"], false, "{fault}");
+    assert!(
+        fault["note"].as_str().unwrap_or("").contains("plant"),
+        "{fault}"
+    );
+    let completed = r.u(&r.report["run"], "n_ticks_completed");
+    assert!(
+        (15_000..30_000).contains(&completed),
+        "the run ended at the kill, after {completed} ticks"
+    );
+    let stderr = String::from_utf8_lossy(&r.out.stderr);
+    assert!(stderr.contains("plant died"), "{}", tail(&stderr, 30));
+    let _ = Path::new(&r.dir);
+}
