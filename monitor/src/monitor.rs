@@ -291,6 +291,9 @@ struct Session<'s> {
     /// The first tick this monitor sees: 0, or a restarted monitor's first measurement
     /// (`None` until it came; the other loop topics are not read before).
     first_tick: Option<u64>,
+    /// A restarted monitor's first tick is at least this (the tick after the truth its
+    /// start was derived from).
+    first_floor: u64,
 }
 
 impl<'s> Session<'s> {
@@ -319,6 +322,7 @@ impl<'s> Session<'s> {
             plan,
             records,
             first_tick: (!cli.node.restarted).then_some(0),
+            first_floor: 0,
         }
     }
 
@@ -358,7 +362,7 @@ impl<'s> Session<'s> {
 
     fn on_measurement(&mut self, m: &Measurement) {
         if self.first_tick.is_none() {
-            self.begin_at(m.header.seq);
+            self.begin_at(m.header.seq.max(self.first_floor));
         }
         if self.accept(MEAS, m.header.seq) {
             let Self {
@@ -499,6 +503,9 @@ fn drain_all(subs: &Subs, session: &mut Session<'_>, ctl: &mut ControlState) -> 
 struct ControlState {
     received: u64,
     start: Option<Control>,
+    /// True when `start` was derived from a truth (a restarted monitor whose control
+    /// history did not come), not received.
+    start_derived: bool,
     /// Stop or abort, with its tick count.
     end: Option<(End, u64)>,
 }
@@ -510,7 +517,7 @@ impl ControlState {
             Ok(ControlCommand::Start) => {
                 if self.start.is_none() {
                     self.start = Some(*c);
-                } else {
+                } else if !self.start_derived {
                     warn!(seq = c.header.seq, "a second start is ignored");
                 }
             }
@@ -542,6 +549,27 @@ fn mode_name(start: Option<&Control>, cli: &Cli) -> &'static str {
         Some(Ok(TimingMode::Lockstep)) => "lockstep",
         _ => cli.node.mode.name(),
     }
+}
+
+/// How long a restarted monitor waits for the control history's start before it derives
+/// the start from a truth of the running loop, ms.
+pub const RESTARTED_START_WAIT_MS: u64 = 100;
+
+/// The start of a running loop as truth `t` tells it: tick `k` was due at
+/// `wake_ns - wake_lateness_ns`, so `t0 = that - k h`; the period, tick count and mode are
+/// the scenario's and the command line's.
+fn start_from_truth(t: &Truth, scenario: &Scenario, cli: &Cli) -> Control {
+    let t0 = t
+        .wake_ns
+        .saturating_sub(t.wake_lateness_ns)
+        .saturating_sub(t.header.sample_time_ns);
+    Control::start(
+        0,
+        cli.node.mode.timing(),
+        t0,
+        period_ns(scenario),
+        scenario.ticks,
+    )
 }
 
 /// After the first truth: how long without any sample before the monitor checks whether
@@ -582,6 +610,8 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
     // 1. The start.
     let mut ctl = ControlState::default();
     let waiting_since = now_ns();
+    // A restarted monitor that derives its start from truth k sees the ticks after k only.
+    let mut first_floor = 0;
     let no_start_end = loop {
         subs.control.drain(|c| ctl.on_control(c))?;
         if ctl.start.is_some() {
@@ -592,6 +622,22 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
         }
         if termination_requested {
             break Some(End::Terminated);
+        }
+        if cli.node.restarted && now_ns() - waiting_since > RESTARTED_START_WAIT_MS * 1_000_000 {
+            // iceoryx2 hands a late subscriber the control history only when the publisher
+            // next updates its connections (the plant's next control message: the stop). A
+            // running loop says when tick k was due: the start is derived from its truth.
+            if let Some(t) = subs.truth.try_recv()? {
+                warn!(
+                    tick = t.header.seq,
+                    "restarted monitor: no start from the control history yet; derived from the truth of tick {}",
+                    t.header.seq
+                );
+                ctl.start = Some(start_from_truth(&t, scenario, cli));
+                ctl.start_derived = true;
+                first_floor = t.header.seq + 1;
+                break None;
+            }
         }
         if cli.start_timeout_ms > 0 && now_ns() - waiting_since > cli.start_timeout_ms * 1_000_000 {
             warn!(timeout_ms = cli.start_timeout_ms, "no start from the plant");
@@ -644,6 +690,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
         keep_rows,
     };
     let mut session = Session::new(scenario, plan, &start, cli, sink, soak);
+    session.first_floor = first_floor;
     let drain_ns = cli.drain_ms * 1_000_000;
     let stall_ns = if cli.stall_timeout_ms == 0 {
         u64::MAX
@@ -738,6 +785,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
         poll_us: cli.poll_us,
         monitor_restarted: cli.node.restarted,
         missed_ticks: session.missed_ticks(completed),
+        start_derived: ctl.start_derived,
     };
     write_outputs(
         cli,
@@ -858,6 +906,7 @@ fn without_start(
         poll_us: cli.poll_us,
         monitor_restarted: cli.node.restarted,
         missed_ticks: Vec::new(),
+        start_derived: false,
     };
     warn!(end = ?end, "the run never started");
     write_outputs(

@@ -73,6 +73,9 @@ pub struct RunInfo {
     /// The ticks a restarted monitor missed before it started, as `[from, to)` ranges
     /// (neither received nor lost); empty otherwise.
     pub missed_ticks: Vec<[u64; 2]>,
+    /// True when a restarted monitor derived the start from a truth (the control history
+    /// had not come) instead of receiving it.
+    pub start_derived: bool,
 }
 
 /// The `samples` section: per loop topic its account, `control`'s count, and the totals.
@@ -285,6 +288,7 @@ mod tests {
             poll_us: 1000,
             monitor_restarted: true,
             missed_ticks: vec![[0, 4]],
+            start_derived: false,
         };
         let v = serde_json::to_value(&r).unwrap();
         assert_eq!(v["end"], "stop");

@@ -681,13 +681,17 @@ fn a_plant_that_vanishes_ends_the_run_as_plant_gone() {
     cleanup(&run, None);
 }
 
-#[test]
-fn a_restarted_monitor_reports_the_ticks_it_missed_and_loses_none() {
+/// A monitor started (`--restarted`) after the loop ran `MISSED` ticks. With
+/// `update_control`, the control publisher updates its connections once the monitor
+/// subscribed (the start comes from the history); without, the monitor derives the start
+/// from the first truth it gets and sees the ticks after it. Checks the accounts and the
+/// trajectory; returns the first tick the monitor saw.
+fn restarted_run(tag: &str, update_control: bool) -> u64 {
     let s = scenario();
     let (rows, expected_csv) = simulated(&s);
     let n = rows.len() as u64;
     const MISSED: u64 = 1000;
-    let run = RunId::unique("monrestart").unwrap();
+    let run = RunId::unique(tag).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let _guard = RemoveOnDrop::new(run.clone());
     let fake = FakeLoop::new(&run);
@@ -698,6 +702,12 @@ fn a_restarted_monitor_reports_the_ticks_it_missed_and_loses_none() {
     }
     let mut child = spawn_monitor(&run, dir.path(), &["--no-plots", "--restarted"]);
     fake.wait_for_monitor(&mut child);
+    if update_control {
+        fake.control.connect().unwrap();
+    } else {
+        // Past the monitor's wait for the history.
+        std::thread::sleep(Duration::from_millis(300));
+    }
     for k in MISSED..n {
         fake.tick(k, &rows, false, false);
         if k % 500 == 499 {
@@ -707,11 +717,17 @@ fn a_restarted_monitor_reports_the_ticks_it_missed_and_loses_none() {
     fake.stop(n);
     let (status, out) = finish(child);
     let r = report(dir.path());
+    let first = if update_control { MISSED } else { MISSED + 1 };
     assert_eq!(r["run"]["monitor_restarted"], true, "{}", r["run"]);
     assert_eq!(
+        r["run"]["start_derived"], !update_control,
+        "{}\n{out}",
+        r["run"]
+    );
+    assert_eq!(
         r["run"]["missed_ticks"],
-        serde_json::json!([[0, MISSED]]),
-        "{}",
+        serde_json::json!([[0, first]]),
+        "{}\n{out}",
         r["run"]
     );
     assert_eq!(r["run"]["end"], "stop");
@@ -720,28 +736,37 @@ fn a_restarted_monitor_reports_the_ticks_it_missed_and_loses_none() {
     assert_eq!(samples["lost_ticks"], 0, "{samples}");
     for topic in ["measurement", "estimate", "command", "truth"] {
         assert_eq!(samples[topic]["published"], n, "{topic}");
-        assert_eq!(samples[topic]["missed_before_start"], MISSED, "{topic}");
-        assert_eq!(samples[topic]["received"], n - MISSED, "{topic}");
+        assert_eq!(samples[topic]["missed_before_start"], first, "{topic}");
+        assert_eq!(samples[topic]["received"], n - first, "{topic}");
     }
-    assert_eq!(r["ticks_recorded"], n - MISSED);
+    assert_eq!(r["ticks_recorded"], n - first);
     // The trajectory is the simulation's from the first tick the monitor saw.
     let expected: Vec<&str> = expected_csv
         .lines()
         .enumerate()
-        .filter(|(i, _)| *i == 0 || *i as u64 > MISSED)
+        .filter(|(i, _)| *i == 0 || *i as u64 > first)
         .map(|(_, l)| l)
         .collect();
     assert_eq!(csv(dir.path()).lines().collect::<Vec<_>>(), expected);
     let mut assessor = Assessor::<JOINTS>::new(s.bounds);
-    rows[MISSED as usize..]
-        .iter()
-        .for_each(|r| assessor.push(r));
+    rows[first as usize..].iter().for_each(|r| assessor.push(r));
     assert_eq!(
         status.code(),
         Some(assessor.finish().status.exit_code()),
         "missed ticks are not a failure\n{out}"
     );
     cleanup(&run, Some(fake));
+    first
+}
+
+#[test]
+fn a_restarted_monitor_reports_the_ticks_it_missed_and_loses_none() {
+    restarted_run("monrestart", true);
+}
+
+#[test]
+fn a_restarted_monitor_without_the_control_history_derives_the_start_from_a_truth() {
+    restarted_run("monrestart2", false);
 }
 
 // ---- Soak mode ----
