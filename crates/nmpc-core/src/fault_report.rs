@@ -587,9 +587,17 @@ fn outcome(run: &Run<'_>, f: &Fault, w: &Window) -> FaultOutcome {
             f.start_tick
         ));
     }
-    if inj >= run.n {
+    // The launcher logged the signal: it was sent, even at the very tick the run ended (a
+    // killed plant ends it there).
+    let logged = recorded && !f.in_process();
+    if inj >= run.n && !logged {
         notes.push(format!(
             "never injected: the run ended at tick {} before it",
+            run.n
+        ));
+    } else if inj >= run.n && f.target != Process::Plant {
+        notes.push(format!(
+            "injected at tick {inj}, when the run had ended (tick {})",
             run.n
         ));
     }
@@ -1195,6 +1203,16 @@ mod tests {
         let a = analyze(&rs, &p, &events, &bounds(), H, 5001, 0);
         let o = &a.faults[0];
         assert!(!o.recovered);
+        assert!(!o.note.contains("never injected"), "{}", o.note);
+        // Killed at the tick it would have completed next: an empty window, still the
+        // launcher's record.
+        let a = analyze(&rs, &p, &events, &bounds(), H, 5000, 0);
+        let o = &a.faults[0];
+        assert_eq!((o.injected_tick, o.window_end_tick), (5000, 5000));
+        assert_eq!(o.detected_by.as_deref(), Some("launcher"));
+        assert_eq!(o.note, "the plant died: the run ended at tick 5000");
+        let a = analyze(&rs, &p, &events, &bounds(), H, 5001, 0);
+        let o = &a.faults[0];
         assert_eq!(o.ended_tick, None);
         assert_eq!(o.detected_by.as_deref(), Some("launcher"));
         assert!(
