@@ -490,15 +490,17 @@ fn fmt_err(v: f64) -> String {
     }
 }
 
-/// `faults.png`: the loop latency per tick, and the tracking and observer errors per tick on
-/// a log axis, against time, with the fault windows shaded.
+/// `faults.png`: the loop latency per tick (the period dashed), and the tracking and
+/// observer errors per tick on a log axis (their bounds dashed), against time, with the
+/// fault windows shaded.
 pub fn plot_faults(
     path: &Path,
     title: &str,
     records: &[TickRecord],
-    h: f64,
+    scenario: &Scenario,
     windows: &[nmpc_plot::Window],
 ) -> Result<(), nmpc_plot::PlotError> {
+    let (h, b) = (scenario.h, &scenario.bounds);
     let t = |k: usize| k as f64 * h;
     let series = |get: fn(&TickRecord) -> f32| -> Vec<(f64, f64)> {
         records
@@ -513,6 +515,7 @@ pub fn plot_faults(
             y_label: "latency [us]".into(),
             series: vec![("loop".into(), series(|r| r.loop_latency_us))],
             log_y: false,
+            levels: vec![("period".into(), h * 1e6)],
         },
         nmpc_plot::TracePanel {
             caption: "errors per tick, max over the joints".into(),
@@ -532,6 +535,14 @@ pub fn plot_faults(
                 ),
             ],
             log_y: true,
+            levels: vec![
+                ("tracking bound".into(), b.tracking_error_rad),
+                ("observer angle bound".into(), b.observer_angle_error_rad),
+                (
+                    "observer velocity bound".into(),
+                    b.observer_velocity_error_rad_s,
+                ),
+            ],
         },
     ];
     nmpc_plot::plot_traces(path, title, &panels, windows)

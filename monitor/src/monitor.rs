@@ -1004,7 +1004,7 @@ fn write_outputs(
                     &dir.join("faults.png"),
                     &title,
                     session.records.records(),
-                    scenario.h,
+                    scenario,
                     &windows,
                 ) {
                     warn!("faults.png: {e}");

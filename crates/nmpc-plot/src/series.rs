@@ -8,7 +8,7 @@ use plotters::prelude::*;
 use crate::axis::{Axis, AXIS_CAP};
 use crate::canvas::{render, Area, DrawError};
 use crate::decimate::decimate;
-use crate::panel::{draw_panel, titled, Band, Line, Panel, PALETTE, TITLE_SIZE};
+use crate::panel::{draw_panel, titled, Band, HLine, Line, Panel, PALETTE, TITLE_SIZE};
 use crate::{PlotError, Window};
 
 /// Pixel size of a series plot.
@@ -80,6 +80,9 @@ pub struct TracePanel {
     pub series: Vec<(String, Vec<(f64, f64)>)>,
     /// A log10 y axis.
     pub log_y: bool,
+    /// Dashed horizontal lines (legend label, y), e.g. the bounds; line `i` in the colour of
+    /// series `i`. They are inside the y range.
+    pub levels: Vec<(String, f64)>,
 }
 
 /// Height of one panel of [`plot_traces`].
@@ -99,6 +102,21 @@ pub fn plot_traces(
     marks: &[Window],
 ) -> Result<(), PlotError> {
     let per_panel: Vec<_> = panels.iter().map(|p| ranges(&p.series, p.log_y)).collect();
+    let levels: Vec<Vec<HLine>> = panels
+        .iter()
+        .map(|p| {
+            p.levels
+                .iter()
+                .enumerate()
+                .filter(|(_, (_, y))| usable(&(0.0, *y), p.log_y))
+                .map(|(i, (label, y))| HLine {
+                    y: if p.log_y { y.log10() } else { *y },
+                    label: label.clone(),
+                    color: PALETTE[i % PALETTE.len()],
+                })
+                .collect()
+        })
+        .collect();
     let Some(xr) = per_panel
         .iter()
         .flatten()
@@ -116,9 +134,13 @@ pub fn plot_traces(
     let drawn: Vec<(Axis, Vec<Line>)> = panels
         .iter()
         .zip(&per_panel)
-        .map(|(p, r)| {
-            let y = match r {
-                Some((_, yr)) => y_axis(*yr, p.log_y),
+        .zip(&levels)
+        .map(|((p, r), hl)| {
+            let yr = hl.iter().fold(r.map(|(_, yr)| yr), |yr, l| {
+                Some(yr.map_or((l.y, l.y), |(a, b)| (a.min(l.y), b.max(l.y))))
+            });
+            let y = match yr {
+                Some(yr) => y_axis(yr, p.log_y),
                 None if p.log_y => Axis::log10(-1.0, 1.0),
                 None => Axis::linear(-1.0, 1.0),
             };
@@ -132,7 +154,7 @@ pub fn plot_traces(
     render(path, size, |root: &Area<'_>| -> Result<(), DrawError> {
         let body = titled(root, title)?;
         let areas = body.split_evenly((panels.len(), 1));
-        for ((p, (y, lines)), area) in panels.iter().zip(&drawn).zip(&areas) {
+        for (((p, (y, lines)), hl), area) in panels.iter().zip(&drawn).zip(&levels).zip(&areas) {
             let empty = lines.iter().all(|l| l.segments.is_empty());
             draw_panel(
                 area,
@@ -144,7 +166,7 @@ pub fn plot_traces(
                     y: y.clone(),
                     lines,
                     bands: &bands,
-                    hlines: &[],
+                    hlines: hl,
                     note: empty.then_some("no finite data"),
                     legend_at: SeriesLabelPosition::UpperRight,
                 },

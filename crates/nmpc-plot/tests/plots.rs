@@ -398,6 +398,7 @@ fn plot_traces_stacks_its_panels_and_shades_the_windows() {
             y_label: "latency [us]".into(),
             series: vec![("loop".into(), latency)],
             log_y: false,
+            levels: vec![("budget".into(), 100.0)],
         },
         TracePanel {
             caption: "errors per tick".into(),
@@ -407,6 +408,8 @@ fn plot_traces_stacks_its_panels_and_shades_the_windows() {
                 ("observer".into(), errors),
             ],
             log_y: true,
+            // A bound far below the data is still in the range; a bad one is left out.
+            levels: vec![("bound".into(), 1e-9), ("bad".into(), -1.0)],
         },
     ];
     let marks = [Window::new(1.5, 1.56, "drop observer")];
@@ -428,6 +431,7 @@ fn plot_traces_stacks_its_panels_and_shades_the_windows() {
         y_label: "y".into(),
         series: vec![("none".into(), vec![(0.0, f64::NAN), (1.0, -1.0)])],
         log_y: true,
+        levels: Vec::new(),
     };
     plot_traces(&path, "half", &[panels[0].clone(), empty.clone()], &marks).unwrap();
     check_png(&path);
