@@ -752,6 +752,8 @@ mod tests {
         assert_eq!(o["recovered"], true);
         assert_eq!(o["deadline_misses"], 20);
         assert_eq!(o["safe_state_ticks"], 10);
+        assert_eq!(o["safe_entered_tick"], 1010);
+        assert_eq!(o["safe_left_tick"], 1020);
         assert_eq!(o["observer_predicted_ticks"], 1);
         assert_eq!(o["samples_lost"]["estimate"], 20);
         assert_eq!(o["samples_lost"]["command"], 20);

@@ -35,6 +35,8 @@
 //!   `min(`[`CONFIRM_TICKS`]`, window end - r)` ticks with known errors follow from `r` on.
 //!   Otherwise the fault did not recover and `recovered_tick` is `None`.
 //! - A killed plant never recovers: the run ended with it.
+//! - **safe state entered / left**: the first tick of the window with the plant in its safe
+//!   state, and the first tick after it with the plant out of it.
 //!
 //! Run level:
 //!
@@ -333,11 +335,31 @@ pub struct UnexplainedGaps {
     pub ticks: Vec<u64>,
 }
 
+/// One fault's entry in the report: its [`FaultOutcome`] and when the plant was in its
+/// safe state (serialized as one object; derefs to the outcome).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FaultEntry {
+    /// What the fault did.
+    #[serde(flatten)]
+    pub outcome: FaultOutcome,
+    /// The first tick of the window at which the plant was in its safe state.
+    pub safe_entered_tick: Option<u64>,
+    /// The first tick after that at which the plant was out of it again.
+    pub safe_left_tick: Option<u64>,
+}
+
+impl std::ops::Deref for FaultEntry {
+    type Target = FaultOutcome;
+    fn deref(&self) -> &FaultOutcome {
+        &self.outcome
+    }
+}
+
 /// Everything [`analyze`] found.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct FaultAnalysis {
     /// One entry per fault, in plan order.
-    pub faults: Vec<FaultOutcome>,
+    pub faults: Vec<FaultEntry>,
     /// Samples missing outside the faults (and outside what a restarted monitor missed).
     pub unexplained_gaps: UnexplainedGaps,
     /// Truths whose applied torque was not finite.
@@ -484,7 +506,18 @@ pub fn analyze(
         let b = w.b;
         let o = outcome(&run, f, &w);
         spans.push((a, o.recovered_tick.unwrap_or(b)));
-        faults.push(o);
+        let safe_entered_tick = (a..b).find(|&k| run.rec(k).safe());
+        let safe_left_tick = safe_entered_tick.and_then(|e| {
+            (e + 1..b).find(|&k| {
+                let r = run.rec(k);
+                r.arrived(Topic::Truth) && r.plant_state != PlantState::Safe
+            })
+        });
+        faults.push(FaultEntry {
+            outcome: o,
+            safe_entered_tick,
+            safe_left_tick,
+        });
     }
     let in_span = |k: u64| spans.iter().any(|&(a, e)| k >= a && k < e);
 
@@ -926,6 +959,10 @@ mod tests {
         assert!(o.recovered);
         assert_eq!(o.deadline_misses, 20);
         assert_eq!(o.safe_state_ticks, 10);
+        assert_eq!(
+            (o.safe_entered_tick, o.safe_left_tick),
+            (Some(5010), Some(5020))
+        );
         assert_eq!(o.invalid_commands, 0);
         assert_eq!(o.samples_lost.estimate, 20);
         assert_eq!(o.samples_lost.command, 20);
@@ -988,6 +1025,7 @@ mod tests {
         let o = &a.faults[0];
         assert_eq!(o.detected_tick, None);
         assert_eq!(o.detected_by, None);
+        assert_eq!((o.safe_entered_tick, o.safe_left_tick), (None, None));
         assert_eq!(o.recovered_tick, Some(5100));
         assert!(a.passed());
     }
