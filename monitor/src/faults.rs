@@ -6,7 +6,7 @@
 
 use std::path::Path;
 
-use nmpc_core::fault_report::{self as fr, analyze, FaultAnalysis, TickRecord, Topic};
+use nmpc_core::fault_report::{self as fr, analyze, FaultAnalysis, RunSpan, TickRecord, Topic};
 use nmpc_core::faults::{
     read_supervisor_log, FaultPlan, Process, SupervisorEvent, SupervisorEventKind, SUPERVISOR_LOG,
 };
@@ -93,6 +93,7 @@ impl Recorder {
             r.applied_nonfinite = t.applied_u.as_slice().iter().any(|u| !u.is_finite());
             r.hold = hold_reason(HoldReason::from_u32(t.hold_reason));
             r.plant_state = plant_state(PlantState::from_u32(t.plant_state));
+            r.wake_lateness_us = t.wake_lateness_ns as f32 / 1e3;
         }
     }
 
@@ -263,16 +264,14 @@ pub struct FaultsReport<'p> {
 }
 
 impl<'p> FaultsReport<'p> {
-    /// Analyses `records` of a run of `completed` ticks of `scenario` against `plan`.
-    /// `monitor_start` is the first tick a restarted monitor saw (0 otherwise); `records`
-    /// off means no analysis (soak mode).
+    /// Analyses `records` of the run `span` of `scenario` against `plan` (`records` off:
+    /// no analysis, soak mode). `plant_gone`: the run ended as `plant_gone`.
     pub fn new(
         plan: &'p FaultPlan,
         scenario: &Scenario,
         records: &Recorder,
         log: SupervisorLog,
-        completed: u64,
-        monitor_start: u64,
+        span: RunSpan,
         plant_gone: bool,
     ) -> Self {
         let analysis = records.is_on().then(|| {
@@ -281,12 +280,10 @@ impl<'p> FaultsReport<'p> {
                 plan,
                 &log.events,
                 &scenario.bounds,
-                scenario.h,
-                completed,
-                monitor_start,
+                &span,
             )
         });
-        let plant_death = PlantDeath::find(&log, plant_gone, completed);
+        let plant_death = PlantDeath::find(&log, plant_gone, span.n_ticks);
         Self {
             plan,
             analysis,
@@ -567,6 +564,15 @@ mod tests {
         s
     }
 
+    fn span(s: &Scenario, n_ticks: u64) -> RunSpan {
+        RunSpan {
+            h: s.h,
+            n_ticks,
+            monitor_start: 0,
+            t0_ns: Some(0),
+        }
+    }
+
     fn plan(s: &Scenario, text: &str) -> FaultPlan {
         FaultPlan::from_toml(text, "plan.toml", "drop", s.h, N as f64 * s.h).unwrap()
     }
@@ -709,7 +715,7 @@ mod tests {
             "[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 0.1\nticks = 20\n",
         );
         let rec = recorded(&s, 1000..1020, 5e-4);
-        let f = FaultsReport::new(&p, &s, &rec, SupervisorLog::default(), N, 0, false);
+        let f = FaultsReport::new(&p, &s, &rec, SupervisorLog::default(), span(&s, N), false);
         assert_eq!(f.passed(), Some(true));
         let v = f.section();
         for key in [
@@ -786,7 +792,7 @@ mod tests {
             "[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 0.1\nticks = 20\n\
              [[fault]]\nkind = \"delay\"\ntarget = \"controller\"\nstart_s = 0.1025\nticks = 1\nextra_us = 5\n",
         );
-        let f = FaultsReport::new(&p, &s, &rec, SupervisorLog::default(), N, 0, false);
+        let f = FaultsReport::new(&p, &s, &rec, SupervisorLog::default(), span(&s, N), false);
         assert_eq!(f.passed(), Some(false));
         let t = f.table();
         assert!(
@@ -824,7 +830,7 @@ mod tests {
             error: None,
         };
         let rec = recorded(&s, 0..0, 0.0);
-        let f = FaultsReport::new(&p, &s, &rec, log, 1001, 0, true);
+        let f = FaultsReport::new(&p, &s, &rec, log, span(&s, 1001), true);
         assert_eq!(f.passed(), Some(false));
         let v = f.section();
         assert_eq!(v["plant_died"]["tick"], 1001);
@@ -844,7 +850,7 @@ mod tests {
             f.table()
         );
         // Without the log, the monitor's own finding.
-        let f = FaultsReport::new(&p, &s, &rec, SupervisorLog::default(), 1001, 0, true);
+        let f = FaultsReport::new(&p, &s, &rec, SupervisorLog::default(), span(&s, 1001), true);
         assert_eq!(f.section()["plant_died"]["source"], "monitor");
 
         let f = FaultsReport::new(
@@ -852,8 +858,7 @@ mod tests {
             &s,
             &Recorder::off(),
             SupervisorLog::default(),
-            N,
-            0,
+            span(&s, N),
             false,
         );
         assert_eq!(f.passed(), None);

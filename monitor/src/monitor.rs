@@ -42,6 +42,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use nmpc_core::fault_report::RunSpan;
 use nmpc_core::faults::FaultPlan;
 use nmpc_core::report::RunReport;
 use nmpc_core::{Assessor, CsvWriter, Row, Scenario, JOINTS};
@@ -948,8 +949,12 @@ fn write_outputs(
             scenario,
             &session.records,
             log,
-            info.n_ticks_completed,
-            session.first_tick.unwrap_or(info.n_ticks_completed),
+            RunSpan {
+                h: scenario.h,
+                n_ticks: info.n_ticks_completed,
+                monitor_start: session.first_tick.unwrap_or(info.n_ticks_completed),
+                t0_ns: info.t0_ns,
+            },
             info.end == End::PlantGone,
         )
     });

@@ -8,7 +8,10 @@
 //!
 //! - **injected tick**: the tick of the launcher's `injected` event for a kill or a stop (the
 //!   planned `start_tick` when the log has none); the planned `start_tick` for the faults the
-//!   target injects itself (delay, drop, corrupt: exact in ticks).
+//!   target injects itself (delay, drop, corrupt: exact in ticks). The launcher's events are
+//!   placed on the loop's ticks by time: the tick the plant was in when the event happened
+//!   (its last wake-up at or before the event's `t_ns`), which is the launcher's logged tick
+//!   (the one *due* then) unless the plant ran late.
 //! - **window**: `[injected tick, next fault's injected tick)`, the last fault's to the end of
 //!   the run (the ticks the plant completed). Every per-fault count is over the window.
 //! - **ended tick**: when the fault's own action is over. Stop: the `continued` event's tick
@@ -183,7 +186,7 @@ impl CommandStatus {
     }
 }
 
-/// What the monitor knows of one tick (28 bytes; one per tick of the run, preallocated).
+/// What the monitor knows of one tick (32 bytes; one per tick of the run, preallocated).
 ///
 /// The statuses mean something only when their topic arrived ([`TickRecord::arrived`]); the
 /// errors are NaN when unknown (no row for the tick) and `+inf` when the row had a
@@ -213,6 +216,8 @@ pub struct TickRecord {
     pub observer_velocity_error: f32,
     /// The loop latency recorded for tick `k`, us (NaN when unknown).
     pub loop_latency_us: f32,
+    /// Truth `k`: how late the plant woke for tick `k`, us (NaN when unknown).
+    pub wake_lateness_us: f32,
 }
 
 impl Default for TickRecord {
@@ -247,6 +252,7 @@ impl TickRecord {
         observer_angle_error: f32::NAN,
         observer_velocity_error: f32::NAN,
         loop_latency_us: f32::NAN,
+        wake_lateness_us: f32::NAN,
     };
 
     /// True when the monitor got `topic`'s sample of this tick.
@@ -401,7 +407,12 @@ struct Run<'a> {
     h: f64,
     n: u64,
     monitor_start: u64,
+    t0_ns: Option<u64>,
 }
+
+/// An event more than this many ticks before its due tick is placed on the due tick (a
+/// bound on the search, far beyond any lateness that is not a stall).
+const EVENT_SEARCH_TICKS: u64 = 100_000;
 
 impl Run<'_> {
     #[inline]
@@ -425,56 +436,106 @@ impl Run<'_> {
         !self.in_bounds_window(k) || r.within(self.bounds)
     }
 
-    /// The events of process `p` at ticks in `[a, b)`.
+    /// The loop's tick at which event `e` happened: the tick the plant was in at `e.t_ns`
+    /// (its last wake-up at or before it, `t0 + k h + lateness_k`). The launcher's `tick` is
+    /// the one *due* then; a plant running late is still in an earlier one. Without `t0`,
+    /// or for an event past the run's last tick, the launcher's tick.
+    fn tick_of(&self, e: &SupervisorEvent) -> Option<u64> {
+        let (Some(t0), Some(due)) = (self.t0_ns, e.tick) else {
+            return e.tick;
+        };
+        let h_ns = (self.h * 1e9).round() as u64;
+        if h_ns == 0 || e.t_ns < t0 {
+            return e.tick;
+        }
+        let d = e.t_ns - t0;
+        let due_here = d / h_ns;
+        if due_here >= self.n {
+            return Some(due);
+        }
+        let lowest = due_here.saturating_sub(EVENT_SEARCH_TICKS);
+        let mut k = due_here;
+        while k > lowest {
+            let lat = self.rec(k).wake_lateness_us;
+            let lat_ns = if lat.is_finite() && lat > 0.0 {
+                (f64::from(lat) * 1e3) as u64
+            } else {
+                0
+            };
+            if k * h_ns + lat_ns <= d {
+                break;
+            }
+            k -= 1;
+        }
+        Some(k)
+    }
+
+    /// The events of process `p` at ticks in `[a, b)` ([`Run::tick_of`]).
     fn events_of(
         &self,
         p: Process,
         a: u64,
         b: u64,
     ) -> impl Iterator<Item = (u64, &SupervisorEventKind)> + '_ {
-        self.events.iter().filter_map(move |e| match e.tick {
-            Some(t) if e.process == p && t >= a && t < b => Some((t, &e.event)),
-            _ => None,
-        })
+        self.events
+            .iter()
+            .filter_map(move |e| match self.tick_of(e) {
+                Some(t) if e.process == p && t >= a && t < b => Some((t, &e.event)),
+                _ => None,
+            })
     }
 
     fn injected_event(&self, f: &Fault) -> Option<u64> {
         self.events.iter().find_map(|e| match e.event {
-            SupervisorEventKind::Injected { fault, .. } if fault == f.index => e.tick,
+            SupervisorEventKind::Injected { fault, .. } if fault == f.index => self.tick_of(e),
             _ => None,
         })
     }
 
     fn continued_event(&self, f: &Fault) -> Option<u64> {
         self.events.iter().find_map(|e| match e.event {
-            SupervisorEventKind::Continued { fault } if fault == f.index => e.tick,
+            SupervisorEventKind::Continued { fault } if fault == f.index => self.tick_of(e),
             _ => None,
         })
     }
 }
 
-/// Analyses the faults of `plan` over a run of `n_ticks` completed ticks of period `h`.
+/// The run [`analyze`] looks at.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunSpan {
+    /// The period, s.
+    pub h: f64,
+    /// Ticks the plant completed.
+    pub n_ticks: u64,
+    /// The first tick a restarted monitor saw (0 otherwise): ticks before it are neither
+    /// lost nor analysed.
+    pub monitor_start: u64,
+    /// `CLOCK_MONOTONIC` ns at which tick 0 was due (the start's), to place the launcher's
+    /// events on the loop's ticks; `None`: the launcher's ticks as logged.
+    pub t0_ns: Option<u64>,
+}
+
+/// Analyses the faults of `plan` over the run `span`.
 ///
 /// `records[k]` is what the monitor knows of tick `k` (ticks beyond the slice are unknown);
-/// `events` the launcher's supervision log (empty when there is none); `monitor_start` the
-/// first tick a restarted monitor saw (0 otherwise): ticks before it are neither lost nor
-/// analysed. See the module documentation for the definitions.
+/// `events` the launcher's supervision log (empty when there is none), its events placed on
+/// the tick the plant was in when they happened. See the module documentation for the
+/// definitions.
 pub fn analyze(
     records: &[TickRecord],
     plan: &FaultPlan,
     events: &[SupervisorEvent],
     bounds: &Bounds,
-    h: f64,
-    n_ticks: u64,
-    monitor_start: u64,
+    span: &RunSpan,
 ) -> FaultAnalysis {
     let run = Run {
         records,
         events,
         bounds,
-        h,
-        n: n_ticks,
-        monitor_start: monitor_start.min(n_ticks),
+        h: span.h,
+        n: span.n_ticks,
+        monitor_start: span.monitor_start.min(span.n_ticks),
+        t0_ns: span.t0_ns,
     };
     let injected: Vec<(u64, bool)> = plan
         .faults
@@ -909,8 +970,17 @@ mod tests {
         }
     }
 
+    fn span(n_ticks: u64, monitor_start: u64) -> RunSpan {
+        RunSpan {
+            h: H,
+            n_ticks,
+            monitor_start,
+            t0_ns: None,
+        }
+    }
+
     fn run(rs: &[TickRecord], p: &FaultPlan, events: &[SupervisorEvent]) -> FaultAnalysis {
-        analyze(rs, p, events, &bounds(), H, N, 0)
+        analyze(rs, p, events, &bounds(), &span(N, 0))
     }
 
     #[test]
@@ -1079,6 +1149,34 @@ mod tests {
         assert_eq!(o2.recovered_tick, Some(15010));
         assert!(a.passed(), "{a:#?}");
 
+        // A plant running 2.5 ms late is 25 ticks behind the launcher's clock: the SIGCONT
+        // due at tick 5101 came while the plant was in tick 5076.
+        let mut late = rs.clone();
+        for r in &mut late[4900..5600] {
+            r.wake_lateness_us = 2500.0;
+        }
+        let t0 = 1_000_000_000;
+        let mut at_time = events.clone();
+        at_time[1].t_ns = t0 + 5101 * 100_000 + 50_000;
+        at_time[0].t_ns = t0 + 5001 * 100_000 + 10_000;
+        let a = analyze(
+            &late,
+            &p,
+            &at_time,
+            &bounds(),
+            &RunSpan {
+                t0_ns: Some(t0),
+                ..span(N, 0)
+            },
+        );
+        assert_eq!(
+            (a.faults[0].injected_tick, a.faults[0].ended_tick),
+            (4976, Some(5076))
+        );
+        // Without t0, the launcher's ticks as logged.
+        let a = analyze(&late, &p, &at_time, &bounds(), &span(N, 0));
+        assert_eq!(a.faults[0].ended_tick, Some(5101));
+
         // Without the log, the planned ticks stand in, and the notes say so.
         let a = run(&rs, &p, &[]);
         let o = &a.faults[0];
@@ -1238,18 +1336,18 @@ mod tests {
             ),
         ];
         // The run ended with the plant, after 5001 ticks.
-        let a = analyze(&rs, &p, &events, &bounds(), H, 5001, 0);
+        let a = analyze(&rs, &p, &events, &bounds(), &span(5001, 0));
         let o = &a.faults[0];
         assert!(!o.recovered);
         assert!(!o.note.contains("never injected"), "{}", o.note);
         // Killed at the tick it would have completed next: an empty window, still the
         // launcher's record.
-        let a = analyze(&rs, &p, &events, &bounds(), H, 5000, 0);
+        let a = analyze(&rs, &p, &events, &bounds(), &span(5000, 0));
         let o = &a.faults[0];
         assert_eq!((o.injected_tick, o.window_end_tick), (5000, 5000));
         assert_eq!(o.detected_by.as_deref(), Some("launcher"));
         assert_eq!(o.note, "the plant died: the run ended at tick 5000");
-        let a = analyze(&rs, &p, &events, &bounds(), H, 5001, 0);
+        let a = analyze(&rs, &p, &events, &bounds(), &span(5001, 0));
         let o = &a.faults[0];
         assert_eq!(o.ended_tick, None);
         assert_eq!(o.detected_by.as_deref(), Some("launcher"));
@@ -1293,7 +1391,7 @@ mod tests {
                 SupervisorEventKind::Restarted { attempt: 1, pid: 9 },
             ),
         ];
-        let a = analyze(&rs, &p, &events, &bounds(), H, N, 5600);
+        let a = analyze(&rs, &p, &events, &bounds(), &span(N, 5600));
         let o = &a.faults[0];
         assert_eq!(o.ended_tick, Some(5100));
         assert_eq!(o.detected_by.as_deref(), Some("launcher"));
@@ -1305,10 +1403,10 @@ mod tests {
         assert!(a.passed(), "{a:#?}");
 
         // Without a Restarted event, the monitor's own start is when it was back.
-        let a = analyze(&rs, &p, &events[..2], &bounds(), H, N, 5600);
+        let a = analyze(&rs, &p, &events[..2], &bounds(), &span(N, 5600));
         assert_eq!(a.faults[0].ended_tick, Some(5600));
         // And without any fault, the missed ticks are not gaps either.
-        let a = analyze(&rs, &FaultPlan::empty(), &[], &bounds(), H, N, 5600);
+        let a = analyze(&rs, &FaultPlan::empty(), &[], &bounds(), &span(N, 5600));
         assert!(a.passed(), "{a:#?}");
     }
 
@@ -1316,7 +1414,7 @@ mod tests {
     fn a_fault_after_the_run_s_end_was_never_injected() {
         let p =
             plan("[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 1.5\nticks = 10\n");
-        let a = analyze(&clean_run(), &p, &[], &bounds(), H, 10_000, 0);
+        let a = analyze(&clean_run(), &p, &[], &bounds(), &span(10_000, 0));
         let o = &a.faults[0];
         assert!(!o.recovered);
         assert!(o.note.contains("never injected"), "{}", o.note);
@@ -1345,6 +1443,6 @@ mod tests {
         assert_eq!(r.observer_angle_error, 0.5);
         assert_eq!(r.observer_velocity_error, f32::INFINITY);
         assert!(!r.within(&bounds()));
-        assert!(std::mem::size_of::<TickRecord>() <= 28);
+        assert!(std::mem::size_of::<TickRecord>() <= 32);
     }
 }
