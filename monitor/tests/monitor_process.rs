@@ -370,6 +370,15 @@ fn a_complete_run_gives_the_simulation_s_trajectory_and_every_figure() {
     assert_eq!(r["run"]["n_ticks_completed"], n);
     assert_eq!(r["run"]["aborted"], false);
     assert_eq!(r["run"]["end"], "stop");
+    assert_eq!(r["run"]["monitor_restarted"], false);
+    assert_eq!(r["run"]["missed_ticks"], serde_json::json!([]));
+    // No fault plan: the section is there, null, and there is no faults.png.
+    assert!(
+        r.get("faults").is_some_and(Value::is_null),
+        "{}",
+        r["faults"]
+    );
+    assert!(!dir.path().join("faults.png").exists());
     for stem in [
         "loop_latency",
         "hop_measurement_observer",
