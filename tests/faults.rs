@@ -37,7 +37,11 @@ impl FaultRun {
 
     fn faults(&self) -> &Value {
         let f = &self.report["faults"];
-        assert!(f.is_object(), "no faults section in the report\n{}", self.log());
+        assert!(
+            f.is_object(),
+            "no faults section in the report\n{}",
+            self.log()
+        );
         f
     }
 
@@ -170,7 +174,7 @@ fn observer_stop_puts_the_plant_in_its_safe_state_and_out_again() {
     );
     let entered = r.u(fault, "safe_entered_tick");
     assert!(
-        entered >= detected && entered - detected < SAFE_AFTER_TICKS + 2,
+        entered >= detected && entered - detected <= SAFE_AFTER_TICKS + 1,
         "safe state entered at {entered}, detected at {detected}: {fault}"
     );
     let ended = r.u(fault, "ended_tick");
@@ -246,7 +250,10 @@ fn monitor_kill_leaves_the_loop_alone_and_the_restarted_monitor_reports_what_it_
     let run = &r.report["run"];
     assert_eq!(run["monitor_restarted"], true, "{run}");
     let missed = run["missed_ticks"].to_string();
-    assert!(missed.contains('0'), "the ticks before the restart: {missed}");
+    assert!(
+        missed.contains('0'),
+        "the ticks before the restart: {missed}"
+    );
     // The killed monitor's trajectory was kept aside.
     let kept: Vec<_> = std::fs::read_dir(&r.dir)
         .unwrap()

@@ -211,6 +211,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
     let ports = Ports {
         measurement: &measurement,
         truth: &truth,
+        control: &control,
         command: &command,
         waiter: &waiter,
         grace: &grace,

@@ -205,6 +205,9 @@ pub struct Ports<'a, 'w> {
     pub measurement: &'a Publisher<Measurement>,
     /// Truth publisher.
     pub truth: &'a Publisher<Truth>,
+    /// Control publisher: connected to late subscribers (a restarted process) between ticks,
+    /// so that they get the `Start` from its history.
+    pub control: &'a Publisher<nmpc_msgs::Control>,
     /// Command subscriber.
     pub command: &'a Subscriber<Command>,
     /// Waiter on the command listener that reports termination requests.
@@ -276,6 +279,7 @@ pub fn run(
 ) -> Result<(u64, End), IpcError> {
     let mut pacer = Pacer::new(plan.t0_ns, plan.period_ns);
     let mut prev = AppliedTick::none();
+    let mut control_subscribers = ports.control.subscriber_count();
     for k in 0..plan.n_ticks {
         let (wake_ns, wake_lateness_ns) = match plan.mode {
             Mode::Realtime => {
@@ -406,6 +410,17 @@ pub fn run(
             .publish(&wire::truth(k, sample_time_ns, &tick))?;
         stats.record(&tick, plan.period_ns, plan.mode);
         prev = applied;
+        // Every 100 ticks, after the tick's work: a new control subscriber (a restarted
+        // observer, controller or monitor) gets its connection, and with it the history that
+        // holds the Start. Reading the count is a shared-memory load; connecting happens once
+        // per restart (tens of us, at the end of a tick, not while a command is awaited).
+        if k % 100 == 99 {
+            let n = ports.control.subscriber_count();
+            if n != control_subscribers {
+                control_subscribers = n;
+                ports.control.connect()?;
+            }
+        }
         if terminate {
             return Ok((k + 1, End::Terminated));
         }

@@ -28,15 +28,15 @@
 //!   event of the target), or else the monitor itself (a sample missing from a topic). The
 //!   earliest wins; within one tick, in the loop's causal order: observer, controller, plant,
 //!   launcher, monitor.
-//! - **recovered tick**: the first tick `r` of the window, `r >= ended tick`, such that every
-//!   tick from `r` to the window's end has the plant out of its safe state and the errors
-//!   within the scenario's bounds (`tracking_error_rad`, `observer_angle_error_rad`,
-//!   `observer_velocity_error_rad_s`; checked where the scenario checks them, in its bounds
-//!   window; a non-finite error is never within). Ticks whose errors are unknown (no row:
-//!   truth or estimate missing) do not count against it, but `r` itself is a tick with known
-//!   errors, and the fault counts as **recovered** only when at least
-//!   `min(`[`CONFIRM_TICKS`]`, window end - r)` ticks with known errors follow from `r` on.
-//!   Otherwise the fault did not recover and `recovered_tick` is `None`.
+//! - **recovered tick**: the first tick `r` of the window, `r >= ended tick`, from which on
+//!   the plant stays out of its safe state and the errors stay within the scenario's bounds
+//!   (`tracking_error_rad`, `observer_angle_error_rad`, `observer_velocity_error_rad_s`;
+//!   checked where the scenario checks them, in its bounds window; a non-finite error is
+//!   never within) for `min(`[`CONFIRM_TICKS`]`, window end - r)` ticks with known errors.
+//!   Ticks whose errors are unknown (no row: truth or estimate missing) do not count against
+//!   it, but `r` itself is a tick with known errors. Without such a stretch the fault did not
+//!   recover and `recovered_tick` is `None`. A relapse after the confirmed stretch is not
+//!   this fault's: it shows as a violation of the bounds outside the faults (below).
 //! - A killed plant never recovers: the run ended with it.
 //! - **safe state entered / left**: the first tick of the window with the plant in its safe
 //!   state, and the first tick after it with the plant out of it.
@@ -859,32 +859,40 @@ fn recovery(run: &Run<'_>, from: u64, b: u64, notes: &mut Vec<String>) -> Option
         notes.push("no tick left in the window after the fault ended".to_string());
         return None;
     }
-    // The shortest clean suffix of the window.
-    let mut start = from;
-    for k in (from..b).rev() {
-        let r = run.rec(k);
-        if r.safe() || (r.errors_known() && !run.errors_ok(k)) {
-            start = k + 1;
-            break;
+    // The first clean, confirmed stretch: from its first tick with known errors `r`, no tick
+    // in the safe state or out of bounds until `min(CONFIRM_TICKS, b - r)` ticks with known
+    // errors have followed. (A relapse later on is not this fault's recovery time: it shows
+    // as a violation outside the faults.)
+    let mut candidate: Option<u64> = None;
+    let mut known = 0u64;
+    let mut last_bad = None;
+    for k in from..b {
+        let rec = run.rec(k);
+        if rec.safe() || (rec.errors_known() && !run.errors_ok(k)) {
+            candidate = None;
+            known = 0;
+            last_bad = Some(k);
+            continue;
+        }
+        if !rec.errors_known() {
+            continue;
+        }
+        let r = *candidate.get_or_insert(k);
+        known += 1;
+        if known >= CONFIRM_TICKS.min(b - r) {
+            return Some(r);
         }
     }
-    let Some(r) = (start..b).find(|&k| run.rec(k).errors_known()) else {
-        notes.push(if start == b {
-            "not recovered by the end of its window".to_string()
-        } else {
-            format!("no tick with known errors from tick {start} to the window's end")
-        });
-        return None;
-    };
-    let known = (r..b).filter(|&k| run.rec(k).errors_known()).count() as u64;
-    let need = CONFIRM_TICKS.min(b - r);
-    if known < need {
-        notes.push(format!(
-            "recovery from tick {r} not confirmed: {known} ticks with known errors follow, {need} needed"
-        ));
-        return None;
-    }
-    Some(r)
+    notes.push(match (candidate, last_bad) {
+        (Some(r), _) => format!(
+            "recovery from tick {r} not confirmed: {known} ticks with known errors follow, {} needed",
+            CONFIRM_TICKS.min(b - r)
+        ),
+        (None, Some(k)) if k + 1 == b => "not recovered by the end of its window".to_string(),
+        (None, Some(k)) => format!("no tick with known errors from tick {} to the window's end", k + 1),
+        (None, None) => "no tick with known errors in the window after the fault ended".to_string(),
+    });
+    None
 }
 
 #[cfg(test)]
@@ -1182,6 +1190,24 @@ mod tests {
         let o = &a.faults[0];
         assert_eq!((o.injected_tick, o.ended_tick), (5000, Some(5100)));
         assert!(o.note.contains("no launcher record"), "{}", o.note);
+    }
+
+    #[test]
+    fn a_relapse_after_a_confirmed_recovery_keeps_the_recovery_and_fails_the_run() {
+        let p =
+            plan("[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 1.0\nticks = 10\n");
+        let mut rs = clean_run();
+        lose(&mut rs, 10_000, 10_010, Topic::Estimate);
+        off(&mut rs, 10_010, 10_050, 3.0);
+        // Long after the fault (0.5 s), the bounds are violated once.
+        off(&mut rs, 15_000, 15_001, 2.0);
+        let a = run(&rs, &p, &[]);
+        let o = &a.faults[0];
+        assert!(o.recovered, "{}", o.note);
+        assert_eq!(o.recovered_tick, Some(10_050));
+        assert!(!a.bounds_outside_faults.held);
+        assert_eq!(a.bounds_outside_faults.first_violating_tick, Some(15_000));
+        assert!(!a.passed());
     }
 
     #[test]
