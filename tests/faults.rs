@@ -167,6 +167,9 @@ fn observer_stop_puts_the_plant_in_its_safe_state_and_out_again() {
     let r = run_plan("observer-stop");
     assert_recovered(&r, "observer-stop");
     let fault = r.fault();
+    // The plant notices at once (command missing); the controller's rejection of the stale
+    // backlog comes 50 ms later, whatever seq it carries.
+    assert_eq!(fault["detected_by"], "plant", "{fault}");
     let detected = r.u(fault, "detected_tick");
     assert!(
         r.u(fault, "detection_latency_ticks") <= 2,

@@ -26,8 +26,9 @@
 //!   before it), the controller (command `StaleEstimate` or `InvalidEstimate`), the plant
 //!   (a deadline miss, a hold, or its safe state), the launcher (an unexpected `exited`
 //!   event of the target), or else the monitor itself (a sample missing from a topic). The
-//!   earliest wins; within one tick, in the loop's causal order: observer, controller, plant,
-//!   launcher, monitor.
+//!   earliest wins; within one tick: the plant when the finding is its own (it notices at the
+//!   tick itself, in real time), then observer, controller (a stale estimate is rejected
+//!   late by definition), the plant holding on a rejected command, launcher, monitor.
 //! - **recovered tick**: the first tick `r` of the window, `r >= ended tick`, from which on
 //!   the plant stays out of its safe state and the errors stay within the scenario's bounds
 //!   (`tracking_error_rad`, `observer_angle_error_rad`, `observer_velocity_error_rad_s`;
@@ -296,8 +297,25 @@ impl TickRecord {
         self.arrived(Topic::Truth) && self.plant_state == PlantState::Safe
     }
 
-    /// The process that reported something wrong at this tick, in causal order.
+    /// The process that reported something wrong at this tick. The plant first, when the
+    /// finding is its own (a missing, non-finite, out-of-range or stale command: it notices
+    /// at tick `k` itself, in real time); then the observer (it rejects measurement `k` when
+    /// it gets it), then the controller (a rejected estimate `k`: possibly much later, a stale
+    /// estimate is late by definition, so it never outranks the plant's miss of the same tick).
+    /// A hold because the controller rejected command `k` is the controller's finding.
     fn reported_by(&self) -> Option<&'static str> {
+        if self.arrived(Topic::Truth)
+            && (self.deadline_miss
+                || matches!(
+                    self.hold,
+                    HoldReason::Missing
+                        | HoldReason::NotFinite
+                        | HoldReason::OutOfRange
+                        | HoldReason::Stale
+                ))
+        {
+            return Some("plant");
+        }
         if self.arrived(Topic::Estimate)
             && (self.estimate == EstimateStatus::Predicted || self.measurements_missed > 0)
         {
@@ -307,9 +325,7 @@ impl TickRecord {
             return Some("controller");
         }
         if self.arrived(Topic::Truth)
-            && (self.deadline_miss
-                || self.hold != HoldReason::Applied
-                || self.plant_state != PlantState::Normal)
+            && (self.hold != HoldReason::Applied || self.plant_state != PlantState::Normal)
         {
             return Some("plant");
         }
@@ -1190,6 +1206,21 @@ mod tests {
         let o = &a.faults[0];
         assert_eq!((o.injected_tick, o.ended_tick), (5000, Some(5100)));
         assert!(o.note.contains("no launcher record"), "{}", o.note);
+    }
+
+    #[test]
+    fn the_plants_own_miss_outranks_a_stale_rejection_of_the_same_tick() {
+        let p = plan(
+            "[[fault]]\nkind = \"stop\"\ntarget = \"observer\"\nstart_s = 0.5\nduration_s = 0.01\n",
+        );
+        let mut rs = clean_run();
+        plant_holds(&mut rs, 5000, 5100, HoldReason::Missing, 10);
+        for r in &mut rs[5000..5100] {
+            r.command = CommandStatus::StaleEstimate;
+        }
+        let a = run(&rs, &p, &[]);
+        assert_eq!(a.faults[0].detected_by.as_deref(), Some("plant"));
+        assert_eq!(a.faults[0].detection_latency_ticks, Some(0));
     }
 
     #[test]
