@@ -220,7 +220,7 @@ fn observer_drop_holds_then_goes_safe_and_accounts_for_every_lost_estimate() {
     assert!(r.u(fault, "deadline_misses") >= 20, "{fault}");
     // 20 ticks without a command: holds for 9, the safe state from the 10th.
     assert!(
-        r.u(fault, "safe_state_ticks") >= 20 - SAFE_AFTER_TICKS + 1,
+        r.u(fault, "safe_state_ticks") >= 20 - (SAFE_AFTER_TICKS - 1),
         "{fault}"
     );
 }

@@ -19,7 +19,7 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use clap::Parser;
-use nmpc_core::faults::{Process, TickAction, TickFaults};
+use nmpc_core::faults::{Process, TickFaults};
 use nmpc_core::model::TwoLinkArm;
 use nmpc_core::stages::ControllerStage;
 use nmpc_core::{Scenario, JOINTS};
@@ -29,7 +29,7 @@ use nmpc_msgs::{
 };
 use nmpc_node::follower::{self, follow, FollowerPorts, FollowerStats, Step};
 use nmpc_node::wire::{self, SeqTracker, SeqVerdict};
-use nmpc_node::{NodeArgs, EXIT_USAGE};
+use nmpc_node::{Injected, InjectedCounts, NodeArgs, EXIT_USAGE};
 use tracing::{error, info, warn};
 
 #[global_allocator]
@@ -57,7 +57,7 @@ struct Controller<'s> {
     /// The controller's own delay, drop and corrupt faults.
     faults: TickFaults,
     /// Fault counters: delayed, dropped, corrupted ticks.
-    injected: [u64; 3],
+    injected: InjectedCounts,
     /// Estimates rejected: stale, invalid.
     rejected: [u64; 2],
     /// How the resume went: the measurement seq it resumed from (None: none was there, the
@@ -73,7 +73,7 @@ impl<'s> Controller<'s> {
             seq: SeqTracker::new(),
             resume_pending: restarted,
             faults,
-            injected: [0; 3],
+            injected: InjectedCounts::default(),
             rejected: [0; 2],
             resumed_from: None,
         }
@@ -157,20 +157,11 @@ impl<'s> Controller<'s> {
         let out = self.stage.update(k, t_k, &x);
         let mut output = wire::command(k, e.header.sample_time_ns, &out, received_ns, 0);
         output.status = status as u32;
-        match self.faults.at(k).map(|(a, _)| a) {
-            Some(TickAction::Drop) => {
-                self.injected[1] += 1;
-                return Step::Withheld;
-            }
-            Some(TickAction::Delay { extra_ns, mode }) => {
-                self.injected[0] += 1;
-                nmpc_node::burn(extra_ns, mode);
-            }
-            Some(TickAction::Corrupt(v)) => {
-                self.injected[2] += 1;
-                output.u[0] = v;
-            }
-            None => {}
+        let injected = nmpc_node::inject(&self.faults, k, &mut self.injected, |v| {
+            output.u[0] = v;
+        });
+        if injected == Injected::Withhold {
+            return Step::Withheld;
         }
         let compute_ns = clock().saturating_sub(begin);
         output.compute_ns = compute_ns;
@@ -290,9 +281,9 @@ fn run(
         stats.summary(),
         controller.rejected[0],
         controller.rejected[1],
-        controller.injected[0],
-        controller.injected[1],
-        controller.injected[2],
+        controller.injected.delayed,
+        controller.injected.dropped,
+        controller.injected.corrupted,
     );
     Ok(code)
 }
@@ -504,6 +495,6 @@ mod tests {
             });
         }
         assert_eq!(out, [Some(false), Some(true), None, Some(false)]);
-        assert_eq!(c.injected, [0, 1, 1]);
+        assert_eq!((c.injected.dropped, c.injected.corrupted), (1, 1));
     }
 }

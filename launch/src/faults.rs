@@ -171,16 +171,7 @@ pub fn resolve(
                         arg: arg.to_string(),
                     });
                 }
-                let source = path.display().to_string();
-                let text = std::fs::read_to_string(path).map_err(|error| ScenarioError::Io {
-                    source_name: source.clone(),
-                    error,
-                })?;
-                let stem = path.file_stem().map_or_else(
-                    || "faults".to_string(),
-                    |s| s.to_string_lossy().into_owned(),
-                );
-                (text, source, stem)
+                FaultPlan::read_file(path)?
             };
             let plan = FaultPlan::from_toml(&text, &source, &stem, scenario.h, duration_s)?;
             RunFaults {

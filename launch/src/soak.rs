@@ -30,7 +30,8 @@ pub struct SoakArgs {
     /// Length of one interval of the logs.
     #[arg(long, default_value = "10s", value_parser = parse_duration)]
     pub interval: Duration,
-    /// A fault plan to run inside the soak (not available yet).
+    /// A fault plan inside a soak: refused (the soak monitor keeps no per-tick records to
+    /// analyse faults with); run fault plans with `launch run --faults`.
     #[arg(long)]
     pub faults: Option<PathBuf>,
     /// Output directory (default: runs/soak-<scenario>).
@@ -241,7 +242,7 @@ pub fn run(args: &SoakArgs) -> ExitCode {
 fn soak(args: &SoakArgs) -> Result<u8> {
     if let Some(f) = &args.faults {
         bail!(
-            "--faults {}: fault plans are not implemented yet",
+            "--faults {}: fault plans do not run inside a soak (the soak monitor keeps no per-tick records to analyse them with); run them with `launch run --faults`",
             f.display()
         );
     }

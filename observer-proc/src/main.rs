@@ -18,7 +18,7 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use clap::Parser;
-use nmpc_core::faults::{Process, TickAction, TickFaults};
+use nmpc_core::faults::{Process, TickFaults};
 use nmpc_core::model::TwoLinkArm;
 use nmpc_core::stages::ObserverStage;
 use nmpc_core::{Scenario, Vector, JOINTS};
@@ -28,7 +28,7 @@ use nmpc_msgs::{
 };
 use nmpc_node::follower::{self, follow, FollowerPorts, FollowerStats, Step};
 use nmpc_node::wire::{self, SeqTracker, SeqVerdict};
-use nmpc_node::{NodeArgs, EXIT_USAGE};
+use nmpc_node::{Injected, InjectedCounts, NodeArgs, EXIT_USAGE};
 use tracing::{error, info, warn};
 
 #[global_allocator]
@@ -65,7 +65,7 @@ struct Observer {
     /// The observer's own delay, drop and corrupt faults.
     faults: TickFaults,
     /// Fault counters: delayed, dropped, corrupted ticks.
-    injected: [u64; 3],
+    injected: InjectedCounts,
     /// Measurements rejected (invalid) and predicted over.
     rejected: u64,
     /// Missing measurements predicted over.
@@ -96,7 +96,7 @@ impl Observer {
                 Restart::No
             },
             faults,
-            injected: [0; 3],
+            injected: InjectedCounts::default(),
             rejected: 0,
             predicted_gap: 0,
         }
@@ -177,20 +177,11 @@ impl Observer {
             status,
             u32::try_from(missed).unwrap_or(u32::MAX),
         );
-        match self.faults.at(k).map(|(a, _)| a) {
-            Some(TickAction::Drop) => {
-                self.injected[1] += 1;
-                return Step::Withheld;
-            }
-            Some(TickAction::Delay { extra_ns, mode }) => {
-                self.injected[0] += 1;
-                nmpc_node::burn(extra_ns, mode);
-            }
-            Some(TickAction::Corrupt(v)) => {
-                self.injected[2] += 1;
-                output.qhat[0] = v;
-            }
-            None => {}
+        let injected = nmpc_node::inject(&self.faults, k, &mut self.injected, |v| {
+            output.qhat[0] = v;
+        });
+        if injected == Injected::Withhold {
+            return Step::Withheld;
         }
         output.measurement_published_ns = m.header.publish_time_ns;
         let compute_ns = clock().saturating_sub(start);
@@ -285,9 +276,9 @@ fn run(
         stats.summary(),
         observer.rejected,
         observer.predicted_gap,
-        observer.injected[0],
-        observer.injected[1],
-        observer.injected[2],
+        observer.injected.delayed,
+        observer.injected.dropped,
+        observer.injected.corrupted,
     );
     Ok(code)
 }
@@ -455,6 +446,6 @@ mod tests {
             "{got:?}"
         );
         assert_eq!(got[3], Some(f64::INFINITY));
-        assert_eq!(obs.injected, [0, 2, 1]);
+        assert_eq!((obs.injected.dropped, obs.injected.corrupted), (2, 1));
     }
 }

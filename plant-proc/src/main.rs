@@ -179,13 +179,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
         scenario.bounds.divergence_limit,
         scenario.controller.torque_limit,
     );
-    let sf = &scenario.safety;
-    let mut supervisor = SafeSupervisor::new(
-        sf.safe_after_ticks,
-        sf.safe_mode,
-        sf.damping,
-        scenario.controller.torque_limit,
-    );
+    let mut supervisor = SafeSupervisor::for_scenario(scenario);
     let mut stats = PlantStats::default();
     let t0_ns = match mode {
         Mode::Realtime => now_ns() + START_LEAD_NS,

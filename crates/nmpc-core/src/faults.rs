@@ -539,6 +539,12 @@ impl FaultPlan {
 
     /// A plan file. `h` and `duration_s` are the run's (a fault must start inside the run).
     pub fn from_file(path: &Path, h: f64, duration_s: f64) -> Result<Self, ScenarioError> {
+        let (text, source, stem) = Self::read_file(path)?;
+        Self::from_toml(&text, &source, &stem, h, duration_s)
+    }
+
+    /// A plan file's text, its source name (the path) and its default name (the file stem).
+    pub fn read_file(path: &Path) -> Result<(String, String, String), ScenarioError> {
         let source = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|error| ScenarioError::Io {
             source_name: source.clone(),
@@ -548,7 +554,7 @@ impl FaultPlan {
             || "faults".to_string(),
             |s| s.to_string_lossy().into_owned(),
         );
-        Self::from_toml(&text, &source, &stem, h, duration_s)
+        Ok((text, source, stem))
     }
 
     /// A plan from TOML text; `source` names it in errors, `default_name` is its name when

@@ -16,7 +16,7 @@
 use crate::faults::SafeMode;
 use crate::gate::Applied;
 use crate::model::ArmModel;
-use crate::Vector;
+use crate::{Vector, JOINTS};
 
 /// The plant's state as to its commands.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -54,6 +54,19 @@ pub struct SafeSupervisor<const N: usize> {
     pub safe_ticks: u64,
     /// Times the safe state was entered.
     pub entries: u64,
+}
+
+impl SafeSupervisor<JOINTS> {
+    /// The supervisor of a scenario's `[safety]` (and torque limit).
+    pub fn for_scenario(s: &crate::Scenario) -> Self {
+        let sf = &s.safety;
+        Self::new(
+            sf.safe_after_ticks,
+            sf.safe_mode,
+            sf.damping,
+            s.controller.torque_limit,
+        )
+    }
 }
 
 impl<const N: usize> SafeSupervisor<N> {

@@ -162,6 +162,55 @@ pub fn tick_faults_or_exit(args: &NodeArgs, s: &Scenario, who: Process) -> TickF
     }
 }
 
+/// What [`inject`] decided about the output of a tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Injected {
+    /// Publish it (delayed or corrupted, or untouched).
+    Publish,
+    /// A drop fault: publish nothing.
+    Withhold,
+}
+
+/// Counts of the faults a process injected into its own outputs.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct InjectedCounts {
+    /// Ticks delayed.
+    pub delayed: u64,
+    /// Ticks dropped (nothing published).
+    pub dropped: u64,
+    /// Ticks corrupted.
+    pub corrupted: u64,
+}
+
+/// Applies tick `k`'s in-process fault (if any) to an output about to be published: a delay
+/// burns its extra time now, a corrupt fault hands its value to `corrupt` (which writes it
+/// into the output), a drop says [`Injected::Withhold`].
+#[inline]
+pub fn inject(
+    faults: &TickFaults,
+    k: u64,
+    counts: &mut InjectedCounts,
+    corrupt: impl FnOnce(f64),
+) -> Injected {
+    use nmpc_core::faults::TickAction;
+    match faults.at(k).map(|(a, _)| a) {
+        Some(TickAction::Drop) => {
+            counts.dropped += 1;
+            return Injected::Withhold;
+        }
+        Some(TickAction::Delay { extra_ns, mode }) => {
+            counts.delayed += 1;
+            burn(extra_ns, mode);
+        }
+        Some(TickAction::Corrupt(v)) => {
+            counts.corrupted += 1;
+            corrupt(v);
+        }
+        None => {}
+    }
+    Injected::Publish
+}
+
 /// Burns a delay fault's extra time: sleeps (`clock_nanosleep` to an absolute deadline) or
 /// spins. Bounded by the plan's `extra_us` (at most 1 s).
 #[inline]

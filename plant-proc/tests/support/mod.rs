@@ -315,13 +315,7 @@ pub fn replay_with(
     let mut observer = ObserverStage::new(s);
     let mut controller = ControllerStage::new(s);
     let mut gate = CommandGate::new(s.bounds.divergence_limit, s.controller.torque_limit);
-    let sf = &s.safety;
-    let mut safe = SafeSupervisor::new(
-        sf.safe_after_ticks,
-        sf.safe_mode,
-        sf.damping,
-        s.controller.torque_limit,
-    );
+    let mut safe = SafeSupervisor::for_scenario(s);
     let mut prev = AppliedTick::none();
     let mut rows = Vec::with_capacity(s.ticks as usize);
     for k in 0..s.ticks {
