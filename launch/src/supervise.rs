@@ -313,7 +313,10 @@ impl<'a> Supervisor<'a> {
     }
 
     fn record(&mut self, process: Process, event: SupervisorEventKind) {
-        let t_ns = nmpc_rt::now_ns();
+        self.record_at(nmpc_rt::now_ns(), process, event);
+    }
+
+    fn record_at(&mut self, t_ns: u64, process: Process, event: SupervisorEventKind) {
         let tick = self.start.and_then(|s| s.tick_at(t_ns));
         self.log.record(&SupervisorEvent {
             t_ns,
@@ -380,8 +383,9 @@ impl<'a> Supervisor<'a> {
                 let p = self.proc(target);
                 if p.stopped_by == Some(fault) {
                     p.stopped_by = None;
+                    let at_signal = nmpc_rt::now_ns();
                     if p.signal(libc::SIGCONT) {
-                        self.record(target, SupervisorEventKind::Continued { fault });
+                        self.record_at(at_signal, target, SupervisorEventKind::Continued { fault });
                     }
                 }
             }
@@ -396,6 +400,9 @@ impl<'a> Supervisor<'a> {
             FaultAction::Stop { .. } => (libc::SIGSTOP, "SIGSTOP"),
             _ => return,
         };
+        // The moment of the injection: taken right before the signal (after it, a launcher
+        // preempted by the loop's FIFO processes would record it late).
+        let at_signal = nmpc_rt::now_ns();
         let p = self.proc(f.target);
         if p.poll().is_some() || !p.signal(sig) {
             warn!(
@@ -419,7 +426,8 @@ impl<'a> Supervisor<'a> {
             self.schedule
                 .push(sent.saturating_add(duration_ns), Due::Continue { fault });
         }
-        self.record(
+        self.record_at(
+            at_signal,
             f.target,
             SupervisorEventKind::Injected {
                 fault,

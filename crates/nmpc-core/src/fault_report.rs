@@ -7,7 +7,9 @@
 //! For fault `i` of the plan (sorted by start):
 //!
 //! - **injected tick**: the tick of the launcher's `injected` event for a kill or a stop (the
-//!   planned `start_tick` when the log has none); the planned `start_tick` for the faults the
+//!   planned `start_tick` when the log has none), moved back over the ticks just before it at
+//!   which the target was already silent (its output missing or the plant missing its
+//!   command), but never before the planned start: the launcher's record can come late; the planned `start_tick` for the faults the
 //!   target injects itself (delay, drop, corrupt: exact in ticks). The launcher's events are
 //!   placed on the loop's ticks by time: the tick the plant was in when the event happened
 //!   (its last wake-up at or before the event's `t_ns`), which is the launcher's logged tick
@@ -501,6 +503,29 @@ impl Run<'_> {
             })
     }
 
+    /// Where a signal fault took effect: the launcher's record of it can come late (it takes
+    /// its timestamp after the signal, and it may be preempted in between), so walk back from
+    /// the recorded tick over the ticks at which the target was already silent (its output
+    /// missing, or the plant missing its command), never before the planned start (the
+    /// launcher never signals early).
+    fn effect_start(&self, f: &Fault, recorded: u64) -> u64 {
+        let silent = |k: u64| {
+            let r = self.rec(k);
+            let plant_missed = r.arrived(Topic::Truth) && r.deadline_miss;
+            match f.target {
+                Process::Observer => !r.arrived(Topic::Estimate) || plant_missed,
+                Process::Controller => !r.arrived(Topic::Command) || plant_missed,
+                Process::Plant => !r.arrived(Topic::Truth),
+                Process::Monitor => false,
+            }
+        };
+        let mut t = recorded.min(self.n);
+        while t > f.start_tick && silent(t - 1) {
+            t -= 1;
+        }
+        t
+    }
+
     fn injected_event(&self, f: &Fault) -> Option<u64> {
         self.events.iter().find_map(|e| match e.event {
             SupervisorEventKind::Injected { fault, .. } if fault == f.index => self.tick_of(e),
@@ -561,7 +586,7 @@ pub fn analyze(
                 (f.start_tick, true)
             } else {
                 match run.injected_event(f) {
-                    Some(t) => (t, true),
+                    Some(t) => (run.effect_start(f, t), true),
                     None => (f.start_tick, false),
                 }
             }
@@ -1206,6 +1231,39 @@ mod tests {
         let o = &a.faults[0];
         assert_eq!((o.injected_tick, o.ended_tick), (5000, Some(5100)));
         assert!(o.note.contains("no launcher record"), "{}", o.note);
+    }
+
+    #[test]
+    fn a_late_launcher_record_is_moved_back_to_where_the_target_fell_silent() {
+        let p = plan(
+            "[[fault]]\nkind = \"kill\"\ntarget = \"controller\"\nstart_s = 0.5\n\
+             [restart.controller]\npolicy = \"on-crash\"\n",
+        );
+        let mut rs = clean_run();
+        // Killed at 5001, but the launcher's record says 5021.
+        lose(&mut rs, 5001, 5300, Topic::Command);
+        plant_holds(&mut rs, 5001, 5300, HoldReason::Missing, 10);
+        let ev = |tick: u64, event| SupervisorEvent {
+            t_ns: 0,
+            tick: Some(tick),
+            process: Process::Controller,
+            event,
+        };
+        let events = [ev(
+            5021,
+            SupervisorEventKind::Injected {
+                fault: 0,
+                signal: "SIGKILL".into(),
+            },
+        )];
+        let a = run(&rs, &p, &events);
+        assert_eq!(a.faults[0].injected_tick, 5001);
+        assert_eq!(a.unexplained_gaps.total, 0);
+        // Never before the planned start, even when the target was silent before it.
+        let mut rs = clean_run();
+        lose(&mut rs, 4990, 5300, Topic::Command);
+        let a = run(&rs, &p, &events);
+        assert_eq!(a.faults[0].injected_tick, 5000);
     }
 
     #[test]
