@@ -427,8 +427,13 @@ impl<'p> FaultsReport<'p> {
             "outside the faults: bounds {} ({} ticks checked{}), unexplained gaps {} (measurement {}, estimate {}, command {}, truth {}), non-finite torques applied {}, safe-state ticks in the run {}\n",
             if b.held { "held" } else { "VIOLATED" },
             b.checked_ticks,
-            b.first_violating_tick
-                .map_or_else(String::new, |k| format!(", {} over, first at tick {k}", b.violating_ticks)),
+            b.first_violating_tick.map_or_else(String::new, |k| format!(
+                ", {} over, first at tick {k}: {} within 0.5 s of {} timing stall(s) (safe state no fault explains), {} not",
+                b.violating_ticks,
+                b.violating_after_timing_stalls,
+                b.timing_stalls,
+                b.unattributed_violating_ticks
+            )),
             g.total,
             g.per_topic.measurement,
             g.per_topic.estimate,

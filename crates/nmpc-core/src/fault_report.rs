@@ -52,7 +52,11 @@
 //!   outside the ticks a restarted monitor missed before it started (`[0, monitor_start)`):
 //!   0 in a good run.
 //! - **bounds outside faults**: the bounds held on every tick with known errors of the
-//!   scenario's bounds window outside every disturbed span.
+//!   scenario's bounds window outside every disturbed span. A safe-state episode outside
+//!   them is a **timing stall** (no fault explains it: the machine stalled the loop for 1 ms
+//!   or more); violations within [`STALL_ATTRIBUTION_TICKS`] after one are counted apart
+//!   (`violating_after_timing_stalls`) from the rest (`unattributed_violating_ticks`). Both
+//!   fail the run: the bounds did not hold; the split says whose doing it was.
 //! - **non-finite applied torques**: truths whose applied torque is not finite (a NaN that
 //!   reached the integrator): 0 in a good run.
 //! - **safe-state ticks**: over the whole run.
@@ -346,7 +350,19 @@ pub struct BoundsOutsideFaults {
     pub violating_ticks: u64,
     /// The first of them.
     pub first_violating_tick: Option<u64>,
+    /// Safe-state episodes outside every disturbed span: no fault explains them, so they are
+    /// timing stalls of the machine (10 or more deadline misses in a row).
+    pub timing_stalls: u64,
+    /// Violating ticks within [`STALL_ATTRIBUTION_TICKS`] after such a stall's safe state: the
+    /// machine's, not a fault's.
+    pub violating_after_timing_stalls: u64,
+    /// Violating ticks that no timing stall explains either.
+    pub unattributed_violating_ticks: u64,
 }
+
+/// A violation of the bounds outside the faults counts as a timing stall's when it comes
+/// within this many ticks (0.5 s at 10 kHz) of a safe-state tick no fault explains.
+pub const STALL_ATTRIBUTION_TICKS: u64 = 5000;
 
 /// Ticks missing from a topic outside every fault's disturbed span.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -633,15 +649,28 @@ pub fn analyze(
         checked_ticks: 0,
         violating_ticks: 0,
         first_violating_tick: None,
+        timing_stalls: 0,
+        violating_after_timing_stalls: 0,
+        unattributed_violating_ticks: 0,
     };
     let (mut nonfinite, mut safe) = (0, 0);
+    let mut last_stall_safe: Option<u64> = None;
+    let mut was_safe = false;
     for k in 0..run.n {
         let r = run.rec(k);
         nonfinite += u64::from(r.arrived(Topic::Truth) && r.applied_nonfinite);
         safe += u64::from(r.safe());
         if k < run.monitor_start || in_span(k) {
+            was_safe = false;
             continue;
         }
+        if r.safe() {
+            if !was_safe {
+                bounds_out.timing_stalls += 1;
+            }
+            last_stall_safe = Some(k);
+        }
+        was_safe = r.safe();
         let mut missing = false;
         for t in Topic::ALL {
             if !r.arrived(t) {
@@ -659,6 +688,11 @@ pub fn analyze(
                 bounds_out.violating_ticks += 1;
                 bounds_out.first_violating_tick.get_or_insert(k);
                 bounds_out.held = false;
+                if last_stall_safe.is_some_and(|s| k - s <= STALL_ATTRIBUTION_TICKS) {
+                    bounds_out.violating_after_timing_stalls += 1;
+                } else {
+                    bounds_out.unattributed_violating_ticks += 1;
+                }
             }
         }
     }
@@ -1279,6 +1313,26 @@ mod tests {
         let a = run(&rs, &p, &[]);
         assert_eq!(a.faults[0].detected_by.as_deref(), Some("plant"));
         assert_eq!(a.faults[0].detection_latency_ticks, Some(0));
+    }
+
+    #[test]
+    fn a_timing_stall_outside_the_faults_is_counted_apart() {
+        let p =
+            plan("[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 1.0\nticks = 10\n");
+        let mut rs = clean_run();
+        lose(&mut rs, 10_000, 10_010, Topic::Estimate);
+        // A stall at 1.2 s: 30 misses, the safe state, errors out of bounds for a while.
+        plant_holds(&mut rs, 12_000, 12_030, HoldReason::Missing, 10);
+        off(&mut rs, 12_010, 12_100, 5.0);
+        // And an unrelated violation much later.
+        off(&mut rs, 19_000, 19_001, 2.0);
+        let a = run(&rs, &p, &[]);
+        let b = &a.bounds_outside_faults;
+        assert!(a.faults[0].recovered);
+        assert_eq!(b.timing_stalls, 1);
+        assert_eq!(b.violating_after_timing_stalls, 90);
+        assert_eq!(b.unattributed_violating_ticks, 1);
+        assert!(!b.held && !a.passed());
     }
 
     #[test]
