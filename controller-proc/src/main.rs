@@ -30,7 +30,7 @@ use nmpc_msgs::{
 use nmpc_node::follower::{self, follow, FollowerPorts, FollowerStats, Step};
 use nmpc_node::wire::{self, SeqTracker, SeqVerdict};
 use nmpc_node::{Injected, InjectedCounts, NodeArgs, EXIT_USAGE};
-use tracing::{error, info, warn};
+use tracing::{error, info};
 
 #[global_allocator]
 static ALLOC: nmpc_rt::CountingAlloc = nmpc_rt::CountingAlloc;
@@ -254,20 +254,7 @@ fn run(
     });
     let loop_allocs = nmpc_rt::allocations() - allocs_before;
 
-    let code = match &end {
-        Ok(end) => {
-            if end.exit_code() == 0 {
-                info!("controller: {end}");
-            } else {
-                warn!("controller: {end}");
-            }
-            ExitCode::from(end.exit_code())
-        }
-        Err(e) => {
-            error!("controller: IPC failure: {e}");
-            ExitCode::FAILURE
-        }
-    };
+    let code = ExitCode::from(follower::log_end("controller", &end));
     let resumed = match controller.resumed_from {
         None => String::new(),
         Some(Some(seq)) => format!("; resumed the estimator from measurement {seq}"),
@@ -277,13 +264,11 @@ fn run(
         }
     };
     info!(
-        "controller: summary: {}; estimates rejected: stale {} invalid {}; faults injected: delayed {} dropped {} corrupted {}{resumed}; allocations in loop {loop_allocs}",
+        "controller: summary: {}; estimates rejected: stale {} invalid {}; faults injected: {}{resumed}; allocations in loop {loop_allocs}",
         stats.summary(),
         controller.rejected[0],
         controller.rejected[1],
-        controller.injected.delayed,
-        controller.injected.dropped,
-        controller.injected.corrupted,
+        controller.injected,
     );
     Ok(code)
 }

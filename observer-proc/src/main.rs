@@ -29,7 +29,7 @@ use nmpc_msgs::{
 use nmpc_node::follower::{self, follow, FollowerPorts, FollowerStats, Step};
 use nmpc_node::wire::{self, SeqTracker, SeqVerdict};
 use nmpc_node::{Injected, InjectedCounts, NodeArgs, EXIT_USAGE};
-use tracing::{error, info, warn};
+use tracing::{error, info};
 
 #[global_allocator]
 static ALLOC: nmpc_rt::CountingAlloc = nmpc_rt::CountingAlloc;
@@ -257,28 +257,13 @@ fn run(
     });
     let loop_allocs = nmpc_rt::allocations() - allocs_before;
 
-    let code = match &end {
-        Ok(end) => {
-            if end.exit_code() == 0 {
-                info!("observer: {end}");
-            } else {
-                warn!("observer: {end}");
-            }
-            ExitCode::from(end.exit_code())
-        }
-        Err(e) => {
-            error!("observer: IPC failure: {e}");
-            ExitCode::FAILURE
-        }
-    };
+    let code = ExitCode::from(follower::log_end("observer", &end));
     info!(
-        "observer: summary: {}; measurements rejected and predicted over {}, missing ones predicted over {}; faults injected: delayed {} dropped {} corrupted {}; allocations in loop {loop_allocs}",
+        "observer: summary: {}; measurements rejected and predicted over {}, missing ones predicted over {}; faults injected: {}; allocations in loop {loop_allocs}",
         stats.summary(),
         observer.rejected,
         observer.predicted_gap,
-        observer.injected.delayed,
-        observer.injected.dropped,
-        observer.injected.corrupted,
+        observer.injected,
     );
     Ok(code)
 }

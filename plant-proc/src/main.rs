@@ -314,7 +314,7 @@ fn summary(s: &PlantStats, plan: &Plan, loop_allocs: u64, safe_entries: u64) {
         String::new()
     };
     info!(
-        "plant: summary: {} of {} ticks ({}), deadline misses {}, holds {} (not finite {}, out of range {}, stale {}, rejected by the controller {}), safe state {} tick(s) in {} entry(ies), non-finite torques blocked {}, faults injected: dropped {} delayed {} corrupted {}, late commands discarded {}, unexpected {}; loop latency {}; integration {}{lateness}; allocations in loop {loop_allocs}",
+        "plant: summary: {} of {} ticks ({}), deadline misses {}, holds {} (not finite {}, out of range {}, stale {}, rejected by the controller {}), safe state {} tick(s) in {} entry(ies), non-finite torques blocked {}, faults injected: {}, late commands discarded {}, unexpected {}; loop latency {}; integration {}{lateness}; allocations in loop {loop_allocs}",
         s.ticks,
         plan.n_ticks,
         plan.mode.name(),
@@ -327,9 +327,7 @@ fn summary(s: &PlantStats, plan: &Plan, loop_allocs: u64, safe_entries: u64) {
         s.safe_ticks,
         safe_entries,
         s.nonfinite_blocked,
-        s.dropped,
-        s.delayed,
-        s.corrupted,
+        s.injected,
         s.discarded,
         s.unexpected,
         s.loop_latency,

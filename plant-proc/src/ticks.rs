@@ -1,7 +1,7 @@
 //! The plant's loop over ticks `0..N` (docs/processes.md step 4): no allocation, no logging,
 //! no node or port creation in here; every wait is bounded by a timerfd or `clock_nanosleep`.
 
-use nmpc_core::faults::{TickAction, TickFaults};
+use nmpc_core::faults::TickFaults;
 use nmpc_core::gate::CommandGate;
 use nmpc_core::model::TwoLinkArm;
 use nmpc_core::safe::{PlantMode, SafeSupervisor};
@@ -136,12 +136,8 @@ pub struct PlantStats {
     /// Torques that were not finite after the gate and the safe state (never integrated:
     /// replaced by zero). Always 0 unless there is a bug.
     pub nonfinite_blocked: u64,
-    /// Ticks whose measurement a drop fault withheld.
-    pub dropped: u64,
-    /// Ticks whose measurement a corrupt fault spoiled.
-    pub corrupted: u64,
-    /// Ticks a delay fault slowed.
-    pub delayed: u64,
+    /// Ticks whose measurement the plant's own delay, drop or corrupt faults changed.
+    pub injected: nmpc_node::InjectedCounts,
     /// Late commands of older ticks discarded.
     pub discarded: u64,
     /// Commands with a newer seq than expected.
@@ -294,29 +290,15 @@ pub fn run(
         // (unless a fault of the plant's own plan delays, drops or corrupts it).
         let y = plant.measure();
         let mut msg = wire::measurement(k, sample_time_ns, &y, &prev);
-        let fault = safety.faults.at(k).map(|(a, _)| a);
-        let published = match fault {
-            Some(TickAction::Drop) => {
-                stats.dropped += 1;
-                nmpc_msgs::Published {
-                    publish_time_ns: now_ns(),
-                    delivered: 0,
-                }
-            }
-            other => {
-                match other {
-                    Some(TickAction::Delay { extra_ns, mode }) => {
-                        stats.delayed += 1;
-                        nmpc_node::burn(extra_ns, mode);
-                    }
-                    Some(TickAction::Corrupt(v)) => {
-                        stats.corrupted += 1;
-                        msg.y[0] = v;
-                    }
-                    _ => {}
-                }
-                ports.measurement.publish(&msg)?
-            }
+        let injected = nmpc_node::inject(safety.faults, k, &mut stats.injected, |v| {
+            msg.y[0] = v;
+        });
+        let published = match injected {
+            nmpc_node::Injected::Withhold => nmpc_msgs::Published {
+                publish_time_ns: now_ns(),
+                delivered: 0,
+            },
+            nmpc_node::Injected::Publish => ports.measurement.publish(&msg)?,
         };
 
         // Wait for command k.

@@ -124,6 +124,25 @@ impl fmt::Display for FollowerEnd {
     }
 }
 
+/// Logs how a follower's loop ended (info for a normal end, warn for a vanished plant, error
+/// for an IPC failure) and returns the process exit code.
+pub fn log_end(who: &str, end: &Result<FollowerEnd, IpcError>) -> u8 {
+    match end {
+        Ok(end) if end.exit_code() == 0 => {
+            tracing::info!("{who}: {end}");
+            0
+        }
+        Ok(end) => {
+            tracing::warn!("{who}: {end}");
+            end.exit_code()
+        }
+        Err(e) => {
+            tracing::error!("{who}: IPC failure: {e}");
+            1
+        }
+    }
+}
+
 /// What a follower counted.
 #[derive(Debug, Clone, Default)]
 pub struct FollowerStats {

@@ -182,6 +182,16 @@ pub struct InjectedCounts {
     pub corrupted: u64,
 }
 
+impl std::fmt::Display for InjectedCounts {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "delayed {} dropped {} corrupted {}",
+            self.delayed, self.dropped, self.corrupted
+        )
+    }
+}
+
 /// Applies tick `k`'s in-process fault (if any) to an output about to be published: a delay
 /// burns its extra time now, a corrupt fault hands its value to `corrupt` (which writes it
 /// into the output), a drop says [`Injected::Withhold`].
