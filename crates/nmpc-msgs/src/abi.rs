@@ -18,7 +18,7 @@ use core::fmt;
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of this ABI; also stored in every [`Header`] and part of every type name.
-pub const ABI_VERSION: u32 = 2;
+pub const ABI_VERSION: u32 = 3;
 
 /// Fixed capacity of every joint array.
 pub const MAX_JOINTS: usize = 6;
@@ -29,7 +29,7 @@ pub const NO_SEQ: u64 = u64::MAX;
 /// Common header of every message.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("nmpc::Header::v2")]
+#[type_name("nmpc::Header::v3")]
 pub struct Header {
     /// Sequence number: the tick `k` for loop messages, a counter for [`Control`].
     pub seq: u64,
@@ -40,21 +40,84 @@ pub struct Header {
     pub publish_time_ns: u64,
     /// [`ABI_VERSION`] of the writer.
     pub abi_version: u32,
-    /// Reserved, 0.
-    pub _pad: u32,
+    /// What kind of tick the message belongs to: a [`TickKind`] as `u32` (0, a tick of the
+    /// run, for [`Control`] and every message of an ordinary tick).
+    pub kind: u32,
+}
+
+/// The kind of tick a loop message belongs to ([`Header::kind`]).
+///
+/// - `Tick`: tick `k` of the run (`seq = k`).
+/// - `WarmUp`: a warm-up round before tick 0 (`seq` counts the rounds from 0): the plant
+///   publishes a measurement, the observer and the controller compute their answers on copies
+///   of their state and publish them, the plant receives the command; nothing is integrated
+///   and no state changes. It warms the chain (pages, caches, connections, timers) so that
+///   tick 0 is not the first round trip.
+/// - `Skipped`: tick `k` ran without the controller: the plant woke a whole period or more
+///   after its deadline (a stall), so the world went on with the held (or safe) torque; its
+///   measurement and the observer's estimate are published for the record, no command is
+///   awaited, and the controller does not answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum TickKind {
+    /// A tick of the run.
+    Tick = 0,
+    /// A warm-up round before tick 0.
+    WarmUp = 1,
+    /// A tick the plant ran without the controller (it woke a period or more late).
+    Skipped = 2,
+}
+
+impl TickKind {
+    /// From the `u32` form (`None` for an unknown value).
+    pub fn from_u32(v: u32) -> Option<Self> {
+        match v {
+            0 => Some(Self::Tick),
+            1 => Some(Self::WarmUp),
+            2 => Some(Self::Skipped),
+            _ => None,
+        }
+    }
 }
 
 impl Header {
     /// A header for tick `seq` at sample time `sample_time_ns`; `publish_time_ns` is left 0
     /// for the publisher to stamp.
     pub const fn new(seq: u64, sample_time_ns: u64) -> Self {
+        Self::of_kind(seq, sample_time_ns, TickKind::Tick)
+    }
+
+    /// A header of `kind` (see [`TickKind`]).
+    pub const fn of_kind(seq: u64, sample_time_ns: u64, kind: TickKind) -> Self {
         Self {
             seq,
             sample_time_ns,
             publish_time_ns: 0,
             abi_version: ABI_VERSION,
-            _pad: 0,
+            kind: kind as u32,
         }
+    }
+
+    /// The decoded kind (`None` for an unknown value, which readers treat as not a tick of
+    /// the run).
+    pub fn tick_kind(&self) -> Option<TickKind> {
+        TickKind::from_u32(self.kind)
+    }
+
+    /// True for a message of an ordinary or a skipped tick of the run (not a warm-up round,
+    /// not an unknown kind).
+    pub fn is_run_tick(&self) -> bool {
+        matches!(self.tick_kind(), Some(TickKind::Tick | TickKind::Skipped))
+    }
+
+    /// True for a message of a skipped tick.
+    pub fn is_skipped(&self) -> bool {
+        self.tick_kind() == Some(TickKind::Skipped)
+    }
+
+    /// True for a warm-up round's message.
+    pub fn is_warm_up(&self) -> bool {
+        self.tick_kind() == Some(TickKind::WarmUp)
     }
 }
 
@@ -72,7 +135,7 @@ pub struct TooManyJoints {
 /// corrupt count can never index out of bounds.
 #[repr(C)]
 #[derive(Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("nmpc::JointVec::v2")]
+#[type_name("nmpc::JointVec::v3")]
 pub struct JointVec {
     count: u32,
     _pad: u32,
@@ -169,7 +232,7 @@ pub const fn to_flag(b: bool) -> u32 {
 /// `plant -> observer, monitor`: measurement `k`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("nmpc::Measurement::v2")]
+#[type_name("nmpc::Measurement::v3")]
 pub struct Measurement {
     /// `seq = k`, `sample_time_ns = t_k`.
     pub header: Header,
@@ -199,7 +262,7 @@ impl Measurement {
 /// `observer -> controller, monitor`: estimate `k`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("nmpc::Estimate::v2")]
+#[type_name("nmpc::Estimate::v3")]
 pub struct Estimate {
     /// `seq = k`, `sample_time_ns = t_k`.
     pub header: Header,
@@ -218,6 +281,10 @@ pub struct Estimate {
     pub status: u32,
     /// Measurements missing (never received) just before this one, predicted over.
     pub missed: u32,
+    /// `seq` of the command whose torque the plant applied over `[t_{k-1}, t_k)`, from
+    /// measurement `k` ([`Measurement::applied_seq`]): the controller learns from it whether
+    /// its command `k - 1` was applied (when not, it does not integrate against it).
+    pub applied_seq: u64,
 }
 
 /// How the observer made estimate `k` ([`Estimate::status`]).
@@ -265,6 +332,9 @@ pub enum CommandStatus {
     /// Estimate `k` was invalid (not finite, wrong joint count): rejected (u = 0, do not
     /// apply).
     InvalidEstimate = 3,
+    /// Tick `k` was skipped by the plant (it awaited no command): no torque computed, the
+    /// command is published for the record only (u = 0, never applied).
+    SkippedTick = 4,
 }
 
 impl CommandStatus {
@@ -274,6 +344,7 @@ impl CommandStatus {
             0 => Self::Valid,
             1 => Self::Resumed,
             2 => Self::StaleEstimate,
+            4 => Self::SkippedTick,
             _ => Self::InvalidEstimate,
         }
     }
@@ -287,7 +358,7 @@ impl CommandStatus {
 /// `controller -> plant, monitor`: command `k`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("nmpc::Command::v2")]
+#[type_name("nmpc::Command::v3")]
 pub struct Command {
     /// `seq = k`, `sample_time_ns = t_k`.
     pub header: Header,
@@ -336,7 +407,7 @@ impl Command {
 /// `plant -> monitor`: ground truth and the plant's timing of tick `k`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("nmpc::Truth::v2")]
+#[type_name("nmpc::Truth::v3")]
 pub struct Truth {
     /// `seq = k`, `sample_time_ns = t_k`.
     pub header: Header,
@@ -412,11 +483,14 @@ pub enum HoldReason {
     Stale = 4,
     /// The controller marked command `k` as rejected (its estimate was stale or invalid).
     Rejected = 5,
+    /// Tick `k` was skipped: the plant woke a whole period or more late, so it ran the tick
+    /// without asking the controller (see [`TickKind::Skipped`]). Counted as a deadline miss.
+    Skipped = 6,
 }
 
 impl HoldReason {
     /// How many reasons there are (array sizes indexed by `reason as usize`).
-    pub const COUNT: usize = 6;
+    pub const COUNT: usize = 7;
 
     /// The reason from its `u32` form (unknown values read as `Missing`).
     pub fn from_u32(v: u32) -> Self {
@@ -426,6 +500,7 @@ impl HoldReason {
             3 => Self::OutOfRange,
             4 => Self::Stale,
             5 => Self::Rejected,
+            6 => Self::Skipped,
             _ => Self::Missing,
         }
     }
@@ -486,7 +561,7 @@ impl TryFrom<u32> for TimingMode {
 /// `launcher -> everyone`: run control.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("nmpc::Control::v2")]
+#[type_name("nmpc::Control::v3")]
 pub struct Control {
     /// `seq` counts control messages of the run; `sample_time_ns` is 0.
     pub header: Header,
@@ -502,6 +577,9 @@ pub struct Control {
     pub n_ticks: u64,
     /// Watchdog in ns: how long a lockstep peer may be silent before the run fails.
     pub watchdog_ns: u64,
+    /// Warm-up rounds before tick 0 (Start): round `w` is due at
+    /// `t0_ns - (warmup_ticks - w) * period_ns` in realtime.
+    pub warmup_ticks: u64,
 }
 
 impl Control {
@@ -515,6 +593,7 @@ impl Control {
             period_ns,
             n_ticks,
             watchdog_ns: 0,
+            warmup_ticks: 0,
         }
     }
 
@@ -553,10 +632,10 @@ mod layout {
         assert_eq!(size_of::<Header>(), 32);
         assert_eq!(size_of::<JointVec>(), 8 + 8 * MAX_JOINTS);
         assert_eq!(size_of::<Measurement>(), 32 + 3 * 56 + 8 + 8);
-        assert_eq!(size_of::<Estimate>(), 32 + 2 * 56 + 24 + 8);
+        assert_eq!(size_of::<Estimate>(), 32 + 2 * 56 + 24 + 8 + 8);
         assert_eq!(size_of::<Command>(), 32 + 2 * 56 + 8 + 16);
         assert_eq!(size_of::<Truth>(), 32 + 5 * 56 + 6 * 8 + 16);
-        assert_eq!(size_of::<Control>(), 32 + 8 + 4 * 8);
+        assert_eq!(size_of::<Control>(), 32 + 8 + 5 * 8);
         for a in [
             align_of::<Header>(),
             align_of::<JointVec>(),
@@ -574,6 +653,9 @@ mod layout {
     fn offsets_have_no_implicit_padding() {
         assert_eq!(offset_of!(Header, publish_time_ns), 16);
         assert_eq!(offset_of!(Header, abi_version), 24);
+        assert_eq!(offset_of!(Header, kind), 28);
+        assert_eq!(offset_of!(Estimate, applied_seq), 32 + 2 * 56 + 32);
+        assert_eq!(offset_of!(Control, warmup_ticks), 72);
         assert_eq!(offset_of!(Measurement, y), 32);
         assert_eq!(offset_of!(Measurement, applied_seq), 32 + 3 * 56);
         assert_eq!(offset_of!(Estimate, measurement_received_ns), 32 + 2 * 56);
@@ -595,7 +677,7 @@ mod layout {
             type_name_of::<Truth>(),
             type_name_of::<Control>(),
         ];
-        assert_eq!(names[2], "nmpc::Measurement::v2");
+        assert_eq!(names[2], "nmpc::Measurement::v3");
         for n in names {
             assert!(n.starts_with("nmpc::"), "{n}");
             assert!(n.ends_with(&format!("::v{ABI_VERSION}")), "{n}");

@@ -389,12 +389,20 @@ impl<M: Message> Publisher<M> {
     /// `send` (the payload is written once, into shared memory), then `notify`. Never blocks:
     /// a full subscriber buffer drops its oldest sample (safe overflow).
     pub fn publish(&self, msg: &M) -> Result<Published, IpcError> {
+        let published = self.publish_quiet(msg)?;
+        self.notifier.notify().map_err(IpcError::Notify)?;
+        Ok(published)
+    }
+
+    /// Publishes `msg` like [`Publisher::publish`] without notifying: for a sample nobody
+    /// waits for (a skipped tick's, which the reader takes with the next notified one), so
+    /// that a burst of them wakes nobody up.
+    pub fn publish_quiet(&self, msg: &M) -> Result<Published, IpcError> {
         let sample = self.publisher.loan_uninit().map_err(IpcError::Loan)?;
         let mut m = *msg;
         let publish_time_ns = nmpc_rt::now_ns();
         m.header_mut().publish_time_ns = publish_time_ns;
         let delivered = sample.write_payload(m).send().map_err(IpcError::Send)?;
-        self.notifier.notify().map_err(IpcError::Notify)?;
         Ok(Published {
             publish_time_ns,
             delivered,
@@ -520,6 +528,16 @@ impl<M: Message> Subscriber<M> {
             .receive()
             .map_err(IpcError::Receive)?
             .map(|s| *s.payload()))
+    }
+
+    /// True when a sample is buffered (nothing is taken). Shared memory only.
+    pub fn has_samples(&self) -> Result<bool, IpcError> {
+        self.subscriber
+            .has_samples()
+            .map_err(|source| IpcError::Connect {
+                service: self.service.clone(),
+                source,
+            })
     }
 
     /// Takes the oldest buffered sample as a zero-copy borrow of shared memory (release it

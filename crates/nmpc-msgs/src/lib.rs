@@ -21,6 +21,13 @@
 //! event service (a unix datagram socket underneath) and on a `timerfd` armed with the absolute
 //! deadline. On wake-up it drains the listener and takes the sample from the subscriber.
 //!
+//! A notification costs the publisher a system call only when the listener has drained the
+//! previous one (iceoryx2 keeps the listener's state in shared memory and skips the send while
+//! a notification is pending). A stage that finds its input in shared memory without waiting
+//! ([`WaitPlan`]: released by the clock when the input is due, then a bounded spin) never
+//! drains, so the publishes feeding it cost no system call; only when it falls back to the
+//! event does the next notification wake it.
+//!
 //! ```no_run
 //! use nmpc_msgs::*;
 //! # fn main() -> Result<(), IpcError> {
@@ -55,8 +62,8 @@ pub mod wait;
 
 pub use abi::{
     flag, to_flag, Command, CommandStatus, Control, ControlCommand, Estimate, EstimateStatus,
-    Header, HoldReason, JointVec, Measurement, PlantState, TimingMode, TooManyJoints, Truth,
-    ABI_VERSION, MAX_JOINTS, NO_SEQ,
+    Header, HoldReason, JointVec, Measurement, PlantState, TickKind, TimingMode, TooManyJoints,
+    Truth, ABI_VERSION, MAX_JOINTS, NO_SEQ,
 };
 pub use admin::{
     cleanup_dead_nodes, list_nodes, remove_run_resources, run_files, CleanupReport, NodeInfo,
@@ -69,7 +76,10 @@ pub use ipc::{
     EVENT_SAMPLE, LOOP_BUFFER, MONITOR_BUFFER,
 };
 pub use topics::{RunId, Topic, Topics, MAX_RUN_ID_LEN};
-pub use wait::{Recv, SeqRecv, TimerFd, WaitCtx, WaitEvent, Waiter};
+pub use wait::{
+    set_spin_yields, sleep_until_or_terminated, spin_recv, spin_until_available,
+    termination_requested, Recv, SeqRecv, TimerFd, WaitCtx, WaitEvent, WaitPlan, Waiter,
+};
 
 /// The iceoryx2 crate this ABI is built on, re-exported so that other crates use the very
 /// same version (`nmpc_msgs::iceoryx2::prelude::*`).

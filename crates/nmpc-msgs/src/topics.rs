@@ -225,6 +225,6 @@ mod tests {
         assert_eq!(t.truth(), "r1/truth");
         assert_eq!(t.control(), "r1/control");
         assert_eq!(t.service_name_of::<Command>(), "r1/command");
-        assert_eq!(Topic::Truth.type_name(), "nmpc::Truth::v2");
+        assert_eq!(Topic::Truth.type_name(), "nmpc::Truth::v3");
     }
 }

@@ -7,9 +7,14 @@
 //! armed with `TFD_TIMER_ABSTIME` and attached to the WaitSet like any file descriptor
 //! (`WaitSet::attach_notification` accepts anything implementing
 //! `SynchronousMultiplexing`), and the WaitSet itself then waits without a timeout.
+//!
+//! [`WaitPlan`] and [`Waiter::recv_planned`] put a clock release and a bounded spin in front
+//! of that wait: sleep (`clock_nanosleep`, absolute) until the input is due, read shared memory,
+//! poll it for a bounded time, and only then block on the event.
 
 use core::cell::Cell;
 use core::fmt;
+use core::sync::atomic::{AtomicBool, Ordering};
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
@@ -174,6 +179,108 @@ pub struct SeqRecv<M> {
     pub outcome: Recv<M>,
     /// Samples with `seq < wanted` that were dropped.
     pub discarded: u32,
+}
+
+/// How a loop stage waits for one input: released by the clock, then a bounded spin on the
+/// subscriber, then the event (the WaitSet) until a deadline. Every field is an absolute
+/// `CLOCK_MONOTONIC` time in ns; 0 (or a time already past) skips that step.
+///
+/// The release and the spin read shared memory only, so a stage whose input is there by the
+/// end of its spin never drains its listener, and the publisher's notifications cost it no
+/// system call (see the crate's wake-up design). The spin is bounded by `spin_until_ns` (a
+/// few tens of microseconds in a period of 100): a `SCHED_FIFO` stage never keeps its CPU
+/// busy long enough for RT throttling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct WaitPlan {
+    /// Sleep until this time before looking for the input.
+    pub release_ns: u64,
+    /// Poll the subscriber until this time (capped at `deadline_ns`) before blocking.
+    pub spin_until_ns: u64,
+    /// Block on the event until this time at most.
+    pub deadline_ns: u64,
+}
+
+impl WaitPlan {
+    /// No release, no spin: block on the event until `deadline_ns` (today's event chain).
+    pub const fn event(deadline_ns: u64) -> Self {
+        Self {
+            release_ns: 0,
+            spin_until_ns: 0,
+            deadline_ns,
+        }
+    }
+}
+
+/// True once SIGINT or SIGTERM was received (iceoryx2's handler, installed with the WaitSet's
+/// `HandleTerminationRequests`). Consumes the signal: call it only where a termination is then
+/// acted on.
+pub fn termination_requested() -> bool {
+    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+}
+
+/// Sleeps until `deadline_ns` (`clock_nanosleep`, absolute); a signal ends the sleep early only
+/// when it is a termination request, which returns `true`. Other signals (EINTR) sleep on.
+pub fn sleep_until_or_terminated(deadline_ns: u64) -> bool {
+    while nmpc_rt::sleep_until_ns_interruptible(deadline_ns).is_err() {
+        if termination_requested() {
+            return true;
+        }
+    }
+    false
+}
+
+static SPIN_YIELDS: AtomicBool = AtomicBool::new(false);
+
+/// Whether this process's spins yield the CPU between two looks (`sched_yield`). Set it for a
+/// normally scheduled process, whose spin would otherwise hold off the other processes of its
+/// CPU for a whole time slice; leave it off under `SCHED_FIFO`, where a yield only reaches
+/// processes of the same priority and the spin is bounded anyway.
+pub fn set_spin_yields(yields: bool) {
+    SPIN_YIELDS.store(yields, Ordering::Relaxed);
+}
+
+#[inline]
+fn spin_pause() {
+    if SPIN_YIELDS.load(Ordering::Relaxed) {
+        // SAFETY: plain system call without arguments.
+        unsafe { libc::sched_yield() };
+    } else {
+        core::hint::spin_loop();
+    }
+}
+
+/// Polls `sub` until a sample arrives or `CLOCK_MONOTONIC` reaches `until_ns`; the sample, or
+/// `None`. Shared memory only, no system call (the clock is read through the vDSO), unless
+/// the spins yield ([`set_spin_yields`]).
+#[inline]
+pub fn spin_recv<M: Message>(sub: &Subscriber<M>, until_ns: u64) -> Result<Option<M>, IpcError> {
+    loop {
+        if let Some(m) = sub.try_recv()? {
+            return Ok(Some(m));
+        }
+        if nmpc_rt::now_ns() >= until_ns {
+            return Ok(None);
+        }
+        spin_pause();
+    }
+}
+
+/// Polls `sub` until it holds a sample (`true`, the sample left in place) or `CLOCK_MONOTONIC`
+/// reaches `until_ns` (`false`); looks at least once. Shared memory only.
+#[inline]
+pub fn spin_until_available<M: Message>(
+    sub: &Subscriber<M>,
+    until_ns: u64,
+) -> Result<bool, IpcError> {
+    loop {
+        if sub.has_samples()? {
+            return Ok(true);
+        }
+        if nmpc_rt::now_ns() >= until_ns {
+            return Ok(false);
+        }
+        spin_pause();
+    }
 }
 
 /// Owns the WaitSet and the timerfd. Create once per process (outside the loop), then
@@ -361,6 +468,41 @@ impl Waiter<'_> {
                     return Ok(sub.try_recv()?.map_or(Recv::DeadlineReached, Recv::Sample))
                 }
                 WaitEvent::TerminationRequested => return Ok(Recv::TerminationRequested),
+            }
+        }
+    }
+
+    /// Returns the next sample of `sub` as `plan` says: sleep until its release, look, spin
+    /// until its spin time, then wait on the event until its deadline.
+    pub fn recv_planned<M: Message>(
+        &self,
+        sub: &Subscriber<M>,
+        plan: &WaitPlan,
+    ) -> Result<Recv<M>, IpcError> {
+        if plan.release_ns > nmpc_rt::now_ns() && sleep_until_or_terminated(plan.release_ns) {
+            return Ok(Recv::TerminationRequested);
+        }
+        if let Some(m) = spin_recv(sub, plan.spin_until_ns.min(plan.deadline_ns))? {
+            return Ok(Recv::Sample(m));
+        }
+        self.recv_until(sub, plan.deadline_ns)
+    }
+
+    /// Like [`Waiter::recv_seq_until`] with a [`WaitPlan`]: the sample of `sub` with
+    /// `header.seq == seq` (older ones discarded and counted, a newer one returned as is).
+    pub fn recv_seq_planned<M: Message>(
+        &self,
+        sub: &Subscriber<M>,
+        seq: u64,
+        plan: &WaitPlan,
+    ) -> Result<SeqRecv<M>, IpcError> {
+        let mut discarded = 0u32;
+        loop {
+            match self.recv_planned(sub, plan)? {
+                Recv::Sample(m) if m.header().seq < seq => {
+                    discarded = discarded.saturating_add(1);
+                }
+                outcome => return Ok(SeqRecv { outcome, discarded }),
             }
         }
     }

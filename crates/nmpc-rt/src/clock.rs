@@ -59,6 +59,29 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     }
 }
 
+/// A signal interrupted [`sleep_until_ns_interruptible`] before its deadline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Interrupted;
+
+/// Like [`sleep_until_ns`], but a signal (EINTR) ends the sleep early with [`Interrupted`], so
+/// that the caller can look at why (a termination request) and sleep on otherwise.
+pub fn sleep_until_ns_interruptible(deadline_ns: u64) -> Result<(), Interrupted> {
+    let ts = timespec_from_ns(deadline_ns);
+    // SAFETY: `ts` is a valid timespec; the remainder pointer may be null with TIMER_ABSTIME.
+    let rc = unsafe {
+        libc::clock_nanosleep(
+            libc::CLOCK_MONOTONIC,
+            libc::TIMER_ABSTIME,
+            &ts,
+            core::ptr::null_mut(),
+        )
+    };
+    match rc {
+        libc::EINTR => Err(Interrupted),
+        _ => Ok(()),
+    }
+}
+
 /// One wake-up of a [`Pacer`]: which tick, when it was due and when the thread actually ran.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Wake {

@@ -26,7 +26,7 @@ pub mod config;
 pub mod setup;
 
 pub use alloc::{allocations, CountingAlloc};
-pub use clock::{now_ns, sleep_until_ns, Pacer, Wake};
+pub use clock::{now_ns, sleep_until_ns, sleep_until_ns_interruptible, Interrupted, Pacer, Wake};
 pub use config::{apply, RtConfig, RtReport, RtStep, RtStepKind};
 pub use setup::{
     current_scheduler, lock_memory, pin_to_core, prefault_stack, read_dma_latency_us, set_fifo,
