@@ -68,7 +68,9 @@ impl<const N: usize> Estimator<N> {
     /// The update of tick `k` from the estimate (q^_k, v^_k) and the reference at t_k.
     ///
     /// `frozen[i]` stops joint i's integrator for this tick: the conditional integration
-    /// (anti-windup) of the integral law while the previous torque was clipped.
+    /// (anti-windup) of the integral law while the previous torque was clipped, and of both
+    /// laws (every joint frozen) when the plant did not apply the previous command (a miss:
+    /// the error that follows is not the law's doing, and integrating it winds up).
     #[inline]
     pub fn update<M: ArmModel<N>>(
         &mut self,
@@ -89,7 +91,7 @@ impl<const N: usize> Estimator<N> {
                 p22,
                 gamma_inv,
             } => {
-                if k >= 1 {
+                if k >= 1 && !frozen.iter().all(|&f| f) {
                     let d0 = model.inertia(qhat);
                     let x = solve(&d0, &(p21 * e_q + p22 * e_v))
                         .unwrap_or_else(|| Vector::repeat(f64::NAN));

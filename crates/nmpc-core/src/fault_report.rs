@@ -142,6 +142,8 @@ pub enum HoldReason {
     Stale,
     /// The controller marked command `k` as rejected.
     Rejected,
+    /// The plant woke a period or more late and ran tick `k` without the controller.
+    Skipped,
 }
 
 impl HoldReason {
@@ -181,6 +183,8 @@ pub enum CommandStatus {
     StaleEstimate,
     /// Estimate `k` was invalid: rejected.
     InvalidEstimate,
+    /// Tick `k` was skipped by the plant: a command for the record only.
+    SkippedTick,
 }
 
 impl CommandStatus {
@@ -315,6 +319,7 @@ impl TickRecord {
                 || matches!(
                     self.hold,
                     HoldReason::Missing
+                        | HoldReason::Skipped
                         | HoldReason::NotFinite
                         | HoldReason::OutOfRange
                         | HoldReason::Stale

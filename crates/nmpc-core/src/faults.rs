@@ -303,6 +303,17 @@ pub struct SafetyConfig {
     /// The observer rejects a measured angle beyond this magnitude, rad (as out of range).
     #[serde(default = "default_measurement_limit")]
     pub measurement_limit_rad: f64,
+    /// The largest torque the plant holds, per joint, N m: a tick without a valid command
+    /// holds the last valid torque only while every joint's is within this; a bigger one (the
+    /// start-up transient's, about 1e7 N m, which held for a few ticks would throw the arm
+    /// off) puts the plant in its safe state at once. The default, 1000 N m, is about eight
+    /// times the largest torque the built-in references need after the first 10 ms (122 N m).
+    #[serde(default = "default_hold_limit")]
+    pub hold_limit_n_m: Vec<f64>,
+}
+
+fn default_hold_limit() -> Vec<f64> {
+    vec![1000.0; JOINTS]
 }
 
 fn default_safe_after_ticks() -> u32 {
@@ -329,6 +340,7 @@ impl Default for SafetyConfig {
             damping_n_m_s_per_rad: default_damping(),
             stale_estimate_ticks: default_stale_estimate_ticks(),
             measurement_limit_rad: default_measurement_limit(),
+            hold_limit_n_m: default_hold_limit(),
         }
     }
 }
@@ -346,6 +358,8 @@ pub struct Safety {
     pub stale_estimate_ticks: u32,
     /// See [`SafetyConfig::measurement_limit_rad`].
     pub measurement_limit_rad: f64,
+    /// See [`SafetyConfig::hold_limit_n_m`].
+    pub hold_limit: Vector<JOINTS>,
 }
 
 impl Safety {
@@ -371,6 +385,7 @@ impl Safety {
             )?,
             stale_estimate_ticks: c.stale_estimate_ticks,
             measurement_limit_rad: c.measurement_limit_rad,
+            hold_limit: v.vector("safety.hold_limit_n_m", &c.hold_limit_n_m, Sign::Positive)?,
         })
     }
 }

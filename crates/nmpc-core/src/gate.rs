@@ -19,6 +19,9 @@ pub enum Reject {
     /// The controller itself marked the command as not to be applied (its estimate was stale
     /// or invalid).
     Rejected,
+    /// The tick was skipped: the plant woke a whole period or more late and ran it without
+    /// asking the controller (no command was awaited).
+    Skipped,
 }
 
 /// The torque a plant applies over one period, and why.

@@ -9,6 +9,12 @@
 //!   weight and comes to rest), clipped to the torque limit;
 //! - `zero-torque`: nothing.
 //!
+//! The plant never holds a torque beyond its hold limit (`safety.hold_limit_n_m`): when the
+//! last valid torque is bigger on any joint (the start-up transient's torques are about
+//! 1e7 N m, and held for a few ticks they would throw the arm off), a tick without a valid
+//! command enters the safe state at once. With `hold` as the safe mode, the held torque is
+//! clipped to the hold limit.
+//!
 //! The eta^ passed on with a safe torque is the last valid command's: the disturbance
 //! estimate is still the best the loop has, so the observer (which models `u + eta^`) and a
 //! restarted controller (which resumes its estimator from it) keep it.
@@ -49,7 +55,10 @@ pub struct SafeSupervisor<const N: usize> {
     mode: SafeMode,
     damping: Vector<N>,
     torque_limit: Option<Vector<N>>,
+    hold_limit: Vector<N>,
     streak: u32,
+    /// In the safe state now (entered after `after` ticks, or at once for an unholdable torque).
+    safe: bool,
     /// Ticks spent in the safe state.
     pub safe_ticks: u64,
     /// Times the safe state was entered.
@@ -66,6 +75,7 @@ impl SafeSupervisor<JOINTS> {
             sf.damping,
             s.controller.torque_limit,
         )
+        .with_hold_limit(sf.hold_limit)
     }
 }
 
@@ -82,10 +92,26 @@ impl<const N: usize> SafeSupervisor<N> {
             mode,
             damping,
             torque_limit,
+            hold_limit: Vector::repeat(f64::INFINITY),
             streak: 0,
+            safe: false,
             safe_ticks: 0,
             entries: 0,
         }
+    }
+
+    /// The same supervisor with a hold limit (per joint, N m; none by default): a held torque
+    /// beyond it enters the safe state at once.
+    pub fn with_hold_limit(mut self, hold_limit: Vector<N>) -> Self {
+        self.hold_limit = hold_limit;
+        self
+    }
+
+    /// True when `u` may be held: within the hold limit on every joint.
+    fn holdable(&self, u: &Vector<N>) -> bool {
+        u.iter()
+            .zip(self.hold_limit.iter())
+            .all(|(x, l)| x.abs() <= *l)
     }
 
     /// The torque of this tick from the gate's verdict and the arm's state `(q, q')`.
@@ -99,6 +125,7 @@ impl<const N: usize> SafeSupervisor<N> {
     ) -> SafeOutput<N> {
         if gate.held.is_none() {
             self.streak = 0;
+            self.safe = false;
             return SafeOutput {
                 u: gate.u,
                 eta: gate.eta,
@@ -106,8 +133,9 @@ impl<const N: usize> SafeSupervisor<N> {
                 streak: 0,
             };
         }
+        let was_safe = self.safe;
         self.streak = self.streak.saturating_add(1);
-        if self.streak < self.after {
+        if self.streak < self.after && !was_safe && self.holdable(&gate.u) {
             return SafeOutput {
                 u: gate.u,
                 eta: gate.eta,
@@ -115,12 +143,13 @@ impl<const N: usize> SafeSupervisor<N> {
                 streak: self.streak,
             };
         }
-        if self.streak == self.after {
+        if !was_safe {
             self.entries += 1;
+            self.safe = true;
         }
         self.safe_ticks += 1;
         let u = match self.mode {
-            SafeMode::Hold => gate.u,
+            SafeMode::Hold => gate.u.zip_map(&self.hold_limit, |x, l| x.clamp(-l, l)),
             SafeMode::ZeroTorque => Vector::zeros(),
             SafeMode::GravityDamping => {
                 let g = model.dynamics(q, &Vector::zeros()).g;
@@ -185,6 +214,41 @@ mod tests {
         assert_eq!((a.mode, a.streak, a.u), (PlantMode::Normal, 0, ok.u));
         // One missing command after leaving is a hold again, not the safe state.
         assert_eq!(s.step(&arm, &held(ok.u), &q, &dq).mode, PlantMode::Holding);
+    }
+
+    #[test]
+    fn a_torque_beyond_the_hold_limit_is_never_held() {
+        let arm = TwoLinkArm::paper_nominal();
+        let (q, dq) = (Vector::<2>::new(0.1, 0.0), Vector::<2>::new(2.0, 0.0));
+        let damping = Vector::<2>::new(5.0, 5.0);
+        let limit = Vector::<2>::new(1000.0, 1000.0);
+        let mut s =
+            SafeSupervisor::new(10, SafeMode::GravityDamping, damping, None).with_hold_limit(limit);
+        // The start-up transient's torque: the first tick without a command is safe already.
+        let big = Vector::<2>::new(2.7e7, 100.0);
+        let a = s.step(&arm, &held(big), &q, &dq);
+        let g = arm.dynamics(&q, &Vector::zeros()).g;
+        assert_eq!((a.mode, a.streak), (PlantMode::Safe, 1));
+        assert_eq!(a.u, g - damping.component_mul(&dq));
+        assert_eq!((s.entries, s.safe_ticks), (1, 1));
+        // It stays safe (one entry) until a valid command, then a holdable torque is held.
+        assert_eq!(s.step(&arm, &held(big), &q, &dq).mode, PlantMode::Safe);
+        assert_eq!(s.entries, 1);
+        let ok = Applied {
+            u: Vector::<2>::new(120.0, -1000.0),
+            eta: Vector::zeros(),
+            held: None,
+        };
+        assert_eq!(s.step(&arm, &ok, &q, &dq).mode, PlantMode::Normal);
+        let a = s.step(&arm, &held(ok.u), &q, &dq);
+        assert_eq!((a.mode, a.u), (PlantMode::Holding, ok.u));
+        // safe_mode = hold clips the held torque to the hold limit.
+        let mut h = SafeSupervisor::new(3, SafeMode::Hold, damping, None).with_hold_limit(limit);
+        let a = h.step(&arm, &held(Vector::<2>::new(-5e6, 7.0)), &q, &dq);
+        assert_eq!(
+            (a.mode, a.u),
+            (PlantMode::Safe, Vector::<2>::new(-1000.0, 7.0))
+        );
     }
 
     #[test]

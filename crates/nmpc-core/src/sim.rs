@@ -54,3 +54,103 @@ pub fn simulate(s: &Scenario, mut on_row: impl FnMut(&Row<JOINTS>)) -> SimOutcom
         diverged_at: None,
     }
 }
+
+/// What became of a tick's command in a real-time run, as far as the algorithm is concerned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fate {
+    /// Command `k` was applied.
+    Applied,
+    /// Command `k` came too late (a deadline miss): the controller computed it (its state moved
+    /// on), the plant never applied it.
+    Late,
+    /// The controller rejected estimate `k` (stale or invalid): its state did not move, the
+    /// plant applied nothing of it.
+    Rejected,
+    /// The plant skipped tick `k` (it woke a period or more late): the controller was not asked.
+    Skipped,
+}
+
+/// [`simulate`] with the plant's side of a real-time loop whose commands can be missing: the
+/// plant's [`CommandGate`](crate::gate::CommandGate) and
+/// [`SafeSupervisor`](crate::safe::SafeSupervisor) decide what is applied, the observer is
+/// fed what was applied, and the controller is told whether its previous command was applied
+/// (as the processes do through the measurement). `fate(k)` says what became of command `k`.
+///
+/// This is what a realtime run with those fates computes, bit for bit (the observer sees every
+/// measurement, the controller every estimate it answers, the plant holds through the same
+/// gate). With every command applied, the rows are bit-identical to [`simulate`]'s. The
+/// recorded torque of a row is the one applied. Stops at the first diverged row.
+pub fn simulate_fates(
+    s: &Scenario,
+    mut fate: impl FnMut(u64) -> Fate,
+    mut on_row: impl FnMut(&Row<JOINTS>),
+) -> SimOutcome {
+    use crate::gate::{CommandGate, Reject};
+    use crate::safe::SafeSupervisor;
+    let mut plant = PlantStage::new(s);
+    let mut observer = ObserverStage::new(s);
+    let mut controller = ControllerStage::new(s);
+    let mut gate = CommandGate::new(s.bounds.divergence_limit, s.controller.torque_limit);
+    let mut supervisor = SafeSupervisor::for_scenario(s);
+    let mut u_eta_prev = Vector::<JOINTS>::zeros();
+    let mut previous_applied = true;
+    for k in 0..s.ticks {
+        let t = s.time_of(k);
+        let y = plant.measure();
+        let x = observer.update(&y, &u_eta_prev);
+        let judged = match fate(k) {
+            Fate::Applied => {
+                let cmd = controller.update_after(k, t, &x, previous_applied);
+                Ok((cmd.torque.u, cmd.eta))
+            }
+            Fate::Late => {
+                controller.update_after(k, t, &x, previous_applied);
+                Err(Reject::Missing)
+            }
+            Fate::Rejected => Err(Reject::Rejected),
+            Fate::Skipped => Err(Reject::Skipped),
+        };
+        let verdict = gate.apply_checked(judged);
+        let applied = supervisor.step(&s.model, &verdict, &plant.arm.q, &plant.arm.dq);
+        let r = s.reference.at(t);
+        let row = Row {
+            t,
+            q: plant.arm.q,
+            dq: plant.arm.dq,
+            qhat: x.q,
+            dqhat: x.v,
+            qr: r.q,
+            dqr: r.dq,
+            u: applied.u,
+            eta: applied.eta,
+        };
+        on_row(&row);
+        if row.diverged(s.bounds.divergence_limit) {
+            return SimOutcome {
+                ticks: k + 1,
+                diverged_at: Some(k),
+            };
+        }
+        plant.advance(t, &applied.u);
+        u_eta_prev = applied.u + applied.eta;
+        previous_applied = verdict.held.is_none();
+    }
+    SimOutcome {
+        ticks: s.ticks,
+        diverged_at: None,
+    }
+}
+
+/// [`simulate_fates`] where `missed(k)` makes command `k` [`Fate::Late`] and every other one
+/// applied.
+pub fn simulate_with_misses(
+    s: &Scenario,
+    mut missed: impl FnMut(u64) -> bool,
+    on_row: impl FnMut(&Row<JOINTS>),
+) -> SimOutcome {
+    simulate_fates(
+        s,
+        |k| if missed(k) { Fate::Late } else { Fate::Applied },
+        on_row,
+    )
+}

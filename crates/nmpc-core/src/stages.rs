@@ -177,9 +177,29 @@ impl<const N: usize, M: ArmModel<N>> ControllerStage<N, M> {
     /// Steps 3-5 for tick k at t_k = k h with the estimate x^_k.
     #[inline]
     pub fn update(&mut self, k: u64, t_k: f64, x: &ObserverState<N>) -> CommandOut<N> {
+        self.update_after(k, t_k, x, true)
+    }
+
+    /// [`ControllerStage::update`], told whether the plant applied this controller's command
+    /// of tick k - 1 over [t_{k-1}, t_k) (the measurement says what it applied). When it did
+    /// not (a deadline miss, a skipped tick, the safe state), the estimator does not integrate
+    /// this tick: the error it sees comes from a torque the law did not choose.
+    #[inline]
+    pub fn update_after(
+        &mut self,
+        k: u64,
+        t_k: f64,
+        x: &ObserverState<N>,
+        previous_applied: bool,
+    ) -> CommandOut<N> {
         let r = self.reference.at(t_k);
-        // Conditional integration: joints whose previous torque was clipped do not integrate.
-        let frozen = self.last_clipped;
+        // Conditional integration: joints whose previous torque was clipped do not integrate,
+        // nor any joint when the previous command was not applied.
+        let frozen = if previous_applied {
+            self.last_clipped
+        } else {
+            [true; N]
+        };
         let eta = self
             .estimator
             .update(&self.model, k, self.h, x, &r, &frozen);
