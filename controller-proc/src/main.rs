@@ -63,6 +63,9 @@ struct Controller<'s> {
     /// How the resume went: the measurement seq it resumed from (None: none was there, the
     /// estimator started from zero).
     resumed_from: Option<Option<u64>>,
+    /// Ticks whose estimator update was frozen because the plant had not applied the
+    /// previous command.
+    frozen: u64,
 }
 
 impl<'s> Controller<'s> {
@@ -76,7 +79,27 @@ impl<'s> Controller<'s> {
             injected: InjectedCounts::default(),
             rejected: [0; 2],
             resumed_from: None,
+            frozen: 0,
         }
+    }
+
+    /// A warm-up round: the controller's update on a copy of its stage (its state does not
+    /// change), answered with a command of the same round.
+    fn warm_up(&self, e: &Estimate, received_ns: u64) -> Step<Command> {
+        let mut copy = self.stage.clone();
+        let out = match wire::observer_state(e) {
+            Ok(x) => copy.update(0, 0.0, &x),
+            Err(_) => {
+                let zero = nmpc_core::observer::ObserverState {
+                    q: nmpc_core::Vector::zeros(),
+                    v: nmpc_core::Vector::zeros(),
+                };
+                copy.update(0, 0.0, &zero)
+            }
+        };
+        let mut output = wire::command(e.header.seq, 0, &out, received_ns, 0);
+        output.header.kind = e.header.kind;
+        Step::WarmUp(output)
     }
 
     /// Estimate `k` -> command `k`. `start` is the plant's `Control::start` (t0, h, mode);
@@ -104,12 +127,31 @@ impl<'s> Controller<'s> {
         latest: Option<&Measurement>,
         mut clock: impl FnMut() -> u64,
     ) -> Step<Command> {
+        if e.header.is_warm_up() {
+            return self.warm_up(e, received_ns);
+        }
+        if !e.header.is_run_tick() {
+            return Step::Invalid;
+        }
         let k = e.header.seq;
         let missed = match self.seq.accept(k) {
             SeqVerdict::Stale => return Step::Stale,
             SeqVerdict::Next => 0,
             SeqVerdict::Gap { missed } => missed,
         };
+        if e.header.is_skipped() {
+            // The plant ran tick k without awaiting a command: nothing to compute, nothing to
+            // integrate (its torque was not this controller's). A command that says so goes
+            // out for the record, so that every tick has its command on the topic.
+            let mut c = wire::rejected_command(
+                k,
+                e.header.sample_time_ns,
+                CommandStatus::SkippedTick,
+                received_ns,
+            );
+            c.header.kind = e.header.kind;
+            return Step::Record(c);
+        }
         let reject = |status: CommandStatus| Step::Publish {
             output: wire::rejected_command(k, e.header.sample_time_ns, status, received_ns),
             compute_ns: 0,
@@ -154,7 +196,13 @@ impl<'s> Controller<'s> {
             self.resume_pending = false;
             status = CommandStatus::Resumed;
         }
-        let out = self.stage.update(k, t_k, &x);
+        // Whether the plant applied this controller's command k - 1 over [t_{k-1}, t_k): when
+        // it did not (a miss, a skipped tick, the safe state), the estimator does not integrate.
+        let previous_applied = k == 0 || e.applied_seq == k - 1;
+        if !previous_applied {
+            self.frozen += 1;
+        }
+        let out = self.stage.update_after(k, t_k, &x, previous_applied);
         let mut output = wire::command(k, e.header.sample_time_ns, &out, received_ns, 0);
         output.status = status as u32;
         let injected = nmpc_node::inject(&self.faults, k, &mut self.injected, |v| {
@@ -187,7 +235,7 @@ fn main() -> ExitCode {
     };
     // Before the node, so that mlockall covers its shared memory. Kept alive for the run.
     let _rt = args.node.apply_rt("controller");
-    match run(&scenario, &run_id, faults, args.node.restarted) {
+    match run(&scenario, &run_id, faults, &args.node) {
         Ok(code) => code,
         Err(e) => {
             error!("controller: run failed: {e:#}");
@@ -200,8 +248,9 @@ fn run(
     scenario: &Scenario,
     run_id: &RunId,
     faults: TickFaults,
-    restarted: bool,
+    args: &NodeArgs,
 ) -> Result<ExitCode> {
+    let restarted = args.restarted;
     let node = nmpc_msgs::create_node(run_id, "controller")?;
     let topics = run_id.topics();
     let commands = Publisher::<Command>::create(&node, &topics)?;
@@ -230,9 +279,11 @@ fn run(
     let mut controller = Controller::new(scenario, faults, restarted);
     let mut latest: Option<Measurement> = None;
     let mut stats = FollowerStats::default();
+    let wake = args.wake.stage();
     info!(
-        "controller: run {run_id}, scenario {}{}: waiting for estimates",
+        "controller: run {run_id}, scenario {}, wake {}{}: waiting for estimates",
         scenario.source,
+        wake,
         if restarted {
             " (restarted: resuming the estimator from the plant's applied eta^)"
         } else {
@@ -241,7 +292,7 @@ fn run(
     );
 
     let allocs_before = nmpc_rt::allocations();
-    let end = follow(&ports, &mut stats, |e, received_ns, start| {
+    let end = follow(&ports, &mut stats, &wake, |e, received_ns, start| {
         if controller.resume_pending {
             if let Some(sub) = &measurements {
                 // Once, for the first estimate: the newest measurement wins.
@@ -264,10 +315,11 @@ fn run(
         }
     };
     info!(
-        "controller: summary: {}; estimates rejected: stale {} invalid {}; faults injected: {}{resumed}; allocations in loop {loop_allocs}",
+        "controller: summary: {}; estimates rejected: stale {} invalid {}; estimator frozen {} tick(s) (previous command not applied); faults injected: {}{resumed}; allocations in loop {loop_allocs}",
         stats.summary(),
         controller.rejected[0],
         controller.rejected[1],
+        controller.frozen,
         controller.injected,
     );
     Ok(code)
@@ -288,6 +340,13 @@ mod tests {
         }
     }
 
+    /// An estimate whose measurement says the plant applied command k - 1 (every command of
+    /// these tests was applied, unless a test says otherwise).
+    fn applied(mut e: Estimate) -> Estimate {
+        e.applied_seq = e.header.seq.checked_sub(1).unwrap_or(nmpc_msgs::NO_SEQ);
+        e
+    }
+
     fn x(a: f64) -> ObserverState<JOINTS> {
         ObserverState {
             q: Vector::<JOINTS>::new(0.1 + a, 0.1 - a),
@@ -302,7 +361,7 @@ mod tests {
         let mut reference = ControllerStage::new(&s);
         for k in 0..4u64 {
             // A header time that disagrees with k h: the controller must not use it.
-            let e = wire::estimate(k, 12_345 + k, &x(1e-3 * k as f64), 9, 0);
+            let e = applied(wire::estimate(k, 12_345 + k, &x(1e-3 * k as f64), 9, 0));
             let Step::Publish { output, missed, .. } = c.step(&e, 77, None, None, fake_clock())
             else {
                 panic!("tick {k} not handled");
@@ -322,7 +381,7 @@ mod tests {
     fn clip_mask_and_skips() {
         let s = Scenario::load("paper-disturbance-integral").unwrap();
         let mut c = Controller::new(&s, TickFaults::none(), false);
-        let e0 = wire::estimate(0, 0, &x(0.0), 0, 0);
+        let e0 = applied(wire::estimate(0, 0, &x(0.0), 0, 0));
         let Step::Publish { output, .. } = c.step(&e0, 0, None, None, fake_clock()) else {
             panic!("tick 0 not handled");
         };
@@ -346,14 +405,14 @@ mod tests {
         assert_eq!(output.clipped_mask, 0b01, "{output:?}");
         assert_eq!(output.u[0].abs(), 500.0);
         assert_eq!(c.step(&e0, 0, None, None, fake_clock()), Step::Stale);
-        let mut bad = wire::estimate(1, 0, &x(0.0), 0, 0);
+        let mut bad = applied(wire::estimate(1, 0, &x(0.0), 0, 0));
         bad.vhat[1] = f64::INFINITY;
         let Step::Publish { output, .. } = c.step(&bad, 0, None, None, fake_clock()) else {
             panic!("a rejected estimate is answered");
         };
         assert_eq!(output.status(), CommandStatus::InvalidEstimate);
         assert_eq!(output.header.seq, 1);
-        let e3 = wire::estimate(3, 0, &x(0.0), 0, 0);
+        let e3 = applied(wire::estimate(3, 0, &x(0.0), 0, 0));
         assert!(matches!(
             c.step(&e3, 0, None, None, fake_clock()),
             Step::Publish { missed: 1, .. }
@@ -377,7 +436,7 @@ mod tests {
             (1, published(1), late, false),
             (2, caught_up, caught_up + 30_000, true),
         ] {
-            let mut e = wire::estimate(k, k * 100_000, &x(1e-3 * k as f64), 0, 0);
+            let mut e = applied(wire::estimate(k, k * 100_000, &x(1e-3 * k as f64), 0, 0));
             e.measurement_published_ns = m_pub;
             let Step::Publish { output, .. } =
                 c.step(&e, received, Some(&start), None, fake_clock())
@@ -396,13 +455,74 @@ mod tests {
         assert_eq!(c.rejected, [1, 0]);
         // Lockstep never calls an estimate stale.
         let lock = Control::start(0, TimingMode::Lockstep, 0, 100_000, 100);
-        let mut e = wire::estimate(3, 0, &x(0.0), 0, 0);
+        let mut e = applied(wire::estimate(3, 0, &x(0.0), 0, 0));
         e.measurement_published_ns = 1;
         let Step::Publish { output, .. } = c.step(&e, u64::MAX, Some(&lock), None, fake_clock())
         else {
             panic!()
         };
         assert_eq!(output.status(), CommandStatus::Valid);
+    }
+
+    #[test]
+    fn a_command_the_plant_did_not_apply_is_not_integrated_against() {
+        let s = Scenario::load("paper-disturbance-integral").unwrap();
+        let mut c = Controller::new(&s, TickFaults::none(), false);
+        let mut reference = ControllerStage::new(&s);
+        let eta = |step: Step<Command>| match step {
+            Step::Publish { output, .. } => wire::gate_input(&output).unwrap().1,
+            other => panic!("{other:?}"),
+        };
+        for k in 0..3u64 {
+            let e = applied(wire::estimate(k, 0, &x(1e-3), 0, 0));
+            reference.update(k, s.time_of(k), &x(1e-3));
+            eta(c.step(&e, 0, None, None, fake_clock()));
+        }
+        // Measurement 3 says the plant held command 1's torque over [t_2, t_3) (a miss): the
+        // integral state does not take tick 3's error in.
+        let mut e3 = wire::estimate(3, 0, &x(2e-3), 0, 0);
+        e3.applied_seq = 1;
+        let frozen = reference
+            .clone()
+            .update_after(3, s.time_of(3), &x(2e-3), false);
+        let integrated = reference.clone().update(3, s.time_of(3), &x(2e-3));
+        let got = eta(c.step(&e3, 0, None, None, fake_clock()));
+        assert_eq!(got.map(f64::to_bits), frozen.eta.map(f64::to_bits));
+        assert_ne!(got, integrated.eta);
+        assert_eq!(c.frozen, 1);
+        // A skipped tick's estimate is answered for the record only and changes nothing.
+        let mut e4 = applied(wire::estimate(4, 0, &x(5e-3), 0, 0));
+        e4.header.kind = nmpc_msgs::TickKind::Skipped as u32;
+        let Step::Record(rec) = c.step(&e4, 0, None, None, fake_clock()) else {
+            panic!("a skipped tick is recorded");
+        };
+        assert_eq!(rec.status(), CommandStatus::SkippedTick);
+        assert!(rec.header.is_skipped());
+        assert_eq!(c.stage.estimator.z, {
+            let mut r = reference.clone();
+            r.update_after(3, s.time_of(3), &x(2e-3), false);
+            r.estimator.z
+        });
+    }
+
+    #[test]
+    fn a_warm_up_round_is_answered_and_changes_nothing() {
+        let s = Scenario::load("paper-disturbance-integral").unwrap();
+        let mut c = Controller::new(&s, TickFaults::none(), false);
+        let before = c.stage.clone();
+        let mut w = wire::estimate(7, 0, &x(0.0), 0, 0);
+        w.header.kind = nmpc_msgs::TickKind::WarmUp as u32;
+        let Step::WarmUp(out) = c.step(&w, 0, None, None, fake_clock()) else {
+            panic!("a warm-up round is answered");
+        };
+        assert!(out.header.is_warm_up() && out.header.seq == 7);
+        assert_eq!(c.stage.estimator, before.estimator);
+        // Tick 0 comes next as if nothing had happened.
+        let e0 = applied(wire::estimate(0, 0, &x(0.0), 0, 0));
+        assert!(matches!(
+            c.step(&e0, 0, None, None, fake_clock()),
+            Step::Publish { missed: 0, .. }
+        ));
     }
 
     #[test]
@@ -413,7 +533,7 @@ mod tests {
         let xs = |k: u64| x(1e-4 * ((k % 7) as f64));
         let mut last = None;
         for k in 0..2000u64 {
-            let e = wire::estimate(k, 0, &xs(k), 0, 0);
+            let e = applied(wire::estimate(k, 0, &xs(k), 0, 0));
             if let Step::Publish { output, .. } = first.step(&e, 0, None, None, fake_clock()) {
                 last = Some(output);
             }
@@ -425,16 +545,16 @@ mod tests {
             "the integral state is not trivial: {eta}"
         );
         // The plant applied that command: measurement 2000 says so.
-        let applied = AppliedTick {
+        let plant_applied = AppliedTick {
             u,
             eta,
             seq: 1999,
             ..AppliedTick::none()
         };
-        let m = wire::measurement(2000, 0, &nmpc_core::Vector::zeros(), &applied);
+        let m = wire::measurement(2000, 0, &nmpc_core::Vector::zeros(), &plant_applied);
         let mut restarted = Controller::new(&s, TickFaults::none(), true);
         let mut fresh = Controller::new(&s, TickFaults::none(), false);
-        let e = wire::estimate(2000, 0, &xs(2000), 0, 0);
+        let e = applied(wire::estimate(2000, 0, &xs(2000), 0, 0));
         let Step::Publish { output, .. } = restarted.step(&e, 0, None, Some(&m), fake_clock())
         else {
             panic!()
@@ -472,7 +592,7 @@ mod tests {
         let mut c = Controller::new(&s, plan.tick_faults(Process::Controller), false);
         let mut out = Vec::new();
         for k in 0..4u64 {
-            let e = wire::estimate(k, 0, &x(0.0), 0, 0);
+            let e = applied(wire::estimate(k, 0, &x(0.0), 0, 0));
             out.push(match c.step(&e, 0, None, None, fake_clock()) {
                 Step::Publish { output, .. } => Some(output.u[0].is_nan()),
                 Step::Withheld => None,

@@ -118,6 +118,12 @@ impl Observer {
         received_ns: u64,
         mut clock: impl FnMut() -> u64,
     ) -> Step<Estimate> {
+        if m.header.is_warm_up() {
+            return self.warm_up(m, received_ns);
+        }
+        if !m.header.is_run_tick() {
+            return Step::Invalid;
+        }
         let k = m.header.seq;
         let missed = match self.seq.accept(k) {
             SeqVerdict::Stale => return Step::Stale,
@@ -184,6 +190,9 @@ impl Observer {
             return Step::Withheld;
         }
         output.measurement_published_ns = m.header.publish_time_ns;
+        output.applied_seq = m.applied_seq;
+        // A skipped tick's estimate says so: the record has it, the controller does not answer.
+        output.header.kind = m.header.kind;
         let compute_ns = clock().saturating_sub(start);
         output.compute_ns = compute_ns;
         Step::Publish {
@@ -191,6 +200,23 @@ impl Observer {
             compute_ns,
             missed,
         }
+    }
+}
+
+impl Observer {
+    /// A warm-up round: the update of a copy of the stage (the state does not change), answered
+    /// with an estimate of the same round.
+    fn warm_up(&self, m: &Measurement, received_ns: u64) -> Step<Estimate> {
+        let mut copy = self.stage.clone();
+        let x = match wire::observer_input(m) {
+            Ok(i) => copy.update(&i.y, &i.u_eta),
+            Err(_) => copy.x,
+        };
+        let mut output = wire::estimate(m.header.seq, 0, &x, received_ns, 0);
+        output.header.kind = m.header.kind;
+        output.measurement_published_ns = m.header.publish_time_ns;
+        output.applied_seq = m.applied_seq;
+        Step::WarmUp(output)
     }
 }
 
@@ -208,7 +234,7 @@ fn main() -> ExitCode {
     };
     // Before the node, so that mlockall covers its shared memory. Kept alive for the run.
     let _rt = args.node.apply_rt("observer");
-    match run(&scenario, &run_id, faults, args.node.restarted) {
+    match run(&scenario, &run_id, faults, &args.node) {
         Ok(code) => code,
         Err(e) => {
             error!("observer: run failed: {e:#}");
@@ -221,8 +247,9 @@ fn run(
     scenario: &Scenario,
     run_id: &RunId,
     faults: TickFaults,
-    restarted: bool,
+    args: &NodeArgs,
 ) -> Result<ExitCode> {
+    let restarted = args.restarted;
     let node = nmpc_msgs::create_node(run_id, "observer")?;
     let topics = run_id.topics();
     let estimates = Publisher::<Estimate>::create(&node, &topics)?;
@@ -242,8 +269,9 @@ fn run(
     let mut observer = Observer::new(scenario, faults, restarted);
     let mut stats = FollowerStats::default();
     info!(
-        "observer: run {run_id}, scenario {}{}: waiting for measurements",
+        "observer: run {run_id}, scenario {}, wake {}{}: waiting for measurements",
         scenario.source,
+        args.wake.stage(),
         if restarted {
             " (restarted: initialising from the next two measurements)"
         } else {
@@ -252,7 +280,8 @@ fn run(
     );
 
     let allocs_before = nmpc_rt::allocations();
-    let end = follow(&ports, &mut stats, |m, received_ns, _| {
+    let wake = args.wake.stage();
+    let end = follow(&ports, &mut stats, &wake, |m, received_ns, _| {
         observer.step(m, received_ns, nmpc_rt::now_ns)
     });
     let loop_allocs = nmpc_rt::allocations() - allocs_before;

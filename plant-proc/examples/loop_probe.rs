@@ -59,6 +59,22 @@ struct Args {
     /// Directory of the binaries (default: beside this example, ../).
     #[arg(long)]
     bin_dir: Option<PathBuf>,
+    /// Extra arguments of the plant (one string, split at spaces), e.g.
+    /// "--priority 80 --cpu 1 --mlock --spin-us 50".
+    #[arg(long, default_value = "", allow_hyphen_values = true)]
+    plant_args: String,
+    /// Extra arguments of the observer (as `--plant-args`).
+    #[arg(long, default_value = "", allow_hyphen_values = true)]
+    observer_args: String,
+    /// Extra arguments of the controller (as `--plant-args`).
+    #[arg(long, default_value = "", allow_hyphen_values = true)]
+    controller_args: String,
+    /// Pin this probe (the monitor) to this CPU.
+    #[arg(long)]
+    monitor_cpu: Option<usize>,
+    /// Print the timeline of every burst of 5 or more misses (up to this many bursts).
+    #[arg(long, default_value_t = 1)]
+    bursts: usize,
 }
 
 fn us(ns: u64) -> f64 {
@@ -111,8 +127,17 @@ fn main() -> ExitCode {
     let fifo = args.fifo;
     let cpu = args.cpu.to_string();
     let slack = args.timer_slack_ns;
+    let role_args = [
+        ("plant", args.plant_args.clone()),
+        ("observer", args.observer_args.clone()),
+        ("controller", args.controller_args.clone()),
+    ];
     let per_role = move |role: &str| -> Vec<String> {
-        let mut a = Vec::new();
+        let mut a: Vec<String> = role_args
+            .iter()
+            .filter(|(r, _)| *r == role)
+            .flat_map(|(_, s)| s.split_whitespace().map(String::from))
+            .collect();
         if fifo {
             let prio = if role == "plant" { "80" } else { "79" };
             a.extend(["--priority", prio, "--cpu", &cpu, "--mlock"].map(String::from));
@@ -130,10 +155,10 @@ fn main() -> ExitCode {
         per_role,
         &log_dir,
     );
-    if args.fifo {
+    if args.fifo || args.monitor_cpu.is_some() {
         // After spawning: children inherit the affinity mask, and a child cannot pin itself
         // to a CPU outside the mask it inherited.
-        nmpc_rt::pin_to_core(0).expect("pin the monitor to CPU 0");
+        nmpc_rt::pin_to_core(args.monitor_cpu.unwrap_or(0)).expect("pin the monitor");
     }
     run_to_end(
         &mut monitor,
@@ -295,14 +320,19 @@ fn main() -> ExitCode {
             }
         );
     }
-    let burst = args.dump_burst.then(|| {
-        (50..n.saturating_sub(5))
-            .find(|k| (*k..k + 5).all(|j| got.truths.get(&j).is_some_and(|(t, _)| t.is_miss())))
-    });
-    if let Some(from) = args
-        .dump_from
-        .or(burst.flatten().map(|k| k.saturating_sub(5)))
-    {
+    let mut starts: Vec<u64> = args.dump_from.into_iter().collect();
+    if args.dump_burst {
+        let mut k = 50;
+        while k + 5 < n && starts.len() < args.bursts {
+            if (k..k + 5).all(|j| got.truths.get(&j).is_some_and(|(t, _)| t.is_miss())) {
+                starts.push(k.saturating_sub(5));
+                k += 40;
+            } else {
+                k += 1;
+            }
+        }
+    }
+    for from in starts {
         println!("tick: wake / meas pub / obs recv / est pub / ctl recv / cmd pub / plant recv, us after the tick's deadline");
         for k in from..(from + 40).min(n) {
             let Some((t, _)) = got.truths.get(&k) else {

@@ -44,7 +44,8 @@ use crate::ticks::{End, Incoming, Plan, PlantStats, Ports};
 #[global_allocator]
 static ALLOC: nmpc_rt::CountingAlloc = nmpc_rt::CountingAlloc;
 
-/// How far ahead of now tick 0 is scheduled in realtime mode.
+/// How far ahead of now the first warm-up round (or tick 0) is scheduled in realtime mode:
+/// time for every follower to see the `Start` and set up its connections.
 const START_LEAD_NS: u64 = 5_000_000;
 
 /// The plant process of a run.
@@ -61,10 +62,20 @@ struct Args {
     /// (the loop-latency budget; a later command is a deadline miss).
     #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
     budget_us: u64,
-    /// Realtime wake strategy: poll for command k up to this long before blocking (0: event
-    /// wake only). At most half the period, so a FIFO plant stays clear of RT throttling.
-    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=50))]
-    spin_us: u64,
+    /// With `--wake clock`: look for command k first this long after publishing measurement
+    /// k, us (then `--spin-us`, then the event until the budget ends).
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=100))]
+    command_release_us: u64,
+    /// Realtime: a wake-up fewer than this many periods late runs its tick late (with its
+    /// whole budget), the next ones back to back until on schedule; one this many periods late
+    /// or more skips the ticks that fell due, until the plant is within a period of the clock
+    /// (1: skip any tick whose period has passed).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    catch_up_ticks: u64,
+    /// Warm-up rounds before tick 0 (a measurement, an estimate and a command each, nothing
+    /// integrated): the loop is warm when tick 0 comes.
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(0..=10_000))]
+    warmup_ticks: u64,
     /// Lockstep: how long the plant waits for any command before failing the run as a dead
     /// peer, ms.
     #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..))]
@@ -181,9 +192,19 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
     );
     let mut supervisor = SafeSupervisor::for_scenario(scenario);
     let mut stats = PlantStats::default();
+    let warmup_ns = args.warmup_ticks.saturating_mul(period_ns);
     let t0_ns = match mode {
-        Mode::Realtime => now_ns() + START_LEAD_NS,
+        Mode::Realtime => now_ns() + START_LEAD_NS + warmup_ns,
         Mode::Lockstep => now_ns(),
+    };
+    let wake = args.node.wake;
+    let command_wait = ticks::CommandWait {
+        release_after_ns: if wake.wake == nmpc_node::pacing::Wake::Clock && mode == Mode::Realtime {
+            args.command_release_us * 1_000
+        } else {
+            0
+        },
+        spin_ns: wake.spin_us * 1_000,
     };
     let plan = Plan {
         mode,
@@ -192,13 +213,12 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
         t0_ns,
         budget_ns,
         watchdog_ns: args.watchdog_ms * 1_000_000,
-        spin_ns: if mode == Mode::Realtime {
-            args.spin_us * 1_000
-        } else {
-            0
-        },
+        command_wait,
+        warmup_ticks: args.warmup_ticks,
+        catch_up_ticks: args.catch_up_ticks,
     };
     let mut start = Control::start(0, mode.timing(), t0_ns, period_ns, plan.n_ticks);
+    start.warmup_ticks = plan.warmup_ticks;
     if mode == Mode::Lockstep {
         start.watchdog_ns = plan.watchdog_ns;
     }
@@ -214,11 +234,14 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
         .publish(&start)
         .context("publishing Control::start")?;
     info!(
-        "plant: started {} ticks ({}, budget {} us, watchdog {} ms)",
+        "plant: started {} ticks after {} warm-up round(s) ({}, budget {} us, catch up fewer than {} periods late, else skip; watchdog {} ms, command wait: {})",
         plan.n_ticks,
+        plan.warmup_ticks,
         mode.name(),
         args.budget_us,
-        args.watchdog_ms
+        plan.catch_up_ticks,
+        args.watchdog_ms,
+        describe_wait(&command_wait),
     );
 
     let allocs_before = nmpc_rt::allocations();
@@ -264,6 +287,22 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
     Ok(code)
 }
 
+/// The command wait in words.
+fn describe_wait(w: &ticks::CommandWait) -> String {
+    let mut s = if w.release_after_ns > 0 {
+        format!(
+            "clock ({} us after the measurement)",
+            w.release_after_ns / 1_000
+        )
+    } else {
+        "event".to_string()
+    };
+    if w.spin_ns > 0 {
+        s.push_str(&format!(", spin {} us", w.spin_ns / 1_000));
+    }
+    s
+}
+
 /// Publishes `Stop`/`Abort` with the ticks completed.
 fn publish_end(control: &Publisher<Control>, what: ControlCommand, n_ticks: u64) -> Result<()> {
     let mut msg = Control::stop(1, what);
@@ -307,14 +346,18 @@ fn explain(
 fn summary(s: &PlantStats, plan: &Plan, loop_allocs: u64, safe_entries: u64) {
     let lateness = if plan.mode == Mode::Realtime {
         format!(
-            "; wake lateness {}; {} tick(s) a period or more behind",
-            s.lateness, s.behind
+            "; wake lateness {}; {} tick(s) skipped (woke a period or more late) in {} stretch(es), the longest {} tick(s)",
+            s.lateness, s.skipped, s.skip_bursts, s.longest_skip_burst
         )
     } else {
         String::new()
     };
+    let warmup = format!(
+        "; warm-up {} round(s) ({} skipped, late), {} without a command in time, latency {}",
+        s.warmup, s.warmup_skipped, s.warmup_misses, s.warmup_latency
+    );
     info!(
-        "plant: summary: {} of {} ticks ({}), deadline misses {}, holds {} (not finite {}, out of range {}, stale {}, rejected by the controller {}), safe state {} tick(s) in {} entry(ies), non-finite torques blocked {}, faults injected: {}, late commands discarded {}, unexpected {}; loop latency {}; integration {}{lateness}; allocations in loop {loop_allocs}",
+        "plant: summary: {} of {} ticks ({}), deadline misses {}, holds {} (not finite {}, out of range {}, stale {}, rejected by the controller {}), safe state {} tick(s) in {} entry(ies), non-finite torques blocked {}, faults injected: {}, late commands discarded {}, unexpected {}; loop latency {}; integration {}{lateness}{warmup}; allocations in loop {loop_allocs}",
         s.ticks,
         plan.n_ticks,
         plan.mode.name(),

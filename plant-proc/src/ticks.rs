@@ -8,7 +8,8 @@ use nmpc_core::safe::{PlantMode, SafeSupervisor};
 use nmpc_core::stages::PlantStage;
 use nmpc_core::{Scenario, JOINTS};
 use nmpc_msgs::{
-    Command, IpcError, Measurement, Publisher, Recv, SeqRecv, Subscriber, Truth, Waiter,
+    Command, Header, IpcError, Measurement, Publisher, Recv, SeqRecv, Subscriber, TickKind, Truth,
+    WaitPlan, Waiter,
 };
 use nmpc_node::latency::LatencyStats;
 use nmpc_node::wire::{self, AppliedTick, PlantTick, TickTiming};
@@ -31,24 +32,88 @@ pub struct Plan {
     pub budget_ns: u64,
     /// Lockstep: how long the plant waits for command `k` before the run fails.
     pub watchdog_ns: u64,
-    /// Wake strategy: poll for command `k` for up to this long before blocking in the
-    /// WaitSet (0: event wake only). Bounded far below the period, so a FIFO plant never
-    /// keeps its CPU busy long enough for RT throttling.
+    /// How the plant waits for command `k` after publishing measurement `k`.
+    pub command_wait: CommandWait,
+    /// Warm-up rounds before tick 0 (see `nmpc_msgs::TickKind::WarmUp`).
+    pub warmup_ticks: u64,
+    /// Realtime: how many periods late a wake-up may be and still run its tick (late, with
+    /// its whole budget, the following ones back to back until the plant is on schedule
+    /// again); at this many periods late or more, the ticks that fell due are skipped.
+    pub catch_up_ticks: u64,
+}
+
+/// How the plant waits for command `k` once it has published measurement `k`: look first
+/// `release_after_ns` after the publish (0: at once), poll for up to `spin_ns`, then block on
+/// the command's event until the deadline. The spin is bounded far below the period, so a
+/// FIFO plant never keeps its CPU busy long enough for RT throttling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct CommandWait {
+    /// Sleep this long after the publish before looking (a clock release), ns.
+    pub release_after_ns: u64,
+    /// Poll this long (after the release) before blocking, ns.
     pub spin_ns: u64,
 }
 
-impl Plan {
-    /// When the wait for command `k` ends: `budget` (realtime) or `watchdog` (lockstep) after
-    /// measurement `k` was published. The realtime budget is a budget on the loop latency,
-    /// not on the wake-up: a plant that woke late still gives the loop its whole budget, and
-    /// catches up on the next ticks (the simulated arm integrates exactly h per tick whatever
-    /// the wall clock says).
+impl CommandWait {
+    /// The wait for command `k`, measurement `k` published at `published_ns`, until
+    /// `deadline_ns`.
     #[inline]
-    pub fn command_deadline(&self, _pacer: &Pacer, _k: u64, measurement_published_ns: u64) -> u64 {
+    pub fn plan(&self, published_ns: u64, deadline_ns: u64) -> WaitPlan {
+        let release_ns = if self.release_after_ns > 0 {
+            published_ns.saturating_add(self.release_after_ns)
+        } else {
+            0
+        };
+        WaitPlan {
+            release_ns,
+            spin_until_ns: if self.spin_ns > 0 {
+                published_ns
+                    .saturating_add(self.release_after_ns)
+                    .saturating_add(self.spin_ns)
+            } else {
+                0
+            },
+            deadline_ns,
+        }
+    }
+}
+
+impl Plan {
+    /// How late a wake-up may be before its tick is skipped, ns (at least one period: a tick
+    /// whose own period has not passed yet always runs).
+    #[inline]
+    pub fn skip_after_ns(&self) -> u64 {
+        self.catch_up_ticks.max(1).saturating_mul(self.period_ns)
+    }
+
+    /// When the wait for command `k` ends. Lockstep: `watchdog` after measurement `k` was
+    /// published. Realtime: `budget` after it (a budget on the loop latency, so that a plant
+    /// woken a little late still gives the loop its time), but never later than
+    /// [`Plan::next_tick_reserve_ns`] before tick `k + 1` is due: a late command is a miss
+    /// either way, and waiting for it into the next period would make the next tick late too,
+    /// and the one after it, a spiral (the followers, released by the schedule, would then
+    /// miss their inputs as well).
+    #[inline]
+    pub fn command_deadline(&self, k: u64, measurement_published_ns: u64) -> u64 {
         match self.mode {
-            Mode::Realtime => measurement_published_ns.saturating_add(self.budget_ns),
+            Mode::Realtime => {
+                let next_due = k
+                    .saturating_add(1)
+                    .saturating_mul(self.period_ns)
+                    .saturating_add(self.t0_ns);
+                measurement_published_ns
+                    .saturating_add(self.budget_ns)
+                    .min(next_due.saturating_sub(self.next_tick_reserve_ns()))
+            }
             Mode::Lockstep => measurement_published_ns.saturating_add(self.watchdog_ns),
         }
+    }
+
+    /// What the plant keeps of a period for the end of a tick (integration and truth, a few
+    /// microseconds; 15 % of the period, 15 us at 10 kHz) when it waits for the command.
+    #[inline]
+    pub fn next_tick_reserve_ns(&self) -> u64 {
+        self.period_ns * 15 / 100
     }
 }
 
@@ -121,8 +186,26 @@ pub enum End {
 pub struct PlantStats {
     /// Ticks completed (truth published).
     pub ticks: u64,
-    /// Deadline misses: command `k` did not arrive in time (held).
+    /// Deadline misses: command `k` did not arrive in time (held), or tick `k` was skipped.
     pub misses: u64,
+    /// Of the misses, ticks skipped: the plant woke a whole period or more late and ran them
+    /// without awaiting a command (the world does not wait).
+    pub skipped: u64,
+    /// Stretches of consecutive skipped ticks (how often the plant fell behind).
+    pub skip_bursts: u64,
+    /// The longest stretch of consecutive skipped ticks: after a stall, the plant was back on
+    /// schedule this many ticks later.
+    pub longest_skip_burst: u64,
+    /// Consecutive skipped ticks so far (the current stretch).
+    skip_run: u64,
+    /// Warm-up rounds done, and how many of their commands did not come in time.
+    pub warmup: u64,
+    /// See [`PlantStats::warmup`].
+    pub warmup_misses: u64,
+    /// Warm-up rounds skipped because the plant was a period or more late for them.
+    pub warmup_skipped: u64,
+    /// Loop latency of the warm-up rounds, ns.
+    pub warmup_latency: LatencyStats,
     /// Holds because command `k` was not finite.
     pub holds_not_finite: u64,
     /// Holds because command `k` was out of range.
@@ -158,9 +241,22 @@ impl PlantStats {
     pub fn record(&mut self, tick: &PlantTick, period_ns: u64, mode: Mode) {
         use nmpc_msgs::HoldReason;
         self.ticks += 1;
+        if tick.hold == HoldReason::Skipped {
+            if self.skip_run == 0 {
+                self.skip_bursts += 1;
+            }
+            self.skip_run += 1;
+            self.longest_skip_burst = self.longest_skip_burst.max(self.skip_run);
+        } else {
+            self.skip_run = 0;
+        }
         match tick.hold {
             HoldReason::Applied => {}
             HoldReason::Missing => self.misses += 1,
+            HoldReason::Skipped => {
+                self.misses += 1;
+                self.skipped += 1;
+            }
             HoldReason::NotFinite => self.holds_not_finite += 1,
             HoldReason::OutOfRange => self.holds_out_of_range += 1,
             HoldReason::Stale => self.holds_stale += 1,
@@ -213,38 +309,6 @@ pub struct Ports<'a, 'w> {
     pub grace: &'a Waiter<'w>,
 }
 
-/// The bounded spin of the spin-then-wait strategy: polls for command `k` until `until_ns`,
-/// dropping older commands. `None` when it did not arrive (the caller then blocks).
-fn spin_for_command(
-    commands: &nmpc_msgs::Subscriber<Command>,
-    k: u64,
-    until_ns: u64,
-) -> Result<Option<SeqRecv<Command>>, IpcError> {
-    let mut discarded = 0u32;
-    loop {
-        while let Some(cmd) = commands.try_recv()? {
-            if cmd.header.seq == k {
-                return Ok(Some(SeqRecv {
-                    outcome: Recv::Sample(cmd),
-                    discarded,
-                }));
-            }
-            if cmd.header.seq < k {
-                discarded = discarded.saturating_add(1);
-            } else {
-                return Ok(Some(SeqRecv {
-                    outcome: Recv::Sample(cmd),
-                    discarded,
-                }));
-            }
-        }
-        if now_ns() >= until_ns {
-            return Ok(None);
-        }
-        std::hint::spin_loop();
-    }
-}
-
 /// The plant's safety: the gate (per command), the safe-state supervisor (over ticks), the
 /// nominal model the safe torque comes from, and the plant's own in-process faults.
 pub struct Safety<'a> {
@@ -258,13 +322,101 @@ pub struct Safety<'a> {
     pub faults: &'a TickFaults,
 }
 
-/// Runs ticks `0..plan.n_ticks`. Returns how it ended and how many ticks completed.
+/// The command of the wanted `kind` and `seq` as `plan` says: commands of another kind (a
+/// warm-up round's late answer during the ticks, say) are discarded like older ones.
+fn recv_command(
+    ports: &Ports<'_, '_>,
+    waiter: &Waiter<'_>,
+    kind: TickKind,
+    seq: u64,
+    plan: &WaitPlan,
+) -> Result<SeqRecv<Command>, IpcError> {
+    let mut discarded = 0u32;
+    loop {
+        let got = waiter.recv_seq_planned(ports.command, seq, plan)?;
+        discarded = discarded.saturating_add(got.discarded);
+        match got.outcome {
+            Recv::Sample(c) if c.header.tick_kind() != Some(kind) => {
+                discarded = discarded.saturating_add(1);
+            }
+            outcome => return Ok(SeqRecv { outcome, discarded }),
+        }
+    }
+}
+
+/// The warm-up rounds before tick 0: per round, (realtime) sleep until it is due, publish a
+/// warm-up measurement of the arm's initial angles, wait for the warm-up command as for a
+/// tick. Nothing is integrated; the gate and the safe state do not see these commands.
+fn warm_up(
+    plan: &Plan,
+    ports: &Ports<'_, '_>,
+    y: &nmpc_core::Vector<JOINTS>,
+    stats: &mut PlantStats,
+) -> Result<bool, IpcError> {
+    let period = plan.period_ns;
+    for w in 0..plan.warmup_ticks {
+        if plan.mode == Mode::Realtime {
+            // Paced like the ticks, and like them skipped when a period or more late (the
+            // first rounds are the cold ones): tick 0 comes on time whatever they cost.
+            let before = (plan.warmup_ticks - w).saturating_mul(period);
+            let due = plan.t0_ns.saturating_sub(before);
+            if now_ns() >= due.saturating_add(period) {
+                stats.warmup_skipped += 1;
+                continue;
+            }
+            nmpc_rt::sleep_until_ns(due);
+        }
+        let mut msg = wire::measurement(w, 0, y, &AppliedTick::none());
+        msg.header = Header::of_kind(w, 0, TickKind::WarmUp);
+        let published = ports.measurement.publish(&msg)?;
+        // A warm-up round is due like tick `w - warmup` would be: it ends a reserve before
+        // the next round.
+        let deadline = match plan.mode {
+            Mode::Realtime => published
+                .publish_time_ns
+                .saturating_add(plan.budget_ns)
+                .min(
+                    plan.t0_ns
+                        .saturating_sub((plan.warmup_ticks - w - 1).saturating_mul(period))
+                        .saturating_sub(plan.next_tick_reserve_ns()),
+                ),
+            Mode::Lockstep => plan.command_deadline(0, published.publish_time_ns),
+        };
+        let wait = plan.command_wait.plan(published.publish_time_ns, deadline);
+        let got = recv_command(ports, ports.waiter, TickKind::WarmUp, w, &wait)?;
+        stats.warmup += 1;
+        match got.outcome {
+            Recv::Sample(c) if c.header.seq == w => stats
+                .warmup_latency
+                .record(now_ns().saturating_sub(published.publish_time_ns)),
+            Recv::TerminationRequested => return Ok(false),
+            _ => stats.warmup_misses += 1,
+        }
+    }
+    Ok(true)
+}
+
+/// Runs ticks `0..plan.n_ticks` after the warm-up rounds. Returns how it ended and how many
+/// ticks completed.
 ///
 /// Per tick (realtime): sleep until `t0 + k h`; publish measurement `k`; wait for command `k`
-/// until `t0 + k h + budget` (older commands are discarded); pass it through the gate (a
-/// missing or invalid command holds the last applied torque); integrate; publish truth `k`.
-/// A plant that wakes late still runs every tick, at once, recording the lateness. Lockstep:
-/// no clock; the wait is bounded by the watchdog, and a silent peer fails the run.
+/// as [`Plan::command_wait`] says, until `budget` after the publish (older commands are
+/// discarded); pass it through the gate (a missing or invalid command holds the last valid
+/// torque, within the hold limit) and the safe state; integrate; publish truth `k`.
+///
+/// A plant that wakes late runs the tick late, with its whole budget after the measurement,
+/// and the next ones back to back until it is on schedule again, as long as it is fewer than
+/// [`Plan::catch_up_ticks`] periods behind (a burst of at most that many round trips). At that
+/// many periods late or more, it does not wait for the controller: the world does not wait.
+/// It runs tick `k` as skipped: measures and publishes `y_k` (marked skipped: the observer
+/// keeps up with it, the controller answers for the record only), applies what the gate and
+/// the safe state say for a tick without a command, integrates exactly h, and publishes truth
+/// `k` (hold reason skipped, a deadline miss). It goes on so, a few microseconds per skipped
+/// tick, until it is within a period of the clock: after any stall it is back on schedule at
+/// once (a long stall) or within about `catch_up_ticks` round trips (a short one).
+///
+/// Lockstep: no clock, no skipping; the wait is bounded by the watchdog, and a silent peer
+/// fails the run.
 pub fn run(
     plan: &Plan,
     scenario: &Scenario,
@@ -273,9 +425,13 @@ pub fn run(
     safety: &mut Safety<'_>,
     stats: &mut PlantStats,
 ) -> Result<(u64, End), IpcError> {
+    if !warm_up(plan, ports, &plant.measure(), stats)? {
+        return Ok((0, End::Terminated));
+    }
     let mut pacer = Pacer::new(plan.t0_ns, plan.period_ns);
     let mut prev = AppliedTick::none();
     let mut control_subscribers = ports.control.subscriber_count();
+    let mut skipping = false;
     for k in 0..plan.n_ticks {
         let (wake_ns, wake_lateness_ns) = match plan.mode {
             Mode::Realtime => {
@@ -284,12 +440,21 @@ pub fn run(
             }
             Mode::Lockstep => (now_ns(), 0),
         };
+        // Skip from `catch_up_ticks` periods late on, and then every tick whose own period has
+        // passed: back on schedule at once after a long stall.
+        skipping = plan.mode == Mode::Realtime
+            && (wake_lateness_ns >= plan.skip_after_ns()
+                || (skipping && wake_lateness_ns >= plan.period_ns));
+        let skipped = skipping;
         let sample_time_ns = pacer.sample_time_ns(k);
 
         // Step 1: measure and publish y_k with what was applied over [t_{k-1}, t_k)
         // (unless a fault of the plant's own plan delays, drops or corrupts it).
         let y = plant.measure();
         let mut msg = wire::measurement(k, sample_time_ns, &y, &prev);
+        if skipped {
+            msg.header.kind = TickKind::Skipped as u32;
+        }
         let injected = nmpc_node::inject(safety.faults, k, &mut stats.injected, |v| {
             msg.y[0] = v;
         });
@@ -298,59 +463,60 @@ pub fn run(
                 publish_time_ns: now_ns(),
                 delivered: 0,
             },
+            // A skipped tick's measurement wakes nobody: the observer takes it with the next
+            // one, so that a burst of them costs the chain no wake-ups.
+            nmpc_node::Injected::Publish if skipped => ports.measurement.publish_quiet(&msg)?,
             nmpc_node::Injected::Publish => ports.measurement.publish(&msg)?,
         };
 
-        // Wait for command k.
-        let deadline = plan.command_deadline(&pacer, k, published.publish_time_ns);
-        let spun = if plan.spin_ns > 0 {
-            spin_for_command(
-                ports.command,
-                k,
-                published
-                    .publish_time_ns
-                    .saturating_add(plan.spin_ns)
-                    .min(deadline),
-            )?
-        } else {
-            None
-        };
-        let first = match spun {
-            Some(got) => got,
-            None => ports.waiter.recv_seq_until(ports.command, k, deadline)?,
-        };
-        let mut discarded = first.discarded;
+        // Wait for command k (not for a skipped tick).
         let mut terminate = false;
-        let mut got: SeqRecv<Command> = first;
-        if matches!(first.outcome, Recv::TerminationRequested) {
-            // Finish this tick: wait for its command as usual (the signal-blind waiter), then
-            // stop after it.
-            terminate = true;
-            got = ports.grace.recv_seq_until(ports.command, k, deadline)?;
-            discarded += got.discarded;
-        }
-        let received_ns = now_ns();
-        stats.discarded += u64::from(discarded);
-        let incoming = Incoming::classify(&got.outcome, k);
-        if let Incoming::Unexpected { .. } = incoming {
-            stats.unexpected += 1;
-        }
-        if plan.mode == Mode::Lockstep && !terminate && incoming.command().is_none() {
-            let failure = Failure {
-                tick: k,
-                incoming,
-                waited_ns: received_ns.saturating_sub(published.publish_time_ns),
-                measurement_delivered: published.delivered,
-            };
-            return Ok((k, End::Failed(failure)));
+        let mut received_ns = now_ns();
+        let mut incoming = Incoming::Timeout;
+        if !skipped {
+            let deadline = plan.command_deadline(k, published.publish_time_ns);
+            let wait = plan.command_wait.plan(published.publish_time_ns, deadline);
+            let first = recv_command(ports, ports.waiter, TickKind::Tick, k, &wait)?;
+            let mut discarded = first.discarded;
+            let mut got: SeqRecv<Command> = first;
+            if matches!(first.outcome, Recv::TerminationRequested) {
+                // Finish this tick: wait for its command as usual (the signal-blind waiter),
+                // then stop after it.
+                terminate = true;
+                got = recv_command(
+                    ports,
+                    ports.grace,
+                    TickKind::Tick,
+                    k,
+                    &WaitPlan::event(deadline),
+                )?;
+                discarded += got.discarded;
+            }
+            received_ns = now_ns();
+            stats.discarded += u64::from(discarded);
+            incoming = Incoming::classify(&got.outcome, k);
+            if let Incoming::Unexpected { .. } = incoming {
+                stats.unexpected += 1;
+            }
+            if plan.mode == Mode::Lockstep && !terminate && incoming.command().is_none() {
+                let failure = Failure {
+                    tick: k,
+                    incoming,
+                    waited_ns: received_ns.saturating_sub(published.publish_time_ns),
+                    measurement_delivered: published.delivered,
+                };
+                return Ok((k, End::Failed(failure)));
+            }
         }
 
         // The gate: command k if present and valid (of tick k, published after measurement
         // k, marked valid by the controller, finite, within the limits), else the last
-        // applied torque, held; then the safe state after `safe_after_ticks` such ticks.
-        let judged = match incoming.command() {
-            Some(c) => wire::judge_command(c, sample_time_ns, published.publish_time_ns),
-            None => Err(nmpc_core::gate::Reject::Missing),
+        // applied torque, held; then the safe state after `safe_after_ticks` such ticks (or
+        // at once when the torque to hold is beyond the hold limit).
+        let judged = match (skipped, incoming.command()) {
+            (true, _) => Err(nmpc_core::gate::Reject::Skipped),
+            (false, Some(c)) => wire::judge_command(c, sample_time_ns, published.publish_time_ns),
+            (false, None) => Err(nmpc_core::gate::Reject::Missing),
         };
         let verdict = safety.gate.apply_checked(judged);
         let (q, qdot) = (plant.arm.q, plant.arm.dq);
@@ -450,7 +616,6 @@ mod tests {
 
     #[test]
     fn command_deadlines_per_mode() {
-        let pacer = Pacer::new(1_000_000, 100_000);
         let mut plan = Plan {
             mode: Mode::Realtime,
             n_ticks: 10,
@@ -458,16 +623,43 @@ mod tests {
             t0_ns: 1_000_000,
             budget_ns: 80_000,
             watchdog_ns: 2_000_000_000,
-            spin_ns: 0,
+            command_wait: CommandWait::default(),
+            warmup_ticks: 0,
+            catch_up_ticks: 10,
         };
-        // Realtime: the loop's budget from when measurement k was published, whenever the
-        // plant woke.
-        assert_eq!(plan.command_deadline(&pacer, 3, 1_310_000), 1_390_000);
-        assert_eq!(plan.command_deadline(&pacer, 3, 9_999_999), 10_079_999);
+        assert_eq!(plan.skip_after_ns(), 1_000_000);
+        // Realtime: the loop's budget from when measurement k was published (tick 3 is due at
+        // 1_300_000)...
+        assert_eq!(plan.command_deadline(3, 1_310_000), 1_390_000);
+        // ...but never into the next period: the wait ends 15 us before tick 4 is due.
+        assert_eq!(plan.next_tick_reserve_ns(), 15_000);
+        assert_eq!(plan.command_deadline(3, 1_330_000), 1_385_000);
+        assert_eq!(plan.command_deadline(3, 9_999_999), 1_385_000);
         plan.mode = Mode::Lockstep;
-        assert_eq!(plan.command_deadline(&pacer, 3, 5_000), 2_000_005_000);
+        assert_eq!(plan.command_deadline(3, 5_000), 2_000_005_000);
         plan.watchdog_ns = u64::MAX;
-        assert_eq!(plan.command_deadline(&pacer, 3, 5_000), u64::MAX);
+        assert_eq!(plan.command_deadline(3, 5_000), u64::MAX);
+    }
+
+    #[test]
+    fn the_command_wait_plans_release_spin_and_deadline() {
+        let event = CommandWait::default().plan(1_000, 101_000);
+        assert_eq!(event, WaitPlan::event(101_000));
+        let spin = CommandWait {
+            release_after_ns: 0,
+            spin_ns: 30_000,
+        }
+        .plan(1_000, 101_000);
+        assert_eq!((spin.release_ns, spin.spin_until_ns), (0, 31_000));
+        let clock = CommandWait {
+            release_after_ns: 12_000,
+            spin_ns: 20_000,
+        }
+        .plan(1_000, 101_000);
+        assert_eq!(
+            (clock.release_ns, clock.spin_until_ns, clock.deadline_ns),
+            (13_000, 33_000, 101_000)
+        );
     }
 
     #[test]

@@ -239,7 +239,11 @@ fn realtime_run_runs_every_tick() {
     // Every hold says why; a miss carries no receive time.
     for (k, (t, _)) in &got.truths {
         let hold = HoldReason::from_u32(t.hold_reason);
-        assert_eq!(t.is_miss(), hold == HoldReason::Missing, "tick {k}");
+        assert_eq!(
+            t.is_miss(),
+            matches!(hold, HoldReason::Missing | HoldReason::Skipped),
+            "tick {k}"
+        );
         if hold == HoldReason::Applied {
             assert_eq!(t.applied_seq, *k);
             continue;
@@ -260,15 +264,7 @@ fn realtime_run_runs_every_tick() {
     // With no miss the trajectory is the simulation's, bit for bit. With misses it is the
     // simulation's with the plant holding on exactly those ticks, bit for bit (the observer
     // and the controller still handle every tick, only late).
-    let replay = replay_with(
-        &scenario,
-        |k| HoldReason::from_u32(got.truths[&k].0.hold_reason) != HoldReason::Applied,
-        |k| {
-            got.command_by_seq
-                .get(&k)
-                .is_some_and(|c| !c.status().is_valid())
-        },
-    );
+    let replay = replay_fates(&scenario, fates_of(got));
     // Up to the replay's divergence, if it diverges (then an observer may skip a non-finite
     // measurement, so stop at the first tick without an estimate too).
     let with_estimate = (0..n).find(|k| !got.estimates.contains_key(k)).unwrap_or(n);
@@ -294,20 +290,20 @@ fn realtime_run_runs_every_tick() {
 }
 
 #[test]
-fn a_late_plant_catches_up_without_skipping_ticks() {
+fn a_stopped_plant_is_back_on_schedule_at_once_and_skips_what_fell_due() {
     let _serial = serial();
-    let run = RunId::unique("catchup").unwrap();
+    let run = RunId::unique("stall").unwrap();
     let _guard = RemoveOnDrop::new(run.clone());
     let mut monitor = Monitor::new(&run);
     let mut procs = spawn_loop(
         &bins(),
-        &common(&run, "realtime", "0.3"),
+        &common(&run, "realtime", "0.5"),
         &[],
         |_| Vec::new(),
         &log_dir(&run),
     );
     let start = std::time::Instant::now();
-    while monitor.got.truths.len() < 200 {
+    while monitor.got.truths.len() < 500 {
         monitor.poll();
         assert!(
             start.elapsed() < Duration::from_secs(30),
@@ -316,10 +312,14 @@ fn a_late_plant_catches_up_without_skipping_ticks() {
         );
         std::thread::sleep(Duration::from_millis(1));
     }
-    // Freeze the plant for 30 ms (300 periods): it must then run every tick it owes.
+    // Freeze the plant for 30 ms (300 periods). The world does not wait: the ticks that fell
+    // due meanwhile run as skipped (integrated with the held or safe torque, no command
+    // awaited), and the first tick after them is on time: no catch-up burst of the chain.
+    let stopped_at = std::time::Instant::now();
     plant(&procs).signal(libc::SIGSTOP);
     std::thread::sleep(Duration::from_millis(30));
     plant(&procs).signal(libc::SIGCONT);
+    let stopped = stopped_at.elapsed();
     run_to_end(&mut monitor, &mut procs, Duration::from_secs(30));
     assert_eq!(
         exit_codes(&procs),
@@ -332,26 +332,68 @@ fn a_late_plant_catches_up_without_skipping_ticks() {
         logs(&procs)
     );
     let got = &monitor.got;
-    let n = 3000;
+    let n = 5000;
     let seqs: Vec<u64> = got.truths.keys().copied().collect();
     assert_eq!(seqs, (0..n).collect::<Vec<_>>(), "every tick ran once");
-    let behind = got
-        .truths
-        .values()
-        .filter(|(t, _)| t.wake_lateness_ns >= 100_000)
-        .count() as u64;
+    let skipped =
+        |k: u64| HoldReason::from_u32(got.truths[&k].0.hold_reason) == HoldReason::Skipped;
+    // The longest stretch of skipped ticks is the stop.
+    let (mut best, mut run_start, mut len) = ((0u64, 0u64), 0u64, 0u64);
+    for k in 0..n {
+        if skipped(k) {
+            if len == 0 {
+                run_start = k;
+            }
+            len += 1;
+            if len > best.1 {
+                best = (run_start, len);
+            }
+        } else {
+            len = 0;
+        }
+    }
+    let (first, stretch) = best;
+    let stop_ticks = (stopped.as_nanos() / 100_000) as u64;
+    // At least the half of the stop that surely fell inside it (the signals may land a few ms
+    // late), at most the stop plus what fell due while the plant ran the skipped ticks (a few
+    // us each: half a period would be a host that cannot run the loop at all).
     assert!(
-        behind >= 100,
-        "only {behind} ticks woke a period or more late"
+        stretch >= stop_ticks / 2 && stretch <= stop_ticks + stop_ticks / 2 + 10,
+        "{stretch} ticks skipped from tick {first} for a stop of {stopped:?} ({stop_ticks} ticks)"
     );
+    // Each skipped tick was integrated and says so; the first tick after the stretch is on
+    // schedule (woke within a period of its deadline) and awaited its command again.
+    for k in first..first + stretch {
+        let (t, _) = &got.truths[&k];
+        assert!(t.is_miss() && t.command_received_ns == 0, "tick {k}");
+        assert!(t.wake_lateness_ns >= 100_000, "tick {k}: {t:?}");
+    }
+    let (after, _) = &got.truths[&(first + stretch)];
+    assert!(
+        after.wake_lateness_ns < 100_000,
+        "tick {} after the stretch: {after:?}",
+        first + stretch
+    );
+    // The observer kept up with every measurement, skipped ones included; the controller
+    // answered the skipped ones for the record only.
+    assert_every_tick_once(got, n);
+    for k in first..first + stretch {
+        let c = &got.command_by_seq[&k];
+        assert_eq!(
+            c.status(),
+            nmpc_msgs::CommandStatus::SkippedTick,
+            "tick {k}"
+        );
+    }
     let stderr = plant(&procs).stderr();
     assert_eq!(
         summary_number(&stderr, "deadline misses"),
         got.misses(),
         "{stderr}"
     );
+    let total_skipped = (0..n).filter(|&k| skipped(k)).count() as u64;
     assert!(
-        stderr.contains(&format!("{} tick(s) a period or more behind", behind)),
+        stderr.contains(&format!("{total_skipped} tick(s) skipped")),
         "{stderr}"
     );
 

@@ -14,11 +14,13 @@
 use core::fmt;
 
 use nmpc_msgs::{
-    Control, IpcError, Message, Publisher, Subscriber, SubscriberOptions, WaitEvent, Waiter,
+    sleep_until_or_terminated, spin_until_available, Control, Header, IpcError, Message, Publisher,
+    Subscriber, SubscriberOptions, WaitEvent, Waiter,
 };
 use nmpc_rt::now_ns;
 
 use crate::latency::LatencyStats;
+use crate::pacing::{Schedule, StageWake, Wake};
 use crate::wire::{control_event, ControlEvent};
 
 /// Depth of a follower's input buffer: 1024 ticks (0.1 s at 10 kHz).
@@ -56,6 +58,9 @@ pub enum Step<Out> {
         /// Input ticks that never arrived before this one.
         missed: u64,
     },
+    /// A warm-up round's answer (computed on a copy of the state, which did not change):
+    /// publish it, count it apart.
+    WarmUp(Out),
     /// The input was invalid (wrong joint count, not finite): skipped, no output.
     Invalid,
     /// An output was made but is withheld (a drop fault, or a restarted observer's first
@@ -63,6 +68,9 @@ pub enum Step<Out> {
     Withheld,
     /// The input's seq did not progress (a duplicate or older sample): skipped.
     Stale,
+    /// An output for the record only: a skipped tick's command, which the plant does not
+    /// await (it ran the tick without the controller). Published, counted apart.
+    Record(Out),
 }
 
 /// The ports of a follower (all created before the loop).
@@ -154,6 +162,13 @@ pub struct FollowerStats {
     pub stale: u64,
     /// Outputs withheld (drop faults, a restart's first input).
     pub withheld: u64,
+    /// Warm-up rounds answered.
+    pub warmup: u64,
+    /// Inputs of skipped ticks answered for the record only ([`Step::Record`]).
+    pub unanswered: u64,
+    /// Waits that fell back to the input's event (clock or spin: the input was not there by
+    /// the end of the spin).
+    pub fallbacks: u64,
     /// Input ticks that never arrived (gaps in the seqs).
     pub missed: u64,
     /// Control messages with an unknown command.
@@ -181,8 +196,8 @@ impl FollowerStats {
             None => "no start seen".to_string(),
         };
         format!(
-            "{} handled, {} invalid skipped, {} stale skipped, {} withheld, {} input tick(s) missed, {} unknown control message(s); compute {}; {start}",
-            self.handled, self.invalid, self.stale, self.withheld, self.missed, self.unknown_control, self.compute
+            "{} handled, {} invalid skipped, {} stale skipped, {} withheld, {} input tick(s) missed, {} skipped tick(s) recorded, {} warm-up round(s), {} wait(s) fell back to the event, {} unknown control message(s); compute {}; {start}",
+            self.handled, self.invalid, self.stale, self.withheld, self.missed, self.unanswered, self.warmup, self.fallbacks, self.unknown_control, self.compute
         )
     }
 }
@@ -190,44 +205,75 @@ impl FollowerStats {
 /// Runs the follower loop: `step(input, received_ns, start)` for every input sample
 /// (`start`: the plant's `Control::start` once seen), publishing what it returns, until a
 /// stop, an abort, a termination request or a vanished plant.
+///
+/// `wake` says how it waits for the next input once nothing is pending: with
+/// [`Wake::Clock`](crate::pacing::Wake::Clock) in a realtime run it sleeps until the next input
+/// is due (from the `Start`'s schedule) minus the lead, then polls for up to `spin_ns` (not at
+/// all when that release time has passed already: a stage behind the schedule does not hold
+/// its CPU); with [`Wake::Event`](crate::pacing::Wake::Event) it polls for up to `spin_ns` at
+/// once. Then (and before the `Start`, and in lockstep) it blocks on the input's and the
+/// control's events.
+///
+/// The outputs of skipped ticks are published without a notification (nobody waits for them:
+/// the reader takes them with the next notified one), so that a burst of them wakes nobody.
 pub fn follow<In: Message, Out: Message>(
     ports: &FollowerPorts<'_, '_, In, Out>,
     stats: &mut FollowerStats,
+    wake: &StageWake,
     mut step: impl FnMut(&In, u64, Option<&Control>) -> Step<Out>,
 ) -> Result<FollowerEnd, IpcError> {
     let mut started = false;
     let mut idle = false;
+    let mut schedule: Option<Schedule> = None;
+    // The header of the last input, and the due time whose release and spin were spent.
+    let mut last: Option<Header> = None;
+    let mut released_for: Option<u64> = None;
     loop {
         while let Some(input) = ports.input.try_recv()? {
             let received_ns = now_ns();
             started = true;
+            last = Some(*input.header());
             match step(&input, received_ns, stats.start.as_ref()) {
                 Step::Publish {
                     output,
                     compute_ns,
                     missed,
                 } => {
-                    ports.output.publish(&output)?;
+                    // A skipped tick's output is for the record: nobody waits for it.
+                    if output.header().is_skipped() {
+                        ports.output.publish_quiet(&output)?;
+                    } else {
+                        ports.output.publish(&output)?;
+                    }
                     stats.handled += 1;
                     stats.missed += missed;
                     stats.compute.record(compute_ns);
                 }
+                Step::WarmUp(output) => {
+                    ports.output.publish(&output)?;
+                    stats.warmup += 1;
+                }
                 Step::Invalid => stats.invalid += 1,
                 Step::Stale => stats.stale += 1,
                 Step::Withheld => stats.withheld += 1,
+                Step::Record(output) => {
+                    ports.output.publish_quiet(&output)?;
+                    stats.unanswered += 1;
+                }
             }
         }
         while let Some(c) = ports.control.try_recv()? {
             match control_event(&c) {
                 ControlEvent::Start => {
-                    // Once, before tick 0 (due 5 ms after the start in realtime): every peer
-                    // is there now, so set up the connections that tick 0 would pay for.
+                    // Once, before tick 0 (and its warm-up rounds): every peer is there now,
+                    // so set up the connections that the first round would pay for.
                     let t = now_ns();
                     ports.input.connect()?;
                     ports.output.connect()?;
                     stats.start_received_ns = t;
                     stats.connect_ns = now_ns().saturating_sub(t);
                     started = true;
+                    schedule = Some(Schedule::of_start(&c));
                     stats.start = Some(c);
                 }
                 ControlEvent::Stop { n_ticks } => return Ok(FollowerEnd::Stopped { n_ticks }),
@@ -237,6 +283,37 @@ pub fn follow<In: Message, Out: Message>(
         }
         if idle && started && ports.control.publisher_count() == 0 {
             return Ok(FollowerEnd::PublisherGone);
+        }
+        // Nothing pending: wait for the next input, by the clock and a spin first if asked.
+        let clock = match (wake.wake, &schedule) {
+            (Wake::Clock, Some(s)) if s.realtime => Some(s.next_due_ns(last.as_ref())),
+            _ => None,
+        };
+        let due = clock.unwrap_or_else(|| last.map_or(0, |h| h.seq));
+        if (clock.is_some() || wake.spin_ns > 0) && released_for != Some(due) {
+            released_for = Some(due);
+            let now = now_ns();
+            let mut spin_until = now.saturating_add(wake.spin_ns);
+            if let Some(due_ns) = clock {
+                let release = due_ns.saturating_sub(wake.lead_ns);
+                if release > now {
+                    if sleep_until_or_terminated(release) {
+                        return Ok(FollowerEnd::Terminated);
+                    }
+                    spin_until = release.saturating_add(wake.spin_ns);
+                } else {
+                    // Behind the schedule (a stall, a backlog just worked off): no spin, which
+                    // would hold this CPU while a stage below this one has work; look once,
+                    // then the event.
+                    spin_until = 0;
+                }
+            }
+            if !spin_until_available(ports.input, spin_until)? {
+                stats.fallbacks += 1;
+            }
+            // Back to the top: take the input, or look at the control topic once more before
+            // blocking on the events (a stop may have come meanwhile).
+            continue;
         }
         match ports
             .waiter
@@ -311,25 +388,30 @@ mod tests {
         };
         let mut stats = FollowerStats::default();
         let mut last = None;
-        let end = follow(&ports, &mut stats, |m: &Measurement, received_ns, _| {
-            let k = m.header.seq;
-            if m.y.as_slice().iter().any(|x| !x.is_finite()) {
-                return Step::Invalid;
-            }
-            if last.is_some_and(|l| k <= l) {
-                return Step::Stale;
-            }
-            last = Some(k);
-            Step::Publish {
-                output: Estimate {
-                    header: Header::new(k, m.header.sample_time_ns),
-                    measurement_received_ns: received_ns,
-                    ..Estimate::default()
-                },
-                compute_ns: 7,
-                missed: 0,
-            }
-        })
+        let end = follow(
+            &ports,
+            &mut stats,
+            &StageWake::EVENT,
+            |m: &Measurement, received_ns, _| {
+                let k = m.header.seq;
+                if m.y.as_slice().iter().any(|x| !x.is_finite()) {
+                    return Step::Invalid;
+                }
+                if last.is_some_and(|l| k <= l) {
+                    return Step::Stale;
+                }
+                last = Some(k);
+                Step::Publish {
+                    output: Estimate {
+                        header: Header::new(k, m.header.sample_time_ns),
+                        measurement_received_ns: received_ns,
+                        ..Estimate::default()
+                    },
+                    compute_ns: 7,
+                    missed: 0,
+                }
+            },
+        )
         .unwrap();
         plant.join().unwrap();
         assert_eq!(end, FollowerEnd::Stopped { n_ticks: 4 });

@@ -6,6 +6,7 @@
 pub mod follower;
 pub mod latency;
 pub mod outputs;
+pub mod pacing;
 pub mod wire;
 
 use std::time::Duration;
@@ -84,6 +85,9 @@ pub struct NodeArgs {
     /// plant says it applied, the monitor reports the ticks it missed.
     #[arg(long)]
     pub restarted: bool,
+    /// How the stage waits for its input (see `nmpc_node::pacing`).
+    #[command(flatten)]
+    pub wake: pacing::WakeArgs,
 }
 
 impl NodeArgs {
@@ -124,6 +128,7 @@ impl NodeArgs {
     pub fn apply_rt(&self, who: &str) -> RtReport {
         let report = nmpc_rt::apply(&self.rt_config());
         report.log(who);
+        nmpc_msgs::set_spin_yields(self.wake.spin_yields);
         report
     }
 }

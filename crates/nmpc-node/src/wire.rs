@@ -1,4 +1,4 @@
-//! The pure per-tick adapters between `nmpc-core`'s stage outputs and `nmpc-msgs`' ABI v2
+//! The pure per-tick adapters between `nmpc-core`'s stage outputs and `nmpc-msgs`' ABI v3
 //! messages, and back: what the loop processes (and a monitor) do with a message besides
 //! sending it. No I/O, no clock, no allocation: every function here is a plain value
 //! transformation, unit-tested below (round trips are bit-exact).
@@ -10,7 +10,7 @@ use nmpc_core::stages::CommandOut;
 use nmpc_core::{Row, Scenario, Vector, JOINTS};
 use nmpc_msgs::{
     to_flag, Command, CommandStatus, Control, ControlCommand, Estimate, EstimateStatus, Header,
-    HoldReason, JointVec, Measurement, PlantState, Truth, MAX_JOINTS, NO_SEQ,
+    HoldReason, JointVec, Measurement, PlantState, TickKind, Truth, MAX_JOINTS, NO_SEQ,
 };
 
 const _: () = assert!(
@@ -128,6 +128,7 @@ pub fn hold_reason(held: Option<Reject>) -> HoldReason {
         Some(Reject::OutOfRange) => HoldReason::OutOfRange,
         Some(Reject::Stale) => HoldReason::Stale,
         Some(Reject::Rejected) => HoldReason::Rejected,
+        Some(Reject::Skipped) => HoldReason::Skipped,
     }
 }
 
@@ -257,6 +258,7 @@ pub fn estimate_with(
         compute_ns,
         status: status as u32,
         missed,
+        applied_seq: NO_SEQ,
     }
 }
 
@@ -327,6 +329,10 @@ pub fn judge_command(
     if !c.status().is_valid() {
         return Err(Reject::Rejected);
     }
+    if c.header.tick_kind() != Some(TickKind::Tick) {
+        // A warm-up round's answer (or an unknown kind) never drives the arm.
+        return Err(Reject::Stale);
+    }
     if c.header.sample_time_ns != sample_time_ns || c.header.publish_time_ns < not_before_ns {
         return Err(Reject::Stale);
     }
@@ -374,13 +380,19 @@ pub struct PlantTick {
 }
 
 /// Truth `k`: the state before integrating tick `k`, what was applied over `[t_k, t_{k+1})`,
-/// `b(t_k)`, the timing, and whether command `k` missed its deadline (only a missing command
-/// is a deadline miss; an invalid one is a hold with its own [`HoldReason`]).
+/// `b(t_k)`, the timing, and whether command `k` missed its deadline (a missing command, or a
+/// skipped tick, whose header says [`TickKind::Skipped`]; an invalid command is a hold with
+/// its own [`HoldReason`]).
 #[inline]
 pub fn truth(k: u64, sample_time_ns: u64, tick: &PlantTick) -> Truth {
     let timing = &tick.timing;
+    let kind = if tick.hold == HoldReason::Skipped {
+        TickKind::Skipped
+    } else {
+        TickKind::Tick
+    };
     Truth {
-        header: Header::new(k, sample_time_ns),
+        header: Header::of_kind(k, sample_time_ns, kind),
         q: joints(&tick.q),
         qdot: joints(&tick.qdot),
         applied_u: joints(&tick.applied.u),
@@ -392,7 +404,10 @@ pub fn truth(k: u64, sample_time_ns: u64, tick: &PlantTick) -> Truth {
         measurement_published_ns: timing.measurement_published_ns,
         command_received_ns: timing.command_received_ns,
         integration_ns: timing.integration_ns,
-        deadline_miss: to_flag(tick.hold == HoldReason::Missing),
+        deadline_miss: to_flag(matches!(
+            tick.hold,
+            HoldReason::Missing | HoldReason::Skipped
+        )),
         hold_reason: tick.hold as u32,
         plant_state: plant_state(tick.applied.mode) as u32,
         invalid_streak: tick.applied.streak,

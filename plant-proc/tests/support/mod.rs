@@ -12,11 +12,12 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command as Proc, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
+pub use nmpc_core::sim::Fate;
 use nmpc_core::{Row, Scenario, JOINTS};
 use nmpc_msgs::iceoryx2::prelude::Node;
 use nmpc_msgs::{
-    Command, Control, ControlCommand, Estimate, Measurement, RunId, Subscriber, SubscriberOptions,
-    Svc, Truth,
+    Command, Control, ControlCommand, Estimate, HoldReason, Measurement, RunId, Subscriber,
+    SubscriberOptions, Svc, Truth,
 };
 
 /// Where the sibling binaries are: the directory of `plant` (`target/<profile>/`).
@@ -50,6 +51,12 @@ pub struct Received {
     pub command_by_seq: BTreeMap<u64, Command>,
     /// Control messages in order.
     pub controls: Vec<Control>,
+    /// Warm-up rounds' measurements, estimates and commands received.
+    pub warmup_measurements: u64,
+    /// See [`Received::warmup_measurements`].
+    pub warmup_estimates: u64,
+    /// See [`Received::warmup_measurements`].
+    pub warmup_commands: u64,
 }
 
 impl Received {
@@ -129,6 +136,7 @@ impl Monitor {
     /// Drains every subscriber.
     pub fn poll(&mut self) {
         let got = &mut self.got;
+        // Warm-up rounds are not ticks of the run: counted apart.
         self.truth
             .drain(|t| {
                 let e = got.truths.entry(t.header.seq).or_insert((*t, 0));
@@ -137,17 +145,33 @@ impl Monitor {
             .unwrap();
         self.estimate
             .drain(|x| {
+                if x.header.is_warm_up() {
+                    got.warmup_estimates += 1;
+                    return;
+                }
                 let e = got.estimates.entry(x.header.seq).or_insert((*x, 0));
                 e.1 += 1;
             })
             .unwrap();
-        got.measurements += self.measurement.drain(|_| {}).unwrap() as u64;
-        got.commands += self
-            .command
+        self.measurement
+            .drain(|m| {
+                if m.header.is_warm_up() {
+                    got.warmup_measurements += 1;
+                } else {
+                    got.measurements += 1;
+                }
+            })
+            .unwrap();
+        self.command
             .drain(|c| {
+                if c.header.is_warm_up() {
+                    got.warmup_commands += 1;
+                    return;
+                }
+                got.commands += 1;
                 got.command_by_seq.insert(c.header.seq, *c);
             })
-            .unwrap() as u64;
+            .unwrap();
         self.control.drain(|c| got.controls.push(*c)).unwrap();
     }
 }
@@ -296,66 +320,38 @@ pub fn simulated_rows(s: &Scenario) -> Vec<Row<JOINTS>> {
 /// since the observer and the controller still see every tick (they only answer late), and
 /// the plant holds through the same gate. Stops after the first diverged row.
 pub fn replay_with_misses(s: &Scenario, missed: impl Fn(u64) -> bool) -> Vec<Row<JOINTS>> {
-    replay_with(s, missed, |_| false)
+    replay_fates(s, |k| if missed(k) { Fate::Late } else { Fate::Applied })
 }
 
-/// [`replay_with_misses`] where the controller also rejected some estimates (`rejected(k)`:
-/// it did not update its estimator, and command `k` was not applied), with the plant's safe
-/// state after `safety.safe_after_ticks` ticks without a valid command, as the plant does.
-pub fn replay_with(
-    s: &Scenario,
-    held: impl Fn(u64) -> bool,
-    rejected: impl Fn(u64) -> bool,
-) -> Vec<Row<JOINTS>> {
-    use nmpc_core::gate::{CommandGate, Reject};
-    use nmpc_core::safe::SafeSupervisor;
-    use nmpc_core::stages::{ControllerStage, ObserverStage, PlantStage};
-    use nmpc_node::wire::AppliedTick;
-    let mut plant = PlantStage::new(s);
-    let mut observer = ObserverStage::new(s);
-    let mut controller = ControllerStage::new(s);
-    let mut gate = CommandGate::new(s.bounds.divergence_limit, s.controller.torque_limit);
-    let mut safe = SafeSupervisor::for_scenario(s);
-    let mut prev = AppliedTick::none();
+/// The rows of `nmpc_core::sim::simulate_fates` (stopped after the first diverged row).
+pub fn replay_fates(s: &Scenario, fate: impl FnMut(u64) -> Fate) -> Vec<Row<JOINTS>> {
     let mut rows = Vec::with_capacity(s.ticks as usize);
-    for k in 0..s.ticks {
-        let t = s.time_of(k);
-        let y = plant.measure();
-        let x = observer.update(&y, &prev.u_eta());
-        let cmd = if rejected(k) {
-            Err(Reject::Rejected)
-        } else {
-            let out = controller.update(k, t, &x);
-            if held(k) {
-                Err(Reject::Missing)
-            } else {
-                Ok((out.torque.u, out.eta))
-            }
-        };
-        let verdict = gate.apply_checked(cmd);
-        let (q, dq) = (plant.arm.q, plant.arm.dq);
-        let out = safe.step(&s.model, &verdict, &q, &dq);
-        let applied = AppliedTick::after_safety(k, &verdict, &out, prev.seq);
-        let r = s.reference.at(t);
-        let row = Row {
-            t,
-            q,
-            dq,
-            qhat: x.q,
-            dqhat: x.v,
-            qr: r.q,
-            dqr: r.dq,
-            u: applied.u,
-            eta: applied.eta,
-        };
-        rows.push(row);
-        if row.diverged(s.bounds.divergence_limit) {
-            break;
-        }
-        plant.advance(t, &applied.u);
-        prev = applied;
-    }
+    nmpc_core::sim::simulate_fates(s, fate, |r| rows.push(*r));
     rows
+}
+
+/// What became of each tick's command in a realtime run, from its truths (the plant's hold
+/// reasons) and the commands the monitor saw: the fates to replay it with. A skipped tick
+/// was not asked; a command the controller marked rejected (a stale or invalid estimate)
+/// moved nothing, whether it came in time or late; any other hold is a command computed but
+/// not applied.
+pub fn fates_of(got: &Received) -> impl Fn(u64) -> Fate + '_ {
+    move |k| {
+        let hold = got
+            .truths
+            .get(&k)
+            .map(|(t, _)| HoldReason::from_u32(t.hold_reason));
+        let rejected = got
+            .command_by_seq
+            .get(&k)
+            .is_some_and(|c| !c.status().is_valid());
+        match hold {
+            Some(HoldReason::Skipped) => Fate::Skipped,
+            _ if rejected => Fate::Rejected,
+            Some(HoldReason::Applied) | None => Fate::Applied,
+            Some(_) => Fate::Late,
+        }
+    }
 }
 
 /// `(p50, p99, max)` of `values` (sorted in place), ns.
