@@ -141,6 +141,7 @@ fn command_status(s: CommandStatus) -> fr::CommandStatus {
         CommandStatus::Resumed => fr::CommandStatus::Resumed,
         CommandStatus::StaleEstimate => fr::CommandStatus::StaleEstimate,
         CommandStatus::InvalidEstimate => fr::CommandStatus::InvalidEstimate,
+        CommandStatus::SkippedTick => fr::CommandStatus::SkippedTick,
     }
 }
 
@@ -152,6 +153,7 @@ fn hold_reason(h: HoldReason) -> fr::HoldReason {
         HoldReason::OutOfRange => fr::HoldReason::OutOfRange,
         HoldReason::Stale => fr::HoldReason::Stale,
         HoldReason::Rejected => fr::HoldReason::Rejected,
+        HoldReason::Skipped => fr::HoldReason::Skipped,
     }
 }
 

@@ -295,6 +295,8 @@ struct Session<'s> {
     /// A restarted monitor's first tick is at least this (the tick after the truth its
     /// start was derived from).
     first_floor: u64,
+    /// Samples of the warm-up rounds before tick 0 (not ticks of the run: ignored).
+    warmup_samples: u64,
 }
 
 impl<'s> Session<'s> {
@@ -324,6 +326,7 @@ impl<'s> Session<'s> {
             records,
             first_tick: (!cli.node.restarted).then_some(0),
             first_floor: 0,
+            warmup_samples: 0,
         }
     }
 
@@ -362,6 +365,11 @@ impl<'s> Session<'s> {
     }
 
     fn on_measurement(&mut self, m: &Measurement) {
+        if !m.header.is_run_tick() {
+            // A warm-up round's message (or an unknown kind): not a tick of the run.
+            self.warmup_samples += 1;
+            return;
+        }
         if self.first_tick.is_none() {
             self.begin_at(m.header.seq.max(self.first_floor));
         }
@@ -378,6 +386,11 @@ impl<'s> Session<'s> {
     }
 
     fn on_estimate(&mut self, e: &Estimate) {
+        if !e.header.is_run_tick() {
+            // A warm-up round's message (or an unknown kind): not a tick of the run.
+            self.warmup_samples += 1;
+            return;
+        }
         if self.accept(EST, e.header.seq) {
             let Self {
                 assembler,
@@ -397,6 +410,11 @@ impl<'s> Session<'s> {
     }
 
     fn on_command(&mut self, c: &Command) {
+        if !c.header.is_run_tick() {
+            // A warm-up round's message (or an unknown kind): not a tick of the run.
+            self.warmup_samples += 1;
+            return;
+        }
         if self.accept(CMD, c.header.seq) {
             let Self {
                 timing,
@@ -410,6 +428,11 @@ impl<'s> Session<'s> {
     }
 
     fn on_truth(&mut self, t: &Truth) {
+        if !t.header.is_run_tick() {
+            // A warm-up round's message (or an unknown kind): not a tick of the run.
+            self.warmup_samples += 1;
+            return;
+        }
         if self.accept(TRUTH, t.header.seq) {
             let Self {
                 assembler,

@@ -18,7 +18,9 @@
 //! publication to the command's publication if the monitor saw command k (it may come after
 //! truth k, so the tick waits for it), else to the end of the plant's wait (publication +
 //! budget), and never less than the
-//! budget that expired. Misses are also counted and listed.
+//! budget that expired. A skipped tick (the plant woke a period or more late and ran it
+//! without the controller) is recorded as its wake lateness plus the budget: the earliest its
+//! command could have been due. Misses are also counted and listed.
 //!
 //! Pairs are joined in a ring of [`RING_TICKS`] slots allocated once; a sample whose tick's
 //! slot was already taken by a newer tick (seconds late) still feeds its own histograms but
@@ -208,7 +210,13 @@ pub struct Timing {
     miss_ticks: FirstN,
     overruns: u64,
     overrun_ticks: FirstN,
-    holds: [u64; 6],
+    holds: [u64; HoldReason::COUNT],
+    /// Skipped ticks (a subset of the misses), their stretches and the longest stretch.
+    skipped: u64,
+    skip_bursts: u64,
+    longest_skip_burst: u64,
+    skip_run: u64,
+    last_skipped: Option<u64>,
     negative: u64,
     unstamped: u64,
     miss_by_command: u64,
@@ -252,7 +260,12 @@ impl Timing {
             miss_ticks: FirstN::new(),
             overruns: 0,
             overrun_ticks: FirstN::new(),
-            holds: [0; 6],
+            holds: [0; HoldReason::COUNT],
+            skipped: 0,
+            skip_bursts: 0,
+            longest_skip_burst: 0,
+            skip_run: 0,
+            last_skipped: None,
             negative: 0,
             unstamped: 0,
             miss_by_command: 0,
@@ -409,7 +422,10 @@ impl Timing {
     /// [`Timing::on_command`], telling `tap` every value recorded.
     pub fn on_command_with<T: TickValues + ?Sized>(&mut self, c: &Command, tap: &mut T) {
         let k = c.header.seq;
-        self.record(Hist::ControllerCompute, k, c.compute_ns, tap);
+        if c.status().is_valid() {
+            // A rejection or a skipped tick's record computed nothing.
+            self.record(Hist::ControllerCompute, k, c.compute_ns, tap);
+        }
         let Some(i) = self.slot(k, tap) else {
             return;
         };
@@ -456,6 +472,22 @@ impl Timing {
             *n += 1;
         }
         let slot = self.slot(k, tap);
+        if t.hold_reason == HoldReason::Skipped as u32 {
+            self.misses += 1;
+            self.miss_ticks.push(k);
+            self.skipped += 1;
+            if self.last_skipped.is_some_and(|j| j + 1 == k) {
+                self.skip_run += 1;
+            } else {
+                self.skip_bursts += 1;
+                self.skip_run = 1;
+            }
+            self.last_skipped = Some(k);
+            self.longest_skip_burst = self.longest_skip_burst.max(self.skip_run);
+            let v = t.wake_lateness_ns.saturating_add(self.budget_ns);
+            self.record(Hist::Loop, k, v, tap);
+            return;
+        }
         if t.is_miss() {
             self.misses += 1;
             self.miss_ticks.push(k);
@@ -535,6 +567,14 @@ impl Timing {
             json!({ "command_published": self.miss_by_command, "wake_plus_budget": self.miss_by_budget }),
         );
         m.insert("overruns".into(), json!(self.overruns));
+        m.insert(
+            "skipped".into(),
+            json!({
+                "ticks": self.skipped,
+                "stretches": self.skip_bursts,
+                "longest_stretch_ticks": self.longest_skip_burst,
+            }),
+        );
         m.insert("overrun_ticks".into(), json!(self.overrun_ticks.as_slice()));
         m.insert(
             "hold_reasons".into(),
@@ -545,6 +585,7 @@ impl Timing {
                 "out_of_range": self.holds[HoldReason::OutOfRange as usize],
                 "stale": self.holds[HoldReason::Stale as usize],
                 "rejected": self.holds[HoldReason::Rejected as usize],
+                "skipped": self.holds[HoldReason::Skipped as usize],
             }),
         );
         m.insert("negative_intervals".into(), json!(self.negative));
