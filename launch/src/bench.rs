@@ -12,7 +12,8 @@ use nmpc_msgs::RunId;
 use serde::Serialize;
 use tracing::{info, warn};
 
-use crate::run::{available_cpus, launch_loop, LaunchSpec, ProcessRt, RtPlan, RunMode};
+use crate::placement::{available_cpus, designs, Host, Measured, SavedPlacement};
+use crate::run::{launch_loop, LaunchSpec, RunMode};
 use crate::soak::parse_duration;
 use crate::EXIT_USAGE;
 
@@ -34,91 +35,10 @@ pub struct BenchArgs {
     /// Run a CPU and memory stress beside every configuration.
     #[arg(long)]
     pub stress: bool,
-}
-
-/// One configuration of the matrix.
-#[derive(Debug, Clone)]
-pub struct BenchConfig {
-    /// Short name.
-    pub name: String,
-    /// What it sets.
-    pub description: String,
-    /// Placement and scheduling.
-    pub plan: RtPlan,
-    /// Extra plant arguments (the wake strategy).
-    pub plant_extra: Vec<String>,
-}
-
-/// The matrix: placement x scheduling x dma latency x wake strategy, around the default.
-pub fn matrix(cpus: usize) -> Vec<BenchConfig> {
-    let base = RtPlan::default_for(cpus);
-    let other = 0;
-    let mut v = vec![BenchConfig {
-        name: "one-core-fifo-dma".into(),
-        description: "loop on one CPU, SCHED_FIFO, dma latency 0, event wake (the default)".into(),
-        plan: base.clone(),
-        plant_extra: vec![],
-    }];
-    v.push(BenchConfig {
-        name: "one-core-fifo".into(),
-        description: "loop on one CPU, SCHED_FIFO, no dma latency request".into(),
-        plan: RtPlan {
-            dma_latency: false,
-            ..base.clone()
-        },
-        plant_extra: vec![],
-    });
-    let unprio = |p: ProcessRt| ProcessRt {
-        priority: None,
-        ..p
-    };
-    v.push(BenchConfig {
-        name: "one-core-normal-dma".into(),
-        description: "loop on one CPU, normal scheduling, dma latency 0".into(),
-        plan: RtPlan {
-            plant: unprio(base.plant),
-            observer: unprio(base.observer),
-            controller: unprio(base.controller),
-            ..base.clone()
-        },
-        plant_extra: vec![],
-    });
-    if cpus >= 2 {
-        let on = |p: ProcessRt, cpu: usize| ProcessRt {
-            cpu: Some(cpu),
-            ..p
-        };
-        v.push(BenchConfig {
-            name: "split-fifo-dma".into(),
-            description: format!(
-                "plant on CPU {}, observer and controller on CPU {other}, SCHED_FIFO, dma latency 0",
-                cpus - 1
-            ),
-            plan: RtPlan {
-                observer: on(base.observer, other),
-                controller: on(base.controller, other),
-                ..base.clone()
-            },
-            plant_extra: vec![],
-        });
-        let split = v
-            .last()
-            .map(|c| c.plan.clone())
-            .unwrap_or_else(|| base.clone());
-        v.push(BenchConfig {
-            name: "split-fifo-dma-spin".into(),
-            description: "split as above, and the plant polls up to 20 us for the command before it blocks (spin-then-wait)".into(),
-            plan: split,
-            plant_extra: vec!["--spin-us".into(), "20".into()],
-        });
-    }
-    v.push(BenchConfig {
-        name: "unpinned-normal".into(),
-        description: "no real-time setup at all (the system's defaults)".into(),
-        plan: RtPlan::none(),
-        plant_extra: vec![],
-    });
-    v
+    /// Do not save the best design as this host's placement for `launch run` (it is saved
+    /// when every design of the matrix ran, without `--only` and without `--stress`).
+    #[arg(long)]
+    pub no_save: bool,
 }
 
 /// The figures of one configuration.
@@ -168,7 +88,7 @@ fn bench(args: &BenchArgs) -> Result<u8> {
         .clone()
         .unwrap_or_else(|| Path::new("runs").join("bench"));
     nmpc_node::outputs::create_dir(&dir)?;
-    let configs: Vec<_> = matrix(available_cpus())
+    let configs: Vec<_> = designs(available_cpus())
         .into_iter()
         .filter(|c| args.only.is_empty() || args.only.iter().any(|o| c.name.contains(o.as_str())))
         .collect();
@@ -186,7 +106,7 @@ fn bench(args: &BenchArgs) -> Result<u8> {
     let mut rows = Vec::new();
     for c in &configs {
         info!(config = %c.name, seconds = secs, "bench configuration");
-        let cdir = dir.join(&c.name);
+        let cdir = dir.join(c.name);
         nmpc_node::outputs::create_dir(&cdir)?;
         let spec = LaunchSpec {
             scenario: args.scenario.clone(),
@@ -197,7 +117,7 @@ fn bench(args: &BenchArgs) -> Result<u8> {
             run: RunId::unique("b").context("making a run id")?,
             no_plots: true,
             monitor_extra: vec![],
-            plant_extra: c.plant_extra.clone(),
+            plant_extra: vec![],
             faults: faults.clone(),
             faults_file: None,
         };
@@ -224,7 +144,7 @@ fn bench(args: &BenchArgs) -> Result<u8> {
         let misses = t["deadline_misses"].as_u64().unwrap_or(0);
         let wall = outcome.wall.as_secs_f64();
         rows.push(BenchRow {
-            name: c.name.clone(),
+            name: c.name.to_string(),
             description: c.description.clone(),
             exit_code: outcome.code,
             ticks,
@@ -247,6 +167,42 @@ fn bench(args: &BenchArgs) -> Result<u8> {
     }
     let floor = cyclictest_floor(args.duration.min(Duration::from_secs(30)));
     write_outputs(&dir, &rows, floor.as_ref())?;
+    if let Some(b) = best(&rows) {
+        let whole = args.only.is_empty() && !args.stress;
+        match (whole, args.no_save, crate::placement::saved_placement_path()) {
+            (true, false, Some(path)) => {
+                let plan = configs
+                    .iter()
+                    .find(|c| c.name == b.name)
+                    .map(|c| c.plan.clone())
+                    .context("the best design is in the matrix")?;
+                let saved = SavedPlacement {
+                    host: Host::this(),
+                    measured: Measured {
+                        design: b.name.clone(),
+                        unix_time_s: std::time::SystemTime::now()
+                            .duration_since(std::time::UNIX_EPOCH)
+                            .map_or(0, |d| d.as_secs()),
+                        duration_s: secs,
+                        misses_per_million: b.misses_per_million,
+                        loop_p50_us: b.loop_latency_us.get("p50").copied().unwrap_or(f64::NAN),
+                        loop_p99_us: b.loop_latency_us.get("p99").copied().unwrap_or(f64::NAN),
+                    },
+                    plan,
+                };
+                saved.write(&path)?;
+                println!(
+                    "saved    {} as this host's placement for `launch run`: {}",
+                    b.name,
+                    path.display()
+                );
+            }
+            (true, false, None) => warn!("no home directory: the best design is not saved"),
+            _ => println!(
+                "not saved as this host's placement (only a whole matrix without --stress is; --no-save skips it)"
+            ),
+        }
+    }
     Ok(0)
 }
 

@@ -14,6 +14,7 @@ use clap::{Parser, Subcommand};
 mod bench;
 mod faults;
 mod output;
+mod placement;
 mod run;
 mod simulate;
 mod soak;

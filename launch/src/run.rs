@@ -5,14 +5,14 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use nmpc_core::faults::{FaultPlan, Process};
 use nmpc_msgs::RunId;
-use serde::Deserialize;
 use tracing::{error, info, warn};
 
 use crate::faults::{RunFaults, SupervisorLog};
 use crate::output::{load_scenario, out_dir};
+use crate::placement::{available_cpus, ProcessRt, RtPlan};
 use crate::supervise::{remove_stale_restart_files, Proc, Supervisor};
 use crate::{ScenarioArgs, EXIT_USAGE};
 
@@ -63,151 +63,6 @@ pub struct RunArgs {
     pub faults: Option<String>,
 }
 
-/// Placement and scheduling of one process.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
-#[serde(deny_unknown_fields)]
-pub struct ProcessRt {
-    /// SCHED_FIFO priority (1-99); none keeps normal scheduling.
-    #[serde(default)]
-    pub priority: Option<i32>,
-    /// CPU to pin to; none leaves the affinity alone.
-    #[serde(default)]
-    pub cpu: Option<usize>,
-}
-
-/// The real-time setup of a run.
-#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RtPlan {
-    /// The plant.
-    #[serde(default)]
-    pub plant: ProcessRt,
-    /// The observer.
-    #[serde(default)]
-    pub observer: ProcessRt,
-    /// The controller.
-    #[serde(default)]
-    pub controller: ProcessRt,
-    /// The monitor.
-    #[serde(default)]
-    pub monitor: ProcessRt,
-    /// mlockall in every process.
-    #[serde(default)]
-    pub mlock: bool,
-    /// Hold /dev/cpu_dma_latency at 0 for the run.
-    #[serde(default)]
-    pub dma_latency: bool,
-    /// Timer slack of normally scheduled loop processes, ns.
-    #[serde(default)]
-    pub timer_slack_ns: Option<u64>,
-    /// How long after publishing measurement k the plant waits for command k, us (the loop's
-    /// latency budget: the period).
-    #[serde(default = "default_budget")]
-    pub budget_us: u64,
-}
-
-fn default_budget() -> u64 {
-    100
-}
-
-impl RtPlan {
-    /// The measured best on this 2-core VM (DEVELOPERS.md): the three loop processes together
-    /// on the last CPU under SCHED_FIFO, the monitor on CPU 0, mlockall, dma latency 0.
-    pub fn default_for(cpus: usize) -> Self {
-        let loop_cpu = cpus.saturating_sub(1);
-        Self {
-            plant: ProcessRt {
-                priority: Some(80),
-                cpu: Some(loop_cpu),
-            },
-            observer: ProcessRt {
-                priority: Some(79),
-                cpu: Some(loop_cpu),
-            },
-            controller: ProcessRt {
-                priority: Some(79),
-                cpu: Some(loop_cpu),
-            },
-            monitor: ProcessRt {
-                priority: None,
-                cpu: Some(0),
-            },
-            mlock: true,
-            dma_latency: true,
-            timer_slack_ns: None,
-            budget_us: default_budget(),
-        }
-    }
-
-    /// Nothing real-time: the system's defaults.
-    pub fn none() -> Self {
-        Self {
-            plant: ProcessRt::default(),
-            observer: ProcessRt::default(),
-            controller: ProcessRt::default(),
-            monitor: ProcessRt::default(),
-            mlock: false,
-            dma_latency: false,
-            timer_slack_ns: None,
-            budget_us: default_budget(),
-        }
-    }
-
-    /// Reads a placement file.
-    pub fn from_file(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("{}: cannot read", path.display()))?;
-        let plan: Self = toml::from_str(&text)
-            .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.to_string().trim_end()))?;
-        plan.validate(path)?;
-        Ok(plan)
-    }
-
-    fn validate(&self, path: &Path) -> Result<()> {
-        let cpus = available_cpus();
-        for (name, p) in self.processes() {
-            if let Some(prio) = p.priority {
-                if !(1..=99).contains(&prio) {
-                    bail!(
-                        "{}: `{name}.priority` = {prio}: must be 1 to 99",
-                        path.display()
-                    );
-                }
-            }
-            if let Some(cpu) = p.cpu {
-                if cpu >= cpus {
-                    bail!(
-                        "{}: `{name}.cpu` = {cpu}: this machine has CPUs 0 to {}",
-                        path.display(),
-                        cpus - 1
-                    );
-                }
-            }
-        }
-        if self.budget_us == 0 {
-            bail!(
-                "{}: `budget_us` = 0: must be greater than 0",
-                path.display()
-            );
-        }
-        Ok(())
-    }
-
-    fn processes(&self) -> [(&'static str, ProcessRt); 4] {
-        [
-            ("plant", self.plant),
-            ("observer", self.observer),
-            ("controller", self.controller),
-            ("monitor", self.monitor),
-        ]
-    }
-}
-
-/// Number of CPUs this process may run on.
-pub fn available_cpus() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
-}
-
 static STOP: AtomicBool = AtomicBool::new(false);
 
 extern "C" fn on_signal(_: libc::c_int) {
@@ -234,18 +89,12 @@ pub fn run(args: &RunArgs) -> ExitCode {
             return ExitCode::from(EXIT_USAGE);
         }
     };
-    let plan = if args.no_rt {
-        RtPlan::none()
-    } else if let Some(path) = &args.rt_config {
-        match RtPlan::from_file(path) {
-            Ok(p) => p,
-            Err(e) => {
-                eprintln!("error: {e:#}");
-                return ExitCode::from(EXIT_USAGE);
-            }
+    let (plan, source) = match crate::placement::choose(args.no_rt, args.rt_config.as_deref()) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            return ExitCode::from(EXIT_USAGE);
         }
-    } else {
-        RtPlan::default_for(available_cpus())
     };
     let faults = match crate::faults::resolve(args.faults.as_deref(), &scenario, args.mode) {
         Ok(f) => f,
@@ -254,7 +103,7 @@ pub fn run(args: &RunArgs) -> ExitCode {
             return ExitCode::from(EXIT_USAGE);
         }
     };
-    match supervise(args, &scenario, &plan, faults) {
+    match supervise(args, &scenario, &plan, &source, faults) {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
             eprintln!("error: {e:#}");
@@ -267,9 +116,12 @@ fn supervise(
     args: &RunArgs,
     scenario: &nmpc_core::Scenario,
     plan: &RtPlan,
+    source: &crate::placement::Source,
     faults: RunFaults,
 ) -> Result<u8> {
     let dir = out_dir(&args.common, scenario, args.mode.name())?;
+    info!("placement: {source}");
+    crate::placement::write_used(&dir, plan, source)?;
     let faults_file = crate::faults::write_plan(&dir, faults.text.as_deref())
         .with_context(|| format!("writing {}", dir.join(crate::faults::PLAN_FILE).display()))?;
     let run = match &args.run_id {
@@ -304,7 +156,31 @@ fn supervise(
         );
     }
     info!(scenario = %scenario.file.name, ticks = scenario.ticks, "starting the loop");
-    Ok(launch_loop(&spec, &mut |_| {})?.code)
+    let outcome = launch_loop(&spec, &mut |_| {})?;
+    print_summary(&spec.dir, source);
+    Ok(outcome.code)
+}
+
+/// The run's last lines: its misses per million and the placement it used (from the
+/// monitor's report, when there is one).
+fn print_summary(dir: &Path, source: &crate::placement::Source) {
+    let report = std::fs::read_to_string(dir.join("report.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+    if let Some(r) = report {
+        let ticks = r["ticks_recorded"].as_u64().unwrap_or(0);
+        let misses = r["timing"]["deadline_misses"].as_u64().unwrap_or(0);
+        let per_million = if ticks > 0 {
+            misses as f64 * 1e6 / ticks as f64
+        } else {
+            f64::NAN
+        };
+        println!(
+            "misses   {misses} of {ticks} ticks = {per_million:.0} per million (status {})",
+            r["status"].as_str().unwrap_or("?")
+        );
+    }
+    println!("placement {source}");
 }
 
 /// Everything one start of the four processes needs.
@@ -364,7 +240,14 @@ pub struct LaunchOutcome {
 /// `<dir>/supervisor.jsonl`. The code is the monitor's (0 bounds held, 1 not), or 1 when the
 /// plant died or the run failed otherwise.
 pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Result<LaunchOutcome> {
-    let (plan, run, dir, mode) = (&spec.plan, &spec.run, &spec.dir, spec.mode.name());
+    let lockstep_plan;
+    let plan = if spec.mode == RunMode::Lockstep {
+        lockstep_plan = spec.plan.for_lockstep(available_cpus());
+        &lockstep_plan
+    } else {
+        &spec.plan
+    };
+    let (run, dir, mode) = (&spec.run, &spec.dir, spec.mode.name());
     write_iox2_config(dir, run)?;
     let log = SupervisorLog::create(dir).with_context(|| {
         format!(
@@ -418,6 +301,11 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
         }
         a
     };
+    let loop_args = |rt: &ProcessRt| -> Vec<String> {
+        let mut a = common(rt);
+        a.extend(rt.wake_args());
+        a
+    };
     let mut monitor_args = common(&plan.monitor);
     monitor_args.extend([
         "--out".into(),
@@ -429,8 +317,14 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
         monitor_args.push("--no-plots".into());
     }
     monitor_args.extend(spec.monitor_extra.iter().cloned());
-    let mut plant_args = common(&plan.plant);
+    let mut plant_args = loop_args(&plan.plant);
     plant_args.extend(["--budget-us".into(), plan.budget_us.to_string()]);
+    if plan.plant.command_release_us > 0 {
+        plant_args.extend([
+            "--command-release-us".into(),
+            plan.plant.command_release_us.to_string(),
+        ]);
+    }
     plant_args.extend(spec.plant_extra.iter().cloned());
 
     info!(run = run.as_str(), mode, out = %dir.display(), "starting plant, observer, controller and monitor");
@@ -441,12 +335,12 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
         procs.push(Proc::start(
             Process::Controller,
             "controller-proc",
-            common(&plan.controller),
+            loop_args(&plan.controller),
         )?);
         procs.push(Proc::start(
             Process::Observer,
             "observer-proc",
-            common(&plan.observer),
+            loop_args(&plan.observer),
         )?);
         procs.push(Proc::start(Process::Plant, "plant-proc", plant_args)?);
         Ok(())
@@ -528,14 +422,6 @@ fn cleanup(run: &RunId) {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn the_shipped_placement_file_is_the_default() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("rt-default.toml");
-        let text = std::fs::read_to_string(&path).unwrap();
-        let plan: RtPlan = toml::from_str(&text).unwrap();
-        assert_eq!(plan, RtPlan::default_for(2));
-    }
 
     #[test]
     fn bad_placement_is_named() {

@@ -14,7 +14,8 @@ use nmpc_soak::report::{IntervalRow, SoakReport};
 use nmpc_soak::verdict::SoakTargets;
 use tracing::{info, warn};
 
-use crate::run::{available_cpus, launch_loop, ChildInfo, LaunchSpec, RtPlan, RunMode};
+use crate::placement::available_cpus;
+use crate::run::{launch_loop, ChildInfo, LaunchSpec, RunMode};
 use crate::EXIT_USAGE;
 
 /// `launch soak` arguments.
@@ -257,18 +258,14 @@ fn soak(args: &SoakArgs) -> Result<u8> {
             args.duration
         );
     }
-    let plan = if args.no_rt {
-        RtPlan::none()
-    } else if let Some(path) = &args.rt_config {
-        RtPlan::from_file(path)?
-    } else {
-        RtPlan::default_for(available_cpus())
-    };
+    let (plan, source) = crate::placement::choose(args.no_rt, args.rt_config.as_deref())?;
     let dir = args
         .out
         .clone()
         .unwrap_or_else(|| Path::new("runs").join(format!("soak-{}", scenario.file.name)));
     nmpc_node::outputs::create_dir(&dir)?;
+    info!("placement: {source}");
+    crate::placement::write_used(&dir, &plan, &source)?;
     let run = match &args.run_id {
         Some(id) => RunId::new(id).with_context(|| format!("--run-id {id:?}"))?,
         None => RunId::unique("s").context("making a run id")?,

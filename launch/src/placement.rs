@@ -1,0 +1,562 @@
+//! Where and how the loop's processes run: their CPU, scheduling and wake-up ([`RtPlan`],
+//! the TOML of `launch run --rt-config FILE`), the designs `launch bench` measures side by
+//! side ([`designs`]), and the placement `launch run` uses by default: the best design that
+//! `launch bench` measured on this host ([`SavedPlacement`], written by `launch bench`), or,
+//! when this host was never measured, the built-in default ([`DEFAULT_DESIGN`]).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use nmpc_node::pacing::{Wake, MAX_SPIN_US};
+use serde::{Deserialize, Serialize};
+
+/// Placement, scheduling and wake-up of one process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessRt {
+    /// SCHED_FIFO priority (1-99); none keeps normal scheduling.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub priority: Option<i32>,
+    /// CPU to pin to; none leaves the affinity alone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpu: Option<usize>,
+    /// How the process waits for its input: `event` or `clock` (`nmpc_node::pacing`).
+    #[serde(default)]
+    pub wake: Wake,
+    /// `clock`, observer and controller: wake this long before the input is due, us.
+    #[serde(default)]
+    pub release_lead_us: u64,
+    /// `clock`, plant: look for command k first this long after publishing measurement k, us.
+    #[serde(default)]
+    pub command_release_us: u64,
+    /// Poll for the input this long before blocking on its event, us (at most 50).
+    #[serde(default)]
+    pub spin_us: u64,
+    /// Yield the CPU between two looks of the spin: for a stage that shares its CPU with
+    /// another one of the loop (under SCHED_FIFO a yield reaches only processes of the same
+    /// priority).
+    #[serde(default)]
+    pub spin_yields: bool,
+}
+
+impl ProcessRt {
+    /// The process's wake-up arguments.
+    pub fn wake_args(&self) -> Vec<String> {
+        let mut a = vec!["--wake".to_string(), self.wake.name().to_string()];
+        if self.spin_us > 0 {
+            a.extend(["--spin-us".into(), self.spin_us.to_string()]);
+        }
+        if self.release_lead_us > 0 {
+            a.extend(["--release-lead-us".into(), self.release_lead_us.to_string()]);
+        }
+        if self.spin_yields {
+            a.push("--spin-yields".into());
+        }
+        a
+    }
+}
+
+/// The real-time setup of a run.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RtPlan {
+    /// The plant.
+    #[serde(default)]
+    pub plant: ProcessRt,
+    /// The observer.
+    #[serde(default)]
+    pub observer: ProcessRt,
+    /// The controller.
+    #[serde(default)]
+    pub controller: ProcessRt,
+    /// The monitor.
+    #[serde(default)]
+    pub monitor: ProcessRt,
+    /// mlockall in every process.
+    #[serde(default)]
+    pub mlock: bool,
+    /// Hold /dev/cpu_dma_latency at 0 for the run.
+    #[serde(default)]
+    pub dma_latency: bool,
+    /// Timer slack of normally scheduled loop processes, ns.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timer_slack_ns: Option<u64>,
+    /// How long after publishing measurement k the plant waits for command k, us (the loop's
+    /// latency budget: the period).
+    #[serde(default = "default_budget")]
+    pub budget_us: u64,
+}
+
+/// How long a lockstep stage polls (yielding the CPU between looks) before it blocks, us.
+pub const LOCKSTEP_SPIN_US: u64 = 50;
+
+fn default_budget() -> u64 {
+    100
+}
+
+impl RtPlan {
+    /// Nothing real-time: the system's defaults.
+    pub fn none() -> Self {
+        Self {
+            plant: ProcessRt::default(),
+            observer: ProcessRt::default(),
+            controller: ProcessRt::default(),
+            monitor: ProcessRt::default(),
+            mlock: false,
+            dma_latency: false,
+            timer_slack_ns: None,
+            budget_us: default_budget(),
+        }
+    }
+
+    /// Reads a placement file.
+    pub fn from_file(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("{}: cannot read", path.display()))?;
+        let plan: Self = toml::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.to_string().trim_end()))?;
+        plan.validate(path)?;
+        Ok(plan)
+    }
+
+    /// The placement of a lockstep run made from this one (its memory locking and dma latency
+    /// setting): lockstep has no deadline to keep, only every hop to wait for, as fast as the
+    /// machine allows, so it has its own layout. Normal scheduling (a lockstep loop never waits
+    /// for a clock: under SCHED_FIFO it would keep its CPUs busy until RT throttling cuts
+    /// in). With two CPUs or more: the plant alone on the last CPU and the observer on CPU 0
+    /// poll for their input for up to [`LOCKSTEP_SPIN_US`] before they block (the next input
+    /// comes within it, and a poll across CPUs costs no wake-up; the observer yields its CPU
+    /// between two looks); the controller on CPU 0 waits on its event (woken on the
+    /// observer's CPU when the estimate is published, it runs at the observer's next yield).
+    /// On one CPU, every stage waits on its event.
+    pub fn for_lockstep(&self, cpus: usize) -> Self {
+        let on = |cpu: usize, spin_us: u64| ProcessRt {
+            cpu: Some(cpu),
+            spin_us,
+            ..ProcessRt::default()
+        };
+        let (plant, observer, controller) = if cpus >= 2 {
+            let observer = ProcessRt {
+                spin_yields: true,
+                ..on(0, LOCKSTEP_SPIN_US)
+            };
+            (on(cpus - 1, LOCKSTEP_SPIN_US), observer, on(0, 0))
+        } else {
+            (on(0, 0), on(0, 0), on(0, 0))
+        };
+        Self {
+            plant,
+            observer,
+            controller,
+            monitor: ProcessRt {
+                priority: None,
+                ..self.monitor
+            },
+            ..self.clone()
+        }
+    }
+
+    /// Checks every value against this machine, naming the file, the key and the value.
+    pub fn validate(&self, path: &Path) -> Result<()> {
+        let cpus = available_cpus();
+        for (name, p) in self.processes() {
+            if p.spin_us > MAX_SPIN_US {
+                bail!(
+                    "{}: `{name}.spin_us` = {}: at most {MAX_SPIN_US} (a spin longer than half a period keeps a FIFO CPU busy towards RT throttling)",
+                    path.display(),
+                    p.spin_us
+                );
+            }
+            if p.release_lead_us > 50 {
+                bail!(
+                    "{}: `{name}.release_lead_us` = {}: at most 50",
+                    path.display(),
+                    p.release_lead_us
+                );
+            }
+            if p.command_release_us > self.budget_us {
+                bail!(
+                    "{}: `{name}.command_release_us` = {}: beyond `budget_us` = {} (the command could never be in time)",
+                    path.display(),
+                    p.command_release_us,
+                    self.budget_us
+                );
+            }
+            if name == "monitor"
+                && (p.wake != Wake::Event || p.spin_us > 0 || p.release_lead_us > 0)
+            {
+                bail!(
+                    "{}: `monitor.wake`/`spin_us`/`release_lead_us`: the monitor is not in the loop (it polls every millisecond); only `priority` and `cpu` apply",
+                    path.display()
+                );
+            }
+            if name != "plant" && p.command_release_us > 0 {
+                bail!(
+                    "{}: `{name}.command_release_us` = {}: only the plant waits for a command",
+                    path.display(),
+                    p.command_release_us
+                );
+            }
+            if let Some(prio) = p.priority {
+                if !(1..=99).contains(&prio) {
+                    bail!(
+                        "{}: `{name}.priority` = {prio}: must be 1 to 99",
+                        path.display()
+                    );
+                }
+            }
+            if let Some(cpu) = p.cpu {
+                if cpu >= cpus {
+                    bail!(
+                        "{}: `{name}.cpu` = {cpu}: this machine has CPUs 0 to {}",
+                        path.display(),
+                        cpus - 1
+                    );
+                }
+            }
+        }
+        if self.budget_us == 0 {
+            bail!(
+                "{}: `budget_us` = 0: must be greater than 0",
+                path.display()
+            );
+        }
+        Ok(())
+    }
+
+    /// The processes' settings by role.
+    pub fn processes(&self) -> [(&'static str, ProcessRt); 4] {
+        [
+            ("plant", self.plant),
+            ("observer", self.observer),
+            ("controller", self.controller),
+            ("monitor", self.monitor),
+        ]
+    }
+}
+
+/// Number of CPUs this process may run on.
+pub fn available_cpus() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// The design `launch run` uses on a host `launch bench` never measured: chosen by
+/// measurement on the slow host of this machine kind (README, "The wake chain"): all three
+/// loop processes under SCHED_FIFO, the plant alone on the last CPU polling for its command up
+/// to 50 us after publishing the measurement; on CPU 0 the observer and below it the
+/// controller, both released by the clock 10 us before the tick is due and polling for their
+/// input up to 50 us (the controller runs as soon as the observer, done, sleeps); every wait
+/// falls back to the event.
+pub const DEFAULT_DESIGN: &str = "clock-split-spin";
+
+/// A named placement of the matrix.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Design {
+    /// Short name.
+    pub name: &'static str,
+    /// What it sets.
+    pub description: String,
+    /// The placement.
+    pub plan: RtPlan,
+}
+
+fn fifo(priority: i32, cpu: usize) -> ProcessRt {
+    ProcessRt {
+        priority: Some(priority),
+        cpu: Some(cpu),
+        ..ProcessRt::default()
+    }
+}
+
+fn clock(p: ProcessRt, lead_us: u64, spin_us: u64) -> ProcessRt {
+    ProcessRt {
+        wake: Wake::Clock,
+        release_lead_us: lead_us,
+        spin_us,
+        ..p
+    }
+}
+
+fn spin(p: ProcessRt, spin_us: u64) -> ProcessRt {
+    ProcessRt { spin_us, ..p }
+}
+
+fn plan(plant: ProcessRt, observer: ProcessRt, controller: ProcessRt) -> RtPlan {
+    RtPlan {
+        plant,
+        observer,
+        controller,
+        monitor: ProcessRt {
+            cpu: Some(0),
+            ..ProcessRt::default()
+        },
+        mlock: true,
+        dma_latency: true,
+        timer_slack_ns: None,
+        budget_us: default_budget(),
+    }
+}
+
+/// The wake-chain designs `launch bench` measures, for a machine with `cpus` CPUs (the split
+/// ones need two). The monitor runs on CPU 0 under normal scheduling in every one.
+pub fn designs(cpus: usize) -> Vec<Design> {
+    let last = cpus.saturating_sub(1);
+    let mut v = vec![
+        Design {
+            name: "event-one-cpu",
+            description: format!("plant, observer, controller on CPU {last}, SCHED_FIFO 80/79/79, each woken by its input's event (the previous default)"),
+            plan: plan(fifo(80, last), fifo(79, last), fifo(79, last)),
+        },
+        Design {
+            name: "event-one-cpu-followers-above",
+            description: "as event-one-cpu, the observer and the controller above the plant (78/79/80): each publish preempts to its reader at once".into(),
+            plan: plan(fifo(78, last), fifo(79, last), fifo(80, last)),
+        },
+        Design {
+            name: "clock-one-cpu",
+            description: format!("all on CPU {last}, SCHED_FIFO 80/79/78; the observer and the controller released by the clock at the tick's deadline (one timer wakes all three), reading shared memory; the plant waits on the command's event"),
+            plan: plan(fifo(80, last), clock(fifo(79, last), 0, 0), clock(fifo(78, last), 0, 0)),
+        },
+    ];
+    if cpus >= 2 {
+        v.extend([
+            Design {
+                name: "event-split",
+                description: format!("plant on CPU {last}, observer and controller on CPU 0, SCHED_FIFO 80/80/79, woken by events"),
+                plan: plan(fifo(80, last), fifo(80, 0), fifo(79, 0)),
+            },
+            Design {
+                name: "spin-split",
+                description: "as event-split, every stage polls for its input up to 50 us before it blocks (spin-then-wait)".into(),
+                plan: plan(spin(fifo(80, last), 50), spin(fifo(80, 0), 50), spin(fifo(79, 0), 50)),
+            },
+            Design {
+                name: "clock-split",
+                description: "as event-split, the observer and the controller released by the clock 10 us before the tick's deadline, then the event".into(),
+                plan: plan(fifo(80, last), clock(fifo(80, 0), 10, 0), clock(fifo(79, 0), 10, 0)),
+            },
+            Design {
+                name: "clock-split-spin",
+                description: "as clock-split, and every stage polls for its input up to 50 us (the plant from its measurement's publication, the others from their release; not when behind the schedule) before the event".into(),
+                plan: plan(spin(fifo(80, last), 50), clock(fifo(80, 0), 10, 50), clock(fifo(79, 0), 10, 50)),
+            },
+            Design {
+                name: "split-clock-spin",
+                description: "as clock-split-spin, but the controller above the observer (FIFO 81) and woken by the estimate's event (the publish preempts to it)".into(),
+                plan: plan(spin(fifo(80, last), 50), clock(fifo(80, 0), 10, 50), fifo(81, 0)),
+            },
+        ]);
+    }
+    v.push(Design {
+        name: "normal",
+        description: "no real-time setup at all (the system's defaults), woken by events".into(),
+        plan: RtPlan::none(),
+    });
+    v
+}
+
+/// The built-in default of a machine with `cpus` CPUs: [`DEFAULT_DESIGN`], or on one CPU the
+/// best design that fits it.
+pub fn builtin_default(cpus: usize) -> Design {
+    let all = designs(cpus);
+    let name = if cpus >= 2 {
+        DEFAULT_DESIGN
+    } else {
+        "clock-one-cpu"
+    };
+    all.into_iter()
+        .find(|d| d.name == name)
+        .expect("the default design is in the matrix")
+}
+
+/// What identifies a host for a saved placement: a measurement holds for the same CPU model,
+/// CPU count and kernel.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Host {
+    /// `model name` of /proc/cpuinfo.
+    pub cpu_model: String,
+    /// CPUs this process may run on.
+    pub cpus: usize,
+    /// `uname -r`.
+    pub kernel: String,
+}
+
+impl Host {
+    /// This host.
+    pub fn this() -> Self {
+        let cpu_model = std::fs::read_to_string("/proc/cpuinfo")
+            .ok()
+            .and_then(|t| {
+                t.lines()
+                    .find(|l| l.starts_with("model name"))
+                    .and_then(|l| l.split_once(':'))
+                    .map(|(_, v)| v.trim().to_string())
+            })
+            .unwrap_or_else(|| "unknown".into());
+        let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease")
+            .map(|s| s.trim().to_string())
+            .unwrap_or_else(|_| "unknown".into());
+        Self {
+            cpu_model,
+            cpus: available_cpus(),
+            kernel,
+        }
+    }
+}
+
+impl std::fmt::Display for Host {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{}, {} CPU(s), kernel {}",
+            self.cpu_model, self.cpus, self.kernel
+        )
+    }
+}
+
+/// How the saved design did in `launch bench`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Measured {
+    /// The design's name.
+    pub design: String,
+    /// When, seconds since the Unix epoch.
+    pub unix_time_s: u64,
+    /// Length of each configuration's run, s.
+    pub duration_s: f64,
+    /// Its deadline misses per million ticks.
+    pub misses_per_million: f64,
+    /// Its loop latency p50 and p99, us.
+    pub loop_p50_us: f64,
+    /// See [`Measured::loop_p50_us`].
+    pub loop_p99_us: f64,
+}
+
+/// The placement `launch bench` chose on a host, as saved for `launch run`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SavedPlacement {
+    /// The host it was measured on.
+    pub host: Host,
+    /// What was measured.
+    pub measured: Measured,
+    /// The placement.
+    pub plan: RtPlan,
+}
+
+/// Where `launch bench` saves its choice and `launch run` looks for it:
+/// `$NMPC_STATE_DIR/placement.toml`, else `$XDG_STATE_HOME/nmpc-arm/placement.toml`, else
+/// `~/.local/state/nmpc-arm/placement.toml`.
+pub fn saved_placement_path() -> Option<PathBuf> {
+    let env = |k: &str| {
+        std::env::var_os(k)
+            .filter(|v| !v.is_empty())
+            .map(PathBuf::from)
+    };
+    if let Some(d) = env("NMPC_STATE_DIR") {
+        return Some(d.join("placement.toml"));
+    }
+    let base = env("XDG_STATE_HOME").or_else(|| env("HOME").map(|h| h.join(".local/state")))?;
+    Some(base.join("nmpc-arm").join("placement.toml"))
+}
+
+impl SavedPlacement {
+    /// Writes it to `path` (creating the directory), with a comment saying what it is.
+    pub fn write(&self, path: &Path) -> Result<()> {
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        let text = format!(
+            "# The placement `launch run` uses on this host: the best design of `launch bench`\n# (fewest deadline misses per million, then the lowest p99.99). Rerun `launch bench`\n# to measure again; delete this file to go back to the built-in default.\n{}",
+            toml::to_string(self).context("writing the placement as TOML")?
+        );
+        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+    }
+
+    /// Reads and validates `path`.
+    pub fn read(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("{}: cannot read", path.display()))?;
+        let saved: Self = toml::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.to_string().trim_end()))?;
+        saved.plan.validate(path)?;
+        Ok(saved)
+    }
+}
+
+/// Where the placement of a run came from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Source {
+    /// `--no-rt`.
+    NoRt,
+    /// `--rt-config FILE`.
+    File(PathBuf),
+    /// The saved choice of `launch bench` on this host.
+    Measured(PathBuf, Measured),
+    /// The built-in default (and why the saved one was not used, if there was one).
+    BuiltIn(&'static str, String),
+}
+
+impl std::fmt::Display for Source {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Source::NoRt => write!(f, "none (--no-rt: the system's defaults)"),
+            Source::File(p) => write!(f, "from {} (--rt-config)", p.display()),
+            Source::Measured(p, m) => write!(
+                f,
+                "{}, the best of `launch bench` on this host ({:.0} s per design: {:.0} misses per million, loop p50 {:.1} us, p99 {:.1} us; {})",
+                m.design,
+                m.duration_s,
+                m.misses_per_million,
+                m.loop_p50_us,
+                m.loop_p99_us,
+                p.display()
+            ),
+            Source::BuiltIn(name, why) => write!(f, "{name}, the built-in default ({why})"),
+        }
+    }
+}
+
+/// The placement of a run: `--no-rt`, `--rt-config FILE`, else the saved choice of
+/// `launch bench` when it was measured on this host, else the built-in default. A saved file
+/// that cannot be read, or was measured on another host, is named in the reason and not used.
+pub fn choose(no_rt: bool, rt_config: Option<&Path>) -> Result<(RtPlan, Source)> {
+    if no_rt {
+        return Ok((RtPlan::none(), Source::NoRt));
+    }
+    if let Some(path) = rt_config {
+        return Ok((RtPlan::from_file(path)?, Source::File(path.to_path_buf())));
+    }
+    let default = builtin_default(available_cpus());
+    let why = match saved_placement_path() {
+        None => "no home directory to look for a measurement in".to_string(),
+        Some(path) if !path.exists() => format!(
+            "this host was not measured: `launch bench` measures the designs and saves the best to {}",
+            path.display()
+        ),
+        Some(path) => match SavedPlacement::read(&path) {
+            Ok(saved) if saved.host == Host::this() => {
+                return Ok((saved.plan, Source::Measured(path, saved.measured)))
+            }
+            Ok(saved) => format!(
+                "{} was measured on another host ({}); this one is {}: rerun `launch bench`",
+                path.display(),
+                saved.host,
+                Host::this()
+            ),
+            Err(e) => format!("{e:#}: not used"),
+        },
+    };
+    Ok((default.plan, Source::BuiltIn(default.name, why)))
+}
+
+/// Writes the placement a run used to `<dir>/placement.toml`, with where it came from.
+pub fn write_used(dir: &Path, plan: &RtPlan, source: &Source) -> Result<()> {
+    let path = dir.join("placement.toml");
+    let text = format!(
+        "# The placement this run used: {source}\n{}",
+        toml::to_string(plan).context("writing the placement as TOML")?
+    );
+    std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
+}
