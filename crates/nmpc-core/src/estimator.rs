@@ -33,12 +33,24 @@ pub enum EstimatorLaw<const N: usize> {
 }
 
 impl<const N: usize> EstimatorLaw<N> {
-    /// The Lyapunov law from a full 2n x 2n P (given literally or solved from Q by (18)).
+    /// The Lyapunov law (35) from a full 2n x 2n P (given literally or solved from Q by
+    /// (18)): B = [0; I] keeps P's lower block row, B^T P e^ = P21 e_q + P22 e_v.
     pub fn lyapunov(p: &DMatrix<f64>, gamma_inv: Matrix<N>) -> Self {
         let blk = |r0: usize, c0: usize| Matrix::<N>::from_fn(|i, j| p[(r0 + i, c0 + j)]);
         Self::Lyapunov {
             p21: blk(N, 0),
             p22: blk(N, N),
+            gamma_inv,
+        }
+    }
+
+    /// The Lyapunov law (35) with the paper's printed n x n P read as acting on the position
+    /// error alone: B^T P e^ = P e_q (P21 = P, P22 = 0). Not a P of (18): the 2n x 2n matrix
+    /// it stands for has a zero velocity block, so it is not positive definite.
+    pub fn lyapunov_on_position(p: Matrix<N>, gamma_inv: Matrix<N>) -> Self {
+        Self::Lyapunov {
+            p21: p,
+            p22: Matrix::zeros(),
             gamma_inv,
         }
     }

@@ -4,6 +4,7 @@
 use std::path::Path;
 use std::time::Duration;
 
+use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -265,18 +266,62 @@ pub enum EstimatorKind {
     Integral,
 }
 
+/// Where the P of the Lyapunov estimator (35) comes from, and so which of its blocks act.
+///
+/// (35) is eta^' = Gamma^-1 D0(q^)^-T B^T P e^ with e^ = [e_q; e_v] and B = [0; I], so only
+/// P's lower block row [P21 P22] of the 2n x 2n P acts: B^T P e^ = P21 e_q + P22 e_v.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum PSource {
+    /// `literal`: P = diag(`p_diag`), 2n x 2n, as the paper sets it (1e6 I) read as the P of
+    /// (19). Diagonal, so P21 = 0 and (35) weights the velocity error alone: P22 e_v. It need
+    /// not satisfy (18) (the paper's does not).
+    #[serde(rename = "literal")]
+    Literal,
+    /// `lyapunov-18`: P solves (18), A1^T P + P A1 = -Q, for
+    /// Q = diag(`q_position_diag`, `q_velocity_diag`) (the weights of e_q and e_v in
+    /// V' = -e^T Q e); (35) uses both P21 and P22.
+    #[serde(rename = "lyapunov-18")]
+    Lyapunov18,
+    /// `position-error`: the paper's printed n x n P (`p_position_diag`) acting on the
+    /// position error alone: B^T P e^ = P e_q (P21 = P, P22 = 0).
+    #[serde(rename = "position-error")]
+    PositionError,
+}
+
+impl PSource {
+    /// The name as written in a scenario file.
+    pub fn name(self) -> &'static str {
+        match self {
+            PSource::Literal => "literal",
+            PSource::Lyapunov18 => "lyapunov-18",
+            PSource::PositionError => "position-error",
+        }
+    }
+}
+
 /// The disturbance estimator.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EstimatorConfig {
     /// `none`, `lyapunov` or `integral`.
     pub kind: EstimatorKind,
-    /// lyapunov: P given literally as its diagonal (2n values; paper: 1e6).
+    /// lyapunov: where P of (35) comes from (required): `literal`, `lyapunov-18` or
+    /// `position-error` (see [`PSource`]).
+    #[serde(default)]
+    pub p_source: Option<PSource>,
+    /// lyapunov, `literal`: P's diagonal over [e_q; e_v] (2n values; paper: 1e6).
     #[serde(default)]
     pub p_diag: Option<Vec<f64>>,
-    /// lyapunov: P solved from this Q (diagonal, 2n values) by (18).
+    /// lyapunov, `lyapunov-18`: the position block of Q = diag(Qq, Qv) in (18), as its
+    /// diagonal (n values).
     #[serde(default)]
-    pub q_diag: Option<Vec<f64>>,
+    pub q_position_diag: Option<Vec<f64>>,
+    /// lyapunov, `lyapunov-18`: the velocity block Qv of Q in (18), as its diagonal (n values).
+    #[serde(default)]
+    pub q_velocity_diag: Option<Vec<f64>>,
+    /// lyapunov, `position-error`: the n x n P on e_q, as its diagonal (n values; paper: 1e6).
+    #[serde(default)]
+    pub p_position_diag: Option<Vec<f64>>,
     /// lyapunov: Gamma's diagonal (n values; paper: 1).
     #[serde(default)]
     pub gamma_diag: Option<Vec<f64>>,
@@ -608,90 +653,7 @@ impl Scenario {
             torque_limit,
         };
 
-        let e = &file.estimator;
-        // Each optional key belongs to one kind; set with another, it is refused.
-        for (key, present, owner) in [
-            (
-                "estimator.p_diag",
-                e.p_diag.is_some(),
-                EstimatorKind::Lyapunov,
-            ),
-            (
-                "estimator.q_diag",
-                e.q_diag.is_some(),
-                EstimatorKind::Lyapunov,
-            ),
-            (
-                "estimator.gamma_diag",
-                e.gamma_diag.is_some(),
-                EstimatorKind::Lyapunov,
-            ),
-            (
-                "estimator.l_n_m_s_per_rad",
-                e.l_n_m_s_per_rad.is_some(),
-                EstimatorKind::Integral,
-            ),
-        ] {
-            let kind = match owner {
-                EstimatorKind::Lyapunov => "kind = \"lyapunov\"",
-                _ => "kind = \"integral\"",
-            };
-            v.only_for(key, present && e.kind != owner, kind)?;
-        }
-        let estimator = match e.kind {
-            EstimatorKind::None => EstimatorLaw::None,
-            EstimatorKind::Lyapunov => {
-                let p = match (&e.p_diag, &e.q_diag) {
-                    (Some(p), None) => {
-                        let d = v.slice("estimator.p_diag", p, 2 * JOINTS, Sign::Positive)?;
-                        nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_vec(d))
-                    }
-                    (None, Some(q)) => {
-                        let d = v.slice("estimator.q_diag", q, 2 * JOINTS, Sign::Positive)?;
-                        let q = nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_vec(d));
-                        solve_lyapunov(&gains.a1(JOINTS), &q).map_err(|err| {
-                            v.invalid(
-                                "estimator.q_diag",
-                                format!("{:?}", e.q_diag),
-                                err.to_string(),
-                            )
-                        })?
-                    }
-                    (Some(_), Some(_)) => {
-                        return Err(v.invalid(
-                            "estimator.q_diag",
-                            format!("{:?}", e.q_diag),
-                            "give either p_diag (P literally) or q_diag (P from (18)), not both",
-                        ))
-                    }
-                    (None, None) => return Err(v.invalid(
-                        "estimator.p_diag",
-                        "(missing)",
-                        "kind = \"lyapunov\" needs p_diag (P literally) or q_diag (P from (18))",
-                    )),
-                };
-                let gamma = match &e.gamma_diag {
-                    Some(g) => v.vector("estimator.gamma_diag", g, Sign::Positive)?,
-                    None => Vector::repeat(1.0),
-                };
-                let gamma_inv = Matrix::from_diagonal(&gamma.map(|g| 1.0 / g));
-                EstimatorLaw::lyapunov(&p, gamma_inv)
-            }
-            EstimatorKind::Integral => {
-                let l = e.l_n_m_s_per_rad.as_ref().ok_or_else(|| {
-                    v.invalid(
-                        "estimator.l_n_m_s_per_rad",
-                        "(missing)",
-                        "required for kind = \"integral\"",
-                    )
-                })?;
-                let l = v.vector("estimator.l_n_m_s_per_rad", l, Sign::Positive)?;
-                EstimatorLaw::Integral {
-                    l: Matrix::from_diagonal(&l),
-                    gains,
-                }
-            }
-        };
+        let estimator = v.estimator(&file.estimator, &gains)?;
 
         let o = &file.observer;
         v.positive("observer.ka_per_s", o.ka_per_s)?;
@@ -894,6 +856,166 @@ impl Validator<'_> {
         sign: Sign,
     ) -> Result<Vector<JOINTS>, ScenarioError> {
         xs.map_or(Ok(Vector::zeros()), |xs| self.vector(key, xs, sign))
+    }
+
+    /// The estimator law of `[estimator]`: every key checked against `kind` and, for the
+    /// Lyapunov estimator (35), against `p_source`, each refusal naming the key and its value.
+    fn estimator(
+        &self,
+        e: &EstimatorConfig,
+        gains: &NmpcGains,
+    ) -> Result<EstimatorLaw<JOINTS>, ScenarioError> {
+        let lyapunov = "kind = \"lyapunov\"";
+        // Each optional key belongs to one kind (and, for lyapunov, one p_source).
+        let keys: [(&str, Option<&[f64]>, EstimatorKind, Option<PSource>); 6] = [
+            (
+                "p_diag",
+                e.p_diag.as_deref(),
+                EstimatorKind::Lyapunov,
+                Some(PSource::Literal),
+            ),
+            (
+                "q_position_diag",
+                e.q_position_diag.as_deref(),
+                EstimatorKind::Lyapunov,
+                Some(PSource::Lyapunov18),
+            ),
+            (
+                "q_velocity_diag",
+                e.q_velocity_diag.as_deref(),
+                EstimatorKind::Lyapunov,
+                Some(PSource::Lyapunov18),
+            ),
+            (
+                "p_position_diag",
+                e.p_position_diag.as_deref(),
+                EstimatorKind::Lyapunov,
+                Some(PSource::PositionError),
+            ),
+            (
+                "gamma_diag",
+                e.gamma_diag.as_deref(),
+                EstimatorKind::Lyapunov,
+                None,
+            ),
+            (
+                "l_n_m_s_per_rad",
+                e.l_n_m_s_per_rad.as_deref(),
+                EstimatorKind::Integral,
+                None,
+            ),
+        ];
+        if let (Some(p), false) = (e.p_source, e.kind == EstimatorKind::Lyapunov) {
+            return Err(self.invalid(
+                "estimator.p_source",
+                format!("{:?}", p.name()),
+                format!("applies only with {lyapunov}"),
+            ));
+        }
+        for (key, value, kind, source) in keys {
+            let Some(value) = value else { continue };
+            let key = format!("estimator.{key}");
+            if e.kind != kind {
+                let owner = match kind {
+                    EstimatorKind::Lyapunov => lyapunov,
+                    _ => "kind = \"integral\"",
+                };
+                return Err(self.invalid(
+                    &key,
+                    format!("{value:?}"),
+                    format!("applies only with {owner}"),
+                ));
+            }
+            if let (Some(want), Some(got)) = (source, e.p_source) {
+                if want != got {
+                    return Err(self.invalid(
+                        &key,
+                        format!("{value:?}"),
+                        format!(
+                            "applies only with p_source = {:?}, not {:?}",
+                            want.name(),
+                            got.name()
+                        ),
+                    ));
+                }
+            }
+        }
+        let required = |key: &str, value: &Option<Vec<f64>>, len: usize, source: PSource| {
+            let value = value.as_deref().ok_or_else(|| {
+                self.invalid(
+                    &format!("estimator.{key}"),
+                    "(missing)",
+                    format!("required with p_source = {:?}", source.name()),
+                )
+            })?;
+            self.slice(&format!("estimator.{key}"), value, len, Sign::Positive)
+        };
+        Ok(match e.kind {
+            EstimatorKind::None => EstimatorLaw::None,
+            EstimatorKind::Lyapunov => {
+                let source = e.p_source.ok_or_else(|| {
+                    self.invalid(
+                        "estimator.p_source",
+                        "(missing)",
+                        format!(
+                            "{lyapunov} needs p_source = \"literal\" (P = diag(p_diag)), \
+                             \"lyapunov-18\" (P from (18) for Q = diag(q_position_diag, \
+                             q_velocity_diag)) or \"position-error\" (B^T P e = P e_q, \
+                             P = diag(p_position_diag))"
+                        ),
+                    )
+                })?;
+                let gamma = match &e.gamma_diag {
+                    Some(g) => self.vector("estimator.gamma_diag", g, Sign::Positive)?,
+                    None => Vector::repeat(1.0),
+                };
+                let gamma_inv = Matrix::from_diagonal(&gamma.map(|g| 1.0 / g));
+                match source {
+                    PSource::Literal => {
+                        let d = required("p_diag", &e.p_diag, 2 * JOINTS, source)?;
+                        let p = DMatrix::from_diagonal(&DVector::from_vec(d));
+                        EstimatorLaw::lyapunov(&p, gamma_inv)
+                    }
+                    PSource::Lyapunov18 => {
+                        let qq = required("q_position_diag", &e.q_position_diag, JOINTS, source)?;
+                        let qv = required("q_velocity_diag", &e.q_velocity_diag, JOINTS, source)?;
+                        let q = DMatrix::from_diagonal(&DVector::from_iterator(
+                            2 * JOINTS,
+                            qq.iter().chain(&qv).copied(),
+                        ));
+                        let p = solve_lyapunov(&gains.a1(JOINTS), &q).map_err(|err| {
+                            self.invalid(
+                                "estimator.q_position_diag",
+                                format!("{qq:?} (q_velocity_diag = {qv:?})"),
+                                err.to_string(),
+                            )
+                        })?;
+                        EstimatorLaw::lyapunov(&p, gamma_inv)
+                    }
+                    PSource::PositionError => {
+                        let d = required("p_position_diag", &e.p_position_diag, JOINTS, source)?;
+                        EstimatorLaw::lyapunov_on_position(
+                            Matrix::from_diagonal(&Vector::from_vec(d)),
+                            gamma_inv,
+                        )
+                    }
+                }
+            }
+            EstimatorKind::Integral => {
+                let l = e.l_n_m_s_per_rad.as_ref().ok_or_else(|| {
+                    self.invalid(
+                        "estimator.l_n_m_s_per_rad",
+                        "(missing)",
+                        "required for kind = \"integral\"",
+                    )
+                })?;
+                let l = self.vector("estimator.l_n_m_s_per_rad", l, Sign::Positive)?;
+                EstimatorLaw::Integral {
+                    l: Matrix::from_diagonal(&l),
+                    gains: *gains,
+                }
+            }
+        })
     }
 
     pub(crate) fn arm(&self, key: &str, arm: &TwoLinkArm) -> Result<TwoLinkArm, ScenarioError> {

@@ -76,7 +76,7 @@ fn impossible_values_are_named() {
             "omega_rad_s = 1.0\nrise_time_s = 1.0",
             "reference.rise_time_s",
         ),
-        ("kind = \"none\"", "kind = \"lyapunov\"", "estimator.p_diag"),
+        ("kind = \"none\"", "kind = \"lyapunov\"", "estimator.p_source"),
         (
             "kind = \"none\"",
             "kind = \"none\"\ngamma_diag = [1.0, 1.0]",
@@ -84,12 +84,12 @@ fn impossible_values_are_named() {
         ),
         (
             "kind = \"none\"",
-            "kind = \"integral\"\nl_n_m_s_per_rad = [1.0, 1.0]\nq_diag = [1.0, 1.0, 1.0, 1.0]",
-            "estimator.q_diag",
+            "kind = \"integral\"\nl_n_m_s_per_rad = [1.0, 1.0]\nq_position_diag = [1.0, 1.0]",
+            "estimator.q_position_diag",
         ),
         (
             "kind = \"none\"",
-            "kind = \"lyapunov\"\np_diag = [1.0, 1.0, 1.0, 1.0]\nl_n_m_s_per_rad = [1.0, 1.0]",
+            "kind = \"lyapunov\"\np_source = \"literal\"\np_diag = [1.0, 1.0, 1.0, 1.0]\nl_n_m_s_per_rad = [1.0, 1.0]",
             "estimator.l_n_m_s_per_rad",
         ),
         ("duration_s = 6.0", "duration_s = nan", "duration_s"),
@@ -126,15 +126,106 @@ fn missing_file_is_named() {
     );
 }
 
+fn lyapunov(keys: &str) -> String {
+    base().replace("kind = \"none\"", &format!("kind = \"lyapunov\"\n{keys}"))
+}
+
+/// Every reading of P in (35) that `p_source` names is accepted with its own keys, and the
+/// law gets the blocks it says: P21 and P22 of B^T P e^ = P21 e_q + P22 e_v.
 #[test]
-fn lyapunov_p_from_q_is_accepted() {
-    let text = base().replace(
-        "kind = \"none\"",
-        "kind = \"lyapunov\"\nq_diag = [1.0, 1.0, 1.0, 1.0]",
+fn each_p_source_gives_its_blocks() {
+    use nmpc_core::estimator::EstimatorLaw;
+    use nmpc_core::Matrix;
+    let blocks = |keys: &str| match load(&lyapunov(keys)).unwrap().estimator {
+        EstimatorLaw::Lyapunov { p21, p22, .. } => (p21, p22),
+        other => panic!("{keys}: {other:?}"),
+    };
+    let eye = Matrix::<2>::identity();
+    let (p21, p22) = blocks("p_source = \"literal\"\np_diag = [1e6, 1e6, 1e6, 1e6]");
+    assert_eq!((p21, p22), (Matrix::<2>::zeros(), eye * 1e6));
+    let (p21, p22) = blocks("p_source = \"position-error\"\np_position_diag = [1e6, 2e6]");
+    assert_eq!(
+        p21,
+        Matrix::<2>::from_diagonal(&nmpc_core::Vector::<2>::new(1e6, 2e6))
     );
-    let s = load(&text).unwrap();
-    assert!(matches!(
-        s.estimator,
-        nmpc_core::estimator::EstimatorLaw::Lyapunov { .. }
-    ));
+    assert_eq!(p22, Matrix::<2>::zeros());
+    // (18) for A1 = [0 I; -k1 I -k2 I] and Q = diag(qq I, qv I) has the closed form
+    // P21 = qq / (2 k1), P22 = (qq / k1 + qv) / (2 k2): for qq = 1e12, qv = 1 and the paper's
+    // k1 = 10 / (3 T^2), k2 = 5 / (2 T), T = 1e-3 s, P21 = 1.5e5 and P22 = 60.0002.
+    let (p21, p22) = blocks(
+        "p_source = \"lyapunov-18\"\nq_position_diag = [1e12, 1e12]\nq_velocity_diag = [1.0, 1.0]",
+    );
+    let (k1, k2) = (10.0 / 3.0 * 1e6, 2500.0);
+    for (got, want) in [
+        (p21, 1e12 / (2.0 * k1)),
+        (p22, (1e12 / k1 + 1.0) / (2.0 * k2)),
+    ] {
+        assert!(
+            (got - eye * want).abs().max() < 1e-9 * want,
+            "{got} vs {want}"
+        );
+    }
+    assert!((p21[(0, 0)] - 1.5e5).abs() < 1e-6 && (p22[(0, 0)] - 60.0002).abs() < 1e-9);
+}
+
+/// A Lyapunov estimator whose keys do not fit its `p_source` is refused naming the file,
+/// the key and the value.
+#[test]
+fn inconsistent_lyapunov_keys_are_named_with_their_value() {
+    let cases = [
+        // p_source missing.
+        ("p_diag = [1.0, 1.0, 1.0, 1.0]", "`estimator.p_source` = (missing)"),
+        // A value that names no reading (serde names the key and the variants).
+        ("p_source = \"both\"", "p_source"),
+        // A key of another reading.
+        (
+            "p_source = \"literal\"\np_diag = [1.0, 1.0, 1.0, 1.0]\nq_position_diag = [1e12, 1e12]",
+            "`estimator.q_position_diag` = [1000000000000.0, 1000000000000.0]",
+        ),
+        (
+            "p_source = \"lyapunov-18\"\nq_position_diag = [1e12, 1e12]\nq_velocity_diag = [1.0, 1.0]\np_position_diag = [1e6, 1e6]",
+            "`estimator.p_position_diag` = [1000000.0, 1000000.0]: applies only with p_source = \"position-error\", not \"lyapunov-18\"",
+        ),
+        (
+            "p_source = \"position-error\"\np_diag = [1.0, 1.0, 1.0, 1.0]",
+            "`estimator.p_diag` = [1.0, 1.0, 1.0, 1.0]: applies only with p_source = \"literal\"",
+        ),
+        // A required key missing.
+        (
+            "p_source = \"lyapunov-18\"\nq_position_diag = [1e12, 1e12]",
+            "`estimator.q_velocity_diag` = (missing): required with p_source = \"lyapunov-18\"",
+        ),
+        ("p_source = \"position-error\"", "`estimator.p_position_diag` = (missing)"),
+        // Wrong sizes and signs.
+        (
+            "p_source = \"position-error\"\np_position_diag = [1e6, 1e6, 1e6, 1e6]",
+            "`estimator.p_position_diag` = [1000000.0, 1000000.0, 1000000.0, 1000000.0]: needs 2 values",
+        ),
+        (
+            "p_source = \"literal\"\np_diag = [1e6, 1e6]",
+            "`estimator.p_diag` = [1000000.0, 1000000.0]: needs 4 values",
+        ),
+        (
+            "p_source = \"lyapunov-18\"\nq_position_diag = [1e12, -1.0]\nq_velocity_diag = [1.0, 1.0]",
+            "`estimator.q_position_diag` = [1000000000000.0, -1.0]: every value must be greater than 0",
+        ),
+        // The old single key is gone: refused as unknown.
+        ("p_source = \"lyapunov-18\"\nq_diag = [1.0, 1.0, 1.0, 1.0]", "unknown field `q_diag`"),
+    ];
+    for (keys, want) in cases {
+        let m = message(&lyapunov(keys));
+        assert!(
+            m.contains("bad.toml") && m.contains(want),
+            "{keys}:\n{m}\nwanted {want}"
+        );
+    }
+    // p_source belongs to the Lyapunov estimator only.
+    let m = message(&base().replace("kind = \"none\"", "kind = \"none\"\np_source = \"literal\""));
+    assert!(
+        m.contains("bad.toml")
+            && m.contains(
+                "`estimator.p_source` = \"literal\": applies only with kind = \"lyapunov\""
+            ),
+        "{m}"
+    );
 }
