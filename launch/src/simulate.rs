@@ -4,6 +4,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
+use nmpc_core::assess::SteadyMeter;
 use nmpc_core::report::RunReport;
 use nmpc_core::{simulate, Assessor, Row, Scenario, JOINTS};
 use nmpc_node::outputs::{trajectory_writer, write_plots, write_report};
@@ -34,11 +35,15 @@ fn run_scenario(args: &ScenarioArgs, scenario: &Scenario, plots: bool) -> Result
     let dir = out_dir(args, scenario, "simulate")?;
     let (csv_path, mut csv) = trajectory_writer(&dir)?;
     let mut assessor = Assessor::<JOINTS>::new(scenario.bounds);
+    let mut steady = scenario.steady.map(SteadyMeter::<JOINTS>::new);
     let mut rows: Vec<Row<JOINTS>> = Vec::with_capacity(scenario.ticks as usize);
     let mut io_error = None;
     let started = Instant::now();
     let outcome = simulate(scenario, |row| {
         assessor.push(row);
+        if let Some(m) = steady.as_mut() {
+            m.push(row);
+        }
         rows.push(*row);
         if io_error.is_none() {
             if let Err(e) = csv.write_row(row) {
@@ -54,6 +59,7 @@ fn run_scenario(args: &ScenarioArgs, scenario: &Scenario, plots: bool) -> Result
         .with_context(|| format!("writing {}", csv_path.display()))?;
     let assessment = assessor.finish();
     let mut report = RunReport::new(scenario, "simulate", &assessment, wall);
+    report.steady = steady.map(|m| m.finish());
     report.extra.insert(
         "ticks_per_second".into(),
         serde_json::json!(outcome.ticks as f64 / wall),

@@ -5,7 +5,7 @@
 use serde::Serialize;
 
 use crate::row::Row;
-use crate::scenario::Bounds;
+use crate::scenario::{Bounds, Steady};
 
 /// The verdict of a run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -222,6 +222,76 @@ impl<const N: usize> Assessor<N> {
     }
 }
 
+/// The steady-state figures of a run (a scenario's `[steady]` table).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SteadyFigures {
+    /// Start of the window of the mean, s.
+    pub mean_error_from_s: f64,
+    /// End of the window of the mean, s.
+    pub mean_error_to_s: f64,
+    /// Rows recorded in that window.
+    pub mean_error_rows: u64,
+    /// Mean |q - qr| per joint over the window, rad (`null` when no row fell in it, e.g. a
+    /// run that diverged before).
+    pub mean_abs_error_rad: Option<Vec<f64>>,
+    /// When eta^ was taken, s.
+    pub eta_at_s: f64,
+    /// eta^ per joint at that tick, N m (`null` when the run ended before it).
+    pub eta_n_m: Option<Vec<f64>>,
+}
+
+/// Accumulates [`SteadyFigures`] from the rows of a run, fed in tick order from tick 0.
+#[derive(Debug, Clone)]
+pub struct SteadyMeter<const N: usize> {
+    steady: Steady,
+    tick: u64,
+    rows: u64,
+    sum_abs: [f64; N],
+    eta: Option<[f64; N]>,
+}
+
+impl<const N: usize> SteadyMeter<N> {
+    /// An empty meter for the window and time of `steady`.
+    pub fn new(steady: Steady) -> Self {
+        Self {
+            steady,
+            tick: 0,
+            rows: 0,
+            sum_abs: [0.0; N],
+            eta: None,
+        }
+    }
+
+    /// Adds the row of the next tick.
+    pub fn push(&mut self, row: &Row<N>) {
+        let s = &self.steady;
+        if row.t >= s.mean_error_from_s && row.t <= s.mean_error_to_s {
+            self.rows += 1;
+            let e = row.tracking_error();
+            for i in 0..N {
+                self.sum_abs[i] += e[i].abs();
+            }
+        }
+        if self.tick == s.eta_tick {
+            self.eta = Some(std::array::from_fn(|i| row.eta[i]));
+        }
+        self.tick += 1;
+    }
+
+    /// The figures of the rows so far.
+    pub fn finish(&self) -> SteadyFigures {
+        let n = self.rows as f64;
+        SteadyFigures {
+            mean_error_from_s: self.steady.mean_error_from_s,
+            mean_error_to_s: self.steady.mean_error_to_s,
+            mean_error_rows: self.rows,
+            mean_abs_error_rad: (self.rows > 0).then(|| self.sum_abs.map(|x| x / n).to_vec()),
+            eta_at_s: self.steady.eta_at_s,
+            eta_n_m: self.eta.map(|e| e.to_vec()),
+        }
+    }
+}
+
 /// max that lets a NaN through (so a NaN error is never hidden by a smaller finite one).
 #[inline]
 fn nan_max(a: f64, b: f64) -> f64 {
@@ -289,6 +359,39 @@ mod tests {
         );
         assert_eq!(r.violation_ticks.tracking, 2);
         assert_eq!(r.status.exit_code(), 1);
+    }
+
+    #[test]
+    fn steady_figures_average_the_window_and_take_eta_at_its_tick() {
+        let steady = Steady {
+            mean_error_from_s: 1.0,
+            mean_error_to_s: 1.2,
+            eta_at_s: 0.2,
+            eta_tick: 2,
+        };
+        let mut m = SteadyMeter::<2>::new(steady);
+        assert_eq!(m.finish().mean_abs_error_rad, None);
+        assert_eq!(m.finish().eta_n_m, None);
+        for (k, (t, e)) in [
+            (0.0, 9.0),
+            (0.1, 9.0),
+            (0.2, 9.0),
+            (1.0, -1e-6),
+            (1.2, 3e-6),
+            (1.3, 9.0),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let mut r = row(t, e);
+            r.eta = Vector::<2>::new(k as f64, -(k as f64));
+            m.push(&r);
+        }
+        let f = m.finish();
+        assert_eq!(f.mean_error_rows, 2);
+        let mean = f.mean_abs_error_rad.unwrap();
+        assert!((mean[0] - 2e-6).abs() < 1e-18 && mean[1] == 0.0, "{mean:?}");
+        assert_eq!(f.eta_n_m, Some(vec![2.0, -2.0]));
     }
 
     #[test]

@@ -5,7 +5,7 @@ use std::io::Write;
 
 use serde::Serialize;
 
-use crate::assess::{Assessment, Status, Violation, ViolationCounts};
+use crate::assess::{Assessment, Status, SteadyFigures, Violation, ViolationCounts};
 use crate::scenario::{Bounds, Scenario};
 
 /// Tracking error figures over the bounds window.
@@ -66,6 +66,10 @@ pub struct RunReport {
     pub bounds: Bounds,
     /// Wall-clock time of the run, s.
     pub wall_time_s: f64,
+    /// The steady-state figures, when the scenario has a `[steady]` table and the mode
+    /// measures them (`simulate` does).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub steady: Option<SteadyFigures>,
     /// Mode-specific sections (`timing`, `samples`, ...).
     #[serde(flatten)]
     pub extra: BTreeMap<String, serde_json::Value>,
@@ -99,6 +103,7 @@ impl RunReport {
             max_torque_window_n_m: a.torque_max_window_n_m.clone(),
             bounds: a.bounds,
             wall_time_s,
+            steady: None,
             extra: BTreeMap::new(),
         }
     }
@@ -173,6 +178,20 @@ impl RunReport {
             "torque max (window) N m    {}\n",
             v(&self.max_torque_window_n_m)
         ));
+        if let Some(st) = &self.steady {
+            let or_none = |xs: &Option<Vec<f64>>| xs.as_deref().map_or("(no rows)".to_string(), v);
+            let mean = format!(
+                "mean |e| [{}, {}] s",
+                st.mean_error_from_s, st.mean_error_to_s
+            );
+            let eta = format!("eta^ at {} s", st.eta_at_s);
+            s.push_str(&format!(
+                "{mean:<20}{:<7}{}\n",
+                "rad",
+                or_none(&st.mean_abs_error_rad)
+            ));
+            s.push_str(&format!("{eta:<20}{:<7}{}\n", "N m", or_none(&st.eta_n_m)));
+        }
         s.push_str(&format!("wall time {:.3} s\n", self.wall_time_s));
         s
     }

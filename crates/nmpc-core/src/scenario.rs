@@ -135,6 +135,9 @@ pub struct ScenarioFile {
     pub initial: InitialConfig,
     /// The monitor's bounds.
     pub bounds: BoundsConfig,
+    /// The steady-state figures the report gives (optional).
+    #[serde(default)]
+    pub steady: Option<SteadyConfig>,
     /// What the loop processes do about missing or invalid inputs (defaults if absent).
     #[serde(default)]
     pub safety: SafetyConfig,
@@ -417,6 +420,32 @@ fn default_divergence() -> f64 {
     1e8
 }
 
+/// The steady-state figures a report gives beside the bounds: the mean |q - qr| over a window
+/// (where the disturbance is on and the start-up has long settled) and eta^ at one time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SteadyConfig {
+    /// Start of the window of the mean |q - qr|, s (inclusive).
+    pub mean_error_from_s: f64,
+    /// End of that window, s (inclusive).
+    pub mean_error_to_s: f64,
+    /// When eta^ is reported, s (the tick round(eta_at_s / h)).
+    pub eta_at_s: f64,
+}
+
+/// The validated steady-state window.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Steady {
+    /// Start of the window of the mean |q - qr|, s.
+    pub mean_error_from_s: f64,
+    /// End of that window, s.
+    pub mean_error_to_s: f64,
+    /// When eta^ is reported, s.
+    pub eta_at_s: f64,
+    /// The tick of `eta_at_s`.
+    pub eta_tick: u64,
+}
+
 /// The validated bounds, in the form the monitor checks.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Bounds {
@@ -475,6 +504,8 @@ pub struct Scenario {
     pub bounds: Bounds,
     /// The loop's safety settings.
     pub safety: Safety,
+    /// The steady-state figures to report, if the scenario asks for them.
+    pub steady: Option<Steady>,
 }
 
 impl Scenario {
@@ -712,6 +743,11 @@ impl Scenario {
             divergence_limit: b.divergence_limit,
         };
 
+        let steady = match &file.steady {
+            None => None,
+            Some(st) => Some(v.steady(st, file_end, h)?),
+        };
+
         let safety = Safety::validate(&file.safety, &v)?;
         // The scenario's own fault plan must be valid too (checked now, built when asked).
         FaultPlan::validate(
@@ -746,6 +782,7 @@ impl Scenario {
             q0,
             dq0,
             bounds,
+            steady,
             file,
         })
     }
@@ -856,6 +893,38 @@ impl Validator<'_> {
         sign: Sign,
     ) -> Result<Vector<JOINTS>, ScenarioError> {
         xs.map_or(Ok(Vector::zeros()), |xs| self.vector(key, xs, sign))
+    }
+
+    /// The `[steady]` table: a window inside [0, duration_s] and a time in it.
+    fn steady(&self, st: &SteadyConfig, duration_s: f64, h: f64) -> Result<Steady, ScenarioError> {
+        let in_run = |key: &str, x: f64| {
+            self.finite(key, x)?;
+            if (0.0..=duration_s).contains(&x) {
+                Ok(())
+            } else {
+                Err(self.invalid(
+                    key,
+                    x,
+                    format!("must be in [0, {duration_s}] s, the scenario's duration_s"),
+                ))
+            }
+        };
+        in_run("steady.mean_error_from_s", st.mean_error_from_s)?;
+        in_run("steady.mean_error_to_s", st.mean_error_to_s)?;
+        in_run("steady.eta_at_s", st.eta_at_s)?;
+        if st.mean_error_to_s <= st.mean_error_from_s {
+            return Err(self.invalid(
+                "steady.mean_error_to_s",
+                st.mean_error_to_s,
+                "must be after mean_error_from_s",
+            ));
+        }
+        Ok(Steady {
+            mean_error_from_s: st.mean_error_from_s,
+            mean_error_to_s: st.mean_error_to_s,
+            eta_at_s: st.eta_at_s,
+            eta_tick: (st.eta_at_s / h).round() as u64,
+        })
     }
 
     /// The estimator law of `[estimator]`: every key checked against `kind` and, for the

@@ -93,6 +93,22 @@ fn impossible_values_are_named() {
             "estimator.l_n_m_s_per_rad",
         ),
         ("duration_s = 6.0", "duration_s = nan", "duration_s"),
+        (
+            "eta_at_s = 3.0",
+            "eta_at_s = 6.5",
+            "`steady.eta_at_s` = 6.5: must be in [0, 6] s",
+        ),
+        (
+            "mean_error_to_s = 4.0",
+            "mean_error_to_s = 2.0",
+            "`steady.mean_error_to_s` = 2: must be after mean_error_from_s",
+        ),
+        (
+            "mean_error_from_s = 2.0",
+            "mean_error_from_s = -1.0",
+            "`steady.mean_error_from_s` = -1",
+        ),
+        ("eta_at_s = 3.0", "eta_at_s = 3.0\neta_at_ms = 3.0", "eta_at_ms"),
     ];
     for (from, to, key) in cases {
         let text = base().replace(from, to);
