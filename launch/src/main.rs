@@ -90,6 +90,11 @@ fn main() -> ExitCode {
         });
     match command {
         Command::Scenarios => {
+            let width = nmpc_core::scenario::BUILTIN
+                .iter()
+                .map(|(n, _)| n.len())
+                .max()
+                .unwrap_or(0);
             for (name, text) in nmpc_core::scenario::BUILTIN {
                 let desc = nmpc_core::Scenario::from_toml(text, name)
                     .map(|s| s.file.description)
@@ -99,7 +104,7 @@ fn main() -> ExitCode {
                 } else {
                     ""
                 };
-                println!("{name:<28} {desc}{mark}");
+                println!("{name:<width$} {desc}{mark}");
             }
             ExitCode::SUCCESS
         }

@@ -36,12 +36,32 @@ pub const BUILTIN: &[(&str, &str)] = &[
         include_str!("../scenarios/paper-disturbance-lyapunov.toml"),
     ),
     (
+        "paper-disturbance-lyapunov-q18",
+        include_str!("../scenarios/paper-disturbance-lyapunov-q18.toml"),
+    ),
+    (
+        "paper-disturbance-lyapunov-p2x2",
+        include_str!("../scenarios/paper-disturbance-lyapunov-p2x2.toml"),
+    ),
+    (
         "paper-disturbance-integral",
         include_str!("../scenarios/paper-disturbance-integral.toml"),
     ),
     (
+        "paper-mismatch-none",
+        include_str!("../scenarios/paper-mismatch-none.toml"),
+    ),
+    (
         "paper-mismatch-lyapunov",
         include_str!("../scenarios/paper-mismatch-lyapunov.toml"),
+    ),
+    (
+        "paper-mismatch-lyapunov-q18",
+        include_str!("../scenarios/paper-mismatch-lyapunov-q18.toml"),
+    ),
+    (
+        "paper-mismatch-lyapunov-p2x2",
+        include_str!("../scenarios/paper-mismatch-lyapunov-p2x2.toml"),
     ),
     (
         "paper-mismatch-integral",
