@@ -54,7 +54,7 @@ fn a_diverging_scenario_exits_1_and_says_when() {
     let r = report(dir.path());
     assert_eq!(r["status"], "diverged");
     let t = r["diverged_at_s"].as_f64().unwrap();
-    assert!(t > 0.0 && t < 6.0, "{t}");
+    assert!((t - 0.094).abs() <= 1e-3, "diverged at {t} s, not 0.094 s");
     assert!(String::from_utf8_lossy(&out.stdout).contains("DIVERGED at t ="));
 }
 
@@ -102,7 +102,60 @@ fn scenarios_lists_the_builtins() {
         "paper-disturbance-integral",
         "paper-mismatch-lyapunov",
         "paper-mismatch-integral",
+        "paper-disturbance-lyapunov-q18",
+        "paper-disturbance-lyapunov-p2x2",
+        "paper-mismatch-none",
+        "paper-mismatch-lyapunov-q18",
+        "paper-mismatch-lyapunov-p2x2",
+        "step-disturbance-none",
     ] {
-        assert!(s.contains(name), "{name} missing from\n{s}");
+        assert!(
+            s.lines().any(|l| l.split_whitespace().next() == Some(name)),
+            "{name} missing from\n{s}"
+        );
+    }
+    assert_eq!(s.lines().count(), 12, "{s}");
+}
+
+/// The two readings of (35) that work (issue 11) and their baseline run as a user runs them:
+/// exit 0, status ok, and a report whose steady-state figures give the reduction against the
+/// uncompensated run of the same plant (at least 10x on joint 1 and 2x on joint 2 for P from
+/// (18) with Q = diag(1e12 I, I) on the nominal arm; some reduction for every one).
+#[test]
+fn the_working_lyapunov_readings_simulate_ok_and_report_their_steady_error() {
+    let mean = |name: &str| {
+        let dir = tempfile::tempdir().unwrap();
+        let out = launch(&[
+            "simulate",
+            "--scenario",
+            name,
+            "--no-plots",
+            "--out",
+            dir.path().to_str().unwrap(),
+        ]);
+        assert_exit(&out, 0, name);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            stdout.contains("status   ok") && stdout.contains("mean |e| [2, 4] s"),
+            "{stdout}"
+        );
+        let r = report(dir.path());
+        assert_eq!(r["status"], "ok", "{name}");
+        assert_eq!(r["steady"]["mean_error_from_s"], 2.0);
+        assert_eq!(r["steady"]["eta_at_s"], 3.0);
+        assert_eq!(r["steady"]["eta_n_m"].as_array().unwrap().len(), 2);
+        let e = &r["steady"]["mean_abs_error_rad"];
+        [e[0].as_f64().unwrap(), e[1].as_f64().unwrap()]
+    };
+    for plant in ["disturbance", "mismatch"] {
+        let none = mean(&format!("paper-{plant}-none"));
+        for reading in ["q18", "p2x2"] {
+            let e = mean(&format!("paper-{plant}-lyapunov-{reading}"));
+            let r = [none[0] / e[0], none[1] / e[1]];
+            assert!(r[0] > 1.0 && r[1] > 1.0, "{plant} {reading}: ratio {r:?}");
+            if (plant, reading) == ("disturbance", "q18") {
+                assert!(r[0] >= 10.0 && r[1] >= 2.0, "ratio {r:?}");
+            }
+        }
     }
 }

@@ -141,17 +141,15 @@ fn integral_estimator_removes_the_steady_error() {
     );
 }
 
-/// The observer converges: from 0.1 rad of initial error to below a micro-radian within
-/// 50 ms, in every scenario that does not diverge.
+/// The observer converges: from 0.1 rad of initial error to below 2e-5 rad within 50 ms and
+/// below a micro-radian after 1 s, in every built-in scenario that does not diverge.
 #[test]
 fn observer_converges() {
-    for name in [
-        "paper-nominal",
-        "paper-disturbance-none",
-        "paper-disturbance-integral",
-        "paper-mismatch-integral",
-    ] {
-        let (_, rows, _) = run(name);
+    for name in nmpc_core::scenario::builtin_names() {
+        let (_, rows, out) = run(name);
+        if out.diverged_at.is_some() {
+            continue;
+        }
         let e0 = rows[0].observer_angle_error().abs().max();
         assert!(
             (e0 - 0.1).abs() < 1e-12,
@@ -177,7 +175,10 @@ fn observer_converges() {
 }
 
 /// The paper's literal P = 1e6 I in the Lyapunov estimator diverges: the simulation
-/// stops at the first diverged row and the assessment says so with its time.
+/// stops at the first diverged row and the assessment says so with its time. The time is
+/// pinned (0.094 s, README "Why the Lyapunov scenarios diverge": a real closed-loop pole of
+/// +31 to +73 /s growing from the start-up transient), so that another bug that also
+/// diverges, sooner or later, does not pass for this one.
 #[test]
 fn literal_lyapunov_p_diverges_and_is_reported() {
     for name in ["paper-disturbance-lyapunov", "paper-mismatch-lyapunov"] {
@@ -190,11 +191,128 @@ fn literal_lyapunov_p_diverges_and_is_reported() {
         assert!(rows[..k as usize]
             .iter()
             .all(|r| !r.diverged(s.bounds.divergence_limit)));
+        let t = s.time_of(k);
+        assert!(
+            (t - 0.094).abs() <= 1e-3,
+            "{name} diverged at {t} s, not 0.094 s"
+        );
         let mut a = nmpc_core::Assessor::new(s.bounds);
         rows.iter().for_each(|r| a.push(r));
         let a = a.finish();
         assert_eq!(a.status, Status::Diverged);
-        assert_eq!(a.diverged_at_s, Some(s.time_of(k)));
+        assert_eq!(a.diverged_at_s, Some(t));
+    }
+}
+
+/// Mean |e| over [2 s, 4 s] of a run that must not diverge.
+fn steady_error(name: &str) -> Vector<JOINTS> {
+    steady_error_of(&Scenario::load(name).unwrap())
+}
+
+fn steady_error_of(s: &Scenario) -> Vector<JOINTS> {
+    let mut rows = Vec::with_capacity(s.ticks as usize);
+    let out = simulate(s, |r| rows.push(*r));
+    assert_eq!(out.diverged_at, None, "{} diverged", s.file.name);
+    mean_abs_error(&rows, 2.0, 4.0)
+}
+
+/// The built-in scenario `name` with `from` replaced by `to` in its file.
+fn variant(name: &str, from: &str, to: &str) -> Scenario {
+    let text = nmpc_core::scenario::BUILTIN
+        .iter()
+        .find(|(n, _)| *n == name)
+        .unwrap()
+        .1;
+    assert!(text.contains(from), "{name} has no `{from}`");
+    Scenario::from_toml(&text.replace(from, to), &format!("{name} with {to}")).unwrap()
+}
+
+/// The uncompensated error divided by the compensated one, per joint.
+fn ratio(none: &Vector<JOINTS>, with: &Vector<JOINTS>) -> Vector<JOINTS> {
+    none.component_div(with)
+}
+
+/// Reading 1 of (35) (issue 11): P solved from (18) with the position-weighted
+/// Q = diag(1e12 I, I) is stable and reduces the steady error of `paper-disturbance-none`
+/// by at least 10x on joint 1 and 2x on joint 2 (an independent simulation gave about 24x
+/// and 4x), and Q = diag(1e13 I, I) by at least 2x and 5x (it gave about 3x and 11x). The
+/// error is reduced, not removed (fig. 5): it stays above 1 % of the uncompensated one,
+/// where (36) takes it below 1 %.
+#[test]
+fn lyapunov_p_from_18_with_position_weighted_q_reduces_the_steady_error() {
+    let none = steady_error("paper-disturbance-none");
+    let q18 = steady_error("paper-disturbance-lyapunov-q18");
+    let r = ratio(&none, &q18);
+    assert!(
+        r[0] >= 10.0 && r[1] >= 2.0,
+        "Q = diag(1e12 I, I): ratio {r}"
+    );
+    assert!(
+        q18.iter().zip(&none).all(|(e, n)| *e > 0.01 * n),
+        "{q18} vs {none}"
+    );
+    let q13 = steady_error_of(&variant(
+        "paper-disturbance-lyapunov-q18",
+        "q_position_diag = [1e12, 1e12]",
+        "q_position_diag = [1e13, 1e13]",
+    ));
+    let r = ratio(&none, &q13);
+    assert!(r[0] >= 2.0 && r[1] >= 5.0, "Q = diag(1e13 I, I): ratio {r}");
+}
+
+/// But that reduction is not the estimator learning b. Its slow loop (through the
+/// observer's velocity bias) has a time constant of seconds to minutes
+/// (d^2 / (P21 3.85e-7 - P22 ka / kb) with d the inertia along a direction: about 7 s at
+/// best), so in [0.5 s, 4 s] eta^ learns little of b; what sets eta^ is the start-up
+/// transient (0.1 rad of observer error integrated through P21). So eta^ is already more
+/// than 1 N m off zero at 0.45 s, before b is on, and with b negated (-10 N m) the same
+/// estimator reduces the error by less than 1.2x on each joint.
+#[test]
+fn lyapunov_p_from_18_reduction_comes_from_the_start_up_transient() {
+    let (_, rows, _) = run("paper-disturbance-lyapunov-q18");
+    let before_b = rows[4_500].eta;
+    assert!(
+        before_b.abs().max() > 1.0,
+        "eta^(0.45 s) = {before_b}, b = 0"
+    );
+    let neg = |name| {
+        variant(
+            name,
+            "torque_n_m = [10.0, 10.0]",
+            "torque_n_m = [-10.0, -10.0]",
+        )
+    };
+    let none = steady_error_of(&neg("paper-disturbance-none"));
+    let q18 = steady_error_of(&neg("paper-disturbance-lyapunov-q18"));
+    let r = ratio(&none, &q18);
+    assert!(r.max() < 1.2, "b = -10 N m: ratio {r}");
+}
+
+/// Reading 2 of (35) (issue 11): the paper's printed 2x2 P = 1e6 I acting on the position
+/// error (B^T P e^ = 1e6 e_q) is stable and reduces the steady error, less than reading 1
+/// (an independent simulation gave about 1.1x and 1.9x): at least 1.05x on joint 1 and 1.5x
+/// on joint 2, and not removed (above half of the uncompensated error on joint 1).
+#[test]
+fn lyapunov_paper_2x2_p_on_the_position_error_reduces_the_steady_error() {
+    let none = steady_error("paper-disturbance-none");
+    let p2 = steady_error("paper-disturbance-lyapunov-p2x2");
+    let r = ratio(&none, &p2);
+    assert!(r[0] >= 1.05 && r[1] >= 1.5, "ratio {r}");
+    assert!(p2[0] > 0.5 * none[0], "{p2} vs {none}");
+}
+
+/// Under the mismatch plant (payload, friction, b), both readings still reduce the steady
+/// error of the same plant without an estimator (`paper-mismatch-none`): by at least 1.2x
+/// on each joint.
+#[test]
+fn both_lyapunov_readings_reduce_the_error_under_mismatch() {
+    let none = steady_error("paper-mismatch-none");
+    for name in [
+        "paper-mismatch-lyapunov-q18",
+        "paper-mismatch-lyapunov-p2x2",
+    ] {
+        let r = ratio(&none, &steady_error(name));
+        assert!(r.min() >= 1.2, "{name}: ratio {r}");
     }
 }
 
