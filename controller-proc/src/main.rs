@@ -342,7 +342,8 @@ mod tests {
         let Step::Publish { output, .. } = c2.step(&e0, 0, None, None, fake_clock()) else {
             panic!("tick 0 not handled");
         };
-        // The first torque is about 2.7e7 N m on joint 1: clipped to the limit there only.
+        // The first torque, u_0, is about -6.3e6 N m on joint 1 and -1.9e6 N m on joint 2:
+        // clipped to the limit on joint 1 only.
         assert_eq!(output.clipped_mask, 0b01, "{output:?}");
         assert_eq!(output.u[0].abs(), 500.0);
         assert_eq!(c.step(&e0, 0, None, None, fake_clock()), Step::Stale);

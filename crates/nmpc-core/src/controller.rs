@@ -131,7 +131,9 @@ mod tests {
 
     #[test]
     fn first_torque_is_k1_times_the_observer_error() {
-        // DESIGN.md: the first torque is about 2.7e7 N m (0.1 rad of error times k1).
+        // u_0 = D0(q^) (-k1 0.1 + k2 qr') + G0(q^): about -6.3e6 N m on joint 1 and -1.9e6 on
+        // joint 2 (DESIGN.md's "first torque about 2.7e7 N m" is u_1, the peak, after the
+        // observer's first step; tests/paper.rs checks both on the simulation).
         let model = TwoLinkArm::paper_nominal();
         let c = Nmpc::<2> {
             gains: NmpcGains::from_horizon(1e-3),
@@ -158,7 +160,8 @@ mod tests {
             t.u,
             expect
         );
-        assert!(t.u.abs().max() > 1e6, "u0 = {}", t.u);
+        assert!((t.u[0] + 6.33e6).abs() < 0.01e6, "u0 = {}", t.u);
+        assert!((t.u[1] + 1.93e6).abs() < 0.01e6, "u0 = {}", t.u);
     }
 
     #[test]

@@ -57,8 +57,9 @@ pub struct RunReport {
     pub tracking_error: TrackingError,
     /// Observer error.
     pub observer_error: ObserverError,
-    /// Max |u| per joint over the whole run, N m (the first torque after start is
-    /// about 2.7e7 N m: 0.1 rad of observer error times k1).
+    /// Max |u| per joint over the whole run, N m (the start-up peak: with 0.1 rad of
+    /// observer error at t = 0, u_0 is about -6.3e6 N m on joint 1, and u_1, after the
+    /// observer's first step has swung v^ to about -570 rad/s, about 2.7e7 N m).
     pub max_torque_n_m: Vec<f64>,
     /// Max |u| per joint over the bounds window, N m.
     pub max_torque_window_n_m: Vec<f64>,

@@ -316,6 +316,31 @@ fn both_lyapunov_readings_reduce_the_error_under_mismatch() {
     }
 }
 
+/// The first torques (DESIGN.md's "about 2.7e7 N m" is the peak, not the first one): at
+/// t = 0 the observer is 0.1 rad off, so u_0 = D0(q^) (-k1 0.1 + k2 qr'(0)) + G0(q^), about
+/// -6.3e6 N m on joint 1 (-1.9e6 on joint 2). The observer's first step pulls q^ to about
+/// 0.01 rad and v^ to about -570 rad/s, so u_1 is about D0 k2 570, 2.7e7 N m on joint 1
+/// (8.2e6 on joint 2): the largest torque of the run.
+#[test]
+fn the_first_torques_are_u0_minus_6_3e6_and_the_peak_u1_2_7e7() {
+    let (s, rows, _) = run("paper-disturbance-none");
+    let (u0, u1) = (rows[0].u, rows[1].u);
+    let near = |x: f64, want: f64| (x - want).abs() <= 0.02 * want.abs();
+    assert!(near(u0[0], -6.3e6), "u_0 = {u0}");
+    assert!(near(u1[0], 2.7e7), "u_1 = {u1}");
+    let q = Vector::<JOINTS>::repeat(0.1);
+    let (k1, k2) = (s.controller.gains.k1, s.controller.gains.k2);
+    let dy = s.model.dynamics(&q, &Vector::zeros());
+    let dqr0 = Vector::<JOINTS>::new(1.0, 0.8);
+    let closed_form = dy.d * (Vector::repeat(-k1 * 0.1) + dqr0 * k2) + dy.g;
+    assert!(
+        (u0 - closed_form).abs().max() < 1e-6,
+        "{u0} vs {closed_form}"
+    );
+    let peak = rows.iter().map(|r| r.u.abs().max()).fold(0.0, f64::max);
+    assert_eq!(peak, u1.abs().max(), "u_1 is the peak");
+}
+
 #[test]
 fn simulation_is_deterministic() {
     let (_, a, _) = run("paper-mismatch-integral");

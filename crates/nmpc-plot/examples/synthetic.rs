@@ -9,7 +9,8 @@ use nmpc_core::{Row, Vector};
 use nmpc_plot::{plot_latency, plot_run, plot_series, LatencySeries, Window};
 
 /// A trajectory shaped like the paper's runs: sine tracking with a damped error, an observer
-/// converging in a millisecond, a 2.7e7 N m first torque, and a disturbance on 0.5..4 s.
+/// converging in a millisecond, a 2.7e7 N m start-up torque peak (at tick 0 here; the real
+/// runs peak at tick 1), and a disturbance on 0.5..4 s.
 fn synthetic_run(n: usize) -> Vec<Row<2>> {
     let h = 1e-4;
     let a = [1.0, 0.8];

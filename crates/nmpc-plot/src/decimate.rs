@@ -3,7 +3,7 @@
 //! A line through 600,000 points on a 700-pixel-wide panel is mostly overdraw. Per pixel
 //! column we keep the first, the smallest, the largest and the last point (the "M4"
 //! reduction): the drawn line covers exactly the pixels the full line would, so a one-sample
-//! spike (the first torque after start) survives. Non-finite points break the line.
+//! spike (the start-up torque peak) survives. Non-finite points break the line.
 
 /// One pixel column's extreme points, with their positions in the input for ordering.
 struct Bucket {

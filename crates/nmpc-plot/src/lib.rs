@@ -30,7 +30,7 @@ pub use series::{plot_series, plot_traces, plot_xy, TracePanel};
 pub const DIVERGENCE_LIMIT: f64 = 1e8;
 
 /// [`plot_run`] repeats a panel over t >= t0 + this (s) when the first moments dominate it
-/// (always for the torques, whose first value is about 2.7e7 N m).
+/// (always for the torques, whose first two values are about -6.3e6 and 2.7e7 N m, the peak).
 pub const ZOOM_AFTER_S: f64 = 0.01;
 
 /// A time window shaded on every time plot of [`plot_run`] (a fault window, the bounds

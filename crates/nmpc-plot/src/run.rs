@@ -40,7 +40,7 @@ enum Zoom {
     Never,
     /// When the first milliseconds dominate the range.
     Auto,
-    /// Always (the torques: the first one is about 2.7e7 N m).
+    /// Always (the torques: u_0 is about -6.3e6 N m and u_1, the peak, about 2.7e7 N m).
     Always,
 }
 
@@ -74,8 +74,8 @@ struct RunInfo<'a, const N: usize> {
 /// - `angles.png`: q_i with the reference qr_i, and below it the tracking error
 ///   e_i = q_i - qr_i;
 /// - `torques.png`: the applied torque u_i over the whole run (its caption names the peak),
-///   and below it over t >= t0 + 10 ms (the first torque after start is about 2.7e7 N m,
-///   the rest hundreds);
+///   and below it over t >= t0 + 10 ms (the first torques after start are about -6.3e6 and
+///   2.7e7 N m, the peak, the rest hundreds);
 /// - `observer_errors.png`: q_i - qhat_i and dq_i - dqhat_i;
 /// - `eta.png`: the disturbance estimate eta_i.
 ///

@@ -10,7 +10,8 @@ use nmpc_plot::{
     TracePanel, Window,
 };
 
-/// A damped sine tracking run of `n` rows at 10 kHz, with a first torque of 2.7e7 N m.
+/// A damped sine tracking run of `n` rows at 10 kHz, with a start-up torque peak of 2.7e7 N m
+/// (at tick 0 here; the real runs peak at tick 1).
 fn damped_sine(n: usize) -> Vec<Row<2>> {
     (0..n)
         .map(|k| {
