@@ -260,13 +260,15 @@ fn lyapunov_p_from_18_with_position_weighted_q_reduces_the_steady_error() {
     assert!(r[0] >= 2.0 && r[1] >= 5.0, "Q = diag(1e13 I, I): ratio {r}");
 }
 
-/// But that reduction is not the estimator learning b. Its slow loop (through the
-/// observer's velocity bias) has a time constant of seconds to minutes
-/// (d^2 / (P21 3.85e-7 - P22 ka / kb) with d the inertia along a direction: about 7 s at
-/// best), so in [0.5 s, 4 s] eta^ learns little of b; what sets eta^ is the start-up
-/// transient (0.1 rad of observer error integrated through P21). So eta^ is already more
-/// than 1 N m off zero at 0.45 s, before b is on, and with b negated (-10 N m) the same
-/// estimator reduces the error by less than 1.2x on each joint.
+/// But that reduction is not the estimator learning b. With b - eta^ held, the steady
+/// estimated errors are e^_q = (3.85e-7 - 1/kb) D0^-1 (b - eta^) and
+/// e^_v = -(ka/kb) D0^-1 (b - eta^), so (35) is the slow loop
+/// eta^' = (P21 3.75e-7 - P22 1e-4) D0^-2 (b - eta^) = 0.050 D0^-2 (b - eta^): a time
+/// constant d^2 / 0.050 for an eigenvalue d of D0, 4 to 11 s along D0's soft direction as q2
+/// swings and over an hour along its stiff one. In [0.5 s, 4 s] it learns little of b; what sets
+/// eta^ is the start-up transient (0.1 rad of observer error integrated through P21). So
+/// eta^ is already more than 1 N m off zero at 0.45 s, before b is on, and with b negated
+/// (-10 N m) the same estimator reduces the error by less than 1.2x on each joint.
 #[test]
 fn lyapunov_p_from_18_reduction_comes_from_the_start_up_transient() {
     let (_, rows, _) = run("paper-disturbance-lyapunov-q18");
