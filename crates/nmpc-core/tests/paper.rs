@@ -216,20 +216,35 @@ fn steady_error_of(s: &Scenario) -> Vector<JOINTS> {
     mean_abs_error(&rows, 2.0, 4.0)
 }
 
-/// The built-in scenario `name` with `from` replaced by `to` in its file.
-fn variant(name: &str, from: &str, to: &str) -> Scenario {
-    let text = nmpc_core::scenario::BUILTIN
+/// The built-in scenario `name` with each `from` replaced by its `to` in its file.
+fn variant(name: &str, edits: &[(&str, &str)]) -> Scenario {
+    let mut text = nmpc_core::scenario::BUILTIN
         .iter()
         .find(|(n, _)| *n == name)
         .unwrap()
-        .1;
-    assert!(text.contains(from), "{name} has no `{from}`");
-    Scenario::from_toml(&text.replace(from, to), &format!("{name} with {to}")).unwrap()
+        .1
+        .to_string();
+    for (from, to) in edits {
+        assert!(text.contains(from), "{name} has no `{from}`");
+        text = text.replace(from, to);
+    }
+    Scenario::from_toml(&text, &format!("{name} with {edits:?}")).unwrap()
 }
 
-/// The uncompensated error divided by the compensated one, per joint.
-fn ratio(none: &Vector<JOINTS>, with: &Vector<JOINTS>) -> Vector<JOINTS> {
-    none.component_div(with)
+/// The edit that negates the disturbance b = 10 N m.
+const B_NEGATED: (&str, &str) = ("torque_n_m = [10.0, 10.0]", "torque_n_m = [-10.0, -10.0]");
+/// The edit that starts the observer on the arm (no start-up error).
+const OBSERVER_EXACT: (&str, &str) = ("initial_q_rad = [0.1, 0.1]", "initial_q_rad = [0.0, 0.0]");
+/// The edit from Q = diag(1e12 I, I) to Q = diag(1e13 I, I).
+const Q_1E13: (&str, &str) = (
+    "q_position_diag = [1e12, 1e12]",
+    "q_position_diag = [1e13, 1e13]",
+);
+
+/// The uncompensated error divided by the compensated one, per joint, with `edits` made to
+/// both scenarios.
+fn ratio_to_none(none: &str, with: &str, edits: &[(&str, &str)]) -> Vector<JOINTS> {
+    steady_error_of(&variant(none, edits)).component_div(&steady_error_of(&variant(with, edits)))
 }
 
 /// Reading 1 of (35) (issue 11): P solved from (18) with the position-weighted
@@ -237,12 +252,14 @@ fn ratio(none: &Vector<JOINTS>, with: &Vector<JOINTS>) -> Vector<JOINTS> {
 /// by at least 10x on joint 1 and 2x on joint 2 (an independent simulation gave about 24x
 /// and 4x), and Q = diag(1e13 I, I) by at least 2x and 5x (it gave about 3x and 11x). The
 /// error is reduced, not removed (fig. 5): it stays above 1 % of the uncompensated one,
-/// where (36) takes it below 1 %.
+/// where (36) takes it below 1 %. Ten times the weight makes the slow loop ten times faster
+/// (see the next test): that one learns b, so it also reduces the error of the negated
+/// disturbance, by at least 2x per joint.
 #[test]
 fn lyapunov_p_from_18_with_position_weighted_q_reduces_the_steady_error() {
     let none = steady_error("paper-disturbance-none");
     let q18 = steady_error("paper-disturbance-lyapunov-q18");
-    let r = ratio(&none, &q18);
+    let r = none.component_div(&q18);
     assert!(
         r[0] >= 10.0 && r[1] >= 2.0,
         "Q = diag(1e12 I, I): ratio {r}"
@@ -251,24 +268,29 @@ fn lyapunov_p_from_18_with_position_weighted_q_reduces_the_steady_error() {
         q18.iter().zip(&none).all(|(e, n)| *e > 0.01 * n),
         "{q18} vs {none}"
     );
+    let q13 = steady_error_of(&variant("paper-disturbance-lyapunov-q18", &[Q_1E13]));
+    let r = none.component_div(&q13);
+    assert!(r[0] >= 2.0 && r[1] >= 5.0, "Q = diag(1e13 I, I): ratio {r}");
+    let none = steady_error_of(&variant("paper-disturbance-none", &[B_NEGATED]));
     let q13 = steady_error_of(&variant(
         "paper-disturbance-lyapunov-q18",
-        "q_position_diag = [1e12, 1e12]",
-        "q_position_diag = [1e13, 1e13]",
+        &[Q_1E13, B_NEGATED],
     ));
-    let r = ratio(&none, &q13);
-    assert!(r[0] >= 2.0 && r[1] >= 5.0, "Q = diag(1e13 I, I): ratio {r}");
+    let r = none.component_div(&q13);
+    assert!(r.min() >= 2.0, "Q = diag(1e13 I, I), b negated: ratio {r}");
 }
 
-/// But that reduction is not the estimator learning b. With b - eta^ held, the steady
-/// estimated errors are e^_q = (3.85e-7 - 1/kb) D0^-1 (b - eta^) and
+/// But at Q = diag(1e12 I, I) that reduction is not the estimator learning b. With b - eta^
+/// held, the steady estimated errors are e^_q = (3.85e-7 - 1/kb) D0^-1 (b - eta^) and
 /// e^_v = -(ka/kb) D0^-1 (b - eta^), so (35) is the slow loop
 /// eta^' = (P21 3.75e-7 - P22 1e-4) D0^-2 (b - eta^) = 0.050 D0^-2 (b - eta^): a time
-/// constant d^2 / 0.050 for an eigenvalue d of D0, 4 to 11 s along D0's soft direction as q2
-/// swings and over an hour along its stiff one. In [0.5 s, 4 s] it learns little of b; what sets
-/// eta^ is the start-up transient (0.1 rad of observer error integrated through P21). So
-/// eta^ is already more than 1 N m off zero at 0.45 s, before b is on, and with b negated
-/// (-10 N m) the same estimator reduces the error by less than 1.2x on each joint.
+/// constant d^2 / 0.050 for an eigenvalue d of D0, 4 to 11 s along D0's soft direction as
+/// q2 swings and over an hour along its stiff one. In [0.5 s, 4 s] it learns little of b;
+/// what sets eta^ is the start-up transient (0.1 rad of observer error integrated through
+/// P21). So eta^ is already more than 1 N m off zero at 0.45 s, before b is on; with b
+/// negated (-10 N m) the same estimator reduces the error by less than 1.2x on each joint;
+/// and with the observer starting on the arm (no start-up kick) by less than 2x (a time
+/// constant of 4.4 s at best leaves at least 57 % of b's error in [2 s, 4 s]: at most 1.8x).
 #[test]
 fn lyapunov_p_from_18_reduction_comes_from_the_start_up_transient() {
     let (_, rows, _) = run("paper-disturbance-lyapunov-q18");
@@ -277,30 +299,35 @@ fn lyapunov_p_from_18_reduction_comes_from_the_start_up_transient() {
         before_b.abs().max() > 1.0,
         "eta^(0.45 s) = {before_b}, b = 0"
     );
-    let neg = |name| {
-        variant(
-            name,
-            "torque_n_m = [10.0, 10.0]",
-            "torque_n_m = [-10.0, -10.0]",
-        )
-    };
-    let none = steady_error_of(&neg("paper-disturbance-none"));
-    let q18 = steady_error_of(&neg("paper-disturbance-lyapunov-q18"));
-    let r = ratio(&none, &q18);
-    assert!(r.max() < 1.2, "b = -10 N m: ratio {r}");
+    for (edit, most) in [(B_NEGATED, 1.2), (OBSERVER_EXACT, 2.0)] {
+        let r = ratio_to_none(
+            "paper-disturbance-none",
+            "paper-disturbance-lyapunov-q18",
+            &[edit],
+        );
+        assert!(r.max() < most, "{edit:?}: ratio {r}");
+    }
 }
 
 /// Reading 2 of (35) (issue 11): the paper's printed 2x2 P = 1e6 I acting on the position
 /// error (B^T P e^ = 1e6 e_q) is stable and reduces the steady error, less than reading 1
 /// (an independent simulation gave about 1.1x and 1.9x): at least 1.05x on joint 1 and 1.5x
-/// on joint 2, and not removed (above half of the uncompensated error on joint 1).
+/// on joint 2, and not removed (above half of the uncompensated error on joint 1). Unlike
+/// the (18) reading at Q = diag(1e12 I, I) it still reduces the error with b negated (at
+/// least 1.1x per joint): its slow loop (0.375 D0^-2) is 7.5 times faster and learns b.
 #[test]
 fn lyapunov_paper_2x2_p_on_the_position_error_reduces_the_steady_error() {
     let none = steady_error("paper-disturbance-none");
     let p2 = steady_error("paper-disturbance-lyapunov-p2x2");
-    let r = ratio(&none, &p2);
+    let r = none.component_div(&p2);
     assert!(r[0] >= 1.05 && r[1] >= 1.5, "ratio {r}");
     assert!(p2[0] > 0.5 * none[0], "{p2} vs {none}");
+    let r = ratio_to_none(
+        "paper-disturbance-none",
+        "paper-disturbance-lyapunov-p2x2",
+        &[B_NEGATED],
+    );
+    assert!(r.min() >= 1.1, "b = -10 N m: ratio {r}");
 }
 
 /// Under the mismatch plant (payload, friction, b), both readings still reduce the steady
@@ -313,7 +340,7 @@ fn both_lyapunov_readings_reduce_the_error_under_mismatch() {
         "paper-mismatch-lyapunov-q18",
         "paper-mismatch-lyapunov-p2x2",
     ] {
-        let r = ratio(&none, &steady_error(name));
+        let r = none.component_div(&steady_error(name));
         assert!(r.min() >= 1.2, "{name}: ratio {r}");
     }
 }
