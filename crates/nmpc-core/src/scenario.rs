@@ -815,6 +815,15 @@ pub(crate) enum Sign {
     Positive,
 }
 
+/// An optional `[estimator]` key, its value, and the kind (and, for lyapunov, the
+/// `p_source`) it belongs to.
+type KeyOwner<'a> = (
+    &'static str,
+    Option<&'a [f64]>,
+    EstimatorKind,
+    Option<PSource>,
+);
+
 pub(crate) struct Validator<'a> {
     pub(crate) source_name: &'a str,
 }
@@ -956,7 +965,7 @@ impl Validator<'_> {
     ) -> Result<EstimatorLaw<JOINTS>, ScenarioError> {
         let lyapunov = "kind = \"lyapunov\"";
         // Each optional key belongs to one kind (and, for lyapunov, one p_source).
-        let keys: [(&str, Option<&[f64]>, EstimatorKind, Option<PSource>); 6] = [
+        let keys: [KeyOwner; 6] = [
             (
                 "p_diag",
                 e.p_diag.as_deref(),
