@@ -815,14 +815,13 @@ pub(crate) enum Sign {
     Positive,
 }
 
-/// An optional `[estimator]` key, its value, and the kind (and, for lyapunov, the
-/// `p_source`) it belongs to.
-type KeyOwner<'a> = (
-    &'static str,
-    Option<&'a [f64]>,
-    EstimatorKind,
-    Option<PSource>,
-);
+/// What an optional `[estimator]` key belongs to: a kind, or (for the Lyapunov estimator)
+/// one `p_source`.
+#[derive(Clone, Copy)]
+enum KeyOwner {
+    Kind(EstimatorKind),
+    Source(PSource),
+}
 
 pub(crate) struct Validator<'a> {
     pub(crate) source_name: &'a str,
@@ -965,43 +964,18 @@ impl Validator<'_> {
     ) -> Result<EstimatorLaw<JOINTS>, ScenarioError> {
         let lyapunov = "kind = \"lyapunov\"";
         // Each optional key belongs to one kind (and, for lyapunov, one p_source).
-        let keys: [KeyOwner; 6] = [
-            (
-                "p_diag",
-                e.p_diag.as_deref(),
-                EstimatorKind::Lyapunov,
-                Some(PSource::Literal),
-            ),
-            (
-                "q_position_diag",
-                e.q_position_diag.as_deref(),
-                EstimatorKind::Lyapunov,
-                Some(PSource::Lyapunov18),
-            ),
-            (
-                "q_velocity_diag",
-                e.q_velocity_diag.as_deref(),
-                EstimatorKind::Lyapunov,
-                Some(PSource::Lyapunov18),
-            ),
-            (
-                "p_position_diag",
-                e.p_position_diag.as_deref(),
-                EstimatorKind::Lyapunov,
-                Some(PSource::PositionError),
-            ),
-            (
-                "gamma_diag",
-                e.gamma_diag.as_deref(),
-                EstimatorKind::Lyapunov,
-                None,
-            ),
-            (
-                "l_n_m_s_per_rad",
-                e.l_n_m_s_per_rad.as_deref(),
-                EstimatorKind::Integral,
-                None,
-            ),
+        use KeyOwner::{Kind, Source};
+        let (lyapunov_kind, integral) =
+            (Kind(EstimatorKind::Lyapunov), Kind(EstimatorKind::Integral));
+        let (literal, q18) = (Source(PSource::Literal), Source(PSource::Lyapunov18));
+        let position = Source(PSource::PositionError);
+        let keys = [
+            ("p_diag", &e.p_diag, literal),
+            ("q_position_diag", &e.q_position_diag, q18),
+            ("q_velocity_diag", &e.q_velocity_diag, q18),
+            ("p_position_diag", &e.p_position_diag, position),
+            ("gamma_diag", &e.gamma_diag, lyapunov_kind),
+            ("l_n_m_s_per_rad", &e.l_n_m_s_per_rad, integral),
         ];
         if let (Some(p), false) = (e.p_source, e.kind == EstimatorKind::Lyapunov) {
             return Err(self.invalid(
@@ -1010,9 +984,15 @@ impl Validator<'_> {
                 format!("applies only with {lyapunov}"),
             ));
         }
-        for (key, value, kind, source) in keys {
-            let Some(value) = value else { continue };
+        for (key, value, owner) in keys {
+            let Some(value) = value.as_deref() else {
+                continue;
+            };
             let key = format!("estimator.{key}");
+            let kind = match owner {
+                Kind(kind) => kind,
+                Source(_) => EstimatorKind::Lyapunov,
+            };
             if e.kind != kind {
                 let owner = match kind {
                     EstimatorKind::Lyapunov => lyapunov,
@@ -1024,7 +1004,7 @@ impl Validator<'_> {
                     format!("applies only with {owner}"),
                 ));
             }
-            if let (Some(want), Some(got)) = (source, e.p_source) {
+            if let (Source(want), Some(got)) = (owner, e.p_source) {
                 if want != got {
                     return Err(self.invalid(
                         &key,
