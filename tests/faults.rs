@@ -1,12 +1,16 @@
 //! Fault injection with the real processes: one test per shipped fault plan, each started by
-//! `launch run --faults NAME` on the default scenario (`paper-disturbance-integral`, cut to
-//! 3 s; every plan injects at 1.5 s).
+//! `launch run --faults NAME` (3 s; every plan injects at 1.5 s) on `scenarios/fault-tests.toml`:
+//! the default scenario with the fault tests' budget, bounds that no stall of the host breaks
+//! and a fault that is not recovered does.
 //!
 //! Pass/fail comes from the run's report (`report.json`, section `faults`), never from
 //! timing: the loop recovers (errors back within the scenario's bounds and the plant out of
 //! its safe state), no NaN or infinity ever reaches the plant's integrator, every seq gap is
-//! explained by a fault, and no shared memory of the run is left behind. These tests pin FIFO
-//! processes to one CPU: they run one at a time (nextest group `realtime`).
+//! explained by a fault, the bounds held outside the fault, and no shared memory of the run
+//! is left behind. A fault whose effect is counted exactly (the corrupt commands held) runs in
+//! lockstep, where no command is ever late: in realtime a host stall could make one of them a
+//! deadline miss instead. These tests pin FIFO processes: they run one at a time (nextest
+//! group `realtime`).
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -64,12 +68,36 @@ fn tail(s: &str, n: usize) -> String {
     lines[lines.len().saturating_sub(n)..].join("\n")
 }
 
-/// Runs a shipped plan for 3 s in realtime; checks that no shared memory is left behind.
-fn run_plan(plan: &str) -> FaultRun {
-    run_with(&["--faults", plan])
+/// The fault tests' scenario (see the module documentation).
+fn fault_scenario() -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scenarios/fault-tests.toml")
+        .display()
+        .to_string()
 }
 
-/// Runs `launch run` with `extra` arguments for 3 s in realtime (see [`run_plan`]).
+/// Runs a shipped plan for 3 s in realtime on the fault tests' scenario; checks that no shared
+/// memory is left behind.
+fn run_plan(plan: &str) -> FaultRun {
+    let scenario = fault_scenario();
+    run_with(&["--faults", plan, "--scenario", &scenario])
+}
+
+/// Runs a shipped plan for 3 s in lockstep on the fault tests' scenario.
+fn run_plan_lockstep(plan: &str) -> FaultRun {
+    let scenario = fault_scenario();
+    run_with(&[
+        "--faults",
+        plan,
+        "--scenario",
+        &scenario,
+        "--mode",
+        "lockstep",
+    ])
+}
+
+/// Runs `launch run` with `extra` arguments for 3 s (realtime unless they say otherwise; see
+/// [`run_plan`]).
 fn run_with(extra: &[&str]) -> FaultRun {
     let plan = extra.join(" ");
     require_loop_binaries();
@@ -109,26 +137,19 @@ fn run_with(extra: &[&str]) -> FaultRun {
 fn assert_recovered(r: &FaultRun, plan: &str) {
     let f = r.faults();
     let fault = r.fault();
-    // The bounds outside the fault: only a timing stall of this VM (a safe state no fault
-    // explains, which the report counts apart) may have broken them; then the run fails
-    // (exit 1, as it should), but not because of the fault.
     let b = &f["bounds_outside_faults"];
-    let stalled = r.u(b, "violating_after_timing_stalls") > 0;
     assert_eq!(
-        r.u(b, "unattributed_violating_ticks"),
-        0,
+        b["held"],
+        true,
         "{plan}: the bounds did not hold outside the fault: {b}\n{}",
         r.log()
     );
     assert_eq!(
         r.out.status.code(),
-        Some(if stalled { 1 } else { 0 }),
-        "{plan}: the run must pass (unless a timing stall broke the bounds: {b})\n{}",
+        Some(0),
+        "{plan}: the run must pass\n{}",
         r.log()
     );
-    if stalled {
-        eprintln!("{plan}: a timing stall of this machine broke the bounds outside the fault: {b}");
-    }
     assert_eq!(fault["recovered"], true, "{plan}: {fault}\n{}", r.log());
     assert_eq!(f["all_recovered"], true, "{plan}: {f}");
     assert_eq!(
@@ -143,11 +164,11 @@ fn assert_recovered(r: &FaultRun, plan: &str) {
         f["unexplained_gaps"]
     );
     let injected = r.u(fault, "injected_tick");
-    // Planned at 1.5 s = tick 15000 on the clock; a signal lands a few ms after it, more when
-    // this VM stalls the (normally scheduled) launcher, and it is placed on the tick the plant
-    // was in, a few before 15000 when the plant was catching up: the machine, not the loop.
+    // Planned at 1.5 s = tick 15000 on the clock; a signal lands a few ms after it (the
+    // launcher is normally scheduled), and it is placed on the tick the plant was in. In
+    // lockstep the faults the target injects itself are exact in ticks.
     assert!(
-        (14_900..16_000).contains(&injected),
+        (15_000..16_000).contains(&injected),
         "{plan}: injected at tick {injected}; supervisor.jsonl:\n{}",
         std::fs::read_to_string(r.dir.join("supervisor.jsonl")).unwrap_or_default()
     );
@@ -210,6 +231,25 @@ fn observer_stop_puts_the_plant_in_its_safe_state_and_out_again() {
 }
 
 #[test]
+fn a_stopped_plant_skips_what_fell_due_and_is_on_schedule_again_at_once() {
+    let r = run_plan("plant-stop");
+    assert_recovered(&r, "plant-stop");
+    let fault = r.fault();
+    assert_eq!(fault["detected_by"], "plant", "{fault}");
+    // 50 ms stopped: about 500 ticks fell due; each was run as skipped (a deadline miss,
+    // integrated with the held, then the safe torque), none awaited a command.
+    let skipped = &r.report["timing"]["skipped"];
+    let longest = r.u(skipped, "longest_stretch_ticks");
+    assert!((250..=1500).contains(&longest), "{skipped}");
+    assert!(r.u(fault, "deadline_misses") >= longest, "{fault}");
+    assert_eq!(r.u(fault, "restarts"), 0);
+    // Back on schedule: the tick after the stretch awaited its command again, and the run
+    // ends with every tick (no catch-up burst that falls behind for good).
+    assert_eq!(r.u(&r.report["run"], "n_ticks_completed"), 30_000);
+    assert_eq!(r.u(&r.faults()["unexplained_gaps"], "total"), 0);
+}
+
+#[test]
 fn observer_kill_and_restart_recovers() {
     let r = run_plan("observer-kill");
     assert_recovered(&r, "observer-kill");
@@ -245,14 +285,28 @@ fn observer_drop_holds_then_goes_safe_and_accounts_for_every_lost_estimate() {
 
 #[test]
 fn controller_corrupt_nan_is_held_and_never_integrated() {
-    let r = run_plan("controller-corrupt");
+    // Lockstep: each of the 5 NaN commands reaches the plant (none can be late) and is held.
+    let r = run_plan_lockstep("controller-corrupt");
     assert_recovered(&r, "controller-corrupt");
     let fault = r.fault();
+    assert_eq!(r.u(fault, "injected_tick"), 15_000, "{fault}");
     assert_eq!(r.u(fault, "invalid_commands"), 5, "{fault}");
     assert_eq!(fault["detected_by"], "plant", "{fault}");
     assert_eq!(r.u(fault, "detection_latency_ticks"), 0, "{fault}");
-    // (Its window runs to the end of the run: a stall of this VM elsewhere in it may put the
-    // plant in its safe state for a while, so no count of safe ticks is asserted here.)
+    assert_eq!(r.u(fault, "deadline_misses"), 0, "{fault}");
+    assert_eq!(r.u(fault, "safe_state_ticks"), 0, "{fault}");
+}
+
+#[test]
+fn controller_corrupt_in_realtime_is_never_integrated() {
+    // The same plan in realtime: a corrupt command that a stall of the host made late is a
+    // miss instead, so the count is at most 5; none is ever integrated.
+    let r = run_plan("controller-corrupt");
+    assert_recovered(&r, "controller-corrupt");
+    let fault = r.fault();
+    let invalid = r.u(fault, "invalid_commands");
+    assert!((1..=5).contains(&invalid), "{fault}");
+    assert_eq!(r.u(r.faults(), "nonfinite_applied"), 0);
 }
 
 #[test]
@@ -319,7 +373,8 @@ fn a_controller_killed_without_restart_leaves_the_plant_safe_and_the_fault_unrec
         "[[fault]]\nkind = \"kill\"\ntarget = \"controller\"\nstart_s = 1.5\n",
     )
     .unwrap();
-    let r = run_with(&["--faults", plan.to_str().unwrap()]);
+    let scenario = fault_scenario();
+    let r = run_with(&["--faults", plan.to_str().unwrap(), "--scenario", &scenario]);
     assert_eq!(r.out.status.code(), Some(1), "{}", r.log());
     let fault = r.fault();
     assert_eq!(fault["recovered"], false, "{fault}");
@@ -338,11 +393,7 @@ fn a_controller_killed_without_restart_leaves_the_plant_safe_and_the_fault_unrec
 fn a_scenario_can_carry_its_own_fault_plan() {
     let dir = tempfile::tempdir().unwrap();
     let scenario = dir.path().join("with-faults.toml");
-    let base = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../crates/nmpc-core/scenarios/paper-disturbance-integral.toml"),
-    )
-    .unwrap();
+    let base = std::fs::read_to_string(fault_scenario()).unwrap();
     std::fs::write(
         &scenario,
         format!(
@@ -350,7 +401,13 @@ fn a_scenario_can_carry_its_own_fault_plan() {
         ),
     )
     .unwrap();
-    let r = run_with(&["--scenario", scenario.to_str().unwrap()]);
+    // Lockstep: the 3 corrupt commands all reach the plant.
+    let r = run_with(&[
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--mode",
+        "lockstep",
+    ]);
     assert_eq!(r.out.status.code(), Some(0), "{}", r.log());
     let fault = r.fault();
     assert_eq!(fault["kind"], "corrupt");

@@ -38,8 +38,16 @@ pub fn require_loop_binaries() {
 pub fn launch(args: &[&str]) -> Output {
     Command::new(bin("launch"))
         .args(args)
+        // The built-in placement, whatever `launch bench` saved for this host: the tests
+        // check the design the project ships.
+        .env("NMPC_STATE_DIR", no_saved_placement())
         .output()
         .expect("running launch")
+}
+
+/// A directory without a saved placement (see [`launch`]).
+fn no_saved_placement() -> std::path::PathBuf {
+    std::env::temp_dir().join(format!("nmpc-no-placement-{}", std::process::id()))
 }
 
 /// A unique run id for this test process.

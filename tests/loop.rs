@@ -176,11 +176,23 @@ fn a_ten_second_realtime_run_completes_every_tick() {
     for h in [
         "wake_lateness_us",
         "observer_compute_us",
-        "controller_compute_us",
         "plant_integration_us",
     ] {
         assert_eq!(r["timing"][h]["count"], 100_000, "{h}");
     }
+    // The controller computes a torque for every tick but those it rejected (a stale
+    // estimate) or was not asked for (a skipped tick): their commands carry no compute time.
+    // (A rejection that also came late counts as a miss.)
+    let holds = &r["timing"]["hold_reasons"];
+    let not_computed =
+        holds["rejected"].as_u64().unwrap() + r["timing"]["deadline_misses"].as_u64().unwrap();
+    let computed = r["timing"]["controller_compute_us"]["count"]
+        .as_u64()
+        .unwrap();
+    assert!(
+        computed <= 100_000 && computed + not_computed >= 100_000,
+        "controller compute count {computed}, rejected or skipped {not_computed}: {holds}"
+    );
     for f in [
         "loop_latency.hgrm",
         "hop_measurement_observer.hgrm",

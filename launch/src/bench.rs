@@ -20,9 +20,14 @@ use crate::EXIT_USAGE;
 /// `launch bench` arguments.
 #[derive(clap::Args, Debug, Clone)]
 pub struct BenchArgs {
-    /// Length of each configuration's run.
-    #[arg(long, default_value = "30s", value_parser = parse_duration)]
+    /// Realtime per configuration, in all: split over the rounds.
+    #[arg(long, default_value = "60s", value_parser = parse_duration)]
     pub duration: Duration,
+    /// Rounds: every configuration, then cyclictest, runs once per round for
+    /// `duration / rounds`, so that a change of the host's load over the bench falls on every
+    /// configuration alike (their figures are the medians over the rounds).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=100))]
+    pub rounds: u32,
     /// The scenario each configuration runs.
     #[arg(long, default_value = nmpc_core::DEFAULT_SCENARIO)]
     pub scenario: String,
@@ -41,27 +46,34 @@ pub struct BenchArgs {
     pub no_save: bool,
 }
 
-/// The figures of one configuration.
+/// The percentiles a bench table gives, with their keys in `report.json`.
+const PERCENTILES: [&str; 6] = ["p50", "p90", "p99", "p99_9", "p99_99", "max"];
+
+/// The figures of one configuration over its rounds.
 #[derive(Debug, Clone, Serialize)]
 pub struct BenchRow {
     /// Configuration name.
     pub name: String,
     /// What it sets.
     pub description: String,
-    /// Exit code of the run.
-    pub exit_code: u8,
-    /// Ticks recorded.
+    /// Exit codes of its runs, one per round.
+    pub exit_codes: Vec<u8>,
+    /// Ticks recorded, all rounds.
     pub ticks: u64,
-    /// Loop latency percentiles, us: p50, p99, p99.9, p99.99, max.
+    /// Loop latency percentiles, us: the median over the rounds of each (`max`: the largest).
     pub loop_latency_us: BTreeMap<String, f64>,
-    /// Deadline misses.
+    /// Plant wake-up lateness percentiles, us, the same way.
+    pub wake_lateness_us: BTreeMap<String, f64>,
+    /// Deadline misses, all rounds.
     pub deadline_misses: u64,
-    /// Deadline misses per million ticks.
+    /// Of them, ticks skipped (the plant woke a period or more late).
+    pub skipped: u64,
+    /// Deadline misses per million ticks, all rounds.
     pub misses_per_million: f64,
-    /// CPU use per process, percent of one CPU over the run.
+    /// CPU use per process, percent of one CPU over its runs.
     pub cpu_percent: BTreeMap<String, f64>,
-    /// Where the run's outputs are.
-    pub dir: PathBuf,
+    /// Where each round's outputs are.
+    pub dirs: Vec<PathBuf>,
 }
 
 /// Runs the command.
@@ -75,8 +87,57 @@ pub fn run(args: &BenchArgs) -> ExitCode {
     }
 }
 
+/// One run's figures, before they are combined over the rounds.
+#[derive(Debug, Default)]
+struct RoundFigures {
+    exit_codes: Vec<u8>,
+    ticks: u64,
+    misses: u64,
+    skipped: u64,
+    loop_us: Vec<BTreeMap<String, f64>>,
+    late_us: Vec<BTreeMap<String, f64>>,
+    cpu_s: BTreeMap<String, f64>,
+    wall_s: f64,
+    dirs: Vec<PathBuf>,
+}
+
+fn percentiles_of(v: &serde_json::Value) -> BTreeMap<String, f64> {
+    PERCENTILES
+        .iter()
+        .filter_map(|k| Some((k.to_string(), v[*k].as_f64()?)))
+        .collect()
+}
+
+/// Per key the median over the rounds (`max`: the largest).
+fn combine(rounds: &[BTreeMap<String, f64>]) -> BTreeMap<String, f64> {
+    PERCENTILES
+        .iter()
+        .filter_map(|k| {
+            let mut v: Vec<f64> = rounds.iter().filter_map(|r| r.get(*k).copied()).collect();
+            if v.is_empty() {
+                return None;
+            }
+            v.sort_by(f64::total_cmp);
+            let x = if *k == "max" {
+                v[v.len() - 1]
+            } else {
+                v[v.len() / 2]
+            };
+            Some((k.to_string(), x))
+        })
+        .collect()
+}
+
 fn bench(args: &BenchArgs) -> Result<u8> {
-    let secs = args.duration.as_secs_f64();
+    let per_round = args.duration / args.rounds;
+    let secs = per_round.as_secs_f64();
+    if secs < 1.0 {
+        anyhow::bail!(
+            "--duration {:?} over {} rounds leaves {secs:.2} s per run: at least 1 s",
+            args.duration,
+            args.rounds
+        );
+    }
     let scenario = nmpc_core::Scenario::load(&args.scenario)
         .and_then(|s| s.with_duration(secs))
         .map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -95,6 +156,12 @@ fn bench(args: &BenchArgs) -> Result<u8> {
     if configs.is_empty() {
         anyhow::bail!("--only {:?} matches no configuration", args.only);
     }
+    let cyclictest = nmpc_soak::cyclictest::find_cyclictest();
+    if cyclictest.is_none() {
+        warn!(
+            "cyclictest is not installed (apt-get install rt-tests): no timer floor in the table"
+        );
+    }
     let _stress = if args.stress {
         Some(
             nmpc_soak::stress::start(&nmpc_soak::stress::StressConfig::default())
@@ -103,70 +170,89 @@ fn bench(args: &BenchArgs) -> Result<u8> {
     } else {
         None
     };
-    let mut rows = Vec::new();
-    for c in &configs {
-        info!(config = %c.name, seconds = secs, "bench configuration");
-        let cdir = dir.join(c.name);
-        nmpc_node::outputs::create_dir(&cdir)?;
-        let spec = LaunchSpec {
-            scenario: args.scenario.clone(),
-            duration: Some(secs),
-            mode: RunMode::Realtime,
-            plan: c.plan.clone(),
-            dir: cdir.clone(),
-            run: RunId::unique("b").context("making a run id")?,
-            no_plots: true,
-            monitor_extra: vec![],
-            plant_extra: vec![],
-            faults: faults.clone(),
-            faults_file: None,
-        };
-        let mut cpu: BTreeMap<String, f64> = BTreeMap::new();
-        let mut last_sample = std::time::Instant::now();
-        let outcome = launch_loop(&spec, &mut |children| {
-            if last_sample.elapsed() < Duration::from_millis(500) {
-                return;
-            }
-            last_sample = std::time::Instant::now();
-            for ch in children.iter().filter(|ch| ch.running) {
-                if let Ok(s) = nmpc_soak::procstat::sample(ch.pid) {
-                    cpu.insert(ch.name.to_string(), s.cpu_total_s());
+    let mut figures: Vec<RoundFigures> = configs.iter().map(|_| RoundFigures::default()).collect();
+    let mut floor_rounds: Vec<Floor> = Vec::new();
+    for round in 0..args.rounds {
+        for (c, fig) in configs.iter().zip(figures.iter_mut()) {
+            info!(config = %c.name, round = round + 1, rounds = args.rounds, seconds = secs, "bench configuration");
+            let cdir = dir.join(c.name).join(format!("round-{}", round + 1));
+            nmpc_node::outputs::create_dir(&cdir)?;
+            let spec = LaunchSpec {
+                scenario: args.scenario.clone(),
+                duration: Some(secs),
+                mode: RunMode::Realtime,
+                plan: c.plan.clone(),
+                dir: cdir.clone(),
+                run: RunId::unique("b").context("making a run id")?,
+                no_plots: true,
+                monitor_extra: vec![],
+                plant_extra: vec![],
+                faults: faults.clone(),
+                faults_file: None,
+            };
+            let mut cpu: BTreeMap<String, f64> = BTreeMap::new();
+            let mut last_sample = std::time::Instant::now();
+            let outcome = launch_loop(&spec, &mut |children| {
+                if last_sample.elapsed() < Duration::from_millis(500) {
+                    return;
                 }
+                last_sample = std::time::Instant::now();
+                for ch in children.iter().filter(|ch| ch.running) {
+                    if let Ok(s) = nmpc_soak::procstat::sample(ch.pid) {
+                        cpu.insert(ch.name.to_string(), s.cpu_total_s());
+                    }
+                }
+            })?;
+            let report: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(cdir.join("report.json"))
+                    .with_context(|| format!("{}/report.json", cdir.display()))?,
+            )?;
+            let t = &report["timing"];
+            fig.exit_codes.push(outcome.code);
+            fig.ticks += report["ticks_recorded"].as_u64().unwrap_or(0);
+            fig.misses += t["deadline_misses"].as_u64().unwrap_or(0);
+            fig.skipped += t["skipped"]["ticks"].as_u64().unwrap_or(0);
+            fig.loop_us.push(percentiles_of(&t["loop_latency_us"]));
+            fig.late_us.push(percentiles_of(&t["wake_lateness_us"]));
+            for (k, v) in cpu {
+                *fig.cpu_s.entry(k).or_default() += v;
             }
-        })?;
-        let report: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(cdir.join("report.json"))
-                .with_context(|| format!("{}/report.json", cdir.display()))?,
-        )?;
-        let t = &report["timing"];
-        let lat = &t["loop_latency_us"];
-        let ticks = report["ticks_recorded"].as_u64().unwrap_or(0);
-        let misses = t["deadline_misses"].as_u64().unwrap_or(0);
-        let wall = outcome.wall.as_secs_f64();
-        rows.push(BenchRow {
+            fig.wall_s += outcome.wall.as_secs_f64();
+            fig.dirs.push(cdir);
+        }
+        if let Some(prog) = &cyclictest {
+            if let Some(f) = cyclictest_floor(prog, per_round) {
+                floor_rounds.push(f);
+            }
+        }
+    }
+    let rows: Vec<BenchRow> = configs
+        .iter()
+        .zip(figures)
+        .map(|(c, f)| BenchRow {
             name: c.name.to_string(),
             description: c.description.clone(),
-            exit_code: outcome.code,
-            ticks,
-            loop_latency_us: ["p50", "p90", "p99", "p99_9", "p99_99", "max"]
-                .iter()
-                .filter_map(|k| Some((k.to_string(), lat[*k].as_f64()?)))
-                .collect(),
-            deadline_misses: misses,
-            misses_per_million: if ticks > 0 {
-                misses as f64 * 1e6 / ticks as f64
+            exit_codes: f.exit_codes,
+            ticks: f.ticks,
+            loop_latency_us: combine(&f.loop_us),
+            wake_lateness_us: combine(&f.late_us),
+            deadline_misses: f.misses,
+            skipped: f.skipped,
+            misses_per_million: if f.ticks > 0 {
+                f.misses as f64 * 1e6 / f.ticks as f64
             } else {
                 f64::NAN
             },
-            cpu_percent: cpu
+            cpu_percent: f
+                .cpu_s
                 .into_iter()
-                .map(|(k, v)| (k, 100.0 * v / wall))
+                .map(|(k, v)| (k, 100.0 * v / f.wall_s.max(1e-9)))
                 .collect(),
-            dir: cdir,
-        });
-    }
-    let floor = cyclictest_floor(args.duration.min(Duration::from_secs(30)));
-    write_outputs(&dir, &rows, floor.as_ref())?;
+            dirs: f.dirs,
+        })
+        .collect();
+    let floor = Floor::combine(&floor_rounds);
+    write_outputs(&dir, args, &rows, floor.as_ref())?;
     if let Some(b) = best(&rows) {
         let whole = args.only.is_empty() && !args.stress;
         match (whole, args.no_save, crate::placement::saved_placement_path()) {
@@ -183,7 +269,7 @@ fn bench(args: &BenchArgs) -> Result<u8> {
                         unix_time_s: std::time::SystemTime::now()
                             .duration_since(std::time::UNIX_EPOCH)
                             .map_or(0, |d| d.as_secs()),
-                        duration_s: secs,
+                        duration_s: args.duration.as_secs_f64(),
                         misses_per_million: b.misses_per_million,
                         loop_p50_us: b.loop_latency_us.get("p50").copied().unwrap_or(f64::NAN),
                         loop_p99_us: b.loop_latency_us.get("p99").copied().unwrap_or(f64::NAN),
@@ -206,30 +292,63 @@ fn bench(args: &BenchArgs) -> Result<u8> {
     Ok(0)
 }
 
-/// cyclictest's percentiles on the loop's CPU, when it is installed.
-fn cyclictest_floor(duration: Duration) -> Option<BTreeMap<String, f64>> {
-    let Some(prog) = nmpc_soak::cyclictest::find_cyclictest() else {
-        warn!(
-            "cyclictest is not installed (apt-get install rt-tests): no timer floor in the table"
-        );
-        return None;
-    };
+/// cyclictest's figures of one round on the plant's CPU (the last): the timer floor.
+#[derive(Debug, Clone, Serialize)]
+pub struct Floor {
+    /// Percentiles, us (`p50`, `p99`, `p99_9`, `p99_99`, `max`).
+    pub percentiles_us: BTreeMap<String, f64>,
+    /// Wake-ups, and how many of them were a period (100 us) or more late: what a plant with
+    /// nothing else to do would have had to skip.
+    pub samples: u64,
+    /// See [`Floor::samples`].
+    pub late_by_a_period: u64,
+}
+
+impl Floor {
+    /// The medians over the rounds (`max`: the largest), the counts summed.
+    fn combine(rounds: &[Floor]) -> Option<Floor> {
+        if rounds.is_empty() {
+            return None;
+        }
+        let per: Vec<_> = rounds.iter().map(|f| f.percentiles_us.clone()).collect();
+        Some(Floor {
+            percentiles_us: combine(&per),
+            samples: rounds.iter().map(|f| f.samples).sum(),
+            late_by_a_period: rounds.iter().map(|f| f.late_by_a_period).sum(),
+        })
+    }
+
+    /// Wake-ups a period or more late per million.
+    pub fn late_per_million(&self) -> f64 {
+        self.late_by_a_period as f64 * 1e6 / self.samples.max(1) as f64
+    }
+}
+
+fn cyclictest_floor(prog: &Path, duration: Duration) -> Option<Floor> {
     let mut cfg = nmpc_soak::cyclictest::CyclictestConfig::for_duration(duration);
     cfg.affinity = Some(available_cpus().saturating_sub(1));
+    // Wide enough that the tail is inside it (a stall of the host is milliseconds).
+    cfg.histogram_us = 20_000;
     info!(
         seconds = duration.as_secs_f64(),
         "cyclictest for the timer floor"
     );
-    match nmpc_soak::cyclictest::run_cyclictest(&prog, &cfg) {
+    match nmpc_soak::cyclictest::run_cyclictest(prog, &cfg) {
         Ok(run) => {
-            let p = &run.result.combined.percentiles;
-            Some(BTreeMap::from([
-                ("p50".to_string(), p.p50_us),
-                ("p99".to_string(), p.p99_us),
-                ("p99_9".to_string(), p.p999_us),
-                ("p99_99".to_string(), p.p9999_us),
-                ("max".to_string(), p.max_us),
-            ]))
+            let c = &run.result.combined;
+            let p = &c.percentiles;
+            let late = c.buckets.iter().skip(100).sum::<u64>() + c.overflows;
+            Some(Floor {
+                percentiles_us: BTreeMap::from([
+                    ("p50".to_string(), p.p50_us),
+                    ("p99".to_string(), p.p99_us),
+                    ("p99_9".to_string(), p.p999_us),
+                    ("p99_99".to_string(), p.p9999_us),
+                    ("max".to_string(), p.max_us),
+                ]),
+                samples: c.samples,
+                late_by_a_period: late,
+            })
         }
         Err(e) => {
             warn!("cyclictest failed: {e}");
@@ -258,17 +377,28 @@ pub fn best(rows: &[BenchRow]) -> Option<&BenchRow> {
 
 fn write_outputs(
     dir: &Path,
+    args: &BenchArgs,
     rows: &[BenchRow],
-    floor: Option<&BTreeMap<String, f64>>,
+    floor: Option<&Floor>,
 ) -> Result<()> {
     let f = |m: &BTreeMap<String, f64>, k: &str| {
         m.get(k).map_or("-".to_string(), |v| format!("{v:.1}"))
     };
+    let host = Host::this();
     let mut md = String::new();
-    let _ = writeln!(md, "| configuration | p50 us | p99 us | p99.9 us | p99.99 us | max us | misses per million | CPU % (plant / observer / controller / monitor) |");
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(
+        md,
+        "Host: {host}. Each configuration ran {:.0} s of realtime in {} rounds of {:.0} s, interleaved with cyclictest on CPU {} (percentiles: the median over the rounds; max: the largest).\n",
+        args.duration.as_secs_f64(),
+        args.rounds,
+        (args.duration / args.rounds).as_secs_f64(),
+        available_cpus().saturating_sub(1)
+    );
+    let _ = writeln!(md, "| configuration | loop p50 us | p99 us | p99.9 us | p99.99 us | max us | misses per million (skipped) | wake lateness p50 / p99 / max us | CPU % (plant / observer / controller / monitor) |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
     for r in rows {
         let l = &r.loop_latency_us;
+        let w = &r.wake_lateness_us;
         let cpu = ["plant", "observer", "controller", "monitor"]
             .iter()
             .map(|p| {
@@ -280,7 +410,7 @@ fn write_outputs(
             .join(" / ");
         let _ = writeln!(
             md,
-            "| {} | {} | {} | {} | {} | {} | {:.0} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {:.0} ({:.0}) | {} / {} / {} | {} |",
             r.name,
             f(l, "p50"),
             f(l, "p99"),
@@ -288,18 +418,24 @@ fn write_outputs(
             f(l, "p99_99"),
             f(l, "max"),
             r.misses_per_million,
+            r.skipped as f64 * 1e6 / r.ticks.max(1) as f64,
+            f(w, "p50"),
+            f(w, "p99"),
+            f(w, "max"),
             cpu
         );
     }
     if let Some(fl) = floor {
+        let p = &fl.percentiles_us;
         let _ = writeln!(
             md,
-            "| cyclictest (timer floor, wake-up latency) | {} | {} | {} | {} | {} | - | - |",
-            f(fl, "p50"),
-            f(fl, "p99"),
-            f(fl, "p99_9"),
-            f(fl, "p99_99"),
-            f(fl, "max")
+            "| cyclictest (timer floor, wake-up latency) | {} | {} | {} | {} | {} | ({:.0} wake-ups a period late) | - | - |",
+            f(p, "p50"),
+            f(p, "p99"),
+            f(p, "p99_9"),
+            f(p, "p99_99"),
+            f(p, "max"),
+            fl.late_per_million()
         );
     }
     let _ = writeln!(md);
@@ -313,9 +449,22 @@ fn write_outputs(
             b.name
         );
     }
+    let default = crate::placement::builtin_default(available_cpus()).name;
+    if let (Some(d), Some(fl)) = (rows.iter().find(|r| r.name == default), floor) {
+        for line in targets(d, fl) {
+            let _ = writeln!(md, "{line}");
+        }
+    }
     std::fs::write(dir.join("bench.md"), &md)
         .with_context(|| format!("writing {}/bench.md", dir.display()))?;
-    let json = serde_json::json!({ "configurations": rows, "cyclictest_us": floor, "best": best(rows).map(|b| &b.name) });
+    let json = serde_json::json!({
+        "host": host,
+        "duration_s": args.duration.as_secs_f64(),
+        "rounds": args.rounds,
+        "configurations": rows,
+        "cyclictest": floor,
+        "best": best(rows).map(|b| &b.name),
+    });
     std::fs::write(dir.join("bench.json"), serde_json::to_string_pretty(&json)?)
         .with_context(|| format!("writing {}/bench.json", dir.display()))?;
     let pct = [
@@ -341,7 +490,7 @@ fn write_outputs(
             name: "cyclictest".into(),
             percentiles: pct
                 .iter()
-                .filter_map(|(k, p)| Some((*p, *fl.get(*k)?)))
+                .filter_map(|(k, p)| Some((*p, *fl.percentiles_us.get(*k)?)))
                 .collect(),
         });
     }
@@ -358,4 +507,44 @@ fn write_outputs(
     print!("{md}");
     println!("output   {}", dir.display());
     Ok(())
+}
+
+/// The targets for the default design against the same bench's cyclictest, one line
+/// each with its verdict: loop p50 at most 3x cyclictest's p50, loop p99 at most cyclictest's
+/// p99 + 30 us, at most 100 misses per million, wake lateness under 5 ms.
+pub fn targets(d: &BenchRow, fl: &Floor) -> Vec<String> {
+    let get = |m: &BTreeMap<String, f64>, k: &str| m.get(k).copied().unwrap_or(f64::NAN);
+    let (p50, p99) = (
+        get(&d.loop_latency_us, "p50"),
+        get(&d.loop_latency_us, "p99"),
+    );
+    let (c50, c99) = (
+        get(&fl.percentiles_us, "p50"),
+        get(&fl.percentiles_us, "p99"),
+    );
+    let late_max = get(&d.wake_lateness_us, "max");
+    let mark = |ok: bool| if ok { "met" } else { "NOT met" };
+    vec![
+        format!("\nTargets for the default `{}`:", d.name),
+        format!(
+            "- loop p50 {p50:.1} us <= 3 x cyclictest p50 {c50:.1} us = {:.1} us: {}",
+            3.0 * c50,
+            mark(p50 <= 3.0 * c50)
+        ),
+        format!(
+            "- loop p99 {p99:.1} us <= cyclictest p99 {c99:.1} us + 30 us = {:.1} us: {}",
+            c99 + 30.0,
+            mark(p99 <= c99 + 30.0)
+        ),
+        format!(
+            "- misses {:.0} per million <= 100: {} (cyclictest alone woke a period or more late {:.0} times per million)",
+            d.misses_per_million,
+            mark(d.misses_per_million <= 100.0),
+            fl.late_per_million()
+        ),
+        format!(
+            "- max wake lateness {late_max:.0} us < 5000 us: {}",
+            mark(late_max < 5000.0)
+        ),
+    ]
 }

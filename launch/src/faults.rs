@@ -41,6 +41,7 @@ pub const SHIPPED: &[(&str, &str)] = &[
         include_str!("../faults/observer-stop.toml"),
     ),
     ("monitor-kill", include_str!("../faults/monitor-kill.toml")),
+    ("plant-stop", include_str!("../faults/plant-stop.toml")),
     (
         "controller-delay",
         include_str!("../faults/controller-delay.toml"),

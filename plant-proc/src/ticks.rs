@@ -630,7 +630,7 @@ mod tests {
         assert_eq!(plan.skip_after_ns(), 1_000_000);
         // Realtime: the loop's budget from when measurement k was published (tick 3 is due at
         // 1_300_000)...
-        assert_eq!(plan.command_deadline(3, 1_310_000), 1_390_000);
+        assert_eq!(plan.command_deadline(3, 1_300_000), 1_380_000);
         // ...but never into the next period: the wait ends 15 us before tick 4 is due.
         assert_eq!(plan.next_tick_reserve_ns(), 15_000);
         assert_eq!(plan.command_deadline(3, 1_330_000), 1_385_000);

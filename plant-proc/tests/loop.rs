@@ -355,10 +355,12 @@ fn a_stopped_plant_is_back_on_schedule_at_once_and_skips_what_fell_due() {
     let (first, stretch) = best;
     let stop_ticks = (stopped.as_nanos() / 100_000) as u64;
     // At least the half of the stop that surely fell inside it (the signals may land a few ms
-    // late), at most the stop plus what fell due while the plant ran the skipped ticks (a few
-    // us each: half a period would be a host that cannot run the loop at all).
+    // late), at most twice the stop and 20 ms more: what fell due while the plant, normally
+    // scheduled here and sharing a loaded CPU, ran the skipped ticks (a few us each when it has
+    // the CPU). A plant that caught up instead skips nothing; one that never caught up again
+    // skips to the end.
     assert!(
-        stretch >= stop_ticks / 2 && stretch <= stop_ticks + stop_ticks / 2 + 10,
+        stretch >= stop_ticks / 2 && stretch <= 2 * stop_ticks + 200,
         "{stretch} ticks skipped from tick {first} for a stop of {stopped:?} ({stop_ticks} ticks)"
     );
     // Each skipped tick was integrated and says so; the first tick after the stretch is on

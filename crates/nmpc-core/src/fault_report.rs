@@ -39,7 +39,10 @@
 //!   Ticks whose errors are unknown (no row: truth or estimate missing) do not count against
 //!   it, but `r` itself is a tick with known errors. Without such a stretch the fault did not
 //!   recover and `recovered_tick` is `None`. A relapse after the confirmed stretch is not
-//!   this fault's: it shows as a violation of the bounds outside the faults (below).
+//!   this fault's: it shows as a violation of the bounds outside the faults (below). The ticks
+//!   of a safe-state episode that the plant's own stall led into (skipped ticks among the
+//!   ticks without a valid command before it: the host's doing, counted as a timing stall)
+//!   neither break nor confirm a recovery.
 //! - A killed plant never recovers: the run ended with it.
 //! - **safe state entered / left**: the first tick of the window with the plant in its safe
 //!   state, and the first tick after it with the plant out of it.
@@ -447,6 +450,33 @@ struct Run<'a> {
     n: u64,
     monitor_start: u64,
     t0_ns: Option<u64>,
+    /// Per tick: in a safe-state episode that skipped ticks led into (see [`stall_safe`]).
+    stall_safe: Vec<bool>,
+}
+
+/// Per record: whether it is a tick of a safe-state episode that the plant's own stall led
+/// into: the ticks without a valid command just before the episode (and its first) include a
+/// skipped one (the plant woke a period or more late, the host's doing, not a fault's).
+fn stall_safe(records: &[TickRecord]) -> Vec<bool> {
+    let mut out = vec![false; records.len()];
+    let mut streak_skipped = false;
+    let mut episode_is_stall = false;
+    let mut was_safe = false;
+    for (k, r) in records.iter().enumerate() {
+        let arrived = r.arrived(Topic::Truth);
+        if arrived && r.hold == HoldReason::Applied {
+            streak_skipped = false;
+        } else if arrived && r.hold == HoldReason::Skipped {
+            streak_skipped = true;
+        }
+        let safe = r.safe();
+        if safe && !was_safe {
+            episode_is_stall = streak_skipped;
+        }
+        out[k] = safe && episode_is_stall;
+        was_safe = safe;
+    }
+    out
 }
 
 /// An event more than this many ticks before its due tick is placed on the due tick (a
@@ -598,6 +628,7 @@ pub fn analyze(
         n: span.n_ticks,
         monitor_start: span.monitor_start.min(span.n_ticks),
         t0_ns: span.t0_ns,
+        stall_safe: stall_safe(records),
     };
     let injected: Vec<(u64, bool)> = plan
         .faults
@@ -948,6 +979,16 @@ fn recovery(run: &Run<'_>, from: u64, b: u64, notes: &mut Vec<String>) -> Option
     let mut last_bad = None;
     for k in from..b {
         let rec = run.rec(k);
+        // A safe state the plant's own stall led into is the host's, not this fault's: its
+        // ticks neither break nor confirm the recovery (the run counts them as timing stalls).
+        let stall = usize::try_from(k)
+            .ok()
+            .and_then(|i| run.stall_safe.get(i))
+            .copied()
+            .unwrap_or(false);
+        if stall {
+            continue;
+        }
         if rec.safe() || (rec.errors_known() && !run.errors_ok(k)) {
             candidate = None;
             known = 0;

@@ -202,6 +202,74 @@ impl FollowerStats {
     }
 }
 
+/// Runs `step` on one input and publishes what it made.
+fn handle<In: Message, Out: Message>(
+    ports: &FollowerPorts<'_, '_, In, Out>,
+    stats: &mut FollowerStats,
+    last: &mut Option<Header>,
+    input: &In,
+    step: &mut impl FnMut(&In, u64, Option<&Control>) -> Step<Out>,
+) -> Result<(), IpcError> {
+    let received_ns = now_ns();
+    *last = Some(*input.header());
+    match step(input, received_ns, stats.start.as_ref()) {
+        Step::Publish {
+            output,
+            compute_ns,
+            missed,
+        } => {
+            // A skipped tick's output is for the record: nobody waits for it.
+            if output.header().is_skipped() {
+                ports.output.publish_quiet(&output)?;
+            } else {
+                ports.output.publish(&output)?;
+            }
+            stats.handled += 1;
+            stats.missed += missed;
+            stats.compute.record(compute_ns);
+        }
+        Step::WarmUp(output) => {
+            ports.output.publish(&output)?;
+            stats.warmup += 1;
+        }
+        Step::Invalid => stats.invalid += 1,
+        Step::Stale => stats.stale += 1,
+        Step::Withheld => stats.withheld += 1,
+        Step::Record(output) => {
+            ports.output.publish_quiet(&output)?;
+            stats.unanswered += 1;
+        }
+    }
+    Ok(())
+}
+
+/// How long a stopped follower waits for the inputs of the ticks the plant completed.
+pub const FINISH_WAIT_NS: u64 = 200_000_000;
+
+/// After the plant's stop after `n_ticks` ticks: handles the inputs still coming for ticks
+/// below `n_ticks` (the stage before this one may be finishing its last one), for at most
+/// [`FINISH_WAIT_NS`], so that every completed tick has its output on the topic.
+fn finish_inputs<In: Message, Out: Message>(
+    ports: &FollowerPorts<'_, '_, In, Out>,
+    stats: &mut FollowerStats,
+    last: &mut Option<Header>,
+    n_ticks: u64,
+    step: &mut impl FnMut(&In, u64, Option<&Control>) -> Step<Out>,
+) -> Result<(), IpcError> {
+    let until = now_ns().saturating_add(FINISH_WAIT_NS);
+    let done = |last: &Option<Header>| {
+        n_ticks == 0 || last.is_some_and(|h| h.is_run_tick() && h.seq.saturating_add(1) >= n_ticks)
+    };
+    while !done(last) && now_ns() < until {
+        match ports.input.try_recv()? {
+            Some(input) => handle(ports, stats, last, &input, step)?,
+            None if ports.input.publisher_count() == 0 => break,
+            None => std::thread::sleep(std::time::Duration::from_micros(100)),
+        }
+    }
+    Ok(())
+}
+
 /// Runs the follower loop: `step(input, received_ns, start)` for every input sample
 /// (`start`: the plant's `Control::start` once seen), publishing what it returns, until a
 /// stop, an abort, a termination request or a vanished plant.
@@ -230,37 +298,8 @@ pub fn follow<In: Message, Out: Message>(
     let mut released_for: Option<u64> = None;
     loop {
         while let Some(input) = ports.input.try_recv()? {
-            let received_ns = now_ns();
             started = true;
-            last = Some(*input.header());
-            match step(&input, received_ns, stats.start.as_ref()) {
-                Step::Publish {
-                    output,
-                    compute_ns,
-                    missed,
-                } => {
-                    // A skipped tick's output is for the record: nobody waits for it.
-                    if output.header().is_skipped() {
-                        ports.output.publish_quiet(&output)?;
-                    } else {
-                        ports.output.publish(&output)?;
-                    }
-                    stats.handled += 1;
-                    stats.missed += missed;
-                    stats.compute.record(compute_ns);
-                }
-                Step::WarmUp(output) => {
-                    ports.output.publish(&output)?;
-                    stats.warmup += 1;
-                }
-                Step::Invalid => stats.invalid += 1,
-                Step::Stale => stats.stale += 1,
-                Step::Withheld => stats.withheld += 1,
-                Step::Record(output) => {
-                    ports.output.publish_quiet(&output)?;
-                    stats.unanswered += 1;
-                }
-            }
+            handle(ports, stats, &mut last, &input, &mut step)?;
         }
         while let Some(c) = ports.control.try_recv()? {
             match control_event(&c) {
@@ -276,7 +315,12 @@ pub fn follow<In: Message, Out: Message>(
                     schedule = Some(Schedule::of_start(&c));
                     stats.start = Some(c);
                 }
-                ControlEvent::Stop { n_ticks } => return Ok(FollowerEnd::Stopped { n_ticks }),
+                ControlEvent::Stop { n_ticks } => {
+                    // Answer every tick the plant completed before leaving: its last input may
+                    // still be on its way (the stage before this one finishing it too).
+                    finish_inputs(ports, stats, &mut last, n_ticks, &mut step)?;
+                    return Ok(FollowerEnd::Stopped { n_ticks });
+                }
                 ControlEvent::Abort { n_ticks } => return Ok(FollowerEnd::Aborted { n_ticks }),
                 ControlEvent::Unknown => stats.unknown_control += 1,
             }

@@ -328,16 +328,18 @@ mod tests {
         ));
     }
 
+    /// Needs the permission to use SCHED_FIFO (root or CAP_SYS_NICE), as the real-time loop
+    /// does: without it this test fails and says so.
     #[test]
-    fn fifo_either_works_or_is_refused_with_os_error() {
+    fn fifo_is_set_and_left() {
         // Run in a scratch thread so the test harness thread keeps its policy.
-        std::thread::spawn(|| match set_fifo(1) {
-            Ok(()) => {
-                assert_eq!(current_scheduler().unwrap(), SchedPolicy::Fifo(1));
-                set_normal().unwrap();
-                assert_eq!(current_scheduler().unwrap(), SchedPolicy::Other);
-            }
-            Err(e) => assert_eq!(e.raw_os_error(), Some(libc::EPERM), "{e}"),
+        std::thread::spawn(|| {
+            set_fifo(1).unwrap_or_else(|e| {
+                panic!("this test needs SCHED_FIFO (root or CAP_SYS_NICE): {e}")
+            });
+            assert_eq!(current_scheduler().unwrap(), SchedPolicy::Fifo(1));
+            set_normal().unwrap();
+            assert_eq!(current_scheduler().unwrap(), SchedPolicy::Other);
         })
         .join()
         .unwrap();
@@ -396,18 +398,18 @@ mod tests {
         .unwrap();
     }
 
+    /// Needs write access to /dev/cpu_dma_latency (root), as the launcher has: without it
+    /// this test fails and says so.
     #[test]
-    fn dma_latency_guard_holds_and_releases_or_reports_error() {
-        match DmaLatencyGuard::zero() {
-            Ok(guard) => {
-                assert_eq!(guard.requested_us(), 0);
-                assert_eq!(read_dma_latency_us().unwrap(), 0);
-                drop(guard);
-                // Another process may hold its own request; only check when nobody does.
-                let after = read_dma_latency_us().unwrap();
-                assert!(after >= 0);
-            }
-            Err(e) => assert!(matches!(e, RtError::Os { .. }), "{e}"),
-        }
+    fn dma_latency_guard_holds_and_releases() {
+        let guard = DmaLatencyGuard::zero().unwrap_or_else(|e| {
+            panic!("this test needs write access to {DMA_LATENCY_PATH} (root): {e}")
+        });
+        assert_eq!(guard.requested_us(), 0);
+        assert_eq!(read_dma_latency_us().unwrap(), 0);
+        drop(guard);
+        // Another process may hold its own request; only check that it reads.
+        let after = read_dma_latency_us().unwrap();
+        assert!(after >= 0);
     }
 }

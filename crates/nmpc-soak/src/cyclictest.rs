@@ -665,14 +665,14 @@ mod tests {
         assert!(p.beyond_histogram.is_empty());
     }
 
-    /// When cyclictest is installed, a 1 s run under normal scheduling (no `-p`, no `-a`,
-    /// so it cannot disturb real-time tests running beside it) parses.
+    /// A 1 s run of the real cyclictest under normal scheduling (no `-p`, no `-a`, so it
+    /// cannot disturb real-time tests running beside it) parses. Needs cyclictest (Debian:
+    /// `rt-tests`; `.ci/run` installs it): without it this test fails and says so.
     #[test]
-    fn runs_cyclictest_when_installed() {
-        let Some(program) = find_cyclictest() else {
-            eprintln!("skipped: cyclictest not on PATH");
-            return;
-        };
+    fn runs_the_real_cyclictest() {
+        let program = find_cyclictest().expect(
+            "this test needs cyclictest on PATH (apt-get install rt-tests; .ci/run installs it)",
+        );
         let config = CyclictestConfig {
             duration: Duration::from_secs(1),
             priority: None,

@@ -982,15 +982,18 @@ mod tests {
         assert!(c.base_time.is_none());
     }
 
-    /// When Java and HdrHistogram's jar are installed (Debian: `libhdrhistogram-java`), its
-    /// own `HistogramLogProcessor` reads the log: total count and max per tag match.
+    /// HdrHistogram's own `HistogramLogProcessor` (Java) reads the log: total count and max
+    /// per tag match. Needs Java and HdrHistogram's jar (Debian: `default-jre-headless`,
+    /// `libhdrhistogram-java`; `.ci/run` installs them): without them this test fails and
+    /// says so, it does not pass unchecked.
     #[test]
     fn java_histogram_log_processor_reads_the_log() {
         let jar = Path::new("/usr/share/java/hdrhistogram.jar");
-        if !jar.exists() || crate::find_on_path("java").is_none() {
-            eprintln!("skipped: no java or no {}", jar.display());
-            return;
-        }
+        assert!(
+            crate::find_on_path("java").is_some() && jar.exists(),
+            "this test needs java and {} (apt-get install default-jre-headless libhdrhistogram-java; .ci/run installs them)",
+            jar.display()
+        );
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("j.hlog");
         let tags = [LOOP_LATENCY, HOP_MEASUREMENT_OBSERVER];

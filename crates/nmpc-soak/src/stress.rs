@@ -358,12 +358,14 @@ mod tests {
 
     #[test]
     fn threads_leave_sched_fifo_of_their_spawner() {
-        // From a SCHED_FIFO thread (when permitted), the stress threads still run SCHED_OTHER.
+        // From a SCHED_FIFO thread, the stress threads still run SCHED_OTHER. Needs the
+        // permission to use SCHED_FIFO (root or CAP_SYS_NICE, as the real-time loop does):
+        // without it this test fails and says so.
         let r = std::thread::spawn(|| {
             let param = libc::sched_param { sched_priority: 1 };
             // SAFETY: the calling thread, a valid param.
             if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
-                return None; // not permitted here
+                return None;
             }
             let h = start(&StressConfig {
                 threads: 1,
@@ -379,13 +381,11 @@ mod tests {
         })
         .join()
         .unwrap();
-        match r {
-            Some((policy, mine)) => {
-                assert_eq!(mine, libc::SCHED_FIFO);
-                assert_eq!(policy, libc::SCHED_OTHER);
-            }
-            None => eprintln!("skipped: SCHED_FIFO not permitted"),
-        }
+        let (policy, mine) = r.expect(
+            "this test needs SCHED_FIFO (root or CAP_SYS_NICE): sched_setscheduler was refused",
+        );
+        assert_eq!(mine, libc::SCHED_FIFO);
+        assert_eq!(policy, libc::SCHED_OTHER);
     }
 
     #[test]
