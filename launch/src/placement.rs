@@ -7,7 +7,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use nmpc_node::pacing::{Wake, MAX_SPIN_US};
+use nmpc_node::pacing::{Wake, MAX_SPIN_US, MAX_YIELDING_SPIN_US};
 use serde::{Deserialize, Serialize};
 
 /// Placement, scheduling and wake-up of one process.
@@ -88,7 +88,7 @@ pub struct RtPlan {
 }
 
 /// How long a lockstep stage polls (yielding the CPU between looks) before it blocks, us.
-pub const LOCKSTEP_SPIN_US: u64 = 50;
+pub const LOCKSTEP_SPIN_US: u64 = MAX_YIELDING_SPIN_US;
 
 fn default_budget() -> u64 {
     100
@@ -122,32 +122,24 @@ impl RtPlan {
     /// The placement of a lockstep run made from this one (its memory locking and dma latency
     /// setting): lockstep has no deadline to keep, only every hop to wait for, as fast as the
     /// machine allows, so it has its own layout. Normal scheduling (a lockstep loop never waits
-    /// for a clock: under SCHED_FIFO it would keep its CPUs busy until RT throttling cuts
-    /// in). With two CPUs or more: the plant alone on the last CPU and the observer on CPU 0
-    /// poll for their input for up to [`LOCKSTEP_SPIN_US`] before they block (the next input
-    /// comes within it, and a poll across CPUs costs no wake-up; the observer yields its CPU
-    /// between two looks); the controller on CPU 0 waits on its event (woken on the
-    /// observer's CPU when the estimate is published, it runs at the observer's next yield).
-    /// On one CPU, every stage waits on its event.
+    /// for a clock: under SCHED_FIFO it would keep its CPUs busy until RT throttling cuts in),
+    /// and every stage polls for its input, yielding its CPU between two looks, for up to
+    /// [`LOCKSTEP_SPIN_US`] before it blocks on the event: the input comes within it, and a
+    /// look costs a system call but no wake-up, so that no hop waits for a wake-up (which
+    /// once late would make every later spin expire before its input). With two CPUs or more,
+    /// the plant on the last CPU, the observer and the controller on CPU 0.
     pub fn for_lockstep(&self, cpus: usize) -> Self {
-        let on = |cpu: usize, spin_us: u64| ProcessRt {
+        let on = |cpu: usize| ProcessRt {
             cpu: Some(cpu),
-            spin_us,
+            spin_us: LOCKSTEP_SPIN_US,
+            spin_yields: true,
             ..ProcessRt::default()
         };
-        let (plant, observer, controller) = if cpus >= 2 {
-            let observer = ProcessRt {
-                spin_yields: true,
-                ..on(0, LOCKSTEP_SPIN_US)
-            };
-            (on(cpus - 1, LOCKSTEP_SPIN_US), observer, on(0, 0))
-        } else {
-            (on(0, 0), on(0, 0), on(0, 0))
-        };
+        let last = cpus.saturating_sub(1);
         Self {
-            plant,
-            observer,
-            controller,
+            plant: on(last),
+            observer: on(0),
+            controller: on(0),
             monitor: ProcessRt {
                 priority: None,
                 ..self.monitor
@@ -160,9 +152,14 @@ impl RtPlan {
     pub fn validate(&self, path: &Path) -> Result<()> {
         let cpus = available_cpus();
         for (name, p) in self.processes() {
-            if p.spin_us > MAX_SPIN_US {
+            let max_spin = if p.spin_yields && p.priority.is_none() {
+                MAX_YIELDING_SPIN_US
+            } else {
+                MAX_SPIN_US
+            };
+            if p.spin_us > max_spin {
                 bail!(
-                    "{}: `{name}.spin_us` = {}: at most {MAX_SPIN_US} (a spin longer than half a period keeps a FIFO CPU busy towards RT throttling)",
+                    "{}: `{name}.spin_us` = {}: at most {max_spin} (a spin longer than half a period keeps a FIFO CPU busy towards RT throttling; only a yielding spin under normal scheduling may last up to {MAX_YIELDING_SPIN_US})",
                     path.display(),
                     p.spin_us
                 );
@@ -244,9 +241,10 @@ pub fn available_cpus() -> usize {
 /// measurement on the slow host of this machine kind (README, "The wake chain"): all three
 /// loop processes under SCHED_FIFO, the plant alone on the last CPU polling for its command up
 /// to 50 us after publishing the measurement; on CPU 0 the observer and below it the
-/// controller, both released by the clock 10 us before the tick is due and polling for their
-/// input up to 50 us (the controller runs as soon as the observer, done, sleeps); every wait
-/// falls back to the event.
+/// controller, both released by the clock 10 us before the tick is due, the observer polling
+/// for its measurement up to 50 us; the controller runs as soon as the observer, done,
+/// sleeps, and finds the estimate in shared memory (it never polls: a poll of it could only
+/// burn the CPU its input comes from). Every wait falls back to the event.
 pub const DEFAULT_DESIGN: &str = "clock-split-spin";
 
 /// A named placement of the matrix.
@@ -337,8 +335,19 @@ pub fn designs(cpus: usize) -> Vec<Design> {
             },
             Design {
                 name: "clock-split-spin",
-                description: "as clock-split, and every stage polls for its input up to 50 us (the plant from its measurement's publication, the others from their release; not when behind the schedule) before the event".into(),
-                plan: plan(spin(fifo(80, last), 50), clock(fifo(80, 0), 10, 50), clock(fifo(79, 0), 10, 50)),
+                description: "as clock-split, and the plant and the observer poll for their input up to 50 us (the plant from its measurement's publication, the observer from its release; not when behind the schedule) before the event; the controller does not poll: its input comes from its own CPU, where the observer, above it, runs first".into(),
+                plan: plan(spin(fifo(80, last), 50), clock(fifo(80, 0), 10, 50), clock(fifo(79, 0), 10, 0)),
+            },
+            Design {
+                name: "clock-split-spin-monitor-with-plant",
+                description: format!("as clock-split-spin, the monitor on CPU {last} with the plant instead of CPU 0 with the observer and the controller (on a kernel without preemption, a normally scheduled process's system calls hold up the real-time ones of its CPU)"),
+                plan: RtPlan {
+                    monitor: ProcessRt {
+                        cpu: Some(last),
+                        ..ProcessRt::default()
+                    },
+                    ..plan(spin(fifo(80, last), 50), clock(fifo(80, 0), 10, 50), clock(fifo(79, 0), 10, 0))
+                },
             },
             Design {
                 name: "split-clock-spin",
@@ -559,4 +568,95 @@ pub fn write_used(dir: &Path, plan: &RtPlan, source: &Source) -> Result<()> {
         toml::to_string(plan).context("writing the placement as TOML")?
     );
     std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_placement_file_is_the_built_in_default() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("rt-default.toml");
+        let plan: RtPlan = toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        assert_eq!(plan, builtin_default(2).plan);
+        assert_eq!(builtin_default(2).name, DEFAULT_DESIGN);
+        // One CPU: a design that fits it.
+        assert!(builtin_default(1)
+            .plan
+            .processes()
+            .iter()
+            .all(|(_, p)| p.cpu.is_none_or(|c| c == 0)));
+    }
+
+    #[test]
+    fn every_design_is_valid_and_named_once() {
+        for cpus in [1, 2] {
+            let all = designs(cpus);
+            for d in &all {
+                d.plan.validate(Path::new(d.name)).unwrap();
+                assert_eq!(all.iter().filter(|e| e.name == d.name).count(), 1);
+            }
+        }
+        // Lockstep's own layout is valid too (yielding spins under normal scheduling).
+        builtin_default(2)
+            .plan
+            .for_lockstep(2)
+            .validate(Path::new("lockstep"))
+            .unwrap();
+    }
+
+    #[test]
+    fn bad_placement_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let cases = [
+            ("[plant]\npriority = 120\n", "plant.priority"),
+            ("[monitor]\ncpu = 4096\n", "monitor.cpu"),
+            ("budget_us = 0\n", "budget_us"),
+            ("[plant]\nprio = 3\n", "prio"),
+            ("mlock = \"yes\"\n", "mlock"),
+            ("[observer]\nspin_us = 80\n", "observer.spin_us"),
+            ("[observer]\nwake = \"sometimes\"\n", "sometimes"),
+            ("[monitor]\nwake = \"clock\"\n", "monitor.wake"),
+            (
+                "[controller]\ncommand_release_us = 5\n",
+                "controller.command_release_us",
+            ),
+            (
+                "[plant]\ncommand_release_us = 500\n",
+                "plant.command_release_us",
+            ),
+        ];
+        for (text, key) in cases {
+            let path = dir.path().join("bad.toml");
+            std::fs::write(&path, text).unwrap();
+            let e = format!("{:#}", RtPlan::from_file(&path).unwrap_err());
+            assert!(e.contains("bad.toml") && e.contains(key), "{text}: {e}");
+        }
+    }
+
+    #[test]
+    fn a_saved_placement_is_used_on_its_host_only() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("placement.toml");
+        let design = designs(2).remove(0);
+        let saved = SavedPlacement {
+            host: Host::this(),
+            measured: Measured {
+                design: design.name.to_string(),
+                unix_time_s: 1,
+                duration_s: 60.0,
+                misses_per_million: 12.0,
+                loop_p50_us: 20.0,
+                loop_p99_us: 40.0,
+            },
+            plan: design.plan.clone(),
+        };
+        saved.write(&path).unwrap();
+        assert_eq!(SavedPlacement::read(&path).unwrap(), saved);
+        // Another host's measurement is read but not this host's.
+        let mut other = saved.clone();
+        other.host.cpu_model = "some other CPU".into();
+        other.write(&path).unwrap();
+        assert_ne!(SavedPlacement::read(&path).unwrap().host, Host::this());
+    }
 }

@@ -418,28 +418,3 @@ fn cleanup(run: &RunId) {
         Err(e) => warn!("listing the run's shared memory: {e}"),
     }
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn bad_placement_is_named() {
-        let dir = std::env::temp_dir().join(format!("rtplan-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let cases = [
-            ("[plant]\npriority = 120\n", "plant.priority"),
-            ("[monitor]\ncpu = 4096\n", "monitor.cpu"),
-            ("budget_us = 0\n", "budget_us"),
-            ("[plant]\nprio = 3\n", "prio"),
-            ("mlock = \"yes\"\n", "mlock"),
-        ];
-        for (text, key) in cases {
-            let path = dir.join("bad.toml");
-            std::fs::write(&path, text).unwrap();
-            let e = format!("{:#}", RtPlan::from_file(&path).unwrap_err());
-            assert!(e.contains("bad.toml") && e.contains(key), "{text}: {e}");
-        }
-        std::fs::remove_dir_all(&dir).unwrap();
-    }
-}

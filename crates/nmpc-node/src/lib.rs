@@ -144,8 +144,13 @@ pub fn init_logging() {
         .try_init();
 }
 
-/// Loads the scenario or exits with [`EXIT_USAGE`] and a message naming what was wrong.
+/// Loads the scenario or exits with [`EXIT_USAGE`] and a message naming what was wrong (the
+/// scenario, or a wake-up argument out of its bounds).
 pub fn scenario_or_exit(args: &NodeArgs, who: &str) -> Scenario {
+    if let Err(e) = args.wake.check() {
+        eprintln!("{who}: error: {e}");
+        std::process::exit(EXIT_USAGE);
+    }
     match args.scenario() {
         Ok(s) => s,
         Err(e) => {

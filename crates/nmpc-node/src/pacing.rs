@@ -19,6 +19,10 @@ use serde::{Deserialize, Serialize};
 /// The longest spin a stage may ask for, us: half a period of the 10 kHz loop.
 pub const MAX_SPIN_US: u64 = 50;
 
+/// The longest spin of a stage whose spin yields the CPU between two looks (a normally
+/// scheduled lockstep stage): 1 ms, then the event.
+pub const MAX_YIELDING_SPIN_US: u64 = 1_000;
+
 /// How a stage waits for its input.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -53,8 +57,9 @@ pub struct WakeArgs {
     #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=50))]
     pub release_lead_us: u64,
     /// Poll for the input this long before blocking on its event, us (0: no spin): after the
-    /// release with `clock`, from the start of the wait with `event`.
-    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=MAX_SPIN_US))]
+    /// release with `clock`, from the start of the wait with `event`. At most 50 us, or
+    /// 1000 us with `--spin-yields`.
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=MAX_YIELDING_SPIN_US))]
     pub spin_us: u64,
     /// Yield the CPU (`sched_yield`) between two looks of a spin: for a normally scheduled
     /// stage that shares its CPU with another stage of the loop.
@@ -63,6 +68,23 @@ pub struct WakeArgs {
 }
 
 impl WakeArgs {
+    /// Checks the spin against its bound: at most [`MAX_SPIN_US`], or
+    /// [`MAX_YIELDING_SPIN_US`] for a yielding spin.
+    pub fn check(&self) -> Result<(), String> {
+        let max = if self.spin_yields {
+            MAX_YIELDING_SPIN_US
+        } else {
+            MAX_SPIN_US
+        };
+        if self.spin_us > max {
+            return Err(format!(
+                "--spin-us {}: at most {max} (a spin that does not yield holds its CPU; longer than half a period it keeps a FIFO CPU busy towards RT throttling)",
+                self.spin_us
+            ));
+        }
+        Ok(())
+    }
+
     /// The stage's wake-up in ns.
     pub fn stage(&self) -> StageWake {
         StageWake {
