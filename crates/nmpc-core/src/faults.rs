@@ -310,6 +310,16 @@ pub struct SafetyConfig {
     /// times the largest torque the built-in references need after the first 10 ms (122 N m).
     #[serde(default = "default_hold_limit")]
     pub hold_limit_n_m: Vec<f64>,
+    /// Skipped ticks in a row (the plant woke a period or more late, a stall of the host or
+    /// of the plant itself, and awaited no command) after which the plant enters its safe
+    /// state; before that it holds. Not the controller's silence, so not `safe_after_ticks`:
+    /// 100 (10 ms at 10 kHz) by default, the length of a stall a drive would hold through.
+    #[serde(default = "default_safe_after_skipped_ticks")]
+    pub safe_after_skipped_ticks: u32,
+}
+
+fn default_safe_after_skipped_ticks() -> u32 {
+    100
 }
 
 fn default_hold_limit() -> Vec<f64> {
@@ -341,6 +351,7 @@ impl Default for SafetyConfig {
             stale_estimate_ticks: default_stale_estimate_ticks(),
             measurement_limit_rad: default_measurement_limit(),
             hold_limit_n_m: default_hold_limit(),
+            safe_after_skipped_ticks: default_safe_after_skipped_ticks(),
         }
     }
 }
@@ -360,6 +371,8 @@ pub struct Safety {
     pub measurement_limit_rad: f64,
     /// See [`SafetyConfig::hold_limit_n_m`].
     pub hold_limit: Vector<JOINTS>,
+    /// See [`SafetyConfig::safe_after_skipped_ticks`].
+    pub safe_after_skipped_ticks: u32,
 }
 
 impl Safety {
@@ -369,6 +382,13 @@ impl Safety {
                 "safety.safe_after_ticks",
                 0,
                 "must be 1 or more (a tick without a command is a hold first)",
+            ));
+        }
+        if c.safe_after_skipped_ticks == 0 {
+            return Err(v.invalid(
+                "safety.safe_after_skipped_ticks",
+                0,
+                "must be 1 or more (a skipped tick holds first)",
             ));
         }
         if c.stale_estimate_ticks == 0 {
@@ -386,6 +406,7 @@ impl Safety {
             stale_estimate_ticks: c.stale_estimate_ticks,
             measurement_limit_rad: c.measurement_limit_rad,
             hold_limit: v.vector("safety.hold_limit_n_m", &c.hold_limit_n_m, Sign::Positive)?,
+            safe_after_skipped_ticks: c.safe_after_skipped_ticks,
         })
     }
 }

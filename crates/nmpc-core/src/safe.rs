@@ -9,6 +9,11 @@
 //!   weight and comes to rest), clipped to the torque limit;
 //! - `zero-torque`: nothing.
 //!
+//! A skipped tick (the plant woke a period or more late and awaited no command) is not the
+//! controller's silence: the plant holds over skipped ticks, and enters its safe state only
+//! after `safe_after_skipped_ticks` of them in a row (or when the ticks that did await a
+//! command reach `safe_after_ticks`).
+//!
 //! The plant never holds a torque beyond its hold limit (`safety.hold_limit_n_m`): when the
 //! last valid torque is bigger on any joint (the start-up transient's torques are about
 //! 1e7 N m, and held for a few ticks they would throw the arm off), a tick without a valid
@@ -59,6 +64,12 @@ pub struct SafeSupervisor<const N: usize> {
     streak: u32,
     /// In the safe state now (entered after `after` ticks, or at once for an unholdable torque).
     safe: bool,
+    /// Skipped ticks in a row after which the safe state is entered (the plant's own stall).
+    after_skipped: u32,
+    /// Ticks without a valid command in the current streak that awaited one (not skipped).
+    awaited: u32,
+    /// Skipped ticks in a row in the current streak.
+    skipped: u32,
     /// Ticks spent in the safe state.
     pub safe_ticks: u64,
     /// Times the safe state was entered.
@@ -76,6 +87,7 @@ impl SafeSupervisor<JOINTS> {
             s.controller.torque_limit,
         )
         .with_hold_limit(sf.hold_limit)
+        .with_skipped_limit(sf.safe_after_skipped_ticks)
     }
 }
 
@@ -95,9 +107,20 @@ impl<const N: usize> SafeSupervisor<N> {
             hold_limit: Vector::repeat(f64::INFINITY),
             streak: 0,
             safe: false,
+            after_skipped: after.max(1),
+            awaited: 0,
+            skipped: 0,
             safe_ticks: 0,
             entries: 0,
         }
+    }
+
+    /// The same supervisor entering its safe state only after `after` skipped ticks in a row
+    /// (>= 1; by default as many as for missed commands): a skipped tick awaited no command,
+    /// so it is not the controller's silence but the plant's own stall.
+    pub fn with_skipped_limit(mut self, after: u32) -> Self {
+        self.after_skipped = after.max(1);
+        self
     }
 
     /// The same supervisor with a hold limit (per joint, N m; none by default): a held torque
@@ -125,6 +148,8 @@ impl<const N: usize> SafeSupervisor<N> {
     ) -> SafeOutput<N> {
         if gate.held.is_none() {
             self.streak = 0;
+            self.awaited = 0;
+            self.skipped = 0;
             self.safe = false;
             return SafeOutput {
                 u: gate.u,
@@ -135,7 +160,13 @@ impl<const N: usize> SafeSupervisor<N> {
         }
         let was_safe = self.safe;
         self.streak = self.streak.saturating_add(1);
-        if self.streak < self.after && !was_safe && self.holdable(&gate.u) {
+        if gate.held == Some(crate::gate::Reject::Skipped) {
+            self.skipped = self.skipped.saturating_add(1);
+        } else {
+            self.awaited = self.awaited.saturating_add(1);
+        }
+        let due = self.awaited >= self.after || self.skipped >= self.after_skipped;
+        if !due && !was_safe && self.holdable(&gate.u) {
             return SafeOutput {
                 u: gate.u,
                 eta: gate.eta,
@@ -214,6 +245,34 @@ mod tests {
         assert_eq!((a.mode, a.streak, a.u), (PlantMode::Normal, 0, ok.u));
         // One missing command after leaving is a hold again, not the safe state.
         assert_eq!(s.step(&arm, &held(ok.u), &q, &dq).mode, PlantMode::Holding);
+    }
+
+    #[test]
+    fn skipped_ticks_hold_until_their_own_limit() {
+        let arm = TwoLinkArm::paper_nominal();
+        let (q, dq) = (Vector::<2>::new(0.1, 0.0), Vector::<2>::new(1.0, 0.0));
+        let mut s = SafeSupervisor::new(3, SafeMode::GravityDamping, Vector::repeat(5.0), None)
+            .with_skipped_limit(5);
+        let last = Vector::<2>::new(120.0, 20.0);
+        let skipped = Applied {
+            u: last,
+            eta: Vector::zeros(),
+            held: Some(Reject::Skipped),
+        };
+        for n in 1..5 {
+            let a = s.step(&arm, &skipped, &q, &dq);
+            assert_eq!((a.mode, a.streak, a.u), (PlantMode::Holding, n, last));
+        }
+        assert_eq!(s.step(&arm, &skipped, &q, &dq).mode, PlantMode::Safe);
+        // Awaited commands missing count on their own: 3 of them (skipped ones in between
+        // not counting) enter the safe state.
+        let mut s = SafeSupervisor::new(3, SafeMode::GravityDamping, Vector::repeat(5.0), None)
+            .with_skipped_limit(100);
+        let steps = [held(last), skipped, held(last), skipped];
+        for h in &steps {
+            assert_eq!(s.step(&arm, h, &q, &dq).mode, PlantMode::Holding);
+        }
+        assert_eq!(s.step(&arm, &held(last), &q, &dq).mode, PlantMode::Safe);
     }
 
     #[test]
