@@ -55,7 +55,7 @@ fn a_short_soak_logs_every_interval_and_reports_verdicts() {
         );
     }
     let verdicts = report["verdicts"]["verdicts"].as_array().expect("verdicts");
-    for name in ["p99_drift", "misses_per_million"] {
+    for name in ["p99_drift", "misses_per_million", "bounds"] {
         assert!(
             verdicts.iter().any(|v| v["name"] == name),
             "{name} missing in {verdicts:?}"

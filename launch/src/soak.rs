@@ -355,13 +355,17 @@ fn build_report(dir: &Path, title: &str, follower: &Follower) -> Result<SoakRepo
     let hlog = dir.join("latency.hlog");
     let contents =
         nmpc_soak::hlog::read_hlog(&hlog).with_context(|| format!("reading {}", hlog.display()))?;
-    let misses: BTreeMap<usize, u64> = follower
+    let misses: BTreeMap<usize, (u64, Option<bool>)> = follower
         .intervals
         .iter()
         .filter_map(|v| {
+            let checked = v["window_ticks"].as_u64().unwrap_or(0) > 0;
             Some((
                 v["index"].as_u64()? as usize,
-                v["misses"].as_u64().unwrap_or(0),
+                (
+                    v["misses"].as_u64().unwrap_or(0),
+                    v["bounds_ok"].as_bool().filter(|_| checked),
+                ),
             ))
         })
         .collect();
@@ -371,15 +375,11 @@ fn build_report(dir: &Path, title: &str, follower: &Follower) -> Result<SoakRepo
             continue;
         };
         let (rss, fds) = follower.samples.get(&i).cloned().unwrap_or_default();
-        rows.push(IntervalRow::from_histogram(
-            i,
-            iv.start_s(),
-            iv.length_s(),
-            h,
-            misses.get(&i).copied().unwrap_or(0),
-            rss,
-            fds,
-        ));
+        let (missed, bounds_ok) = misses.get(&i).copied().unwrap_or((0, None));
+        rows.push(
+            IntervalRow::from_histogram(i, iv.start_s(), iv.length_s(), h, missed, rss, fds)
+                .with_bounds(bounds_ok),
+        );
     }
     let merged = contents.merged(nmpc_soak::hlog::LOOP_LATENCY);
     let report = SoakReport::build(title, rows, merged.as_ref(), &SoakTargets::default())

@@ -845,12 +845,11 @@ fn create_soak(
 ) -> Result<Soak> {
     let grid = Grid::new(period_ns(scenario), interval_ns, n_ticks)
         .context("the soak interval is shorter than the period")?;
-    let soak = Soak::create(
-        &cli.out,
-        grid,
-        scenario.bounds,
-        crate::soak::wall_time_of(t0_ns),
-    )?;
+    // A soak checks the bounds from the window's start to its own end: the scenario's window
+    // ends with the scenario's own duration, which the soak outlasts.
+    let mut bounds = scenario.bounds;
+    bounds.window_end_s = f64::INFINITY;
+    let soak = Soak::create(&cli.out, grid, bounds, crate::soak::wall_time_of(t0_ns))?;
     info!(
         interval_s = interval_ns as f64 / 1e9,
         "soak mode: latency.hlog and intervals.jsonl per interval, no trajectory.csv"

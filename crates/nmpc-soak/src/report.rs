@@ -82,6 +82,10 @@ pub struct IntervalRow {
     pub rss_bytes: BTreeMap<String, u64>,
     /// Open fds per process.
     pub fds: BTreeMap<String, u64>,
+    /// Whether every tick of the interval inside the bounds window kept the scenario's bounds
+    /// (`None`: no tick of it was in the window).
+    #[serde(default)]
+    pub bounds_ok: Option<bool>,
 }
 
 fn us(h: &Histogram<u64>, q: f64) -> f64 {
@@ -121,7 +125,14 @@ impl IntervalRow {
             misses,
             rss_bytes,
             fds,
+            bounds_ok: None,
         }
+    }
+
+    /// The same row with the interval's bounds verdict.
+    pub fn with_bounds(mut self, bounds_ok: Option<bool>) -> Self {
+        self.bounds_ok = bounds_ok;
+        self
     }
 
     /// The row as the verdicts see it.
@@ -134,6 +145,7 @@ impl IntervalRow {
             misses: self.misses,
             rss_bytes: self.rss_bytes.clone(),
             fds: self.fds.clone(),
+            bounds_ok: self.bounds_ok,
         }
     }
 }
@@ -534,6 +546,7 @@ mod tests {
                     rss,
                     fds,
                 )
+                .with_bounds(Some(true))
             })
             .collect();
         (rows, all)
@@ -573,7 +586,7 @@ mod tests {
         assert!(v["intervals"][0]["p99_us"].is_f64());
         assert_eq!(v["intervals"][0]["fds"]["plant-proc"], 14);
         assert_eq!(v["verdicts"]["pass"], true);
-        assert_eq!(v["verdicts"]["verdicts"].as_array().unwrap().len(), 6);
+        assert_eq!(v["verdicts"]["verdicts"].as_array().unwrap().len(), 7);
         let first = &v["verdicts"]["verdicts"][0];
         for key in ["name", "value", "target", "pass", "explanation"] {
             assert!(first.get(key).is_some(), "{key} in {first}");
@@ -591,7 +604,7 @@ mod tests {
         let md = report.to_markdown();
         assert!(md.starts_with("# Soak report: run-2\n"));
         assert!(
-            md.contains("**Verdict: FAIL** (6 verdicts, 1 failed)"),
+            md.contains("**Verdict: FAIL** (7 verdicts, 1 failed)"),
             "{md}"
         );
         assert!(

@@ -11,6 +11,7 @@
 //! | `fd_growth[P]` | open fds of P, last - first after warm-up | `<= 0` |
 //! | `p99_drift` | mean p99 of the last `drift_window` intervals vs the first `drift_window` after warm-up, % | `|drift| <= 20 %` |
 //! | `misses_per_million` | deadline misses per million ticks over the whole run | none (informational) unless set |
+//! | `bounds` | intervals in which a tick broke the scenario's bounds (tracking and observer errors; the monitor checks them from the bounds window's start to the soak's end) | `0` |
 //!
 //! A verdict whose value cannot be computed (too few intervals, no data) fails.
 
@@ -35,6 +36,10 @@ pub struct IntervalPoint {
     pub rss_bytes: BTreeMap<String, u64>,
     /// Open fds per process (name -> count), sampled at the interval's end.
     pub fds: BTreeMap<String, u64>,
+    /// Whether the interval's ticks in the bounds window kept the bounds (`None`: none was in
+    /// the window).
+    #[serde(default)]
+    pub bounds_ok: Option<bool>,
 }
 
 /// The targets of the verdicts and the warm-up rule.
@@ -504,6 +509,36 @@ pub fn evaluate(points: &[IntervalPoint], targets: &SoakTargets) -> SoakVerdicts
         },
     });
 
+    // Bounds: the loop's accuracy over the whole soak, warm-up included.
+    let checked = points.iter().filter(|p| p.bounds_ok.is_some()).count();
+    let broken: Vec<usize> = points
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| p.bounds_ok == Some(false))
+        .map(|(i, _)| i)
+        .collect();
+    let pass = checked > 0 && broken.is_empty();
+    verdicts.push(Verdict {
+        name: "bounds".into(),
+        value: (checked > 0).then_some(broken.len() as f64),
+        unit: "intervals".into(),
+        target: Some(0.0),
+        comparison: Comparison::AtMost,
+        pass,
+        explanation: if checked == 0 {
+            "no interval had a tick in the bounds window (FAIL: not enough data)".to_owned()
+        } else if broken.is_empty() {
+            format!("the bounds held in all {checked} intervals checked (pass; target: 0)")
+        } else {
+            let first: Vec<String> = broken.iter().take(10).map(|i| i.to_string()).collect();
+            format!(
+                "the bounds were broken in {} of {checked} intervals checked (first: {}) (FAIL; target: 0)",
+                broken.len(),
+                first.join(", ")
+            )
+        },
+    });
+
     let pass = verdicts.iter().all(|v| v.pass);
     SoakVerdicts {
         intervals: n,
@@ -543,6 +578,7 @@ mod tests {
                     misses: u64::from(i % 10 == 0),
                     rss_bytes: PROCS.iter().map(|p| (p.to_string(), rss(i, t))).collect(),
                     fds: PROCS.iter().map(|p| (p.to_string(), fds(i))).collect(),
+                    bounds_ok: Some(true),
                 }
             })
             .collect()
@@ -581,7 +617,7 @@ mod tests {
         assert!(v.pass, "{:#?}", v.verdicts);
         assert_eq!(v.warmup_intervals, 6);
         assert_eq!(v.analysis_start_s, Some(360.0));
-        assert_eq!(v.verdicts.len(), 2 + 2 + 1 + 1);
+        assert_eq!(v.verdicts.len(), 2 + 2 + 1 + 1 + 1);
         let r = v.get("rss_growth[plant-proc]").unwrap();
         assert!(r.value.unwrap().abs() < 0.05, "{r:?}");
         assert_eq!(
@@ -724,6 +760,36 @@ mod tests {
     }
 
     #[test]
+    fn an_interval_that_broke_the_bounds_fails_the_soak_and_is_named() {
+        let flat = || series(20, |_, _| 20 * MIB, |_| 12, |_| 30.0);
+        let v = evaluate(&flat(), &SoakTargets::default());
+        assert!(v.get("bounds").unwrap().pass, "{:?}", v.get("bounds"));
+        assert!(v.pass);
+        // The arm lost in interval 7 (a divergence late in a soak): the soak fails, whatever
+        // the memory and latency say.
+        let mut pts = flat();
+        for p in &mut pts[7..] {
+            p.bounds_ok = Some(false);
+        }
+        let v = evaluate(&pts, &SoakTargets::default());
+        let b = v.get("bounds").unwrap();
+        assert!(!b.pass && b.value == Some(13.0), "{b:?}");
+        assert!(b.explanation.contains("first: 7"), "{}", b.explanation);
+        assert!(!v.pass);
+        // No interval with a tick in the window: nothing was checked, which is not a pass.
+        let mut pts = flat();
+        for p in &mut pts {
+            p.bounds_ok = None;
+        }
+        assert!(
+            !evaluate(&pts, &SoakTargets::default())
+                .get("bounds")
+                .unwrap()
+                .pass
+        );
+    }
+
+    #[test]
     fn miss_target_and_too_little_data() {
         let pts = series(30, |_, _| 20 * MIB, |_| 12, |_| 30.0);
         let t = SoakTargets {
@@ -741,11 +807,13 @@ mod tests {
         assert!(v
             .verdicts
             .iter()
-            .filter(|v| v.name != "misses_per_million")
+            .filter(|v| v.name != "misses_per_million" && v.name != "bounds")
             .all(|v| !v.pass && v.value.is_none()));
+        // One interval is enough to check the bounds.
+        assert!(v.get("bounds").unwrap().pass);
         let v = evaluate(&[], &SoakTargets::default());
         assert!(!v.pass);
-        assert_eq!(v.verdicts.len(), 2);
+        assert_eq!(v.verdicts.len(), 3);
 
         // Serializes and reads back (values of None become null).
         let json = serde_json::to_string(&evaluate(&pts[..1], &t)).unwrap();
