@@ -159,3 +159,59 @@ fn the_working_lyapunov_readings_simulate_ok_and_report_their_steady_error() {
         }
     }
 }
+
+/// Runs `launch args` with its stdout a pipe whose reader is already gone (as `launch ... |
+/// head` leaves it once `head` has its lines): every write fails with EPIPE from the first.
+fn launch_into_a_closed_pipe(args: &[&str]) -> std::process::Output {
+    use std::process::{Command, Stdio};
+    let mut child = Command::new(system_tests::bin("launch"))
+        .args(args)
+        .env(
+            "NMPC_STATE_DIR",
+            std::env::temp_dir().join(format!("nmpc-no-placement-pipe-{}", std::process::id())),
+        )
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("running launch");
+    drop(child.stdout.take());
+    child.wait_with_output().expect("waiting for launch")
+}
+
+#[test]
+fn output_into_a_closed_pipe_ends_quietly() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("run");
+    let scenario =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/fault-tests.toml");
+    let cases: [Vec<&str>; 3] = [
+        vec!["faults"],
+        vec![
+            "simulate",
+            "--no-plots",
+            "--duration",
+            "0.2",
+            "--out",
+            dir.path().to_str().unwrap(),
+        ],
+        // The launcher and the monitor both print into the pipe; the run still cleans up.
+        vec![
+            "run",
+            "--no-plots",
+            "--duration",
+            "0.3",
+            "--scenario",
+            scenario.to_str().unwrap(),
+            "--out",
+            out_dir.to_str().unwrap(),
+        ],
+    ];
+    for args in cases {
+        let out = launch_into_a_closed_pipe(&args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!stderr.contains("panicked"), "launch {args:?}: {stderr}");
+        assert_eq!(out.status.code(), Some(0), "launch {args:?}: {stderr}");
+    }
+    // The run's report was written in full all the same.
+    assert_eq!(report(&out_dir)["status"], "ok");
+}

@@ -277,14 +277,14 @@ fn bench(args: &BenchArgs) -> Result<u8> {
                     plan,
                 };
                 saved.write(&path)?;
-                println!(
+                nmpc_node::outln!(
                     "saved    {} as this host's placement for `launch run`: {}",
                     b.name,
                     path.display()
                 );
             }
             (true, false, None) => warn!("no home directory: the best design is not saved"),
-            _ => println!(
+            _ => nmpc_node::outln!(
                 "not saved as this host's placement (only a whole matrix without --stress is; --no-save skips it)"
             ),
         }
@@ -504,8 +504,8 @@ fn write_outputs(
         )
         .context("plotting bench_latency.png")?;
     }
-    print!("{md}");
-    println!("output   {}", dir.display());
+    nmpc_node::out!("{md}");
+    nmpc_node::outln!("output   {}", dir.display());
     Ok(())
 }
 

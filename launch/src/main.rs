@@ -105,7 +105,7 @@ fn main() -> ExitCode {
                 } else {
                     ""
                 };
-                println!("{name:<width$} {desc}{mark}");
+                nmpc_node::outln!("{name:<width$} {desc}{mark}");
             }
             ExitCode::SUCCESS
         }
@@ -127,7 +127,7 @@ fn main() -> ExitCode {
                     })
                     .map(|p| p.description)
                     .unwrap_or_else(|e| format!("(invalid: {e})"));
-                println!("{name:<20} {desc}");
+                nmpc_node::outln!("{name:<20} {desc}");
             }
             ExitCode::SUCCESS
         }

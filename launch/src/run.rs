@@ -175,12 +175,12 @@ fn print_summary(dir: &Path, source: &crate::placement::Source) {
         } else {
             f64::NAN
         };
-        println!(
+        nmpc_node::outln!(
             "misses   {misses} of {ticks} ticks = {per_million:.0} per million (status {})",
             r["status"].as_str().unwrap_or("?")
         );
     }
-    println!("placement {source}");
+    nmpc_node::outln!("placement {source}");
 }
 
 /// Everything one start of the four processes needs.

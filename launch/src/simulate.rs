@@ -68,10 +68,10 @@ fn run_scenario(args: &ScenarioArgs, scenario: &Scenario, plots: bool) -> Result
     if plots {
         write_plots(&dir, scenario, &rows, "simulate", &[])?;
     }
-    print!("{}", report.summary());
-    println!("output   {}", dir.display());
+    nmpc_node::out!("{}", report.summary());
+    nmpc_node::outln!("output   {}", dir.display());
     if let Some(k) = outcome.diverged_at {
-        println!(
+        nmpc_node::outln!(
             "the run diverged at tick {k} (t = {:.4} s): a value became non-finite or exceeded {:e}; its command was not integrated",
             scenario.time_of(k),
             scenario.bounds.divergence_limit

@@ -300,8 +300,8 @@ fn soak(args: &SoakArgs) -> Result<u8> {
     }
     drop(stress);
     let report = build_report(&dir, &scenario.file.name, &follower)?;
-    print!("{}", report.to_markdown());
-    println!("output   {}", dir.display());
+    nmpc_node::out!("{}", report.to_markdown());
+    nmpc_node::outln!("output   {}", dir.display());
     Ok(if outcome.code == 0 && report.verdicts.pass {
         0
     } else {

@@ -1039,15 +1039,15 @@ fn write_outputs(
             }
         }
     }
-    print!("{}", report.summary());
-    print!(
+    nmpc_node::out!("{}", report.summary());
+    nmpc_node::out!(
         "{}",
         timing_table(&session.timing, &samples, info.n_ticks_completed)
     );
     if let Some(f) = &faults {
-        print!("{}", f.table());
+        nmpc_node::out!("{}", f.table());
     }
-    println!(
+    nmpc_node::outln!(
         "run      {} (end: {}{}), {} of {} ticks completed",
         info.id,
         info.end.name(),
@@ -1064,7 +1064,7 @@ fn write_outputs(
         None => exit_code(assessment.status, info.end, asm.lost_ticks),
     };
     if let Some(soak) = &session.soak {
-        println!(
+        nmpc_node::outln!(
             "soak     {} intervals of {} s in {} and {}{}",
             soak.intervals_written(),
             soak.grid().interval_ns as f64 / 1e9,
@@ -1077,7 +1077,7 @@ fn write_outputs(
             code = 1;
         }
     }
-    println!("output   {}", dir.display());
+    nmpc_node::outln!("output   {}", dir.display());
     Ok(code)
 }
 

@@ -53,3 +53,23 @@ pub fn write_plots(
     nmpc_plot::plot_run(rows, &title, dir, &marks)
         .with_context(|| format!("plotting into {}", dir.display()))
 }
+
+/// `print!` to stdout that ignores a closed pipe (and any other failure to write there): a
+/// command piped into `head` ends quietly, after finishing its work and cleaning up, instead
+/// of panicking in `print!`.
+#[macro_export]
+macro_rules! out {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = write!(std::io::stdout().lock(), $($arg)*);
+    }};
+}
+
+/// `println!` to stdout that ignores a closed pipe (see [`out!`](crate::out)).
+#[macro_export]
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout().lock(), $($arg)*);
+    }};
+}
