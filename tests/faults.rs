@@ -96,6 +96,15 @@ fn run_plan_lockstep(plan: &str) -> FaultRun {
     ])
 }
 
+/// Runs the plan `text` (written to `<name>.toml`) for 3 s in realtime on the fault tests'
+/// scenario.
+fn run_inline_plan(name: &str, text: &str) -> FaultRun {
+    let plans = tempfile::tempdir().unwrap();
+    let plan = plans.path().join(format!("{name}.toml"));
+    std::fs::write(&plan, text).unwrap();
+    run_plan(plan.to_str().unwrap())
+}
+
 /// Runs `launch run` with `extra` arguments for 3 s (realtime unless they say otherwise; see
 /// [`run_plan`]).
 fn run_with(extra: &[&str]) -> FaultRun {
@@ -375,15 +384,10 @@ fn plant_kill_ends_the_run_with_a_clear_report_not_a_hang() {
 
 #[test]
 fn a_controller_killed_without_restart_leaves_the_plant_safe_and_the_fault_unrecovered() {
-    let plans = tempfile::tempdir().unwrap();
-    let plan = plans.path().join("no-restart.toml");
-    std::fs::write(
-        &plan,
+    let r = run_inline_plan(
+        "no-restart",
         "[[fault]]\nkind = \"kill\"\ntarget = \"controller\"\nstart_s = 1.5\n",
-    )
-    .unwrap();
-    let scenario = fault_scenario();
-    let r = run_with(&["--faults", plan.to_str().unwrap(), "--scenario", &scenario]);
+    );
     assert_eq!(r.out.status.code(), Some(1), "{}", r.log());
     let fault = r.fault();
     assert_eq!(fault["recovered"], false, "{fault}");
@@ -430,15 +434,10 @@ fn a_controller_late_over_the_start_up_transient_cannot_make_the_arm_diverge() {
     // Every command of ticks 0-20 late (150 us extra in a 100 us budget): the start-up
     // transient's torques (up to 2.7e7 N m) are never held (the hold limit), the estimator
     // does not integrate against what it did not command, and the arm ends in bounds.
-    let plans = tempfile::tempdir().unwrap();
-    let plan = plans.path().join("late-start.toml");
-    std::fs::write(
-        &plan,
+    let r = run_inline_plan(
+        "late-start",
         "[[fault]]\nkind = \"delay\"\ntarget = \"controller\"\nstart_s = 0.0\nticks = 21\nextra_us = 150\n",
-    )
-    .unwrap();
-    let scenario = fault_scenario();
-    let r = run_with(&["--faults", plan.to_str().unwrap(), "--scenario", &scenario]);
+    );
     // Injected by the controller itself from tick 0.
     assert_recovered_from(&r, "late-start", 0..1);
     assert_eq!(r.report["status"], "ok", "{}", r.log());

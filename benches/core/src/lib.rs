@@ -1,0 +1,1 @@
+//! The crate only carries the benchmarks (`benches/core.rs`).
