@@ -36,13 +36,15 @@ pub fn require_loop_binaries() {
 
 /// Runs `launch` with `args`, returning its output.
 pub fn launch(args: &[&str]) -> Output {
-    Command::new(bin("launch"))
-        .args(args)
-        // The built-in placement, whatever `launch bench` saved for this host: the tests
-        // check the design the project ships.
-        .env("NMPC_STATE_DIR", no_saved_placement())
-        .output()
-        .expect("running launch")
+    launch_command(args).output().expect("running launch")
+}
+
+/// The `launch` command with `args`, not started: run on the built-in placement, whatever
+/// `launch bench` saved for this host (the tests check the design the project ships).
+pub fn launch_command(args: &[&str]) -> Command {
+    let mut c = Command::new(bin("launch"));
+    c.args(args).env("NMPC_STATE_DIR", no_saved_placement());
+    c
 }
 
 /// A directory without a saved placement (see [`launch`]).

@@ -6,12 +6,11 @@
 //! gives the timing figures.
 
 use std::path::Path;
-use std::process::Command;
 use std::time::{Duration, Instant};
 
 use system_tests::{
-    assert_exit, bin, first_difference, launch, leftovers, report, require_loop_binaries, run_id,
-    trajectory,
+    assert_exit, first_difference, launch, launch_command, leftovers, report,
+    require_loop_binaries, run_id, trajectory,
 };
 
 fn simulate(scenario: &str, duration: Option<&str>, dir: &Path) -> String {
@@ -254,21 +253,20 @@ fn two_runs_at_once_do_not_cross_talk() {
         .map(|((s, d), id)| {
             let (s, d, id) = (s.to_string(), d.path().to_path_buf(), id.clone());
             std::thread::spawn(move || {
-                Command::new(bin("launch"))
-                    .args([
-                        "run",
-                        "--scenario",
-                        &s,
-                        "--mode",
-                        "lockstep",
-                        "--duration",
-                        "1",
-                        "--no-rt",
-                        "--no-plots",
-                    ])
-                    .args(["--run-id", &id, "--out", d.to_str().unwrap()])
-                    .output()
-                    .unwrap()
+                launch_command(&[
+                    "run",
+                    "--scenario",
+                    &s,
+                    "--mode",
+                    "lockstep",
+                    "--duration",
+                    "1",
+                    "--no-rt",
+                    "--no-plots",
+                ])
+                .args(["--run-id", &id, "--out", d.to_str().unwrap()])
+                .output()
+                .unwrap()
             })
         })
         .collect();
@@ -287,17 +285,16 @@ fn ctrl_c_ends_the_run_with_a_report_and_no_leftovers() {
     require_loop_binaries();
     let dir = tempfile::tempdir().unwrap();
     let id = run_id("int");
-    let mut child = Command::new(bin("launch"))
-        .args([
-            "run",
-            "--no-plots",
-            "--run-id",
-            &id,
-            "--out",
-            dir.path().to_str().unwrap(),
-        ])
-        .spawn()
-        .unwrap();
+    let mut child = launch_command(&[
+        "run",
+        "--no-plots",
+        "--run-id",
+        &id,
+        "--out",
+        dir.path().to_str().unwrap(),
+    ])
+    .spawn()
+    .unwrap();
     std::thread::sleep(Duration::from_millis(2500));
     // SAFETY: signalling our own child.
     unsafe {

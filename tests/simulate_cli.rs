@@ -163,13 +163,8 @@ fn the_working_lyapunov_readings_simulate_ok_and_report_their_steady_error() {
 /// Runs `launch args` with its stdout a pipe whose reader is already gone (as `launch ... |
 /// head` leaves it once `head` has its lines): every write fails with EPIPE from the first.
 fn launch_into_a_closed_pipe(args: &[&str]) -> std::process::Output {
-    use std::process::{Command, Stdio};
-    let mut child = Command::new(system_tests::bin("launch"))
-        .args(args)
-        .env(
-            "NMPC_STATE_DIR",
-            std::env::temp_dir().join(format!("nmpc-no-placement-pipe-{}", std::process::id())),
-        )
+    use std::process::Stdio;
+    let mut child = system_tests::launch_command(args)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()

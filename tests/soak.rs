@@ -1,29 +1,27 @@
 //! `launch soak`: a short soak's interval logs parse back, the report's figures come from
 //! them, and a soak killed midway leaves readable logs.
 
-use std::process::Command;
 use std::time::{Duration, Instant};
 
-use system_tests::{bin, require_loop_binaries, run_id};
+use system_tests::{launch_command, require_loop_binaries, run_id};
 
 #[test]
 fn a_short_soak_logs_every_interval_and_reports_verdicts() {
     require_loop_binaries();
     let dir = tempfile::tempdir().unwrap();
     let id = run_id("soak");
-    let out = Command::new(bin("launch"))
-        .args([
-            "soak",
-            "--duration",
-            "6s",
-            "--interval",
-            "2s",
-            "--run-id",
-            &id,
-        ])
-        .args(["--out", dir.path().to_str().unwrap()])
-        .output()
-        .unwrap();
+    let out = launch_command(&[
+        "soak",
+        "--duration",
+        "6s",
+        "--interval",
+        "2s",
+        "--run-id",
+        &id,
+    ])
+    .args(["--out", dir.path().to_str().unwrap()])
+    .output()
+    .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.code().is_some_and(|c| c <= 1), "{out:?}");
     let hlog = nmpc_soak::hlog::read_hlog(&dir.path().join("latency.hlog")).unwrap();
@@ -78,20 +76,19 @@ fn a_killed_soak_leaves_readable_logs() {
     require_loop_binaries();
     let dir = tempfile::tempdir().unwrap();
     let id = run_id("kill");
-    let mut child = Command::new(bin("launch"))
-        .args([
-            "soak",
-            "--duration",
-            "30s",
-            "--interval",
-            "1s",
-            "--run-id",
-            &id,
-        ])
-        .args(["--out", dir.path().to_str().unwrap()])
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut child = launch_command(&[
+        "soak",
+        "--duration",
+        "30s",
+        "--interval",
+        "1s",
+        "--run-id",
+        &id,
+    ])
+    .args(["--out", dir.path().to_str().unwrap()])
+    .stdout(std::process::Stdio::null())
+    .spawn()
+    .unwrap();
     // Wait for three complete intervals, then kill the launcher outright.
     let jsonl = dir.path().join("intervals.jsonl");
     let start = Instant::now();

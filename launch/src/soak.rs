@@ -355,7 +355,8 @@ fn build_report(dir: &Path, title: &str, follower: &Follower) -> Result<SoakRepo
     let hlog = dir.join("latency.hlog");
     let contents =
         nmpc_soak::hlog::read_hlog(&hlog).with_context(|| format!("reading {}", hlog.display()))?;
-    let misses: BTreeMap<usize, (u64, Option<bool>)> = follower
+    // Per interval: its misses, and whether its ticks in the bounds window kept the bounds.
+    let per_interval: BTreeMap<usize, (u64, Option<bool>)> = follower
         .intervals
         .iter()
         .filter_map(|v| {
@@ -375,7 +376,7 @@ fn build_report(dir: &Path, title: &str, follower: &Follower) -> Result<SoakRepo
             continue;
         };
         let (rss, fds) = follower.samples.get(&i).cloned().unwrap_or_default();
-        let (missed, bounds_ok) = misses.get(&i).copied().unwrap_or((0, None));
+        let (missed, bounds_ok) = per_interval.get(&i).copied().unwrap_or((0, None));
         rows.push(
             IntervalRow::from_histogram(i, iv.start_s(), iv.length_s(), h, missed, rss, fds)
                 .with_bounds(bounds_ok),
