@@ -85,6 +85,13 @@ pub struct RtPlan {
     /// latency budget: the period).
     #[serde(default = "default_budget")]
     pub budget_us: u64,
+    /// The nice value the launcher runs the run's processes at (they inherit it from the
+    /// launcher, respawns included; SCHED_FIFO stages ignore it): the monitor, and every
+    /// process while it starts, then outweigh an ordinary load of the machine (at -20 a
+    /// busy nice-0 process gets about 1 % of a CPU the monitor needs), so that the monitor
+    /// keeps up and a respawn comes up in milliseconds under load.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub nice: Option<i32>,
 }
 
 /// How long a lockstep stage polls (yielding the CPU between looks) before it blocks, us.
@@ -106,6 +113,7 @@ impl RtPlan {
             dma_latency: false,
             timer_slack_ns: None,
             budget_us: default_budget(),
+            nice: None,
         }
     }
 
@@ -218,6 +226,11 @@ impl RtPlan {
                 path.display()
             );
         }
+        if let Some(n) = self.nice {
+            if !(nmpc_rt::NICE_MIN..=19).contains(&n) {
+                bail!("{}: `nice` = {n}: must be -20 to 19", path.display());
+            }
+        }
         Ok(())
     }
 
@@ -292,6 +305,7 @@ fn plan(plant: ProcessRt, observer: ProcessRt, controller: ProcessRt) -> RtPlan 
         dma_latency: true,
         timer_slack_ns: None,
         budget_us: default_budget(),
+        nice: Some(nmpc_rt::NICE_MIN),
     }
 }
 

@@ -271,6 +271,9 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
         None
     };
     install_signal_handlers();
+    // The run's processes inherit the launcher's nice value (respawns too); the launcher's
+    // own is put back when the run ends (a bench's next round, a soak's stress keep theirs).
+    let _nice = plan.nice.and_then(NiceGuard::set);
 
     let common = |rt: &ProcessRt| -> Vec<String> {
         let mut a = vec![
@@ -385,6 +388,32 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
         }
     };
     Ok(LaunchOutcome { code, wall })
+}
+
+/// The launcher's nice value for the length of a run, then the one it had.
+struct NiceGuard {
+    before: i32,
+}
+
+impl NiceGuard {
+    /// Sets `nice`; a refusal (no CAP_SYS_NICE) is a warning: the run goes on at the nice
+    /// value it has.
+    fn set(nice: i32) -> Option<Self> {
+        let before = nmpc_rt::current_nice().ok()?;
+        match nmpc_rt::set_nice(nice) {
+            Ok(()) => Some(Self { before }),
+            Err(e) => {
+                warn!("cannot run the processes at nice {nice} ({e}); an ordinary load of the machine can starve the monitor and slow a respawn");
+                None
+            }
+        }
+    }
+}
+
+impl Drop for NiceGuard {
+    fn drop(&mut self) {
+        let _ = nmpc_rt::set_nice(self.before);
+    }
 }
 
 /// Writes `DIR/config/iceoryx2.toml` with the run's iceoryx2 config (its prefix), so that

@@ -40,6 +40,12 @@ pub enum RtError {
         /// Cores in the current affinity mask.
         available: Vec<usize>,
     },
+    /// The requested nice value is outside `-20..=19`.
+    #[error("nice {nice} outside -20..=19")]
+    InvalidNice {
+        /// Requested nice value.
+        nice: i32,
+    },
     /// [`prefault_stack`] was asked for more stack than the thread has left.
     #[error("cannot prefault {requested} bytes of stack: only about {available} bytes remain")]
     StackTooSmall {
@@ -117,6 +123,39 @@ pub fn set_normal() -> Result<(), RtError> {
         return Err(RtError::os("sched_setscheduler(SCHED_OTHER, 0)"));
     }
     Ok(())
+}
+
+/// The strongest nice value the kernel accepts (`-20`).
+pub const NICE_MIN: i32 = -20;
+
+/// Sets the calling thread's nice value (`-20..=19`) with `setpriority(PRIO_PROCESS, 0, ..)`,
+/// which on Linux names the calling thread. Processes and threads it creates afterwards
+/// inherit it. A negative value needs `CAP_SYS_NICE` (refused with `EACCES` otherwise).
+///
+/// Nice weighs a `SCHED_OTHER` thread against the other `SCHED_OTHER` threads of its CPU
+/// (at -20 it gets about 98 % of a CPU shared with two busy nice-0 threads); `SCHED_FIFO`
+/// threads ignore it and run first. Unlike a FIFO priority it can never be throttled.
+pub fn set_nice(nice: i32) -> Result<(), RtError> {
+    if !(NICE_MIN..=19).contains(&nice) {
+        return Err(RtError::InvalidNice { nice });
+    }
+    // SAFETY: plain syscall without pointers; who 0 is the calling thread.
+    if unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, nice) } != 0 {
+        return Err(RtError::os(format!("setpriority(PRIO_PROCESS, 0, {nice})")));
+    }
+    Ok(())
+}
+
+/// The calling thread's nice value.
+pub fn current_nice() -> Result<i32, RtError> {
+    // getpriority returns -1 for nice -1 as well as for an error: tell them apart by errno.
+    // SAFETY: errno is thread-local; the syscall takes no pointers.
+    unsafe { *libc::__errno_location() = 0 };
+    let nice = unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) };
+    if nice == -1 && std::io::Error::last_os_error().raw_os_error() != Some(0) {
+        return Err(RtError::os("getpriority(PRIO_PROCESS, 0)"));
+    }
+    Ok(nice)
 }
 
 /// The calling thread's scheduling policy and priority.
@@ -340,6 +379,35 @@ mod tests {
             assert_eq!(current_scheduler().unwrap(), SchedPolicy::Fifo(1));
             set_normal().unwrap();
             assert_eq!(current_scheduler().unwrap(), SchedPolicy::Other);
+        })
+        .join()
+        .unwrap();
+    }
+
+    /// Needs CAP_SYS_NICE for the negative value (root, as the loop): without it this test
+    /// fails and says so.
+    #[test]
+    fn nice_is_set_per_thread_and_inherited() {
+        assert!(matches!(
+            set_nice(-21),
+            Err(RtError::InvalidNice { nice: -21 })
+        ));
+        assert!(matches!(
+            set_nice(20),
+            Err(RtError::InvalidNice { nice: 20 })
+        ));
+        std::thread::spawn(|| {
+            set_nice(-5).unwrap_or_else(|e| {
+                panic!("this test needs CAP_SYS_NICE (root) for a negative nice: {e}")
+            });
+            assert_eq!(current_nice().unwrap(), -5);
+            // A thread spawned now inherits it.
+            let child = std::thread::spawn(|| current_nice().unwrap())
+                .join()
+                .unwrap();
+            assert_eq!(child, -5);
+            set_nice(3).unwrap();
+            assert_eq!(current_nice().unwrap(), 3);
         })
         .join()
         .unwrap();
