@@ -17,14 +17,48 @@ pub enum Status {
     BoundsViolated,
     /// A value became non-finite or exceeded the divergence limit.
     Diverged,
+    /// No tick fell in the bounds window (a run shorter than the window's start, a
+    /// one-tick run): nothing was checked, so nothing can be called ok.
+    Unchecked,
+    /// The bounds held on every row checked, but ticks had no row (lost, or missed by a
+    /// restarted monitor): they were not checked.
+    Incomplete,
 }
 
+/// Exit code of a run whose bounds (or fault verdict) failed.
+pub const EXIT_FAILED: i32 = 1;
+/// Exit code of a run that was not (completely) checked: [`Status::Unchecked`] or
+/// [`Status::Incomplete`].
+pub const EXIT_UNCHECKED: i32 = 4;
+
 impl Status {
-    /// The process exit code for this status: 0 for ok, 1 otherwise.
+    /// The process exit code for this status: 0 for ok, 1 ([`EXIT_FAILED`]) for bounds
+    /// violated or diverged, 4 ([`EXIT_UNCHECKED`]) for unchecked or incomplete.
     pub fn exit_code(self) -> i32 {
         match self {
             Status::Ok => 0,
-            Status::BoundsViolated | Status::Diverged => 1,
+            Status::BoundsViolated | Status::Diverged => EXIT_FAILED,
+            Status::Unchecked | Status::Incomplete => EXIT_UNCHECKED,
+        }
+    }
+
+    /// The status of a run in which `unchecked_ticks` ticks had no row: an ok run becomes
+    /// [`Status::Incomplete`]; a failure stays one.
+    pub fn with_unchecked_ticks(self, unchecked_ticks: u64) -> Self {
+        match self {
+            Status::Ok if unchecked_ticks > 0 => Status::Incomplete,
+            s => s,
+        }
+    }
+
+    /// The name in `report.json`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Status::Ok => "ok",
+            Status::BoundsViolated => "bounds_violated",
+            Status::Diverged => "diverged",
+            Status::Unchecked => "unchecked",
+            Status::Incomplete => "incomplete",
         }
     }
 }
@@ -199,6 +233,8 @@ impl<const N: usize> Assessor<N> {
             Status::Diverged
         } else if self.first_violation.is_some() {
             Status::BoundsViolated
+        } else if self.window_ticks == 0 {
+            Status::Unchecked
         } else {
             Status::Ok
         };

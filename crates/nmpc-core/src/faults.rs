@@ -582,10 +582,7 @@ impl FaultPlan {
     /// A plan file's text, its source name (the path) and its default name (the file stem).
     pub fn read_file(path: &Path) -> Result<(String, String, String), ScenarioError> {
         let source = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|error| ScenarioError::Io {
-            source_name: source.clone(),
-            error,
-        })?;
+        let text = crate::scenario::read_input_file(path)?;
         let stem = path.file_stem().map_or_else(
             || "faults".to_string(),
             |s| s.to_string_lossy().into_owned(),
@@ -740,14 +737,35 @@ impl FaultPlan {
                     ticks: ticks()?,
                 },
             };
-            faults.push(Fault {
+            let fault = Fault {
                 index: i,
                 kind: f.kind,
                 target: f.target,
                 start_s: f.start_s,
                 start_tick: (f.start_s / h).round() as u64,
                 action,
-            });
+            };
+            // A fault must end inside the run too: its ticks past the end would never be
+            // injected, and its recovery never seen.
+            let run_ticks = (duration_s / h).round() as u64;
+            let end_tick = fault.start_tick.saturating_add(fault.active_ticks(h));
+            if end_tick > run_ticks {
+                let (k, v): (&str, String) = match f.kind {
+                    FaultKind::Stop => ("duration_s", format!("{}", f.duration_s.unwrap_or(0.0))),
+                    FaultKind::Kill => ("start_s", format!("{}", f.start_s)),
+                    _ => ("ticks", format!("{}", f.ticks.unwrap_or(0))),
+                };
+                return Err(err(
+                    k,
+                    &v,
+                    &format!(
+                        "the fault runs from tick {} to tick {end_tick} ({} s), past the run's end (tick {run_ticks}, {duration_s} s): it must end inside the run",
+                        fault.start_tick,
+                        end_tick as f64 * h
+                    ),
+                ));
+            }
+            faults.push(fault);
         }
         faults.sort_by_key(|f| f.start_tick);
         for w in faults.windows(2) {

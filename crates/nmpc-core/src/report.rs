@@ -109,6 +109,15 @@ impl RunReport {
         }
     }
 
+    /// Records that `n` ticks of the run had no row (lost, or missed by a restarted
+    /// monitor): `ticks_unchecked` in the report, and an ok status becomes
+    /// [`Status::Incomplete`].
+    pub fn mark_unchecked_ticks(&mut self, n: u64) {
+        self.status = self.status.with_unchecked_ticks(n);
+        self.extra
+            .insert("ticks_unchecked".into(), serde_json::json!(n));
+    }
+
     /// Writes the report as pretty JSON. Non-finite numbers are written as `null`
     /// (JSON has no NaN).
     pub fn write_json(&self, out: impl Write) -> serde_json::Result<()> {
@@ -140,6 +149,18 @@ impl RunReport {
             Status::Diverged => format!(
                 "DIVERGED at t = {:.4} s",
                 self.diverged_at_s.unwrap_or(f64::NAN)
+            ),
+            Status::Unchecked => format!(
+                "UNCHECKED: no tick in the bounds window [{}, {}] s, nothing was checked",
+                self.bounds.window_start_s, self.bounds.window_end_s
+            ),
+            Status::Incomplete => format!(
+                "INCOMPLETE: the bounds held on the {} rows checked, but {} ticks had no row and were not checked",
+                self.ticks_recorded,
+                self.extra
+                    .get("ticks_unchecked")
+                    .and_then(serde_json::Value::as_u64)
+                    .unwrap_or(0)
             ),
         };
         s.push_str(&format!(

@@ -107,9 +107,50 @@ pub enum ScenarioError {
         /// What is wrong with it.
         reason: String,
     },
+    /// The file is larger than [`MAX_INPUT_FILE_BYTES`] (or has no end, like `/dev/zero`):
+    /// it is refused after reading at most that much.
+    #[error("{source_name}: larger than {limit} bytes, the limit for a scenario or fault plan file: refused")]
+    TooLarge {
+        /// The file.
+        source_name: String,
+        /// The cap, bytes.
+        limit: u64,
+    },
     /// No built-in scenario has this name and no file exists at this path.
     #[error("no built-in scenario `{0}` and no such file (built in: {list})", list = builtin_names().join(", "))]
     Unknown(String),
+}
+
+/// The largest scenario or fault plan file read, bytes (1 MiB: the built-ins are about 2 KB).
+/// A larger file, or one without an end (`/dev/zero`), is refused after reading this much.
+pub const MAX_INPUT_FILE_BYTES: u64 = 1 << 20;
+
+/// Reads a scenario or fault plan file as UTF-8 text, at most [`MAX_INPUT_FILE_BYTES`]
+/// (a longer file is [`ScenarioError::TooLarge`]).
+pub fn read_input_file(path: &Path) -> Result<String, ScenarioError> {
+    use std::io::Read;
+    let source_name = path.display().to_string();
+    let io = |error| ScenarioError::Io {
+        source_name: source_name.clone(),
+        error,
+    };
+    let file = std::fs::File::open(path).map_err(io)?;
+    let mut bytes = Vec::new();
+    file.take(MAX_INPUT_FILE_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .map_err(io)?;
+    if bytes.len() as u64 > MAX_INPUT_FILE_BYTES {
+        return Err(ScenarioError::TooLarge {
+            source_name,
+            limit: MAX_INPUT_FILE_BYTES,
+        });
+    }
+    String::from_utf8(bytes).map_err(|e| {
+        io(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("not UTF-8 text ({e})"),
+        ))
+    })
 }
 
 /// Names of the built-in scenarios.
@@ -526,6 +567,10 @@ pub struct Scenario {
     pub safety: Safety,
     /// The steady-state figures to report, if the scenario asks for them.
     pub steady: Option<Steady>,
+    /// What the run does other than the file (or `--duration`) may suggest, for the binaries
+    /// to warn about: a duration rounded to whole periods, a disturbance or a bounds window
+    /// that a shorter `--duration` cuts off.
+    pub notes: Vec<String>,
 }
 
 impl Scenario {
@@ -544,10 +589,7 @@ impl Scenario {
     /// A scenario from a TOML file.
     pub fn from_file(path: &Path) -> Result<Self, ScenarioError> {
         let source_name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|error| ScenarioError::Io {
-            source_name: source_name.clone(),
-            error,
-        })?;
+        let text = read_input_file(path)?;
         Self::from_toml(&text, &source_name)
     }
 
@@ -613,6 +655,15 @@ impl Scenario {
             ));
         }
         let ticks = ticks as u64;
+        let run_end_s = ticks as f64 * h;
+        let mut notes = Vec::new();
+        let exact = duration_s / h;
+        if (exact - exact.round()).abs() > 1e-6 {
+            notes.push(format!(
+                "the duration {duration_s} s is not a whole number of {} us periods: the run has {ticks} ticks, {run_end_s} s",
+                file.period_us
+            ));
+        }
 
         let model = v.arm("model", &file.model)?;
         let p = &file.plant.payload;
@@ -644,6 +695,22 @@ impl Scenario {
             v.finite(&key("end_s"), p.end_s)?;
             if p.end_s <= p.start_s {
                 return Err(v.invalid(&key("end_s"), p.end_s, "must be after start_s"));
+            }
+            if p.start_s >= file.duration_s {
+                return Err(v.invalid(
+                    &key("start_s"),
+                    p.start_s,
+                    format!(
+                        "must be before the scenario's end, duration_s = {} s: it would never act",
+                        file.duration_s
+                    ),
+                ));
+            }
+            if p.start_s >= run_end_s {
+                notes.push(format!(
+                    "disturbance[{i}] starts at {} s, at or after the run's end ({run_end_s} s): it never acts in this run",
+                    p.start_s
+                ));
             }
             pulses.push(Pulse {
                 torque,
@@ -743,7 +810,15 @@ impl Scenario {
             }
         };
         // A shorter run (--duration) clips the window; it may then be empty.
-        let window_end_s = window_end_s.min(ticks as f64 * h);
+        let window_end_s = window_end_s.min(run_end_s);
+        // The last tick is at (ticks - 1) h.
+        let last_tick_s = (ticks - 1) as f64 * h;
+        if b.window_start_s > last_tick_s {
+            notes.push(format!(
+                "the bounds window starts at {} s, after the run's last tick ({last_tick_s:.4} s): no tick is checked against the bounds (status unchecked)",
+                b.window_start_s
+            ));
+        }
         v.positive("bounds.tracking_error_rad", b.tracking_error_rad)?;
         v.positive(
             "bounds.observer_angle_error_rad",
@@ -803,6 +878,7 @@ impl Scenario {
             dq0,
             bounds,
             steady,
+            notes,
             file,
         })
     }
