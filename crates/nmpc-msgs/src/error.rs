@@ -11,6 +11,20 @@ use iceoryx2::service::builder::event::EventOpenOrCreateError;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
 use iceoryx2::waitset::{WaitSetAttachmentError, WaitSetCreateError, WaitSetRunError};
 
+/// What to check when iceoryx2 cannot create a node: after a run of another user (root),
+/// iceoryx2's directory `/tmp/iceoryx2` is that user's, mode 0750.
+fn node_create_hint(e: &NodeCreationFailure) -> &'static str {
+    match e {
+        NodeCreationFailure::InternalError | NodeCreationFailure::InsufficientPermissions => {
+            " (hint: iceoryx2 keeps its files under /tmp/iceoryx2; if another user, e.g. root, \
+             ran first, that directory is theirs with mode 0750 and this user cannot use it: \
+             check `ls -ld /tmp/iceoryx2`, run as that user, or have it removed when no run \
+             is active)"
+        }
+        _ => "",
+    }
+}
+
 /// Failure of an `nmpc-msgs` helper.
 #[derive(Debug, thiserror::Error)]
 pub enum IpcError {
@@ -26,7 +40,7 @@ pub enum IpcError {
         value: String,
     },
     /// Node creation failed.
-    #[error("creating node {name:?} failed: {source}")]
+    #[error("creating node {name:?} failed: {source}{}", node_create_hint(source))]
     NodeCreate {
         /// Node name.
         name: String,
@@ -170,5 +184,26 @@ impl IpcError {
                 ..
             }
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_node_that_cannot_be_created_hints_at_another_users_iceoryx2_directory() {
+        let e = IpcError::NodeCreate {
+            name: "plant".into(),
+            source: NodeCreationFailure::InternalError,
+        }
+        .to_string();
+        assert!(e.contains("/tmp/iceoryx2") && e.contains("0750"), "{e}");
+        let e = IpcError::NodeCreate {
+            name: "plant".into(),
+            source: NodeCreationFailure::UnableToGenerateUniqueNodeId,
+        }
+        .to_string();
+        assert!(!e.contains("hint"), "{e}");
     }
 }
