@@ -89,7 +89,7 @@ fn main() -> ExitCode {
             Some(c) => c,
             None => unreachable!("`launch run` parses to the run command"),
         });
-    match command {
+    let code = match command {
         Command::Scenarios => {
             let width = nmpc_core::scenario::BUILTIN
                 .iter()
@@ -135,5 +135,11 @@ fn main() -> ExitCode {
         Command::Run(args) => run::run(&args),
         Command::Soak(args) => soak::run(&args),
         Command::Bench(args) => bench::run(&args),
+    };
+    if nmpc_node::outputs::stdout_failed() {
+        // A closed pipe is fine (`launch faults | head`); a full disk or /dev/full is not.
+        eprintln!("error: writing to stdout failed (a full disk or device?): the printed summary is incomplete");
+        return ExitCode::from(nmpc_node::EXIT_IO as u8);
     }
+    code
 }

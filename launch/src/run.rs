@@ -11,7 +11,7 @@ use nmpc_msgs::RunId;
 use tracing::{error, info, warn};
 
 use crate::faults::{RunFaults, SupervisorLog};
-use crate::output::{load_scenario, out_dir};
+use crate::output::{check_disk, load_scenario, out_dir};
 use crate::placement::{available_cpus, ProcessRt, RtPlan};
 use crate::supervise::{remove_stale_restart_files, Proc, Supervisor};
 use crate::{ScenarioArgs, EXIT_USAGE};
@@ -80,34 +80,62 @@ fn install_signal_handlers() {
     }
 }
 
-/// Runs the command: 0 when the bounds held, 1 when not (or the run failed), 2 on bad input.
+/// Runs the command: 0 when the bounds held, 1 when not (or the run failed), 2 on bad input
+/// (or a run refused before it started), 3 on an I/O or infrastructure failure, 4 when the
+/// run was not completely checked (status `unchecked` or `incomplete`).
 pub fn run(args: &RunArgs) -> ExitCode {
+    let usage = |e: &dyn std::fmt::Display| {
+        eprintln!("error: {e}");
+        ExitCode::from(EXIT_USAGE)
+    };
     let scenario = match load_scenario(&args.common) {
         Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(EXIT_USAGE);
-        }
+        Err(e) => return usage(&e),
     };
     let (plan, source) = match crate::placement::choose(args.no_rt, args.rt_config.as_deref()) {
         Ok(p) => p,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            return ExitCode::from(EXIT_USAGE);
-        }
+        Err(e) => return usage(&format!("{e:#}")),
     };
     let faults = match crate::faults::resolve(args.faults.as_deref(), &scenario, args.mode) {
         Ok(f) => f,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(EXIT_USAGE);
-        }
+        Err(e) => return usage(&e),
     };
-    match supervise(args, &scenario, &plan, &source, faults) {
+    let run = match &args.run_id {
+        Some(id) => match RunId::new(id) {
+            Ok(r) => r,
+            Err(e) => return usage(&format!("--run-id {id:?}: {e}")),
+        },
+        None => match RunId::unique("r") {
+            Ok(r) => r,
+            Err(e) => {
+                eprintln!("error: making a run id: {e}");
+                return ExitCode::from(nmpc_node::EXIT_IO as u8);
+            }
+        },
+    };
+    if !faults.plan.faults.is_empty() {
+        let record = std::mem::size_of::<nmpc_core::fault_report::TickRecord>() as u64;
+        if let Err(e) = nmpc_node::limits::fault_records(
+            scenario.ticks,
+            record,
+            scenario.h,
+            nmpc_node::limits::fault_records_limit(),
+        ) {
+            return usage(&format!("refused before the start: {e}"));
+        }
+    }
+    let dir = match out_dir(&args.common, &scenario, args.mode.name()) {
+        Ok(d) => d,
+        Err(e) => return usage(&format!("{e:#}")),
+    };
+    if let Err(e) = check_disk(&scenario, &dir) {
+        return usage(&format!("refused before the start: {e}"));
+    }
+    match supervise(args, &scenario, &plan, &source, faults, run, dir) {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(1)
+            ExitCode::from(nmpc_node::EXIT_IO as u8)
         }
     }
 }
@@ -118,16 +146,13 @@ fn supervise(
     plan: &RtPlan,
     source: &crate::placement::Source,
     faults: RunFaults,
+    run: RunId,
+    dir: PathBuf,
 ) -> Result<u8> {
-    let dir = out_dir(&args.common, scenario, args.mode.name())?;
     info!("placement: {source}");
     crate::placement::write_used(&dir, plan, source)?;
     let faults_file = crate::faults::write_plan(&dir, faults.text.as_deref())
         .with_context(|| format!("writing {}", dir.join(crate::faults::PLAN_FILE).display()))?;
-    let run = match &args.run_id {
-        Some(id) => RunId::new(id).with_context(|| format!("--run-id {id:?}"))?,
-        None => RunId::unique("r").context("making a run id")?,
-    };
     let spec = LaunchSpec {
         scenario: args.common.scenario.clone(),
         duration: args.common.duration,
@@ -226,7 +251,8 @@ pub struct ChildInfo {
 /// How a start of the loop ended.
 #[derive(Debug, Clone, Copy)]
 pub struct LaunchOutcome {
-    /// 0 bounds held, 1 violated, diverged or failed.
+    /// 0 bounds held, 1 violated, diverged or failed, 3 the monitor's outputs could not be
+    /// written, 4 not completely checked.
     pub code: u8,
     /// Wall time from start to cleanup.
     pub wall: Duration,
@@ -366,14 +392,16 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
     cleanup(run);
     info!(wall_s = wall.as_secs_f64(), out = %dir.display(), "run finished");
     let code = if let Some(why) = failure {
+        // Supervision itself could not be set up: infrastructure, not a verdict.
         error!("the run failed: {why}");
-        1
+        nmpc_node::EXIT_IO as u8
     } else if !plant_status.success() {
         1
     } else {
         match monitor_status.and_then(|s| s.code()) {
-            Some(0) => 0,
-            Some(1) => 1,
+            // 0 ok, 1 failed, 4 not completely checked: the monitor's verdict; 3: the
+            // monitor could not write its outputs (an I/O failure, not a verdict).
+            Some(c @ (0 | 1 | 3 | 4)) => c as u8,
             _ => {
                 warn!(
                     "the monitor failed ({})",

@@ -1,19 +1,22 @@
 //! `launch simulate`: the whole algorithm in one process with no IPC.
 
+use std::path::Path;
 use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
 use nmpc_core::assess::SteadyMeter;
 use nmpc_core::report::RunReport;
-use nmpc_core::{simulate, Assessor, Row, Scenario, JOINTS};
-use nmpc_node::outputs::{trajectory_writer, write_plots, write_report};
+use nmpc_core::{simulate, Assessor, Scenario, JOINTS};
+use nmpc_node::outputs::{write_plots, write_report, PlotRows, Trajectory};
+use nmpc_node::EXIT_IO;
 
-use crate::output::{load_scenario, out_dir};
+use crate::output::{check_disk, load_scenario, out_dir};
 use crate::{ScenarioArgs, EXIT_USAGE};
 
 /// Runs the command; prints the summary and returns 0 (bounds held), 1 (violated or
-/// diverged) or 2 (bad scenario).
+/// diverged), 2 (bad scenario or output directory, or a run that would not fit), 3 (an
+/// output could not be written) or 4 (unchecked: no tick in the bounds window).
 pub fn run(args: &ScenarioArgs, plots: bool) -> ExitCode {
     let scenario = match load_scenario(args) {
         Ok(s) => s,
@@ -22,21 +25,34 @@ pub fn run(args: &ScenarioArgs, plots: bool) -> ExitCode {
             return ExitCode::from(EXIT_USAGE);
         }
     };
-    match run_scenario(args, &scenario, plots) {
+    let dir = match out_dir(args, &scenario, "simulate") {
+        Ok(d) => d,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            return ExitCode::from(EXIT_USAGE);
+        }
+    };
+    if let Err(e) = check_disk(&scenario, &dir) {
+        eprintln!("error: refused before the start: {e}");
+        return ExitCode::from(EXIT_USAGE);
+    }
+    match run_scenario(&dir, &scenario, plots) {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(EXIT_USAGE)
+            ExitCode::from(EXIT_IO as u8)
         }
     }
 }
 
-fn run_scenario(args: &ScenarioArgs, scenario: &Scenario, plots: bool) -> Result<u8> {
-    let dir = out_dir(args, scenario, "simulate")?;
-    let (csv_path, mut csv) = trajectory_writer(&dir)?;
+fn run_scenario(dir: &Path, scenario: &Scenario, plots: bool) -> Result<u8> {
+    let mut csv = Trajectory::create(dir)?;
+    let csv_path = csv.path().to_path_buf();
     let mut assessor = Assessor::<JOINTS>::new(scenario.bounds);
     let mut steady = scenario.steady.map(SteadyMeter::<JOINTS>::new);
-    let mut rows: Vec<Row<JOINTS>> = Vec::with_capacity(scenario.ticks as usize);
+    // Bounded: every tick of a short run, every n-th of a long one.
+    let mut rows = PlotRows::new(scenario.ticks, plots);
+    let mut k = 0u64;
     let mut io_error = None;
     let started = Instant::now();
     let outcome = simulate(scenario, |row| {
@@ -44,7 +60,8 @@ fn run_scenario(args: &ScenarioArgs, scenario: &Scenario, plots: bool) -> Result
         if let Some(m) = steady.as_mut() {
             m.push(row);
         }
-        rows.push(*row);
+        rows.push(k, row);
+        k += 1;
         if io_error.is_none() {
             if let Err(e) = csv.write_row(row) {
                 io_error = Some(e);
@@ -55,8 +72,7 @@ fn run_scenario(args: &ScenarioArgs, scenario: &Scenario, plots: bool) -> Result
     if let Some(e) = io_error {
         return Err(e).with_context(|| format!("writing {}", csv_path.display()));
     }
-    csv.finish()
-        .with_context(|| format!("writing {}", csv_path.display()))?;
+    csv.finish()?;
     let assessment = assessor.finish();
     let mut report = RunReport::new(scenario, "simulate", &assessment, wall);
     report.steady = steady.map(|m| m.finish());
@@ -64,10 +80,16 @@ fn run_scenario(args: &ScenarioArgs, scenario: &Scenario, plots: bool) -> Result
         "ticks_per_second".into(),
         serde_json::json!(outcome.ticks as f64 / wall),
     );
-    write_report(&dir, &report)?;
     if plots {
-        write_plots(&dir, scenario, &rows, "simulate", &[])?;
+        report
+            .extra
+            .insert("plot_stride_ticks".into(), serde_json::json!(rows.stride()));
     }
+    if plots {
+        write_plots(dir, scenario, rows.rows(), "simulate", &[])?;
+    }
+    // Last: a report.json is there only when every other output is.
+    write_report(dir, &report)?;
     nmpc_node::out!("{}", report.summary());
     nmpc_node::outln!("output   {}", dir.display());
     if let Some(k) = outcome.diverged_at {

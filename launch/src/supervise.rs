@@ -672,22 +672,29 @@ impl<'a> Supervisor<'a> {
     }
 }
 
-/// True when `status` is a normal end of `p`'s run: exit status 0, or for the monitor 0 or 1
-/// (its verdict: bounds held or not). Before the run ends, a normal end is still unexpected.
+/// True when `status` is a normal end of `p`'s run: exit status 0, or for the monitor 0, 1
+/// or 4 (its verdict: bounds held, not held, not completely checked). Before the run ends,
+/// a normal end is still unexpected.
 pub fn ends_normally(p: Process, status: ExitStatus) -> bool {
     matches!(
         (p, status.code()),
-        (Process::Monitor, Some(0 | 1)) | (_, Some(0))
+        (Process::Monitor, Some(0 | 1 | 4)) | (_, Some(0))
     )
 }
 
 /// The monitor's trajectory file (`nmpc_node::outputs::trajectory_writer`).
 const TRAJECTORY: &str = "trajectory.csv";
 
-/// Before a restarted monitor writes its `trajectory.csv`, the dead one's is kept as
+/// Before a restarted monitor writes its `trajectory.csv`, the dead one's (still under its
+/// temporary name, `trajectory.csv.partial`: it never finished) is kept as
 /// `trajectory.before-restart-<attempt>.csv`.
 fn keep_trajectory(dir: &Path, attempt: u32) {
-    let from = dir.join(TRAJECTORY);
+    let partial = nmpc_node::outputs::partial_of(&dir.join(TRAJECTORY));
+    let from = if partial.exists() {
+        partial
+    } else {
+        dir.join(TRAJECTORY)
+    };
     let to = dir.join(restart_trajectory_name(attempt));
     match std::fs::rename(&from, &to) {
         Ok(()) => info!("kept {} as {}", from.display(), to.display()),
@@ -733,6 +740,8 @@ mod tests {
         let sig = ExitStatus::from_raw;
         assert!(ends_normally(Process::Monitor, code(1)));
         assert!(ends_normally(Process::Monitor, code(0)));
+        assert!(ends_normally(Process::Monitor, code(4)));
+        assert!(!ends_normally(Process::Monitor, code(3)));
         assert!(!ends_normally(Process::Monitor, code(2)));
         assert!(!ends_normally(Process::Controller, code(1)));
         assert!(ends_normally(Process::Observer, code(0)));

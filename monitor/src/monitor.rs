@@ -35,8 +35,6 @@
 //! interval of S s of sample time is written when complete to `latency.hlog` and
 //! `intervals.jsonl` ([`crate::soak`]), so a killed soak leaves both readable.
 
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -45,13 +43,14 @@ use clap::Parser;
 use nmpc_core::fault_report::RunSpan;
 use nmpc_core::faults::FaultPlan;
 use nmpc_core::report::RunReport;
-use nmpc_core::{Assessor, CsvWriter, Row, Scenario, JOINTS};
+use nmpc_core::{Assessor, Row, Scenario, JOINTS};
 use nmpc_msgs::iceoryx2::node::{Node, NodeWaitFailure};
 use nmpc_msgs::{
     create_node, Command, Control, ControlCommand, Estimate, Measurement, NodeLiveness, RunId,
     Subscriber, SubscriberOptions, Svc, TimingMode, Truth,
 };
-use nmpc_node::{outputs, NodeArgs, EXIT_USAGE};
+use nmpc_node::outputs::{PlotRows, Trajectory};
+use nmpc_node::{outputs, NodeArgs, EXIT_IO, EXIT_USAGE};
 use nmpc_rt::now_ns;
 use tracing::{info, warn};
 
@@ -149,9 +148,11 @@ fn period_ns(scenario: &Scenario) -> u64 {
 }
 
 /// Parses the command line and runs the monitor; returns the process exit code: 0 (bounds
-/// held, run complete), 1 (violated, diverged, aborted or ticks lost; a soak file that could
-/// not be written; or a runtime error), 2 (bad arguments or scenario, or a soak interval
-/// shorter than the period).
+/// held, run complete), 1 (violated, diverged or aborted), 2 (bad arguments or scenario, a
+/// soak interval shorter than the period, an output directory that cannot be written, or a
+/// fault plan whose per-tick records would not fit), 3 (an output that could not be
+/// written, or another runtime failure), 4 (not completely checked: ticks without a row, or
+/// no tick in the bounds window).
 pub fn main_with_args() -> i32 {
     let cli = Cli::parse();
     nmpc_node::init_logging();
@@ -173,6 +174,18 @@ pub fn main_with_args() -> i32 {
             return EXIT_USAGE;
         }
     }
+    if !plan.faults.is_empty() && cli.soak_interval_s.is_none() {
+        let record = std::mem::size_of::<nmpc_core::fault_report::TickRecord>() as u64;
+        if let Err(e) = nmpc_node::limits::fault_records(
+            scenario.ticks,
+            record,
+            scenario.h,
+            nmpc_node::limits::fault_records_limit(),
+        ) {
+            eprintln!("monitor: error: refused before the start: {e}");
+            return EXIT_USAGE;
+        }
+    }
     let run = match cli.node.run_id() {
         Ok(r) => r,
         Err(e) => {
@@ -180,17 +193,36 @@ pub fn main_with_args() -> i32 {
             return EXIT_USAGE;
         }
     };
-    if let Err(e) = outputs::create_dir(&cli.out) {
+    if let Err(e) = outputs::create_writable_dir(&cli.out) {
         eprintln!("monitor: error: {e:#}");
         return EXIT_USAGE;
     }
-    match run_monitor(&cli, &scenario, &plan, &run) {
+    // No report of an earlier run may stand beside this run's trajectory.
+    for p in [
+        cli.out.join(outputs::REPORT),
+        outputs::partial_of(&cli.out.join(outputs::REPORT)),
+    ] {
+        match std::fs::remove_file(&p) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => {
+                eprintln!("monitor: error: removing {}: {e}", p.display());
+                return EXIT_USAGE;
+            }
+        }
+    }
+    let code = match run_monitor(&cli, &scenario, &plan, &run) {
         Ok(code) => code,
         Err(e) => {
             eprintln!("monitor: error: {e:#}");
-            1
+            EXIT_IO
         }
+    };
+    if outputs::stdout_failed() {
+        eprintln!("monitor: error: writing the summary to stdout failed");
+        return EXIT_IO;
     }
+    code
 }
 
 /// The five subscribers.
@@ -226,15 +258,15 @@ impl Subs {
     }
 }
 
-/// Where rows go: the CSV (streamed; none in soak mode), the assessment, and the rows kept
-/// for the figures (none in soak mode or with `--no-plots`).
+/// Where rows go: the CSV (streamed through a 1 MiB buffer; none in soak mode), the
+/// assessment, and the rows kept for the figures (bounded, [`PlotRows`]; none in soak mode
+/// or with `--no-plots`).
 struct RowSink {
-    csv: Option<CsvWriter<BufWriter<File>>>,
+    csv: Option<Trajectory>,
     csv_path: PathBuf,
     io_error: Option<std::io::Error>,
     assessor: Assessor<JOINTS>,
-    rows: Vec<Row<JOINTS>>,
-    keep_rows: bool,
+    rows: PlotRows,
 }
 
 impl RowSink {
@@ -244,9 +276,7 @@ impl RowSink {
             s.on_row(k, row);
         }
         self.assessor.push(row);
-        if self.keep_rows {
-            self.rows.push(*row);
-        }
+        self.rows.push(k, row);
         if let Some(csv) = &mut self.csv {
             if let Err(e) = csv.write_row(row) {
                 self.io_error = Some(e);
@@ -260,8 +290,7 @@ impl RowSink {
             return Err(e).with_context(|| format!("writing {}", self.csv_path.display()));
         }
         if let Some(csv) = self.csv.take() {
-            csv.finish()
-                .with_context(|| format!("writing {}", self.csv_path.display()))?;
+            csv.finish()?;
         }
         Ok(())
     }
@@ -694,10 +723,10 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
         None => None,
     };
     let (csv_path, csv) = if soak.is_some() {
-        (cli.out.join("trajectory.csv"), None)
+        (cli.out.join(outputs::TRAJECTORY), None)
     } else {
-        let (p, w) = outputs::trajectory_writer(&cli.out)?;
-        (p, Some(w))
+        let w = Trajectory::create(&cli.out)?;
+        (w.path().to_path_buf(), Some(w))
     };
     let keep_rows = !cli.no_plots && soak.is_none();
     let sink = RowSink {
@@ -705,13 +734,8 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
         csv_path,
         io_error: None,
         assessor: Assessor::new(scenario.bounds),
-        // Preallocated for the whole run (the scenario's count bounds a corrupt start's).
-        rows: if keep_rows {
-            Vec::with_capacity(usize::try_from(start.n_ticks.min(scenario.ticks)).unwrap_or(0))
-        } else {
-            Vec::new()
-        },
-        keep_rows,
+        // Preallocated, bounded (the scenario's count bounds a corrupt start's).
+        rows: PlotRows::new(start.n_ticks.min(scenario.ticks), keep_rows),
     };
     let mut session = Session::new(scenario, plan, &start, cli, sink, soak);
     session.first_floor = first_floor;
@@ -900,18 +924,17 @@ fn without_start(
         None => None,
     };
     let (csv_path, csv) = if soak.is_some() {
-        (cli.out.join("trajectory.csv"), None)
+        (cli.out.join(outputs::TRAJECTORY), None)
     } else {
-        let (p, w) = outputs::trajectory_writer(&cli.out)?;
-        (p, Some(w))
+        let w = Trajectory::create(&cli.out)?;
+        (w.path().to_path_buf(), Some(w))
     };
     let sink = RowSink {
         csv,
         csv_path,
         io_error: None,
         assessor: Assessor::new(scenario.bounds),
-        rows: Vec::new(),
-        keep_rows: false,
+        rows: PlotRows::new(0, false),
     };
     let placeholder = Control::start(0, cli.node.mode.timing(), 0, 0, 0);
     let mut session = Session::new(scenario, plan, &placeholder, cli, sink, soak);
@@ -1006,7 +1029,16 @@ fn write_outputs(
             .as_ref()
             .map_or(serde_json::Value::Null, FaultsReport::section),
     );
-    outputs::write_report(dir, &report)?;
+    // Ticks nobody checked (lost, or before a restarted monitor's first) make an ok run
+    // incomplete.
+    let missed: u64 = info.missed_ticks.iter().map(|[a, b]| b - a).sum();
+    report.mark_unchecked_ticks(asm.lost_ticks + missed);
+    if session.sink.rows.stride() != u64::MAX {
+        report.extra.insert(
+            "plot_stride_ticks".into(),
+            serde_json::json!(session.sink.rows.stride()),
+        );
+    }
     for h in Hist::ALL {
         write_hgrm(dir, &session.timing, h)?;
     }
@@ -1014,11 +1046,12 @@ fn write_outputs(
         plot_latency(dir, &session.timing, scenario, mode, info);
         if session.soak.is_some() {
             // Soak mode keeps no rows: no run figures.
-        } else if session.sink.rows.is_empty() {
+        } else if session.sink.rows.rows().is_empty() {
             warn!("no rows: no run figures");
         } else {
             let windows = faults.as_ref().map_or_else(Vec::new, FaultsReport::windows);
-            if let Err(e) = outputs::write_plots(dir, scenario, &session.sink.rows, mode, &windows)
+            if let Err(e) =
+                outputs::write_plots(dir, scenario, session.sink.rows.rows(), mode, &windows)
             {
                 warn!("run figures: {e:#}");
             }
@@ -1039,6 +1072,8 @@ fn write_outputs(
             }
         }
     }
+    // Last: a report.json is there only when every other output is.
+    outputs::write_report(dir, &report)?;
     nmpc_node::out!("{}", report.summary());
     nmpc_node::out!(
         "{}",
@@ -1061,7 +1096,7 @@ fn write_outputs(
     );
     let mut code = match faults.as_ref().and_then(FaultsReport::passed) {
         Some(passed) => fault_exit_code(passed, info.end),
-        None => exit_code(assessment.status, info.end, asm.lost_ticks),
+        None => exit_code(report.status, info.end),
     };
     if let Some(soak) = &session.soak {
         nmpc_node::outln!(
@@ -1074,7 +1109,7 @@ fn write_outputs(
                 .map_or(String::new(), |e| format!(" (write error: {e})"))
         );
         if soak.error().is_some() {
-            code = 1;
+            code = EXIT_IO;
         }
     }
     nmpc_node::outln!("output   {}", dir.display());
@@ -1083,16 +1118,14 @@ fn write_outputs(
 
 fn write_hgrm(dir: &Path, timing: &Timing, h: Hist) -> Result<()> {
     let path = dir.join(format!("{}.hgrm", h.stem()));
-    let f = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
-    let mut w = BufWriter::new(f);
-    hgrm::write_distribution(
-        timing.hist(h),
-        hgrm::TICKS_PER_HALF_DISTANCE,
-        hgrm::NS_PER_US,
-        &mut w,
-    )
-    .and_then(|()| std::io::Write::flush(&mut w))
-    .with_context(|| format!("writing {}", path.display()))
+    outputs::write_atomically(&path, |w| {
+        hgrm::write_distribution(
+            timing.hist(h),
+            hgrm::TICKS_PER_HALF_DISTANCE,
+            hgrm::NS_PER_US,
+            w,
+        )
+    })
 }
 
 /// `latency.png`: the loop latency and the hops as percentile distributions, the period as

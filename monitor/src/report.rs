@@ -110,12 +110,14 @@ pub fn samples_section(
 }
 
 /// The exit code: 0 when the bounds held and the run is complete; 1 when they did not, or
-/// the run was aborted, or a tick has no row (the assessment is then incomplete).
-pub fn exit_code(status: nmpc_core::Status, end: End, lost_ticks: u64) -> i32 {
-    if status.exit_code() != 0 || end.is_abort() || lost_ticks > 0 {
-        1
+/// the run was aborted; 4 when the bounds held where checked but ticks were not checked
+/// (`status` [`Unchecked`](nmpc_core::Status::Unchecked) or
+/// [`Incomplete`](nmpc_core::Status::Incomplete), e.g. a tick without a row).
+pub fn exit_code(status: nmpc_core::Status, end: End) -> i32 {
+    if end.is_abort() {
+        nmpc_core::assess::EXIT_FAILED
     } else {
-        0
+        status.exit_code()
     }
 }
 
@@ -302,11 +304,13 @@ mod tests {
         assert_eq!(fault_exit_code(true, End::PlantGone), 1);
         assert_eq!(fault_exit_code(true, End::Terminated), 1);
         use nmpc_core::Status;
-        assert_eq!(exit_code(Status::Ok, End::Stop, 0), 0);
-        assert_eq!(exit_code(Status::BoundsViolated, End::Stop, 0), 1);
-        assert_eq!(exit_code(Status::Diverged, End::Stop, 0), 1);
-        assert_eq!(exit_code(Status::Ok, End::Terminated, 0), 1);
-        assert_eq!(exit_code(Status::Ok, End::Stop, 1), 1);
+        assert_eq!(exit_code(Status::Ok, End::Stop), 0);
+        assert_eq!(exit_code(Status::BoundsViolated, End::Stop), 1);
+        assert_eq!(exit_code(Status::Diverged, End::Stop), 1);
+        assert_eq!(exit_code(Status::Ok, End::Terminated), 1);
+        assert_eq!(exit_code(Status::Incomplete, End::Stop), 4);
+        assert_eq!(exit_code(Status::Unchecked, End::Stop), 4);
+        assert_eq!(exit_code(Status::Incomplete, End::Abort), 1);
         for e in [
             End::Stop,
             End::Abort,

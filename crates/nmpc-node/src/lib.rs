@@ -5,6 +5,7 @@
 
 pub mod follower;
 pub mod latency;
+pub mod limits;
 pub mod outputs;
 pub mod pacing;
 pub mod wire;
@@ -18,8 +19,17 @@ use nmpc_core::Scenario;
 use nmpc_msgs::{RunId, TimingMode};
 use nmpc_rt::{RtConfig, RtReport};
 
-/// Exit code for bad arguments or a bad scenario (clap uses 2 too).
+/// Exit code of a run whose bounds or fault verdict failed (or that was aborted).
+pub const EXIT_FAILED: i32 = nmpc_core::assess::EXIT_FAILED;
+/// Exit code for bad arguments or a bad scenario, or a run refused before it started (clap
+/// uses 2 too).
 pub const EXIT_USAGE: i32 = 2;
+/// Exit code of an I/O or infrastructure failure: an output that could not be written (a
+/// full disk), stdout that failed, a process or shared memory that could not be set up.
+pub const EXIT_IO: i32 = 3;
+/// Exit code of a run that was not (completely) checked: status `unchecked` (no tick in the
+/// bounds window) or `incomplete` (ticks without a row).
+pub const EXIT_UNCHECKED: i32 = nmpc_core::assess::EXIT_UNCHECKED;
 
 /// How the plant paces the loop (DESIGN.md section 6).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -152,7 +162,13 @@ pub fn scenario_or_exit(args: &NodeArgs, who: &str) -> Scenario {
         std::process::exit(EXIT_USAGE);
     }
     match args.scenario() {
-        Ok(s) => s,
+        Ok(s) => {
+            // The launcher warns about the notes; a process started alone logs them.
+            for n in &s.notes {
+                tracing::debug!("{who}: {n}");
+            }
+            s
+        }
         Err(e) => {
             eprintln!("{who}: error: {e}");
             std::process::exit(EXIT_USAGE);
