@@ -179,13 +179,14 @@ fn output_into_a_closed_pipe_ends_quietly() {
     let out_dir = dir.path().join("run");
     let scenario =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/fault-tests.toml");
-    let cases: [Vec<&str>; 3] = [
+    let cases: [Vec<&str>; 4] = [
         vec!["faults"],
+        vec!["scenarios"],
         vec![
             "simulate",
             "--no-plots",
             "--duration",
-            "0.2",
+            "0.6",
             "--out",
             dir.path().to_str().unwrap(),
         ],
@@ -194,7 +195,7 @@ fn output_into_a_closed_pipe_ends_quietly() {
             "run",
             "--no-plots",
             "--duration",
-            "0.3",
+            "0.6",
             "--scenario",
             scenario.to_str().unwrap(),
             "--out",

@@ -436,13 +436,17 @@ fn a_lost_estimate_is_counted_and_its_row_is_missing() {
     }
     fake.stop(n);
     let (status, out) = finish(child);
+    // A 0.3 s run has no tick in the bounds window [0.5 s, end]: nothing was checked, and a
+    // tick without a row is not checked either (exit 4, never ok).
     assert_eq!(
         status.code(),
-        Some(1),
-        "a tick without a row fails the run\n{out}"
+        Some(4),
+        "a tick without a row is not an ok run\n{out}"
     );
 
     let r = report(dir.path());
+    assert_eq!(r["status"], "unchecked");
+    assert_eq!(r["ticks_unchecked"], 1);
     let samples = &r["samples"];
     assert_eq!(samples["estimate"]["lost"], 1, "{samples}");
     assert_eq!(samples["estimate"]["gaps"], 1);
@@ -907,7 +911,14 @@ fn a_soak_run_writes_an_hlog_and_a_json_line_per_interval_and_no_trajectory() {
     publish_paced(&fake, rows, 0, n, SKIP, MISS_TICK);
     fake.stop(n);
     let (status, out) = finish(child);
-    assert_eq!(status.code(), Some(1), "a lost tick fails the run\n{out}");
+    // The bounds held on every row checked, but one tick had no row: incomplete, exit 4.
+    assert_eq!(expected_status, nmpc_core::Status::Ok);
+    assert_eq!(
+        status.code(),
+        Some(4),
+        "a lost tick is not an ok run\n{out}"
+    );
+    assert!(out.contains("INCOMPLETE"), "{out}");
     assert!(out.contains("soak     4 intervals of 1 s"), "{out}");
 
     // Bounded memory: no trajectory, no run figures (latency.png only).
@@ -922,7 +933,8 @@ fn a_soak_run_writes_an_hlog_and_a_json_line_per_interval_and_no_trajectory() {
 
     // report.json: complete, whole-run figures as in a normal run.
     let r = report(dir.path());
-    assert_eq!(r["status"], serde_json::to_value(expected_status).unwrap());
+    assert_eq!(r["status"], "incomplete");
+    assert_eq!(r["ticks_unchecked"], 1);
     assert_eq!(r["ticks_recorded"], n - 1);
     assert_eq!(r["run"]["end"], "stop");
     assert_eq!(r["run"]["n_ticks_completed"], n);

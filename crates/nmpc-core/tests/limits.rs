@@ -16,14 +16,12 @@ fn disturbance_none() -> String {
 
 #[test]
 fn an_endless_or_huge_scenario_file_is_refused_after_the_cap() {
-    for path in ["/dev/zero"] {
-        let e = Scenario::load(path).unwrap_err();
-        assert!(matches!(e, ScenarioError::TooLarge { .. }), "{e}");
-        let m = e.to_string();
-        assert!(m.contains("/dev/zero") && m.contains("1048576"), "{m}");
-        let e = FaultPlan::from_file(std::path::Path::new(path), 1e-4, 6.0).unwrap_err();
-        assert!(e.to_string().contains("/dev/zero"), "{e}");
-    }
+    let e = Scenario::load("/dev/zero").unwrap_err();
+    assert!(matches!(e, ScenarioError::TooLarge { .. }), "{e}");
+    let m = e.to_string();
+    assert!(m.contains("/dev/zero") && m.contains("1048576"), "{m}");
+    let e = FaultPlan::from_file(std::path::Path::new("/dev/zero"), 1e-4, 6.0).unwrap_err();
+    assert!(e.to_string().contains("/dev/zero"), "{e}");
     let dir = tempfile::tempdir().unwrap();
     let big = dir.path().join("big.toml");
     let mut text = disturbance_none();
