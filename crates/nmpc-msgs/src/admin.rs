@@ -66,14 +66,14 @@ pub fn list_nodes(run: &RunId) -> Result<Vec<NodeInfo>, IpcError> {
                 id: id.to_string(),
                 liveness: NodeLiveness::Inaccessible,
                 name: None,
-                pid: None,
+                pid: id.pid::<Svc>().ok().map(|p| p.value()),
                 executable: None,
             },
             NodeState::Undefined(id) => NodeInfo {
                 id: id.to_string(),
                 liveness: NodeLiveness::Undefined,
                 name: None,
-                pid: None,
+                pid: id.pid::<Svc>().ok().map(|p| p.value()),
                 executable: None,
             },
         });

@@ -34,6 +34,53 @@ pub enum IpcError {
         #[source]
         source: NodeCreationFailure,
     },
+    /// Node creation failed because the run's node id source (iceoryx2's global management
+    /// segment in `/dev/shm`) is unusable, and replacing it did not help.
+    #[error("creating node {name:?} failed: the run's node id source {path:?} is {problem} (tampered with? the trust model is in README, \"Security and limits\"); {detail}")]
+    NodeCreateIdSource {
+        /// Node name.
+        name: String,
+        /// The node id source.
+        path: std::path::PathBuf,
+        /// What is wrong with it.
+        problem: String,
+        /// What replacing it and the retry gave.
+        detail: String,
+    },
+    /// The run's node id source has a problem and could not be replaced.
+    #[error("the run's node id source {path:?} is {problem} and could not be replaced: {repair}")]
+    NodeIdSource {
+        /// The node id source.
+        path: std::path::PathBuf,
+        /// What is wrong with it.
+        problem: String,
+        /// Why replacing it failed.
+        repair: String,
+    },
+    /// The iceoryx2 root directory could be written by another user.
+    #[error("iceoryx2's directory {path:?} is {why}: another user could delete or replace the run's files; remove it (as its owner or root) and run again")]
+    UnsafeRootDir {
+        /// The directory.
+        path: std::path::PathBuf,
+        /// What is wrong with it.
+        why: String,
+    },
+    /// Another launcher holds the run's lock.
+    #[error("run {run} is running already (its launcher holds {path:?}): choose another run id")]
+    RunLocked {
+        /// The run.
+        run: String,
+        /// The lock file.
+        path: std::path::PathBuf,
+    },
+    /// A file of the run that another user owns.
+    #[error("{path:?} is owned by uid {uid}, not by this user: another user created a file of this run (its id was known in advance); choose another run id")]
+    ForeignFile {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Its owner.
+        uid: u32,
+    },
     /// Opening/creating the publish-subscribe service failed (incl. an incompatible type,
     /// i.e. another ABI version, or incompatible QoS).
     #[error("open_or_create publish-subscribe service {service:?} failed: {source:?}")]

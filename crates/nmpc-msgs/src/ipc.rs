@@ -4,6 +4,7 @@
 use core::fmt::Debug;
 
 use iceoryx2::config::Config;
+use iceoryx2::node::NodeCreationFailure;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -64,20 +65,88 @@ pub fn run_config(run: &RunId) -> Result<Config, IpcError> {
 /// `cleanup_dead_nodes_on_creation`), which can take tens of milliseconds: create nodes before
 /// the real-time loop, never inside it. Termination signals (SIGINT/SIGTERM) are captured by
 /// iceoryx2 and reported through the [`Waiter`](crate::Waiter).
+///
+/// The run's node id source is made private to this user once the node exists
+/// ([`secure_node_id_source`](crate::trust::secure_node_id_source)). When iceoryx2 cannot make
+/// a node id (`UnableToGenerateUniqueNodeId`) because the node id source is corrupt, open to
+/// others or another user's, it is replaced by a fresh private one and the creation is tried
+/// once more; if that fails too, [`IpcError::NodeCreateIdSource`] says what was wrong with it.
 pub fn create_node(run: &RunId, name: &str) -> Result<Node<Svc>, IpcError> {
     let config = run_config(run)?;
     let node_name = NodeName::new(name).map_err(|_| IpcError::InvalidName {
         what: "node name",
         value: name.to_owned(),
     })?;
-    NodeBuilder::new()
-        .config(&config)
-        .name(&node_name)
-        .create::<Svc>()
-        .map_err(|source| IpcError::NodeCreate {
-            name: name.to_owned(),
-            source,
-        })
+    let build = || {
+        NodeBuilder::new()
+            .config(&config)
+            .name(&node_name)
+            .create::<Svc>()
+    };
+    let node = match build() {
+        Ok(node) => node,
+        Err(NodeCreationFailure::UnableToGenerateUniqueNodeId) => {
+            retry_on_a_fresh_id_source(run, name, &build)?
+        }
+        Err(source) => {
+            return Err(IpcError::NodeCreate {
+                name: name.to_owned(),
+                source,
+            })
+        }
+    };
+    match crate::trust::secure_node_id_source(run)? {
+        crate::trust::Secured::Replaced(
+            problem @ crate::trust::NodeIdSourceProblem::OpenToOthers { .. },
+        ) => {
+            tracing::debug!(run = %run, "made the run's node id source private (it was {problem})");
+        }
+        crate::trust::Secured::Replaced(problem) => {
+            tracing::error!(
+                run = %run,
+                "the run's node id source was {problem}: replaced with a fresh private one (someone tampered with it?)"
+            );
+        }
+        crate::trust::Secured::AlreadyPrivate | crate::trust::Secured::Missing => {}
+    }
+    Ok(node)
+}
+
+/// iceoryx2 could not make a node id: find out why, replace the node id source when it is
+/// the cause, and try once more.
+fn retry_on_a_fresh_id_source(
+    run: &RunId,
+    name: &str,
+    build: &dyn Fn() -> Result<Node<Svc>, NodeCreationFailure>,
+) -> Result<Node<Svc>, IpcError> {
+    let path = crate::trust::node_id_source_path(run)?;
+    let problem = match crate::trust::inspect_node_id_source(run)? {
+        crate::trust::NodeIdSourceState::Problem(p) => p,
+        state => {
+            return Err(IpcError::NodeCreateIdSource {
+                name: name.to_owned(),
+                path,
+                problem: format!("{state:?}").to_lowercase(),
+                detail: "iceoryx2 could not make a node id from it (UnableToGenerateUniqueNodeId)"
+                    .into(),
+            })
+        }
+    };
+    tracing::error!(
+        run = %run,
+        node = name,
+        "iceoryx2 cannot make a node id: the run's node id source {} is {problem} (someone tampered with it?); replacing it with a fresh private one",
+        path.display()
+    );
+    let fail = |detail: String| IpcError::NodeCreateIdSource {
+        name: name.to_owned(),
+        path: path.clone(),
+        problem: problem.to_string(),
+        detail,
+    };
+    crate::trust::replace_node_id_source(run)
+        .map_err(|e| fail(format!("replacing it failed: {e}")))?;
+    build().map_err(|e| fail(format!("it was replaced, and the retry failed too: {e:?}")))
 }
 
 /// Service-level settings of one topic. Every process of a run must open a topic with the

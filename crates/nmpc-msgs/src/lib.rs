@@ -11,6 +11,9 @@
 //! * [`wait`]: [`WaitCtx`]/[`Waiter`]: a WaitSet with the subscribers' listeners plus a
 //!   timerfd, i.e. "wait for the next sample, but not past this absolute deadline".
 //! * [`admin`]: list/clean dead nodes and remove a run's shared memory (launcher, monitor).
+//! * [`leftovers`]: find and remove what dead runs left ([`leftover_runs`], [`remove_dead_runs`]).
+//! * [`trust`]: the run's files private to its user: the node id source, the launcher's
+//!   lock, the iceoryx2 directory's ownership.
 //!
 //! ## Wake-up design
 //!
@@ -57,7 +60,9 @@ pub mod abi;
 pub mod admin;
 pub mod error;
 pub mod ipc;
+pub mod leftovers;
 pub mod topics;
+pub mod trust;
 pub mod wait;
 
 pub use abi::{
@@ -75,7 +80,13 @@ pub use ipc::{
     SubscriberOptions, Svc, TopicWatch, EVENT_PUBLISHER_DEAD, EVENT_PUBLISHER_DROPPED,
     EVENT_SAMPLE, LOOP_BUFFER, MONITOR_BUFFER,
 };
+pub use leftovers::{leftover_runs, remove_dead_runs, Cleaned, RunOnDisk, Verdict, RUN_PREFIX};
 pub use topics::{RunId, Topic, Topics, MAX_RUN_ID_LEN};
+pub use trust::{
+    check_root_dir, inspect_node_id_source, launcher_lock_held, node_id_source_path,
+    replace_node_id_source, secure_node_id_source, NodeIdSourceProblem, NodeIdSourceState, RunLock,
+    Secured,
+};
 pub use wait::{
     set_spin_yields, sleep_until_or_terminated, spin_recv, spin_until_available,
     termination_requested, Recv, SeqRecv, TimerFd, WaitCtx, WaitEvent, WaitPlan, Waiter,
