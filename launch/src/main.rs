@@ -5,6 +5,7 @@
 //! - `launch run`: the four processes over iceoryx2 (the default when no command is given),
 //!   optionally with a fault plan (`--faults NAME|FILE`).
 //! - `launch faults`: the shipped fault plans.
+//! - `launch clean`: removes what dead runs left in shared memory.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -12,6 +13,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod clean;
 mod faults;
 mod output;
 mod placement;
@@ -49,6 +51,9 @@ enum Command {
     Soak(soak::SoakArgs),
     /// The characterization matrix: the loop under each placement and scheduling.
     Bench(bench::BenchArgs),
+    /// Remove what dead runs left in /dev/shm and /tmp/iceoryx2 (every run, soak and bench
+    /// does it at its start too); `--dry-run` only lists.
+    Clean(clean::CleanArgs),
 }
 
 /// Arguments shared by the commands that run a scenario.
@@ -135,5 +140,6 @@ fn main() -> ExitCode {
         Command::Run(args) => run::run(&args),
         Command::Soak(args) => soak::run(&args),
         Command::Bench(args) => bench::run(&args),
+        Command::Clean(args) => clean::run(&args),
     }
 }

@@ -248,6 +248,11 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
         &spec.plan
     };
     let (run, dir, mode) = (&spec.run, &spec.dir, spec.mode.name());
+    // What dead runs left goes first (also a dead run of this id), then this run is marked
+    // live for every other launcher's clean until this function returns.
+    crate::clean::at_start();
+    nmpc_msgs::check_root_dir().context("checking iceoryx2's directory")?;
+    let _lock = nmpc_msgs::RunLock::acquire(run).context("taking the run's launcher lock")?;
     write_iox2_config(dir, run)?;
     let log = SupervisorLog::create(dir).with_context(|| {
         format!(
@@ -399,7 +404,9 @@ fn write_iox2_config(dir: &Path, run: &RunId) -> Result<()> {
     Ok(())
 }
 
-/// Cleans the dead nodes of the run and removes every shared-memory file it left.
+/// Cleans the dead nodes of the run and removes every shared-memory file it left. When some
+/// other node is still attached (a probe, an `iox2` subscriber), its files stay, private to
+/// this user, until `launch clean` or the next launch finds that node gone.
 fn cleanup(run: &RunId) {
     match nmpc_msgs::remove_run_resources(run) {
         Ok(r) => {
@@ -409,6 +416,26 @@ fn cleanup(run: &RunId) {
                     "removed leftover shared memory of the run"
                 );
             }
+        }
+        Err(nmpc_msgs::IpcError::RunStillAlive { alive, .. }) => {
+            let who: Vec<String> = nmpc_msgs::list_nodes(run)
+                .unwrap_or_default()
+                .into_iter()
+                .filter(|n| n.liveness == nmpc_msgs::NodeLiveness::Alive)
+                .map(|n| {
+                    format!(
+                        "{} (pid {}, {})",
+                        n.name.as_deref().unwrap_or("?"),
+                        n.pid.map_or_else(|| "?".into(), |p| p.to_string()),
+                        n.executable.as_deref().unwrap_or("?")
+                    )
+                })
+                .collect();
+            warn!(
+                "{alive} node(s) of another process are still attached to the run ({}): its shared memory stays until they end; `launch clean` or the next launch removes it then",
+                who.join(", ")
+            );
+            return;
         }
         Err(e) => warn!("cleaning the run's shared memory: {e}"),
     }

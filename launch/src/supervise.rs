@@ -552,6 +552,7 @@ impl<'a> Supervisor<'a> {
         if p == Process::Monitor {
             keep_trajectory(self.dir, attempt);
         }
+        self.check_node_id_source(p);
         let proc = self.proc(p);
         let mut argv = proc.argv.clone();
         argv.push("--restarted".into());
@@ -575,6 +576,33 @@ impl<'a> Supervisor<'a> {
                     },
                 );
             }
+        }
+    }
+
+    /// Before a respawn: the new process needs a node id from the run's node id source; one
+    /// that was written over, opened to others or replaced by another user's is replaced
+    /// with a fresh private one (and said loudly: nothing of this run does that).
+    fn check_node_id_source(&mut self, p: Process) {
+        let problem = match nmpc_msgs::inspect_node_id_source(self.run) {
+            Ok(nmpc_msgs::NodeIdSourceState::Problem(problem)) => problem,
+            Ok(_) => return,
+            Err(e) => {
+                warn!("checking the run's node id source: {e}");
+                return;
+            }
+        };
+        let path = nmpc_msgs::node_id_source_path(self.run)
+            .map(|p| p.display().to_string())
+            .unwrap_or_default();
+        error!(
+            "supervisor: the run's node id source {path} is {problem}: tampered with; replacing it with a fresh private one before the {} restarts",
+            p.name()
+        );
+        if let Err(e) = nmpc_msgs::replace_node_id_source(self.run) {
+            error!(
+                "supervisor: replacing the run's node id source failed: {e}; the {} may not start",
+                p.name()
+            );
         }
     }
 
