@@ -126,8 +126,11 @@ fn retry_on_a_fresh_id_source(
             return Err(IpcError::NodeCreateIdSource {
                 name: name.to_owned(),
                 path,
-                problem: format!("{state:?}").to_lowercase(),
-                detail: "iceoryx2 could not make a node id from it (UnableToGenerateUniqueNodeId)"
+                problem: match state {
+                    crate::trust::NodeIdSourceState::Missing => "missing".into(),
+                    _ => "private and holds iceoryx2's version word".into(),
+                },
+                detail: "yet iceoryx2 could not make a node id from it (UnableToGenerateUniqueNodeId; see its log above)"
                     .into(),
             })
         }
