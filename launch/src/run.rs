@@ -114,13 +114,7 @@ pub fn run(args: &RunArgs) -> ExitCode {
         },
     };
     if !faults.plan.faults.is_empty() {
-        let record = std::mem::size_of::<nmpc_core::fault_report::TickRecord>() as u64;
-        if let Err(e) = nmpc_node::limits::fault_records(
-            scenario.ticks,
-            record,
-            scenario.h,
-            nmpc_node::limits::fault_records_limit(),
-        ) {
+        if let Err(e) = nmpc_node::limits::fault_run_records(scenario.ticks, scenario.h) {
             return usage(&format!("refused before the start: {e}"));
         }
     }

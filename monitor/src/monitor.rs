@@ -175,13 +175,7 @@ pub fn main_with_args() -> i32 {
         }
     }
     if !plan.faults.is_empty() && cli.soak_interval_s.is_none() {
-        let record = std::mem::size_of::<nmpc_core::fault_report::TickRecord>() as u64;
-        if let Err(e) = nmpc_node::limits::fault_records(
-            scenario.ticks,
-            record,
-            scenario.h,
-            nmpc_node::limits::fault_records_limit(),
-        ) {
+        if let Err(e) = nmpc_node::limits::fault_run_records(scenario.ticks, scenario.h) {
             eprintln!("monitor: error: refused before the start: {e}");
             return EXIT_USAGE;
         }
