@@ -294,19 +294,39 @@ fn soak(args: &SoakArgs) -> Result<u8> {
     };
     info!(duration_s = secs, interval_s = args.interval.as_secs_f64(), out = %dir.display(), "soak starting");
     let mut follower = Follower::new(&dir, args.duration)?;
-    let outcome = launch_loop(&spec, &mut |children| follower.poll(children))?;
+    // From here on a failure is the machine's or the run's (the loop, the files), not the
+    // input's: exit 3, as `launch run` says for an I/O or infrastructure failure.
+    let outcome = match launch_loop(&spec, &mut |children| follower.poll(children)) {
+        Ok(o) => o,
+        Err(e) => return Ok(infrastructure_failure(&e)),
+    };
     if follower.tty {
         eprintln!();
     }
     drop(stress);
-    let report = build_report(&dir, &scenario.file.name, &follower)?;
+    let report = match build_report(&dir, &scenario.file.name, &follower) {
+        Ok(r) => r,
+        Err(e) => return Ok(infrastructure_failure(&e)),
+    };
     nmpc_node::out!("{}", report.to_markdown());
     nmpc_node::outln!("output   {}", dir.display());
-    Ok(if outcome.code == 0 && report.verdicts.pass {
-        0
-    } else {
-        1
-    })
+    Ok(soak_code(outcome.code, report.verdicts.pass))
+}
+
+/// The soak's exit code from the run's (`launch run`'s codes) and the soak's verdicts: an I/O
+/// failure (3) or ticks left unchecked (4) keep their code; else 0 when the run and every
+/// verdict passed, 1 otherwise.
+fn soak_code(run_code: u8, verdicts_pass: bool) -> u8 {
+    match run_code {
+        3 | 4 => run_code,
+        0 if verdicts_pass => 0,
+        _ => 1,
+    }
+}
+
+fn infrastructure_failure(e: &anyhow::Error) -> u8 {
+    eprintln!("error: {e:#}");
+    nmpc_node::EXIT_IO as u8
 }
 
 /// The soak's background load: stress-ng when installed, else the built-in stress.
@@ -393,8 +413,17 @@ fn build_report(dir: &Path, title: &str, follower: &Follower) -> Result<SoakRepo
 
 #[cfg(test)]
 mod tests {
-    use super::parse_duration;
+    use super::{parse_duration, soak_code};
     use std::time::Duration;
+
+    #[test]
+    fn exit_codes_keep_io_and_unchecked_apart_from_the_verdicts() {
+        assert_eq!(soak_code(0, true), 0);
+        assert_eq!(soak_code(0, false), 1);
+        assert_eq!(soak_code(1, true), 1);
+        assert_eq!(soak_code(3, true), 3);
+        assert_eq!(soak_code(4, false), 4);
+    }
 
     #[test]
     fn durations_parse_with_units() {
