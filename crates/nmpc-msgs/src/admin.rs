@@ -123,21 +123,34 @@ pub fn cleanup_dead_nodes(run: &RunId) -> Result<CleanupReport, IpcError> {
     Ok(report)
 }
 
-fn collect_prefixed(dir: &Path, prefix: &str, recurse: bool, out: &mut Vec<PathBuf>) {
+/// Walks `dir` (and, with `recurse`, its subdirectories), offering every entry's name and
+/// path to `claim`; an entry that `claim` does not take (returns false) and is a directory is
+/// walked in turn when `recurse` is set. The one directory walk of the run files' finders.
+pub(crate) fn walk_claiming(
+    dir: &Path,
+    recurse: bool,
+    claim: &mut impl FnMut(&str, PathBuf) -> bool,
+) {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return;
     };
     for entry in entries.flatten() {
         let path = entry.path();
-        let name = entry.file_name();
         let is_dir = entry.file_type().map(|t| t.is_dir()).unwrap_or(false);
-        if name.to_string_lossy().starts_with(prefix) {
-            out.push(path.clone());
-        }
-        if recurse && is_dir && !name.to_string_lossy().starts_with(prefix) {
-            collect_prefixed(&path, prefix, true, out);
+        if !claim(&entry.file_name().to_string_lossy(), path.clone()) && recurse && is_dir {
+            walk_claiming(&path, true, claim);
         }
     }
+}
+
+fn collect_prefixed(dir: &Path, prefix: &str, recurse: bool, out: &mut Vec<PathBuf>) {
+    walk_claiming(dir, recurse, &mut |name, path| {
+        let ours = name.starts_with(prefix);
+        if ours {
+            out.push(path);
+        }
+        ours
+    });
 }
 
 /// Every file of `run` in `/dev/shm` and under iceoryx2's root directory (`/tmp/iceoryx2/`):

@@ -15,7 +15,9 @@ use std::os::unix::fs::MetadataExt;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, SystemTime};
 
-use crate::admin::{list_nodes, remove_run_resources, NodeLiveness, RemovalReport, SHM_DIR};
+use crate::admin::{
+    list_nodes, remove_run_resources, walk_claiming, NodeLiveness, RemovalReport, SHM_DIR,
+};
 use crate::error::IpcError;
 use crate::ipc::run_config;
 use crate::topics::RunId;
@@ -85,23 +87,16 @@ pub struct RunOnDisk {
 }
 
 fn collect_runs(dir: &Path, recurse: bool, out: &mut BTreeMap<String, Vec<PathBuf>>) {
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return;
-    };
-    for entry in entries.flatten() {
-        let name = entry.file_name();
-        let name = name.to_string_lossy();
-        let is_dir = entry.file_type().map(|t| t.is_dir()).unwrap_or(false);
-        if let Some(rest) = name.strip_prefix(RUN_PREFIX) {
-            if let Some((id, _)) = rest.split_once('.') {
-                out.entry(id.to_owned()).or_default().push(entry.path());
-                continue;
-            }
+    walk_claiming(dir, recurse, &mut |name, path| {
+        let id = name
+            .strip_prefix(RUN_PREFIX)
+            .and_then(|rest| rest.split_once('.'))
+            .map(|(id, _)| id);
+        if let Some(id) = id {
+            out.entry(id.to_owned()).or_default().push(path);
         }
-        if recurse && is_dir {
-            collect_runs(&entry.path(), true, out);
-        }
-    }
+        id.is_some()
+    });
 }
 
 fn pid_alive(pid: i32) -> bool {
