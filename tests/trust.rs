@@ -167,6 +167,20 @@ impl Started {
         }
     }
 
+    /// Waits until the launcher's stderr has `line`.
+    fn wait_for_stderr(&self, line: &str) {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while !self.stderr().contains(line) {
+            assert!(
+                Instant::now() < deadline,
+                "run {} never said {line:?}:\n{}",
+                self.id,
+                self.stderr()
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
     fn wait(mut self) -> (std::process::ExitStatus, String, serde_json::Value, Self) {
         let status = self.child.wait().unwrap();
         let report = report(&self.dir);
@@ -316,6 +330,12 @@ fn a_node_id_source_another_user_wrote_over_is_replaced_before_the_respawn() {
         ],
     );
     run.wait_for_the_loop();
+    // Every node's creation ends by making the source private (renaming a 0600 copy over
+    // it): tamper only after the last one, or the tampered file is replaced before the test
+    // writes to it. The plant has seen every peer's ports (made after their nodes), and the
+    // launcher says when its node exists.
+    run.wait_for_stderr("plant: every peer connected");
+    run.wait_for_stderr("launcher: watching the run's control topic");
     let source = node_id_source_path(&run.run()).unwrap();
     // As iceoryx2 leaves it (0666), the attack of issue 10 works: it is what is detected.
     std::fs::set_permissions(&source, std::fs::Permissions::from_mode(0o666)).unwrap();

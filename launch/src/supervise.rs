@@ -257,7 +257,10 @@ impl<'a> Supervisor<'a> {
             Ok(ControlWatch { sub, _node: node })
         });
         match made {
-            Ok(w) => self.control = Some(w),
+            Ok(w) => {
+                info!("launcher: watching the run's control topic");
+                self.control = Some(w);
+            }
             Err(e) => {
                 self.control_failed = true;
                 if self.plan.signal_faults().next().is_some() {
