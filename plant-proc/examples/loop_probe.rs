@@ -6,7 +6,7 @@
 //! A manual check, not the launcher: build the binaries first, then e.g.
 //!
 //! ```text
-//! cargo build --release -p plant-proc -p observer-proc -p controller-proc --examples
+//! cargo build --release -p plant-proc -p observer-proc -p controller-proc --features plant-proc/tools --examples
 //! target/release/examples/loop_probe --mode realtime --duration 5 --fifo
 //! ```
 //!

@@ -1,9 +1,9 @@
 //! Round-trip latency of the wait/notify design at 10 kHz between two processes.
 //!
 //! ```text
-//! cargo run --release -p nmpc-msgs --example pingpong               # the two required scenarios
-//! cargo run --release -p nmpc-msgs --example pingpong -- --all      # plus two informative ones
-//! cargo run --release -p nmpc-msgs --example pingpong -- --secs 2 --scenario fifo-core1
+//! cargo run --release -p nmpc-msgs --features tools --example pingpong               # the two required scenarios
+//! cargo run --release -p nmpc-msgs --features tools --example pingpong -- --all      # plus two informative ones
+//! cargo run --release -p nmpc-msgs --features tools --example pingpong -- --secs 2 --scenario fifo-core1
 //! ```
 //!
 //! The parent spawns itself twice per scenario, as `ping` and `pong`, with a fresh run id (so

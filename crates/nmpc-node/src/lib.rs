@@ -143,15 +143,38 @@ impl NodeArgs {
     }
 }
 
-/// Starts logging to stderr (RUST_LOG filters; default `info`), prefixed by the process role.
+/// Starts logging to stderr. `RUST_LOG` filters as a list of targets and levels (`debug`,
+/// `monitor=debug,info`; see [`tracing_subscriber::filter::Targets`]); unset, `info`. A
+/// `RUST_LOG` that does not parse is said once and `info` is used.
 pub fn init_logging() {
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    let (targets, bad) = log_targets(std::env::var("RUST_LOG").ok().as_deref());
     let _ = tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
+        .with_max_level(tracing::Level::TRACE)
         .with_writer(std::io::stderr)
+        .finish()
+        .with(targets)
         .try_init();
+    if let Some(e) = bad {
+        tracing::warn!("RUST_LOG: {e}; logging at info");
+    }
+}
+
+/// The filter of [`init_logging`] for a `RUST_LOG` value, and why it was refused if it was.
+pub fn log_targets(value: Option<&str>) -> (tracing_subscriber::filter::Targets, Option<String>) {
+    use tracing_subscriber::filter::{LevelFilter, Targets};
+    let info = || Targets::new().with_default(LevelFilter::INFO);
+    match value.map(str::trim) {
+        None | Some("") => (info(), None),
+        Some(v) => match v.parse::<Targets>() {
+            Ok(t) => (t, None),
+            Err(e) => (
+                info(),
+                Some(format!("{v:?} is not a list of target=level ({e})")),
+            ),
+        },
+    }
 }
 
 /// Loads the scenario or exits with [`EXIT_USAGE`] and a message naming what was wrong (the
@@ -265,4 +288,29 @@ pub fn burn(extra_ns: u64, mode: DelayMode) {
 /// Nanoseconds of a `Duration`, saturating.
 pub fn ns(d: Duration) -> u64 {
     u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
+}
+
+#[cfg(test)]
+mod log_tests {
+    use super::log_targets;
+    use tracing::Level;
+
+    #[test]
+    fn rust_log_is_read_as_targets_and_a_bad_one_falls_back_to_info() {
+        let (t, bad) = log_targets(None);
+        assert!(bad.is_none());
+        assert!(t.would_enable("monitor", &Level::INFO));
+        assert!(!t.would_enable("monitor", &Level::DEBUG));
+
+        let (t, bad) = log_targets(Some("warn,monitor=debug"));
+        assert!(bad.is_none());
+        assert!(t.would_enable("monitor::faults", &Level::DEBUG));
+        assert!(!t.would_enable("launch", &Level::INFO));
+        assert!(t.would_enable("launch", &Level::WARN));
+
+        let (t, bad) = log_targets(Some("monitor=loud"));
+        assert!(bad.unwrap().contains("\"monitor=loud\""));
+        assert!(t.would_enable("launch", &Level::INFO));
+        assert!(!t.would_enable("launch", &Level::DEBUG));
+    }
 }

@@ -1,5 +1,5 @@
 //! Draws every figure of this crate from synthetic data into a directory, for a look:
-//! `cargo run --release -p nmpc-plot --example synthetic -- [OUT_DIR] [ROWS]`
+//! `cargo run --release -p nmpc-plot --features tools --example synthetic -- [OUT_DIR] [ROWS]`
 //! (defaults: `target/nmpc-plot-synthetic`, 60000 rows at 10 kHz). Prints the time taken.
 
 use std::path::PathBuf;

@@ -1,7 +1,7 @@
 //! The machine's wake-up latency floor: runs `cyclictest -m -q -p 90 -i 100 -t 1 -a 1 -h 400
 //! -D <secs>s`, optionally under the built-in stress, and prints its percentiles.
 //!
-//! `cargo run -p nmpc-soak --example latency_baseline -- [SECS] [--stress] [--png FILE]`
+//! `cargo run -p nmpc-soak --features tools --example latency_baseline -- [SECS] [--stress] [--png FILE]`
 
 use std::path::PathBuf;
 use std::time::Duration;

@@ -373,7 +373,7 @@ fn killed_process_is_cleaned_up() {
     let mut child = Proc::new(std::env::current_exe().unwrap())
         .args([
             "--exact",
-            "helper_child_process",
+            "ipc::helper_child_process",
             "--ignored",
             "--nocapture",
             "--test-threads=1",

@@ -125,7 +125,7 @@ fn node_in_a_child(run: &RunId) -> std::process::Child {
     let child = Command::new(exe)
         .args([
             "--exact",
-            "helper_hold_a_node",
+            "trust::helper_hold_a_node",
             "--nocapture",
             "--include-ignored",
         ])

@@ -1,5 +1,6 @@
-//! Signal behaviour of the wait helper. A separate test binary (= process) because iceoryx2's
-//! termination flag is process-global: other tests waiting in parallel would consume it.
+//! Signal behaviour of the wait helper. It needs a process of its own, as nextest gives every
+//! test, because iceoryx2's termination flag is process-global: other tests waiting in
+//! parallel in the same process would consume it.
 
 use std::sync::mpsc;
 use std::time::Duration;
