@@ -12,6 +12,9 @@
 //! invalid estimate (wrong joint count, not finite, seq not progressing) is skipped and
 //! counted. Exits on the plant's `Control::stop`/`Abort` or SIGINT/SIGTERM with a summary.
 //!
+//! The per-tick work is [`nmpc_node::tasks::ControllerTask`]; this binary is its ports and
+//! its real-time setup.
+//!
 //! Exit codes: 0 stopped/aborted/terminated, 1 run failure (IPC error, or the observer vanished
 //! without a stop), 2 bad arguments or scenario.
 
@@ -20,16 +23,14 @@ use std::process::ExitCode;
 use anyhow::Result;
 use clap::Parser;
 use nmpc_core::faults::{Process, TickFaults};
-use nmpc_core::model::TwoLinkArm;
-use nmpc_core::stages::ControllerStage;
-use nmpc_core::{Scenario, JOINTS};
+use nmpc_core::Scenario;
 use nmpc_msgs::{
-    Command, CommandStatus, Control, Estimate, Measurement, Publisher, RunId, Subscriber,
-    SubscriberOptions, TimingMode, WaitCtx,
+    Command, Control, Estimate, Measurement, Publisher, RunId, Subscriber, SubscriberOptions,
+    WaitCtx,
 };
-use nmpc_node::follower::{self, follow, FollowerPorts, FollowerStats, Step};
-use nmpc_node::wire::{self, SeqTracker, SeqVerdict};
-use nmpc_node::{Injected, InjectedCounts, NodeArgs, EXIT_USAGE};
+use nmpc_node::follower::{self, follow, FollowerPorts, FollowerStats};
+use nmpc_node::tasks::ControllerTask;
+use nmpc_node::{NodeArgs, EXIT_USAGE};
 use tracing::{error, info};
 
 #[global_allocator]
@@ -45,180 +46,6 @@ static ALLOC: nmpc_rt::CountingAlloc = nmpc_rt::CountingAlloc;
 struct Args {
     #[command(flatten)]
     node: NodeArgs,
-}
-
-/// The controller's per-tick work, a pure function of its state and the estimate.
-struct Controller<'s> {
-    scenario: &'s Scenario,
-    stage: ControllerStage<JOINTS, TwoLinkArm>,
-    seq: SeqTracker,
-    /// Restarted and not yet resumed.
-    resume_pending: bool,
-    /// The controller's own delay, drop and corrupt faults.
-    faults: TickFaults,
-    /// Fault counters: delayed, dropped, corrupted ticks.
-    injected: InjectedCounts,
-    /// Estimates rejected: stale, invalid.
-    rejected: [u64; 2],
-    /// How the resume went: the measurement seq it resumed from (None: none was there, the
-    /// estimator started from zero).
-    resumed_from: Option<Option<u64>>,
-    /// Ticks whose estimator update was frozen because the plant had not applied the
-    /// previous command.
-    frozen: u64,
-}
-
-impl<'s> Controller<'s> {
-    fn new(scenario: &'s Scenario, faults: TickFaults, restarted: bool) -> Self {
-        Self {
-            scenario,
-            stage: ControllerStage::new(scenario),
-            seq: SeqTracker::new(),
-            resume_pending: restarted,
-            faults,
-            injected: InjectedCounts::default(),
-            rejected: [0; 2],
-            resumed_from: None,
-            frozen: 0,
-        }
-    }
-
-    /// A warm-up round: the controller's update on a copy of its stage (its state does not
-    /// change), answered with a command of the same round.
-    fn warm_up(&self, e: &Estimate, received_ns: u64) -> Step<Command> {
-        let mut copy = self.stage.clone();
-        let out = match wire::observer_state(e) {
-            Ok(x) => copy.update(0, 0.0, &x),
-            Err(_) => {
-                let zero = nmpc_core::observer::ObserverState {
-                    q: nmpc_core::Vector::zeros(),
-                    v: nmpc_core::Vector::zeros(),
-                };
-                copy.update(0, 0.0, &zero)
-            }
-        };
-        let mut output = wire::command(e.header.seq, 0, &out, received_ns, 0);
-        output.header.kind = e.header.kind;
-        Step::WarmUp(output)
-    }
-
-    /// Estimate `k` -> command `k`. `start` is the plant's `Control::start` (t0, h, mode);
-    /// `latest` the newest measurement (only looked at by a restarted controller, to resume);
-    /// `clock` reads CLOCK_MONOTONIC ns (a parameter so that tests can fake it).
-    ///
-    /// - Invalid estimate (not finite, wrong joint count, an angle beyond
-    ///   `safety.measurement_limit_rad`): rejected, command `k` says so
-    ///   (`status = InvalidEstimate`, zero torque; the plant holds).
-    /// - Stale estimate (realtime: received more than `safety.stale_estimate_ticks` periods
-    ///   after the plant published measurement `k`, e.g. a backlog after the observer was
-    ///   stopped): rejected the same
-    ///   way (`status = StaleEstimate`). A rejected estimate does not update the estimator:
-    ///   the integral state is frozen over the outage (no wind-up from errors the controller
-    ///   could not act on).
-    /// - A restarted controller resumes its estimator from the `eta^` (and `u`) that the
-    ///   newest measurement says the plant applied, with the current estimate's errors, so
-    ///   the integral state is carried over (`ControllerStage::resume`); its first command
-    ///   says `Resumed`.
-    fn step(
-        &mut self,
-        e: &Estimate,
-        received_ns: u64,
-        start: Option<&Control>,
-        latest: Option<&Measurement>,
-        mut clock: impl FnMut() -> u64,
-    ) -> Step<Command> {
-        if e.header.is_warm_up() {
-            return self.warm_up(e, received_ns);
-        }
-        if !e.header.is_run_tick() {
-            return Step::Invalid;
-        }
-        let k = e.header.seq;
-        let missed = match self.seq.accept(k) {
-            SeqVerdict::Stale => return Step::Stale,
-            SeqVerdict::Next => 0,
-            SeqVerdict::Gap { missed } => missed,
-        };
-        if e.header.is_skipped() {
-            // The plant ran tick k without awaiting a command: nothing to compute, nothing to
-            // integrate (its torque was not this controller's). A command that says so goes
-            // out for the record, so that every tick has its command on the topic.
-            let mut c = wire::rejected_command(
-                k,
-                e.header.sample_time_ns,
-                CommandStatus::SkippedTick,
-                received_ns,
-            );
-            c.header.kind = e.header.kind;
-            return Step::Record(c);
-        }
-        let reject = |status: CommandStatus| Step::Publish {
-            output: wire::rejected_command(k, e.header.sample_time_ns, status, received_ns),
-            compute_ns: 0,
-            missed,
-        };
-        let limit = self.scenario.safety.measurement_limit_rad;
-        let x = match wire::observer_state(e) {
-            Ok(x) if x.q.iter().all(|q| q.abs() <= limit) => x,
-            _ => {
-                self.rejected[1] += 1;
-                return reject(CommandStatus::InvalidEstimate);
-            }
-        };
-        let realtime = start.is_some_and(|c| c.mode() == Ok(TimingMode::Realtime));
-        if realtime && e.measurement_published_ns != 0 {
-            // The age of the estimate's input: since the plant published measurement k (not
-            // since t0 + k h, which a plant catching up after a late wake-up is behind too).
-            let period = start.map_or(0, |c| c.period_ns);
-            let limit = u64::from(self.scenario.safety.stale_estimate_ticks).saturating_mul(period);
-            if received_ns.saturating_sub(e.measurement_published_ns) > limit {
-                self.rejected[0] += 1;
-                return reject(CommandStatus::StaleEstimate);
-            }
-        }
-        let begin = clock();
-        let t_k = self.scenario.time_of(k);
-        let mut status = CommandStatus::Valid;
-        if self.resume_pending {
-            let applied = latest.and_then(|m| {
-                Some((
-                    m.header.seq,
-                    wire::finite_vector(&m.applied_u)?,
-                    wire::finite_vector(&m.applied_eta)?,
-                ))
-            });
-            if let Some((seq, u, eta)) = applied {
-                self.stage.resume(t_k, &x, &u, &eta);
-                self.resumed_from = Some(Some(seq));
-            } else {
-                self.resumed_from = Some(None);
-            }
-            self.resume_pending = false;
-            status = CommandStatus::Resumed;
-        }
-        // Whether the plant applied this controller's command k - 1 over [t_{k-1}, t_k): when
-        // it did not (a miss, a skipped tick, the safe state), the estimator does not integrate.
-        let previous_applied = k == 0 || e.applied_seq == k - 1;
-        if !previous_applied {
-            self.frozen += 1;
-        }
-        let out = self.stage.update_after(k, t_k, &x, previous_applied);
-        let mut output = wire::command(k, e.header.sample_time_ns, &out, received_ns, 0);
-        output.status = status as u32;
-        let injected = nmpc_node::inject(&self.faults, k, &mut self.injected, |v| {
-            output.u[0] = v;
-        });
-        if injected == Injected::Withhold {
-            return Step::Withheld;
-        }
-        let compute_ns = clock().saturating_sub(begin);
-        output.compute_ns = compute_ns;
-        Step::Publish {
-            output,
-            compute_ns,
-            missed,
-        }
-    }
 }
 
 fn main() -> ExitCode {
@@ -276,7 +103,7 @@ fn run(
         output: &commands,
         waiter: &waiter,
     };
-    let mut controller = Controller::new(scenario, faults, restarted);
+    let mut controller = ControllerTask::new(scenario, faults, restarted);
     let mut latest: Option<Measurement> = None;
     let mut stats = FollowerStats::default();
     let wake = args.wake.stage();
@@ -293,7 +120,7 @@ fn run(
 
     let allocs_before = nmpc_rt::allocations();
     let end = follow(&ports, &mut stats, &wake, |e, received_ns, start| {
-        if controller.resume_pending {
+        if controller.wants_applied() {
             if let Some(sub) = &measurements {
                 // Once, for the first estimate: the newest measurement wins.
                 while let Ok(Some(m)) = sub.try_recv() {
@@ -301,306 +128,15 @@ fn run(
                 }
             }
         }
-        controller.step(e, received_ns, start, latest.as_ref(), nmpc_rt::now_ns)
+        controller.step(e, received_ns, start, latest.as_ref(), &mut nmpc_rt::now_ns)
     });
     let loop_allocs = nmpc_rt::allocations() - allocs_before;
 
     let code = ExitCode::from(follower::log_end("controller", &end));
-    let resumed = match controller.resumed_from {
-        None => String::new(),
-        Some(Some(seq)) => format!("; resumed the estimator from measurement {seq}"),
-        Some(None) => {
-            "; restarted without a measurement to resume from: the estimator started from zero"
-                .into()
-        }
-    };
     info!(
-        "controller: summary: {}; estimates rejected: stale {} invalid {}; estimator frozen {} tick(s) (previous command not applied); faults injected: {}{resumed}; allocations in loop {loop_allocs}",
+        "controller: summary: {}; {}; allocations in loop {loop_allocs}",
         stats.summary(),
-        controller.rejected[0],
-        controller.rejected[1],
-        controller.frozen,
-        controller.injected,
+        controller.summary(),
     );
     Ok(code)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use nmpc_core::observer::ObserverState;
-    use nmpc_core::Vector;
-    use nmpc_node::wire::AppliedTick;
-
-    fn fake_clock() -> impl FnMut() -> u64 {
-        let mut t = 0;
-        move || {
-            t += 100;
-            t
-        }
-    }
-
-    /// An estimate whose measurement says the plant applied command k - 1 (every command of
-    /// these tests was applied, unless a test says otherwise).
-    fn applied(mut e: Estimate) -> Estimate {
-        e.applied_seq = e.header.seq.checked_sub(1).unwrap_or(nmpc_msgs::NO_SEQ);
-        e
-    }
-
-    fn x(a: f64) -> ObserverState<JOINTS> {
-        ObserverState {
-            q: Vector::<JOINTS>::new(0.1 + a, 0.1 - a),
-            v: Vector::<JOINTS>::new(a, 2.0 * a),
-        }
-    }
-
-    #[test]
-    fn steps_like_the_stage_at_t_k_from_the_tick_index() {
-        let s = Scenario::load("paper-disturbance-integral").unwrap();
-        let mut c = Controller::new(&s, TickFaults::none(), false);
-        let mut reference = ControllerStage::new(&s);
-        for k in 0..4u64 {
-            // A header time that disagrees with k h: the controller must not use it.
-            let e = applied(wire::estimate(k, 12_345 + k, &x(1e-3 * k as f64), 9, 0));
-            let Step::Publish { output, missed, .. } = c.step(&e, 77, None, None, fake_clock())
-            else {
-                panic!("tick {k} not handled");
-            };
-            let out = reference.update(k, s.time_of(k), &x(1e-3 * k as f64));
-            let (u, eta) = wire::gate_input(&output).unwrap();
-            assert_eq!(u.map(f64::to_bits), out.torque.u.map(f64::to_bits));
-            assert_eq!(eta.map(f64::to_bits), out.eta.map(f64::to_bits));
-            assert_eq!(output.header.seq, k);
-            assert_eq!(output.header.sample_time_ns, 12_345 + k);
-            assert_eq!((output.estimate_received_ns, output.compute_ns), (77, 100));
-            assert_eq!(missed, 0);
-        }
-    }
-
-    #[test]
-    fn clip_mask_and_skips() {
-        let s = Scenario::load("paper-disturbance-integral").unwrap();
-        let mut c = Controller::new(&s, TickFaults::none(), false);
-        let e0 = applied(wire::estimate(0, 0, &x(0.0), 0, 0));
-        let Step::Publish { output, .. } = c.step(&e0, 0, None, None, fake_clock()) else {
-            panic!("tick 0 not handled");
-        };
-        // No torque limit in this scenario: nothing is ever clipped.
-        assert_eq!(output.clipped_mask, 0);
-        let text = nmpc_core::scenario::BUILTIN
-            .iter()
-            .find(|(n, _)| *n == "paper-disturbance-integral")
-            .unwrap()
-            .1
-            .replace(
-                "horizon_s = 1e-3",
-                "horizon_s = 1e-3\ntorque_limit_n_m = [500.0, 1e9]",
-            );
-        let limited = Scenario::from_toml(&text, "limited").unwrap();
-        let mut c2 = Controller::new(&limited, TickFaults::none(), false);
-        let Step::Publish { output, .. } = c2.step(&e0, 0, None, None, fake_clock()) else {
-            panic!("tick 0 not handled");
-        };
-        // The first torque, u_0, is about -6.3e6 N m on joint 1 and -1.9e6 N m on joint 2:
-        // clipped to the limit on joint 1 only.
-        assert_eq!(output.clipped_mask, 0b01, "{output:?}");
-        assert_eq!(output.u[0].abs(), 500.0);
-        assert_eq!(c.step(&e0, 0, None, None, fake_clock()), Step::Stale);
-        let mut bad = applied(wire::estimate(1, 0, &x(0.0), 0, 0));
-        bad.vhat[1] = f64::INFINITY;
-        let Step::Publish { output, .. } = c.step(&bad, 0, None, None, fake_clock()) else {
-            panic!("a rejected estimate is answered");
-        };
-        assert_eq!(output.status(), CommandStatus::InvalidEstimate);
-        assert_eq!(output.header.seq, 1);
-        let e3 = applied(wire::estimate(3, 0, &x(0.0), 0, 0));
-        assert!(matches!(
-            c.step(&e3, 0, None, None, fake_clock()),
-            Step::Publish { missed: 1, .. }
-        ));
-    }
-
-    #[test]
-    fn a_stale_estimate_is_rejected_and_freezes_the_estimator() {
-        let s = Scenario::load("paper-disturbance-integral").unwrap();
-        let mut c = Controller::new(&s, TickFaults::none(), false);
-        let mut reference = ControllerStage::new(&s);
-        let start = Control::start(0, TimingMode::Realtime, 1_000_000, 100_000, 100);
-        let stale = u64::from(s.safety.stale_estimate_ticks);
-        // Estimate 0 on time, estimate 1 too late, estimate 2 on time again (its measurement
-        // published late, by a plant catching up: it is the age that counts, not t0 + k h).
-        let published = |k: u64| 1_000_000 + k * 100_000;
-        let late = published(1) + stale * 100_000 + 1;
-        let caught_up = published(2) + 5_000_000;
-        for (k, m_pub, received, valid) in [
-            (0u64, published(0), published(0) + 30_000, true),
-            (1, published(1), late, false),
-            (2, caught_up, caught_up + 30_000, true),
-        ] {
-            let mut e = applied(wire::estimate(k, k * 100_000, &x(1e-3 * k as f64), 0, 0));
-            e.measurement_published_ns = m_pub;
-            let Step::Publish { output, .. } =
-                c.step(&e, received, Some(&start), None, fake_clock())
-            else {
-                panic!("tick {k}");
-            };
-            if valid {
-                let out = reference.update(k, s.time_of(k), &x(1e-3 * k as f64));
-                assert_eq!(output.status(), CommandStatus::Valid);
-                assert_eq!(wire::gate_input(&output).unwrap().1, out.eta, "tick {k}");
-            } else {
-                assert_eq!(output.status(), CommandStatus::StaleEstimate);
-                assert!(output.u.as_slice().iter().all(|u| *u == 0.0));
-            }
-        }
-        assert_eq!(c.rejected, [1, 0]);
-        // Lockstep never calls an estimate stale.
-        let lock = Control::start(0, TimingMode::Lockstep, 0, 100_000, 100);
-        let mut e = applied(wire::estimate(3, 0, &x(0.0), 0, 0));
-        e.measurement_published_ns = 1;
-        let Step::Publish { output, .. } = c.step(&e, u64::MAX, Some(&lock), None, fake_clock())
-        else {
-            panic!()
-        };
-        assert_eq!(output.status(), CommandStatus::Valid);
-    }
-
-    #[test]
-    fn a_command_the_plant_did_not_apply_is_not_integrated_against() {
-        let s = Scenario::load("paper-disturbance-integral").unwrap();
-        let mut c = Controller::new(&s, TickFaults::none(), false);
-        let mut reference = ControllerStage::new(&s);
-        let eta = |step: Step<Command>| match step {
-            Step::Publish { output, .. } => wire::gate_input(&output).unwrap().1,
-            other => panic!("{other:?}"),
-        };
-        for k in 0..3u64 {
-            let e = applied(wire::estimate(k, 0, &x(1e-3), 0, 0));
-            reference.update(k, s.time_of(k), &x(1e-3));
-            eta(c.step(&e, 0, None, None, fake_clock()));
-        }
-        // Measurement 3 says the plant held command 1's torque over [t_2, t_3) (a miss): the
-        // integral state does not take tick 3's error in.
-        let mut e3 = wire::estimate(3, 0, &x(2e-3), 0, 0);
-        e3.applied_seq = 1;
-        let frozen = reference
-            .clone()
-            .update_after(3, s.time_of(3), &x(2e-3), false);
-        let integrated = reference.clone().update(3, s.time_of(3), &x(2e-3));
-        let got = eta(c.step(&e3, 0, None, None, fake_clock()));
-        assert_eq!(got.map(f64::to_bits), frozen.eta.map(f64::to_bits));
-        assert_ne!(got, integrated.eta);
-        assert_eq!(c.frozen, 1);
-        // A skipped tick's estimate is answered for the record only and changes nothing.
-        let mut e4 = applied(wire::estimate(4, 0, &x(5e-3), 0, 0));
-        e4.header.kind = nmpc_msgs::TickKind::Skipped as u32;
-        let Step::Record(rec) = c.step(&e4, 0, None, None, fake_clock()) else {
-            panic!("a skipped tick is recorded");
-        };
-        assert_eq!(rec.status(), CommandStatus::SkippedTick);
-        assert!(rec.header.is_skipped());
-        assert_eq!(c.stage.estimator.z, {
-            let mut r = reference.clone();
-            r.update_after(3, s.time_of(3), &x(2e-3), false);
-            r.estimator.z
-        });
-    }
-
-    #[test]
-    fn a_warm_up_round_is_answered_and_changes_nothing() {
-        let s = Scenario::load("paper-disturbance-integral").unwrap();
-        let mut c = Controller::new(&s, TickFaults::none(), false);
-        let before = c.stage.clone();
-        let mut w = wire::estimate(7, 0, &x(0.0), 0, 0);
-        w.header.kind = nmpc_msgs::TickKind::WarmUp as u32;
-        let Step::WarmUp(out) = c.step(&w, 0, None, None, fake_clock()) else {
-            panic!("a warm-up round is answered");
-        };
-        assert!(out.header.is_warm_up() && out.header.seq == 7);
-        assert_eq!(c.stage.estimator, before.estimator);
-        // Tick 0 comes next as if nothing had happened.
-        let e0 = applied(wire::estimate(0, 0, &x(0.0), 0, 0));
-        assert!(matches!(
-            c.step(&e0, 0, None, None, fake_clock()),
-            Step::Publish { missed: 0, .. }
-        ));
-    }
-
-    #[test]
-    fn a_restarted_controller_resumes_from_the_applied_eta() {
-        let s = Scenario::load("paper-disturbance-integral").unwrap();
-        // A controller that ran 2000 ticks has built up its integral state.
-        let mut first = Controller::new(&s, TickFaults::none(), false);
-        let xs = |k: u64| x(1e-4 * ((k % 7) as f64));
-        let mut last = None;
-        for k in 0..2000u64 {
-            let e = applied(wire::estimate(k, 0, &xs(k), 0, 0));
-            if let Step::Publish { output, .. } = first.step(&e, 0, None, None, fake_clock()) {
-                last = Some(output);
-            }
-        }
-        let last = last.unwrap();
-        let (u, eta) = wire::gate_input(&last).unwrap();
-        assert!(
-            eta.abs().max() > 1e-3,
-            "the integral state is not trivial: {eta}"
-        );
-        // The plant applied that command: measurement 2000 says so.
-        let plant_applied = AppliedTick {
-            u,
-            eta,
-            seq: 1999,
-            ..AppliedTick::none()
-        };
-        let m = wire::measurement(2000, 0, &nmpc_core::Vector::zeros(), &plant_applied);
-        let mut restarted = Controller::new(&s, TickFaults::none(), true);
-        let mut fresh = Controller::new(&s, TickFaults::none(), false);
-        let e = applied(wire::estimate(2000, 0, &xs(2000), 0, 0));
-        let Step::Publish { output, .. } = restarted.step(&e, 0, None, Some(&m), fake_clock())
-        else {
-            panic!()
-        };
-        assert_eq!(output.status(), CommandStatus::Resumed);
-        assert_eq!(restarted.resumed_from, Some(Some(2000)));
-        let Step::Publish { output: cold, .. } = fresh.step(&e, 0, None, None, fake_clock()) else {
-            panic!()
-        };
-        // Resumed: eta^ continues from the applied one; a cold start would begin from 0.
-        let resumed_eta = wire::gate_input(&output).unwrap().1;
-        let cold_eta = wire::gate_input(&cold).unwrap().1;
-        assert!(
-            (resumed_eta - eta).abs().max() < 1e-2 * eta.abs().max(),
-            "{resumed_eta} vs {eta}"
-        );
-        assert!(
-            (cold_eta - eta).abs().max() > 0.5 * eta.abs().max(),
-            "{cold_eta} vs {eta}"
-        );
-    }
-
-    #[test]
-    fn injects_its_own_corrupt_and_drop_faults() {
-        let s = Scenario::load("paper-disturbance-integral").unwrap();
-        let plan = nmpc_core::faults::FaultPlan::from_toml(
-            "[[fault]]\nkind = \"corrupt\"\ntarget = \"controller\"\nstart_s = 0.0001\nticks = 1\n\
-             [[fault]]\nkind = \"drop\"\ntarget = \"controller\"\nstart_s = 0.0002\nticks = 1\n",
-            "t.toml",
-            "t",
-            s.h,
-            1.0,
-        )
-        .unwrap();
-        let mut c = Controller::new(&s, plan.tick_faults(Process::Controller), false);
-        let mut out = Vec::new();
-        for k in 0..4u64 {
-            let e = applied(wire::estimate(k, 0, &x(0.0), 0, 0));
-            out.push(match c.step(&e, 0, None, None, fake_clock()) {
-                Step::Publish { output, .. } => Some(output.u[0].is_nan()),
-                Step::Withheld => None,
-                other => panic!("{other:?}"),
-            });
-        }
-        assert_eq!(out, [Some(false), Some(true), None, Some(false)]);
-        assert_eq!((c.injected.dropped, c.injected.corrupted), (1, 1));
-    }
 }

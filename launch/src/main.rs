@@ -77,6 +77,10 @@ struct SimulateArgs {
     /// Skip the PNG plots.
     #[arg(long)]
     no_plots: bool,
+    /// A fault plan (a shipped plan's name, see `launch faults`, or a TOML file) run through
+    /// the loop's tasks on a modelled clock; it replaces the scenario's own `[[fault]]` plan.
+    #[arg(long, value_name = "NAME|FILE")]
+    faults: Option<String>,
 }
 
 fn main() -> ExitCode {
@@ -130,7 +134,9 @@ fn main() -> ExitCode {
             }
             ExitCode::SUCCESS
         }
-        Command::Simulate(args) => simulate::run(&args.common, !args.no_plots),
+        Command::Simulate(args) => {
+            simulate::run(&args.common, !args.no_plots, args.faults.as_deref())
+        }
         Command::Run(args) => run::run(&args),
         Command::Soak(args) => soak::run(&args),
         Command::Bench(args) => bench::run(&args),

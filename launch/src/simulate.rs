@@ -1,14 +1,24 @@
-//! `launch simulate`: the whole algorithm in one process with no IPC.
+//! `launch simulate`: the whole algorithm in one process with no IPC. Without a fault plan
+//! it is `nmpc_core::simulate`, the reference; with one (`--faults`, or the scenario's own
+//! `[[fault]]` tables) the loop's tasks run in one process on a modelled clock
+//! ([`nmpc_node::tasks::chain`]), their messages assembled and analysed by the monitor's own
+//! code, so that the report has the `faults` section `launch run` writes.
 
 use std::path::Path;
 use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
+use monitor::assemble::Assembler;
+use monitor::faults::{FaultsReport, Recorder, SupervisorLog};
 use nmpc_core::assess::SteadyMeter;
+use nmpc_core::fault_report::RunSpan;
+use nmpc_core::faults::{FaultPlan, Process, SupervisorEvent, SupervisorEventKind};
 use nmpc_core::report::RunReport;
-use nmpc_core::{simulate, Assessor, Scenario, JOINTS};
+use nmpc_core::{simulate, Assessor, Row, Scenario, JOINTS};
+use nmpc_msgs::{Command, Estimate, Measurement, Truth};
 use nmpc_node::outputs::{write_plots, write_report, PlotRows, Trajectory};
+use nmpc_node::tasks::chain::{run_chain, ChainModel, ChainSink};
 use nmpc_node::EXIT_IO;
 
 use crate::output::{check_disk, load_scenario, out_dir};
@@ -17,7 +27,7 @@ use crate::{ScenarioArgs, EXIT_USAGE};
 /// Runs the command; prints the summary and returns 0 (bounds held), 1 (violated or
 /// diverged), 2 (bad scenario or output directory, or a run that would not fit), 3 (an
 /// output could not be written) or 4 (unchecked: no tick in the bounds window).
-pub fn run(args: &ScenarioArgs, plots: bool) -> ExitCode {
+pub fn run(args: &ScenarioArgs, plots: bool, faults: Option<&str>) -> ExitCode {
     let scenario = match load_scenario(args) {
         Ok(s) => s,
         Err(e) => {
@@ -36,7 +46,19 @@ pub fn run(args: &ScenarioArgs, plots: bool) -> ExitCode {
         eprintln!("error: refused before the start: {e}");
         return ExitCode::from(EXIT_USAGE);
     }
-    match run_scenario(&dir, &scenario, plots) {
+    let plan = match crate::faults::resolve(faults, &scenario, crate::run::RunMode::Realtime) {
+        Ok(f) => f.plan,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(EXIT_USAGE);
+        }
+    };
+    let result = if plan.faults.is_empty() {
+        run_scenario(&dir, &scenario, plots)
+    } else {
+        run_with_faults(&dir, &scenario, &plan, plots)
+    };
+    match result {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
             eprintln!("error: {e:#}");
@@ -100,4 +122,232 @@ fn run_scenario(dir: &Path, scenario: &Scenario, plots: bool) -> Result<u8> {
         );
     }
     Ok(report.status.exit_code() as u8)
+}
+
+/// What a monitor does with the chain's messages: records, rows (assembled as the monitor
+/// assembles them), the trajectory, the assessment; a killed monitor sees nothing until its
+/// respawn, which starts over at that tick as a restarted monitor does.
+struct Sink<'s> {
+    scenario: &'s Scenario,
+    asm: Assembler<'s>,
+    records: Recorder,
+    out: RowSink<'s>,
+    events: Vec<SupervisorEvent>,
+    monitor_down: bool,
+    monitor_start: u64,
+    dir: &'s Path,
+}
+
+/// Where the rows go.
+struct RowSink<'s> {
+    scenario: &'s Scenario,
+    csv: Trajectory,
+    assessor: Assessor<JOINTS>,
+    steady: Option<SteadyMeter<JOINTS>>,
+    rows: PlotRows,
+    io_error: Option<std::io::Error>,
+    diverged_at: Option<u64>,
+    /// Rows to hand to the records (the recorder is borrowed apart).
+    pending: Vec<(u64, Row<JOINTS>)>,
+}
+
+impl RowSink<'_> {
+    fn row(&mut self, k: u64, row: &Row<JOINTS>) {
+        self.assessor.push(row);
+        if let Some(m) = self.steady.as_mut() {
+            m.push(row);
+        }
+        self.rows.push(k, row);
+        self.pending.push((k, *row));
+        if self.io_error.is_none() {
+            if let Err(e) = self.csv.write_row(row) {
+                self.io_error = Some(e);
+            }
+        }
+        if self.diverged_at.is_none() && row.diverged(self.scenario.bounds.divergence_limit) {
+            self.diverged_at = Some(k);
+        }
+    }
+}
+
+impl<'s> Sink<'s> {
+    fn flush_rows(&mut self) {
+        for (k, row) in self.out.pending.drain(..) {
+            self.records.on_row(k, &row);
+        }
+    }
+
+    /// A respawned monitor: everything from tick `k0` on, as `monitor --restarted` does.
+    fn restart_monitor(&mut self, k0: u64) -> Result<()> {
+        self.asm = Assembler::new(self.scenario, self.scenario.ticks);
+        self.asm.start_at(k0);
+        self.records = Recorder::new(self.scenario.ticks);
+        self.out.csv = Trajectory::create(self.dir)?;
+        self.out.assessor = Assessor::<JOINTS>::new(self.scenario.bounds);
+        self.out.steady = self.scenario.steady.map(SteadyMeter::<JOINTS>::new);
+        self.out.rows = PlotRows::new(self.scenario.ticks, self.out.rows.stride() != u64::MAX);
+        self.monitor_start = k0;
+        Ok(())
+    }
+}
+
+impl ChainSink for Sink<'_> {
+    fn recording(&mut self, _k: u64) -> bool {
+        !self.monitor_down
+    }
+
+    fn measurement(&mut self, m: &Measurement) {
+        self.records.on_measurement(m);
+    }
+
+    fn estimate(&mut self, e: &Estimate) {
+        self.records.on_estimate(e);
+        let out = &mut self.out;
+        self.asm.push_estimate(e, &mut |k, r| out.row(k, r));
+        self.flush_rows();
+    }
+
+    fn command(&mut self, c: &Command) {
+        self.records.on_command(c);
+    }
+
+    fn truth(&mut self, t: &Truth) -> bool {
+        self.records.on_truth(t);
+        let out = &mut self.out;
+        self.asm.push_truth(t, &mut |k, r| out.row(k, r));
+        self.flush_rows();
+        self.out.diverged_at.is_none()
+    }
+
+    fn event(&mut self, e: SupervisorEvent) {
+        if e.process == Process::Monitor {
+            match e.event {
+                SupervisorEventKind::Exited { .. } => self.monitor_down = true,
+                SupervisorEventKind::Restarted { .. } => {
+                    self.monitor_down = false;
+                    if let Err(err) = self.restart_monitor(e.tick.unwrap_or(0)) {
+                        self.out
+                            .io_error
+                            .get_or_insert(std::io::Error::other(format!("{err:#}")));
+                    }
+                }
+                _ => {}
+            }
+        }
+        self.events.push(e);
+    }
+}
+
+/// `simulate` with a fault plan: the tasks in one process ([`run_chain`]).
+fn run_with_faults(dir: &Path, scenario: &Scenario, plan: &FaultPlan, plots: bool) -> Result<u8> {
+    let csv = Trajectory::create(dir)?;
+    let csv_path = csv.path().to_path_buf();
+    let mut sink = Sink {
+        scenario,
+        asm: Assembler::new(scenario, scenario.ticks),
+        records: Recorder::new(scenario.ticks),
+        out: RowSink {
+            scenario,
+            csv,
+            assessor: Assessor::<JOINTS>::new(scenario.bounds),
+            steady: scenario.steady.map(SteadyMeter::<JOINTS>::new),
+            rows: PlotRows::new(scenario.ticks, plots),
+            io_error: None,
+            diverged_at: None,
+            pending: Vec::with_capacity(4),
+        },
+        events: Vec::new(),
+        monitor_down: false,
+        monitor_start: 0,
+        dir,
+    };
+    let model = ChainModel::for_scenario(scenario);
+    let started = Instant::now();
+    let end = run_chain(scenario, plan, &model, &mut sink);
+    {
+        let out = &mut sink.out;
+        sink.asm.finish(end.ticks, &mut |k, r| out.row(k, r));
+    }
+    sink.flush_rows();
+    let wall = started.elapsed().as_secs_f64();
+    let Sink {
+        asm,
+        records,
+        out,
+        events,
+        monitor_start,
+        ..
+    } = sink;
+    let RowSink {
+        csv,
+        assessor,
+        steady,
+        rows,
+        io_error,
+        diverged_at,
+        ..
+    } = out;
+    if let Some(e) = io_error {
+        return Err(e).with_context(|| format!("writing {}", csv_path.display()));
+    }
+    csv.finish()?;
+    let log = SupervisorLog {
+        present: true,
+        events,
+        malformed: 0,
+        error: None,
+    };
+    let faults = FaultsReport::new(
+        plan,
+        scenario,
+        &records,
+        log,
+        RunSpan {
+            h: scenario.h,
+            n_ticks: end.ticks,
+            monitor_start,
+            t0_ns: Some(0),
+        },
+        end.plant_gone,
+    );
+    let assessment = assessor.finish();
+    let mut report = RunReport::new(scenario, "simulate", &assessment, wall);
+    report.steady = steady.map(|m| m.finish());
+    report.extra.insert(
+        "ticks_per_second".into(),
+        serde_json::json!(end.ticks as f64 / wall),
+    );
+    report.extra.insert(
+        "timing_model".into(),
+        serde_json::json!({
+            "observer_us": model.observer_ns as f64 / 1e3,
+            "controller_us": model.controller_ns as f64 / 1e3,
+            "budget_us": model.budget_ns as f64 / 1e3,
+            "respawn_ms": model.respawn_ns as f64 / 1e6,
+            "late_commands": end.late_commands,
+        }),
+    );
+    report.extra.insert("faults".into(), faults.section());
+    report.mark_unchecked_ticks(asm.stats().lost_ticks + monitor_start);
+    if plots {
+        report
+            .extra
+            .insert("plot_stride_ticks".into(), serde_json::json!(rows.stride()));
+        let windows = faults.windows();
+        write_plots(dir, scenario, rows.rows(), "simulate", &windows)?;
+    }
+    // Last: a report.json is there only when every other output is.
+    write_report(dir, &report)?;
+    nmpc_node::out!("{}", report.summary());
+    nmpc_node::out!("{}", faults.table());
+    nmpc_node::outln!("output   {}", dir.display());
+    if let Some(k) = diverged_at {
+        nmpc_node::outln!(
+            "the run diverged at tick {k} (t = {:.4} s): a value became non-finite or exceeded {:e}; the run stopped there",
+            scenario.time_of(k),
+            scenario.bounds.divergence_limit
+        );
+    }
+    let passed = faults.passed().unwrap_or(false);
+    Ok(if passed && !end.plant_gone { 0 } else { 1 })
 }

@@ -25,15 +25,13 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use clap::Parser;
 use nmpc_core::faults::{Process, TickFaults};
-use nmpc_core::gate::CommandGate;
-use nmpc_core::safe::SafeSupervisor;
-use nmpc_core::stages::PlantStage;
 use nmpc_core::Scenario;
 use nmpc_msgs::iceoryx2::prelude::SignalHandlingMode;
 use nmpc_msgs::{
     Command, Control, ControlCommand, Estimate, Measurement, PortCounts, Publisher, RunId,
     Subscriber, SubscriberOptions, TopicWatch, Truth, WaitCtx,
 };
+use nmpc_node::tasks::PlantTask;
 use nmpc_node::{wire, Mode, NodeArgs, EXIT_USAGE};
 use nmpc_rt::now_ns;
 use tracing::{error, info, warn};
@@ -185,12 +183,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
         }
     }
 
-    let mut plant = PlantStage::new(scenario);
-    let mut gate = CommandGate::new(
-        scenario.bounds.divergence_limit,
-        scenario.controller.torque_limit,
-    );
-    let mut supervisor = SafeSupervisor::for_scenario(scenario);
+    let mut plant = PlantTask::new(scenario, faults.clone());
     let mut stats = PlantStats::default();
     let warmup_ns = args.warmup_ticks.saturating_mul(period_ns);
     let t0_ns = match mode {
@@ -245,14 +238,8 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
     );
 
     let allocs_before = nmpc_rt::allocations();
-    let mut safety = ticks::Safety {
-        gate: &mut gate,
-        supervisor: &mut supervisor,
-        model: scenario.model,
-        faults,
-    };
-    let result = ticks::run(&plan, scenario, &ports, &mut plant, &mut safety, &mut stats);
-    let safe_entries = supervisor.entries;
+    let result = ticks::run(&plan, &ports, &mut plant, &mut stats);
+    let safe_entries = plant.supervisor.entries;
     let loop_allocs = nmpc_rt::allocations() - allocs_before;
 
     let (completed, end) = match result {
@@ -260,7 +247,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
         Err(e) => {
             error!("plant: IPC failure in tick {}: {e}", stats.ticks);
             publish_end(&control, ControlCommand::Abort, stats.ticks)?;
-            summary(&stats, &plan, loop_allocs, safe_entries);
+            summary(&stats, &plant, &plan, loop_allocs, safe_entries);
             return Ok(ExitCode::FAILURE);
         }
     };
@@ -283,7 +270,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
             ExitCode::FAILURE
         }
     };
-    summary(&stats, &plan, loop_allocs, safe_entries);
+    summary(&stats, &plant, &plan, loop_allocs, safe_entries);
     Ok(code)
 }
 
@@ -343,7 +330,7 @@ fn explain(
 }
 
 /// The one summary line after the loop.
-fn summary(s: &PlantStats, plan: &Plan, loop_allocs: u64, safe_entries: u64) {
+fn summary(s: &PlantStats, plant: &PlantTask, plan: &Plan, loop_allocs: u64, safe_entries: u64) {
     let lateness = if plan.mode == Mode::Realtime {
         format!(
             "; wake lateness {}; {} tick(s) skipped (woke a period or more late) in {} stretch(es), the longest {} tick(s)",
@@ -369,8 +356,8 @@ fn summary(s: &PlantStats, plan: &Plan, loop_allocs: u64, safe_entries: u64) {
         s.holds_rejected,
         s.safe_ticks,
         safe_entries,
-        s.nonfinite_blocked,
-        s.injected,
+        plant.nonfinite_blocked,
+        plant.injected,
         s.discarded,
         s.unexpected,
         s.loop_latency,

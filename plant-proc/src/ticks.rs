@@ -1,17 +1,14 @@
 //! The plant's loop over ticks `0..N` (docs/processes.md step 4): no allocation, no logging,
 //! no node or port creation in here; every wait is bounded by a timerfd or `clock_nanosleep`.
 
-use nmpc_core::faults::TickFaults;
-use nmpc_core::gate::CommandGate;
-use nmpc_core::model::TwoLinkArm;
-use nmpc_core::safe::{PlantMode, SafeSupervisor};
-use nmpc_core::stages::PlantStage;
-use nmpc_core::{Scenario, JOINTS};
+use nmpc_core::safe::PlantMode;
+use nmpc_core::JOINTS;
 use nmpc_msgs::{
     Command, Header, IpcError, Measurement, Publisher, Recv, SeqRecv, Subscriber, TickKind, Truth,
     WaitPlan, Waiter,
 };
 use nmpc_node::latency::LatencyStats;
+use nmpc_node::tasks::plant::{CommandIn, PlantTask};
 use nmpc_node::wire::{self, AppliedTick, PlantTick, TickTiming};
 use nmpc_node::Mode;
 use nmpc_rt::{now_ns, Pacer};
@@ -216,11 +213,6 @@ pub struct PlantStats {
     pub holds_rejected: u64,
     /// Ticks in the safe state.
     pub safe_ticks: u64,
-    /// Torques that were not finite after the gate and the safe state (never integrated:
-    /// replaced by zero). Always 0 unless there is a bug.
-    pub nonfinite_blocked: u64,
-    /// Ticks whose measurement the plant's own delay, drop or corrupt faults changed.
-    pub injected: nmpc_node::InjectedCounts,
     /// Late commands of older ticks discarded.
     pub discarded: u64,
     /// Commands with a newer seq than expected.
@@ -307,19 +299,6 @@ pub struct Ports<'a, 'w> {
     /// Waiter on the command listener that ignores signals: used once, to finish the tick in
     /// progress after a termination request.
     pub grace: &'a Waiter<'w>,
-}
-
-/// The plant's safety: the gate (per command), the safe-state supervisor (over ticks), the
-/// nominal model the safe torque comes from, and the plant's own in-process faults.
-pub struct Safety<'a> {
-    /// Validates each command's values and holds the last valid torque.
-    pub gate: &'a mut CommandGate<JOINTS>,
-    /// Counts ticks without a valid command; the safe state.
-    pub supervisor: &'a mut SafeSupervisor<JOINTS>,
-    /// The nominal model (gravity compensation of the safe state).
-    pub model: TwoLinkArm,
-    /// The plant's delay, drop and corrupt faults.
-    pub faults: &'a TickFaults,
 }
 
 /// The command of the wanted `kind` and `seq` as `plan` says: commands of another kind (a
@@ -419,17 +398,14 @@ fn warm_up(
 /// fails the run.
 pub fn run(
     plan: &Plan,
-    scenario: &Scenario,
     ports: &Ports<'_, '_>,
-    plant: &mut PlantStage<JOINTS, TwoLinkArm>,
-    safety: &mut Safety<'_>,
+    plant: &mut PlantTask,
     stats: &mut PlantStats,
 ) -> Result<(u64, End), IpcError> {
-    if !warm_up(plan, ports, &plant.measure(), stats)? {
+    if !warm_up(plan, ports, &plant.angles(), stats)? {
         return Ok((0, End::Terminated));
     }
     let mut pacer = Pacer::new(plan.t0_ns, plan.period_ns);
-    let mut prev = AppliedTick::none();
     let mut control_subscribers = ports.control.subscriber_count();
     let mut skipping = false;
     for k in 0..plan.n_ticks {
@@ -450,14 +426,7 @@ pub fn run(
 
         // Step 1: measure and publish y_k with what was applied over [t_{k-1}, t_k)
         // (unless a fault of the plant's own plan delays, drops or corrupts it).
-        let y = plant.measure();
-        let mut msg = wire::measurement(k, sample_time_ns, &y, &prev);
-        if skipped {
-            msg.header.kind = TickKind::Skipped as u32;
-        }
-        let injected = nmpc_node::inject(safety.faults, k, &mut stats.injected, |v| {
-            msg.y[0] = v;
-        });
+        let (msg, injected) = plant.measure(k, sample_time_ns, skipped, &mut now_ns);
         let published = match injected {
             nmpc_node::Injected::Withhold => nmpc_msgs::Published {
                 publish_time_ns: now_ns(),
@@ -509,55 +478,31 @@ pub fn run(
             }
         }
 
-        // The gate: command k if present and valid (of tick k, published after measurement
-        // k, marked valid by the controller, finite, within the limits), else the last
-        // applied torque, held; then the safe state after `safe_after_ticks` such ticks (or
-        // at once when the torque to hold is beyond the hold limit).
-        let judged = match (skipped, incoming.command()) {
-            (true, _) => Err(nmpc_core::gate::Reject::Skipped),
-            (false, Some(c)) => wire::judge_command(c, sample_time_ns, published.publish_time_ns),
-            (false, None) => Err(nmpc_core::gate::Reject::Missing),
-        };
-        let verdict = safety.gate.apply_checked(judged);
-        let (q, qdot) = (plant.arm.q, plant.arm.dq);
-        let safe = safety.supervisor.step(&safety.model, &verdict, &q, &qdot);
-        let mut applied = AppliedTick::after_safety(k, &verdict, &safe, prev.seq);
-        if !applied.u.iter().all(|x| x.is_finite()) {
-            // Unreachable by construction (the gate and the safe torque are finite); a last
-            // line of defence: a NaN never reaches the integrator.
-            stats.nonfinite_blocked += 1;
-            applied.u = nmpc_core::Vector::zeros();
-        }
-
-        // Step 6: integrate from t_k to t_{k+1} with u_k + b(t_k) held.
-        let t_k = scenario.time_of(k);
-        let integration_start = now_ns();
-        let disturbance = plant.advance(t_k, &applied.u);
-        let integration_ns = now_ns().saturating_sub(integration_start);
-
-        let tick = PlantTick {
-            q,
-            qdot,
-            applied,
-            hold: wire::hold_reason(verdict.held),
-            disturbance,
-            timing: TickTiming {
-                wake_ns,
-                wake_lateness_ns,
-                measurement_published_ns: published.publish_time_ns,
-                command_received_ns: if incoming.command().is_some() {
-                    received_ns
-                } else {
-                    0
-                },
-                integration_ns,
+        // The gate, the safe state and step 6 (the task's), then truth k.
+        let command = match (skipped, incoming.command()) {
+            (true, _) => CommandIn::Skipped,
+            (false, Some(c)) => CommandIn::Got {
+                command: c,
+                published_after_ns: published.publish_time_ns,
             },
+            (false, None) => CommandIn::Missing,
         };
+        let timing = TickTiming {
+            wake_ns,
+            wake_lateness_ns,
+            measurement_published_ns: published.publish_time_ns,
+            command_received_ns: if incoming.command().is_some() {
+                received_ns
+            } else {
+                0
+            },
+            integration_ns: 0,
+        };
+        let tick = plant.finish(k, sample_time_ns, command, timing, &mut now_ns);
         ports
             .truth
             .publish(&wire::truth(k, sample_time_ns, &tick))?;
         stats.record(&tick, plan.period_ns, plan.mode);
-        prev = applied;
         // Every 100 ticks, after the tick's work: a new control subscriber (a restarted
         // observer, controller or monitor) gets its connection, and with it the history that
         // holds the Start. Reading the count is a shared-memory load; connecting happens once

@@ -21,6 +21,7 @@ use nmpc_rt::now_ns;
 
 use crate::latency::LatencyStats;
 use crate::pacing::{Schedule, StageWake, Wake};
+pub use crate::tasks::Step;
 use crate::wire::{control_event, ControlEvent};
 
 /// Depth of a follower's input buffer: 1024 ticks (0.1 s at 10 kHz).
@@ -45,33 +46,6 @@ pub fn input_options() -> SubscriberOptions {
 /// How long one wait lasts when nothing arrives (then the loop checks whether its publisher is
 /// gone, and waits again). Not a poll: the wait ends at once on a notification.
 pub const IDLE_WAIT_NS: u64 = 1_000_000_000;
-
-/// What a step made of one input sample.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Step<Out> {
-    /// Publish this output; `missed` input ticks were skipped before this one (0 normally).
-    Publish {
-        /// The output of this tick.
-        output: Out,
-        /// Its compute time, ns.
-        compute_ns: u64,
-        /// Input ticks that never arrived before this one.
-        missed: u64,
-    },
-    /// A warm-up round's answer (computed on a copy of the state, which did not change):
-    /// publish it, count it apart.
-    WarmUp(Out),
-    /// The input was invalid (wrong joint count, not finite): skipped, no output.
-    Invalid,
-    /// An output was made but is withheld (a drop fault, or a restarted observer's first
-    /// measurement, which only seeds its velocity): nothing published.
-    Withheld,
-    /// The input's seq did not progress (a duplicate or older sample): skipped.
-    Stale,
-    /// An output for the record only: a skipped tick's command, which the plant does not
-    /// await (it ran the tick without the controller). Published, counted apart.
-    Record(Out),
-}
 
 /// The ports of a follower (all created before the loop).
 pub struct FollowerPorts<'a, 'w, In: Message, Out: Message> {

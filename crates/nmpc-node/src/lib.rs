@@ -8,6 +8,7 @@ pub mod latency;
 pub mod limits;
 pub mod outputs;
 pub mod pacing;
+pub mod tasks;
 pub mod wire;
 
 use std::time::Duration;
@@ -250,6 +251,7 @@ pub fn inject(
     k: u64,
     counts: &mut InjectedCounts,
     corrupt: impl FnOnce(f64),
+    clock: &mut impl tasks::Clock,
 ) -> Injected {
     use nmpc_core::faults::TickAction;
     match faults.at(k).map(|(a, _)| a) {
@@ -259,7 +261,7 @@ pub fn inject(
         }
         Some(TickAction::Delay { extra_ns, mode }) => {
             counts.delayed += 1;
-            burn(extra_ns, mode);
+            clock.burn(extra_ns, mode);
         }
         Some(TickAction::Corrupt(v)) => {
             counts.corrupted += 1;

@@ -1,0 +1,797 @@
+//! The loop's tasks in one process, tick by tick, on a modelled clock: `launch simulate`
+//! with a fault plan. The same [`PlantTask`], [`ObserverTask`] and [`ControllerTask`] the
+//! processes drive, handed the same messages, so that the rules they follow (the gate, the
+//! safe state, rejection, staleness, prediction over gaps, restart and resume, injected
+//! faults) are the processes' own; only the timing is a model ([`ChainModel`]).
+//!
+//! The timing model, per tick `k` (t0 = 0, so tick `k` is due at `k h`):
+//! - the plant publishes measurement `k` at `k h` (plus its own delay fault's extra time);
+//! - the observer's estimate is out [`ChainModel::observer_ns`] after the measurement it
+//!   answers, the controller's command at the plant [`ChainModel::controller_ns`] after that
+//!   estimate, each plus its stage's delay fault's extra time;
+//! - command `k` is applied when it is at the plant by the plant's deadline (the budget after
+//!   the measurement, never later than 15 % of a period before tick `k + 1`, as the process
+//!   computes it); else it is late (a deadline miss: the plant holds). Stages do not queue
+//!   behind a slow tick: each tick's latency is its own.
+//! - a kill takes the process away from the tick it is due; it comes back (per its restart
+//!   policy) after the backoff (doubled for each further respawn) plus
+//!   [`ChainModel::respawn_ns`], through the same restart path as a respawned process
+//!   (`restarted`: the observer starts from two measurements, the controller resumes from the
+//!   applied eta^). A killed plant ends the run there.
+//! - a stop silences the process for its duration: its inputs queue (at most
+//!   [`FOLLOWER_BUFFER`](crate::follower::FOLLOWER_BUFFER), the oldest lost beyond), and at
+//!   the tick of the SIGCONT it works through the backlog in order; a stopped plant's ticks
+//!   are skipped (the world does not wait).
+//! - the monitor's kill and stop are the sink's business: [`ChainSink::recording`] says
+//!   whether a monitor is there to see tick `k`'s messages.
+//!
+//! The launcher's events (kill, exit, respawn, stop, continue) go to the sink as
+//! [`SupervisorEvent`]s at their tick, so the fault analysis reads them as it reads the
+//! launcher's log. Nothing here reads a real clock: the same plan gives the same bytes.
+
+use std::collections::VecDeque;
+
+use nmpc_core::faults::{
+    FaultAction, FaultPlan, Process, RestartPolicyKind, SupervisorEvent, SupervisorEventKind,
+};
+use nmpc_core::Scenario;
+use nmpc_msgs::{Command, Control, Estimate, Measurement, TimingMode, Truth};
+
+use super::plant::CommandIn;
+use super::{ControllerTask, ModelClock, ObserverTask, PlantTask, Step};
+use crate::follower::FOLLOWER_BUFFER;
+use crate::wire::{self, TickTiming};
+use crate::Injected;
+
+/// The chain's timing model (see the module's documentation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ChainModel {
+    /// The period h, ns.
+    pub period_ns: u64,
+    /// Measurement published -> estimate published (a hop and the observer), ns.
+    pub observer_ns: u64,
+    /// Estimate published -> command at the plant (two hops and the controller), ns.
+    pub controller_ns: u64,
+    /// The plant's loop-latency budget after the measurement, ns.
+    pub budget_ns: u64,
+    /// A killed process's respawn after its backoff (death seen, dead node cleaned, process
+    /// started, node and ports made), ns.
+    pub respawn_ns: u64,
+}
+
+impl ChainModel {
+    /// The observer's modelled latency: 10 us.
+    pub const OBSERVER_NS: u64 = 10_000;
+    /// The controller's: 20 us. Together 30 us, the loop latency `launch run` shows at p99 on
+    /// this machine kind's slower (Intel Xeon 2.0 GHz) host with the default placement.
+    pub const CONTROLLER_NS: u64 = 20_000;
+    /// 15 ms: on that host the launcher respawned a killed process 15-22 ms after the SIGKILL
+    /// (10 ms of it the shipped plans' backoff) and the new process published 8-10 ms later,
+    /// 23-32 ms in all; 10 ms of backoff plus 15 ms is 25 ms.
+    pub const RESPAWN_NS: u64 = 15_000_000;
+
+    /// The model for a scenario with the plant's default budget (the period).
+    pub fn for_scenario(s: &Scenario) -> Self {
+        let period_ns = (s.h * 1e9).round() as u64;
+        Self {
+            period_ns,
+            observer_ns: Self::OBSERVER_NS,
+            controller_ns: Self::CONTROLLER_NS,
+            budget_ns: period_ns,
+            respawn_ns: Self::RESPAWN_NS,
+        }
+    }
+
+    /// The plant's deadline for command `k`, measurement `k` published at `published_ns`:
+    /// the budget after it, but never later than 15 % of a period before tick `k + 1`.
+    pub fn deadline_ns(&self, k: u64, published_ns: u64) -> u64 {
+        let next_due = k.saturating_add(1).saturating_mul(self.period_ns);
+        published_ns
+            .saturating_add(self.budget_ns)
+            .min(next_due.saturating_sub(self.period_ns * 15 / 100))
+    }
+
+    /// Ticks from `ns` (rounded up).
+    fn ticks(&self, ns: u64) -> u64 {
+        ns.div_ceil(self.period_ns.max(1))
+    }
+}
+
+/// Where the chain's messages go, in the order a monitor would see them within a tick.
+pub trait ChainSink {
+    /// Whether a monitor is there to see tick `k`'s messages (a killed monitor is not).
+    fn recording(&mut self, _k: u64) -> bool {
+        true
+    }
+    /// Measurement `k` was published.
+    fn measurement(&mut self, m: &Measurement);
+    /// An estimate was published.
+    fn estimate(&mut self, e: &Estimate);
+    /// A command was published.
+    fn command(&mut self, c: &Command);
+    /// Truth `k` was published; false stops the run (a diverged row, say).
+    fn truth(&mut self, t: &Truth) -> bool;
+    /// What the launcher would have logged.
+    fn event(&mut self, e: SupervisorEvent);
+}
+
+/// How a chain run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ChainEnd {
+    /// Ticks the plant completed.
+    pub ticks: u64,
+    /// The plant was killed (the run ended at that tick).
+    pub plant_gone: bool,
+    /// The sink stopped the run.
+    pub stopped: bool,
+    /// Commands that reached the plant after its deadline (deadline misses of the model).
+    pub late_commands: u64,
+}
+
+/// A follower's life in the chain.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Life {
+    Up,
+    /// Dead; back (restarted) at this tick, or never.
+    Down(Option<u64>),
+    /// Stopped until this tick (its SIGCONT).
+    Stopped(u64),
+}
+
+impl Life {
+    fn works(self) -> bool {
+        self == Life::Up
+    }
+
+    fn hears(self) -> bool {
+        matches!(self, Life::Up | Life::Stopped(_))
+    }
+}
+
+/// A bounded input queue (a subscriber's buffer: the oldest sample is lost on overflow).
+struct Inbox<T> {
+    q: VecDeque<(T, u64)>,
+}
+
+impl<T> Inbox<T> {
+    fn new() -> Self {
+        Self {
+            q: VecDeque::with_capacity(FOLLOWER_BUFFER),
+        }
+    }
+
+    fn push(&mut self, item: T, at_ns: u64) {
+        if self.q.len() == FOLLOWER_BUFFER {
+            self.q.pop_front();
+        }
+        self.q.push_back((item, at_ns));
+    }
+}
+
+struct Lives {
+    life: [Life; 4],
+    restarts: [u32; 4],
+}
+
+/// Runs `scenario` with `plan` through the tasks; every message goes to `sink`.
+pub fn run_chain(
+    scenario: &Scenario,
+    plan: &FaultPlan,
+    model: &ChainModel,
+    sink: &mut impl ChainSink,
+) -> ChainEnd {
+    let period = model.period_ns;
+    let mut plant = PlantTask::new(scenario, plan.tick_faults(Process::Plant));
+    let observer_faults = plan.tick_faults(Process::Observer);
+    let controller_faults = plan.tick_faults(Process::Controller);
+    let mut observer = ObserverTask::new(scenario, observer_faults.clone(), false);
+    let mut controller = ControllerTask::new(scenario, controller_faults.clone(), false);
+    let start = Control::start(0, TimingMode::Realtime, 0, period, scenario.ticks);
+    let mut lives = Lives {
+        life: [Life::Up; 4],
+        restarts: [0; 4],
+    };
+    let mut plant_stopped_until: Option<u64> = None;
+    let mut measurements: Inbox<Measurement> = Inbox::new();
+    let mut estimates: Inbox<Estimate> = Inbox::new();
+    let mut end = ChainEnd {
+        ticks: 0,
+        plant_gone: false,
+        stopped: false,
+        late_commands: 0,
+    };
+    let event = |sink: &mut dyn FnMut(SupervisorEvent), k: u64, p: Process, e| {
+        sink(SupervisorEvent {
+            t_ns: k.saturating_mul(period),
+            tick: Some(k),
+            process: p,
+            event: e,
+        });
+    };
+    for k in 0..scenario.ticks {
+        // The launcher's side: faults due at k, respawns and SIGCONTs due at k.
+        for f in plan.signal_faults().filter(|f| f.start_tick == k) {
+            let p = f.target;
+            let i = p.index();
+            match f.action {
+                FaultAction::Kill => {
+                    event(
+                        &mut |e| sink.event(e),
+                        k,
+                        p,
+                        SupervisorEventKind::Injected {
+                            fault: f.index,
+                            signal: "SIGKILL".into(),
+                        },
+                    );
+                    event(
+                        &mut |e| sink.event(e),
+                        k,
+                        p,
+                        SupervisorEventKind::Exited {
+                            status: "signal 9 (SIGKILL)".into(),
+                            expected: false,
+                        },
+                    );
+                    if p == Process::Plant {
+                        end.plant_gone = true;
+                        end.ticks = k;
+                        return end;
+                    }
+                    let policy = plan.restart.of(p);
+                    let back = (policy.policy == RestartPolicyKind::OnCrash
+                        && lives.restarts[i] < policy.max_restarts)
+                        .then(|| {
+                            let backoff_ns = policy
+                                .backoff_ms
+                                .saturating_mul(1_000_000)
+                                .saturating_mul(1 << lives.restarts[i].min(20));
+                            k + model
+                                .ticks(backoff_ns.saturating_add(model.respawn_ns))
+                                .max(1)
+                        });
+                    if back.is_none() {
+                        event(
+                            &mut |e| sink.event(e),
+                            k,
+                            p,
+                            SupervisorEventKind::NotRestarted {
+                                reason: if policy.policy == RestartPolicyKind::Never {
+                                    "policy never".into()
+                                } else {
+                                    "no restarts left".into()
+                                },
+                            },
+                        );
+                    }
+                    lives.life[i] = Life::Down(back);
+                    match p {
+                        Process::Observer => measurements.q.clear(),
+                        Process::Controller => estimates.q.clear(),
+                        _ => {}
+                    }
+                }
+                FaultAction::Stop { .. } => {
+                    event(
+                        &mut |e| sink.event(e),
+                        k,
+                        p,
+                        SupervisorEventKind::Injected {
+                            fault: f.index,
+                            signal: "SIGSTOP".into(),
+                        },
+                    );
+                    let until = k + f.active_ticks(scenario.h);
+                    if p == Process::Plant {
+                        plant_stopped_until = Some(until);
+                    } else {
+                        lives.life[i] = Life::Stopped(until);
+                    }
+                }
+                _ => {}
+            }
+        }
+        for p in Process::ALL {
+            let i = p.index();
+            match lives.life[i] {
+                Life::Down(Some(back)) if back == k => {
+                    lives.restarts[i] += 1;
+                    event(
+                        &mut |e| sink.event(e),
+                        k,
+                        p,
+                        SupervisorEventKind::Restarted {
+                            attempt: lives.restarts[i],
+                            pid: 0,
+                        },
+                    );
+                    match p {
+                        Process::Observer => {
+                            observer = ObserverTask::new(scenario, observer_faults.clone(), true)
+                        }
+                        Process::Controller => {
+                            controller =
+                                ControllerTask::new(scenario, controller_faults.clone(), true)
+                        }
+                        _ => {}
+                    }
+                    lives.life[i] = Life::Up;
+                }
+                Life::Stopped(until) if until == k => {
+                    let fault = plan
+                        .signal_faults()
+                        .filter(|f| f.target == p && f.start_tick < k)
+                        .map(|f| f.index)
+                        .last()
+                        .unwrap_or(0);
+                    event(
+                        &mut |e| sink.event(e),
+                        k,
+                        p,
+                        SupervisorEventKind::Continued { fault },
+                    );
+                    lives.life[i] = Life::Up;
+                }
+                _ => {}
+            }
+        }
+        let skipped = match plant_stopped_until {
+            Some(until) if k < until => true,
+            Some(until) => {
+                if k == until {
+                    let fault = plan
+                        .signal_faults()
+                        .filter(|f| f.target == Process::Plant && f.start_tick < k)
+                        .map(|f| f.index)
+                        .last()
+                        .unwrap_or(0);
+                    event(
+                        &mut |e| sink.event(e),
+                        k,
+                        Process::Plant,
+                        SupervisorEventKind::Continued { fault },
+                    );
+                }
+                plant_stopped_until = None;
+                false
+            }
+            None => false,
+        };
+
+        let recording = sink.recording(k);
+
+        // Step 1: the plant measures.
+        let due = k.saturating_mul(period);
+        let mut clock = ModelClock { now_ns: due };
+        let (mut m, injected) = plant.measure(k, due, skipped, &mut clock);
+        let published_ns = clock.now_ns;
+        m.header.publish_time_ns = published_ns;
+        let published = injected == Injected::Publish;
+        if published {
+            if recording {
+                sink.measurement(&m);
+            }
+            if lives.life[Process::Observer.index()].hears() {
+                measurements.push(m, published_ns);
+            }
+        }
+
+        // The observer: its backlog in order, when it runs.
+        if lives.life[Process::Observer.index()].works() {
+            while let Some((m_in, at)) = measurements.q.pop_front() {
+                let received = at.max(due);
+                let mut clock = ModelClock { now_ns: received };
+                let step = observer.step(&m_in, received, &mut clock);
+                let out = match step {
+                    Step::Publish { output, .. } | Step::Record(output) => output,
+                    _ => continue,
+                };
+                let mut e = out;
+                let out_ns = clock.now_ns.saturating_add(model.observer_ns);
+                e.header.publish_time_ns = out_ns;
+                if recording {
+                    sink.estimate(&e);
+                }
+                if lives.life[Process::Controller.index()].hears() {
+                    estimates.push(e, out_ns);
+                }
+            }
+        }
+
+        // The controller: its backlog in order, when it runs; command k if it came in time.
+        let mut command_k: Option<(Command, u64)> = None;
+        if lives.life[Process::Controller.index()].works() {
+            while let Some((e_in, at)) = estimates.q.pop_front() {
+                let received = at.max(due);
+                let latest = controller
+                    .wants_applied()
+                    .then_some(&m)
+                    .filter(|_| published);
+                let mut clock = ModelClock { now_ns: received };
+                let step = controller.step(&e_in, received, Some(&start), latest, &mut clock);
+                let (mut c, counts) = match step {
+                    Step::Publish { output, .. } => (output, true),
+                    Step::Record(output) => (output, false),
+                    _ => continue,
+                };
+                let at_plant = clock.now_ns.saturating_add(model.controller_ns);
+                c.header.publish_time_ns = at_plant;
+                if recording {
+                    sink.command(&c);
+                }
+                if counts && c.header.seq == k && !skipped {
+                    command_k = Some((c, at_plant));
+                }
+            }
+        }
+
+        // The plant ends the tick.
+        let deadline = model.deadline_ns(k, published_ns);
+        let (command, received_ns) = match &command_k {
+            _ if skipped => (CommandIn::Skipped, 0),
+            Some((c, at)) if *at <= deadline => (
+                CommandIn::Got {
+                    command: c,
+                    published_after_ns: published_ns,
+                },
+                *at,
+            ),
+            Some(_) => {
+                end.late_commands += 1;
+                (CommandIn::Missing, 0)
+            }
+            None => (CommandIn::Missing, 0),
+        };
+        let timing = TickTiming {
+            wake_ns: due,
+            wake_lateness_ns: 0,
+            measurement_published_ns: published_ns,
+            command_received_ns: received_ns,
+            integration_ns: 0,
+        };
+        let mut clock = ModelClock {
+            now_ns: deadline.max(received_ns),
+        };
+        let tick = plant.finish(k, due, command, timing, &mut clock);
+        let truth = wire::truth(k, due, &tick);
+        end.ticks = k + 1;
+        if recording && !sink.truth(&truth) {
+            end.stopped = true;
+            return end;
+        }
+    }
+    end
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nmpc_core::{simulate, Row, JOINTS};
+    use nmpc_msgs::{CommandStatus, EstimateStatus, HoldReason, PlantState};
+
+    /// Rows from truth k and estimate k, as the monitor assembles them.
+    #[derive(Default)]
+    struct Rows {
+        est: Vec<Option<Estimate>>,
+        rows: Vec<(u64, [f64; 8])>,
+        commands: u64,
+        events: Vec<SupervisorEvent>,
+    }
+
+    impl ChainSink for Rows {
+        fn measurement(&mut self, _m: &Measurement) {}
+        fn estimate(&mut self, e: &Estimate) {
+            let k = e.header.seq as usize;
+            if self.est.len() <= k {
+                self.est.resize(k + 1, None);
+            }
+            self.est[k] = Some(*e);
+        }
+        fn command(&mut self, _c: &Command) {
+            self.commands += 1;
+        }
+        fn truth(&mut self, t: &Truth) -> bool {
+            let k = t.header.seq;
+            if let Some(Some(e)) = self.est.get(k as usize) {
+                self.rows.push((
+                    k,
+                    [
+                        t.q[0],
+                        t.q[1],
+                        e.qhat[0],
+                        e.qhat[1],
+                        t.applied_u[0],
+                        t.applied_u[1],
+                        t.applied_eta[0],
+                        t.applied_eta[1],
+                    ],
+                ));
+            }
+            true
+        }
+        fn event(&mut self, e: SupervisorEvent) {
+            self.events.push(e);
+        }
+    }
+
+    fn short(name: &str, secs: f64) -> Scenario {
+        Scenario::load(name).unwrap().with_duration(secs).unwrap()
+    }
+
+    #[test]
+    fn without_faults_the_chain_is_the_simulation_bit_for_bit() {
+        let s = short("paper-disturbance-integral", 0.3);
+        let plan = FaultPlan::empty();
+        let mut sink = Rows::default();
+        let end = run_chain(&s, &plan, &ChainModel::for_scenario(&s), &mut sink);
+        assert_eq!(end.ticks, s.ticks);
+        assert_eq!(end.late_commands, 0);
+        let mut expected: Vec<Row<JOINTS>> = Vec::new();
+        simulate(&s, |r| expected.push(*r));
+        assert_eq!(sink.rows.len(), expected.len());
+        for ((k, got), want) in sink.rows.iter().zip(&expected) {
+            let want = [
+                want.q[0],
+                want.q[1],
+                want.qhat[0],
+                want.qhat[1],
+                want.u[0],
+                want.u[1],
+                want.eta[0],
+                want.eta[1],
+            ];
+            assert_eq!(got.map(f64::to_bits), want.map(f64::to_bits), "tick {k}");
+        }
+    }
+
+    /// Everything a test looks at, per tick.
+    #[derive(Default)]
+    struct Log {
+        holds: Vec<HoldReason>,
+        safe: Vec<bool>,
+        truths: Vec<Truth>,
+        estimates: Vec<(u64, EstimateStatus)>,
+        commands: Vec<(u64, CommandStatus)>,
+        events: Vec<SupervisorEvent>,
+    }
+
+    impl ChainSink for Log {
+        fn measurement(&mut self, _m: &Measurement) {}
+        fn estimate(&mut self, e: &Estimate) {
+            self.estimates.push((e.header.seq, e.status()));
+        }
+        fn command(&mut self, c: &Command) {
+            self.commands.push((c.header.seq, c.status()));
+        }
+        fn truth(&mut self, t: &Truth) -> bool {
+            self.holds.push(HoldReason::from_u32(t.hold_reason));
+            self.safe
+                .push(PlantState::from_u32(t.plant_state) == PlantState::Safe);
+            self.truths.push(*t);
+            true
+        }
+        fn event(&mut self, e: SupervisorEvent) {
+            self.events.push(e);
+        }
+    }
+
+    /// The default scenario for 0.1 s (1000 ticks) with `faults` (TOML), the fault at tick 100.
+    fn run_plan(faults: &str) -> (Scenario, ChainEnd, Log) {
+        let s = short("paper-disturbance-integral", 0.1);
+        let plan = FaultPlan::from_toml(faults, "t.toml", "t", s.h, 0.1).unwrap();
+        let mut log = Log::default();
+        let end = run_chain(&s, &plan, &ChainModel::for_scenario(&s), &mut log);
+        (s, end, log)
+    }
+
+    /// The ticks whose hold reason is not `Applied`, as one range (or none).
+    fn held(log: &Log) -> Option<(u64, u64)> {
+        let ticks: Vec<u64> = (0..log.holds.len() as u64)
+            .filter(|&k| log.holds[k as usize] != HoldReason::Applied)
+            .collect();
+        let (&a, &b) = (ticks.first()?, ticks.last()?);
+        assert_eq!(
+            ticks.len() as u64,
+            b - a + 1,
+            "holds not one stretch: {ticks:?}"
+        );
+        Some((a, b + 1))
+    }
+
+    fn safe_ticks(log: &Log) -> (u64, Option<u64>) {
+        let n = log.safe.iter().filter(|s| **s).count() as u64;
+        (n, log.safe.iter().position(|s| *s).map(|k| k as u64))
+    }
+
+    /// The safe state comes on the `safe_after_ticks`-th tick without a valid command.
+    fn safe_from(s: &Scenario, first_miss: u64) -> u64 {
+        first_miss + u64::from(s.safety.safe_after_ticks) - 1
+    }
+
+    #[test]
+    fn a_drop_of_the_observer_holds_then_makes_the_plant_safe_for_the_rest_of_it() {
+        let (s, end, log) = run_plan(
+            "[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 0.01\nticks = 20\n",
+        );
+        assert_eq!(end.ticks, 1000);
+        assert_eq!(held(&log), Some((100, 120)));
+        assert!(log.holds[100..120]
+            .iter()
+            .all(|h| *h == HoldReason::Missing));
+        let first = safe_from(&s, 100);
+        assert_eq!(safe_ticks(&log), (120 - first, Some(first)));
+        assert!(!log.estimates.iter().any(|(k, _)| (100..120).contains(k)));
+    }
+
+    #[test]
+    fn a_corrupt_command_is_held_by_the_gate_and_never_reaches_the_arm() {
+        let (_, _, log) = run_plan(
+            "[[fault]]\nkind = \"corrupt\"\ntarget = \"controller\"\nstart_s = 0.01\nticks = 5\nvalue = \"nan\"\n",
+        );
+        assert_eq!(held(&log), Some((100, 105)));
+        assert!(log.holds[100..105]
+            .iter()
+            .all(|h| *h == HoldReason::NotFinite));
+        assert_eq!(
+            safe_ticks(&log).0,
+            0,
+            "5 ticks are fewer than safe_after_ticks"
+        );
+        assert!(log
+            .truths
+            .iter()
+            .all(|t| t.applied_u.as_slice().iter().all(|u| u.is_finite())));
+    }
+
+    #[test]
+    fn a_corrupt_measurement_is_predicted_over_by_the_observer() {
+        let (_, _, log) = run_plan(
+            "[[fault]]\nkind = \"corrupt\"\ntarget = \"plant\"\nstart_s = 0.01\nticks = 5\nvalue = \"inf\"\n",
+        );
+        let predicted: Vec<u64> = log
+            .estimates
+            .iter()
+            .filter(|(_, st)| *st == EstimateStatus::Predicted)
+            .map(|(k, _)| *k)
+            .collect();
+        assert_eq!(predicted, (100..105).collect::<Vec<_>>());
+        assert_eq!(held(&log), None, "every command applied");
+    }
+
+    #[test]
+    fn a_delay_is_a_miss_exactly_when_the_modelled_loop_passes_the_deadline() {
+        let m = ChainModel::for_scenario(&short("paper-disturbance-integral", 0.1));
+        // Tick k is due at k h; command k must be at the plant by 85 us after (15 % of the
+        // period kept for the tick's end), and the loop's model takes 30 us.
+        let spare_us = (m.deadline_ns(100, 100 * m.period_ns)
+            - 100 * m.period_ns
+            - m.observer_ns
+            - m.controller_ns)
+            / 1_000;
+        assert_eq!(spare_us, 55);
+        let plan = |extra: u64| {
+            format!(
+                "[[fault]]\nkind = \"delay\"\ntarget = \"controller\"\nstart_s = 0.01\nticks = 200\nextra_us = {extra}\n"
+            )
+        };
+        let (_, end, log) = run_plan(&plan(spare_us));
+        assert_eq!((held(&log), end.late_commands), (None, 0));
+        let (s, end, log) = run_plan(&plan(spare_us + 1));
+        assert_eq!(held(&log), Some((100, 300)));
+        assert_eq!(end.late_commands, 200);
+        let first = safe_from(&s, 100);
+        assert_eq!(safe_ticks(&log), (300 - first, Some(first)));
+    }
+
+    #[test]
+    fn a_killed_controller_comes_back_after_its_backoff_and_resumes() {
+        let (s, end, log) = run_plan(
+            "[[fault]]\nkind = \"kill\"\ntarget = \"controller\"\nstart_s = 0.01\n\
+             [restart.controller]\npolicy = \"on-crash\"\nbackoff_ms = 10\n",
+        );
+        let m = ChainModel::for_scenario(&s);
+        let back = 100 + (10_000_000 + m.respawn_ns) / m.period_ns;
+        assert_eq!(back, 350);
+        assert_eq!(end.ticks, 1000);
+        assert_eq!(held(&log), Some((100, back)));
+        assert!(log.commands.contains(&(back, CommandStatus::Resumed)));
+        assert!(!log.commands.iter().any(|(k, _)| (100..back).contains(k)));
+        let first = safe_from(&s, 100);
+        assert_eq!(safe_ticks(&log), (back - first, Some(first)));
+        let kinds: Vec<_> = log
+            .events
+            .iter()
+            .map(|e| (e.tick, std::mem::discriminant(&e.event)))
+            .collect();
+        assert_eq!(kinds.len(), 3, "{:?}", log.events);
+        assert_eq!(kinds[2].0, Some(back));
+    }
+
+    #[test]
+    fn a_killed_observer_restarts_from_two_measurements() {
+        let (_, _, log) = run_plan(
+            "[[fault]]\nkind = \"kill\"\ntarget = \"observer\"\nstart_s = 0.01\n\
+             [restart.observer]\npolicy = \"on-crash\"\nbackoff_ms = 10\n",
+        );
+        // Back at tick 350: its first measurement seeds the velocity, the second answers.
+        assert!(log.estimates.contains(&(351, EstimateStatus::Restarted)));
+        assert!(!log.estimates.iter().any(|(k, _)| (100..351).contains(k)));
+        assert_eq!(held(&log), Some((100, 351)));
+    }
+
+    #[test]
+    fn a_stopped_observer_works_through_its_backlog_which_the_controller_rejects_as_stale() {
+        let (s, _, log) = run_plan(
+            "[[fault]]\nkind = \"stop\"\ntarget = \"observer\"\nstart_s = 0.01\nduration_s = 0.05\n",
+        );
+        // SIGCONT at tick 600: estimates 100..599 come then, all at once, in order.
+        let late: Vec<u64> = log
+            .estimates
+            .iter()
+            .map(|(k, _)| *k)
+            .filter(|k| (100..600).contains(k))
+            .collect();
+        assert_eq!(late, (100..600).collect::<Vec<_>>());
+        // Estimate j reaches the controller at 600 h + the observer's latency: older than
+        // stale_estimate_ticks periods since measurement j, it is rejected; the fresher ones
+        // are answered, but too late for their ticks.
+        let m = ChainModel::for_scenario(&s);
+        let stale = u64::from(s.safety.stale_estimate_ticks) * m.period_ns;
+        let expected = (100..600u64)
+            .filter(|j| (600 - j) * m.period_ns + m.observer_ns > stale)
+            .count();
+        let rejected = log
+            .commands
+            .iter()
+            .filter(|(_, st)| *st == CommandStatus::StaleEstimate)
+            .count();
+        assert_eq!((rejected, expected), (491, 491));
+        assert_eq!(held(&log), Some((100, 600)));
+    }
+
+    #[test]
+    fn a_stopped_plant_skips_the_ticks_that_fell_due() {
+        let (_, _, log) = run_plan(
+            "[[fault]]\nkind = \"stop\"\ntarget = \"plant\"\nstart_s = 0.01\nduration_s = 0.05\n",
+        );
+        assert_eq!(held(&log), Some((100, 600)));
+        assert!(log.holds[100..600]
+            .iter()
+            .all(|h| *h == HoldReason::Skipped));
+        assert!(log
+            .commands
+            .iter()
+            .filter(|(k, _)| (100..600).contains(k))
+            .all(|(_, st)| *st == CommandStatus::SkippedTick));
+    }
+
+    #[test]
+    fn a_killed_plant_ends_the_run_at_its_tick() {
+        let (_, end, log) =
+            run_plan("[[fault]]\nkind = \"kill\"\ntarget = \"plant\"\nstart_s = 0.01\n");
+        assert!(end.plant_gone);
+        assert_eq!((end.ticks, log.truths.len()), (100, 100));
+    }
+
+    #[test]
+    fn the_same_plan_gives_the_same_bits() {
+        let plan = "[[fault]]\nkind = \"kill\"\ntarget = \"controller\"\nstart_s = 0.01\n\
+                    [restart.controller]\npolicy = \"on-crash\"\nbackoff_ms = 10\n";
+        let (_, _, a) = run_plan(plan);
+        let (_, _, b) = run_plan(plan);
+        let bits = |l: &Log| -> Vec<u64> {
+            l.truths
+                .iter()
+                .flat_map(|t| {
+                    t.q.as_slice()
+                        .iter()
+                        .chain(t.applied_u.as_slice())
+                        .map(|v| v.to_bits())
+                        .collect::<Vec<_>>()
+                })
+                .collect()
+        };
+        assert_eq!(bits(&a), bits(&b));
+        assert_eq!(a.events, b.events);
+    }
+}

@@ -1,0 +1,149 @@
+//! The plant's task (docs/processes.md step 4, DESIGN.md section 5 steps 1 and 6): the true
+//! arm, the gate that judges each command, the safe state over ticks without a valid one,
+//! and the plant's own delay, drop and corrupt faults. The plant's loop (its pacing, waits,
+//! skipping and ports) is the process's; what a tick does with what it got is here.
+
+use nmpc_core::faults::TickFaults;
+use nmpc_core::gate::{CommandGate, Reject};
+use nmpc_core::model::TwoLinkArm;
+use nmpc_core::safe::SafeSupervisor;
+use nmpc_core::stages::PlantStage;
+use nmpc_core::{Scenario, Vector, JOINTS};
+use nmpc_msgs::{Command, Measurement, TickKind};
+
+use super::Clock;
+use crate::wire::{self, AppliedTick, PlantTick, TickTiming};
+use crate::{Injected, InjectedCounts};
+
+/// What the plant has of command `k` when it ends tick `k`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CommandIn<'a> {
+    /// Command `k`, received; `published_after_ns` is when measurement `k` was published (a
+    /// command must come after it: causality).
+    Got {
+        /// The command.
+        command: &'a Command,
+        /// When measurement `k` was published, ns.
+        published_after_ns: u64,
+    },
+    /// It did not come in time (a deadline miss; the plant holds).
+    Missing,
+    /// The plant ran the tick without awaiting one (it woke a period or more late).
+    Skipped,
+}
+
+/// The plant's per-tick work: a pure function of its state, what it got and the clock (which
+/// only times the integration).
+#[derive(Debug, Clone)]
+pub struct PlantTask {
+    /// The true arm and its disturbance.
+    pub stage: PlantStage<JOINTS, TwoLinkArm>,
+    /// Validates each command and holds the last valid torque.
+    pub gate: CommandGate<JOINTS>,
+    /// Counts ticks without a valid command; the safe state.
+    pub supervisor: SafeSupervisor<JOINTS>,
+    /// The nominal model (the safe state's gravity compensation).
+    model: TwoLinkArm,
+    /// Period h, s (t_k = k h, bit-identical to the simulation).
+    h: f64,
+    /// The plant's own delay, drop and corrupt faults.
+    faults: TickFaults,
+    /// What was applied over the last tick (the next measurement says so).
+    prev: AppliedTick,
+    /// Ticks whose measurement the plant's own faults changed.
+    pub injected: InjectedCounts,
+    /// Torques that were not finite after the gate and the safe state (never integrated:
+    /// replaced by zero). Always 0 unless there is a bug.
+    pub nonfinite_blocked: u64,
+}
+
+impl PlantTask {
+    /// The plant of a scenario at its initial state, with its own faults.
+    pub fn new(s: &Scenario, faults: TickFaults) -> Self {
+        Self {
+            stage: PlantStage::new(s),
+            gate: CommandGate::new(s.bounds.divergence_limit, s.controller.torque_limit),
+            supervisor: SafeSupervisor::for_scenario(s),
+            model: s.model,
+            h: s.h,
+            faults,
+            prev: AppliedTick::none(),
+            injected: InjectedCounts::default(),
+            nonfinite_blocked: 0,
+        }
+    }
+
+    /// Step 1 of tick `k`: measurement `y_k` with what was applied over `[t_{k-1}, t_k)`,
+    /// marked skipped when the plant runs the tick without awaiting a command, after the
+    /// plant's own faults (a delay burns its time here; a corrupt one changes `y`). With
+    /// [`Injected::Withhold`] (a drop fault) it must not be published.
+    #[inline]
+    pub fn measure(
+        &mut self,
+        k: u64,
+        sample_time_ns: u64,
+        skipped: bool,
+        clock: &mut impl Clock,
+    ) -> (Measurement, Injected) {
+        let y = self.stage.measure();
+        let mut msg = wire::measurement(k, sample_time_ns, &y, &self.prev);
+        if skipped {
+            msg.header.kind = TickKind::Skipped as u32;
+        }
+        let injected = crate::inject(&self.faults, k, &mut self.injected, |v| msg.y[0] = v, clock);
+        (msg, injected)
+    }
+
+    /// The rest of tick `k`: the gate judges what came (command `k` if present and valid: of
+    /// tick `k`, published after measurement `k`, marked valid by the controller, finite,
+    /// within the limits; else the last applied torque, held), the safe state after
+    /// `safe_after_ticks` such ticks, then step 6: integrate from `t_k` to `t_{k+1}` with
+    /// `u_k + b(t_k)` held. `timing` is the loop's; its `integration_ns` is measured here with
+    /// `clock`.
+    #[inline]
+    pub fn finish(
+        &mut self,
+        k: u64,
+        sample_time_ns: u64,
+        command: CommandIn<'_>,
+        mut timing: TickTiming,
+        clock: &mut impl Clock,
+    ) -> PlantTick {
+        let judged = match command {
+            CommandIn::Skipped => Err(Reject::Skipped),
+            CommandIn::Missing => Err(Reject::Missing),
+            CommandIn::Got {
+                command,
+                published_after_ns,
+            } => wire::judge_command(command, sample_time_ns, published_after_ns),
+        };
+        let verdict = self.gate.apply_checked(judged);
+        let (q, qdot) = (self.stage.arm.q, self.stage.arm.dq);
+        let safe = self.supervisor.step(&self.model, &verdict, &q, &qdot);
+        let mut applied = AppliedTick::after_safety(k, &verdict, &safe, self.prev.seq);
+        if !applied.u.iter().all(|x| x.is_finite()) {
+            // Unreachable by construction (the gate and the safe torque are finite); a last
+            // line of defence: a NaN never reaches the integrator.
+            self.nonfinite_blocked += 1;
+            applied.u = Vector::zeros();
+        }
+        let t_k = k as f64 * self.h;
+        let integration_start = clock.now_ns();
+        let disturbance = self.stage.advance(t_k, &applied.u);
+        timing.integration_ns = clock.now_ns().saturating_sub(integration_start);
+        self.prev = applied;
+        PlantTick {
+            q,
+            qdot,
+            applied,
+            hold: wire::hold_reason(verdict.held),
+            disturbance,
+            timing,
+        }
+    }
+
+    /// The measured angles now (the warm-up rounds' `y`).
+    pub fn angles(&self) -> Vector<JOINTS> {
+        self.stage.measure()
+    }
+}
