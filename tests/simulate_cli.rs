@@ -211,3 +211,94 @@ fn output_into_a_closed_pipe_ends_quietly() {
     // The run's report was written in full all the same.
     assert_eq!(report(&out_dir)["status"], "ok");
 }
+
+/// The report without what measures the run's own cost (its wall time).
+fn without_cost(mut r: serde_json::Value) -> serde_json::Value {
+    let m = r.as_object_mut().unwrap();
+    m.remove("wall_time_s");
+    m.remove("ticks_per_second");
+    r
+}
+
+fn simulate_faults(plan: &str, dir: &std::path::Path) -> std::process::Output {
+    launch(&[
+        "simulate",
+        "--faults",
+        plan,
+        "--no-plots",
+        "--out",
+        dir.to_str().unwrap(),
+    ])
+}
+
+#[test]
+fn simulate_with_a_fault_plan_recovers_and_gives_the_same_bytes_every_run() {
+    let (a, b, clean) = (
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+    );
+    let out = simulate_faults("controller-kill", a.path());
+    assert_exit(&out, 0, "simulate --faults controller-kill");
+    assert_exit(
+        &simulate_faults("controller-kill", b.path()),
+        0,
+        "the same again",
+    );
+    let ra = report(a.path());
+    let f = &ra["faults"];
+    assert_eq!(f["passed"], true, "{f}");
+    assert_eq!(f["faults"][0]["recovered"], true, "{f}");
+    assert_eq!(f["faults"][0]["restarts"], 1, "{f}");
+    assert_eq!(ra["timing_model"]["respawn_ms"], 15.0);
+    assert_eq!(trajectory(a.path()), trajectory(b.path()));
+    assert_eq!(without_cost(ra.clone()), without_cost(report(b.path())));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("kill controller"), "{stdout}");
+
+    // Without the plan: the reference, and not the same run.
+    let out = launch(&[
+        "simulate",
+        "--no-plots",
+        "--out",
+        clean.path().to_str().unwrap(),
+    ]);
+    assert_exit(&out, 0, "simulate");
+    assert_ne!(trajectory(a.path()), trajectory(clean.path()));
+    assert!(report(clean.path())["faults"].is_null());
+}
+
+#[test]
+fn every_shipped_plan_simulates_to_its_verdict() {
+    let list = launch(&["faults"]);
+    assert_exit(&list, 0, "launch faults");
+    let names: Vec<String> = String::from_utf8_lossy(&list.stdout)
+        .lines()
+        .filter_map(|l| l.split_whitespace().next().map(str::to_string))
+        .collect();
+    assert!(names.len() >= 10, "{names:?}");
+    for name in names {
+        let dir = tempfile::tempdir().unwrap();
+        let out = simulate_faults(&name, dir.path());
+        let r = report(dir.path());
+        let f = &r["faults"];
+        if name == "plant-kill" {
+            // The plant cannot be restarted: the run ends at the kill and fails.
+            assert_exit(&out, 1, &name);
+            assert_eq!(f["passed"], false, "{name}: {f}");
+            assert_eq!(r["ticks_recorded"], 15_000, "{name}");
+        } else {
+            assert_exit(&out, 0, &name);
+            assert_eq!(f["passed"], true, "{name}: {f}");
+        }
+    }
+}
+
+#[test]
+fn a_bad_fault_plan_for_simulate_exits_2_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = simulate_faults("no-such-plan", dir.path());
+    assert_exit(&out, 2, "an unknown plan");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("no-such-plan"), "{stderr}");
+}
