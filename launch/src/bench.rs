@@ -1,6 +1,7 @@
 //! `launch bench`: the characterization matrix. The realtime loop under each placement,
 //! scheduling, dma-latency and wake strategy, with cyclictest beside it for the timer floor.
 
+use nmpc_node::Mode;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -13,7 +14,7 @@ use serde::Serialize;
 use tracing::{info, warn};
 
 use crate::placement::{available_cpus, designs, Host, Measured, SavedPlacement};
-use crate::run::{launch_loop, LaunchSpec, RunMode};
+use crate::run::{launch_loop, LaunchSpec};
 use crate::soak::parse_duration;
 use crate::EXIT_USAGE;
 
@@ -180,7 +181,7 @@ fn bench(args: &BenchArgs) -> Result<u8> {
             let spec = LaunchSpec {
                 scenario: args.scenario.clone(),
                 duration: Some(secs),
-                mode: RunMode::Realtime,
+                mode: Mode::Realtime,
                 plan: c.plan.clone(),
                 dir: cdir.clone(),
                 run: RunId::unique("b").context("making a run id")?,

@@ -8,6 +8,7 @@
 //!
 //! Everything here but [`SupervisorLog`] is pure, so that it can be tested without processes.
 
+use nmpc_node::Mode;
 use std::fmt;
 use std::fs::File;
 use std::io::Write;
@@ -21,8 +22,6 @@ use nmpc_core::faults::{
 };
 use nmpc_core::{Scenario, ScenarioError};
 use tracing::{info, warn};
-
-use crate::run::RunMode;
 
 /// The shipped fault plans: `(name, TOML text)`, written for the default scenario
 /// (`paper-disturbance-integral`: 6 s, bounds from 0.5 s). Every fault starts at 1.5 s, so a
@@ -154,7 +153,7 @@ impl From<ScenarioError> for FaultsError {
 pub fn resolve(
     arg: Option<&str>,
     scenario: &Scenario,
-    mode: RunMode,
+    mode: Mode,
 ) -> Result<RunFaults, FaultsError> {
     let duration_s = scenario.ticks as f64 * scenario.h;
     let faults = match arg {
@@ -181,7 +180,7 @@ pub fn resolve(
             }
         }
     };
-    if mode == RunMode::Lockstep {
+    if mode == Mode::Lockstep {
         check_lockstep(&faults.plan)?;
     }
     Ok(faults)
@@ -536,7 +535,7 @@ mod tests {
         let short = s.clone().with_duration(3.0).unwrap();
         for (name, text) in SHIPPED {
             for sc in [&s, &short] {
-                let f = resolve(Some(name), sc, RunMode::Realtime)
+                let f = resolve(Some(name), sc, Mode::Realtime)
                     .unwrap_or_else(|e| panic!("{name}: {e}"));
                 assert_eq!(f.plan.name, *name, "the plan's own name");
                 assert!(!f.plan.description.is_empty(), "{name} has a description");
@@ -572,14 +571,14 @@ mod tests {
 
     #[test]
     fn without_faults_the_scenario_plan_applies_and_nothing_is_passed() {
-        let f = resolve(None, &scenario(), RunMode::Realtime).unwrap();
+        let f = resolve(None, &scenario(), Mode::Realtime).unwrap();
         assert!(f.plan.faults.is_empty());
         assert!(f.text.is_none());
     }
 
     #[test]
     fn an_unknown_plan_lists_the_shipped_ones() {
-        let e = resolve(Some("no-such-plan"), &scenario(), RunMode::Realtime)
+        let e = resolve(Some("no-such-plan"), &scenario(), Mode::Realtime)
             .unwrap_err()
             .to_string();
         assert!(
@@ -599,7 +598,7 @@ mod tests {
         )
         .unwrap();
         let s = scenario().with_duration(3.0).unwrap();
-        let e = resolve(path.to_str(), &s, RunMode::Realtime)
+        let e = resolve(path.to_str(), &s, Mode::Realtime)
             .unwrap_err()
             .to_string();
         assert!(
@@ -607,7 +606,7 @@ mod tests {
             "{e}"
         );
         // The same file is fine in the full 6 s run, and gets its name from the file.
-        let f = resolve(path.to_str(), &scenario(), RunMode::Realtime).unwrap();
+        let f = resolve(path.to_str(), &scenario(), Mode::Realtime).unwrap();
         assert_eq!(f.plan.name, "late");
         let text = f.text.unwrap();
         assert!(text.starts_with("name = \"late\"\n"), "{text}");
@@ -617,7 +616,7 @@ mod tests {
         assert_eq!(back.faults, f.plan.faults);
         let bad = dir.join("bad.toml");
         std::fs::write(&bad, "[[fault]]\nkind = \"explode\"\n").unwrap();
-        let e = resolve(bad.to_str(), &scenario(), RunMode::Realtime)
+        let e = resolve(bad.to_str(), &scenario(), Mode::Realtime)
             .unwrap_err()
             .to_string();
         assert!(e.contains("bad.toml") && e.contains("explode"), "{e}");
@@ -633,7 +632,7 @@ mod tests {
             "observer-drop",
             "plant-kill",
         ] {
-            let e = resolve(Some(name), &s, RunMode::Lockstep)
+            let e = resolve(Some(name), &s, Mode::Lockstep)
                 .unwrap_err()
                 .to_string();
             assert!(
@@ -645,14 +644,14 @@ mod tests {
             );
         }
         for name in ["controller-delay", "controller-corrupt", "plant-corrupt"] {
-            resolve(Some(name), &s, RunMode::Lockstep).unwrap();
+            resolve(Some(name), &s, Mode::Lockstep).unwrap();
         }
     }
 
     #[test]
     fn signal_faults_are_scheduled_at_t0_plus_start_tick_periods() {
         let s = scenario();
-        let plan = resolve(Some("observer-stop"), &s, RunMode::Realtime)
+        let plan = resolve(Some("observer-stop"), &s, Mode::Realtime)
             .unwrap()
             .plan;
         let start = Start {
@@ -667,7 +666,7 @@ mod tests {
         assert_eq!(start.tick_at(0), Some(0));
         // In-process faults are the processes' own.
         let mut none = Schedule::default();
-        let delay = resolve(Some("controller-delay"), &s, RunMode::Realtime)
+        let delay = resolve(Some("controller-delay"), &s, Mode::Realtime)
             .unwrap()
             .plan;
         none.push_injections(&delay, &start);

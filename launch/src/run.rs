@@ -1,5 +1,6 @@
 //! `launch run`: starts the four processes of the loop, supervises them, and cleans up.
 
+use nmpc_node::Mode;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -13,27 +14,8 @@ use tracing::{error, info, warn};
 use crate::faults::{RunFaults, SupervisorLog};
 use crate::output::{check_disk, load_scenario, out_dir};
 use crate::placement::{available_cpus, ProcessRt, RtPlan};
-use crate::supervise::{remove_stale_restart_files, Proc, Supervisor};
+use crate::supervise::{remove_stale_restart_files, ChildInfo, Proc, Supervisor};
 use crate::{ScenarioArgs, EXIT_USAGE};
-
-/// Timing mode of a run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum RunMode {
-    /// The plant paced by absolute deadlines; late commands are deadline misses.
-    Realtime,
-    /// No clock: deterministic, as fast as the machine allows.
-    Lockstep,
-}
-
-impl RunMode {
-    /// The name used in reports and directories.
-    pub fn name(self) -> &'static str {
-        match self {
-            RunMode::Realtime => "realtime",
-            RunMode::Lockstep => "lockstep",
-        }
-    }
-}
 
 /// `launch run` arguments.
 #[derive(clap::Args, Debug, Clone)]
@@ -41,8 +23,8 @@ pub struct RunArgs {
     #[command(flatten)]
     pub common: ScenarioArgs,
     /// Timing mode.
-    #[arg(long, value_enum, default_value_t = RunMode::Realtime)]
-    pub mode: RunMode,
+    #[arg(long, value_enum, default_value_t = Mode::Realtime)]
+    pub mode: Mode,
     /// Real-time placement file (TOML; see `launch/rt-default.toml`). Default: the three loop
     /// processes on CPU 1 under SCHED_FIFO, the monitor on CPU 0, mlockall, dma latency 0.
     #[arg(long)]
@@ -210,7 +192,7 @@ pub struct LaunchSpec {
     /// `--duration` override, s.
     pub duration: Option<f64>,
     /// Timing mode.
-    pub mode: RunMode,
+    pub mode: Mode,
     /// Placement and scheduling.
     pub plan: RtPlan,
     /// Output directory (exists).
@@ -229,17 +211,6 @@ pub struct LaunchSpec {
     /// Passed to every child as `--faults FILE` (none: the scenario's own plan applies and
     /// each child reads it from the scenario).
     pub faults_file: Option<PathBuf>,
-}
-
-/// A started process, as the supervision hook sees it.
-#[derive(Debug, Clone, Copy)]
-pub struct ChildInfo {
-    /// Role: plant, observer, controller or monitor.
-    pub name: &'static str,
-    /// OS process id.
-    pub pid: u32,
-    /// Still running (not yet reaped).
-    pub running: bool,
 }
 
 /// How a start of the loop ended.
@@ -261,7 +232,7 @@ pub struct LaunchOutcome {
 /// plant died or the run failed otherwise.
 pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Result<LaunchOutcome> {
     let lockstep_plan;
-    let plan = if spec.mode == RunMode::Lockstep {
+    let plan = if spec.mode == Mode::Lockstep {
         lockstep_plan = spec.plan.for_lockstep(available_cpus());
         &lockstep_plan
     } else {

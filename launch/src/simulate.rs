@@ -4,6 +4,7 @@
 //! ([`nmpc_node::tasks::chain`]), their messages assembled and analysed by the monitor's own
 //! code, so that the report has the `faults` section `launch run` writes.
 
+use nmpc_node::Mode;
 use std::path::Path;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -46,7 +47,7 @@ pub fn run(args: &ScenarioArgs, plots: bool, faults: Option<&str>) -> ExitCode {
         eprintln!("error: refused before the start: {e}");
         return ExitCode::from(EXIT_USAGE);
     }
-    let plan = match crate::faults::resolve(faults, &scenario, crate::run::RunMode::Realtime) {
+    let plan = match crate::faults::resolve(faults, &scenario, Mode::Realtime) {
         Ok(f) => f.plan,
         Err(e) => {
             eprintln!("error: {e}");

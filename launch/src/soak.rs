@@ -1,6 +1,7 @@
 //! `launch soak`: the loop for hours, with per-interval latency logs, per-process /proc
 //! samples, and a report of verdicts (memory and fd growth, latency drift, misses).
 
+use nmpc_node::Mode;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufRead, BufReader, Seek, SeekFrom, Write};
@@ -15,7 +16,8 @@ use nmpc_soak::verdict::SoakTargets;
 use tracing::{info, warn};
 
 use crate::placement::available_cpus;
-use crate::run::{launch_loop, ChildInfo, LaunchSpec, RunMode};
+use crate::run::{launch_loop, LaunchSpec};
+use crate::supervise::ChildInfo;
 use crate::EXIT_USAGE;
 
 /// `launch soak` arguments.
@@ -273,7 +275,7 @@ fn soak(args: &SoakArgs) -> Result<u8> {
     let spec = LaunchSpec {
         scenario: args.scenario.clone(),
         duration: Some(secs),
-        mode: RunMode::Realtime,
+        mode: Mode::Realtime,
         plan,
         dir: dir.clone(),
         run,

@@ -17,7 +17,6 @@ use nmpc_msgs::{Control, ControlCommand, RunId, Subscriber, SubscriberOptions, S
 use tracing::{debug, error, info, warn};
 
 use crate::faults::{decide, status_text, wake_at, Decision, Due, Schedule, Start, SupervisorLog};
-use crate::run::ChildInfo;
 
 /// Where the process binaries are: beside this one.
 pub fn binary(name: &str) -> Result<PathBuf> {
@@ -174,6 +173,17 @@ struct ControlWatch {
     // Declared before the node: dropped first.
     sub: Subscriber<Control>,
     _node: Node<Svc>,
+}
+
+/// A started process, as the supervision hook sees it.
+#[derive(Debug, Clone, Copy)]
+pub struct ChildInfo {
+    /// Role: plant, observer, controller or monitor.
+    pub name: &'static str,
+    /// OS process id.
+    pub pid: u32,
+    /// Still running (not yet reaped).
+    pub running: bool,
 }
 
 /// What the supervision does for one run.

@@ -8,8 +8,8 @@ use iceoryx2::node::{NodeState, NodeView};
 use iceoryx2::prelude::*;
 
 use crate::error::IpcError;
-use crate::ipc::{run_config, Svc};
 use crate::topics::RunId;
+use crate::topics::{run_config, Svc};
 
 /// Where POSIX shared memory objects live on Linux.
 pub const SHM_DIR: &str = "/dev/shm";

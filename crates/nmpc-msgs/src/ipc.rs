@@ -3,7 +3,6 @@
 
 use core::fmt::Debug;
 
-use iceoryx2::config::Config;
 use iceoryx2::node::NodeCreationFailure;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -12,16 +11,13 @@ use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 
 use crate::error::IpcError;
-use crate::topics::{RunId, Topic, Topics};
+use crate::topics::{run_config, RunId, Svc, Topic, Topics};
 use crate::Message;
 
 /// The publish-subscribe service of a topic carrying `M`.
 type PubSubFactory<M> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, M, ()>;
 /// The event service paired with a topic.
 type EventFactory = iceoryx2::service::port_factory::event::PortFactory<Svc>;
-
-/// The iceoryx2 service flavour used everywhere: inter-process, single-threaded ports.
-pub type Svc = ipc::Service;
 
 /// Event id sent by [`Publisher::publish`] after each sample.
 pub const EVENT_SAMPLE: EventId = EventId::new(0);
@@ -38,26 +34,6 @@ pub const LOOP_BUFFER: usize = 4;
 /// Default depth of the monitor's subscribers: 8192 samples = 0.8 s at 10 kHz, so a monitor
 /// that runs a few ms (or a few hundred ms) late loses nothing.
 pub const MONITOR_BUFFER: usize = 8192;
-
-/// Builds the iceoryx2 [`Config`] of a run: the built-in defaults (no config file is read, so
-/// runs are reproducible) with `global.prefix = run.prefix()` and
-/// `global.node.cleanup_dead_nodes_on_destruction = false`.
-///
-/// The prefix isolates runs: two runs on one machine, or parallel tests, never see each
-/// other's services, nodes or shared memory.
-pub fn run_config(run: &RunId) -> Result<Config, IpcError> {
-    let mut config = Config::default();
-    // Dead nodes are cleaned when a node is created (crash recovery) and by the launcher; not
-    // when a node is dropped, where peers that shut down at the same moment look "dead" for an
-    // instant and get raced.
-    config.global.node.cleanup_dead_nodes_on_destruction = false;
-    let prefix = run.prefix();
-    config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|_| IpcError::InvalidName {
-        what: "iceoryx2 prefix",
-        value: prefix.clone(),
-    })?;
-    Ok(config)
-}
 
 /// Creates an iceoryx2 node for `run` named `name` (e.g. `"plant"`).
 ///

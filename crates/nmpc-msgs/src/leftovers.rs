@@ -19,7 +19,7 @@ use crate::admin::{
     list_nodes, remove_run_resources, walk_claiming, NodeLiveness, RemovalReport, SHM_DIR,
 };
 use crate::error::IpcError;
-use crate::ipc::run_config;
+use crate::topics::run_config;
 use crate::topics::RunId;
 use crate::trust::{launcher_lock_held, launcher_lock_path};
 

@@ -1,11 +1,38 @@
-//! Run identity ([`RunId`]), the iceoryx2 prefix it implies, and the service names ([`Topics`]).
+//! Run identity ([`RunId`]), the iceoryx2 prefix and configuration it implies
+//! ([`run_config`], the service flavour [`Svc`]), and the service names ([`Topics`]).
 
 use core::fmt;
 use std::sync::atomic::{AtomicU32, Ordering};
 
+use iceoryx2::config::Config;
+use iceoryx2::prelude::*;
+
 use crate::abi::{Command, Control, Estimate, Measurement, Truth};
 use crate::error::IpcError;
 use crate::Message;
+
+/// The iceoryx2 service flavour used everywhere: inter-process, single-threaded ports.
+pub type Svc = ipc::Service;
+
+/// Builds the iceoryx2 [`Config`] of a run: the built-in defaults (no config file is read, so
+/// runs are reproducible) with `global.prefix = run.prefix()` and
+/// `global.node.cleanup_dead_nodes_on_destruction = false`.
+///
+/// The prefix isolates runs: two runs on one machine, or parallel tests, never see each
+/// other's services, nodes or shared memory.
+pub fn run_config(run: &RunId) -> Result<Config, IpcError> {
+    let mut config = Config::default();
+    // Dead nodes are cleaned when a node is created (crash recovery) and by the launcher; not
+    // when a node is dropped, where peers that shut down at the same moment look "dead" for an
+    // instant and get raced.
+    config.global.node.cleanup_dead_nodes_on_destruction = false;
+    let prefix = run.prefix();
+    config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|_| IpcError::InvalidName {
+        what: "iceoryx2 prefix",
+        value: prefix.clone(),
+    })?;
+    Ok(config)
+}
 
 /// Longest accepted [`RunId`].
 pub const MAX_RUN_ID_LEN: usize = 40;

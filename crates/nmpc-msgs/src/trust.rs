@@ -30,7 +30,7 @@ use iceoryx2_bb_elementary::package_version::PackageVersion;
 
 use crate::admin::SHM_DIR;
 use crate::error::IpcError;
-use crate::ipc::run_config;
+use crate::topics::run_config;
 use crate::topics::RunId;
 
 /// Length of iceoryx2 0.10's node id source: its version word (u64) and the node counter
@@ -271,7 +271,7 @@ pub fn secure_node_id_source(run: &RunId) -> Result<Secured, IpcError> {
 /// or replace the run's node and service files. Directories that do not exist yet are fine
 /// (iceoryx2 creates them 0750).
 pub fn check_root_dir() -> Result<(), IpcError> {
-    let config = crate::ipc::run_config(&RunId::new("check")?)?;
+    let config = crate::topics::run_config(&RunId::new("check")?)?;
     let root = PathBuf::from(config.global.root_path().to_string());
     let me = euid();
     for dir in [root.clone(), root.join("nodes"), root.join("services")] {

@@ -21,7 +21,8 @@ use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 
 use crate::error::IpcError;
-use crate::ipc::{Subscriber, Svc, EVENT_PUBLISHER_DEAD, EVENT_PUBLISHER_DROPPED};
+use crate::ipc::{Subscriber, EVENT_PUBLISHER_DEAD, EVENT_PUBLISHER_DROPPED};
+use crate::topics::Svc;
 use crate::Message;
 
 /// A non-blocking `CLOCK_MONOTONIC` timerfd armed with absolute deadlines.
