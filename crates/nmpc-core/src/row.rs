@@ -81,11 +81,17 @@ pub fn csv_header(n: usize) -> String {
     s
 }
 
-/// Writes trajectory rows as CSV. Values use Rust's default `f64` formatting, which is the
-/// shortest text that reads back to the same bits, so a CSV round-trips bit-exactly.
+/// Writes trajectory rows as CSV. Every value is the shortest text that reads back to the
+/// same bits (Schubfach, by the `zmij` crate: the form of `ryu`, with `e+` before a positive
+/// exponent), so a CSV round-trips bit-exactly through [`parse_row`] or any reader of
+/// decimal floats: `0.0`, `-0.0`, `24900.0`, `0.0001`, `3.85e-7`, `1e+16`, `NaN`, `inf`.
+/// (Rust's `{}` reads back as well but writes no exponent, `0.000000385`, and takes about four
+/// times as long for a row: `csv_row` in `benches/core`. It was a third of `launch
+/// simulate`'s instructions.)
 pub struct CsvWriter<W: Write> {
     out: W,
-    line: String,
+    line: Vec<u8>,
+    number: zmij::Buffer,
 }
 
 impl<W: Write> CsvWriter<W> {
@@ -94,23 +100,23 @@ impl<W: Write> CsvWriter<W> {
         writeln!(out, "{}", csv_header(n))?;
         Ok(Self {
             out,
-            line: String::with_capacity(512),
+            line: Vec::with_capacity(512),
+            number: zmij::Buffer::new(),
         })
     }
 
     /// Appends one row.
     pub fn write_row<const N: usize>(&mut self, row: &Row<N>) -> io::Result<()> {
-        use std::fmt::Write as _;
         self.line.clear();
         for (i, x) in row.values().enumerate() {
             if i > 0 {
-                self.line.push(',');
+                self.line.push(b',');
             }
-            // Writing into a String cannot fail.
-            let _ = write!(self.line, "{x}");
+            self.line
+                .extend_from_slice(self.number.format(x).as_bytes());
         }
-        self.line.push('\n');
-        self.out.write_all(self.line.as_bytes())
+        self.line.push(b'\n');
+        self.out.write_all(&self.line)
     }
 
     /// Flushes and returns the inner writer.
@@ -176,6 +182,59 @@ mod tests {
         let back: Row<2> = parse_row(line).unwrap();
         for (a, b) in row.values().zip(back.values()) {
             assert_eq!(a.to_bits(), b.to_bits(), "{a} read back as {b}");
+        }
+    }
+
+    #[test]
+    fn values_are_written_in_the_shortest_form() {
+        let mut row = Row::<2> {
+            t: 0.0,
+            q: Vector::<2>::new(-0.0, 24900.0),
+            dq: Vector::<2>::new(1e-4, 3.85e-7),
+            qhat: Vector::<2>::new(1e16, -6355431.749816819),
+            dqhat: Vector::<2>::new(f64::NAN, f64::NEG_INFINITY),
+            qr: Vector::<2>::new(0.1, 1.0),
+            dqr: Vector::<2>::zeros(),
+            u: Vector::<2>::zeros(),
+            eta: Vector::<2>::zeros(),
+        };
+        row.eta[1] = f64::INFINITY;
+        let mut w = CsvWriter::new(Vec::new(), 2).unwrap();
+        w.write_row(&row).unwrap();
+        let text = String::from_utf8(w.finish().unwrap()).unwrap();
+        assert_eq!(
+            text.lines().nth(1).unwrap(),
+            "0.0,-0.0,24900.0,0.0001,3.85e-7,1e+16,-6355431.749816819,NaN,-inf,0.1,1.0,\
+             0.0,0.0,0.0,0.0,0.0,inf"
+        );
+    }
+
+    proptest::proptest! {
+        /// Any bit pattern reads back to the same bits (NaN as a NaN).
+        #[test]
+        fn any_value_round_trips(bits in proptest::collection::vec(proptest::num::u64::ANY, 17)) {
+            let v = |i: usize| f64::from_bits(bits[i]);
+            let row = Row::<2> {
+                t: v(0),
+                q: Vector::<2>::new(v(1), v(2)),
+                dq: Vector::<2>::new(v(3), v(4)),
+                qhat: Vector::<2>::new(v(5), v(6)),
+                dqhat: Vector::<2>::new(v(7), v(8)),
+                qr: Vector::<2>::new(v(9), v(10)),
+                dqr: Vector::<2>::new(v(11), v(12)),
+                u: Vector::<2>::new(v(13), v(14)),
+                eta: Vector::<2>::new(v(15), v(16)),
+            };
+            let mut w = CsvWriter::new(Vec::new(), 2).unwrap();
+            w.write_row(&row).unwrap();
+            let text = String::from_utf8(w.finish().unwrap()).unwrap();
+            let back: Row<2> = parse_row(text.lines().nth(1).unwrap()).unwrap();
+            for (a, b) in row.values().zip(back.values()) {
+                proptest::prop_assert!(
+                    a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
+                    "{a:e} read back as {b:e}"
+                );
+            }
         }
     }
 
