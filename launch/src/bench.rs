@@ -142,8 +142,9 @@ fn bench(args: &BenchArgs) -> Result<u8> {
         .and_then(|s| s.with_duration(secs))
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     // The scenario's own fault plan, if it has one (each child reads it from the scenario).
-    let faults =
-        nmpc_core::faults::FaultPlan::of_scenario(&scenario).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let faults = scenario
+        .own_fault_plan()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     let dir = args
         .out
         .clone()

@@ -159,7 +159,7 @@ pub fn resolve(
     let duration_s = scenario.ticks as f64 * scenario.h;
     let faults = match arg {
         None => RunFaults {
-            plan: FaultPlan::of_scenario(scenario)?,
+            plan: scenario.own_fault_plan()?,
             text: None,
         },
         Some(arg) => {

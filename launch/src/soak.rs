@@ -283,7 +283,8 @@ fn soak(args: &SoakArgs) -> Result<u8> {
             args.interval.as_secs_f64().to_string(),
         ],
         plant_extra: Vec::new(),
-        faults: nmpc_core::faults::FaultPlan::of_scenario(&scenario)
+        faults: scenario
+            .own_fault_plan()
             .map_err(|e| anyhow::anyhow!("{e}"))?,
         faults_file: None,
     };

@@ -10,6 +10,7 @@ pub mod estimator;
 pub mod fault_report;
 pub mod faults;
 pub mod gate;
+pub mod input;
 pub mod lyapunov;
 pub mod model;
 pub mod observer;
@@ -18,6 +19,7 @@ pub mod reference;
 pub mod report;
 pub mod row;
 pub mod safe;
+pub mod safety;
 pub mod scenario;
 pub mod sim;
 pub mod stages;
@@ -26,8 +28,11 @@ pub mod stages;
 pub type Vector<const N: usize> = nalgebra::SVector<f64, N>;
 /// An `N x N` joint-space matrix.
 pub type Matrix<const N: usize> = nalgebra::SMatrix<f64, N, N>;
+/// Joints of the arm the scenarios describe (the paper's two-link arm).
+pub const JOINTS: usize = 2;
 
 pub use assess::{Assessment, Assessor, Status};
+pub use input::ScenarioError;
 pub use row::{csv_header, parse_row, CsvWriter, Row};
-pub use scenario::{Scenario, ScenarioError, DEFAULT_SCENARIO, JOINTS};
+pub use scenario::{Scenario, DEFAULT_SCENARIO};
 pub use sim::{simulate, SimOutcome};

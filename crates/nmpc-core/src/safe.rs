@@ -24,9 +24,9 @@
 //! estimate is still the best the loop has, so the observer (which models `u + eta^`) and a
 //! restarted controller (which resumes its estimator from it) keep it.
 
-use crate::faults::SafeMode;
 use crate::gate::Applied;
 use crate::model::ArmModel;
+use crate::safety::SafeMode;
 use crate::{Vector, JOINTS};
 
 /// The plant's state as to its commands.

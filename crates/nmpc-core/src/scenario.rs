@@ -6,20 +6,18 @@ use std::time::Duration;
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
-use thiserror::Error;
 
 use crate::controller::{Nmpc, NmpcGains};
 use crate::disturbance::{Disturbance, Pulse};
 use crate::estimator::EstimatorLaw;
-use crate::faults::{FaultConfig, FaultPlan, FaultPlanFile, RestartTable, Safety, SafetyConfig};
+use crate::faults::{FaultConfig, FaultPlan, FaultPlanFile, RestartTable};
+use crate::input::{read_input_file, ScenarioError, Sign, Validator};
 use crate::lyapunov::solve_lyapunov;
 use crate::model::{Friction, Payload, TwoLinkArm};
 use crate::observer::HighGainObserver;
 use crate::reference::Reference;
-use crate::{Matrix, Vector};
-
-/// Joints of the arm the scenarios describe (the paper's two-link arm).
-pub const JOINTS: usize = 2;
+use crate::safety::{Safety, SafetyConfig};
+use crate::{Matrix, Vector, JOINTS};
 
 /// The built-in scenarios: name and TOML text.
 pub const BUILTIN: &[(&str, &str)] = &[
@@ -75,83 +73,6 @@ pub const BUILTIN: &[(&str, &str)] = &[
 
 /// The scenario run when none is named.
 pub const DEFAULT_SCENARIO: &str = "paper-disturbance-integral";
-
-/// Why a scenario could not be loaded. Every variant names its source (file or built-in).
-#[derive(Debug, Error)]
-pub enum ScenarioError {
-    /// The file could not be read.
-    #[error("{source_name}: cannot read: {error}")]
-    Io {
-        /// The file.
-        source_name: String,
-        /// The OS error.
-        error: std::io::Error,
-    },
-    /// The TOML is malformed, has an unknown key or a value of the wrong type.
-    #[error("{source_name}: {message}")]
-    Parse {
-        /// The file.
-        source_name: String,
-        /// The parser's message, with line, column, key and value.
-        message: String,
-    },
-    /// A value is out of its range or inconsistent with another.
-    #[error("{source_name}: `{key}` = {value}: {reason}")]
-    Invalid {
-        /// The file.
-        source_name: String,
-        /// The dotted key, e.g. `observer.ka_per_s`.
-        key: String,
-        /// The offending value as written.
-        value: String,
-        /// What is wrong with it.
-        reason: String,
-    },
-    /// The file is larger than [`MAX_INPUT_FILE_BYTES`] (or has no end, like `/dev/zero`):
-    /// it is refused after reading at most that much.
-    #[error("{source_name}: larger than {limit} bytes, the limit for a scenario or fault plan file: refused")]
-    TooLarge {
-        /// The file.
-        source_name: String,
-        /// The cap, bytes.
-        limit: u64,
-    },
-    /// No built-in scenario has this name and no file exists at this path.
-    #[error("no built-in scenario `{0}` and no such file (built in: {list})", list = builtin_names().join(", "))]
-    Unknown(String),
-}
-
-/// The largest scenario or fault plan file read, bytes (1 MiB: the built-ins are about 2 KB).
-/// A larger file, or one without an end (`/dev/zero`), is refused after reading this much.
-pub const MAX_INPUT_FILE_BYTES: u64 = 1 << 20;
-
-/// Reads a scenario or fault plan file as UTF-8 text, at most [`MAX_INPUT_FILE_BYTES`]
-/// (a longer file is [`ScenarioError::TooLarge`]).
-pub fn read_input_file(path: &Path) -> Result<String, ScenarioError> {
-    use std::io::Read;
-    let source_name = path.display().to_string();
-    let io = |error| ScenarioError::Io {
-        source_name: source_name.clone(),
-        error,
-    };
-    let file = std::fs::File::open(path).map_err(io)?;
-    let mut bytes = Vec::new();
-    file.take(MAX_INPUT_FILE_BYTES + 1)
-        .read_to_end(&mut bytes)
-        .map_err(io)?;
-    if bytes.len() as u64 > MAX_INPUT_FILE_BYTES {
-        return Err(ScenarioError::TooLarge {
-            source_name,
-            limit: MAX_INPUT_FILE_BYTES,
-        });
-    }
-    String::from_utf8(bytes).map_err(|e| {
-        io(std::io::Error::new(
-            std::io::ErrorKind::InvalidData,
-            format!("not UTF-8 text ({e})"),
-        ))
-    })
-}
 
 /// Names of the built-in scenarios.
 pub fn builtin_names() -> Vec<&'static str> {
@@ -583,7 +504,10 @@ impl Scenario {
         if path.exists() {
             return Self::from_file(path);
         }
-        Err(ScenarioError::Unknown(name_or_path.to_string()))
+        Err(ScenarioError::Unknown {
+            name: name_or_path.to_string(),
+            builtin: builtin_names(),
+        })
     }
 
     /// A scenario from a TOML file.
@@ -611,6 +535,38 @@ impl Scenario {
     #[inline]
     pub fn time_of(&self, k: u64) -> f64 {
         k as f64 * self.h
+    }
+
+    /// The fault plan written in the scenario (`[[fault]]`, `[restart]`; empty when it has
+    /// none).
+    pub fn own_fault_plan(&self) -> Result<FaultPlan, ScenarioError> {
+        let own = FaultPlanFile {
+            name: Some(format!("{} (its own plan)", self.file.name)),
+            description: String::new(),
+            fault: self.file.fault.clone(),
+            restart: self.file.restart,
+        };
+        FaultPlan::validate(
+            &own,
+            &self.source,
+            &self.file.name,
+            self.h,
+            self.run_duration_s(),
+        )
+    }
+
+    /// The fault plan of a run: the file's if one is given (it replaces the scenario's as a
+    /// whole; a fault must start inside the run), else [`Scenario::own_fault_plan`].
+    pub fn fault_plan(&self, file: Option<&Path>) -> Result<FaultPlan, ScenarioError> {
+        match file {
+            Some(path) => FaultPlan::from_file(path, self.h, self.run_duration_s()),
+            None => self.own_fault_plan(),
+        }
+    }
+
+    /// The run's duration, s: `ticks` periods.
+    fn run_duration_s(&self) -> f64 {
+        self.ticks as f64 * self.h
     }
 
     /// Replaces the duration (e.g. `--duration`). The bounds window keeps its start and is
@@ -884,13 +840,6 @@ impl Scenario {
     }
 }
 
-#[derive(Clone, Copy)]
-pub(crate) enum Sign {
-    Any,
-    NonNegative,
-    Positive,
-}
-
 /// What an optional `[estimator]` key belongs to: a kind, or (for the Lyapunov estimator)
 /// one `p_source`.
 #[derive(Clone, Copy)]
@@ -899,106 +848,8 @@ enum KeyOwner {
     Source(PSource),
 }
 
-pub(crate) struct Validator<'a> {
-    pub(crate) source_name: &'a str,
-}
-
+/// The scenario's own checks (the generic ones are in [`crate::input`]).
 impl Validator<'_> {
-    pub(crate) fn invalid(
-        &self,
-        key: &str,
-        value: impl std::fmt::Display,
-        reason: impl Into<String>,
-    ) -> ScenarioError {
-        ScenarioError::Invalid {
-            source_name: self.source_name.to_string(),
-            key: key.to_string(),
-            value: value.to_string(),
-            reason: reason.into(),
-        }
-    }
-
-    pub(crate) fn finite(&self, key: &str, x: f64) -> Result<(), ScenarioError> {
-        if x.is_finite() {
-            Ok(())
-        } else {
-            Err(self.invalid(key, x, "must be a finite number"))
-        }
-    }
-
-    pub(crate) fn positive(&self, key: &str, x: f64) -> Result<(), ScenarioError> {
-        self.finite(key, x)?;
-        if x > 0.0 {
-            Ok(())
-        } else {
-            Err(self.invalid(key, x, "must be greater than 0"))
-        }
-    }
-
-    pub(crate) fn only_for(
-        &self,
-        key: &str,
-        present: bool,
-        kind: &str,
-    ) -> Result<(), ScenarioError> {
-        if present {
-            Err(self.invalid(key, "(set)", format!("applies only with {kind}")))
-        } else {
-            Ok(())
-        }
-    }
-
-    pub(crate) fn slice(
-        &self,
-        key: &str,
-        xs: &[f64],
-        len: usize,
-        sign: Sign,
-    ) -> Result<Vec<f64>, ScenarioError> {
-        if xs.len() != len {
-            return Err(self.invalid(
-                key,
-                format!("{xs:?}"),
-                format!("needs {len} values, has {}", xs.len()),
-            ));
-        }
-        for &x in xs {
-            self.finite(key, x)
-                .map_err(|_| self.invalid(key, format!("{xs:?}"), "every value must be finite"))?;
-            let ok = match sign {
-                Sign::Any => true,
-                Sign::NonNegative => x >= 0.0,
-                Sign::Positive => x > 0.0,
-            };
-            if !ok {
-                let what = match sign {
-                    Sign::NonNegative => "every value must be 0 or more",
-                    _ => "every value must be greater than 0",
-                };
-                return Err(self.invalid(key, format!("{xs:?}"), what));
-            }
-        }
-        Ok(xs.to_vec())
-    }
-
-    pub(crate) fn vector(
-        &self,
-        key: &str,
-        xs: &[f64],
-        sign: Sign,
-    ) -> Result<Vector<JOINTS>, ScenarioError> {
-        Ok(Vector::from_vec(self.slice(key, xs, JOINTS, sign)?))
-    }
-
-    pub(crate) fn vector_or_zero(
-        &self,
-        key: &str,
-        xs: Option<&[f64]>,
-        sign: Sign,
-    ) -> Result<Vector<JOINTS>, ScenarioError> {
-        xs.map_or(Ok(Vector::zeros()), |xs| self.vector(key, xs, sign))
-    }
-
     /// The `[steady]` table: a window inside [0, duration_s] and a time in it.
     fn steady(&self, st: &SteadyConfig, duration_s: f64, h: f64) -> Result<Steady, ScenarioError> {
         let in_run = |key: &str, x: f64| {
@@ -1172,7 +1023,7 @@ impl Validator<'_> {
         })
     }
 
-    pub(crate) fn arm(&self, key: &str, arm: &TwoLinkArm) -> Result<TwoLinkArm, ScenarioError> {
+    fn arm(&self, key: &str, arm: &TwoLinkArm) -> Result<TwoLinkArm, ScenarioError> {
         for (name, l) in [("link1", &arm.link1), ("link2", &arm.link2)] {
             self.positive(&format!("{key}.{name}.mass_kg"), l.mass_kg)?;
             self.positive(&format!("{key}.{name}.length_m"), l.length_m)?;

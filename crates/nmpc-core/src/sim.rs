@@ -2,9 +2,9 @@
 //! that the distributed modes are held against.
 
 use crate::row::Row;
-use crate::scenario::{Scenario, JOINTS};
+use crate::scenario::Scenario;
 use crate::stages::{ControllerStage, ObserverStage, PlantStage};
-use crate::Vector;
+use crate::{Vector, JOINTS};
 
 /// How a simulation ended.
 #[derive(Debug, Clone, Copy, PartialEq)]

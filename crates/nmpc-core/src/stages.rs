@@ -8,8 +8,8 @@ use crate::model::{ArmModel, TwoLinkArm};
 use crate::observer::{HighGainObserver, ObserverState};
 use crate::plant::ArmPlant;
 use crate::reference::{RefPoint, Reference};
-use crate::scenario::{Scenario, JOINTS};
-use crate::Vector;
+use crate::scenario::Scenario;
+use crate::{Vector, JOINTS};
 
 /// The plant stage: the true arm, its disturbance and the zero-order hold of step 6.
 #[derive(Debug, Clone)]

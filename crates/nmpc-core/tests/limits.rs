@@ -2,7 +2,7 @@
 //! (issue 10, items 3 and 5); a run that checks no tick is not ok (item 4).
 
 use nmpc_core::faults::FaultPlan;
-use nmpc_core::scenario::MAX_INPUT_FILE_BYTES;
+use nmpc_core::input::MAX_INPUT_FILE_BYTES;
 use nmpc_core::{simulate, Assessor, Scenario, ScenarioError, Status, JOINTS};
 
 fn disturbance_none() -> String {

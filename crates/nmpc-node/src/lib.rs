@@ -117,7 +117,7 @@ impl NodeArgs {
 
     /// The run's fault plan: `--faults FILE` if given, else the scenario's own.
     pub fn fault_plan(&self, s: &Scenario) -> Result<FaultPlan, nmpc_core::ScenarioError> {
-        FaultPlan::resolve(s, self.faults.as_deref())
+        s.fault_plan(self.faults.as_deref())
     }
 
     /// The real-time setup these arguments ask for.
