@@ -8,8 +8,9 @@ use anyhow::{Context, Result};
 use nmpc_core::assess::SteadyMeter;
 use nmpc_core::report::RunReport;
 use nmpc_core::{simulate, Assessor, Scenario, JOINTS};
-use nmpc_node::outputs::{write_plots, write_report, PlotRows, Trajectory};
+use nmpc_node::outputs::{write_report, Trajectory};
 use nmpc_node::EXIT_IO;
+use nmpc_plot::{plot_scenario_run, PlotRows};
 
 use crate::output::{check_disk, load_scenario, out_dir};
 use crate::{ScenarioArgs, EXIT_USAGE};
@@ -86,7 +87,7 @@ fn run_scenario(dir: &Path, scenario: &Scenario, plots: bool) -> Result<u8> {
             .insert("plot_stride_ticks".into(), serde_json::json!(rows.stride()));
     }
     if plots {
-        write_plots(dir, scenario, rows.rows(), "simulate", &[])?;
+        plot_scenario_run(dir, scenario, rows.rows(), "simulate", &[])?;
     }
     // Last: a report.json is there only when every other output is.
     write_report(dir, &report)?;

@@ -713,7 +713,7 @@ pub fn ends_normally(p: Process, status: ExitStatus) -> bool {
     )
 }
 
-/// The monitor's trajectory file (`nmpc_node::outputs::trajectory_writer`).
+/// The monitor's trajectory file (`nmpc_node::outputs::Trajectory`).
 const TRAJECTORY: &str = "trajectory.csv";
 
 /// Before a restarted monitor writes its `trajectory.csv`, the dead one's (still under its

@@ -49,8 +49,9 @@ use nmpc_msgs::{
     create_node, Command, Control, ControlCommand, Estimate, Measurement, NodeLiveness, RunId,
     Subscriber, SubscriberOptions, Svc, TimingMode, Truth,
 };
-use nmpc_node::outputs::{PlotRows, Trajectory};
+use nmpc_node::outputs::Trajectory;
 use nmpc_node::{outputs, NodeArgs, EXIT_IO, EXIT_USAGE};
+use nmpc_plot::PlotRows;
 use nmpc_rt::now_ns;
 use tracing::{info, warn};
 
@@ -1044,9 +1045,13 @@ fn write_outputs(
             warn!("no rows: no run figures");
         } else {
             let windows = faults.as_ref().map_or_else(Vec::new, FaultsReport::windows);
-            if let Err(e) =
-                outputs::write_plots(dir, scenario, session.sink.rows.rows(), mode, &windows)
-            {
+            if let Err(e) = nmpc_plot::plot_scenario_run(
+                dir,
+                scenario,
+                session.sink.rows.rows(),
+                mode,
+                &windows,
+            ) {
                 warn!("run figures: {e:#}");
             }
             if faults.as_ref().is_some_and(|f| f.analysis.is_some()) {

@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-use nmpc_core::Row;
+use nmpc_core::{Row, Scenario, JOINTS};
 use plotters::prelude::*;
 
 use crate::axis::{Axis, AXIS_CAP};
@@ -226,6 +226,27 @@ pub fn plot_run<const N: usize>(
         r?;
     }
     Ok(paths)
+}
+
+/// [`plot_run`] for a run of `scenario` in `mode` (`simulate`, `realtime`, ...): titled
+/// `NAME (MODE)`, with the scenario's bounds window shaded and then `extra_marks` (the fault
+/// windows, say).
+pub fn plot_scenario_run(
+    out_dir: &Path,
+    scenario: &Scenario,
+    rows: &[Row<JOINTS>],
+    mode: &str,
+    extra_marks: &[Window],
+) -> Result<Vec<PathBuf>, PlotError> {
+    let b = &scenario.bounds;
+    let mut marks = vec![Window::new(
+        b.window_start_s,
+        b.window_end_s,
+        "bounds window",
+    )];
+    marks.extend_from_slice(extra_marks);
+    let title = format!("{} ({mode})", scenario.file.name);
+    plot_run(rows, &title, out_dir, &marks)
 }
 
 fn angle_rows<const N: usize>() -> Vec<PanelRow<N>> {
