@@ -1,10 +1,13 @@
 //! Criterion benchmarks: one observer step, one controller step, one plant period
-//! (10 RK4 substeps), and whole-scenario simulate throughput.
+//! (10 RK4 substeps), and whole-scenario simulate throughput (compute only: every row is
+//! dropped), for `paper-mismatch-integral` and for the default scenario, the one that
+//! `launch simulate` runs when none is named; and one trajectory row written as CSV, by the
+//! writer the outputs use and, for comparison, with Rust's `{}`.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion, Throughput};
 use nmpc_core::observer::ObserverState;
 use nmpc_core::stages::{ControllerStage, ObserverStage, PlantStage};
-use nmpc_core::{simulate, Scenario, Vector, JOINTS};
+use nmpc_core::{simulate, CsvWriter, Row, Scenario, Vector, DEFAULT_SCENARIO, JOINTS};
 
 fn steps(c: &mut Criterion) {
     let s = Scenario::load("paper-mismatch-integral").unwrap();
@@ -54,19 +57,49 @@ fn steps(c: &mut Criterion) {
 }
 
 fn scenario(c: &mut Criterion) {
-    let s = Scenario::load("paper-mismatch-integral").unwrap();
     let mut g = c.benchmark_group("simulate");
     g.sample_size(10);
-    g.throughput(Throughput::Elements(s.ticks));
-    g.bench_function("paper-mismatch-integral_6s", |b| {
-        b.iter(|| {
-            let mut last = 0.0;
-            simulate(&s, |r| last = r.q[0]);
-            last
-        })
-    });
+    for name in ["paper-mismatch-integral", DEFAULT_SCENARIO] {
+        let s = Scenario::load(name).unwrap();
+        g.throughput(Throughput::Elements(s.ticks));
+        let id = format!("{name}_{:.0}s", s.ticks as f64 * s.h);
+        g.bench_function(id, |b| {
+            b.iter(|| {
+                let mut last = 0.0;
+                simulate(&s, |r| last = r.q[0]);
+                last
+            })
+        });
+    }
     g.finish();
 }
 
-criterion_group!(benches, steps, scenario);
+fn csv_row(c: &mut Criterion) {
+    // A row from the middle of the default scenario: 17 values of 16 to 20 digits.
+    let s = Scenario::load(DEFAULT_SCENARIO).unwrap();
+    let mut rows = Vec::<Row<JOINTS>>::new();
+    simulate(&s, |r| rows.push(*r));
+    let row = rows[rows.len() / 2];
+    let mut csv = CsvWriter::new(std::io::sink(), JOINTS).unwrap();
+    c.bench_function("csv_row", |b| {
+        b.iter(|| csv.write_row(black_box(&row)).unwrap())
+    });
+    let mut line = String::with_capacity(512);
+    c.bench_function("csv_row_display", |b| {
+        b.iter(|| {
+            use std::fmt::Write as _;
+            line.clear();
+            for (i, x) in black_box(&row).values().enumerate() {
+                if i > 0 {
+                    line.push(',');
+                }
+                let _ = write!(line, "{x}");
+            }
+            line.push('\n');
+            line.len()
+        })
+    });
+}
+
+criterion_group!(benches, steps, scenario, csv_row);
 criterion_main!(benches);

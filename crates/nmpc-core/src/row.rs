@@ -85,8 +85,8 @@ pub fn csv_header(n: usize) -> String {
 /// same bits (Schubfach, by the `zmij` crate: the form of `ryu`, with `e+` before a positive
 /// exponent), so a CSV round-trips bit-exactly through [`parse_row`] or any reader of
 /// decimal floats: `0.0`, `-0.0`, `24900.0`, `0.0001`, `3.85e-7`, `1e+16`, `NaN`, `inf`.
-/// (Rust's `{}` reads back as well but writes no exponent, `0.000000385`, and takes about four
-/// times as long for a row: `csv_row` in `benches/core`. It was a third of `launch
+/// (Rust's `{}` reads back as well but writes no exponent, `0.000000385`, and takes three to
+/// four times as long for a row: `csv_row` in `benches/core`. It was a third of `launch
 /// simulate`'s instructions.)
 pub struct CsvWriter<W: Write> {
     out: W,
