@@ -18,9 +18,10 @@ use nmpc_core::faults::{FaultPlan, Process, SupervisorEvent, SupervisorEventKind
 use nmpc_core::report::RunReport;
 use nmpc_core::{simulate, Assessor, Row, Scenario, JOINTS};
 use nmpc_msgs::{Command, Estimate, Measurement, Truth};
-use nmpc_node::outputs::{write_plots, write_report, PlotRows, Trajectory};
+use nmpc_node::outputs::{write_report, Trajectory};
 use nmpc_node::tasks::chain::{run_chain, ChainModel, ChainSink};
 use nmpc_node::EXIT_IO;
+use nmpc_plot::{plot_scenario_run, PlotRows};
 
 use crate::output::{check_disk, load_scenario, out_dir};
 use crate::{ScenarioArgs, EXIT_USAGE};
@@ -109,7 +110,7 @@ fn run_scenario(dir: &Path, scenario: &Scenario, plots: bool) -> Result<u8> {
             .insert("plot_stride_ticks".into(), serde_json::json!(rows.stride()));
     }
     if plots {
-        write_plots(dir, scenario, rows.rows(), "simulate", &[])?;
+        plot_scenario_run(dir, scenario, rows.rows(), "simulate", &[])?;
     }
     // Last: a report.json is there only when every other output is.
     write_report(dir, &report)?;
@@ -335,7 +336,7 @@ fn run_with_faults(dir: &Path, scenario: &Scenario, plan: &FaultPlan, plots: boo
             .extra
             .insert("plot_stride_ticks".into(), serde_json::json!(rows.stride()));
         let windows = faults.windows();
-        write_plots(dir, scenario, rows.rows(), "simulate", &windows)?;
+        plot_scenario_run(dir, scenario, rows.rows(), "simulate", &windows)?;
     }
     // Last: a report.json is there only when every other output is.
     write_report(dir, &report)?;
