@@ -611,20 +611,9 @@ mod tests {
     }
 
     fn row(k: u64, err: f64) -> Row<JOINTS> {
-        let z = nmpc_core::Vector::<JOINTS>::zeros();
-        let mut q = z;
-        q[0] = err;
-        Row {
-            t: k as f64 * 1e-4,
-            q,
-            dq: z,
-            qhat: z,
-            dqhat: z,
-            qr: z,
-            dqr: z,
-            u: z,
-            eta: z,
-        }
+        let mut row = Row::zeros(k as f64 * 1e-4);
+        row.q[0] = err;
+        row
     }
 
     fn truth(k: u64, miss: bool) -> Truth {

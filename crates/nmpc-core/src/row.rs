@@ -28,6 +28,22 @@ pub struct Row<const N: usize> {
 }
 
 impl<const N: usize> Row<N> {
+    /// The row of time `t` with every value zero (a base for tests and fixtures).
+    pub fn zeros(t: f64) -> Self {
+        let z = Vector::<N>::zeros();
+        Self {
+            t,
+            q: z,
+            dq: z,
+            qhat: z,
+            dqhat: z,
+            qr: z,
+            dqr: z,
+            u: z,
+            eta: z,
+        }
+    }
+
     /// All values of the row in CSV column order.
     pub fn values(&self) -> impl Iterator<Item = f64> + '_ {
         std::iter::once(self.t).chain(

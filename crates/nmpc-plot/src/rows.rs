@@ -55,18 +55,7 @@ mod tests {
     use super::*;
 
     fn row(t: f64) -> Row<JOINTS> {
-        let z = nmpc_core::Vector::<JOINTS>::zeros();
-        Row {
-            t,
-            q: z,
-            dq: z,
-            qhat: z,
-            dqhat: z,
-            qr: z,
-            dqr: z,
-            u: z,
-            eta: z,
-        }
+        Row::zeros(t)
     }
 
     #[test]
