@@ -1,5 +1,5 @@
 //! The input files (scenarios and fault plans): reading one within a size cap, the error
-//! that names what is wrong in it, and the checks their validation shares ([`Validator`]).
+//! that names what is wrong in it, and the checks their validation shares (`Validator`).
 
 use std::path::Path;
 
