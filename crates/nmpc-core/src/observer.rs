@@ -27,7 +27,7 @@ impl HighGainObserver {
     /// `u_eta = u + eta^`:
     ///
     /// q^' = v^ + ka (y - q^),   v^' = D0(q^)^-1 (u + eta^ - C0(q^, v^) v^ - G0(q^)) + kb (y - q^).
-    #[inline]
+    #[inline(always)]
     pub fn derivative<const N: usize, M: ArmModel<N>>(
         &self,
         model: &M,

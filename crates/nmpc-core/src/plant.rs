@@ -18,7 +18,7 @@ pub struct ArmPlant<const N: usize, M> {
 
 impl<const N: usize, M: ArmModel<N>> ArmPlant<N, M> {
     /// q'' = D(q)^-1 (tau - C(q, q') q' - G(q) - Fr(q')) with tau = u + b.
-    #[inline]
+    #[inline(always)]
     pub fn acceleration(&self, q: &Vector<N>, dq: &Vector<N>, tau: &Vector<N>) -> Vector<N> {
         let dy = self.model.dynamics(q, dq);
         solve(&dy.d, &(tau - dy.c * dq - dy.g - self.friction.torque(dq)))
