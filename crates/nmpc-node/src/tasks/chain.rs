@@ -134,8 +134,8 @@ enum Life {
     Up,
     /// Dead; back (restarted) at this tick, or never.
     Down(Option<u64>),
-    /// Stopped until this tick (its SIGCONT).
-    Stopped(u64),
+    /// Stopped by fault `.1` until tick `.0` (its SIGCONT).
+    Stopped(u64, usize),
 }
 
 impl Life {
@@ -144,7 +144,7 @@ impl Life {
     }
 
     fn hears(self) -> bool {
-        matches!(self, Life::Up | Life::Stopped(_))
+        matches!(self, Life::Up | Life::Stopped(..))
     }
 }
 
@@ -173,6 +173,16 @@ struct Lives {
     restarts: [u32; 4],
 }
 
+/// Hands `sink` the launcher's event `e` about `p` at tick `k`.
+fn emit(sink: &mut impl ChainSink, period_ns: u64, k: u64, p: Process, e: SupervisorEventKind) {
+    sink.event(SupervisorEvent {
+        t_ns: k.saturating_mul(period_ns),
+        tick: Some(k),
+        process: p,
+        event: e,
+    });
+}
+
 /// Runs `scenario` with `plan` through the tasks; every message goes to `sink`.
 pub fn run_chain(
     scenario: &Scenario,
@@ -191,7 +201,8 @@ pub fn run_chain(
         life: [Life::Up; 4],
         restarts: [0; 4],
     };
-    let mut plant_stopped_until: Option<u64> = None;
+    // The plant's stop: until which tick, by which fault.
+    let mut plant_stopped_until: Option<(u64, usize)> = None;
     let mut measurements: Inbox<Measurement> = Inbox::new();
     let mut estimates: Inbox<Estimate> = Inbox::new();
     let mut end = ChainEnd {
@@ -200,14 +211,6 @@ pub fn run_chain(
         stopped: false,
         late_commands: 0,
     };
-    let event = |sink: &mut dyn FnMut(SupervisorEvent), k: u64, p: Process, e| {
-        sink(SupervisorEvent {
-            t_ns: k.saturating_mul(period),
-            tick: Some(k),
-            process: p,
-            event: e,
-        });
-    };
     for k in 0..scenario.ticks {
         // The launcher's side: faults due at k, respawns and SIGCONTs due at k.
         for f in plan.signal_faults().filter(|f| f.start_tick == k) {
@@ -215,8 +218,9 @@ pub fn run_chain(
             let i = p.index();
             match f.action {
                 FaultAction::Kill => {
-                    event(
-                        &mut |e| sink.event(e),
+                    emit(
+                        sink,
+                        period,
                         k,
                         p,
                         SupervisorEventKind::Injected {
@@ -224,8 +228,9 @@ pub fn run_chain(
                             signal: "SIGKILL".into(),
                         },
                     );
-                    event(
-                        &mut |e| sink.event(e),
+                    emit(
+                        sink,
+                        period,
                         k,
                         p,
                         SupervisorEventKind::Exited {
@@ -251,8 +256,9 @@ pub fn run_chain(
                                 .max(1)
                         });
                     if back.is_none() {
-                        event(
-                            &mut |e| sink.event(e),
+                        emit(
+                            sink,
+                            period,
                             k,
                             p,
                             SupervisorEventKind::NotRestarted {
@@ -272,8 +278,9 @@ pub fn run_chain(
                     }
                 }
                 FaultAction::Stop { .. } => {
-                    event(
-                        &mut |e| sink.event(e),
+                    emit(
+                        sink,
+                        period,
                         k,
                         p,
                         SupervisorEventKind::Injected {
@@ -283,9 +290,9 @@ pub fn run_chain(
                     );
                     let until = k + f.active_ticks(scenario.h);
                     if p == Process::Plant {
-                        plant_stopped_until = Some(until);
+                        plant_stopped_until = Some((until, f.index));
                     } else {
-                        lives.life[i] = Life::Stopped(until);
+                        lives.life[i] = Life::Stopped(until, f.index);
                     }
                 }
                 _ => {}
@@ -296,8 +303,9 @@ pub fn run_chain(
             match lives.life[i] {
                 Life::Down(Some(back)) if back == k => {
                     lives.restarts[i] += 1;
-                    event(
-                        &mut |e| sink.event(e),
+                    emit(
+                        sink,
+                        period,
                         k,
                         p,
                         SupervisorEventKind::Restarted {
@@ -317,36 +325,20 @@ pub fn run_chain(
                     }
                     lives.life[i] = Life::Up;
                 }
-                Life::Stopped(until) if until == k => {
-                    let fault = plan
-                        .signal_faults()
-                        .filter(|f| f.target == p && f.start_tick < k)
-                        .map(|f| f.index)
-                        .last()
-                        .unwrap_or(0);
-                    event(
-                        &mut |e| sink.event(e),
-                        k,
-                        p,
-                        SupervisorEventKind::Continued { fault },
-                    );
+                Life::Stopped(until, fault) if until == k => {
+                    emit(sink, period, k, p, SupervisorEventKind::Continued { fault });
                     lives.life[i] = Life::Up;
                 }
                 _ => {}
             }
         }
         let skipped = match plant_stopped_until {
-            Some(until) if k < until => true,
-            Some(until) => {
+            Some((until, _)) if k < until => true,
+            Some((until, fault)) => {
                 if k == until {
-                    let fault = plan
-                        .signal_faults()
-                        .filter(|f| f.target == Process::Plant && f.start_tick < k)
-                        .map(|f| f.index)
-                        .last()
-                        .unwrap_or(0);
-                    event(
-                        &mut |e| sink.event(e),
+                    emit(
+                        sink,
+                        period,
                         k,
                         Process::Plant,
                         SupervisorEventKind::Continued { fault },
