@@ -1,7 +1,7 @@
 //! `launch bench`: the characterization matrix. The realtime loop under each placement,
 //! scheduling, dma-latency and wake strategy, with cyclictest beside it for the timer floor.
 
-use nmpc_node::Mode;
+use nmpc_msgs::TimingMode;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -182,7 +182,7 @@ fn bench(args: &BenchArgs) -> Result<u8> {
             let spec = LaunchSpec {
                 scenario: args.scenario.clone(),
                 duration: Some(secs),
-                mode: Mode::Realtime,
+                mode: TimingMode::Realtime,
                 plan: c.plan.clone(),
                 dir: cdir.clone(),
                 run: RunId::unique("b").context("making a run id")?,

@@ -6,8 +6,7 @@ use std::process::ExitCode;
 use nmpc_msgs::{remove_dead_runs, Cleaned};
 use tracing::{info, warn};
 
-/// Exit code of `launch clean` when a dead run's files could not all be removed.
-pub const EXIT_CLEAN_FAILED: u8 = 1;
+use nmpc_node::EXIT_FAILED;
 
 /// `launch clean` arguments.
 #[derive(clap::Args, Debug, Clone)]
@@ -61,13 +60,13 @@ fn summarise(cleaned: &[Cleaned]) -> Summary {
 pub fn run(args: &CleanArgs) -> ExitCode {
     if let Err(e) = nmpc_msgs::check_root_dir() {
         eprintln!("error: {e}");
-        return ExitCode::from(EXIT_CLEAN_FAILED);
+        return ExitCode::from(EXIT_FAILED);
     }
     let cleaned = match remove_dead_runs(args.dry_run, None) {
         Ok(c) => c,
         Err(e) => {
             eprintln!("error: finding the runs' files: {e}");
-            return ExitCode::from(EXIT_CLEAN_FAILED);
+            return ExitCode::from(EXIT_FAILED);
         }
     };
     for c in &cleaned {
@@ -103,7 +102,7 @@ pub fn run(args: &CleanArgs) -> ExitCode {
         s.failed_runs
     );
     if s.failed_runs > 0 {
-        ExitCode::from(EXIT_CLEAN_FAILED)
+        ExitCode::from(EXIT_FAILED)
     } else {
         ExitCode::SUCCESS
     }

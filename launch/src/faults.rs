@@ -8,7 +8,7 @@
 //!
 //! Everything here but [`SupervisorLog`] is pure, so that it can be tested without processes.
 
-use nmpc_node::Mode;
+use nmpc_msgs::TimingMode;
 use std::fmt;
 use std::fs::File;
 use std::io::Write;
@@ -153,7 +153,7 @@ impl From<ScenarioError> for FaultsError {
 pub fn resolve(
     arg: Option<&str>,
     scenario: &Scenario,
-    mode: Mode,
+    mode: TimingMode,
 ) -> Result<RunFaults, FaultsError> {
     let duration_s = scenario.ticks as f64 * scenario.h;
     let faults = match arg {
@@ -180,7 +180,7 @@ pub fn resolve(
             }
         }
     };
-    if mode == Mode::Lockstep {
+    if mode == TimingMode::Lockstep {
         check_lockstep(&faults.plan)?;
     }
     Ok(faults)
@@ -535,7 +535,7 @@ mod tests {
         let short = s.clone().with_duration(3.0).unwrap();
         for (name, text) in SHIPPED {
             for sc in [&s, &short] {
-                let f = resolve(Some(name), sc, Mode::Realtime)
+                let f = resolve(Some(name), sc, TimingMode::Realtime)
                     .unwrap_or_else(|e| panic!("{name}: {e}"));
                 assert_eq!(f.plan.name, *name, "the plan's own name");
                 assert!(!f.plan.description.is_empty(), "{name} has a description");
@@ -571,14 +571,14 @@ mod tests {
 
     #[test]
     fn without_faults_the_scenario_plan_applies_and_nothing_is_passed() {
-        let f = resolve(None, &scenario(), Mode::Realtime).unwrap();
+        let f = resolve(None, &scenario(), TimingMode::Realtime).unwrap();
         assert!(f.plan.faults.is_empty());
         assert!(f.text.is_none());
     }
 
     #[test]
     fn an_unknown_plan_lists_the_shipped_ones() {
-        let e = resolve(Some("no-such-plan"), &scenario(), Mode::Realtime)
+        let e = resolve(Some("no-such-plan"), &scenario(), TimingMode::Realtime)
             .unwrap_err()
             .to_string();
         assert!(
@@ -598,7 +598,7 @@ mod tests {
         )
         .unwrap();
         let s = scenario().with_duration(3.0).unwrap();
-        let e = resolve(path.to_str(), &s, Mode::Realtime)
+        let e = resolve(path.to_str(), &s, TimingMode::Realtime)
             .unwrap_err()
             .to_string();
         assert!(
@@ -606,7 +606,7 @@ mod tests {
             "{e}"
         );
         // The same file is fine in the full 6 s run, and gets its name from the file.
-        let f = resolve(path.to_str(), &scenario(), Mode::Realtime).unwrap();
+        let f = resolve(path.to_str(), &scenario(), TimingMode::Realtime).unwrap();
         assert_eq!(f.plan.name, "late");
         let text = f.text.unwrap();
         assert!(text.starts_with("name = \"late\"\n"), "{text}");
@@ -616,7 +616,7 @@ mod tests {
         assert_eq!(back.faults, f.plan.faults);
         let bad = dir.join("bad.toml");
         std::fs::write(&bad, "[[fault]]\nkind = \"explode\"\n").unwrap();
-        let e = resolve(bad.to_str(), &scenario(), Mode::Realtime)
+        let e = resolve(bad.to_str(), &scenario(), TimingMode::Realtime)
             .unwrap_err()
             .to_string();
         assert!(e.contains("bad.toml") && e.contains("explode"), "{e}");
@@ -632,7 +632,7 @@ mod tests {
             "observer-drop",
             "plant-kill",
         ] {
-            let e = resolve(Some(name), &s, Mode::Lockstep)
+            let e = resolve(Some(name), &s, TimingMode::Lockstep)
                 .unwrap_err()
                 .to_string();
             assert!(
@@ -644,14 +644,14 @@ mod tests {
             );
         }
         for name in ["controller-delay", "controller-corrupt", "plant-corrupt"] {
-            resolve(Some(name), &s, Mode::Lockstep).unwrap();
+            resolve(Some(name), &s, TimingMode::Lockstep).unwrap();
         }
     }
 
     #[test]
     fn signal_faults_are_scheduled_at_t0_plus_start_tick_periods() {
         let s = scenario();
-        let plan = resolve(Some("observer-stop"), &s, Mode::Realtime)
+        let plan = resolve(Some("observer-stop"), &s, TimingMode::Realtime)
             .unwrap()
             .plan;
         let start = Start {
@@ -666,7 +666,7 @@ mod tests {
         assert_eq!(start.tick_at(0), Some(0));
         // In-process faults are the processes' own.
         let mut none = Schedule::default();
-        let delay = resolve(Some("controller-delay"), &s, Mode::Realtime)
+        let delay = resolve(Some("controller-delay"), &s, TimingMode::Realtime)
             .unwrap()
             .plan;
         none.push_injections(&delay, &start);

@@ -23,7 +23,7 @@ mod soak;
 mod supervise;
 
 /// Exit code for bad arguments or a bad scenario file.
-pub const EXIT_USAGE: u8 = 2;
+pub use nmpc_node::EXIT_USAGE;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -65,7 +65,7 @@ pub struct ScenarioArgs {
     /// Override the scenario's duration, s.
     #[arg(long)]
     pub duration: Option<f64>,
-    /// Output directory (default: runs/<scenario>/<mode>).
+    /// Output directory (default: `runs/<scenario>/<mode>`).
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
@@ -145,7 +145,7 @@ fn main() -> ExitCode {
     if nmpc_node::outputs::stdout_failed() {
         // A closed pipe is fine (`launch faults | head`); a full disk or /dev/full is not.
         eprintln!("error: writing to stdout failed (a full disk or device?): the printed summary is incomplete");
-        return ExitCode::from(nmpc_node::EXIT_IO as u8);
+        return ExitCode::from(nmpc_node::EXIT_IO);
     }
     code
 }

@@ -1,6 +1,6 @@
 //! `launch run`: starts the four processes of the loop, supervises them, and cleans up.
 
-use nmpc_node::Mode;
+use nmpc_msgs::TimingMode;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -23,8 +23,8 @@ pub struct RunArgs {
     #[command(flatten)]
     pub common: ScenarioArgs,
     /// Timing mode.
-    #[arg(long, value_enum, default_value_t = Mode::Realtime)]
-    pub mode: Mode,
+    #[arg(long, value_parser = nmpc_node::ModeParser, default_value = "realtime")]
+    pub mode: TimingMode,
     /// Real-time placement file (TOML; see `launch/rt-default.toml`). Default: the three loop
     /// processes on CPU 1 under SCHED_FIFO, the monitor on CPU 0, mlockall, dma latency 0.
     #[arg(long)]
@@ -91,7 +91,7 @@ pub fn run(args: &RunArgs) -> ExitCode {
             Ok(r) => r,
             Err(e) => {
                 eprintln!("error: making a run id: {e}");
-                return ExitCode::from(nmpc_node::EXIT_IO as u8);
+                return ExitCode::from(nmpc_node::EXIT_IO);
             }
         },
     };
@@ -111,7 +111,7 @@ pub fn run(args: &RunArgs) -> ExitCode {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(nmpc_node::EXIT_IO as u8)
+            ExitCode::from(nmpc_node::EXIT_IO)
         }
     }
 }
@@ -192,7 +192,7 @@ pub struct LaunchSpec {
     /// `--duration` override, s.
     pub duration: Option<f64>,
     /// Timing mode.
-    pub mode: Mode,
+    pub mode: TimingMode,
     /// Placement and scheduling.
     pub plan: RtPlan,
     /// Output directory (exists).
@@ -232,7 +232,7 @@ pub struct LaunchOutcome {
 /// plant died or the run failed otherwise.
 pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Result<LaunchOutcome> {
     let lockstep_plan;
-    let plan = if spec.mode == Mode::Lockstep {
+    let plan = if spec.mode == TimingMode::Lockstep {
         lockstep_plan = spec.plan.for_lockstep(available_cpus());
         &lockstep_plan
     } else {
@@ -367,7 +367,7 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
     let code = if let Some(why) = failure {
         // Supervision itself could not be set up: infrastructure, not a verdict.
         error!("the run failed: {why}");
-        nmpc_node::EXIT_IO as u8
+        nmpc_node::EXIT_IO
     } else if !plant_status.success() {
         1
     } else {

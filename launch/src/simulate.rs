@@ -4,7 +4,7 @@
 //! ([`nmpc_node::tasks::chain`]), their messages assembled and analysed by the monitor's own
 //! code, so that the report has the `faults` section `launch run` writes.
 
-use nmpc_node::Mode;
+use nmpc_msgs::TimingMode;
 use std::path::Path;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -48,7 +48,7 @@ pub fn run(args: &ScenarioArgs, plots: bool, faults: Option<&str>) -> ExitCode {
         eprintln!("error: refused before the start: {e}");
         return ExitCode::from(EXIT_USAGE);
     }
-    let plan = match crate::faults::resolve(faults, &scenario, Mode::Realtime) {
+    let plan = match crate::faults::resolve(faults, &scenario, TimingMode::Realtime) {
         Ok(f) => f.plan,
         Err(e) => {
             eprintln!("error: {e}");
@@ -64,7 +64,7 @@ pub fn run(args: &ScenarioArgs, plots: bool, faults: Option<&str>) -> ExitCode {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(EXIT_IO as u8)
+            ExitCode::from(EXIT_IO)
         }
     }
 }
@@ -123,7 +123,7 @@ fn run_scenario(dir: &Path, scenario: &Scenario, plots: bool) -> Result<u8> {
             scenario.bounds.divergence_limit
         );
     }
-    Ok(report.status.exit_code() as u8)
+    Ok(report.status.exit_code())
 }
 
 /// What a monitor does with the chain's messages: records, rows (assembled as the monitor

@@ -1,7 +1,7 @@
 //! `launch soak`: the loop for hours, with per-interval latency logs, per-process /proc
 //! samples, and a report of verdicts (memory and fd growth, latency drift, misses).
 
-use nmpc_node::Mode;
+use nmpc_msgs::TimingMode;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufRead, BufReader, Seek, SeekFrom, Write};
@@ -37,7 +37,7 @@ pub struct SoakArgs {
     /// analyse faults with); run fault plans with `launch run --faults`.
     #[arg(long)]
     pub faults: Option<PathBuf>,
-    /// Output directory (default: runs/soak-<scenario>).
+    /// Output directory (default: `runs/soak-<scenario>`).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Run a CPU and memory stress beside the loop (stress-ng when installed, else built in).
@@ -275,7 +275,7 @@ fn soak(args: &SoakArgs) -> Result<u8> {
     let spec = LaunchSpec {
         scenario: args.scenario.clone(),
         duration: Some(secs),
-        mode: Mode::Realtime,
+        mode: TimingMode::Realtime,
         plan,
         dir: dir.clone(),
         run,
@@ -320,16 +320,17 @@ fn soak(args: &SoakArgs) -> Result<u8> {
 /// failure (3) or ticks left unchecked (4) keep their code; else 0 when the run and every
 /// verdict passed, 1 otherwise.
 fn soak_code(run_code: u8, verdicts_pass: bool) -> u8 {
+    use nmpc_node::{EXIT_FAILED, EXIT_IO, EXIT_OK, EXIT_UNCHECKED};
     match run_code {
-        3 | 4 => run_code,
-        0 if verdicts_pass => 0,
-        _ => 1,
+        EXIT_IO | EXIT_UNCHECKED => run_code,
+        EXIT_OK if verdicts_pass => EXIT_OK,
+        _ => EXIT_FAILED,
     }
 }
 
 fn infrastructure_failure(e: &anyhow::Error) -> u8 {
     eprintln!("error: {e:#}");
-    nmpc_node::EXIT_IO as u8
+    nmpc_node::EXIT_IO
 }
 
 /// The soak's background load: stress-ng when installed, else the built-in stress.

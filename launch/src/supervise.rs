@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use nmpc_core::faults::{FaultAction, FaultPlan, Process, SupervisorEvent, SupervisorEventKind};
 use nmpc_msgs::iceoryx2::prelude::Node;
-use nmpc_msgs::{Control, ControlCommand, RunId, Subscriber, SubscriberOptions, Svc, TimingMode};
+use nmpc_msgs::{Control, ControlCommand, Role, RunId, Subscriber, Svc, TimingMode};
 use tracing::{debug, error, info, warn};
 
 use crate::faults::{decide, status_text, wake_at, Decision, Due, Schedule, Start, SupervisorLog};
@@ -259,11 +259,7 @@ impl<'a> Supervisor<'a> {
     /// launcher cannot time signal faults: a plan with some fails the run.
     pub fn watch_control(&mut self) {
         let made = nmpc_msgs::create_node(self.run, "launcher").and_then(|node| {
-            let sub = Subscriber::<Control>::create(
-                &node,
-                &self.run.topics(),
-                SubscriberOptions::for_control(),
-            )?;
+            let sub = Subscriber::<Control>::create_for(&node, &self.run.topics(), Role::Launcher)?;
             Ok(ControlWatch { sub, _node: node })
         });
         match made {

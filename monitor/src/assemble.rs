@@ -22,7 +22,7 @@
 use nmpc_core::{Row, Scenario, Vector, JOINTS};
 use nmpc_msgs::{Estimate, JointVec, Truth, NO_SEQ};
 
-use crate::seqs::FirstN;
+use nmpc_core::seqs::FirstN;
 
 /// Slots of the ring of pending ticks: 32768 ticks = 3.3 s at 10 kHz, four times the
 /// monitor's subscriber buffers.
@@ -72,7 +72,7 @@ pub struct AssemblyStats {
     pub rows: u64,
     /// Ticks settled without a row (truth or estimate lost).
     pub lost_ticks: u64,
-    /// The first [`crate::seqs::LIST_LIMIT`] of them.
+    /// The first [`nmpc_core::seqs::LIST_LIMIT`] of them.
     pub lost_tick_list: FirstN,
     /// Samples ignored because their seq was at or below one already seen on that topic.
     pub duplicates: u64,

@@ -6,14 +6,12 @@
 
 use std::path::Path;
 
-use nmpc_core::fault_report::{self as fr, analyze, FaultAnalysis, RunSpan, TickRecord, Topic};
+use nmpc_core::fault_report::{analyze, FaultAnalysis, RunSpan, TickRecord, Topic};
 use nmpc_core::faults::{
     read_supervisor_log, FaultPlan, Process, SupervisorEvent, SupervisorEventKind, SUPERVISOR_LOG,
 };
 use nmpc_core::{Row, Scenario, JOINTS};
-use nmpc_msgs::{
-    Command, CommandStatus, Estimate, EstimateStatus, HoldReason, Measurement, PlantState, Truth,
-};
+use nmpc_msgs::{Command, Estimate, HoldReason, Measurement, PlantState, Truth};
 use serde::Serialize;
 use serde_json::{json, Value};
 
@@ -70,7 +68,7 @@ impl Recorder {
     pub fn on_estimate(&mut self, e: &Estimate) {
         if let Some(r) = self.at(e.header.seq) {
             r.mark(Topic::Estimate);
-            r.estimate = estimate_status(e.status());
+            r.estimate = e.status();
             r.measurements_missed = u16::try_from(e.missed).unwrap_or(u16::MAX);
         }
     }
@@ -80,7 +78,7 @@ impl Recorder {
     pub fn on_command(&mut self, c: &Command) {
         if let Some(r) = self.at(c.header.seq) {
             r.mark(Topic::Command);
-            r.command = command_status(c.status());
+            r.command = c.status();
         }
     }
 
@@ -91,8 +89,8 @@ impl Recorder {
             r.mark(Topic::Truth);
             r.deadline_miss = t.is_miss();
             r.applied_nonfinite = t.applied_u.as_slice().iter().any(|u| !u.is_finite());
-            r.hold = hold_reason(HoldReason::from_u32(t.hold_reason));
-            r.plant_state = plant_state(PlantState::from_u32(t.plant_state));
+            r.hold = HoldReason::from_u32(t.hold_reason);
+            r.plant_state = PlantState::from_u32(t.plant_state);
             r.wake_lateness_us = t.wake_lateness_ns as f32 / 1e3;
         }
     }
@@ -124,44 +122,6 @@ impl<T: TickValues> TickValues for Taps<'_, T> {
                 r.loop_latency_us = ns as f32 / 1e3;
             }
         }
-    }
-}
-
-fn estimate_status(s: EstimateStatus) -> fr::EstimateStatus {
-    match s {
-        EstimateStatus::Corrected => fr::EstimateStatus::Corrected,
-        EstimateStatus::Predicted => fr::EstimateStatus::Predicted,
-        EstimateStatus::Restarted => fr::EstimateStatus::Restarted,
-    }
-}
-
-fn command_status(s: CommandStatus) -> fr::CommandStatus {
-    match s {
-        CommandStatus::Valid => fr::CommandStatus::Valid,
-        CommandStatus::Resumed => fr::CommandStatus::Resumed,
-        CommandStatus::StaleEstimate => fr::CommandStatus::StaleEstimate,
-        CommandStatus::InvalidEstimate => fr::CommandStatus::InvalidEstimate,
-        CommandStatus::SkippedTick => fr::CommandStatus::SkippedTick,
-    }
-}
-
-fn hold_reason(h: HoldReason) -> fr::HoldReason {
-    match h {
-        HoldReason::Applied => fr::HoldReason::Applied,
-        HoldReason::Missing => fr::HoldReason::Missing,
-        HoldReason::NotFinite => fr::HoldReason::NotFinite,
-        HoldReason::OutOfRange => fr::HoldReason::OutOfRange,
-        HoldReason::Stale => fr::HoldReason::Stale,
-        HoldReason::Rejected => fr::HoldReason::Rejected,
-        HoldReason::Skipped => fr::HoldReason::Skipped,
-    }
-}
-
-fn plant_state(s: PlantState) -> fr::PlantState {
-    match s {
-        PlantState::Normal => fr::PlantState::Normal,
-        PlantState::Holding => fr::PlantState::Holding,
-        PlantState::Safe => fr::PlantState::Safe,
     }
 }
 
@@ -557,7 +517,7 @@ mod tests {
     use super::*;
     use crate::timing::Timing;
     use nmpc_core::{Vector, DEFAULT_SCENARIO};
-    use nmpc_msgs::{Header, JointVec};
+    use nmpc_msgs::{CommandStatus, EstimateStatus, Header, JointVec};
 
     const N: u64 = 3000;
 
@@ -685,15 +645,15 @@ mod tests {
         let r = rec.records()[1];
         assert!(r.arrived(Topic::Estimate) && r.arrived(Topic::Command) && r.arrived(Topic::Truth));
         assert!(!r.arrived(Topic::Measurement));
-        assert_eq!(r.estimate, fr::EstimateStatus::Predicted);
+        assert_eq!(r.estimate, EstimateStatus::Predicted);
         assert_eq!(r.measurements_missed, u16::MAX);
-        assert_eq!(r.command, fr::CommandStatus::StaleEstimate);
-        assert_eq!(r.hold, fr::HoldReason::Rejected);
-        assert_eq!(r.plant_state, fr::PlantState::Safe);
+        assert_eq!(r.command, CommandStatus::StaleEstimate);
+        assert_eq!(r.hold, HoldReason::Rejected);
+        assert_eq!(r.plant_state, PlantState::Safe);
         assert!(r.applied_nonfinite);
         assert!((f64::from(r.tracking_error) - 2e-3).abs() < 1e-9);
         let r0 = rec.records()[0];
-        assert!(!r0.errors_known() && Topic::ALL.iter().all(|&t| !r0.arrived(t)));
+        assert!(!r0.errors_known() && Topic::LOOP.iter().all(|&t| !r0.arrived(t)));
 
         // The loop latency comes through the timing's tap.
         let mut timing = Timing::new(80_000, 100_000);

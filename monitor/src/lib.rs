@@ -1,7 +1,7 @@
 //! The monitor of a run (docs/processes.md): it listens to every topic and never takes part
 //! in the loop.
 //!
-//! * [`seqs`]: per-topic sequence accounting (received, gaps, missing seqs).
+//! * per-topic sequence accounting: `nmpc_core::seqs` (one tracker for the followers and the monitor).
 //! * [`assemble`]: the row of tick k from truth k and estimate k, in tick order (pure).
 //! * [`timing`]: the HdrHistograms of the loop's latencies, with coordinated omission
 //!   handled (a deadline miss is recorded, not dropped).
@@ -21,6 +21,5 @@ pub mod faults;
 pub mod hgrm;
 pub mod monitor;
 pub mod report;
-pub mod seqs;
 pub mod soak;
 pub mod timing;

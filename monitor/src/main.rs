@@ -2,5 +2,5 @@
 //! module for what it does and `monitor --help` for its command line.
 
 fn main() {
-    std::process::exit(monitor::monitor::main_with_args());
+    std::process::exit(i32::from(monitor::monitor::main_with_args()));
 }

@@ -46,8 +46,8 @@ use nmpc_core::report::RunReport;
 use nmpc_core::{Assessor, Row, Scenario, JOINTS};
 use nmpc_msgs::iceoryx2::node::{Node, NodeWaitFailure};
 use nmpc_msgs::{
-    create_node, Command, Control, ControlCommand, Estimate, Measurement, NodeLiveness, RunId,
-    Subscriber, SubscriberOptions, Svc, TimingMode, Truth,
+    create_node, Command, Control, ControlCommand, Estimate, Measurement, NodeLiveness, Role,
+    RunId, Subscriber, Svc, TimingMode, Truth,
 };
 use nmpc_node::outputs::Trajectory;
 use nmpc_node::{outputs, NodeArgs, EXIT_IO, EXIT_USAGE};
@@ -59,9 +59,9 @@ use crate::assemble::Assembler;
 use crate::faults::{plot_faults, FaultsReport, Recorder, SupervisorLog, Taps};
 use crate::hgrm;
 use crate::report::{exit_code, fault_exit_code, samples_section, timing_table, End, RunInfo};
-use crate::seqs::{Accept, SeqTracker};
 use crate::soak::{Grid, Soak};
 use crate::timing::{Hist, Timing};
+use nmpc_core::seqs::{Accept, SeqTracker};
 
 /// The monitor's command line: the shared [`NodeArgs`] plus its own options.
 #[derive(Parser, Debug, Clone)]
@@ -154,7 +154,7 @@ fn period_ns(scenario: &Scenario) -> u64 {
 /// fault plan whose per-tick records would not fit), 3 (an output that could not be
 /// written, or another runtime failure), 4 (not completely checked: ticks without a row, or
 /// no tick in the bounds window).
-pub fn main_with_args() -> i32 {
+pub fn main_with_args() -> u8 {
     let cli = Cli::parse();
     nmpc_node::init_logging();
     let scenario = nmpc_node::scenario_or_exit(&cli.node, "monitor");
@@ -230,19 +230,18 @@ struct Subs {
 }
 
 impl Subs {
-    /// Subscribes against the loop's causal order, measurement last: every sample of a
+    /// Subscribes against the loop's causal order (`nmpc_core::topology::ports_of`), measurement last: every sample of a
     /// tick published after its measurement reached the monitor is delivered (what a
     /// restarted monitor relies on).
     fn create(node: &Node<Svc>, run: &RunId) -> Result<Self> {
         let t = run.topics();
-        let mon = SubscriberOptions::for_monitor();
-        let control = Subscriber::create(node, &t, SubscriberOptions::for_control())
-            .context("subscribing to control")?;
-        let truth = Subscriber::create(node, &t, mon).context("subscribing to truth")?;
-        let command = Subscriber::create(node, &t, mon).context("subscribing to command")?;
-        let estimate = Subscriber::create(node, &t, mon).context("subscribing to estimate")?;
+        let me = Role::Monitor;
+        let control = Subscriber::create_for(node, &t, me).context("subscribing to control")?;
+        let truth = Subscriber::create_for(node, &t, me).context("subscribing to truth")?;
+        let command = Subscriber::create_for(node, &t, me).context("subscribing to command")?;
+        let estimate = Subscriber::create_for(node, &t, me).context("subscribing to estimate")?;
         let measurement =
-            Subscriber::create(node, &t, mon).context("subscribing to measurement")?;
+            Subscriber::create_for(node, &t, me).context("subscribing to measurement")?;
         Ok(Self {
             measurement,
             estimate,
@@ -385,7 +384,7 @@ impl<'s> Session<'s> {
 
     #[inline]
     fn accept(&mut self, topic: usize, seq: u64) -> bool {
-        self.seqs[topic].accept(seq) == Accept::New
+        matches!(self.seqs[topic].accept(seq), Accept::New { .. })
     }
 
     fn on_measurement(&mut self, m: &Measurement) {
@@ -611,13 +610,7 @@ fn start_from_truth(t: &Truth, scenario: &Scenario, cli: &Cli) -> Control {
         .wake_ns
         .saturating_sub(t.wake_lateness_ns)
         .saturating_sub(t.header.sample_time_ns);
-    Control::start(
-        0,
-        cli.node.mode.timing(),
-        t0,
-        period_ns(scenario),
-        scenario.ticks,
-    )
+    Control::start(0, cli.node.mode, t0, period_ns(scenario), scenario.ticks)
 }
 
 /// After the first truth: how long without any sample before the monitor checks whether
@@ -645,7 +638,7 @@ fn plant_vanished(truth: &Subscriber<Truth>, run: &RunId) -> bool {
     }
 }
 
-fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) -> Result<i32> {
+fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) -> Result<u8> {
     let _rt = cli.node.apply_rt("monitor");
     let node = create_node(run, "monitor").context("creating the monitor's node")?;
     // iceoryx2 installs its SIGINT/SIGTERM capture lazily, at the first check: do it now, so
@@ -912,7 +905,7 @@ fn without_start(
     ctl: &ControlState,
     end: End,
     termination_requested: bool,
-) -> Result<i32> {
+) -> Result<u8> {
     // Soak mode: the (empty) interval files still exist; no trajectory.
     let soak = match cli.soak_interval_ns() {
         Some(s_ns) => Some(create_soak(cli, scenario, s_ns, 0, now_ns())?),
@@ -931,7 +924,7 @@ fn without_start(
         assessor: Assessor::new(scenario.bounds),
         rows: PlotRows::new(0, false),
     };
-    let placeholder = Control::start(0, cli.node.mode.timing(), 0, 0, 0);
+    let placeholder = Control::start(0, cli.node.mode, 0, 0, 0);
     let mut session = Session::new(scenario, plan, &placeholder, cli, sink, soak);
     session.finish(0);
     session.sink.finish()?;
@@ -971,7 +964,7 @@ fn write_outputs(
     session: &Session<'_>,
     ctl: &ControlState,
     ending: Ending<'_>,
-) -> Result<i32> {
+) -> Result<u8> {
     let Ending {
         info,
         mode,

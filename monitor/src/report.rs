@@ -5,8 +5,8 @@ use serde::Serialize;
 use serde_json::{json, Value};
 
 use crate::assemble::AssemblyStats;
-use crate::seqs::TopicStats;
 use crate::timing::{Hist, Timing};
+use nmpc_core::seqs::TopicStats;
 
 /// How the run ended, as the monitor saw it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -113,7 +113,7 @@ pub fn samples_section(
 /// the run was aborted; 4 when the bounds held where checked but ticks were not checked
 /// (`status` [`Unchecked`](nmpc_core::Status::Unchecked) or
 /// [`Incomplete`](nmpc_core::Status::Incomplete), e.g. a tick without a row).
-pub fn exit_code(status: nmpc_core::Status, end: End) -> i32 {
+pub fn exit_code(status: nmpc_core::Status, end: End) -> u8 {
     if end.is_abort() {
         nmpc_core::assess::EXIT_FAILED
     } else {
@@ -126,11 +126,11 @@ pub fn exit_code(status: nmpc_core::Status, end: End) -> i32 {
 /// applied: [`nmpc_core::fault_report::FaultAnalysis::passed`]) and the run ended with the
 /// plant's stop; else 1. The bounds and the lost ticks inside the faults are expected: the
 /// plain [`exit_code`] does not apply.
-pub fn fault_exit_code(passed: bool, end: End) -> i32 {
+pub fn fault_exit_code(passed: bool, end: End) -> u8 {
     if passed && !end.is_abort() {
-        0
+        nmpc_core::exit::EXIT_OK
     } else {
-        1
+        nmpc_core::exit::EXIT_FAILED
     }
 }
 
@@ -183,7 +183,7 @@ pub fn timing_table(timing: &Timing, samples: &Value, ticks: u64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::seqs::SeqTracker;
+    use nmpc_core::seqs::SeqTracker;
     use nmpc_msgs::{Header, Truth};
 
     fn topic(expected: u64, seqs: &[u64]) -> TopicStats {

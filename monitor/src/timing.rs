@@ -34,7 +34,7 @@ use hdrhistogram::Histogram;
 use nmpc_msgs::{Command, Estimate, HoldReason, Measurement, Truth, NO_SEQ};
 use serde_json::{json, Value};
 
-use crate::seqs::FirstN;
+use nmpc_core::seqs::FirstN;
 
 /// Slots of the join ring (3.3 s of ticks at 10 kHz).
 pub const RING_TICKS: usize = 1 << 15;

@@ -316,7 +316,7 @@ fn a_complete_run_gives_the_simulation_s_trajectory_and_every_figure() {
     let (status, out) = finish(child);
     assert_eq!(
         status.code(),
-        Some(expected_status.exit_code()),
+        Some(i32::from(expected_status.exit_code())),
         "status {expected_status:?}\n{out}"
     );
 
@@ -765,7 +765,7 @@ fn restarted_run(tag: &str, update_control: bool) -> u64 {
     rows[first as usize..].iter().for_each(|r| assessor.push(r));
     assert_eq!(
         status.code(),
-        Some(assessor.finish().status.exit_code()),
+        Some(i32::from(assessor.finish().status.exit_code())),
         "missed ticks are not a failure\n{out}"
     );
     cleanup(&run, Some(fake));

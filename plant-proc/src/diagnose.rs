@@ -1,7 +1,9 @@
 //! Naming the silent peer when a lockstep watchdog expires (after the loop, so allocation and
 //! file reads are fine here).
 
-use nmpc_msgs::{NodeInfo, NodeLiveness};
+use nmpc_msgs::{Command, Estimate, NodeInfo, NodeLiveness, RunId, Subscriber, TopicWatch};
+
+use crate::ticks::Incoming;
 
 /// What the plant can tell about one peer process from the run's node list and `/proc`.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -131,6 +133,35 @@ pub fn diagnose(e: &Evidence) -> String {
     } else {
         format!("{head}: the observer or the controller is silent (both look alive: {context})")
     }
+}
+
+/// The error line of a lockstep failure, naming the silent peer.
+pub fn explain(
+    f: &crate::ticks::Failure,
+    watchdog_ms: u64,
+    run_id: &RunId,
+    estimate: &TopicWatch<Estimate>,
+    command: &Subscriber<Command>,
+) -> String {
+    if let Incoming::Unexpected { seq } = f.incoming {
+        return format!(
+            "protocol error: waiting for command {} got command {seq}",
+            f.tick
+        );
+    }
+    let nodes = nmpc_msgs::list_nodes(run_id).unwrap_or_default();
+    let evidence = Evidence {
+        tick: f.tick,
+        watchdog_ms,
+        waited_ms: f.waited_ns / 1_000_000,
+        command_publisher_gone: f.incoming == Incoming::PublisherGone,
+        estimate_publishers: estimate.counts().publishers,
+        command_publishers: command.publisher_count(),
+        measurement_delivered: f.measurement_delivered,
+        observer: PeerState::of(&nodes, "observer", proc_state),
+        controller: PeerState::of(&nodes, "controller", proc_state),
+    };
+    diagnose(&evidence)
 }
 
 #[cfg(test)]

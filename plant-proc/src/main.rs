@@ -28,16 +28,16 @@ use nmpc_core::faults::{Process, TickFaults};
 use nmpc_core::Scenario;
 use nmpc_msgs::iceoryx2::prelude::SignalHandlingMode;
 use nmpc_msgs::{
-    Command, Control, ControlCommand, Estimate, Measurement, PortCounts, Publisher, RunId,
-    Subscriber, SubscriberOptions, TopicWatch, Truth, WaitCtx,
+    Command, Control, ControlCommand, Estimate, Measurement, PortCounts, Publisher, Role, RunId,
+    Subscriber, TimingMode, TopicWatch, Truth, WaitCtx,
 };
 use nmpc_node::tasks::PlantTask;
-use nmpc_node::{wire, Mode, NodeArgs, EXIT_USAGE};
+use nmpc_node::{wire, NodeArgs, EXIT_USAGE};
 use nmpc_rt::now_ns;
 use tracing::{error, info, warn};
 
 use crate::startup::StartWait;
-use crate::ticks::{End, Incoming, Plan, PlantStats, Ports};
+use crate::ticks::{End, Plan, PlantStats, Ports};
 
 #[global_allocator]
 static ALLOC: nmpc_rt::CountingAlloc = nmpc_rt::CountingAlloc;
@@ -85,23 +85,15 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    nmpc_node::init_logging();
-    let scenario = nmpc_node::scenario_or_exit(&args.node, "plant");
-    let faults = nmpc_node::tick_faults_or_exit(&args.node, &scenario, Process::Plant);
+    let started = match nmpc_node::runner::start(&args.node, Process::Plant) {
+        Ok(s) => s,
+        Err(code) => return code,
+    };
     if args.node.restarted {
         eprintln!("plant: error: --restarted: a plant cannot be restarted (it holds the true arm's state)");
-        return ExitCode::from(EXIT_USAGE as u8);
+        return ExitCode::from(EXIT_USAGE);
     }
-    let run_id = match args.node.run_id() {
-        Ok(r) => r,
-        Err(e) => {
-            eprintln!("plant: error: {e:#}");
-            return ExitCode::from(EXIT_USAGE as u8);
-        }
-    };
-    // Before the node, so that mlockall covers its shared memory. Kept alive for the run.
-    let _rt = args.node.apply_rt("plant");
-    match run(&args, &scenario, &run_id, &faults) {
+    match run(&args, started.scenario, &started.run_id, &started.faults) {
         Ok(code) => code,
         Err(e) => {
             error!("plant: run failed: {e:#}");
@@ -116,7 +108,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
     let measurement = Publisher::<Measurement>::create(&node, &topics)?;
     let truth = Publisher::<Truth>::create(&node, &topics)?;
     let control = Publisher::<Control>::create(&node, &topics)?;
-    let command = Subscriber::<Command>::create(&node, &topics, SubscriberOptions::for_loop())?;
+    let command = Subscriber::<Command>::create_for(&node, &topics, Role::Plant)?;
     let estimate = TopicWatch::<Estimate>::open(&node, &topics)?;
     let ctx = WaitCtx::new()?;
     let grace_ctx = WaitCtx::with_signal_handling(SignalHandlingMode::Disabled)?;
@@ -126,7 +118,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
     let period_ns = wire::period_ns(scenario.h);
     let mode = args.node.mode;
     let budget_ns = args.budget_us * 1_000;
-    if mode == Mode::Realtime && budget_ns > period_ns {
+    if mode == TimingMode::Realtime && budget_ns > period_ns {
         warn!(
             "plant: --budget-us {} is above the period ({} us): a slow command delays the next ticks",
             args.budget_us,
@@ -187,12 +179,14 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
     let mut stats = PlantStats::default();
     let warmup_ns = args.warmup_ticks.saturating_mul(period_ns);
     let t0_ns = match mode {
-        Mode::Realtime => now_ns() + START_LEAD_NS + warmup_ns,
-        Mode::Lockstep => now_ns(),
+        TimingMode::Realtime => now_ns() + START_LEAD_NS + warmup_ns,
+        TimingMode::Lockstep => now_ns(),
     };
     let wake = args.node.wake;
     let command_wait = ticks::CommandWait {
-        release_after_ns: if wake.wake == nmpc_node::pacing::Wake::Clock && mode == Mode::Realtime {
+        release_after_ns: if wake.wake == nmpc_node::pacing::Wake::Clock
+            && mode == TimingMode::Realtime
+        {
             args.command_release_us * 1_000
         } else {
             0
@@ -210,9 +204,9 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
         warmup_ticks: args.warmup_ticks,
         catch_up_ticks: args.catch_up_ticks,
     };
-    let mut start = Control::start(0, mode.timing(), t0_ns, period_ns, plan.n_ticks);
+    let mut start = Control::start(0, mode, t0_ns, period_ns, plan.n_ticks);
     start.warmup_ticks = plan.warmup_ticks;
-    if mode == Mode::Lockstep {
+    if mode == TimingMode::Lockstep {
         start.watchdog_ns = plan.watchdog_ns;
     }
     let ports = Ports {
@@ -234,7 +228,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
         args.budget_us,
         plan.catch_up_ticks,
         args.watchdog_ms,
-        describe_wait(&command_wait),
+        command_wait,
     );
 
     let allocs_before = nmpc_rt::allocations();
@@ -247,7 +241,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
         Err(e) => {
             error!("plant: IPC failure in tick {}: {e}", stats.ticks);
             publish_end(&control, ControlCommand::Abort, stats.ticks)?;
-            summary(&stats, &plant, &plan, loop_allocs, safe_entries);
+            stats.log_summary(&plant, &plan, loop_allocs, safe_entries);
             return Ok(ExitCode::FAILURE);
         }
     };
@@ -264,30 +258,14 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
         End::Failed(f) => {
             error!(
                 "plant: {}",
-                explain(&f, args.watchdog_ms, run_id, &estimate, &command)
+                diagnose::explain(&f, args.watchdog_ms, run_id, &estimate, &command)
             );
             publish_end(&control, ControlCommand::Abort, completed)?;
             ExitCode::FAILURE
         }
     };
-    summary(&stats, &plant, &plan, loop_allocs, safe_entries);
+    stats.log_summary(&plant, &plan, loop_allocs, safe_entries);
     Ok(code)
-}
-
-/// The command wait in words.
-fn describe_wait(w: &ticks::CommandWait) -> String {
-    let mut s = if w.release_after_ns > 0 {
-        format!(
-            "clock ({} us after the measurement)",
-            w.release_after_ns / 1_000
-        )
-    } else {
-        "event".to_string()
-    };
-    if w.spin_ns > 0 {
-        s.push_str(&format!(", spin {} us", w.spin_ns / 1_000));
-    }
-    s
 }
 
 /// Publishes `Stop`/`Abort` with the ticks completed.
@@ -298,69 +276,4 @@ fn publish_end(control: &Publisher<Control>, what: ControlCommand, n_ticks: u64)
         .publish(&msg)
         .with_context(|| format!("publishing Control::{what:?}"))?;
     Ok(())
-}
-
-/// The error line of a lockstep failure, naming the silent peer.
-fn explain(
-    f: &ticks::Failure,
-    watchdog_ms: u64,
-    run_id: &RunId,
-    estimate: &TopicWatch<Estimate>,
-    command: &Subscriber<Command>,
-) -> String {
-    if let Incoming::Unexpected { seq } = f.incoming {
-        return format!(
-            "protocol error: waiting for command {} got command {seq}",
-            f.tick
-        );
-    }
-    let nodes = nmpc_msgs::list_nodes(run_id).unwrap_or_default();
-    let evidence = diagnose::Evidence {
-        tick: f.tick,
-        watchdog_ms,
-        waited_ms: f.waited_ns / 1_000_000,
-        command_publisher_gone: f.incoming == Incoming::PublisherGone,
-        estimate_publishers: estimate.counts().publishers,
-        command_publishers: command.publisher_count(),
-        measurement_delivered: f.measurement_delivered,
-        observer: diagnose::PeerState::of(&nodes, "observer", diagnose::proc_state),
-        controller: diagnose::PeerState::of(&nodes, "controller", diagnose::proc_state),
-    };
-    diagnose::diagnose(&evidence)
-}
-
-/// The one summary line after the loop.
-fn summary(s: &PlantStats, plant: &PlantTask, plan: &Plan, loop_allocs: u64, safe_entries: u64) {
-    let lateness = if plan.mode == Mode::Realtime {
-        format!(
-            "; wake lateness {}; {} tick(s) skipped (woke a period or more late) in {} stretch(es), the longest {} tick(s)",
-            s.lateness, s.skipped, s.skip_bursts, s.longest_skip_burst
-        )
-    } else {
-        String::new()
-    };
-    let warmup = format!(
-        "; warm-up {} round(s) ({} skipped, late), {} without a command in time, latency {}",
-        s.warmup, s.warmup_skipped, s.warmup_misses, s.warmup_latency
-    );
-    info!(
-        "plant: summary: {} of {} ticks ({}), deadline misses {}, holds {} (not finite {}, out of range {}, stale {}, rejected by the controller {}), safe state {} tick(s) in {} entry(ies), non-finite torques blocked {}, faults injected: {}, late commands discarded {}, unexpected {}; loop latency {}; integration {}{lateness}{warmup}; allocations in loop {loop_allocs}",
-        s.ticks,
-        plan.n_ticks,
-        plan.mode.name(),
-        s.misses,
-        s.holds(),
-        s.holds_not_finite,
-        s.holds_out_of_range,
-        s.holds_stale,
-        s.holds_rejected,
-        s.safe_ticks,
-        safe_entries,
-        plant.nonfinite_blocked,
-        plant.injected,
-        s.discarded,
-        s.unexpected,
-        s.loop_latency,
-        s.integration,
-    );
 }

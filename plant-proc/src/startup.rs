@@ -7,87 +7,52 @@ use nmpc_msgs::iceoryx2::node::NodeWaitFailure;
 use nmpc_msgs::iceoryx2::prelude::Node;
 use nmpc_msgs::{PortCounts, Svc, Topic};
 
-/// The ports one topic needs before a run may start.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Expected {
-    /// The topic.
-    pub topic: Topic,
-    /// Publishers (always 1), and who that is.
-    pub publishers: usize,
-    /// Who publishes.
-    pub publisher: &'static str,
-    /// Subscribers at least, and who they are.
-    pub subscribers: usize,
-    /// Who subscribes.
-    pub subscriber_names: &'static str,
+/// The ports `topic` needs before a run may start: its publisher and the subscribers the
+/// topology marks as needed at the start ([`nmpc_core::topology::When::AtStart`]).
+fn needed(topic: Topic) -> (usize, usize) {
+    (1, topic.link().needed_at_start().count())
 }
 
-/// docs/processes.md step 3: measurement (1, 2), estimate (1, 2), command (1, 2), truth (1, 1),
-/// control (1, 3). The order is the order of [`PortCounts`] arrays below.
-pub const EXPECTED: [Expected; 5] = [
-    Expected {
-        topic: Topic::Measurement,
-        publishers: 1,
-        publisher: "plant",
-        subscribers: 2,
-        subscriber_names: "observer, monitor",
-    },
-    Expected {
-        topic: Topic::Estimate,
-        publishers: 1,
-        publisher: "observer",
-        subscribers: 2,
-        subscriber_names: "controller, monitor",
-    },
-    Expected {
-        topic: Topic::Command,
-        publishers: 1,
-        publisher: "controller",
-        subscribers: 2,
-        subscriber_names: "plant, monitor",
-    },
-    Expected {
-        topic: Topic::Truth,
-        publishers: 1,
-        publisher: "plant",
-        subscribers: 1,
-        subscriber_names: "monitor",
-    },
-    Expected {
-        topic: Topic::Control,
-        publishers: 1,
-        publisher: "plant",
-        subscribers: 3,
-        subscriber_names: "observer, controller, monitor",
-    },
-];
+/// Who those subscribers are, e.g. `observer, monitor`.
+fn needed_names(topic: Topic) -> String {
+    let names: Vec<&str> = topic
+        .link()
+        .needed_at_start()
+        .map(|s| s.role.name())
+        .collect();
+    names.join(", ")
+}
 
-/// True when every topic has its expected ports (`counts[i]` belongs to `EXPECTED[i]`).
+/// True when every topic has its expected ports (`counts[i]` belongs to `Topic::ALL[i]`).
 pub fn all_connected(counts: &[PortCounts; 5]) -> bool {
-    EXPECTED
-        .iter()
-        .zip(counts)
-        .all(|(e, c)| c.satisfies(e.publishers, e.subscribers))
+    Topic::ALL.iter().zip(counts).all(|(&t, c)| {
+        let (p, s) = needed(t);
+        c.satisfies(p, s)
+    })
 }
 
 /// One line per topic that lacks ports, naming who is expected, e.g.
 /// `estimate: 0 of 1 publisher (observer) [0 notifier(s)]; 1 of 2 subscribers (controller, monitor) [1 listener(s)]`.
 pub fn describe_missing(counts: &[PortCounts; 5]) -> Vec<String> {
-    EXPECTED
+    Topic::ALL
         .iter()
         .zip(counts)
-        .filter(|(e, c)| !c.satisfies(e.publishers, e.subscribers))
-        .map(|(e, c)| {
+        .filter(|(&t, c)| {
+            let (p, s) = needed(t);
+            !c.satisfies(p, s)
+        })
+        .map(|(&t, c)| {
+            let (p, s) = needed(t);
             format!(
                 "{}: {} of {} publisher ({}) [{} notifier(s)]; {} of {} subscribers ({}) [{} listener(s)]",
-                e.topic.name(),
+                t.name(),
                 c.publishers,
-                e.publishers,
-                e.publisher,
+                p,
+                t.link().publisher.name(),
                 c.notifiers,
                 c.subscribers,
-                e.subscribers,
-                e.subscriber_names,
+                s,
+                needed_names(t),
                 c.listeners
             )
         })
@@ -141,21 +106,24 @@ mod tests {
     use super::*;
 
     fn full() -> [PortCounts; 5] {
-        EXPECTED.map(|e| PortCounts {
-            publishers: e.publishers,
-            subscribers: e.subscribers,
-            notifiers: e.publishers,
-            listeners: e.subscribers,
+        Topic::ALL.map(|t| {
+            let (p, s) = needed(t);
+            PortCounts {
+                publishers: p,
+                subscribers: s,
+                notifiers: p,
+                listeners: s,
+            }
         })
     }
 
     #[test]
-    fn the_table_is_the_protocol() {
-        let topics: Vec<_> = EXPECTED.iter().map(|e| e.topic).collect();
-        assert_eq!(topics, Topic::ALL.to_vec());
-        let subs: Vec<_> = EXPECTED.iter().map(|e| e.subscribers).collect();
-        assert_eq!(subs, [2, 2, 2, 1, 3]);
-        assert!(EXPECTED.iter().all(|e| e.publishers == 1));
+    fn the_start_check_is_the_topologys() {
+        assert_eq!(Topic::ALL.map(|t| needed(t).1), [2, 2, 2, 1, 3]);
+        assert_eq!(
+            needed_names(Topic::Control),
+            "observer, controller, monitor"
+        );
     }
 
     #[test]

@@ -3,21 +3,23 @@
 
 use nmpc_core::safe::PlantMode;
 use nmpc_core::JOINTS;
+use nmpc_msgs::TimingMode;
 use nmpc_msgs::{
     Command, Header, IpcError, Measurement, Publisher, Recv, SeqRecv, Subscriber, TickKind, Truth,
     WaitPlan, Waiter,
 };
 use nmpc_node::latency::LatencyStats;
+use nmpc_node::tasks::plant::{command_deadline_ns, next_tick_reserve_ns};
 use nmpc_node::tasks::plant::{CommandIn, PlantTask};
 use nmpc_node::wire::{self, AppliedTick, PlantTick, TickTiming};
-use nmpc_node::Mode;
 use nmpc_rt::{now_ns, Pacer};
+use tracing::info;
 
 /// The timing plan of a run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Plan {
     /// Realtime or lockstep.
-    pub mode: Mode,
+    pub mode: TimingMode,
     /// Ticks `N`.
     pub n_ticks: u64,
     /// `h` in ns.
@@ -49,6 +51,25 @@ pub struct CommandWait {
     pub release_after_ns: u64,
     /// Poll this long (after the release) before blocking, ns.
     pub spin_ns: u64,
+}
+
+/// The command wait in words.
+impl core::fmt::Display for CommandWait {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        if self.release_after_ns > 0 {
+            write!(
+                f,
+                "clock ({} us after the measurement)",
+                self.release_after_ns / 1_000
+            )?;
+        } else {
+            f.write_str("event")?;
+        }
+        if self.spin_ns > 0 {
+            write!(f, ", spin {} us", self.spin_ns / 1_000)?;
+        }
+        Ok(())
+    }
 }
 
 impl CommandWait {
@@ -93,24 +114,21 @@ impl Plan {
     #[inline]
     pub fn command_deadline(&self, k: u64, measurement_published_ns: u64) -> u64 {
         match self.mode {
-            Mode::Realtime => {
-                let next_due = k
-                    .saturating_add(1)
-                    .saturating_mul(self.period_ns)
-                    .saturating_add(self.t0_ns);
-                measurement_published_ns
-                    .saturating_add(self.budget_ns)
-                    .min(next_due.saturating_sub(self.next_tick_reserve_ns()))
-            }
-            Mode::Lockstep => measurement_published_ns.saturating_add(self.watchdog_ns),
+            TimingMode::Realtime => command_deadline_ns(
+                self.t0_ns,
+                self.period_ns,
+                self.budget_ns,
+                k,
+                measurement_published_ns,
+            ),
+            TimingMode::Lockstep => measurement_published_ns.saturating_add(self.watchdog_ns),
         }
     }
 
-    /// What the plant keeps of a period for the end of a tick (integration and truth, a few
-    /// microseconds; 15 % of the period, 15 us at 10 kHz) when it waits for the command.
+    /// What the plant keeps of a period for the end of a tick ([`next_tick_reserve_ns`]).
     #[inline]
     pub fn next_tick_reserve_ns(&self) -> u64 {
-        self.period_ns * 15 / 100
+        next_tick_reserve_ns(self.period_ns)
     }
 }
 
@@ -230,7 +248,7 @@ pub struct PlantStats {
 impl PlantStats {
     /// Records completed tick `tick`.
     #[inline]
-    pub fn record(&mut self, tick: &PlantTick, period_ns: u64, mode: Mode) {
+    pub fn record(&mut self, tick: &PlantTick, period_ns: u64, mode: TimingMode) {
         use nmpc_msgs::HoldReason;
         self.ticks += 1;
         if tick.hold == HoldReason::Skipped {
@@ -258,7 +276,7 @@ impl PlantStats {
             self.safe_ticks += 1;
         }
         let t = &tick.timing;
-        if mode == Mode::Realtime {
+        if mode == TimingMode::Realtime {
             self.lateness.record(t.wake_lateness_ns);
             if t.wake_lateness_ns >= period_ns {
                 self.behind += 1;
@@ -280,6 +298,43 @@ impl PlantStats {
             + self.holds_out_of_range
             + self.holds_stale
             + self.holds_rejected
+    }
+
+    /// The one summary line after the loop.
+    pub fn log_summary(&self, plant: &PlantTask, plan: &Plan, loop_allocs: u64, safe_entries: u64) {
+        let s = self;
+        let lateness = if plan.mode == TimingMode::Realtime {
+            format!(
+                "; wake lateness {}; {} tick(s) skipped (woke a period or more late) in {} stretch(es), the longest {} tick(s)",
+                s.lateness, s.skipped, s.skip_bursts, s.longest_skip_burst
+            )
+        } else {
+            String::new()
+        };
+        let warmup = format!(
+            "; warm-up {} round(s) ({} skipped, late), {} without a command in time, latency {}",
+            s.warmup, s.warmup_skipped, s.warmup_misses, s.warmup_latency
+        );
+        info!(
+            "plant: summary: {} of {} ticks ({}), deadline misses {}, holds {} (not finite {}, out of range {}, stale {}, rejected by the controller {}), safe state {} tick(s) in {} entry(ies), non-finite torques blocked {}, faults injected: {}, late commands discarded {}, unexpected {}; loop latency {}; integration {}{lateness}{warmup}; allocations in loop {loop_allocs}",
+            s.ticks,
+            plan.n_ticks,
+            plan.mode.name(),
+            s.misses,
+            s.holds(),
+            s.holds_not_finite,
+            s.holds_out_of_range,
+            s.holds_stale,
+            s.holds_rejected,
+            s.safe_ticks,
+            safe_entries,
+            plant.nonfinite_blocked,
+            plant.injected,
+            s.discarded,
+            s.unexpected,
+            s.loop_latency,
+            s.integration,
+        );
     }
 }
 
@@ -334,7 +389,7 @@ fn warm_up(
 ) -> Result<bool, IpcError> {
     let period = plan.period_ns;
     for w in 0..plan.warmup_ticks {
-        if plan.mode == Mode::Realtime {
+        if plan.mode == TimingMode::Realtime {
             // Paced like the ticks, and like them skipped when a period or more late (the
             // first rounds are the cold ones): tick 0 comes on time whatever they cost.
             let before = (plan.warmup_ticks - w).saturating_mul(period);
@@ -351,7 +406,7 @@ fn warm_up(
         // A warm-up round is due like tick `w - warmup` would be: it ends a reserve before
         // the next round.
         let deadline = match plan.mode {
-            Mode::Realtime => published
+            TimingMode::Realtime => published
                 .publish_time_ns
                 .saturating_add(plan.budget_ns)
                 .min(
@@ -359,7 +414,7 @@ fn warm_up(
                         .saturating_sub((plan.warmup_ticks - w - 1).saturating_mul(period))
                         .saturating_sub(plan.next_tick_reserve_ns()),
                 ),
-            Mode::Lockstep => plan.command_deadline(0, published.publish_time_ns),
+            TimingMode::Lockstep => plan.command_deadline(0, published.publish_time_ns),
         };
         let wait = plan.command_wait.plan(published.publish_time_ns, deadline);
         let got = recv_command(ports, ports.waiter, TickKind::WarmUp, w, &wait)?;
@@ -410,15 +465,15 @@ pub fn run(
     let mut skipping = false;
     for k in 0..plan.n_ticks {
         let (wake_ns, wake_lateness_ns) = match plan.mode {
-            Mode::Realtime => {
+            TimingMode::Realtime => {
                 let w = pacer.wait_tick(k);
                 (w.woke_ns, w.lateness_ns)
             }
-            Mode::Lockstep => (now_ns(), 0),
+            TimingMode::Lockstep => (now_ns(), 0),
         };
         // Skip from `catch_up_ticks` periods late on, and then every tick whose own period has
         // passed: back on schedule at once after a long stall.
-        skipping = plan.mode == Mode::Realtime
+        skipping = plan.mode == TimingMode::Realtime
             && (wake_lateness_ns >= plan.skip_after_ns()
                 || (skipping && wake_lateness_ns >= plan.period_ns));
         let skipped = skipping;
@@ -467,7 +522,7 @@ pub fn run(
             if let Incoming::Unexpected { .. } = incoming {
                 stats.unexpected += 1;
             }
-            if plan.mode == Mode::Lockstep && !terminate && incoming.command().is_none() {
+            if plan.mode == TimingMode::Lockstep && !terminate && incoming.command().is_none() {
                 let failure = Failure {
                     tick: k,
                     incoming,
@@ -562,7 +617,7 @@ mod tests {
     #[test]
     fn command_deadlines_per_mode() {
         let mut plan = Plan {
-            mode: Mode::Realtime,
+            mode: TimingMode::Realtime,
             n_ticks: 10,
             period_ns: 100_000,
             t0_ns: 1_000_000,
@@ -580,7 +635,7 @@ mod tests {
         assert_eq!(plan.next_tick_reserve_ns(), 15_000);
         assert_eq!(plan.command_deadline(3, 1_330_000), 1_385_000);
         assert_eq!(plan.command_deadline(3, 9_999_999), 1_385_000);
-        plan.mode = Mode::Lockstep;
+        plan.mode = TimingMode::Lockstep;
         assert_eq!(plan.command_deadline(3, 5_000), 2_000_005_000);
         plan.watchdog_ns = u64::MAX;
         assert_eq!(plan.command_deadline(3, 5_000), u64::MAX);
@@ -624,15 +679,15 @@ mod tests {
                 integration_ns: 2_000,
             },
         };
-        s.record(&tick, 100_000, Mode::Realtime);
+        s.record(&tick, 100_000, TimingMode::Realtime);
         tick.hold = HoldReason::Missing;
         tick.timing.command_received_ns = 0;
         tick.timing.wake_lateness_ns = 250_000;
-        s.record(&tick, 100_000, Mode::Realtime);
+        s.record(&tick, 100_000, TimingMode::Realtime);
         tick.hold = HoldReason::NotFinite;
-        s.record(&tick, 100_000, Mode::Realtime);
+        s.record(&tick, 100_000, TimingMode::Realtime);
         tick.hold = HoldReason::OutOfRange;
-        s.record(&tick, 100_000, Mode::Lockstep);
+        s.record(&tick, 100_000, TimingMode::Lockstep);
         assert_eq!(s.ticks, 4);
         assert_eq!(
             (s.misses, s.holds_not_finite, s.holds_out_of_range),

@@ -25,18 +25,14 @@ pub enum Status {
     Incomplete,
 }
 
-/// Exit code of a run whose bounds (or fault verdict) failed.
-pub const EXIT_FAILED: i32 = 1;
-/// Exit code of a run that was not (completely) checked: [`Status::Unchecked`] or
-/// [`Status::Incomplete`].
-pub const EXIT_UNCHECKED: i32 = 4;
+pub use crate::exit::{EXIT_FAILED, EXIT_UNCHECKED};
 
 impl Status {
     /// The process exit code for this status: 0 for ok, 1 ([`EXIT_FAILED`]) for bounds
     /// violated or diverged, 4 ([`EXIT_UNCHECKED`]) for unchecked or incomplete.
-    pub fn exit_code(self) -> i32 {
+    pub fn exit_code(self) -> u8 {
         match self {
-            Status::Ok => 0,
+            Status::Ok => crate::exit::EXIT_OK,
             Status::BoundsViolated | Status::Diverged => EXIT_FAILED,
             Status::Unchecked | Status::Incomplete => EXIT_UNCHECKED,
         }

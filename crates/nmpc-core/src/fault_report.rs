@@ -72,6 +72,8 @@ use crate::faults::{
 };
 use crate::row::Row;
 use crate::scenario::Bounds;
+pub use crate::status::{CommandStatus, EstimateStatus, HoldReason, PlantState};
+pub use crate::topology::Topic;
 
 /// A recovery counts once at least this many ticks with known errors (or the rest of the
 /// window, if shorter) confirm it: 0.1 s at 10 kHz.
@@ -80,124 +82,10 @@ pub const CONFIRM_TICKS: u64 = 1000;
 /// At most this many unexplained-gap ticks are listed; the counts are exact.
 pub const GAP_LIST_LIMIT: usize = 100;
 
-/// A loop topic, as seen by the monitor.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Topic {
-    /// Measurement `k` (plant).
-    Measurement,
-    /// Estimate `k` (observer).
-    Estimate,
-    /// Command `k` (controller).
-    Command,
-    /// Truth `k` (plant).
-    Truth,
-}
-
-impl Topic {
-    /// Every topic, in the loop's causal order.
-    pub const ALL: [Topic; 4] = [
-        Topic::Measurement,
-        Topic::Estimate,
-        Topic::Command,
-        Topic::Truth,
-    ];
-
-    fn bit(self) -> u8 {
-        1 << self as u8
-    }
-
-    /// Its name in reports.
-    pub fn name(self) -> &'static str {
-        match self {
-            Topic::Measurement => "measurement",
-            Topic::Estimate => "estimate",
-            Topic::Command => "command",
-            Topic::Truth => "truth",
-        }
-    }
-}
-
-/// What the plant applied over tick `k` (the ABI's `PlantState`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum PlantState {
-    /// Command `k` applied.
-    #[default]
-    Normal,
-    /// The last valid torque held.
-    Holding,
-    /// The safe state.
-    Safe,
-}
-
-/// Why the plant held its torque at tick `k` (the ABI's `HoldReason`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum HoldReason {
-    /// Command `k` was applied.
-    #[default]
-    Applied,
-    /// No command `k` arrived in time (a deadline miss).
-    Missing,
-    /// Command `k` was not finite.
-    NotFinite,
-    /// Command `k` was out of range.
-    OutOfRange,
-    /// Command `k` did not answer tick `k`.
-    Stale,
-    /// The controller marked command `k` as rejected.
-    Rejected,
-    /// The plant woke a period or more late and ran tick `k` without the controller.
-    Skipped,
-}
-
-impl HoldReason {
-    /// True for a hold of a command that arrived but could not be applied.
-    pub fn is_invalid_command(self) -> bool {
-        matches!(
-            self,
-            HoldReason::NotFinite
-                | HoldReason::OutOfRange
-                | HoldReason::Stale
-                | HoldReason::Rejected
-        )
-    }
-}
-
-/// How the observer made estimate `k` (the ABI's `EstimateStatus`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum EstimateStatus {
-    /// Corrected by measurement `k`.
-    #[default]
-    Corrected,
-    /// Measurement `k` rejected or missing: predicted.
-    Predicted,
-    /// A restarted observer's first estimate.
-    Restarted,
-}
-
-/// What the controller made of estimate `k` (the ABI's `CommandStatus`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum CommandStatus {
-    /// A valid command.
-    #[default]
-    Valid,
-    /// A restarted controller's first command.
-    Resumed,
-    /// Estimate `k` came too late: rejected.
-    StaleEstimate,
-    /// Estimate `k` was invalid: rejected.
-    InvalidEstimate,
-    /// Tick `k` was skipped by the plant: a command for the record only.
-    SkippedTick,
-}
-
-impl CommandStatus {
-    /// True when the controller rejected its estimate.
-    pub fn is_rejected(self) -> bool {
-        matches!(
-            self,
-            CommandStatus::StaleEstimate | CommandStatus::InvalidEstimate
-        )
-    }
+/// A loop topic's bit in [`TickRecord`]'s arrival mask.
+#[inline]
+fn bit(topic: Topic) -> u8 {
+    1 << topic as u8
 }
 
 /// What the monitor knows of one tick (32 bytes; one per tick of the run, preallocated).
@@ -272,13 +160,13 @@ impl TickRecord {
     /// True when the monitor got `topic`'s sample of this tick.
     #[inline]
     pub fn arrived(&self, topic: Topic) -> bool {
-        self.arrived & topic.bit() != 0
+        self.arrived & bit(topic) != 0
     }
 
     /// Notes that `topic`'s sample of this tick arrived.
     #[inline]
     pub fn mark(&mut self, topic: Topic) {
-        self.arrived |= topic.bit();
+        self.arrived |= bit(topic);
     }
 
     /// Sets the errors from the tick's row.
@@ -708,7 +596,7 @@ pub fn analyze(
         }
         was_safe = r.safe();
         let mut missing = false;
-        for t in Topic::ALL {
+        for t in Topic::LOOP {
             if !r.arrived(t) {
                 missing = true;
                 *lost_of(&mut gaps.per_topic, t) += 1;
@@ -742,12 +630,14 @@ pub fn analyze(
     }
 }
 
+/// The count of loop topic `t` (one of [`Topic::LOOP`]; `control` has no per-tick samples and
+/// is never counted).
 fn lost_of(s: &mut SamplesLost, t: Topic) -> &mut u64 {
     match t {
         Topic::Measurement => &mut s.measurement,
         Topic::Estimate => &mut s.estimate,
         Topic::Command => &mut s.command,
-        Topic::Truth => &mut s.truth,
+        Topic::Truth | Topic::Control => &mut s.truth,
     }
 }
 
@@ -845,7 +735,7 @@ fn outcome(run: &Run<'_>, f: &Fault, w: &Window) -> FaultOutcome {
             detected = Some((k, who));
             break;
         }
-        if k >= run.monitor_start && Topic::ALL.iter().any(|&t| !r.arrived(t)) {
+        if k >= run.monitor_start && Topic::LOOP.iter().any(|&t| !r.arrived(t)) {
             detected = Some((k, "monitor"));
             break;
         }
@@ -888,7 +778,7 @@ fn outcome(run: &Run<'_>, f: &Fault, w: &Window) -> FaultOutcome {
             rejected += u64::from(r.command.is_rejected());
         }
         if k >= run.monitor_start {
-            for t in Topic::ALL {
+            for t in Topic::LOOP {
                 if !r.arrived(t) {
                     *lost_of(&mut lost, t) += 1;
                 }
@@ -1042,7 +932,7 @@ mod tests {
     /// A clean tick: every topic, small errors.
     fn good() -> TickRecord {
         let mut r = TickRecord::UNKNOWN;
-        for t in Topic::ALL {
+        for t in Topic::LOOP {
             r.mark(t);
         }
         r.tracking_error = 1e-6;
@@ -1069,7 +959,7 @@ mod tests {
     fn lose(rs: &mut [TickRecord], from: u64, to: u64, topic: Topic) {
         for r in &mut rs[from as usize..to as usize] {
             *r = TickRecord {
-                arrived: r.arrived & !topic.bit(),
+                arrived: r.arrived & !bit(topic),
                 tracking_error: f32::NAN,
                 observer_angle_error: f32::NAN,
                 observer_velocity_error: f32::NAN,

@@ -7,6 +7,7 @@ pub mod assess;
 pub mod controller;
 pub mod disturbance;
 pub mod estimator;
+pub mod exit;
 pub mod fault_report;
 pub mod faults;
 pub mod gate;
@@ -21,8 +22,11 @@ pub mod row;
 pub mod safe;
 pub mod safety;
 pub mod scenario;
+pub mod seqs;
 pub mod sim;
 pub mod stages;
+pub mod status;
+pub mod topology;
 
 /// A joint-space vector of `N` joints.
 pub type Vector<const N: usize> = nalgebra::SVector<f64, N>;

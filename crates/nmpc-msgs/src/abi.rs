@@ -16,6 +16,8 @@
 use core::fmt;
 
 use iceoryx2::prelude::ZeroCopySend;
+/// The statuses' one home is `nmpc_core::status`; the ABI carries them as `u32`.
+pub use nmpc_core::status::{CommandStatus, EstimateStatus, HoldReason, PlantState};
 
 /// Version of this ABI; also stored in every [`Header`] and part of every type name.
 pub const ABI_VERSION: u32 = 3;
@@ -287,71 +289,10 @@ pub struct Estimate {
     pub applied_seq: u64,
 }
 
-/// How the observer made estimate `k` ([`Estimate::status`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u32)]
-pub enum EstimateStatus {
-    /// Corrected by measurement `k` (normal).
-    Corrected = 0,
-    /// Measurement `k` was invalid (not finite, out of range, wrong joint count): rejected;
-    /// the estimate is the model's prediction from `k - 1`.
-    Predicted = 1,
-    /// A restarted observer's first estimate: initialised from measurement `k`.
-    Restarted = 2,
-}
-
-impl EstimateStatus {
-    /// From the `u32` form (unknown values read as `Predicted`: not a corrected estimate).
-    pub fn from_u32(v: u32) -> Self {
-        match v {
-            0 => Self::Corrected,
-            2 => Self::Restarted,
-            _ => Self::Predicted,
-        }
-    }
-}
-
 impl Estimate {
     /// The decoded status.
     pub fn status(&self) -> EstimateStatus {
         EstimateStatus::from_u32(self.status)
-    }
-}
-
-/// What the controller made of estimate `k` ([`Command::status`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u32)]
-pub enum CommandStatus {
-    /// A valid command.
-    Valid = 0,
-    /// A valid command, the first of a restarted controller (its estimator resumed from the
-    /// plant's applied eta^).
-    Resumed = 1,
-    /// Estimate `k` came too late (stale): rejected, no torque computed (u = 0, do not apply).
-    StaleEstimate = 2,
-    /// Estimate `k` was invalid (not finite, wrong joint count): rejected (u = 0, do not
-    /// apply).
-    InvalidEstimate = 3,
-    /// Tick `k` was skipped by the plant (it awaited no command): no torque computed, the
-    /// command is published for the record only (u = 0, never applied).
-    SkippedTick = 4,
-}
-
-impl CommandStatus {
-    /// From the `u32` form (unknown values read as `InvalidEstimate`: never applied).
-    pub fn from_u32(v: u32) -> Self {
-        match v {
-            0 => Self::Valid,
-            1 => Self::Resumed,
-            2 => Self::StaleEstimate,
-            4 => Self::SkippedTick,
-            _ => Self::InvalidEstimate,
-        }
-    }
-
-    /// True for a command to apply.
-    pub fn is_valid(self) -> bool {
-        matches!(self, Self::Valid | Self::Resumed)
     }
 }
 
@@ -443,69 +384,6 @@ pub struct Truth {
     pub invalid_streak: u32,
 }
 
-/// What the plant applies ([`Truth::plant_state`], [`Measurement::plant_state`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u32)]
-pub enum PlantState {
-    /// Command `k` applied.
-    Normal = 0,
-    /// No valid command: the last valid torque held (fewer than `safe_after_ticks` in a row).
-    Holding = 1,
-    /// The safe state (`safe_after_ticks` or more without a valid command).
-    Safe = 2,
-}
-
-impl PlantState {
-    /// From the `u32` form (unknown values read as `Safe`).
-    pub fn from_u32(v: u32) -> Self {
-        match v {
-            0 => Self::Normal,
-            1 => Self::Holding,
-            _ => Self::Safe,
-        }
-    }
-}
-
-/// Why a plant held its torque instead of applying command `k` ([`Truth::hold_reason`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u32)]
-pub enum HoldReason {
-    /// Command `k` was applied.
-    Applied = 0,
-    /// No command `k` arrived within the budget (a deadline miss).
-    Missing = 1,
-    /// Command `k` had a NaN or infinite entry.
-    NotFinite = 2,
-    /// Command `k` exceeded the divergence or torque limit.
-    OutOfRange = 3,
-    /// Command `k` did not belong to tick `k` (sample time) or was published before
-    /// measurement `k` (it cannot answer it).
-    Stale = 4,
-    /// The controller marked command `k` as rejected (its estimate was stale or invalid).
-    Rejected = 5,
-    /// Tick `k` was skipped: the plant woke a whole period or more late, so it ran the tick
-    /// without asking the controller (see [`TickKind::Skipped`]). Counted as a deadline miss.
-    Skipped = 6,
-}
-
-impl HoldReason {
-    /// How many reasons there are (array sizes indexed by `reason as usize`).
-    pub const COUNT: usize = 7;
-
-    /// The reason from its `u32` form (unknown values read as `Missing`).
-    pub fn from_u32(v: u32) -> Self {
-        match v {
-            0 => Self::Applied,
-            2 => Self::NotFinite,
-            3 => Self::OutOfRange,
-            4 => Self::Stale,
-            5 => Self::Rejected,
-            6 => Self::Skipped,
-            _ => Self::Missing,
-        }
-    }
-}
-
 impl Truth {
     /// True when command `k` missed its deadline.
     pub fn is_miss(&self) -> bool {
@@ -537,7 +415,8 @@ impl TryFrom<u32> for ControlCommand {
     }
 }
 
-/// Timing mode of a run (DESIGN.md section 6).
+/// Timing mode of a run (DESIGN.md section 6): the one mode enum of the project, on the
+/// command line (`--mode`), in the plant's `Start` and in the reports.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u32)]
 pub enum TimingMode {
@@ -545,6 +424,30 @@ pub enum TimingMode {
     Realtime = 1,
     /// The plant waits for command `k` without a clock (watchdog only).
     Lockstep = 2,
+}
+
+impl TimingMode {
+    /// Both modes.
+    pub const ALL: [TimingMode; 2] = [TimingMode::Realtime, TimingMode::Lockstep];
+
+    /// The name used on the command line and in reports.
+    pub const fn name(self) -> &'static str {
+        match self {
+            TimingMode::Realtime => "realtime",
+            TimingMode::Lockstep => "lockstep",
+        }
+    }
+
+    /// The mode of a name.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.name() == name)
+    }
+}
+
+impl fmt::Display for TimingMode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 impl TryFrom<u32> for TimingMode {

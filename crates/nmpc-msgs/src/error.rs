@@ -31,6 +31,15 @@ pub enum IpcError {
     /// A run id that is not 1..=40 ASCII letters/digits.
     #[error("invalid run id {0:?}: use 1..=40 ASCII letters and digits")]
     InvalidRunId(String),
+    /// A process asked for a subscriber the topology does not give it
+    /// (`nmpc_core::topology::TOPOLOGY`): a programming error, reported instead of guessed.
+    #[error("the topology gives the {role} no subscriber of {topic}")]
+    NotInTopology {
+        /// The topic.
+        topic: &'static str,
+        /// Who asked.
+        role: &'static str,
+    },
     /// A name iceoryx2 rejected (service, node or prefix).
     #[error("invalid {what} {value:?}")]
     InvalidName {

@@ -13,6 +13,7 @@ use iceoryx2::sample::Sample;
 use crate::error::IpcError;
 use crate::topics::{run_config, RunId, Svc, Topic, Topics};
 use crate::Message;
+use nmpc_core::topology::Role;
 
 /// The publish-subscribe service of a topic carrying `M`.
 type PubSubFactory<M> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, M, ()>;
@@ -27,13 +28,7 @@ pub const EVENT_PUBLISHER_DROPPED: EventId = EventId::new(1);
 /// process that cleans the dead node up, e.g. the launcher).
 pub const EVENT_PUBLISHER_DEAD: EventId = EventId::new(2);
 
-/// Default depth of a loop subscriber (observer, controller, plant): small, because a loop
-/// only wants the newest sample; stale ones are discarded by sequence number.
-pub const LOOP_BUFFER: usize = 4;
-
-/// Default depth of the monitor's subscribers: 8192 samples = 0.8 s at 10 kHz, so a monitor
-/// that runs a few ms (or a few hundred ms) late loses nothing.
-pub const MONITOR_BUFFER: usize = 8192;
+pub use nmpc_core::topology::{CONTROL_HISTORY, FOLLOWER_BUFFER, LOOP_BUFFER, MONITOR_BUFFER};
 
 /// Creates an iceoryx2 node for `run` named `name` (e.g. `"plant"`).
 ///
@@ -152,22 +147,26 @@ pub struct ServiceQos {
 }
 
 impl ServiceQos {
-    /// The settings used for `topic` in this system.
+    /// The settings used for `topic` in this system, sized from its row of the topology
+    /// ([`nmpc_core::topology::TOPOLOGY`]).
     ///
     /// All topics: one publisher, safe overflow on (a full subscriber buffer drops its oldest
-    /// sample; the publisher never blocks), `DiscardData` backpressure. `Control` keeps a
-    /// history of 16 so a process that subscribes after the launcher's `Start` still gets it.
-    /// The publisher preallocates `max_subscribers * (buffer + borrowed) + history + loaned`
-    /// samples: about 12 MB of shared memory for `Truth` (312 B), 39 MB for all five topics.
+    /// sample; the publisher never blocks), `DiscardData` backpressure. Room for one
+    /// subscriber more than the table lists: a respawned process subscribes while its dead
+    /// predecessor's port may still be there. `Control` keeps its history
+    /// ([`CONTROL_HISTORY`]) so a process that subscribes after the plant's `Start` still
+    /// gets it. The publisher preallocates `max_subscribers * (buffer + borrowed) + history +
+    /// loaned` samples (about 10 MB of shared memory for `Truth`, 312 B).
     pub fn for_topic(topic: Topic) -> Self {
+        let link = topic.link();
         Self {
             max_publishers: 1,
-            max_subscribers: 4,
+            max_subscribers: link.max_subscribers() + 1,
             max_nodes: 8,
-            subscriber_max_buffer_size: MONITOR_BUFFER,
+            subscriber_max_buffer_size: link.max_depth(),
             subscriber_max_borrowed_samples: 2,
-            history_size: if topic == Topic::Control { 16 } else { 0 },
-            max_listeners: 4,
+            history_size: link.history,
+            max_listeners: link.max_subscribers() + 1,
             publisher_max_loaned_samples: 2,
         }
     }
@@ -185,6 +184,15 @@ pub struct SubscriberOptions {
 }
 
 impl SubscriberOptions {
+    /// `role`'s options for `topic` from the topology, or `None` when the topology gives
+    /// `role` no subscriber of `topic`.
+    pub fn of(topic: Topic, role: Role) -> Option<Self> {
+        topic.link().subscription(role).map(|s| Self {
+            buffer_size: s.depth,
+            history_request: s.history,
+        })
+    }
+
     /// Options for a loop process ([`LOOP_BUFFER`], no history).
     pub fn for_loop() -> Self {
         Self {
@@ -201,11 +209,11 @@ impl SubscriberOptions {
         }
     }
 
-    /// Options for control messages: buffer 16, full history.
+    /// Options for control messages: [`CONTROL_HISTORY`] deep, the whole history.
     pub fn for_control() -> Self {
         Self {
-            buffer_size: 16,
-            history_request: 16,
+            buffer_size: CONTROL_HISTORY,
+            history_request: CONTROL_HISTORY,
         }
     }
 }
@@ -530,6 +538,16 @@ impl<M: Message> Subscriber<M> {
         options: SubscriberOptions,
     ) -> Result<Self, IpcError> {
         Self::create_with_qos(node, topics, options, &ServiceQos::for_topic(M::TOPIC))
+    }
+
+    /// Creates `role`'s subscriber of `M`'s topic with the depth and history the topology
+    /// gives it ([`SubscriberOptions::of`]); [`IpcError::NotInTopology`] if it gives none.
+    pub fn create_for(node: &Node<Svc>, topics: &Topics, role: Role) -> Result<Self, IpcError> {
+        let options = SubscriberOptions::of(M::TOPIC, role).ok_or(IpcError::NotInTopology {
+            topic: M::TOPIC.name(),
+            role: role.name(),
+        })?;
+        Self::create(node, topics, options)
     }
 
     /// Like [`Subscriber::create`] with explicit service settings.

@@ -77,11 +77,12 @@ pub use admin::{
 pub use error::IpcError;
 pub use ipc::{
     create_node, PortCounts, Published, Publisher, ServiceQos, Subscriber, SubscriberOptions,
-    TopicWatch, EVENT_PUBLISHER_DEAD, EVENT_PUBLISHER_DROPPED, EVENT_SAMPLE, LOOP_BUFFER,
-    MONITOR_BUFFER,
+    TopicWatch, CONTROL_HISTORY, EVENT_PUBLISHER_DEAD, EVENT_PUBLISHER_DROPPED, EVENT_SAMPLE,
+    FOLLOWER_BUFFER, LOOP_BUFFER, MONITOR_BUFFER,
 };
 pub use leftovers::{leftover_runs, remove_dead_runs, Cleaned, RunOnDisk, Verdict, RUN_PREFIX};
-pub use topics::{run_config, RunId, Svc, Topic, Topics, MAX_RUN_ID_LEN};
+pub use nmpc_core::topology::Role;
+pub use topics::{run_config, type_name_of_topic, RunId, Svc, Topic, Topics, MAX_RUN_ID_LEN};
 pub use trust::{
     check_root_dir, inspect_node_id_source, launcher_lock_held, node_id_source_path,
     replace_node_id_source, secure_node_id_source, NodeIdSourceProblem, NodeIdSourceState, RunLock,

@@ -102,57 +102,16 @@ impl core::str::FromStr for RunId {
     }
 }
 
-/// The five topics of DESIGN.md section 6.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Topic {
-    /// plant -> observer, monitor ([`Measurement`]).
-    Measurement,
-    /// observer -> controller, monitor ([`Estimate`]).
-    Estimate,
-    /// controller -> plant, monitor ([`Command`]).
-    Command,
-    /// plant -> monitor ([`Truth`]).
-    Truth,
-    /// launcher -> everyone ([`Control`]).
-    Control,
-}
+pub use nmpc_core::topology::Topic;
 
-impl Topic {
-    /// All topics.
-    pub const ALL: [Topic; 5] = [
-        Topic::Measurement,
-        Topic::Estimate,
-        Topic::Command,
-        Topic::Truth,
-        Topic::Control,
-    ];
-
-    /// The last path element of the service name.
-    pub const fn name(self) -> &'static str {
-        match self {
-            Topic::Measurement => "measurement",
-            Topic::Estimate => "estimate",
-            Topic::Command => "command",
-            Topic::Truth => "truth",
-            Topic::Control => "control",
-        }
-    }
-
-    /// The payload type name registered for this topic (from the message's `type_name`).
-    pub fn type_name(self) -> &'static str {
-        match self {
-            Topic::Measurement => crate::type_name_of::<Measurement>(),
-            Topic::Estimate => crate::type_name_of::<Estimate>(),
-            Topic::Command => crate::type_name_of::<Command>(),
-            Topic::Truth => crate::type_name_of::<Truth>(),
-            Topic::Control => crate::type_name_of::<Control>(),
-        }
-    }
-}
-
-impl fmt::Display for Topic {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
+/// The payload type name registered for `topic` (from the message's `type_name`).
+pub fn type_name_of_topic(topic: Topic) -> &'static str {
+    match topic {
+        Topic::Measurement => crate::type_name_of::<Measurement>(),
+        Topic::Estimate => crate::type_name_of::<Estimate>(),
+        Topic::Command => crate::type_name_of::<Command>(),
+        Topic::Truth => crate::type_name_of::<Truth>(),
+        Topic::Control => crate::type_name_of::<Control>(),
     }
 }
 
@@ -252,6 +211,6 @@ mod tests {
         assert_eq!(t.truth(), "r1/truth");
         assert_eq!(t.control(), "r1/control");
         assert_eq!(t.service_name_of::<Command>(), "r1/command");
-        assert_eq!(Topic::Truth.type_name(), "nmpc::Truth::v3");
+        assert_eq!(type_name_of_topic(Topic::Truth), "nmpc::Truth::v3");
     }
 }

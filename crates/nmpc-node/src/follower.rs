@@ -15,7 +15,7 @@ use core::fmt;
 
 use nmpc_msgs::{
     sleep_until_or_terminated, spin_until_available, Control, Header, IpcError, Message, Publisher,
-    Subscriber, SubscriberOptions, WaitEvent, Waiter,
+    Subscriber, WaitEvent, Waiter,
 };
 use nmpc_rt::now_ns;
 
@@ -24,24 +24,9 @@ use crate::pacing::{Schedule, StageWake, Wake};
 pub use crate::tasks::Step;
 use crate::wire::{control_event, ControlEvent};
 
-/// Depth of a follower's input buffer: 1024 ticks (0.1 s at 10 kHz).
-///
-/// Not [`nmpc_msgs::LOOP_BUFFER`] (4): the observer and the controller need *every* tick in
-/// order (the observer integrates from `y_{k-1}` to `y_k`, the integral estimator sums every
-/// `e_q`). When the loop's CPU stalls, the plant catches up on the ticks it owes at a higher
-/// priority than its followers, so they wake to a backlog; with 4 slots the oldest would be
-/// overwritten and the observer would jump a gap (which, with its high gains, can make the
-/// loop diverge). A deeper buffer costs no shared memory (the publisher sizes its pool from
-/// the service's maximum) and lets the followers work through the backlog in order.
-pub const FOLLOWER_BUFFER: usize = 1024;
-
-/// The subscriber options of a follower's input ([`FOLLOWER_BUFFER`] deep, no history).
-pub fn input_options() -> SubscriberOptions {
-    SubscriberOptions {
-        buffer_size: FOLLOWER_BUFFER,
-        history_request: 0,
-    }
-}
+/// Depth of a follower's input buffer (the topology's: why every tick, in order, see
+/// [`nmpc_core::topology::FOLLOWER_BUFFER`]).
+pub use nmpc_core::topology::FOLLOWER_BUFFER;
 
 /// How long one wait lasts when nothing arrives (then the loop checks whether its publisher is
 /// gone, and waits again). Not a poll: the wait ends at once on a notification.
@@ -85,8 +70,8 @@ impl FollowerEnd {
     /// the plant vanished without a stop.
     pub fn exit_code(&self) -> u8 {
         match self {
-            FollowerEnd::PublisherGone => 1,
-            _ => 0,
+            FollowerEnd::PublisherGone => crate::EXIT_FAILED,
+            _ => crate::EXIT_OK,
         }
     }
 }
@@ -249,10 +234,10 @@ fn finish_inputs<In: Message, Out: Message>(
 /// stop, an abort, a termination request or a vanished plant.
 ///
 /// `wake` says how it waits for the next input once nothing is pending: with
-/// [`Wake::Clock`](crate::pacing::Wake::Clock) in a realtime run it sleeps until the next input
+/// [`Wake::Clock`] in a realtime run it sleeps until the next input
 /// is due (from the `Start`'s schedule) minus the lead, then polls for up to `spin_ns` (not at
 /// all when that release time has passed already: a stage behind the schedule does not hold
-/// its CPU); with [`Wake::Event`](crate::pacing::Wake::Event) it polls for up to `spin_ns` at
+/// its CPU); with [`Wake::Event`] it polls for up to `spin_ns` at
 /// once. Then (and before the `Start`, and in lockstep) it blocks on the input's and the
 /// control's events.
 ///

@@ -8,54 +8,70 @@ pub mod latency;
 pub mod limits;
 pub mod outputs;
 pub mod pacing;
+pub mod runner;
 pub mod tasks;
 pub mod wire;
 
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use clap::{Args, ValueEnum};
+use clap::Args;
 use nmpc_core::faults::{DelayMode, FaultPlan, Process, TickFaults};
 use nmpc_core::Scenario;
 use nmpc_msgs::{RunId, TimingMode};
 use nmpc_rt::{RtConfig, RtReport};
 
-/// Exit code of a run whose bounds or fault verdict failed (or that was aborted).
-pub const EXIT_FAILED: i32 = nmpc_core::assess::EXIT_FAILED;
-/// Exit code for bad arguments or a bad scenario, or a run refused before it started (clap
-/// uses 2 too).
-pub const EXIT_USAGE: i32 = 2;
-/// Exit code of an I/O or infrastructure failure: an output that could not be written (a
-/// full disk), stdout that failed, a process or shared memory that could not be set up.
-pub const EXIT_IO: i32 = 3;
-/// Exit code of a run that was not (completely) checked: status `unchecked` (no tick in the
-/// bounds window) or `incomplete` (ticks without a row).
-pub const EXIT_UNCHECKED: i32 = nmpc_core::assess::EXIT_UNCHECKED;
+/// The project's exit codes (their one home is [`nmpc_core::exit`]).
+pub use nmpc_core::exit::{EXIT_FAILED, EXIT_IO, EXIT_OK, EXIT_UNCHECKED, EXIT_USAGE};
 
-/// How the plant paces the loop (DESIGN.md section 6).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Mode {
-    /// Absolute deadlines t0 + k h; a late command is a deadline miss.
-    Realtime,
-    /// No clock: the plant waits for every command (a watchdog fails a dead peer).
-    Lockstep,
-}
+/// `--mode realtime|lockstep` for clap: parses a [`TimingMode`] by its name (and lists both in
+/// `--help`).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ModeParser;
 
-impl Mode {
-    /// The name used in reports.
-    pub fn name(self) -> &'static str {
-        match self {
-            Mode::Realtime => "realtime",
-            Mode::Lockstep => "lockstep",
-        }
+impl clap::builder::TypedValueParser for ModeParser {
+    type Value = TimingMode;
+
+    fn parse_ref(
+        &self,
+        cmd: &clap::Command,
+        arg: Option<&clap::Arg>,
+        value: &std::ffi::OsStr,
+    ) -> Result<TimingMode, clap::Error> {
+        let text = value.to_string_lossy();
+        TimingMode::from_name(&text).ok_or_else(|| {
+            let mut e = clap::Error::new(clap::error::ErrorKind::InvalidValue).with_cmd(cmd);
+            if let Some(arg) = arg {
+                e.insert(
+                    clap::error::ContextKind::InvalidArg,
+                    clap::error::ContextValue::String(arg.to_string()),
+                );
+            }
+            e.insert(
+                clap::error::ContextKind::InvalidValue,
+                clap::error::ContextValue::String(text.into_owned()),
+            );
+            e.insert(
+                clap::error::ContextKind::ValidValue,
+                clap::error::ContextValue::Strings(
+                    TimingMode::ALL
+                        .iter()
+                        .map(|m| m.name().to_owned())
+                        .collect(),
+                ),
+            );
+            e
+        })
     }
 
-    /// The ABI's form.
-    pub fn timing(self) -> TimingMode {
-        match self {
-            Mode::Realtime => TimingMode::Realtime,
-            Mode::Lockstep => TimingMode::Lockstep,
-        }
+    fn possible_values(
+        &self,
+    ) -> Option<Box<dyn Iterator<Item = clap::builder::PossibleValue> + '_>> {
+        Some(Box::new(
+            TimingMode::ALL
+                .into_iter()
+                .map(|m| clap::builder::PossibleValue::new(m.name())),
+        ))
     }
 }
 
@@ -72,8 +88,8 @@ pub struct NodeArgs {
     #[arg(long)]
     pub duration: Option<f64>,
     /// Timing mode.
-    #[arg(long, value_enum, default_value_t = Mode::Realtime)]
-    pub mode: Mode,
+    #[arg(long, value_parser = ModeParser, default_value = "realtime")]
+    pub mode: TimingMode,
     /// SCHED_FIFO priority (1-99) for the loop thread; none keeps normal scheduling.
     #[arg(long)]
     pub priority: Option<i32>,
@@ -183,7 +199,7 @@ pub fn log_targets(value: Option<&str>) -> (tracing_subscriber::filter::Targets,
 pub fn scenario_or_exit(args: &NodeArgs, who: &str) -> Scenario {
     if let Err(e) = args.wake.check() {
         eprintln!("{who}: error: {e}");
-        std::process::exit(EXIT_USAGE);
+        std::process::exit(i32::from(EXIT_USAGE));
     }
     match args.scenario() {
         Ok(s) => {
@@ -195,7 +211,7 @@ pub fn scenario_or_exit(args: &NodeArgs, who: &str) -> Scenario {
         }
         Err(e) => {
             eprintln!("{who}: error: {e}");
-            std::process::exit(EXIT_USAGE);
+            std::process::exit(i32::from(EXIT_USAGE));
         }
     }
 }
@@ -207,7 +223,7 @@ pub fn tick_faults_or_exit(args: &NodeArgs, s: &Scenario, who: Process) -> TickF
         Ok(plan) => plan.tick_faults(who),
         Err(e) => {
             eprintln!("{}: error: {e}", who.name());
-            std::process::exit(EXIT_USAGE);
+            std::process::exit(i32::from(EXIT_USAGE));
         }
     }
 }

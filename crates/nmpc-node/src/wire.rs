@@ -468,55 +468,6 @@ pub fn control_event(c: &Control) -> ControlEvent {
     }
 }
 
-/// What a sequence number says about a stream that should count `0, 1, 2, ...`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum SeqVerdict {
-    /// The next one (or the first one seen).
-    Next,
-    /// Newer than the next one: `missed` sequence numbers never arrived.
-    Gap {
-        /// How many were skipped.
-        missed: u64,
-    },
-    /// Not newer than the last accepted one (a duplicate or a late, older sample).
-    Stale,
-}
-
-/// Tracks the last accepted sequence number of a stream.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct SeqTracker {
-    last: Option<u64>,
-}
-
-impl SeqTracker {
-    /// A tracker that has seen nothing.
-    pub const fn new() -> Self {
-        Self { last: None }
-    }
-
-    /// Judges `seq`; [`SeqVerdict::Next`] and [`SeqVerdict::Gap`] accept it.
-    pub fn accept(&mut self, seq: u64) -> SeqVerdict {
-        let verdict = match self.last {
-            None if seq == 0 => SeqVerdict::Next,
-            None => SeqVerdict::Gap { missed: seq },
-            Some(last) if seq <= last => SeqVerdict::Stale,
-            Some(last) if seq == last + 1 => SeqVerdict::Next,
-            Some(last) => SeqVerdict::Gap {
-                missed: seq - last - 1,
-            },
-        };
-        if verdict != SeqVerdict::Stale {
-            self.last = Some(seq);
-        }
-        verdict
-    }
-
-    /// The last accepted sequence number.
-    pub fn last(&self) -> Option<u64> {
-        self.last
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -773,20 +724,5 @@ mod tests {
         assert_eq!(control_event(&abort), ControlEvent::Abort { n_ticks: 2 });
         abort.command = 99;
         assert_eq!(control_event(&abort), ControlEvent::Unknown);
-    }
-
-    #[test]
-    fn seq_tracker_accepts_progress_only() {
-        let mut t = SeqTracker::new();
-        assert_eq!(t.last(), None);
-        assert_eq!(t.accept(0), SeqVerdict::Next);
-        assert_eq!(t.accept(1), SeqVerdict::Next);
-        assert_eq!(t.accept(1), SeqVerdict::Stale);
-        assert_eq!(t.accept(0), SeqVerdict::Stale);
-        assert_eq!(t.accept(4), SeqVerdict::Gap { missed: 2 });
-        assert_eq!(t.last(), Some(4));
-        assert_eq!(t.accept(5), SeqVerdict::Next);
-        let mut late_start = SeqTracker::new();
-        assert_eq!(late_start.accept(3), SeqVerdict::Gap { missed: 3 });
     }
 }

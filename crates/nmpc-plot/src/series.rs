@@ -76,7 +76,7 @@ pub struct TracePanel {
     pub caption: String,
     /// The y axis label.
     pub y_label: String,
-    /// (legend label, (t [s], y) points), in drawing order.
+    /// (legend label, (t \[s\], y) points), in drawing order.
     pub series: Vec<(String, Vec<(f64, f64)>)>,
     /// A log10 y axis.
     pub log_y: bool,

@@ -19,7 +19,7 @@
 //!   (`restarted`: the observer starts from two measurements, the controller resumes from the
 //!   applied eta^). A killed plant ends the run there.
 //! - a stop silences the process for its duration: its inputs queue (at most
-//!   [`FOLLOWER_BUFFER`](crate::follower::FOLLOWER_BUFFER), the oldest lost beyond), and at
+//!   [`FOLLOWER_BUFFER`], the oldest lost beyond), and at
 //!   the tick of the SIGCONT it works through the backlog in order; a stopped plant's ticks
 //!   are skipped (the world does not wait).
 //! - the monitor's kill and stop are the sink's business: [`ChainSink::recording`] says
@@ -82,13 +82,10 @@ impl ChainModel {
         }
     }
 
-    /// The plant's deadline for command `k`, measurement `k` published at `published_ns`:
-    /// the budget after it, but never later than 15 % of a period before tick `k + 1`.
+    /// The plant's deadline for command `k`, measurement `k` published at `published_ns`
+    /// (the plant's own rule, [`super::plant::command_deadline_ns`], with tick 0 due at 0).
     pub fn deadline_ns(&self, k: u64, published_ns: u64) -> u64 {
-        let next_due = k.saturating_add(1).saturating_mul(self.period_ns);
-        published_ns
-            .saturating_add(self.budget_ns)
-            .min(next_due.saturating_sub(self.period_ns * 15 / 100))
+        super::plant::command_deadline_ns(0, self.period_ns, self.budget_ns, k, published_ns)
     }
 
     /// Ticks from `ns` (rounded up).

@@ -11,8 +11,9 @@ use nmpc_core::{Scenario, JOINTS};
 use nmpc_msgs::{Command, CommandStatus, Control, Estimate, Measurement, TimingMode};
 
 use super::{Clock, Step};
-use crate::wire::{self, SeqTracker, SeqVerdict};
+use crate::wire;
 use crate::{Injected, InjectedCounts};
+use nmpc_core::seqs::{Accept, SeqTracker};
 
 /// The controller's per-tick work, a pure function of its state, the estimate, the plant's
 /// `Start`, the newest measurement (a restart's resume) and the clock.
@@ -41,7 +42,7 @@ impl<'s> ControllerTask<'s> {
         Self {
             scenario,
             stage: ControllerStage::new(scenario),
-            seq: SeqTracker::new(),
+            seq: SeqTracker::unbounded(),
             resume_pending: restarted,
             faults,
             injected: InjectedCounts::default(),
@@ -103,9 +104,9 @@ impl<'s> ControllerTask<'s> {
         }
         let k = e.header.seq;
         let missed = match self.seq.accept(k) {
-            SeqVerdict::Stale => return Step::Stale,
-            SeqVerdict::Next => 0,
-            SeqVerdict::Gap { missed } => missed,
+            Accept::New { missed } => missed,
+            // A duplicate or an older sample (never beyond the range: the stream is unbounded).
+            _ => return Step::Stale,
         };
         if e.header.is_skipped() {
             // The plant ran tick k without awaiting a command: nothing to compute, nothing to
@@ -214,6 +215,36 @@ impl ControllerTask<'_> {
             "estimates rejected: stale {} invalid {}; estimator frozen {} tick(s) (previous command not applied); faults injected: {}{resumed}",
             self.rejected[0], self.rejected[1], self.frozen, self.injected,
         )
+    }
+}
+
+impl super::FollowerTask for ControllerTask<'_> {
+    type In = Estimate;
+    type Out = Command;
+    const ROLE: nmpc_core::topology::Role = nmpc_core::topology::Role::Controller;
+    const PROCESS: nmpc_core::faults::Process = nmpc_core::faults::Process::Controller;
+
+    fn step(
+        &mut self,
+        input: &Estimate,
+        received_ns: u64,
+        start: Option<&Control>,
+        applied: Option<&Measurement>,
+        clock: &mut impl Clock,
+    ) -> Step<Command> {
+        ControllerTask::step(self, input, received_ns, start, applied, clock)
+    }
+
+    fn wants_applied(&self) -> bool {
+        ControllerTask::wants_applied(self)
+    }
+
+    fn restart_note(&self) -> &'static str {
+        "resuming the estimator from the plant's applied eta^"
+    }
+
+    fn summary(&self) -> String {
+        ControllerTask::summary(self)
     }
 }
 

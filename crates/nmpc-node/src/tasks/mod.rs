@@ -12,7 +12,9 @@ pub mod controller;
 pub mod observer;
 pub mod plant;
 
-use nmpc_core::faults::DelayMode;
+use nmpc_core::faults::{DelayMode, Process};
+use nmpc_core::topology::Role;
+use nmpc_msgs::{Control, Measurement, Message};
 
 pub use controller::ControllerTask;
 pub use observer::ObserverTask;
@@ -43,6 +45,43 @@ pub enum Step<Out> {
     /// An output for the record only: a skipped tick's command, which the plant does not
     /// await (it ran the tick without the controller). Published, counted apart.
     Record(Out),
+}
+
+/// The shape the observer's and the controller's tasks share, so that one runner
+/// ([`crate::runner::run_follower`]) drives either as a process: one input topic in, one
+/// output topic out, the plant's `Start` for the schedule, and (a restarted controller only)
+/// the newest measurement, for what the plant applied.
+pub trait FollowerTask {
+    /// The input message (measurement, estimate).
+    type In: Message;
+    /// The output message (estimate, command).
+    type Out: Message;
+    /// Its role in the topology (its ports are that role's).
+    const ROLE: Role;
+    /// Its process in a fault plan.
+    const PROCESS: Process;
+
+    /// One input: `received_ns` when it was taken, `start` the plant's `Start` once seen,
+    /// `applied` the newest measurement when [`FollowerTask::wants_applied`] asked for it.
+    fn step(
+        &mut self,
+        input: &Self::In,
+        received_ns: u64,
+        start: Option<&Control>,
+        applied: Option<&Measurement>,
+        clock: &mut impl Clock,
+    ) -> Step<Self::Out>;
+
+    /// True while the task wants the newest measurement with its next input.
+    fn wants_applied(&self) -> bool {
+        false
+    }
+
+    /// What a restarted task does first, for the start line.
+    fn restart_note(&self) -> &'static str;
+
+    /// What the task did, for the process's summary line.
+    fn summary(&self) -> String;
 }
 
 /// The clock a task reads (its compute time, the integration's) and that a delay fault

@@ -10,8 +10,9 @@ use nmpc_core::{Scenario, Vector, JOINTS};
 use nmpc_msgs::{Estimate, EstimateStatus, Measurement};
 
 use super::{Clock, Step};
-use crate::wire::{self, SeqTracker, SeqVerdict};
+use crate::wire;
 use crate::{Injected, InjectedCounts};
+use nmpc_core::seqs::{Accept, SeqTracker};
 
 /// Longest gap of missing measurements the observer predicts over; a longer one (a stopped
 /// observer that lost its backlog, say) restarts it from the measurements instead: 0.1 s of
@@ -54,7 +55,7 @@ impl ObserverTask {
     pub fn new(s: &Scenario, faults: TickFaults, restarted: bool) -> Self {
         Self {
             stage: ObserverStage::new(s),
-            seq: SeqTracker::new(),
+            seq: SeqTracker::unbounded(),
             limit_rad: s.safety.measurement_limit_rad,
             u_eta: Vector::zeros(),
             restart: if restarted {
@@ -93,9 +94,9 @@ impl ObserverTask {
         }
         let k = m.header.seq;
         let missed = match self.seq.accept(k) {
-            SeqVerdict::Stale => return Step::Stale,
-            SeqVerdict::Next => 0,
-            SeqVerdict::Gap { missed } => missed,
+            Accept::New { missed } => missed,
+            // A duplicate or an older sample (never beyond the range: the stream is unbounded).
+            _ => return Step::Stale,
         };
         let start = clock.now_ns();
         let input = wire::observer_input_within(m, self.limit_rad);
@@ -199,6 +200,32 @@ impl ObserverTask {
     }
 }
 
+impl super::FollowerTask for ObserverTask {
+    type In = Measurement;
+    type Out = Estimate;
+    const ROLE: nmpc_core::topology::Role = nmpc_core::topology::Role::Observer;
+    const PROCESS: nmpc_core::faults::Process = nmpc_core::faults::Process::Observer;
+
+    fn step(
+        &mut self,
+        input: &Measurement,
+        received_ns: u64,
+        _start: Option<&nmpc_msgs::Control>,
+        _applied: Option<&Measurement>,
+        clock: &mut impl Clock,
+    ) -> Step<Estimate> {
+        ObserverTask::step(self, input, received_ns, clock)
+    }
+
+    fn restart_note(&self) -> &'static str {
+        "initialising from the next two measurements"
+    }
+
+    fn summary(&self) -> String {
+        ObserverTask::summary(self)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -280,7 +307,7 @@ mod tests {
             (f64::INFINITY, "inf"),
             (1e6, "out of range"),
         ] {
-            let k = obs.seq.last().unwrap() + 1;
+            let k = obs.seq.next();
             let mut m = wire::measurement(k, 0, &zero, &AppliedTick::none());
             m.y[0] = bad;
             let (e, _) = publish(obs.step(&m, 0, &mut fake_clock()));

@@ -15,6 +15,35 @@ use super::Clock;
 use crate::wire::{self, AppliedTick, PlantTick, TickTiming};
 use crate::{Injected, InjectedCounts};
 
+/// What the plant keeps of a period for the end of a tick (integration and truth, a few
+/// microseconds) when it waits for the command: 15 % of the period, 15 us at 10 kHz.
+#[inline]
+pub const fn next_tick_reserve_ns(period_ns: u64) -> u64 {
+    period_ns * 15 / 100
+}
+
+/// The realtime plant's deadline for command `k` (the one rule, for the process and for the
+/// chain's model): the loop's budget after measurement `k` was published at `published_ns`,
+/// but never later than [`next_tick_reserve_ns`] before tick `k + 1` is due (tick `k` is due at
+/// `t0_ns + k * period_ns`). A late command is a miss either way, and waiting for it into the
+/// next period would make the next tick late too, and the one after it: a spiral.
+#[inline]
+pub fn command_deadline_ns(
+    t0_ns: u64,
+    period_ns: u64,
+    budget_ns: u64,
+    k: u64,
+    published_ns: u64,
+) -> u64 {
+    let next_due = k
+        .saturating_add(1)
+        .saturating_mul(period_ns)
+        .saturating_add(t0_ns);
+    published_ns
+        .saturating_add(budget_ns)
+        .min(next_due.saturating_sub(next_tick_reserve_ns(period_ns)))
+}
+
 /// What the plant has of command `k` when it ends tick `k`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum CommandIn<'a> {

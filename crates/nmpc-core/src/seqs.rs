@@ -1,4 +1,7 @@
-//! Sequence accounting per topic: what was received, what is missing, what came twice.
+//! Sequence accounting of a topic: what was received, what is missing, what came twice. The
+//! one tracker of the project: the observer and the controller judge their inputs with it
+//! (a gap is predicted over, a duplicate skipped), the monitor keeps the run's account of
+//! every topic with it.
 //!
 //! Every loop topic has one publisher that sends seq 0, 1, 2, ... in order, and iceoryx2
 //! delivers a subscriber's samples in that order; with safe overflow a full buffer drops its
@@ -59,8 +62,11 @@ impl FirstN {
 /// What [`SeqTracker::accept`] made of a sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Accept {
-    /// A new seq (possibly after a gap): use the sample.
-    New,
+    /// A new seq, `missed` seqs after the one before (0: the next one): use the sample.
+    New {
+        /// Seqs skipped just before this one (never received).
+        missed: u64,
+    },
     /// A seq at or below one already seen: ignore the sample.
     Duplicate,
     /// A seq at or beyond the run's planned ticks: ignore the sample.
@@ -87,6 +93,11 @@ pub struct SeqTracker {
 }
 
 impl SeqTracker {
+    /// A tracker of a stream without an end (a follower's input: every seq is in range).
+    pub fn unbounded() -> Self {
+        Self::new(u64::MAX)
+    }
+
     /// A tracker for seqs `0..limit` (the run's planned ticks).
     pub fn new(limit: u64) -> Self {
         Self {
@@ -128,14 +139,15 @@ impl SeqTracker {
             self.duplicates += 1;
             return Accept::Duplicate;
         }
-        if seq > self.next {
+        let missed = seq - self.next;
+        if missed > 0 {
             self.gaps += 1;
-            self.missing += seq - self.next;
+            self.missing += missed;
             self.missing_seqs.push_range(self.next, seq);
         }
         self.next = seq + 1;
         self.received += 1;
-        Accept::New
+        Accept::New { missed }
     }
 
     /// Distinct samples received so far.
@@ -242,8 +254,8 @@ mod tests {
         assert_eq!(t.next(), 40);
         assert!(t.has_all(40));
         assert_eq!(t.accept(39), Accept::BeforeStart);
-        assert_eq!(t.accept(40), Accept::New);
-        assert_eq!(t.accept(42), Accept::New);
+        assert_eq!(t.accept(40), Accept::New { missed: 0 });
+        assert_eq!(t.accept(42), Accept::New { missed: 1 });
         assert_eq!(t.accept(41), Accept::Duplicate);
         t.finish(50);
         let s = t.stats();
@@ -256,6 +268,21 @@ mod tests {
         // The samples before the start are ignored, not counted as duplicates.
         assert_eq!(s.duplicates, 1);
         assert_eq!(s.ignored_before_start, 1);
+    }
+
+    #[test]
+    fn a_followers_stream_counts_what_it_missed() {
+        let mut t = SeqTracker::unbounded();
+        assert_eq!(t.accept(0), Accept::New { missed: 0 });
+        assert_eq!(t.accept(1), Accept::New { missed: 0 });
+        assert_eq!(t.accept(1), Accept::Duplicate);
+        assert_eq!(t.accept(0), Accept::Duplicate);
+        assert_eq!(t.accept(4), Accept::New { missed: 2 });
+        assert_eq!(t.accept(5), Accept::New { missed: 0 });
+        assert_eq!(t.next(), 6);
+        // A restarted follower's first input is a gap from 0.
+        let mut r = SeqTracker::unbounded();
+        assert_eq!(r.accept(7), Accept::New { missed: 7 });
     }
 
     #[test]

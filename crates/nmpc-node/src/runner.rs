@@ -1,0 +1,161 @@
+//! The one runner of the observer's and the controller's processes: from the command line to
+//! the summary line, around a [`FollowerTask`]. A binary is its `Args` and one call:
+//!
+//! ```ignore
+//! fn main() -> ExitCode {
+//!     let args = Args::parse();
+//!     nmpc_node::runner::run_follower(&args.node, ObserverTask::new)
+//! }
+//! ```
+//!
+//! In order: logging; the scenario and the task's faults (exit 2 on a bad one); the
+//! real-time setup, before the node, so that `mlockall` covers its shared memory; the node
+//! and the role's ports in the topology's order (`nmpc_core::topology::ports_of`: the output,
+//! the input, a restarted controller's measurements, control last); the follower loop
+//! ([`crate::follower::follow`]); the end and the summary.
+
+use std::process::ExitCode;
+
+use anyhow::Result;
+use nmpc_core::faults::{Process, TickFaults};
+use nmpc_core::topology::When;
+use nmpc_core::Scenario;
+use nmpc_msgs::{Measurement, Message, Publisher, RunId, Subscriber, SubscriberOptions, WaitCtx};
+use tracing::{error, info};
+
+use crate::follower::{self, follow, FollowerPorts, FollowerStats};
+use crate::tasks::FollowerTask;
+use crate::{NodeArgs, EXIT_FAILED, EXIT_USAGE};
+
+/// What every loop process has once its command line is read: the scenario (alive for the
+/// whole process), its own faults, the run id and the real-time setup (kept for the run).
+pub struct Started {
+    /// The validated scenario (with `--duration` applied).
+    pub scenario: &'static Scenario,
+    /// The faults this process injects itself.
+    pub faults: TickFaults,
+    /// The run.
+    pub run_id: RunId,
+    /// The real-time setup, applied before any node so that `mlockall` covers its shared
+    /// memory; dropping it undoes nothing, keep it for the run.
+    pub rt: nmpc_rt::RtReport,
+}
+
+/// The start every loop process shares: logging, the scenario and `process`'s faults, the run
+/// id, then the real-time setup. A bad scenario, plan or run id ends the process with
+/// [`EXIT_USAGE`] (the error named on stderr).
+pub fn start(args: &NodeArgs, process: Process) -> Result<Started, ExitCode> {
+    crate::init_logging();
+    let who = process.name();
+    let scenario: &'static Scenario = Box::leak(Box::new(crate::scenario_or_exit(args, who)));
+    let faults = crate::tick_faults_or_exit(args, scenario, process);
+    let run_id = match args.run_id() {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("{who}: error: {e:#}");
+            return Err(ExitCode::from(EXIT_USAGE));
+        }
+    };
+    let rt = args.apply_rt(who);
+    Ok(Started {
+        scenario,
+        faults,
+        run_id,
+        rt,
+    })
+}
+
+/// Runs the process of task `T`, built by `make(scenario, its faults, restarted)`, and returns
+/// its exit code (docs/processes.md: 0 stopped, aborted or terminated; 1 a run failure, an IPC
+/// error or a plant that vanished without a stop; 2 bad arguments, scenario or fault plan).
+///
+/// The scenario lives as long as the process (the task may borrow it).
+pub fn run_follower<T: FollowerTask>(
+    args: &NodeArgs,
+    make: impl FnOnce(&'static Scenario, TickFaults, bool) -> T,
+) -> ExitCode {
+    let started = match start(args, T::PROCESS) {
+        Ok(s) => s,
+        Err(code) => return code,
+    };
+    let who = T::ROLE.name();
+    let task = make(started.scenario, started.faults.clone(), args.restarted);
+    match drive(task, started.scenario, &started.run_id, args) {
+        Ok(code) => ExitCode::from(code),
+        Err(e) => {
+            error!("{who}: run failed: {e:#}");
+            ExitCode::from(EXIT_FAILED)
+        }
+    }
+}
+
+fn drive<T: FollowerTask>(
+    mut task: T,
+    scenario: &Scenario,
+    run_id: &RunId,
+    args: &NodeArgs,
+) -> Result<u8> {
+    let who = T::ROLE.name();
+    let node = nmpc_msgs::create_node(run_id, who)?;
+    let topics = run_id.topics();
+    let output = Publisher::<T::Out>::create(&node, &topics)?;
+    let input = Subscriber::<T::In>::create_for(&node, &topics, T::ROLE)?;
+    // A subscription the topology gives this role only when restarted: a restarted
+    // controller's measurements (what the plant applied).
+    let applied = match Measurement::TOPIC.link().subscription(T::ROLE) {
+        Some(s) if s.when == When::Restarted && args.restarted => {
+            Some(Subscriber::<Measurement>::create(
+                &node,
+                &topics,
+                SubscriberOptions {
+                    buffer_size: s.depth,
+                    history_request: s.history,
+                },
+            )?)
+        }
+        _ => None,
+    };
+    let control = Subscriber::create_for(&node, &topics, T::ROLE)?;
+    let ctx = WaitCtx::new()?;
+    let waiter = ctx.waiter(&[input.listener(), control.listener()])?;
+    let ports = FollowerPorts {
+        input: &input,
+        control: &control,
+        output: &output,
+        waiter: &waiter,
+    };
+    let wake = args.wake.stage();
+    let restart = if args.restarted {
+        format!(" (restarted: {})", task.restart_note())
+    } else {
+        String::new()
+    };
+    info!(
+        "{who}: run {run_id}, scenario {}, wake {wake}{restart}: waiting for {}s",
+        scenario.source,
+        T::In::TOPIC.name()
+    );
+
+    let mut latest: Option<Measurement> = None;
+    let mut stats = FollowerStats::default();
+    let allocs_before = nmpc_rt::allocations();
+    let end = follow(&ports, &mut stats, &wake, |x, received_ns, start| {
+        if task.wants_applied() {
+            if let Some(sub) = &applied {
+                // Once, with the first input: the newest measurement wins.
+                while let Ok(Some(m)) = sub.try_recv() {
+                    latest = Some(m);
+                }
+            }
+        }
+        task.step(x, received_ns, start, latest.as_ref(), &mut nmpc_rt::now_ns)
+    });
+    let loop_allocs = nmpc_rt::allocations() - allocs_before;
+    let code = follower::log_end(who, &end);
+    info!(
+        "{who}: summary: {}; {}; allocations in loop {loop_allocs}",
+        stats.summary(),
+        task.summary(),
+    );
+    Ok(code)
+}
