@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-use system_tests::{launch, leftovers, report, require_loop_binaries, run_id};
+use system_tests::{launch, leftovers, replay, report, require_loop_binaries, run_id};
 
 /// The scenario's `safety.safe_after_ticks` (the default).
 const SAFE_AFTER_TICKS: u64 = 10;
@@ -25,6 +25,8 @@ struct FaultRun {
     out: std::process::Output,
     dir: PathBuf,
     report: Value,
+    /// `launch replay DIR --json`.
+    replay: Value,
     wall: Duration,
     _tmp: tempfile::TempDir,
 }
@@ -133,10 +135,26 @@ fn run_with(extra: &[&str]) -> FaultRun {
         "{plan}: shared memory left behind by run {id}: {left:?}"
     );
     let report = report(&dir);
+    let (replay, code) = replay(&dir);
+    // Every fault run replays bit for bit through the tasks, restarts included; a killed
+    // monitor's record has a hole (what it did not receive), which its test checks.
+    if !plan.contains("monitor-kill") {
+        assert_eq!(
+            (replay["identical"].as_bool(), code),
+            (Some(true), Some(0)),
+            "{plan}: the run does not replay identical: {replay:#}"
+        );
+        assert_eq!(
+            replay["ticks"].as_u64(),
+            report["run"]["n_ticks_completed"].as_u64(),
+            "{plan}: {replay:#}"
+        );
+    }
     FaultRun {
         out,
         dir,
         report,
+        replay,
         wall,
         _tmp: tmp,
     }
@@ -215,6 +233,9 @@ fn controller_kill_and_restart_recovers() {
     assert!(r.u(fault, "detection_latency_ticks") <= 2, "{fault}");
     let log = std::fs::read_to_string(r.dir.join("supervisor.jsonl")).unwrap();
     assert!(log.contains("\"restarted\""), "{log}");
+    // Replayed identical (run_with), through one restarted controller resumed as it was.
+    assert_eq!(r.replay["restarts"], 1, "{:#}", r.replay);
+    assert_eq!(r.replay["restarted_tasks"], 1, "{:#}", r.replay);
 }
 
 #[test]
@@ -356,6 +377,17 @@ fn monitor_kill_leaves_the_loop_alone_and_the_restarted_monitor_reports_what_it_
         .filter(|n| n.starts_with("trajectory.before-restart"))
         .collect();
     assert_eq!(kept.len(), 1, "{kept:?}");
+    // Two monitors wrote the record, the killed one's segment cut short: the replay says
+    // which message it lacks, and that the monitor lost it, rather than claim identical.
+    let v = &r.replay;
+    assert_eq!(
+        (v["segments"].as_u64(), v["segments_cut_short"].as_u64()),
+        (Some(2), Some(1)),
+        "{v:#}"
+    );
+    assert_eq!(v["identical"], false, "{v:#}");
+    let why = v["incomplete"].to_string();
+    assert!(why.contains("the monitor lost"), "{v:#}");
 }
 
 #[test]

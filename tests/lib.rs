@@ -70,6 +70,41 @@ pub fn report(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
+/// `launch replay DIR --json`: the recorded run re-executed through the loop's tasks; the
+/// replay's JSON and its exit code.
+pub fn replay(dir: &Path) -> (serde_json::Value, Option<i32>) {
+    let out = launch(&["replay", dir.to_str().expect("utf-8 path"), "--json"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    let v = serde_json::from_str(text.trim()).unwrap_or_else(|e| {
+        panic!(
+            "launch replay {}: not JSON ({e}): {text}
+{}",
+            dir.display(),
+            String::from_utf8_lossy(&out.stderr)
+        )
+    });
+    (v, out.status.code())
+}
+
+/// Asserts that the run in `dir` replays identical, bit for bit, tick by tick (`launch
+/// replay`), over every tick the run completed.
+pub fn assert_replays_identical(dir: &Path) {
+    let (v, code) = replay(dir);
+    assert_eq!(
+        (v["identical"].as_bool(), code),
+        (Some(true), Some(0)),
+        "launch replay {}: not identical: {v:#}",
+        dir.display()
+    );
+    let completed = report(dir)["run"]["n_ticks_completed"].as_u64();
+    assert_eq!(
+        v["ticks"].as_u64(),
+        completed,
+        "the replay covered {} of the run's {completed:?} ticks: {v:#}",
+        v["ticks"]
+    );
+}
+
 /// The files of a run left in shared memory (`/dev/shm`, `/tmp/iceoryx2`).
 pub fn leftovers(run: &str) -> Vec<PathBuf> {
     let id = nmpc_msgs::RunId::new(run).expect("run id");

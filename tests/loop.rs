@@ -9,8 +9,8 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use system_tests::{
-    assert_exit, first_difference, launch, launch_command, leftovers, report,
-    require_loop_binaries, run_id, trajectory,
+    assert_exit, assert_replays_identical, first_difference, launch, launch_command, leftovers,
+    replay, report, require_loop_binaries, run_id, trajectory,
 };
 
 fn simulate(scenario: &str, duration: Option<&str>, dir: &Path) -> String {
@@ -64,6 +64,10 @@ fn run(
         left.is_empty(),
         "shared memory left behind by run {id}: {left:?}"
     );
+    // Every run replays through the tasks bit for bit (unless asked not to record).
+    if !extra.contains(&"--no-record") {
+        assert_replays_identical(dir);
+    }
     (out, id)
 }
 
@@ -317,4 +321,97 @@ fn ctrl_c_ends_the_run_with_a_report_and_no_leftovers() {
     assert!(ticks > 0 && ticks < 60_000, "recorded {ticks}");
     assert_eq!(samples_lost(&r), 0, "{}", r["samples"]);
     assert!(leftovers(&id).is_empty(), "shared memory left behind");
+    // The record ends with the run: replayed to the last tick the plant completed.
+    assert_replays_identical(dir.path());
+}
+
+#[test]
+fn a_record_is_refused_when_corrupted_or_of_another_abi_and_a_changed_gain_is_compared() {
+    use nmpc_msgs::record::{Entry, RecordReader, RecordWriter, RECORD_FILE};
+    let dir = tempfile::tempdir().unwrap();
+    let (out, _) = run(
+        "paper-disturbance-integral",
+        "lockstep",
+        Some("1"),
+        dir.path(),
+        &[],
+    );
+    assert_exit(&out, 0, "lockstep run");
+    let record = dir.path().join(RECORD_FILE);
+    let bytes = std::fs::read(&record).unwrap();
+
+    // One byte changed in the middle: refused, naming the byte and the corruption.
+    let bad = tempfile::tempdir().unwrap();
+    let mut corrupted = bytes.clone();
+    let at = corrupted.len() / 2;
+    corrupted[at] ^= 0x40;
+    std::fs::write(bad.path().join(RECORD_FILE), &corrupted).unwrap();
+    let out = launch(&["replay", bad.path().to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("corrupted") && stderr.contains("byte "),
+        "{stderr}"
+    );
+
+    // The same record declared of the next ABI version: refused, naming both versions.
+    let mut header = match RecordReader::new(&bytes[..]).next() {
+        Some(Ok(Entry::Segment(h))) => h,
+        other => panic!("no segment header: {other:?}"),
+    };
+    header.abi_version += 1;
+    let (other_abi, _, _) = RecordWriter::begin(Vec::new(), &header)
+        .unwrap()
+        .end(0)
+        .unwrap();
+    std::fs::write(bad.path().join(RECORD_FILE), other_abi).unwrap();
+    let out = launch(&["replay", bad.path().to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains(&format!("ABI version {}", header.abi_version))
+            && stderr.contains(&format!("version {}", nmpc_msgs::ABI_VERSION)),
+        "{stderr}"
+    );
+
+    // What if the NMPC horizon had been 1.2 ms: the replay says where the change first
+    // shows (the first command), the what-if writes its run and the comparison.
+    let changed = dir.path().join("longer-horizon.toml");
+    let text = header
+        .scenario_toml
+        .replace("horizon_s = 0.001", "horizon_s = 0.0012");
+    assert_ne!(
+        text, header.scenario_toml,
+        "the recorded scenario names its horizon"
+    );
+    std::fs::write(&changed, text).unwrap();
+    let whatif = dir.path().join("whatif");
+    let out = launch(&[
+        "replay",
+        dir.path().to_str().unwrap(),
+        "--scenario",
+        changed.to_str().unwrap(),
+        "--out",
+        whatif.to_str().unwrap(),
+        "--no-plots",
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("differs at tick 0: command.u["), "{stdout}");
+    let cmp: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(whatif.join("comparison.json")).unwrap())
+            .unwrap();
+    assert_eq!(cmp["replay_first_difference"]["tick"], 0, "{cmp:#}");
+    assert_eq!(cmp["trajectory_first_difference_tick"], 0, "{cmp:#}");
+    assert!(cmp["what_if"]["status"].is_string(), "{cmp:#}");
+    assert!(whatif.join("trajectory.csv").exists() && whatif.join("report.json").exists());
+    // The original still replays identical, and its JSON says so.
+    assert_replays_identical(dir.path());
+    let (v, _) = replay(dir.path());
+    assert_eq!(v["compared"]["truth"], 10_000, "{v:#}");
 }

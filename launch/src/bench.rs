@@ -187,7 +187,8 @@ fn bench(args: &BenchArgs) -> Result<u8> {
                 dir: cdir.clone(),
                 run: RunId::unique("b").context("making a run id")?,
                 no_plots: true,
-                monitor_extra: vec![],
+                // The loop alone: a 60 s record (600 MB) is not what a bench measures.
+                monitor_extra: vec!["--no-record".into()],
                 plant_extra: vec![],
                 faults: faults.clone(),
                 faults_file: None,

@@ -5,6 +5,7 @@
 //! - `launch run`: the four processes over iceoryx2 (the default when no command is given),
 //!   optionally with a fault plan (`--faults NAME|FILE`).
 //! - `launch faults`: the shipped fault plans.
+//! - `launch replay DIR`: re-executes a recorded run through the tasks, compares bit for bit.
 //! - `launch clean`: removes what dead runs left in shared memory.
 
 use std::path::PathBuf;
@@ -17,6 +18,7 @@ mod clean;
 mod faults;
 mod output;
 mod placement;
+mod replay;
 mod run;
 mod simulate;
 mod soak;
@@ -51,6 +53,10 @@ enum Command {
     Soak(soak::SoakArgs),
     /// The characterization matrix: the loop under each placement and scheduling.
     Bench(bench::BenchArgs),
+    /// Re-execute a recorded run (`DIR/record.nmpcrec`) through the loop's tasks and compare
+    /// every output with the record bit for bit; `--scenario` asks what a changed scenario
+    /// would have done under the recorded timing.
+    Replay(replay::ReplayArgs),
     /// Remove what dead runs left in /dev/shm and /tmp/iceoryx2 (every run, soak and bench
     /// does it at its start too); `--dry-run` only lists.
     Clean(clean::CleanArgs),
@@ -140,6 +146,7 @@ fn main() -> ExitCode {
         Command::Run(args) => run::run(&args),
         Command::Soak(args) => soak::run(&args),
         Command::Bench(args) => bench::run(&args),
+        Command::Replay(args) => replay::run(&args),
         Command::Clean(args) => clean::run(&args),
     };
     if nmpc_node::outputs::stdout_failed() {

@@ -35,6 +35,10 @@ pub struct RunArgs {
     /// Skip the PNG plots.
     #[arg(long)]
     pub no_plots: bool,
+    /// Do not record the run (`record.nmpcrec`, every message with its receive time, about
+    /// 10 MB per second at 10 kHz; what `launch replay` reads).
+    #[arg(long)]
+    pub no_record: bool,
     /// Run id (names the iceoryx2 prefix); default: a unique one.
     #[arg(long)]
     pub run_id: Option<String>,
@@ -137,7 +141,11 @@ fn supervise(
         dir,
         run,
         no_plots: args.no_plots,
-        monitor_extra: Vec::new(),
+        monitor_extra: if args.no_record {
+            vec!["--no-record".into()]
+        } else {
+            Vec::new()
+        },
         plant_extra: Vec::new(),
         faults: faults.plan,
         faults_file,

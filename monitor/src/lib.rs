@@ -12,6 +12,7 @@
 //!   section, the fault table, `faults.png`.
 //! * [`soak`]: soak mode (`--soak-interval-s`): per-interval HdrHistogram log and JSON lines,
 //!   in bounded memory.
+//! * [`record`]: the run record (`record.nmpcrec`), every message received, for `launch replay`.
 //! * [`monitor`]: the process itself: the polling loop over iceoryx2 and the outputs.
 
 #![warn(missing_docs)]
@@ -20,6 +21,7 @@ pub mod assemble;
 pub mod faults;
 pub mod hgrm;
 pub mod monitor;
+pub mod record;
 pub mod report;
 pub mod soak;
 pub mod timing;

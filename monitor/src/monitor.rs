@@ -58,6 +58,7 @@ use tracing::{info, warn};
 use crate::assemble::Assembler;
 use crate::faults::{plot_faults, FaultsReport, Recorder, SupervisorLog, Taps};
 use crate::hgrm;
+use crate::record::{RecordSummary, RunRecord};
 use crate::report::{exit_code, fault_exit_code, samples_section, timing_table, End, RunInfo};
 use crate::soak::{Grid, Soak};
 use crate::timing::{Hist, Timing};
@@ -108,6 +109,10 @@ pub struct Cli {
     /// Skip the PNG figures.
     #[arg(long)]
     pub no_plots: bool,
+    /// Do not write the run record (`record.nmpcrec`: every message received, for `launch
+    /// replay`). Soak mode never writes one.
+    #[arg(long)]
+    pub no_record: bool,
     /// How long to wait for the plant's start, ms (0: for ever). Then the run ends as
     /// `no_start`.
     #[arg(long, default_value_t = 60_000)]
@@ -529,14 +534,33 @@ impl<'s> Session<'s> {
 }
 
 /// Drains every subscriber once: control first, then the loop topics in causal order.
-fn drain_all(subs: &Subs, session: &mut Session<'_>, ctl: &mut ControlState) -> Result<()> {
-    subs.control.drain(|c| ctl.on_control(c))?;
-    let mut n = subs.measurement.drain(|m| session.on_measurement(m))?;
+/// Drains every subscriber once, recording each message with the time it was taken.
+fn drain_all(
+    subs: &Subs,
+    session: &mut Session<'_>,
+    ctl: &mut ControlState,
+    rec: &mut RunRecord,
+) -> Result<()> {
+    subs.control.drain(|c| {
+        rec.control(c, now_ns());
+        ctl.on_control(c)
+    })?;
+    let mut n = subs.measurement.drain(|m| {
+        rec.measurement(m, now_ns());
+        session.on_measurement(m)
+    })?;
     // A restarted monitor reads the other topics once it knows its first tick.
     if session.first_tick.is_some() {
-        n += subs.estimate.drain(|e| session.on_estimate(e))?
-            + subs.command.drain(|c| session.on_command(c))?
-            + subs.truth.drain(|t| session.on_truth(t))?;
+        n += subs.estimate.drain(|e| {
+            rec.estimate(e, now_ns());
+            session.on_estimate(e)
+        })? + subs.command.drain(|c| {
+            rec.command(c, now_ns());
+            session.on_command(c)
+        })? + subs.truth.drain(|t| {
+            rec.truth(t, now_ns());
+            session.on_truth(t)
+        })?;
     }
     if n > 0 {
         session.last_sample_ns = now_ns();
@@ -645,6 +669,18 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
     // a signal before the first poll is reported too instead of killing the process.
     let mut termination_requested = sleep(&node, Duration::ZERO);
     let subs = Subs::create(&node, run)?;
+    let mut rec = if cli.no_record || cli.soak_interval_s.is_some() {
+        RunRecord::off()
+    } else {
+        RunRecord::create(
+            &cli.out,
+            run,
+            scenario,
+            cli.node.faults.as_deref(),
+            cli.node.restarted,
+            now_ns(),
+        )?
+    };
     let poll = Duration::from_micros(cli.poll_us);
     info!(run = run.as_str(), out = %cli.out.display(), "monitor ready, waiting for the start");
 
@@ -654,7 +690,10 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
     // A restarted monitor that derives its start from truth k sees the ticks after k only.
     let mut first_floor = 0;
     let no_start_end = loop {
-        subs.control.drain(|c| ctl.on_control(c))?;
+        subs.control.drain(|c| {
+            rec.control(c, now_ns());
+            ctl.on_control(c)
+        })?;
         if ctl.start.is_some() {
             break None;
         }
@@ -669,6 +708,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
             // next updates its connections (the plant's next control message: the stop). A
             // running loop says when tick k was due: the start is derived from its truth.
             if let Some(t) = subs.truth.try_recv()? {
+                rec.truth(&t, now_ns());
                 warn!(
                     tick = t.header.seq,
                     "restarted monitor: no start from the control history yet; derived from the truth of tick {}",
@@ -737,7 +777,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
     let mut ended_at_ns = None;
     let mut next_gone_check = 0u64;
     let end = loop {
-        drain_all(&subs, &mut session, &mut ctl)?;
+        drain_all(&subs, &mut session, &mut ctl, &mut rec)?;
         let now = now_ns();
         if let Some((end, n)) = ctl.end {
             ended_at_ns.get_or_insert(now);
@@ -780,7 +820,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
         if sleep(&node, poll) {
             if termination_requested {
                 // A second signal: stop waiting.
-                drain_all(&subs, &mut session, &mut ctl)?;
+                drain_all(&subs, &mut session, &mut ctl, &mut rec)?;
                 break ctl.end.map_or(End::Terminated, |(e, _)| e);
             }
             termination_requested = true;
@@ -802,6 +842,12 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
     session.finish(completed);
     session.sink.finish()?;
     let log = SupervisorLog::read(&cli.out);
+    let supervisor_lines = std::fs::read_to_string(cli.out.join(nmpc_core::faults::SUPERVISOR_LOG))
+        .unwrap_or_default();
+    let record = rec.finish(&supervisor_lines, now_ns());
+    if let Some(RecordSummary { error: Some(e), .. }) = &record {
+        warn!("the run record is incomplete: {e}");
+    }
     // A plant whose death the launcher logged, without its stop, is gone whatever the
     // monitor saw of its ports.
     let end = match end {
@@ -833,6 +879,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
             mode: mode_name(Some(&start), cli),
             wall_s,
             log,
+            record,
         },
     )
 }
@@ -844,6 +891,8 @@ struct Ending<'a> {
     wall_s: f64,
     /// The launcher's supervision log, read at the end.
     log: SupervisorLog,
+    /// What the run record holds (`None`: not recorded).
+    record: Option<RecordSummary>,
 }
 
 /// Soak mode's files and intervals for `n_ticks` ticks from `t0_ns` (CLOCK_MONOTONIC), by
@@ -953,6 +1002,7 @@ fn without_start(
             mode: mode_name(None, cli),
             wall_s: 0.0,
             log: SupervisorLog::read(&cli.out),
+            record: None,
         },
     )
 }
@@ -970,6 +1020,7 @@ fn write_outputs(
         mode,
         wall_s,
         log,
+        record,
     } = ending;
     let info = &info;
     let dir = &cli.out;
@@ -1011,6 +1062,10 @@ fn write_outputs(
     if let Some(soak) = &session.soak {
         report.extra.insert("soak".into(), soak.section());
     }
+    report.extra.insert(
+        "record".into(),
+        serde_json::to_value(&record).context("serializing the record section")?,
+    );
     report.extra.insert(
         "faults".into(),
         faults

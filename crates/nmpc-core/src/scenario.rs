@@ -526,6 +526,32 @@ impl Scenario {
         Self::validate(file, source_name, None)
     }
 
+    /// The scenario's file as TOML (what a run record keeps of its scenario);
+    /// [`Scenario::from_record`] reads it back with the run's duration.
+    pub fn to_toml(&self) -> Result<String, toml::ser::Error> {
+        toml::to_string(&self.file)
+    }
+
+    /// The scenario of a run record: its file's TOML (from [`Scenario::to_toml`]) and the
+    /// run's duration, s (`ticks` periods; applied as `--duration` when the file's differs).
+    pub fn from_record(
+        text: &str,
+        source_name: &str,
+        duration_s: f64,
+    ) -> Result<Self, ScenarioError> {
+        let s = Self::from_toml(text, source_name)?;
+        if (s.run_duration_s() - duration_s).abs() > s.h / 2.0 {
+            s.with_duration(duration_s)
+        } else {
+            Ok(s)
+        }
+    }
+
+    /// The run's duration, s: `ticks` periods.
+    pub fn duration_s(&self) -> f64 {
+        self.run_duration_s()
+    }
+
     /// The control period as a `Duration`.
     pub fn period(&self) -> Duration {
         Duration::from_secs_f64(self.h)
@@ -1039,5 +1065,30 @@ impl Validator<'_> {
         }
         self.finite(&format!("{key}.gravity_m_s2"), arm.gravity_m_s2)?;
         Ok(*arm)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_builtin_reads_back_from_its_toml_bit_for_bit() {
+        for name in builtin_names() {
+            let s = Scenario::load(name).unwrap().with_duration(0.05).unwrap();
+            let back =
+                Scenario::from_record(&s.to_toml().unwrap(), "record", s.duration_s()).unwrap();
+            assert_eq!(
+                (back.ticks, back.h.to_bits()),
+                (s.ticks, s.h.to_bits()),
+                "{name}"
+            );
+            let rows = |s: &Scenario| {
+                let mut v = Vec::new();
+                crate::simulate(s, |r| v.push(r.q[0].to_bits() ^ r.u[1].to_bits()));
+                v
+            };
+            assert_eq!(rows(&back), rows(&s), "{name}");
+        }
     }
 }

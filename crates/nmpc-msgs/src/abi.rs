@@ -145,6 +145,12 @@ pub struct JointVec {
 }
 
 impl JointVec {
+    /// The count and all [`MAX_JOINTS`] slots as stored, unclamped (for bit-for-bit
+    /// comparisons of a whole message).
+    pub fn raw(&self) -> (u32, &[f64; MAX_JOINTS]) {
+        (self.count, &self.values)
+    }
+
     /// `n` zeros (clamped to [`MAX_JOINTS`]).
     pub const fn zeros(n: usize) -> Self {
         let n = if n > MAX_JOINTS { MAX_JOINTS } else { n };

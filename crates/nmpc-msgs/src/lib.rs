@@ -61,6 +61,7 @@ pub mod admin;
 pub mod error;
 pub mod ipc;
 pub mod leftovers;
+pub mod record;
 pub mod topics;
 pub mod trust;
 pub mod wait;

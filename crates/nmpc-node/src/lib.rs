@@ -8,6 +8,7 @@ pub mod latency;
 pub mod limits;
 pub mod outputs;
 pub mod pacing;
+pub mod replay;
 pub mod runner;
 pub mod tasks;
 pub mod wire;

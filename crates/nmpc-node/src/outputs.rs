@@ -32,6 +32,7 @@ pub const PREVIOUS_OUTPUTS: &[&str] = &[
     "eta.png",
     "latency.png",
     "faults.png",
+    nmpc_msgs::record::RECORD_FILE,
 ];
 
 /// Creates the output directory.

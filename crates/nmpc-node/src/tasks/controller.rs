@@ -17,6 +17,7 @@ use nmpc_core::seqs::{Accept, SeqTracker};
 
 /// The controller's per-tick work, a pure function of its state, the estimate, the plant's
 /// `Start`, the newest measurement (a restart's resume) and the clock.
+#[derive(Clone)]
 pub struct ControllerTask<'s> {
     scenario: &'s Scenario,
     stage: ControllerStage<JOINTS, TwoLinkArm>,
