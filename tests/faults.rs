@@ -350,7 +350,9 @@ fn controller_corrupt_in_realtime_is_never_integrated() {
 
 #[test]
 fn plant_corrupt_measurement_is_rejected_and_predicted_over() {
-    let r = run_plan("plant-corrupt");
+    // Lockstep: who detects first is exact (in realtime a deadline miss of the host's at the
+    // same tick is the plant's finding, and it wins the tick).
+    let r = run_plan_lockstep("plant-corrupt");
     assert_recovered(&r, "plant-corrupt");
     let fault = r.fault();
     assert_eq!(r.u(fault, "observer_predicted_ticks"), 5, "{fault}");

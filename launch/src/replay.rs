@@ -62,6 +62,12 @@ pub fn run(args: &ReplayArgs) -> ExitCode {
             }
         }
     };
+    let mb = std::fs::metadata(&rec.path).map_or(0, |m| m.len()) / 1_000_000;
+    tracing::info!(
+        "replaying {} ({mb} MB, {} ticks): the observer, the controller and the plant, one pass each",
+        rec.path.display(),
+        rec.scenario.ticks
+    );
     let report = match replay::replay(&rec, &scenario) {
         Ok(r) => r,
         Err(e) => {

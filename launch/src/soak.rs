@@ -52,6 +52,11 @@ pub struct SoakArgs {
     /// Run id (names the iceoryx2 prefix); default: a unique one.
     #[arg(long)]
     pub run_id: Option<String>,
+    /// The flight recorder: the last S seconds of messages, kept in memory (about 10 MB per
+    /// second) and written out as `flight-NN-REASON.nmpcrec` when an interval breaks the
+    /// bounds (the first 8 times) and at the end (0: none).
+    #[arg(long, value_name = "S", default_value_t = 5.0, value_parser = nmpc_node::parse_flight_recorder_s)]
+    pub flight_recorder_s: f64,
 }
 
 /// Parses `8h`, `10m`, `45s`, `250ms`, `1.5h` or a bare number of seconds.
@@ -283,6 +288,8 @@ fn soak(args: &SoakArgs) -> Result<u8> {
         monitor_extra: vec![
             "--soak-interval-s".into(),
             args.interval.as_secs_f64().to_string(),
+            "--flight-recorder-s".into(),
+            args.flight_recorder_s.to_string(),
         ],
         plant_extra: Vec::new(),
         faults: scenario

@@ -110,9 +110,14 @@ pub struct Cli {
     #[arg(long)]
     pub no_plots: bool,
     /// Do not write the run record (`record.nmpcrec`: every message received, for `launch
-    /// replay`). Soak mode never writes one.
+    /// replay`), nor, in soak mode, the flight recorder's dumps.
     #[arg(long)]
     pub no_record: bool,
+    /// Soak mode: the flight recorder keeps the last S seconds of messages (about 10 MB per
+    /// second at 10 kHz, in memory) and writes them out as `flight-NN-REASON.nmpcrec` when an
+    /// interval breaks the bounds (the first 8 times) and at the end of the run (0: none).
+    #[arg(long, value_name = "S", default_value_t = 5.0, value_parser = nmpc_node::parse_flight_recorder_s)]
+    pub flight_recorder_s: f64,
     /// How long to wait for the plant's start, ms (0: for ever). Then the run ends as
     /// `no_start`.
     #[arg(long, default_value_t = 60_000)]
@@ -669,18 +674,21 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
     // a signal before the first poll is reported too instead of killing the process.
     let mut termination_requested = sleep(&node, Duration::ZERO);
     let subs = Subs::create(&node, run)?;
-    let mut rec = if cli.no_record || cli.soak_interval_s.is_some() {
-        RunRecord::off()
-    } else {
-        RunRecord::create(
-            &cli.out,
-            run,
-            scenario,
-            cli.node.faults.as_deref(),
-            cli.node.restarted,
-            now_ns(),
-        )?
-    };
+    let mut rec =
+        if cli.no_record || (cli.soak_interval_s.is_some() && cli.flight_recorder_s == 0.0) {
+            RunRecord::off()
+        } else if cli.soak_interval_s.is_some() {
+            RunRecord::flight(&cli.out, run, scenario, cli.flight_recorder_s, now_ns())?
+        } else {
+            RunRecord::create(
+                &cli.out,
+                run,
+                scenario,
+                cli.node.faults.as_deref(),
+                cli.node.restarted,
+                now_ns(),
+            )?
+        };
     let poll = Duration::from_micros(cli.poll_us);
     info!(run = run.as_str(), out = %cli.out.display(), "monitor ready, waiting for the start");
 
@@ -776,8 +784,15 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
     let mut drain_deadline: Option<u64> = termination_requested.then(|| now_ns() + drain_ns);
     let mut ended_at_ns = None;
     let mut next_gone_check = 0u64;
+    let mut out_of_bounds = 0;
     let end = loop {
         drain_all(&subs, &mut session, &mut ctl, &mut rec)?;
+        if let Some(n) = session.soak.as_ref().map(Soak::out_of_bounds) {
+            if n > out_of_bounds {
+                out_of_bounds = n;
+                rec.dump("bounds", false, now_ns());
+            }
+        }
         let now = now_ns();
         if let Some((end, n)) = ctl.end {
             ended_at_ns.get_or_insert(now);
@@ -844,7 +859,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
     let log = SupervisorLog::read(&cli.out);
     let supervisor_lines = std::fs::read_to_string(cli.out.join(nmpc_core::faults::SUPERVISOR_LOG))
         .unwrap_or_default();
-    let record = rec.finish(&supervisor_lines, now_ns());
+    let record = rec.finish(&supervisor_lines, end.name(), now_ns());
     if let Some(RecordSummary { error: Some(e), .. }) = &record {
         warn!("the run record is incomplete: {e}");
     }

@@ -366,6 +366,8 @@ pub struct Soak {
     line: Vec<u8>,
     written: u64,
     closed_early: u64,
+    /// Intervals closed with a bound broken (inside the bounds window).
+    out_of_bounds: u64,
     error: Option<String>,
 }
 
@@ -415,6 +417,7 @@ impl Soak {
             line: Vec::with_capacity(1024),
             written: 0,
             closed_early: 0,
+            out_of_bounds: 0,
             error: None,
         })
     }
@@ -502,6 +505,12 @@ impl Soak {
         self.close_current(false);
     }
 
+    /// Intervals closed so far with a bound broken (a flight recorder writes out on each new
+    /// one).
+    pub fn out_of_bounds(&self) -> u64 {
+        self.out_of_bounds
+    }
+
     /// Ends the run after `completed` ticks, of which the assembler settled `settled` (its
     /// next tick): counts the lost tail and writes every interval left with ticks below
     /// `completed` (the last one partial).
@@ -520,6 +529,7 @@ impl Soak {
     /// Writes the current interval, makes the next one current and opens the one after.
     fn close_current(&mut self, early: bool) {
         let cur = self.cur;
+        self.out_of_bounds += u64::from(!self.buckets[cur].bounds_ok);
         if self.error.is_none() {
             match self.write(cur, early) {
                 Ok(()) => {

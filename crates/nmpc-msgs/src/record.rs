@@ -3,7 +3,7 @@
 //! (`docs/record-format.md` gives it byte by byte).
 //!
 //! A file is one or more **segments**, one per monitor instance (a respawned monitor appends
-//! its own). A segment is a header (magic, format version, the ABI version, the instance, the
+//! its own). A segment is a header (magic, format version, the ABI version, flags (a respawned monitor, a flight dump), the
 //! run id, the scenario and the fault plan as TOML) and then **entries**, each
 //! `kind u8, 0 u8, 0 u16, length u32, received_ns u64, payload, crc32 u32` (little endian; the
 //! CRC-32/IEEE covers the 16 bytes before the payload and the payload). A message's payload is
@@ -151,13 +151,39 @@ pub fn crc32(crc: u32, bytes: &[u8]) -> u32 {
     !c
 }
 
+/// One entry's bytes (head, payload, CRC) into `out` (cleared first).
+fn encode_entry(kind: EntryKind, received_ns: u64, payload: &[u8], out: &mut Vec<u8>) {
+    out.clear();
+    out.push(kind as u8);
+    out.extend_from_slice(&[0, 0, 0]);
+    out.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+    out.extend_from_slice(&received_ns.to_le_bytes());
+    out.extend_from_slice(payload);
+    let crc = crc32(0, out);
+    out.extend_from_slice(&crc.to_le_bytes());
+}
+
+/// The bytes of an `End` entry closing a segment of `entries` entries (what a flight
+/// recorder appends to the entries it kept when it writes them out).
+pub fn end_entry(entries: u64, now_ns: u64) -> Vec<u8> {
+    let mut out = Vec::with_capacity(28);
+    encode_entry(EntryKind::End, now_ns, &entries.to_le_bytes(), &mut out);
+    out
+}
+
+/// [`SegmentHeader::flags`]: the segment is a respawned monitor's.
+pub const FLAG_RESTARTED: u32 = 1;
+/// [`SegmentHeader::flags`]: the segment is a flight recorder's dump (the last seconds of a
+/// soak, not from tick 0).
+pub const FLAG_FLIGHT: u32 = 2;
+
 /// What a segment says about its run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SegmentHeader {
     /// The ABI version of its messages.
     pub abi_version: u32,
-    /// 0 for the run's first monitor, n for its n-th respawn.
-    pub instance: u32,
+    /// [`FLAG_RESTARTED`], [`FLAG_FLIGHT`].
+    pub flags: u32,
     /// When the segment was begun, CLOCK_MONOTONIC ns.
     pub created_ns: u64,
     /// The run's duration, s (the scenario's ticks times its period).
@@ -189,7 +215,7 @@ impl<W: Write> RecordWriter<W> {
         h.extend_from_slice(&MAGIC);
         h.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
         h.extend_from_slice(&header.abi_version.to_le_bytes());
-        h.extend_from_slice(&header.instance.to_le_bytes());
+        h.extend_from_slice(&header.flags.to_le_bytes());
         h.extend_from_slice(&header.created_ns.to_le_bytes());
         h.extend_from_slice(&header.duration_s.to_bits().to_le_bytes());
         for s in [
@@ -215,15 +241,7 @@ impl<W: Write> RecordWriter<W> {
     /// One entry, written with one `write_all` (so that a buffered writer flushes only whole
     /// entries: a killed monitor's segment ends at an entry boundary).
     fn entry(&mut self, kind: EntryKind, received_ns: u64, payload: &[u8]) -> io::Result<()> {
-        self.scratch.clear();
-        self.scratch.push(kind as u8);
-        self.scratch.extend_from_slice(&[0, 0, 0]);
-        self.scratch
-            .extend_from_slice(&(payload.len() as u32).to_le_bytes());
-        self.scratch.extend_from_slice(&received_ns.to_le_bytes());
-        self.scratch.extend_from_slice(payload);
-        let crc = crc32(0, &self.scratch);
-        self.scratch.extend_from_slice(&crc.to_le_bytes());
+        encode_entry(kind, received_ns, payload, &mut self.scratch);
         self.out.write_all(&self.scratch)?;
         self.entries += 1;
         self.bytes += self.scratch.len() as u64;
@@ -278,6 +296,11 @@ impl<W: Write> RecordWriter<W> {
     /// Bytes written so far in this segment.
     pub fn bytes(&self) -> u64 {
         self.bytes
+    }
+
+    /// The output.
+    pub fn get_mut(&mut self) -> &mut W {
+        &mut self.out
     }
 
     /// Flushes what is buffered (whole entries), without ending the segment.
@@ -476,7 +499,7 @@ impl<R: Read> RecordReader<R> {
             });
         }
         let abi = self.u32_field(&mut all)?;
-        let instance = self.u32_field(&mut all)?;
+        let flags = self.u32_field(&mut all)?;
         self.take(8, "a segment header")?;
         all.extend_from_slice(&self.buf);
         let created_ns = u64::from_le_bytes(self.buf[..8].try_into().expect("8 bytes"));
@@ -529,7 +552,7 @@ impl<R: Read> RecordReader<R> {
         let mut t = texts.into_iter();
         Ok(SegmentHeader {
             abi_version: abi,
-            instance,
+            flags,
             created_ns,
             duration_s,
             run_id: t.next().unwrap_or_default(),
@@ -683,10 +706,10 @@ mod tests {
     use super::*;
     use crate::abi::{ControlCommand, Header, JointVec, TimingMode};
 
-    fn header(instance: u32) -> SegmentHeader {
+    fn header(flags: u32) -> SegmentHeader {
         SegmentHeader {
             abi_version: ABI_VERSION,
-            instance,
+            flags,
             created_ns: 42,
             duration_s: 0.5,
             run_id: "r1".into(),
@@ -778,6 +801,18 @@ mod tests {
             .expect("cut short");
         assert_eq!(e[cut + 1], Entry::Segment(header(1)));
         assert_eq!(e.last(), Some(&Entry::End(0)));
+    }
+
+    #[test]
+    fn a_segment_closed_by_end_entry_reads_like_one_the_writer_ended() {
+        let mut w = RecordWriter::begin(Vec::new(), &header(FLAG_FLIGHT)).unwrap();
+        w.truth(&Truth::default(), 1).unwrap();
+        let mut bytes = std::mem::take(w.get_mut());
+        bytes.extend_from_slice(&end_entry(1, 2));
+        let e = read_all(&bytes).unwrap();
+        assert_eq!(e.len(), 3);
+        assert!(matches!(&e[0], Entry::Segment(h) if h.flags == FLAG_FLIGHT));
+        assert_eq!(e[2], Entry::End(1));
     }
 
     #[test]

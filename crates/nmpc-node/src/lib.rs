@@ -25,6 +25,15 @@ use nmpc_rt::{RtConfig, RtReport};
 /// The project's exit codes (their one home is [`nmpc_core::exit`]).
 pub use nmpc_core::exit::{EXIT_FAILED, EXIT_IO, EXIT_OK, EXIT_UNCHECKED, EXIT_USAGE};
 
+/// `--flight-recorder-s` (the monitor's, `launch soak`'s): 0 (off) or a finite number of
+/// seconds up to an hour.
+pub fn parse_flight_recorder_s(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && (0.0..=3600.0).contains(&v) => Ok(v),
+        _ => Err(format!("{s:?}: give seconds from 0 (off) to 3600")),
+    }
+}
+
 /// `--mode realtime|lockstep` for clap: parses a [`TimingMode`] by its name (and lists both in
 /// `--help`).
 #[derive(Debug, Clone, Copy, Default)]

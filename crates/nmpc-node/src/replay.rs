@@ -27,7 +27,9 @@ use std::path::{Path, PathBuf};
 
 use nmpc_core::faults::{read_supervisor_log, FaultPlan, Process, SupervisorEventKind, TickFaults};
 use nmpc_core::{Scenario, ScenarioError};
-use nmpc_msgs::record::{Entry, RecordError, RecordReader, SegmentHeader, RECORD_FILE};
+use nmpc_msgs::record::{
+    Entry, RecordError, RecordReader, SegmentHeader, FLAG_FLIGHT, RECORD_FILE,
+};
 use nmpc_msgs::{
     Command, CommandStatus, Control, ControlCommand, Estimate, EstimateStatus, HoldReason,
     JointVec, Measurement, Truth, MAX_JOINTS,
@@ -207,6 +209,13 @@ pub fn open(dir_or_file: &Path) -> Result<Recorded, ReplayError> {
 /// first difference says where the change shows).
 pub fn replay(rec: &Recorded, scenario: &Scenario) -> Result<ReplayReport, ReplayError> {
     let mut report = ReplayReport::default();
+    if rec.header.flags & FLAG_FLIGHT != 0 {
+        report.segments = 1;
+        report.incomplete.push(
+            "a flight recorder's dump (a soak's last seconds): it begins mid-run, and the tasks' state before it is not in it; nothing replayed".into(),
+        );
+        return Ok(report);
+    }
     let err = |source| ReplayError::Record {
         path: rec.path.clone(),
         source,
@@ -859,7 +868,7 @@ mod tests {
             .unwrap();
         let header = SegmentHeader {
             abi_version: ABI_VERSION,
-            instance: 0,
+            flags: 0,
             created_ns: 0,
             duration_s: s.duration_s(),
             run_id: "t".into(),
