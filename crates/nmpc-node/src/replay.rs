@@ -9,7 +9,11 @@
 //!   it received it (its command says so), and the plant's recorded `Start`; a `Resumed`
 //!   command starts a new, restarted task, resumed from the newest measurement it could have
 //!   read (the record's measurement published last before the controller took its first
-//!   estimate; the next ones are tried when that one does not give the recorded command).
+//!   estimate; the next ones are tried when that one does not give the recorded command). A
+//!   respawned controller gets the `Start` only when iceoryx2 hands it the control topic's
+//!   history, some ticks later, and judges no estimate stale before: the replay gives it the
+//!   `Start` from its first command that only reproduces with it (a stale rejection; any
+//!   earlier tick gives the same outputs).
 //! - The **plant** ([`PlantTask`]) runs every tick the record's truths name: the command it
 //!   applied or judged (the recorded command `k`) or, when its truth says so, none (missing or
 //!   skipped), with the recorded timing.
@@ -126,6 +130,31 @@ impl ReplayReport {
     /// True when every output compared was identical and every task was replayed to the end.
     pub fn identical(&self) -> bool {
         self.difference.is_none() && self.incomplete.is_empty()
+    }
+
+    /// Compares a replayed step of tick `k` with the output the record holds for it
+    /// (`diff`: its first differing field); a step that published nothing differs.
+    fn judge<T: Copy>(
+        &mut self,
+        k: u64,
+        topic: usize,
+        step: &Step<T>,
+        diff: impl FnOnce(&T) -> Option<Difference>,
+    ) {
+        self.compared[topic] += 1;
+        let d = match output(step) {
+            Some(out) => diff(&out),
+            None => Some(Difference {
+                tick: k,
+                topic: TOPICS[topic],
+                field: format!("(the {})", TOPICS[topic]),
+                recorded: "published".into(),
+                replayed: step_name(step).into(),
+            }),
+        };
+        if let Some(d) = d {
+            self.differ(d);
+        }
     }
 
     fn differ(&mut self, d: Difference) {
@@ -407,21 +436,7 @@ fn observer_pass(
             Some(m) if m.header.seq == k => {
                 pending.pop_front();
                 let step = task.step(&m, e.measurement_received_ns, &mut clock);
-                report.compared[EST] += 1;
-                match output(&step) {
-                    Some(out) => {
-                        if let Some(d) = diff_estimate(&e, &out) {
-                            report.differ(d);
-                        }
-                    }
-                    None => report.differ(Difference {
-                        tick: k,
-                        topic: TOPICS[EST],
-                        field: "(the estimate)".into(),
-                        recorded: "published".into(),
-                        replayed: step_name(&step).into(),
-                    }),
-                }
+                report.judge(k, EST, &step, |out| diff_estimate(&e, out));
             }
             _ => {
                 report.incomplete.push(format!(
@@ -572,21 +587,7 @@ fn controller_pass(
         } else {
             run(&mut task, with_start, None)
         };
-        report.compared[CMD] += 1;
-        match output(&step) {
-            Some(out) => {
-                if let Some(d) = diff_command(&c, &out) {
-                    report.differ(d);
-                }
-            }
-            None => report.differ(Difference {
-                tick: k,
-                topic: TOPICS[CMD],
-                field: "(the command)".into(),
-                recorded: "published".into(),
-                replayed: step_name(&step).into(),
-            }),
-        }
+        report.judge(k, CMD, &step, |out| diff_command(&c, out));
     }
     Ok(())
 }
