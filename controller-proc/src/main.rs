@@ -42,5 +42,8 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    nmpc_node::runner::run_follower(&args.node, ControllerTask::new)
+    let mode = args.node.mode;
+    nmpc_node::runner::run_follower(&args.node, |s, faults, restarted| {
+        ControllerTask::new(s, faults, restarted).with_mode(mode)
+    })
 }

@@ -9,11 +9,9 @@
 //!   it received it (its command says so), and the plant's recorded `Start`; a `Resumed`
 //!   command starts a new, restarted task, resumed from the newest measurement it could have
 //!   read (the record's measurement published last before the controller took its first
-//!   estimate; the next ones are tried when that one does not give the recorded command). A
-//!   respawned controller gets the `Start` only when iceoryx2 hands it the control topic's
-//!   history, some ticks later, and judges no estimate stale before: the replay gives it the
-//!   `Start` from its first command that only reproduces with it (a stale rejection; any
-//!   earlier tick gives the same outputs).
+//!   estimate; the next ones are tried when that one does not give the recorded command).
+//!   The tasks know the run's mode from its recorded `Start`, as the process knows it from
+//!   `--mode`.
 //! - The **plant** ([`PlantTask`]) runs every tick the record's truths name: the command it
 //!   applied or judged (the recorded command `k`) or, when its truth says so, none (missing or
 //!   skipped), with the recorded timing.
@@ -36,7 +34,7 @@ use nmpc_msgs::record::{
 };
 use nmpc_msgs::{
     Command, CommandStatus, Control, ControlCommand, Estimate, EstimateStatus, HoldReason,
-    JointVec, Measurement, Truth, MAX_JOINTS,
+    JointVec, Measurement, TimingMode, Truth, MAX_JOINTS,
 };
 
 use crate::tasks::plant::CommandIn;
@@ -503,12 +501,16 @@ fn controller_pass(
     report: &mut ReplayReport,
 ) -> Result<(), RecordError> {
     let faults = rec.plan.tick_faults(Process::Controller);
-    let mut task = ControllerTask::new(s, faults.clone(), false);
     let mut la = Lookahead::new(rec)?;
+    // The run's mode, from its recorded `Start` (a controller process knows it from `--mode`).
+    la.fill(|q| q.start.is_some() || q.held() > 0)?;
+    let mode = la
+        .start
+        .and_then(|c| c.mode().ok())
+        .unwrap_or(TimingMode::Realtime);
+    let mut task = ControllerTask::new(s, faults.clone(), false).with_mode(mode);
     // The newest measurements (a restarted controller's resume reads one of them).
     let mut recent: VecDeque<Measurement> = VecDeque::with_capacity(64);
-    // Whether the current incarnation has the plant's `Start`.
-    let mut has_start = true;
     loop {
         la.fill(|q| !q.cmd.is_empty())?;
         let Some(c) = la.cmd.pop_front() else { break };
@@ -523,11 +525,8 @@ fn controller_pass(
         }
         la.truth.clear();
         if c.status() == CommandStatus::Resumed {
-            task = ControllerTask::new(s, faults.clone(), true);
+            task = ControllerTask::new(s, faults.clone(), true).with_mode(mode);
             report.incarnations += 1;
-            // A respawned controller has the plant's `Start` only once iceoryx2 delivers it
-            // the control topic's history (when the plant next updates its connections).
-            has_start = false;
             while la.est.front().is_some_and(|e| e.header.seq < k) {
                 la.est.pop_front();
             }
@@ -536,8 +535,7 @@ fn controller_pass(
                 la.est.pop_front();
                 let received = e.header.publish_time_ns;
                 let mut clock = ModelClock { now_ns: received };
-                let start = la.start.filter(|_| has_start);
-                let step = task.step(&e, received, start.as_ref(), None, &mut clock);
+                let step = task.step(&e, received, la.start.as_ref(), None, &mut clock);
                 if output(&step).is_some() {
                     report.unverified[CMD] += 1;
                 }
@@ -551,41 +549,21 @@ fn controller_pass(
         };
         la.est.pop_front();
         let received = c.estimate_received_ns;
-        let run = |t: &mut ControllerTask<'_>, with_start: bool, latest: Option<&Measurement>| {
+        let start = la.start;
+        let run = |t: &mut ControllerTask<'_>, latest: Option<&Measurement>| {
             let mut clock = ModelClock { now_ns: received };
-            let start = la.start.filter(|_| with_start);
             t.step(&e, received, start.as_ref(), latest, &mut clock)
         };
-        let reproduces =
-            |t: &ControllerTask<'_>, with_start: bool, latest: Option<&Measurement>| {
-                let mut trial = t.clone();
-                output(&run(&mut trial, with_start, latest))
-                    .is_some_and(|out| diff_command(&c, &out).is_none())
-            };
-        let candidates = if task.wants_applied() {
-            resume_candidates(&recent, received)
-        } else {
-            Vec::new()
-        };
-        // A respawned controller gets the `Start` at some tick after its respawn; before,
-        // it judges no estimate stale. Only a stale rejection shows which, so the replay
-        // takes it as there from the first command that reproduces only with it (any
-        // earlier tick gives the same outputs).
-        let mut with_start = has_start;
-        if !with_start
-            && !(0..candidates.len().max(1)).any(|i| reproduces(&task, false, candidates.get(i)))
-            && (0..candidates.len().max(1)).any(|i| reproduces(&task, true, candidates.get(i)))
-        {
-            with_start = true;
-            has_start = true;
-        }
         let step = if task.wants_applied() {
-            let chosen = candidates
-                .iter()
-                .find(|m| reproduces(&task, with_start, Some(m)));
-            run(&mut task, with_start, chosen.or(candidates.first()))
+            let candidates = resume_candidates(&recent, received);
+            let chosen = candidates.iter().find(|m| {
+                let mut trial = task.clone();
+                output(&run(&mut trial, Some(m)))
+                    .is_some_and(|out| diff_command(&c, &out).is_none())
+            });
+            run(&mut task, chosen.or(candidates.first()))
         } else {
-            run(&mut task, with_start, None)
+            run(&mut task, None)
         };
         report.judge(k, CMD, &step, |out| diff_command(&c, out));
     }

@@ -192,7 +192,8 @@ pub fn run_chain(
     let observer_faults = plan.tick_faults(Process::Observer);
     let controller_faults = plan.tick_faults(Process::Controller);
     let mut observer = ObserverTask::new(scenario, observer_faults.clone(), false);
-    let mut controller = ControllerTask::new(scenario, controller_faults.clone(), false);
+    let mut controller = ControllerTask::new(scenario, controller_faults.clone(), false)
+        .with_mode(TimingMode::Realtime);
     let start = Control::start(0, TimingMode::Realtime, 0, period, scenario.ticks);
     let mut lives = Lives {
         life: [Life::Up; 4],
@@ -317,6 +318,7 @@ pub fn run_chain(
                         Process::Controller => {
                             controller =
                                 ControllerTask::new(scenario, controller_faults.clone(), true)
+                                    .with_mode(TimingMode::Realtime)
                         }
                         _ => {}
                     }

@@ -36,6 +36,9 @@ pub struct ControllerTask<'s> {
     /// Ticks whose estimator update was frozen because the plant had not applied the
     /// previous command.
     pub frozen: u64,
+    /// The run's timing mode when known from the start ([`ControllerTask::with_mode`]);
+    /// else the plant's `Start` says it.
+    mode: Option<TimingMode>,
 }
 
 impl<'s> ControllerTask<'s> {
@@ -50,7 +53,17 @@ impl<'s> ControllerTask<'s> {
             rejected: [0; 2],
             resumed_from: None,
             frozen: 0,
+            mode: None,
         }
+    }
+
+    /// The task of a run whose timing mode is known from the start (the process's `--mode`):
+    /// a stale estimate is judged by it and the scenario's period from the first estimate
+    /// on, also before the plant's `Start` reaches the controller (a respawned one gets it
+    /// only when iceoryx2 hands it the control topic's history, some ticks later).
+    pub fn with_mode(mut self, mode: TimingMode) -> Self {
+        self.mode = Some(mode);
+        self
     }
 
     /// A warm-up round: the controller's update on a copy of its stage (its state does not
@@ -135,11 +148,14 @@ impl<'s> ControllerTask<'s> {
                 return reject(CommandStatus::InvalidEstimate);
             }
         };
-        let realtime = start.is_some_and(|c| c.mode() == Ok(TimingMode::Realtime));
+        let realtime = match self.mode {
+            Some(m) => m == TimingMode::Realtime,
+            None => start.is_some_and(|c| c.mode() == Ok(TimingMode::Realtime)),
+        };
         if realtime && e.measurement_published_ns != 0 {
             // The age of the estimate's input: since the plant published measurement k (not
             // since t0 + k h, which a plant catching up after a late wake-up is behind too).
-            let period = start.map_or(0, |c| c.period_ns);
+            let period = start.map_or_else(|| wire::period_ns(self.scenario.h), |c| c.period_ns);
             let limit = u64::from(self.scenario.safety.stale_estimate_ticks).saturating_mul(period);
             if received_ns.saturating_sub(e.measurement_published_ns) > limit {
                 self.rejected[0] += 1;
@@ -344,6 +360,31 @@ mod tests {
             c.step(&e3, 0, None, None, &mut fake_clock()),
             Step::Publish { missed: 1, .. }
         ));
+    }
+
+    #[test]
+    fn a_controller_that_knows_its_mode_judges_staleness_before_the_start_reaches_it() {
+        let s = Scenario::load("paper-disturbance-integral").unwrap();
+        let stale = u64::from(s.safety.stale_estimate_ticks);
+        let mut e = applied(wire::estimate(5, 500_000, &x(0.0), 0, 0));
+        e.measurement_published_ns = 1_000_000;
+        let late = 1_000_000 + stale * 100_000 + 1;
+        let status =
+            |c: &mut ControllerTask<'_>| match c.step(&e, late, None, None, &mut fake_clock()) {
+                Step::Publish { output, .. } => output.status(),
+                other => panic!("{other:?}"),
+            };
+        // A respawned controller before the plant's `Start` reached it: with its mode known
+        // (the process's `--mode`) it rejects the stale estimate as any other tick would...
+        let mut known =
+            ControllerTask::new(&s, TickFaults::none(), true).with_mode(TimingMode::Realtime);
+        assert_eq!(status(&mut known), CommandStatus::StaleEstimate);
+        // ...and in lockstep it never does; without a mode or a `Start` it cannot tell.
+        let mut lock =
+            ControllerTask::new(&s, TickFaults::none(), true).with_mode(TimingMode::Lockstep);
+        assert_ne!(status(&mut lock), CommandStatus::StaleEstimate);
+        let mut blind = ControllerTask::new(&s, TickFaults::none(), true);
+        assert_ne!(status(&mut blind), CommandStatus::StaleEstimate);
     }
 
     #[test]
