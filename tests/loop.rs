@@ -409,6 +409,10 @@ fn a_record_is_refused_when_corrupted_or_of_another_abi_and_a_changed_gain_is_co
     assert_eq!(cmp["replay_first_difference"]["tick"], 0, "{cmp:#}");
     assert_eq!(cmp["trajectory_first_difference_tick"], 0, "{cmp:#}");
     assert!(cmp["what_if"]["status"].is_string(), "{cmp:#}");
+    assert!(
+        cmp["what_if"]["safe_state_ticks"].is_u64() && cmp["original_safe_state_ticks"].is_u64(),
+        "{cmp:#}"
+    );
     assert!(whatif.join("trajectory.csv").exists() && whatif.join("report.json").exists());
     // The original still replays identical, and its JSON says so.
     assert_replays_identical(dir.path());

@@ -11,7 +11,7 @@ use nmpc_core::report::RunReport;
 use nmpc_core::sim::{simulate_fates, Fate};
 use nmpc_core::{Row, Scenario, JOINTS};
 use nmpc_msgs::record::{Entry, RecordReader};
-use nmpc_msgs::{HoldReason, Truth};
+use nmpc_msgs::{HoldReason, PlantState, Truth};
 use nmpc_node::outputs::{write_report, Trajectory};
 use nmpc_node::replay::{self, Recorded, ReplayReport, TOPICS};
 use nmpc_node::{EXIT_FAILED, EXIT_IO, EXIT_OK, EXIT_USAGE};
@@ -173,12 +173,14 @@ fn print_report(r: &ReplayReport, what_if: bool) {
 
 /// What became of each command in the recorded run, from its truths: applied, late (the
 /// controller computed it, the plant held), rejected (the controller rejected its estimate),
-/// or a skipped tick. Ticks without a truth count as applied (the record says nothing).
-fn recorded_fates(rec: &Recorded) -> Result<Vec<Fate>> {
+/// or a skipped tick (ticks without a truth count as applied: the record says nothing); and
+/// the ticks its plant spent in the safe state.
+fn recorded_fates(rec: &Recorded) -> Result<(Vec<Fate>, u64)> {
     let f = std::fs::File::open(&rec.path)
         .with_context(|| format!("opening {}", rec.path.display()))?;
     let mut fates = vec![Fate::Applied; rec.scenario.ticks as usize];
     let mut rejected = vec![false; rec.scenario.ticks as usize];
+    let mut safe = 0u64;
     for e in RecordReader::new(std::io::BufReader::new(f)) {
         match e.with_context(|| format!("reading {}", rec.path.display()))? {
             Entry::Command(c, _) if c.header.is_run_tick() => {
@@ -187,6 +189,7 @@ fn recorded_fates(rec: &Recorded) -> Result<Vec<Fate>> {
                 }
             }
             Entry::Truth(t, _) if t.header.is_run_tick() => {
+                safe += u64::from(PlantState::from_u32(t.plant_state) == PlantState::Safe);
                 if let Some(f) = fates.get_mut(t.header.seq as usize) {
                     *f = fate_of(&t, rejected.get(t.header.seq as usize) == Some(&true));
                 }
@@ -194,7 +197,7 @@ fn recorded_fates(rec: &Recorded) -> Result<Vec<Fate>> {
             _ => {}
         }
     }
-    Ok(fates)
+    Ok((fates, safe))
 }
 
 fn fate_of(t: &Truth, rejected: bool) -> Fate {
@@ -225,7 +228,7 @@ fn what_if(
 ) -> Result<()> {
     nmpc_node::outputs::create_writable_dir(out)?;
     nmpc_node::outputs::clear_previous(out)?;
-    let fates = recorded_fates(rec)?;
+    let (fates, original_safe) = recorded_fates(rec)?;
     let late = fates.iter().filter(|f| **f != Fate::Applied).count();
     let mut csv = Trajectory::create(out)?;
     let mut assessor = Assessor::<JOINTS>::new(scenario.bounds);
@@ -290,6 +293,7 @@ fn what_if(
             "recorded": d.recorded, "replayed": d.replayed,
         })),
         "trajectory_first_difference_tick": first_row_difference,
+        "original_safe_state_ticks": original_safe,
         "original": original_assessment.as_ref().map(|a| json!({
             "status": a.status.name(),
             "tracking_error_max_rad": a.tracking_max_rad,
@@ -303,6 +307,7 @@ fn what_if(
             "tracking_error_rms_rad": assessment.tracking_rms_rad,
             "observer_angle_error_max_rad": assessment.observer_angle_max_rad,
             "violating_ticks": assessment.violation_ticks.tracking + assessment.violation_ticks.observer_angle + assessment.violation_ticks.observer_velocity,
+            "safe_state_ticks": outcome.safe_ticks,
             "diverged_at_tick": outcome.diverged_at,
         },
     });

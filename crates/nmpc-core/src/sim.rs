@@ -13,6 +13,9 @@ pub struct SimOutcome {
     pub ticks: u64,
     /// The first tick whose row diverged, if any (the run stops there).
     pub diverged_at: Option<u64>,
+    /// Ticks the plant spent in its safe state ([`simulate_fates`]; 0 for [`simulate`],
+    /// where every command is applied).
+    pub safe_ticks: u64,
 }
 
 /// Runs the scenario, handing every recorded row to `on_row` in tick order. Stops at the
@@ -44,6 +47,7 @@ pub fn simulate(s: &Scenario, mut on_row: impl FnMut(&Row<JOINTS>)) -> SimOutcom
             return SimOutcome {
                 ticks: k + 1,
                 diverged_at: Some(k),
+                safe_ticks: 0,
             };
         }
         plant.advance(t, &cmd.torque.u);
@@ -52,6 +56,7 @@ pub fn simulate(s: &Scenario, mut on_row: impl FnMut(&Row<JOINTS>)) -> SimOutcom
     SimOutcome {
         ticks: s.ticks,
         diverged_at: None,
+        safe_ticks: 0,
     }
 }
 
@@ -129,6 +134,7 @@ pub fn simulate_fates(
             return SimOutcome {
                 ticks: k + 1,
                 diverged_at: Some(k),
+                safe_ticks: supervisor.safe_ticks,
             };
         }
         plant.advance(t, &applied.u);
@@ -138,6 +144,7 @@ pub fn simulate_fates(
     SimOutcome {
         ticks: s.ticks,
         diverged_at: None,
+        safe_ticks: supervisor.safe_ticks,
     }
 }
 
