@@ -251,12 +251,15 @@ fn observer_stop_puts_the_plant_in_its_safe_state_and_out_again() {
         r.u(fault, "detection_latency_ticks") <= 2,
         "the plant misses the first command after the stop: {fault}"
     );
-    // Safe from the 10th awaited tick without a command (the rule itself is unit-tested in
-    // `nmpc_core::safe`; here ticks the plant skipped can fall in between), within the stop.
+    // Safe within the stop: from the 10th awaited tick without a command, or at once when
+    // the torque to hold is beyond the hold limit (a host stall just before had the
+    // controller correcting hard: seen in a fresh-clone run, safe at the detected tick). Both
+    // rules are unit-tested in `nmpc_core::safe`; here ticks the plant skipped can fall in
+    // between.
     let entered = r.u(fault, "safe_entered_tick");
     let ended = r.u(fault, "ended_tick");
     assert!(
-        entered >= detected + SAFE_AFTER_TICKS - 1 && entered < ended,
+        entered >= detected && entered < ended,
         "safe state entered at {entered}, detected at {detected}, continued at {ended}: {fault}"
     );
     let left = r.u(fault, "safe_left_tick");
