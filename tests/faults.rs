@@ -16,7 +16,9 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-use system_tests::{launch, leftovers, replay, report, require_loop_binaries, run_id};
+use system_tests::{
+    assert_replays_identical, launch, leftovers, replay, report, require_loop_binaries, run_id,
+};
 
 /// The scenario's `safety.safe_after_ticks` (the default).
 const SAFE_AFTER_TICKS: u64 = 10;
@@ -135,21 +137,13 @@ fn run_with(extra: &[&str]) -> FaultRun {
         "{plan}: shared memory left behind by run {id}: {left:?}"
     );
     let report = report(&dir);
-    let (replay, code) = replay(&dir);
     // Every fault run replays bit for bit through the tasks, restarts included; a killed
     // monitor's record has a hole (what it did not receive), which its test checks.
-    if !plan.contains("monitor-kill") {
-        assert_eq!(
-            (replay["identical"].as_bool(), code),
-            (Some(true), Some(0)),
-            "{plan}: the run does not replay identical: {replay:#}"
-        );
-        assert_eq!(
-            replay["ticks"].as_u64(),
-            report["run"]["n_ticks_completed"].as_u64(),
-            "{plan}: {replay:#}"
-        );
-    }
+    let replay = if plan.contains("monitor-kill") {
+        replay(&dir).0
+    } else {
+        assert_replays_identical(&dir)
+    };
     FaultRun {
         out,
         dir,

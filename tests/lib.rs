@@ -87,8 +87,8 @@ pub fn replay(dir: &Path) -> (serde_json::Value, Option<i32>) {
 }
 
 /// Asserts that the run in `dir` replays identical, bit for bit, tick by tick (`launch
-/// replay`), over every tick the run completed.
-pub fn assert_replays_identical(dir: &Path) {
+/// replay`), over every tick the run completed; returns the replay's JSON.
+pub fn assert_replays_identical(dir: &Path) -> serde_json::Value {
     let (v, code) = replay(dir);
     assert_eq!(
         (v["identical"].as_bool(), code),
@@ -103,6 +103,7 @@ pub fn assert_replays_identical(dir: &Path) {
         "the replay covered {} of the run's {completed:?} ticks: {v:#}",
         v["ticks"]
     );
+    v
 }
 
 /// The files of a run left in shared memory (`/dev/shm`, `/tmp/iceoryx2`).

@@ -34,7 +34,7 @@ use nmpc_msgs::record::{
 };
 use nmpc_msgs::{
     Command, CommandStatus, Control, ControlCommand, Estimate, EstimateStatus, HoldReason,
-    JointVec, Measurement, TimingMode, Truth, MAX_JOINTS,
+    JointVec, Measurement, Message, TimingMode, Truth, MAX_JOINTS,
 };
 
 use crate::tasks::plant::CommandIn;
@@ -407,9 +407,7 @@ fn observer_pass(
             // A respawned observer: it seeded from the measurement before this one.
             task = ObserverTask::new(s, faults.clone(), true);
             report.incarnations += 1;
-            while pending.front().is_some_and(|m| m.header.seq + 1 < k) {
-                pending.pop_front();
-            }
+            drop_below(pending, k.saturating_sub(1));
             if let Some(seed) = pending.front().filter(|m| m.header.seq < k).copied() {
                 pending.pop_front();
                 let step = task.step(&seed, e.measurement_received_ns, &mut clock);
@@ -443,7 +441,7 @@ fn observer_pass(
                 break;
             }
         }
-        la.meas.clear_below(k);
+        drop_below(&mut la.meas, k);
         la.truth.clear();
         la.cmd.clear();
     }
@@ -465,16 +463,10 @@ fn observer_pass(
     Ok(())
 }
 
-/// Drops the entries below a seq.
-trait ClearBelow {
-    fn clear_below(&mut self, k: u64);
-}
-
-impl ClearBelow for VecDeque<Measurement> {
-    fn clear_below(&mut self, k: u64) {
-        while self.front().is_some_and(|m| m.header.seq < k) {
-            self.pop_front();
-        }
+/// Drops the messages of `q` (in seq order) whose seq is below `k`.
+fn drop_below<M: Message>(q: &mut VecDeque<M>, k: u64) {
+    while q.front().is_some_and(|m| m.header().seq < k) {
+        q.pop_front();
     }
 }
 
@@ -527,9 +519,7 @@ fn controller_pass(
         if c.status() == CommandStatus::Resumed {
             task = ControllerTask::new(s, faults.clone(), true).with_mode(mode);
             report.incarnations += 1;
-            while la.est.front().is_some_and(|e| e.header.seq < k) {
-                la.est.pop_front();
-            }
+            drop_below(&mut la.est, k);
         } else {
             while let Some(e) = la.est.front().filter(|e| e.header.seq < k).copied() {
                 la.est.pop_front();
@@ -587,12 +577,8 @@ fn plant_pass(rec: &Recorded, s: &Scenario, report: &mut ReplayReport) -> Result
         }
         la.fill(|q| q.reached(MEAS, k) && q.reached(CMD, k))?;
         la.est.clear();
-        while la.meas.front().is_some_and(|m| m.header.seq < k) {
-            la.meas.pop_front();
-        }
-        while la.cmd.front().is_some_and(|c| c.header.seq < k) {
-            la.cmd.pop_front();
-        }
+        drop_below(&mut la.meas, k);
+        drop_below(&mut la.cmd, k);
         let recorded_m = la.meas.front().copied().filter(|m| m.header.seq == k);
         let recorded_c = la.cmd.front().copied().filter(|c| c.header.seq == k);
         let sample = t.header.sample_time_ns;
