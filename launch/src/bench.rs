@@ -192,6 +192,7 @@ fn bench(args: &BenchArgs) -> Result<u8> {
                 plant_extra: vec![],
                 faults: faults.clone(),
                 faults_file: None,
+                kind: "bench",
             };
             let mut cpu: BTreeMap<String, f64> = BTreeMap::new();
             let mut last_sample = std::time::Instant::now();

@@ -20,6 +20,7 @@ mod output;
 mod placement;
 mod replay;
 mod run;
+mod runs;
 mod simulate;
 mod soak;
 mod supervise;

@@ -149,6 +149,7 @@ fn supervise(
         plant_extra: Vec::new(),
         faults: faults.plan,
         faults_file,
+        kind: "run",
     };
     if !spec.faults.faults.is_empty() {
         let f = &spec.faults;
@@ -219,6 +220,8 @@ pub struct LaunchSpec {
     /// Passed to every child as `--faults FILE` (none: the scenario's own plan applies and
     /// each child reads it from the scenario).
     pub faults_file: Option<PathBuf>,
+    /// What starts it, for the run's card (`run`, `soak`, `bench`; [`crate::runs`]).
+    pub kind: &'static str,
 }
 
 /// How a start of the loop ended.
@@ -252,6 +255,16 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
     crate::clean::at_start();
     nmpc_msgs::check_root_dir().context("checking iceoryx2's directory")?;
     let _lock = nmpc_msgs::RunLock::acquire(run).context("taking the run's launcher lock")?;
+    let _card = crate::runs::CardGuard::write(&crate::runs::RunCard {
+        version: crate::runs::CARD_VERSION,
+        run_id: run.as_str().to_string(),
+        kind: spec.kind.to_string(),
+        out_dir: std::path::absolute(dir).unwrap_or_else(|_| dir.clone()),
+        launcher_pid: std::process::id(),
+        scenario: spec.scenario.clone(),
+        mode: mode.to_string(),
+        started_unix_ms: crate::runs::unix_ms(),
+    });
     write_iox2_config(dir, run)?;
     let log = SupervisorLog::create(dir).with_context(|| {
         format!(

@@ -296,6 +296,7 @@ fn soak(args: &SoakArgs) -> Result<u8> {
             .own_fault_plan()
             .map_err(|e| anyhow::anyhow!("{e}"))?,
         faults_file: None,
+        kind: "soak",
     };
     let stress = if args.stress {
         Some(start_stress(args.duration)?)
