@@ -24,6 +24,7 @@ mod runs;
 mod simulate;
 mod soak;
 mod supervise;
+mod top;
 
 /// Exit code for bad arguments or a bad scenario file.
 pub use nmpc_node::EXIT_USAGE;
@@ -58,6 +59,9 @@ enum Command {
     /// every output with the record bit for bit; `--scenario` asks what a changed scenario
     /// would have done under the recorded timing.
     Replay(replay::ReplayArgs),
+    /// A live view of a running run (from any directory; `--once` prints one status): progress,
+    /// latency percentiles and history, misses, errors against their bounds, faults, processes.
+    Top(top::TopArgs),
     /// Remove what dead runs left in /dev/shm and /tmp/iceoryx2 (every run, soak and bench
     /// does it at its start too); `--dry-run` only lists.
     Clean(clean::CleanArgs),
@@ -149,6 +153,7 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench::run(&args),
         Command::Replay(args) => replay::run(&args),
         Command::Clean(args) => clean::run(&args),
+        Command::Top(args) => top::run(&args),
     };
     if nmpc_node::outputs::stdout_failed() {
         // A closed pipe is fine (`launch faults | head`); a full disk or /dev/full is not.

@@ -20,6 +20,7 @@
 pub mod assemble;
 pub mod faults;
 pub mod hgrm;
+pub mod live;
 pub mod monitor;
 pub mod record;
 pub mod report;

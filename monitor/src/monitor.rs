@@ -58,11 +58,13 @@ use tracing::{info, warn};
 use crate::assemble::Assembler;
 use crate::faults::{plot_faults, FaultsReport, Recorder, SupervisorLog, Taps};
 use crate::hgrm;
+use crate::live::{Live, Snapshot};
 use crate::record::{RecordSummary, RunRecord};
 use crate::report::{exit_code, fault_exit_code, samples_section, timing_table, End, RunInfo};
 use crate::soak::{Grid, Soak};
 use crate::timing::{Hist, Timing};
 use nmpc_core::seqs::{Accept, SeqTracker};
+use nmpc_msgs::status::RunPhase;
 
 /// The monitor's command line: the shared [`NodeArgs`] plus its own options.
 #[derive(Parser, Debug, Clone)]
@@ -330,6 +332,8 @@ struct Session<'s> {
     first_floor: u64,
     /// Samples of the warm-up rounds before tick 0 (not ticks of the run: ignored).
     warmup_samples: u64,
+    /// The live status for viewers.
+    live: Live,
 }
 
 impl<'s> Session<'s> {
@@ -340,6 +344,7 @@ impl<'s> Session<'s> {
         cli: &Cli,
         sink: RowSink,
         soak: Option<Soak>,
+        mut live: Live,
     ) -> Self {
         let n = start.n_ticks;
         let records = if plan.faults.is_empty() || soak.is_some() {
@@ -348,6 +353,7 @@ impl<'s> Session<'s> {
             // Preallocated for the whole run (the scenario's count bounds a corrupt start's).
             Recorder::new(n.min(scenario.ticks))
         };
+        live.on_start(start.t0_ns, start.period_ns, n, start.mode);
         Self {
             seqs: std::array::from_fn(|_| SeqTracker::new(n)),
             assembler: Assembler::new(scenario, n),
@@ -360,7 +366,20 @@ impl<'s> Session<'s> {
             first_tick: (!cli.node.restarted).then_some(0),
             first_floor: 0,
             warmup_samples: 0,
+            live,
         }
+    }
+
+    /// Publishes the live status if one is due.
+    fn publish_live(&mut self, phase: RunPhase) {
+        let lost = self.seqs.iter().map(SeqTracker::lost).sum();
+        let snap = Snapshot {
+            phase,
+            timing: Some(&self.timing),
+            misses: self.timing.misses(),
+            lost,
+        };
+        self.live.maybe_publish(now_ns(), &snap);
     }
 
     /// A restarted monitor's first tick `k0`: the accounts begin there.
@@ -411,9 +430,16 @@ impl<'s> Session<'s> {
                 timing,
                 soak,
                 records,
+                live,
                 ..
             } = self;
-            timing.on_measurement_with(m, &mut Taps { soak, records });
+            timing.on_measurement_with(
+                m,
+                &mut Taps {
+                    soak: &mut (soak, live),
+                    records,
+                },
+            );
             records.on_measurement(m);
         }
     }
@@ -431,13 +457,21 @@ impl<'s> Session<'s> {
                 sink,
                 soak,
                 records,
+                live,
                 ..
             } = self;
-            timing.on_estimate_with(e, &mut Taps { soak, records });
+            timing.on_estimate_with(
+                e,
+                &mut Taps {
+                    soak: &mut (&mut *soak, &mut *live),
+                    records,
+                },
+            );
             records.on_estimate(e);
             assembler.push_estimate(e, &mut |k, row| {
                 sink.push(k, row, soak);
                 records.on_row(k, row);
+                live.on_row(row);
             });
         }
     }
@@ -453,9 +487,16 @@ impl<'s> Session<'s> {
                 timing,
                 soak,
                 records,
+                live,
                 ..
             } = self;
-            timing.on_command_with(c, &mut Taps { soak, records });
+            timing.on_command_with(
+                c,
+                &mut Taps {
+                    soak: &mut (soak, live),
+                    records,
+                },
+            );
             records.on_command(c);
         }
     }
@@ -473,16 +514,25 @@ impl<'s> Session<'s> {
                 sink,
                 soak,
                 records,
+                live,
                 ..
             } = self;
-            timing.on_truth_with(t, &mut Taps { soak, records });
+            timing.on_truth_with(
+                t,
+                &mut Taps {
+                    soak: &mut (&mut *soak, &mut *live),
+                    records,
+                },
+            );
             records.on_truth(t);
+            live.on_truth(t);
             if let Some(s) = soak {
                 s.on_truth(t);
             }
             assembler.push_truth(t, &mut |k, row| {
                 sink.push(k, row, soak);
                 records.on_row(k, row);
+                live.on_row(row);
             });
         }
     }
@@ -522,13 +572,18 @@ impl<'s> Session<'s> {
             soak,
             records,
             timing,
+            live,
             ..
         } = self;
         assembler.finish(completed, &mut |k, row| {
             sink.push(k, row, soak);
             records.on_row(k, row);
+            live.on_row(row);
         });
-        timing.finish_with(&mut Taps { soak, records });
+        timing.finish_with(&mut Taps {
+            soak: &mut (&mut *soak, &mut *live),
+            records,
+        });
         for s in &mut self.seqs {
             s.finish(completed);
         }
@@ -690,6 +745,12 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
             )?
         };
     let poll = Duration::from_micros(cli.poll_us);
+    let mut live_bounds = scenario.bounds;
+    if cli.soak_interval_s.is_some() {
+        // A soak checks its bounds to its end, not to the scenario's.
+        live_bounds.window_end_s = f64::INFINITY;
+    }
+    let mut live = Live::new(&node, run, live_bounds, plan.faults.len(), &cli.out);
     info!(run = run.as_str(), out = %cli.out.display(), "monitor ready, waiting for the start");
 
     // 1. The start.
@@ -732,6 +793,15 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
             warn!(timeout_ms = cli.start_timeout_ms, "no start from the plant");
             break Some(End::NoStart);
         }
+        live.maybe_publish(
+            now_ns(),
+            &Snapshot {
+                phase: RunPhase::Waiting,
+                timing: None,
+                misses: 0,
+                lost: 0,
+            },
+        );
         termination_requested = sleep(&node, poll);
     };
     if let Some(end) = no_start_end {
@@ -773,7 +843,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
         // Preallocated, bounded (the scenario's count bounds a corrupt start's).
         rows: PlotRows::new(start.n_ticks.min(scenario.ticks), keep_rows),
     };
-    let mut session = Session::new(scenario, plan, &start, cli, sink, soak);
+    let mut session = Session::new(scenario, plan, &start, cli, sink, soak, live);
     session.first_floor = first_floor;
     let drain_ns = cli.drain_ms * 1_000_000;
     let stall_ns = if cli.stall_timeout_ms == 0 {
@@ -787,6 +857,11 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
     let mut out_of_bounds = 0;
     let end = loop {
         drain_all(&subs, &mut session, &mut ctl, &mut rec)?;
+        session.publish_live(if ctl.end.is_some() {
+            RunPhase::Ending
+        } else {
+            RunPhase::Running
+        });
         if let Some(n) = session.soak.as_ref().map(Soak::out_of_bounds) {
             if n > out_of_bounds {
                 out_of_bounds = n;
@@ -989,7 +1064,8 @@ fn without_start(
         rows: PlotRows::new(0, false),
     };
     let placeholder = Control::start(0, cli.node.mode, 0, 0, 0);
-    let mut session = Session::new(scenario, plan, &placeholder, cli, sink, soak);
+    let live = Live::off(scenario.bounds);
+    let mut session = Session::new(scenario, plan, &placeholder, cli, sink, soak, live);
     session.finish(0);
     session.sink.finish()?;
     let info = RunInfo {

@@ -156,6 +156,21 @@ impl TickValues for () {
     fn value(&mut self, _h: Hist, _k: u64, _ns: u64) {}
 }
 
+impl<T: TickValues + ?Sized> TickValues for &mut T {
+    #[inline]
+    fn value(&mut self, h: Hist, k: u64, ns: u64) {
+        (**self).value(h, k, ns);
+    }
+}
+
+impl<A: TickValues, B: TickValues> TickValues for (A, B) {
+    #[inline]
+    fn value(&mut self, h: Hist, k: u64, ns: u64) {
+        self.0.value(h, k, ns);
+        self.1.value(h, k, ns);
+    }
+}
+
 impl<T: TickValues> TickValues for Option<T> {
     #[inline]
     fn value(&mut self, h: Hist, k: u64, ns: u64) {

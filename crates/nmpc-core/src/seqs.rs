@@ -183,6 +183,11 @@ impl SeqTracker {
         self.expected = Some(expected);
     }
 
+    /// Samples proven lost so far (seqs passed over).
+    pub fn lost(&self) -> u64 {
+        self.missing
+    }
+
     /// The account of this topic (after [`SeqTracker::finish`], `published` is the expected
     /// count; before it, one past the highest seq seen).
     pub fn stats(&self) -> TopicStats {

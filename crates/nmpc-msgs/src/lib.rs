@@ -62,6 +62,7 @@ pub mod error;
 pub mod ipc;
 pub mod leftovers;
 pub mod record;
+pub mod status;
 pub mod topics;
 pub mod trust;
 pub mod wait;

@@ -1,0 +1,740 @@
+//! `launch top [RUN]`: a live view of a running run, from its monitor's status service
+//! (`<run>/status`, [`nmpc_msgs::status`]).
+//!
+//! It attaches as a viewer: a node of its own in the run's prefix that cleans nothing (no
+//! dead-node cleanup at its creation: the launcher's job), one subscriber, nothing else; the
+//! loop's processes do not know it is there, and `q` leaves the run running. `--once`
+//! prints one status as text (or `--json`) for scripts. Memory is fixed: the per-second
+//! history is a ring of [`HISTORY`] seconds, whatever the run's length.
+
+use std::collections::VecDeque;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use nmpc_core::faults::Process;
+use nmpc_msgs::iceoryx2::prelude::*;
+use nmpc_msgs::status::{
+    EventKind, Percentiles, ProcState, RunPhase, Status, StatusSubscriber, NONE,
+};
+use nmpc_msgs::{RunId, Svc};
+use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind};
+use ratatui::layout::{Constraint, Layout, Rect};
+use ratatui::style::{Color, Modifier, Style};
+use ratatui::text::{Line, Span};
+use ratatui::widgets::{Block, Borders, Cell, Gauge, Paragraph, Row, Sparkline, Table};
+use ratatui::Frame;
+use serde_json::json;
+
+use crate::runs::{Found, RunCard};
+
+/// Seconds of per-second history kept for the sparklines.
+pub const HISTORY: usize = 600;
+
+/// `launch top` arguments.
+#[derive(clap::Args, Debug, Clone)]
+pub struct TopArgs {
+    /// The run: its id, or its output directory; default: the one live run of this machine
+    /// (the others are listed). A run of another host (through a tunnel): its id.
+    pub run: Option<String>,
+    /// Print the newest status once (text) and exit, instead of the live view.
+    #[arg(long)]
+    pub once: bool,
+    /// With --once: the status as one JSON object.
+    #[arg(long, requires = "once")]
+    pub json: bool,
+    /// How long to wait for the first status, ms (the monitor publishes ten a second).
+    #[arg(long, default_value_t = 5000)]
+    pub wait_ms: u64,
+    /// List the live runs of this machine and exit.
+    #[arg(long)]
+    pub list: bool,
+}
+
+/// Runs the command: 0 done (or `q`), 1 the run ended before a status came, 2 bad
+/// arguments (no such run, several and none named), 3 an iceoryx2 or terminal failure.
+pub fn run(args: &TopArgs) -> ExitCode {
+    if args.list {
+        return match crate::runs::live() {
+            Ok(cards) => {
+                for c in &cards {
+                    nmpc_node::outln!("{}", card_line(c));
+                }
+                if cards.is_empty() {
+                    eprintln!("no run is live on this machine");
+                }
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::from(nmpc_node::EXIT_IO)
+            }
+        };
+    }
+    let found = match crate::runs::resolve(args.run.as_deref()) {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(crate::EXIT_USAGE);
+        }
+    };
+    match view(args, &found) {
+        Ok(code) => ExitCode::from(code),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(nmpc_node::EXIT_IO)
+        }
+    }
+}
+
+/// One line per live run: id, kind, scenario, mode, output directory.
+pub fn card_line(c: &RunCard) -> String {
+    format!(
+        "{}  {} {} {}  {}",
+        c.run_id,
+        c.kind,
+        c.scenario,
+        c.mode,
+        c.out_dir.display()
+    )
+}
+
+/// A viewer's attachment to a run.
+pub struct Viewer {
+    sub: StatusSubscriber,
+    _node: Node<Svc>,
+}
+
+impl Viewer {
+    /// Attaches to `run`'s status service with a node that cleans nothing.
+    pub fn attach(run: &RunId) -> Result<Self> {
+        let mut config = nmpc_msgs::run_config(run).context("the run's iceoryx2 config")?;
+        config.global.node.cleanup_dead_nodes_on_creation = false;
+        let node = NodeBuilder::new()
+            .config(&config)
+            .name(&NodeName::new("viewer").expect("valid name"))
+            .create::<Svc>()
+            .map_err(|e| anyhow::anyhow!("creating the viewer's node: {e:?}"))?;
+        let sub = StatusSubscriber::create(&node, run).context("subscribing to the status")?;
+        Ok(Self { sub, _node: node })
+    }
+
+    /// The newest status since the last call.
+    pub fn newest(&self) -> Result<Option<Status>> {
+        Ok(self.sub.newest()?)
+    }
+
+    /// True while the monitor publishes.
+    pub fn connected(&self) -> bool {
+        self.sub.publisher_count() > 0
+    }
+}
+
+fn view(args: &TopArgs, found: &Found) -> Result<u8> {
+    let viewer = Viewer::attach(&found.run)?;
+    let deadline = Instant::now() + Duration::from_millis(args.wait_ms);
+    let first = loop {
+        if let Some(s) = viewer.newest()? {
+            break Some(s);
+        }
+        if Instant::now() >= deadline {
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let Some(first) = first else {
+        eprintln!(
+            "error: no status from run {} within {} ms (is its monitor running? a run of another host needs the tunnel)",
+            found.run, args.wait_ms
+        );
+        return Ok(1);
+    };
+    if args.once {
+        let text = if args.json {
+            status_json(&first, found).to_string()
+        } else {
+            status_text(&first, found)
+        };
+        nmpc_node::outln!("{text}");
+        return Ok(0);
+    }
+    interactive(&viewer, found, first)
+}
+
+/// The per-second history of the sparklines.
+#[derive(Debug, Default)]
+pub struct History {
+    /// Loop latency p99 of the last second, us.
+    pub loop_p99_us: VecDeque<u64>,
+    /// Misses in the last second.
+    pub misses: VecDeque<u64>,
+    last_second: Option<u64>,
+}
+
+impl History {
+    /// Takes a status; one entry per second of its sample time.
+    pub fn push(&mut self, s: &Status) {
+        let second = s.header.sample_time_ns / 1_000_000_000;
+        if s.ticks_done == 0 || self.last_second == Some(second) {
+            return;
+        }
+        self.last_second = Some(second);
+        for (q, v) in [
+            (&mut self.loop_p99_us, s.loop_last.p99_ns / 1000),
+            (&mut self.misses, s.misses_last),
+        ] {
+            if q.len() == HISTORY {
+                q.pop_front();
+            }
+            q.push_back(v);
+        }
+    }
+}
+
+fn interactive(viewer: &Viewer, found: &Found, first: Status) -> Result<u8> {
+    let mut terminal = ratatui::try_init().context("starting the terminal view")?;
+    let mut status = first;
+    let mut history = History::default();
+    history.push(&status);
+    let mut gone_since: Option<Instant> = None;
+    let result = (|| -> Result<u8> {
+        loop {
+            while let Some(s) = viewer.newest()? {
+                status = s;
+                history.push(&status);
+            }
+            let gone = !viewer.connected();
+            if gone {
+                gone_since.get_or_insert_with(Instant::now);
+            } else {
+                gone_since = None;
+            }
+            terminal.draw(|f| draw(f, &status, &history, found, gone))?;
+            // The run ended: its monitor is gone for a second.
+            if gone_since.is_some_and(|t| t.elapsed() > Duration::from_secs(1)) {
+                return Ok(0);
+            }
+            if event::poll(Duration::from_millis(100))? {
+                if let Event::Key(k) = event::read()? {
+                    if k.kind == KeyEventKind::Press
+                        && matches!(k.code, KeyCode::Char('q') | KeyCode::Esc)
+                    {
+                        return Ok(0);
+                    }
+                }
+            }
+        }
+    })();
+    ratatui::restore();
+    let code = result?;
+    nmpc_node::outln!("{}", status_text(&status, found));
+    Ok(code)
+}
+
+fn us(ns: u64) -> String {
+    let v = ns as f64 / 1000.0;
+    if v >= 10_000.0 {
+        format!("{:.0}", v)
+    } else {
+        format!("{:.1}", v)
+    }
+}
+
+fn per_million(misses: u64, ticks: u64) -> f64 {
+    if ticks == 0 {
+        0.0
+    } else {
+        misses as f64 * 1e6 / ticks as f64
+    }
+}
+
+/// Remaining time of the run, s (realtime: the ticks left times the period).
+pub fn eta_s(s: &Status) -> f64 {
+    s.ticks_planned.saturating_sub(s.ticks_done) as f64 * s.period_ns as f64 / 1e9
+}
+
+/// The colour of an error as a fraction of its bound.
+pub fn fraction_color(f: f64) -> Color {
+    if !f.is_finite() || f >= 1.0 {
+        Color::Red
+    } else if f >= 0.5 {
+        Color::Yellow
+    } else {
+        Color::Green
+    }
+}
+
+const ERROR_NAMES: [&str; 3] = ["tracking", "observer angle", "observer velocity"];
+const LATENCY_NAMES: [&str; 5] = [
+    "loop",
+    "meas -> observer",
+    "est -> controller",
+    "cmd -> plant",
+    "wake lateness",
+];
+
+fn latency_rows(s: &Status) -> [(&'static str, Percentiles, Percentiles); 5] {
+    [
+        (LATENCY_NAMES[0], s.loop_run, s.loop_last),
+        (LATENCY_NAMES[1], s.hops_run[0], s.hops_last[0]),
+        (LATENCY_NAMES[2], s.hops_run[1], s.hops_last[1]),
+        (LATENCY_NAMES[3], s.hops_run[2], s.hops_last[2]),
+        (LATENCY_NAMES[4], s.wake_run, s.wake_last),
+    ]
+}
+
+fn event_text(s: &Status, e: &nmpc_msgs::status::EventRow) -> String {
+    let who = Process::ALL
+        .get(e.process as usize)
+        .map_or("?", |p| p.name());
+    let when = if e.tick == NONE {
+        "before the start".to_string()
+    } else {
+        format!(
+            "tick {} ({:.3} s)",
+            e.tick,
+            e.tick as f64 * s.period_ns as f64 / 1e9
+        )
+    };
+    let fault = if e.fault == NONE {
+        String::new()
+    } else {
+        format!(" fault[{}]", e.fault)
+    };
+    format!(
+        "{when}: {who} {}{fault}",
+        EventKind::from_u32(e.kind).name()
+    )
+}
+
+fn draw(f: &mut Frame, s: &Status, h: &History, found: &Found, gone: bool) {
+    let [head, gauge, body, bottom, help] = Layout::vertical([
+        Constraint::Length(2),
+        Constraint::Length(1),
+        Constraint::Min(9),
+        Constraint::Length(10),
+        Constraint::Length(1),
+    ])
+    .areas(f.area());
+    let phase = if gone {
+        "ended (monitor gone)".to_string()
+    } else {
+        RunPhase::from_u32(s.phase).name().to_string()
+    };
+    let where_ = found.card.as_ref().map_or_else(String::new, |c| {
+        format!(" {} {}  {}", c.kind, c.scenario, c.out_dir.display())
+    });
+    f.render_widget(
+        Paragraph::new(vec![
+            Line::from(vec![
+                Span::styled(
+                    format!("run {}", found.run),
+                    Style::default().add_modifier(Modifier::BOLD),
+                ),
+                Span::raw(format!("  {phase}{where_}")),
+            ]),
+            Line::from(format!(
+                "misses {} = {:.0} per million, last second {}  | holds {}  skipped {}  safe-state ticks {}  lost samples {}  plant {}",
+                s.misses,
+                per_million(s.misses, s.ticks_done),
+                s.misses_last,
+                s.holds,
+                s.skipped,
+                s.safe_ticks,
+                s.lost,
+                format!("{:?}", nmpc_msgs::PlantState::from_u32(s.plant_state)).to_lowercase()
+            )),
+        ]),
+        head,
+    );
+    let ratio = if s.ticks_planned > 0 {
+        (s.ticks_done as f64 / s.ticks_planned as f64).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    f.render_widget(
+        Gauge::default()
+            .gauge_style(Style::default().fg(Color::Cyan))
+            .ratio(ratio)
+            .label(format!(
+                "{} of {} ticks  {:.1} %  ETA {:.0} s",
+                s.ticks_done,
+                s.ticks_planned,
+                ratio * 100.0,
+                eta_s(s)
+            )),
+        gauge,
+    );
+    let [left, right] =
+        Layout::horizontal([Constraint::Percentage(60), Constraint::Percentage(40)]).areas(body);
+    let lat_rows = latency_rows(s).map(|(name, run, last)| {
+        Row::new(vec![
+            Cell::from(name),
+            Cell::from(us(run.p50_ns)),
+            Cell::from(us(run.p99_ns)),
+            Cell::from(us(run.p99_9_ns)),
+            Cell::from(us(run.max_ns)),
+            Cell::from(us(last.p50_ns)),
+            Cell::from(us(last.p99_ns)),
+            Cell::from(us(last.max_ns)),
+        ])
+    });
+    f.render_widget(
+        Table::new(
+            lat_rows,
+            [
+                Constraint::Length(18),
+                Constraint::Length(8),
+                Constraint::Length(8),
+                Constraint::Length(8),
+                Constraint::Length(8),
+                Constraint::Length(8),
+                Constraint::Length(8),
+                Constraint::Length(8),
+            ],
+        )
+        .header(
+            Row::new(vec![
+                "us", "p50", "p99", "p99.9", "max", "1s p50", "1s p99", "1s max",
+            ])
+            .style(Style::default().add_modifier(Modifier::BOLD)),
+        )
+        .block(
+            Block::default()
+                .borders(Borders::ALL)
+                .title("latency (run | last second)"),
+        ),
+        left,
+    );
+    let err_lines: Vec<Line> = (0..3)
+        .map(|i| {
+            let run = s.errors_run[i] / s.bounds[i];
+            let last = s.errors_last[i] / s.bounds[i];
+            Line::from(vec![
+                Span::raw(format!("{:<18}", ERROR_NAMES[i])),
+                Span::styled(
+                    format!("run {:>7.2}", run),
+                    Style::default().fg(fraction_color(run)),
+                ),
+                Span::styled(
+                    format!("  1s {:>7.2}", last),
+                    Style::default().fg(fraction_color(last)),
+                ),
+            ])
+        })
+        .chain(std::iter::once(Line::from(if s.bounds_ok == 1 {
+            Span::styled("within the bounds", Style::default().fg(Color::Green))
+        } else {
+            Span::styled("bounds broken", Style::default().fg(Color::Red))
+        })))
+        .collect();
+    let [errs, spark1, spark2] = Layout::vertical([
+        Constraint::Length(6),
+        Constraint::Min(3),
+        Constraint::Min(3),
+    ])
+    .areas(right);
+    f.render_widget(
+        Paragraph::new(err_lines).block(
+            Block::default()
+                .borders(Borders::ALL)
+                .title("errors / bound"),
+        ),
+        errs,
+    );
+    spark(f, spark1, "loop p99 per second, us", &h.loop_p99_us);
+    spark(f, spark2, "misses per second", &h.misses);
+    let [procs, events] =
+        Layout::horizontal([Constraint::Percentage(50), Constraint::Percentage(50)]).areas(bottom);
+    let proc_rows = Process::ALL.map(|p| {
+        let r = s.processes[p.index()];
+        let state = ProcState::from_u32(r.state);
+        let color = match state {
+            ProcState::Running => Color::Green,
+            ProcState::Stopped => Color::Yellow,
+            ProcState::Gone => Color::Red,
+            ProcState::Unknown => Color::Gray,
+        };
+        Row::new(vec![
+            Cell::from(p.name()),
+            Cell::from(r.pid.to_string()),
+            Cell::from(state.name()).style(Style::default().fg(color)),
+            Cell::from(format!("{:.1}", r.cpu_permille as f64 / 10.0)),
+            Cell::from(format!("{:.1}", r.rss_bytes as f64 / (1u64 << 20) as f64)),
+            Cell::from(r.restarts.to_string()),
+        ])
+    });
+    f.render_widget(
+        Table::new(
+            proc_rows,
+            [
+                Constraint::Length(11),
+                Constraint::Length(8),
+                Constraint::Length(8),
+                Constraint::Length(6),
+                Constraint::Length(8),
+                Constraint::Length(8),
+            ],
+        )
+        .header(
+            Row::new(vec![
+                "process", "pid", "state", "CPU%", "RSS MiB", "restarts",
+            ])
+            .style(Style::default().add_modifier(Modifier::BOLD)),
+        )
+        .block(Block::default().borders(Borders::ALL).title("processes")),
+        procs,
+    );
+    let ev: Vec<Line> = s
+        .events()
+        .iter()
+        .rev()
+        .take(8)
+        .map(|e| Line::from(event_text(s, e)))
+        .collect();
+    f.render_widget(
+        Paragraph::new(ev).block(Block::default().borders(Borders::ALL).title(format!(
+            "faults and supervision ({} events, {} planned faults)",
+            s.events_total, s.faults_planned
+        ))),
+        events,
+    );
+    f.render_widget(Paragraph::new("q: quit (the run goes on)"), help);
+}
+
+fn spark(f: &mut Frame, area: Rect, title: &str, data: &VecDeque<u64>) {
+    let width = area.width.saturating_sub(2) as usize;
+    let tail: Vec<u64> = data
+        .iter()
+        .skip(data.len().saturating_sub(width))
+        .copied()
+        .collect();
+    let last = tail.last().copied().unwrap_or(0);
+    f.render_widget(
+        Sparkline::default()
+            .block(
+                Block::default()
+                    .borders(Borders::ALL)
+                    .title(format!("{title} (now {last})")),
+            )
+            .data(&tail)
+            .style(Style::default().fg(Color::Cyan)),
+        area,
+    );
+}
+
+/// The status as text (`--once`, and the line `launch top` leaves behind).
+pub fn status_text(s: &Status, found: &Found) -> String {
+    let mut out = String::new();
+    let phase = RunPhase::from_u32(s.phase).name();
+    out.push_str(&format!(
+        "run {} ({phase}): {} of {} ticks, ETA {:.0} s\n",
+        found.run,
+        s.ticks_done,
+        s.ticks_planned,
+        eta_s(s)
+    ));
+    out.push_str(&format!(
+        "misses {} = {:.0} per million (last second {}), holds {}, skipped {}, safe-state ticks {}, lost samples {}\n",
+        s.misses,
+        per_million(s.misses, s.ticks_done),
+        s.misses_last,
+        s.holds,
+        s.skipped,
+        s.safe_ticks,
+        s.lost
+    ));
+    for (name, run, last) in latency_rows(s) {
+        out.push_str(&format!(
+            "{name:<18} p50 {} p99 {} p99.9 {} max {} us | last second p50 {} p99 {} max {} us\n",
+            us(run.p50_ns),
+            us(run.p99_ns),
+            us(run.p99_9_ns),
+            us(run.max_ns),
+            us(last.p50_ns),
+            us(last.p99_ns),
+            us(last.max_ns)
+        ));
+    }
+    for (i, name) in ERROR_NAMES.iter().enumerate() {
+        out.push_str(&format!(
+            "{:<18} {:.3e} = {:.2} of its bound (last second {:.2})\n",
+            name,
+            s.errors_run[i],
+            s.errors_run[i] / s.bounds[i],
+            s.errors_last[i] / s.bounds[i]
+        ));
+    }
+    for p in Process::ALL {
+        let r = s.processes[p.index()];
+        out.push_str(&format!(
+            "{:<11} pid {:<7} {:<8} CPU {:.1} % RSS {:.1} MiB restarts {}\n",
+            p.name(),
+            r.pid,
+            ProcState::from_u32(r.state).name(),
+            r.cpu_permille as f64 / 10.0,
+            r.rss_bytes as f64 / (1u64 << 20) as f64,
+            r.restarts
+        ));
+    }
+    for e in s.events() {
+        out.push_str(&format!("event: {}\n", event_text(s, e)));
+    }
+    out.pop();
+    out
+}
+
+fn pct_json(p: &Percentiles) -> serde_json::Value {
+    json!({"count": p.count, "p50_us": p.p50_ns as f64 / 1e3, "p99_us": p.p99_ns as f64 / 1e3,
+        "p99_9_us": p.p99_9_ns as f64 / 1e3, "max_us": p.max_ns as f64 / 1e3})
+}
+
+/// The status as JSON (`--once --json`).
+pub fn status_json(s: &Status, found: &Found) -> serde_json::Value {
+    let lat: serde_json::Map<String, serde_json::Value> = latency_rows(s)
+        .iter()
+        .map(|(n, run, last)| {
+            (
+                n.replace(" -> ", "_").replace(' ', "_"),
+                json!({"run": pct_json(run), "last_second": pct_json(last)}),
+            )
+        })
+        .collect();
+    json!({
+        "run": found.run.as_str(),
+        "seq": s.header.seq,
+        "phase": RunPhase::from_u32(s.phase).name(),
+        "ticks_done": s.ticks_done,
+        "ticks_planned": s.ticks_planned,
+        "eta_s": eta_s(s),
+        "misses": s.misses,
+        "misses_per_million": per_million(s.misses, s.ticks_done),
+        "misses_last_second": s.misses_last,
+        "holds": s.holds,
+        "skipped": s.skipped,
+        "safe_ticks": s.safe_ticks,
+        "lost": s.lost,
+        "latency": lat,
+        "errors": ERROR_NAMES.iter().enumerate().map(|(i, n)| json!({
+            "name": n, "run": s.errors_run[i], "last_second": s.errors_last[i], "bound": s.bounds[i]
+        })).collect::<Vec<_>>(),
+        "bounds_ok": s.bounds_ok == 1,
+        "processes": Process::ALL.iter().map(|p| {
+            let r = s.processes[p.index()];
+            json!({"name": p.name(), "pid": r.pid, "state": ProcState::from_u32(r.state).name(),
+                "cpu_percent": r.cpu_permille as f64 / 10.0, "rss_bytes": r.rss_bytes, "restarts": r.restarts})
+        }).collect::<Vec<_>>(),
+        "events": s.events().iter().map(|e| json!({
+            "tick": (e.tick != NONE).then_some(e.tick),
+            "process": Process::ALL.get(e.process as usize).map(|p| p.name()),
+            "kind": EventKind::from_u32(e.kind).name(),
+            "fault": (e.fault != NONE).then_some(e.fault),
+        })).collect::<Vec<_>>(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ratatui::backend::TestBackend;
+    use ratatui::Terminal;
+
+    fn status() -> Status {
+        let mut s = Status {
+            phase: RunPhase::Running as u32,
+            period_ns: 100_000,
+            ticks_planned: 60_000,
+            ticks_done: 30_000,
+            misses: 30,
+            bounds: [1e-3, 1e-3, 1e-2],
+            errors_run: [4e-4, 8e-4, 2e-2],
+            bounds_ok: 0,
+            ..Status::default()
+        };
+        s.loop_run.p50_ns = 21_300;
+        s.header.sample_time_ns = 3_000_000_000;
+        s.processes[Process::Controller.index()].restarts = 1;
+        s.processes[Process::Controller.index()].state = ProcState::Running as u32;
+        s.push_event(nmpc_msgs::status::EventRow {
+            tick: 15_000,
+            fault: 0,
+            kind: EventKind::Injected as u32,
+            process: Process::Controller.index() as u32,
+        });
+        s
+    }
+
+    fn found() -> Found {
+        Found {
+            run: RunId::new("r1").unwrap(),
+            card: None,
+        }
+    }
+
+    #[test]
+    fn the_view_shows_the_numbers() {
+        let mut t = Terminal::new(TestBackend::new(140, 30)).unwrap();
+        let mut h = History::default();
+        h.push(&status());
+        t.draw(|f| draw(f, &status(), &h, &found(), false)).unwrap();
+        let text: String = t
+            .backend()
+            .buffer()
+            .content()
+            .iter()
+            .map(|c| c.symbol())
+            .collect();
+        for want in [
+            "run r1",
+            "30000 of 60000 ticks",
+            "50.0 %",
+            "ETA 3 s",
+            "21.3",
+            "1000 per million",
+            "tick 15000 (1.500 s): controller injected fault[0]",
+            "bounds broken",
+        ] {
+            assert!(text.contains(want), "{want:?} not in the view");
+        }
+    }
+
+    #[test]
+    fn errors_are_coloured_by_their_fraction_of_the_bound() {
+        assert_eq!(fraction_color(0.1), Color::Green);
+        assert_eq!(fraction_color(0.7), Color::Yellow);
+        assert_eq!(fraction_color(1.0), Color::Red);
+        assert_eq!(fraction_color(f64::NAN), Color::Red);
+    }
+
+    #[test]
+    fn the_history_is_one_entry_a_second_and_bounded() {
+        let mut h = History::default();
+        let mut s = status();
+        let n = 2 * (HISTORY as u64 + 50);
+        for i in 0..n {
+            s.header.sample_time_ns = i * 500_000_000;
+            s.misses_last = i;
+            h.push(&s);
+        }
+        assert_eq!(h.misses.len(), HISTORY);
+        // Two statuses a second: the first of each second is kept.
+        assert_eq!(*h.misses.back().unwrap(), n - 2);
+    }
+
+    #[test]
+    fn the_text_and_json_carry_the_same_figures() {
+        let s = status();
+        let t = status_text(&s, &found());
+        assert!(t.contains("30000 of 60000 ticks"), "{t}");
+        assert!(
+            t.contains("controller  pid 0       running  CPU 0.0 % RSS 0.0 MiB restarts 1"),
+            "{t}"
+        );
+        let j = status_json(&s, &found());
+        assert_eq!(j["ticks_done"], 30_000);
+        assert_eq!(j["misses_per_million"], 1000.0);
+        assert_eq!(j["latency"]["loop"]["run"]["p50_us"], 21.3);
+        assert_eq!(j["events"][0]["kind"], "injected");
+        assert_eq!(j["bounds_ok"], false);
+    }
+}
