@@ -161,3 +161,79 @@ pub fn simulate_with_misses(
         on_row,
     )
 }
+
+/// SplitMix64: a seeded generator with no dependency.
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+    /// Uniform in lo..=hi.
+    fn range(&mut self, lo: u64, hi: u64) -> u64 {
+        lo + self.next() % (hi - lo + 1)
+    }
+}
+
+/// A seeded pseudo-random burst of deadline misses, as a host's stalls come in dense bursts
+/// (README "Not there yet", issue 9): the fate of each tick in `[start, start + len)`, every
+/// other command applied. The same seed gives the same burst on every build.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MissBurst {
+    /// The burst's first tick.
+    pub start: u64,
+    /// The fate of each of its ticks.
+    pub fates: Vec<Fate>,
+}
+
+impl MissBurst {
+    /// The window cut into stretches of 1..=400 ticks, each one of: every command applied;
+    /// every one missing (Late, Skipped or Rejected, one kind for the stretch); or each tick's
+    /// missing with probability 1/2 (Late or Skipped at random): about half the window's
+    /// commands missing, in the clustered way a host's stalls come.
+    pub fn seeded(seed: u64, start: u64, len: u64) -> Self {
+        let mut rng = Rng(seed);
+        let mut fates = Vec::with_capacity(len as usize);
+        while (fates.len() as u64) < len {
+            let n = rng.range(1, 400);
+            let kind = rng.next() % 6;
+            for _ in 0..n {
+                let coin = rng.next();
+                fates.push(match kind {
+                    0 | 1 => Fate::Applied,
+                    2 => Fate::Late,
+                    3 => {
+                        if coin % 2 == 0 {
+                            Fate::Skipped
+                        } else {
+                            Fate::Rejected
+                        }
+                    }
+                    _ => match coin % 4 {
+                        0 | 1 => Fate::Applied,
+                        2 => Fate::Late,
+                        _ => Fate::Skipped,
+                    },
+                });
+            }
+        }
+        fates.truncate(len as usize);
+        Self { start, fates }
+    }
+
+    /// The fate of command `k`.
+    pub fn fate(&self, k: u64) -> Fate {
+        k.checked_sub(self.start)
+            .and_then(|i| self.fates.get(i as usize).copied())
+            .unwrap_or(Fate::Applied)
+    }
+
+    /// The commands of the burst that are not applied.
+    pub fn missing(&self) -> usize {
+        self.fates.iter().filter(|f| **f != Fate::Applied).count()
+    }
+}
