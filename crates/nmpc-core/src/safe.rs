@@ -61,6 +61,8 @@ pub struct SafeSupervisor<const N: usize> {
     damping: Vector<N>,
     torque_limit: Option<Vector<N>>,
     hold_limit: Vector<N>,
+    /// tau_b of `brake`, s.
+    brake_time_constant_s: f64,
     streak: u32,
     /// In the safe state now (entered after `after` ticks, or at once for an unholdable torque).
     safe: bool,
@@ -88,6 +90,7 @@ impl SafeSupervisor<JOINTS> {
         )
         .with_hold_limit(sf.hold_limit)
         .with_skipped_limit(sf.safe_after_skipped_ticks)
+        .with_brake_time_constant(sf.brake_time_constant_s)
     }
 }
 
@@ -105,6 +108,7 @@ impl<const N: usize> SafeSupervisor<N> {
             damping,
             torque_limit,
             hold_limit: Vector::repeat(f64::INFINITY),
+            brake_time_constant_s: 2e-4,
             streak: 0,
             safe: false,
             after_skipped: after.max(1),
@@ -130,11 +134,27 @@ impl<const N: usize> SafeSupervisor<N> {
         self
     }
 
+    /// The same supervisor with `brake`'s time constant tau_b (s; 2e-4 by default).
+    pub fn with_brake_time_constant(mut self, tau_s: f64) -> Self {
+        self.brake_time_constant_s = tau_s;
+        self
+    }
+
     /// True when `u` may be held: within the hold limit on every joint.
     fn holdable(&self, u: &Vector<N>) -> bool {
         u.iter()
             .zip(self.hold_limit.iter())
             .all(|(x, l)| x.abs() <= *l)
+    }
+
+    /// `u` clipped to the torque limit, if any.
+    fn clip(&self, mut u: Vector<N>) -> Vector<N> {
+        if let Some(lim) = &self.torque_limit {
+            for (x, l) in u.iter_mut().zip(lim.iter()) {
+                *x = x.clamp(-l, *l);
+            }
+        }
+        u
     }
 
     /// The torque of this tick from the gate's verdict and the arm's state `(q, q')`.
@@ -184,13 +204,11 @@ impl<const N: usize> SafeSupervisor<N> {
             SafeMode::ZeroTorque => Vector::zeros(),
             SafeMode::GravityDamping => {
                 let g = model.dynamics(q, &Vector::zeros()).g;
-                let mut u = g - self.damping.component_mul(dq);
-                if let Some(lim) = &self.torque_limit {
-                    for (x, l) in u.iter_mut().zip(lim.iter()) {
-                        *x = x.clamp(-l, *l);
-                    }
-                }
-                u
+                self.clip(g - self.damping.component_mul(dq))
+            }
+            SafeMode::Brake => {
+                let dy = model.dynamics(q, dq);
+                self.clip(dy.g + dy.c * dq - dy.d * dq / self.brake_time_constant_s)
             }
         };
         SafeOutput {
@@ -308,6 +326,69 @@ mod tests {
             (a.mode, a.u),
             (PlantMode::Safe, Vector::<2>::new(-1000.0, 7.0))
         );
+    }
+
+    #[test]
+    fn the_brake_is_the_nominal_inverse_dynamics_of_a_velocity_decay() {
+        let arm = TwoLinkArm::paper_nominal();
+        let (q, dq) = (Vector::<2>::new(0.4, -0.3), Vector::<2>::new(100.0, -80.0));
+        let tau = 5e-4;
+        let mut s = SafeSupervisor::new(1, SafeMode::Brake, Vector::repeat(5.0), None)
+            .with_brake_time_constant(tau);
+        let a = s.step(&arm, &held(Vector::<2>::new(7.0, 8.0)), &q, &dq);
+        let dy = arm.dynamics(&q, &dq);
+        assert_eq!(a.mode, PlantMode::Safe);
+        assert_eq!(a.u, dy.g + dy.c * dq - dy.d * dq / tau);
+        // q'' = D0^-1 (u - C0 q' - G0) = -q' / tau on the nominal arm.
+        let acc = arm.acceleration(&q, &dq, &a.u).unwrap();
+        assert!((acc + dq / tau).abs().max() < 1e-6 * (dq / tau).abs().max());
+        // At rest it is gravity compensation alone.
+        let a = s.step(&arm, &held(Vector::zeros()), &q, &Vector::zeros());
+        assert_eq!(a.u, arm.dynamics(&q, &Vector::zeros()).g);
+        // Clipped to the torque limit like the other modes.
+        let lim = Vector::<2>::new(50.0, 50.0);
+        let mut c = SafeSupervisor::new(1, SafeMode::Brake, Vector::repeat(5.0), Some(lim));
+        let a = c.step(&arm, &held(Vector::zeros()), &q, &dq);
+        // D0 q' / tau is (1.2e7, 5.4e5) N m here: both joints at the limit, braking.
+        assert_eq!(a.u, Vector::<2>::new(-50.0, -50.0));
+    }
+
+    /// The brake stops a joint the law set turning at 100 rad/s within a few time constants,
+    /// on the true (mismatched, rubbing) arm with the torque held over each 0.1 ms period as
+    /// the plant holds it, and the arm travels about q' tau_b meanwhile; the old
+    /// gravity-damping lets it run on for radians.
+    #[test]
+    fn the_brake_stops_a_fast_joint_within_a_few_time_constants() {
+        use crate::model::Friction;
+        use crate::plant::ArmPlant;
+        let nominal = TwoLinkArm::paper_nominal();
+        let (h, tau) = (1e-4, 2e-4);
+        let run = |mode: SafeMode, ticks: u32| {
+            let mut arm = ArmPlant {
+                model: TwoLinkArm::paper_mismatched(),
+                friction: Friction {
+                    coulomb: Vector::repeat(5.0),
+                    viscous: Vector::repeat(5.0),
+                },
+                q: Vector::<2>::new(0.2, 0.1),
+                dq: Vector::<2>::new(100.0, -100.0),
+            };
+            let q0 = arm.q;
+            let mut s = SafeSupervisor::new(1, mode, Vector::repeat(5.0), None)
+                .with_brake_time_constant(tau);
+            for _ in 0..ticks {
+                let u = s.step(&nominal, &held(Vector::zeros()), &arm.q, &arm.dq).u;
+                // 10 N m of unknown disturbance on top.
+                arm.advance(&(u + Vector::repeat(10.0)), h, 10);
+            }
+            (arm.dq.abs().max(), (arm.q - q0).abs().max())
+        };
+        // 20 time constants: 4 ms.
+        let (speed, travel) = run(SafeMode::Brake, 40);
+        assert!(speed < 1e-2, "{speed} rad/s left");
+        assert!(travel < 1.5 * 100.0 * tau, "travelled {travel} rad");
+        let (speed, travel) = run(SafeMode::GravityDamping, 40);
+        assert!(speed > 50.0 && travel > 0.2, "{speed} rad/s, {travel} rad");
     }
 
     #[test]

@@ -15,9 +15,13 @@ pub enum SafeMode {
     /// Keep holding the last valid torque.
     Hold,
     /// G0(q) of the nominal model minus joint damping times q' (the arm holds itself up and
-    /// comes to rest).
-    #[default]
+    /// comes to rest, slowly: 5 N m s/rad on about 10 kg m^2 is a time constant of seconds).
     GravityDamping,
+    /// A drive's brake: the nominal model's inverse dynamics for q'' = -q' / tau_b,
+    /// `G0(q) + C0(q, q') q' - D0(q) q' / tau_b` from the true (q, q') the drive measures, so
+    /// the arm comes to rest within a few tau_b wherever it is.
+    #[default]
+    Brake,
     /// No torque at all.
     ZeroTorque,
 }
@@ -28,6 +32,7 @@ impl SafeMode {
         match self {
             SafeMode::Hold => "hold",
             SafeMode::GravityDamping => "gravity-damping",
+            SafeMode::Brake => "brake",
             SafeMode::ZeroTorque => "zero-torque",
         }
     }
@@ -68,6 +73,17 @@ pub struct SafetyConfig {
     /// 100 (10 ms at 10 kHz) by default, the length of a stall a drive would hold through.
     #[serde(default = "default_safe_after_skipped_ticks")]
     pub safe_after_skipped_ticks: u32,
+    /// The time constant tau_b of `brake`, s: the safe state's velocity decays as
+    /// exp(-t / tau_b) (for the nominal model). At least one period (the torque is held over a
+    /// period: below that the brake overshoots). The default, 2e-4 s (2 ticks at 10 kHz), is
+    /// well below the NMPC horizon (1e-3 s), so a joint the law set turning by its correction
+    /// stops within a fraction of that correction's travel.
+    #[serde(default = "default_brake_time_constant")]
+    pub brake_time_constant_s: f64,
+}
+
+fn default_brake_time_constant() -> f64 {
+    2e-4
 }
 
 fn default_safe_after_skipped_ticks() -> u32 {
@@ -104,6 +120,7 @@ impl Default for SafetyConfig {
             measurement_limit_rad: default_measurement_limit(),
             hold_limit_n_m: default_hold_limit(),
             safe_after_skipped_ticks: default_safe_after_skipped_ticks(),
+            brake_time_constant_s: default_brake_time_constant(),
         }
     }
 }
@@ -125,10 +142,17 @@ pub struct Safety {
     pub hold_limit: Vector<JOINTS>,
     /// See [`SafetyConfig::safe_after_skipped_ticks`].
     pub safe_after_skipped_ticks: u32,
+    /// See [`SafetyConfig::brake_time_constant_s`], s.
+    pub brake_time_constant_s: f64,
 }
 
 impl Safety {
-    pub(crate) fn validate(c: &SafetyConfig, v: &Validator<'_>) -> Result<Self, ScenarioError> {
+    /// Validates `c` for a loop of period `h` (s).
+    pub(crate) fn validate(
+        c: &SafetyConfig,
+        h: f64,
+        v: &Validator<'_>,
+    ) -> Result<Self, ScenarioError> {
         if c.safe_after_ticks == 0 {
             return Err(v.invalid(
                 "safety.safe_after_ticks",
@@ -147,6 +171,16 @@ impl Safety {
             return Err(v.invalid("safety.stale_estimate_ticks", 0, "must be 1 or more"));
         }
         v.positive("safety.measurement_limit_rad", c.measurement_limit_rad)?;
+        v.positive("safety.brake_time_constant_s", c.brake_time_constant_s)?;
+        if c.brake_time_constant_s < h {
+            return Err(v.invalid(
+                "safety.brake_time_constant_s",
+                c.brake_time_constant_s,
+                format!(
+                    "must be at least the period ({h} s): the brake's torque is held over a period, and a shorter time constant overshoots"
+                ),
+            ));
+        }
         Ok(Self {
             safe_after_ticks: c.safe_after_ticks,
             safe_mode: c.safe_mode,
@@ -159,6 +193,7 @@ impl Safety {
             measurement_limit_rad: c.measurement_limit_rad,
             hold_limit: v.vector("safety.hold_limit_n_m", &c.hold_limit_n_m, Sign::Positive)?,
             safe_after_skipped_ticks: c.safe_after_skipped_ticks,
+            brake_time_constant_s: c.brake_time_constant_s,
         })
     }
 }

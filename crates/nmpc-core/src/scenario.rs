@@ -825,7 +825,7 @@ impl Scenario {
             Some(st) => Some(v.steady(st, file_end, h)?),
         };
 
-        let safety = Safety::validate(&file.safety, &v)?;
+        let safety = Safety::validate(&file.safety, h, &v)?;
         // The scenario's own fault plan must be valid too (checked now, built when asked).
         FaultPlan::validate(
             &FaultPlanFile {

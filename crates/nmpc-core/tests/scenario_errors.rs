@@ -245,3 +245,33 @@ fn inconsistent_lyapunov_keys_are_named_with_their_value() {
         "{m}"
     );
 }
+
+#[test]
+fn a_brake_time_constant_below_the_period_is_named() {
+    for (value, reason) in [
+        ("5e-5", "at least the period"),
+        ("0.0", "greater than 0"),
+        ("-1e-3", "greater than 0"),
+    ] {
+        let m = message(&format!(
+            "{}\n[safety]\nbrake_time_constant_s = {value}\n",
+            base()
+        ));
+        assert!(
+            m.contains("bad.toml") && m.contains("safety.brake_time_constant_s"),
+            "{m}"
+        );
+        assert!(m.contains(reason), "{value}: {m}");
+    }
+    // One period is the shortest allowed; the default is the brake.
+    let s = load(&format!(
+        "{}\n[safety]\nbrake_time_constant_s = 1e-4\n",
+        base()
+    ))
+    .unwrap();
+    assert_eq!(s.safety.brake_time_constant_s, 1e-4);
+    assert_eq!(
+        load(&base()).unwrap().safety.safe_mode,
+        nmpc_core::safety::SafeMode::Brake
+    );
+}
