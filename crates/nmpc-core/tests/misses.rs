@@ -5,7 +5,7 @@
 //! of chosen ticks missing ([`simulate_with_misses`]). In process and on the tick index, so
 //! no host can make these fail or pass.
 
-use nmpc_core::sim::{simulate, simulate_with_misses};
+use nmpc_core::sim::{simulate, simulate_fates, simulate_with_misses, MissBurst};
 use nmpc_core::{Row, Scenario, JOINTS};
 
 /// max over the rows from `from_s` of max_i |q_i - qr_i|, |q^_i - q_i|, |v^_i - q'_i|.
@@ -110,8 +110,11 @@ fn a_controller_late_over_ticks_0_to_20_ends_in_bounds() {
 }
 
 /// Why the hold limit: holding the start-up transient's torque (about 1e7 N m) for the 10
-/// ticks before the safe state throws the arm off by radians. With the limit lifted, 20
-/// commands missing from tick 3 leave it more than a radian off its reference a second later.
+/// ticks before the safe state throws the arm off by radians. With the limit lifted and the
+/// old safe state (`gravity-damping`, which does not stop a fast arm), 20 commands missing
+/// from tick 3 leave it more than a radian off its reference a second later; the brake
+/// catches even that (within the bound a second later), and the hold limit alone is enough
+/// with either.
 #[test]
 fn holding_the_transients_torque_is_what_throws_the_arm_off() {
     let text = nmpc_core::scenario::BUILTIN
@@ -119,46 +122,139 @@ fn holding_the_transients_torque_is_what_throws_the_arm_off() {
         .find(|(n, _)| *n == nmpc_core::DEFAULT_SCENARIO)
         .unwrap()
         .1;
-    let no_limit = format!("{text}\n[safety]\nhold_limit_n_m = [1e12, 1e12]\n");
-    let s = Scenario::from_toml(&no_limit, "no-hold-limit")
-        .unwrap()
-        .with_duration(1.5)
-        .unwrap();
-    let (rows, _) = run(&s, |k| (3..23).contains(&k));
-    let [track, ..] = errors_from(&rows, 1.0);
+    let with = |safety: &str| {
+        Scenario::from_toml(&format!("{text}\n[safety]\n{safety}\n"), "safety")
+            .unwrap()
+            .with_duration(1.5)
+            .unwrap()
+    };
+    let misses = |k: u64| (3..23).contains(&k);
+    let s = with("hold_limit_n_m = [1e12, 1e12]\nsafe_mode = \"gravity-damping\"");
+    let [track, ..] = errors_from(&run(&s, misses).0, 1.0);
     assert!(track > 1.0, "{track:.3e}");
-    // The same misses with the default hold limit: within the bound.
-    let s = Scenario::load(nmpc_core::DEFAULT_SCENARIO)
-        .unwrap()
-        .with_duration(1.5)
-        .unwrap();
-    let (rows, _) = run(&s, |k| (3..23).contains(&k));
-    assert!(errors_from(&rows, 1.0)[0] <= s.bounds.tracking_error_rad);
+    let bound = s.bounds.tracking_error_rad;
+    for safety in [
+        "hold_limit_n_m = [1e12, 1e12]",
+        "safe_mode = \"gravity-damping\"",
+        "",
+    ] {
+        let [track, ..] = errors_from(&run(&with(safety), misses).0, 1.0);
+        assert!(track <= bound, "{safety}: {track:.3e}");
+    }
 }
 
 /// Miss bursts in steady state (200 of every 1000 ticks missing for 1.5 s, each burst putting
-/// the plant in its safe state): the integral estimate does not wind up (eta^ stays within
-/// a few times its start-up value) and the arm is back within the bounds half a second later.
+/// the plant in its safe state): the integral estimate does not wind up for good (its integral
+/// state z of (36), read back from the rows' eta^ = L (e_v + k2 e_q + k1 z), is within twice
+/// its value at 0.5 s once the bursts are over) and the arm is back within the bounds half a
+/// second later. During the bursts eta^ and z do rise: the brake stops the arm while the
+/// reference moves on (up to 1 rad/s), so each re-entry starts about 0.02 rad off, and (36)
+/// answers that error through its proportional terms (eta^ up to 6.8e3 N m) and integrates it
+/// over the law's 1 ms correction (z up to 14 times its 0.5 s value); with `gravity-damping`
+/// (the arm coasting on) eta^ stayed within twice its 0.5 s value.
 #[test]
 fn miss_bursts_in_steady_state_do_not_wind_up_and_recover() {
     let s = Scenario::load(nmpc_core::DEFAULT_SCENARIO)
         .unwrap()
         .with_duration(3.0)
         .unwrap();
-    let (rows, diverged) = run(&s, |k| (5_000..20_000).contains(&k) && k % 1000 < 200);
+    let missed = |k: u64| (5_000..20_000).contains(&k) && k % 1000 < 200;
+    let (rows, diverged) = run(&s, missed);
     assert_eq!(diverged, None);
-    let eta_at_half_s = rows[5_000].eta.abs().max();
-    let eta_max = rows[5_000..20_000]
-        .iter()
-        .map(|r| r.eta.abs().max())
-        .fold(0.0, f64::max);
+    let g = s.controller.gains;
+    let l = 100.0; // the scenario's l_n_m_s_per_rad
+    let z = |r: &Row<JOINTS>| {
+        let (e_q, e_v) = (r.qhat - r.qr, r.dqhat - r.dqr);
+        ((r.eta / l - e_v - e_q * g.k2) / g.k1).abs().max()
+    };
+    let (z_at_half_s, z_after) = (z(&rows[5_000]), z(&rows[25_000]));
     assert!(
-        eta_max <= 2.0 * eta_at_half_s,
-        "eta^ wound up to {eta_max:.3e} (at 0.5 s: {eta_at_half_s:.3e})"
+        z_after <= 2.0 * z_at_half_s,
+        "z wound up to {z_after:.3e} at 2.5 s (at 0.5 s: {z_at_half_s:.3e})"
     );
     let b = &s.bounds;
     let [track, obs_q, obs_v] = errors_from(&rows, 2.5);
     assert!(track <= b.tracking_error_rad, "{track:.3e}");
     assert!(obs_q <= b.observer_angle_error_rad, "{obs_q:.3e}");
     assert!(obs_v <= b.observer_velocity_error_rad_s, "{obs_v:.3e}");
+}
+
+/// A dense burst (`MissBurst`: about half the commands of 0.5 s missing, in stretches of up to
+/// 400 ticks, late, rejected, skipped or every other one) from `start_s`: the run never
+/// diverges and is within every bound of the scenario over [end of burst + 0.5 s, + 1 s].
+fn a_dense_burst_recovers(s: &Scenario, seed: u64, start_s: f64) {
+    let s = s.clone().with_duration(start_s + 1.5).unwrap();
+    let burst = MissBurst::seeded(seed, (start_s / s.h).round() as u64, 5_000);
+    let mut rows = Vec::new();
+    let o = simulate_fates(&s, |k| burst.fate(k), |r| rows.push(*r));
+    let name = &s.source;
+    assert_eq!(o.diverged_at, None, "{name}: burst {seed} at {start_s} s");
+    let b = &s.bounds;
+    let [track, obs_q, obs_v] = errors_from(&rows, start_s + 1.0);
+    assert!(
+        track <= b.tracking_error_rad
+            && obs_q <= b.observer_angle_error_rad
+            && obs_v <= b.observer_velocity_error_rad_s,
+        "{name}: burst {seed} at {start_s} s ({} of 5000 missing): errors over the last 0.5 s {track:.3e} rad, {obs_q:.3e} rad, {obs_v:.3e} rad/s",
+        burst.missing()
+    );
+}
+
+/// Bursts that lost the arm with the old safe state (`gravity-damping`: a joint that the
+/// law's 1e6 N m correction set turning at about 100 rad/s ran on for hundreds of radians):
+/// the default scenario's seeds 11 and 96 of `examples/miss_bursts.rs` over the start-up
+/// transient, 540 from 1.5 s (and 116 from 1.5 s, out of the observer's velocity bound 0.5 s
+/// after it). With the brake they recover.
+#[test]
+fn dense_bursts_that_lost_the_arm_recover_default_scenario() {
+    let s = Scenario::load(nmpc_core::DEFAULT_SCENARIO).unwrap();
+    for (seed, start_s) in LOST {
+        a_dense_burst_recovers(&s, seed, start_s);
+    }
+    a_dense_burst_recovers(&s, 116, 1.5);
+}
+
+/// The default scenario's bursts (seed, start) that lost the arm with `gravity-damping`.
+const LOST: [(u64, f64); 3] = [(11, 0.0), (96, 0.0), (540, 1.5)];
+
+/// The same bursts with the old safe state lose the arm (so the brake is what holds it).
+#[test]
+fn with_gravity_damping_the_same_bursts_lose_the_arm() {
+    let text = nmpc_core::scenario::BUILTIN
+        .iter()
+        .find(|(n, _)| *n == nmpc_core::DEFAULT_SCENARIO)
+        .unwrap()
+        .1;
+    let old = format!("{text}\n[safety]\nsafe_mode = \"gravity-damping\"\n");
+    for (seed, start_s) in LOST {
+        let s = Scenario::from_toml(&old, "gravity-damping")
+            .unwrap()
+            .with_duration(start_s + 1.5)
+            .unwrap();
+        let burst = MissBurst::seeded(seed, (start_s / s.h).round() as u64, 5_000);
+        let mut rows = Vec::new();
+        simulate_fates(&s, |k| burst.fate(k), |r| rows.push(*r));
+        let [track, ..] = errors_from(&rows, start_s + 1.0);
+        assert!(track > 1.0, "seed {seed} at {start_s} s: {track:.3e} rad");
+    }
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(6))]
+
+    /// Any dense burst, anywhere in the first 2 s (the start-up transient included), over any
+    /// built-in scenario: no divergence, and back within the bounds 0.5 s after it. Except
+    /// `paper-mismatch-lyapunov`, which diverges by itself at 0.094 s (the literal P of (35),
+    /// the paper's own finding), no miss needed.
+    #[test]
+    fn any_dense_burst_recovers(
+        seed in proptest::prelude::any::<u64>(),
+        start_ms in 0u64..2000,
+        which in 0usize..nmpc_core::scenario::BUILTIN.len(),
+    ) {
+        let s = Scenario::load(nmpc_core::scenario::BUILTIN[which].0).unwrap();
+        let alone = simulate(&s.clone().with_duration(0.2).unwrap(), |_| {});
+        proptest::prop_assume!(alone.diverged_at.is_none());
+        a_dense_burst_recovers(&s, seed, start_ms as f64 * 1e-3);
+    }
 }
