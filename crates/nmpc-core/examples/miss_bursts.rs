@@ -14,6 +14,9 @@
 use nmpc_core::sim::{simulate_fates, MissBurst};
 use nmpc_core::{Row, Scenario, JOINTS};
 
+/// One burst's run: (seed, diverged at, errors after, max |q'|, commands missing).
+type Outcome = (u64, Option<u64>, [f64; 3], f64, u64);
+
 /// max over the rows in [from_s, to_s] of max_i |q_i - qr_i|, |q^_i - q_i|, |v^_i - q'_i|.
 fn errors(rows: &[Row<JOINTS>], from_s: f64, to_s: f64) -> [f64; 3] {
     let mut e = [0.0f64; 3];
@@ -68,7 +71,7 @@ fn main() {
             let len = (len_s / s.h).round() as u64;
             let b = s.bounds;
             // Two threads, patterns split by parity: (pattern, diverged at, errors, max |q'|).
-            let results: Vec<(u64, Option<u64>, [f64; 3], f64, u64)> = std::thread::scope(|sc| {
+            let results: Vec<Outcome> = std::thread::scope(|sc| {
                 let hs: Vec<_> = (0..2u64)
                     .map(|t| {
                         let s = &s;

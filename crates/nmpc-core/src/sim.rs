@@ -207,7 +207,7 @@ impl MissBurst {
                     0 | 1 => Fate::Applied,
                     2 => Fate::Late,
                     3 => {
-                        if coin % 2 == 0 {
+                        if coin.is_multiple_of(2) {
                             Fate::Skipped
                         } else {
                             Fate::Rejected
