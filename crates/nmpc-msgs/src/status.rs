@@ -431,8 +431,10 @@ mod tests {
         let run = RunId::unique("stat").unwrap();
         let node = crate::create_node(&run, "t").unwrap();
         let mut p = StatusPublisher::create(&node, &run).unwrap();
-        let mut s = Status::default();
-        s.ticks_done = 7;
+        let mut s = Status {
+            ticks_done: 7,
+            ..Status::default()
+        };
         p.publish(s).unwrap();
         s.ticks_done = 9;
         p.publish(s).unwrap();
