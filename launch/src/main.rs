@@ -25,6 +25,7 @@ mod simulate;
 mod soak;
 mod supervise;
 mod top;
+mod tui;
 
 /// Exit code for bad arguments or a bad scenario file.
 pub use nmpc_node::EXIT_USAGE;

@@ -42,6 +42,10 @@ pub struct RunArgs {
     /// Run id (names the iceoryx2 prefix); default: a unique one.
     #[arg(long)]
     pub run_id: Option<String>,
+    /// Show the live view (`launch top`) in the foreground while the run goes; the run's
+    /// log goes to `<out>/launch.log`. `q` leaves the view, Ctrl-C stops the run.
+    #[arg(long)]
+    pub tui: bool,
     /// A fault plan: a shipped plan's name (`launch faults` lists them) or a TOML file. It
     /// replaces the scenario's own `[[fault]]` plan; every process gets it as
     /// `--faults <out>/faults.toml`. Lockstep runs take delay and corrupt faults only.
@@ -165,8 +169,20 @@ fn supervise(
             f.faults.len()
         );
     }
+    let mut tui = match args.tui {
+        true => Some(crate::tui::Tui::prepare(&spec.dir)?),
+        false => None,
+    };
     info!(scenario = %scenario.file.name, ticks = scenario.ticks, "starting the loop");
-    let outcome = launch_loop(&spec, &mut |_| {})?;
+    let outcome = launch_loop(&spec, &mut |_| {
+        if let Some(t) = tui.as_mut() {
+            t.start_once(&spec.run);
+        }
+    });
+    if let Some(t) = tui {
+        t.finish();
+    }
+    let outcome = outcome?;
     print_summary(&spec.dir, source);
     Ok(outcome.code)
 }

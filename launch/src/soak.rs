@@ -57,6 +57,10 @@ pub struct SoakArgs {
     /// bounds (the first 8 times) and at the end (0: none).
     #[arg(long, value_name = "S", default_value_t = 5.0, value_parser = nmpc_node::parse_flight_recorder_s)]
     pub flight_recorder_s: f64,
+    /// Show the live view (`launch top`) in the foreground; the soak's interval lines and
+    /// logs go to `<out>/launch.log`. `q` leaves the view, Ctrl-C stops the soak.
+    #[arg(long)]
+    pub tui: bool,
 }
 
 /// Parses `8h`, `10m`, `45s`, `250ms`, `1.5h` or a bare number of seconds.
@@ -307,7 +311,20 @@ fn soak(args: &SoakArgs) -> Result<u8> {
     let mut follower = Follower::new(&dir, args.duration)?;
     // From here on a failure is the machine's or the run's (the loop, the files), not the
     // input's: exit 3, as `launch run` says for an I/O or infrastructure failure.
-    let outcome = match launch_loop(&spec, &mut |children| follower.poll(children)) {
+    let mut tui = match args.tui {
+        true => Some(crate::tui::Tui::prepare(&spec.dir)?),
+        false => None,
+    };
+    let outcome = launch_loop(&spec, &mut |children| {
+        if let Some(t) = tui.as_mut() {
+            t.start_once(&spec.run);
+        }
+        follower.poll(children)
+    });
+    if let Some(t) = tui {
+        t.finish();
+    }
+    let outcome = match outcome {
         Ok(o) => o,
         Err(e) => return Ok(infrastructure_failure(&e)),
     };

@@ -18,7 +18,7 @@ use nmpc_msgs::status::{
     EventKind, Percentiles, ProcState, RunPhase, Status, StatusSubscriber, NONE,
 };
 use nmpc_msgs::{RunId, Svc};
-use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind};
+use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
 use ratatui::text::{Line, Span};
@@ -49,6 +49,16 @@ pub struct TopArgs {
     /// List the live runs of this machine and exit.
     #[arg(long)]
     pub list: bool,
+    /// Measure the status service instead of showing it: take every status for S seconds
+    /// (polling each millisecond) and print, as JSON, how many arrived, how many the seq
+    /// numbers say were lost, and their latency (receive time minus the monitor's publish
+    /// time; CLOCK_MONOTONIC, so both ends must share a clock: one machine, or namespaces).
+    #[arg(long, value_name = "S")]
+    pub probe_s: Option<f64>,
+    /// Ctrl-C in the view sends SIGINT to this pid (the launcher of `launch run --tui`)
+    /// instead of leaving the view.
+    #[arg(long, value_name = "PID", hide = true)]
+    pub ctrl_c_stops: Option<i32>,
 }
 
 /// Runs the command: 0 done (or `q`), 1 the run ended before a status came, 2 bad
@@ -132,6 +142,15 @@ impl Viewer {
 
 fn view(args: &TopArgs, found: &Found) -> Result<u8> {
     let viewer = Viewer::attach(&found.run)?;
+    if let Some(secs) = args.probe_s {
+        let p = probe(&viewer, Duration::from_secs_f64(secs.max(0.0)))?;
+        nmpc_node::outln!("{}", p);
+        return Ok(if p["received"].as_u64() > Some(0) {
+            0
+        } else {
+            1
+        });
+    }
     let deadline = Instant::now() + Duration::from_millis(args.wait_ms);
     let first = loop {
         if let Some(s) = viewer.newest()? {
@@ -158,7 +177,34 @@ fn view(args: &TopArgs, found: &Found) -> Result<u8> {
         nmpc_node::outln!("{text}");
         return Ok(0);
     }
-    interactive(&viewer, found, first)
+    interactive(&viewer, found, first, args.ctrl_c_stops)
+}
+
+/// Every status of `span`: received, lost (by seq), latency.
+fn probe(viewer: &Viewer, span: Duration) -> Result<serde_json::Value> {
+    let start = Instant::now();
+    let mut lat = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
+    let (mut received, mut first, mut last) = (0u64, None::<u64>, 0u64);
+    while start.elapsed() < span {
+        while let Some(s) = viewer.sub.next()? {
+            let now = nmpc_rt::now_ns();
+            received += 1;
+            first.get_or_insert(s.header.seq);
+            last = last.max(s.header.seq);
+            lat.saturating_record(now.saturating_sub(s.header.publish_time_ns).max(1));
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let expected = first.map_or(0, |f| last - f + 1);
+    let ms = |q: f64| lat.value_at_quantile(q) as f64 / 1e6;
+    Ok(json!({
+        "seconds": span.as_secs_f64(),
+        "received": received,
+        "expected_by_seq": expected,
+        "lost": expected.saturating_sub(received),
+        "fraction_arrived": if expected > 0 { received as f64 / expected as f64 } else { 0.0 },
+        "latency_ms": {"p50": ms(0.5), "p99": ms(0.99), "max": lat.max() as f64 / 1e6},
+    }))
 }
 
 /// The per-second history of the sparklines.
@@ -191,19 +237,30 @@ impl History {
     }
 }
 
-fn interactive(viewer: &Viewer, found: &Found, first: Status) -> Result<u8> {
+fn interactive(
+    viewer: &Viewer,
+    found: &Found,
+    first: Status,
+    ctrl_c_stops: Option<i32>,
+) -> Result<u8> {
     let mut terminal = ratatui::try_init().context("starting the terminal view")?;
     let mut status = first;
     let mut history = History::default();
     history.push(&status);
     let mut gone_since: Option<Instant> = None;
+    let mut updated = Instant::now();
     let result = (|| -> Result<u8> {
         loop {
             while let Some(s) = viewer.newest()? {
                 status = s;
+                updated = Instant::now();
                 history.push(&status);
             }
-            let gone = !viewer.connected();
+            // Gone: no publisher (here), or (through a tunnel, whose relay outlives the
+            // monitor) an ending run that has said nothing for two seconds.
+            let gone = !viewer.connected()
+                || (RunPhase::from_u32(status.phase) == RunPhase::Ending
+                    && updated.elapsed() > Duration::from_secs(2));
             if gone {
                 gone_since.get_or_insert_with(Instant::now);
             } else {
@@ -216,9 +273,20 @@ fn interactive(viewer: &Viewer, found: &Found, first: Status) -> Result<u8> {
             }
             if event::poll(Duration::from_millis(100))? {
                 if let Event::Key(k) = event::read()? {
-                    if k.kind == KeyEventKind::Press
-                        && matches!(k.code, KeyCode::Char('q') | KeyCode::Esc)
-                    {
+                    if k.kind != KeyEventKind::Press {
+                        continue;
+                    }
+                    let ctrl_c =
+                        k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL);
+                    match (ctrl_c, ctrl_c_stops) {
+                        (true, Some(pid)) => {
+                            // SAFETY: a signal to the launcher that started this view.
+                            unsafe { libc::kill(pid, libc::SIGINT) };
+                        }
+                        (true, None) => return Ok(0),
+                        _ => {}
+                    }
+                    if matches!(k.code, KeyCode::Char('q') | KeyCode::Esc) {
                         return Ok(0);
                     }
                 }
@@ -499,7 +567,10 @@ fn draw(f: &mut Frame, s: &Status, h: &History, found: &Found, gone: bool) {
         ))),
         events,
     );
-    f.render_widget(Paragraph::new("q: quit (the run goes on)"), help);
+    f.render_widget(
+        Paragraph::new("q: leave the view (the run goes on)   Ctrl-C: stop the run (with --tui)"),
+        help,
+    );
 }
 
 fn spark(f: &mut Frame, area: Rect, title: &str, data: &VecDeque<u64>) {

@@ -11,7 +11,7 @@
 //!
 //! Memory is fixed after the start (the slices' histograms, one status); nothing here is on
 //! the loop's path: the monitor is not in the loop, and a publish is one `send_copy` of a
-//! 1.3 kB message.
+//! 1.1 kB message.
 
 use std::fs::File;
 use std::io::{Read, Seek, SeekFrom};

@@ -3,8 +3,9 @@
 //!
 //! It is not a loop topic: no loop process publishes or reads it, the plant's start check
 //! does not wait for it, and a viewer that comes, goes or stalls changes nothing in the loop
-//! (its subscriber buffer is small and overflows safely; the service keeps the newest status
-//! as history, so a viewer that attaches gets it at once). The message is `#[repr(C)]`,
+//! (its subscriber buffer is small and overflows safely). The service's settings are
+//! iceoryx2's defaults, so that iceoryx2's zenoh tunnel can carry it to another host
+//! unchanged (a mirror there is made with the defaults). The message is `#[repr(C)]`,
 //! `Copy`, fixed size and versioned like the loop's ([`crate::abi`]): its type name carries
 //! the ABI version.
 
@@ -24,9 +25,6 @@ pub const STATUS_PROCESSES: usize = 4;
 
 /// Newest supervision events kept in [`Status::events`].
 pub const STATUS_EVENTS: usize = 16;
-
-/// Viewers a status service takes at once (each `launch top`, a tunnel's relay).
-pub const MAX_VIEWERS: usize = 8;
 
 /// Percentiles of one latency histogram, ns (0 when it has no value).
 #[repr(C)]
@@ -295,15 +293,13 @@ fn open(node: &Node<Svc>, run: &RunId) -> Result<StatusService, IpcError> {
         what: "service name",
         value: name.clone(),
     })?;
+    // iceoryx2's defaults (the run's config is iceoryx2's default one with the run's
+    // prefix): a tunnel that mirrors the service on another host makes it with its config's
+    // defaults, and a viewer there must open it with the same settings. They are: 2
+    // publishers (the monitor's, and a tunnel's relay), 8 subscribers, buffers of 2, no
+    // history, safe overflow.
     node.service_builder(&service)
         .publish_subscribe::<Status>()
-        .max_publishers(1)
-        .max_subscribers(MAX_VIEWERS)
-        .max_nodes(MAX_VIEWERS + 2)
-        .subscriber_max_buffer_size(4)
-        .subscriber_max_borrowed_samples(1)
-        .history_size(1)
-        .enable_safe_overflow(true)
         .open_or_create()
         .map_err(|source| IpcError::PubSubService {
             service: name,
@@ -360,18 +356,18 @@ pub struct StatusSubscriber {
 }
 
 impl StatusSubscriber {
-    /// Opens (or creates) `<run>/status` and subscribes (the service's newest status comes
-    /// with the publisher's next send, within a tenth of a second).
+    /// Opens (or creates) `<run>/status` and subscribes (the next status comes within a
+    /// tenth of a second).
     pub fn create(node: &Node<Svc>, run: &RunId) -> Result<Self, IpcError> {
         let service = open(node, run)?;
-        let subscriber = service
-            .subscriber_builder()
-            .buffer_size(4)
-            .create()
-            .map_err(|source| IpcError::SubscriberCreate {
-                service: status_service(run),
-                source,
-            })?;
+        let subscriber =
+            service
+                .subscriber_builder()
+                .create()
+                .map_err(|source| IpcError::SubscriberCreate {
+                    service: status_service(run),
+                    source,
+                })?;
         Ok(Self {
             subscriber,
             _service: service,
@@ -385,6 +381,15 @@ impl StatusSubscriber {
             last = Some(*s.payload());
         }
         Ok(last)
+    }
+
+    /// The next status that arrived, if any (every one, in order).
+    pub fn next(&self) -> Result<Option<Status>, IpcError> {
+        Ok(self
+            .subscriber
+            .receive()
+            .map_err(IpcError::Receive)?
+            .map(|s| *s.payload()))
     }
 
     /// Publishers connected (1 while the monitor lives).
