@@ -28,6 +28,26 @@ impl Tmux {
             .expect("tmux is needed for this test (.ci/run installs it: apt-get install tmux)")
     }
 
+    /// Starts `cmd` in a detached 160x45 session.
+    fn start(&self, session: &str, cmd: &str) {
+        let made = self.run(&[
+            "new-session",
+            "-d",
+            "-s",
+            session,
+            "-x",
+            "160",
+            "-y",
+            "45",
+            cmd,
+        ]);
+        assert!(
+            made.status.success(),
+            "{}",
+            String::from_utf8_lossy(&made.stderr)
+        );
+    }
+
     fn capture(&self, session: &str) -> String {
         String::from_utf8_lossy(&self.run(&["capture-pane", "-p", "-t", session]).stdout).into()
     }
@@ -116,22 +136,7 @@ fn top_in_tmux_shows_numbers_that_change_and_q_leaves_the_run_running() {
     status_json(&id);
     let tmux = Tmux::new("top");
     let cmd = format!("{} top {id}", bin("launch").display());
-    let made = tmux.run(&[
-        "new-session",
-        "-d",
-        "-s",
-        "v",
-        "-x",
-        "160",
-        "-y",
-        "45",
-        &cmd,
-    ]);
-    assert!(
-        made.status.success(),
-        "{}",
-        String::from_utf8_lossy(&made.stderr)
-    );
+    tmux.start("v", &cmd);
     let until = Instant::now() + Duration::from_secs(10);
     let first = loop {
         let s = tmux.capture("v");
@@ -228,22 +233,7 @@ fn run_with_tui_shows_the_view_and_gives_the_terminal_back() {
         bin("launch").display(),
         dir.path().display()
     );
-    let made = tmux.run(&[
-        "new-session",
-        "-d",
-        "-s",
-        "t",
-        "-x",
-        "160",
-        "-y",
-        "45",
-        &cmd,
-    ]);
-    assert!(
-        made.status.success(),
-        "{}",
-        String::from_utf8_lossy(&made.stderr)
-    );
+    tmux.start("t", &cmd);
     let until = Instant::now() + Duration::from_secs(20);
     let mut saw_view = false;
     let screen = loop {

@@ -448,29 +448,13 @@ fn draw(f: &mut Frame, s: &Status, h: &History, found: &Found, gone: bool) {
         ])
     });
     f.render_widget(
-        Table::new(
+        table(
             lat_rows,
-            [
-                Constraint::Length(18),
-                Constraint::Length(8),
-                Constraint::Length(8),
-                Constraint::Length(8),
-                Constraint::Length(8),
-                Constraint::Length(8),
-                Constraint::Length(8),
-                Constraint::Length(8),
-            ],
-        )
-        .header(
-            Row::new(vec![
+            &[18, 8, 8, 8, 8, 8, 8, 8],
+            &[
                 "us", "p50", "p99", "p99.9", "max", "1s p50", "1s p99", "1s max",
-            ])
-            .style(Style::default().add_modifier(Modifier::BOLD)),
-        )
-        .block(
-            Block::default()
-                .borders(Borders::ALL)
-                .title("latency (run | last second)"),
+            ],
+            "latency (run | last second)",
         ),
         left,
     );
@@ -533,24 +517,12 @@ fn draw(f: &mut Frame, s: &Status, h: &History, found: &Found, gone: bool) {
         ])
     });
     f.render_widget(
-        Table::new(
+        table(
             proc_rows,
-            [
-                Constraint::Length(11),
-                Constraint::Length(8),
-                Constraint::Length(8),
-                Constraint::Length(6),
-                Constraint::Length(8),
-                Constraint::Length(8),
-            ],
-        )
-        .header(
-            Row::new(vec![
-                "process", "pid", "state", "CPU%", "RSS MiB", "restarts",
-            ])
-            .style(Style::default().add_modifier(Modifier::BOLD)),
-        )
-        .block(Block::default().borders(Borders::ALL).title("processes")),
+            &[11, 8, 8, 6, 8, 8],
+            &["process", "pid", "state", "CPU%", "RSS MiB", "restarts"],
+            "processes",
+        ),
         procs,
     );
     let ev: Vec<Line> = s
@@ -571,6 +543,18 @@ fn draw(f: &mut Frame, s: &Status, h: &History, found: &Found, gone: bool) {
         Paragraph::new("q: leave the view (the run goes on)   Ctrl-C: stop the run (with --tui)"),
         help,
     );
+}
+
+/// A bordered table with a bold header and fixed column widths.
+fn table<'a>(
+    rows: impl IntoIterator<Item = Row<'a>>,
+    widths: &[u16],
+    header: &[&'a str],
+    title: &'a str,
+) -> Table<'a> {
+    Table::new(rows, widths.iter().map(|w| Constraint::Length(*w)))
+        .header(Row::new(header.to_vec()).style(Style::default().add_modifier(Modifier::BOLD)))
+        .block(Block::default().borders(Borders::ALL).title(title))
 }
 
 fn spark(f: &mut Frame, area: Rect, title: &str, data: &VecDeque<u64>) {
