@@ -455,6 +455,15 @@ pub fn describe(e: &SupervisorEvent) -> String {
     let at = e.tick.map_or_else(String::new, |k| format!("tick {k}: "));
     let p = e.process.name();
     let what = match &e.event {
+        SupervisorEventKind::Ordered {
+            fault,
+            by,
+            start_tick,
+            config,
+        } => format!(
+            "{p}: fault[{fault}] ordered by {by}: {} at tick {start_tick}",
+            config.kind.name()
+        ),
         SupervisorEventKind::Injected { fault, signal } => {
             format!("{p}: {signal} sent (fault[{fault}])")
         }

@@ -7,6 +7,7 @@
 //! - `launch faults`: the shipped fault plans.
 //! - `launch replay DIR`: re-executes a recorded run through the tasks, compares bit for bit.
 //! - `launch clean`: removes what dead runs left in shared memory.
+//! - `launch inject`: a fault ordered by hand into a live run.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -16,6 +17,7 @@ use clap::{Parser, Subcommand};
 mod bench;
 mod clean;
 mod faults;
+mod inject;
 mod output;
 mod placement;
 mod replay;
@@ -58,6 +60,9 @@ enum Command {
     /// every output with the record bit for bit; `--scenario` asks what a changed scenario
     /// would have done under the recorded timing.
     Replay(replay::ReplayArgs),
+    /// Order a fault by hand into a live run (`[RUN] kill|stop|delay|drop|corrupt TARGET`):
+    /// through the same paths as a planned one, in the report's `faults` as `"source": "hand"`.
+    Inject(inject::InjectArgs),
     /// Remove what dead runs left in /dev/shm and /tmp/iceoryx2 (every run, soak and bench
     /// does it at its start too); `--dry-run` only lists.
     Clean(clean::CleanArgs),
@@ -149,6 +154,7 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench::run(&args),
         Command::Replay(args) => replay::run(&args),
         Command::Clean(args) => clean::run(&args),
+        Command::Inject(args) => inject::run(&args),
     };
     if nmpc_node::outputs::stdout_failed() {
         // A closed pipe is fine (`launch faults | head`); a full disk or /dev/full is not.

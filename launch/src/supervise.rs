@@ -11,9 +11,14 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use nmpc_core::faults::{FaultAction, FaultPlan, Process, SupervisorEvent, SupervisorEventKind};
+use nmpc_core::faults::{
+    FaultAction, FaultPlan, FaultSource, Process, SupervisorEvent, SupervisorEventKind,
+};
 use nmpc_msgs::iceoryx2::prelude::Node;
-use nmpc_msgs::{Control, ControlCommand, Role, RunId, Subscriber, Svc, TimingMode};
+use nmpc_msgs::{
+    Control, ControlCommand, FaultOrder, InjectRequest, InjectResponse, InjectServer, InjectStatus,
+    Publisher, Role, RunId, Subscriber, Svc, TimingMode,
+};
 use tracing::{debug, error, info, warn};
 
 use crate::faults::{decide, status_text, wake_at, Decision, Due, Schedule, Start, SupervisorLog};
@@ -172,6 +177,11 @@ impl Proc {
 struct ControlWatch {
     // Declared before the node: dropped first.
     sub: Subscriber<Control>,
+    /// The `faults` topic: every fault ordered by hand, to every process (its history to a
+    /// respawned one).
+    orders: Option<Publisher<FaultOrder>>,
+    /// `<run>/inject`: the hand faults' requests (`launch inject`).
+    server: Option<InjectServer>,
     _node: Node<Svc>,
 }
 
@@ -190,7 +200,14 @@ pub struct ChildInfo {
 pub struct Supervisor<'a> {
     /// Indexed by [`Process::index`].
     procs: Vec<Proc>,
-    plan: &'a FaultPlan,
+    /// The run's plan, and the faults ordered by hand appended to it.
+    plan: FaultPlan,
+    /// Orders published on `faults` so far.
+    orders_sent: u64,
+    /// Subscribers of `faults` last seen (a new one is connected, and gets the history).
+    order_subscribers: usize,
+    /// Ticks of the run (the plant's `Start`).
+    n_ticks: u64,
     dir: &'a Path,
     run: &'a RunId,
     log: SupervisorLog,
@@ -219,7 +236,10 @@ impl<'a> Supervisor<'a> {
         debug_assert!(procs.iter().map(|p| p.role).eq(Process::ALL));
         Self {
             procs,
-            plan,
+            plan: plan.clone(),
+            orders_sent: 0,
+            order_subscribers: 0,
+            n_ticks: 0,
             dir,
             run,
             log,
@@ -260,7 +280,23 @@ impl<'a> Supervisor<'a> {
     pub fn watch_control(&mut self) {
         let made = nmpc_msgs::create_node(self.run, "launcher").and_then(|node| {
             let sub = Subscriber::<Control>::create_for(&node, &self.run.topics(), Role::Launcher)?;
-            Ok(ControlWatch { sub, _node: node })
+            // Without these the run goes on; only `launch inject` is refused.
+            let orders = Publisher::<FaultOrder>::create(&node, &self.run.topics())
+                .map_err(|e| {
+                    warn!("cannot publish the run's faults topic ({e}): `launch inject` is refused")
+                })
+                .ok();
+            let server = orders.as_ref().and_then(|_| {
+                InjectServer::create(&node, self.run)
+                    .map_err(|e| warn!("cannot serve `launch inject` ({e})"))
+                    .ok()
+            });
+            Ok(ControlWatch {
+                sub,
+                orders,
+                server,
+                _node: node,
+            })
         });
         match made {
             Ok(w) => {
@@ -306,8 +342,9 @@ impl<'a> Supervisor<'a> {
                     };
                     debug!(t0_ns = m.t0_ns, period_ns = m.period_ns, "the run started");
                     self.start = Some(start);
+                    self.n_ticks = m.n_ticks;
                     if !self.stop_requested && !self.run_ended {
-                        self.schedule.push_injections(self.plan, &start);
+                        self.schedule.push_injections(&self.plan, &start);
                     }
                 }
                 Ok(ControlCommand::Stop | ControlCommand::Abort) => {
@@ -348,6 +385,7 @@ impl<'a> Supervisor<'a> {
     ) -> ExitStatus {
         loop {
             self.poll_control();
+            self.serve_inject();
             if stop_requested() && !self.stop_requested {
                 info!("stop requested: ending the run after the current tick");
                 self.stop_requested = true;
@@ -382,6 +420,138 @@ impl<'a> Supervisor<'a> {
                     && self.plan.signal_faults().next().is_some());
             nmpc_rt::sleep_until_ns(wake_at(nmpc_rt::now_ns(), self.schedule.next_due(), busy));
         }
+    }
+
+    /// Answers the pending `launch inject` requests (never blocks), and connects a new
+    /// subscriber of `faults` (a respawned process) so that it gets the orders' history.
+    fn serve_inject(&mut self) {
+        let Some(w) = self.control.take() else { return };
+        if let Some(orders) = &w.orders {
+            let n = orders.subscriber_count();
+            if n != self.order_subscribers {
+                self.order_subscribers = n;
+                if let Err(e) = orders.connect() {
+                    warn!("connecting the faults topic's subscribers: {e}");
+                }
+            }
+        }
+        if let Some(server) = &w.server {
+            if let Err(e) = server.serve(|req| self.order(req, w.orders.as_ref())) {
+                warn!("serving `launch inject`: {e}");
+            }
+        }
+        self.control = Some(w);
+    }
+
+    /// One hand fault: validated like a plan's, appended to the plan, published to every
+    /// process, scheduled (kill, stop), logged; the answer says its index and start tick or
+    /// why not.
+    fn order(
+        &mut self,
+        req: &InjectRequest,
+        orders: Option<&Publisher<FaultOrder>>,
+    ) -> InjectResponse {
+        let now_ns = nmpc_rt::now_ns();
+        let refused = |why: String| {
+            info!("inject: refused: {why}");
+            InjectResponse::new(InjectStatus::Refused, &why)
+        };
+        let spec = match crate::inject::spec_of_request(req) {
+            Ok(s) => s,
+            Err(e) => return InjectResponse::new(InjectStatus::Invalid, &e.to_string()),
+        };
+        let Some(orders) = orders else {
+            return refused(
+                "the launcher has no faults topic: hand faults cannot reach the processes".into(),
+            );
+        };
+        let Some(start) = self.start else {
+            return refused(
+                "the run has not started yet (no Start from the plant): try again in a moment"
+                    .into(),
+            );
+        };
+        if !start.realtime {
+            return refused("hand faults need a realtime run: a lockstep run's ticks do not follow the clock, so no start tick a little in the future can be given".into());
+        }
+        if self.run_ended || self.stop_requested {
+            return refused("the run is ending".into());
+        }
+        let target = spec.target;
+        let p = &mut self.procs[target.index()];
+        if p.poll().is_some() || p.killed {
+            return refused(format!(
+                "the {} is not running (it died; a respawn may be pending: see supervisor.jsonl)",
+                target.name()
+            ));
+        }
+        if p.stopped_by.is_some() {
+            return refused(format!("the {} is stopped by a stop fault", target.name()));
+        }
+        let h = start.period_ns as f64 * 1e-9;
+        let now_tick = start.tick_at(now_ns).unwrap_or(0);
+        let start_tick = now_tick + crate::inject::lead_ticks(start.period_ns);
+        let config = spec.config(start_tick as f64 * h);
+        let duration_s = self.n_ticks as f64 * h;
+        let fault = match self.plan.add_hand(&config, "launch inject", h, duration_s) {
+            Ok(f) => f,
+            Err(nmpc_core::faults::HandFaultError::Invalid(e)) => {
+                let why = e.to_string();
+                info!("inject: invalid: {why}");
+                return InjectResponse::new(InjectStatus::Invalid, &why);
+            }
+            Err(e) => return refused(e.to_string()),
+        };
+        debug_assert_eq!(fault.source, FaultSource::Hand);
+        let i = fault.index;
+        if fault.kind == nmpc_core::faults::FaultKind::Kill && target != Process::Plant {
+            let r = self.plan.restart.of(target);
+            if r.policy == nmpc_core::faults::RestartPolicyKind::Never {
+                let default = crate::inject::hand_kill_restart();
+                *restart_mut(&mut self.plan.restart, target) = default;
+                info!(
+                    "inject: the {} has no restart policy: a hand kill respawns it (on-crash, backoff {} ms, at most {} restarts)",
+                    target.name(),
+                    default.backoff_ms,
+                    default.max_restarts
+                );
+            }
+        }
+        let seq = self.orders_sent;
+        if let Err(e) = orders.publish(&FaultOrder::of(&fault, seq, h)) {
+            // Kill and stop still go (the launcher does them); an in-process fault would
+            // not reach its target: it stays in the plan, and the report shows it injected
+            // on no tick.
+            error!("inject: publishing fault {i}'s order failed: {e}");
+        }
+        self.orders_sent += 1;
+        if !fault.in_process() {
+            self.schedule
+                .push(start.due_ns(start_tick), Due::Inject { fault: i });
+        }
+        self.record_at(
+            now_ns,
+            target,
+            SupervisorEventKind::Ordered {
+                fault: i,
+                by: FaultSource::Hand.name().into(),
+                start_tick,
+                config: fault.config(h),
+            },
+        );
+        let text = format!(
+            "fault {i}: {} the {} at tick {start_tick} ({:.4} s; now tick {now_tick})",
+            fault.kind.name(),
+            target.name(),
+            start_tick as f64 * h
+        );
+        info!("inject: {text}");
+        let mut r = InjectResponse::new(InjectStatus::Accepted, &text);
+        r.index = i as u32;
+        r.start_tick = start_tick;
+        r.now_tick = now_tick;
+        r.start_s = start_tick as f64 * h;
+        r
     }
 
     fn execute(&mut self, at_ns: u64, due: Due) {
@@ -706,6 +876,18 @@ impl<'a> Supervisor<'a> {
     /// Releases the launcher's iceoryx2 node (before the run's shared memory is removed).
     pub fn release_ipc(&mut self) {
         self.control = None;
+    }
+}
+
+fn restart_mut(
+    t: &mut nmpc_core::faults::RestartTable,
+    p: Process,
+) -> &mut nmpc_core::faults::RestartConfig {
+    match p {
+        Process::Plant => &mut t.plant,
+        Process::Observer => &mut t.observer,
+        Process::Controller => &mut t.controller,
+        Process::Monitor => &mut t.monitor,
     }
 }
 

@@ -46,8 +46,8 @@ use nmpc_core::report::RunReport;
 use nmpc_core::{Assessor, Row, Scenario, JOINTS};
 use nmpc_msgs::iceoryx2::node::{Node, NodeWaitFailure};
 use nmpc_msgs::{
-    create_node, Command, Control, ControlCommand, Estimate, Measurement, NodeLiveness, Role,
-    RunId, Subscriber, Svc, TimingMode, Truth,
+    create_node, Command, Control, ControlCommand, Estimate, FaultOrder, Measurement, NodeLiveness,
+    Role, RunId, Subscriber, Svc, TimingMode, Truth,
 };
 use nmpc_node::outputs::Trajectory;
 use nmpc_node::{outputs, NodeArgs, EXIT_IO, EXIT_USAGE};
@@ -237,6 +237,8 @@ struct Subs {
     command: Subscriber<Command>,
     truth: Subscriber<Truth>,
     control: Subscriber<Control>,
+    /// The faults ordered by hand (`launch inject`): appended to the plan.
+    orders: Subscriber<FaultOrder>,
 }
 
 impl Subs {
@@ -246,6 +248,7 @@ impl Subs {
     fn create(node: &Node<Svc>, run: &RunId) -> Result<Self> {
         let t = run.topics();
         let me = Role::Monitor;
+        let orders = Subscriber::create_for(node, &t, me).context("subscribing to faults")?;
         let control = Subscriber::create_for(node, &t, me).context("subscribing to control")?;
         let truth = Subscriber::create_for(node, &t, me).context("subscribing to truth")?;
         let command = Subscriber::create_for(node, &t, me).context("subscribing to command")?;
@@ -258,6 +261,7 @@ impl Subs {
             command,
             truth,
             control,
+            orders,
         })
     }
 }
@@ -318,9 +322,12 @@ struct Session<'s> {
     soak: Option<Soak>,
     /// `now_ns()` after the last poll that found a loop sample.
     last_sample_ns: u64,
-    /// The run's fault plan.
-    plan: &'s FaultPlan,
-    /// One record per tick when the plan has faults (not in soak mode).
+    /// The run's fault plan, and the faults ordered by hand appended to it.
+    plan: FaultPlan,
+    /// The period, s.
+    h: f64,
+    /// One record per tick (not in soak mode; not when a run's records would not fit and
+    /// its plan is empty), so that a fault ordered by hand can be analysed too.
     records: Recorder,
     /// The first tick this monitor sees: 0, or a restarted monitor's first measurement
     /// (`None` until it came; the other loop topics are not read before).
@@ -342,7 +349,11 @@ impl<'s> Session<'s> {
         soak: Option<Soak>,
     ) -> Self {
         let n = start.n_ticks;
-        let records = if plan.faults.is_empty() || soak.is_some() {
+        let fits = nmpc_node::limits::fault_run_records(scenario.ticks, scenario.h).is_ok();
+        let records = if soak.is_some() || !fits {
+            if soak.is_none() {
+                warn!("the run's per-tick records would not fit: a fault ordered by hand is logged, not analysed");
+            }
             Recorder::off()
         } else {
             // Preallocated for the whole run (the scenario's count bounds a corrupt start's).
@@ -355,11 +366,30 @@ impl<'s> Session<'s> {
             sink,
             soak,
             last_sample_ns: now_ns(),
-            plan,
+            plan: plan.clone(),
+            h: scenario.h,
             records,
             first_tick: (!cli.node.restarted).then_some(0),
             first_floor: 0,
             warmup_samples: 0,
+        }
+    }
+
+    /// A fault ordered by hand: appended to the plan (kill and stop too), so that the
+    /// end-of-run analysis covers it.
+    fn on_order(&mut self, o: &FaultOrder) {
+        match o.fault(self.h) {
+            Ok(f) => match self.plan.push_hand(f, self.h) {
+                Ok(f) => info!(
+                    "monitor: fault {} ordered by hand: {} the {} at tick {}",
+                    f.index,
+                    f.kind.name(),
+                    f.target.name(),
+                    f.start_tick
+                ),
+                Err(e) => warn!("monitor: a hand fault's order is not taken: {e}"),
+            },
+            Err(e) => warn!("monitor: {e}"),
         }
     }
 
@@ -550,6 +580,7 @@ fn drain_all(
         rec.control(c, now_ns());
         ctl.on_control(c)
     })?;
+    subs.orders.drain(|o| session.on_order(o))?;
     let mut n = subs.measurement.drain(|m| {
         rec.measurement(m, now_ns());
         session.on_measurement(m)
@@ -1042,9 +1073,10 @@ fn write_outputs(
     if let Some(e) = &log.error {
         warn!("{e}");
     }
-    let faults = (!session.plan.faults.is_empty()).then(|| {
+    let plan = session.plan.sorted();
+    let faults = (!plan.faults.is_empty()).then(|| {
         FaultsReport::new(
-            session.plan,
+            &plan,
             scenario,
             &session.records,
             log,

@@ -28,8 +28,8 @@ use nmpc_core::faults::{Process, TickFaults};
 use nmpc_core::Scenario;
 use nmpc_msgs::iceoryx2::prelude::SignalHandlingMode;
 use nmpc_msgs::{
-    Command, Control, ControlCommand, Estimate, Measurement, PortCounts, Publisher, Role, RunId,
-    Subscriber, TimingMode, TopicWatch, Truth, WaitCtx,
+    Command, Control, ControlCommand, Estimate, FaultOrder, Measurement, PortCounts, Publisher,
+    Role, RunId, Subscriber, TimingMode, TopicWatch, Truth, WaitCtx,
 };
 use nmpc_node::tasks::PlantTask;
 use nmpc_node::{wire, NodeArgs, EXIT_USAGE};
@@ -109,6 +109,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
     let truth = Publisher::<Truth>::create(&node, &topics)?;
     let control = Publisher::<Control>::create(&node, &topics)?;
     let command = Subscriber::<Command>::create_for(&node, &topics, Role::Plant)?;
+    let orders = Subscriber::<FaultOrder>::create_for(&node, &topics, Role::Plant)?;
     let estimate = TopicWatch::<Estimate>::open(&node, &topics)?;
     let ctx = WaitCtx::new()?;
     let grace_ctx = WaitCtx::with_signal_handling(SignalHandlingMode::Disabled)?;
@@ -125,13 +126,14 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
             period_ns / 1_000
         );
     }
-    let counts = || -> [PortCounts; 5] {
+    let counts = || -> [PortCounts; 6] {
         [
             measurement.counts(),
             estimate.counts(),
             command.counts(),
             truth.counts(),
             control.counts(),
+            orders.counts(),
         ]
     };
 
@@ -214,6 +216,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
         truth: &truth,
         control: &control,
         command: &command,
+        orders: &orders,
         waiter: &waiter,
         grace: &grace,
     };
@@ -232,7 +235,8 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
     );
 
     let allocs_before = nmpc_rt::allocations();
-    let result = ticks::run(&plan, &ports, &mut plant, &mut stats);
+    let mut hand = nmpc_node::orders::Orders::new(Process::Plant, scenario.h);
+    let result = ticks::run(&plan, &ports, &mut plant, &mut stats, &mut hand);
     let safe_entries = plant.supervisor.entries;
     let loop_allocs = nmpc_rt::allocations() - allocs_before;
 
@@ -242,6 +246,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
             error!("plant: IPC failure in tick {}: {e}", stats.ticks);
             publish_end(&control, ControlCommand::Abort, stats.ticks)?;
             stats.log_summary(&plant, &plan, loop_allocs, safe_entries);
+            info!("plant: {}", hand.summary());
             return Ok(ExitCode::FAILURE);
         }
     };
@@ -265,6 +270,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
         }
     };
     stats.log_summary(&plant, &plan, loop_allocs, safe_entries);
+    info!("plant: {}", hand.summary());
     Ok(code)
 }
 

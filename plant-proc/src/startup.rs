@@ -10,7 +10,11 @@ use nmpc_msgs::{PortCounts, Svc, Topic};
 /// The ports `topic` needs before a run may start: its publisher and the subscribers the
 /// topology marks as needed at the start ([`nmpc_core::topology::When::AtStart`]).
 fn needed(topic: Topic) -> (usize, usize) {
-    (1, topic.link().needed_at_start().count())
+    let link = topic.link();
+    (
+        usize::from(link.publisher_needed_at_start()),
+        link.needed_at_start().count(),
+    )
 }
 
 /// Who those subscribers are, e.g. `observer, monitor`.
@@ -24,23 +28,24 @@ fn needed_names(topic: Topic) -> String {
 }
 
 /// True when every topic has its expected ports (`counts[i]` belongs to `Topic::ALL[i]`).
-pub fn all_connected(counts: &[PortCounts; 5]) -> bool {
-    Topic::ALL.iter().zip(counts).all(|(&t, c)| {
-        let (p, s) = needed(t);
-        c.satisfies(p, s)
-    })
+pub fn all_connected(counts: &[PortCounts; 6]) -> bool {
+    Topic::ALL.iter().zip(counts).all(|(&t, c)| connected(t, c))
+}
+
+/// `topic`'s ports are there: its publisher, exactly one (none or one for a publisher the
+/// start does not wait for, the launcher's), and the subscribers needed at the start.
+fn connected(topic: Topic, c: &PortCounts) -> bool {
+    let (p, s) = needed(topic);
+    c.satisfies(p, s) || (p == 0 && c.satisfies(1, s))
 }
 
 /// One line per topic that lacks ports, naming who is expected, e.g.
 /// `estimate: 0 of 1 publisher (observer) [0 notifier(s)]; 1 of 2 subscribers (controller, monitor) [1 listener(s)]`.
-pub fn describe_missing(counts: &[PortCounts; 5]) -> Vec<String> {
+pub fn describe_missing(counts: &[PortCounts; 6]) -> Vec<String> {
     Topic::ALL
         .iter()
         .zip(counts)
-        .filter(|(&t, c)| {
-            let (p, s) = needed(t);
-            !c.satisfies(p, s)
-        })
+        .filter(|(&t, c)| !connected(t, c))
         .map(|(&t, c)| {
             let (p, s) = needed(t);
             format!(
@@ -68,7 +73,7 @@ pub enum StartWait {
         waited: Duration,
     },
     /// The timeout passed first; the counts at that moment.
-    TimedOut([PortCounts; 5]),
+    TimedOut([PortCounts; 6]),
     /// SIGINT/SIGTERM while waiting.
     Terminated,
 }
@@ -78,7 +83,7 @@ pub enum StartWait {
 pub fn wait_for_peers(
     node: &Node<Svc>,
     timeout: Duration,
-    mut counts: impl FnMut() -> [PortCounts; 5],
+    mut counts: impl FnMut() -> [PortCounts; 6],
 ) -> StartWait {
     let start = std::time::Instant::now();
     loop {
@@ -105,7 +110,7 @@ pub fn wait_for_peers(
 mod tests {
     use super::*;
 
-    fn full() -> [PortCounts; 5] {
+    fn full() -> [PortCounts; 6] {
         Topic::ALL.map(|t| {
             let (p, s) = needed(t);
             PortCounts {
@@ -119,7 +124,12 @@ mod tests {
 
     #[test]
     fn the_start_check_is_the_topologys() {
-        assert_eq!(Topic::ALL.map(|t| needed(t).1), [2, 2, 2, 1, 3]);
+        assert_eq!(Topic::ALL.map(|t| needed(t).1), [2, 2, 2, 1, 3, 4]);
+        assert_eq!(
+            needed(Topic::Faults).0,
+            0,
+            "the launcher's publisher is not awaited"
+        );
         assert_eq!(
             needed_names(Topic::Control),
             "observer, controller, monitor"

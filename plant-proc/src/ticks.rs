@@ -349,6 +349,8 @@ pub struct Ports<'a, 'w> {
     pub control: &'a Publisher<nmpc_msgs::Control>,
     /// Command subscriber.
     pub command: &'a Subscriber<Command>,
+    /// The hand faults' orders (`launch inject`), looked at every 100 ticks after the tick.
+    pub orders: &'a Subscriber<nmpc_msgs::FaultOrder>,
     /// Waiter on the command listener that reports termination requests.
     pub waiter: &'a Waiter<'w>,
     /// Waiter on the command listener that ignores signals: used once, to finish the tick in
@@ -456,6 +458,7 @@ pub fn run(
     ports: &Ports<'_, '_>,
     plant: &mut PlantTask,
     stats: &mut PlantStats,
+    orders: &mut nmpc_node::orders::Orders,
 ) -> Result<(u64, End), IpcError> {
     if !warm_up(plan, ports, &plant.angles(), stats)? {
         return Ok((0, End::Terminated));
@@ -562,6 +565,13 @@ pub fn run(
         // observer, controller or monitor) gets its connection, and with it the history that
         // holds the Start. Reading the count is a shared-memory load; connecting happens once
         // per restart (tens of us, at the end of a tick, not while a command is awaited).
+        // Every 100 ticks (half a period from the connect check), after the tick's work: the
+        // hand faults' orders (a shared-memory look; a merge copies one range).
+        if k % nmpc_node::orders::POLL_EVERY == 49 {
+            while let Some(o) = ports.orders.try_recv()? {
+                orders.merge(&o, plant.faults_mut(), k);
+            }
+        }
         if k % 100 == 99 {
             let n = ports.control.subscriber_count();
             if n != control_subscribers {

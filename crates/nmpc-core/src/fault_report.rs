@@ -637,7 +637,7 @@ fn lost_of(s: &mut SamplesLost, t: Topic) -> &mut u64 {
         Topic::Measurement => &mut s.measurement,
         Topic::Estimate => &mut s.estimate,
         Topic::Command => &mut s.command,
-        Topic::Truth | Topic::Control => &mut s.truth,
+        Topic::Truth | Topic::Control | Topic::Faults => &mut s.truth,
     }
 }
 
@@ -802,6 +802,7 @@ fn outcome(run: &Run<'_>, f: &Fault, w: &Window) -> FaultOutcome {
     let recovery_ticks = recovered_tick.map(|r| r.saturating_sub(inj));
     FaultOutcome {
         index: f.index,
+        source: f.source,
         kind: f.kind.name().to_string(),
         target: f.target.name().to_string(),
         start_s: f.start_s,

@@ -303,6 +303,64 @@ pub struct Fault {
     pub start_tick: u64,
     /// What it does.
     pub action: FaultAction,
+    /// Planned (the plan file or the scenario) or ordered by hand while the run was live
+    /// (`launch inject`).
+    pub source: FaultSource,
+}
+
+/// Where a fault came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FaultSource {
+    /// The run's fault plan.
+    #[default]
+    Plan,
+    /// `launch inject` (or `launch top`'s keys) while the run was live.
+    Hand,
+}
+
+impl FaultSource {
+    /// `plan` or `hand`.
+    pub fn name(self) -> &'static str {
+        match self {
+            FaultSource::Plan => "plan",
+            FaultSource::Hand => "hand",
+        }
+    }
+}
+
+/// Hand faults a run takes at most (`launch inject`): the capacity that every process
+/// reserves for them before its loop (so that merging one never allocates), and the history
+/// of the `faults` topic (so that a respawned process gets every order it missed).
+pub const MAX_HAND_FAULTS: usize = 32;
+
+/// Why a hand fault was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum HandFaultError {
+    /// The fault itself is invalid (names the key and the value).
+    #[error("{0}")]
+    Invalid(ScenarioError),
+    /// It overlaps another fault.
+    #[error("the fault (ticks {start}..{end}) overlaps fault {other} ({kind} the {target}, ticks {other_start}..{other_end}): faults must not overlap, so that each one's effects can be told apart; try again after it")]
+    Overlaps {
+        /// The new fault's first tick.
+        start: u64,
+        /// Its end tick.
+        end: u64,
+        /// The other fault's index.
+        other: usize,
+        /// Its kind.
+        kind: &'static str,
+        /// Its target.
+        target: &'static str,
+        /// Its first tick.
+        other_start: u64,
+        /// Its end tick.
+        other_end: u64,
+    },
+    /// [`MAX_HAND_FAULTS`] already ordered.
+    #[error("the run already has {MAX_HAND_FAULTS} hand faults, the most it takes")]
+    Full,
 }
 
 impl Fault {
@@ -318,6 +376,39 @@ impl Fault {
             | FaultAction::Drop { ticks }
             | FaultAction::Corrupt { ticks, .. } => ticks,
         }
+    }
+
+    /// The fault as a plan file writes it (`start_s = start_tick * h`).
+    pub fn config(&self, h: f64) -> FaultConfig {
+        let mut c = FaultConfig {
+            kind: self.kind,
+            target: self.target,
+            start_s: self.start_tick as f64 * h,
+            duration_s: None,
+            ticks: None,
+            extra_us: None,
+            mode: None,
+            value: None,
+        };
+        match self.action {
+            FaultAction::Kill => {}
+            FaultAction::Stop { duration_ns } => c.duration_s = Some(duration_ns as f64 * 1e-9),
+            FaultAction::Delay {
+                extra_ns,
+                mode,
+                ticks,
+            } => {
+                c.extra_us = Some(extra_ns as f64 * 1e-3);
+                c.mode = Some(mode);
+                c.ticks = Some(ticks);
+            }
+            FaultAction::Drop { ticks } => c.ticks = Some(ticks),
+            FaultAction::Corrupt { value, ticks } => {
+                c.value = Some(value);
+                c.ticks = Some(ticks);
+            }
+        }
+        c
     }
 
     /// True when the target process injects it (by tick); false when the launcher does (by
@@ -365,7 +456,8 @@ pub enum TickAction {
 /// does not allocate).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct TickFaults {
-    /// `(first tick, end tick (exclusive), action, fault index)`, sorted, not overlapping.
+    /// `(first tick, end tick (exclusive), action, fault index)`, not overlapping (the plan's
+    /// sorted, hand faults appended).
     ranges: Vec<(u64, u64, TickAction, usize)>,
 }
 
@@ -380,6 +472,36 @@ impl TickFaults {
         self.ranges.is_empty()
     }
 
+    /// Merges fault `f` (ordered by hand while the loop runs) when it is an in-process one:
+    /// `Ok(true)` added, `Ok(false)` nothing to add (a kill or a stop, or a fault already
+    /// known by its index); never allocates: [`TickFaultsFull`] when the reserved room
+    /// ([`MAX_HAND_FAULTS`] beyond the plan's) is taken. The caller checks the target.
+    pub fn add(&mut self, f: &Fault) -> Result<bool, TickFaultsFull> {
+        let (action, ticks) = match f.action {
+            FaultAction::Delay {
+                extra_ns,
+                mode,
+                ticks,
+            } => (TickAction::Delay { extra_ns, mode }, ticks),
+            FaultAction::Drop { ticks } => (TickAction::Drop, ticks),
+            FaultAction::Corrupt { value, ticks } => (TickAction::Corrupt(value.value()), ticks),
+            FaultAction::Kill | FaultAction::Stop { .. } => return Ok(false),
+        };
+        if self.ranges.iter().any(|r| r.3 == f.index) {
+            return Ok(false);
+        }
+        if self.ranges.len() == self.ranges.capacity() {
+            return Err(TickFaultsFull);
+        }
+        self.ranges.push((
+            f.start_tick,
+            f.start_tick.saturating_add(ticks),
+            action,
+            f.index,
+        ));
+        Ok(true)
+    }
+
     /// The action for tick `k` (and the index of its fault), if any.
     #[inline]
     pub fn at(&self, k: u64) -> Option<(TickAction, usize)> {
@@ -389,6 +511,11 @@ impl TickFaults {
             .map(|(_, _, a, i)| (*a, *i))
     }
 }
+
+/// [`TickFaults::add`]: no room left for another fault (it would allocate).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("no room for another in-process fault (at most {MAX_HAND_FAULTS} by hand)")]
+pub struct TickFaultsFull;
 
 /// An error in a fault plan: names the file, the key and the value.
 fn plan_error(
@@ -460,135 +587,8 @@ impl FaultPlan {
     ) -> Result<Self, ScenarioError> {
         let mut faults = Vec::with_capacity(file.fault.len());
         for (i, f) in file.fault.iter().enumerate() {
-            let key = |k: &str| format!("fault[{i}].{k}");
-            let err =
-                |k: &str, v: &dyn std::fmt::Display, why: &str| plan_error(source, key(k), v, why);
-            if !f.start_s.is_finite() || f.start_s < 0.0 || f.start_s >= duration_s {
-                return Err(err(
-                    "start_s",
-                    &f.start_s,
-                    &format!("must be in [0, {duration_s}) s, inside the run"),
-                ));
-            }
-            let kind = f.kind.name();
-            let only = |k: &str, present: bool, kinds: &str| -> Result<(), ScenarioError> {
-                if present {
-                    Err(err(
-                        k,
-                        &"(set)",
-                        &format!("applies only to kind = {kinds}, not {kind:?}"),
-                    ))
-                } else {
-                    Ok(())
-                }
-            };
-            only(
-                "duration_s",
-                f.duration_s.is_some() && f.kind != FaultKind::Stop,
-                "\"stop\"",
-            )?;
-            only(
-                "ticks",
-                f.ticks.is_some() && matches!(f.kind, FaultKind::Kill | FaultKind::Stop),
-                "\"delay\", \"drop\" or \"corrupt\"",
-            )?;
-            only(
-                "extra_us",
-                f.extra_us.is_some() && f.kind != FaultKind::Delay,
-                "\"delay\"",
-            )?;
-            only(
-                "mode",
-                f.mode.is_some() && f.kind != FaultKind::Delay,
-                "\"delay\"",
-            )?;
-            only(
-                "value",
-                f.value.is_some() && f.kind != FaultKind::Corrupt,
-                "\"corrupt\"",
-            )?;
-            let ticks = || -> Result<u64, ScenarioError> {
-                match f.ticks {
-                    Some(0) => Err(err("ticks", &0, "must be 1 or more")),
-                    Some(n) => Ok(n),
-                    None => Err(err(
-                        "ticks",
-                        &"(missing)",
-                        &format!("required for kind = {kind:?}"),
-                    )),
-                }
-            };
-            if !f.target.in_loop() && !matches!(f.kind, FaultKind::Kill | FaultKind::Stop) {
-                return Err(err(
-                    "target",
-                    &"\"monitor\"",
-                    &format!("the monitor is not in the loop: only kill and stop apply to it, not {kind:?}"),
-                ));
-            }
-            let action = match f.kind {
-                FaultKind::Kill => FaultAction::Kill,
-                FaultKind::Stop => {
-                    let d = f.duration_s.ok_or_else(|| {
-                        err("duration_s", &"(missing)", "required for kind = \"stop\"")
-                    })?;
-                    if !(d.is_finite() && d > 0.0 && d < 3600.0) {
-                        return Err(err(
-                            "duration_s",
-                            &d,
-                            "must be a number of seconds in (0, 3600)",
-                        ));
-                    }
-                    FaultAction::Stop {
-                        duration_ns: (d * 1e9).round() as u64,
-                    }
-                }
-                FaultKind::Delay => {
-                    let us = f.extra_us.ok_or_else(|| {
-                        err("extra_us", &"(missing)", "required for kind = \"delay\"")
-                    })?;
-                    if !(us.is_finite() && us > 0.0 && us <= 1e6) {
-                        return Err(err("extra_us", &us, "must be in (0, 1e6] us"));
-                    }
-                    FaultAction::Delay {
-                        extra_ns: (us * 1e3).round() as u64,
-                        mode: f.mode.unwrap_or_default(),
-                        ticks: ticks()?,
-                    }
-                }
-                FaultKind::Drop => FaultAction::Drop { ticks: ticks()? },
-                FaultKind::Corrupt => FaultAction::Corrupt {
-                    value: f.value.unwrap_or_default(),
-                    ticks: ticks()?,
-                },
-            };
-            let fault = Fault {
-                index: i,
-                kind: f.kind,
-                target: f.target,
-                start_s: f.start_s,
-                start_tick: (f.start_s / h).round() as u64,
-                action,
-            };
-            // A fault must end inside the run too: its ticks past the end would never be
-            // injected, and its recovery never seen.
-            let run_ticks = (duration_s / h).round() as u64;
-            let end_tick = fault.start_tick.saturating_add(fault.active_ticks(h));
-            if end_tick > run_ticks {
-                let (k, v): (&str, String) = match f.kind {
-                    FaultKind::Stop => ("duration_s", format!("{}", f.duration_s.unwrap_or(0.0))),
-                    FaultKind::Kill => ("start_s", format!("{}", f.start_s)),
-                    _ => ("ticks", format!("{}", f.ticks.unwrap_or(0))),
-                };
-                return Err(err(
-                    k,
-                    &v,
-                    &format!(
-                        "the fault runs from tick {} to tick {end_tick} ({} s), past the run's end (tick {run_ticks}, {duration_s} s): it must end inside the run",
-                        fault.start_tick,
-                        end_tick as f64 * h
-                    ),
-                ));
-            }
+            let mut fault = Self::validate_fault(f, &format!("fault[{i}]"), source, h, duration_s)?;
+            fault.index = i;
             faults.push(fault);
         }
         faults.sort_by_key(|f| f.start_tick);
@@ -652,9 +652,218 @@ impl FaultPlan {
         })
     }
 
+    /// Validates one `[[fault]]` entry (`label` names it in errors, e.g. `fault[2]`) against
+    /// the run's `h` and duration: the checks of a plan's every fault, also those of a fault
+    /// ordered by hand. Its `index` is left 0.
+    pub fn validate_fault(
+        f: &FaultConfig,
+        label: &str,
+        source: &str,
+        h: f64,
+        duration_s: f64,
+    ) -> Result<Fault, ScenarioError> {
+        let key = |k: &str| format!("{label}.{k}");
+        let err =
+            |k: &str, v: &dyn std::fmt::Display, why: &str| plan_error(source, key(k), v, why);
+        if !f.start_s.is_finite() || f.start_s < 0.0 || f.start_s >= duration_s {
+            return Err(err(
+                "start_s",
+                &f.start_s,
+                &format!("must be in [0, {duration_s}) s, inside the run"),
+            ));
+        }
+        let kind = f.kind.name();
+        let only = |k: &str, present: bool, kinds: &str| -> Result<(), ScenarioError> {
+            if present {
+                Err(err(
+                    k,
+                    &"(set)",
+                    &format!("applies only to kind = {kinds}, not {kind:?}"),
+                ))
+            } else {
+                Ok(())
+            }
+        };
+        only(
+            "duration_s",
+            f.duration_s.is_some() && f.kind != FaultKind::Stop,
+            "\"stop\"",
+        )?;
+        only(
+            "ticks",
+            f.ticks.is_some() && matches!(f.kind, FaultKind::Kill | FaultKind::Stop),
+            "\"delay\", \"drop\" or \"corrupt\"",
+        )?;
+        only(
+            "extra_us",
+            f.extra_us.is_some() && f.kind != FaultKind::Delay,
+            "\"delay\"",
+        )?;
+        only(
+            "mode",
+            f.mode.is_some() && f.kind != FaultKind::Delay,
+            "\"delay\"",
+        )?;
+        only(
+            "value",
+            f.value.is_some() && f.kind != FaultKind::Corrupt,
+            "\"corrupt\"",
+        )?;
+        let ticks = || -> Result<u64, ScenarioError> {
+            match f.ticks {
+                Some(0) => Err(err("ticks", &0, "must be 1 or more")),
+                Some(n) => Ok(n),
+                None => Err(err(
+                    "ticks",
+                    &"(missing)",
+                    &format!("required for kind = {kind:?}"),
+                )),
+            }
+        };
+        if !f.target.in_loop() && !matches!(f.kind, FaultKind::Kill | FaultKind::Stop) {
+            return Err(err(
+                "target",
+                &"\"monitor\"",
+                &format!(
+                    "the monitor is not in the loop: only kill and stop apply to it, not {kind:?}"
+                ),
+            ));
+        }
+        let action = match f.kind {
+            FaultKind::Kill => FaultAction::Kill,
+            FaultKind::Stop => {
+                let d = f.duration_s.ok_or_else(|| {
+                    err("duration_s", &"(missing)", "required for kind = \"stop\"")
+                })?;
+                if !(d.is_finite() && d > 0.0 && d < 3600.0) {
+                    return Err(err(
+                        "duration_s",
+                        &d,
+                        "must be a number of seconds in (0, 3600)",
+                    ));
+                }
+                FaultAction::Stop {
+                    duration_ns: (d * 1e9).round() as u64,
+                }
+            }
+            FaultKind::Delay => {
+                let us = f.extra_us.ok_or_else(|| {
+                    err("extra_us", &"(missing)", "required for kind = \"delay\"")
+                })?;
+                if !(us.is_finite() && us > 0.0 && us <= 1e6) {
+                    return Err(err("extra_us", &us, "must be in (0, 1e6] us"));
+                }
+                FaultAction::Delay {
+                    extra_ns: (us * 1e3).round() as u64,
+                    mode: f.mode.unwrap_or_default(),
+                    ticks: ticks()?,
+                }
+            }
+            FaultKind::Drop => FaultAction::Drop { ticks: ticks()? },
+            FaultKind::Corrupt => FaultAction::Corrupt {
+                value: f.value.unwrap_or_default(),
+                ticks: ticks()?,
+            },
+        };
+        let fault = Fault {
+            index: 0,
+            kind: f.kind,
+            target: f.target,
+            start_s: f.start_s,
+            start_tick: (f.start_s / h).round() as u64,
+            action,
+            source: FaultSource::Plan,
+        };
+        // A fault must end inside the run too: its ticks past the end would never be
+        // injected, and its recovery never seen.
+        let run_ticks = (duration_s / h).round() as u64;
+        let end_tick = fault.start_tick.saturating_add(fault.active_ticks(h));
+        if end_tick > run_ticks {
+            let (k, v): (&str, String) = match f.kind {
+                FaultKind::Stop => ("duration_s", format!("{}", f.duration_s.unwrap_or(0.0))),
+                FaultKind::Kill => ("start_s", format!("{}", f.start_s)),
+                _ => ("ticks", format!("{}", f.ticks.unwrap_or(0))),
+            };
+            return Err(err(
+                k,
+                &v,
+                &format!(
+                    "the fault runs from tick {} to tick {end_tick} ({} s), past the run's end (tick {run_ticks}, {duration_s} s): it must end inside the run",
+                    fault.start_tick,
+                    end_tick as f64 * h
+                ),
+            ));
+        }
+        Ok(fault)
+    }
+
+    /// Appends a fault ordered by hand (`launch inject`) to the plan: validated like a plan's
+    /// ([`FaultPlan::validate_fault`]), not overlapping any other fault, at most
+    /// [`MAX_HAND_FAULTS`]. Its index is the plan's length (the planned faults keep theirs);
+    /// the plan is no longer sorted by start after it.
+    pub fn add_hand(
+        &mut self,
+        f: &FaultConfig,
+        source: &str,
+        h: f64,
+        duration_s: f64,
+    ) -> Result<Fault, HandFaultError> {
+        if self.hand_faults() >= MAX_HAND_FAULTS {
+            return Err(HandFaultError::Full);
+        }
+        let label = format!("fault[{}]", self.faults.len());
+        let mut fault = Self::validate_fault(f, &label, source, h, duration_s)
+            .map_err(HandFaultError::Invalid)?;
+        fault.index = self.faults.len();
+        fault.source = FaultSource::Hand;
+        self.push_hand(fault, h)
+    }
+
+    /// Appends `fault`, ordered by hand and validated by the launcher, with its index and
+    /// start as the launcher gave them (the monitor's and the replay's copy of the plan).
+    pub fn push_hand(&mut self, fault: Fault, h: f64) -> Result<Fault, HandFaultError> {
+        let (start, end) = (fault.start_tick, fault.start_tick + fault.active_ticks(h));
+        if let Some(o) = self.faults.iter().find(|o| {
+            o.index != fault.index && o.start_tick < end && start < o.start_tick + o.active_ticks(h)
+        }) {
+            return Err(HandFaultError::Overlaps {
+                start,
+                end,
+                other: o.index,
+                kind: o.kind.name(),
+                target: o.target.name(),
+                other_start: o.start_tick,
+                other_end: o.start_tick + o.active_ticks(h),
+            });
+        }
+        if let Some(known) = self.faults.iter().find(|o| o.index == fault.index) {
+            // Already there (a history's order seen again): the same fault, nothing to add.
+            return Ok(*known);
+        }
+        self.faults.push(fault);
+        Ok(fault)
+    }
+
+    /// The faults ordered by hand.
+    pub fn hand_faults(&self) -> usize {
+        self.faults
+            .iter()
+            .filter(|f| f.source == FaultSource::Hand)
+            .count()
+    }
+
+    /// The plan sorted by start (the analysis's order; a hand fault appended to a plan may
+    /// start before a planned one). Indices are kept.
+    pub fn sorted(&self) -> Self {
+        let mut p = self.clone();
+        p.faults.sort_by_key(|f| f.start_tick);
+        p
+    }
+
     /// The in-process faults that `p` injects itself.
     pub fn tick_faults(&self, p: Process) -> TickFaults {
-        let mut ranges = Vec::new();
+        // Room for the hand faults a run may be ordered: merging one never allocates.
+        let mut ranges = Vec::with_capacity(self.faults.len() + MAX_HAND_FAULTS);
         for f in self.faults.iter().filter(|f| f.target == p) {
             let (action, ticks) = match f.action {
                 FaultAction::Delay {
@@ -701,6 +910,18 @@ pub struct SupervisorEvent {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case")]
 pub enum SupervisorEventKind {
+    /// A fault was ordered by hand (`launch inject`) and appended to the plan: every process
+    /// has it before `start_tick`. A kill or a stop is then `Injected` like a planned one.
+    Ordered {
+        /// Its index in the plan.
+        fault: usize,
+        /// Who ordered it: `hand`.
+        by: String,
+        /// Its first tick.
+        start_tick: u64,
+        /// The fault as a plan would write it.
+        config: FaultConfig,
+    },
     /// A signal fault was injected (SIGKILL, SIGSTOP).
     Injected {
         /// Index of the fault in the plan.
@@ -763,6 +984,9 @@ pub fn read_supervisor_log(text: &str) -> (Vec<SupervisorEvent>, usize) {
 pub struct FaultOutcome {
     /// Index in the plan.
     pub index: usize,
+    /// `plan` or `hand` (ordered by `launch inject` while the run was live).
+    #[serde(default)]
+    pub source: FaultSource,
     /// kill, stop, delay, drop, corrupt.
     pub kind: String,
     /// The target process.

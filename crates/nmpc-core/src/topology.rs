@@ -1,4 +1,4 @@
-//! The run's topology, declared once (DESIGN.md section 6): the five topics, who publishes
+//! The run's topology, declared once (DESIGN.md section 6): the six topics, who publishes
 //! each, who subscribes and how deep, the history a topic keeps, and the order in which a
 //! process creates its ports. Every process reads its subscribers' depths from here
 //! (`nmpc_msgs::SubscriberOptions::of`), the services' limits are sized from it
@@ -14,7 +14,7 @@
 //! restarted monitor relies on). The plant's start check waits for every port it needs on
 //! every topic, so neither order can start a run early.
 
-/// The five topics.
+/// The six topics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Topic {
     /// plant -> observer, monitor: measurement `k`.
@@ -27,16 +27,19 @@ pub enum Topic {
     Truth,
     /// plant -> everyone: `Start`, `Stop`, `Abort`.
     Control,
+    /// launcher -> the loop and the monitor: the faults ordered by hand (`launch inject`).
+    Faults,
 }
 
 impl Topic {
     /// Every topic, in [`TOPOLOGY`] order.
-    pub const ALL: [Topic; 5] = [
+    pub const ALL: [Topic; 6] = [
         Topic::Measurement,
         Topic::Estimate,
         Topic::Command,
         Topic::Truth,
         Topic::Control,
+        Topic::Faults,
     ];
 
     /// The loop's four topics (one sample per tick), in the loop's causal order.
@@ -55,6 +58,7 @@ impl Topic {
             Topic::Command => "command",
             Topic::Truth => "truth",
             Topic::Control => "control",
+            Topic::Faults => "faults",
         }
     }
 
@@ -117,6 +121,11 @@ pub const MONITOR_BUFFER: usize = 8192;
 /// process that subscribes after the `Start` still gets it.
 pub const CONTROL_HISTORY: usize = 16;
 
+/// Samples of `faults` kept for a late subscriber (and the depth of its subscribers): every
+/// order a run may get ([`crate::faults::MAX_HAND_FAULTS`]), so that a respawned process gets
+/// the ones it missed.
+pub const FAULTS_HISTORY: usize = crate::faults::MAX_HAND_FAULTS;
+
 /// When a subscription exists.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum When {
@@ -172,8 +181,17 @@ const fn control_sub(role: Role, when: When) -> Subscription {
     }
 }
 
+const fn faults_sub(role: Role) -> Subscription {
+    Subscription {
+        role,
+        depth: FAULTS_HISTORY,
+        history: FAULTS_HISTORY,
+        when: When::AtStart,
+    }
+}
+
 /// The topology, one row per topic in [`Topic::ALL`] order.
-pub const TOPOLOGY: [Link; 5] = [
+pub const TOPOLOGY: [Link; 6] = [
     Link {
         topic: Topic::Measurement,
         publisher: Role::Plant,
@@ -219,12 +237,32 @@ pub const TOPOLOGY: [Link; 5] = [
         ],
         history: CONTROL_HISTORY,
     },
+    // The launcher's publisher is not awaited by the plant's start check (a run started
+    // without a launcher, by a test, has none); its history brings every order to a
+    // subscriber that comes later.
+    Link {
+        topic: Topic::Faults,
+        publisher: Role::Launcher,
+        subscribers: &[
+            faults_sub(Role::Plant),
+            faults_sub(Role::Observer),
+            faults_sub(Role::Controller),
+            faults_sub(Role::Monitor),
+        ],
+        history: FAULTS_HISTORY,
+    },
 ];
 
 impl Link {
     /// `role`'s subscription to this topic, if it has one.
     pub fn subscription(&self, role: Role) -> Option<&'static Subscription> {
         self.subscribers.iter().find(|s| s.role == role)
+    }
+
+    /// True when the plant's start check waits for the topic's publisher (not for the
+    /// launcher's `faults`).
+    pub fn publisher_needed_at_start(&self) -> bool {
+        self.publisher != Role::Launcher
     }
 
     /// The subscribers the plant's start check waits for.
@@ -321,9 +359,9 @@ mod tests {
     }
 
     #[test]
-    fn only_control_keeps_history_and_its_subscribers_ask_for_it() {
+    fn only_control_and_faults_keep_history_and_their_subscribers_ask_for_it() {
         for l in &TOPOLOGY {
-            let keeps = l.topic == Topic::Control;
+            let keeps = matches!(l.topic, Topic::Control | Topic::Faults);
             assert_eq!(l.history > 0, keeps, "{}", l.topic);
             for s in l.subscribers {
                 assert!(s.history <= l.history && s.history <= s.depth);
@@ -376,7 +414,8 @@ mod tests {
                 (true, Topic::Measurement),
                 (true, Topic::Truth),
                 (true, Topic::Control),
-                (false, Topic::Command)
+                (false, Topic::Command),
+                (false, Topic::Faults)
             ]
         );
         assert_eq!(
@@ -384,6 +423,7 @@ mod tests {
             [
                 (true, Topic::Command),
                 (false, Topic::Estimate),
+                (false, Topic::Faults),
                 (false, Topic::Control)
             ]
         );
@@ -393,6 +433,7 @@ mod tests {
                 (true, Topic::Command),
                 (false, Topic::Measurement),
                 (false, Topic::Estimate),
+                (false, Topic::Faults),
                 (false, Topic::Control)
             ]
         );
@@ -400,6 +441,7 @@ mod tests {
         assert_eq!(
             monitor,
             [
+                Topic::Faults,
                 Topic::Control,
                 Topic::Truth,
                 Topic::Command,
@@ -414,8 +456,8 @@ mod tests {
         let needed = |t: Topic| t.link().needed_at_start().count();
         assert_eq!(
             Topic::ALL.map(needed),
-            [2, 2, 2, 1, 3],
-            "measurement (observer, monitor), estimate, command, truth, control"
+            [2, 2, 2, 1, 3, 4],
+            "measurement (observer, monitor), estimate, command, truth, control, faults"
         );
     }
 

@@ -28,6 +28,14 @@ fn node_create_hint(e: &NodeCreationFailure) -> &'static str {
 /// Failure of an `nmpc-msgs` helper.
 #[derive(Debug, thiserror::Error)]
 pub enum IpcError {
+    /// A request-response service (`<run>/inject`) failed.
+    #[error("{service}: {detail}")]
+    RequestResponse {
+        /// The service.
+        service: String,
+        /// What failed, with iceoryx2's error.
+        detail: String,
+    },
     /// A run id that is not 1..=40 ASCII letters/digits.
     #[error("invalid run id {0:?}: use 1..=40 ASCII letters and digits")]
     InvalidRunId(String),

@@ -10,6 +10,8 @@
 //!   expected counts before it starts a run).
 //! * [`wait`]: [`WaitCtx`]/[`Waiter`]: a WaitSet with the subscribers' listeners plus a
 //!   timerfd, i.e. "wait for the next sample, but not past this absolute deadline".
+//! * [`faultorder`]: faults ordered by hand while a run is live: the request-response service
+//!   `<run>/inject` ([`InjectServer`], [`InjectClient`]) and the `faults` topic's [`FaultOrder`].
 //! * [`admin`]: list/clean dead nodes and remove a run's shared memory (launcher, monitor).
 //! * [`leftovers`]: find and remove what dead runs left ([`leftover_runs`], [`remove_dead_runs`]).
 //! * [`trust`]: the run's files private to its user: the node id source, the launcher's
@@ -59,6 +61,7 @@
 pub mod abi;
 pub mod admin;
 pub mod error;
+pub mod faultorder;
 pub mod ipc;
 pub mod leftovers;
 pub mod record;
@@ -76,6 +79,9 @@ pub use admin::{
     NodeLiveness, RemovalReport, RemoveOnDrop, SHM_DIR,
 };
 pub use error::IpcError;
+pub use faultorder::{
+    FaultOrder, InjectClient, InjectRequest, InjectResponse, InjectServer, InjectStatus,
+};
 pub use ipc::{
     create_node, PortCounts, Published, Publisher, ServiceQos, Subscriber, SubscriberOptions,
     TopicWatch, CONTROL_HISTORY, EVENT_PUBLISHER_DEAD, EVENT_PUBLISHER_DROPPED, EVENT_SAMPLE,
@@ -129,6 +135,7 @@ impl_message!(Estimate, Topic::Estimate);
 impl_message!(Command, Topic::Command);
 impl_message!(Truth, Topic::Truth);
 impl_message!(Control, Topic::Control);
+impl_message!(faultorder::FaultOrder, Topic::Faults);
 
 /// The iceoryx2 type name of `T` (the `#[type_name]` it was derived with).
 pub fn type_name_of<T: ZeroCopySend>() -> &'static str {

@@ -112,6 +112,7 @@ pub fn type_name_of_topic(topic: Topic) -> &'static str {
         Topic::Command => crate::type_name_of::<Command>(),
         Topic::Truth => crate::type_name_of::<Truth>(),
         Topic::Control => crate::type_name_of::<Control>(),
+        Topic::Faults => crate::type_name_of::<crate::FaultOrder>(),
     }
 }
 

@@ -247,7 +247,20 @@ pub fn follow<In: Message, Out: Message>(
     ports: &FollowerPorts<'_, '_, In, Out>,
     stats: &mut FollowerStats,
     wake: &StageWake,
+    step: impl FnMut(&In, u64, Option<&Control>) -> Step<Out>,
+) -> Result<FollowerEnd, IpcError> {
+    follow_with(ports, stats, wake, step, |_| {})
+}
+
+/// [`follow`], calling `between(last input's seq)` once the inputs at hand are answered and
+/// before the wait for the next (outside the tick's critical path): where a follower looks
+/// for its hand faults' orders.
+pub fn follow_with<In: Message, Out: Message>(
+    ports: &FollowerPorts<'_, '_, In, Out>,
+    stats: &mut FollowerStats,
+    wake: &StageWake,
     mut step: impl FnMut(&In, u64, Option<&Control>) -> Step<Out>,
+    mut between: impl FnMut(Option<u64>),
 ) -> Result<FollowerEnd, IpcError> {
     let mut started = false;
     let mut idle = false;
@@ -284,6 +297,7 @@ pub fn follow<In: Message, Out: Message>(
                 ControlEvent::Unknown => stats.unknown_control += 1,
             }
         }
+        between(last.map(|h| h.seq));
         if idle && started && ports.control.publisher_count() == 0 {
             return Ok(FollowerEnd::PublisherGone);
         }

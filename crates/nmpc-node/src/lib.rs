@@ -6,6 +6,7 @@
 pub mod follower;
 pub mod latency;
 pub mod limits;
+pub mod orders;
 pub mod outputs;
 pub mod pacing;
 pub mod replay;

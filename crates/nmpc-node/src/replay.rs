@@ -224,12 +224,52 @@ pub fn open(dir_or_file: &Path) -> Result<Recorded, ReplayError> {
         what: "fault plan",
         source: Box::new(source),
     })?;
+    let mut plan = plan;
+    add_hand_faults(&path, &mut plan, scenario.h)?;
     Ok(Recorded {
         path,
         header,
         scenario,
         plan,
     })
+}
+
+/// Appends the faults ordered by hand (`launch inject`) to the recorded plan: the launcher's
+/// `Ordered` events in the record's supervision entries say which, with their start ticks
+/// (one pass over the record, before the replay's).
+fn add_hand_faults(path: &Path, plan: &mut FaultPlan, h: f64) -> Result<(), ReplayError> {
+    let mut r = reader(path)?;
+    loop {
+        match r.next_entry() {
+            Ok(Some(Entry::Supervisor(line))) => {
+                for e in read_supervisor_log(&line).0 {
+                    let SupervisorEventKind::Ordered {
+                        fault,
+                        start_tick,
+                        config,
+                        ..
+                    } = e.event
+                    else {
+                        continue;
+                    };
+                    let label = format!("fault[{fault}]");
+                    let Ok(mut f) =
+                        FaultPlan::validate_fault(&config, &label, "record", h, f64::MAX)
+                    else {
+                        continue;
+                    };
+                    f.index = fault;
+                    f.start_tick = start_tick;
+                    f.source = nmpc_core::faults::FaultSource::Hand;
+                    let _ = plan.push_hand(f, h);
+                }
+            }
+            Ok(Some(_)) => {}
+            Ok(None) => return Ok(()),
+            // A torn end (a killed monitor): the replay's own passes say what is missing.
+            Err(_) => return Ok(()),
+        }
+    }
 }
 
 /// Replays `rec` through the tasks of `scenario` (the recorded one, or a changed one: then the

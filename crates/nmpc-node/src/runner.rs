@@ -14,16 +14,20 @@
 //! the input, a restarted controller's measurements, control last); the follower loop
 //! ([`crate::follower::follow`]); the end and the summary.
 
+use std::cell::RefCell;
 use std::process::ExitCode;
 
 use anyhow::Result;
 use nmpc_core::faults::{Process, TickFaults};
 use nmpc_core::topology::When;
 use nmpc_core::Scenario;
-use nmpc_msgs::{Measurement, Message, Publisher, RunId, Subscriber, SubscriberOptions, WaitCtx};
+use nmpc_msgs::{
+    FaultOrder, Measurement, Message, Publisher, RunId, Subscriber, SubscriberOptions, WaitCtx,
+};
 use tracing::{error, info};
 
-use crate::follower::{self, follow, FollowerPorts, FollowerStats};
+use crate::follower::{self, follow_with, FollowerPorts, FollowerStats};
+use crate::orders::Orders;
 use crate::tasks::FollowerTask;
 use crate::{NodeArgs, EXIT_FAILED, EXIT_USAGE};
 
@@ -90,7 +94,7 @@ pub fn run_follower<T: FollowerTask>(
 }
 
 fn drive<T: FollowerTask>(
-    mut task: T,
+    task: T,
     scenario: &Scenario,
     run_id: &RunId,
     args: &NodeArgs,
@@ -115,6 +119,7 @@ fn drive<T: FollowerTask>(
         }
         _ => None,
     };
+    let orders_sub = Subscriber::<FaultOrder>::create_for(&node, &topics, T::ROLE)?;
     let control = Subscriber::create_for(&node, &topics, T::ROLE)?;
     let ctx = WaitCtx::new()?;
     let waiter = ctx.waiter(&[input.listener(), control.listener()])?;
@@ -138,24 +143,44 @@ fn drive<T: FollowerTask>(
 
     let mut latest: Option<Measurement> = None;
     let mut stats = FollowerStats::default();
+    let mut orders = Orders::new(T::PROCESS, scenario.h);
+    // The step and the order poll both reach the task; never at once (a flag check).
+    let task = RefCell::new(task);
     let allocs_before = nmpc_rt::allocations();
-    let end = follow(&ports, &mut stats, &wake, |x, received_ns, start| {
-        if task.wants_applied() {
-            if let Some(sub) = &applied {
-                // Once, with the first input: the newest measurement wins.
-                while let Ok(Some(m)) = sub.try_recv() {
-                    latest = Some(m);
+    let end = follow_with(
+        &ports,
+        &mut stats,
+        &wake,
+        |x, received_ns, start| {
+            let mut task = task.borrow_mut();
+            if task.wants_applied() {
+                if let Some(sub) = &applied {
+                    // Once, with the first input: the newest measurement wins.
+                    while let Ok(Some(m)) = sub.try_recv() {
+                        latest = Some(m);
+                    }
                 }
             }
-        }
-        task.step(x, received_ns, start, latest.as_ref(), &mut nmpc_rt::now_ns)
-    });
+            task.step(x, received_ns, start, latest.as_ref(), &mut nmpc_rt::now_ns)
+        },
+        |seq| {
+            // Once every 100 ticks, after the tick's output: the hand faults' orders.
+            if orders.due(seq) {
+                let mut task = task.borrow_mut();
+                while let Ok(Some(o)) = orders_sub.try_recv() {
+                    orders.merge(&o, task.faults_mut(), seq.unwrap_or(0));
+                }
+            }
+        },
+    );
+    let task = task.into_inner();
     let loop_allocs = nmpc_rt::allocations() - allocs_before;
     let code = follower::log_end(who, &end);
     info!(
-        "{who}: summary: {}; {}; allocations in loop {loop_allocs}",
+        "{who}: summary: {}; {}; {}; allocations in loop {loop_allocs}",
         stats.summary(),
         task.summary(),
+        orders.summary(),
     );
     Ok(code)
 }

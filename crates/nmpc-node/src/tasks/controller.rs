@@ -256,6 +256,10 @@ impl super::FollowerTask for ControllerTask<'_> {
         ControllerTask::wants_applied(self)
     }
 
+    fn faults_mut(&mut self) -> &mut TickFaults {
+        &mut self.faults
+    }
+
     fn restart_note(&self) -> &'static str {
         "resuming the estimator from the plant's applied eta^"
     }

@@ -80,6 +80,9 @@ pub trait FollowerTask {
     /// What a restarted task does first, for the start line.
     fn restart_note(&self) -> &'static str;
 
+    /// Its own in-process faults, to merge a hand fault's order into.
+    fn faults_mut(&mut self) -> &mut nmpc_core::faults::TickFaults;
+
     /// What the task did, for the process's summary line.
     fn summary(&self) -> String;
 }

@@ -217,6 +217,10 @@ impl super::FollowerTask for ObserverTask {
         ObserverTask::step(self, input, received_ns, clock)
     }
 
+    fn faults_mut(&mut self) -> &mut TickFaults {
+        &mut self.faults
+    }
+
     fn restart_note(&self) -> &'static str {
         "initialising from the next two measurements"
     }

@@ -87,6 +87,11 @@ pub struct PlantTask {
 }
 
 impl PlantTask {
+    /// Its own in-process faults, to merge a hand fault's order into.
+    pub fn faults_mut(&mut self) -> &mut TickFaults {
+        &mut self.faults
+    }
+
     /// The plant of a scenario at its initial state, with its own faults.
     pub fn new(s: &Scenario, faults: TickFaults) -> Self {
         Self {
