@@ -287,6 +287,11 @@ pub fn request(found: &Found, spec: &InjectSpec) -> Result<Ack, InjectError> {
     }
     let node = nmpc_msgs::create_node(run, "inject")?;
     let client = InjectClient::create(&node, run)?;
+    // A launcher that just started makes its server right after its processes.
+    let end = std::time::Instant::now() + ANSWER_TIMEOUT;
+    while client.server_count() == 0 && std::time::Instant::now() < end {
+        std::thread::sleep(Duration::from_millis(10));
+    }
     if client.server_count() == 0 {
         return Err(InjectError::NotLive(format!(
             "run {run}'s launcher serves no hand faults (an older launch, or it could not set up its service)"
