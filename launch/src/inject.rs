@@ -247,7 +247,7 @@ impl InjectError {
                     .replace("kind = ", "KIND ")
                     .replace("duration_s", "--duration-ms")
                     .replace("extra_us", "--delay-us")
-                    .replace("(0, 3600) s", "(0, 3600000) ms")
+                    .replace("in (0, 3600)", "in (0, 3600000) ms")
                     .replace("a number of seconds", "a duration");
                 InjectError::Invalid {
                     option: option.into(),

@@ -124,7 +124,7 @@ mod tests {
 
     #[test]
     fn the_start_check_is_the_topologys() {
-        assert_eq!(Topic::ALL.map(|t| needed(t).1), [2, 2, 2, 1, 3, 4]);
+        assert_eq!(Topic::ALL.map(|t| needed(t).1), [2, 2, 2, 1, 3, 0]);
         assert_eq!(
             needed(Topic::Faults).0,
             0,

@@ -186,7 +186,9 @@ const fn faults_sub(role: Role) -> Subscription {
         role,
         depth: FAULTS_HISTORY,
         history: FAULTS_HISTORY,
-        when: When::AtStart,
+        // Not awaited by the start check (a test's run without a monitor starts as before):
+        // the topic's history brings an order to a subscriber that connects later.
+        when: When::AfterStart,
     }
 }
 
@@ -456,7 +458,7 @@ mod tests {
         let needed = |t: Topic| t.link().needed_at_start().count();
         assert_eq!(
             Topic::ALL.map(needed),
-            [2, 2, 2, 1, 3, 4],
+            [2, 2, 2, 1, 3, 0],
             "measurement (observer, monitor), estimate, command, truth, control, faults"
         );
     }
