@@ -255,3 +255,54 @@ fn run_with_tui_shows_the_view_and_gives_the_terminal_back() {
     assert!(log.contains("run finished"), "{log}");
     assert_eq!(report(dir.path())["run"]["n_ticks_completed"], 30_000);
 }
+
+#[test]
+fn a_kill_from_the_view_is_seen_live_and_in_the_report() {
+    require_loop_binaries();
+    let dir = tempfile::tempdir().unwrap();
+    let id = run_id("topkill");
+    let mut run = start_run(&id, dir.path(), "6", &[]);
+    status_json(&id);
+    let tmux = Tmux::new("topkill");
+    tmux.start("v", &format!("{} top {id}", bin("launch").display()));
+    let until = Instant::now() + Duration::from_secs(10);
+    while ticks_shown(&tmux.capture("v")).is_none_or(|n| n <= 10_000) {
+        assert!(Instant::now() < until, "the view shows no ticks");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // 3: the controller (the default target too), k: kill it.
+    tmux.run(&["send-keys", "-t", "v", "3"]);
+    tmux.run(&["send-keys", "-t", "v", "k"]);
+    let until = Instant::now() + Duration::from_secs(10);
+    let mut last = String::new();
+    let screen = loop {
+        let s = tmux.capture("v");
+        if !s.trim().is_empty() {
+            last = s.clone();
+        }
+        // The process table's row: controller, pid, running, CPU, RSS, restarts 1.
+        let respawned = s.lines().any(|l| {
+            let w: Vec<&str> = l.split_whitespace().collect();
+            w.windows(6)
+                .any(|r| r[0].ends_with("controller") && r[2] == "running" && r[5].starts_with('1'))
+        });
+        if s.contains("kill the controller at tick") && s.contains("restarted") && respawned {
+            break s;
+        }
+        assert!(
+            Instant::now() < until,
+            "the kill and the respawn never showed:\n{last}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(screen.contains("controller injected fault[0]"), "{screen}");
+    tmux.run(&["send-keys", "-t", "v", "q"]);
+    wait_exit(&mut run, 60);
+    let r = report(dir.path());
+    let f = &r["faults"]["faults"][0];
+    assert_eq!(f["source"], "hand", "{f}");
+    assert_eq!(f["kind"], "kill", "{f}");
+    assert_eq!(f["target"], "controller", "{f}");
+    assert!(f["detected_by"].is_string(), "{f}");
+    assert_eq!(f["recovered"], true, "{f}");
+}

@@ -26,7 +26,9 @@ use ratatui::widgets::{Block, Borders, Cell, Gauge, Paragraph, Row, Sparkline, T
 use ratatui::Frame;
 use serde_json::json;
 
+use crate::inject::InjectSpec;
 use crate::runs::{Found, RunCard};
+use nmpc_core::faults::{CorruptValue, FaultKind};
 
 /// Seconds of per-second history kept for the sparklines.
 pub const HISTORY: usize = 600;
@@ -249,6 +251,8 @@ fn interactive(
     history.push(&status);
     let mut gone_since: Option<Instant> = None;
     let mut updated = Instant::now();
+    let mut keys = Keys::default();
+    let mut said = String::new();
     let result = (|| -> Result<u8> {
         loop {
             while let Some(s) = viewer.newest()? {
@@ -266,7 +270,12 @@ fn interactive(
             } else {
                 gone_since = None;
             }
-            terminal.draw(|f| draw(f, &status, &history, found, gone))?;
+            let help = if said.is_empty() {
+                keys.help()
+            } else {
+                format!("{said} | {}", keys.help())
+            };
+            terminal.draw(|f| draw(f, &status, &history, found, gone, &help))?;
             // The run ended: its monitor is gone for a second.
             if gone_since.is_some_and(|t| t.elapsed() > Duration::from_secs(1)) {
                 return Ok(0);
@@ -278,6 +287,9 @@ fn interactive(
                     }
                     let ctrl_c =
                         k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL);
+                    if let Some(line) = keys.on_key(k.code, found) {
+                        said = line;
+                    }
                     match (ctrl_c, ctrl_c_stops) {
                         (true, Some(pid)) => {
                             // SAFETY: a signal to the launcher that started this view.
@@ -313,6 +325,77 @@ fn per_million(misses: u64, ticks: u64) -> f64 {
         0.0
     } else {
         misses as f64 * 1e6 / ticks as f64
+    }
+}
+
+/// The view's fault keys: `1`-`3` choose the target (plant, observer, controller), then `k`
+/// kill, `s` stop (200 ms), `d` delay (200 us a tick for 2000 ticks), `x` drop (100 ticks),
+/// `n` corrupt (NaN for 10 ticks): each ordered through `launch inject`'s path
+/// ([`crate::inject::request`]), the launcher's answer shown on the last line.
+#[derive(Debug, Clone, Copy)]
+pub struct Keys {
+    target: Process,
+}
+
+impl Default for Keys {
+    fn default() -> Self {
+        Self {
+            target: Process::Controller,
+        }
+    }
+}
+
+impl Keys {
+    /// The fault a key orders for the chosen target.
+    pub fn spec(&self, c: char) -> Option<InjectSpec> {
+        let kind = match c {
+            'k' => FaultKind::Kill,
+            's' => FaultKind::Stop,
+            'd' => FaultKind::Delay,
+            'x' => FaultKind::Drop,
+            'n' => FaultKind::Corrupt,
+            _ => return None,
+        };
+        let mut spec = InjectSpec::new(kind, self.target);
+        match kind {
+            FaultKind::Stop => spec.duration_s = Some(0.2),
+            FaultKind::Delay => {
+                spec.ticks = Some(2000);
+                spec.extra_us = Some(200.0);
+            }
+            FaultKind::Drop => spec.ticks = Some(100),
+            FaultKind::Corrupt => {
+                spec.ticks = Some(10);
+                spec.value = Some(CorruptValue::Nan);
+            }
+            FaultKind::Kill => {}
+        }
+        Some(spec)
+    }
+
+    /// Handles a key; what to show when it ordered (or chose) something.
+    fn on_key(&mut self, code: KeyCode, found: &Found) -> Option<String> {
+        let KeyCode::Char(c) = code else { return None };
+        if let Some(i) = c.to_digit(10).filter(|i| (1..=3).contains(i)) {
+            self.target = Process::ALL[(i - 1) as usize];
+            return Some(format!("target: {}", self.target.name()));
+        }
+        let spec = self.spec(c)?;
+        Some(match crate::inject::request(found, &spec) {
+            Ok(ack) => format!(
+                "fault[{}] {} the {} at tick {}",
+                ack.index, ack.kind, ack.target, ack.start_tick
+            ),
+            Err(e) => format!("not injected: {e}"),
+        })
+    }
+
+    /// The keys line.
+    pub fn help(&self) -> String {
+        format!(
+            "q quit (the run goes on) | target (1 plant, 2 observer, 3 controller): {} | k kill, s stop, d delay, x drop, n corrupt",
+            self.target.name()
+        )
     }
 }
 
@@ -375,7 +458,7 @@ fn event_text(s: &Status, e: &nmpc_msgs::status::EventRow) -> String {
     )
 }
 
-fn draw(f: &mut Frame, s: &Status, h: &History, found: &Found, gone: bool) {
+fn draw(f: &mut Frame, s: &Status, h: &History, found: &Found, gone: bool, keys: &str) {
     let [head, gauge, body, bottom, help] = Layout::vertical([
         Constraint::Length(2),
         Constraint::Length(1),
@@ -539,10 +622,7 @@ fn draw(f: &mut Frame, s: &Status, h: &History, found: &Found, gone: bool) {
         ))),
         events,
     );
-    f.render_widget(
-        Paragraph::new("q: leave the view (the run goes on)   Ctrl-C: stop the run (with --tui)"),
-        help,
-    );
+    f.render_widget(Paragraph::new(keys.to_string()), help);
 }
 
 /// A bordered table with a bold header and fixed column widths.
@@ -731,7 +811,8 @@ mod tests {
         let mut t = Terminal::new(TestBackend::new(140, 30)).unwrap();
         let mut h = History::default();
         h.push(&status());
-        t.draw(|f| draw(f, &status(), &h, &found(), false)).unwrap();
+        t.draw(|f| draw(f, &status(), &h, &found(), false, &Keys::default().help()))
+            .unwrap();
         let text: String = t
             .backend()
             .buffer()
@@ -751,6 +832,20 @@ mod tests {
         ] {
             assert!(text.contains(want), "{want:?} not in the view");
         }
+    }
+
+    #[test]
+    fn every_fault_key_orders_a_valid_fault() {
+        let mut keys = Keys::default();
+        for target in ['1', '2', '3'] {
+            keys.on_key(KeyCode::Char(target), &found());
+            for c in ['k', 's', 'd', 'x', 'n'] {
+                let spec = keys.spec(c).unwrap();
+                spec.validate().unwrap_or_else(|e| panic!("{c}: {e}"));
+            }
+        }
+        assert!(keys.spec('q').is_none());
+        assert_eq!(keys.target, Process::Controller);
     }
 
     #[test]

@@ -284,6 +284,17 @@ pub fn event_row(e: &SupervisorEvent) -> EventRow {
         SupervisorEventKind::Exited { .. } => (EventKind::Exited, NONE),
         SupervisorEventKind::Restarted { .. } => (EventKind::Restarted, NONE),
         SupervisorEventKind::NotRestarted { .. } => (EventKind::NotRestarted, NONE),
+        SupervisorEventKind::Cleaned { .. } => (EventKind::Cleaned, NONE),
+        SupervisorEventKind::Ordered {
+            fault, start_tick, ..
+        } => {
+            return EventRow {
+                tick: *start_tick,
+                fault: *fault as u64,
+                kind: EventKind::Ordered as u32,
+                process: e.process.index() as u32,
+            }
+        }
         #[allow(unreachable_patterns)]
         _ => (EventKind::Other, NONE),
     };

@@ -112,6 +112,11 @@ pub enum EventKind {
     Restarted = 4,
     /// A process is not respawned.
     NotRestarted = 5,
+    /// A fault was ordered by hand (`launch inject`, a key of `launch top`); `tick` is its
+    /// first tick.
+    Ordered = 6,
+    /// The launcher cleaned a dead process's iceoryx2 resources (before its respawn).
+    Cleaned = 7,
 }
 
 impl EventKind {
@@ -123,6 +128,8 @@ impl EventKind {
             3 => Self::Exited,
             4 => Self::Restarted,
             5 => Self::NotRestarted,
+            6 => Self::Ordered,
+            7 => Self::Cleaned,
             _ => Self::Other,
         }
     }
@@ -136,6 +143,8 @@ impl EventKind {
             Self::Exited => "exited",
             Self::Restarted => "restarted",
             Self::NotRestarted => "not restarted",
+            Self::Ordered => "ordered by hand",
+            Self::Cleaned => "cleaned",
         }
     }
 }
