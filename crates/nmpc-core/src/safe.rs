@@ -63,6 +63,8 @@ pub struct SafeSupervisor<const N: usize> {
     hold_limit: Vector<N>,
     /// tau_b of `brake`, s.
     brake_time_constant_s: f64,
+    /// The largest torque applied on any joint, N m (the gate's divergence limit).
+    applied_limit: f64,
     streak: u32,
     /// In the safe state now (entered after `after` ticks, or at once for an unholdable torque).
     safe: bool,
@@ -91,6 +93,7 @@ impl SafeSupervisor<JOINTS> {
         .with_hold_limit(sf.hold_limit)
         .with_skipped_limit(sf.safe_after_skipped_ticks)
         .with_brake_time_constant(sf.brake_time_constant_s)
+        .with_applied_limit(s.bounds.divergence_limit)
     }
 }
 
@@ -109,6 +112,7 @@ impl<const N: usize> SafeSupervisor<N> {
             torque_limit,
             hold_limit: Vector::repeat(f64::INFINITY),
             brake_time_constant_s: 2e-4,
+            applied_limit: f64::INFINITY,
             streak: 0,
             safe: false,
             after_skipped: after.max(1),
@@ -154,7 +158,23 @@ impl<const N: usize> SafeSupervisor<N> {
                 *x = x.clamp(-l, *l);
             }
         }
+        // No torque the plant applies goes beyond what its gate would let through (the
+        // divergence limit; the brake of a far-gone arm asks for more), and none is NaN.
+        for x in u.iter_mut() {
+            *x = if x.is_nan() {
+                0.0
+            } else {
+                x.clamp(-self.applied_limit, self.applied_limit)
+            };
+        }
         u
+    }
+
+    /// The same supervisor never applying more than `limit` N m on any joint (the gate's
+    /// divergence limit; none by default).
+    pub fn with_applied_limit(mut self, limit: f64) -> Self {
+        self.applied_limit = limit.abs();
+        self
     }
 
     /// The torque of this tick from the gate's verdict and the arm's state `(q, q')`.
@@ -351,6 +371,12 @@ mod tests {
         let a = c.step(&arm, &held(Vector::zeros()), &q, &dq);
         // D0 q' / tau is (1.2e7, 5.4e5) N m here: both joints at the limit, braking.
         assert_eq!(a.u, Vector::<2>::new(-50.0, -50.0));
+        // Without a torque limit, never beyond the applied (divergence) limit.
+        let mut d = SafeSupervisor::new(1, SafeMode::Brake, Vector::repeat(5.0), None)
+            .with_brake_time_constant(tau)
+            .with_applied_limit(1e6);
+        let a = d.step(&arm, &held(Vector::zeros()), &q, &dq);
+        assert_eq!(a.u[0], -1e6);
     }
 
     /// The brake stops a joint the law set turning at 100 rad/s within a few time constants,
