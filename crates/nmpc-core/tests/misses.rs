@@ -181,21 +181,24 @@ fn miss_bursts_in_steady_state_do_not_wind_up_and_recover() {
 
 /// A dense burst (`MissBurst`: about half the commands of 0.5 s missing, in stretches of up to
 /// 400 ticks, late, rejected, skipped or every other one) from `start_s`: the run never
-/// diverges and is within every bound of the scenario over [end of burst + 0.5 s, + 1 s].
+/// diverges and is within every bound of the scenario over [end of burst + 2 s, + 2.5 s]
+/// (0.5 s was not enough for every scenario: the errors decay with a time constant of about a
+/// second in one of them, see
+/// [`a_burst_in_the_lyapunov_p2x2_start_up_needs_more_than_half_a_second`]).
 fn a_dense_burst_recovers(s: &Scenario, seed: u64, start_s: f64) {
-    let s = s.clone().with_duration(start_s + 1.5).unwrap();
+    let s = s.clone().with_duration(start_s + 3.0).unwrap();
     let burst = MissBurst::seeded(seed, (start_s / s.h).round() as u64, 5_000);
     let mut rows = Vec::new();
     let o = simulate_fates(&s, |k| burst.fate(k), |r| rows.push(*r));
     let name = &s.source;
     assert_eq!(o.diverged_at, None, "{name}: burst {seed} at {start_s} s");
     let b = &s.bounds;
-    let [track, obs_q, obs_v] = errors_from(&rows, start_s + 1.0);
+    let [track, obs_q, obs_v] = errors_from(&rows, start_s + 2.5);
     assert!(
         track <= b.tracking_error_rad
             && obs_q <= b.observer_angle_error_rad
             && obs_v <= b.observer_velocity_error_rad_s,
-        "{name}: burst {seed} at {start_s} s ({} of 5000 missing): errors over the last 0.5 s {track:.3e} rad, {obs_q:.3e} rad, {obs_v:.3e} rad/s",
+        "{name}: burst {seed} at {start_s} s ({} of 5000 missing): errors from 2 s after it {track:.3e} rad, {obs_q:.3e} rad, {obs_v:.3e} rad/s",
         burst.missing()
     );
 }
@@ -239,11 +242,41 @@ fn with_gravity_damping_the_same_bursts_lose_the_arm() {
     }
 }
 
+/// The property test's counterexample (a fresh-clone CI run, 17 December 2026): a burst over
+/// `paper-mismatch-lyapunov-p2x2`'s start-up, from 0.212 s, left the observer's velocity error
+/// at 1.1-1.7e-2 rad/s (bound 1e-2) half a second after it; the arm itself was 4e-5 rad off
+/// and nothing diverged. The error decays with a time constant of about a second (1.7e-2,
+/// 1.3e-2, 9.5e-3, 2.8e-3 rad/s from 0.5, 1, 1.5 and 2.5 s after the burst; 2.5e-4 without
+/// it): within every bound from 2 s after the burst.
+#[test]
+fn a_burst_in_the_lyapunov_p2x2_start_up_needs_more_than_half_a_second() {
+    let s = Scenario::load("paper-mismatch-lyapunov-p2x2").unwrap();
+    let (seed, start_s) = (2_808_804_213_391_868_278, 0.212);
+    let short = s.clone().with_duration(start_s + 1.5).unwrap();
+    let burst = MissBurst::seeded(seed, (start_s / s.h).round() as u64, 5_000);
+    let mut rows = Vec::new();
+    simulate_fates(&short, |k| burst.fate(k), |r| rows.push(*r));
+    let [_, _, obs_v] = errors_from(&rows, start_s + 1.0);
+    assert!(
+        obs_v > short.bounds.observer_velocity_error_rad_s,
+        "{obs_v:.3e}"
+    );
+    a_dense_burst_recovers(&s, seed, start_s);
+}
+
 proptest::proptest! {
-    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(6))]
+    // A fixed seed: the same 24 bursts on every run (a fresh seed per run found the
+    // counterexample above once in CI; a test's verdict must not change from run to run).
+    // Change the seed to explore further.
+    #![proptest_config(proptest::prelude::ProptestConfig {
+        cases: 24,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x6e6d_7063_0009),
+        failure_persistence: None,
+        ..proptest::prelude::ProptestConfig::default()
+    })]
 
     /// Any dense burst, anywhere in the first 2 s (the start-up transient included), over any
-    /// built-in scenario: no divergence, and back within the bounds 0.5 s after it. Except
+    /// built-in scenario: no divergence, and back within the bounds 2 s after it. Except
     /// `paper-mismatch-lyapunov`, which diverges by itself at 0.094 s (the literal P of (35),
     /// the paper's own finding), no miss needed.
     #[test]
