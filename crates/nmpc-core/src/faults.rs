@@ -364,6 +364,27 @@ pub enum HandFaultError {
 }
 
 impl Fault {
+    /// Its ticks `[from, to)`, what the target does in them and its index, for an in-process
+    /// fault (none for a kill or a stop: the launcher's).
+    pub fn tick_range(&self) -> Option<(u64, u64, TickAction, usize)> {
+        let (action, ticks) = match self.action {
+            FaultAction::Delay {
+                extra_ns,
+                mode,
+                ticks,
+            } => (TickAction::Delay { extra_ns, mode }, ticks),
+            FaultAction::Drop { ticks } => (TickAction::Drop, ticks),
+            FaultAction::Corrupt { value, ticks } => (TickAction::Corrupt(value.value()), ticks),
+            FaultAction::Kill | FaultAction::Stop { .. } => return None,
+        };
+        Some((
+            self.start_tick,
+            self.start_tick.saturating_add(ticks),
+            action,
+            self.index,
+        ))
+    }
+
     /// Planned ticks during which the fault acts: `[start_tick, start_tick + active_ticks)`
     /// (a kill acts for one tick; what follows it is the process being dead, not the fault).
     pub fn active_ticks(&self, h: f64) -> u64 {
@@ -477,15 +498,8 @@ impl TickFaults {
     /// known by its index); never allocates: [`TickFaultsFull`] when the reserved room
     /// ([`MAX_HAND_FAULTS`] beyond the plan's) is taken. The caller checks the target.
     pub fn add(&mut self, f: &Fault) -> Result<bool, TickFaultsFull> {
-        let (action, ticks) = match f.action {
-            FaultAction::Delay {
-                extra_ns,
-                mode,
-                ticks,
-            } => (TickAction::Delay { extra_ns, mode }, ticks),
-            FaultAction::Drop { ticks } => (TickAction::Drop, ticks),
-            FaultAction::Corrupt { value, ticks } => (TickAction::Corrupt(value.value()), ticks),
-            FaultAction::Kill | FaultAction::Stop { .. } => return Ok(false),
+        let Some(range) = f.tick_range() else {
+            return Ok(false);
         };
         if self.ranges.iter().any(|r| r.3 == f.index) {
             return Ok(false);
@@ -493,12 +507,7 @@ impl TickFaults {
         if self.ranges.len() == self.ranges.capacity() {
             return Err(TickFaultsFull);
         }
-        self.ranges.push((
-            f.start_tick,
-            f.start_tick.saturating_add(ticks),
-            action,
-            f.index,
-        ));
+        self.ranges.push(range);
         Ok(true)
     }
 
@@ -864,26 +873,12 @@ impl FaultPlan {
     pub fn tick_faults(&self, p: Process) -> TickFaults {
         // Room for the hand faults a run may be ordered: merging one never allocates.
         let mut ranges = Vec::with_capacity(self.faults.len() + MAX_HAND_FAULTS);
-        for f in self.faults.iter().filter(|f| f.target == p) {
-            let (action, ticks) = match f.action {
-                FaultAction::Delay {
-                    extra_ns,
-                    mode,
-                    ticks,
-                } => (TickAction::Delay { extra_ns, mode }, ticks),
-                FaultAction::Drop { ticks } => (TickAction::Drop, ticks),
-                FaultAction::Corrupt { value, ticks } => {
-                    (TickAction::Corrupt(value.value()), ticks)
-                }
-                FaultAction::Kill | FaultAction::Stop { .. } => continue,
-            };
-            ranges.push((
-                f.start_tick,
-                f.start_tick.saturating_add(ticks),
-                action,
-                f.index,
-            ));
-        }
+        ranges.extend(
+            self.faults
+                .iter()
+                .filter(|f| f.target == p)
+                .filter_map(Fault::tick_range),
+        );
         TickFaults { ranges }
     }
 
