@@ -485,14 +485,8 @@ fn draw(f: &mut Frame, s: &Status, h: &History, found: &Found, gone: bool, keys:
                 Span::raw(format!("  {phase}{where_}")),
             ]),
             Line::from(format!(
-                "misses {} = {:.0} per million, last second {}  | holds {}  skipped {}  safe-state ticks {}  lost samples {}  plant {}",
-                s.misses,
-                per_million(s.misses, s.ticks_done),
-                s.misses_last,
-                s.holds,
-                s.skipped,
-                s.safe_ticks,
-                s.lost,
+                "{}, plant {}",
+                counts_text(s),
                 format!("{:?}", nmpc_msgs::PlantState::from_u32(s.plant_state)).to_lowercase()
             )),
         ]),
@@ -658,6 +652,21 @@ fn spark(f: &mut Frame, area: Rect, title: &str, data: &VecDeque<u64>) {
     );
 }
 
+/// Misses, holds, skipped, safe-state ticks and lost samples, one line (the view's and the
+/// text's).
+fn counts_text(s: &Status) -> String {
+    format!(
+        "misses {} = {:.0} per million (last second {}), holds {}, skipped {}, safe-state ticks {}, lost samples {}",
+        s.misses,
+        per_million(s.misses, s.ticks_done),
+        s.misses_last,
+        s.holds,
+        s.skipped,
+        s.safe_ticks,
+        s.lost
+    )
+}
+
 /// The status as text (`--once`, and the line `launch top` leaves behind).
 pub fn status_text(s: &Status, found: &Found) -> String {
     let mut out = String::new();
@@ -669,16 +678,8 @@ pub fn status_text(s: &Status, found: &Found) -> String {
         s.ticks_planned,
         eta_s(s)
     ));
-    out.push_str(&format!(
-        "misses {} = {:.0} per million (last second {}), holds {}, skipped {}, safe-state ticks {}, lost samples {}\n",
-        s.misses,
-        per_million(s.misses, s.ticks_done),
-        s.misses_last,
-        s.holds,
-        s.skipped,
-        s.safe_ticks,
-        s.lost
-    ));
+    out.push_str(&counts_text(s));
+    out.push('\n');
     for (name, run, last) in latency_rows(s) {
         out.push_str(&format!(
             "{name:<18} p50 {} p99 {} p99.9 {} max {} us | last second p50 {} p99 {} max {} us\n",
