@@ -2,13 +2,13 @@
 //! wrappers that pair each publish-subscribe port with an event port for wake-ups.
 
 use core::fmt::Debug;
+use core::marker::PhantomData;
 
 use iceoryx2::node::NodeCreationFailure;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
-use iceoryx2::sample::Sample;
 
 use crate::error::IpcError;
 use crate::topics::{run_config, RunId, Svc, Topic, Topics};
@@ -304,25 +304,14 @@ impl core::fmt::Display for PortCounts {
     }
 }
 
-fn counts_of<M: Message>(pubsub: &PubSubFactory<M>, event: &EventFactory) -> PortCounts {
-    let ps = pubsub.dynamic_config();
-    let ev = event.dynamic_config();
-    PortCounts {
-        publishers: ps.number_of_publishers(),
-        subscribers: ps.number_of_subscribers(),
-        notifiers: ev.number_of_notifiers(),
-        listeners: ev.number_of_listeners(),
-    }
-}
-
 /// A handle on a topic's two services that owns no port: for a process that must watch who is
 /// connected to a topic it neither publishes nor subscribes (the plant watching `estimate`
 /// before it starts a run). Opening it creates the services with [`ServiceQos::for_topic`] if
 /// nobody has yet.
 pub struct TopicWatch<M: Message> {
-    pubsub: PubSubFactory<M>,
-    event: EventFactory,
+    ports: Box<dyn ports::WatchPorts>,
     service: String,
+    _message: PhantomData<fn() -> M>,
 }
 
 impl<M: Message> Debug for TopicWatch<M> {
@@ -345,17 +334,17 @@ impl<M: Message> TopicWatch<M> {
         topics: &Topics,
         qos: &ServiceQos,
     ) -> Result<Self, IpcError> {
-        let name = topics.service_name_of::<M>();
+        let service = topics.service_name_of::<M>();
         Ok(Self {
-            pubsub: open_pubsub::<M>(node, &name, qos)?,
-            event: open_event(node, &name, qos)?,
-            service: name,
+            ports: M::watch_ports(node, &service, qos)?,
+            service,
+            _message: PhantomData,
         })
     }
 
     /// The topic's port counts now (reads shared memory; no system call).
     pub fn counts(&self) -> PortCounts {
-        counts_of(&self.pubsub, &self.event)
+        self.ports.counts()
     }
 
     /// The service name.
@@ -375,11 +364,7 @@ pub struct Published {
 
 /// The one publisher of a topic, paired with the notifier that wakes its subscribers.
 pub struct Publisher<M: Message> {
-    publisher: iceoryx2::port::publisher::Publisher<Svc, M, ()>,
-    notifier: Notifier<Svc>,
-    // The services, kept for their dynamic config (port counts); dropped after the ports.
-    pubsub: PubSubFactory<M>,
-    event: EventFactory,
+    ports: Box<dyn ports::PublisherPorts<M>>,
     service: String,
 }
 
@@ -408,34 +393,10 @@ impl<M: Message> Publisher<M> {
         topics: &Topics,
         qos: &ServiceQos,
     ) -> Result<Self, IpcError> {
-        let name = topics.service_name_of::<M>();
-        let pubsub = open_pubsub::<M>(node, &name, qos)?;
-        let event = open_event(node, &name, qos)?;
-        // The publisher first: it is the port whose count is limited to one, so a second
-        // publisher is refused before it could create a notifier.
-        let publisher = pubsub
-            .publisher_builder()
-            .backpressure_strategy(BackpressureStrategy::DiscardData)
-            .max_loaned_samples(qos.publisher_max_loaned_samples)
-            .create()
-            .map_err(|source| IpcError::PublisherCreate {
-                service: name.clone(),
-                source,
-            })?;
-        let notifier = event
-            .notifier_builder()
-            .default_event_id(EVENT_SAMPLE)
-            .create()
-            .map_err(|source| IpcError::NotifierCreate {
-                service: name.clone(),
-                source,
-            })?;
+        let service = topics.service_name_of::<M>();
         Ok(Self {
-            publisher,
-            notifier,
-            pubsub,
-            event,
-            service: name,
+            ports: M::publisher_ports(node, &service, qos)?,
+            service,
         })
     }
 
@@ -445,24 +406,14 @@ impl<M: Message> Publisher<M> {
     /// `send` (the payload is written once, into shared memory), then `notify`. Never blocks:
     /// a full subscriber buffer drops its oldest sample (safe overflow).
     pub fn publish(&self, msg: &M) -> Result<Published, IpcError> {
-        let published = self.publish_quiet(msg)?;
-        self.notifier.notify().map_err(IpcError::Notify)?;
-        Ok(published)
+        self.ports.send(msg, true)
     }
 
     /// Publishes `msg` like [`Publisher::publish`] without notifying: for a sample nobody
     /// waits for (a skipped tick's, which the reader takes with the next notified one), so
     /// that a burst of them wakes nobody up.
     pub fn publish_quiet(&self, msg: &M) -> Result<Published, IpcError> {
-        let sample = self.publisher.loan_uninit().map_err(IpcError::Loan)?;
-        let mut m = *msg;
-        let publish_time_ns = nmpc_rt::now_ns();
-        m.header_mut().publish_time_ns = publish_time_ns;
-        let delivered = sample.write_payload(m).send().map_err(IpcError::Send)?;
-        Ok(Published {
-            publish_time_ns,
-            delivered,
-        })
+        self.ports.send(msg, false)
     }
 
     /// The service name.
@@ -470,53 +421,34 @@ impl<M: Message> Publisher<M> {
         &self.service
     }
 
-    /// The underlying iceoryx2 publisher.
-    pub fn raw(&self) -> &iceoryx2::port::publisher::Publisher<Svc, M, ()> {
-        &self.publisher
-    }
-
-    /// The underlying iceoryx2 notifier.
-    pub fn notifier(&self) -> &Notifier<Svc> {
-        &self.notifier
-    }
-
     /// Connects to every subscriber and listener the topic has now, instead of in the next
     /// [`Publisher::publish`] (which connects to new ones itself: this only moves the cost).
     /// Setting up a connection opens and maps shared memory, tens of microseconds or more: call
     /// it once the peers are there and before the first tick, so that tick 0 does not pay.
     pub fn connect(&self) -> Result<(), IpcError> {
-        let err = |source| IpcError::Connect {
-            service: self.service.clone(),
-            source,
-        };
-        self.publisher.update_connections().map_err(err)?;
-        self.notifier.update_connections().map_err(err)
+        self.ports.connect(&self.service)
     }
 
     /// Subscribers connected to this topic now (all processes; reads shared memory). Samples
     /// published from now on reach each of them.
     pub fn subscriber_count(&self) -> usize {
-        self.pubsub.dynamic_config().number_of_subscribers()
+        self.counts().subscribers
     }
 
     /// Event listeners of this topic now (one per [`Subscriber`]): who will be woken.
     pub fn listener_count(&self) -> usize {
-        self.event.dynamic_config().number_of_listeners()
+        self.counts().listeners
     }
 
     /// All port counts of this topic now.
     pub fn counts(&self) -> PortCounts {
-        counts_of(&self.pubsub, &self.event)
+        self.ports.counts()
     }
 }
 
 /// A subscriber of a topic, paired with the event listener a [`Waiter`](crate::Waiter) waits on.
 pub struct Subscriber<M: Message> {
-    subscriber: iceoryx2::port::subscriber::Subscriber<Svc, M, ()>,
-    listener: Listener<Svc>,
-    // The services, kept for their dynamic config (port counts); dropped after the ports.
-    pubsub: PubSubFactory<M>,
-    event: EventFactory,
+    ports: Box<dyn ports::SubscriberPorts<M>>,
     service: String,
 }
 
@@ -524,7 +456,7 @@ impl<M: Message> Debug for Subscriber<M> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("Subscriber")
             .field("service", &self.service)
-            .field("buffer_size", &self.subscriber.buffer_size())
+            .field("buffer_size", &self.ports.buffer_size())
             .finish_non_exhaustive()
     }
 }
@@ -557,59 +489,21 @@ impl<M: Message> Subscriber<M> {
         options: SubscriberOptions,
         qos: &ServiceQos,
     ) -> Result<Self, IpcError> {
-        let name = topics.service_name_of::<M>();
-        let pubsub = open_pubsub::<M>(node, &name, qos)?;
-        let event = open_event(node, &name, qos)?;
-        let mut builder = pubsub.subscriber_builder().buffer_size(options.buffer_size);
-        if options.history_request > 0 {
-            builder = builder.history_request(options.history_request);
-        }
-        let subscriber = builder
-            .create()
-            .map_err(|source| IpcError::SubscriberCreate {
-                service: name.clone(),
-                source,
-            })?;
-        let listener =
-            event
-                .listener_builder()
-                .create()
-                .map_err(|source| IpcError::ListenerCreate {
-                    service: name.clone(),
-                    source,
-                })?;
+        let service = topics.service_name_of::<M>();
         Ok(Self {
-            subscriber,
-            listener,
-            pubsub,
-            event,
-            service: name,
+            ports: M::subscriber_ports(node, &service, options, qos)?,
+            service,
         })
     }
 
     /// Takes the oldest buffered sample, copied out (messages are a few hundred bytes).
     pub fn try_recv(&self) -> Result<Option<M>, IpcError> {
-        Ok(self
-            .subscriber
-            .receive()
-            .map_err(IpcError::Receive)?
-            .map(|s| *s.payload()))
+        self.ports.receive()
     }
 
     /// True when a sample is buffered (nothing is taken). Shared memory only.
     pub fn has_samples(&self) -> Result<bool, IpcError> {
-        self.subscriber
-            .has_samples()
-            .map_err(|source| IpcError::Connect {
-                service: self.service.clone(),
-                source,
-            })
-    }
-
-    /// Takes the oldest buffered sample as a zero-copy borrow of shared memory (release it
-    /// quickly: at most `subscriber_max_borrowed_samples` may be held).
-    pub fn try_recv_sample(&self) -> Result<Option<Sample<Svc, M, ()>>, IpcError> {
-        self.subscriber.receive().map_err(IpcError::Receive)
+        self.ports.has_samples(&self.service)
     }
 
     /// Drains the buffer and returns the newest sample and how many older ones were skipped.
@@ -624,19 +518,15 @@ impl<M: Message> Subscriber<M> {
         Ok(latest.map(|m| (m, skipped)))
     }
 
-    /// Calls `f` for every buffered sample, oldest first; returns how many there were.
+    /// Calls `f` for every buffered sample, oldest first, on the sample in shared memory
+    /// (nothing is copied); returns how many there were.
     pub fn drain(&self, mut f: impl FnMut(&M)) -> Result<usize, IpcError> {
-        let mut n = 0;
-        while let Some(s) = self.try_recv_sample()? {
-            f(s.payload());
-            n += 1;
-        }
-        Ok(n)
+        self.ports.drain(&mut f)
     }
 
     /// The event listener to attach to a [`WaitCtx`](crate::WaitCtx).
     pub fn listener(&self) -> &Listener<Svc> {
-        &self.listener
+        self.ports.listener()
     }
 
     /// The service name.
@@ -644,35 +534,280 @@ impl<M: Message> Subscriber<M> {
         &self.service
     }
 
-    /// The underlying iceoryx2 subscriber.
-    pub fn raw(&self) -> &iceoryx2::port::subscriber::Subscriber<Svc, M, ()> {
-        &self.subscriber
-    }
-
     /// Connects to the topic's publisher now (maps its data segment), instead of in the next
     /// receive: call it once the publisher is there and before the first tick. Samples already
     /// sent stay buffered.
     pub fn connect(&self) -> Result<(), IpcError> {
-        self.subscriber
-            .update_connections()
-            .map_err(|source| IpcError::Connect {
-                service: self.service.clone(),
-                source,
-            })
+        self.ports.connect(&self.service)
     }
 
     /// Publishers of this topic now (0 or 1; reads shared memory).
     pub fn publisher_count(&self) -> usize {
-        self.pubsub.dynamic_config().number_of_publishers()
+        self.counts().publishers
     }
 
     /// Event notifiers of this topic now (one per [`Publisher`]).
     pub fn notifier_count(&self) -> usize {
-        self.event.dynamic_config().number_of_notifiers()
+        self.counts().notifiers
     }
 
     /// All port counts of this topic now.
     pub fn counts(&self) -> PortCounts {
-        counts_of(&self.pubsub, &self.event)
+        self.ports.counts()
+    }
+}
+
+/// The iceoryx2 ports behind [`Publisher`], [`Subscriber`] and [`TopicWatch`], built once per
+/// message type in this crate.
+///
+/// iceoryx2's ports and service builders are generic over the payload and the service type; a
+/// generic wrapper would have every crate that opens a topic compile them anew (release builds
+/// share no generic code between crates: 40 s of a 44-line binary went to it). So the wrappers
+/// hold these ports as trait objects, and each message type's [`Message`] impl (the
+/// [`impl_message!`](crate::impl_message) macro) builds them in a non-generic function of this
+/// crate: iceoryx2's code for a message type is compiled once, here. The cost in the loop is
+/// one indirect call per publish or receive.
+#[doc(hidden)]
+pub mod ports {
+    use super::*;
+
+    /// A publisher's ports.
+    pub trait PublisherPorts<M> {
+        /// Stamps `publish_time_ns`, sends `msg` zero-copy and, if `notify`, wakes the
+        /// subscribers.
+        fn send(&self, msg: &M, notify: bool) -> Result<Published, IpcError>;
+        /// Connects to the topic's subscribers and listeners now.
+        fn connect(&self, service: &str) -> Result<(), IpcError>;
+        /// The topic's port counts now.
+        fn counts(&self) -> PortCounts;
+    }
+
+    /// A subscriber's ports.
+    pub trait SubscriberPorts<M> {
+        /// Takes the oldest sample, copied out.
+        fn receive(&self) -> Result<Option<M>, IpcError>;
+        /// True when a sample is buffered.
+        fn has_samples(&self, service: &str) -> Result<bool, IpcError>;
+        /// Calls `f` on every buffered sample in shared memory; how many there were.
+        fn drain(&self, f: &mut dyn FnMut(&M)) -> Result<usize, IpcError>;
+        /// The paired event listener.
+        fn listener(&self) -> &Listener<Svc>;
+        /// The subscriber's buffer size.
+        fn buffer_size(&self) -> usize;
+        /// Connects to the topic's publisher now.
+        fn connect(&self, service: &str) -> Result<(), IpcError>;
+        /// The topic's port counts now.
+        fn counts(&self) -> PortCounts;
+    }
+
+    /// A topic's two services, no port.
+    pub trait WatchPorts {
+        /// The topic's port counts now.
+        fn counts(&self) -> PortCounts;
+    }
+
+    struct Services<M: Message> {
+        pubsub: PubSubFactory<M>,
+        event: EventFactory,
+    }
+
+    impl<M: Message> Services<M> {
+        fn open(node: &Node<Svc>, name: &str, qos: &ServiceQos) -> Result<Self, IpcError> {
+            Ok(Self {
+                pubsub: open_pubsub::<M>(node, name, qos)?,
+                event: open_event(node, name, qos)?,
+            })
+        }
+
+        fn counts(&self) -> PortCounts {
+            let ps = self.pubsub.dynamic_config();
+            let ev = self.event.dynamic_config();
+            PortCounts {
+                publishers: ps.number_of_publishers(),
+                subscribers: ps.number_of_subscribers(),
+                notifiers: ev.number_of_notifiers(),
+                listeners: ev.number_of_listeners(),
+            }
+        }
+    }
+
+    // Fields drop in order: the ports before the services they belong to.
+    struct Pub<M: Message> {
+        publisher: iceoryx2::port::publisher::Publisher<Svc, M, ()>,
+        notifier: Notifier<Svc>,
+        services: Services<M>,
+    }
+
+    struct Sub<M: Message> {
+        subscriber: iceoryx2::port::subscriber::Subscriber<Svc, M, ()>,
+        listener: Listener<Svc>,
+        services: Services<M>,
+    }
+
+    impl<M: Message> PublisherPorts<M> for Pub<M> {
+        fn send(&self, msg: &M, notify: bool) -> Result<Published, IpcError> {
+            let sample = self.publisher.loan_uninit().map_err(IpcError::Loan)?;
+            let mut m = *msg;
+            let publish_time_ns = nmpc_rt::now_ns();
+            m.header_mut().publish_time_ns = publish_time_ns;
+            let delivered = sample.write_payload(m).send().map_err(IpcError::Send)?;
+            if notify {
+                self.notifier.notify().map_err(IpcError::Notify)?;
+            }
+            Ok(Published {
+                publish_time_ns,
+                delivered,
+            })
+        }
+
+        fn connect(&self, service: &str) -> Result<(), IpcError> {
+            let err = |source| IpcError::Connect {
+                service: service.to_owned(),
+                source,
+            };
+            self.publisher.update_connections().map_err(err)?;
+            self.notifier.update_connections().map_err(err)
+        }
+
+        fn counts(&self) -> PortCounts {
+            self.services.counts()
+        }
+    }
+
+    impl<M: Message> SubscriberPorts<M> for Sub<M> {
+        fn receive(&self) -> Result<Option<M>, IpcError> {
+            Ok(self
+                .subscriber
+                .receive()
+                .map_err(IpcError::Receive)?
+                .map(|s| *s.payload()))
+        }
+
+        fn has_samples(&self, service: &str) -> Result<bool, IpcError> {
+            self.subscriber
+                .has_samples()
+                .map_err(|source| IpcError::Connect {
+                    service: service.to_owned(),
+                    source,
+                })
+        }
+
+        fn drain(&self, f: &mut dyn FnMut(&M)) -> Result<usize, IpcError> {
+            let mut n = 0;
+            while let Some(s) = self.subscriber.receive().map_err(IpcError::Receive)? {
+                f(s.payload());
+                n += 1;
+            }
+            Ok(n)
+        }
+
+        fn listener(&self) -> &Listener<Svc> {
+            &self.listener
+        }
+
+        fn buffer_size(&self) -> usize {
+            self.subscriber.buffer_size()
+        }
+
+        fn connect(&self, service: &str) -> Result<(), IpcError> {
+            self.subscriber
+                .update_connections()
+                .map_err(|source| IpcError::Connect {
+                    service: service.to_owned(),
+                    source,
+                })
+        }
+
+        fn counts(&self) -> PortCounts {
+            self.services.counts()
+        }
+    }
+
+    impl<M: Message> WatchPorts for Services<M> {
+        fn counts(&self) -> PortCounts {
+            Services::counts(self)
+        }
+    }
+
+    /// Opens the topic's services and creates its publisher and notifier (for
+    /// [`Message::publisher_ports`]).
+    pub fn publisher<M: Message>(
+        node: &Node<Svc>,
+        name: &str,
+        qos: &ServiceQos,
+    ) -> Result<Box<dyn PublisherPorts<M>>, IpcError> {
+        let services = Services::<M>::open(node, name, qos)?;
+        // The publisher first: it is the port whose count is limited to one, so a second
+        // publisher is refused before it could create a notifier.
+        let publisher = services
+            .pubsub
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .max_loaned_samples(qos.publisher_max_loaned_samples)
+            .create()
+            .map_err(|source| IpcError::PublisherCreate {
+                service: name.to_owned(),
+                source,
+            })?;
+        let notifier = services
+            .event
+            .notifier_builder()
+            .default_event_id(EVENT_SAMPLE)
+            .create()
+            .map_err(|source| IpcError::NotifierCreate {
+                service: name.to_owned(),
+                source,
+            })?;
+        Ok(Box::new(Pub {
+            publisher,
+            notifier,
+            services,
+        }))
+    }
+
+    /// Opens the topic's services and creates a subscriber and its listener (for
+    /// [`Message::subscriber_ports`]).
+    pub fn subscriber<M: Message>(
+        node: &Node<Svc>,
+        name: &str,
+        options: SubscriberOptions,
+        qos: &ServiceQos,
+    ) -> Result<Box<dyn SubscriberPorts<M>>, IpcError> {
+        let services = Services::<M>::open(node, name, qos)?;
+        let mut builder = services
+            .pubsub
+            .subscriber_builder()
+            .buffer_size(options.buffer_size);
+        if options.history_request > 0 {
+            builder = builder.history_request(options.history_request);
+        }
+        let subscriber = builder
+            .create()
+            .map_err(|source| IpcError::SubscriberCreate {
+                service: name.to_owned(),
+                source,
+            })?;
+        let listener = services
+            .event
+            .listener_builder()
+            .create()
+            .map_err(|source| IpcError::ListenerCreate {
+                service: name.to_owned(),
+                source,
+            })?;
+        Ok(Box::new(Sub {
+            subscriber,
+            listener,
+            services,
+        }))
+    }
+
+    /// Opens the topic's services (for [`Message::watch_ports`]).
+    pub fn watch<M: Message>(
+        node: &Node<Svc>,
+        name: &str,
+        qos: &ServiceQos,
+    ) -> Result<Box<dyn WatchPorts>, IpcError> {
+        Ok(Box::new(Services::<M>::open(node, name, qos)?))
     }
 }

@@ -108,6 +108,12 @@ pub use iceoryx2;
 use iceoryx2::prelude::ZeroCopySend;
 
 /// A message type of this ABI: fixed-size, `Copy`, zero-copy, bound to one [`Topic`].
+///
+/// Implement it with [`impl_message!`]: besides the topic and the header, the impl builds the
+/// iceoryx2 ports of the type's [`Publisher`], [`Subscriber`] and [`TopicWatch`] in
+/// non-generic functions of the implementing crate, so that iceoryx2's generic code for the
+/// type is compiled there once, not again in every crate that opens the topic
+/// ([`ipc::ports`]).
 pub trait Message: Copy + core::fmt::Debug + ZeroCopySend + Send + 'static {
     /// The topic that carries this message.
     const TOPIC: Topic;
@@ -115,17 +121,83 @@ pub trait Message: Copy + core::fmt::Debug + ZeroCopySend + Send + 'static {
     fn header(&self) -> &Header;
     /// The common header, mutable.
     fn header_mut(&mut self) -> &mut Header;
+    /// Builds the ports of a [`Publisher`] of this type ([`ipc::ports::publisher`]).
+    #[doc(hidden)]
+    fn publisher_ports(
+        node: &iceoryx2::node::Node<Svc>,
+        service: &str,
+        qos: &ServiceQos,
+    ) -> Result<Box<dyn ipc::ports::PublisherPorts<Self>>, IpcError>;
+    /// Builds the ports of a [`Subscriber`] of this type ([`ipc::ports::subscriber`]).
+    #[doc(hidden)]
+    fn subscriber_ports(
+        node: &iceoryx2::node::Node<Svc>,
+        service: &str,
+        options: SubscriberOptions,
+        qos: &ServiceQos,
+    ) -> Result<Box<dyn ipc::ports::SubscriberPorts<Self>>, IpcError>;
+    /// Opens the services of a [`TopicWatch`] of this type ([`ipc::ports::watch`]).
+    #[doc(hidden)]
+    fn watch_ports(
+        node: &iceoryx2::node::Node<Svc>,
+        service: &str,
+        qos: &ServiceQos,
+    ) -> Result<Box<dyn ipc::ports::WatchPorts>, IpcError>;
 }
 
+/// Implements [`Message`] for `$t` on `$topic`, its header in field `$($field).+`
+/// (`header` unless given).
+///
+/// ```ignore
+/// nmpc_msgs::impl_message!(MyMeasurement, Topic::Measurement, inner.header);
+/// ```
+#[macro_export]
 macro_rules! impl_message {
     ($t:ty, $topic:expr) => {
-        impl Message for $t {
-            const TOPIC: Topic = $topic;
-            fn header(&self) -> &Header {
-                &self.header
+        $crate::impl_message!($t, $topic, header);
+    };
+    ($t:ty, $topic:expr, $($field:ident).+) => {
+        impl $crate::Message for $t {
+            const TOPIC: $crate::Topic = $topic;
+            fn header(&self) -> &$crate::Header {
+                &self.$($field).+
             }
-            fn header_mut(&mut self) -> &mut Header {
-                &mut self.header
+            fn header_mut(&mut self) -> &mut $crate::Header {
+                &mut self.$($field).+
+            }
+            #[inline(never)]
+            fn publisher_ports(
+                node: &$crate::iceoryx2::node::Node<$crate::Svc>,
+                service: &str,
+                qos: &$crate::ServiceQos,
+            ) -> ::core::result::Result<
+                ::std::boxed::Box<dyn $crate::ipc::ports::PublisherPorts<Self>>,
+                $crate::IpcError,
+            > {
+                $crate::ipc::ports::publisher::<Self>(node, service, qos)
+            }
+            #[inline(never)]
+            fn subscriber_ports(
+                node: &$crate::iceoryx2::node::Node<$crate::Svc>,
+                service: &str,
+                options: $crate::SubscriberOptions,
+                qos: &$crate::ServiceQos,
+            ) -> ::core::result::Result<
+                ::std::boxed::Box<dyn $crate::ipc::ports::SubscriberPorts<Self>>,
+                $crate::IpcError,
+            > {
+                $crate::ipc::ports::subscriber::<Self>(node, service, options, qos)
+            }
+            #[inline(never)]
+            fn watch_ports(
+                node: &$crate::iceoryx2::node::Node<$crate::Svc>,
+                service: &str,
+                qos: &$crate::ServiceQos,
+            ) -> ::core::result::Result<
+                ::std::boxed::Box<dyn $crate::ipc::ports::WatchPorts>,
+                $crate::IpcError,
+            > {
+                $crate::ipc::ports::watch::<Self>(node, service, qos)
             }
         }
     };

@@ -87,15 +87,7 @@ struct MeasurementV2 {
     inner: Measurement,
 }
 
-impl Message for MeasurementV2 {
-    const TOPIC: Topic = Topic::Measurement;
-    fn header(&self) -> &Header {
-        &self.inner.header
-    }
-    fn header_mut(&mut self) -> &mut Header {
-        &mut self.inner.header
-    }
-}
+nmpc_msgs::impl_message!(MeasurementV2, Topic::Measurement, inner.header);
 
 #[test]
 fn other_abi_version_is_refused() {
