@@ -436,7 +436,7 @@ impl<'a> Supervisor<'a> {
             }
         }
         if let Some(server) = &w.server {
-            if let Err(e) = server.serve(|req| self.order(req, w.orders.as_ref())) {
+            if let Err(e) = server.serve(&mut |req| self.order(req, w.orders.as_ref())) {
                 warn!("serving `launch inject`: {e}");
             }
         }

@@ -120,13 +120,8 @@ pub struct Viewer {
 impl Viewer {
     /// Attaches to `run`'s status service with a node that cleans nothing.
     pub fn attach(run: &RunId) -> Result<Self> {
-        let mut config = nmpc_msgs::run_config(run).context("the run's iceoryx2 config")?;
-        config.global.node.cleanup_dead_nodes_on_creation = false;
-        let node = NodeBuilder::new()
-            .config(&config)
-            .name(&NodeName::new("viewer").expect("valid name"))
-            .create::<Svc>()
-            .map_err(|e| anyhow::anyhow!("creating the viewer's node: {e:?}"))?;
+        let node =
+            nmpc_msgs::create_watcher_node(run, "viewer").context("creating the viewer's node")?;
         let sub = StatusSubscriber::create(&node, run).context("subscribing to the status")?;
         Ok(Self { sub, _node: node })
     }

@@ -374,7 +374,7 @@ impl InjectServer {
     /// Answers every pending request with `answer` (never blocks); returns how many.
     pub fn serve(
         &self,
-        mut answer: impl FnMut(&InjectRequest) -> InjectResponse,
+        answer: &mut dyn FnMut(&InjectRequest) -> InjectResponse,
     ) -> Result<usize, IpcError> {
         let mut n = 0;
         while let Some(active) = self
@@ -514,7 +514,7 @@ mod tests {
             let mut served = 0;
             while served == 0 && std::time::Instant::now() < end {
                 served = server
-                    .serve(|r| {
+                    .serve(&mut |r| {
                         let mut a = InjectResponse::new(InjectStatus::Accepted, "ok");
                         a.index = r.target + 40;
                         a

@@ -83,6 +83,29 @@ pub fn create_node(run: &RunId, name: &str) -> Result<Node<Svc>, IpcError> {
     Ok(node)
 }
 
+/// Creates a node for `run` named `name` that cleans no dead node on creation: for a process
+/// that only watches a run (`launch top`), which must not take the launcher's or the
+/// respawned processes' cleanup upon itself, nor pay its tens of milliseconds.
+///
+/// Unlike [`create_node`] it neither replaces nor secures the run's node id source (a viewer
+/// changes nothing of the run); a failure is [`IpcError::NodeCreate`].
+pub fn create_watcher_node(run: &RunId, name: &str) -> Result<Node<Svc>, IpcError> {
+    let mut config = run_config(run)?;
+    config.global.node.cleanup_dead_nodes_on_creation = false;
+    let node_name = NodeName::new(name).map_err(|_| IpcError::InvalidName {
+        what: "node name",
+        value: name.to_owned(),
+    })?;
+    NodeBuilder::new()
+        .config(&config)
+        .name(&node_name)
+        .create::<Svc>()
+        .map_err(|source| IpcError::NodeCreate {
+            name: name.to_owned(),
+            source,
+        })
+}
+
 /// iceoryx2 could not make a node id: find out why, replace the node id source when it is
 /// the cause, and try once more.
 fn retry_on_a_fresh_id_source(
@@ -809,5 +832,52 @@ pub mod ports {
         qos: &ServiceQos,
     ) -> Result<Box<dyn WatchPorts>, IpcError> {
         Ok(Box::new(Services::<M>::open(node, name, qos)?))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use iceoryx2::prelude::ZeroCopySend;
+    use iceoryx2::service::builder::publish_subscribe::{
+        PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+    };
+
+    use super::*;
+    use crate::{Measurement, RemoveOnDrop, SubscriberOptions};
+
+    /// Same layout as `Measurement` but another ABI version: must not open the service. (A
+    /// unit test: a message type defined in a test crate would have that crate compile
+    /// iceoryx2's port code for it, half a minute of the build.)
+    #[repr(C)]
+    #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+    #[type_name("nmpc::Measurement::v99")]
+    struct MeasurementV2 {
+        inner: Measurement,
+    }
+
+    crate::impl_message!(MeasurementV2, Topic::Measurement, inner.header);
+
+    #[test]
+    fn other_abi_version_is_refused() {
+        let run = RunId::unique("abi").unwrap();
+        let _cleanup = RemoveOnDrop::new(run.clone());
+        let node = create_node(&run, "t").unwrap();
+        let topics = run.topics();
+        let _v1 = Publisher::<Measurement>::create(&node, &topics).unwrap();
+        let err =
+            Subscriber::<MeasurementV2>::create(&node, &topics, SubscriberOptions::for_loop())
+                .unwrap_err();
+        assert!(
+            matches!(
+                err,
+                IpcError::PubSubService {
+                    source: PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+                        PublishSubscribeOpenError::IncompatibleTypes
+                    ),
+                    ..
+                }
+            ),
+            "{err}"
+        );
     }
 }

@@ -84,9 +84,9 @@ pub use faultorder::{
     FaultOrder, InjectClient, InjectRequest, InjectResponse, InjectServer, InjectStatus,
 };
 pub use ipc::{
-    create_node, PortCounts, Published, Publisher, ServiceQos, Subscriber, SubscriberOptions,
-    TopicWatch, CONTROL_HISTORY, EVENT_PUBLISHER_DEAD, EVENT_PUBLISHER_DROPPED, EVENT_SAMPLE,
-    FOLLOWER_BUFFER, LOOP_BUFFER, MONITOR_BUFFER,
+    create_node, create_watcher_node, PortCounts, Published, Publisher, ServiceQos, Subscriber,
+    SubscriberOptions, TopicWatch, CONTROL_HISTORY, EVENT_PUBLISHER_DEAD, EVENT_PUBLISHER_DROPPED,
+    EVENT_SAMPLE, FOLLOWER_BUFFER, LOOP_BUFFER, MONITOR_BUFFER,
 };
 pub use leftovers::{leftover_runs, remove_dead_runs, Cleaned, RunOnDisk, Verdict, RUN_PREFIX};
 pub use nmpc_core::topology::Role;

@@ -384,3 +384,51 @@ pub fn launcher_lock_held(run: &RunId) -> Result<Option<bool>, IpcError> {
         Err(io_err("flock", &path, e))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::os::unix::fs::MetadataExt;
+
+    use super::*;
+    use crate::{run_config, Svc};
+
+    // A unit test, not in tests/msgs: plain `NodeBuilder::create` in a test crate would have it
+    // compile iceoryx2's node creation and dead-node cleanup anew (half a minute of the build).
+    #[test]
+    fn a_written_over_node_id_source_is_named_and_replaced_and_the_next_node_is_created() {
+        let run = RunId::unique("idbad").unwrap();
+        let _cleanup = crate::RemoveOnDrop::new(run.clone());
+        let first = crate::create_node(&run, "t").unwrap();
+        let path = node_id_source_path(&run).unwrap();
+        // The attack of issue 10: 8 bytes of 0xff over the version word.
+        std::fs::write(&path, [0xffu8; 16]).unwrap();
+        match inspect_node_id_source(&run).unwrap() {
+            NodeIdSourceState::Problem(NodeIdSourceProblem::Corrupt { len: 16, version }) => {
+                assert_eq!(version, Some(u64::MAX))
+            }
+            other => panic!("not seen as corrupt: {other:?}"),
+        }
+        // Plain iceoryx2 fails on it: this is what broke every respawn.
+        let config = run_config(&run).unwrap();
+        let plain = iceoryx2::prelude::NodeBuilder::new()
+            .config(&config)
+            .create::<Svc>();
+        assert!(
+            matches!(
+                plain,
+                Err(iceoryx2::node::NodeCreationFailure::UnableToGenerateUniqueNodeId)
+            ),
+            "{:?}",
+            plain.err()
+        );
+        // create_node sees why, replaces it and succeeds.
+        let second =
+            crate::create_node(&run, "u").expect("a node after the node id source was replaced");
+        assert_ne!(first.id(), second.id());
+        assert_eq!(
+            inspect_node_id_source(&run).unwrap(),
+            NodeIdSourceState::Private
+        );
+        assert_eq!(std::fs::metadata(&path).unwrap().mode() & 0o7777, 0o600);
+    }
+}

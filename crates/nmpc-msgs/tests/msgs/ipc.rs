@@ -5,10 +5,6 @@ use std::io::{BufRead, BufReader};
 use std::process::{Command as Proc, Stdio};
 use std::time::Duration;
 
-use nmpc_msgs::iceoryx2::prelude::ZeroCopySend;
-use nmpc_msgs::iceoryx2::service::builder::publish_subscribe::{
-    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
-};
 use nmpc_msgs::*;
 use nmpc_rt::now_ns;
 
@@ -77,38 +73,6 @@ fn second_publisher_is_refused() {
     // Dropping the first frees the slot.
     drop(_first);
     Publisher::<Command>::create(&other_node, &topics).unwrap();
-}
-
-/// Same layout as `Measurement` but another ABI version: must not open the service.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("nmpc::Measurement::v99")]
-struct MeasurementV2 {
-    inner: Measurement,
-}
-
-nmpc_msgs::impl_message!(MeasurementV2, Topic::Measurement, inner.header);
-
-#[test]
-fn other_abi_version_is_refused() {
-    let (run, _cleanup) = run("abi");
-    let node = create_node(&run, "t").unwrap();
-    let topics = run.topics();
-    let _v1 = Publisher::<Measurement>::create(&node, &topics).unwrap();
-    let err = Subscriber::<MeasurementV2>::create(&node, &topics, SubscriberOptions::for_loop())
-        .unwrap_err();
-    assert!(
-        matches!(
-            err,
-            IpcError::PubSubService {
-                source: PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
-                    PublishSubscribeOpenError::IncompatibleTypes
-                ),
-                ..
-            }
-        ),
-        "{err}"
-    );
 }
 
 #[test]

@@ -52,42 +52,6 @@ fn node_id_source_is_found_and_private() {
 }
 
 #[test]
-fn a_written_over_node_id_source_is_named_and_replaced_and_the_next_node_is_created() {
-    let (run, _cleanup) = run("idbad");
-    let first = create_node(&run, "t").unwrap();
-    let path = node_id_source_path(&run).unwrap();
-    // The attack of issue 10: 8 bytes of 0xff over the version word.
-    std::fs::write(&path, [0xffu8; 16]).unwrap();
-    match inspect_node_id_source(&run).unwrap() {
-        NodeIdSourceState::Problem(NodeIdSourceProblem::Corrupt { len: 16, version }) => {
-            assert_eq!(version, Some(u64::MAX))
-        }
-        other => panic!("not seen as corrupt: {other:?}"),
-    }
-    // Plain iceoryx2 fails on it: this is what broke every respawn.
-    let config = run_config(&run).unwrap();
-    let plain = iceoryx2::prelude::NodeBuilder::new()
-        .config(&config)
-        .create::<Svc>();
-    assert!(
-        matches!(
-            plain,
-            Err(iceoryx2::node::NodeCreationFailure::UnableToGenerateUniqueNodeId)
-        ),
-        "{:?}",
-        plain.err()
-    );
-    // create_node sees why, replaces it and succeeds.
-    let second = create_node(&run, "u").expect("a node after the node id source was replaced");
-    assert_ne!(first.id(), second.id());
-    assert_eq!(
-        inspect_node_id_source(&run).unwrap(),
-        NodeIdSourceState::Private
-    );
-    assert_eq!(mode_of(&path), 0o600);
-}
-
-#[test]
 fn a_world_writable_node_id_source_is_made_private_by_the_next_node() {
     let (run, _cleanup) = run("idwide");
     let _first = create_node(&run, "t").unwrap();
