@@ -184,3 +184,68 @@ fn bad_input_and_no_live_run_exit_2_with_the_option_named() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("not live"), "{err}");
 }
+
+#[test]
+fn an_injected_kill_in_a_soak_is_analysed_over_its_window_and_in_the_report() {
+    // A soak keeps no record of every tick (hours of them): a hand fault is analysed over its
+    // own window (0.5 s before to 5 s after it) of a 20 s ring, once the window has passed.
+    require_loop_binaries();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("out");
+    let id = run_id("injsoak");
+    let child = launch_command(&[
+        "soak",
+        "--duration",
+        "8s",
+        "--interval",
+        "2s",
+        "--run-id",
+        &id,
+        "--out",
+        dir.to_str().unwrap(),
+    ])
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped())
+    .spawn()
+    .expect("starting launch soak");
+    let live = Live {
+        child,
+        id,
+        dir,
+        _tmp: tmp,
+    };
+    let ack = inject(&live, &["kill", "controller"]);
+    let start_tick = ack["start_tick"].as_u64().unwrap();
+    let (out, r, _dir, _tmp) = finish(live);
+    let faults = &r["faults"];
+    assert_eq!(faults["analyzed"], true, "{faults:#}\n{}", log(&out));
+    assert!(
+        faults["scope"]
+            .as_str()
+            .is_some_and(|s| s.starts_with("soak: each fault")),
+        "{faults:#}"
+    );
+    let f = the_hand_fault(&r, &out);
+    assert_eq!(f["source"], "hand", "{f}");
+    assert_eq!(f["index"], ack["index"]);
+    assert_eq!(f["restarts"], 1, "{f}");
+    assert_eq!(f["recovered"], true, "{f}\n{}", log(&out));
+    assert_eq!(faults["passed"], true, "{faults:#}");
+    let injected = f["injected_tick"].as_u64().unwrap();
+    assert!(
+        injected >= start_tick && injected < start_tick + 200,
+        "{injected} vs {start_tick}"
+    );
+    // Its window: 5 s after the kill (the soak went on 8 s): analysed while the soak ran.
+    assert_eq!(
+        f["window_end_tick"].as_u64(),
+        Some(start_tick + 1 + 50_000),
+        "{f}"
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("analysed: recovered"),
+        "the monitor says so when it analysed it: {}",
+        log(&out)
+    );
+}

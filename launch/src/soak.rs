@@ -33,8 +33,9 @@ pub struct SoakArgs {
     /// Length of one interval of the logs.
     #[arg(long, default_value = "10s", value_parser = parse_duration)]
     pub interval: Duration,
-    /// A fault plan inside a soak: refused (the soak monitor keeps no per-tick records to
-    /// analyse faults with); run fault plans with `launch run --faults`.
+    /// A fault plan inside a soak: refused (the soak monitor keeps the per-tick records of
+    /// its last 20 s only, for the faults ordered by hand with `launch inject`); run fault
+    /// plans with `launch run --faults`.
     #[arg(long)]
     pub faults: Option<PathBuf>,
     /// Output directory (default: `runs/soak-<scenario>`).
@@ -254,7 +255,7 @@ pub fn run(args: &SoakArgs) -> ExitCode {
 fn soak(args: &SoakArgs) -> Result<u8> {
     if let Some(f) = &args.faults {
         bail!(
-            "--faults {}: fault plans do not run inside a soak (the soak monitor keeps no per-tick records to analyse them with); run them with `launch run --faults`",
+            "--faults {}: fault plans do not run inside a soak (its monitor keeps the per-tick records of the last 20 s only, for faults ordered by hand with `launch inject`); run them with `launch run --faults`",
             f.display()
         );
     }

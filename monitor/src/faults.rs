@@ -6,9 +6,12 @@
 
 use std::path::Path;
 
-use nmpc_core::fault_report::{analyze, FaultAnalysis, RunSpan, TickRecord, Topic};
+use nmpc_core::fault_report::{
+    analyze, analyze_window, FaultAnalysis, FaultEntry, RunSpan, TickRecord, Topic,
+};
 use nmpc_core::faults::{
-    read_supervisor_log, FaultPlan, Process, SupervisorEvent, SupervisorEventKind, SUPERVISOR_LOG,
+    read_supervisor_log, Fault, FaultPlan, Process, SupervisorEvent, SupervisorEventKind,
+    SUPERVISOR_LOG,
 };
 use nmpc_core::{Row, Scenario, JOINTS};
 use nmpc_msgs::{Command, Estimate, HoldReason, Measurement, PlantState, Truth};
@@ -17,12 +20,24 @@ use serde_json::{json, Value};
 
 use crate::timing::{Hist, TickValues};
 
-/// The per-tick records of a run (none when off: no faults, or soak mode).
+/// The per-tick records of a run: one per tick of the whole run, or (a soak, hours long) a
+/// ring of the last [`SOAK_RING_S`] seconds; none when off.
 #[derive(Debug, Default)]
 pub struct Recorder {
     on: bool,
     records: Vec<TickRecord>,
+    /// Ring mode: `records[k % len]` is tick `k`, for the ticks up to `newest` still in it.
+    ring: bool,
+    /// Ring mode: the newest tick recorded.
+    newest: Option<u64>,
 }
+
+/// Soak mode: seconds of per-tick records kept (32 bytes a tick: 6.4 MB at 10 kHz).
+pub const SOAK_RING_S: f64 = 20.0;
+/// A soak's hand fault is analysed over its own window: from this long before its start ...
+pub const SOAK_PRE_S: f64 = 0.5;
+/// ... to this long after its end (a restart and the confirmation of the recovery fit).
+pub const SOAK_POST_S: f64 = 5.0;
 
 impl Recorder {
     /// Records for ticks `0..n_ticks`, allocated here (nothing is allocated later).
@@ -30,6 +45,17 @@ impl Recorder {
         Self {
             on: true,
             records: vec![TickRecord::UNKNOWN; usize::try_from(n_ticks).unwrap_or(0)],
+            ..Self::default()
+        }
+    }
+
+    /// A ring of the last `ticks` ticks' records (a soak), allocated here.
+    pub fn ring(ticks: u64) -> Self {
+        Self {
+            on: true,
+            records: vec![TickRecord::UNKNOWN; usize::try_from(ticks.max(1)).unwrap_or(1)],
+            ring: true,
+            newest: None,
         }
     }
 
@@ -38,21 +64,65 @@ impl Recorder {
         Self::default()
     }
 
-    /// True when it keeps records.
+    /// True when it keeps a record of every tick of the run (what the end-of-run analysis
+    /// needs; a ring does not).
     pub fn is_on(&self) -> bool {
-        self.on
+        self.on && !self.ring
     }
 
-    /// The records.
+    /// True when it keeps the last seconds only.
+    pub fn is_ring(&self) -> bool {
+        self.on && self.ring
+    }
+
+    /// The records (of the whole run; a ring's in ring order).
     pub fn records(&self) -> &[TickRecord] {
         &self.records
     }
 
+    /// A ring's records of ticks `from..to` copied in tick order into `out` (which is
+    /// cleared); returns the tick of `out[0]`: `from`, or the oldest tick the ring still
+    /// holds if later. `None` when nothing of the range is held.
+    pub fn window(&self, from: u64, to: u64, out: &mut Vec<TickRecord>) -> Option<u64> {
+        out.clear();
+        let newest = self.newest?;
+        let len = self.records.len() as u64;
+        let oldest = (newest + 1).saturating_sub(len);
+        let (a, b) = (from.max(oldest), to.min(newest + 1));
+        if a >= b {
+            return None;
+        }
+        out.extend((a..b).map(|k| self.records[(k % len) as usize]));
+        Some(a)
+    }
+
     #[inline]
     fn at(&mut self, k: u64) -> Option<&mut TickRecord> {
-        usize::try_from(k)
-            .ok()
-            .and_then(|i| self.records.get_mut(i))
+        if !self.ring {
+            return usize::try_from(k)
+                .ok()
+                .and_then(|i| self.records.get_mut(i));
+        }
+        let len = self.records.len() as u64;
+        match self.newest {
+            Some(n) if k <= n => {
+                if n - k >= len {
+                    return None; // Older than the ring.
+                }
+            }
+            _ => {
+                // A new newest tick: the slots it passes held ticks a ring ago.
+                let from = self
+                    .newest
+                    .map_or(0, |n| n + 1)
+                    .max(k.saturating_sub(len - 1));
+                for t in from..=k {
+                    self.records[(t % len) as usize] = TickRecord::UNKNOWN;
+                }
+                self.newest = Some(k);
+            }
+        }
+        self.records.get_mut((k % len) as usize)
     }
 
     /// Measurement `k` arrived.
@@ -101,6 +171,160 @@ impl Recorder {
         if let Some(r) = self.at(k) {
             r.set_row(row);
         }
+    }
+}
+
+/// What [`SoakFaults::analyse_due`] reads of the soak.
+#[derive(Debug, Clone, Copy)]
+pub struct SoakRun<'a> {
+    /// The record ring.
+    pub records: &'a Recorder,
+    /// The run's plan (its hand faults).
+    pub plan: &'a FaultPlan,
+    /// The scenario (period, bounds).
+    pub scenario: &'a Scenario,
+    /// The run (its `n_ticks` is replaced by each window's end).
+    pub span: RunSpan,
+    /// The run's directory (the launcher's supervision log).
+    pub dir: &'a Path,
+}
+
+/// A soak's faults ordered by hand: each is analysed ([`analyze_window`]) over its own window
+/// of the [`Recorder::ring`], from [`SOAK_PRE_S`] before its start to [`SOAK_POST_S`] after
+/// its end, once the ticks of that window are final; at the end of the soak, what is still
+/// pending with the window cut at the last tick.
+#[derive(Debug, Default)]
+pub struct SoakFaults {
+    pending: Vec<Fault>,
+    /// A window's ticks before a fault's start and after its end.
+    pre_ticks: u64,
+    post_ticks: u64,
+    /// The analysed faults, in the order they were analysed.
+    pub entries: Vec<FaultEntry>,
+    /// The faults that could not be analysed, and why.
+    pub not_analysed: Vec<(usize, String)>,
+    /// The ring's length, s.
+    pub ring_s: f64,
+    scratch: Vec<TickRecord>,
+}
+
+impl SoakFaults {
+    /// For a ring of `ring_ticks` ticks (the copy of a window is allocated here).
+    pub fn new(ring_ticks: u64, h: f64) -> Self {
+        let ticks = |s: f64| (s / h).round() as u64;
+        Self {
+            pre_ticks: ticks(SOAK_PRE_S),
+            post_ticks: ticks(SOAK_POST_S),
+            ring_s: ring_ticks as f64 * h,
+            scratch: Vec::with_capacity(usize::try_from(ring_ticks).unwrap_or(0)),
+            ..Self::default()
+        }
+    }
+
+    /// A fault ordered by hand, to analyse once its window has passed.
+    pub fn order(&mut self, f: Fault) {
+        if !self.pending.iter().any(|p| p.index == f.index) {
+            self.pending.push(f);
+        }
+    }
+
+    /// Faults waiting for their window to pass.
+    pub fn pending(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// Fault `f`'s window `[from, to)`.
+    pub fn window_of(&self, f: &Fault, h: f64) -> (u64, u64) {
+        (
+            f.start_tick.saturating_sub(self.pre_ticks),
+            f.start_tick + f.active_ticks(h) + self.post_ticks,
+        )
+    }
+
+    /// Analyses every pending fault whose window ends at or before `settled` (the ticks before
+    /// it are final), or every one when `ended` (the window cut at `settled`). `plan` is the
+    /// run's (the faults starting in a window split it, as in a run's analysis); the
+    /// launcher's events are read from `dir`. Returns how many were analysed.
+    pub fn analyse_due(&mut self, run: &SoakRun<'_>, settled: u64, ended: bool) -> usize {
+        let SoakRun {
+            records,
+            plan,
+            scenario,
+            span,
+            dir,
+        } = *run;
+        let h = scenario.h;
+        let due: Vec<Fault> = self
+            .pending
+            .iter()
+            .filter(|f| ended || self.window_of(f, h).1 <= settled)
+            .copied()
+            .collect();
+        if due.is_empty() {
+            return 0;
+        }
+        self.pending
+            .retain(|p| !due.iter().any(|d| d.index == p.index));
+        let log = SupervisorLog::read(dir);
+        for f in &due {
+            let (from, to) = self.window_of(f, h);
+            let to = to.min(settled);
+            let Some(first) = records.window(from, to, &mut self.scratch) else {
+                self.not_analysed.push((
+                    f.index,
+                    format!(
+                        "its ticks {from}..{to} are no longer (or not yet) in the soak's record ring of {} s",
+                        self.ring_s
+                    ),
+                ));
+                continue;
+            };
+            let mut window_plan = plan.clone();
+            window_plan
+                .faults
+                .retain(|o| o.index == f.index || (o.start_tick >= from && o.start_tick < to));
+            let window_plan = window_plan.sorted();
+            let a = analyze_window(
+                &self.scratch,
+                first,
+                &window_plan,
+                &log.events,
+                &scenario.bounds,
+                &RunSpan {
+                    n_ticks: to,
+                    ..span
+                },
+            );
+            match a.faults.into_iter().find(|e| e.index == f.index) {
+                Some(mut e) if first > from => {
+                    e.outcome.note = join_note(
+                        &e.outcome.note,
+                        &format!("the record ring held its window from tick {first}, not {from}"),
+                    );
+                    self.entries.push(e);
+                }
+                Some(e) => self.entries.push(e),
+                None => self
+                    .not_analysed
+                    .push((f.index, "not in its window's plan".to_string())),
+            }
+        }
+        due.len()
+    }
+
+    /// True when every hand fault was analysed and recovered.
+    pub fn all_recovered(&self) -> bool {
+        self.not_analysed.is_empty()
+            && self.pending.is_empty()
+            && self.entries.iter().all(|e| e.recovered)
+    }
+}
+
+fn join_note(a: &str, b: &str) -> String {
+    if a.is_empty() {
+        b.to_string()
+    } else {
+        format!("{a}; {b}")
     }
 }
 
@@ -215,7 +439,8 @@ impl PlantDeath {
 pub struct FaultsReport<'p> {
     /// The run's plan.
     pub plan: &'p FaultPlan,
-    /// The analysis (`None` in soak mode, which keeps no per-tick records).
+    /// The analysis of the whole run (`None` in soak mode, which keeps a ring of the last
+    /// seconds' records only: see [`FaultsReport::soak`]).
     pub analysis: Option<FaultAnalysis>,
     /// The supervision log.
     pub log: SupervisorLog,
@@ -223,6 +448,36 @@ pub struct FaultsReport<'p> {
     pub plant_death: Option<PlantDeath>,
     /// The period, s.
     pub h: f64,
+    /// A soak's hand faults, each analysed over its own window ([`SoakFaults`]).
+    pub soak: Option<SoakFaultsReport>,
+}
+
+/// What a soak's [`SoakFaults`] found, for the report.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SoakFaultsReport {
+    /// The analysed faults.
+    pub entries: Vec<FaultEntry>,
+    /// The faults not analysed, and why.
+    pub not_analysed: Vec<(usize, String)>,
+    /// The record ring's length, s.
+    pub ring_s: f64,
+}
+
+impl SoakFaultsReport {
+    /// The report of `s` (after its last [`SoakFaults::analyse_due`]).
+    pub fn of(s: &SoakFaults) -> Self {
+        let mut entries = s.entries.clone();
+        entries.sort_by_key(|e| e.index);
+        Self {
+            entries,
+            not_analysed: s.not_analysed.clone(),
+            ring_s: s.ring_s,
+        }
+    }
+
+    fn all_recovered(&self) -> bool {
+        self.not_analysed.is_empty() && self.entries.iter().all(|e| e.recovered)
+    }
 }
 
 impl<'p> FaultsReport<'p> {
@@ -252,7 +507,14 @@ impl<'p> FaultsReport<'p> {
             log,
             plant_death,
             h: scenario.h,
+            soak: None,
         }
+    }
+
+    /// With a soak's hand faults, analysed each over its own window.
+    pub fn with_soak(mut self, soak: SoakFaultsReport) -> Self {
+        self.soak = Some(soak);
+        self
     }
 
     /// `Some(true)` when the faults passed ([`FaultAnalysis::passed`]), `None` when not
@@ -289,13 +551,40 @@ impl<'p> FaultsReport<'p> {
                 }
                 m.insert("passed".into(), json!(a.passed()));
             }
-            None => {
-                m.insert("analyzed".into(), json!(false));
-                m.insert(
-                    "reason".into(),
-                    json!("soak mode keeps no per-tick records: no fault analysis"),
-                );
-            }
+            None => match &self.soak {
+                Some(sk) => {
+                    m.insert("analyzed".into(), json!(true));
+                    m.insert(
+                        "scope".into(),
+                        json!(format!(
+                            "soak: each fault over its own window ({SOAK_PRE_S} s before its start to {SOAK_POST_S} s after its end) of a {} s ring of per-tick records; no run-level checks (the soak's intervals are those)",
+                            sk.ring_s
+                        )),
+                    );
+                    m.insert(
+                        "faults".into(),
+                        serde_json::to_value(&sk.entries).unwrap_or(Value::Null),
+                    );
+                    m.insert(
+                        "not_analyzed".into(),
+                        Value::Array(
+                            sk.not_analysed
+                                .iter()
+                                .map(|(i, why)| json!({"index": i, "reason": why}))
+                                .collect(),
+                        ),
+                    );
+                    m.insert("all_recovered".into(), json!(sk.all_recovered()));
+                    m.insert("passed".into(), json!(sk.all_recovered()));
+                }
+                None => {
+                    m.insert("analyzed".into(), json!(false));
+                    m.insert(
+                        "reason".into(),
+                        json!("soak mode keeps no per-tick record of the whole run: no fault analysis"),
+                    );
+                }
+            },
         }
         Value::Object(m)
     }
@@ -333,10 +622,25 @@ impl<'p> FaultsReport<'p> {
             format!("no {SUPERVISOR_LOG}")
         };
         let Some(a) = &self.analysis else {
-            s.push_str(&format!(
-                "faults   plan {:?} ({}): {n} fault(s), not analysed in soak mode; {log}\n",
-                self.plan.name, self.plan.source
-            ));
+            match &self.soak {
+                Some(sk) => {
+                    let recovered = sk.entries.iter().filter(|o| o.recovered).count();
+                    s.push_str(&format!(
+                        "faults   plan {:?} ({}): {n} fault(s), {} analysed over their own windows (soak), {recovered} recovered; {log}\n",
+                        self.plan.name,
+                        self.plan.source,
+                        sk.entries.len()
+                    ));
+                    fault_rows(&mut s, &sk.entries);
+                    for (i, why) in &sk.not_analysed {
+                        s.push_str(&format!("{i:>3}  not analysed: {why}\n"));
+                    }
+                }
+                None => s.push_str(&format!(
+                    "faults   plan {:?} ({}): {n} fault(s), not analysed in soak mode; {log}\n",
+                    self.plan.name, self.plan.source
+                )),
+            }
             return s;
         };
         let recovered = a.faults.iter().filter(|o| o.recovered).count();
@@ -344,45 +648,7 @@ impl<'p> FaultsReport<'p> {
             "faults   plan {:?} ({}): {n} fault(s), {recovered} recovered; {log}\n",
             self.plan.name, self.plan.source
         ));
-        s.push_str(&format!(
-            "{:>3}  {:<20}{:>9}  {:<12}{:>7}{:>13}{:>11}{:>11}{:>11}{:>8}{:>6}{:>7}  {}\n",
-            "#",
-            "fault",
-            "injected",
-            "detected by",
-            "+ticks",
-            "recovery ms",
-            "track max",
-            "obs q max",
-            "obs v max",
-            "misses",
-            "safe",
-            "lost",
-            "recovered"
-        ));
-        for o in &a.faults {
-            s.push_str(&format!(
-                "{:>3}  {:<20}{:>9}  {:<12}{:>7}{:>13}{}{}{}{:>8}{:>6}{:>7}  {}\n",
-                o.index,
-                format!("{} {}", o.kind, o.target),
-                o.injected_tick,
-                o.detected_by.as_deref().unwrap_or("-"),
-                o.detection_latency_ticks
-                    .map_or_else(|| "-".to_string(), |t| t.to_string()),
-                o.recovery_s
-                    .map_or_else(|| "-".to_string(), |r| format!("{:.3}", r * 1e3)),
-                fmt_err(o.max_tracking_error_rad),
-                fmt_err(o.max_observer_angle_error_rad),
-                fmt_err(o.max_observer_velocity_error_rad_s),
-                o.deadline_misses,
-                o.safe_state_ticks,
-                o.samples_lost.total(),
-                if o.recovered { "yes" } else { "no" }
-            ));
-            if !o.note.is_empty() {
-                s.push_str(&format!("     note: {}\n", o.note));
-            }
-        }
+        fault_rows(&mut s, &a.faults);
         let b = &a.bounds_outside_faults;
         let g = &a.unexplained_gaps;
         s.push_str(&format!(
@@ -442,6 +708,49 @@ impl<'p> FaultsReport<'p> {
             ));
         }
         s
+    }
+}
+
+/// The fault table's header and one line per fault (and its note).
+fn fault_rows(s: &mut String, faults: &[FaultEntry]) {
+    s.push_str(&format!(
+        "{:>3}  {:<20}{:>9}  {:<12}{:>7}{:>13}{:>11}{:>11}{:>11}{:>8}{:>6}{:>7}  {}\n",
+        "#",
+        "fault",
+        "injected",
+        "detected by",
+        "+ticks",
+        "recovery ms",
+        "track max",
+        "obs q max",
+        "obs v max",
+        "misses",
+        "safe",
+        "lost",
+        "recovered"
+    ));
+    for o in faults {
+        s.push_str(&format!(
+            "{:>3}  {:<20}{:>9}  {:<12}{:>7}{:>13}{}{}{}{:>8}{:>6}{:>7}  {}\n",
+            o.index,
+            format!("{} {}", o.kind, o.target),
+            o.injected_tick,
+            o.detected_by.as_deref().unwrap_or("-"),
+            o.detection_latency_ticks
+                .map_or_else(|| "-".to_string(), |t| t.to_string()),
+            o.recovery_s
+                .map_or_else(|| "-".to_string(), |r| format!("{:.3}", r * 1e3)),
+            fmt_err(o.max_tracking_error_rad),
+            fmt_err(o.max_observer_angle_error_rad),
+            fmt_err(o.max_observer_velocity_error_rad_s),
+            o.deadline_misses,
+            o.safe_state_ticks,
+            o.samples_lost.total(),
+            if o.recovered { "yes" } else { "no" }
+        ));
+        if !o.note.is_empty() {
+            s.push_str(&format!("     note: {}\n", o.note));
+        }
     }
 }
 
@@ -565,7 +874,13 @@ mod tests {
     /// safe after 10 ticks), and the tracking error is `after` for 50 ticks after it.
     fn recorded(s: &Scenario, drop: std::ops::Range<u64>, after: f64) -> Recorder {
         let mut rec = Recorder::new(N);
-        for k in 0..N {
+        feed(&mut rec, s, drop, after, N);
+        rec
+    }
+
+    /// [`recorded`]'s ticks `0..n` into `rec`.
+    fn feed(rec: &mut Recorder, s: &Scenario, drop: std::ops::Range<u64>, after: f64, n: u64) {
+        for k in 0..n {
             let h = Header::new(k, k * 100_000);
             rec.on_measurement(&Measurement {
                 header: h,
@@ -610,7 +925,150 @@ mod tests {
                 rec.on_row(k, &row(s, k, e));
             }
         }
-        rec
+    }
+
+    fn soak_run<'a>(
+        records: &'a Recorder,
+        plan: &'a FaultPlan,
+        scenario: &'a Scenario,
+        dir: &'a Path,
+    ) -> SoakRun<'a> {
+        SoakRun {
+            records,
+            plan,
+            scenario,
+            span: span(scenario, N),
+            dir,
+        }
+    }
+
+    /// Records equal, NaN (unknown) equal to NaN.
+    fn same(a: &[TickRecord], b: &[TickRecord]) -> bool {
+        format!("{a:?}") == format!("{b:?}")
+    }
+
+    #[test]
+    fn a_ring_keeps_the_last_ticks_in_order_and_forgets_the_rest() {
+        let s = scenario();
+        let whole = recorded(&s, 1000..1020, 5e-4);
+        let mut ring = Recorder::ring(800);
+        assert!(ring.is_ring() && !ring.is_on());
+        feed(&mut ring, &s, 1000..1020, 5e-4, N);
+        let mut out = Vec::new();
+        assert_eq!(ring.window(0, 100, &mut out), None, "long gone");
+        assert_eq!(ring.window(2500, 3100, &mut out), Some(2500));
+        assert_eq!(out.len(), 500);
+        assert!(same(&out, &whole.records()[2500..3000]));
+        // Cut at the oldest tick held.
+        assert_eq!(ring.window(2000, 2300, &mut out), Some(2200));
+        assert!(same(&out, &whole.records()[2200..2300]));
+        // A tick older than the ring is dropped, not written over a newer one.
+        ring.on_truth(&Truth {
+            header: Header::new(100, 0),
+            ..Truth::default()
+        });
+        ring.window(2900, 3000, &mut out);
+        assert!(same(&out, &whole.records()[2900..3000]));
+        // A jump forward clears the slots it passes: no tick a ring ago shows as this one's.
+        ring.on_measurement(&Measurement {
+            header: Header::new(3500, 0),
+            ..Measurement::default()
+        });
+        assert_eq!(ring.window(3000, 3500, &mut out), Some(3000));
+        assert!(out
+            .iter()
+            .all(|r| Topic::LOOP.iter().all(|&t| !r.arrived(t))));
+    }
+
+    #[test]
+    fn a_soaks_hand_fault_is_analysed_over_its_window_of_the_ring_as_the_whole_run_would() {
+        let s = scenario();
+        let p = plan(
+            &s,
+            "[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 0.1\nticks = 20\n",
+        );
+        let whole = FaultsReport::new(
+            &p,
+            &s,
+            &recorded(&s, 1000..1020, 5e-4),
+            SupervisorLog::default(),
+            span(&s, N),
+            false,
+        );
+        let expected = &whole.analysis.as_ref().unwrap().faults[0];
+        let dir = tempfile::tempdir().unwrap();
+        let mut ring = Recorder::ring(800);
+        let mut sf = SoakFaults {
+            pre_ticks: 100,
+            post_ticks: 300,
+            ..SoakFaults::new(800, s.h)
+        };
+        sf.order(p.faults[0]);
+        sf.order(p.faults[0]); // An order's history seen again: one fault.
+        feed(&mut ring, &s, 1000..1020, 5e-4, 1300);
+        // The window [900, 1320) has not passed yet.
+        assert_eq!(
+            sf.analyse_due(&soak_run(&ring, &p, &s, dir.path()), 1300, false),
+            0
+        );
+        feed(&mut ring, &s, 1000..1020, 5e-4, 1400);
+        assert_eq!(
+            sf.analyse_due(&soak_run(&ring, &p, &s, dir.path()), 1400, false),
+            1
+        );
+        assert_eq!(sf.pending(), 0);
+        let e = &sf.entries[0];
+        for (got, want) in [
+            (e.injected_tick, expected.injected_tick),
+            (e.ended_tick.unwrap(), expected.ended_tick.unwrap()),
+            (e.recovered_tick.unwrap(), expected.recovered_tick.unwrap()),
+            (e.safe_state_ticks, expected.safe_state_ticks),
+            (e.samples_lost.estimate, expected.samples_lost.estimate),
+            (e.deadline_misses, expected.deadline_misses),
+        ] {
+            assert_eq!(got, want, "{e:#?}");
+        }
+        assert_eq!(e.detected_by, expected.detected_by);
+        assert!(e.recovered && sf.all_recovered());
+        assert_eq!(e.window_end_tick, 1320);
+
+        // In the report: analysed, per fault, passed.
+        let report = FaultsReport::new(&p, &s, &ring, SupervisorLog::default(), span(&s, N), false)
+            .with_soak(SoakFaultsReport::of(&sf));
+        let v = report.section();
+        assert_eq!(v["analyzed"], true, "{v}");
+        assert_eq!(v["passed"], true, "{v}");
+        assert_eq!(v["faults"][0]["recovered_tick"], 1070, "{v}");
+        assert!(
+            v["scope"].as_str().unwrap().starts_with("soak: each fault"),
+            "{v}"
+        );
+        let t = report.table();
+        assert!(
+            t.contains("1 analysed over their own windows (soak), 1 recovered"),
+            "{t}"
+        );
+        assert!(
+            t.lines()
+                .any(|l| l.contains("drop observer") && l.contains("yes")),
+            "{t}"
+        );
+
+        // A fault whose window is no longer in the ring is not analysed, and says why.
+        let mut late = SoakFaults {
+            pre_ticks: 100,
+            post_ticks: 300,
+            ..SoakFaults::new(800, s.h)
+        };
+        late.order(p.faults[0]);
+        feed(&mut ring, &s, 1000..1020, 5e-4, N);
+        late.analyse_due(&soak_run(&ring, &p, &s, dir.path()), N, true);
+        assert!(late.entries.is_empty() && !late.all_recovered());
+        assert!(
+            late.not_analysed[0].1.contains("no longer"),
+            "{:?}",
+            late.not_analysed
+        );
     }
 
     #[test]

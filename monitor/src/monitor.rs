@@ -56,7 +56,10 @@ use nmpc_rt::now_ns;
 use tracing::{info, warn};
 
 use crate::assemble::Assembler;
-use crate::faults::{plot_faults, FaultsReport, Recorder, SupervisorLog, Taps};
+use crate::faults::{
+    plot_faults, FaultsReport, Recorder, SoakFaults, SoakFaultsReport, SoakRun, SupervisorLog,
+    Taps, SOAK_RING_S,
+};
 use crate::hgrm;
 use crate::live::{Live, Snapshot};
 use crate::record::{RecordSummary, RunRecord};
@@ -341,6 +344,14 @@ struct Session<'s> {
     warmup_samples: u64,
     /// The live status for viewers.
     live: Live,
+    /// A soak's faults ordered by hand, analysed each over its window of the record ring.
+    soak_faults: Option<SoakFaults>,
+    /// The scenario (its bounds and period, for the soak's fault analysis).
+    scenario: &'s Scenario,
+    /// `CLOCK_MONOTONIC` ns at which tick 0 was due.
+    t0_ns: u64,
+    /// The run's directory (the launcher's supervision log).
+    out: std::path::PathBuf,
 }
 
 impl<'s> Session<'s> {
@@ -355,10 +366,15 @@ impl<'s> Session<'s> {
     ) -> Self {
         let n = start.n_ticks;
         let fits = nmpc_node::limits::fault_run_records(scenario.ticks, scenario.h).is_ok();
-        let records = if soak.is_some() || !fits {
-            if soak.is_none() {
-                warn!("the run's per-tick records would not fit: a fault ordered by hand is logged, not analysed");
-            }
+        let ring_ticks = (SOAK_RING_S / scenario.h).round() as u64;
+        let soak_faults = soak
+            .is_some()
+            .then(|| SoakFaults::new(ring_ticks, scenario.h));
+        let records = if soak.is_some() {
+            // Hours of ticks: the last seconds, for the faults ordered by hand.
+            Recorder::ring(ring_ticks)
+        } else if !fits {
+            warn!("the run's per-tick records would not fit: a fault ordered by hand is logged, not analysed");
             Recorder::off()
         } else {
             // Preallocated for the whole run (the scenario's count bounds a corrupt start's).
@@ -379,6 +395,54 @@ impl<'s> Session<'s> {
             first_floor: 0,
             warmup_samples: 0,
             live,
+            soak_faults,
+            scenario,
+            t0_ns: start.t0_ns,
+            out: cli.out.clone(),
+        }
+    }
+
+    /// A soak: analyses the hand faults whose window has passed (every pending one when
+    /// `ended`, the window cut at `completed`). Outside the tick path: once per poll, and
+    /// nothing is done while none is pending.
+    fn analyse_hand_faults(&mut self, ended: bool, completed: u64) {
+        let Some(sf) = &mut self.soak_faults else {
+            return;
+        };
+        if sf.pending() == 0 {
+            return;
+        }
+        let settled = if ended {
+            completed
+        } else {
+            self.assembler.next_tick()
+        };
+        let before = sf.entries.len();
+        let span = RunSpan {
+            h: self.scenario.h,
+            n_ticks: settled,
+            monitor_start: self.first_tick.unwrap_or(settled),
+            t0_ns: Some(self.t0_ns),
+        };
+        let run = SoakRun {
+            records: &self.records,
+            plan: &self.plan,
+            scenario: self.scenario,
+            span,
+            dir: &self.out,
+        };
+        sf.analyse_due(&run, settled, ended);
+        for e in &sf.entries[before..] {
+            info!(
+                "monitor: hand fault {} ({} {}) analysed: {}",
+                e.index,
+                e.kind,
+                e.target,
+                match e.recovery_s {
+                    Some(r) if e.recovered => format!("recovered {:.1} ms after it ended", r * 1e3),
+                    _ => "not recovered".to_string(),
+                }
+            );
         }
     }
 
@@ -399,13 +463,18 @@ impl<'s> Session<'s> {
     fn on_order(&mut self, o: &FaultOrder) {
         match o.fault(self.h) {
             Ok(f) => match self.plan.push_hand(f, self.h) {
-                Ok(f) => info!(
-                    "monitor: fault {} ordered by hand: {} the {} at tick {}",
-                    f.index,
-                    f.kind.name(),
-                    f.target.name(),
-                    f.start_tick
-                ),
+                Ok(f) => {
+                    info!(
+                        "monitor: fault {} ordered by hand: {} the {} at tick {}",
+                        f.index,
+                        f.kind.name(),
+                        f.target.name(),
+                        f.start_tick
+                    );
+                    if let Some(sf) = &mut self.soak_faults {
+                        sf.order(f);
+                    }
+                }
                 Err(e) => warn!("monitor: a hand fault's order is not taken: {e}"),
             },
             Err(e) => warn!("monitor: {e}"),
@@ -888,6 +957,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
     let mut out_of_bounds = 0;
     let end = loop {
         drain_all(&subs, &mut session, &mut ctl, &mut rec)?;
+        session.analyse_hand_faults(false, 0);
         session.publish_live(if ctl.end.is_some() {
             RunPhase::Ending
         } else {
@@ -961,6 +1031,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
         );
     }
     session.finish(completed);
+    session.analyse_hand_faults(true, completed);
     session.sink.finish()?;
     let log = SupervisorLog::read(&cli.out);
     let supervisor_lines = std::fs::read_to_string(cli.out.join(nmpc_core::faults::SUPERVISOR_LOG))
@@ -1150,8 +1221,9 @@ fn write_outputs(
         warn!("{e}");
     }
     let plan = session.plan.sorted();
+    let soak_faults = session.soak_faults.as_ref().map(SoakFaultsReport::of);
     let faults = (!plan.faults.is_empty()).then(|| {
-        FaultsReport::new(
+        let report = FaultsReport::new(
             &plan,
             scenario,
             &session.records,
@@ -1163,7 +1235,11 @@ fn write_outputs(
                 t0_ns: info.t0_ns,
             },
             info.end == End::PlantGone,
-        )
+        );
+        match soak_faults {
+            Some(sk) => report.with_soak(sk),
+            None => report,
+        }
     });
     let assessment = session.sink.assessor.finish();
     let topics: Vec<(&str, _)> = TOPIC_NAMES

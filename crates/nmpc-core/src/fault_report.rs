@@ -332,6 +332,8 @@ fn output_topic(p: Process) -> Option<Topic> {
 /// The run as [`analyze`] sees it.
 struct Run<'a> {
     records: &'a [TickRecord],
+    /// The tick of `records[0]` ([`analyze_window`]; 0 for a whole run).
+    first: u64,
     events: &'a [SupervisorEvent],
     bounds: &'a Bounds,
     h: f64,
@@ -374,10 +376,19 @@ const EVENT_SEARCH_TICKS: u64 = 100_000;
 impl Run<'_> {
     #[inline]
     fn rec(&self, k: u64) -> &TickRecord {
-        usize::try_from(k)
-            .ok()
+        k.checked_sub(self.first)
+            .and_then(|i| usize::try_from(i).ok())
             .and_then(|i| self.records.get(i))
             .unwrap_or(&TickRecord::UNKNOWN)
+    }
+
+    /// Whether tick `k` is in a safe-state episode the plant's own stall led into.
+    fn stall_safe_at(&self, k: u64) -> bool {
+        k.checked_sub(self.first)
+            .and_then(|i| usize::try_from(i).ok())
+            .and_then(|i| self.stall_safe.get(i))
+            .copied()
+            .unwrap_or(false)
     }
 
     /// True when the scenario bounds the errors at tick `k`.
@@ -508,13 +519,32 @@ pub fn analyze(
     bounds: &Bounds,
     span: &RunSpan,
 ) -> FaultAnalysis {
+    analyze_window(records, 0, plan, events, bounds, span)
+}
+
+/// [`analyze`] over the records of ticks `first..first + records.len()` only: `records[i]`
+/// is tick `first + i`, and the ticks before `first` are treated like those a restarted
+/// monitor missed (neither lost nor analysed). A soak, which cannot keep a record of every
+/// tick of hours, keeps the last seconds in a ring and analyses a fault ordered by hand over
+/// its own window once the window has passed; for a fault inside the window this gives what
+/// [`analyze`] gives over the whole run's records (the run-level counts, which cover only the
+/// window, aside).
+pub fn analyze_window(
+    records: &[TickRecord],
+    first: u64,
+    plan: &FaultPlan,
+    events: &[SupervisorEvent],
+    bounds: &Bounds,
+    span: &RunSpan,
+) -> FaultAnalysis {
     let run = Run {
         records,
+        first,
         events,
         bounds,
         h: span.h,
         n: span.n_ticks,
-        monitor_start: span.monitor_start.min(span.n_ticks),
+        monitor_start: span.monitor_start.max(first).min(span.n_ticks),
         t0_ns: span.t0_ns,
         stall_safe: stall_safe(records),
     };
@@ -580,7 +610,7 @@ pub fn analyze(
     let (mut nonfinite, mut safe) = (0, 0);
     let mut last_stall_safe: Option<u64> = None;
     let mut was_safe = false;
-    for k in 0..run.n {
+    for k in run.first.min(run.n)..run.n {
         let r = run.rec(k);
         nonfinite += u64::from(r.arrived(Topic::Truth) && r.applied_nonfinite);
         safe += u64::from(r.safe());
@@ -872,11 +902,7 @@ fn recovery(run: &Run<'_>, from: u64, b: u64, notes: &mut Vec<String>) -> Option
         let rec = run.rec(k);
         // A safe state the plant's own stall led into is the host's, not this fault's: its
         // ticks neither break nor confirm the recovery (the run counts them as timing stalls).
-        let stall = usize::try_from(k)
-            .ok()
-            .and_then(|i| run.stall_safe.get(i))
-            .copied()
-            .unwrap_or(false);
+        let stall = run.stall_safe_at(k);
         if stall {
             continue;
         }
@@ -1395,6 +1421,53 @@ mod tests {
         assert!(!o.recovered);
         assert!(o.note.contains("not restarted: policy never"), "{}", o.note);
         assert!(!a.passed());
+    }
+
+    #[test]
+    fn a_window_of_the_records_gives_the_fault_the_whole_run_gives_it() {
+        // A soak keeps only a ring of the last seconds: the kill above, analysed over the
+        // records from tick 4000 on (and a run that ends at 8000), is the same entry.
+        let p = plan(
+            "[[fault]]\nkind = \"kill\"\ntarget = \"controller\"\nstart_s = 0.5\n\
+             [restart.controller]\npolicy = \"on-crash\"\n",
+        );
+        let mut rs = clean_run();
+        lose(&mut rs, 5001, 5400, Topic::Command);
+        plant_holds(&mut rs, 5001, 5400, HoldReason::Missing, 10);
+        rs[5400].command = CommandStatus::Resumed;
+        off(&mut rs, 5400, 5600, 4.0);
+        let events = [
+            ev(
+                5000,
+                Process::Controller,
+                SupervisorEventKind::Injected {
+                    fault: 0,
+                    signal: "SIGKILL".into(),
+                },
+            ),
+            ev(
+                5150,
+                Process::Controller,
+                SupervisorEventKind::Restarted { attempt: 1, pid: 7 },
+            ),
+        ];
+        let end = 8000;
+        let whole = analyze(&rs[..end], &p, &events, &bounds(), &span(end as u64, 0));
+        let window = analyze_window(
+            &rs[4000..end],
+            4000,
+            &p,
+            &events,
+            &bounds(),
+            &span(end as u64, 0),
+        );
+        assert_eq!(window.faults, whole.faults);
+        assert_eq!(window.faults[0].recovered_tick, Some(5600));
+        // Ticks before the window are neither lost nor checked.
+        assert_eq!(window.unexplained_gaps.total, 0);
+        assert!(
+            window.bounds_outside_faults.checked_ticks < whole.bounds_outside_faults.checked_ticks
+        );
     }
 
     #[test]
