@@ -6,7 +6,8 @@
 #
 # usage: tools/remote-top.sh TUNNEL_BINARY [SECONDS] [--no-tunnel]
 #   TUNNEL_BINARY: iox2-link-tunnel-zenoh (`cargo install
-#   iceoryx2-integrations-zenoh-link-tunnel-cli --version 0.10.0`)
+#   iceoryx2-integrations-zenoh-link-tunnel-cli --version 0.10.0`), or target/release/nmpc-link-udp
+#   (iceoryx2's tunnel over the workspace's UDP carrier)
 # Needs root, the workspace built (`cargo build --release --workspace --bins`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -23,8 +24,13 @@ RUN=$!
 # The run's iceoryx2 config (its prefix) is in $OUT/config: the tunnel reads ./config/iceoryx2.toml.
 for _ in $(seq 100); do [ -f "$OUT/config/iceoryx2.toml" ] && break; sleep 0.05; done
 if [ "$MODE" != --no-tunnel ]; then
-    (cd "$OUT" && exec "$NET" run hA "$TUN" --poll 10 --allow "$ID/status") >"$OUT/tunA.log" 2>&1 &
-    (cd "$OUT" && exec "$NET" run hB "$TUN" --poll 10 --allow "$ID/status") >"$OUT/tunB.log" 2>&1 &
+    if [ "$(basename "$TUN")" = nmpc-link-udp ]; then
+        TA=(--run $ID --bind 10.77.0.1:7447 --peer 10.77.0.2:7447); TB=(--run $ID --bind 10.77.0.2:7447 --peer 10.77.0.1:7447)
+    else
+        TA=(--poll 10 --allow "$ID/status"); TB=("${TA[@]}")
+    fi
+    (cd "$OUT" && exec "$NET" run hA "$TUN" "${TA[@]}") >"$OUT/tunA.log" 2>&1 &
+    (cd "$OUT" && exec "$NET" run hB "$TUN" "${TB[@]}") >"$OUT/tunB.log" 2>&1 &
     sleep 2
     "$NET" run hB "$LAUNCH" top $ID --probe-s "$SECS" --wait-ms 5000 | tee "$OUT/probe.json"
     "$NET" run hB "$LAUNCH" top $ID --once --wait-ms 2000 >"$OUT/remote-once.txt" || true
