@@ -141,7 +141,11 @@ fn launch_top_on_another_host_shows_the_run_through_the_tunnel() {
     // late); what crosses is checked by seq: at least 90 % of what was published in those
     // 3 s arrived (UDP may lose one), and a stream of them, not one.
     assert!(received >= 5, "{p}\n{}", logs());
-    assert!(p["fraction_arrived"].as_f64().unwrap() >= 0.9, "{p}\n{}", logs());
+    assert!(
+        p["fraction_arrived"].as_f64().unwrap() >= 0.9,
+        "{p}\n{}",
+        logs()
+    );
     let latency = p["latency_ms"]["p50"].as_f64().unwrap();
     assert!(latency < 1000.0, "{p}");
     eprintln!(

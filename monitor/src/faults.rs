@@ -212,11 +212,15 @@ impl SoakFaults {
     /// For a ring of `ring_ticks` ticks (the copy of a window is allocated here).
     pub fn new(ring_ticks: u64, h: f64) -> Self {
         let ticks = |s: f64| (s / h).round() as u64;
+        // Written once here, so that its pages are the process's from the start: a copy made
+        // mid-soak must not show as RSS growth in the soak's verdict.
+        let mut scratch = vec![TickRecord::UNKNOWN; usize::try_from(ring_ticks).unwrap_or(0)];
+        scratch.clear();
         Self {
             pre_ticks: ticks(SOAK_PRE_S),
             post_ticks: ticks(SOAK_POST_S),
             ring_s: ring_ticks as f64 * h,
-            scratch: Vec::with_capacity(usize::try_from(ring_ticks).unwrap_or(0)),
+            scratch,
             ..Self::default()
         }
     }
