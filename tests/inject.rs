@@ -29,26 +29,30 @@ struct Live {
 
 /// Starts a 4 s realtime `launch run` of the fault tests' scenario.
 fn start() -> Live {
+    start_with("inj", &["run", "--duration", "4", "--no-plots"])
+}
+
+/// Starts `launch ARGS --run-id ID --out DIR --scenario <the fault tests' scenario>`.
+fn start_with(tag: &str, args: &[&str]) -> Live {
     require_loop_binaries();
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("out");
-    let id = run_id("inj");
-    let child = launch_command(&[
-        "run",
-        "--duration",
-        "4",
-        "--no-plots",
+    let id = run_id(tag);
+    let scenario = fault_scenario();
+    let mut all = args.to_vec();
+    all.extend_from_slice(&[
         "--run-id",
         &id,
         "--out",
         dir.to_str().unwrap(),
         "--scenario",
-        &fault_scenario(),
-    ])
-    .stdout(Stdio::piped())
-    .stderr(Stdio::piped())
-    .spawn()
-    .expect("starting launch run");
+        &scenario,
+    ]);
+    let child = launch_command(&all)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("starting launch {args:?}: {e}"));
     Live {
         child,
         id,
@@ -189,36 +193,9 @@ fn bad_input_and_no_live_run_exit_2_with_the_option_named() {
 fn an_injected_kill_in_a_soak_is_analysed_over_its_window_and_in_the_report() {
     // A soak keeps no record of every tick (hours of them): a hand fault is analysed over its
     // own window (0.5 s before to 5 s after it) of a 20 s ring, once the window has passed.
-    require_loop_binaries();
-    let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path().join("out");
-    let id = run_id("injsoak");
-    let child = launch_command(&[
-        "soak",
-        "--duration",
-        "8s",
-        "--interval",
-        "2s",
-        "--run-id",
-        &id,
-        "--out",
-        dir.to_str().unwrap(),
-        // The fault tests' scenario, as the run's hand faults above: the default one (the
-        // paper's, no torque limit) did not recover from a controller kill in 3 of 5 soaks
-        // here (the plant held its safe state to the window's end; see the README).
-        "--scenario",
-        &fault_scenario(),
-    ])
-    .stdout(Stdio::piped())
-    .stderr(Stdio::piped())
-    .spawn()
-    .expect("starting launch soak");
-    let live = Live {
-        child,
-        id,
-        dir,
-        _tmp: tmp,
-    };
+    // The fault tests' scenario, as the run's hand faults above (the default scenario showed
+    // the same non-recovery as this one; see the README).
+    let live = start_with("injsoak", &["soak", "--duration", "8s", "--interval", "2s"]);
     let ack = inject(&live, &["kill", "controller"]);
     let start_tick = ack["start_tick"].as_u64().unwrap();
     let (out, r, _dir, _tmp) = finish(live);

@@ -1351,8 +1351,9 @@ mod tests {
         assert!(!run(&rs, &p, &[]).faults[0].recovered);
     }
 
-    #[test]
-    fn a_killed_controller_is_back_with_its_first_resumed_command() {
+    /// A controller killed at tick 5000 and respawned, back with its first resumed command at
+    /// 5400, off by 4 (beyond the bounds) to 5600.
+    fn killed_controller() -> (FaultPlan, Vec<TickRecord>, [SupervisorEvent; 3]) {
         let p = plan(
             "[[fault]]\nkind = \"kill\"\ntarget = \"controller\"\nstart_s = 0.5\n\
              [restart.controller]\npolicy = \"on-crash\"\n",
@@ -1385,6 +1386,12 @@ mod tests {
                 SupervisorEventKind::Restarted { attempt: 1, pid: 7 },
             ),
         ];
+        (p, rs, events)
+    }
+
+    #[test]
+    fn a_killed_controller_is_back_with_its_first_resumed_command() {
+        let (p, mut rs, events) = killed_controller();
         let a = run(&rs, &p, &events);
         let o = &a.faults[0];
         assert_eq!(o.ended_tick, Some(5400));
@@ -1427,30 +1434,7 @@ mod tests {
     fn a_window_of_the_records_gives_the_fault_the_whole_run_gives_it() {
         // A soak keeps only a ring of the last seconds: the kill above, analysed over the
         // records from tick 4000 on (and a run that ends at 8000), is the same entry.
-        let p = plan(
-            "[[fault]]\nkind = \"kill\"\ntarget = \"controller\"\nstart_s = 0.5\n\
-             [restart.controller]\npolicy = \"on-crash\"\n",
-        );
-        let mut rs = clean_run();
-        lose(&mut rs, 5001, 5400, Topic::Command);
-        plant_holds(&mut rs, 5001, 5400, HoldReason::Missing, 10);
-        rs[5400].command = CommandStatus::Resumed;
-        off(&mut rs, 5400, 5600, 4.0);
-        let events = [
-            ev(
-                5000,
-                Process::Controller,
-                SupervisorEventKind::Injected {
-                    fault: 0,
-                    signal: "SIGKILL".into(),
-                },
-            ),
-            ev(
-                5150,
-                Process::Controller,
-                SupervisorEventKind::Restarted { attempt: 1, pid: 7 },
-            ),
-        ];
+        let (p, rs, events) = killed_controller();
         let end = 8000;
         let whole = analyze(&rs[..end], &p, &events, &bounds(), &span(end as u64, 0));
         let window = analyze_window(
