@@ -40,10 +40,13 @@ pub fn launch(args: &[&str]) -> Output {
 }
 
 /// The `launch` command with `args`, not started: run on the built-in placement, whatever
-/// `launch bench` saved for this host (the tests check the design the project ships).
+/// `launch bench` saved for this host, and no calibration of one (the tests check the design
+/// the project ships).
 pub fn launch_command(args: &[&str]) -> Command {
     let mut c = Command::new(bin("launch"));
-    c.args(args).env("NMPC_STATE_DIR", no_saved_placement());
+    c.args(args)
+        .env("NMPC_STATE_DIR", no_saved_placement())
+        .env("NMPC_NO_CALIBRATION", "1");
     c
 }
 

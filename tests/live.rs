@@ -229,7 +229,7 @@ fn run_with_tui_shows_the_view_and_gives_the_terminal_back() {
     let id = run_id("tui");
     let tmux = Tmux::new("tui");
     let cmd = format!(
-        "{} run --tui --duration 3 --no-plots --no-record --run-id {id} --out {}; echo EXITED $?; sleep 30",
+        "{} run --tui --no-calibrate --duration 3 --no-plots --no-record --run-id {id} --out {}; echo EXITED $?; sleep 30",
         bin("launch").display(),
         dir.path().display()
     );

@@ -419,3 +419,109 @@ fn a_record_is_refused_when_corrupted_or_of_another_abi_and_a_changed_gain_is_co
     let (v, _) = replay(dir.path());
     assert_eq!(v["compared"]["truth"], 10_000, "{v:#}");
 }
+
+#[test]
+fn the_first_run_on_an_unmeasured_host_calibrates_and_saves_and_the_next_reads_it() {
+    // As a fresh machine: no saved placement, the calibration allowed.
+    require_loop_binaries();
+    let state = tempfile::tempdir().unwrap();
+    let saved = state.path().join("placement.toml");
+    let start = |tag: &str, dir: &Path| {
+        let id = run_id(tag);
+        let out = launch_command(&[
+            "run",
+            "--duration",
+            "1",
+            "--no-plots",
+            "--no-record",
+            "--run-id",
+            &id,
+            "--out",
+            dir.to_str().unwrap(),
+        ])
+        .env("NMPC_STATE_DIR", state.path())
+        .env_remove("NMPC_NO_CALIBRATION")
+        .output()
+        .expect("running launch");
+        assert!(leftovers(&id).is_empty(), "shared memory left by {id}");
+        out
+    };
+    let first = tempfile::tempdir().unwrap();
+    let out = start("cal1", first.path());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    // Its run, whatever its verdict on this host, ran with the calibrated choice.
+    assert!(
+        out.status.code().is_some_and(|c| c <= 1),
+        "first run: {out:?}"
+    );
+    assert!(
+        stderr.contains("calibrating: this host has no measured placement"),
+        "{stderr}"
+    );
+    // The calibration's runs print nothing on stdout: one status line, the run's.
+    let statuses = stdout.lines().filter(|l| l.starts_with("status ")).count();
+    assert_eq!(statuses, 1, "{stdout}");
+    let text = std::fs::read_to_string(&saved).expect("the calibration saved its choice");
+    let file: toml::Value = toml::from_str(&text).expect("the saved placement is TOML");
+    let m = &file["measured"];
+    assert_eq!(m["by"].as_str(), Some("calibration"), "{text}");
+    let cands = m["candidates"].as_array().expect("its candidates");
+    assert_eq!(cands.len(), 2, "{text}");
+    let design = m["design"].as_str().unwrap().to_string();
+    assert!(cands
+        .iter()
+        .any(|c| c["design"].as_str() == Some(design.as_str())));
+    for c in cands {
+        let misses = c["misses_per_million"].as_float().unwrap();
+        let steal = c["steal_per_million"].as_float().unwrap();
+        assert!((0.0..=1e6).contains(&misses) && steal >= 0.0, "{text}");
+    }
+    let used = std::fs::read_to_string(first.path().join("placement.toml")).unwrap();
+    assert!(
+        used.contains(&format!("{design}, calibrated on this host")),
+        "{used}"
+    );
+    assert!(
+        stdout.contains(&format!("placement {design}, calibrated on this host")),
+        "{stdout}"
+    );
+    // The next run reads it and does not calibrate again.
+    let second = tempfile::tempdir().unwrap();
+    let out = start("cal2", second.path());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.code().is_some_and(|c| c <= 1),
+        "second run: {out:?}"
+    );
+    assert!(!stderr.contains("calibrating"), "{stderr}");
+    let used = std::fs::read_to_string(second.path().join("placement.toml")).unwrap();
+    assert!(
+        used.contains(&format!("{design}, calibrated on this host")),
+        "{used}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(&saved).unwrap(),
+        text,
+        "the saved file is unchanged"
+    );
+    // --no-calibrate on an unmeasured host: the built-in default, nothing saved.
+    let bare = tempfile::tempdir().unwrap();
+    let out = launch_command(&[
+        "run",
+        "--no-calibrate",
+        "--duration",
+        "0.5",
+        "--no-plots",
+        "--no-record",
+        "--out",
+        bare.path().to_str().unwrap(),
+    ])
+    .env("NMPC_STATE_DIR", bare.path().join("state"))
+    .env_remove("NMPC_NO_CALIBRATION")
+    .output()
+    .unwrap();
+    assert!(out.status.code().is_some_and(|c| c <= 4), "{out:?}");
+    assert!(String::from_utf8_lossy(&out.stdout).contains("the built-in default"));
+    assert!(!bare.path().join("state").exists());
+}

@@ -51,8 +51,9 @@ impl Hosts {
     fn command(&self, host: &str, exe: &Path) -> Command {
         let mut c = Command::new(netns());
         c.args(["run", host]).arg(exe);
-        // No saved placement of the machine (as launch_command).
-        c.env("NMPC_STATE_DIR", "/nonexistent-nmpc-state");
+        // No saved placement of the machine, and no calibration of one (as launch_command).
+        c.env("NMPC_STATE_DIR", "/nonexistent-nmpc-state")
+            .env("NMPC_NO_CALIBRATION", "1");
         c
     }
 }

@@ -71,6 +71,9 @@ pub struct BenchRow {
     pub skipped: u64,
     /// Deadline misses per million ticks, all rounds.
     pub misses_per_million: f64,
+    /// The share of the machine's CPU time the hypervisor took ("steal") over its runs, per
+    /// million: time in which no stage of any CPU could run.
+    pub steal_per_million: f64,
     /// CPU use per process, percent of one CPU over its runs.
     pub cpu_percent: BTreeMap<String, f64>,
     /// Where each round's outputs are.
@@ -99,7 +102,117 @@ struct RoundFigures {
     late_us: Vec<BTreeMap<String, f64>>,
     cpu_s: BTreeMap<String, f64>,
     wall_s: f64,
+    steal_s: f64,
     dirs: Vec<PathBuf>,
+}
+
+/// The figures of one realtime run of a design ([`run_design`]).
+#[derive(Debug)]
+pub struct DesignRun {
+    /// The run's exit code (`launch run`'s codes).
+    pub code: u8,
+    /// Ticks recorded, deadline misses, and of them ticks skipped.
+    pub ticks: u64,
+    /// See [`DesignRun::ticks`].
+    pub misses: u64,
+    /// See [`DesignRun::ticks`].
+    pub skipped: u64,
+    /// Loop latency and plant wake lateness percentiles, us.
+    pub loop_us: BTreeMap<String, f64>,
+    /// See [`DesignRun::loop_us`].
+    pub late_us: BTreeMap<String, f64>,
+    /// CPU time per process, s.
+    pub cpu_s: BTreeMap<String, f64>,
+    /// Wall time, s.
+    pub wall_s: f64,
+    /// The time the hypervisor took from the machine's CPUs over the run, all CPUs, s
+    /// (`nmpc_soak::procstat::steal_s`; 0 when /proc/stat cannot be read).
+    pub steal_s: f64,
+}
+
+impl DesignRun {
+    /// Deadline misses per million ticks.
+    pub fn misses_per_million(&self) -> f64 {
+        per_million(self.misses, self.ticks)
+    }
+
+    /// The share of the machine's CPU time the hypervisor took over the run, per million.
+    pub fn steal_per_million(&self) -> f64 {
+        steal_per_million(self.steal_s, self.wall_s)
+    }
+}
+
+/// `n` of `of` per million (NaN when `of` is 0).
+fn per_million(n: u64, of: u64) -> f64 {
+    if of > 0 {
+        n as f64 * 1e6 / of as f64
+    } else {
+        f64::NAN
+    }
+}
+
+/// Steal over a run of `wall_s` on this machine's CPUs, per million of their time.
+fn steal_per_million(steal_s: f64, wall_s: f64) -> f64 {
+    1e6 * steal_s / (wall_s * available_cpus() as f64).max(1e-9)
+}
+
+/// Runs `plan` once in realtime for `secs` of `scenario` into `dir` (the loop alone: no
+/// record, no plots) and reads its figures from the run's `report.json`.
+pub fn run_design(
+    plan: &crate::placement::RtPlan,
+    scenario: &str,
+    secs: f64,
+    dir: &Path,
+    faults: &nmpc_core::faults::FaultPlan,
+    kind: &'static str,
+) -> Result<DesignRun> {
+    nmpc_node::outputs::create_dir(dir)?;
+    let spec = LaunchSpec {
+        scenario: scenario.to_string(),
+        duration: Some(secs),
+        mode: TimingMode::Realtime,
+        plan: plan.clone(),
+        dir: dir.to_path_buf(),
+        run: RunId::unique("b").context("making a run id")?,
+        no_plots: true,
+        // The loop alone: a 60 s record (600 MB) is not what a bench measures.
+        monitor_extra: vec!["--no-record".into()],
+        plant_extra: vec![],
+        faults: faults.clone(),
+        faults_file: None,
+        kind,
+    };
+    let mut cpu_s: BTreeMap<String, f64> = BTreeMap::new();
+    let mut last_sample = std::time::Instant::now();
+    let steal0 = nmpc_soak::procstat::steal_s().unwrap_or(0.0);
+    let outcome = launch_loop(&spec, &mut |children| {
+        if last_sample.elapsed() < Duration::from_millis(500) {
+            return;
+        }
+        last_sample = std::time::Instant::now();
+        for ch in children.iter().filter(|ch| ch.running) {
+            if let Ok(s) = nmpc_soak::procstat::sample(ch.pid) {
+                cpu_s.insert(ch.name.to_string(), s.cpu_total_s());
+            }
+        }
+    })?;
+    let steal_s = (nmpc_soak::procstat::steal_s().unwrap_or(steal0) - steal0).max(0.0);
+    let report: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("report.json"))
+            .with_context(|| format!("{}/report.json", dir.display()))?,
+    )?;
+    let t = &report["timing"];
+    Ok(DesignRun {
+        code: outcome.code,
+        ticks: report["ticks_recorded"].as_u64().unwrap_or(0),
+        misses: t["deadline_misses"].as_u64().unwrap_or(0),
+        skipped: t["skipped"]["ticks"].as_u64().unwrap_or(0),
+        loop_us: percentiles_of(&t["loop_latency_us"]),
+        late_us: percentiles_of(&t["wake_lateness_us"]),
+        cpu_s,
+        wall_s: outcome.wall.as_secs_f64(),
+        steal_s,
+    })
 }
 
 fn percentiles_of(v: &serde_json::Value) -> BTreeMap<String, f64> {
@@ -178,50 +291,18 @@ fn bench(args: &BenchArgs) -> Result<u8> {
         for (c, fig) in configs.iter().zip(figures.iter_mut()) {
             info!(config = %c.name, round = round + 1, rounds = args.rounds, seconds = secs, "bench configuration");
             let cdir = dir.join(c.name).join(format!("round-{}", round + 1));
-            nmpc_node::outputs::create_dir(&cdir)?;
-            let spec = LaunchSpec {
-                scenario: args.scenario.clone(),
-                duration: Some(secs),
-                mode: TimingMode::Realtime,
-                plan: c.plan.clone(),
-                dir: cdir.clone(),
-                run: RunId::unique("b").context("making a run id")?,
-                no_plots: true,
-                // The loop alone: a 60 s record (600 MB) is not what a bench measures.
-                monitor_extra: vec!["--no-record".into()],
-                plant_extra: vec![],
-                faults: faults.clone(),
-                faults_file: None,
-                kind: "bench",
-            };
-            let mut cpu: BTreeMap<String, f64> = BTreeMap::new();
-            let mut last_sample = std::time::Instant::now();
-            let outcome = launch_loop(&spec, &mut |children| {
-                if last_sample.elapsed() < Duration::from_millis(500) {
-                    return;
-                }
-                last_sample = std::time::Instant::now();
-                for ch in children.iter().filter(|ch| ch.running) {
-                    if let Ok(s) = nmpc_soak::procstat::sample(ch.pid) {
-                        cpu.insert(ch.name.to_string(), s.cpu_total_s());
-                    }
-                }
-            })?;
-            let report: serde_json::Value = serde_json::from_str(
-                &std::fs::read_to_string(cdir.join("report.json"))
-                    .with_context(|| format!("{}/report.json", cdir.display()))?,
-            )?;
-            let t = &report["timing"];
-            fig.exit_codes.push(outcome.code);
-            fig.ticks += report["ticks_recorded"].as_u64().unwrap_or(0);
-            fig.misses += t["deadline_misses"].as_u64().unwrap_or(0);
-            fig.skipped += t["skipped"]["ticks"].as_u64().unwrap_or(0);
-            fig.loop_us.push(percentiles_of(&t["loop_latency_us"]));
-            fig.late_us.push(percentiles_of(&t["wake_lateness_us"]));
-            for (k, v) in cpu {
+            let r = run_design(&c.plan, &args.scenario, secs, &cdir, &faults, "bench")?;
+            fig.exit_codes.push(r.code);
+            fig.ticks += r.ticks;
+            fig.misses += r.misses;
+            fig.skipped += r.skipped;
+            fig.loop_us.push(r.loop_us);
+            fig.late_us.push(r.late_us);
+            for (k, v) in r.cpu_s {
                 *fig.cpu_s.entry(k).or_default() += v;
             }
-            fig.wall_s += outcome.wall.as_secs_f64();
+            fig.wall_s += r.wall_s;
+            fig.steal_s += r.steal_s;
             fig.dirs.push(cdir);
         }
         if let Some(prog) = &cyclictest {
@@ -242,11 +323,8 @@ fn bench(args: &BenchArgs) -> Result<u8> {
             wake_lateness_us: combine(&f.late_us),
             deadline_misses: f.misses,
             skipped: f.skipped,
-            misses_per_million: if f.ticks > 0 {
-                f.misses as f64 * 1e6 / f.ticks as f64
-            } else {
-                f64::NAN
-            },
+            misses_per_million: per_million(f.misses, f.ticks),
+            steal_per_million: steal_per_million(f.steal_s, f.wall_s),
             cpu_percent: f
                 .cpu_s
                 .into_iter()
@@ -277,6 +355,8 @@ fn bench(args: &BenchArgs) -> Result<u8> {
                         misses_per_million: b.misses_per_million,
                         loop_p50_us: b.loop_latency_us.get("p50").copied().unwrap_or(f64::NAN),
                         loop_p99_us: b.loop_latency_us.get("p99").copied().unwrap_or(f64::NAN),
+                        by: crate::placement::MeasuredBy::Bench,
+                        candidates: Vec::new(),
                     },
                     plan,
                 };
@@ -398,8 +478,8 @@ fn write_outputs(
         (args.duration / args.rounds).as_secs_f64(),
         available_cpus().saturating_sub(1)
     );
-    let _ = writeln!(md, "| configuration | loop p50 us | p99 us | p99.9 us | p99.99 us | max us | misses per million (skipped) | wake lateness p50 / p99 / max us | CPU % (plant / observer / controller / monitor) |");
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "| configuration | loop p50 us | p99 us | p99.9 us | p99.99 us | max us | misses per million (skipped) | steal per million | wake lateness p50 / p99 / max us | CPU % (plant / observer / controller / monitor) |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
     for r in rows {
         let l = &r.loop_latency_us;
         let w = &r.wake_lateness_us;
@@ -414,7 +494,7 @@ fn write_outputs(
             .join(" / ");
         let _ = writeln!(
             md,
-            "| {} | {} | {} | {} | {} | {} | {:.0} ({:.0}) | {} / {} / {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {:.0} ({:.0}) | {:.0} | {} / {} / {} | {} |",
             r.name,
             f(l, "p50"),
             f(l, "p99"),
@@ -423,6 +503,7 @@ fn write_outputs(
             f(l, "max"),
             r.misses_per_million,
             r.skipped as f64 * 1e6 / r.ticks.max(1) as f64,
+            r.steal_per_million,
             f(w, "p50"),
             f(w, "p99"),
             f(w, "max"),
@@ -433,7 +514,7 @@ fn write_outputs(
         let p = &fl.percentiles_us;
         let _ = writeln!(
             md,
-            "| cyclictest (timer floor, wake-up latency) | {} | {} | {} | {} | {} | ({:.0} wake-ups a period late) | - | - |",
+            "| cyclictest (timer floor, wake-up latency) | {} | {} | {} | {} | {} | ({:.0} wake-ups a period late) | - | - | - |",
             f(p, "p50"),
             f(p, "p99"),
             f(p, "p99_9"),
@@ -453,10 +534,22 @@ fn write_outputs(
             b.name
         );
     }
+    let _ = writeln!(
+        md,
+        "\nSteal per million: the share of the machine's CPU time that the hypervisor took over the configuration's runs (`/proc/stat`), time in which no process of this machine ran; a host that throttles its guest (a CPU quota of the VM) shows it."
+    );
+    // The targets, for the built-in default and for the design this bench found best (the
+    // one `launch run` uses on this host once it is saved).
     let default = crate::placement::builtin_default(available_cpus()).name;
-    if let (Some(d), Some(fl)) = (rows.iter().find(|r| r.name == default), floor) {
-        for line in targets(d, fl) {
-            let _ = writeln!(md, "{line}");
+    let mut judged = vec![default];
+    if let Some(b) = best(rows).filter(|b| b.name != default) {
+        judged.push(b.name.as_str());
+    }
+    for name in judged {
+        if let (Some(d), Some(fl)) = (rows.iter().find(|r| r.name == name), floor) {
+            for line in targets(d, fl, name == default) {
+                let _ = writeln!(md, "{line}");
+            }
         }
     }
     std::fs::write(dir.join("bench.md"), &md)
@@ -516,7 +609,7 @@ fn write_outputs(
 /// The targets for the default design against the same bench's cyclictest, one line
 /// each with its verdict: loop p50 at most 3x cyclictest's p50, loop p99 at most cyclictest's
 /// p99 + 30 us, at most 100 misses per million, wake lateness under 5 ms.
-pub fn targets(d: &BenchRow, fl: &Floor) -> Vec<String> {
+pub fn targets(d: &BenchRow, fl: &Floor, builtin: bool) -> Vec<String> {
     let get = |m: &BTreeMap<String, f64>, k: &str| m.get(k).copied().unwrap_or(f64::NAN);
     let (p50, p99) = (
         get(&d.loop_latency_us, "p50"),
@@ -529,7 +622,15 @@ pub fn targets(d: &BenchRow, fl: &Floor) -> Vec<String> {
     let late_max = get(&d.wake_lateness_us, "max");
     let mark = |ok: bool| if ok { "met" } else { "NOT met" };
     vec![
-        format!("\nTargets for the default `{}`:", d.name),
+        format!(
+            "\nTargets for {} `{}`:",
+            if builtin {
+                "the built-in default"
+            } else {
+                "this bench's best (this host's default once saved)"
+            },
+            d.name
+        ),
         format!(
             "- loop p50 {p50:.1} us <= 3 x cyclictest p50 {c50:.1} us = {:.1} us: {}",
             3.0 * c50,

@@ -454,6 +454,38 @@ pub struct Measured {
     pub loop_p50_us: f64,
     /// See [`Measured::loop_p50_us`].
     pub loop_p99_us: f64,
+    /// How: the whole matrix of `launch bench`, or the short calibration of a first run
+    /// (`crate::calibrate`). Files written before this field existed are benches.
+    #[serde(default)]
+    pub by: MeasuredBy,
+    /// A calibration's candidates and their figures (empty for a bench: see its
+    /// `bench.md`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub candidates: Vec<Candidate>,
+}
+
+/// How a saved placement was measured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MeasuredBy {
+    /// `launch bench`: every design.
+    #[default]
+    Bench,
+    /// The calibration of a first `launch run` or `launch soak` on the host: a few
+    /// candidates, a few seconds each.
+    Calibration,
+}
+
+/// One candidate of a calibration and its figures.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Candidate {
+    /// The design's name.
+    pub design: String,
+    /// Its deadline misses per million ticks.
+    pub misses_per_million: f64,
+    /// The hypervisor's steal over its run, per million of the machine's CPU time.
+    pub steal_per_million: f64,
 }
 
 /// The placement `launch bench` chose on a host, as saved for `launch run`.
@@ -491,10 +523,19 @@ impl SavedPlacement {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
         let text = format!(
-            "# The placement `launch run` uses on this host: the best design of `launch bench`\n# (fewest deadline misses per million, then the lowest p99.99). Rerun `launch bench`\n# to measure again; delete this file to go back to the built-in default.\n{}",
+            "# The placement `launch run` uses on this host: {}. Rerun\n# `launch bench` to measure every design again; delete this file to calibrate again at the\n# next realtime run (or `--no-calibrate`: the built-in default).\n{}",
+            match self.measured.by {
+                MeasuredBy::Bench => "the best design of `launch bench`\n# (fewest deadline misses per million, then the lowest p99.99)",
+                MeasuredBy::Calibration => "the best candidate of the calibration of the first\n# realtime run here (the lowest of misses and hypervisor steal per million)",
+            },
             toml::to_string(self).context("writing the placement as TOML")?
         );
-        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+        // Written beside and renamed over: a run starting meanwhile reads the old file or the
+        // new one, never half of one.
+        let tmp = path.with_extension(format!("toml.{}.tmp", std::process::id()));
+        std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::rename(&tmp, path)
+            .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
     }
 
     /// Reads and validates `path`.
@@ -517,8 +558,10 @@ pub enum Source {
     File(PathBuf),
     /// The saved choice of `launch bench` on this host.
     Measured(PathBuf, Measured),
-    /// The built-in default (and why the saved one was not used, if there was one).
-    BuiltIn(&'static str, String),
+    /// The built-in default, why the saved one was not used, and where a measurement of
+    /// this host may be saved (none when a file is there that cannot be read: it is left
+    /// for its owner to look at).
+    BuiltIn(&'static str, String, Option<PathBuf>),
 }
 
 impl std::fmt::Display for Source {
@@ -526,6 +569,21 @@ impl std::fmt::Display for Source {
         match self {
             Source::NoRt => write!(f, "none (--no-rt: the system's defaults)"),
             Source::File(p) => write!(f, "from {} (--rt-config)", p.display()),
+            Source::Measured(p, m) if m.by == MeasuredBy::Calibration => write!(
+                f,
+                "{}, calibrated on this host ({:.0} s per candidate: {}; {}; `launch bench` measures every design)",
+                m.design,
+                m.duration_s,
+                m.candidates
+                    .iter()
+                    .map(|c| format!(
+                        "{} {:.0} misses and {:.0} steal per million",
+                        c.design, c.misses_per_million, c.steal_per_million
+                    ))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                p.display()
+            ),
             Source::Measured(p, m) => write!(
                 f,
                 "{}, the best of `launch bench` on this host ({:.0} s per design: {:.0} misses per million, loop p50 {:.1} us, p99 {:.1} us; {})",
@@ -536,7 +594,7 @@ impl std::fmt::Display for Source {
                 m.loop_p99_us,
                 p.display()
             ),
-            Source::BuiltIn(name, why) => write!(f, "{name}, the built-in default ({why})"),
+            Source::BuiltIn(name, why, _) => write!(f, "{name}, the built-in default ({why})"),
         }
     }
 }
@@ -552,26 +610,32 @@ pub fn choose(no_rt: bool, rt_config: Option<&Path>) -> Result<(RtPlan, Source)>
         return Ok((RtPlan::from_file(path)?, Source::File(path.to_path_buf())));
     }
     let default = builtin_default(available_cpus());
-    let why = match saved_placement_path() {
-        None => "no home directory to look for a measurement in".to_string(),
-        Some(path) if !path.exists() => format!(
-            "this host was not measured: `launch bench` measures the designs and saves the best to {}",
-            path.display()
+    let (why, save_to) = match saved_placement_path() {
+        None => ("no home directory to look for a measurement in".to_string(), None),
+        Some(path) if !path.exists() => (
+            format!(
+                "this host was not measured: `launch bench` measures the designs and saves the best to {}",
+                path.display()
+            ),
+            Some(path),
         ),
         Some(path) => match SavedPlacement::read(&path) {
             Ok(saved) if saved.host == Host::this() => {
                 return Ok((saved.plan, Source::Measured(path, saved.measured)))
             }
-            Ok(saved) => format!(
-                "{} was measured on another host ({}); this one is {}: rerun `launch bench`",
-                path.display(),
-                saved.host,
-                Host::this()
+            Ok(saved) => (
+                format!(
+                    "{} was measured on another host ({}); this one is {}: rerun `launch bench`",
+                    path.display(),
+                    saved.host,
+                    Host::this()
+                ),
+                Some(path),
             ),
-            Err(e) => format!("{e:#}: not used"),
+            Err(e) => (format!("{e:#}: not used"), None),
         },
     };
-    Ok((default.plan, Source::BuiltIn(default.name, why)))
+    Ok((default.plan, Source::BuiltIn(default.name, why, save_to)))
 }
 
 /// Writes the placement a run used to `<dir>/placement.toml`, with where it came from.
@@ -662,6 +726,12 @@ mod tests {
                 misses_per_million: 12.0,
                 loop_p50_us: 20.0,
                 loop_p99_us: 40.0,
+                by: MeasuredBy::Calibration,
+                candidates: vec![Candidate {
+                    design: design.name.to_string(),
+                    misses_per_million: 12.0,
+                    steal_per_million: 3.0,
+                }],
             },
             plan: design.plan.clone(),
         };

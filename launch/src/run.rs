@@ -25,10 +25,16 @@ pub struct RunArgs {
     /// Timing mode.
     #[arg(long, value_parser = nmpc_node::ModeParser, default_value = "realtime")]
     pub mode: TimingMode,
-    /// Real-time placement file (TOML; see `launch/rt-default.toml`). Default: the three loop
-    /// processes on CPU 1 under SCHED_FIFO, the monitor on CPU 0, mlockall, dma latency 0.
+    /// Real-time placement file (TOML; see `launch/rt-default.toml`). Default: what
+    /// `launch bench` (or the calibration of the first realtime run) measured best on this
+    /// host, else the built-in default (`launch/rt-default.toml`).
     #[arg(long)]
     pub rt_config: Option<PathBuf>,
+    /// On a host with no measured placement, do not calibrate one (a few seconds of two
+    /// candidate designs before the first realtime run, saved for the next runs): run the
+    /// built-in default. The environment variable NMPC_NO_CALIBRATION=1 does the same.
+    #[arg(long)]
+    pub no_calibrate: bool,
     /// No real-time setup at all: normal scheduling, no pinning, no mlock, no dma latency.
     #[arg(long)]
     pub no_rt: bool,
@@ -82,10 +88,12 @@ pub fn run(args: &RunArgs) -> ExitCode {
         Ok(s) => s,
         Err(e) => return usage(&e),
     };
-    let (plan, source) = match crate::placement::choose(args.no_rt, args.rt_config.as_deref()) {
-        Ok(p) => p,
-        Err(e) => return usage(&format!("{e:#}")),
-    };
+    let calibrate = !args.no_calibrate && args.mode == TimingMode::Realtime;
+    let (plan, source) =
+        match crate::calibrate::choose(args.no_rt, args.rt_config.as_deref(), calibrate) {
+            Ok(p) => p,
+            Err(e) => return usage(&format!("{e:#}")),
+        };
     let faults = match crate::faults::resolve(args.faults.as_deref(), &scenario, args.mode) {
         Ok(f) => f,
         Err(e) => return usage(&e),
@@ -366,19 +374,33 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
     info!(run = run.as_str(), mode, out = %dir.display(), "starting plant, observer, controller and monitor");
     let started = Instant::now();
     let mut procs = Vec::new();
+    // A calibration's runs print nothing of their own: their figures are read from the files.
+    let quiet = spec.kind == crate::calibrate::KIND;
     let spawned = (|| -> Result<()> {
-        procs.push(Proc::start(Process::Monitor, "monitor", monitor_args)?);
+        procs.push(Proc::start(
+            Process::Monitor,
+            "monitor",
+            monitor_args,
+            quiet,
+        )?);
         procs.push(Proc::start(
             Process::Controller,
             "controller-proc",
             loop_args(&plan.controller),
+            quiet,
         )?);
         procs.push(Proc::start(
             Process::Observer,
             "observer-proc",
             loop_args(&plan.observer),
+            quiet,
         )?);
-        procs.push(Proc::start(Process::Plant, "plant-proc", plant_args)?);
+        procs.push(Proc::start(
+            Process::Plant,
+            "plant-proc",
+            plant_args,
+            quiet,
+        )?);
         Ok(())
     })();
     if let Err(e) = spawned {

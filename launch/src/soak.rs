@@ -50,6 +50,10 @@ pub struct SoakArgs {
     /// No real-time setup at all.
     #[arg(long)]
     pub no_rt: bool,
+    /// On a host with no measured placement, do not calibrate one first (see
+    /// `launch run --help`): run the built-in default.
+    #[arg(long)]
+    pub no_calibrate: bool,
     /// Run id (names the iceoryx2 prefix); default: a unique one.
     #[arg(long)]
     pub run_id: Option<String>,
@@ -270,7 +274,8 @@ fn soak(args: &SoakArgs) -> Result<u8> {
             args.duration
         );
     }
-    let (plan, source) = crate::placement::choose(args.no_rt, args.rt_config.as_deref())?;
+    let (plan, source) =
+        crate::calibrate::choose(args.no_rt, args.rt_config.as_deref(), !args.no_calibrate)?;
     let dir = args
         .out
         .clone()

@@ -38,9 +38,12 @@ pub fn binary(name: &str) -> Result<PathBuf> {
     Ok(path)
 }
 
-fn spawn_child(bin: &str, argv: &[String]) -> Result<Child> {
+fn spawn_child(bin: &str, argv: &[String], quiet: bool) -> Result<Child> {
     let mut cmd = Command::new(binary(bin)?);
     cmd.args(argv).stdin(Stdio::null());
+    if quiet {
+        cmd.stdout(Stdio::null());
+    }
     // A launcher that dies (even by SIGKILL) ends its run: each child gets SIGTERM, the
     // plant stops after its tick and the monitor writes what it has.
     // SAFETY: prctl is async-signal-safe and touches only the child being exec'd.
@@ -63,6 +66,8 @@ pub struct Proc {
     bin: &'static str,
     /// Its arguments as first started (a respawn adds `--restarted`).
     argv: Vec<String>,
+    /// Its stdout goes nowhere (a calibration's runs: their figures are read from the files).
+    quiet: bool,
     child: Child,
     status: Option<ExitStatus>,
     /// Respawns so far.
@@ -78,13 +83,15 @@ pub struct Proc {
 }
 
 impl Proc {
-    /// Starts `bin` with `argv`.
-    pub fn start(role: Process, bin: &'static str, argv: Vec<String>) -> Result<Self> {
-        let child = spawn_child(bin, &argv)?;
+    /// Starts `bin` with `argv` (its stdout to nowhere when `quiet`; its log still goes to
+    /// stderr).
+    pub fn start(role: Process, bin: &'static str, argv: Vec<String>, quiet: bool) -> Result<Self> {
+        let child = spawn_child(bin, &argv, quiet)?;
         Ok(Self {
             role,
             bin,
             argv,
+            quiet,
             child,
             status: None,
             restarts: 0,
@@ -735,7 +742,7 @@ impl<'a> Supervisor<'a> {
         let proc = self.proc(p);
         let mut argv = proc.argv.clone();
         argv.push("--restarted".into());
-        match spawn_child(proc.bin, &argv) {
+        match spawn_child(proc.bin, &argv, proc.quiet) {
             Ok(child) => {
                 let pid = child.id();
                 proc.child = child;

@@ -87,7 +87,7 @@ fn run(args: &Args) -> Result<()> {
     // the relay moves the samples every poll.
     let mut round = 0u64;
     loop {
-        if round % DISCOVER_EVERY == 0 {
+        if round.is_multiple_of(DISCOVER_EVERY) {
             if let Err(e) = tunnel.discover() {
                 warn!("discovery failed: {e:?}");
             }

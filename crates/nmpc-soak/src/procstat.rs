@@ -121,6 +121,28 @@ pub fn clock_ticks_per_second() -> u64 {
     }
 }
 
+/// The time the hypervisor took from this machine's CPUs ("steal": a virtual CPU that was
+/// ready to run but not running), summed over every CPU, s, from the `cpu` line of
+/// `/proc/stat` (its eighth value, in `sysconf(_SC_CLK_TCK)` units). A host that throttles
+/// its guest (a CPU quota of the VM) shows here; a bare-metal machine reads 0.
+pub fn steal_s() -> Result<f64, std::io::Error> {
+    let text = std::fs::read_to_string("/proc/stat")?;
+    parse_steal(&text)
+        .map(|t| t as f64 / clock_ticks_per_second() as f64)
+        .ok_or_else(|| {
+            std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                "/proc/stat: no `cpu` line with a steal value",
+            )
+        })
+}
+
+/// The steal value (clock ticks) of the `cpu` line of a `/proc/stat` text.
+fn parse_steal(text: &str) -> Option<u64> {
+    let line = text.lines().find(|l| l.starts_with("cpu "))?;
+    line.split_whitespace().nth(8)?.parse().ok()
+}
+
 fn page_size() -> u64 {
     // SAFETY: sysconf has no preconditions.
     let p = unsafe { libc::sysconf(libc::_SC_PAGESIZE) };
@@ -304,6 +326,15 @@ fn status_kb(text: &str, key: &str) -> Option<u64> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn steal_is_the_eighth_value_of_the_cpu_line() {
+        let text = "cpu  41158 0 4617 44952 288 0 44 2028 0 0\ncpu0 20422 0 2056 22993 104 0 19 1028 0 0\n";
+        assert_eq!(parse_steal(text), Some(2028));
+        assert_eq!(parse_steal("cpu0 1 2 3 4 5 6 7 8\n"), None);
+        assert_eq!(parse_steal("cpu  1 2 3\n"), None);
+        assert!(steal_s().is_ok_and(|s| s >= 0.0));
+    }
+
     use super::*;
     use std::process::{Command, Stdio};
     use std::time::{Duration, Instant};
