@@ -91,21 +91,6 @@ pub fn run(args: &BenchArgs) -> ExitCode {
     }
 }
 
-/// One run's figures, before they are combined over the rounds.
-#[derive(Debug, Default)]
-struct RoundFigures {
-    exit_codes: Vec<u8>,
-    ticks: u64,
-    misses: u64,
-    skipped: u64,
-    loop_us: Vec<BTreeMap<String, f64>>,
-    late_us: Vec<BTreeMap<String, f64>>,
-    cpu_s: BTreeMap<String, f64>,
-    wall_s: f64,
-    steal_s: f64,
-    dirs: Vec<PathBuf>,
-}
-
 /// The figures of one realtime run of a design ([`run_design`]).
 #[derive(Debug)]
 pub struct DesignRun {
@@ -242,6 +227,42 @@ fn combine(rounds: &[BTreeMap<String, f64>]) -> BTreeMap<String, f64> {
         .collect()
 }
 
+impl BenchRow {
+    /// A design's row from its runs: counts summed, percentiles the median over the runs
+    /// (`max` the largest), CPU use and steal over their summed wall time.
+    fn of_runs(name: &str, description: &str, runs: Vec<(DesignRun, PathBuf)>) -> Self {
+        let sum = |f: fn(&DesignRun) -> u64| runs.iter().map(|(r, _)| f(r)).sum::<u64>();
+        let (ticks, misses) = (sum(|r| r.ticks), sum(|r| r.misses));
+        let wall_s: f64 = runs.iter().map(|(r, _)| r.wall_s).sum();
+        let steal_s: f64 = runs.iter().map(|(r, _)| r.steal_s).sum();
+        let mut cpu_s: BTreeMap<String, f64> = BTreeMap::new();
+        for (r, _) in &runs {
+            for (k, v) in &r.cpu_s {
+                *cpu_s.entry(k.clone()).or_default() += v;
+            }
+        }
+        let loops: Vec<_> = runs.iter().map(|(r, _)| r.loop_us.clone()).collect();
+        let lates: Vec<_> = runs.iter().map(|(r, _)| r.late_us.clone()).collect();
+        Self {
+            name: name.to_string(),
+            description: description.to_string(),
+            exit_codes: runs.iter().map(|(r, _)| r.code).collect(),
+            ticks,
+            loop_latency_us: combine(&loops),
+            wake_lateness_us: combine(&lates),
+            deadline_misses: misses,
+            skipped: sum(|r| r.skipped),
+            misses_per_million: per_million(misses, ticks),
+            steal_per_million: steal_per_million(steal_s, wall_s),
+            cpu_percent: cpu_s
+                .into_iter()
+                .map(|(k, v)| (k, 100.0 * v / wall_s.max(1e-9)))
+                .collect(),
+            dirs: runs.into_iter().map(|(_, d)| d).collect(),
+        }
+    }
+}
+
 fn bench(args: &BenchArgs) -> Result<u8> {
     let per_round = args.duration / args.rounds;
     let secs = per_round.as_secs_f64();
@@ -285,25 +306,15 @@ fn bench(args: &BenchArgs) -> Result<u8> {
     } else {
         None
     };
-    let mut figures: Vec<RoundFigures> = configs.iter().map(|_| RoundFigures::default()).collect();
+    // Per design, its runs (one per round) and their output directories.
+    let mut runs: Vec<Vec<(DesignRun, PathBuf)>> = configs.iter().map(|_| Vec::new()).collect();
     let mut floor_rounds: Vec<Floor> = Vec::new();
     for round in 0..args.rounds {
-        for (c, fig) in configs.iter().zip(figures.iter_mut()) {
+        for (c, done) in configs.iter().zip(runs.iter_mut()) {
             info!(config = %c.name, round = round + 1, rounds = args.rounds, seconds = secs, "bench configuration");
             let cdir = dir.join(c.name).join(format!("round-{}", round + 1));
             let r = run_design(&c.plan, &args.scenario, secs, &cdir, &faults, "bench")?;
-            fig.exit_codes.push(r.code);
-            fig.ticks += r.ticks;
-            fig.misses += r.misses;
-            fig.skipped += r.skipped;
-            fig.loop_us.push(r.loop_us);
-            fig.late_us.push(r.late_us);
-            for (k, v) in r.cpu_s {
-                *fig.cpu_s.entry(k).or_default() += v;
-            }
-            fig.wall_s += r.wall_s;
-            fig.steal_s += r.steal_s;
-            fig.dirs.push(cdir);
+            done.push((r, cdir));
         }
         if let Some(prog) = &cyclictest {
             if let Some(f) = cyclictest_floor(prog, per_round) {
@@ -313,25 +324,8 @@ fn bench(args: &BenchArgs) -> Result<u8> {
     }
     let rows: Vec<BenchRow> = configs
         .iter()
-        .zip(figures)
-        .map(|(c, f)| BenchRow {
-            name: c.name.to_string(),
-            description: c.description.clone(),
-            exit_codes: f.exit_codes,
-            ticks: f.ticks,
-            loop_latency_us: combine(&f.loop_us),
-            wake_lateness_us: combine(&f.late_us),
-            deadline_misses: f.misses,
-            skipped: f.skipped,
-            misses_per_million: per_million(f.misses, f.ticks),
-            steal_per_million: steal_per_million(f.steal_s, f.wall_s),
-            cpu_percent: f
-                .cpu_s
-                .into_iter()
-                .map(|(k, v)| (k, 100.0 * v / f.wall_s.max(1e-9)))
-                .collect(),
-            dirs: f.dirs,
-        })
+        .zip(runs)
+        .map(|(c, r)| BenchRow::of_runs(c.name, &c.description, r))
         .collect();
     let floor = Floor::combine(&floor_rounds);
     write_outputs(&dir, args, &rows, floor.as_ref())?;
@@ -652,4 +646,47 @@ pub fn targets(d: &BenchRow, fl: &Floor, builtin: bool) -> Vec<String> {
             mark(late_max < 5000.0)
         ),
     ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(ticks: u64, misses: u64, p50: f64, max: f64, steal_s: f64) -> DesignRun {
+        let pct = |p50: f64, max: f64| {
+            BTreeMap::from([("p50".to_string(), p50), ("max".to_string(), max)])
+        };
+        DesignRun {
+            code: 0,
+            ticks,
+            misses,
+            skipped: misses / 2,
+            loop_us: pct(p50, max),
+            late_us: pct(p50 / 2.0, max / 2.0),
+            cpu_s: BTreeMap::from([("plant".to_string(), 1.0)]),
+            wall_s: 10.0,
+            steal_s,
+        }
+    }
+
+    #[test]
+    fn a_row_sums_its_runs_counts_and_takes_the_median_and_the_largest_max() {
+        let runs = vec![
+            (run(100_000, 10, 30.0, 500.0, 0.0), PathBuf::from("a")),
+            (run(100_000, 30, 50.0, 900.0, 0.2), PathBuf::from("b")),
+            (run(100_000, 20, 40.0, 700.0, 0.1), PathBuf::from("c")),
+        ];
+        let r = BenchRow::of_runs("d", "what", runs);
+        assert_eq!((r.ticks, r.deadline_misses, r.skipped), (300_000, 60, 30));
+        assert_eq!(r.misses_per_million, 200.0);
+        assert_eq!(r.loop_latency_us["p50"], 40.0);
+        assert_eq!(r.loop_latency_us["max"], 900.0);
+        assert_eq!(r.wake_lateness_us["max"], 450.0);
+        // 0.3 s of steal in 30 s of wall time on this machine's CPUs.
+        let cpus = available_cpus() as f64;
+        assert!((r.steal_per_million - 1e6 * 0.3 / (30.0 * cpus)).abs() < 1e-6);
+        assert!((r.cpu_percent["plant"] - 10.0).abs() < 1e-9);
+        assert_eq!(r.dirs.len(), 3);
+        assert_eq!(r.exit_codes, vec![0, 0, 0]);
+    }
 }
