@@ -103,10 +103,14 @@ impl Role {
 }
 
 /// Depth of a follower's input (the observer's measurements, the controller's estimates):
-/// 1024 ticks, 0.1 s at 10 kHz. The followers need *every* tick in order (the observer
+/// 4096 ticks, 0.4 s at 10 kHz. The followers need *every* tick in order (the observer
 /// integrates from `y_{k-1}` to `y_k`, the integral estimator sums every `e_q`); after a stall
-/// they wake to a backlog and work through it in order instead of jumping a gap.
-pub const FOLLOWER_BUFFER: usize = 1024;
+/// they wake to a backlog and work through it in order instead of jumping a gap. A host can
+/// stall one of them for 100 ms and more: on the AMD EPYC host the VM's CPU quota stopped a
+/// vCPU for about 100.2 ms at a time, and with 1024 (0.1 s) the controller, which runs only
+/// once the observer above it has worked off its own backlog, lost 1 to 4 estimates after
+/// such a stop (two fresh-clone test runs of 17 December 2026).
+pub const FOLLOWER_BUFFER: usize = 4096;
 
 /// Depth of the plant's command subscriber (and of a restarted controller's measurement
 /// subscriber): small, because it wants only the newest sample; stale ones are discarded by
