@@ -142,7 +142,8 @@ fn steal_per_million(steal_s: f64, wall_s: f64) -> f64 {
 }
 
 /// Runs `plan` once in realtime for `secs` of `scenario` into `dir` (the loop alone: no
-/// record, no plots) and reads its figures from the run's `report.json`.
+/// record, no plots; the children's stdout to nowhere when `quiet`) and reads its figures
+/// from the run's `report.json`.
 pub fn run_design(
     plan: &crate::placement::RtPlan,
     scenario: &str,
@@ -150,6 +151,7 @@ pub fn run_design(
     dir: &Path,
     faults: &nmpc_core::faults::FaultPlan,
     kind: &'static str,
+    quiet: bool,
 ) -> Result<DesignRun> {
     nmpc_node::outputs::create_dir(dir)?;
     let spec = LaunchSpec {
@@ -166,6 +168,7 @@ pub fn run_design(
         faults: faults.clone(),
         faults_file: None,
         kind,
+        quiet_stdout: quiet,
     };
     let mut cpu_s: BTreeMap<String, f64> = BTreeMap::new();
     let mut last_sample = std::time::Instant::now();
@@ -313,7 +316,15 @@ fn bench(args: &BenchArgs) -> Result<u8> {
         for (c, done) in configs.iter().zip(runs.iter_mut()) {
             info!(config = %c.name, round = round + 1, rounds = args.rounds, seconds = secs, "bench configuration");
             let cdir = dir.join(c.name).join(format!("round-{}", round + 1));
-            let r = run_design(&c.plan, &args.scenario, secs, &cdir, &faults, "bench")?;
+            let r = run_design(
+                &c.plan,
+                &args.scenario,
+                secs,
+                &cdir,
+                &faults,
+                "bench",
+                false,
+            )?;
             done.push((r, cdir));
         }
         if let Some(prog) = &cyclictest {

@@ -29,9 +29,6 @@ use crate::placement::{
 /// The candidates: the best design of each host measured so far (README, "Measured figures").
 pub const CANDIDATES: [&str; 2] = ["clock-split-spin", "event-one-cpu-followers-above"];
 
-/// The `kind` of a calibration's runs (their children's stdout goes nowhere).
-pub const KIND: &str = "calibration";
-
 /// Realtime per candidate, s.
 pub const CALIBRATION_S: f64 = 3.0;
 
@@ -92,7 +89,9 @@ fn run_calibration(save_to: &Path) -> Result<(RtPlan, Source)> {
             CALIBRATION_S,
             &tmp.join(d.name),
             &faults,
-            KIND,
+            "calibration",
+            // Nothing printed of its own: its figures are read from the files.
+            true,
         )
         .with_context(|| format!("calibrating: running {}", d.name))?;
         let c = Candidate {

@@ -155,8 +155,8 @@ fn main() -> ExitCode {
         Command::Simulate(args) => {
             simulate::run(&args.common, !args.no_plots, args.faults.as_deref())
         }
-        Command::Run(args) => run::run(&args),
-        Command::Soak(args) => soak::run(&args),
+        Command::Run(args) => run::run(&args, calibrate::choose),
+        Command::Soak(args) => soak::run(&args, calibrate::choose),
         Command::Bench(args) => bench::run(&args),
         Command::Replay(args) => replay::run(&args),
         Command::Clean(args) => clean::run(&args),

@@ -599,6 +599,12 @@ impl std::fmt::Display for Source {
     }
 }
 
+/// How a command chooses its placement: `(no_rt, rt_config, calibrate)` -> the plan and
+/// where it came from. `main` passes [`crate::calibrate::choose`] to `launch run` and
+/// `launch soak` (which may run a calibration through the loop they also run), so that
+/// neither imports the calibration.
+pub type Chooser = fn(bool, Option<&Path>, bool) -> Result<(RtPlan, Source)>;
+
 /// The placement of a run: `--no-rt`, `--rt-config FILE`, else the saved choice of
 /// `launch bench` when it was measured on this host, else the built-in default. A saved file
 /// that cannot be read, or was measured on another host, is named in the reason and not used.

@@ -79,7 +79,7 @@ fn install_signal_handlers() {
 /// Runs the command: 0 when the bounds held, 1 when not (or the run failed), 2 on bad input
 /// (or a run refused before it started), 3 on an I/O or infrastructure failure, 4 when the
 /// run was not completely checked (status `unchecked` or `incomplete`).
-pub fn run(args: &RunArgs) -> ExitCode {
+pub fn run(args: &RunArgs, choose: crate::placement::Chooser) -> ExitCode {
     let usage = |e: &dyn std::fmt::Display| {
         eprintln!("error: {e}");
         ExitCode::from(EXIT_USAGE)
@@ -89,11 +89,10 @@ pub fn run(args: &RunArgs) -> ExitCode {
         Err(e) => return usage(&e),
     };
     let calibrate = !args.no_calibrate && args.mode == TimingMode::Realtime;
-    let (plan, source) =
-        match crate::calibrate::choose(args.no_rt, args.rt_config.as_deref(), calibrate) {
-            Ok(p) => p,
-            Err(e) => return usage(&format!("{e:#}")),
-        };
+    let (plan, source) = match choose(args.no_rt, args.rt_config.as_deref(), calibrate) {
+        Ok(p) => p,
+        Err(e) => return usage(&format!("{e:#}")),
+    };
     let faults = match crate::faults::resolve(args.faults.as_deref(), &scenario, args.mode) {
         Ok(f) => f,
         Err(e) => return usage(&e),
@@ -162,6 +161,7 @@ fn supervise(
         faults: faults.plan,
         faults_file,
         kind: "run",
+        quiet_stdout: false,
     };
     if !spec.faults.faults.is_empty() {
         let f = &spec.faults;
@@ -246,6 +246,9 @@ pub struct LaunchSpec {
     pub faults_file: Option<PathBuf>,
     /// What starts it, for the run's card (`run`, `soak`, `bench`; [`crate::runs`]).
     pub kind: &'static str,
+    /// The children's stdout goes nowhere (a calibration's runs: their figures are read from
+    /// the files).
+    pub quiet_stdout: bool,
 }
 
 /// How a start of the loop ended.
@@ -374,8 +377,7 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
     info!(run = run.as_str(), mode, out = %dir.display(), "starting plant, observer, controller and monitor");
     let started = Instant::now();
     let mut procs = Vec::new();
-    // A calibration's runs print nothing of their own: their figures are read from the files.
-    let quiet = spec.kind == crate::calibrate::KIND;
+    let quiet = spec.quiet_stdout;
     let spawned = (|| -> Result<()> {
         procs.push(Proc::start(
             Process::Monitor,

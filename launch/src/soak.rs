@@ -246,8 +246,8 @@ impl Follower {
 }
 
 /// Runs the command.
-pub fn run(args: &SoakArgs) -> ExitCode {
-    match soak(args) {
+pub fn run(args: &SoakArgs, choose: crate::placement::Chooser) -> ExitCode {
+    match soak(args, choose) {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
             eprintln!("error: {e:#}");
@@ -256,7 +256,7 @@ pub fn run(args: &SoakArgs) -> ExitCode {
     }
 }
 
-fn soak(args: &SoakArgs) -> Result<u8> {
+fn soak(args: &SoakArgs, choose: crate::placement::Chooser) -> Result<u8> {
     if let Some(f) = &args.faults {
         bail!(
             "--faults {}: fault plans do not run inside a soak (its monitor keeps the per-tick records of the last 20 s only, for faults ordered by hand with `launch inject`); run them with `launch run --faults`",
@@ -274,8 +274,7 @@ fn soak(args: &SoakArgs) -> Result<u8> {
             args.duration
         );
     }
-    let (plan, source) =
-        crate::calibrate::choose(args.no_rt, args.rt_config.as_deref(), !args.no_calibrate)?;
+    let (plan, source) = choose(args.no_rt, args.rt_config.as_deref(), !args.no_calibrate)?;
     let dir = args
         .out
         .clone()
@@ -307,6 +306,7 @@ fn soak(args: &SoakArgs) -> Result<u8> {
             .map_err(|e| anyhow::anyhow!("{e}"))?,
         faults_file: None,
         kind: "soak",
+        quiet_stdout: false,
     };
     let stress = if args.stress {
         Some(start_stress(args.duration)?)
