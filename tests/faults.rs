@@ -336,15 +336,16 @@ fn controller_corrupt_nan_is_held_and_never_integrated() {
 #[test]
 fn controller_corrupt_in_realtime_is_never_integrated() {
     // The same plan in realtime: a corrupt command that a stall of the host made late is a
-    // miss instead, so the plant holds at most 5 for not being finite (the run's count: the
-    // fault is their only source); none is ever integrated. (The fault's `invalid_commands`
-    // also counts the commands the controller rejected over its window, to the run's end:
-    // after a stall of the host elsewhere, stale estimates.)
+    // miss instead (under load all 5 can be), so the plant holds at most 5 for not being
+    // finite (the run's count: the fault is their only source); none is ever integrated.
+    // (The fault's `invalid_commands` also counts the commands the controller rejected over
+    // its window, to the run's end: after a stall of the host elsewhere, stale estimates.)
+    // That the plant holds each one that reaches it is the lockstep test's (exactly 5).
     let r = run_plan("controller-corrupt");
     assert_recovered(&r, "controller-corrupt");
     let fault = r.fault();
     let not_finite = r.u(&r.report["timing"]["hold_reasons"], "not_finite");
-    assert!((1..=5).contains(&not_finite), "{}", r.report["timing"]);
+    assert!(not_finite <= 5, "{}", r.report["timing"]);
     assert!(r.u(fault, "invalid_commands") >= not_finite, "{fault}");
     assert_eq!(r.u(r.faults(), "nonfinite_applied"), 0);
 }

@@ -354,14 +354,17 @@ fn a_stopped_plant_is_back_on_schedule_at_once_and_skips_what_fell_due() {
     }
     let (first, stretch) = best;
     let stop_ticks = (stopped.as_nanos() / 100_000) as u64;
+    // How long the plant was away as it saw it: the stop, and any stall of the host inside it
+    // (a VM stopped by its host's quota for 100 ms at a time, seen under load).
+    let away_ticks = stop_ticks.max(got.truths[&first].0.wake_lateness_ns / 100_000);
     // At least the half of the stop that surely fell inside it (the signals may land a few ms
-    // late), at most twice the stop and 20 ms more: what fell due while the plant, normally
-    // scheduled here and sharing a loaded CPU, ran the skipped ticks (a few us each when it has
-    // the CPU). A plant that caught up instead skips nothing; one that never caught up again
-    // skips to the end.
+    // late), at most twice the time away and 20 ms more: what fell due while the plant,
+    // normally scheduled here and sharing a loaded CPU, ran the skipped ticks (a few us each
+    // when it has the CPU). A plant that caught up instead skips nothing; one that never
+    // caught up again skips to the end (and has no tick after the stretch, below).
     assert!(
-        stretch >= stop_ticks / 2 && stretch <= 2 * stop_ticks + 200,
-        "{stretch} ticks skipped from tick {first} for a stop of {stopped:?} ({stop_ticks} ticks)"
+        stretch >= stop_ticks / 2 && stretch <= 2 * away_ticks + 200,
+        "{stretch} ticks skipped from tick {first} for a stop of {stopped:?} ({stop_ticks} ticks; away {away_ticks} ticks)"
     );
     // Each skipped tick was integrated and says so; the first tick after the stretch is on
     // schedule (woke within a period of its deadline) and awaited its command again.
