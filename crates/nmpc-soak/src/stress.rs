@@ -350,10 +350,23 @@ mod tests {
         assert_eq!(s.threads, 2);
         assert!(s.writes >= s.passes * (16 << 20) / 64);
         assert!(s.ran_for >= Duration::from_millis(100));
-        // Stopped: the threads are gone.
-        for tid in &tids {
-            assert!(!Path::new(&format!("/proc/self/task/{tid}")).exists());
+        // Stopped: the threads are gone. A joined thread's task entry can outlive the join
+        // for a moment (the join returns when the kernel clears the thread id, before the
+        // task is reaped; seen once in a fresh-clone CI run): give it up to a second.
+        let t0 = Instant::now();
+        let alive = |tids: &[i32]| {
+            tids.iter()
+                .filter(|tid| Path::new(&format!("/proc/self/task/{tid}")).exists())
+                .count()
+        };
+        while alive(&tids) > 0 && t0.elapsed() < Duration::from_secs(1) {
+            std::thread::sleep(Duration::from_millis(5));
         }
+        assert_eq!(
+            alive(&tids),
+            0,
+            "threads {tids:?} still in /proc/self/task 1 s after the join"
+        );
     }
 
     #[test]
