@@ -9,7 +9,7 @@
 //! |---|---|---|
 //! | `rss_growth[P]` | RSS growth of process P over the run after warm-up, % of its start, from the least-squares line (slope in bytes/hour in the explanation) | `< 1 %` |
 //! | `fd_growth[P]` | open fds of P, last - first after warm-up | `<= 0` |
-//! | `p99_drift` | mean p99 of the last `drift_window` intervals vs the first `drift_window` after warm-up, % | `|drift| <= 20 %` |
+//! | `p99_drift` | change of the interval p99 over the run after warm-up, % of its start, from the Theil-Sen line (the median of the pairwise slopes; the mean p99 of the first and last `drift_window` intervals in the explanation) | `|drift| <= 20 %` |
 //! | `misses_per_million` | deadline misses per million ticks over the whole run | none (informational) unless set |
 //! | `bounds` | intervals in which a tick broke the scenario's bounds (tracking and observer errors; the monitor checks them from the bounds window's start to the soak's end) | `0` |
 //!
@@ -53,8 +53,8 @@ pub struct SoakTargets {
     pub rss_growth_pct_max: f64,
     /// fd growth after warm-up must be at most this (default 0).
     pub fd_growth_max: i64,
-    /// Intervals averaged at each end for the p99 drift (default 3; at most half of the
-    /// intervals after warm-up).
+    /// Intervals averaged at each end for the p99 drift's explanation (default 3; at most half
+    /// of the intervals after warm-up); the verdict itself is the Theil-Sen line's.
     pub drift_window: usize,
     /// |p99 drift| must be at most this, % (default 20).
     pub p99_drift_pct_max: f64,
@@ -164,7 +164,15 @@ pub struct FdTrend {
     pub growth: i64,
 }
 
-/// p99 at the start and at the end of the run (after warm-up).
+/// How the interval p99 changed over the run (after warm-up).
+///
+/// The verdict is the Theil-Sen line through every interval's p99 (slope: the median of the
+/// slopes between every two intervals; intercept: the median of `p99 - slope t`): the means of
+/// a few intervals at each end swing with the host's spells (on the AMD EPYC host the interval
+/// p99 switched between about 62 and 100 us every few intervals with no trend; three low ones
+/// at the start and three high ones at the end read +49 % where the line over all 54 reads
+/// +8.1 %, and another soak whose p99 did rise over the run +42.1 %), and a least-squares line
+/// is pulled by one interval's spike (a host stall).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LatencyDrift {
     /// Intervals averaged at each end.
@@ -173,7 +181,14 @@ pub struct LatencyDrift {
     pub first_p99_us: f64,
     /// Mean p99 of the last `window` intervals, us.
     pub last_p99_us: f64,
-    /// (last - first) / first, %.
+    /// Intervals the line was fitted through.
+    pub points: usize,
+    /// The line's p99 at the first interval after warm-up, us.
+    pub fitted_start_p99_us: f64,
+    /// The line's slope, us per hour.
+    pub slope_us_per_hour: f64,
+    /// The line's change from the first to the last interval, % of its start (the median p99
+    /// when the line starts at or below zero).
     pub drift_pct: f64,
 }
 
@@ -266,6 +281,65 @@ pub fn least_squares(points: &[(f64, f64)]) -> Option<(f64, f64)> {
     }
     let slope = sxy / sxx;
     Some((slope, my - slope * mx))
+}
+
+/// The most points [`theil_sen`] takes pairs of: a longer series is first averaged down to
+/// this many bins of consecutive points (2.1 million slopes, 16 MB, at most).
+pub const THEIL_SEN_MAX_POINTS: usize = 2048;
+
+/// The median of `v` (reordered), `None` when empty; NaNs sort last.
+fn median(v: &mut [f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    let (mid, odd) = (v.len() / 2, v.len() % 2 == 1);
+    let (below, m, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
+    let m = *m;
+    if odd {
+        return Some(m);
+    }
+    let below_max = below.iter().copied().max_by(f64::total_cmp)?;
+    Some((below_max + m) / 2.0)
+}
+
+/// Theil-Sen line through `points` (x, y): `Some((slope, intercept))` with the slope the
+/// median of the slopes between every two points of different x, the intercept the median
+/// of `y - slope x`; `None` with fewer than 2 finite points or all x equal. Robust to
+/// outliers (up to about 29 % of the points) where [`least_squares`] is not. Non-finite
+/// points are skipped; more than [`THEIL_SEN_MAX_POINTS`] are averaged down to that many.
+pub fn theil_sen(points: &[(f64, f64)]) -> Option<(f64, f64)> {
+    let finite: Vec<(f64, f64)> = points
+        .iter()
+        .copied()
+        .filter(|(x, y)| x.is_finite() && y.is_finite())
+        .collect();
+    let pts: Vec<(f64, f64)> = if finite.len() > THEIL_SEN_MAX_POINTS {
+        let n = finite.len();
+        (0..THEIL_SEN_MAX_POINTS)
+            .map(|b| {
+                let bin = &finite[b * n / THEIL_SEN_MAX_POINTS..(b + 1) * n / THEIL_SEN_MAX_POINTS];
+                let k = bin.len() as f64;
+                (
+                    bin.iter().map(|p| p.0).sum::<f64>() / k,
+                    bin.iter().map(|p| p.1).sum::<f64>() / k,
+                )
+            })
+            .collect()
+    } else {
+        finite
+    };
+    let mut slopes = Vec::with_capacity(pts.len() * pts.len().saturating_sub(1) / 2);
+    for (i, a) in pts.iter().enumerate() {
+        for b in &pts[i + 1..] {
+            let dx = b.0 - a.0;
+            if dx != 0.0 {
+                slopes.push((b.1 - a.1) / dx);
+            }
+        }
+    }
+    let slope = median(&mut slopes)?;
+    let mut residuals: Vec<f64> = pts.iter().map(|p| p.1 - slope * p.0).collect();
+    Some((slope, median(&mut residuals)?))
 }
 
 fn mib(bytes: f64) -> f64 {
@@ -407,21 +481,33 @@ pub fn evaluate(points: &[IntervalPoint], targets: &SoakTargets) -> SoakVerdicts
     }
 
     // p99 drift.
-    let p99s: Vec<f64> = after
+    let series: Vec<(f64, f64)> = after
         .iter()
-        .filter(|p| p.ticks > 0 && p.p99_us.is_finite())
-        .map(|p| p.p99_us)
+        .filter(|p| p.ticks > 0 && p.p99_us.is_finite() && p.start_s.is_finite())
+        .map(|p| (p.start_s, p.p99_us))
         .collect();
+    let p99s: Vec<f64> = series.iter().map(|p| p.1).collect();
     let window = targets.drift_window.max(1).min(p99s.len() / 2);
     let latency_drift = (window >= 1)
         .then(|| {
+            let (slope, intercept) = theil_sen(&series)?;
             let first = p99s[..window].iter().sum::<f64>() / window as f64;
             let last = p99s[p99s.len() - window..].iter().sum::<f64>() / window as f64;
-            (first > 0.0).then(|| LatencyDrift {
+            let (t0, t1) = (series.first()?.0, series.last()?.0);
+            let fitted_start = slope * t0 + intercept;
+            let base = if fitted_start > 0.0 {
+                fitted_start
+            } else {
+                median(&mut p99s.clone())?
+            };
+            (base > 0.0).then(|| LatencyDrift {
                 window,
                 first_p99_us: first,
                 last_p99_us: last,
-                drift_pct: (last - first) / first * 100.0,
+                points: series.len(),
+                fitted_start_p99_us: fitted_start,
+                slope_us_per_hour: slope * 3600.0,
+                drift_pct: slope * (t1 - t0) / base * 100.0,
             })
         })
         .flatten();
@@ -437,15 +523,19 @@ pub fn evaluate(points: &[IntervalPoint], targets: &SoakTargets) -> SoakVerdicts
                 comparison: Comparison::AbsAtMost,
                 pass,
                 explanation: format!(
-                    "loop latency p99 {:.2} us (mean of the first {} intervals after {warmup} \
-                     warm-up) -> {:.2} us (mean of the last {}): {:+.1} % ({}; target: |drift| \
-                     <= {target} %)",
+                    "loop latency p99 over {} intervals after {warmup} warm-up: Theil-Sen \
+                     slope {:+.1} us/h from {:.2} us, fitted change {:+.1} % over the run ({}; \
+                     target: |drift| <= {target} %); mean of the first {} intervals {:.2} us, \
+                     of the last {} {:.2} us",
+                    d.points,
+                    d.slope_us_per_hour,
+                    d.fitted_start_p99_us,
+                    d.drift_pct,
+                    if pass { "pass" } else { "FAIL" },
+                    d.window,
                     d.first_p99_us,
                     d.window,
                     d.last_p99_us,
-                    d.window,
-                    d.drift_pct,
-                    if pass { "pass" } else { "FAIL" },
                 ),
             }
         }
@@ -703,7 +793,7 @@ mod tests {
 
     #[test]
     fn drifting_p99_fails_and_stable_noise_passes() {
-        // p99 from 30 us to 45 us linearly: +44 % between the end windows.
+        // p99 from 30 us to 45 us linearly: the line's change over the intervals after warm-up.
         let pts = series(
             40,
             |_, _| 20 * MIB,
@@ -715,10 +805,17 @@ mod tests {
         assert!(!d.pass, "{d:?}");
         let drift = v.latency_drift.as_ref().unwrap();
         assert_eq!(drift.window, 3);
-        // First window after 4 warm-up intervals: i = 4, 5, 6; last: 37, 38, 39.
-        let f = 30.0 + 15.0 * 5.0 / 39.0;
-        let l = 30.0 + 15.0 * 38.0 / 39.0;
-        assert!((drift.drift_pct - (l - f) / f * 100.0).abs() < 1e-9);
+        // After 4 warm-up intervals: the line from i = 4 to 39; the end windows' means (first
+        // i = 4, 5, 6; last 37, 38, 39) in the explanation.
+        let at = |i: f64| 30.0 + 15.0 * i / 39.0;
+        assert_eq!(drift.points, 36);
+        assert!(
+            (drift.fitted_start_p99_us - at(4.0)).abs() < 1e-9,
+            "{drift:?}"
+        );
+        assert!((drift.drift_pct - (at(39.0) - at(4.0)) / at(4.0) * 100.0).abs() < 1e-9);
+        assert!((drift.first_p99_us - at(5.0)).abs() < 1e-9);
+        assert!((drift.last_p99_us - at(38.0)).abs() < 1e-9);
         // A 10 % rise passes; a 30 % fall fails too (|drift|).
         let pts = series(
             40,
@@ -744,7 +841,8 @@ mod tests {
                 .unwrap()
                 .pass
         );
-        // A single-interval spike in the middle does not count as drift.
+        // A single-interval spike in the middle does not count as drift (a least-squares line
+        // would read -24 % here).
         let pts = series(
             40,
             |_, _| 20 * MIB,
@@ -757,6 +855,55 @@ mod tests {
                 .unwrap()
                 .pass
         );
+    }
+
+    #[test]
+    fn spells_of_the_host_are_not_drift_but_a_rise_under_them_is() {
+        // The interval p99 switching between two levels in spells of a few intervals, with no
+        // trend (as measured on the AMD EPYC host), starting with a low spell and ending with
+        // a high one: the end windows' means read +60 %, the line does not.
+        let spell = |i: usize| {
+            if (i / 3).is_multiple_of(2) {
+                62.0
+            } else {
+                100.0
+            }
+        };
+        let pts = series(40, |_, _| 20 * MIB, |_| 12, |i| spell(i + 2));
+        let v = evaluate(&pts, &SoakTargets::default());
+        let drift = v.latency_drift.as_ref().unwrap();
+        assert!(drift.last_p99_us / drift.first_p99_us > 1.5, "{drift:?}");
+        assert!(v.get("p99_drift").unwrap().pass, "{drift:?}");
+        // The same spells on a p99 that rises by half over the run: fails.
+        let pts = series(
+            40,
+            |_, _| 20 * MIB,
+            |_| 12,
+            |i| spell(i + 2) * (1.0 + 0.5 * i as f64 / 39.0),
+        );
+        let v = evaluate(&pts, &SoakTargets::default());
+        assert!(!v.get("p99_drift").unwrap().pass, "{:?}", v.latency_drift);
+    }
+
+    #[test]
+    fn theil_sen_finds_the_line_through_outliers_and_bins_long_series() {
+        let line = |x: f64| 3.0 + 0.5 * x;
+        let mut pts: Vec<(f64, f64)> = (0..50).map(|i| (i as f64, line(i as f64))).collect();
+        for i in [3, 17, 31, 44] {
+            pts[i].1 = 1e6;
+        }
+        pts.push((f64::NAN, 1.0));
+        let (slope, intercept) = theil_sen(&pts).unwrap();
+        assert!((slope - 0.5).abs() < 1e-12 && (intercept - 3.0).abs() < 1e-12);
+        let (ls, _) = least_squares(&pts).unwrap();
+        assert!((ls - 0.5).abs() > 1.0, "least squares is pulled: {ls}");
+        // Longer than the cap: binned, the same line.
+        let long: Vec<(f64, f64)> = (0..5000).map(|i| (i as f64, line(i as f64))).collect();
+        let (slope, intercept) = theil_sen(&long).unwrap();
+        assert!((slope - 0.5).abs() < 1e-9 && (intercept - 3.0).abs() < 1e-6);
+        assert_eq!(theil_sen(&[(1.0, 2.0)]), None);
+        assert_eq!(theil_sen(&[(1.0, 2.0), (1.0, 5.0)]), None);
+        assert_eq!(median(&mut [4.0, 1.0, 3.0, 2.0]), Some(2.5));
     }
 
     #[test]
