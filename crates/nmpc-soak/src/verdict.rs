@@ -260,14 +260,20 @@ pub fn warmup_intervals(n: usize, targets: &SoakTargets) -> usize {
         .min(n.saturating_sub(2))
 }
 
-/// Least-squares line through `points` (x, y): `Some((slope, intercept))`, or `None` with
-/// fewer than 2 points or all x equal. Non-finite points are skipped.
-pub fn least_squares(points: &[(f64, f64)]) -> Option<(f64, f64)> {
-    let pts: Vec<(f64, f64)> = points
+/// The points of `points` whose x and y are both finite, in order (what the lines are fitted
+/// through).
+fn finite_points(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    points
         .iter()
         .copied()
         .filter(|(x, y)| x.is_finite() && y.is_finite())
-        .collect();
+        .collect()
+}
+
+/// Least-squares line through `points` (x, y): `Some((slope, intercept))`, or `None` with
+/// fewer than 2 points or all x equal. Non-finite points are skipped.
+pub fn least_squares(points: &[(f64, f64)]) -> Option<(f64, f64)> {
+    let pts = finite_points(points);
     if pts.len() < 2 {
         return None;
     }
@@ -308,11 +314,7 @@ fn median(v: &mut [f64]) -> Option<f64> {
 /// outliers (up to about 29 % of the points) where [`least_squares`] is not. Non-finite
 /// points are skipped; more than [`THEIL_SEN_MAX_POINTS`] are averaged down to that many.
 pub fn theil_sen(points: &[(f64, f64)]) -> Option<(f64, f64)> {
-    let finite: Vec<(f64, f64)> = points
-        .iter()
-        .copied()
-        .filter(|(x, y)| x.is_finite() && y.is_finite())
-        .collect();
+    let finite = finite_points(points);
     let pts: Vec<(f64, f64)> = if finite.len() > THEIL_SEN_MAX_POINTS {
         let n = finite.len();
         (0..THEIL_SEN_MAX_POINTS)
