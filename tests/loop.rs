@@ -104,8 +104,11 @@ fn lockstep_is_byte_identical_to_simulate() {
     assert_eq!(samples_lost(&r), 0);
 }
 
-#[test]
-fn realtime_matches_simulate_unless_a_deadline_was_missed() {
+/// A realtime run of 2 s of `paper-disturbance-integral` with `extra` placement arguments
+/// against the simulation: every tick recorded, no sample lost, the trajectory the
+/// simulation's bit for bit up to the first deadline miss (all of it with none). Returns the
+/// run's stderr (the processes' logs) and its directory.
+fn realtime_against_simulate(extra: &[&str]) -> (String, tempfile::TempDir) {
     let sim = tempfile::tempdir().unwrap();
     let dist = tempfile::tempdir().unwrap();
     let expected = simulate("paper-disturbance-integral", Some("2"), sim.path());
@@ -114,7 +117,7 @@ fn realtime_matches_simulate_unless_a_deadline_was_missed() {
         "realtime",
         Some("2"),
         dist.path(),
-        &[],
+        extra,
     );
     let r = report(dist.path());
     assert!(out.status.code().is_some_and(|c| c <= 1), "{out:?}");
@@ -148,6 +151,62 @@ fn realtime_matches_simulate_unless_a_deadline_was_missed() {
             "{misses} deadline misses (first at tick {first}): trajectory identical up to it"
         );
     }
+    (String::from_utf8_lossy(&out.stderr).into_owned(), dist)
+}
+
+#[test]
+fn realtime_matches_simulate_unless_a_deadline_was_missed() {
+    realtime_against_simulate(&[]);
+}
+
+/// `clock-one-cpu-handoff`: the plant, once it has published the measurement, drops below
+/// the observer and the controller on its CPU and polls for the command; the chain runs every
+/// tick, in order, with the simulation's arithmetic, and no priority change is refused.
+#[test]
+fn the_handoff_design_runs_the_chain_and_matches_simulate_up_to_a_miss() {
+    let (log, dir) = realtime_against_simulate(&["--design", "clock-one-cpu-handoff"]);
+    assert!(
+        log.contains("at SCHED_FIFO 77 (handing the CPU to the stages above it)"),
+        "the plant did not hand its CPU off:\n{log}"
+    );
+    assert!(
+        log.contains("hand-off priority changes refused 0;"),
+        "the OS refused priority changes of the hand-off:\n{log}"
+    );
+    let used = std::fs::read_to_string(dir.path().join("placement.toml")).unwrap();
+    assert!(
+        used.contains("clock-one-cpu-handoff, a design of `launch bench`'s matrix (--design)")
+            && used.contains("wait_priority = 77"),
+        "{used}"
+    );
+    // The chain answers in time on most ticks: a stall of the host misses ticks by the
+    // thousand (100 per 10 ms), not half the run.
+    let r = report(dir.path());
+    let misses = r["timing"]["deadline_misses"].as_u64().unwrap();
+    assert!(
+        misses < 10_000,
+        "{misses} of 20,000 ticks missed: {}",
+        r["timing"]
+    );
+}
+
+#[test]
+fn an_unknown_design_is_refused_with_the_names_of_the_known_ones() {
+    let out = launch(&[
+        "run",
+        "--design",
+        "clock-two-cpu-nonsense",
+        "--duration",
+        "0.1",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("--design \"clock-two-cpu-nonsense\"")
+            && stderr.contains("clock-one-cpu-handoff")
+            && stderr.contains("clock-split-spin"),
+        "{stderr}"
+    );
 }
 
 #[test]

@@ -27,7 +27,7 @@ use crate::placement::{
 };
 
 /// The candidates: the best design of each host measured so far (README, "Measured figures").
-pub const CANDIDATES: [&str; 2] = ["clock-split-spin", "event-one-cpu-followers-above"];
+pub const CANDIDATES: [&str; 2] = ["clock-split-spin", "clock-one-cpu-handoff"];
 
 /// Realtime per candidate, s.
 pub const CALIBRATION_S: f64 = 3.0;
@@ -39,8 +39,13 @@ pub const NO_CALIBRATION_ENV: &str = "NMPC_NO_CALIBRATION";
 /// The placement of a run ([`crate::placement::choose`]); when the host has no measurement
 /// of its own and `calibrate` holds (and [`NO_CALIBRATION_ENV`] is not set), calibrates it
 /// first. A calibration that fails to save still gives its choice to this run.
-pub fn choose(no_rt: bool, rt_config: Option<&Path>, calibrate: bool) -> Result<(RtPlan, Source)> {
-    let (plan, source) = crate::placement::choose(no_rt, rt_config)?;
+pub fn choose(
+    no_rt: bool,
+    rt_config: Option<&Path>,
+    design: Option<&str>,
+    calibrate: bool,
+) -> Result<(RtPlan, Source)> {
+    let (plan, source) = crate::placement::choose(no_rt, rt_config, design)?;
     let off = std::env::var_os(NO_CALIBRATION_ENV).is_some_and(|v| !v.is_empty() && v != "0");
     match source {
         Source::BuiltIn(_, _, Some(path)) if calibrate && !off && available_cpus() >= 2 => {

@@ -32,6 +32,10 @@ pub struct ProcessRt {
     /// Poll for the input this long before blocking on its event, us (at most 50).
     #[serde(default)]
     pub spin_us: u64,
+    /// Plant, under SCHED_FIFO: wait for the command at this priority, below the observer's
+    /// and the controller's on its CPU, handing the CPU to them (none: at its own priority).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wait_priority: Option<i32>,
     /// Yield the CPU between two looks of the spin: for a stage that shares its CPU with
     /// another one of the loop (under SCHED_FIFO a yield reaches only processes of the same
     /// priority).
@@ -202,6 +206,37 @@ impl RtPlan {
                     p.command_release_us
                 );
             }
+            if let Some(w) = p.wait_priority {
+                if name != "plant" {
+                    bail!(
+                        "{}: `{name}.wait_priority` = {w}: only the plant waits for a command",
+                        path.display()
+                    );
+                }
+                match p.priority {
+                    Some(run) if (1..run).contains(&w) => {}
+                    Some(run) => bail!(
+                        "{}: `plant.wait_priority` = {w}: must be 1 to {} (below `plant.priority` = {run})",
+                        path.display(),
+                        run - 1
+                    ),
+                    None => bail!(
+                        "{}: `plant.wait_priority` = {w}: needs `plant.priority` (a SCHED_FIFO plant)",
+                        path.display()
+                    ),
+                }
+                for (follower, f) in [("observer", self.observer), ("controller", self.controller)]
+                {
+                    if let (Some(fp), true) = (f.priority, f.cpu == p.cpu) {
+                        if w >= fp {
+                            bail!(
+                                "{}: `plant.wait_priority` = {w}: not below `{follower}.priority` = {fp} on the plant's CPU (the plant's poll would keep the {follower} from running)",
+                                path.display()
+                            );
+                        }
+                    }
+                }
+            }
             if let Some(prio) = p.priority {
                 if !(1..=99).contains(&prio) {
                     bail!(
@@ -325,6 +360,18 @@ pub fn designs(cpus: usize) -> Vec<Design> {
             plan: plan(fifo(78, last), fifo(79, last), fifo(80, last)),
         },
         Design {
+            name: "clock-one-cpu-handoff",
+            description: format!("all on CPU {last}, SCHED_FIFO 80/79/78; the observer and the controller released by the clock at the tick's deadline; the plant, once it has published the measurement, drops to FIFO 77 (below them: they run at once, each finding its input in shared memory) and polls up to 50 us for the command, which is there when it runs again; back to 80 before it sleeps. No hop is an event wake-up, and the other CPU is left idle"),
+            plan: plan(
+                ProcessRt {
+                    wait_priority: Some(77),
+                    ..spin(fifo(80, last), 50)
+                },
+                clock(fifo(79, last), 0, 0),
+                clock(fifo(78, last), 0, 0),
+            ),
+        },
+        Design {
             name: "clock-one-cpu",
             description: format!("all on CPU {last}, SCHED_FIFO 80/79/78; the observer and the controller released by the clock at the tick's deadline (one timer wakes all three), reading shared memory; the plant waits on the command's event"),
             plan: plan(fifo(80, last), clock(fifo(79, last), 0, 0), clock(fifo(78, last), 0, 0)),
@@ -385,7 +432,7 @@ pub fn builtin_default(cpus: usize) -> Design {
     let name = if cpus >= 2 {
         DEFAULT_DESIGN
     } else {
-        "clock-one-cpu"
+        "clock-one-cpu-handoff"
     };
     all.into_iter()
         .find(|d| d.name == name)
@@ -556,6 +603,8 @@ pub enum Source {
     NoRt,
     /// `--rt-config FILE`.
     File(PathBuf),
+    /// `--design NAME`: a design of the matrix.
+    Design(&'static str),
     /// The saved choice of `launch bench` on this host.
     Measured(PathBuf, Measured),
     /// The built-in default, why the saved one was not used, and where a measurement of
@@ -569,6 +618,7 @@ impl std::fmt::Display for Source {
         match self {
             Source::NoRt => write!(f, "none (--no-rt: the system's defaults)"),
             Source::File(p) => write!(f, "from {} (--rt-config)", p.display()),
+            Source::Design(name) => write!(f, "{name}, a design of `launch bench`'s matrix (--design)"),
             Source::Measured(p, m) if m.by == MeasuredBy::Calibration => write!(
                 f,
                 "{}, calibrated on this host ({:.0} s per candidate: {}; {}; `launch bench` measures every design)",
@@ -599,21 +649,36 @@ impl std::fmt::Display for Source {
     }
 }
 
-/// How a command chooses its placement: `(no_rt, rt_config, calibrate)` -> the plan and
+/// How a command chooses its placement: `(no_rt, rt_config, design, calibrate)` -> the plan and
 /// where it came from. `main` passes [`crate::calibrate::choose`] to `launch run` and
 /// `launch soak` (which may run a calibration through the loop they also run), so that
 /// neither imports the calibration.
-pub type Chooser = fn(bool, Option<&Path>, bool) -> Result<(RtPlan, Source)>;
+pub type Chooser = fn(bool, Option<&Path>, Option<&str>, bool) -> Result<(RtPlan, Source)>;
 
-/// The placement of a run: `--no-rt`, `--rt-config FILE`, else the saved choice of
+/// The placement of a run: `--no-rt`, `--rt-config FILE`, `--design NAME`, else the saved choice of
 /// `launch bench` when it was measured on this host, else the built-in default. A saved file
 /// that cannot be read, or was measured on another host, is named in the reason and not used.
-pub fn choose(no_rt: bool, rt_config: Option<&Path>) -> Result<(RtPlan, Source)> {
+pub fn choose(
+    no_rt: bool,
+    rt_config: Option<&Path>,
+    design: Option<&str>,
+) -> Result<(RtPlan, Source)> {
     if no_rt {
         return Ok((RtPlan::none(), Source::NoRt));
     }
     if let Some(path) = rt_config {
         return Ok((RtPlan::from_file(path)?, Source::File(path.to_path_buf())));
+    }
+    if let Some(name) = design {
+        let all = designs(available_cpus());
+        return match all.iter().find(|d| d.name == name) {
+            Some(d) => Ok((d.plan.clone(), Source::Design(d.name))),
+            None => bail!(
+                "--design {name:?}: not a design of this machine's matrix (with {} CPU(s): {})",
+                available_cpus(),
+                all.iter().map(|d| d.name).collect::<Vec<_>>().join(", ")
+            ),
+        };
     }
     let default = builtin_default(available_cpus());
     let (why, save_to) = match saved_placement_path() {
@@ -708,6 +773,16 @@ mod tests {
             (
                 "[plant]\ncommand_release_us = 500\n",
                 "plant.command_release_us",
+            ),
+            ("[observer]\nwait_priority = 5\n", "observer.wait_priority"),
+            ("[plant]\nwait_priority = 5\n", "plant.wait_priority"),
+            (
+                "[plant]\npriority = 80\nwait_priority = 80\n",
+                "plant.wait_priority",
+            ),
+            (
+                "[plant]\npriority = 80\ncpu = 0\nwait_priority = 78\n[observer]\npriority = 79\ncpu = 0\n[controller]\npriority = 78\ncpu = 0\n",
+                "controller.priority",
             ),
         ];
         for (text, key) in cases {

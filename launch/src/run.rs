@@ -30,6 +30,10 @@ pub struct RunArgs {
     /// host, else the built-in default (`launch/rt-default.toml`).
     #[arg(long)]
     pub rt_config: Option<PathBuf>,
+    /// Run this design of `launch bench`'s matrix (e.g. `clock-one-cpu-handoff`; `launch
+    /// bench --help` and the README list them) instead of this host's measured placement.
+    #[arg(long, conflicts_with_all = ["rt_config", "no_rt"])]
+    pub design: Option<String>,
     /// On a host with no measured placement, do not calibrate one (a few seconds of two
     /// candidate designs before the first realtime run, saved for the next runs): run the
     /// built-in default. The environment variable NMPC_NO_CALIBRATION=1 does the same.
@@ -89,7 +93,12 @@ pub fn run(args: &RunArgs, choose: crate::placement::Chooser) -> ExitCode {
         Err(e) => return usage(&e),
     };
     let calibrate = !args.no_calibrate && args.mode == TimingMode::Realtime;
-    let (plan, source) = match choose(args.no_rt, args.rt_config.as_deref(), calibrate) {
+    let (plan, source) = match choose(
+        args.no_rt,
+        args.rt_config.as_deref(),
+        args.design.as_deref(),
+        calibrate,
+    ) {
         Ok(p) => p,
         Err(e) => return usage(&format!("{e:#}")),
     };
@@ -371,6 +380,9 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
             "--command-release-us".into(),
             plan.plant.command_release_us.to_string(),
         ]);
+    }
+    if let Some(w) = plan.plant.wait_priority {
+        plant_args.extend(["--wait-priority".into(), w.to_string()]);
     }
     plant_args.extend(spec.plant_extra.iter().cloned());
 

@@ -47,6 +47,9 @@ pub struct SoakArgs {
     /// Real-time placement file (see `launch run --help`).
     #[arg(long)]
     pub rt_config: Option<PathBuf>,
+    /// Run this design of `launch bench`'s matrix (see `launch run --help`).
+    #[arg(long, conflicts_with_all = ["rt_config", "no_rt"])]
+    pub design: Option<String>,
     /// No real-time setup at all.
     #[arg(long)]
     pub no_rt: bool,
@@ -274,7 +277,12 @@ fn soak(args: &SoakArgs, choose: crate::placement::Chooser) -> Result<u8> {
             args.duration
         );
     }
-    let (plan, source) = choose(args.no_rt, args.rt_config.as_deref(), !args.no_calibrate)?;
+    let (plan, source) = choose(
+        args.no_rt,
+        args.rt_config.as_deref(),
+        args.design.as_deref(),
+        !args.no_calibrate,
+    )?;
     let dir = args
         .out
         .clone()

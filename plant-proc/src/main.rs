@@ -64,6 +64,11 @@ struct Args {
     /// k, us (then `--spin-us`, then the event until the budget ends).
     #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=100))]
     command_release_us: u64,
+    /// Realtime, with `--priority P`: wait for command k at this SCHED_FIFO priority (below
+    /// P, and below the observer and the controller on the plant's CPU), handing them the CPU
+    /// at once; back to P before the next tick (`ticks::Handoff`).
+    #[arg(long, value_parser = clap::value_parser!(i32).range(1..=98))]
+    wait_priority: Option<i32>,
     /// Realtime: a wake-up fewer than this many periods late runs its tick late (with its
     /// whole budget), the next ones back to back until on schedule; one this many periods late
     /// or more skips the ticks that fell due, until the plant is within a period of the clock
@@ -89,6 +94,21 @@ fn main() -> ExitCode {
         Ok(s) => s,
         Err(code) => return code,
     };
+    if let Some(w) = args.wait_priority {
+        match args.node.priority {
+            Some(p) if w < p => {}
+            Some(p) => {
+                eprintln!("plant: error: --wait-priority {w}: must be below --priority {p} (the plant hands its CPU to the stages above it while it waits)");
+                return ExitCode::from(EXIT_USAGE);
+            }
+            None => {
+                eprintln!(
+                    "plant: error: --wait-priority {w}: needs --priority (a SCHED_FIFO plant)"
+                );
+                return ExitCode::from(EXIT_USAGE);
+            }
+        }
+    }
     if args.node.restarted {
         eprintln!("plant: error: --restarted: a plant cannot be restarted (it holds the true arm's state)");
         return ExitCode::from(EXIT_USAGE);
@@ -195,8 +215,24 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
         },
         spin_ns: wake.spin_us * 1_000,
     };
+    let handoff = match (mode, args.wait_priority, args.node.priority) {
+        (TimingMode::Realtime, Some(wait_priority), Some(run_priority)) => {
+            match nmpc_rt::current_scheduler() {
+                Ok(nmpc_rt::SchedPolicy::Fifo(p)) if p == run_priority => Some(ticks::Handoff {
+                    wait_priority,
+                    run_priority,
+                }),
+                other => {
+                    warn!("plant: --wait-priority {wait_priority} not used: the plant is not under SCHED_FIFO {run_priority} ({other:?}; see the real-time setup's warnings above)");
+                    None
+                }
+            }
+        }
+        _ => None,
+    };
     let plan = Plan {
         mode,
+        handoff,
         n_ticks: scenario.ticks,
         period_ns,
         t0_ns,
@@ -224,7 +260,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
         .publish(&start)
         .context("publishing Control::start")?;
     info!(
-        "plant: started {} ticks after {} warm-up round(s) ({}, budget {} us, catch up fewer than {} periods late, else skip; watchdog {} ms, command wait: {})",
+        "plant: started {} ticks after {} warm-up round(s) ({}, budget {} us, catch up fewer than {} periods late, else skip; watchdog {} ms, command wait: {}{})",
         plan.n_ticks,
         plan.warmup_ticks,
         mode.name(),
@@ -232,6 +268,10 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
         plan.catch_up_ticks,
         args.watchdog_ms,
         command_wait,
+        match &plan.handoff {
+            Some(h) => format!(", at SCHED_FIFO {} (handing the CPU to the stages above it)", h.wait_priority),
+            None => String::new(),
+        },
     );
 
     let allocs_before = nmpc_rt::allocations();

@@ -33,6 +33,9 @@ pub struct Plan {
     pub watchdog_ns: u64,
     /// How the plant waits for command `k` after publishing measurement `k`.
     pub command_wait: CommandWait,
+    /// Realtime: the priority the plant waits for command `k` at, below its followers on its
+    /// CPU (none: its own).
+    pub handoff: Option<Handoff>,
     /// Warm-up rounds before tick 0 (see `nmpc_msgs::TickKind::WarmUp`).
     pub warmup_ticks: u64,
     /// Realtime: how many periods late a wake-up may be and still run its tick (late, with
@@ -92,6 +95,41 @@ impl CommandWait {
                 0
             },
             deadline_ns,
+        }
+    }
+}
+
+/// The plant's hand-off of its CPU to the followers while it waits for the command (a
+/// `SCHED_FIFO` plant sharing its CPU with the observer and the controller, both released by
+/// the clock at the tick's deadline and so already runnable when the plant has published the
+/// measurement): it drops to `wait_priority`, below them, and the kernel runs them at once,
+/// in priority order, each finding its input in shared memory; the plant runs again only when
+/// the controller, done, sleeps, and its poll finds the command at the first look. One
+/// `sched_setparam` each way a tick, no wake-up by event on any hop. The plant is back at
+/// `run_priority` before it sleeps, so that it is the first to run at the next deadline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Handoff {
+    /// While waiting for the command.
+    pub wait_priority: i32,
+    /// Otherwise (the plant's `--priority`).
+    pub run_priority: i32,
+}
+
+impl Handoff {
+    /// Drops to the waiting priority; a refusal is counted, not fatal (the plant then waits at
+    /// its own priority, which only costs the chain its wake-ups).
+    #[inline]
+    fn lower(&self, stats: &mut PlantStats) {
+        if nmpc_rt::set_fifo_priority(self.wait_priority).is_err() {
+            stats.handoff_refused += 1;
+        }
+    }
+
+    /// Back to the running priority.
+    #[inline]
+    fn restore(&self, stats: &mut PlantStats) {
+        if nmpc_rt::set_fifo_priority(self.run_priority).is_err() {
+            stats.handoff_refused += 1;
         }
     }
 }
@@ -237,6 +275,9 @@ pub struct PlantStats {
     pub unexpected: u64,
     /// Ticks that woke a whole period or more behind their deadline (caught up, not skipped).
     pub behind: u64,
+    /// Priority changes of the hand-off the OS refused (0 unless the plant lost its
+    /// `CAP_SYS_NICE` mid-run).
+    pub handoff_refused: u64,
     /// Wake-up lateness, ns (realtime).
     pub lateness: LatencyStats,
     /// Loop latency: command `k` received - measurement `k` published, ns (received ones).
@@ -316,7 +357,7 @@ impl PlantStats {
             s.warmup, s.warmup_skipped, s.warmup_misses, s.warmup_latency
         );
         info!(
-            "plant: summary: {} of {} ticks ({}), deadline misses {}, holds {} (not finite {}, out of range {}, stale {}, rejected by the controller {}), safe state {} tick(s) in {} entry(ies), non-finite torques blocked {}, faults injected: {}, late commands discarded {}, unexpected {}; loop latency {}; integration {}{lateness}{warmup}; allocations in loop {loop_allocs}",
+            "plant: summary: {} of {} ticks ({}), deadline misses {}, holds {} (not finite {}, out of range {}, stale {}, rejected by the controller {}), safe state {} tick(s) in {} entry(ies), non-finite torques blocked {}, faults injected: {}, late commands discarded {}, unexpected {}, hand-off priority changes refused {}; loop latency {}; integration {}{lateness}{warmup}; allocations in loop {loop_allocs}",
             s.ticks,
             plan.n_ticks,
             plan.mode.name(),
@@ -332,6 +373,7 @@ impl PlantStats {
             plant.injected,
             s.discarded,
             s.unexpected,
+            s.handoff_refused,
             s.loop_latency,
             s.integration,
         );
@@ -419,7 +461,14 @@ fn warm_up(
             TimingMode::Lockstep => plan.command_deadline(0, published.publish_time_ns),
         };
         let wait = plan.command_wait.plan(published.publish_time_ns, deadline);
-        let got = recv_command(ports, ports.waiter, TickKind::WarmUp, w, &wait)?;
+        if let Some(h) = &plan.handoff {
+            h.lower(stats);
+        }
+        let got = recv_command(ports, ports.waiter, TickKind::WarmUp, w, &wait);
+        if let Some(h) = &plan.handoff {
+            h.restore(stats);
+        }
+        let got = got?;
         stats.warmup += 1;
         match got.outcome {
             Recv::Sample(c) if c.header.seq == w => stats
@@ -503,7 +552,17 @@ pub fn run(
         if !skipped {
             let deadline = plan.command_deadline(k, published.publish_time_ns);
             let wait = plan.command_wait.plan(published.publish_time_ns, deadline);
-            let first = recv_command(ports, ports.waiter, TickKind::Tick, k, &wait)?;
+            if let Some(h) = &plan.handoff {
+                h.lower(stats);
+            }
+            let first = recv_command(ports, ports.waiter, TickKind::Tick, k, &wait);
+            // Stamped before the priority goes back up: the loop latency ends when the
+            // command was taken, not after the plant's own system call.
+            received_ns = now_ns();
+            if let Some(h) = &plan.handoff {
+                h.restore(stats);
+            }
+            let first = first?;
             let mut discarded = first.discarded;
             let mut got: SeqRecv<Command> = first;
             if matches!(first.outcome, Recv::TerminationRequested) {
@@ -518,8 +577,8 @@ pub fn run(
                     &WaitPlan::event(deadline),
                 )?;
                 discarded += got.discarded;
+                received_ns = now_ns();
             }
-            received_ns = now_ns();
             stats.discarded += u64::from(discarded);
             incoming = Incoming::classify(&got.outcome, k);
             if let Incoming::Unexpected { .. } = incoming {
@@ -634,6 +693,7 @@ mod tests {
             budget_ns: 80_000,
             watchdog_ns: 2_000_000_000,
             command_wait: CommandWait::default(),
+            handoff: None,
             warmup_ticks: 0,
             catch_up_ticks: 10,
         };

@@ -30,8 +30,8 @@ pub use clock::{now_ns, sleep_until_ns, sleep_until_ns_interruptible, Interrupte
 pub use config::{apply, RtConfig, RtReport, RtStep, RtStepKind};
 pub use setup::{
     current_nice, current_scheduler, lock_memory, pin_to_core, prefault_stack, read_dma_latency_us,
-    set_fifo, set_nice, set_normal, set_timer_slack_ns, DmaLatencyGuard, RtError, SchedPolicy,
-    DMA_LATENCY_PATH, NICE_MIN,
+    set_fifo, set_fifo_priority, set_nice, set_normal, set_timer_slack_ns, DmaLatencyGuard,
+    RtError, SchedPolicy, DMA_LATENCY_PATH, NICE_MIN,
 };
 
 /// Nanoseconds per second.

@@ -115,6 +115,23 @@ pub fn set_fifo(priority: i32) -> Result<(), RtError> {
     Ok(())
 }
 
+/// Changes the static priority of the calling thread, already under `SCHED_FIFO`, to
+/// `priority` with one `sched_setparam(0, ...)` (no range check: the caller checked it once):
+/// cheap enough to call twice a tick. Lowering it below a runnable thread of the CPU hands the
+/// CPU to that thread at once (`sched(7)`: a thread whose priority is lowered goes to the front
+/// of its new priority's list, behind every higher one).
+#[inline]
+pub fn set_fifo_priority(priority: i32) -> Result<(), RtError> {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: `param` is a valid sched_param; pid 0 is the calling thread.
+    if unsafe { libc::sched_setparam(0, &param) } != 0 {
+        return Err(RtError::os(format!("sched_setparam({priority})")));
+    }
+    Ok(())
+}
+
 /// Returns the calling thread to `SCHED_OTHER` (priority 0).
 pub fn set_normal() -> Result<(), RtError> {
     let param = libc::sched_param { sched_priority: 0 };
@@ -377,6 +394,12 @@ mod tests {
                 panic!("this test needs SCHED_FIFO (root or CAP_SYS_NICE): {e}")
             });
             assert_eq!(current_scheduler().unwrap(), SchedPolicy::Fifo(1));
+            // The per-tick priority change keeps the policy and changes the priority only.
+            set_fifo_priority(3).unwrap();
+            assert_eq!(current_scheduler().unwrap(), SchedPolicy::Fifo(3));
+            set_fifo_priority(1).unwrap();
+            assert_eq!(current_scheduler().unwrap(), SchedPolicy::Fifo(1));
+            assert!(set_fifo_priority(100).is_err());
             set_normal().unwrap();
             assert_eq!(current_scheduler().unwrap(), SchedPolicy::Other);
         })
