@@ -271,7 +271,19 @@ fn a_stopped_plant_skips_what_fell_due_and_is_on_schedule_again_at_once() {
     let r = run_plan("plant-stop");
     assert_recovered(&r, "plant-stop");
     let fault = r.fault();
-    assert_eq!(fault["detected_by"], "plant", "{fault}");
+    // The plant reports its own stop (the ticks it skips on resume). The controller may come
+    // first, at the injected tick itself: in one fresh-clone run (AMD EPYC host, 23 December
+    // 2026) it rejected the estimate of that tick as stale (received more than
+    // `stale_estimate_ticks` periods after its measurement was published), and the plant,
+    // stopped inside that tick, held the rejected command when it was continued instead of
+    // missing it. Which of the two sees it first depends on where in the tick the signal lands
+    // and on how the followers' CPU ran meanwhile (not pinned down further); either is a
+    // detection of this fault at the tick it was injected.
+    let by = fault["detected_by"].as_str().unwrap();
+    let controller_at_once = by == "controller"
+        && r.u(fault, "detected_tick") == r.u(fault, "injected_tick")
+        && r.u(fault, "controller_rejected_ticks") >= 1;
+    assert!(by == "plant" || controller_at_once, "{fault}");
     // 50 ms stopped: about 500 ticks fell due; each was run as skipped (a deadline miss,
     // integrated with the held, then the safe torque), none awaited a command.
     let skipped = &r.report["timing"]["skipped"];
