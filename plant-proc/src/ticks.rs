@@ -106,7 +106,8 @@ impl CommandWait {
 /// in priority order, each finding its input in shared memory; the plant runs again only when
 /// the controller, done, sleeps, and its poll finds the command at the first look. One
 /// `sched_setparam` each way a tick, no wake-up by event on any hop. The plant is back at
-/// `run_priority` before it sleeps, so that it is the first to run at the next deadline.
+/// `run_priority` as soon as it has the command (or the wait ended), before it integrates and
+/// sleeps, so that it is the first to run at the next deadline.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Handoff {
     /// While waiting for the command.
@@ -649,6 +650,39 @@ pub fn run(
 mod tests {
     use super::*;
     use nmpc_msgs::{Header, HoldReason};
+
+    /// Needs SCHED_FIFO (root or CAP_SYS_NICE, as the loop): without it this test fails and
+    /// says so.
+    #[test]
+    fn the_handoff_lowers_and_restores_the_priority_and_counts_a_refusal() {
+        std::thread::spawn(|| {
+            let h = Handoff {
+                wait_priority: 2,
+                run_priority: 5,
+            };
+            let mut stats = PlantStats::default();
+            // Not under SCHED_FIFO: the priority cannot be changed, and each refusal counts.
+            h.lower(&mut stats);
+            assert_eq!(stats.handoff_refused, 1);
+            nmpc_rt::set_fifo(5).unwrap_or_else(|e| {
+                panic!("this test needs SCHED_FIFO (root or CAP_SYS_NICE): {e}")
+            });
+            let mut stats = PlantStats::default();
+            h.lower(&mut stats);
+            assert_eq!(
+                nmpc_rt::current_scheduler().unwrap(),
+                nmpc_rt::SchedPolicy::Fifo(2)
+            );
+            h.restore(&mut stats);
+            assert_eq!(
+                nmpc_rt::current_scheduler().unwrap(),
+                nmpc_rt::SchedPolicy::Fifo(5)
+            );
+            assert_eq!(stats.handoff_refused, 0);
+        })
+        .join()
+        .unwrap();
+    }
 
     fn cmd(seq: u64) -> Command {
         Command {
