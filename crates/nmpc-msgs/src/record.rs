@@ -370,9 +370,11 @@ pub enum RecordError {
         /// The computed CRC.
         computed: u32,
     },
-    /// An entry of an unknown kind or a wrong length.
+    /// An entry of an unknown kind or a wrong length whose checksum could not be read or
+    /// matches (a changed byte of an entry's header whose checksum does not match is a
+    /// [`RecordError::Checksum`]).
     #[error(
-        "byte {offset}: entry kind {kind} with {len} payload bytes is not one this format has"
+        "byte {offset}: entry kind {kind} with {len} payload bytes is not one this format has (the record is corrupted, or of a newer format)"
     )]
     BadEntry {
         /// Where.
@@ -624,6 +626,30 @@ impl<R: Read> RecordReader<R> {
             None => kind.is_some() && len <= MAX_PAYLOAD,
         };
         if !ok_len || head[1..4] != [0, 0, 0] {
+            // An entry's header with a kind or a length this format does not have: a changed
+            // byte of the header (then the entry's checksum, where its length can be read,
+            // does not match) or an entry of a newer format (then it does).
+            let mut entry = head.to_vec();
+            if len <= MAX_PAYLOAD {
+                let got = self.fill(len as usize + 4)?;
+                entry.extend_from_slice(&self.buf);
+                let body = 16 + len as usize;
+                if got == len as usize + 4 {
+                    let stored =
+                        u32::from_le_bytes(entry[body..body + 4].try_into().expect("4 bytes"));
+                    let computed = crc32(0, &entry[..body]);
+                    if stored != computed {
+                        self.buf = entry;
+                        return self.cut_short(RecordError::Checksum {
+                            offset: start,
+                            what: "an entry",
+                            stored,
+                            computed,
+                        });
+                    }
+                }
+            }
+            self.buf = entry;
             return self.cut_short(RecordError::BadEntry {
                 offset: start,
                 kind: head[0],
@@ -833,6 +859,54 @@ mod tests {
             "{err}"
         );
         assert!(err.to_string().contains("corrupted"), "{err}");
+    }
+
+    #[test]
+    fn a_changed_byte_of_an_entry_header_is_refused_as_corruption_too() {
+        let header_len = 8 + 28 + 4 * 4 + 2 + 13 + 11 + 4;
+        // The measurement's kind byte (1 -> 65): its checksum does not match.
+        let mut bytes = sample();
+        bytes[header_len] ^= 0x40;
+        let err = read_all(&bytes).unwrap_err();
+        assert!(
+            matches!(err, RecordError::Checksum { what: "an entry", offset, .. } if offset == header_len as u64),
+            "{err}"
+        );
+        assert!(err.to_string().contains("corrupted"), "{err}");
+        // Its length beyond what the file holds: no checksum to read, named as it is.
+        let mut bytes = sample();
+        bytes[header_len + 6] ^= 0x40;
+        let err = read_all(&bytes).unwrap_err();
+        assert!(
+            matches!(err, RecordError::BadEntry { kind: 1, .. }),
+            "{err}"
+        );
+        assert!(
+            err.to_string().contains("corrupted, or of a newer format"),
+            "{err}"
+        );
+        // A well-formed entry of a kind this format does not have (a newer one's): its
+        // checksum matches, and it is named as an unknown entry.
+        let mut bytes = sample();
+        let mut entry = vec![99u8, 0, 0, 0];
+        entry.extend_from_slice(&3u32.to_le_bytes());
+        entry.extend_from_slice(&7u64.to_le_bytes());
+        entry.extend_from_slice(b"new");
+        let crc = crc32(0, &entry);
+        entry.extend_from_slice(&crc.to_le_bytes());
+        bytes.splice(header_len..header_len, entry);
+        let err = read_all(&bytes).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                RecordError::BadEntry {
+                    kind: 99,
+                    len: 3,
+                    ..
+                }
+            ),
+            "{err}"
+        );
     }
 
     #[test]
