@@ -633,19 +633,10 @@ impl<R: Read> RecordReader<R> {
             if len <= MAX_PAYLOAD {
                 let got = self.fill(len as usize + 4)?;
                 entry.extend_from_slice(&self.buf);
-                let body = 16 + len as usize;
                 if got == len as usize + 4 {
-                    let stored =
-                        u32::from_le_bytes(entry[body..body + 4].try_into().expect("4 bytes"));
-                    let computed = crc32(0, &entry[..body]);
-                    if stored != computed {
+                    if let Some(err) = entry_checksum(&entry, start) {
                         self.buf = entry;
-                        return self.cut_short(RecordError::Checksum {
-                            offset: start,
-                            what: "an entry",
-                            stored,
-                            computed,
-                        });
+                        return self.cut_short(err);
                     }
                 }
             }
@@ -676,16 +667,9 @@ impl<R: Read> RecordReader<R> {
             };
         }
         let body = 16 + len as usize;
-        let stored = u32::from_le_bytes(entry[body..body + 4].try_into().expect("4 bytes"));
-        let computed = crc32(0, &entry[..body]);
-        if stored != computed {
+        if let Some(err) = entry_checksum(&entry, start) {
             self.buf = entry;
-            return self.cut_short(RecordError::Checksum {
-                offset: start,
-                what: "an entry",
-                stored,
-                computed,
-            });
+            return self.cut_short(err);
         }
         self.offset += body as u64 + 4;
         self.entries += 1;
@@ -711,6 +695,20 @@ impl<R: Read> RecordReader<R> {
             }
         }))
     }
+}
+
+/// The checksum error of a whole entry read at `offset` (its 16-byte head, its payload and its
+/// CRC), `None` when the stored CRC matches.
+fn entry_checksum(entry: &[u8], offset: u64) -> Option<RecordError> {
+    let body = entry.len().checked_sub(4)?;
+    let stored = u32::from_le_bytes(entry[body..].try_into().expect("4 bytes"));
+    let computed = crc32(0, &entry[..body]);
+    (stored != computed).then_some(RecordError::Checksum {
+        offset,
+        what: "an entry",
+        stored,
+        computed,
+    })
 }
 
 impl<R: Read> Iterator for RecordReader<R> {
