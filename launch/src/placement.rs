@@ -361,7 +361,7 @@ pub fn designs(cpus: usize) -> Vec<Design> {
         },
         Design {
             name: "clock-one-cpu-handoff",
-            description: format!("all on CPU {last}, SCHED_FIFO 80/79/78; the observer and the controller released by the clock at the tick's deadline; the plant, once it has published the measurement, drops to FIFO 77 (below them: they run at once, each finding its input in shared memory) and polls up to 50 us for the command, which is there when it runs again; back to 80 before it sleeps. No hop is an event wake-up, and the other CPU is left idle"),
+            description: format!("all on CPU {last}, SCHED_FIFO 80/79/78; the observer and the controller released by the clock at the tick's deadline; the plant, once it has published the measurement, drops to FIFO 77 (below them: they run at once, each finding its input in shared memory) and polls up to 50 us for the command, which is there when it runs again; back to 80 as soon as it has it. No hop is an event wake-up, and the other CPU is left idle"),
             plan: plan(
                 ProcessRt {
                     wait_priority: Some(77),
@@ -670,12 +670,12 @@ pub fn choose(
         return Ok((RtPlan::from_file(path)?, Source::File(path.to_path_buf())));
     }
     if let Some(name) = design {
-        let all = designs(available_cpus());
+        let cpus = available_cpus();
+        let all = designs(cpus);
         return match all.iter().find(|d| d.name == name) {
             Some(d) => Ok((d.plan.clone(), Source::Design(d.name))),
             None => bail!(
-                "--design {name:?}: not a design of this machine's matrix (with {} CPU(s): {})",
-                available_cpus(),
+                "--design {name:?}: not a design of this machine's matrix (with {cpus} CPU(s): {})",
                 all.iter().map(|d| d.name).collect::<Vec<_>>().join(", ")
             ),
         };

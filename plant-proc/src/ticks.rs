@@ -423,6 +423,29 @@ fn recv_command(
     }
 }
 
+/// Waits for command `seq` as `wait` says, at the hand-off's priority when the plan has one
+/// (back at the plant's own priority on return), and says when the wait ended: stamped
+/// before the priority goes back up, so that the loop latency ends when the command was
+/// taken, not after the plant's own system call.
+fn await_command(
+    plan: &Plan,
+    ports: &Ports<'_, '_>,
+    stats: &mut PlantStats,
+    kind: TickKind,
+    seq: u64,
+    wait: &WaitPlan,
+) -> (Result<SeqRecv<Command>, IpcError>, u64) {
+    if let Some(h) = &plan.handoff {
+        h.lower(stats);
+    }
+    let got = recv_command(ports, ports.waiter, kind, seq, wait);
+    let received_ns = now_ns();
+    if let Some(h) = &plan.handoff {
+        h.restore(stats);
+    }
+    (got, received_ns)
+}
+
 /// The warm-up rounds before tick 0: per round, (realtime) sleep until it is due, publish a
 /// warm-up measurement of the arm's initial angles, wait for the warm-up command as for a
 /// tick. Nothing is integrated; the gate and the safe state do not see these commands.
@@ -462,19 +485,13 @@ fn warm_up(
             TimingMode::Lockstep => plan.command_deadline(0, published.publish_time_ns),
         };
         let wait = plan.command_wait.plan(published.publish_time_ns, deadline);
-        if let Some(h) = &plan.handoff {
-            h.lower(stats);
-        }
-        let got = recv_command(ports, ports.waiter, TickKind::WarmUp, w, &wait);
-        if let Some(h) = &plan.handoff {
-            h.restore(stats);
-        }
+        let (got, received_ns) = await_command(plan, ports, stats, TickKind::WarmUp, w, &wait);
         let got = got?;
         stats.warmup += 1;
         match got.outcome {
             Recv::Sample(c) if c.header.seq == w => stats
                 .warmup_latency
-                .record(now_ns().saturating_sub(published.publish_time_ns)),
+                .record(received_ns.saturating_sub(published.publish_time_ns)),
             Recv::TerminationRequested => return Ok(false),
             _ => stats.warmup_misses += 1,
         }
@@ -553,16 +570,8 @@ pub fn run(
         if !skipped {
             let deadline = plan.command_deadline(k, published.publish_time_ns);
             let wait = plan.command_wait.plan(published.publish_time_ns, deadline);
-            if let Some(h) = &plan.handoff {
-                h.lower(stats);
-            }
-            let first = recv_command(ports, ports.waiter, TickKind::Tick, k, &wait);
-            // Stamped before the priority goes back up: the loop latency ends when the
-            // command was taken, not after the plant's own system call.
-            received_ns = now_ns();
-            if let Some(h) = &plan.handoff {
-                h.restore(stats);
-            }
+            let (first, taken_ns) = await_command(plan, ports, stats, TickKind::Tick, k, &wait);
+            received_ns = taken_ns;
             let first = first?;
             let mut discarded = first.discarded;
             let mut got: SeqRecv<Command> = first;
