@@ -136,6 +136,12 @@ fn run_with(extra: &[&str]) -> FaultRun {
         left.is_empty(),
         "{plan}: shared memory left behind by run {id}: {left:?}"
     );
+    assert!(
+        dir.join("report.json").is_file(),
+        "{plan}: run {id} wrote no report ({}):\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
     let report = report(&dir);
     // Every fault run replays bit for bit through the tasks, restarts included; a killed
     // monitor's record has a hole (what it did not receive), which its test checks.

@@ -131,13 +131,19 @@ fn an_injected_kill_of_the_controller_recovers_and_is_in_the_report() {
     assert!(f["detected_by"].is_string(), "{f}");
     assert!(f["detection_latency_ticks"].as_u64().unwrap() <= 2, "{f}");
     assert_eq!(f["recovered"], true, "{f}\n{}", log(&out));
-    // Injected where the launcher said (the signal's tick, within a host stall of it).
+    // Injected at the tick the launcher sent the signal, never before the start it gave. How
+    // long after is the launcher's time to get a CPU (a normal process, off the loop's CPUs):
+    // not bounded here, but the report must say the tick the log says.
     let injected = f["injected_tick"].as_u64().unwrap();
-    assert!(
-        injected >= start_tick && injected < start_tick + 200,
-        "{injected} vs {start_tick}"
-    );
+    assert!(injected >= start_tick, "{injected} vs {start_tick}");
     let sup = std::fs::read_to_string(dir.join("supervisor.jsonl")).unwrap();
+    let sent: Vec<u64> = sup
+        .lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .filter(|e| e["event"]["kind"] == "injected" && e["event"]["signal"] == "SIGKILL")
+        .filter_map(|e| e["tick"].as_u64())
+        .collect();
+    assert_eq!(sent, [injected], "{sup}");
     assert!(
         sup.contains("\"ordered\"") && sup.contains("\"by\":\"hand\""),
         "{sup}"
@@ -187,6 +193,36 @@ fn bad_input_and_no_live_run_exit_2_with_the_option_named() {
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("not live"), "{err}");
+}
+
+#[test]
+fn a_run_directory_whose_config_is_no_runs_is_bad_input_exit_2_naming_the_file_and_field() {
+    let tmp = tempfile::tempdir().unwrap();
+    let config = tmp.path().join("config");
+    std::fs::create_dir(&config).unwrap();
+    let file = config.join("iceoryx2.toml");
+    // Not a run's config: a [global] table without the run's prefix.
+    std::fs::write(&file, "[global]\nroot-path = \"/tmp/iceoryx2/\"\n").unwrap();
+    let dir = tmp.path().to_str().unwrap();
+    let out = launch(&["inject", dir, "kill", "controller"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains(file.to_str().unwrap()) && err.contains("prefix"),
+        "{err}"
+    );
+    // A FIFO in the config's place is refused, not read (it would block for ever).
+    std::fs::remove_file(&file).unwrap();
+    let c = std::ffi::CString::new(file.to_str().unwrap()).unwrap();
+    // SAFETY: a NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let out = launch(&["inject", dir, "kill", "controller"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains(file.to_str().unwrap()) && err.contains("not a regular file"),
+        "{err}"
+    );
 }
 
 #[test]

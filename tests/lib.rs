@@ -4,7 +4,15 @@
 //! (`cargo build --release --workspace --bins` first; the README's test command does).
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Command, Output, Stdio};
+
+#[path = "support/started.rs"]
+mod started;
+#[path = "support/user.rs"]
+mod user;
+
+pub use started::{fault_scenario, listing, pid_alive, wait_until_dead, Started};
+pub use user::User;
 
 /// The directory holding the workspace's binaries for this test build's profile.
 pub fn bin_dir() -> PathBuf {
@@ -48,6 +56,24 @@ pub fn launch_command(args: &[&str]) -> Command {
         .env("NMPC_STATE_DIR", no_saved_placement())
         .env("NMPC_NO_CALIBRATION", "1");
     c
+}
+
+/// Runs `launch args` and returns its exit code and peak RSS in bytes (`wait4`'s rusage).
+/// The child is reaped by `wait4`, not by `Child::wait`.
+#[allow(clippy::zombie_processes)]
+pub fn launch_with_max_rss(args: &[&str]) -> (i32, u64) {
+    let child = launch_command(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut status = 0;
+    // SAFETY: plain wait4 on our own child, with out-parameters we own.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    let pid = unsafe { libc::wait4(child.id() as i32, &mut status, 0, &mut ru) };
+    assert_eq!(pid, child.id() as i32);
+    assert!(libc::WIFEXITED(status), "status {status}");
+    (libc::WEXITSTATUS(status), ru.ru_maxrss as u64 * 1024)
 }
 
 /// A directory without a saved placement (see [`launch`]).
@@ -144,4 +170,47 @@ pub fn first_difference(a: &str, b: &str) -> Option<(usize, String, String)> {
             (x, y) => return Some((i, x.unwrap_or("<end>").into(), y.unwrap_or("<end>").into())),
         }
     }
+}
+
+/// A tmpfs of a given size mounted on a fresh private directory (0700, the caller's, as a
+/// run's `--out` must be), unmounted when dropped. Needs root, as `.ci/run` has.
+pub struct Tmpfs {
+    dir: tempfile::TempDir,
+}
+
+impl Tmpfs {
+    /// Mounts a tmpfs of `bytes` (rounded up to pages by the kernel).
+    pub fn mount(bytes: u64) -> Tmpfs {
+        let dir = tempfile::tempdir().expect("temporary directory");
+        let status = Command::new("mount")
+            .args(["-t", "tmpfs", "-o"])
+            .arg(format!("size={bytes},mode=0700"))
+            .arg("tmpfs")
+            .arg(dir.path())
+            .status()
+            .expect("running mount (the test needs root, as .ci/run has)");
+        assert!(status.success(), "mounting a tmpfs needs root");
+        Tmpfs { dir }
+    }
+
+    /// The mount point.
+    pub fn path(&self) -> &Path {
+        self.dir.path()
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(self.dir.path()).status();
+    }
+}
+
+/// The bytes of the regular files directly in `dir`.
+pub fn bytes_in(dir: &Path) -> u64 {
+    std::fs::read_dir(dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .filter_map(|e| e.ok()?.metadata().ok())
+        .filter(|m| m.is_file())
+        .map(|m| m.len())
+        .sum()
 }

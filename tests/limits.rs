@@ -2,12 +2,13 @@
 //! codes, and the small ones (closed pipes, /dev/full, bad arguments, runs that would do
 //! other than asked).
 
-use std::os::unix::fs::symlink;
 use std::path::Path;
 use std::process::{Output, Stdio};
 use std::time::{Duration, Instant};
 
-use system_tests::{assert_exit, launch, launch_command, report, run_id};
+use system_tests::{
+    assert_exit, launch, launch_command, launch_with_max_rss, report, run_id, Tmpfs,
+};
 
 fn stderr(out: &Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
@@ -32,24 +33,6 @@ fn launch_into_dev_full(args: &[&str]) -> Output {
         .stderr(Stdio::piped())
         .output()
         .unwrap()
-}
-
-/// Runs `launch args` and returns its exit code and peak RSS in bytes (`wait4`'s rusage).
-/// The child is reaped by `wait4`, not by `Child::wait`.
-#[allow(clippy::zombie_processes)]
-fn launch_with_max_rss(args: &[&str]) -> (i32, u64) {
-    let child = launch_command(args)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut status = 0;
-    // SAFETY: plain wait4 on our own child, with out-parameters we own.
-    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
-    let pid = unsafe { libc::wait4(child.id() as i32, &mut status, 0, &mut ru) };
-    assert_eq!(pid, child.id() as i32);
-    assert!(libc::WIFEXITED(status), "status {status}");
-    (libc::WEXITSTATUS(status), ru.ru_maxrss as u64 * 1024)
 }
 
 #[test]
@@ -102,28 +85,19 @@ fn a_run_too_long_for_the_disk_is_refused_before_it_starts_with_the_figure() {
     assert!(!dir.path().join("report.json").exists());
 
     // A real small filesystem: a 1 MB tmpfs cannot hold 1 s (3.6 MB) of trajectory.
-    let mnt = tempfile::tempdir().unwrap();
-    let mount = std::process::Command::new("mount")
-        .args(["-t", "tmpfs", "-o", "size=1m", "tmpfs", s(mnt.path())])
-        .status()
-        .expect("mount (the test needs root, as .ci/run has)");
-    assert!(mount.success(), "mounting a tmpfs needs root");
-    let out = launch(&["simulate", "--duration", "1", "--out", s(mnt.path())]);
-    let _ = std::process::Command::new("umount")
-        .arg(mnt.path())
-        .status();
+    let small = Tmpfs::mount(1 << 20);
+    let out = launch(&["simulate", "--duration", "1", "--out", s(small.path())]);
     assert_exit(&out, 2, "simulate onto a 1 MB tmpfs");
     assert!(stderr(&out).contains("MB free under"), "{}", stderr(&out));
 }
 
 #[test]
 fn simulate_memory_does_not_grow_with_the_duration() {
-    // The trajectory goes to /dev/null (its temporary file is a link there), so only memory
-    // is measured: 10 s and 100 s (1,000,000 ticks; the rows alone were 136 MB before).
+    // 10 s and 100 s (1,000,000 ticks; the rows alone were 136 MB before). The trajectory
+    // goes to disk (about 330 MB for 100 s), which takes page cache but not the run's RSS.
     let mut rss = Vec::new();
     for duration in ["10", "100"] {
         let dir = tempfile::tempdir().unwrap();
-        symlink("/dev/null", dir.path().join("trajectory.csv.partial")).unwrap();
         let (code, max_rss) = launch_with_max_rss(&[
             "simulate",
             "--no-plots",
@@ -143,49 +117,102 @@ fn simulate_memory_does_not_grow_with_the_duration() {
     );
 }
 
+/// Issue 29, case 10: a FIFO or a device given as an input is refused before it is read
+/// (a FIFO with no writer blocked the reader for ever; /dev/zero never ends).
 #[test]
-fn an_endless_scenario_file_is_refused_with_a_capped_read() {
-    let started = Instant::now();
-    let out = launch(&["simulate", "--scenario", "/dev/zero"]);
-    assert_exit(&out, 2, "--scenario /dev/zero");
-    let e = stderr(&out);
-    assert!(
-        e.contains("/dev/zero") && e.contains("1048576 bytes"),
-        "{e}"
-    );
-    assert!(started.elapsed() < Duration::from_secs(10));
-    let out = launch(&["run", "--faults", "/dev/zero"]);
-    assert_exit(&out, 2, "--faults /dev/zero");
-    assert!(stderr(&out).contains("/dev/zero"), "{}", stderr(&out));
+fn inputs_that_are_not_regular_files_are_refused_before_reading() {
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("input.fifo");
+    let c = std::ffi::CString::new(s(&fifo)).unwrap();
+    // SAFETY: mkfifo with a NUL-terminated path we own.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let run_dir = tempfile::tempdir().unwrap();
+    let record = run_dir.path().join("record.nmpcrec");
+    let c = std::ffi::CString::new(s(&record)).unwrap();
+    // SAFETY: as above.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let f = s(&fifo);
+    let cases: [(Vec<&str>, &str, &str); 7] = [
+        (vec!["simulate", "--scenario", f], f, "a FIFO"),
+        (
+            vec!["simulate", "--scenario", "/dev/zero"],
+            "/dev/zero",
+            "a character device",
+        ),
+        (vec!["run", "--faults", f], f, "a FIFO"),
+        (
+            vec!["run", "--faults", "/dev/zero"],
+            "/dev/zero",
+            "a character device",
+        ),
+        (vec!["run", "--rt-config", f], f, "a FIFO"),
+        (
+            vec!["replay", s(run_dir.path())],
+            "record.nmpcrec",
+            "a FIFO",
+        ),
+        (vec!["replay", s(&record)], "record.nmpcrec", "a FIFO"),
+    ];
+    for (args, names, kind) in cases {
+        let started = Instant::now();
+        let out = launch(&args);
+        assert_exit(&out, 2, &format!("{args:?}"));
+        let e = stderr(&out);
+        assert!(
+            e.contains(names) && e.contains("not a regular file") && e.contains(kind),
+            "{args:?}: {e}"
+        );
+        assert!(started.elapsed() < Duration::from_secs(10), "{args:?}");
+    }
+}
+
+/// Bytes the free-space check asks for a run of 0.6 s: 6,000 ticks of
+/// `nmpc_node::limits::TRAJECTORY_ROW_BYTES` (360).
+const CHECKED_BYTES_0_6_S: u64 = 6_000 * 360;
+
+/// The bytes a `launch ARGS --no-plots --out D` run writes into D (measured, so that a
+/// filesystem can be sized to fill at the figures and not before).
+fn bytes_written_without_figures(args: &[&str]) -> u64 {
+    let probe = tempfile::tempdir().unwrap();
+    let mut a = args.to_vec();
+    a.extend(["--no-plots", "--out", s(probe.path())]);
+    let out = launch(&a);
+    assert_exit(&out, 0, "the probe run");
+    system_tests::bytes_in(probe.path())
 }
 
 #[test]
 fn a_full_disk_is_an_io_failure_and_leaves_no_report_old_or_new() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
+    // Room for what the free-space check asks and for the trajectory, not for the figures:
+    // the disk fills mid-run with ENOSPC, as a real one does.
+    let args = ["simulate", "--duration", "0.6"];
+    let need = bytes_written_without_figures(&args).max(CHECKED_BYTES_0_6_S);
+    let fs = Tmpfs::mount(need + 128 * 1024);
+    let d = fs.path();
     // An earlier run's outputs, which must not survive beside this run's.
     std::fs::write(d.join("report.json"), "{\"status\": \"ok\"}").unwrap();
     std::fs::write(d.join("trajectory.csv"), "old").unwrap();
-    symlink("/dev/full", d.join("trajectory.csv.partial")).unwrap();
-    let out = launch(&["simulate", "--no-plots", "--out", s(d)]);
-    assert_exit(&out, 3, "simulate onto a full device");
+    let out = launch(&[&args[..], &["--out", s(d)]].concat());
+    assert_exit(&out, 3, "simulate onto a full disk");
     let e = stderr(&out);
-    assert!(
-        e.contains("trajectory.csv") && e.contains("No space left"),
-        "{e}"
-    );
+    assert!(e.contains("No space left"), "{e}");
     assert!(!e.contains("panicked"), "{e}");
-    assert!(!d.join("report.json").exists(), "a stale report survived");
-    assert!(!d.join("trajectory.csv").exists());
+    assert!(
+        !d.join("report.json").exists(),
+        "a report beside lost figures"
+    );
+    if let Ok(t) = std::fs::read_to_string(d.join("trajectory.csv")) {
+        assert_ne!(t, "old", "the earlier run's trajectory survived");
+    }
 }
 
 #[test]
 fn a_full_disk_under_run_is_an_io_failure_not_a_verdict() {
     system_tests::require_loop_binaries();
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
+    // Room for the checked trajectory; the record (about 1 kB a tick) fills it mid-run.
+    let fs = Tmpfs::mount(CHECKED_BYTES_0_6_S + 128 * 1024);
+    let d = fs.path();
     std::fs::write(d.join("report.json"), "{\"status\": \"ok\"}").unwrap();
-    symlink("/dev/full", d.join("trajectory.csv.partial")).unwrap();
     let id = run_id("full");
     let out = launch(&[
         "run",
@@ -199,8 +226,34 @@ fn a_full_disk_under_run_is_an_io_failure_not_a_verdict() {
         "--out",
         s(d),
     ]);
-    assert_exit(&out, 3, "run onto a full device");
+    assert_exit(&out, 3, "run onto a full disk");
     assert!(!d.join("report.json").exists(), "a stale report survived");
+    assert!(system_tests::leftovers(&id).is_empty());
+}
+
+#[test]
+fn figures_lost_to_a_full_disk_under_run_exit_3_and_say_so() {
+    system_tests::require_loop_binaries();
+    let args = ["run", "--mode", "lockstep", "--duration", "0.6"];
+    let id = run_id("figp");
+    let need = bytes_written_without_figures(&[&args[..], &["--run-id", &id]].concat());
+    // Everything but the figures fits (a lockstep run writes the same bytes each time).
+    let fs = Tmpfs::mount(need.max(CHECKED_BYTES_0_6_S) + 128 * 1024);
+    let d = fs.path();
+    let id = run_id("figs");
+    let out = launch(&[&args[..], &["--run-id", &id, "--out", s(d)]].concat());
+    assert_exit(&out, 3, "figures onto a full disk");
+    let r = report(d);
+    let errors = r["figures_errors"]
+        .as_array()
+        .expect("figures_errors in report.json");
+    assert!(
+        errors
+            .iter()
+            .any(|e| e.as_str().unwrap_or("").contains("No space left")),
+        "{r:#}"
+    );
+    assert_eq!(r["status"], "ok", "the run itself was fine: {r:#}");
     assert!(system_tests::leftovers(&id).is_empty());
 }
 
@@ -236,12 +289,9 @@ fn bad_run_arguments_are_refused_with_2_before_anything_starts() {
     std::fs::write(&file, "").unwrap();
     let cases: [(Vec<&str>, &str); 4] = [
         (vec!["run", "--run-id", "bad id!"], "--run-id"),
-        (vec!["run", "--out", s(&file)], "creating output directory"),
+        (vec!["run", "--out", s(&file)], "not a directory"),
         (vec!["run", "--out", "/proc/nmpc-out"], "/proc/nmpc-out"),
-        (
-            vec!["simulate", "--out", s(&file)],
-            "creating output directory",
-        ),
+        (vec!["simulate", "--out", s(&file)], "not a directory"),
     ];
     for (args, what) in cases {
         let started = Instant::now();
@@ -307,4 +357,92 @@ fn a_duration_that_is_not_a_whole_number_of_periods_is_warned_about() {
         "{e}"
     );
     assert_eq!(report(dir.path())["ticks"], 6000);
+}
+
+/// Issue 29, case 9: a command started with stdout closed (`launch faults >&-`) cannot print
+/// what it was asked for: exit 3, said on stderr (the run's files are written all the same).
+#[test]
+fn a_closed_stdout_is_an_io_failure() {
+    use std::os::unix::process::CommandExt;
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("out");
+    for args in [
+        vec!["faults"],
+        vec!["scenarios"],
+        vec![
+            "simulate",
+            "--no-plots",
+            "--duration",
+            "0.6",
+            "--out",
+            s(&out_dir),
+        ],
+    ] {
+        let mut c = launch_command(&args);
+        // SAFETY: close(2) only, between fork and exec.
+        unsafe {
+            c.pre_exec(|| {
+                libc::close(1);
+                Ok(())
+            });
+        }
+        let out = c.stderr(Stdio::piped()).output().unwrap();
+        let e = stderr(&out);
+        assert_eq!(out.status.code(), Some(3), "{args:?}: {e}");
+        assert!(e.contains("writing to stdout failed"), "{args:?}: {e}");
+    }
+    assert_eq!(report(&out_dir)["status"], "ok");
+    // Into a closed pipe is not a failure: `launch faults | head -1` ends quietly with 0.
+    let mut child = launch_command(&["faults"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    assert_exit(&out, 0, "launch faults into a closed pipe");
+    assert!(stderr(&out).is_empty(), "{}", stderr(&out));
+}
+
+/// Issue 29, case 9: shared memory that cannot be set up (32 file descriptors are too few
+/// for the run's services) is an I/O failure, exit 3, and leaves nothing of the run behind.
+#[test]
+fn too_few_file_descriptors_for_shared_memory_is_an_io_failure() {
+    use std::os::unix::process::CommandExt;
+    system_tests::require_loop_binaries();
+    let dir = tempfile::tempdir().unwrap();
+    let id = run_id("nofile");
+    let mut c = launch_command(&[
+        "run",
+        "--mode",
+        "lockstep",
+        "--no-plots",
+        "--duration",
+        "0.6",
+        "--run-id",
+        &id,
+        "--out",
+        s(dir.path()),
+    ]);
+    // SAFETY: setrlimit only, between fork and exec.
+    unsafe {
+        c.pre_exec(|| {
+            let lim = libc::rlimit {
+                rlim_cur: 32,
+                rlim_max: 32,
+            };
+            if libc::setrlimit(libc::RLIMIT_NOFILE, &lim) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let out = c.output().unwrap();
+    assert_exit(&out, 3, "run with RLIMIT_NOFILE 32");
+    assert!(!dir.path().join("report.json").exists());
+    assert!(
+        system_tests::leftovers(&id).is_empty(),
+        "{:?}",
+        system_tests::leftovers(&id)
+    );
 }

@@ -102,6 +102,59 @@ fn lockstep_is_byte_identical_to_simulate() {
     assert_eq!(r["status"], "ok");
     assert_eq!(r["ticks_recorded"], 60_000);
     assert_eq!(samples_lost(&r), 0);
+    // The paper's actuators are unlimited, and say so; the torque figures are simulate's.
+    let simulated = report(sim.path());
+    assert_eq!(r["actuators"], "unlimited", "{r:#}");
+    for key in ["torque_limit_n_m", "torque_rate_limit_n_m_s"] {
+        assert_eq!(r[key], serde_json::json!([null, null]), "{key}: {r:#}");
+    }
+    for key in ["max_torque_n_m", "max_torque_rate_n_m_s"] {
+        let rates = r[key].as_array().unwrap_or_else(|| panic!("{key}: {r:#}"));
+        assert!(rates.len() == 2 && rates.iter().all(|v| v.as_f64().unwrap() > 0.0));
+        assert_eq!(r[key], simulated[key], "{key}");
+    }
+}
+
+/// The 7-joint Panda through the four processes: lockstep gives simulate's bytes (both run
+/// the loop's tasks), every torque within its actuator's limit and every step within rate x h.
+#[test]
+fn the_panda_in_lockstep_is_byte_identical_to_simulate_within_its_limits() {
+    let sim = tempfile::tempdir().unwrap();
+    let dist = tempfile::tempdir().unwrap();
+    let expected = simulate("panda-tracking", Some("1.5"), sim.path());
+    let (out, _) = run("panda-tracking", "lockstep", Some("1.5"), dist.path(), &[]);
+    assert_exit(&out, 0, "lockstep run of the Panda");
+    assert_identical(&trajectory(dist.path()), &expected, "lockstep vs simulate");
+    assert!(expected.lines().next().unwrap().ends_with(",eta7"));
+    let r = report(dist.path());
+    assert_eq!(
+        (&r["mode"], &r["status"]),
+        (&"lockstep".into(), &"ok".into())
+    );
+    assert_eq!(r["ticks_recorded"], 15_000);
+    assert_eq!(samples_lost(&r), 0);
+    assert_eq!(r["actuators"], "limited", "{r:#}");
+    let figures = |key: &str| -> Vec<f64> {
+        r[key]
+            .as_array()
+            .unwrap_or_else(|| panic!("{key}: {r:#}"))
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
+    let (limit, rate) = (
+        figures("torque_limit_n_m"),
+        figures("torque_rate_limit_n_m_s"),
+    );
+    let (u, du) = (figures("max_torque_n_m"), figures("max_torque_rate_n_m_s"));
+    assert_eq!(limit.len(), 7);
+    for i in 0..7 {
+        assert!(
+            u[i] <= limit[i] && du[i] <= rate[i] * (1.0 + 1e-9),
+            "joint {i}: {r:#}"
+        );
+    }
+    assert_eq!(r["max_torque_n_m"], report(sim.path())["max_torque_n_m"]);
 }
 
 /// A realtime run of 2 s of `paper-disturbance-integral` with `extra` placement arguments
@@ -348,9 +401,13 @@ fn ctrl_c_ends_the_run_with_a_report_and_no_leftovers() {
     require_loop_binaries();
     let dir = tempfile::tempdir().unwrap();
     let id = run_id("int");
+    // The fault tests' bounds, which no host's stalls break: what is tested is the stop.
+    let scenario = system_tests::fault_scenario();
     let mut child = launch_command(&[
         "run",
         "--no-plots",
+        "--scenario",
+        &scenario,
         "--run-id",
         &id,
         "--out",
@@ -374,8 +431,10 @@ fn ctrl_c_ends_the_run_with_a_report_and_no_leftovers() {
         );
         std::thread::sleep(Duration::from_millis(20));
     };
-    assert!(status.code().is_some_and(|c| c <= 1), "{status}");
+    // Stopped on request: what ran is judged, the ticks that never ran are unchecked (4).
     let r = report(dir.path());
+    assert_eq!(status.code(), Some(4), "{status}: status {}", r["status"]);
+    assert_eq!(r["status"], "incomplete", "{}", r["run"]);
     let ticks = r["ticks_recorded"].as_u64().unwrap();
     assert!(ticks > 0 && ticks < 60_000, "recorded {ticks}");
     assert_eq!(samples_lost(&r), 0, "{}", r["samples"]);

@@ -108,13 +108,17 @@ fn scenarios_lists_the_builtins() {
         "paper-mismatch-lyapunov-q18",
         "paper-mismatch-lyapunov-p2x2",
         "step-disturbance-none",
+        "panda-tracking",
+        "panda-point-to-point",
     ] {
         assert!(
             s.lines().any(|l| l.split_whitespace().next() == Some(name)),
             "{name} missing from\n{s}"
         );
     }
-    assert_eq!(s.lines().count(), 12, "{s}");
+    assert_eq!(s.lines().count(), 14, "{s}");
+    let panda = s.lines().filter(|l| l.contains("7-joint Panda"));
+    assert_eq!(panda.count(), 2, "{s}");
 }
 
 /// The two readings of (35) that work (issue 11) and their baseline run as a user runs them:

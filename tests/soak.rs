@@ -1,9 +1,11 @@
 //! `launch soak`: a short soak's interval logs parse back, the report's figures come from
-//! them, and a soak killed midway leaves readable logs.
+//! them, a healthy 30 s soak passes every verdict, and a soak killed midway leaves readable
+//! logs.
 
+use std::path::Path;
 use std::time::{Duration, Instant};
 
-use system_tests::{launch_command, require_loop_binaries, run_id};
+use system_tests::{assert_exit, launch_command, require_loop_binaries, run_id};
 
 #[test]
 fn a_short_soak_logs_every_interval_and_reports_verdicts() {
@@ -23,7 +25,12 @@ fn a_short_soak_logs_every_interval_and_reports_verdicts() {
     .output()
     .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.code().is_some_and(|c| c <= 1), "{out:?}");
+    // 3 intervals: 1 warm-up, the last one's samples the shutdown's: too short to tell the
+    // growths (inconclusive, 4), or a verdict of the host's timing failed (1).
+    assert!(
+        out.status.code().is_some_and(|c| [0, 1, 4].contains(&c)),
+        "{out:?}"
+    );
     let hlog = nmpc_soak::hlog::read_hlog(&dir.path().join("latency.hlog")).unwrap();
     assert_eq!(hlog.intervals.len(), 3, "three 2 s intervals in 6 s");
     let counts: u64 = hlog
@@ -136,5 +143,169 @@ fn a_killed_soak_leaves_readable_logs() {
     }
     // The launcher could not clean up after itself: do it here.
     let _ = nmpc_msgs::remove_run_resources(&run);
+    assert!(system_tests::leftovers(&id).is_empty());
+}
+
+/// The fault tests' scenario: bounds no host stall breaks, a fault not recovered does.
+fn fault_tests_scenario() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/fault-tests.toml")
+}
+
+/// `launch soak ARGS` in intervals of 5 s on [`fault_tests_scenario`] with no drift target and
+/// no flight recorder, into `dir`: asserts exit 0 (`what`) and returns `soak_report.json`.
+fn healthy_soak(args: &[&str], id: &str, dir: &Path, what: &str) -> serde_json::Value {
+    require_loop_binaries();
+    let scenario = fault_tests_scenario();
+    let out = launch_command(&["soak"])
+        .args(args)
+        .args(["--interval", "5s", "--scenario", scenario.to_str().unwrap()])
+        .args(["--p99-drift-max-pct", "inf", "--flight-recorder-s", "0"])
+        .args(["--run-id", id, "--out", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_exit(&out, 0, what);
+    serde_json::from_str(&std::fs::read_to_string(dir.join("soak_report.json")).unwrap()).unwrap()
+}
+
+/// The issue's command on a healthy loop, `launch soak --duration 30s --interval 5s`, made so
+/// that no host can break it: the fault tests' scenario (bounds no host stall breaks) and no
+/// target on the p99 drift (`inf`: a host's timing is not a leak), so that what is judged is
+/// memory and fd growth, which a healthy loop does not have on any host. The last interval's
+/// samples, taken once the loop had ended (the monitor writing its outputs: one fd more), are
+/// kept in the table but not judged. 30 s of loop plus the start and the report.
+#[test]
+fn a_healthy_30_s_soak_exits_0_on_every_verdict() {
+    require_loop_binaries();
+    let dir = tempfile::tempdir().unwrap();
+    let id = run_id("soak30");
+    let report = healthy_soak(
+        &["--duration", "30s"],
+        &id,
+        dir.path(),
+        "a healthy 30 s soak",
+    );
+    let v = &report["verdicts"];
+    assert_eq!(v["outcome"], "pass", "{v:#}");
+    let verdicts = v["verdicts"].as_array().unwrap();
+    for kind in ["rss_growth[", "fd_growth["] {
+        let growths: Vec<&serde_json::Value> = verdicts
+            .iter()
+            .filter(|x| x["name"].as_str().unwrap().starts_with(kind))
+            .collect();
+        assert_eq!(growths.len(), 4, "one {kind}] per process: {v:#}");
+        assert!(growths
+            .iter()
+            .any(|x| x["name"].as_str().unwrap().contains("monitor")));
+        for x in growths {
+            assert_eq!(x["outcome"], "pass", "{x:#}");
+            // Judged on the 3 in-loop samples after the 2 warm-up intervals.
+            let why = x["explanation"].as_str().unwrap();
+            assert!(why.contains("3 samples") && why.contains("pass:"), "{why}");
+        }
+    }
+    let rows = report["intervals"].as_array().unwrap();
+    assert_eq!(rows.len(), 6);
+    let marked: Vec<bool> = rows
+        .iter()
+        .map(|r| r["sampled_after_loop"].as_bool().unwrap())
+        .collect();
+    assert_eq!(marked, [false, false, false, false, false, true]);
+    let procs = std::fs::read_to_string(dir.path().join("procstat.jsonl")).unwrap();
+    let last: serde_json::Value = serde_json::from_str(procs.lines().last().unwrap()).unwrap();
+    assert_eq!(
+        (&last["index"], &last["in_loop"]),
+        (&5.into(), &false.into())
+    );
+    assert!(system_tests::leftovers(&id).is_empty());
+}
+
+/// Issue 28's chaos soak, in CI's 60 s: `launch soak --chaos 2` orders every fault kind of
+/// the plans at the seed's times (each after the previous one's window), each is analysed
+/// over its own window, and on a healthy loop every one recovers: exit 0 with
+/// `chaos_recovery` pass. On the fault tests' scenario (bounds no host stall breaks) and no
+/// drift target, as the healthy soak above, so that what is judged is the recoveries and the
+/// leaks, which no host causes. The schedule is the seed's (the same file twice) and runs in
+/// simulation too. Seed 2 because its 60 s schedule holds all five kinds and a kill of each
+/// process that is respawned (the monitor's too: its successor must keep the intervals and
+/// the fault entries before it).
+#[test]
+fn a_60_s_chaos_soak_recovers_from_every_fault_and_exits_0() {
+    require_loop_binaries();
+    let dir = tempfile::tempdir().unwrap();
+    let id = run_id("chaos");
+    let scenario = fault_tests_scenario();
+    let report = healthy_soak(
+        &["--chaos", "2", "--duration", "60s"],
+        &id,
+        dir.path(),
+        "a 60 s chaos soak",
+    );
+    let chaos = &report["chaos"];
+    assert_eq!(chaos["seed"], 2);
+    let faults = chaos["faults"].as_array().unwrap();
+    let kinds: std::collections::BTreeSet<&str> =
+        faults.iter().map(|f| f["kind"].as_str().unwrap()).collect();
+    assert!(faults.len() >= 8, "{chaos:#}");
+    assert_eq!(kinds.len(), 5, "{kinds:?}");
+    for f in faults {
+        assert_eq!(f["analysed"], true, "{f:#}");
+        assert_eq!(f["recovered"], true, "{f:#}");
+    }
+    for target in ["observer", "controller", "monitor"] {
+        assert!(
+            faults
+                .iter()
+                .any(|f| f["kind"] == "kill" && f["target"] == target),
+            "no {target} kill: {chaos:#}"
+        );
+    }
+    let v = report["verdicts"]["verdicts"].as_array().unwrap();
+    let recovery = v.iter().find(|x| x["name"] == "chaos_recovery").unwrap();
+    assert_eq!(recovery["outcome"], "pass", "{recovery:#}");
+    // Every interval was written, whatever was killed (the monitor's kill included).
+    let lines = std::fs::read_to_string(dir.path().join("intervals.jsonl")).unwrap();
+    let index: Vec<u64> = lines
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["index"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect();
+    assert_eq!(index, (0..12).collect::<Vec<u64>>());
+    // The plan file is the seed's schedule, and simulation runs it to the same faults.
+    let plan = dir.path().join("chaos-plan.toml");
+    let text = std::fs::read_to_string(&plan).unwrap();
+    assert_eq!(text.matches("[[fault]]").count(), faults.len(), "{text}");
+    let sim = tempfile::tempdir().unwrap();
+    let out = launch_command(&[
+        "simulate",
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--faults",
+        plan.to_str().unwrap(),
+        "--duration",
+        "60",
+        "--no-plots",
+        "--out",
+        sim.path().to_str().unwrap(),
+    ])
+    .output()
+    .unwrap();
+    // It runs the whole schedule and judges every fault (exit 0 passed, 1 a verdict failed;
+    // seed 2's plan diverges in simulation at 22 s, which the realtime soak does not: a
+    // difference of the simulated faults' model, reported, not hidden).
+    assert!(
+        out.status.code().is_some_and(|c| c <= 1),
+        "launch simulate --faults chaos-plan.toml: {out:?}"
+    );
+    let sim_report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(sim.path().join("report.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        sim_report["faults"]["faults"].as_array().map(Vec::len),
+        Some(faults.len()),
+        "{sim_report:#}"
+    );
     assert!(system_tests::leftovers(&id).is_empty());
 }

@@ -82,6 +82,7 @@ pub struct BenchRow {
 
 /// Runs the command.
 pub fn run(args: &BenchArgs) -> ExitCode {
+    crate::run::install_signal_handlers();
     match bench(args) {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
@@ -153,7 +154,8 @@ pub fn run_design(
     kind: &'static str,
     quiet: bool,
 ) -> Result<DesignRun> {
-    nmpc_node::outputs::create_dir(dir)?;
+    let holder = crate::output::holder(kind, "a design of the matrix");
+    let _claimed = crate::output::RunDir::claim(dir, nmpc_fs::Share::Private, &holder)?;
     let spec = LaunchSpec {
         scenario: scenario.to_string(),
         duration: Some(secs),
@@ -169,6 +171,7 @@ pub fn run_design(
         faults_file: None,
         kind,
         quiet_stdout: quiet,
+        chaos: Vec::new(),
     };
     let mut cpu_s: BTreeMap<String, f64> = BTreeMap::new();
     let mut last_sample = std::time::Instant::now();
@@ -276,18 +279,24 @@ fn bench(args: &BenchArgs) -> Result<u8> {
             args.rounds
         );
     }
-    let scenario = nmpc_core::Scenario::load(&args.scenario)
-        .and_then(|s| s.with_duration(secs))
+    let scenario = nmpc_urdf::loop_scenario::load(&args.scenario)
+        .and_then(|s| Ok(s.with_duration(secs)?))
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     // The scenario's own fault plan, if it has one (each child reads it from the scenario).
     let faults = scenario
         .own_fault_plan()
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let dir = args
-        .out
-        .clone()
-        .unwrap_or_else(|| Path::new("runs").join("bench"));
-    nmpc_node::outputs::create_dir(&dir)?;
+    let id = RunId::unique("b").context("making a run id")?;
+    let holder = crate::output::holder("bench", id.as_str());
+    let base = Path::new("runs").join("bench");
+    let claimed = crate::output::claim_out(
+        args.out.as_deref(),
+        &base,
+        id.as_str(),
+        nmpc_fs::Share::Private,
+        &holder,
+    )?;
+    let dir = claimed.path().to_path_buf();
     let configs: Vec<_> = designs(available_cpus())
         .into_iter()
         .filter(|c| args.only.is_empty() || args.only.iter().any(|o| c.name.contains(o.as_str())))
@@ -326,6 +335,14 @@ fn bench(args: &BenchArgs) -> Result<u8> {
                 false,
             )?;
             done.push((r, cdir));
+            if let Some(sig) = crate::run::stop_signal() {
+                eprintln!(
+                    "stopped by {} in round {}: the bench is incomplete; nothing is written or saved",
+                    crate::faults::signal_name(sig),
+                    round + 1
+                );
+                return Ok(nmpc_node::EXIT_UNCHECKED);
+            }
         }
         if let Some(prog) = &cyclictest {
             if let Some(f) = cyclictest_floor(prog, per_round) {
@@ -557,7 +574,7 @@ fn write_outputs(
             }
         }
     }
-    std::fs::write(dir.join("bench.md"), &md)
+    nmpc_fs::write_file(&dir.join("bench.md"), md.as_bytes())
         .with_context(|| format!("writing {}/bench.md", dir.display()))?;
     let json = serde_json::json!({
         "host": host,
@@ -567,8 +584,11 @@ fn write_outputs(
         "cyclictest": floor,
         "best": best(rows).map(|b| &b.name),
     });
-    std::fs::write(dir.join("bench.json"), serde_json::to_string_pretty(&json)?)
-        .with_context(|| format!("writing {}/bench.json", dir.display()))?;
+    nmpc_fs::write_file(
+        &dir.join("bench.json"),
+        serde_json::to_string_pretty(&json)?.as_bytes(),
+    )
+    .with_context(|| format!("writing {}/bench.json", dir.display()))?;
     let pct = [
         ("p50", 50.0),
         ("p90", 90.0),

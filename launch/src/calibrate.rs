@@ -84,7 +84,13 @@ fn run_calibration(save_to: &Path) -> Result<(RtPlan, Source)> {
     let faults = nmpc_core::Scenario::load(scenario)
         .and_then(|s| s.own_fault_plan())
         .map_err(|e| anyhow::anyhow!("calibrating: {e}"))?;
-    let tmp = std::env::temp_dir().join(format!("nmpc-calibration-{}", std::process::id()));
+    // A directory of a random name, 0700 (tempfile): a predictable name in the shared /tmp
+    // could be another user's.
+    let tmp_dir = tempfile::Builder::new()
+        .prefix("nmpc-calibration-")
+        .tempdir()
+        .context("calibrating: creating a scratch directory")?;
+    let tmp = tmp_dir.path().to_path_buf();
     let mut figures = Vec::new();
     let mut runs = Vec::new();
     for d in &cands {
@@ -114,7 +120,13 @@ fn run_calibration(save_to: &Path) -> Result<(RtPlan, Source)> {
         figures.push(c);
         runs.push(r);
     }
-    let _ = std::fs::remove_dir_all(&tmp);
+    drop(tmp_dir);
+    if let Some(sig) = crate::run::stop_signal() {
+        anyhow::bail!(
+            "calibrating: stopped by {}: nothing measured, nothing saved",
+            crate::faults::signal_name(sig)
+        );
+    }
     let best = pick(&figures).context("calibrating: no candidate ran")?;
     let i = figures
         .iter()

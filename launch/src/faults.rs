@@ -222,7 +222,7 @@ pub fn write_plan(dir: &Path, text: Option<&str>) -> std::io::Result<Option<Path
     let path = dir.join(PLAN_FILE);
     match text {
         Some(t) => {
-            std::fs::write(&path, t)?;
+            nmpc_fs::write_file(&path, t.as_bytes())?;
             Ok(Some(path))
         }
         None => match std::fs::remove_file(&path) {
@@ -367,11 +367,14 @@ pub enum Decision {
 }
 
 /// The restart decision for `process`, which exited (`clean`: with status 0) after
-/// `restarts_done` restarts, while the run was still going (`run_ended` false) or not.
+/// `restarts_done` restarts over the run, `streak` of them in a row without running
+/// `backoff_reset_s` in between (the backoff's doubling counts these), while the run was
+/// still going (`run_ended` false) or not.
 pub fn decide(
     process: Process,
     cfg: &RestartConfig,
     restarts_done: u32,
+    streak: u32,
     run_ended: bool,
     clean: bool,
 ) -> Decision {
@@ -399,10 +402,9 @@ pub fn decide(
             cfg.max_restarts
         ));
     }
-    let attempt = restarts_done + 1;
     Decision::Restart {
-        attempt,
-        delay_ns: backoff_ns(cfg, attempt),
+        attempt: restarts_done + 1,
+        delay_ns: backoff_ns(cfg, streak.min(restarts_done) + 1),
     }
 }
 
@@ -484,6 +486,9 @@ pub fn describe(e: &SupervisorEvent) -> String {
         SupervisorEventKind::Restarted { attempt, pid } => {
             format!("{p}: restarted (attempt {attempt}), pid {pid}")
         }
+        SupervisorEventKind::StopRequested { signal } => {
+            format!("{signal} to the launcher: the {p} is told to end the run after this tick")
+        }
         SupervisorEventKind::NotRestarted { reason } => format!("{p}: not restarted: {reason}"),
     };
     format!("supervisor: {at}{what}")
@@ -502,7 +507,7 @@ impl SupervisorLog {
     /// Creates (truncates) the log in `dir`.
     pub fn create(dir: &Path) -> std::io::Result<Self> {
         let path = dir.join(SUPERVISOR_LOG);
-        let file = File::create(&path)?;
+        let file = nmpc_fs::create_file(&path)?;
         Ok(Self {
             path,
             file: Some(file),
@@ -738,6 +743,7 @@ mod tests {
             policy: RestartPolicyKind::OnCrash,
             backoff_ms: 10,
             max_restarts: 3,
+            backoff_reset_s: None,
         };
         assert_eq!(backoff_ns(&cfg, 1), 10_000_000);
         assert_eq!(backoff_ns(&cfg, 2), 20_000_000);
@@ -757,18 +763,19 @@ mod tests {
             policy: RestartPolicyKind::OnCrash,
             backoff_ms: 10,
             max_restarts: 2,
+            backoff_reset_s: None,
         };
         let never = RestartConfig::default();
         let c = Process::Controller;
         assert_eq!(
-            decide(c, &on, 0, false, false),
+            decide(c, &on, 0, 0, false, false),
             Decision::Restart {
                 attempt: 1,
                 delay_ns: 10_000_000
             }
         );
         assert_eq!(
-            decide(c, &on, 1, false, false),
+            decide(c, &on, 1, 1, false, false),
             Decision::Restart {
                 attempt: 2,
                 delay_ns: 20_000_000
@@ -778,11 +785,19 @@ mod tests {
             Decision::NotRestarted(r) => r,
             other => panic!("{other:?}"),
         };
-        assert!(reason(decide(c, &on, 2, false, false)).contains("no restarts left"));
-        assert!(reason(decide(c, &never, 0, false, false)).contains("\"never\""));
-        assert!(reason(decide(c, &on, 0, true, false)).contains("run has ended"));
-        assert!(reason(decide(c, &on, 0, false, true)).contains("status 0"));
-        assert!(reason(decide(Process::Plant, &on, 0, false, false)).contains("never restarted"));
+        assert!(reason(decide(c, &on, 2, 2, false, false)).contains("no restarts left"));
+        assert!(reason(decide(c, &never, 0, 0, false, false)).contains("\"never\""));
+        assert!(reason(decide(c, &on, 0, 0, true, false)).contains("run has ended"));
+        assert!(reason(decide(c, &on, 0, 0, false, true)).contains("status 0"));
+        assert!(reason(decide(Process::Plant, &on, 0, 0, false, false)).contains("never restarted"));
+        // A process that ran long enough since its last respawn starts its backoff over.
+        assert_eq!(
+            decide(c, &on, 1, 0, false, false),
+            Decision::Restart {
+                attempt: 2,
+                delay_ns: 10_000_000
+            }
+        );
     }
 
     #[test]

@@ -10,6 +10,7 @@
 //! it starts), schedules a kill or a stop like a planned one, logs it (`Ordered`, by hand) and
 //! answers with its index and start tick.
 
+use std::os::unix::fs::MetadataExt;
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -19,10 +20,10 @@ use nmpc_core::faults::{
 };
 use nmpc_core::ScenarioError;
 use nmpc_msgs::faultorder::{kind_code, kind_of};
-use nmpc_msgs::{InjectClient, InjectRequest, InjectStatus};
+use nmpc_msgs::{InjectClient, InjectRequest, InjectStatus, RunId};
 use serde::Serialize;
 
-use crate::runs::{Found, LookupError};
+use crate::runs::Found;
 
 /// How far in the future a hand fault starts: 50 ms, so that every process has its order
 /// (they look every 100 ticks, 10 ms) before its first tick.
@@ -90,6 +91,19 @@ impl InjectSpec {
             extra_us: self.extra_us,
             mode: self.mode,
             value: self.value,
+        }
+    }
+
+    /// The fault of a plan's entry, without its start.
+    pub fn of_config(f: &FaultConfig) -> Self {
+        Self {
+            kind: f.kind,
+            target: f.target,
+            ticks: f.ticks,
+            duration_s: f.duration_s,
+            extra_us: f.extra_us,
+            mode: f.mode,
+            value: f.value,
         }
     }
 
@@ -223,6 +237,10 @@ pub enum InjectError {
     /// The run is not found or not live on this machine.
     #[error("{0}")]
     NotLive(String),
+    /// The run is another user's: its files are private to that user, this one cannot open
+    /// them (permission).
+    #[error("{0}")]
+    NotPermitted(String),
     /// The request could not be made (shared memory, the service).
     #[error("asking the run's launcher: {0}")]
     Ipc(#[from] nmpc_msgs::IpcError),
@@ -267,9 +285,10 @@ impl InjectError {
     /// request itself failed.
     pub fn exit_code(&self) -> u8 {
         match self {
-            InjectError::Invalid { .. } | InjectError::Refused(_) | InjectError::NotLive(_) => {
-                nmpc_node::EXIT_USAGE
-            }
+            InjectError::Invalid { .. }
+            | InjectError::Refused(_)
+            | InjectError::NotLive(_)
+            | InjectError::NotPermitted(_) => nmpc_node::EXIT_USAGE,
             InjectError::Ipc(_) | InjectError::NoAnswer => nmpc_node::EXIT_IO,
         }
     }
@@ -280,6 +299,9 @@ impl InjectError {
 pub fn request(found: &Found, spec: &InjectSpec) -> Result<Ack, InjectError> {
     spec.validate()?;
     let run = &found.run;
+    if let Some(e) = another_users(run) {
+        return Err(e);
+    }
     if found.card.is_none() || nmpc_msgs::launcher_lock_held(run)? != Some(true) {
         return Err(InjectError::NotLive(format!(
             "run {run} is not live on this machine (no launcher holds its lock)"
@@ -321,6 +343,28 @@ pub fn request(found: &Found, spec: &InjectSpec) -> Result<Ack, InjectError> {
     }
 }
 
+/// When `run`'s launcher lock or card is another user's: the error that says this user
+/// cannot open the run (its files are 0600, its owner's), rather than that it is not live
+/// (this user cannot tell: the lock cannot be opened to see whether it is held).
+fn another_users(run: &RunId) -> Option<InjectError> {
+    let me = nmpc_fs::euid();
+    [
+        nmpc_msgs::trust::launcher_lock_path(run),
+        crate::runs::card_path(run),
+    ]
+    .into_iter()
+    .find_map(|path| {
+        let uid = std::fs::symlink_metadata(&path).ok()?.uid();
+        (uid != me).then(|| {
+            InjectError::NotPermitted(format!(
+                "run {run} belongs to {}: this user cannot open it (permission denied on {}; a run's files are private to the user who started it: inject as that user)",
+                nmpc_fs::describe_uid(uid),
+                path.display()
+            ))
+        })
+    })
+}
+
 /// `launch inject`'s arguments.
 #[derive(clap::Args, Debug)]
 #[command(after_help = "\
@@ -335,8 +379,10 @@ through the same paths as a planned one and appears in the report's `faults` wit
 \"source\": \"hand\". A hand kill of a process with no restart policy respawns it
 (on-crash, 10 ms backoff, 3 restarts).
 
-Exit codes: 0 ordered; 2 bad input, no such live run, or refused by the launcher (not
-started, lockstep, target not running, overlaps another fault, 32 hand faults already);
+Exit codes: 0 ordered; 2 bad input (also a run directory whose config/iceoryx2.toml is no
+run's), no such live run, a run of another user (its files cannot be opened), or refused by
+the launcher (not started, lockstep, target not running, overlaps another fault, 32 hand
+faults already);
 3 the launcher could not be asked or did not answer.")]
 pub struct InjectArgs {
     /// `[RUN] KIND TARGET`: RUN a run id or output directory (optional when one run is
@@ -435,11 +481,10 @@ pub fn run(args: &InjectArgs) -> ExitCode {
     };
     let found = match crate::runs::resolve(run.as_deref()) {
         Ok(f) => f,
-        Err(e @ (LookupError::List(_) | LookupError::BadConfig { .. })) => {
+        Err(e) => {
             eprintln!("error: launch inject: {e}");
-            return ExitCode::from(nmpc_node::EXIT_IO);
+            return ExitCode::from(e.exit_code());
         }
-        Err(e) => return fail(InjectError::NotLive(e.to_string())),
     };
     match request(&found, &spec) {
         Ok(ack) => {

@@ -6,8 +6,10 @@
 //!   optionally with a fault plan (`--faults NAME|FILE`).
 //! - `launch faults`: the shipped fault plans.
 //! - `launch replay DIR`: re-executes a recorded run through the tasks, compares bit for bit.
+//! - `launch export RUN --mcap|--trace`: the record as MCAP (Foxglove) or a Perfetto timeline.
 //! - `launch clean`: removes what dead runs left in shared memory.
 //! - `launch inject`: a fault ordered by hand into a live run.
+//! - `launch model FILE`: an arm's kinematic tree from its URDF, and its dynamics at states.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -16,9 +18,13 @@ use clap::{Parser, Subcommand};
 
 mod bench;
 mod calibrate;
+mod chaos;
 mod clean;
+mod export;
 mod faults;
+mod hygiene;
 mod inject;
+mod model;
 mod output;
 mod placement;
 mod replay;
@@ -26,6 +32,7 @@ mod run;
 mod runs;
 mod simulate;
 mod soak;
+mod stalls;
 mod supervise;
 mod top;
 mod tui;
@@ -63,12 +70,20 @@ enum Command {
     /// every output with the record bit for bit; `--scenario` asks what a changed scenario
     /// would have done under the recorded timing.
     Replay(replay::ReplayArgs),
+    /// Export a run's record after the run: `--mcap` as MCAP for Foxglove (a channel per
+    /// topic, JSON schemas with units), `--trace` as a Chrome trace-event timeline (Perfetto,
+    /// chrome://tracing) of each tick's stages around the worst burst of misses.
+    Export(export::ExportArgs),
     /// A live view of a running run (from any directory; `--once` prints one status): progress,
     /// latency percentiles and history, misses, errors against their bounds, faults, processes.
     Top(top::TopArgs),
     /// Order a fault by hand into a live run (`[RUN] kill|stop|delay|drop|corrupt TARGET`):
     /// through the same paths as a planned one, in the report's `faults` as `"source": "hand"`.
     Inject(inject::InjectArgs),
+    /// An arm's kinematic tree from its URDF (joints in order, type, axis, limits, parent,
+    /// masses), `--json` as JSON; `--eval STATES.csv --json` its dynamics at each state (M,
+    /// RNEA, gravity, Coriolis, forward dynamics).
+    Model(model::ModelArgs),
     /// Remove what dead runs left in /dev/shm and /tmp/iceoryx2 (every run, soak and bench
     /// does it at its start too); `--dry-run` only lists.
     Clean(clean::CleanArgs),
@@ -83,9 +98,16 @@ pub struct ScenarioArgs {
     /// Override the scenario's duration, s.
     #[arg(long)]
     pub duration: Option<f64>,
-    /// Output directory (default: `runs/<scenario>/<mode>`).
+    /// Output directory (default: `runs/<scenario>/<mode>/<run id>/`, with
+    /// `runs/<scenario>/<mode>/latest` pointing at it). It must be this user's and writable
+    /// by nobody else, reached through directories only this user or root can change; one
+    /// run at a time writes into it.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Let the members of GROUP read the run's outputs (directories 02750, files 0640);
+    /// without it they are this user's alone (0700, 0600).
+    #[arg(long, value_name = "GROUP")]
+    pub share_with: Option<String>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -101,7 +123,24 @@ struct SimulateArgs {
     faults: Option<String>,
 }
 
+/// Whether stdout was closed when the process started; set before `main` (see
+/// [`nmpc_node::outputs::note_stdout_closed_at_start`]).
+static STDOUT_CLOSED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+extern "C" fn check_stdout_before_the_runtime() {
+    if nmpc_node::outputs::stdout_closed_now() {
+        STDOUT_CLOSED.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+}
+
+#[used]
+#[unsafe(link_section = ".init_array")]
+static CHECK_STDOUT: extern "C" fn() = check_stdout_before_the_runtime;
+
 fn main() -> ExitCode {
+    if STDOUT_CLOSED.load(std::sync::atomic::Ordering::Relaxed) {
+        nmpc_node::outputs::note_stdout_closed_at_start();
+    }
     nmpc_node::init_logging();
     let cli = Cli::parse();
     let command = cli
@@ -114,6 +153,7 @@ fn main() -> ExitCode {
         Command::Scenarios => {
             let width = nmpc_core::scenario::BUILTIN
                 .iter()
+                .chain(nmpc_urdf::scenarios::BUILTIN.iter())
                 .map(|(n, _)| n.len())
                 .max()
                 .unwrap_or(0);
@@ -127,6 +167,9 @@ fn main() -> ExitCode {
                     ""
                 };
                 nmpc_node::outln!("{name:<width$} {desc}{mark}");
+            }
+            for (name, desc) in nmpc_urdf::scenarios::BUILTIN {
+                nmpc_node::outln!("{name:<width$} {desc}");
             }
             ExitCode::SUCCESS
         }
@@ -159,13 +202,15 @@ fn main() -> ExitCode {
         Command::Soak(args) => soak::run(&args, calibrate::choose),
         Command::Bench(args) => bench::run(&args),
         Command::Replay(args) => replay::run(&args),
+        Command::Export(args) => export::run(&args),
         Command::Clean(args) => clean::run(&args),
         Command::Top(args) => top::run(&args),
         Command::Inject(args) => inject::run(&args),
+        Command::Model(args) => model::run(&args),
     };
     if nmpc_node::outputs::stdout_failed() {
         // A closed pipe is fine (`launch faults | head`); a full disk or /dev/full is not.
-        eprintln!("error: writing to stdout failed (a full disk or device?): the printed summary is incomplete");
+        eprintln!("error: writing to stdout failed (closed, a full disk or device?): the printed summary is incomplete");
         return ExitCode::from(nmpc_node::EXIT_IO);
     }
     code

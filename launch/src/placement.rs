@@ -121,10 +121,11 @@ impl RtPlan {
         }
     }
 
-    /// Reads a placement file.
+    /// Reads a placement file (a regular file: a FIFO or a device is refused unread).
     pub fn from_file(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("{}: cannot read", path.display()))?;
+        let bytes = nmpc_fs::read_regular(path, nmpc_core::input::MAX_INPUT_FILE_BYTES)?;
+        let text = String::from_utf8(bytes)
+            .map_err(|_| anyhow::anyhow!("{}: not UTF-8 text", path.display()))?;
         let plan: Self = toml::from_str(&text)
             .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.to_string().trim_end()))?;
         plan.validate(path)?;
@@ -267,6 +268,19 @@ impl RtPlan {
             }
         }
         Ok(())
+    }
+
+    /// The loop's CPUs: those its three stages are pinned to, every CPU when one is not
+    /// pinned.
+    pub fn loop_cpus(&self) -> Vec<u32> {
+        let pinned: Option<Vec<u32>> = [&self.plant, &self.observer, &self.controller]
+            .iter()
+            .map(|p| p.cpu.map(|c| c as u32))
+            .collect();
+        let mut cpus = pinned.unwrap_or_else(|| (0..available_cpus() as u32).collect::<Vec<_>>());
+        cpus.sort_unstable();
+        cpus.dedup();
+        cpus
     }
 
     /// The processes' settings by role.
@@ -549,7 +563,10 @@ pub struct SavedPlacement {
 
 /// Where `launch bench` saves its choice and `launch run` looks for it:
 /// `$NMPC_STATE_DIR/placement.toml`, else `$XDG_STATE_HOME/nmpc-arm/placement.toml`, else
-/// `~/.local/state/nmpc-arm/placement.toml`.
+/// `<home>/.local/state/nmpc-arm/placement.toml` with the home directory of the user
+/// database (not `$HOME`, which whoever starts the launcher sets). Wherever it is, it is read
+/// only when it is this user's file in this user's directory ([`SavedPlacement::read`]): the
+/// placement sets SCHED_FIFO priorities and CPUs, which nobody else may choose.
 pub fn saved_placement_path() -> Option<PathBuf> {
     let env = |k: &str| {
         std::env::var_os(k)
@@ -559,16 +576,28 @@ pub fn saved_placement_path() -> Option<PathBuf> {
     if let Some(d) = env("NMPC_STATE_DIR") {
         return Some(d.join("placement.toml"));
     }
-    let base = env("XDG_STATE_HOME").or_else(|| env("HOME").map(|h| h.join(".local/state")))?;
+    let base = env("XDG_STATE_HOME")
+        .or_else(|| nmpc_fs::home_of(nmpc_fs::euid()).map(|h| h.join(".local/state")))?;
     Some(base.join("nmpc-arm").join("placement.toml"))
 }
 
+/// The directory and file name of a saved placement's path.
+fn split_state_path(path: &Path) -> Result<(&Path, &str)> {
+    let dir = path.parent().context("a placement path has a directory")?;
+    let name = path
+        .file_name()
+        .and_then(|n| n.to_str())
+        .context("a placement path has a file name")?;
+    Ok((dir, name))
+}
+
 impl SavedPlacement {
-    /// Writes it to `path` (creating the directory), with a comment saying what it is.
+    /// Writes it to `path` (creating the directory, 0700, once it is known to be this
+    /// user's alone), with a comment saying what it is.
     pub fn write(&self, path: &Path) -> Result<()> {
-        if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        }
+        let (dir, name) = split_state_path(path)?;
+        let dir = nmpc_fs::OutDir::create(dir, nmpc_fs::Share::Private)
+            .with_context(|| format!("saving the placement to {}", path.display()))?;
         let text = format!(
             "# The placement `launch run` uses on this host: {}. Rerun\n# `launch bench` to measure every design again; delete this file to calibrate again at the\n# next realtime run (or `--no-calibrate`: the built-in default).\n{}",
             match self.measured.by {
@@ -579,16 +608,23 @@ impl SavedPlacement {
         );
         // Written beside and renamed over: a run starting meanwhile reads the old file or the
         // new one, never half of one.
-        let tmp = path.with_extension(format!("toml.{}.tmp", std::process::id()));
-        std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-        std::fs::rename(&tmp, path)
-            .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+        dir.write_atomically(name, |w| std::io::Write::write_all(w, text.as_bytes()))
+            .with_context(|| format!("writing {}", path.display()))
     }
 
-    /// Reads and validates `path`.
+    /// Reads and validates `path`, only when it is this user's file in this user's directory
+    /// (checked from `/`, see `nmpc_fs::walk`), not writable by anyone else.
     pub fn read(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("{}: cannot read", path.display()))?;
+        let (dir, name) = split_state_path(path)?;
+        let bytes = nmpc_fs::OutDir::open(dir)
+            .map_err(anyhow::Error::from)
+            .and_then(|d| {
+                d.read_own_file(name, nmpc_core::input::MAX_INPUT_FILE_BYTES)
+                    .map_err(anyhow::Error::from)
+            })
+            .with_context(|| format!("{}: not read", path.display()))?;
+        let text = String::from_utf8(bytes)
+            .map_err(|_| anyhow::anyhow!("{}: not UTF-8 text", path.display()))?;
         let saved: Self = toml::from_str(&text)
             .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.to_string().trim_end()))?;
         saved.plan.validate(path)?;
@@ -716,7 +752,8 @@ pub fn write_used(dir: &Path, plan: &RtPlan, source: &Source) -> Result<()> {
         "# The placement this run used: {source}\n{}",
         toml::to_string(plan).context("writing the placement as TOML")?
     );
-    std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
+    nmpc_fs::write_file(&path, text.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 #[cfg(test)]

@@ -43,6 +43,14 @@ pub struct ReplayArgs {
 /// differs or could not replay the whole record, 2 for a record or scenario that does not
 /// load (corrupted, another ABI version, missing), 3 when an output could not be written.
 pub fn run(args: &ReplayArgs) -> ExitCode {
+    let arm = args
+        .scenario
+        .as_deref()
+        .map(|name| crate::output::two_link_only(name, "replay --scenario"));
+    if let Some(Err(e)) = arm {
+        eprintln!("error: {e}");
+        return ExitCode::from(EXIT_USAGE);
+    }
     let rec = match replay::open(&args.dir) {
         Ok(r) => r,
         Err(e) => {
@@ -52,15 +60,13 @@ pub fn run(args: &ReplayArgs) -> ExitCode {
     };
     let scenario = match &args.scenario {
         None => rec.scenario.clone(),
-        Some(name) => {
-            match Scenario::load(name).and_then(|s| s.with_duration(rec.scenario.duration_s())) {
-                Ok(s) => s,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return ExitCode::from(EXIT_USAGE);
-                }
+        Some(name) => match what_if_scenario(name, &rec) {
+            Ok(s) => s,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                return ExitCode::from(EXIT_USAGE);
             }
-        }
+        },
     };
     let mb = std::fs::metadata(&rec.path).map_or(0, |m| m.len()) / 1_000_000;
     tracing::info!(
@@ -95,6 +101,22 @@ pub fn run(args: &ReplayArgs) -> ExitCode {
             ExitCode::from(EXIT_IO)
         }
     }
+}
+
+/// The what-if's scenario `name`, over the record's duration. Refused when its period is not
+/// the record's: a what-if replays the record's timing tick for tick (each tick's fate, its
+/// wake-up and its latencies), which means nothing at another period.
+fn what_if_scenario(name: &str, rec: &Recorded) -> Result<Scenario> {
+    let s = Scenario::load(name)?;
+    let (theirs, ours) = (s.h * 1e6, rec.scenario.h * 1e6);
+    if (theirs - ours).abs() > ours * 1e-9 {
+        anyhow::bail!(
+            "{}: period_us = {theirs} us, but the record {} was made at period_us = {ours} us: a what-if replays the record's timing tick for tick, so its scenario must have the record's period",
+            s.source,
+            rec.path.display()
+        );
+    }
+    Ok(s.with_duration(rec.scenario.duration_s())?)
 }
 
 fn as_json(r: &ReplayReport) -> serde_json::Value {
@@ -176,8 +198,7 @@ fn print_report(r: &ReplayReport, what_if: bool) {
 /// or a skipped tick (ticks without a truth count as applied: the record says nothing); and
 /// the ticks its plant spent in the safe state.
 fn recorded_fates(rec: &Recorded) -> Result<(Vec<Fate>, u64)> {
-    let f = std::fs::File::open(&rec.path)
-        .with_context(|| format!("opening {}", rec.path.display()))?;
+    let f = nmpc_fs::open_regular(&rec.path)?;
     let mut fates = vec![Fate::Applied; rec.scenario.ticks as usize];
     let mut rejected = vec![false; rec.scenario.ticks as usize];
     let mut safe = 0u64;
@@ -226,11 +247,14 @@ fn what_if(
     out: &Path,
     plots: bool,
 ) -> Result<()> {
-    nmpc_node::outputs::create_writable_dir(out)?;
-    nmpc_node::outputs::clear_previous(out)?;
+    let _claimed = crate::output::RunDir::claim(
+        out,
+        nmpc_fs::Share::Private,
+        &crate::output::holder("replay --scenario", "a what-if"),
+    )?;
     let (fates, original_safe) = recorded_fates(rec)?;
     let late = fates.iter().filter(|f| **f != Fate::Applied).count();
-    let mut csv = Trajectory::create(out)?;
+    let mut csv = Trajectory::create(out, JOINTS)?;
     let mut assessor = Assessor::<JOINTS>::new(scenario.bounds);
     let mut rows = PlotRows::new(scenario.ticks, plots);
     let mut kept: Vec<Row<JOINTS>> = Vec::new();
@@ -312,9 +336,9 @@ fn what_if(
         },
     });
     report.extra.insert("comparison".into(), comparison.clone());
-    std::fs::write(
-        out.join("comparison.json"),
-        serde_json::to_string_pretty(&comparison)? + "\n",
+    nmpc_fs::write_file(
+        &out.join("comparison.json"),
+        (serde_json::to_string_pretty(&comparison)? + "\n").as_bytes(),
     )
     .context("writing comparison.json")?;
     if plots {
@@ -331,4 +355,72 @@ fn what_if(
     }
     nmpc_node::outln!("output   {}", out.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nmpc_core::faults::FaultPlan;
+    use nmpc_msgs::record::SegmentHeader;
+
+    /// A record of the default scenario (100 us) over 0.5 s, as `open` would give it.
+    fn recorded() -> Recorded {
+        let scenario = Scenario::load(nmpc_core::DEFAULT_SCENARIO)
+            .unwrap()
+            .with_duration(0.5)
+            .unwrap();
+        Recorded {
+            path: PathBuf::from("run/record.nmpcrec"),
+            header: SegmentHeader {
+                abi_version: nmpc_msgs::ABI_VERSION,
+                flags: 0,
+                created_ns: 0,
+                duration_s: scenario.duration_s(),
+                run_id: "t".into(),
+                scenario_source: scenario.source.clone(),
+                scenario_toml: scenario.to_toml().unwrap(),
+                faults_toml: String::new(),
+            },
+            plan: FaultPlan::empty(),
+            scenario,
+        }
+    }
+
+    /// The recorded scenario's file with `period_us` made `us`, in `dir`.
+    fn with_period(rec: &Recorded, dir: &Path, us: &str) -> String {
+        let text = rec.scenario.to_toml().unwrap();
+        assert!(text.contains("period_us = 100.0"), "{text}");
+        let path = dir.join(format!("period-{us}.toml"));
+        std::fs::write(
+            &path,
+            text.replace("period_us = 100.0", &format!("period_us = {us}")),
+        )
+        .unwrap();
+        path.to_str().unwrap().to_owned()
+    }
+
+    #[test]
+    fn a_what_if_at_another_period_is_refused_naming_both() {
+        let rec = recorded();
+        let dir = tempfile::tempdir().unwrap();
+        let e = what_if_scenario(&with_period(&rec, dir.path(), "200.0"), &rec)
+            .expect_err("a what-if at 200 us of a record at 100 us");
+        let text = format!("{e:#}");
+        assert!(
+            text.contains("period_us = 200 us") && text.contains("period_us = 100 us"),
+            "{text}"
+        );
+        assert!(
+            text.contains("period-200.0.toml") && text.contains("record.nmpcrec"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn a_what_if_at_the_records_period_runs_over_the_records_duration() {
+        let rec = recorded();
+        let dir = tempfile::tempdir().unwrap();
+        let s = what_if_scenario(&with_period(&rec, dir.path(), "100.0"), &rec).unwrap();
+        assert_eq!((s.h, s.ticks), (rec.scenario.h, rec.scenario.ticks));
+    }
 }

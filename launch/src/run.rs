@@ -3,7 +3,7 @@
 use nmpc_msgs::TimingMode;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicI32, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -46,7 +46,7 @@ pub struct RunArgs {
     #[arg(long)]
     pub no_plots: bool,
     /// Do not record the run (`record.nmpcrec`, every message with its receive time, about
-    /// 10 MB per second at 10 kHz; what `launch replay` reads).
+    /// 16 MB per second at 10 kHz; what `launch replay` reads).
     #[arg(long)]
     pub no_record: bool,
     /// Run id (names the iceoryx2 prefix); default: a unique one.
@@ -61,29 +61,64 @@ pub struct RunArgs {
     /// `--faults <out>/faults.toml`. Lockstep runs take delay and corrupt faults only.
     #[arg(long, value_name = "NAME|FILE")]
     pub faults: Option<String>,
+    /// Record the kernel's scheduling and interrupt events of the loop's CPUs during the run
+    /// (a tracefs instance of the run's own; root) and write `stalls.json`: each burst of
+    /// missed ticks with what held the loop's CPUs (its cause and culprits). Realtime runs
+    /// with a record only. See docs/stalls.md.
+    #[arg(long, conflicts_with = "no_record")]
+    pub trace_stalls: bool,
 }
 
-static STOP: AtomicBool = AtomicBool::new(false);
+/// The first signal that asked the launcher to stop (0: none yet).
+static STOP_SIGNAL: AtomicI32 = AtomicI32::new(0);
 
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::SeqCst);
+extern "C" fn on_signal(sig: libc::c_int) {
+    let _ = STOP_SIGNAL.compare_exchange(0, sig, Ordering::SeqCst, Ordering::SeqCst);
 }
 
-fn install_signal_handlers() {
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+/// Installs the launcher's handler of SIGINT, SIGTERM and SIGHUP: the run is ended after the
+/// current tick and its report says which signal stopped it. Every command that runs the
+/// loop installs it first, so that no signal finds the default action (the launcher's death,
+/// which leaves the run to its children's parent-death signal and reports nothing).
+/// iceoryx2's own handling is off in the launcher's nodes, so this one stays installed.
+pub fn install_signal_handlers() {
+    // iceoryx2 installs its own capture of these signals at its first use (creating shared
+    // memory, a node's wait), which would replace this one: make that happen now, before.
+    nmpc_msgs::capture_termination_signals();
+    // SAFETY: the handler only does an atomic compare-exchange, which is async-signal-safe.
     unsafe {
         let mut sa: libc::sigaction = std::mem::zeroed();
         sa.sa_sigaction = on_signal as *const () as usize;
         libc::sigemptyset(&mut sa.sa_mask);
-        libc::sigaction(libc::SIGINT, &sa, std::ptr::null_mut());
-        libc::sigaction(libc::SIGTERM, &sa, std::ptr::null_mut());
+        for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
+            libc::sigaction(sig, &sa, std::ptr::null_mut());
+        }
     }
+}
+
+/// The signal that asked the launcher to stop, if one did.
+pub fn stop_signal() -> Option<i32> {
+    match STOP_SIGNAL.load(Ordering::SeqCst) {
+        0 => None,
+        s => Some(s),
+    }
+}
+
+/// What a command stopped by a signal before its run started says, and its code: nothing
+/// ran, so nothing was checked (4).
+pub fn stopped_before_start(signal: i32) -> ExitCode {
+    eprintln!(
+        "stopped by {} before the run started: nothing ran, nothing was checked",
+        crate::faults::signal_name(signal)
+    );
+    ExitCode::from(nmpc_node::EXIT_UNCHECKED)
 }
 
 /// Runs the command: 0 when the bounds held, 1 when not (or the run failed), 2 on bad input
 /// (or a run refused before it started), 3 on an I/O or infrastructure failure, 4 when the
 /// run was not completely checked (status `unchecked` or `incomplete`).
 pub fn run(args: &RunArgs, choose: crate::placement::Chooser) -> ExitCode {
+    install_signal_handlers();
     let usage = |e: &dyn std::fmt::Display| {
         eprintln!("error: {e}");
         ExitCode::from(EXIT_USAGE)
@@ -102,6 +137,9 @@ pub fn run(args: &RunArgs, choose: crate::placement::Chooser) -> ExitCode {
         Ok(p) => p,
         Err(e) => return usage(&format!("{e:#}")),
     };
+    if let Some(sig) = stop_signal() {
+        return stopped_before_start(sig);
+    }
     let faults = match crate::faults::resolve(args.faults.as_deref(), &scenario, args.mode) {
         Ok(f) => f,
         Err(e) => return usage(&e),
@@ -124,18 +162,25 @@ pub fn run(args: &RunArgs, choose: crate::placement::Chooser) -> ExitCode {
             return usage(&format!("refused before the start: {e}"));
         }
     }
-    let dir = match out_dir(&args.common, &scenario, args.mode.name()) {
+    let claimed = match out_dir(&args.common, &scenario, args.mode.name(), run.as_str()) {
         Ok(d) => d,
-        Err(e) => return usage(&format!("{e:#}")),
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(e.exit_code());
+        }
     };
-    if let Err(e) = check_disk(&scenario, &dir) {
+    if let Err(e) = check_disk(&scenario, claimed.path()) {
         return usage(&format!("refused before the start: {e}"));
+    }
+    let dir = claimed.path().to_path_buf();
+    if args.trace_stalls && args.mode != TimingMode::Realtime {
+        return usage(&"--trace-stalls: stalls are traced in realtime mode only");
     }
     match supervise(args, &scenario, &plan, &source, faults, run, dir) {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(nmpc_node::EXIT_IO)
+            ExitCode::from(code_of(&e))
         }
     }
 }
@@ -171,6 +216,7 @@ fn supervise(
         faults_file,
         kind: "run",
         quiet_stdout: false,
+        chaos: Vec::new(),
     };
     if !spec.faults.faults.is_empty() {
         let f = &spec.faults;
@@ -190,17 +236,44 @@ fn supervise(
         true => Some(crate::tui::Tui::prepare(&spec.dir)?),
         false => None,
     };
+    let mut tracing = match args.trace_stalls {
+        true => Some(
+            crate::stalls::TraceSession::start(
+                &spec.run,
+                &plan.loop_cpus(),
+                scenario.ticks as f64 * scenario.h,
+            )
+            .context("setting up --trace-stalls")?,
+        ),
+        false => None,
+    };
     info!(scenario = %scenario.file.name, ticks = scenario.ticks, "starting the loop");
     let outcome = launch_loop(&spec, &mut |_| {
         if let Some(t) = tui.as_mut() {
             t.start_once(&spec.run);
         }
     });
+    if let Some(t) = tracing.as_mut() {
+        t.stop();
+    }
     if let Some(t) = tui {
         t.finish();
     }
     let outcome = outcome?;
     print_summary(&spec.dir, source);
+    if let Some(mut t) = tracing.take() {
+        let stalls = t.read().and_then(|read| {
+            drop(t);
+            crate::stalls::write_report(&spec.dir, &spec.run, &read, plan.budget_us * 1000)
+        });
+        match stalls {
+            Ok(r) => nmpc_node::outln!("{}", crate::stalls::summary_line(&r)),
+            Err(e) => {
+                error!("the stall report: {e:#}");
+                return Ok(outcome.code.max(nmpc_node::EXIT_IO));
+            }
+        }
+    }
     Ok(outcome.code)
 }
 
@@ -258,6 +331,9 @@ pub struct LaunchSpec {
     /// The children's stdout goes nowhere (a calibration's runs: their figures are read from
     /// the files).
     pub quiet_stdout: bool,
+    /// Faults the launcher orders itself, one by one at their start, as hand faults (the
+    /// path of `launch inject`): `launch soak --chaos`'s schedule ([`crate::chaos`]).
+    pub chaos: Vec<nmpc_core::faults::FaultConfig>,
 }
 
 /// How a start of the loop ended.
@@ -289,8 +365,12 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
     // What dead runs left goes first (also a dead run of this id), then this run is marked
     // live for every other launcher's clean until this function returns.
     crate::clean::at_start();
-    nmpc_msgs::check_root_dir().context("checking iceoryx2's directory")?;
-    let _lock = nmpc_msgs::RunLock::acquire(run).context("taking the run's launcher lock")?;
+    nmpc_msgs::check_root_dir()
+        .map_err(refused_unless_io)
+        .context("checking iceoryx2's directory")?;
+    let _lock = nmpc_msgs::RunLock::acquire(run)
+        .map_err(refused_unless_io)
+        .context("taking the run's launcher lock")?;
     let _card = crate::runs::CardGuard::write(&crate::runs::RunCard {
         version: crate::runs::CARD_VERSION,
         run_id: run.as_str().to_string(),
@@ -323,7 +403,6 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
     } else {
         None
     };
-    install_signal_handlers();
     // The run's processes inherit the launcher's nice value (respawns too); the launcher's
     // own is put back when the run ends (a bench's next round, a soak's stress keep theirs).
     let _nice = plan.nice.and_then(NiceGuard::set);
@@ -357,11 +436,18 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
         }
         a
     };
-    let loop_args = |rt: &ProcessRt| -> Vec<String> {
+    let loop_args = |rt: &ProcessRt, who: &str| -> Vec<String> {
         let mut a = common(rt);
         a.extend(rt.wake_args());
+        a.extend(crate::hygiene::out_args(dir, who));
         a
     };
+    crate::hygiene::remove_stale(dir);
+    // The loops count their system calls on the kernel's tracepoints, whose ids tracefs
+    // gives: mounted here when it is not (without it the counts are null).
+    if let Err(e) = crate::stalls::mount_tracefs() {
+        tracing::warn!("{e:#}: no system-call counts in rt_hygiene");
+    }
     let mut monitor_args = common(&plan.monitor);
     monitor_args.extend([
         "--out".into(),
@@ -373,7 +459,7 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
         monitor_args.push("--no-plots".into());
     }
     monitor_args.extend(spec.monitor_extra.iter().cloned());
-    let mut plant_args = loop_args(&plan.plant);
+    let mut plant_args = loop_args(&plan.plant, "plant");
     plant_args.extend(["--budget-us".into(), plan.budget_us.to_string()]);
     if plan.plant.command_release_us > 0 {
         plant_args.extend([
@@ -386,6 +472,18 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
     }
     plant_args.extend(spec.plant_extra.iter().cloned());
 
+    if let Some(sig) = stop_signal() {
+        info!(
+            "{} before the processes started: not starting them",
+            crate::faults::signal_name(sig)
+        );
+        cleanup(run);
+        return Ok(LaunchOutcome {
+            code: nmpc_node::EXIT_UNCHECKED,
+            wall: Duration::ZERO,
+        });
+    }
+    let control = crate::supervise::open_control(run);
     info!(run = run.as_str(), mode, out = %dir.display(), "starting plant, observer, controller and monitor");
     let started = Instant::now();
     let mut procs = Vec::new();
@@ -400,13 +498,13 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
         procs.push(Proc::start(
             Process::Controller,
             "controller-proc",
-            loop_args(&plan.controller),
+            loop_args(&plan.controller, "controller"),
             quiet,
         )?);
         procs.push(Proc::start(
             Process::Observer,
             "observer-proc",
-            loop_args(&plan.observer),
+            loop_args(&plan.observer, "observer"),
             quiet,
         )?);
         procs.push(Proc::start(
@@ -421,14 +519,24 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
         for p in &mut procs {
             p.stop(Duration::from_secs(2));
         }
+        // The cleanup needs file descriptors of its own: a spawn that failed for want of
+        // them (RLIMIT_NOFILE) must give back the children's pipes and the control port's
+        // node first, or the run's shared memory stays behind.
+        drop(procs);
+        drop(control);
         cleanup(run);
         return Err(e);
     }
+    // The launcher's supervision, and the respawns it starts (until they pin themselves),
+    // off the loop's CPUs: on a kernel without preemption its system calls there would hold
+    // the FIFO stages off.
+    let _off = (spec.mode == TimingMode::Realtime)
+        .then(|| OffLoopCpus::set(&plan.loop_cpus()))
+        .flatten();
     let mut sup = Supervisor::new(procs, &spec.faults, dir, run, log);
-    sup.watch_control();
-    // Ours again, whatever iceoryx2 may have installed for its node.
-    install_signal_handlers();
-    let plant_status = sup.until_plant_ends(&|| STOP.load(Ordering::SeqCst), hook);
+    sup.watch_control(control);
+    sup.order_later(&spec.chaos, "launch soak --chaos");
+    let plant_status = sup.until_plant_ends(&stop_signal, hook);
     let infos = sup.infos();
     hook(&infos);
     let monitor_status = sup.finish(plant_status);
@@ -436,13 +544,23 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
     sup.release_ipc();
     let wall = started.elapsed();
     cleanup(run);
+    if let Err(e) = crate::hygiene::add_to_report(dir) {
+        warn!("report.json's rt_hygiene: {e:#}");
+    }
     info!(wall_s = wall.as_secs_f64(), out = %dir.display(), "run finished");
     let code = if let Some(why) = failure {
         // Supervision itself could not be set up: infrastructure, not a verdict.
         error!("the run failed: {why}");
         nmpc_node::EXIT_IO
     } else if !plant_status.success() {
-        1
+        // A plant (or monitor) that could not set up its shared memory failed the machine's
+        // way (3), not the run's.
+        let io = Some(i32::from(nmpc_node::EXIT_IO));
+        if plant_status.code() == io || monitor_status.and_then(|s| s.code()) == io {
+            nmpc_node::EXIT_IO
+        } else {
+            1
+        }
     } else {
         match monitor_status.and_then(|s| s.code()) {
             // 0 ok, 1 failed, 4 not completely checked: the monitor's verdict; 3: the
@@ -459,6 +577,74 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
         }
     };
     Ok(LaunchOutcome { code, wall })
+}
+
+/// A run refused before it started, for the caller's input or the machine's state (an
+/// iceoryx2 directory another user controls, a run id whose lock another launcher holds or
+/// another user made): exit 2, not an I/O failure.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct Refused(pub nmpc_msgs::IpcError);
+
+/// [`Refused`] unless the error is a failed system call (then an I/O failure, exit 3).
+fn refused_unless_io(e: nmpc_msgs::IpcError) -> anyhow::Error {
+    match e {
+        nmpc_msgs::IpcError::Io { .. } => anyhow::Error::from(e),
+        e => anyhow::Error::from(Refused(e)),
+    }
+}
+
+/// The exit code of an error that ended a command: 2 when it refused the run before it
+/// started ([`Refused`], an output directory refused), else 3 (an I/O or infrastructure
+/// failure).
+pub fn code_of(e: &anyhow::Error) -> u8 {
+    let refused = e.chain().any(|c| {
+        c.is::<Refused>()
+            || c.downcast_ref::<crate::output::OutDirError>()
+                .is_some_and(|o| o.exit_code() == EXIT_USAGE)
+    });
+    if refused {
+        EXIT_USAGE
+    } else {
+        nmpc_node::EXIT_IO
+    }
+}
+
+/// The launcher's thread on the CPUs that are not the loop's for the length of a run, then
+/// the CPUs it had.
+struct OffLoopCpus {
+    before: libc::cpu_set_t,
+}
+
+impl OffLoopCpus {
+    /// `None` (nothing changed) when every CPU is the loop's or the system refuses.
+    fn set(loop_cpus: &[u32]) -> Option<Self> {
+        // SAFETY: sched_getaffinity/setaffinity of this thread into and from valid sets.
+        unsafe {
+            let size = std::mem::size_of::<libc::cpu_set_t>();
+            let mut before: libc::cpu_set_t = std::mem::zeroed();
+            if libc::sched_getaffinity(0, size, &mut before) != 0 {
+                return None;
+            }
+            let mut off = before;
+            for &c in loop_cpus {
+                libc::CPU_CLR(c as usize, &mut off);
+            }
+            if libc::CPU_COUNT(&off) == 0 || libc::sched_setaffinity(0, size, &off) != 0 {
+                return None;
+            }
+            Some(Self { before })
+        }
+    }
+}
+
+impl Drop for OffLoopCpus {
+    fn drop(&mut self) {
+        // SAFETY: the set this thread had.
+        unsafe {
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &self.before);
+        }
+    }
 }
 
 /// The launcher's nice value for the length of a run, then the one it had.
@@ -493,9 +679,10 @@ fn write_iox2_config(dir: &Path, run: &RunId) -> Result<()> {
     let config = nmpc_msgs::run_config(run).context("building the run's iceoryx2 config")?;
     let text = toml::to_string(&config).context("writing the run's iceoryx2 config")?;
     let cdir = dir.join("config");
-    std::fs::create_dir_all(&cdir).with_context(|| format!("creating {}", cdir.display()))?;
+    nmpc_fs::ensure_dir(&cdir).with_context(|| format!("creating {}", cdir.display()))?;
     let path = cdir.join("iceoryx2.toml");
-    std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+    nmpc_fs::write_file(&path, text.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
 

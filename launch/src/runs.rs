@@ -82,17 +82,36 @@ pub enum LookupError {
         "{0:?} is neither a run id nor a run's output directory (one with config/iceoryx2.toml)"
     )]
     NotARun(String),
-    /// A run's output directory whose iceoryx2 config could not be read.
+    /// A run's output directory whose iceoryx2 config could not be read: bad input (exit
+    /// 2) unless the machine failed (`infrastructure`: out of descriptors, an I/O error).
     #[error("reading {path}: {why}")]
     BadConfig {
         /// The file.
         path: PathBuf,
         /// What was wrong.
         why: String,
+        /// The machine's failure, not the file's (exit 3).
+        infrastructure: bool,
     },
     /// Listing the machine's runs failed.
     #[error("listing the runs of this machine: {0}")]
     List(#[from] nmpc_msgs::IpcError),
+}
+
+impl LookupError {
+    /// The exit code (`nmpc_core::exit`): 3 when the machine failed (listing the runs, or
+    /// reading a config for a reason of the machine's), else 2: the argument names no run
+    /// that can be used (not a run, a config that is not a run's, no live run).
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            LookupError::List(_)
+            | LookupError::BadConfig {
+                infrastructure: true,
+                ..
+            } => nmpc_node::EXIT_IO,
+            _ => nmpc_node::EXIT_USAGE,
+        }
+    }
 }
 
 /// A run found: its id, and its card when it is live on this machine.
@@ -179,20 +198,36 @@ pub fn resolve(arg: Option<&str>) -> Result<Found, LookupError> {
 /// The run whose output directory `dir` is: its `config/iceoryx2.toml` names the prefix.
 pub fn run_of_dir(dir: &Path) -> Result<RunId, LookupError> {
     let path = dir.join("config").join("iceoryx2.toml");
-    let text = std::fs::read_to_string(&path).map_err(|e| match e.kind() {
-        std::io::ErrorKind::NotFound => LookupError::NotARun(dir.display().to_string()),
-        _ => LookupError::BadConfig {
-            path: path.clone(),
-            why: e.to_string(),
-        },
+    let bad = |why: String, infrastructure| LookupError::BadConfig {
+        path: path.clone(),
+        why,
+        infrastructure,
+    };
+    // A FIFO or a device in the config's place is refused, not read (it could block for ever).
+    let bytes = nmpc_fs::read_regular(&path, CONFIG_LIMIT).map_err(|e| match &e {
+        nmpc_fs::InputError::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
+            LookupError::NotARun(dir.display().to_string())
+        }
+        nmpc_fs::InputError::Io { source, .. } => {
+            bad(source.to_string(), nmpc_fs::is_infrastructure(source))
+        }
+        other => bad(other.to_string(), false),
     })?;
-    prefix_of_config(&text)
+    let Ok(text) = std::str::from_utf8(&bytes) else {
+        return Err(bad("not UTF-8 text".into(), false));
+    };
+    prefix_of_config(text)
         .and_then(|p| RunId::new(p).ok())
-        .ok_or_else(|| LookupError::BadConfig {
-            path,
-            why: "no `prefix = \"nmpc_<id>.\"` in its [global] table".into(),
+        .ok_or_else(|| {
+            bad(
+                "no `prefix = \"nmpc_<id>.\"` in its [global] table".into(),
+                false,
+            )
         })
 }
+
+/// The most a run's iceoryx2 config may hold (the launcher writes about 3 KB).
+const CONFIG_LIMIT: u64 = 1 << 20;
 
 /// The run id in an iceoryx2 config's `prefix = "nmpc_<id>."`.
 fn prefix_of_config(text: &str) -> Option<&str> {
@@ -241,9 +276,40 @@ pub fn unix_ms() -> u64 {
         .map_or(0, |d| d.as_millis() as u64)
 }
 
+/// `ms` after the Unix epoch as UTC, `2026-12-24T14:58:27Z`: what a person reads in a
+/// message (Howard Hinnant's days-to-civil algorithm, proleptic Gregorian).
+pub fn utc(ms: u64) -> String {
+    let secs = ms / 1000;
+    let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!(
+        "{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}Z",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn utc_is_the_calendar_date_and_time() {
+        assert_eq!(utc(0), "1970-01-01T00:00:00Z");
+        // `date -u -d @1798124307` and `@951782400` (a leap day).
+        assert_eq!(utc(1_798_124_307_999), "2026-12-24T14:58:27Z");
+        assert_eq!(utc(951_782_400_000), "2000-02-29T00:00:00Z");
+        assert_eq!(utc(4_107_542_399_000), "2100-02-28T23:59:59Z");
+    }
 
     #[test]
     fn the_prefix_of_a_written_config_is_read_back() {

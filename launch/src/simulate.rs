@@ -15,6 +15,7 @@ use monitor::faults::{FaultsReport, Recorder, SupervisorLog};
 use nmpc_core::assess::SteadyMeter;
 use nmpc_core::fault_report::RunSpan;
 use nmpc_core::faults::{FaultPlan, Process, SupervisorEvent, SupervisorEventKind};
+use nmpc_core::njoint::MAX_JOINTS;
 use nmpc_core::report::RunReport;
 use nmpc_core::{simulate, Assessor, Row, Scenario, JOINTS};
 use nmpc_msgs::{Command, Estimate, Measurement, Truth};
@@ -37,14 +38,22 @@ pub fn run(args: &ScenarioArgs, plots: bool, faults: Option<&str>) -> ExitCode {
             return ExitCode::from(EXIT_USAGE);
         }
     };
-    let dir = match out_dir(args, &scenario, "simulate") {
-        Ok(d) => d,
+    let id = match nmpc_msgs::RunId::unique("s") {
+        Ok(id) => id,
         Err(e) => {
-            eprintln!("error: {e:#}");
-            return ExitCode::from(EXIT_USAGE);
+            eprintln!("error: making a run id: {e}");
+            return ExitCode::from(EXIT_IO);
         }
     };
-    if let Err(e) = check_disk(&scenario, &dir) {
+    let claimed = match out_dir(args, &scenario, "simulate", id.as_str()) {
+        Ok(d) => d,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(e.exit_code());
+        }
+    };
+    let dir = claimed.path();
+    if let Err(e) = check_disk(&scenario, dir) {
         eprintln!("error: refused before the start: {e}");
         return ExitCode::from(EXIT_USAGE);
     }
@@ -55,10 +64,13 @@ pub fn run(args: &ScenarioArgs, plots: bool, faults: Option<&str>) -> ExitCode {
             return ExitCode::from(EXIT_USAGE);
         }
     };
-    let result = if plan.faults.is_empty() {
-        run_scenario(&dir, &scenario, plots)
+    // The figures draw the paper's two joints.
+    let plots = plots && scenario.tree.is_none();
+    // An arm of n joints (a tree) runs through the loop's tasks, as its processes do.
+    let result = if plan.faults.is_empty() && scenario.tree.is_none() {
+        run_scenario(dir, &scenario, plots)
     } else {
-        run_with_faults(&dir, &scenario, &plan, plots)
+        run_with_faults(dir, &scenario, &plan, plots)
     };
     match result {
         Ok(code) => ExitCode::from(code),
@@ -70,7 +82,7 @@ pub fn run(args: &ScenarioArgs, plots: bool, faults: Option<&str>) -> ExitCode {
 }
 
 fn run_scenario(dir: &Path, scenario: &Scenario, plots: bool) -> Result<u8> {
-    let mut csv = Trajectory::create(dir)?;
+    let mut csv = Trajectory::create(dir, JOINTS)?;
     let csv_path = csv.path().to_path_buf();
     let mut assessor = Assessor::<JOINTS>::new(scenario.bounds);
     let mut steady = scenario.steady.map(SteadyMeter::<JOINTS>::new);
@@ -144,17 +156,17 @@ struct Sink<'s> {
 struct RowSink<'s> {
     scenario: &'s Scenario,
     csv: Trajectory,
-    assessor: Assessor<JOINTS>,
-    steady: Option<SteadyMeter<JOINTS>>,
+    assessor: Assessor<MAX_JOINTS>,
+    steady: Option<SteadyMeter<MAX_JOINTS>>,
     rows: PlotRows,
     io_error: Option<std::io::Error>,
     diverged_at: Option<u64>,
     /// Rows to hand to the records (the recorder is borrowed apart).
-    pending: Vec<(u64, Row<JOINTS>)>,
+    pending: Vec<(u64, Row<MAX_JOINTS>)>,
 }
 
 impl RowSink<'_> {
-    fn row(&mut self, k: u64, row: &Row<JOINTS>) {
+    fn row(&mut self, k: u64, row: &Row<MAX_JOINTS>) {
         self.assessor.push(row);
         if let Some(m) = self.steady.as_mut() {
             m.push(row);
@@ -184,9 +196,9 @@ impl<'s> Sink<'s> {
         self.asm = Assembler::new(self.scenario, self.scenario.ticks);
         self.asm.start_at(k0);
         self.records = Recorder::new(self.scenario.ticks);
-        self.out.csv = Trajectory::create(self.dir)?;
-        self.out.assessor = Assessor::<JOINTS>::new(self.scenario.bounds);
-        self.out.steady = self.scenario.steady.map(SteadyMeter::<JOINTS>::new);
+        self.out.csv = Trajectory::create(self.dir, self.scenario.joints())?;
+        self.out.assessor = self.scenario.assessor(self.scenario.bounds);
+        self.out.steady = steady_meter(self.scenario);
         self.out.rows = PlotRows::new(self.scenario.ticks, self.out.rows.stride() != u64::MAX);
         self.monitor_start = k0;
         Ok(())
@@ -240,9 +252,16 @@ impl ChainSink for Sink<'_> {
     }
 }
 
-/// `simulate` with a fault plan: the tasks in one process ([`run_chain`]).
+/// The steady-state meter of a scenario that asks for one.
+fn steady_meter(s: &Scenario) -> Option<SteadyMeter<MAX_JOINTS>> {
+    s.steady
+        .map(|st| SteadyMeter::<MAX_JOINTS>::new(st).with_joints(s.joints()))
+}
+
+/// `simulate` with a fault plan, or of an arm of n joints: the tasks in one process
+/// ([`run_chain`]).
 fn run_with_faults(dir: &Path, scenario: &Scenario, plan: &FaultPlan, plots: bool) -> Result<u8> {
-    let csv = Trajectory::create(dir)?;
+    let csv = Trajectory::create(dir, scenario.joints())?;
     let csv_path = csv.path().to_path_buf();
     let mut sink = Sink {
         scenario,
@@ -251,8 +270,8 @@ fn run_with_faults(dir: &Path, scenario: &Scenario, plan: &FaultPlan, plots: boo
         out: RowSink {
             scenario,
             csv,
-            assessor: Assessor::<JOINTS>::new(scenario.bounds),
-            steady: scenario.steady.map(SteadyMeter::<JOINTS>::new),
+            assessor: scenario.assessor(scenario.bounds),
+            steady: steady_meter(scenario),
             rows: PlotRows::new(scenario.ticks, plots),
             io_error: None,
             diverged_at: None,
@@ -349,6 +368,10 @@ fn run_with_faults(dir: &Path, scenario: &Scenario, plan: &FaultPlan, plots: boo
             scenario.time_of(k),
             scenario.bounds.divergence_limit
         );
+    }
+    if plan.faults.is_empty() {
+        // No fault to judge (an arm of n joints without a plan): the bounds' verdict.
+        return Ok(report.status.exit_code());
     }
     let passed = faults.passed().unwrap_or(false);
     Ok(if passed && !end.plant_gone { 0 } else { 1 })

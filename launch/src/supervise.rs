@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use nmpc_core::faults::{
-    FaultAction, FaultPlan, FaultSource, Process, SupervisorEvent, SupervisorEventKind,
+    FaultAction, FaultConfig, FaultPlan, FaultSource, Process, SupervisorEvent, SupervisorEventKind,
 };
 use nmpc_msgs::iceoryx2::prelude::Node;
 use nmpc_msgs::{
@@ -44,13 +44,36 @@ fn spawn_child(bin: &str, argv: &[String], quiet: bool) -> Result<Child> {
     if quiet {
         cmd.stdout(Stdio::null());
     }
-    // A launcher that dies (even by SIGKILL) ends its run: each child gets SIGTERM, the
-    // plant stops after its tick and the monitor writes what it has.
-    // SAFETY: prctl is async-signal-safe and touches only the child being exec'd.
+    let launcher = std::process::id() as libc::pid_t;
+    // - A launcher that dies (even by SIGKILL) ends its run: each child gets SIGTERM, the
+    //   plant stops after its tick, and the monitor, whose parent is gone, keeps its record
+    //   but writes no report (nobody knows how the run ended). A launcher that died before
+    //   the prctl took effect is seen by the parent's pid having changed.
+    // - The child is in a process group of its own: a Ctrl-C in the terminal reaches the
+    //   launcher alone, which ends the run in order (the plant first) and names the signal.
+    // - SIGINT, SIGTERM and SIGHUP are blocked until the child has installed its handler
+    //   (`nmpc_msgs::capture_termination_signals`, first thing in its `main`): one sent
+    //   while it starts waits for the handler instead of killing it.
+    // SAFETY: prctl, getppid, setpgid and sigprocmask are async-signal-safe and touch only
+    // the child being exec'd.
     unsafe {
         use std::os::unix::process::CommandExt;
-        cmd.pre_exec(|| {
+        cmd.pre_exec(move || {
             if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            if libc::getppid() != launcher {
+                return Err(std::io::Error::other("the launcher is gone"));
+            }
+            if libc::setpgid(0, 0) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            let mut set: libc::sigset_t = std::mem::zeroed();
+            libc::sigemptyset(&mut set);
+            for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
+                libc::sigaddset(&mut set, sig);
+            }
+            if libc::sigprocmask(libc::SIG_BLOCK, &set, std::ptr::null_mut()) != 0 {
                 return Err(std::io::Error::last_os_error());
             }
             Ok(())
@@ -72,6 +95,11 @@ pub struct Proc {
     status: Option<ExitStatus>,
     /// Respawns so far.
     restarts: u32,
+    /// Respawns in a row, each dying before it ran its policy's `backoff_reset_s` (the
+    /// backoff doubles with these).
+    streak: u32,
+    /// When it was last started, ns (CLOCK_MONOTONIC).
+    started_ns: u64,
     /// The stop fault that SIGSTOPped it and has not yet SIGCONTed it.
     stopped_by: Option<usize>,
     /// Its exit is in the log.
@@ -95,6 +123,8 @@ impl Proc {
             child,
             status: None,
             restarts: 0,
+            streak: 0,
+            started_ns: nmpc_rt::now_ns(),
             stopped_by: None,
             exit_logged: false,
             ended_by_launcher: false,
@@ -181,7 +211,7 @@ impl Proc {
 /// The launcher's own subscription to the run's `Control` topic: how it learns t0 and the
 /// period (from the plant's `Start`, kept in the topic's history) and the end of the run (the
 /// plant's `Stop` or `Abort`). Dropped before the run's shared memory is removed.
-struct ControlWatch {
+pub struct ControlWatch {
     // Declared before the node: dropped first.
     sub: Subscriber<Control>,
     /// The `faults` topic: every fault ordered by hand, to every process (its history to a
@@ -190,6 +220,33 @@ struct ControlWatch {
     /// `<run>/inject`: the hand faults' requests (`launch inject`).
     server: Option<InjectServer>,
     _node: Node<Svc>,
+}
+
+/// Creates the launcher's node, its `Control` subscriber and its `faults` publisher, before
+/// the children are spawned: the plant publishes on `control` only at the start and at the
+/// end, so a subscriber that came after the `Start` would get it (the topic's history) only
+/// when the plant next publishes, at the stop, and every planned kill or stop would then be
+/// injected at the run's end.
+pub fn open_control(run: &RunId) -> Result<ControlWatch, nmpc_msgs::IpcError> {
+    let node = nmpc_msgs::create_launcher_node(run, "launcher")?;
+    let sub = Subscriber::<Control>::create_for(&node, &run.topics(), Role::Launcher)?;
+    // Without these the run goes on; only `launch inject` is refused.
+    let orders = Publisher::<FaultOrder>::create(&node, &run.topics())
+        .map_err(|e| {
+            warn!("cannot publish the run's faults topic ({e}): `launch inject` is refused")
+        })
+        .ok();
+    let server = orders.as_ref().and_then(|_| {
+        InjectServer::create(&node, run)
+            .map_err(|e| warn!("cannot serve `launch inject` ({e})"))
+            .ok()
+    });
+    Ok(ControlWatch {
+        sub,
+        orders,
+        server,
+        _node: node,
+    })
 }
 
 /// A started process, as the supervision hook sees it.
@@ -228,6 +285,10 @@ pub struct Supervisor<'a> {
     stop_requested: bool,
     /// Why the run failed whatever the monitor says.
     failure: Option<String>,
+    /// Faults to order as hand faults at their start ([`Supervisor::order_later`]), the next
+    /// first; and who orders them.
+    later: std::collections::VecDeque<FaultConfig>,
+    later_by: &'static str,
 }
 
 impl<'a> Supervisor<'a> {
@@ -257,6 +318,55 @@ impl<'a> Supervisor<'a> {
             run_ended: false,
             stop_requested: false,
             failure: None,
+            later: Default::default(),
+            later_by: "",
+        }
+    }
+
+    /// Orders `faults` (in start order) as hand faults, each a little before its start
+    /// (hand faults start [`crate::inject::LEAD_S`] after their order at the earliest), on
+    /// behalf of `by`. A fault refused then (its target dead or stopped, the run ending) is
+    /// logged and dropped: the soak's report lists it as not injected.
+    pub fn order_later(&mut self, faults: &[FaultConfig], by: &'static str) {
+        self.later = faults.iter().cloned().collect();
+        self.later_by = by;
+    }
+
+    /// Orders the next of [`Supervisor::order_later`]'s faults once its start is near.
+    fn order_due(&mut self) {
+        let (Some(next), Some(start)) = (self.later.front(), self.start) else {
+            return;
+        };
+        let h = start.period_ns as f64 * 1e-9;
+        let due_tick = (next.start_s / h).round() as u64;
+        let now_tick = start.tick_at(nmpc_rt::now_ns()).unwrap_or(0);
+        // 20 ms of margin: the supervisor wakes every 10 ms at the latest.
+        let margin =
+            crate::inject::lead_ticks(start.period_ns) + 20_000_000 / start.period_ns.max(1);
+        if now_tick + margin < due_tick {
+            return;
+        }
+        let Some(f) = self.later.pop_front() else {
+            return;
+        };
+        let spec = crate::inject::InjectSpec::of_config(&f);
+        let w = self.control.take();
+        let r = self.order_spec(
+            &spec,
+            Some(due_tick),
+            self.later_by,
+            w.as_ref().and_then(|w| w.orders.as_ref()),
+        );
+        self.control = w;
+        if r.status() != Some(InjectStatus::Accepted) {
+            warn!(
+                "{}: {} the {} at {:.4} s not injected: {}",
+                self.later_by,
+                f.kind.name(),
+                f.target.name(),
+                f.start_s,
+                r.text()
+            );
         }
     }
 
@@ -281,30 +391,10 @@ impl<'a> Supervisor<'a> {
             .collect()
     }
 
-    /// Creates the launcher's node and its `Control` subscriber (after the children are
-    /// spawned; the topic's history brings a `Start` published before). Without it the
-    /// launcher cannot time signal faults: a plan with some fails the run.
-    pub fn watch_control(&mut self) {
-        let made = nmpc_msgs::create_node(self.run, "launcher").and_then(|node| {
-            let sub = Subscriber::<Control>::create_for(&node, &self.run.topics(), Role::Launcher)?;
-            // Without these the run goes on; only `launch inject` is refused.
-            let orders = Publisher::<FaultOrder>::create(&node, &self.run.topics())
-                .map_err(|e| {
-                    warn!("cannot publish the run's faults topic ({e}): `launch inject` is refused")
-                })
-                .ok();
-            let server = orders.as_ref().and_then(|_| {
-                InjectServer::create(&node, self.run)
-                    .map_err(|e| warn!("cannot serve `launch inject` ({e})"))
-                    .ok()
-            });
-            Ok(ControlWatch {
-                sub,
-                orders,
-                server,
-                _node: node,
-            })
-        });
+    /// Takes the launcher's `Control` subscriber ([`open_control`]), or notes why there is
+    /// none. Without it the launcher cannot time signal faults: a plan with some fails the
+    /// run.
+    pub fn watch_control(&mut self, made: Result<ControlWatch, nmpc_msgs::IpcError>) {
         match made {
             Ok(w) => {
                 info!("launcher: watching the run's control topic");
@@ -383,22 +473,35 @@ impl<'a> Supervisor<'a> {
         self.start.and_then(|s| s.tick_at(nmpc_rt::now_ns()))
     }
 
-    /// Supervises until the plant exits; returns its status. `stop_requested` says whether
-    /// SIGINT/SIGTERM reached the launcher.
+    /// Supervises until the plant exits; returns its status. `stop_requested` says which
+    /// signal (SIGINT, SIGTERM, SIGHUP) reached the launcher, if one did: the stop is logged
+    /// (the monitor's report names it), pending faults and respawns are dropped, and the
+    /// plant is told to end the run after the current tick.
     pub fn until_plant_ends(
         &mut self,
-        stop_requested: &dyn Fn() -> bool,
+        stop_requested: &dyn Fn() -> Option<i32>,
         hook: &mut dyn FnMut(&[ChildInfo]),
     ) -> ExitStatus {
         loop {
             self.poll_control();
             self.serve_inject();
-            if stop_requested() && !self.stop_requested {
-                info!("stop requested: ending the run after the current tick");
+            self.order_due();
+            if let (Some(sig), false) = (stop_requested(), self.stop_requested) {
+                let signal = crate::faults::signal_name(sig).to_string();
+                info!("{signal}: ending the run after the current tick");
                 self.stop_requested = true;
+                self.record(
+                    Process::Plant,
+                    SupervisorEventKind::StopRequested { signal },
+                );
                 self.drop_pending("a stop was requested");
                 self.continue_all();
                 self.proc(Process::Plant).signal(libc::SIGTERM);
+                if self.start.is_none() {
+                    // No tick ran: a monitor still waiting for the start would wait for its
+                    // timeout (the plant's stop may come before the monitor subscribes).
+                    self.proc(Process::Monitor).signal(libc::SIGTERM);
+                }
             }
             let now = nmpc_rt::now_ns();
             while let Some((at, due)) = self.schedule.pop_due(now) {
@@ -458,14 +561,26 @@ impl<'a> Supervisor<'a> {
         req: &InjectRequest,
         orders: Option<&Publisher<FaultOrder>>,
     ) -> InjectResponse {
+        match crate::inject::spec_of_request(req) {
+            Ok(spec) => self.order_spec(&spec, None, "launch inject", orders),
+            Err(e) => InjectResponse::new(InjectStatus::Invalid, &e.to_string()),
+        }
+    }
+
+    /// [`Supervisor::order`] of a fault's `spec`, on behalf of `by`: from tick `at` (when it
+    /// is [`crate::inject::LEAD_S`] away or more), else as soon as every process can have its
+    /// order.
+    fn order_spec(
+        &mut self,
+        spec: &crate::inject::InjectSpec,
+        at: Option<u64>,
+        by: &str,
+        orders: Option<&Publisher<FaultOrder>>,
+    ) -> InjectResponse {
         let now_ns = nmpc_rt::now_ns();
         let refused = |why: String| {
             info!("inject: refused: {why}");
             InjectResponse::new(InjectStatus::Refused, &why)
-        };
-        let spec = match crate::inject::spec_of_request(req) {
-            Ok(s) => s,
-            Err(e) => return InjectResponse::new(InjectStatus::Invalid, &e.to_string()),
         };
         let Some(orders) = orders else {
             return refused(
@@ -497,10 +612,11 @@ impl<'a> Supervisor<'a> {
         }
         let h = start.period_ns as f64 * 1e-9;
         let now_tick = start.tick_at(now_ns).unwrap_or(0);
-        let start_tick = now_tick + crate::inject::lead_ticks(start.period_ns);
+        let start_tick =
+            (now_tick + crate::inject::lead_ticks(start.period_ns)).max(at.unwrap_or(0));
         let config = spec.config(start_tick as f64 * h);
         let duration_s = self.n_ticks as f64 * h;
-        let fault = match self.plan.add_hand(&config, "launch inject", h, duration_s) {
+        let fault = match self.plan.add_hand(&config, by, h, duration_s) {
             Ok(f) => f,
             Err(nmpc_core::faults::HandFaultError::Invalid(e)) => {
                 let why = e.to_string();
@@ -633,6 +749,17 @@ impl<'a> Supervisor<'a> {
         let Some(status) = proc.status else { return };
         let by_launcher = proc.ended_by_launcher;
         let restarts = proc.restarts;
+        let reset_ns = self
+            .plan
+            .restart
+            .of(p)
+            .backoff_reset_s
+            .map(|s| (s * 1e9) as u64);
+        let proc = self.proc(p);
+        if reset_ns.is_some_and(|r| nmpc_rt::now_ns().saturating_sub(proc.started_ns) >= r) {
+            proc.streak = 0;
+        }
+        let streak = proc.streak;
         if let Some(fault) = proc.stopped_by.take() {
             self.schedule.remove(|d| *d == Due::Continue { fault });
         }
@@ -655,7 +782,7 @@ impl<'a> Supervisor<'a> {
                     status_text(status)
                 );
                 if let Decision::NotRestarted(reason) =
-                    decide(p, self.plan.restart.of(p), restarts, ended, false)
+                    decide(p, self.plan.restart.of(p), restarts, streak, ended, false)
                 {
                     self.record(p, SupervisorEventKind::NotRestarted { reason });
                 }
@@ -671,6 +798,7 @@ impl<'a> Supervisor<'a> {
             p,
             self.plan.restart.of(p),
             restarts,
+            streak,
             ended,
             status.success(),
         ) {
@@ -735,6 +863,18 @@ impl<'a> Supervisor<'a> {
             );
             return;
         }
+        // iceoryx2's directories again: one replaced since the start (a link of another
+        // user's) would have the new process create its node and service files there.
+        if let Err(e) = nmpc_msgs::check_root_dir() {
+            error!("not respawning the {}: {e}", p.name());
+            self.record(
+                p,
+                SupervisorEventKind::NotRestarted {
+                    reason: format!("not respawned: {e}"),
+                },
+            );
+            return;
+        }
         if p == Process::Monitor {
             keep_trajectory(self.dir, attempt);
         }
@@ -751,6 +891,8 @@ impl<'a> Supervisor<'a> {
                 proc.ended_by_launcher = false;
                 proc.killed = false;
                 proc.restarts = attempt;
+                proc.streak += 1;
+                proc.started_ns = nmpc_rt::now_ns();
                 self.record(p, SupervisorEventKind::Restarted { attempt, pid });
             }
             Err(e) => {

@@ -87,14 +87,23 @@ pub fn run(args: &TopArgs) -> ExitCode {
         Ok(f) => f,
         Err(e) => {
             eprintln!("error: {e}");
-            return ExitCode::from(crate::EXIT_USAGE);
+            return ExitCode::from(e.exit_code());
         }
     };
     match view(args, &found) {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(nmpc_node::EXIT_IO)
+            // Another user's run is no run this user can watch (bad input), not a failure.
+            let theirs = matches!(
+                e.downcast_ref::<nmpc_msgs::IpcError>(),
+                Some(nmpc_msgs::IpcError::NotPermitted { .. })
+            );
+            ExitCode::from(if theirs {
+                crate::EXIT_USAGE
+            } else {
+                nmpc_node::EXIT_IO
+            })
         }
     }
 }

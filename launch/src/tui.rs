@@ -8,7 +8,6 @@
 //! terminal is the launcher's again and the run's last lines are printed as usual. Ctrl-C in
 //! the view stops the run (the view sends the launcher SIGINT), as it would without `--tui`.
 
-use std::fs::File;
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -57,7 +56,8 @@ impl Tui {
             bail!("--tui needs a terminal on stdout (use `launch top --once` from a script)");
         }
         let log = dir.join(LOG_FILE);
-        let file = File::create(&log).with_context(|| format!("creating {}", log.display()))?;
+        let file =
+            nmpc_fs::create_file(&log).with_context(|| format!("creating {}", log.display()))?;
         let saved_out = dup(1)?;
         let saved_err = dup(2)?;
         dup2(file.as_raw_fd(), 1)?;

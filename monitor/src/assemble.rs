@@ -19,7 +19,8 @@
 //! A restarted monitor starts late: [`Assembler::start_at`] makes tick `k0` the first one;
 //! halves of earlier ticks are ignored (`before_start`), and those ticks are not lost.
 
-use nmpc_core::{Row, Scenario, Vector, JOINTS};
+use nmpc_core::njoint::MAX_JOINTS;
+use nmpc_core::{Row, Scenario, Vector};
 use nmpc_msgs::{Estimate, JointVec, Truth, NO_SEQ};
 
 use nmpc_core::seqs::FirstN;
@@ -31,17 +32,17 @@ pub const RING_TICKS: usize = 1 << 15;
 /// The estimate's half of a row.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct EstHalf {
-    qhat: Vector<JOINTS>,
-    vhat: Vector<JOINTS>,
+    qhat: Vector<MAX_JOINTS>,
+    vhat: Vector<MAX_JOINTS>,
 }
 
 /// The truth's half of a row.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct TruthHalf {
-    q: Vector<JOINTS>,
-    dq: Vector<JOINTS>,
-    u: Vector<JOINTS>,
-    eta: Vector<JOINTS>,
+    q: Vector<MAX_JOINTS>,
+    dq: Vector<MAX_JOINTS>,
+    u: Vector<MAX_JOINTS>,
+    eta: Vector<MAX_JOINTS>,
 }
 
 /// Which half of a row a sample carries.
@@ -82,7 +83,7 @@ pub struct AssemblyStats {
     pub late: u64,
     /// Samples ignored because their tick was before the first ([`Assembler::start_at`]).
     pub before_start: u64,
-    /// Samples whose joint count was not [`JOINTS`] (their missing entries read as NaN, which
+    /// Samples whose joint count was not the arm's (their missing entries read as NaN, which
     /// the assessment reports as a divergence).
     pub malformed: u64,
 }
@@ -90,6 +91,8 @@ pub struct AssemblyStats {
 /// Joins truth and estimate samples into rows in tick order.
 pub struct Assembler<'s> {
     scenario: &'s Scenario,
+    /// The arm's joint count n.
+    n: usize,
     n_ticks: u64,
     slots: Vec<Slot>,
     mask: u64,
@@ -116,14 +119,21 @@ impl std::fmt::Debug for Assembler<'_> {
     }
 }
 
-/// A joint vector as a `Vector<JOINTS>`; entries it lacks read as NaN. Returns whether the
-/// joint count was right.
+/// A joint vector of an arm of `n` joints as a vector of the capacity; of the first n,
+/// entries it lacks read as NaN, and those past n are 0. Returns whether the joint count
+/// was right.
 #[inline]
-fn vector_of(v: &JointVec) -> (Vector<JOINTS>, bool) {
+fn vector_of(v: &JointVec, n: usize) -> (Vector<MAX_JOINTS>, bool) {
     let s = v.as_slice();
     (
-        Vector::<JOINTS>::from_fn(|i, _| s.get(i).copied().unwrap_or(f64::NAN)),
-        s.len() == JOINTS,
+        Vector::<MAX_JOINTS>::from_fn(|i, _| {
+            if i < n {
+                s.get(i).copied().unwrap_or(f64::NAN)
+            } else {
+                0.0
+            }
+        }),
+        s.len() == n,
     )
 }
 
@@ -143,6 +153,7 @@ impl<'s> Assembler<'s> {
             .next_power_of_two();
         Self {
             scenario,
+            n: scenario.joints(),
             n_ticks,
             slots: vec![FREE; cap],
             mask: cap as u64 - 1,
@@ -175,28 +186,28 @@ impl<'s> Assembler<'s> {
     }
 
     /// Adds estimate `e` (tick `e.header.seq`); emits every row that became complete.
-    pub fn push_estimate<F: FnMut(u64, &Row<JOINTS>)>(&mut self, e: &Estimate, out: &mut F) {
+    pub fn push_estimate<F: FnMut(u64, &Row<MAX_JOINTS>)>(&mut self, e: &Estimate, out: &mut F) {
         let k = e.header.seq;
         if !self.admit(k, Half::Estimate, out) {
             return;
         }
-        let (qhat, ok1) = vector_of(&e.qhat);
-        let (vhat, ok2) = vector_of(&e.vhat);
+        let (qhat, ok1) = vector_of(&e.qhat, self.n);
+        let (vhat, ok2) = vector_of(&e.vhat, self.n);
         self.stats.malformed += u64::from(!(ok1 && ok2));
         self.slot_for(k, out).est = Some(EstHalf { qhat, vhat });
         self.advance(out);
     }
 
     /// Adds truth `t` (tick `t.header.seq`); emits every row that became complete.
-    pub fn push_truth<F: FnMut(u64, &Row<JOINTS>)>(&mut self, t: &Truth, out: &mut F) {
+    pub fn push_truth<F: FnMut(u64, &Row<MAX_JOINTS>)>(&mut self, t: &Truth, out: &mut F) {
         let k = t.header.seq;
         if !self.admit(k, Half::Truth, out) {
             return;
         }
-        let (q, a) = vector_of(&t.q);
-        let (dq, b) = vector_of(&t.qdot);
-        let (u, c) = vector_of(&t.applied_u);
-        let (eta, d) = vector_of(&t.applied_eta);
+        let (q, a) = vector_of(&t.q, self.n);
+        let (dq, b) = vector_of(&t.qdot, self.n);
+        let (u, c) = vector_of(&t.applied_u, self.n);
+        let (eta, d) = vector_of(&t.applied_eta, self.n);
         self.stats.malformed += u64::from(!(a && b && c && d));
         self.slot_for(k, out).truth = Some(TruthHalf { q, dq, u, eta });
         self.advance(out);
@@ -204,7 +215,7 @@ impl<'s> Assembler<'s> {
 
     /// Ends the run after `completed` ticks: settles every tick below it (a row if both
     /// halves are in, else lost). Ticks at or beyond `completed` never ran and are not lost.
-    pub fn finish<F: FnMut(u64, &Row<JOINTS>)>(&mut self, completed: u64, out: &mut F) {
+    pub fn finish<F: FnMut(u64, &Row<MAX_JOINTS>)>(&mut self, completed: u64, out: &mut F) {
         let end = completed.min(self.n_ticks);
         while self.next < end {
             self.settle_next(out);
@@ -214,7 +225,7 @@ impl<'s> Assembler<'s> {
     /// Filters out-of-range, duplicate and late samples and moves the topic's next seq past
     /// `k`. True when the sample is to be stored.
     #[inline]
-    fn admit<F: FnMut(u64, &Row<JOINTS>)>(&mut self, k: u64, half: Half, out: &mut F) -> bool {
+    fn admit<F: FnMut(u64, &Row<MAX_JOINTS>)>(&mut self, k: u64, half: Half, out: &mut F) -> bool {
         if k >= self.n_ticks {
             self.stats.out_of_range += 1;
             return false;
@@ -243,7 +254,7 @@ impl<'s> Assembler<'s> {
 
     /// The slot of tick `k >= next`, settling the oldest ticks first if `k` is beyond the ring.
     #[inline]
-    fn slot_for<F: FnMut(u64, &Row<JOINTS>)>(&mut self, k: u64, out: &mut F) -> &mut Slot {
+    fn slot_for<F: FnMut(u64, &Row<MAX_JOINTS>)>(&mut self, k: u64, out: &mut F) -> &mut Slot {
         while k > self.next + self.mask {
             self.settle_next(out);
         }
@@ -256,7 +267,7 @@ impl<'s> Assembler<'s> {
 
     /// Settles every tick from `next` on that is complete or proven lost.
     #[inline]
-    fn advance<F: FnMut(u64, &Row<JOINTS>)>(&mut self, out: &mut F) {
+    fn advance<F: FnMut(u64, &Row<MAX_JOINTS>)>(&mut self, out: &mut F) {
         while self.next < self.n_ticks {
             let k = self.next;
             let slot = &self.slots[(k & self.mask) as usize];
@@ -276,7 +287,7 @@ impl<'s> Assembler<'s> {
     }
 
     /// Settles tick `next` with what it has: its row if complete, else lost.
-    fn settle_next<F: FnMut(u64, &Row<JOINTS>)>(&mut self, out: &mut F) {
+    fn settle_next<F: FnMut(u64, &Row<MAX_JOINTS>)>(&mut self, out: &mut F) {
         let k = self.next;
         let idx = (k & self.mask) as usize;
         let slot = self.slots[idx];
@@ -295,9 +306,9 @@ impl<'s> Assembler<'s> {
         }
     }
 
-    fn row(&self, k: u64, est: &EstHalf, truth: &TruthHalf) -> Row<JOINTS> {
+    fn row(&self, k: u64, est: &EstHalf, truth: &TruthHalf) -> Row<MAX_JOINTS> {
         let t = self.scenario.time_of(k);
-        let r = self.scenario.reference.at(t);
+        let r = self.scenario.reference_at(t);
         Row {
             t,
             q: truth.q,
@@ -314,6 +325,10 @@ impl<'s> Assembler<'s> {
 
 #[cfg(test)]
 mod tests {
+    /// A two-link vector of the capacity.
+    fn v2(a: f64, b: f64) -> nmpc_core::njoint::JointVector {
+        nmpc_core::njoint::pad(&nmpc_core::Vector::<2>::new(a, b))
+    }
     use super::*;
     use nmpc_msgs::Header;
 
@@ -347,7 +362,7 @@ mod tests {
     /// An assembler and the rows it emitted.
     struct Harness<'s> {
         a: Assembler<'s>,
-        rows: Vec<(u64, Row<JOINTS>)>,
+        rows: Vec<(u64, Row<MAX_JOINTS>)>,
     }
 
     impl<'s> Harness<'s> {
@@ -391,15 +406,15 @@ mod tests {
         assert_eq!(h.ticks(), vec![0, 1, 2, 3]);
         let row3 = h.rows[3].1;
         let t3 = s.time_of(3);
-        let r3 = s.reference.at(t3);
+        let r3 = s.reference_at(t3);
         assert_eq!(row3.t, t3);
-        assert_eq!(row3.q, Vector::<2>::new(3.1, 1.0));
-        assert_eq!(row3.dq, Vector::<2>::new(2.0, 3.0));
-        assert_eq!(row3.qhat, Vector::<2>::new(3.0, 0.5));
-        assert_eq!(row3.dqhat, Vector::<2>::new(-3.0, 0.25));
+        assert_eq!(row3.q, v2(3.1, 1.0));
+        assert_eq!(row3.dq, v2(2.0, 3.0));
+        assert_eq!(row3.qhat, v2(3.0, 0.5));
+        assert_eq!(row3.dqhat, v2(-3.0, 0.25));
         assert_eq!((row3.qr, row3.dqr), (r3.q, r3.dq));
-        assert_eq!(row3.u, Vector::<2>::new(30.0, -1.0));
-        assert_eq!(row3.eta, Vector::<2>::new(0.0, 3.0));
+        assert_eq!(row3.u, v2(30.0, -1.0));
+        assert_eq!(row3.eta, v2(0.0, 3.0));
     }
 
     #[test]
@@ -473,8 +488,8 @@ mod tests {
         h.t(&dup1);
         h.e(&est(1));
         assert_eq!(h.ticks(), vec![0, 1]);
-        assert_eq!(h.rows[0].1.qhat, Vector::<2>::new(0.0, 0.5));
-        assert_eq!(h.rows[1].1.q, Vector::<2>::new(1.1, 1.0));
+        assert_eq!(h.rows[0].1.qhat, v2(0.0, 0.5));
+        assert_eq!(h.rows[1].1.q, v2(1.1, 1.0));
         assert_eq!(h.a.stats().duplicates, 2);
         assert_eq!(h.a.stats().lost_ticks, 0);
         // Beyond the planned ticks: ignored as well.

@@ -13,7 +13,8 @@ use nmpc_core::faults::{
     read_supervisor_log, Fault, FaultPlan, Process, SupervisorEvent, SupervisorEventKind,
     SUPERVISOR_LOG,
 };
-use nmpc_core::{Row, Scenario, JOINTS};
+use nmpc_core::njoint::MAX_JOINTS;
+use nmpc_core::{Row, Scenario};
 use nmpc_msgs::{Command, Estimate, HoldReason, Measurement, PlantState, Truth};
 use serde::Serialize;
 use serde_json::{json, Value};
@@ -34,10 +35,11 @@ pub struct Recorder {
 
 /// Soak mode: seconds of per-tick records kept (32 bytes a tick: 6.4 MB at 10 kHz).
 pub const SOAK_RING_S: f64 = 20.0;
-/// A soak's hand fault is analysed over its own window: from this long before its start ...
-pub const SOAK_PRE_S: f64 = 0.5;
-/// ... to this long after its end (a restart and the confirmation of the recovery fit).
-pub const SOAK_POST_S: f64 = 5.0;
+pub use nmpc_core::faults::{SOAK_POST_S, SOAK_PRE_S};
+
+/// A soak's analysed hand faults, one [`FaultEntry`] a line, appended as each is analysed, so
+/// that a restarted monitor keeps what the one before it found (its record ring is lost).
+pub const HAND_FAULTS_LOG: &str = "hand_faults.jsonl";
 
 impl Recorder {
     /// Records for ticks `0..n_ticks`, allocated here (nothing is allocated later).
@@ -167,7 +169,7 @@ impl Recorder {
 
     /// Row `k` was assembled.
     #[inline]
-    pub fn on_row(&mut self, k: u64, row: &Row<JOINTS>) {
+    pub fn on_row(&mut self, k: u64, row: &Row<MAX_JOINTS>) {
         if let Some(r) = self.at(k) {
             r.set_row(row);
         }
@@ -206,6 +208,8 @@ pub struct SoakFaults {
     /// The ring's length, s.
     pub ring_s: f64,
     scratch: Vec<TickRecord>,
+    /// Where each analysed entry is appended ([`HAND_FAULTS_LOG`]; none: nowhere).
+    log: Option<std::path::PathBuf>,
 }
 
 impl SoakFaults {
@@ -225,10 +229,59 @@ impl SoakFaults {
         }
     }
 
-    /// A fault ordered by hand, to analyse once its window has passed.
+    /// Appends each analysed entry to `dir`'s [`HAND_FAULTS_LOG`]: a new one (a monitor of
+    /// the run's start), or, `restarted`, the one its predecessor wrote, whose entries are
+    /// taken as this monitor's (their faults are not analysed again). A log that cannot be
+    /// read or written is said, and the entries stay in memory.
+    pub fn with_log(mut self, dir: &Path, restarted: bool) -> Self {
+        let path = dir.join(HAND_FAULTS_LOG);
+        if restarted {
+            match std::fs::read_to_string(&path) {
+                Ok(text) => {
+                    for (i, line) in text.lines().enumerate() {
+                        match serde_json::from_str::<FaultEntry>(line) {
+                            Ok(e) => self.entries.push(e),
+                            Err(e) => tracing::warn!(
+                                "{}: line {}: not a fault entry ({e}): left out",
+                                path.display(),
+                                i + 1
+                            ),
+                        }
+                    }
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => tracing::warn!("{}: {e}", path.display()),
+            }
+        } else if let Err(e) = nmpc_fs::write_file(&path, b"") {
+            tracing::warn!("{}: {e}", path.display());
+        }
+        self.log = Some(path);
+        self
+    }
+
+    /// A fault ordered by hand, to analyse once its window has passed (not when its entry is
+    /// there already: a restarted monitor's history of the orders).
     pub fn order(&mut self, f: Fault) {
-        if !self.pending.iter().any(|p| p.index == f.index) {
+        let known = self.pending.iter().any(|p| p.index == f.index)
+            || self.entries.iter().any(|e| e.index == f.index);
+        if !known {
             self.pending.push(f);
+        }
+    }
+
+    /// Appends `e` to the log.
+    fn log_entry(&self, e: &FaultEntry) {
+        let Some(path) = &self.log else { return };
+        let line = match serde_json::to_string(e) {
+            Ok(l) => l + "\n",
+            Err(err) => return tracing::warn!("fault {}: {err}", e.index),
+        };
+        let written = nmpc_fs::append_file(path).and_then(|mut f| {
+            use std::io::Write;
+            f.write_all(line.as_bytes())
+        });
+        if let Err(err) = written {
+            tracing::warn!("{}: {err}", path.display());
         }
     }
 
@@ -273,6 +326,18 @@ impl SoakFaults {
         for f in &due {
             let (from, to) = self.window_of(f, h);
             let to = to.min(settled);
+            if span.monitor_start > 0 && to <= span.monitor_start {
+                // Its window had passed when this monitor began: the one before it ended
+                // before it could write the entry.
+                self.not_analysed.push((
+                    f.index,
+                    format!(
+                        "its window (ticks {from}..{to}) had passed when this monitor began (a respawn, at tick {}), and the monitor before it left no entry of it",
+                        span.monitor_start
+                    ),
+                ));
+                continue;
+            }
             let Some(first) = records.window(from, to, &mut self.scratch) else {
                 self.not_analysed.push((
                     f.index,
@@ -305,9 +370,13 @@ impl SoakFaults {
                         &e.outcome.note,
                         &format!("the record ring held its window from tick {first}, not {from}"),
                     );
+                    self.log_entry(&e);
                     self.entries.push(e);
                 }
-                Some(e) => self.entries.push(e),
+                Some(e) => {
+                    self.log_entry(&e);
+                    self.entries.push(e);
+                }
                 None => self
                     .not_analysed
                     .push((f.index, "not in its window's plan".to_string())),
@@ -387,6 +456,14 @@ impl SupervisorLog {
                 ..Self::default()
             },
         }
+    }
+
+    /// The signal that made the launcher stop the run (`SIGTERM`), if one did.
+    pub fn stop_signal(&self) -> Option<&str> {
+        self.events.iter().find_map(|e| match &e.event {
+            SupervisorEventKind::StopRequested { signal } => Some(signal.as_str()),
+            _ => None,
+        })
     }
 
     /// The launcher's record of the plant's unexpected exit, if any.
@@ -857,19 +934,19 @@ mod tests {
         FaultPlan::from_toml(text, "plan.toml", "drop", s.h, N as f64 * s.h).unwrap()
     }
 
-    fn row(s: &Scenario, k: u64, err: f64) -> Row<JOINTS> {
+    fn row(s: &Scenario, k: u64, err: f64) -> Row<MAX_JOINTS> {
         let t = s.time_of(k);
-        let r = s.reference.at(t);
+        let r = s.reference_at(t);
         Row {
             t,
-            q: r.q + Vector::<JOINTS>::repeat(err),
+            q: r.q + Vector::<MAX_JOINTS>::repeat(err),
             dq: r.dq,
-            qhat: r.q + Vector::<JOINTS>::repeat(err),
+            qhat: r.q + Vector::<MAX_JOINTS>::repeat(err),
             dqhat: r.dq,
             qr: r.q,
             dqr: r.dq,
-            u: Vector::<JOINTS>::zeros(),
-            eta: Vector::<JOINTS>::zeros(),
+            u: Vector::<MAX_JOINTS>::zeros(),
+            eta: Vector::<MAX_JOINTS>::zeros(),
         }
     }
 
@@ -1072,6 +1149,64 @@ mod tests {
             late.not_analysed[0].1.contains("no longer"),
             "{:?}",
             late.not_analysed
+        );
+    }
+
+    #[test]
+    fn a_restarted_monitor_keeps_the_entries_its_predecessor_wrote_and_analyses_no_stale_window() {
+        let s = scenario();
+        let p = plan(
+            &s,
+            "[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 0.1\nticks = 20\n[[fault]]\nkind = \"drop\"\ntarget = \"controller\"\nstart_s = 0.2\nticks = 5\n",
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let mut ring = Recorder::ring(800);
+        let mut first = SoakFaults {
+            pre_ticks: 100,
+            post_ticks: 300,
+            ..SoakFaults::new(800, s.h)
+        }
+        .with_log(dir.path(), false);
+        first.order(p.faults[0]);
+        feed(&mut ring, &s, 1000..1020, 5e-4, 1400);
+        assert_eq!(
+            first.analyse_due(&soak_run(&ring, &p, &s, dir.path()), 1400, false),
+            1
+        );
+        let log = std::fs::read_to_string(dir.path().join(HAND_FAULTS_LOG)).unwrap();
+        assert_eq!(log.lines().count(), 1, "{log}");
+
+        // The respawned monitor (from tick 2500) reads the entry back; the orders' history
+        // brings both faults again: the first is not analysed twice, and the second, whose
+        // window had passed before this monitor began, is not analysed but said so.
+        let mut second = SoakFaults {
+            pre_ticks: 100,
+            post_ticks: 300,
+            ..SoakFaults::new(800, s.h)
+        }
+        .with_log(dir.path(), true);
+        assert_eq!(second.entries, first.entries);
+        second.order(p.faults[0]);
+        second.order(p.faults[1]);
+        assert_eq!(second.pending(), 1);
+        let mut run = soak_run(&ring, &p, &s, dir.path());
+        run.span.monitor_start = 2500;
+        second.analyse_due(&run, 2900, false);
+        assert_eq!(second.entries.len(), 1);
+        assert_eq!(second.not_analysed.len(), 1);
+        assert!(
+            second.not_analysed[0]
+                .1
+                .contains("had passed when this monitor began"),
+            "{:?}",
+            second.not_analysed
+        );
+        // A new run's monitor starts a new log.
+        let fresh = SoakFaults::new(800, s.h).with_log(dir.path(), false);
+        assert!(fresh.entries.is_empty());
+        assert_eq!(
+            std::fs::read_to_string(dir.path().join(HAND_FAULTS_LOG)).unwrap(),
+            ""
         );
     }
 

@@ -19,8 +19,9 @@ use std::path::{Path, PathBuf};
 
 use hdrhistogram::Histogram;
 use nmpc_core::faults::{Process, SupervisorEvent, SupervisorEventKind, SUPERVISOR_LOG};
+use nmpc_core::njoint::MAX_JOINTS;
 use nmpc_core::scenario::Bounds;
-use nmpc_core::{Row, JOINTS};
+use nmpc_core::Row;
 use nmpc_msgs::iceoryx2::node::Node;
 use nmpc_msgs::status::{
     EventKind, EventRow, Percentiles, ProcState, ProcessRow, RunPhase, Status, StatusPublisher,
@@ -115,9 +116,9 @@ fn nan_max(a: f64, b: f64) -> f64 {
 }
 
 /// The three errors of a row: max over the joints of `|q - q_r|`, `|q^ - q|`, `|v^ - q'|`.
-pub fn row_errors(r: &Row<JOINTS>) -> [f64; 3] {
+pub fn row_errors(r: &Row<MAX_JOINTS>) -> [f64; 3] {
     let mut e = [0.0f64; 3];
-    for i in 0..JOINTS {
+    for i in 0..MAX_JOINTS {
         e[0] = nan_max(e[0], (r.q[i] - r.qr[i]).abs());
         e[1] = nan_max(e[1], (r.qhat[i] - r.q[i]).abs());
         e[2] = nan_max(e[2], (r.dqhat[i] - r.dq[i]).abs());
@@ -423,7 +424,7 @@ impl Live {
     }
 
     /// Row `k` was assembled.
-    pub fn on_row(&mut self, row: &Row<JOINTS>) {
+    pub fn on_row(&mut self, row: &Row<MAX_JOINTS>) {
         let e = row_errors(row);
         let in_window = row.t >= self.bounds.window_start_s && row.t <= self.bounds.window_end_s;
         let s = &mut self.status;
@@ -603,7 +604,7 @@ mod tests {
     #[test]
     fn errors_count_against_the_bounds_only_in_the_window() {
         let mut live = Live::off(bounds());
-        let mut r = Row::<JOINTS>::zeros(0.1);
+        let mut r = Row::<MAX_JOINTS>::zeros(0.1);
         r.q[0] = 0.5; // far out, but before the window
         live.on_row(&r);
         assert_eq!(live.status().bounds_ok, 1);

@@ -42,18 +42,19 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use nmpc_core::fault_report::RunSpan;
 use nmpc_core::faults::FaultPlan;
+use nmpc_core::njoint::MAX_JOINTS;
 use nmpc_core::report::RunReport;
-use nmpc_core::{Assessor, Row, Scenario, JOINTS};
+use nmpc_core::{Assessor, Row, Scenario};
 use nmpc_msgs::iceoryx2::node::{Node, NodeWaitFailure};
 use nmpc_msgs::{
     create_node, Command, Control, ControlCommand, Estimate, FaultOrder, Measurement, NodeLiveness,
     Role, RunId, Subscriber, Svc, TimingMode, Truth,
 };
 use nmpc_node::outputs::Trajectory;
-use nmpc_node::{outputs, NodeArgs, EXIT_IO, EXIT_USAGE};
+use nmpc_node::{outputs, NodeArgs, EXIT_IO, EXIT_UNCHECKED, EXIT_USAGE};
 use nmpc_plot::PlotRows;
 use nmpc_rt::now_ns;
-use tracing::{info, warn};
+use tracing::{error, info, warn};
 
 use crate::assemble::Assembler;
 use crate::faults::{
@@ -118,7 +119,7 @@ pub struct Cli {
     /// replay`), nor, in soak mode, the flight recorder's dumps.
     #[arg(long)]
     pub no_record: bool,
-    /// Soak mode: the flight recorder keeps the last S seconds of messages (about 10 MB per
+    /// Soak mode: the flight recorder keeps the last S seconds of messages (about 16 MB per
     /// second at 10 kHz, in memory) and writes them out as `flight-NN-REASON.nmpcrec` when an
     /// interval breaks the bounds (the first 8 times) and at the end of the run (0: none).
     #[arg(long, value_name = "S", default_value_t = 5.0, value_parser = nmpc_node::parse_flight_recorder_s)]
@@ -170,6 +171,12 @@ fn period_ns(scenario: &Scenario) -> u64 {
 /// written, or another runtime failure), 4 (not completely checked: ticks without a row, or
 /// no tick in the bounds window).
 pub fn main_with_args() -> u8 {
+    nmpc_msgs::capture_termination_signals();
+    // SAFETY: getppid has no failure mode.
+    PARENT.store(
+        unsafe { libc::getppid() },
+        std::sync::atomic::Ordering::Relaxed,
+    );
     let cli = Cli::parse();
     nmpc_node::init_logging();
     let scenario = nmpc_node::scenario_or_exit(&cli.node, "monitor");
@@ -203,9 +210,13 @@ pub fn main_with_args() -> u8 {
             return EXIT_USAGE;
         }
     };
-    if let Err(e) = outputs::create_writable_dir(&cli.out) {
-        eprintln!("monitor: error: {e:#}");
-        return EXIT_USAGE;
+    if let Err(e) = outputs::create_writable_dir(&cli.out, nmpc_fs::Share::Private) {
+        eprintln!("monitor: error: output directory: {e}");
+        return if e.is_infrastructure() {
+            EXIT_IO
+        } else {
+            EXIT_USAGE
+        };
     }
     // No report of an earlier run may stand beside this run's trajectory.
     for p in [
@@ -233,6 +244,29 @@ pub fn main_with_args() -> u8 {
         return EXIT_IO;
     }
     code
+}
+
+/// The monitor's parent at its start: the launcher, when it was started by one.
+static PARENT: std::sync::atomic::AtomicI32 = std::sync::atomic::AtomicI32::new(0);
+
+/// True when the process that started the monitor is gone (a launcher killed by SIGKILL: the
+/// parent-death signal ended the run, and the monitor was adopted by another process). Then
+/// nobody knows how the run ended: the monitor keeps its record and writes no report.
+fn launcher_gone() -> bool {
+    // SAFETY: getppid has no failure mode.
+    unsafe { libc::getppid() != PARENT.load(std::sync::atomic::Ordering::Relaxed) }
+}
+
+/// The end of a run whose launcher died: the record and the trajectory are left as they
+/// are (whole entries and rows, under their own and their temporary names), and no report
+/// claims anything.
+fn cut_short(cli: &Cli, completed: u64) -> u8 {
+    warn!(
+        ticks = completed,
+        "the launcher is gone: the run was cut short after {completed} ticks; no report is written (nobody knows how the run ended); {} holds what was received (a record without its end: `launch replay` says cut short)",
+        cli.out.join(nmpc_msgs::record::RECORD_FILE).display()
+    );
+    EXIT_UNCHECKED
 }
 
 /// The five subscribers.
@@ -278,17 +312,18 @@ struct RowSink {
     csv: Option<Trajectory>,
     csv_path: PathBuf,
     io_error: Option<std::io::Error>,
-    assessor: Assessor<JOINTS>,
+    assessor: Assessor<MAX_JOINTS>,
     rows: PlotRows,
 }
 
 impl RowSink {
     #[inline]
-    fn push(&mut self, k: u64, row: &Row<JOINTS>, soak: &mut Option<Soak>) {
-        if let Some(s) = soak {
-            s.on_row(k, row);
+    fn push(&mut self, k: u64, row: &Row<MAX_JOINTS>, soak: &mut Option<Soak>) {
+        // A soak's row inside a hand fault's window is the fault's to judge.
+        let in_fault_window = soak.as_mut().is_some_and(|s| s.on_row(k, row));
+        if !in_fault_window {
+            self.assessor.push(row);
         }
-        self.assessor.push(row);
         self.rows.push(k, row);
         if let Some(csv) = &mut self.csv {
             if let Err(e) = csv.write_row(row) {
@@ -367,9 +402,9 @@ impl<'s> Session<'s> {
         let n = start.n_ticks;
         let fits = nmpc_node::limits::fault_run_records(scenario.ticks, scenario.h).is_ok();
         let ring_ticks = (SOAK_RING_S / scenario.h).round() as u64;
-        let soak_faults = soak
-            .is_some()
-            .then(|| SoakFaults::new(ring_ticks, scenario.h));
+        let soak_faults = soak.is_some().then(|| {
+            SoakFaults::new(ring_ticks, scenario.h).with_log(&cli.out, cli.node.restarted)
+        });
         let records = if soak.is_some() {
             // Hours of ticks: the last seconds, for the faults ordered by hand.
             Recorder::ring(ring_ticks)
@@ -473,6 +508,10 @@ impl<'s> Session<'s> {
                     );
                     if let Some(sf) = &mut self.soak_faults {
                         sf.order(f);
+                        if let Some(soak) = &mut self.soak {
+                            let (from, to) = sf.window_of(&f, self.h);
+                            soak.exclude(from, to);
+                        }
                     }
                 }
                 Err(e) => warn!("monitor: a hand fault's order is not taken: {e}"),
@@ -487,6 +526,9 @@ impl<'s> Session<'s> {
             s.start_at(k0);
         }
         self.assembler.start_at(k0);
+        if let Some(soak) = &mut self.soak {
+            soak.start_at(k0);
+        }
         self.first_tick = Some(k0);
         info!(
             first_tick = k0,
@@ -824,11 +866,12 @@ fn plant_vanished(truth: &Subscriber<Truth>, run: &RunId) -> bool {
 
 fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) -> Result<u8> {
     let _rt = cli.node.apply_rt("monitor");
+    // A stop during the set-up is seen by the first poll, not as a failed set-up.
+    let setting_up = nmpc_msgs::DeferTermination::now();
     let node = create_node(run, "monitor").context("creating the monitor's node")?;
-    // iceoryx2 installs its SIGINT/SIGTERM capture lazily, at the first check: do it now, so
-    // a signal before the first poll is reported too instead of killing the process.
-    let mut termination_requested = sleep(&node, Duration::ZERO);
     let subs = Subs::create(&node, run)?;
+    drop(setting_up);
+    let mut termination_requested = sleep(&node, Duration::ZERO);
     let mut rec =
         if cli.no_record || (cli.soak_interval_s.is_some() && cli.flight_recorder_s == 0.0) {
             RunRecord::off()
@@ -931,15 +974,25 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
     let (csv_path, csv) = if soak.is_some() {
         (cli.out.join(outputs::TRAJECTORY), None)
     } else {
-        let w = Trajectory::create(&cli.out)?;
+        let w = Trajectory::create(&cli.out, scenario.joints())?;
         (w.path().to_path_buf(), Some(w))
     };
-    let keep_rows = !cli.no_plots && soak.is_none();
+    // The figures draw the paper's two joints: none for an arm of n.
+    let keep_rows = !cli.no_plots && soak.is_none() && scenario.tree.is_none();
     let sink = RowSink {
         csv,
         csv_path,
         io_error: None,
-        assessor: Assessor::new(scenario.bounds),
+        // A soak checks the bounds to its own end (the scenario's window ends with the
+        // scenario's duration, which the soak outlasts), as its intervals do.
+        assessor: scenario.assessor(if soak.is_some() {
+            nmpc_core::scenario::Bounds {
+                window_end_s: f64::INFINITY,
+                ..scenario.bounds
+            }
+        } else {
+            scenario.bounds
+        }),
         // Preallocated, bounded (the scenario's count bounds a corrupt start's).
         rows: PlotRows::new(start.n_ticks.min(scenario.ticks), keep_rows),
     };
@@ -1023,6 +1076,9 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
     let ended_at_ns = ended_at_ns.unwrap_or_else(now_ns);
     let announced = ctl.end.map_or(0, |(_, n)| n);
     let completed = session.completed(announced);
+    if launcher_gone() {
+        return Ok(cut_short(cli, completed));
+    }
     if matches!(ctl.end, Some((End::Stop, n)) if n != completed) {
         warn!(
             stop_n_ticks = announced,
@@ -1047,7 +1103,11 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
         e => e,
     };
     let wall_s = ended_at_ns.saturating_sub(start.t0_ns) as f64 / 1e9;
+    let planned = start.n_ticks;
     let info = RunInfo {
+        ticks_never_run: planned.saturating_sub(completed),
+        stopped: RunInfo::stopped_text(completed, planned, end, log.stop_signal()),
+        stop_requested: RunInfo::stop_was_requested(end, log.stop_signal()),
         id: run.as_str().to_string(),
         t0_ns: Some(start.t0_ns),
         period_ns: Some(start.period_ns),
@@ -1097,12 +1157,19 @@ fn create_soak(
     t0_ns: u64,
 ) -> Result<Soak> {
     let grid = Grid::new(period_ns(scenario), interval_ns, n_ticks)
-        .context("the soak interval is shorter than the period")?;
+        .context("the soak interval is shorter than the period")?
+        .with_joints(scenario.joints());
     // A soak checks the bounds from the window's start to its own end: the scenario's window
     // ends with the scenario's own duration, which the soak outlasts.
     let mut bounds = scenario.bounds;
     bounds.window_end_s = f64::INFINITY;
-    let soak = Soak::create(&cli.out, grid, bounds, crate::soak::wall_time_of(t0_ns))?;
+    let soak = Soak::create(
+        &cli.out,
+        grid,
+        bounds,
+        crate::soak::wall_time_of(t0_ns),
+        cli.node.restarted,
+    )?;
     info!(
         interval_s = interval_ns as f64 / 1e9,
         "soak mode: latency.hlog and intervals.jsonl per interval, no trajectory.csv"
@@ -1147,6 +1214,9 @@ fn without_start(
     end: End,
     termination_requested: bool,
 ) -> Result<u8> {
+    if launcher_gone() {
+        return Ok(cut_short(cli, 0));
+    }
     // Soak mode: the (empty) interval files still exist; no trajectory.
     let soak = match cli.soak_interval_ns() {
         Some(s_ns) => Some(create_soak(cli, scenario, s_ns, 0, now_ns())?),
@@ -1155,14 +1225,14 @@ fn without_start(
     let (csv_path, csv) = if soak.is_some() {
         (cli.out.join(outputs::TRAJECTORY), None)
     } else {
-        let w = Trajectory::create(&cli.out)?;
+        let w = Trajectory::create(&cli.out, scenario.joints())?;
         (w.path().to_path_buf(), Some(w))
     };
     let sink = RowSink {
         csv,
         csv_path,
         io_error: None,
-        assessor: Assessor::new(scenario.bounds),
+        assessor: scenario.assessor(scenario.bounds),
         rows: PlotRows::new(0, false),
     };
     let placeholder = Control::start(0, cli.node.mode, 0, 0, 0);
@@ -1170,7 +1240,11 @@ fn without_start(
     let mut session = Session::new(scenario, plan, &placeholder, cli, sink, soak, live);
     session.finish(0);
     session.sink.finish()?;
+    let log = SupervisorLog::read(&cli.out);
     let info = RunInfo {
+        ticks_never_run: scenario.ticks,
+        stopped: RunInfo::stopped_text(0, scenario.ticks, end, log.stop_signal()),
+        stop_requested: RunInfo::stop_was_requested(end, log.stop_signal()),
         id: run.as_str().to_string(),
         t0_ns: None,
         period_ns: None,
@@ -1194,7 +1268,7 @@ fn without_start(
             info,
             mode: mode_name(None, cli),
             wall_s: 0.0,
-            log: SupervisorLog::read(&cli.out),
+            log,
             record: None,
         },
     )
@@ -1274,7 +1348,23 @@ fn write_outputs(
     // Ticks nobody checked (lost, or before a restarted monitor's first) make an ok run
     // incomplete.
     let missed: u64 = info.missed_ticks.iter().map(|[a, b]| b - a).sum();
-    report.mark_unchecked_ticks(asm.lost_ticks + missed);
+    match &session.soak {
+        // A soak's hand faults are judged each over its window, their lost samples with
+        // them; a respawned monitor's predecessor judged the intervals before its own.
+        Some(soak) => {
+            report.mark_unchecked_ticks(
+                soak.unchecked(asm.lost_ticks, &info.missed_ticks) + info.ticks_never_run,
+            );
+            report.extra.insert(
+                "ticks_lost_in_fault_windows".into(),
+                serde_json::json!(soak.lost_in_fault_windows()),
+            );
+        }
+        None => report.mark_unchecked_ticks(asm.lost_ticks + missed + info.ticks_never_run),
+    }
+    if let Some(s) = &info.stopped {
+        report.extra.insert("stopped".into(), serde_json::json!(s));
+    }
     if session.sink.rows.stride() != u64::MAX {
         report.extra.insert(
             "plot_stride_ticks".into(),
@@ -1284,10 +1374,20 @@ fn write_outputs(
     for h in Hist::ALL {
         write_hgrm(dir, &session.timing, h)?;
     }
+    // A figure that cannot be written (a full disk) is an I/O failure of the run: the report
+    // names it and the code is 3.
+    let mut figures_errors = Vec::new();
     if !cli.no_plots {
-        plot_latency(dir, &session.timing, scenario, mode, info);
+        if let Err(e) = plot_latency(dir, &session.timing, scenario, mode, info) {
+            figures_errors.push(e);
+        }
         if session.soak.is_some() {
             // Soak mode keeps no rows: no run figures.
+        } else if scenario.tree.is_some() {
+            info!(
+                "the run figures draw the paper's two-link arm: none for an arm of {} joints",
+                scenario.joints()
+            );
         } else if session.sink.rows.rows().is_empty() {
             warn!("no rows: no run figures");
         } else {
@@ -1299,7 +1399,7 @@ fn write_outputs(
                 mode,
                 &windows,
             ) {
-                warn!("run figures: {e:#}");
+                figures_errors.push(format!("run figures: {e:#}"));
             }
             if faults.as_ref().is_some_and(|f| f.analysis.is_some()) {
                 let title = format!(
@@ -1313,10 +1413,18 @@ fn write_outputs(
                     scenario,
                     &windows,
                 ) {
-                    warn!("faults.png: {e}");
+                    figures_errors.push(format!("faults.png: {e}"));
                 }
             }
         }
+    }
+    for e in &figures_errors {
+        error!("{e}");
+    }
+    if !figures_errors.is_empty() {
+        report
+            .extra
+            .insert("figures_errors".into(), serde_json::json!(figures_errors));
     }
     // Last: a report.json is there only when every other output is.
     outputs::write_report(dir, &report)?;
@@ -1340,8 +1448,33 @@ fn write_outputs(
         info.n_ticks_completed,
         info.n_ticks_planned.unwrap_or(0)
     );
+    if let Some(s) = &info.stopped {
+        nmpc_node::outln!(
+            "stopped  {s}: {} planned ticks never ran",
+            info.ticks_never_run
+        );
+    }
     let mut code = match faults.as_ref().and_then(FaultsReport::passed) {
+        // A plan whose run was stopped early passed only the part that ran; a recovery the
+        // stop cut short is unknown, not failed.
+        Some(true) if info.ticks_never_run > 0 => EXIT_UNCHECKED,
+        Some(false)
+            if info.stopped.is_some()
+                && info.stop_requested
+                && faults
+                    .as_ref()
+                    .and_then(|f| f.analysis.as_ref())
+                    .is_some_and(|a| a.passed_but_recoveries()) =>
+        {
+            EXIT_UNCHECKED
+        }
         Some(passed) => fault_exit_code(passed, info.end),
+        // Stopped by a signal to the launcher: what ran is judged, what never ran is
+        // unchecked (4), even before the first tick (the plant's end is then no abort).
+        None if info.stopped.is_some() && info.stop_requested => report
+            .status
+            .with_unchecked_ticks(info.ticks_never_run.max(1))
+            .exit_code(),
         None => exit_code(report.status, info.end),
     };
     if let Some(soak) = &session.soak {
@@ -1359,6 +1492,9 @@ fn write_outputs(
         }
     }
     nmpc_node::outln!("output   {}", dir.display());
+    if !figures_errors.is_empty() {
+        code = EXIT_IO;
+    }
     Ok(code)
 }
 
@@ -1375,8 +1511,14 @@ fn write_hgrm(dir: &Path, timing: &Timing, h: Hist) -> Result<()> {
 }
 
 /// `latency.png`: the loop latency and the hops as percentile distributions, the period as
-/// the budget line. A failure is logged, not fatal.
-fn plot_latency(dir: &Path, timing: &Timing, scenario: &Scenario, mode: &str, info: &RunInfo) {
+/// the budget line. A failure is returned (the run's code is then the I/O failure's).
+fn plot_latency(
+    dir: &Path,
+    timing: &Timing,
+    scenario: &Scenario,
+    mode: &str,
+    info: &RunInfo,
+) -> Result<(), String> {
     let series: Vec<nmpc_plot::LatencySeries> = Hist::LATENCIES
         .iter()
         .map(|&h| nmpc_plot::LatencySeries {
@@ -1386,7 +1528,7 @@ fn plot_latency(dir: &Path, timing: &Timing, scenario: &Scenario, mode: &str, in
         .collect();
     if series.iter().all(|s| s.percentiles.is_empty()) {
         warn!("no latencies recorded: no latency.png");
-        return;
+        return Ok(());
     }
     let period_us = info
         .period_ns
@@ -1395,9 +1537,6 @@ fn plot_latency(dir: &Path, timing: &Timing, scenario: &Scenario, mode: &str, in
         "{} ({mode}): latency by percentile, {} ticks",
         scenario.file.name, info.n_ticks_completed
     );
-    if let Err(e) =
-        nmpc_plot::plot_latency(&series, &title, Some(period_us), &dir.join("latency.png"))
-    {
-        warn!("latency.png: {e}");
-    }
+    nmpc_plot::plot_latency(&series, &title, Some(period_us), &dir.join("latency.png"))
+        .map_err(|e| format!("latency.png: {e}"))
 }

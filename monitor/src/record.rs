@@ -14,7 +14,7 @@
 //! record is then incomplete, never silently.
 
 use std::collections::VecDeque;
-use std::fs::{File, OpenOptions};
+use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
@@ -72,7 +72,7 @@ impl Ring {
 
     /// The header, the kept entries and an `End`: a valid record of the last seconds.
     fn write_out(&self, path: &Path, now_ns: u64) -> std::io::Result<()> {
-        let mut f = BufWriter::with_capacity(BUFFER, File::create(path)?);
+        let mut f = BufWriter::with_capacity(BUFFER, nmpc_fs::create_file(path)?);
         f.write_all(self.header.as_deref().unwrap_or_default())?;
         let mut n = 0;
         for (c, entries) in &self.chunks {
@@ -201,13 +201,12 @@ impl RunRecord {
         let path = dir.join(RECORD_FILE);
         let flags = if restarted { FLAG_RESTARTED } else { 0 };
         let header = header(run, scenario, faults_file, flags, now_ns)?;
-        let out = OpenOptions::new()
-            .create(true)
-            .write(true)
-            .append(restarted)
-            .truncate(!restarted)
-            .open(&path)
-            .with_context(|| format!("creating {}", path.display()))?;
+        let out = if restarted {
+            nmpc_fs::append_file(&path)
+        } else {
+            nmpc_fs::create_file(&path)
+        }
+        .with_context(|| format!("creating {}", path.display()))?;
         let writer = RecordWriter::begin(Out::File(BufWriter::with_capacity(BUFFER, out)), &header)
             .with_context(|| format!("writing {}", path.display()))?;
         Ok(Self {

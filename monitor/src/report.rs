@@ -76,6 +76,48 @@ pub struct RunInfo {
     /// True when a restarted monitor derived the start from a truth (the control history
     /// had not come) instead of receiving it.
     pub start_derived: bool,
+    /// Ticks of the plan that never ran (the run was stopped, aborted or never started):
+    /// each counts as unchecked.
+    pub ticks_never_run: u64,
+    /// How a run that ended before its planned ticks was stopped: `stopped at tick N by
+    /// SIGTERM (to the launcher)`; none for a run that ran every tick.
+    pub stopped: Option<String>,
+    /// True when someone asked for the stop (a signal to the launcher, a termination
+    /// request to the plant), as opposed to an abort (a process gone, no start).
+    #[serde(skip)]
+    pub stop_requested: bool,
+}
+
+impl RunInfo {
+    /// [`RunInfo::stop_requested`] for a run that ended `end`, with the signal the launcher
+    /// logged (`signal`): a stop somebody asked for, not an abort.
+    pub fn stop_was_requested(end: End, signal: Option<&str>) -> bool {
+        signal.is_some() || end == End::Stop
+    }
+
+    /// [`RunInfo::stopped`] for a run that completed `completed` of `planned` ticks and
+    /// ended `end`, by the signal the launcher logged (`signal`) or a termination request
+    /// the plant got itself.
+    pub fn stopped_text(
+        completed: u64,
+        planned: u64,
+        end: End,
+        signal: Option<&str>,
+    ) -> Option<String> {
+        if completed >= planned {
+            return None;
+        }
+        let at = if completed == 0 {
+            "before tick 0".to_string()
+        } else {
+            format!("at tick {completed}")
+        };
+        Some(match (end, signal) {
+            (_, Some(sig)) => format!("stopped {at} by {sig} (to the launcher)"),
+            (End::Stop, None) => format!("stopped {at} by a termination request to the plant"),
+            (e, None) => format!("ended {at} ({})", e.name()),
+        })
+    }
 }
 
 /// The `samples` section: per loop topic its account, `control`'s count, and the totals.
@@ -291,8 +333,15 @@ mod tests {
             monitor_restarted: true,
             missed_ticks: vec![[0, 4]],
             start_derived: false,
+            ticks_never_run: 0,
+            stopped: None,
+            stop_requested: false,
         };
         let v = serde_json::to_value(&r).unwrap();
+        assert!(
+            v.get("stop_requested").is_none(),
+            "not a key of report.json: {v}"
+        );
         assert_eq!(v["end"], "stop");
         for key in ["t0_ns", "n_ticks_planned", "n_ticks_completed", "aborted"] {
             assert!(!v[key].is_null(), "{key}");

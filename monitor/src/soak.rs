@@ -36,8 +36,9 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, SystemTime};
 
 use anyhow::{Context, Result};
+use nmpc_core::njoint::MAX_JOINTS;
 use nmpc_core::scenario::Bounds;
-use nmpc_core::{Row, JOINTS};
+use nmpc_core::Row;
 use nmpc_msgs::{HoldReason, Truth};
 use nmpc_soak::hlog::{
     HlogWriter, IntervalRecorder, HOP_COMMAND_PLANT, HOP_ESTIMATE_CONTROLLER,
@@ -55,6 +56,10 @@ use crate::timing::{Hist, TickValues, HIGHEST_NS, SIGFIG};
 pub const HLOG_FILE: &str = "latency.hlog";
 /// The per-interval summaries, one JSON object per line, in the output directory.
 pub const JSONL_FILE: &str = "intervals.jsonl";
+
+/// A fault's window is kept this many ticks after its end for [`Soak::exclude`]'s check
+/// (truths and rows come a little out of order; 1 s at 10 kHz).
+const EXCLUDE_SLACK_TICKS: u64 = 10_000;
 
 /// The interval log tag of a histogram, for the five the soak logs.
 pub fn soak_tag(h: Hist) -> Option<&'static str> {
@@ -77,15 +82,24 @@ pub struct Grid {
     pub interval_ns: u64,
     /// The planned ticks.
     pub n_ticks: u64,
+    /// The arm's joints n (the intervals' per-joint figures are of the first n).
+    pub joints: usize,
 }
 
 impl Grid {
+    /// The same grid for an arm of `n` joints (the paper's two by default).
+    pub fn with_joints(mut self, n: usize) -> Self {
+        self.joints = n.min(MAX_JOINTS);
+        self
+    }
+
     /// The grid; `None` unless `0 < h_ns <= interval_ns` (so every interval has a tick).
     pub fn new(h_ns: u64, interval_ns: u64, n_ticks: u64) -> Option<Self> {
         (h_ns > 0 && interval_ns >= h_ns).then_some(Self {
             h_ns,
             interval_ns,
             n_ticks,
+            joints: nmpc_core::JOINTS,
         })
     }
 
@@ -142,10 +156,11 @@ struct Bucket {
     misses: u64,
     holds: [u64; HoldReason::COUNT],
     window_rows: u64,
+    fault_window_rows: u64,
     bounds_ok: bool,
-    tracking_max: [f64; JOINTS],
-    observer_angle_max: [f64; JOINTS],
-    observer_velocity_max: [f64; JOINTS],
+    tracking_max: [f64; MAX_JOINTS],
+    observer_angle_max: [f64; MAX_JOINTS],
+    observer_velocity_max: [f64; MAX_JOINTS],
 }
 
 impl Bucket {
@@ -162,10 +177,11 @@ impl Bucket {
             misses: 0,
             holds: [0; HoldReason::COUNT],
             window_rows: 0,
+            fault_window_rows: 0,
             bounds_ok: true,
-            tracking_max: [0.0; JOINTS],
-            observer_angle_max: [0.0; JOINTS],
-            observer_velocity_max: [0.0; JOINTS],
+            tracking_max: [0.0; MAX_JOINTS],
+            observer_angle_max: [0.0; MAX_JOINTS],
+            observer_velocity_max: [0.0; MAX_JOINTS],
         };
         b.reset(grid, index);
         Ok(b)
@@ -181,23 +197,26 @@ impl Bucket {
         self.misses = 0;
         self.holds = [0; HoldReason::COUNT];
         self.window_rows = 0;
+        self.fault_window_rows = 0;
         self.bounds_ok = true;
-        self.tracking_max = [0.0; JOINTS];
-        self.observer_angle_max = [0.0; JOINTS];
-        self.observer_velocity_max = [0.0; JOINTS];
+        self.tracking_max = [0.0; MAX_JOINTS];
+        self.observer_angle_max = [0.0; MAX_JOINTS];
+        self.observer_velocity_max = [0.0; MAX_JOINTS];
     }
 
     /// Adds a row: the maxima over every row, the bounds over the rows in the window (the
-    /// assessment's rule: a NaN error or one beyond its bound violates it).
+    /// assessment's rule: a NaN error or one beyond its bound violates it) but those inside
+    /// a fault's window (`excluded`: the fault's analysis judges them).
     #[inline]
-    fn push_row(&mut self, row: &Row<JOINTS>, b: &Bounds) {
+    fn push_row(&mut self, row: &Row<MAX_JOINTS>, b: &Bounds, excluded: bool) {
         self.rows += 1;
-        let in_window = row.t >= b.window_start_s && row.t <= b.window_end_s;
+        self.fault_window_rows += u64::from(excluded);
+        let in_window = !excluded && row.t >= b.window_start_s && row.t <= b.window_end_s;
         self.window_rows += u64::from(in_window);
         let e = row.tracking_error();
         let eq = row.observer_angle_error();
         let ev = row.observer_velocity_error();
-        for i in 0..JOINTS {
+        for i in 0..MAX_JOINTS {
             let (ae, aq, av) = (e[i].abs(), eq[i].abs(), ev[i].abs());
             self.tracking_max[i] = nan_max(self.tracking_max[i], ae);
             self.observer_angle_max[i] = nan_max(self.observer_angle_max[i], aq);
@@ -276,13 +295,16 @@ pub struct IntervalLine {
     /// The plant's wake lateness, us.
     pub wake_lateness_us: TailSummary,
     /// Max |q - qr| per joint over the interval's rows, rad (`null`: no row, or NaN).
-    pub tracking_max_rad: [Option<f64>; JOINTS],
+    pub tracking_max_rad: PerJoint,
     /// Max |q - q^| per joint, rad.
-    pub observer_angle_max_rad: [Option<f64>; JOINTS],
+    pub observer_angle_max_rad: PerJoint,
     /// Max |q' - v^| per joint, rad/s.
-    pub observer_velocity_max_rad_s: [Option<f64>; JOINTS],
-    /// Rows inside the scenario's bounds window.
+    pub observer_velocity_max_rad_s: PerJoint,
+    /// Rows inside the scenario's bounds window (outside the faults' windows).
     pub window_ticks: u64,
+    /// Rows inside a hand fault's window (from 0.5 s before its start to 5 s after its
+    /// end): their misses and bounds are the fault's, judged over its window.
+    pub fault_window_ticks: u64,
     /// True when every row inside the bounds window kept every bound.
     pub bounds_ok: bool,
     /// True when the interval was written before it was complete (a topic stalled for a
@@ -296,8 +318,32 @@ fn us(ns: u64) -> f64 {
     ns as f64 / 1e3
 }
 
-fn maxima(rows: u64, m: &[f64; JOINTS]) -> [Option<f64>; JOINTS] {
-    std::array::from_fn(|i| (rows > 0 && m[i].is_finite()).then_some(m[i]))
+/// A figure per joint of an arm of n joints, kept in an array of the capacity (no
+/// allocation per interval) and written as a list of n.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PerJoint {
+    /// n.
+    pub n: usize,
+    /// The figures; entries past n are not written.
+    pub values: [Option<f64>; MAX_JOINTS],
+}
+
+impl Serialize for PerJoint {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeSeq;
+        let mut seq = s.serialize_seq(Some(self.n))?;
+        for v in &self.values[..self.n.min(MAX_JOINTS)] {
+            seq.serialize_element(v)?;
+        }
+        seq.end()
+    }
+}
+
+fn maxima(rows: u64, m: &[f64; MAX_JOINTS], n: usize) -> PerJoint {
+    PerJoint {
+        n,
+        values: std::array::from_fn(|i| (rows > 0 && m[i].is_finite()).then_some(m[i])),
+    }
 }
 
 impl IntervalLine {
@@ -337,10 +383,11 @@ impl IntervalLine {
                 p99: wake.map(|h| us(h.value_at_quantile(0.99))),
                 max: wake.map(|h| us(h.max())),
             },
-            tracking_max_rad: maxima(b.rows, &b.tracking_max),
-            observer_angle_max_rad: maxima(b.rows, &b.observer_angle_max),
-            observer_velocity_max_rad_s: maxima(b.rows, &b.observer_velocity_max),
+            tracking_max_rad: maxima(b.rows, &b.tracking_max, grid.joints),
+            observer_angle_max_rad: maxima(b.rows, &b.observer_angle_max, grid.joints),
+            observer_velocity_max_rad_s: maxima(b.rows, &b.observer_velocity_max, grid.joints),
             window_ticks: b.window_rows,
+            fault_window_ticks: b.fault_window_rows,
             bounds_ok: b.bounds_ok,
             closed_early,
             wall_time_ns,
@@ -369,6 +416,16 @@ pub struct Soak {
     /// Intervals closed with a bound broken (inside the bounds window).
     out_of_bounds: u64,
     error: Option<String>,
+    /// The hand faults' windows `[from, to)` not yet passed, in start order: their ticks'
+    /// misses and bounds are the faults' (each judged over its window), not the interval's.
+    excluded: std::collections::VecDeque<(u64, u64)>,
+    /// Every hand fault's window (for the run's accounts at the end).
+    windows: Vec<(u64, u64)>,
+    /// Ticks lost (no row) inside a fault's window: the fault's, analysed with it.
+    lost_in_windows: u64,
+    /// A restarted monitor's first tick ([`Soak::start_at`]): the intervals before its
+    /// interval were its predecessor's, checked and written by it.
+    resumed_at: Option<u64>,
 }
 
 impl std::fmt::Debug for Soak {
@@ -396,14 +453,29 @@ pub fn wall_time_of(mono_ns: u64) -> SystemTime {
 impl Soak {
     /// Creates (truncating) `dir/latency.hlog` (header written, BaseTime = StartTime =
     /// `base_time`, the wall-clock time of tick 0) and `dir/intervals.jsonl` (empty), and
-    /// the two open intervals.
-    pub fn create(dir: &Path, grid: Grid, bounds: Bounds, base_time: SystemTime) -> Result<Self> {
+    /// the two open intervals. `resume` (a restarted monitor): both files are the ones its
+    /// predecessor began, appended to; then [`Soak::start_at`] its first tick.
+    pub fn create(
+        dir: &Path,
+        grid: Grid,
+        bounds: Bounds,
+        base_time: SystemTime,
+        resume: bool,
+    ) -> Result<Self> {
         let hlog_path = dir.join(HLOG_FILE);
-        let hlog = HlogWriter::create(&hlog_path, &SOAK_TAGS, base_time)
-            .with_context(|| format!("creating {}", hlog_path.display()))?;
+        let hlog = if resume {
+            HlogWriter::append(&hlog_path, &SOAK_TAGS, base_time)
+        } else {
+            HlogWriter::create(&hlog_path, &SOAK_TAGS, base_time)
+        }
+        .with_context(|| format!("opening {}", hlog_path.display()))?;
         let jsonl_path = dir.join(JSONL_FILE);
-        let jsonl = File::create(&jsonl_path)
-            .with_context(|| format!("creating {}", jsonl_path.display()))?;
+        let jsonl = if resume {
+            nmpc_fs::append_file(&jsonl_path)
+        } else {
+            nmpc_fs::create_file(&jsonl_path)
+        }
+        .with_context(|| format!("opening {}", jsonl_path.display()))?;
         Ok(Self {
             grid,
             bounds,
@@ -419,7 +491,74 @@ impl Soak {
             closed_early: 0,
             out_of_bounds: 0,
             error: None,
+            excluded: Default::default(),
+            windows: Vec::new(),
+            lost_in_windows: 0,
+            resumed_at: None,
         })
+    }
+
+    /// A restarted monitor's first tick `k0`: the open intervals become `k0`'s and the next
+    /// (the ones before were its predecessor's to write), with no tick lost before `k0`.
+    pub fn start_at(&mut self, k0: u64) {
+        let i = self.grid.interval_of(k0);
+        let grid = self.grid;
+        self.buckets[0].reset(&grid, i);
+        self.buckets[1].reset(&grid, i.saturating_add(1));
+        self.cur = 0;
+        self.cursor = k0;
+        self.resumed_at = Some(k0);
+    }
+
+    /// Of the ticks a restarted monitor missed (`missed`, `[from, to)` ranges) and the
+    /// ticks lost (`lost` in all), those nobody checked: not before the interval its
+    /// predecessor was in when it died (the predecessor judged and wrote those), and not
+    /// inside a fault's window (the fault's analysis judges them: a kill's lost samples).
+    pub fn unchecked(&self, lost: u64, missed: &[[u64; 2]]) -> u64 {
+        let written_before = self
+            .resumed_at
+            .map_or(0, |k0| self.grid.first_tick(self.grid.interval_of(k0)));
+        let missed: u64 = missed
+            .iter()
+            .map(|&[a, b]| {
+                let a = a.max(written_before);
+                b.saturating_sub(a) - self.in_windows(a, b).min(b.saturating_sub(a))
+            })
+            .sum();
+        lost.saturating_sub(self.lost_in_windows) + missed
+    }
+
+    /// Ticks lost inside the faults' windows so far.
+    pub fn lost_in_fault_windows(&self) -> u64 {
+        self.lost_in_windows
+    }
+
+    /// How many of the ticks `[from, to)` are inside a fault's window.
+    fn in_windows(&self, from: u64, to: u64) -> u64 {
+        self.windows
+            .iter()
+            .map(|&(a, b)| to.min(b).saturating_sub(from.max(a)))
+            .sum()
+    }
+
+    /// A hand fault's window `[from, to)`: its ticks' misses and bounds are left out of the
+    /// intervals (counted as `fault_window_ticks`). Windows come in start order.
+    pub fn exclude(&mut self, from: u64, to: u64) {
+        self.excluded.push_back((from, to));
+        self.windows.push((from, to));
+    }
+
+    /// Whether tick `k` is inside a fault's window (the windows passed are dropped: ticks
+    /// come nearly in order).
+    #[inline]
+    fn excluded(&mut self, k: u64) -> bool {
+        while let Some(&(_, to)) = self.excluded.front() {
+            if to + EXCLUDE_SLACK_TICKS > k {
+                break;
+            }
+            self.excluded.pop_front();
+        }
+        self.excluded.iter().any(|&(from, to)| from <= k && k < to)
     }
 
     /// The grid.
@@ -452,29 +591,35 @@ impl Soak {
         }
     }
 
-    /// Adds truth `t` (a new seq): its miss flag and hold reason.
+    /// Adds truth `t` (a new seq): its miss flag (not inside a fault's window) and hold
+    /// reason.
     #[inline]
     pub fn on_truth(&mut self, t: &Truth) {
+        let excluded = self.excluded(t.header.seq);
         let i = self.slot_of(t.header.seq);
         let b = &mut self.buckets[i];
-        b.misses += u64::from(t.is_miss());
+        b.misses += u64::from(t.is_miss() && !excluded);
         b.holds[HoldReason::from_u32(t.hold_reason) as usize] += 1;
     }
 
     /// Adds row `k` (rows come in tick order; the ticks skipped since the last one were
-    /// settled as lost).
+    /// settled as lost); true when it is inside a hand fault's window (the fault's analysis
+    /// judges it, not the run's bounds).
     #[inline]
-    pub fn on_row(&mut self, k: u64, row: &Row<JOINTS>) {
+    pub fn on_row(&mut self, k: u64, row: &Row<MAX_JOINTS>) -> bool {
         if k > self.cursor {
             self.add_lost(self.cursor, k);
         }
         self.cursor = self.cursor.max(k + 1);
+        let excluded = self.excluded(k);
         let i = self.slot_of(k);
-        self.buckets[i].push_row(row, &self.bounds);
+        self.buckets[i].push_row(row, &self.bounds, excluded);
+        excluded
     }
 
     /// Counts the ticks `from..to` as lost, each in its interval.
     fn add_lost(&mut self, from: u64, to: u64) {
+        self.lost_in_windows += self.in_windows(from, to);
         let mut k = from;
         while k < to {
             let i = self.slot_of(k);
@@ -620,7 +765,7 @@ mod tests {
         }
     }
 
-    fn row(k: u64, err: f64) -> Row<JOINTS> {
+    fn row(k: u64, err: f64) -> Row<MAX_JOINTS> {
         let mut row = Row::zeros(k as f64 * 1e-4);
         row.q[0] = err;
         row
@@ -670,11 +815,88 @@ mod tests {
     }
 
     #[test]
+    fn a_faults_window_keeps_its_misses_and_bounds_out_of_the_intervals() {
+        let dir = tempfile::tempdir().unwrap();
+        let g = Grid::new(H, 1_000_000, 20).unwrap();
+        let mut s = Soak::create(dir.path(), g, bounds(), SystemTime::now(), false).unwrap();
+        s.exclude(6, 14);
+        for k in 0..20 {
+            // A miss and a broken bound inside the window (7), and outside it (16); rows
+            // lost inside it (8, 9) and outside (18).
+            let bad = k == 7 || k == 16;
+            s.on_truth(&truth(k, bad));
+            if ![8, 9, 18].contains(&k) {
+                s.on_row(k, &row(k, if bad { 0.01 } else { 1e-4 }));
+            }
+            if let Some(e) = s.complete_end(k + 1) {
+                s.close_complete(e);
+            }
+        }
+        s.finish(20, 20);
+        let l = lines(dir.path());
+        assert_eq!(l.len(), 2);
+        assert_eq!(
+            (l[0]["misses"].as_u64(), l[0]["bounds_ok"].as_bool()),
+            (Some(0), Some(true))
+        );
+        assert_eq!(l[0]["fault_window_ticks"], 2);
+        assert_eq!(
+            (l[0]["ticks"].as_u64(), l[0]["lost"].as_u64()),
+            (Some(8), Some(2))
+        );
+        assert_eq!(
+            (l[1]["misses"].as_u64(), l[1]["bounds_ok"].as_bool()),
+            (Some(1), Some(false))
+        );
+        assert_eq!(l[1]["fault_window_ticks"], 4);
+        assert_eq!(s.lost_in_fault_windows(), 2);
+        assert_eq!(s.unchecked(3, &[]), 1, "the row lost outside the window");
+    }
+
+    #[test]
+    fn a_restarted_monitor_appends_its_intervals_from_its_first_tick() {
+        let dir = tempfile::tempdir().unwrap();
+        let g = Grid::new(H, 1_000_000, 40).unwrap();
+        let base = SystemTime::UNIX_EPOCH + Duration::from_secs(1_700_000_000);
+        let mut first = Soak::create(dir.path(), g, bounds(), base, false).unwrap();
+        for k in 0..15 {
+            first.on_truth(&truth(k, false));
+            first.value(Hist::Loop, k, 20_000);
+            first.on_row(k, &row(k, 1e-4));
+            if let Some(e) = first.complete_end(k + 1) {
+                first.close_complete(e);
+            }
+        }
+        assert_eq!(first.intervals_written(), 1);
+        drop(first); // killed: interval 1 is never written by it.
+        let mut second = Soak::create(dir.path(), g, bounds(), base, true).unwrap();
+        second.start_at(17);
+        for k in 17..40 {
+            second.on_truth(&truth(k, false));
+            second.value(Hist::Loop, k, 20_000);
+            second.on_row(k, &row(k, 1e-4));
+            if let Some(e) = second.complete_end(k + 1) {
+                second.close_complete(e);
+            }
+        }
+        second.finish(40, 40);
+        let l = lines(dir.path());
+        let index: Vec<u64> = l.iter().map(|v| v["index"].as_u64().unwrap()).collect();
+        assert_eq!(index, [0, 1, 2, 3]);
+        assert_eq!(l[1]["ticks"], 3, "interval 1 from the respawn's first tick");
+        assert_eq!(l[1]["lost"], 0);
+        let log = nmpc_soak::hlog::read_hlog(&dir.path().join(HLOG_FILE)).unwrap();
+        assert_eq!(log.intervals.len(), 4);
+        // Ticks 0..17 missed: 0..10 were judged by the first monitor; 10..17 by nobody.
+        assert_eq!(second.unchecked(0, &[[0, 17]]), 7);
+    }
+
+    #[test]
     fn intervals_close_when_complete_and_count_rows_lost_ticks_misses_and_values() {
         let dir = tempfile::tempdir().unwrap();
         let g = Grid::new(H, 1_000_000, 25).unwrap();
         let base = SystemTime::UNIX_EPOCH + Duration::from_secs(1_700_000_000);
-        let mut s = Soak::create(dir.path(), g, bounds(), base).unwrap();
+        let mut s = Soak::create(dir.path(), g, bounds(), base, false).unwrap();
         for k in 0..25 {
             s.on_truth(&truth(k, k == 3));
             s.value(Hist::Loop, k, 20_000 + k);
@@ -739,7 +961,7 @@ mod tests {
     fn a_value_two_intervals_ahead_closes_the_current_one_early() {
         let dir = tempfile::tempdir().unwrap();
         let g = Grid::new(H, 1_000_000, 100).unwrap();
-        let mut s = Soak::create(dir.path(), g, bounds(), SystemTime::now()).unwrap();
+        let mut s = Soak::create(dir.path(), g, bounds(), SystemTime::now(), false).unwrap();
         s.on_row(0, &row(0, 0.0));
         s.value(Hist::Loop, 15, 1_000); // interval 1: both open
         assert_eq!(s.intervals_written(), 0);
@@ -766,7 +988,7 @@ mod tests {
     fn a_nan_error_in_the_window_breaks_the_bounds_and_reads_as_null() {
         let dir = tempfile::tempdir().unwrap();
         let g = Grid::new(H, 1_000_000, 10).unwrap();
-        let mut s = Soak::create(dir.path(), g, bounds(), SystemTime::now()).unwrap();
+        let mut s = Soak::create(dir.path(), g, bounds(), SystemTime::now(), false).unwrap();
         for k in 0..10 {
             s.on_row(k, &row(k, if k == 7 { f64::NAN } else { 0.0 }));
         }

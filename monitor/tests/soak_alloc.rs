@@ -11,7 +11,8 @@ use std::time::SystemTime;
 use monitor::assemble::Assembler;
 use monitor::soak::{Grid, Soak};
 use monitor::timing::Timing;
-use nmpc_core::{Assessor, Scenario, JOINTS};
+use nmpc_core::njoint::MAX_JOINTS;
+use nmpc_core::{Assessor, Scenario};
 use nmpc_msgs::{Command, Estimate, Header, HoldReason, JointVec, Measurement, Truth};
 
 #[global_allocator]
@@ -23,7 +24,7 @@ const H: u64 = 100_000;
 struct Tick<'s> {
     timing: Timing,
     assembler: Assembler<'s>,
-    assessor: Assessor<JOINTS>,
+    assessor: Assessor<MAX_JOINTS>,
     soak: Option<Soak>,
 }
 
@@ -80,7 +81,7 @@ impl Tick<'_> {
         } = self;
         timing.on_measurement_with(&m, soak);
         timing.on_estimate_with(&e, soak);
-        let mut out = |k: u64, row: &nmpc_core::Row<JOINTS>| {
+        let mut out = |k: u64, row: &nmpc_core::Row<MAX_JOINTS>| {
             if let Some(s) = soak.as_mut() {
                 s.on_row(k, row);
             }
@@ -101,7 +102,7 @@ impl Tick<'_> {
                 s.on_truth(&t);
             }
         }
-        let mut out = |k: u64, row: &nmpc_core::Row<JOINTS>| {
+        let mut out = |k: u64, row: &nmpc_core::Row<MAX_JOINTS>| {
             if let Some(s) = soak.as_mut() {
                 s.on_row(k, row);
             }
@@ -131,7 +132,7 @@ fn the_per_tick_soak_path_does_not_allocate() {
     let n = scenario.ticks;
     // 1 s intervals: 10 000 ticks each.
     let grid = Grid::new(H, 1_000_000_000, n).unwrap();
-    let soak = Soak::create(dir.path(), grid, scenario.bounds, SystemTime::now()).unwrap();
+    let soak = Soak::create(dir.path(), grid, scenario.bounds, SystemTime::now(), false).unwrap();
     let mut t = Tick {
         timing: Timing::new(80_000, H),
         assembler: Assembler::new(&scenario, n),

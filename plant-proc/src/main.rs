@@ -12,8 +12,8 @@
 //! summary. The math is `nmpc_core::stages::PlantStage` behind `nmpc_core::gate::CommandGate`.
 //!
 //! Exit codes: 0 the run completed (or was terminated by SIGINT/SIGTERM after finishing the tick
-//! in progress), 1 the run failed (start timeout, a silent peer in lockstep, an IPC error),
-//! 2 bad arguments or scenario.
+//! in progress), 1 the run failed (start timeout, a silent peer in lockstep), 2 bad arguments
+//! or scenario, 3 its shared memory or ports could not be set up or used (an IPC error).
 
 mod diagnose;
 mod startup;
@@ -117,12 +117,14 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             error!("plant: run failed: {e:#}");
-            ExitCode::FAILURE
+            ExitCode::from(nmpc_node::run_failure_code(&e))
         }
     }
 }
 
 fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) -> Result<ExitCode> {
+    // A stop during the set-up is seen by the wait for the peers, not as a failed set-up.
+    let setting_up = nmpc_msgs::DeferTermination::now();
     let node = nmpc_msgs::create_node(run_id, "plant")?;
     let topics = run_id.topics();
     let measurement = Publisher::<Measurement>::create(&node, &topics)?;
@@ -135,6 +137,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
     let grace_ctx = WaitCtx::with_signal_handling(SignalHandlingMode::Disabled)?;
     let waiter = ctx.waiter(&[command.listener()])?;
     let grace = grace_ctx.waiter(&[command.listener()])?;
+    drop(setting_up);
 
     let period_ns = wire::period_ns(scenario.h);
     let mode = args.node.mode;
@@ -277,15 +280,18 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
     let allocs_before = nmpc_rt::allocations();
     let mut hand = nmpc_node::orders::Orders::new(Process::Plant, scenario.h);
     let result = ticks::run(&plan, &ports, &mut plant, &mut stats, &mut hand);
+    let end_hygiene = nmpc_rt::Hygiene::at_loop_end();
+    let after_warmup = stats.warm.map(|w| end_hygiene.since(&w));
     let safe_entries = plant.supervisor.entries;
-    let loop_allocs = nmpc_rt::allocations() - allocs_before;
+    let loop_allocs = end_hygiene.allocations - allocs_before;
 
     let (completed, end) = match result {
         Ok(r) => r,
         Err(e) => {
             error!("plant: IPC failure in tick {}: {e}", stats.ticks);
             publish_end(&control, ControlCommand::Abort, stats.ticks)?;
-            stats.log_summary(&plant, &plan, loop_allocs, safe_entries);
+            stats.log_summary(&plant, &plan, loop_allocs, after_warmup, safe_entries);
+            nmpc_node::log_trapped_allocation("plant");
             info!("plant: {}", hand.summary());
             return Ok(ExitCode::FAILURE);
         }
@@ -309,8 +315,16 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
             ExitCode::FAILURE
         }
     };
-    stats.log_summary(&plant, &plan, loop_allocs, safe_entries);
+    stats.log_summary(&plant, &plan, loop_allocs, after_warmup, safe_entries);
+    nmpc_node::log_trapped_allocation("plant");
     info!("plant: {}", hand.summary());
+    // The warm-up rounds come before tick 0: every tick run is after them.
+    nmpc_node::write_loop_hygiene(
+        "plant",
+        args.node.hygiene_out.as_deref(),
+        after_warmup.as_ref(),
+        stats.ticks,
+    );
     Ok(code)
 }
 

@@ -1,8 +1,8 @@
 //! The plant's loop over ticks `0..N` (docs/processes.md step 4): no allocation, no logging,
 //! no node or port creation in here; every wait is bounded by a timerfd or `clock_nanosleep`.
 
+use nmpc_core::njoint::JointVector;
 use nmpc_core::safe::PlantMode;
-use nmpc_core::JOINTS;
 use nmpc_msgs::TimingMode;
 use nmpc_msgs::{
     Command, Header, IpcError, Measurement, Publisher, Recv, SeqRecv, Subscriber, TickKind, Truth,
@@ -172,7 +172,11 @@ impl Plan {
 }
 
 /// What the wait for command `k` produced.
+///
+/// The command is held by value (264 bytes in ABI v4): this is the loop's, which never
+/// allocates.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[allow(clippy::large_enum_variant)]
 pub enum Incoming {
     /// Command `k`.
     Command(Command),
@@ -224,8 +228,9 @@ pub struct Failure {
     pub measurement_delivered: usize,
 }
 
-/// How the loop ended.
+/// How the loop ended (a failure by value, with its command: the loop never allocates).
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[allow(clippy::large_enum_variant)]
 pub enum End {
     /// All `N` ticks ran.
     Completed,
@@ -285,6 +290,9 @@ pub struct PlantStats {
     pub loop_latency: LatencyStats,
     /// Integration time, ns.
     pub integration: LatencyStats,
+    /// The process's allocations and page faults when the warm-up rounds were done (none
+    /// until then): the loop after it must add none.
+    pub warm: Option<nmpc_rt::Hygiene>,
 }
 
 impl PlantStats {
@@ -343,7 +351,17 @@ impl PlantStats {
     }
 
     /// The one summary line after the loop.
-    pub fn log_summary(&self, plant: &PlantTask, plan: &Plan, loop_allocs: u64, safe_entries: u64) {
+    ///
+    /// `after_warmup`: the loop's allocations and page faults after the warm-up (none when it
+    /// did not get that far).
+    pub fn log_summary(
+        &self,
+        plant: &PlantTask,
+        plan: &Plan,
+        loop_allocs: u64,
+        after_warmup: Option<nmpc_rt::Hygiene>,
+        safe_entries: u64,
+    ) {
         let s = self;
         let lateness = if plan.mode == TimingMode::Realtime {
             format!(
@@ -358,7 +376,7 @@ impl PlantStats {
             s.warmup, s.warmup_skipped, s.warmup_misses, s.warmup_latency
         );
         info!(
-            "plant: summary: {} of {} ticks ({}), deadline misses {}, holds {} (not finite {}, out of range {}, stale {}, rejected by the controller {}), safe state {} tick(s) in {} entry(ies), non-finite torques blocked {}, faults injected: {}, late commands discarded {}, unexpected {}, hand-off priority changes refused {}; loop latency {}; integration {}{lateness}{warmup}; allocations in loop {loop_allocs}",
+            "plant: summary: {} of {} ticks ({}), deadline misses {}, holds {} (not finite {}, out of range {}, stale {}, rejected by the controller {}), safe state {} tick(s) in {} entry(ies), non-finite torques blocked {}, faults injected: {}, late commands discarded {}, unexpected {}, hand-off priority changes refused {}; loop latency {}; integration {}{lateness}{warmup}; allocations in loop {loop_allocs}; {}",
             s.ticks,
             plan.n_ticks,
             plan.mode.name(),
@@ -377,6 +395,7 @@ impl PlantStats {
             s.handoff_refused,
             s.loop_latency,
             s.integration,
+            nmpc_node::hygiene_words(after_warmup.as_ref()),
         );
     }
 }
@@ -452,7 +471,7 @@ fn await_command(
 fn warm_up(
     plan: &Plan,
     ports: &Ports<'_, '_>,
-    y: &nmpc_core::Vector<JOINTS>,
+    (y, n): (&JointVector, usize),
     stats: &mut PlantStats,
 ) -> Result<bool, IpcError> {
     let period = plan.period_ns;
@@ -468,7 +487,7 @@ fn warm_up(
             }
             nmpc_rt::sleep_until_ns(due);
         }
-        let mut msg = wire::measurement(w, 0, y, &AppliedTick::none());
+        let mut msg = wire::measurement(w, 0, y, &AppliedTick::none(), n);
         msg.header = Header::of_kind(w, 0, TickKind::WarmUp);
         let published = ports.measurement.publish(&msg)?;
         // A warm-up round is due like tick `w - warmup` would be: it ends a reserve before
@@ -527,9 +546,10 @@ pub fn run(
     stats: &mut PlantStats,
     orders: &mut nmpc_node::orders::Orders,
 ) -> Result<(u64, End), IpcError> {
-    if !warm_up(plan, ports, &plant.angles(), stats)? {
+    if !warm_up(plan, ports, (&plant.angles(), plant.joints()), stats)? {
         return Ok((0, End::Terminated));
     }
+    stats.warm = Some(nmpc_rt::Hygiene::at_warm_up());
     let mut pacer = Pacer::new(plan.t0_ns, plan.period_ns);
     let mut control_subscribers = ports.control.subscriber_count();
     let mut skipping = false;
@@ -628,7 +648,7 @@ pub fn run(
         let tick = plant.finish(k, sample_time_ns, command, timing, &mut now_ns);
         ports
             .truth
-            .publish(&wire::truth(k, sample_time_ns, &tick))?;
+            .publish(&wire::truth(k, sample_time_ns, &tick, plant.joints()))?;
         stats.record(&tick, plan.period_ns, plan.mode);
         // Every 100 ticks, after the tick's work: a new control subscriber (a restarted
         // observer, controller or monitor) gets its connection, and with it the history that
@@ -647,6 +667,12 @@ pub fn run(
                 control_subscribers = n;
                 ports.control.connect()?;
             }
+        }
+        // A SIGTERM that came while the command was taken by spinning (no wait saw it):
+        // looked at every 10 ticks (an uncontended lock and a swap), so that a stop ends the
+        // run within a millisecond whatever the wait plan.
+        if !terminate && k % 10 == 9 && nmpc_msgs::termination_requested() {
+            terminate = true;
         }
         if terminate {
             return Ok((k + 1, End::Terminated));

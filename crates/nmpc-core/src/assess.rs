@@ -104,6 +104,15 @@ pub struct Assessment {
     pub torque_max_n_m: Vec<f64>,
     /// Max |u| per joint over the window, N m.
     pub torque_max_window_n_m: Vec<f64>,
+    /// Max |u_k - u_{k-1}| per joint over consecutive rows, N m: the largest torque step
+    /// the actuators took (divided by h, the torque rate a report gives beside its limit).
+    /// The first row's step is from the torque the actuators held before it
+    /// ([`Assessor::with_initial_torque`]) when known, else the first row only seeds it.
+    pub torque_step_max_n_m: Vec<f64>,
+    /// Rows per joint whose torque was at its actuator's torque limit or whose step was at
+    /// its rate limit (empty unless [`Assessor::with_actuator_limits`]).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub saturated_ticks: Vec<u64>,
     /// The bounds checked.
     pub bounds: Bounds,
 }
@@ -123,6 +132,8 @@ pub struct ViolationCounts {
 #[derive(Debug, Clone)]
 pub struct Assessor<const N: usize> {
     bounds: Bounds,
+    /// The arm's joints n <= N: the figures of the first n are reported.
+    joints: usize,
     ticks: u64,
     window_ticks: u64,
     sum_sq: [f64; N],
@@ -132,6 +143,11 @@ pub struct Assessor<const N: usize> {
     obs_v_max: [f64; N],
     u_max: [f64; N],
     u_max_window: [f64; N],
+    u_prev: Option<[f64; N]>,
+    step_max: [f64; N],
+    /// The actuators' torque limit and largest step (rate limit x h) per joint.
+    limits: Option<([f64; N], [f64; N])>,
+    saturated: [u64; N],
     diverged_at: Option<f64>,
     first_violation: Option<Violation>,
     counts: ViolationCounts,
@@ -142,6 +158,7 @@ impl<const N: usize> Assessor<N> {
     pub fn new(bounds: Bounds) -> Self {
         Self {
             bounds,
+            joints: N,
             ticks: 0,
             window_ticks: 0,
             sum_sq: [0.0; N],
@@ -151,10 +168,36 @@ impl<const N: usize> Assessor<N> {
             obs_v_max: [0.0; N],
             u_max: [0.0; N],
             u_max_window: [0.0; N],
+            u_prev: None,
+            step_max: [0.0; N],
+            limits: None,
+            saturated: [0; N],
             diverged_at: None,
             first_violation: None,
             counts: ViolationCounts::default(),
         }
+    }
+
+    /// The same assessor counting the rows each joint's actuator saturated on: its torque at
+    /// `torque_limit`, or its step at `max_step` (the rate limit x h, to the rounding of
+    /// `u_{k-1} + rate h`).
+    pub fn with_actuator_limits(mut self, torque_limit: [f64; N], max_step: [f64; N]) -> Self {
+        self.limits = Some((torque_limit, max_step));
+        self
+    }
+
+    /// The same assessor of an arm of `n` joints, its rows of the capacity N (entries past n
+    /// zero): its figures are of the first n.
+    pub fn with_joints(mut self, n: usize) -> Self {
+        self.joints = n.min(N);
+        self
+    }
+
+    /// The same assessor, told the torque the actuators held before the first row (an arm
+    /// held at rest by its gravity torque): the first row's torque step counts from it.
+    pub fn with_initial_torque(mut self, u0: [f64; N]) -> Self {
+        self.u_prev = Some(u0);
+        self
     }
 
     /// True when `t` lies in the bounds window.
@@ -181,6 +224,14 @@ impl<const N: usize> Assessor<N> {
             let (ae, aq, av, au) = (e[i].abs(), eq[i].abs(), ev[i].abs(), row.u[i].abs());
             self.track_max_all[i] = nan_max(self.track_max_all[i], ae);
             self.u_max[i] = nan_max(self.u_max[i], au);
+            let step = self.u_prev.map(|prev| (row.u[i] - prev[i]).abs());
+            if let Some(step) = step {
+                self.step_max[i] = nan_max(self.step_max[i], step);
+            }
+            if let Some((lim, max_step)) = &self.limits {
+                let at_rate = step.is_some_and(|s| s >= max_step[i] * (1.0 - 1e-9));
+                self.saturated[i] += u64::from(au >= lim[i] || at_rate);
+            }
             if !in_window {
                 continue;
             }
@@ -221,6 +272,7 @@ impl<const N: usize> Assessor<N> {
         self.counts.tracking += over[0] as u64;
         self.counts.observer_angle += over[1] as u64;
         self.counts.observer_velocity += over[2] as u64;
+        self.u_prev = Some(row.u.into());
     }
 
     /// The assessment of the rows so far.
@@ -235,6 +287,7 @@ impl<const N: usize> Assessor<N> {
             Status::Ok
         };
         let n = self.window_ticks.max(1) as f64;
+        let j = self.joints;
         Assessment {
             status,
             ticks: self.ticks,
@@ -242,13 +295,19 @@ impl<const N: usize> Assessor<N> {
             diverged_at_s: self.diverged_at,
             first_violation: self.first_violation.clone(),
             violation_ticks: self.counts,
-            tracking_rms_rad: self.sum_sq.iter().map(|s| (s / n).sqrt()).collect(),
-            tracking_max_rad: self.track_max.to_vec(),
-            observer_angle_max_rad: self.obs_q_max.to_vec(),
-            observer_velocity_max_rad_s: self.obs_v_max.to_vec(),
-            tracking_max_all_rad: self.track_max_all.to_vec(),
-            torque_max_n_m: self.u_max.to_vec(),
-            torque_max_window_n_m: self.u_max_window.to_vec(),
+            tracking_rms_rad: self.sum_sq[..j].iter().map(|s| (s / n).sqrt()).collect(),
+            tracking_max_rad: self.track_max[..j].to_vec(),
+            observer_angle_max_rad: self.obs_q_max[..j].to_vec(),
+            observer_velocity_max_rad_s: self.obs_v_max[..j].to_vec(),
+            tracking_max_all_rad: self.track_max_all[..j].to_vec(),
+            torque_max_n_m: self.u_max[..j].to_vec(),
+            torque_max_window_n_m: self.u_max_window[..j].to_vec(),
+            torque_step_max_n_m: self.step_max[..j].to_vec(),
+            saturated_ticks: if self.limits.is_some() {
+                self.saturated[..j].to_vec()
+            } else {
+                Vec::new()
+            },
             bounds: self.bounds,
         }
     }
@@ -276,6 +335,8 @@ pub struct SteadyFigures {
 #[derive(Debug, Clone)]
 pub struct SteadyMeter<const N: usize> {
     steady: Steady,
+    /// The arm's joints n <= N (see [`Assessor::with_joints`]).
+    joints: usize,
     tick: u64,
     rows: u64,
     sum_abs: [f64; N],
@@ -287,11 +348,18 @@ impl<const N: usize> SteadyMeter<N> {
     pub fn new(steady: Steady) -> Self {
         Self {
             steady,
+            joints: N,
             tick: 0,
             rows: 0,
             sum_abs: [0.0; N],
             eta: None,
         }
+    }
+
+    /// The same meter of an arm of `n` joints (see [`Assessor::with_joints`]).
+    pub fn with_joints(mut self, n: usize) -> Self {
+        self.joints = n.min(N);
+        self
     }
 
     /// Adds the row of the next tick.
@@ -317,9 +385,10 @@ impl<const N: usize> SteadyMeter<N> {
             mean_error_from_s: self.steady.mean_error_from_s,
             mean_error_to_s: self.steady.mean_error_to_s,
             mean_error_rows: self.rows,
-            mean_abs_error_rad: (self.rows > 0).then(|| self.sum_abs.map(|x| x / n).to_vec()),
+            mean_abs_error_rad: (self.rows > 0)
+                .then(|| self.sum_abs[..self.joints].iter().map(|x| x / n).collect()),
             eta_at_s: self.steady.eta_at_s,
-            eta_n_m: self.eta.map(|e| e.to_vec()),
+            eta_n_m: self.eta.map(|e| e[..self.joints].to_vec()),
         }
     }
 }
@@ -375,6 +444,26 @@ mod tests {
         assert_eq!(r.tracking_max_rad[0], 1e-4);
         assert_eq!(r.tracking_max_all_rad[0], 0.5);
         assert_eq!(r.torque_max_n_m, vec![1.0, 2.0]);
+    }
+
+    #[test]
+    fn the_largest_torque_step_counts_from_the_held_torque_when_known() {
+        let with_u = |t: f64, u: [f64; 2]| Row {
+            u: Vector::<2>::from(u),
+            ..row(t, 0.0)
+        };
+        let rows = [
+            with_u(0.0, [1.0, -2.0]),
+            with_u(0.1, [1.5, -2.25]),
+            with_u(0.2, [1.25, 1.0]),
+        ];
+        let mut a = Assessor::<2>::new(bounds());
+        rows.iter().for_each(|r| a.push(r));
+        // Unknown before the first row: it only seeds the step.
+        assert_eq!(a.finish().torque_step_max_n_m, vec![0.5, 3.25]);
+        let mut a = Assessor::<2>::new(bounds()).with_initial_torque([-1.0, -2.0]);
+        rows.iter().for_each(|r| a.push(r));
+        assert_eq!(a.finish().torque_step_max_n_m, vec![2.0, 3.25]);
     }
 
     #[test]

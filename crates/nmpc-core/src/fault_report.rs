@@ -64,7 +64,7 @@
 //!   reached the integrator): 0 in a good run.
 //! - **safe-state ticks**: over the whole run.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::faults::{
     Fault, FaultAction, FaultKind, FaultOutcome, FaultPlan, Process, SamplesLost, SupervisorEvent,
@@ -273,7 +273,7 @@ pub struct UnexplainedGaps {
 
 /// One fault's entry in the report: its [`FaultOutcome`] and when the plant was in its
 /// safe state (serialized as one object; derefs to the outcome).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FaultEntry {
     /// What the fault did.
     #[serde(flatten)]
@@ -314,6 +314,15 @@ impl FaultAnalysis {
     pub fn passed(&self) -> bool {
         self.all_recovered
             && self.bounds_outside_faults.held
+            && self.unexplained_gaps.total == 0
+            && self.nonfinite_applied == 0
+    }
+
+    /// True when nothing failed but, perhaps, a fault's recovery: the verdict of a run
+    /// stopped early (a SIGTERM during a respawn cuts the recovery short, which is then
+    /// unknown, not failed).
+    pub fn passed_but_recoveries(&self) -> bool {
+        self.bounds_outside_faults.held
             && self.unexplained_gaps.total == 0
             && self.nonfinite_applied == 0
     }
@@ -790,12 +799,15 @@ fn outcome(run: &Run<'_>, f: &Fault, w: &Window) -> FaultOutcome {
     let (mut tr, mut oq, mut ov) = (f64::NAN, f64::NAN, f64::NAN);
     let (mut misses, mut invalid, mut safe, mut predicted, mut rejected) = (0, 0, 0, 0, 0);
     let mut lost = SamplesLost::default();
+    let mut late = f32::NAN;
     for k in a..b {
         let r = run.rec(k);
         tr = worst(tr, r.tracking_error);
         oq = worst(oq, r.observer_angle_error);
         ov = worst(ov, r.observer_velocity_error);
         if r.arrived(Topic::Truth) {
+            // `max` ignores an unknown (NaN) lateness.
+            late = late.max(r.wake_lateness_us);
             misses += u64::from(r.deadline_miss);
             invalid += u64::from(r.hold.is_invalid_command());
             safe += u64::from(r.plant_state == PlantState::Safe);
@@ -849,6 +861,7 @@ fn outcome(run: &Run<'_>, f: &Fault, w: &Window) -> FaultOutcome {
         max_observer_angle_error_rad: oq,
         max_observer_velocity_error_rad_s: ov,
         deadline_misses: misses,
+        max_plant_lateness_us: late.is_finite().then_some(f64::from(late)),
         invalid_commands: invalid,
         safe_state_ticks: safe,
         observer_predicted_ticks: predicted,
@@ -1219,6 +1232,10 @@ mod tests {
             (a.faults[0].injected_tick, a.faults[0].ended_tick),
             (4976, Some(5076))
         );
+        // The plant's lateness inside each fault's window: 2.5 ms in the first, none known
+        // in the second.
+        assert_eq!(a.faults[0].max_plant_lateness_us, Some(2500.0));
+        assert_eq!(a.faults[1].max_plant_lateness_us, None);
         // Without t0, the launcher's ticks as logged.
         let a = analyze(&late, &p, &at_time, &bounds(), &span(N, 0));
         assert_eq!(a.faults[0].ended_tick, Some(5101));

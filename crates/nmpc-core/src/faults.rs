@@ -23,6 +23,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::input::{read_input_file, ScenarioError};
 
+/// A soak's hand fault is analysed over its own window: from this long before its start ...
+pub const SOAK_PRE_S: f64 = 0.5;
+/// ... to this long after its end (a restart and the confirmation of the recovery fit).
+pub const SOAK_POST_S: f64 = 5.0;
+
 /// A process of the loop, as a fault target or a restart-policy key.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -187,6 +192,12 @@ pub struct RestartConfig {
     /// Respawns allowed over the run.
     #[serde(default = "default_max_restarts")]
     pub max_restarts: u32,
+    /// A process that ran this long since its last respawn starts its backoff over at
+    /// `backoff_ms` when it dies again (the doubling is for a process that keeps dying at
+    /// once, not for one killed now and then over hours). Unset: the doubling counts every
+    /// respawn of the run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub backoff_reset_s: Option<f64>,
 }
 
 fn default_backoff_ms() -> u64 {
@@ -203,6 +214,7 @@ impl Default for RestartConfig {
             policy: RestartPolicyKind::Never,
             backoff_ms: default_backoff_ms(),
             max_restarts: default_max_restarts(),
+            backoff_reset_s: None,
         }
     }
 }
@@ -640,6 +652,16 @@ impl FaultPlan {
                     "must be at most 60000 ms",
                 ));
             }
+            if let Some(v) = r.backoff_reset_s {
+                if !(v.is_finite() && v > 0.0 && v <= 3600.0) {
+                    return Err(plan_error(
+                        source,
+                        key("backoff_reset_s"),
+                        v,
+                        "must be in (0, 3600] s",
+                    ));
+                }
+            }
             if r.policy == RestartPolicyKind::OnCrash && r.max_restarts == 0 {
                 return Err(plan_error(
                     source,
@@ -955,6 +977,12 @@ pub enum SupervisorEventKind {
         /// Why.
         reason: String,
     },
+    /// A signal (SIGINT, SIGTERM, SIGHUP) reached the launcher: it asked the plant (the
+    /// event's process) to end the run after the current tick.
+    StopRequested {
+        /// The signal's name.
+        signal: String,
+    },
 }
 
 /// The supervision log's file name in a run's directory.
@@ -1019,6 +1047,11 @@ pub struct FaultOutcome {
     pub max_observer_velocity_error_rad_s: f64,
     /// Deadline misses (command `k` absent at the plant) over the window.
     pub deadline_misses: u64,
+    /// The plant's largest wake lateness over the window, us (`None` when no truth of the
+    /// window carried one: lockstep, or none arrived). A respawn that holds the loop's CPU
+    /// shows here as the plant waking late.
+    #[serde(default)]
+    pub max_plant_lateness_us: Option<f64>,
     /// Holds of a present but invalid command over the window.
     pub invalid_commands: u64,
     /// Ticks the plant spent in its safe state over the window.
@@ -1173,6 +1206,8 @@ backoff_ms = 5
             ("[[fault]]\nkind = \"kill\"\ntarget = \"plant\"\nstart_s = 1.0\nwhen = 2\n", "when"),
             ("[restart.plant]\npolicy = \"on-crash\"\n", "restart.plant.policy"),
             ("[restart.observer]\npolicy = \"on-crash\"\nmax_restarts = 0\n", "restart.observer.max_restarts"),
+            ("[restart.observer]\npolicy = \"on-crash\"\nbackoff_reset_s = 0\n", "restart.observer.backoff_reset_s"),
+            ("[restart.monitor]\nbackoff_reset_s = nan\n", "restart.monitor.backoff_reset_s"),
             (
                 "[[fault]]\nkind = \"stop\"\ntarget = \"observer\"\nstart_s = 1.0\nduration_s = 0.1\n[[fault]]\nkind = \"kill\"\ntarget = \"controller\"\nstart_s = 1.05\n",
                 "fault[1].start_s",

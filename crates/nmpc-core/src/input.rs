@@ -39,6 +39,15 @@ pub enum ScenarioError {
         /// What is wrong with it.
         reason: String,
     },
+    /// The file is a FIFO, a device, a socket or a directory: refused before a byte is read
+    /// (a FIFO would block the reader for ever).
+    #[error("{source_name}: not a regular file (a {kind}): refused")]
+    NotRegular {
+        /// The file.
+        source_name: String,
+        /// What it is.
+        kind: &'static str,
+    },
     /// The file is larger than [`MAX_INPUT_FILE_BYTES`] (or has no end, like `/dev/zero`):
     /// it is refused after reading at most that much.
     #[error("{source_name}: larger than {limit} bytes, the limit for a scenario or fault plan file: refused")]
@@ -63,25 +72,27 @@ pub enum ScenarioError {
 pub const MAX_INPUT_FILE_BYTES: u64 = 1 << 20;
 
 /// Reads a scenario or fault plan file as UTF-8 text, at most [`MAX_INPUT_FILE_BYTES`]
-/// (a longer file is [`ScenarioError::TooLarge`]).
+/// (a longer file is [`ScenarioError::TooLarge`]); it must be a regular file
+/// ([`ScenarioError::NotRegular`], checked before reading).
 pub fn read_input_file(path: &Path) -> Result<String, ScenarioError> {
-    use std::io::Read;
     let source_name = path.display().to_string();
     let io = |error| ScenarioError::Io {
         source_name: source_name.clone(),
         error,
     };
-    let file = std::fs::File::open(path).map_err(io)?;
-    let mut bytes = Vec::new();
-    file.take(MAX_INPUT_FILE_BYTES + 1)
-        .read_to_end(&mut bytes)
-        .map_err(io)?;
-    if bytes.len() as u64 > MAX_INPUT_FILE_BYTES {
-        return Err(ScenarioError::TooLarge {
-            source_name,
-            limit: MAX_INPUT_FILE_BYTES,
-        });
-    }
+    let bytes = match nmpc_fs::read_regular(path, MAX_INPUT_FILE_BYTES) {
+        Ok(b) => b,
+        Err(nmpc_fs::InputError::Io { source, .. }) => return Err(io(source)),
+        Err(nmpc_fs::InputError::NotRegular { kind, .. }) => {
+            return Err(ScenarioError::NotRegular { source_name, kind })
+        }
+        Err(nmpc_fs::InputError::TooLarge { .. }) => {
+            return Err(ScenarioError::TooLarge {
+                source_name,
+                limit: MAX_INPUT_FILE_BYTES,
+            })
+        }
+    };
     String::from_utf8(bytes).map_err(|e| {
         io(std::io::Error::new(
             std::io::ErrorKind::InvalidData,

@@ -6,7 +6,114 @@ use std::io::Write;
 use serde::Serialize;
 
 use crate::assess::{Assessment, Status, SteadyFigures, Violation, ViolationCounts};
+use crate::njoint::Actuator;
 use crate::scenario::{Bounds, Scenario};
+
+/// What one loop process did after its warm-up that a real-time loop must not (issue 25):
+/// its allocations, page faults and system calls, as it counted them itself
+/// (`nmpc_rt::Hygiene`) and wrote them at its end. The one home of `report.json`'s
+/// `rt_hygiene` entries and of the file each loop process writes for the launcher.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LoopHygiene {
+    /// Ticks the process handled after its warm-up.
+    pub ticks: u64,
+    /// Allocations after the warm-up (every one, iceoryx2's included).
+    pub allocations: u64,
+    /// Of `allocations`, those made inside iceoryx2's calls.
+    pub allocations_inside_iceoryx2: u64,
+    /// Page faults served without I/O.
+    pub minor_faults: u64,
+    /// Page faults that needed I/O.
+    pub major_faults: u64,
+    /// System calls of the loop's thread per tick; `null` when they could not be counted.
+    pub syscalls_per_tick: Option<f64>,
+    /// Of them, those the design names (docs/hygiene.md), per tick, by name.
+    pub syscalls_per_tick_by_kind: BTreeMap<String, f64>,
+    /// System calls after the warm-up that the design does not name (0 is the target);
+    /// `null` when they could not be counted.
+    pub syscalls_outside_design: Option<u64>,
+    /// Why the system calls could not be counted, when they could not.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub syscalls_unavailable: Option<String>,
+}
+
+/// `report.json`'s `rt_hygiene`: each loop process's [`LoopHygiene`], `null` for one that
+/// wrote none (it ended in its warm-up, or was killed).
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RtHygiene {
+    /// The plant's.
+    pub plant: Option<LoopHygiene>,
+    /// The observer's.
+    pub observer: Option<LoopHygiene>,
+    /// The controller's.
+    pub controller: Option<LoopHygiene>,
+}
+
+/// The actuators of a run beside the torque they gave (issue 24 item 6): per joint the torque
+/// and torque-rate limits (`null` where there is none) and the largest torque rate applied.
+/// The one home of these keys of `report.json`, for `launch simulate`'s arm report and every
+/// two-link report (whose actuators are the paper's: unlimited).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ActuatorFigures {
+    /// `unlimited` (no joint has a limit: the paper's arm) or `limited`.
+    pub actuators: &'static str,
+    /// |u_i| <= limit per joint, N m; `null`: none.
+    pub torque_limit_n_m: Vec<Option<f64>>,
+    /// |u_i(t_k) - u_i(t_{k-1})| <= limit h per joint, N m/s; `null`: none.
+    pub torque_rate_limit_n_m_s: Vec<Option<f64>>,
+    /// Max |u_i(t_k) - u_i(t_{k-1})| / h per joint over the run, N m/s
+    /// ([`Assessment::torque_step_max_n_m`] over h).
+    pub max_torque_rate_n_m_s: Vec<f64>,
+    /// The share of ticks each joint's actuator saturated on (at its torque or its rate
+    /// limit), when it has limits.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub saturated_share: Vec<f64>,
+}
+
+impl ActuatorFigures {
+    /// The figures of `actuator`'s joints in a run assessed as `a`, period `h` s.
+    pub fn new(actuator: &Actuator, a: &Assessment, h: f64) -> Self {
+        let n = actuator.n;
+        let limit = |x: &[f64]| -> Vec<Option<f64>> {
+            x[..n].iter().map(|&v| v.is_finite().then_some(v)).collect()
+        };
+        let torque_limit_n_m = limit(actuator.torque_limit.as_slice());
+        let torque_rate_limit_n_m_s = limit(actuator.rate_limit.as_slice());
+        let none = |l: &[Option<f64>]| l.iter().all(Option::is_none);
+        Self {
+            actuators: if none(&torque_limit_n_m) && none(&torque_rate_limit_n_m_s) {
+                "unlimited"
+            } else {
+                "limited"
+            },
+            torque_limit_n_m,
+            torque_rate_limit_n_m_s,
+            max_torque_rate_n_m_s: a.torque_step_max_n_m.iter().map(|s| s / h).collect(),
+            saturated_share: a
+                .saturated_ticks
+                .iter()
+                .map(|&s| s as f64 / a.ticks.max(1) as f64)
+                .collect(),
+        }
+    }
+
+    /// True when every torque was within its limit and every step within rate x h (to the
+    /// rounding of `u_{k-1} + rate h`).
+    pub fn held(&self, a: &Assessment) -> bool {
+        let within = |x: f64, l: Option<f64>, slack: f64| l.is_none_or(|l| x <= l * slack);
+        self.torque_limit_n_m
+            .iter()
+            .zip(&a.torque_max_n_m)
+            .all(|(&l, &x)| within(x, l, 1.0))
+            && self
+                .torque_rate_limit_n_m_s
+                .iter()
+                .zip(&self.max_torque_rate_n_m_s)
+                .all(|(&l, &x)| within(x, l, 1.0 + 1e-9))
+    }
+}
 
 /// Tracking error figures over the bounds window.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -63,6 +170,9 @@ pub struct RunReport {
     pub max_torque_n_m: Vec<f64>,
     /// Max |u| per joint over the bounds window, N m.
     pub max_torque_window_n_m: Vec<f64>,
+    /// The actuators' limits and the largest torque rate (the paper's arm: unlimited).
+    #[serde(flatten)]
+    pub actuators: ActuatorFigures,
     /// The bounds checked.
     pub bounds: Bounds,
     /// Wall-clock time of the run, s.
@@ -79,7 +189,7 @@ pub struct RunReport {
 impl RunReport {
     /// A report of `assessment` for a run of `scenario` in `mode`.
     pub fn new(scenario: &Scenario, mode: &str, a: &Assessment, wall_time_s: f64) -> Self {
-        Self {
+        let mut r = Self {
             scenario: scenario.file.name.clone(),
             scenario_source: scenario.source.clone(),
             mode: mode.to_string(),
@@ -102,11 +212,23 @@ impl RunReport {
             },
             max_torque_n_m: a.torque_max_n_m.clone(),
             max_torque_window_n_m: a.torque_max_window_n_m.clone(),
+            actuators: ActuatorFigures::new(&scenario.actuator(), a, scenario.h),
             bounds: a.bounds,
             wall_time_s,
             steady: None,
             extra: BTreeMap::new(),
+        };
+        if let Some(tree) = &scenario.tree {
+            // An actuator beyond its limits fails the run as a bound does.
+            if r.status == Status::Ok && !r.actuators.held(a) {
+                r.status = Status::BoundsViolated;
+            }
+            r.extra
+                .insert("joints".into(), serde_json::json!(tree.joints));
+            r.extra
+                .insert("model".into(), serde_json::json!(tree.model_file));
         }
+        r
     }
 
     /// Records that `n` ticks of the run had no row (lost, or missed by a restarted

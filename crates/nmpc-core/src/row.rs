@@ -44,22 +44,39 @@ impl<const N: usize> Row<N> {
         }
     }
 
+    /// The row of the first `M <= N` joints (a row of the capacity as the two-link code's).
+    pub fn head<const M: usize>(&self) -> Row<M> {
+        let h = |v: &Vector<N>| v.fixed_rows::<M>(0).into_owned();
+        Row {
+            t: self.t,
+            q: h(&self.q),
+            dq: h(&self.dq),
+            qhat: h(&self.qhat),
+            dqhat: h(&self.dqhat),
+            qr: h(&self.qr),
+            dqr: h(&self.dqr),
+            u: h(&self.u),
+            eta: h(&self.eta),
+        }
+    }
+
+    /// The row's eight vectors in CSV column order.
+    pub fn vectors(&self) -> [&Vector<N>; 8] {
+        [
+            &self.q,
+            &self.dq,
+            &self.qhat,
+            &self.dqhat,
+            &self.qr,
+            &self.dqr,
+            &self.u,
+            &self.eta,
+        ]
+    }
+
     /// All values of the row in CSV column order.
     pub fn values(&self) -> impl Iterator<Item = f64> + '_ {
-        std::iter::once(self.t).chain(
-            [
-                &self.q,
-                &self.dq,
-                &self.qhat,
-                &self.dqhat,
-                &self.qr,
-                &self.dqr,
-                &self.u,
-                &self.eta,
-            ]
-            .into_iter()
-            .flat_map(|v| v.iter().copied()),
-        )
+        std::iter::once(self.t).chain(self.vectors().into_iter().flat_map(|v| v.iter().copied()))
     }
 
     /// True when any value is non-finite or exceeds `limit` in magnitude (DESIGN.md section 5).
@@ -106,6 +123,8 @@ pub fn csv_header(n: usize) -> String {
 /// simulate`'s instructions.)
 pub struct CsvWriter<W: Write> {
     out: W,
+    /// The joints written per vector (a row of a larger capacity writes its first n).
+    n: usize,
     line: Vec<u8>,
     number: zmij::Buffer,
 }
@@ -116,20 +135,24 @@ impl<W: Write> CsvWriter<W> {
         writeln!(out, "{}", csv_header(n))?;
         Ok(Self {
             out,
+            n,
             line: Vec::with_capacity(512),
             number: zmij::Buffer::new(),
         })
     }
 
-    /// Appends one row.
+    /// Appends one row: t and the first n entries of each vector.
     pub fn write_row<const N: usize>(&mut self, row: &Row<N>) -> io::Result<()> {
         self.line.clear();
-        for (i, x) in row.values().enumerate() {
-            if i > 0 {
+        let n = self.n.min(N);
+        self.line
+            .extend_from_slice(self.number.format(row.t).as_bytes());
+        for v in row.vectors() {
+            for &x in &v.as_slice()[..n] {
                 self.line.push(b',');
+                self.line
+                    .extend_from_slice(self.number.format(x).as_bytes());
             }
-            self.line
-                .extend_from_slice(self.number.format(x).as_bytes());
         }
         self.line.push(b'\n');
         self.out.write_all(&self.line)

@@ -29,6 +29,28 @@ use crate::model::ArmModel;
 use crate::safety::SafeMode;
 use crate::{Vector, JOINTS};
 
+/// What the safe state asks of the nominal model: G0(q) (`gravity-damping`) and
+/// G0(q) + C0(q, q') q' - D0(q) q' / tau_b (`brake`).
+pub trait SafeDynamics<const N: usize> {
+    /// G0(q).
+    fn gravity(&mut self, q: &Vector<N>) -> Vector<N>;
+    /// G0(q) + C0(q, q') q' - D0(q) q' / tau_s.
+    fn brake(&mut self, q: &Vector<N>, dq: &Vector<N>, tau_s: f64) -> Vector<N>;
+}
+
+impl<const N: usize, M: ArmModel<N>> SafeDynamics<N> for M {
+    #[inline]
+    fn gravity(&mut self, q: &Vector<N>) -> Vector<N> {
+        self.dynamics(q, &Vector::zeros()).g
+    }
+
+    #[inline]
+    fn brake(&mut self, q: &Vector<N>, dq: &Vector<N>, tau_s: f64) -> Vector<N> {
+        let dy = self.dynamics(q, dq);
+        dy.g + dy.c * dq - dy.d * dq / tau_s
+    }
+}
+
 /// The plant's state as to its commands.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PlantMode {
@@ -83,21 +105,32 @@ pub struct SafeSupervisor<const N: usize> {
 impl SafeSupervisor<JOINTS> {
     /// The supervisor of a scenario's `[safety]` (and torque limit).
     pub fn for_scenario(s: &crate::Scenario) -> Self {
-        let sf = &s.safety;
-        Self::new(
-            sf.safe_after_ticks,
-            sf.safe_mode,
-            sf.damping,
+        Self::of_safety(
+            s,
+            s.safety.damping,
+            s.safety.hold_limit,
             s.controller.torque_limit,
         )
-        .with_hold_limit(sf.hold_limit)
-        .with_skipped_limit(sf.safe_after_skipped_ticks)
-        .with_brake_time_constant(sf.brake_time_constant_s)
-        .with_applied_limit(s.bounds.divergence_limit)
     }
 }
 
 impl<const N: usize> SafeSupervisor<N> {
+    /// The supervisor of a scenario's `[safety]` (its ticks, mode, brake and divergence
+    /// limit) with the arm's `damping`, hold limit and torque limit per joint.
+    pub fn of_safety(
+        s: &crate::Scenario,
+        damping: Vector<N>,
+        hold_limit: Vector<N>,
+        torque_limit: Option<Vector<N>>,
+    ) -> Self {
+        let sf = &s.safety;
+        Self::new(sf.safe_after_ticks, sf.safe_mode, damping, torque_limit)
+            .with_hold_limit(hold_limit)
+            .with_skipped_limit(sf.safe_after_skipped_ticks)
+            .with_brake_time_constant(sf.brake_time_constant_s)
+            .with_applied_limit(s.bounds.divergence_limit)
+    }
+
     /// A supervisor entering `mode` after `after` ticks (>= 1) without a valid command.
     pub fn new(
         after: u32,
@@ -179,9 +212,9 @@ impl<const N: usize> SafeSupervisor<N> {
 
     /// The torque of this tick from the gate's verdict and the arm's state `(q, q')`.
     #[inline]
-    pub fn step<M: ArmModel<N>>(
+    pub fn step<M: SafeDynamics<N>>(
         &mut self,
-        model: &M,
+        model: &mut M,
         gate: &Applied<N>,
         q: &Vector<N>,
         dq: &Vector<N>,
@@ -223,12 +256,12 @@ impl<const N: usize> SafeSupervisor<N> {
             SafeMode::Hold => gate.u.zip_map(&self.hold_limit, |x, l| x.clamp(-l, l)),
             SafeMode::ZeroTorque => Vector::zeros(),
             SafeMode::GravityDamping => {
-                let g = model.dynamics(q, &Vector::zeros()).g;
+                let g = model.gravity(q);
                 self.clip(g - self.damping.component_mul(dq))
             }
             SafeMode::Brake => {
-                let dy = model.dynamics(q, dq);
-                self.clip(dy.g + dy.c * dq - dy.d * dq / self.brake_time_constant_s)
+                let brake = model.brake(q, dq, self.brake_time_constant_s);
+                self.clip(brake)
             }
         };
         SafeOutput {
@@ -256,38 +289,41 @@ mod tests {
 
     #[test]
     fn enters_after_the_configured_ticks_and_leaves_on_a_valid_command() {
-        let arm = TwoLinkArm::paper_nominal();
+        let mut arm = TwoLinkArm::paper_nominal();
         let damping = Vector::<2>::new(5.0, 3.0);
         let mut s = SafeSupervisor::new(3, SafeMode::GravityDamping, damping, None);
         let q = Vector::<2>::new(0.3, -0.2);
         let dq = Vector::<2>::new(1.0, -2.0);
         let last = Vector::<2>::new(7.0, 8.0);
-        let a = s.step(&arm, &held(last), &q, &dq);
+        let a = s.step(&mut arm, &held(last), &q, &dq);
         assert_eq!((a.mode, a.streak, a.u), (PlantMode::Holding, 1, last));
-        let a = s.step(&arm, &held(last), &q, &dq);
+        let a = s.step(&mut arm, &held(last), &q, &dq);
         assert_eq!((a.mode, a.streak), (PlantMode::Holding, 2));
-        let a = s.step(&arm, &held(last), &q, &dq);
+        let a = s.step(&mut arm, &held(last), &q, &dq);
         assert_eq!((a.mode, a.streak), (PlantMode::Safe, 3));
         let g = arm.dynamics(&q, &Vector::zeros()).g;
         assert_eq!(a.u, g - Vector::<2>::new(5.0, -6.0));
         // The disturbance estimate is passed on unchanged.
         assert_eq!(a.eta, Vector::<2>::new(1.0, 2.0));
-        assert_eq!(s.step(&arm, &held(last), &q, &dq).mode, PlantMode::Safe);
+        assert_eq!(s.step(&mut arm, &held(last), &q, &dq).mode, PlantMode::Safe);
         assert_eq!((s.entries, s.safe_ticks), (1, 2));
         let ok = Applied {
             u: Vector::<2>::new(-1.0, 1.0),
             eta: Vector::zeros(),
             held: None,
         };
-        let a = s.step(&arm, &ok, &q, &dq);
+        let a = s.step(&mut arm, &ok, &q, &dq);
         assert_eq!((a.mode, a.streak, a.u), (PlantMode::Normal, 0, ok.u));
         // One missing command after leaving is a hold again, not the safe state.
-        assert_eq!(s.step(&arm, &held(ok.u), &q, &dq).mode, PlantMode::Holding);
+        assert_eq!(
+            s.step(&mut arm, &held(ok.u), &q, &dq).mode,
+            PlantMode::Holding
+        );
     }
 
     #[test]
     fn skipped_ticks_hold_until_their_own_limit() {
-        let arm = TwoLinkArm::paper_nominal();
+        let mut arm = TwoLinkArm::paper_nominal();
         let (q, dq) = (Vector::<2>::new(0.1, 0.0), Vector::<2>::new(1.0, 0.0));
         let mut s = SafeSupervisor::new(3, SafeMode::GravityDamping, Vector::repeat(5.0), None)
             .with_skipped_limit(5);
@@ -298,24 +334,24 @@ mod tests {
             held: Some(Reject::Skipped),
         };
         for n in 1..5 {
-            let a = s.step(&arm, &skipped, &q, &dq);
+            let a = s.step(&mut arm, &skipped, &q, &dq);
             assert_eq!((a.mode, a.streak, a.u), (PlantMode::Holding, n, last));
         }
-        assert_eq!(s.step(&arm, &skipped, &q, &dq).mode, PlantMode::Safe);
+        assert_eq!(s.step(&mut arm, &skipped, &q, &dq).mode, PlantMode::Safe);
         // Awaited commands missing count on their own: 3 of them (skipped ones in between
         // not counting) enter the safe state.
         let mut s = SafeSupervisor::new(3, SafeMode::GravityDamping, Vector::repeat(5.0), None)
             .with_skipped_limit(100);
         let steps = [held(last), skipped, held(last), skipped];
         for h in &steps {
-            assert_eq!(s.step(&arm, h, &q, &dq).mode, PlantMode::Holding);
+            assert_eq!(s.step(&mut arm, h, &q, &dq).mode, PlantMode::Holding);
         }
-        assert_eq!(s.step(&arm, &held(last), &q, &dq).mode, PlantMode::Safe);
+        assert_eq!(s.step(&mut arm, &held(last), &q, &dq).mode, PlantMode::Safe);
     }
 
     #[test]
     fn a_torque_beyond_the_hold_limit_is_never_held() {
-        let arm = TwoLinkArm::paper_nominal();
+        let mut arm = TwoLinkArm::paper_nominal();
         let (q, dq) = (Vector::<2>::new(0.1, 0.0), Vector::<2>::new(2.0, 0.0));
         let damping = Vector::<2>::new(5.0, 5.0);
         let limit = Vector::<2>::new(1000.0, 1000.0);
@@ -323,25 +359,25 @@ mod tests {
             SafeSupervisor::new(10, SafeMode::GravityDamping, damping, None).with_hold_limit(limit);
         // The start-up transient's torque: the first tick without a command is safe already.
         let big = Vector::<2>::new(2.7e7, 100.0);
-        let a = s.step(&arm, &held(big), &q, &dq);
+        let a = s.step(&mut arm, &held(big), &q, &dq);
         let g = arm.dynamics(&q, &Vector::zeros()).g;
         assert_eq!((a.mode, a.streak), (PlantMode::Safe, 1));
         assert_eq!(a.u, g - damping.component_mul(&dq));
         assert_eq!((s.entries, s.safe_ticks), (1, 1));
         // It stays safe (one entry) until a valid command, then a holdable torque is held.
-        assert_eq!(s.step(&arm, &held(big), &q, &dq).mode, PlantMode::Safe);
+        assert_eq!(s.step(&mut arm, &held(big), &q, &dq).mode, PlantMode::Safe);
         assert_eq!(s.entries, 1);
         let ok = Applied {
             u: Vector::<2>::new(120.0, -1000.0),
             eta: Vector::zeros(),
             held: None,
         };
-        assert_eq!(s.step(&arm, &ok, &q, &dq).mode, PlantMode::Normal);
-        let a = s.step(&arm, &held(ok.u), &q, &dq);
+        assert_eq!(s.step(&mut arm, &ok, &q, &dq).mode, PlantMode::Normal);
+        let a = s.step(&mut arm, &held(ok.u), &q, &dq);
         assert_eq!((a.mode, a.u), (PlantMode::Holding, ok.u));
         // safe_mode = hold clips the held torque to the hold limit.
         let mut h = SafeSupervisor::new(3, SafeMode::Hold, damping, None).with_hold_limit(limit);
-        let a = h.step(&arm, &held(Vector::<2>::new(-5e6, 7.0)), &q, &dq);
+        let a = h.step(&mut arm, &held(Vector::<2>::new(-5e6, 7.0)), &q, &dq);
         assert_eq!(
             (a.mode, a.u),
             (PlantMode::Safe, Vector::<2>::new(-1000.0, 7.0))
@@ -350,12 +386,12 @@ mod tests {
 
     #[test]
     fn the_brake_is_the_nominal_inverse_dynamics_of_a_velocity_decay() {
-        let arm = TwoLinkArm::paper_nominal();
+        let mut arm = TwoLinkArm::paper_nominal();
         let (q, dq) = (Vector::<2>::new(0.4, -0.3), Vector::<2>::new(100.0, -80.0));
         let tau = 5e-4;
         let mut s = SafeSupervisor::new(1, SafeMode::Brake, Vector::repeat(5.0), None)
             .with_brake_time_constant(tau);
-        let a = s.step(&arm, &held(Vector::<2>::new(7.0, 8.0)), &q, &dq);
+        let a = s.step(&mut arm, &held(Vector::<2>::new(7.0, 8.0)), &q, &dq);
         let dy = arm.dynamics(&q, &dq);
         assert_eq!(a.mode, PlantMode::Safe);
         assert_eq!(a.u, dy.g + dy.c * dq - dy.d * dq / tau);
@@ -363,19 +399,19 @@ mod tests {
         let acc = arm.acceleration(&q, &dq, &a.u).unwrap();
         assert!((acc + dq / tau).abs().max() < 1e-6 * (dq / tau).abs().max());
         // At rest it is gravity compensation alone.
-        let a = s.step(&arm, &held(Vector::zeros()), &q, &Vector::zeros());
+        let a = s.step(&mut arm, &held(Vector::zeros()), &q, &Vector::zeros());
         assert_eq!(a.u, arm.dynamics(&q, &Vector::zeros()).g);
         // Clipped to the torque limit like the other modes.
         let lim = Vector::<2>::new(50.0, 50.0);
         let mut c = SafeSupervisor::new(1, SafeMode::Brake, Vector::repeat(5.0), Some(lim));
-        let a = c.step(&arm, &held(Vector::zeros()), &q, &dq);
+        let a = c.step(&mut arm, &held(Vector::zeros()), &q, &dq);
         // D0 q' / tau is (1.2e7, 5.4e5) N m here: both joints at the limit, braking.
         assert_eq!(a.u, Vector::<2>::new(-50.0, -50.0));
         // Without a torque limit, never beyond the applied (divergence) limit.
         let mut d = SafeSupervisor::new(1, SafeMode::Brake, Vector::repeat(5.0), None)
             .with_brake_time_constant(tau)
             .with_applied_limit(1e6);
-        let a = d.step(&arm, &held(Vector::zeros()), &q, &dq);
+        let a = d.step(&mut arm, &held(Vector::zeros()), &q, &dq);
         assert_eq!(a.u[0], -1e6);
     }
 
@@ -403,7 +439,9 @@ mod tests {
             let mut s = SafeSupervisor::new(1, mode, Vector::repeat(5.0), None)
                 .with_brake_time_constant(tau);
             for _ in 0..ticks {
-                let u = s.step(&nominal, &held(Vector::zeros()), &arm.q, &arm.dq).u;
+                let u = s
+                    .step(&mut { nominal }, &held(Vector::zeros()), &arm.q, &arm.dq)
+                    .u;
                 // 10 N m of unknown disturbance on top.
                 arm.advance(&(u + Vector::repeat(10.0)), h, 10);
             }
@@ -419,21 +457,21 @@ mod tests {
 
     #[test]
     fn hold_and_zero_modes_and_the_limit() {
-        let arm = TwoLinkArm::paper_nominal();
+        let mut arm = TwoLinkArm::paper_nominal();
         let (q, dq) = (Vector::<2>::new(0.5, 0.5), Vector::<2>::new(0.0, 0.0));
         let last = Vector::<2>::new(7.0, 8.0);
         let mut hold = SafeSupervisor::new(1, SafeMode::Hold, Vector::<2>::zeros(), None);
-        let a = hold.step(&arm, &held(last), &q, &dq);
+        let a = hold.step(&mut arm, &held(last), &q, &dq);
         assert_eq!((a.mode, a.u), (PlantMode::Safe, last));
         let mut zero = SafeSupervisor::new(1, SafeMode::ZeroTorque, Vector::<2>::zeros(), None);
         assert_eq!(
-            zero.step(&arm, &held(last), &q, &dq).u,
+            zero.step(&mut arm, &held(last), &q, &dq).u,
             Vector::<2>::zeros()
         );
         let lim = Vector::<2>::new(0.5, 0.5);
         let mut g =
             SafeSupervisor::new(1, SafeMode::GravityDamping, Vector::<2>::zeros(), Some(lim));
-        let a = g.step(&arm, &held(last), &q, &dq);
+        let a = g.step(&mut arm, &held(last), &q, &dq);
         assert!(a.u.iter().all(|x| x.abs() <= 0.5), "{:?}", a.u);
     }
 }

@@ -492,6 +492,10 @@ pub struct Scenario {
     /// to warn about: a duration rounded to whole periods, a disturbance or a bounds window
     /// that a shorter `--duration` cuts off.
     pub notes: Vec<String>,
+    /// An arm of n joints from its URDF ([`crate::njoint::TreeArm`]): when set, it is the
+    /// loop's arm, and the two-link fields above (models, friction, disturbance, reference,
+    /// gains, initial state, the safety's damping and hold limit) are not used.
+    pub tree: Option<std::sync::Arc<crate::njoint::TreeArm>>,
 }
 
 impl Scenario {
@@ -523,6 +527,11 @@ impl Scenario {
             source_name: source_name.to_string(),
             message: e.to_string().trim_end().to_string(),
         })?;
+        Self::validate(file, source_name, None)
+    }
+
+    /// A scenario from a file's structure; `source_name` names it in errors.
+    pub fn from_file_struct(file: ScenarioFile, source_name: &str) -> Result<Self, ScenarioError> {
         Self::validate(file, source_name, None)
     }
 
@@ -599,7 +608,10 @@ impl Scenario {
     /// clipped to the shorter run; it may then be empty, which the assessment reports.
     pub fn with_duration(self, duration_s: f64) -> Result<Self, ScenarioError> {
         let source = self.source.clone();
-        Self::validate(self.file, &source, Some(duration_s))
+        let tree = self.tree.clone();
+        let mut s = Self::validate(self.file, &source, Some(duration_s))?;
+        s.tree = tree;
+        Ok(s)
     }
 
     fn validate(
@@ -861,6 +873,7 @@ impl Scenario {
             bounds,
             steady,
             notes,
+            tree: None,
             file,
         })
     }

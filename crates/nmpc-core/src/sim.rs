@@ -116,7 +116,7 @@ pub fn simulate_fates(
             Fate::Skipped => Err(Reject::Skipped),
         };
         let verdict = gate.apply_checked(judged);
-        let applied = supervisor.step(&s.model, &verdict, &plant.arm.q, &plant.arm.dq);
+        let applied = supervisor.step(&mut { s.model }, &verdict, &plant.arm.q, &plant.arm.dq);
         let r = s.reference.at(t);
         let row = Row {
             t,

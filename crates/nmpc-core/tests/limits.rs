@@ -3,7 +3,7 @@
 
 use nmpc_core::faults::FaultPlan;
 use nmpc_core::input::MAX_INPUT_FILE_BYTES;
-use nmpc_core::{simulate, Assessor, Scenario, ScenarioError, Status, JOINTS};
+use nmpc_core::{simulate, Assessor, Scenario, Status, JOINTS};
 
 fn disturbance_none() -> String {
     nmpc_core::scenario::BUILTIN
@@ -16,12 +16,18 @@ fn disturbance_none() -> String {
 
 #[test]
 fn an_endless_or_huge_scenario_file_is_refused_after_the_cap() {
+    // An endless file is no regular file: refused before a byte is read.
     let e = Scenario::load("/dev/zero").unwrap_err();
-    assert!(matches!(e, ScenarioError::TooLarge { .. }), "{e}");
     let m = e.to_string();
-    assert!(m.contains("/dev/zero") && m.contains("1048576"), "{m}");
+    assert!(
+        m.contains("/dev/zero") && m.contains("not a regular file (a character device)"),
+        "{m}"
+    );
     let e = FaultPlan::from_file(std::path::Path::new("/dev/zero"), 1e-4, 6.0).unwrap_err();
-    assert!(e.to_string().contains("/dev/zero"), "{e}");
+    assert!(
+        e.to_string().contains("/dev/zero: not a regular file"),
+        "{e}"
+    );
     let dir = tempfile::tempdir().unwrap();
     let big = dir.path().join("big.toml");
     let mut text = disturbance_none();

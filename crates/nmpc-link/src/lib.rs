@@ -13,6 +13,14 @@
 //! Frames are delivered at most once and may be lost (UDP, as the live status may: it is a
 //! view, each status carries a seq). No encryption or authentication: for a test network or a
 //! trusted link.
+//!
+//! Memory is bounded whatever the peer sends ([`Inboxes`]): a frame is kept only for a service
+//! the tunnel opened a channel for (a service it bridges: one of its own it exports, or one
+//! the peer offered and the allow list admits, as iceoryx2's tunnel decides), at most
+//! [`MAX_CHANNELS`] of them, each inbox at most [`INBOX_DEPTH`] frames and [`INBOX_BYTES`].
+//! A frame of any other service is dropped and counted ([`UdpCarrier::dropped`]). Before,
+//! every service hash a datagram named made an inbox that was never freed (issue 29, case 8:
+//! 3,000 hashes took the tunnel from 7 to 67 MB).
 
 use std::cell::{Cell, RefCell};
 use std::collections::{HashMap, VecDeque};
@@ -30,6 +38,94 @@ pub const REANNOUNCE: Duration = Duration::from_millis(500);
 pub const PEER_TIMEOUT: Duration = Duration::from_secs(3);
 /// Frames kept per service until the tunnel takes them (older ones are dropped).
 pub const INBOX_DEPTH: usize = 64;
+/// Bytes kept per service until the tunnel takes them (older frames are dropped): 16 of the
+/// largest datagrams, about 230 of the 1,104-byte status.
+pub const INBOX_BYTES: usize = 1 << 20;
+/// Most services with an open channel at once (the default allow list bridges one, the run's
+/// status): [`MAX_CHANNELS`] x [`INBOX_BYTES`] bounds what the inboxes can hold.
+pub const MAX_CHANNELS: usize = 32;
+
+/// The frames waiting per open channel's service hash, bounded (see the module's doc).
+#[derive(Debug, Default)]
+pub struct Inboxes {
+    open: HashMap<String, Inbox>,
+    /// Frames dropped: of a service without an open channel.
+    pub unknown: u64,
+    /// Frames dropped: an inbox's oldest, pushed out by newer ones.
+    pub overflowed: u64,
+}
+
+#[derive(Debug, Default)]
+struct Inbox {
+    /// Channels open on this hash (a relay may open one again before it drops the old one).
+    channels: usize,
+    frames: VecDeque<Vec<u8>>,
+    bytes: usize,
+}
+
+impl Inboxes {
+    /// A channel on `hash` opens: its frames are kept from now on. Refused beyond
+    /// [`MAX_CHANNELS`] services.
+    pub fn open(&mut self, hash: &str) -> io::Result<()> {
+        if !self.open.contains_key(hash) && self.open.len() >= MAX_CHANNELS {
+            return Err(io::Error::other(format!(
+                "{MAX_CHANNELS} services are bridged already (nmpc_link::MAX_CHANNELS): not opening a channel for service {hash}"
+            )));
+        }
+        self.open.entry(hash.to_owned()).or_default().channels += 1;
+        Ok(())
+    }
+
+    /// A channel on `hash` closes; the inbox goes with the last one.
+    pub fn close(&mut self, hash: &str) {
+        if let Some(inbox) = self.open.get_mut(hash) {
+            inbox.channels -= 1;
+            if inbox.channels == 0 {
+                self.open.remove(hash);
+            }
+        }
+    }
+
+    /// Files a frame of `hash`: kept when a channel is open on it, else dropped and counted.
+    pub fn file(&mut self, hash: &str, frame: &[u8]) {
+        let Some(inbox) = self.open.get_mut(hash) else {
+            self.unknown += 1;
+            return;
+        };
+        while !inbox.frames.is_empty()
+            && (inbox.frames.len() >= INBOX_DEPTH || inbox.bytes + frame.len() > INBOX_BYTES)
+        {
+            let old = inbox.frames.pop_front().map_or(0, |f| f.len());
+            inbox.bytes -= old;
+            self.overflowed += 1;
+        }
+        inbox.bytes += frame.len();
+        inbox.frames.push_back(frame.to_vec());
+    }
+
+    /// The oldest frame waiting for `hash`.
+    pub fn take(&mut self, hash: &str) -> Option<Vec<u8>> {
+        let inbox = self.open.get_mut(hash)?;
+        let f = inbox.frames.pop_front()?;
+        inbox.bytes -= f.len();
+        Some(f)
+    }
+
+    /// Services with an open channel.
+    pub fn len(&self) -> usize {
+        self.open.len()
+    }
+
+    /// True when no channel is open.
+    pub fn is_empty(&self) -> bool {
+        self.open.is_empty()
+    }
+
+    /// Bytes of frames waiting, over every inbox.
+    pub fn bytes(&self) -> usize {
+        self.open.values().map(|i| i.bytes).sum()
+    }
+}
 
 const OFFERS: u8 = b'O';
 const FRAME: u8 = b'F';
@@ -38,7 +134,7 @@ const FRAME: u8 = b'F';
 struct Shared {
     socket: UdpSocket,
     peer: SocketAddr,
-    inboxes: HashMap<String, VecDeque<Vec<u8>>>,
+    inboxes: Inboxes,
     peer_offers: Option<(PeerId, Vec<ServiceDescriptor>, Instant)>,
     buf: Vec<u8>,
     /// Datagrams that did not parse (counted, dropped).
@@ -48,6 +144,14 @@ struct Shared {
 }
 
 impl Shared {
+    fn dropped(&self) -> Dropped {
+        Dropped {
+            malformed: self.malformed,
+            unknown_service: self.inboxes.unknown,
+            overflowed: self.inboxes.overflowed,
+        }
+    }
+
     /// Reads every datagram waiting on the socket and files it.
     fn pump(&mut self) -> io::Result<()> {
         loop {
@@ -84,14 +188,54 @@ impl Shared {
                     self.malformed += 1;
                     return;
                 };
-                let inbox = self.inboxes.entry(hash.to_owned()).or_default();
-                if inbox.len() == INBOX_DEPTH {
-                    inbox.pop_front();
-                }
-                inbox.push_back(d[2 + len..].to_vec());
+                self.inboxes.file(hash, &d[2 + len..]);
             }
             _ => self.malformed += 1,
         }
+    }
+}
+
+/// What a carrier dropped (see [`UdpCarrier::dropped`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Dropped {
+    /// Datagrams that did not parse.
+    pub malformed: u64,
+    /// Frames of a service the tunnel has no channel for.
+    pub unknown_service: u64,
+    /// Frames pushed out of a full inbox by newer ones.
+    pub overflowed: u64,
+}
+
+impl Dropped {
+    /// Everything dropped.
+    pub fn total(&self) -> u64 {
+        self.malformed + self.unknown_service + self.overflowed
+    }
+}
+
+impl std::fmt::Display for Dropped {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} frame(s) of services not bridged, {} malformed datagram(s), {} frame(s) pushed out of a full inbox",
+            self.unknown_service, self.malformed, self.overflowed
+        )
+    }
+}
+
+/// The counters of a carrier that moved into its tunnel (see [`UdpCarrier::counters`]).
+pub struct Counters(Rc<RefCell<Shared>>);
+
+impl Counters {
+    /// What was dropped so far.
+    pub fn dropped(&self) -> Dropped {
+        self.0.borrow().dropped()
+    }
+
+    /// Services with an open channel, and the bytes waiting in their inboxes.
+    pub fn inboxes(&self) -> (usize, usize) {
+        let s = self.0.borrow();
+        (s.inboxes.len(), s.inboxes.bytes())
     }
 }
 
@@ -111,7 +255,7 @@ impl UdpCarrier {
             shared: Rc::new(RefCell::new(Shared {
                 socket,
                 peer,
-                inboxes: HashMap::new(),
+                inboxes: Inboxes::default(),
                 peer_offers: None,
                 buf: vec![0u8; 65_536],
                 malformed: 0,
@@ -130,6 +274,18 @@ impl UdpCarrier {
     /// Datagrams dropped because they did not parse.
     pub fn malformed(&self) -> u64 {
         self.shared.borrow().malformed
+    }
+
+    /// What was dropped so far: (datagrams that did not parse, frames of a service without an
+    /// open channel, frames pushed out of a full inbox).
+    pub fn dropped(&self) -> Dropped {
+        self.shared.borrow().dropped()
+    }
+
+    /// A handle on the carrier's counters that stays usable after the carrier moved into the
+    /// tunnel.
+    pub fn counters(&self) -> Counters {
+        Counters(Rc::clone(&self.shared))
     }
 
     fn send_offers(&self) -> io::Result<()> {
@@ -201,6 +357,7 @@ impl Carrier for UdpCarrier {
                 hash.len()
             )));
         }
+        self.shared.borrow_mut().inboxes.open(&hash)?;
         Ok(UdpChannel {
             shared: Rc::clone(&self.shared),
             hash,
@@ -236,9 +393,15 @@ impl Channel for UdpChannel {
     fn receive<R>(&mut self, on_frame: impl FnOnce(&[u8]) -> R) -> Result<Option<R>, io::Error> {
         let mut s = self.shared.borrow_mut();
         s.pump()?;
-        let frame = s.inboxes.get_mut(&self.hash).and_then(VecDeque::pop_front);
+        let frame = s.inboxes.take(&self.hash);
         drop(s);
         Ok(frame.map(|f| on_frame(&f)))
+    }
+}
+
+impl Drop for UdpChannel {
+    fn drop(&mut self) {
+        self.shared.borrow_mut().inboxes.close(&self.hash);
     }
 }
 
@@ -257,4 +420,57 @@ fn random_id() -> [u8; PeerId::LENGTH] {
         id[8..12].copy_from_slice(&std::process::id().to_le_bytes());
     }
     id
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frames_of_services_without_a_channel_are_dropped_and_counted_not_kept() {
+        let mut b = Inboxes::default();
+        for i in 0..3000 {
+            b.file(&format!("{i:040x}"), &[0u8; 8192]);
+        }
+        assert_eq!((b.len(), b.bytes(), b.unknown), (0, 0, 3000));
+    }
+
+    #[test]
+    fn an_open_channels_frames_are_kept_in_order_within_their_bounds_and_freed_on_close() {
+        let mut b = Inboxes::default();
+        b.open("a").unwrap();
+        b.file("a", b"1");
+        b.file("a", b"2");
+        assert_eq!(b.take("a").as_deref(), Some(&b"1"[..]));
+        for _ in 0..(INBOX_DEPTH + 10) {
+            b.file("a", b"x");
+        }
+        assert_eq!(b.overflowed, 11);
+        // Bytes: big frames push the old ones out.
+        for _ in 0..40 {
+            b.file("a", &vec![0u8; 60_000]);
+        }
+        assert!(b.bytes() <= INBOX_BYTES, "{}", b.bytes());
+        // Two channels on one hash: the inbox stays until the last closes.
+        b.open("a").unwrap();
+        b.close("a");
+        assert_eq!(b.len(), 1);
+        b.close("a");
+        assert_eq!((b.len(), b.bytes()), (0, 0));
+        b.file("a", b"late");
+        assert_eq!(b.unknown, 1);
+    }
+
+    #[test]
+    fn no_more_than_max_channels_services_are_opened() {
+        let mut b = Inboxes::default();
+        for i in 0..MAX_CHANNELS {
+            b.open(&i.to_string()).unwrap();
+        }
+        let e = b.open("one too many").unwrap_err();
+        assert!(e.to_string().contains("MAX_CHANNELS"), "{e}");
+        // One already open may be opened again.
+        b.open("0").unwrap();
+        assert_eq!(b.len(), MAX_CHANNELS);
+    }
 }

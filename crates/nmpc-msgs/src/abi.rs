@@ -20,10 +20,11 @@ use iceoryx2::prelude::ZeroCopySend;
 pub use nmpc_core::status::{CommandStatus, EstimateStatus, HoldReason, PlantState};
 
 /// Version of this ABI; also stored in every [`Header`] and part of every type name.
-pub const ABI_VERSION: u32 = 3;
+pub const ABI_VERSION: u32 = 4;
 
-/// Fixed capacity of every joint array.
-pub const MAX_JOINTS: usize = 6;
+/// Fixed capacity of every joint array (ABI v4): a 7-joint arm with a gripper, or two
+/// 6-joint arms, as `nmpc_core::rbd` models (v3 held 6).
+pub const MAX_JOINTS: usize = 12;
 
 /// `Header::applied_seq`-style "no sequence" marker (e.g. no command applied yet at `k = 0`).
 pub const NO_SEQ: u64 = u64::MAX;
@@ -31,7 +32,7 @@ pub const NO_SEQ: u64 = u64::MAX;
 /// Common header of every message.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("nmpc::Header::v3")]
+#[type_name("nmpc::Header::v4")]
 pub struct Header {
     /// Sequence number: the tick `k` for loop messages, a counter for [`Control`].
     pub seq: u64,
@@ -137,7 +138,7 @@ pub struct TooManyJoints {
 /// corrupt count can never index out of bounds.
 #[repr(C)]
 #[derive(Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("nmpc::JointVec::v3")]
+#[type_name("nmpc::JointVec::v4")]
 pub struct JointVec {
     count: u32,
     _pad: u32,
@@ -240,7 +241,7 @@ pub const fn to_flag(b: bool) -> u32 {
 /// `plant -> observer, monitor`: measurement `k`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("nmpc::Measurement::v3")]
+#[type_name("nmpc::Measurement::v4")]
 pub struct Measurement {
     /// `seq = k`, `sample_time_ns = t_k`.
     pub header: Header,
@@ -270,7 +271,7 @@ impl Measurement {
 /// `observer -> controller, monitor`: estimate `k`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("nmpc::Estimate::v3")]
+#[type_name("nmpc::Estimate::v4")]
 pub struct Estimate {
     /// `seq = k`, `sample_time_ns = t_k`.
     pub header: Header,
@@ -305,7 +306,7 @@ impl Estimate {
 /// `controller -> plant, monitor`: command `k`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("nmpc::Command::v3")]
+#[type_name("nmpc::Command::v4")]
 pub struct Command {
     /// `seq = k`, `sample_time_ns = t_k`.
     pub header: Header,
@@ -354,7 +355,7 @@ impl Command {
 /// `plant -> monitor`: ground truth and the plant's timing of tick `k`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("nmpc::Truth::v3")]
+#[type_name("nmpc::Truth::v4")]
 pub struct Truth {
     /// `seq = k`, `sample_time_ns = t_k`.
     pub header: Header,
@@ -470,7 +471,7 @@ impl TryFrom<u32> for TimingMode {
 /// `launcher -> everyone`: run control.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("nmpc::Control::v3")]
+#[type_name("nmpc::Control::v4")]
 pub struct Control {
     /// `seq` counts control messages of the run; `sample_time_ns` is 0.
     pub header: Header,
@@ -536,15 +537,29 @@ mod layout {
         unsafe { <T as ZeroCopySend>::type_name() }
     }
 
+    /// A [`JointVec`]'s size in ABI v4: a count, its pad and 12 values.
+    const JV: usize = 8 + 8 * 12;
+
     #[test]
     fn sizes_and_alignment_are_pinned() {
+        assert_eq!(MAX_JOINTS, 12, "ABI v4's capacity");
         assert_eq!(size_of::<Header>(), 32);
-        assert_eq!(size_of::<JointVec>(), 8 + 8 * MAX_JOINTS);
-        assert_eq!(size_of::<Measurement>(), 32 + 3 * 56 + 8 + 8);
-        assert_eq!(size_of::<Estimate>(), 32 + 2 * 56 + 24 + 8 + 8);
-        assert_eq!(size_of::<Command>(), 32 + 2 * 56 + 8 + 16);
-        assert_eq!(size_of::<Truth>(), 32 + 5 * 56 + 6 * 8 + 16);
+        assert_eq!(size_of::<JointVec>(), JV);
+        assert_eq!(size_of::<Measurement>(), 32 + 3 * JV + 8 + 8);
+        assert_eq!(size_of::<Estimate>(), 32 + 2 * JV + 24 + 8 + 8);
+        assert_eq!(size_of::<Command>(), 32 + 2 * JV + 8 + 16);
+        assert_eq!(size_of::<Truth>(), 32 + 5 * JV + 6 * 8 + 16);
         assert_eq!(size_of::<Control>(), 32 + 8 + 5 * 8);
+        // As docs/record-format.md's table of entry lengths gives them.
+        assert_eq!(
+            [
+                size_of::<Measurement>(),
+                size_of::<Estimate>(),
+                size_of::<Command>(),
+                size_of::<Truth>(),
+            ],
+            [360, 280, 264, 616]
+        );
         for a in [
             align_of::<Header>(),
             align_of::<JointVec>(),
@@ -563,15 +578,15 @@ mod layout {
         assert_eq!(offset_of!(Header, publish_time_ns), 16);
         assert_eq!(offset_of!(Header, abi_version), 24);
         assert_eq!(offset_of!(Header, kind), 28);
-        assert_eq!(offset_of!(Estimate, applied_seq), 32 + 2 * 56 + 32);
+        assert_eq!(offset_of!(Estimate, applied_seq), 32 + 2 * JV + 32);
         assert_eq!(offset_of!(Control, warmup_ticks), 72);
         assert_eq!(offset_of!(Measurement, y), 32);
-        assert_eq!(offset_of!(Measurement, applied_seq), 32 + 3 * 56);
-        assert_eq!(offset_of!(Estimate, measurement_received_ns), 32 + 2 * 56);
-        assert_eq!(offset_of!(Command, clipped_mask), 32 + 2 * 56);
-        assert_eq!(offset_of!(Command, estimate_received_ns), 32 + 2 * 56 + 8);
-        assert_eq!(offset_of!(Truth, applied_seq), 32 + 5 * 56);
-        assert_eq!(offset_of!(Truth, deadline_miss), 32 + 5 * 56 + 6 * 8);
+        assert_eq!(offset_of!(Measurement, applied_seq), 32 + 3 * JV);
+        assert_eq!(offset_of!(Estimate, measurement_received_ns), 32 + 2 * JV);
+        assert_eq!(offset_of!(Command, clipped_mask), 32 + 2 * JV);
+        assert_eq!(offset_of!(Command, estimate_received_ns), 32 + 2 * JV + 8);
+        assert_eq!(offset_of!(Truth, applied_seq), 32 + 5 * JV);
+        assert_eq!(offset_of!(Truth, deadline_miss), 32 + 5 * JV + 6 * 8);
         assert_eq!(offset_of!(Control, t0_ns), 40);
     }
 
@@ -586,7 +601,7 @@ mod layout {
             type_name_of::<Truth>(),
             type_name_of::<Control>(),
         ];
-        assert_eq!(names[2], "nmpc::Measurement::v3");
+        assert_eq!(names[2], "nmpc::Measurement::v4");
         for n in names {
             assert!(n.starts_with("nmpc::"), "{n}");
             assert!(n.ends_with(&format!("::v{ABI_VERSION}")), "{n}");
@@ -602,9 +617,13 @@ mod layout {
         assert_eq!(v.to_array::<3>(), None);
         assert_eq!(v[1], 2.0);
         assert_eq!(format!("{v:?}"), "[1.0, 2.0]");
+        let seven = JointVec::from_slice(&[0.5; 7]).unwrap();
+        assert_eq!(seven.len(), 7);
+        assert_eq!(seven.raw().1[7..], [0.0; MAX_JOINTS - 7]);
+        assert_eq!(JointVec::from_slice(&[0.0; MAX_JOINTS]).unwrap().len(), 12);
         assert_eq!(
-            JointVec::from_slice(&[0.0; 7]),
-            Err(TooManyJoints { len: 7 })
+            JointVec::from_slice(&[0.0; 13]),
+            Err(TooManyJoints { len: 13 })
         );
         assert_eq!(JointVec::zeros(99).len(), MAX_JOINTS);
         let mut w = JointVec::from([3.0, 4.0, 5.0]);

@@ -123,48 +123,48 @@ pub fn cleanup_dead_nodes(run: &RunId) -> Result<CleanupReport, IpcError> {
     Ok(report)
 }
 
-/// Walks `dir` (and, with `recurse`, its subdirectories), offering every entry's name and
-/// path to `claim`; an entry that `claim` does not take (returns false) and is a directory is
-/// walked in turn when `recurse` is set. The one directory walk of the run files' finders.
-pub(crate) fn walk_claiming(
-    dir: &Path,
-    recurse: bool,
-    claim: &mut impl FnMut(&str, PathBuf) -> bool,
-) {
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return;
-    };
-    for entry in entries.flatten() {
-        let path = entry.path();
-        let is_dir = entry.file_type().map(|t| t.is_dir()).unwrap_or(false);
-        if !claim(&entry.file_name().to_string_lossy(), path.clone()) && recurse && is_dir {
-            walk_claiming(&path, true, claim);
-        }
+/// Every entry of `run`'s prefix in `/dev/shm` and under iceoryx2's root, whoever owns it.
+fn prefixed(run: &RunId) -> Result<Vec<crate::sweep::Found>, IpcError> {
+    let config = run_config(run)?;
+    let prefix = run.prefix();
+    let root = PathBuf::from(config.global.root_path().to_string());
+    let mut out = Vec::new();
+    for (dir, recurse) in [(Path::new(SHM_DIR), false), (root.as_path(), true)] {
+        let found =
+            crate::sweep::find_prefixed(dir, &prefix, recurse).map_err(|source| IpcError::Io {
+                op: "list",
+                path: dir.to_path_buf(),
+                source,
+            })?;
+        out.extend(found);
     }
-}
-
-fn collect_prefixed(dir: &Path, prefix: &str, recurse: bool, out: &mut Vec<PathBuf>) {
-    walk_claiming(dir, recurse, &mut |name, path| {
-        let ours = name.starts_with(prefix);
-        if ours {
-            out.push(path);
-        }
-        ours
-    });
+    out.sort_by(|a, b| a.path.cmp(&b.path));
+    Ok(out)
 }
 
 /// Every file of `run` in `/dev/shm` and under iceoryx2's root directory (`/tmp/iceoryx2/`):
 /// shared memory segments, event sockets, static service files and node files, i.e. every
-/// entry whose name starts with the run's prefix. Sorted.
+/// entry whose name starts with the run's prefix **and that this (effective) user owns**.
+/// Sorted. An entry of another user with the prefix is not the run's (anybody can make one in
+/// `/dev/shm`): [`foreign_run_files`] lists those.
 pub fn run_files(run: &RunId) -> Result<Vec<PathBuf>, IpcError> {
-    let config = run_config(run)?;
-    let prefix = run.prefix();
-    let mut out = Vec::new();
-    collect_prefixed(Path::new(SHM_DIR), &prefix, false, &mut out);
-    let root = PathBuf::from(config.global.root_path().to_string());
-    collect_prefixed(&root, &prefix, true, &mut out);
-    out.sort();
-    Ok(out)
+    let me = crate::sweep::euid();
+    Ok(prefixed(run)?
+        .into_iter()
+        .filter(|f| f.uid == me)
+        .map(|f| f.path)
+        .collect())
+}
+
+/// The entries with `run`'s prefix that another user owns (path, owner): not the run's, never
+/// removed by a cleanup of it. Sorted.
+pub fn foreign_run_files(run: &RunId) -> Result<Vec<(PathBuf, u32)>, IpcError> {
+    let me = crate::sweep::euid();
+    Ok(prefixed(run)?
+        .into_iter()
+        .filter(|f| f.uid != me)
+        .map(|f| (f.path, f.uid))
+        .collect())
 }
 
 /// Result of [`remove_run_resources`].
@@ -176,6 +176,8 @@ pub struct RemovalReport {
     pub removed: Vec<PathBuf>,
     /// Empty node directories removed by the sweep.
     pub removed_dirs: Vec<PathBuf>,
+    /// Entries with the run's prefix that another user owns, left alone: path and owner.
+    pub skipped: Vec<(PathBuf, u32)>,
 }
 
 /// Removes everything `run` left behind, for the launcher at the very end of a run.
@@ -183,7 +185,10 @@ pub struct RemovalReport {
 /// Refuses with [`IpcError::RunStillAlive`] while any node of the run is alive. Otherwise it
 /// first lets iceoryx2 clean up the dead nodes ([`cleanup_dead_nodes`]), then deletes every
 /// remaining file of [`run_files`] and the node directories that became empty. Only the run's
-/// own prefix is touched (see [`RunId`] for why prefixes cannot overlap).
+/// own prefix is touched (see [`RunId`] for why prefixes cannot overlap), and of it only what
+/// this user owns, judged and removed under directory handles without following links
+/// (`fstatat(AT_SYMLINK_NOFOLLOW)`, `unlinkat`): another user's file with the prefix is
+/// listed in [`RemovalReport::skipped`] and left, even when this process is root.
 pub fn remove_run_resources(run: &RunId) -> Result<RemovalReport, IpcError> {
     let nodes = list_nodes(run)?;
     let alive = nodes
@@ -201,45 +206,27 @@ pub fn remove_run_resources(run: &RunId) -> Result<RemovalReport, IpcError> {
         dead_nodes_cleaned: cleanup.cleaned.len(),
         ..RemovalReport::default()
     };
-    let mut parents = Vec::new();
-    for path in run_files(run)? {
-        let is_dir = std::fs::symlink_metadata(&path)
-            .map(|m| m.is_dir())
-            .unwrap_or(false);
-        let res = if is_dir {
-            std::fs::remove_dir_all(&path)
-        } else {
-            std::fs::remove_file(&path)
-        };
-        match res {
-            Ok(()) => {
-                if let Some(p) = path.parent() {
-                    parents.push(p.to_path_buf());
-                }
-                report.removed.push(path);
-            }
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-            Err(source) => {
-                return Err(IpcError::Io {
-                    op: "remove",
-                    path,
-                    source,
-                })
-            }
-        }
-    }
-    // Node directories (`<root>/nodes/<node id>/`) are not prefixed themselves; remove the ones
-    // our sweep emptied. `remove_dir` only succeeds on empty directories, so nothing of another
-    // run can go.
     let config = run_config(run)?;
+    let root = PathBuf::from(config.global.root_path().to_string());
+    // Node directories (`<root>/nodes/<node id>/`) are not prefixed themselves: the ones the
+    // sweep emptied go too.
     let node_dir = PathBuf::from(config.global.node_dir().to_string());
-    parents.sort();
-    parents.dedup();
-    for dir in parents {
-        if dir.starts_with(&node_dir) && dir != node_dir && std::fs::remove_dir(&dir).is_ok() {
-            report.removed_dirs.push(dir);
-        }
+    let prefix = run.prefix();
+    let me = crate::sweep::euid();
+    for (dir, recurse) in [(Path::new(SHM_DIR), false), (root.as_path(), true)] {
+        let swept = crate::sweep::sweep(dir, &prefix, recurse, me, Some(&node_dir)).map_err(
+            |(path, source)| IpcError::Io {
+                op: "remove",
+                path,
+                source,
+            },
+        )?;
+        report.removed.extend(swept.removed);
+        report.removed_dirs.extend(swept.removed_dirs);
+        report.skipped.extend(swept.skipped);
     }
+    report.removed.sort();
+    report.skipped.sort();
     Ok(report)
 }
 
@@ -273,8 +260,17 @@ impl RemoveOnDrop {
 
 impl Drop for RemoveOnDrop {
     fn drop(&mut self) {
-        if let Err(e) = remove_run_resources(&self.run) {
-            tracing::warn!("removing resources of run {} failed: {e}", self.run);
+        match remove_run_resources(&self.run) {
+            Ok(r) => {
+                for (path, uid) in &r.skipped {
+                    tracing::warn!(
+                        "run {}: skipped {}: not ours (uid {uid}), left alone",
+                        self.run,
+                        path.display()
+                    );
+                }
+            }
+            Err(e) => tracing::warn!("removing resources of run {} failed: {e}", self.run),
         }
     }
 }

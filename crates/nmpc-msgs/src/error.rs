@@ -9,7 +9,6 @@ use iceoryx2::port::update_connections::ConnectionFailure;
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use iceoryx2::service::builder::event::EventOpenOrCreateError;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
-use iceoryx2::waitset::{WaitSetAttachmentError, WaitSetCreateError, WaitSetRunError};
 
 /// What to check when iceoryx2 cannot create a node: after a run of another user (root),
 /// iceoryx2's directory `/tmp/iceoryx2` is that user's, mode 0750.
@@ -87,6 +86,19 @@ pub enum IpcError {
         problem: String,
         /// Why replacing it failed.
         repair: String,
+    },
+    /// A file of the run (or iceoryx2's directory) is another user's and this user may not
+    /// open it: the run is that user's (its files are private to whoever started it).
+    #[error("{what} {path:?} is {owner}'s (mode {mode:04o}): this user cannot open it (permission denied); a run's files are private to the user who started it: watch or change the run as that user")]
+    NotPermitted {
+        /// Which file: iceoryx2's directory, the run's node id source.
+        what: &'static str,
+        /// The file.
+        path: std::path::PathBuf,
+        /// Its owner (uid and name).
+        owner: String,
+        /// Its permission bits.
+        mode: u32,
     },
     /// The iceoryx2 root directory could be written by another user.
     #[error("iceoryx2's directory {path:?} is {why}: another user could delete or replace the run's files; remove it (as its owner or root) and run again")]
@@ -192,15 +204,16 @@ pub enum IpcError {
     /// Draining a listener failed.
     #[error("listener wait failed: {0:?}")]
     ListenerWait(#[source] ListenerWaitError),
-    /// Creating the WaitSet failed.
-    #[error("creating WaitSet failed: {0:?}")]
-    WaitSetCreate(#[source] WaitSetCreateError),
-    /// Attaching to the WaitSet failed.
-    #[error("attaching to WaitSet failed: {0:?}")]
-    WaitSetAttach(#[source] WaitSetAttachmentError),
-    /// Waiting on the WaitSet failed.
-    #[error("WaitSet wait failed: {0:?}")]
-    WaitSetRun(#[source] WaitSetRunError),
+    /// An epoll call of a [`WaitCtx`](crate::WaitCtx) failed (creating it, attaching a
+    /// listener, waiting).
+    #[error("epoll {op} failed: {source}")]
+    Epoll {
+        /// The call.
+        op: &'static str,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
     /// A timerfd call failed.
     #[error("timerfd {op} failed: {source}")]
     Timer {

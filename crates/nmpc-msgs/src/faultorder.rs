@@ -83,7 +83,7 @@ fn value_of(code: u32) -> Option<CorruptValue> {
 /// launcher validated it and appended it to its plan.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("nmpc::FaultOrder::v3")]
+#[type_name("nmpc::FaultOrder::v4")]
 pub struct FaultOrder {
     /// `seq` counts the run's orders from 0; `sample_time_ns` is the start tick's sample time.
     pub header: Header,
@@ -198,7 +198,7 @@ pub const RESPONSE_TEXT: usize = 448;
 /// (a plan's key that is absent), so that the launcher validates exactly what was written.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("nmpc::InjectRequest::v3")]
+#[type_name("nmpc::InjectRequest::v4")]
 pub struct InjectRequest {
     /// [`crate::ABI_VERSION`] of the client.
     pub abi_version: u32,
@@ -244,7 +244,7 @@ pub enum InjectStatus {
 /// `launcher -> launch inject`: the answer to one [`InjectRequest`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("nmpc::InjectResponse::v3")]
+#[type_name("nmpc::InjectResponse::v4")]
 pub struct InjectResponse {
     /// An [`InjectStatus`] as `u32`.
     pub status: u32,

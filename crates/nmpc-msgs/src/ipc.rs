@@ -43,6 +43,26 @@ pub use nmpc_core::topology::{CONTROL_HISTORY, FOLLOWER_BUFFER, LOOP_BUFFER, MON
 /// others or another user's, it is replaced by a fresh private one and the creation is tried
 /// once more; if that fails too, [`IpcError::NodeCreateIdSource`] says what was wrong with it.
 pub fn create_node(run: &RunId, name: &str) -> Result<Node<Svc>, IpcError> {
+    create_node_with(run, name, SignalHandlingMode::HandleTerminationRequests)
+}
+
+/// The launcher's node: [`create_node`] without iceoryx2's SIGINT/SIGTERM handling (the
+/// launcher's own handler stops the run after the current tick and names the signal).
+pub fn create_launcher_node(run: &RunId, name: &str) -> Result<Node<Svc>, IpcError> {
+    create_node_with(run, name, SignalHandlingMode::Disabled)
+}
+
+/// [`create_node`] with iceoryx2's handling of SIGINT/SIGTERM as `signals` says: the
+/// launcher's node takes `Disabled`, so that its own handler (which stops the run after the
+/// current tick and says which signal stopped it) stays the one installed.
+pub fn create_node_with(
+    run: &RunId,
+    name: &str,
+    signals: SignalHandlingMode,
+) -> Result<Node<Svc>, IpcError> {
+    // Before iceoryx2 creates anything under its root: a root another user controls is
+    // refused (a few system calls, at a process's start, never in a loop).
+    crate::trust::check_root_dir()?;
     let config = run_config(run)?;
     let node_name = NodeName::new(name).map_err(|_| IpcError::InvalidName {
         what: "node name",
@@ -52,6 +72,7 @@ pub fn create_node(run: &RunId, name: &str) -> Result<Node<Svc>, IpcError> {
         NodeBuilder::new()
             .config(&config)
             .name(&node_name)
+            .signal_handling_mode(signals)
             .create::<Svc>()
     };
     let node = match build() {
@@ -60,10 +81,10 @@ pub fn create_node(run: &RunId, name: &str) -> Result<Node<Svc>, IpcError> {
             retry_on_a_fresh_id_source(run, name, &build)?
         }
         Err(source) => {
-            return Err(IpcError::NodeCreate {
+            return Err(not_permitted(run).unwrap_or(IpcError::NodeCreate {
                 name: name.to_owned(),
                 source,
-            })
+            }))
         }
     };
     match crate::trust::secure_node_id_source(run)? {
@@ -100,10 +121,44 @@ pub fn create_watcher_node(run: &RunId, name: &str) -> Result<Node<Svc>, IpcErro
         .config(&config)
         .name(&node_name)
         .create::<Svc>()
-        .map_err(|source| IpcError::NodeCreate {
-            name: name.to_owned(),
-            source,
+        .map_err(|source| {
+            // iceoryx2's words (`UnableToGenerateUniqueNodeId`, `InternalError`) do not say
+            // that the run is another user's: say that first when it is.
+            not_permitted(run).unwrap_or(IpcError::NodeCreate {
+                name: name.to_owned(),
+                source,
+            })
         })
+}
+
+/// When this user may not open iceoryx2's directory or `run`'s node id source because
+/// another user owns it: the error that says so.
+pub(crate) fn not_permitted(run: &RunId) -> Option<IpcError> {
+    use std::os::unix::ffi::OsStrExt;
+    use std::os::unix::fs::MetadataExt;
+    let config = run_config(run).ok()?;
+    let root = std::path::PathBuf::from(config.global.root_path().to_string());
+    let id_source = crate::trust::node_id_source_path(run).ok()?;
+    let me = nmpc_fs::euid();
+    let rwx = libc::R_OK | libc::W_OK | libc::X_OK;
+    let rw = libc::R_OK | libc::W_OK;
+    [
+        ("iceoryx2's directory", root, rwx),
+        ("the run's node id source", id_source, rw),
+    ]
+    .into_iter()
+    .find_map(|(what, path, want)| {
+        let m = std::fs::symlink_metadata(&path).ok()?;
+        let c = std::ffi::CString::new(path.as_os_str().as_bytes()).ok()?;
+        // SAFETY: a NUL-terminated path; faccessat only reads it.
+        let ok = unsafe { libc::faccessat(libc::AT_FDCWD, c.as_ptr(), want, libc::AT_EACCESS) };
+        (m.uid() != me && ok != 0).then(|| IpcError::NotPermitted {
+            what,
+            path,
+            owner: nmpc_fs::describe_uid(m.uid()),
+            mode: m.mode() & 0o7777,
+        })
+    })
 }
 
 /// iceoryx2 could not make a node id: find out why, replace the node id source when it is
@@ -179,7 +234,7 @@ impl ServiceQos {
     /// predecessor's port may still be there. `Control` keeps its history
     /// ([`CONTROL_HISTORY`]) so a process that subscribes after the plant's `Start` still
     /// gets it. The publisher preallocates `max_subscribers * (buffer + borrowed) + history +
-    /// loaned` samples (about 10 MB of shared memory for `Truth`, 312 B).
+    /// loaned` samples (about 20 MB of shared memory for `Truth`, 616 B in ABI v4).
     pub fn for_topic(topic: Topic) -> Self {
         let link = topic.link();
         Self {
@@ -669,13 +724,20 @@ pub mod ports {
 
     impl<M: Message> PublisherPorts<M> for Pub<M> {
         fn send(&self, msg: &M, notify: bool) -> Result<Published, IpcError> {
-            let sample = self.publisher.loan_uninit().map_err(IpcError::Loan)?;
+            // iceoryx2's calls are counted apart (`nmpc_rt::foreign`), so that the loop's
+            // summary tells their allocations from its own. The loaned sample's shared state
+            // comes from the pool of our service flavour (`crate::service`), not the heap; a
+            // send that connects to a new subscriber allocates its connection (in the
+            // warm-up, or when a process is respawned).
+            let sample =
+                nmpc_rt::foreign(|| self.publisher.loan_uninit()).map_err(IpcError::Loan)?;
             let mut m = *msg;
             let publish_time_ns = nmpc_rt::now_ns();
             m.header_mut().publish_time_ns = publish_time_ns;
-            let delivered = sample.write_payload(m).send().map_err(IpcError::Send)?;
+            let delivered =
+                nmpc_rt::foreign(|| sample.write_payload(m).send()).map_err(IpcError::Send)?;
             if notify {
-                self.notifier.notify().map_err(IpcError::Notify)?;
+                nmpc_rt::foreign(|| self.notifier.notify()).map_err(IpcError::Notify)?;
             }
             Ok(Published {
                 publish_time_ns,
@@ -699,26 +761,28 @@ pub mod ports {
 
     impl<M: Message> SubscriberPorts<M> for Sub<M> {
         fn receive(&self) -> Result<Option<M>, IpcError> {
-            Ok(self
-                .subscriber
-                .receive()
-                .map_err(IpcError::Receive)?
-                .map(|s| *s.payload()))
+            // Counted apart like a send: a receive that connects to a new publisher allocates
+            // the connection (its name, formatted). The sample is dropped inside too: its drop
+            // hands the chunk back to the publisher's connection, iceoryx2's code as well.
+            nmpc_rt::foreign(|| self.subscriber.receive().map(|s| s.map(|s| *s.payload())))
+                .map_err(IpcError::Receive)
         }
 
         fn has_samples(&self, service: &str) -> Result<bool, IpcError> {
-            self.subscriber
-                .has_samples()
-                .map_err(|source| IpcError::Connect {
-                    service: service.to_owned(),
-                    source,
-                })
+            nmpc_rt::foreign(|| self.subscriber.has_samples()).map_err(|source| IpcError::Connect {
+                service: service.to_owned(),
+                source,
+            })
         }
 
         fn drain(&self, f: &mut dyn FnMut(&M)) -> Result<usize, IpcError> {
             let mut n = 0;
-            while let Some(s) = self.subscriber.receive().map_err(IpcError::Receive)? {
+            while let Some(s) =
+                nmpc_rt::foreign(|| self.subscriber.receive()).map_err(IpcError::Receive)?
+            {
                 f(s.payload());
+                // Its drop hands the chunk back to the publisher: iceoryx2's code.
+                nmpc_rt::foreign(|| drop(s));
                 n += 1;
             }
             Ok(n)

@@ -7,17 +7,20 @@
 //! [`RunLock`](crate::RunLock), none of its iceoryx2 nodes is alive (a probe or an `iox2`
 //! subscriber attached to it counts), and, for a run without a lock file (older code, or
 //! processes started without the launcher), the pid its id names (`<tag>p<pid>t<ns>c<n>`) is
-//! not running and its newest file is more than [`STARTING_GRACE`] old. Files of another user
-//! are never touched.
+//! not running and its newest file is more than [`STARTING_GRACE`] old.
+//!
+//! Only this user's files are the run's. `/dev/shm` is writable by everybody, so another user
+//! can make a file with any run's prefix: such a file is listed apart
+//! ([`RunOnDisk::foreign`]), never removed, and has no say in the verdict (issue 29, case 7:
+//! one `touch /dev/shm/nmpc_<id>.x` by another user used to keep a dead run's files for
+//! good). A launcher lock of another user is no lock of the run either.
 
 use std::collections::BTreeMap;
 use std::os::unix::fs::MetadataExt;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, SystemTime};
 
-use crate::admin::{
-    list_nodes, remove_run_resources, walk_claiming, NodeLiveness, RemovalReport, SHM_DIR,
-};
+use crate::admin::{list_nodes, remove_run_resources, NodeLiveness, RemovalReport, SHM_DIR};
 use crate::error::IpcError;
 use crate::topics::run_config;
 use crate::topics::RunId;
@@ -43,7 +46,8 @@ pub enum Verdict {
     Live(String),
     /// Too young to tell (the reason says why): kept; a later clean decides.
     Starting(String),
-    /// A file of another user: kept.
+    /// Nothing of it is this user's (every file with its prefix is another user's, the first
+    /// one named): left alone.
     NotOurs {
         /// Its owner.
         uid: u32,
@@ -80,23 +84,43 @@ impl std::fmt::Display for Verdict {
 pub struct RunOnDisk {
     /// The run.
     pub run: RunId,
-    /// Its files and directories (sorted).
+    /// Its files and directories: those this user owns (sorted).
     pub files: Vec<PathBuf>,
-    /// Whether they may go.
+    /// Entries with its prefix that another user owns (path, owner; sorted): not the run's,
+    /// never removed, no part of the verdict.
+    pub foreign: Vec<(PathBuf, u32)>,
+    /// Whether its files may go.
     pub verdict: Verdict,
 }
 
-fn collect_runs(dir: &Path, recurse: bool, out: &mut BTreeMap<String, Vec<PathBuf>>) {
-    walk_claiming(dir, recurse, &mut |name, path| {
+/// Every entry named `nmpc_<id>.*` under `dir`, grouped by id, with its owner (judged without
+/// following links).
+fn collect_runs(
+    dir: &Path,
+    recurse: bool,
+    out: &mut BTreeMap<String, Vec<(PathBuf, u32)>>,
+) -> Result<(), IpcError> {
+    let found =
+        crate::sweep::find_prefixed(dir, RUN_PREFIX, recurse).map_err(|source| IpcError::Io {
+            op: "list",
+            path: dir.to_path_buf(),
+            source,
+        })?;
+    for f in found {
+        let name = f
+            .path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
         let id = name
             .strip_prefix(RUN_PREFIX)
             .and_then(|rest| rest.split_once('.'))
             .map(|(id, _)| id);
         if let Some(id) = id {
-            out.entry(id.to_owned()).or_default().push(path);
+            out.entry(id.to_owned()).or_default().push((f.path, f.uid));
         }
-        id.is_some()
-    });
+    }
+    Ok(())
 }
 
 fn pid_alive(pid: i32) -> bool {
@@ -126,24 +150,32 @@ fn age(meta: &std::fs::Metadata, now: SystemTime) -> Duration {
     now.duration_since(ctime).unwrap_or(Duration::ZERO)
 }
 
-fn verdict(run: &RunId, files: &[PathBuf]) -> Verdict {
-    // SAFETY: geteuid has no failure mode.
-    let me = unsafe { libc::geteuid() };
-    let now = SystemTime::now();
-    let mut newest = Duration::MAX;
-    for f in files {
-        let Ok(meta) = std::fs::symlink_metadata(f) else {
-            continue;
-        };
-        if meta.uid() != me {
+/// Whether the run whose files (this user's) are `files` may go; `foreign` are the entries of
+/// other users with its prefix, which only matter to say that nothing is ours.
+fn verdict(run: &RunId, files: &[PathBuf], foreign: &[(PathBuf, u32)]) -> Verdict {
+    if files.is_empty() {
+        if let Some((path, uid)) = foreign.first() {
             return Verdict::NotOurs {
-                uid: meta.uid(),
-                path: f.clone(),
+                uid: *uid,
+                path: path.clone(),
             };
         }
-        newest = newest.min(age(&meta, now));
     }
-    let lock = match launcher_lock_held(run) {
+    let now = SystemTime::now();
+    let newest = files
+        .iter()
+        .filter_map(|f| std::fs::symlink_metadata(f).ok())
+        .map(|m| age(&m, now))
+        .min()
+        .unwrap_or(Duration::MAX);
+    let lock_path = launcher_lock_path(run);
+    // Another user's file in the lock's place is no lock of ours (whoever holds it).
+    let lock = if foreign.iter().any(|(p, _)| *p == lock_path) {
+        Ok(None)
+    } else {
+        launcher_lock_held(run)
+    };
+    let lock = match lock {
         Ok(l) => l,
         Err(e) => return Verdict::Unknown(format!("its launcher lock: {e}")),
     };
@@ -211,17 +243,23 @@ pub fn leftover_runs() -> Result<Vec<RunOnDisk>, IpcError> {
     let config = run_config(&RunId::new("scan")?)?;
     let root = PathBuf::from(config.global.root_path().to_string());
     let mut by_id = BTreeMap::new();
-    collect_runs(Path::new(SHM_DIR), false, &mut by_id);
-    collect_runs(&root, true, &mut by_id);
+    collect_runs(Path::new(SHM_DIR), false, &mut by_id)?;
+    collect_runs(&root, true, &mut by_id)?;
+    let me = crate::sweep::euid();
     let mut out = Vec::new();
-    for (id, mut files) in by_id {
+    for (id, entries) in by_id {
         // Names this code never makes (a `.` or another character in the id) are not a run.
         let Ok(run) = RunId::new(&id) else { continue };
+        let (mine, others): (Vec<_>, Vec<_>) = entries.into_iter().partition(|(_, u)| *u == me);
+        let mut files: Vec<PathBuf> = mine.into_iter().map(|(p, _)| p).collect();
         files.sort();
-        let verdict = verdict(&run, &files);
+        let mut foreign = others;
+        foreign.sort();
+        let verdict = verdict(&run, &files, &foreign);
         out.push(RunOnDisk {
             run,
             files,
+            foreign,
             verdict,
         });
     }
@@ -239,7 +277,8 @@ pub struct Cleaned {
 
 /// Removes the files of every dead run of this user ([`leftover_runs`], [`Verdict::Dead`];
 /// `skip` is left alone whatever its state, e.g. the run the caller is about to start). With
-/// `dry_run` nothing is removed.
+/// `dry_run` nothing is removed. Other users' files with a run's prefix stay
+/// ([`RunOnDisk::foreign`], [`RemovalReport::skipped`]).
 pub fn remove_dead_runs(dry_run: bool, skip: Option<&RunId>) -> Result<Vec<Cleaned>, IpcError> {
     let mut out = Vec::new();
     for found in leftover_runs()? {
@@ -252,6 +291,31 @@ pub fn remove_dead_runs(dry_run: bool, skip: Option<&RunId>) -> Result<Vec<Clean
         out.push(Cleaned { found, removal });
     }
     Ok(out)
+}
+
+/// For a process that joined a run without owning it (a tunnel, a viewer) and is leaving:
+/// removes the run's files (this user's, [`remove_run_resources`]) when nothing uses the run
+/// any more; `None` when something does (a launcher holds its lock, or took it less than
+/// [`LOCK_GRACE`] ago, or a node of it is alive): then they are that run's to remove.
+///
+/// Call it after this process's own node is gone.
+pub fn remove_if_unused(run: &RunId) -> Result<Option<RemovalReport>, IpcError> {
+    match launcher_lock_held(run)? {
+        Some(true) => return Ok(None),
+        Some(false) => {
+            let young = std::fs::symlink_metadata(launcher_lock_path(run))
+                .is_ok_and(|m| age(&m, SystemTime::now()) < LOCK_GRACE);
+            if young {
+                return Ok(None);
+            }
+        }
+        None => {}
+    }
+    match remove_run_resources(run) {
+        Ok(r) => Ok(Some(r)),
+        Err(IpcError::RunStillAlive { .. }) => Ok(None),
+        Err(e) => Err(e),
+    }
 }
 
 #[cfg(test)]

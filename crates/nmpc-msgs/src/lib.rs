@@ -8,8 +8,9 @@
 //!   that couples each publish-subscribe port with an event port for wake-ups, and
 //!   [`PortCounts`]/[`TopicWatch`] to see who is connected to a topic (the plant waits for the
 //!   expected counts before it starts a run).
-//! * [`wait`]: [`WaitCtx`]/[`Waiter`]: a WaitSet with the subscribers' listeners plus a
-//!   timerfd, i.e. "wait for the next sample, but not past this absolute deadline".
+//! * [`wait`]: [`WaitCtx`]/[`Waiter`]: an epoll instance with the subscribers' listeners plus
+//!   a timerfd, i.e. "wait for the next sample, but not past this absolute deadline", without
+//!   allocating.
 //! * [`faultorder`]: faults ordered by hand while a run is live: the request-response service
 //!   `<run>/inject` ([`InjectServer`], [`InjectClient`]) and the `faults` topic's [`FaultOrder`].
 //! * [`admin`]: list/clean dead nodes and remove a run's shared memory (launcher, monitor).
@@ -22,7 +23,7 @@
 //! iceoryx2 publish-subscribe has no wake-up of its own. Each topic therefore is two services
 //! with the same name: publish-subscribe (the data, in shared memory) and event (the wake-up).
 //! [`Publisher::publish`] does `loan_uninit -> write_payload -> send` and then
-//! `Notifier::notify`; the subscriber's process waits in a `WaitSet` on the `Listener` of the
+//! `Notifier::notify`; the subscriber's process waits (epoll, [`Waiter`]) on the `Listener` of the
 //! event service (a unix datagram socket underneath) and on a `timerfd` armed with the absolute
 //! deadline. On wake-up it drains the listener and takes the sample from the subscriber.
 //!
@@ -65,7 +66,9 @@ pub mod faultorder;
 pub mod ipc;
 pub mod leftovers;
 pub mod record;
+pub mod service;
 pub mod status;
+mod sweep;
 pub mod topics;
 pub mod trust;
 pub mod wait;
@@ -76,29 +79,34 @@ pub use abi::{
     Truth, ABI_VERSION, MAX_JOINTS, NO_SEQ,
 };
 pub use admin::{
-    cleanup_dead_nodes, list_nodes, remove_run_resources, run_files, CleanupReport, NodeInfo,
-    NodeLiveness, RemovalReport, RemoveOnDrop, SHM_DIR,
+    cleanup_dead_nodes, foreign_run_files, list_nodes, remove_run_resources, run_files,
+    CleanupReport, NodeInfo, NodeLiveness, RemovalReport, RemoveOnDrop, SHM_DIR,
 };
 pub use error::IpcError;
 pub use faultorder::{
     FaultOrder, InjectClient, InjectRequest, InjectResponse, InjectServer, InjectStatus,
 };
 pub use ipc::{
-    create_node, create_watcher_node, PortCounts, Published, Publisher, ServiceQos, Subscriber,
-    SubscriberOptions, TopicWatch, CONTROL_HISTORY, EVENT_PUBLISHER_DEAD, EVENT_PUBLISHER_DROPPED,
-    EVENT_SAMPLE, FOLLOWER_BUFFER, LOOP_BUFFER, MONITOR_BUFFER,
+    create_launcher_node, create_node, create_watcher_node, PortCounts, Published, Publisher,
+    ServiceQos, Subscriber, SubscriberOptions, TopicWatch, CONTROL_HISTORY, EVENT_PUBLISHER_DEAD,
+    EVENT_PUBLISHER_DROPPED, EVENT_SAMPLE, FOLLOWER_BUFFER, LOOP_BUFFER, MONITOR_BUFFER,
 };
-pub use leftovers::{leftover_runs, remove_dead_runs, Cleaned, RunOnDisk, Verdict, RUN_PREFIX};
+pub use leftovers::{
+    leftover_runs, remove_dead_runs, remove_if_unused, Cleaned, RunOnDisk, Verdict, RUN_PREFIX,
+};
 pub use nmpc_core::topology::Role;
-pub use topics::{run_config, type_name_of_topic, RunId, Svc, Topic, Topics, MAX_RUN_ID_LEN};
+pub use topics::{
+    run_config, type_name_of_topic, RunId, Svc, Topic, Topics, MAX_RUN_ID_LEN, ROOT_ENV,
+};
 pub use trust::{
     check_root_dir, inspect_node_id_source, launcher_lock_held, node_id_source_path,
     replace_node_id_source, secure_node_id_source, NodeIdSourceProblem, NodeIdSourceState, RunLock,
     Secured,
 };
 pub use wait::{
-    set_spin_yields, sleep_until_or_terminated, spin_recv, spin_until_available,
-    termination_requested, Recv, SeqRecv, TimerFd, WaitCtx, WaitEvent, WaitPlan, Waiter,
+    capture_termination_signals, set_spin_yields, sleep_until_or_terminated, spin_recv,
+    spin_until_available, termination_requested, DeferTermination, Recv, SeqRecv, TimerFd, WaitCtx,
+    WaitEvent, WaitPlan, Waiter,
 };
 
 /// The iceoryx2 crate this ABI is built on, re-exported so that other crates use the very

@@ -120,35 +120,11 @@ fn from_bytes<T: Plain>(b: &[u8]) -> T {
     unsafe { std::ptr::read_unaligned(b.as_ptr().cast::<T>()) }
 }
 
-const fn crc_table() -> [u32; 256] {
-    let mut table = [0u32; 256];
-    let mut i = 0;
-    while i < 256 {
-        let mut c = i as u32;
-        let mut k = 0;
-        while k < 8 {
-            c = if c & 1 != 0 {
-                0xEDB8_8320 ^ (c >> 1)
-            } else {
-                c >> 1
-            };
-            k += 1;
-        }
-        table[i] = c;
-        i += 1;
-    }
-    table
-}
-
-static CRC_TABLE: [u32; 256] = crc_table();
-
 /// CRC-32/IEEE (the one of zlib and PNG), continued from `crc` (start with 0).
 pub fn crc32(crc: u32, bytes: &[u8]) -> u32 {
-    let mut c = !crc;
-    for &b in bytes {
-        c = CRC_TABLE[((c ^ u32::from(b)) & 0xff) as usize] ^ (c >> 8);
-    }
-    !c
+    let mut h = crc32fast::Hasher::new_with_initial(crc);
+    h.update(bytes);
+    h.finalize()
 }
 
 /// One entry's bytes (head, payload, CRC) into `out` (cleared first).
@@ -395,7 +371,11 @@ pub enum RecordError {
 }
 
 /// One entry of a record.
+///
+/// The messages are held by value (a `Truth` is 616 bytes in ABI v4): a reader hands out one
+/// entry at a time, and boxing them would allocate once per message read.
 #[derive(Debug, Clone, PartialEq)]
+#[allow(clippy::large_enum_variant)]
 pub enum Entry {
     /// A segment begins (a monitor instance).
     Segment(SegmentHeader),
@@ -433,6 +413,8 @@ pub struct RecordReader<R: Read> {
     entries: u64,
     done: bool,
     buf: Vec<u8>,
+    /// The last whole entry's bytes, reused for the next (no allocation per entry).
+    entry: Vec<u8>,
 }
 
 impl<R: Read> RecordReader<R> {
@@ -446,6 +428,7 @@ impl<R: Read> RecordReader<R> {
             entries: 0,
             done: false,
             buf: Vec::with_capacity(512),
+            entry: Vec::with_capacity(512),
         }
     }
 
@@ -647,7 +630,9 @@ impl<R: Read> RecordReader<R> {
                 len,
             });
         }
-        let mut entry = head.to_vec();
+        let mut entry = std::mem::take(&mut self.entry);
+        entry.clear();
+        entry.extend_from_slice(&head);
         let got = self.fill(len as usize + 4)?;
         entry.extend_from_slice(&self.buf);
         if got < len as usize + 4 {
@@ -675,7 +660,7 @@ impl<R: Read> RecordReader<R> {
         self.entries += 1;
         let payload = &entry[16..body];
         let kind = kind.expect("checked above");
-        Ok(Some(match kind {
+        let e = match kind {
             EntryKind::Measurement => Entry::Measurement(from_bytes(payload), received_ns),
             EntryKind::Estimate => Entry::Estimate(from_bytes(payload), received_ns),
             EntryKind::Command => Entry::Command(from_bytes(payload), received_ns),
@@ -693,7 +678,9 @@ impl<R: Read> RecordReader<R> {
                 self.in_segment = false;
                 Entry::End(u64::from_le_bytes(payload.try_into().expect("8 bytes")))
             }
-        }))
+        };
+        self.entry = entry;
+        Ok(Some(e))
     }
 }
 
@@ -904,6 +891,28 @@ mod tests {
                 }
             ),
             "{err}"
+        );
+    }
+
+    #[test]
+    fn an_older_abi_version_is_refused_naming_both() {
+        // ABI v3 held 6 joints a vector: its messages are shorter, and never misread.
+        let mut h = header(0);
+        h.abi_version = ABI_VERSION - 1;
+        let mut w = RecordWriter::begin(Vec::new(), &h).unwrap();
+        w.measurement(&Measurement::default(), 5).unwrap();
+        let bytes = w.end(1).unwrap().0;
+        let err = read_all(&bytes).unwrap_err();
+        assert!(
+            matches!(err, RecordError::AbiVersion { found, expected, .. }
+                if found == ABI_VERSION - 1 && expected == ABI_VERSION),
+            "{err}"
+        );
+        let text = err.to_string();
+        assert!(
+            text.contains(&format!("ABI version {}", ABI_VERSION - 1))
+                && text.contains(&format!("version {ABI_VERSION}")),
+            "{text}"
         );
     }
 

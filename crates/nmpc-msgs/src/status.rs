@@ -29,7 +29,7 @@ pub const STATUS_EVENTS: usize = 16;
 /// Percentiles of one latency histogram, ns (0 when it has no value).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("nmpc::Percentiles::v3")]
+#[type_name("nmpc::Percentiles::v4")]
 pub struct Percentiles {
     /// Values in the histogram.
     pub count: u64,
@@ -82,7 +82,7 @@ impl ProcState {
 /// One process of the run.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("nmpc::ProcessRow::v3")]
+#[type_name("nmpc::ProcessRow::v4")]
 pub struct ProcessRow {
     /// Its pid (0: not known).
     pub pid: u32,
@@ -155,7 +155,7 @@ pub const NONE: u64 = u64::MAX;
 /// One supervision event (the launcher's `supervisor.jsonl`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("nmpc::EventRow::v3")]
+#[type_name("nmpc::EventRow::v4")]
 pub struct EventRow {
     /// The tick it happened at ([`NONE`]: before the start).
     pub tick: u64,
@@ -207,7 +207,7 @@ impl RunPhase {
 /// run's within the scenario's bounds window.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("nmpc::Status::v3")]
+#[type_name("nmpc::Status::v4")]
 pub struct Status {
     /// `seq` counts the statuses of this monitor; `sample_time_ns` is the newest tick's;
     /// `publish_time_ns` is stamped at the send.

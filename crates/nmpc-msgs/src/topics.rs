@@ -11,12 +11,19 @@ use crate::abi::{Command, Control, Estimate, Measurement, Truth};
 use crate::error::IpcError;
 use crate::Message;
 
-/// The iceoryx2 service flavour used everywhere: inter-process, single-threaded ports.
-pub type Svc = ipc::Service;
+pub use crate::service::Svc;
+
+/// The environment variable that moves iceoryx2's root directory (`global.root-path`, by
+/// default `/tmp/iceoryx2`) for every process of a run (the launcher's children inherit
+/// it): for a machine whose shared `/tmp/iceoryx2` is another user's, and for the tests,
+/// which must not replace the machine's. An absolute path; it is checked like the default
+/// ([`check_root_dir`](crate::check_root_dir)).
+pub const ROOT_ENV: &str = "NMPC_IOX2_ROOT";
 
 /// Builds the iceoryx2 [`Config`] of a run: the built-in defaults (no config file is read, so
-/// runs are reproducible) with `global.prefix = run.prefix()` and
-/// `global.node.cleanup_dead_nodes_on_destruction = false`.
+/// runs are reproducible) with `global.prefix = run.prefix()`,
+/// `global.node.cleanup_dead_nodes_on_destruction = false`, and the root path of
+/// [`ROOT_ENV`] when it is set.
 ///
 /// The prefix isolates runs: two runs on one machine, or parallel tests, never see each
 /// other's services, nodes or shared memory.
@@ -31,6 +38,18 @@ pub fn run_config(run: &RunId) -> Result<Config, IpcError> {
         what: "iceoryx2 prefix",
         value: prefix.clone(),
     })?;
+    if let Some(root) = std::env::var_os(ROOT_ENV).filter(|r| !r.is_empty()) {
+        let text = root.to_string_lossy();
+        let invalid = || IpcError::InvalidName {
+            what: "iceoryx2 root path (NMPC_IOX2_ROOT, an absolute path)",
+            value: text.to_string(),
+        };
+        if !text.starts_with('/') {
+            return Err(invalid());
+        }
+        let path = iceoryx2::prelude::Path::new(text.as_bytes()).map_err(|_| invalid())?;
+        config.global.set_root_path(&path);
+    }
     Ok(config)
 }
 
@@ -212,6 +231,6 @@ mod tests {
         assert_eq!(t.truth(), "r1/truth");
         assert_eq!(t.control(), "r1/control");
         assert_eq!(t.service_name_of::<Command>(), "r1/command");
-        assert_eq!(type_name_of_topic(Topic::Truth), "nmpc::Truth::v3");
+        assert_eq!(type_name_of_topic(Topic::Truth), "nmpc::Truth::v4");
     }
 }

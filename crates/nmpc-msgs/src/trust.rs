@@ -267,34 +267,32 @@ pub fn secure_node_id_source(run: &RunId) -> Result<Secured, IpcError> {
 }
 
 /// Refuses an iceoryx2 root directory (`/tmp/iceoryx2` and its `nodes`, `services`) that
-/// another user owns or that the group or others may write: whoever can write it can delete
-/// or replace the run's node and service files. Directories that do not exist yet are fine
-/// (iceoryx2 creates them 0750).
+/// another user owns, that the group or others may write, or that is reached through a link
+/// or a directory another user controls (`nmpc_fs::walk`, every component checked without
+/// following links it cannot trust): whoever can change it can delete or replace the run's
+/// node and service files, or have this user create them where that user chooses.
+/// Directories that do not exist yet are fine (iceoryx2 creates them 0750). The launcher
+/// checks it at the start and again before every respawn.
 pub fn check_root_dir() -> Result<(), IpcError> {
     let config = crate::topics::run_config(&RunId::new("check")?)?;
     let root = PathBuf::from(config.global.root_path().to_string());
-    let me = euid();
     for dir in [root.clone(), root.join("nodes"), root.join("services")] {
-        let meta = match std::fs::symlink_metadata(&dir) {
-            Ok(m) => m,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
-            Err(e) => return Err(io_err("stat", &dir, e)),
-        };
-        let mode = meta.mode() & 0o7777;
-        let why = if !meta.file_type().is_dir() {
-            Some("not a directory".to_string())
-        } else if meta.uid() != me && meta.uid() != 0 {
-            Some(format!(
-                "owned by uid {}, not by this user ({me}) or root",
-                meta.uid()
-            ))
-        } else if mode & 0o022 != 0 {
-            Some(format!("writable by its group or others (mode {mode:04o})"))
-        } else {
-            None
-        };
-        if let Some(why) = why {
-            return Err(IpcError::UnsafeRootDir { path: dir, why });
+        match nmpc_fs::open_trusted_dir(&dir, nmpc_fs::Owner::MeOrRoot, nmpc_fs::Missing::Fail) {
+            Ok(_) => {}
+            Err(nmpc_fs::DirError::Io { source, .. })
+                if source.kind() == std::io::ErrorKind::NotFound => {}
+            Err(nmpc_fs::DirError::Unsafe { path, why }) => {
+                return Err(IpcError::UnsafeRootDir { path, why })
+            }
+            Err(nmpc_fs::DirError::NotADirectory { path }) => {
+                return Err(IpcError::UnsafeRootDir {
+                    path,
+                    why: "not a directory".into(),
+                })
+            }
+            Err(nmpc_fs::DirError::Io { path, op, source }) => {
+                return Err(IpcError::Io { op, path, source })
+            }
         }
     }
     Ok(())

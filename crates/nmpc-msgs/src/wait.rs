@@ -1,24 +1,22 @@
-//! Bounded waiting: an iceoryx2 `WaitSet` with the subscribers' event `Listener`s and a Linux
+//! Bounded waiting: an epoll instance with the subscribers' event `Listener`s and a Linux
 //! `timerfd` attached, so a wait ends at the first notification or at an absolute
-//! `CLOCK_MONOTONIC` deadline with microsecond precision.
+//! `CLOCK_MONOTONIC` deadline with microsecond precision, and allocates nothing.
 //!
 //! Why a timerfd: iceoryx2's own timeouts go through `epoll_wait`'s millisecond timeout
 //! (WaitSet ~1 ms granularity; `Listener::timed_wait` was measured at ~8 ms). The timerfd is
-//! armed with `TFD_TIMER_ABSTIME` and attached to the WaitSet like any file descriptor
-//! (`WaitSet::attach_notification` accepts anything implementing
-//! `SynchronousMultiplexing`), and the WaitSet itself then waits without a timeout.
+//! armed with `TFD_TIMER_ABSTIME` and attached like the listeners' descriptors, and the wait
+//! itself has no timeout. Why not iceoryx2's `WaitSet`, which this replaces: it allocates on
+//! every wake-up (see [`WaitCtx`]).
 //!
 //! [`WaitPlan`] and [`Waiter::recv_planned`] put a clock release and a bounded spin in front
 //! of that wait: sleep (`clock_nanosleep`, absolute) until the input is due, read shared memory,
 //! poll it for a bounded time, and only then block on the event.
 
-use core::cell::Cell;
 use core::fmt;
 use core::sync::atomic::{AtomicBool, Ordering};
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 
 use crate::error::IpcError;
 use crate::ipc::{Subscriber, EVENT_PUBLISHER_DEAD, EVENT_PUBLISHER_DROPPED};
@@ -219,6 +217,68 @@ pub fn termination_requested() -> bool {
     iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
 }
 
+/// Installs iceoryx2's capture of SIGINT and SIGTERM now (it is otherwise installed at its
+/// first use), then unblocks them: a process of the run calls it first thing in `main`. The
+/// launcher starts its children with both blocked, so a signal sent while a child starts
+/// waits for this handler instead of killing the child by the default action.
+pub fn capture_termination_signals() {
+    // The first use of iceoryx2's handler installs it; nothing was captured before (both
+    // signals are blocked), so nothing is consumed.
+    let _ = iceoryx2_bb_posix::signal::SignalHandler::last_signal();
+    let set = termination_set();
+    // SAFETY: pthread_sigmask on the calling thread, which every thread started later
+    // inherits.
+    unsafe {
+        libc::pthread_sigmask(libc::SIG_UNBLOCK, &set, std::ptr::null_mut());
+    }
+}
+
+/// The signals a termination request comes as: SIGINT and SIGTERM.
+fn termination_set() -> libc::sigset_t {
+    // SAFETY: a zeroed sigset_t, then filled by sigemptyset/sigaddset.
+    unsafe {
+        let mut set: libc::sigset_t = std::mem::zeroed();
+        libc::sigemptyset(&mut set);
+        libc::sigaddset(&mut set, libc::SIGINT);
+        libc::sigaddset(&mut set, libc::SIGTERM);
+        set
+    }
+}
+
+/// SIGINT and SIGTERM held back while a process sets up its node and ports, released (and
+/// then captured as a termination request) when dropped. iceoryx2 gives up creating a
+/// service when a termination request comes in the middle (`Interrupt`), which would end a
+/// process stopped during its start-up with a set-up failure instead of the stop that was
+/// asked for; held back, the request is seen by the first wait after the set-up.
+#[must_use = "the signals are held back only while the guard lives"]
+pub struct DeferTermination {
+    previous: libc::sigset_t,
+}
+
+impl DeferTermination {
+    /// Blocks SIGINT and SIGTERM in the calling thread until the guard is dropped.
+    pub fn now() -> Self {
+        let set = termination_set();
+        // SAFETY: a zeroed sigset_t for the previous mask, which pthread_sigmask fills; on
+        // the calling thread, whose previous mask is kept to restore.
+        unsafe {
+            let mut previous: libc::sigset_t = std::mem::zeroed();
+            libc::pthread_sigmask(libc::SIG_BLOCK, &set, &mut previous);
+            Self { previous }
+        }
+    }
+}
+
+impl Drop for DeferTermination {
+    fn drop(&mut self) {
+        // SAFETY: restores the mask saved by `now` on the same thread; a signal pending
+        // meanwhile is delivered now, to iceoryx2's handler.
+        unsafe {
+            libc::pthread_sigmask(libc::SIG_SETMASK, &self.previous, std::ptr::null_mut());
+        }
+    }
+}
+
 /// Sleeps until `deadline_ns` (`clock_nanosleep`, absolute); a signal ends the sleep early only
 /// when it is a termination request, which returns `true`. Other signals (EINTR) sleep on.
 pub fn sleep_until_or_terminated(deadline_ns: u64) -> bool {
@@ -284,70 +344,122 @@ pub fn spin_until_available<M: Message>(
     }
 }
 
-/// Owns the WaitSet and the timerfd. Create once per process (outside the loop), then
+/// Owns the epoll instance and the timerfd. Create once per process (outside the loop), then
 /// [`WaitCtx::waiter`] attaches the listeners.
+///
+/// Not iceoryx2's `WaitSet`: its `wait_and_process_once` collects the triggered descriptors
+/// into two fresh `Vec`s on every wait, two allocations per wake-up of a loop that blocks
+/// (every tick in lockstep). This is the same wait on the same descriptors (the listeners are
+/// `FileDescriptorBased`) with the events in an array on the stack: no allocation, and the
+/// same system calls (one `epoll_wait`, then each triggered listener drained).
 pub struct WaitCtx {
-    waitset: WaitSet<Svc>,
+    epoll: std::os::fd::OwnedFd,
     timer: TimerFd,
+    signals: SignalHandlingMode,
 }
 
 impl fmt::Debug for WaitCtx {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        use std::os::fd::AsRawFd;
         f.debug_struct("WaitCtx")
+            .field("epoll", &self.epoll.as_raw_fd())
             .field("timer", &self.timer)
-            .field("attachments", &self.waitset.len())
+            .field("signals", &self.signals)
             .finish()
     }
 }
 
+/// Events taken by one `epoll_wait` (a waiter has the timer and a few listeners; more ready
+/// ones are taken by the next wait, level-triggered).
+const MAX_EVENTS: usize = 8;
+
+fn epoll_error(op: &'static str) -> IpcError {
+    IpcError::Epoll {
+        op,
+        source: std::io::Error::last_os_error(),
+    }
+}
+
 impl WaitCtx {
-    /// A WaitSet that reports SIGINT/SIGTERM as [`WaitEvent::TerminationRequested`]
-    /// (iceoryx2 installs its signal handlers for that).
+    /// A wait that reports SIGINT/SIGTERM as [`WaitEvent::TerminationRequested`] (through
+    /// iceoryx2's signal handler, as its WaitSet would).
     pub fn new() -> Result<Self, IpcError> {
         Self::with_signal_handling(SignalHandlingMode::HandleTerminationRequests)
     }
 
-    /// A WaitSet with an explicit signal handling mode.
+    /// A wait with an explicit signal handling mode (`Disabled`: a termination request does not
+    /// end it).
     pub fn with_signal_handling(mode: SignalHandlingMode) -> Result<Self, IpcError> {
-        let waitset = WaitSetBuilder::new()
-            .signal_handling_mode(mode)
-            .create::<Svc>()
-            .map_err(IpcError::WaitSetCreate)?;
+        use std::os::fd::FromRawFd;
+        // SAFETY: plain syscall.
+        let raw = unsafe { libc::epoll_create1(libc::EPOLL_CLOEXEC) };
+        if raw < 0 {
+            return Err(epoll_error("epoll_create1"));
+        }
+        // SAFETY: a descriptor just created and owned by nobody else: closed on drop.
+        let epoll = unsafe { std::os::fd::OwnedFd::from_raw_fd(raw) };
         Ok(Self {
-            waitset,
+            epoll,
             timer: TimerFd::new()?,
+            signals: mode,
         })
+    }
+
+    fn ctl(&self, op: i32, fd: i32) -> Result<(), IpcError> {
+        use std::os::fd::AsRawFd;
+        let mut ev = libc::epoll_event {
+            events: libc::EPOLLIN as u32,
+            u64: fd as u64,
+        };
+        // SAFETY: our epoll descriptor, a live descriptor of the caller's, a valid event.
+        if unsafe { libc::epoll_ctl(self.epoll.as_raw_fd(), op, fd, &mut ev) } != 0 {
+            return Err(epoll_error(if op == libc::EPOLL_CTL_ADD {
+                "epoll_ctl(ADD)"
+            } else {
+                "epoll_ctl(DEL)"
+            }));
+        }
+        Ok(())
     }
 
     /// Attaches the timerfd and `listeners` (e.g. `[sub.listener()]`); the attachments last as
     /// long as the returned [`Waiter`]. Attaching costs `epoll_ctl` calls: do it once, before
-    /// the loop.
+    /// the loop. One waiter per context at a time (a second one's timer is refused).
     pub fn waiter<'a>(&'a self, listeners: &[&'a Listener<Svc>]) -> Result<Waiter<'a>, IpcError> {
-        let timer_guard = self
-            .waitset
-            .attach_notification(&self.timer)
-            .map_err(IpcError::WaitSetAttach)?;
-        let mut attached = Vec::with_capacity(listeners.len());
-        for &l in listeners {
-            let guard = self
-                .waitset
-                .attach_notification(l)
-                .map_err(IpcError::WaitSetAttach)?;
-            attached.push((l, guard));
-        }
-        Ok(Waiter {
+        self.ctl(libc::EPOLL_CTL_ADD, self.timer.raw())?;
+        // From here on the waiter's drop detaches what was attached, a failure half-way too.
+        let mut waiter = Waiter {
             ctx: self,
-            timer_guard,
-            listeners: attached,
-        })
+            listeners: Vec::with_capacity(listeners.len()),
+        };
+        for &l in listeners {
+            let fd = raw_fd(l);
+            self.ctl(libc::EPOLL_CTL_ADD, fd)?;
+            waiter.listeners.push((l, fd));
+        }
+        Ok(waiter)
     }
+}
+
+fn raw_fd(l: &Listener<Svc>) -> i32 {
+    // SAFETY: the number only, for epoll; the listener outlives its attachment.
+    unsafe { l.file_descriptor().native_handle() }
 }
 
 /// Waits on the attached listeners, bounded by an absolute deadline.
 pub struct Waiter<'a> {
     ctx: &'a WaitCtx,
-    timer_guard: WaitSetGuard<'a, 'a, Svc>,
-    listeners: Vec<(&'a Listener<Svc>, WaitSetGuard<'a, 'a, Svc>)>,
+    listeners: Vec<(&'a Listener<Svc>, i32)>,
+}
+
+impl Drop for Waiter<'_> {
+    fn drop(&mut self) {
+        // Errors cannot be acted on here (the descriptors are the caller's and still open).
+        for &(_, fd) in &self.listeners {
+            let _ = self.ctx.ctl(libc::EPOLL_CTL_DEL, fd);
+        }
+        let _ = self.ctx.ctl(libc::EPOLL_CTL_DEL, self.ctx.timer.raw());
+    }
 }
 
 impl fmt::Debug for Waiter<'_> {
@@ -366,83 +478,107 @@ struct WaitResult {
     publisher_gone: bool,
 }
 
+/// What one `epoll_wait` saw.
+#[derive(Debug, Clone, Copy, Default)]
+struct Seen {
+    notified: bool,
+    expired: bool,
+    gone: bool,
+}
+
 impl Waiter<'_> {
     /// Blocks until an attached listener is notified or `CLOCK_MONOTONIC` reaches
     /// `deadline_ns`, whichever is first. Notifications of the triggered listeners are drained
     /// (so the next wait blocks again); the samples themselves stay in the subscribers.
     ///
-    /// `EINTR` (`WaitSetRunResult::Interrupt`) is retried towards the same deadline; a
-    /// SIGINT/SIGTERM then surfaces as [`WaitEvent::TerminationRequested`].
+    /// `EINTR` is retried towards the same deadline; with `HandleTerminationRequests` a
+    /// SIGINT/SIGTERM then surfaces as [`WaitEvent::TerminationRequested`] (looked at before
+    /// every wait, as iceoryx2's WaitSet does).
     pub fn wait_until(&self, deadline_ns: u64) -> Result<WaitEvent, IpcError> {
         Ok(self.wait_inner(deadline_ns)?.event)
     }
 
     fn wait_inner(&self, deadline_ns: u64) -> Result<WaitResult, IpcError> {
-        let timer = &self.ctx.timer;
-        timer.arm_at(deadline_ns)?;
-        let notified = Cell::new(false);
-        let expired = Cell::new(false);
-        let gone = Cell::new(false);
-        let drain_error = Cell::new(None);
+        self.ctx.timer.arm_at(deadline_ns)?;
+        let mut gone = false;
         loop {
-            let result = self
-                .ctx
-                .waitset
-                .wait_and_process_once(|id: WaitSetAttachmentId<Svc>| {
-                    if id.has_event_from(&self.timer_guard) {
-                        if timer.consume() > 0 {
-                            expired.set(true);
-                        }
-                        return CallbackProgression::Continue;
-                    }
-                    for (listener, guard) in &self.listeners {
-                        if id.has_event_from(guard) {
-                            let r = listener.try_wait(|ev| {
-                                if ev.id == EVENT_PUBLISHER_DROPPED || ev.id == EVENT_PUBLISHER_DEAD
-                                {
-                                    gone.set(true);
-                                }
-                            });
-                            if let Err(e) = r {
-                                if e != iceoryx2::port::listener::ListenerWaitError::InterruptSignal
-                                {
-                                    drain_error.set(Some(e));
-                                }
-                            }
-                            notified.set(true);
-                        }
-                    }
-                    CallbackProgression::Continue
-                })
-                .map_err(IpcError::WaitSetRun)?;
-            if let Some(e) = drain_error.take() {
-                return Err(IpcError::ListenerWait(e));
-            }
-            match result {
-                WaitSetRunResult::TerminationRequest => {
-                    return Ok(WaitResult {
-                        event: WaitEvent::TerminationRequested,
-                        publisher_gone: gone.get(),
-                    })
-                }
-                // EINTR: retry towards the same (still armed) deadline.
-                WaitSetRunResult::Interrupt => continue,
-                WaitSetRunResult::AllEventsHandled | WaitSetRunResult::StopRequest => {}
-            }
-            if notified.get() {
+            if self.ctx.signals == SignalHandlingMode::HandleTerminationRequests
+                && termination_requested()
+            {
                 return Ok(WaitResult {
-                    event: WaitEvent::Notified,
-                    publisher_gone: gone.get(),
+                    event: WaitEvent::TerminationRequested,
+                    publisher_gone: gone,
                 });
             }
-            if expired.get() {
+            let Some(seen) = self.wait_once()? else {
+                continue; // EINTR: retry towards the same (still armed) deadline.
+            };
+            gone |= seen.gone;
+            if seen.notified {
+                return Ok(WaitResult {
+                    event: WaitEvent::Notified,
+                    publisher_gone: gone,
+                });
+            }
+            if seen.expired {
                 return Ok(WaitResult {
                     event: WaitEvent::DeadlineReached,
-                    publisher_gone: gone.get(),
+                    publisher_gone: gone,
                 });
             }
             // Spurious wake-up (e.g. a timer expiry that was re-armed): wait again.
         }
+    }
+
+    /// One `epoll_wait` without a timeout (the timerfd is the deadline), then the triggered
+    /// descriptors handled: the timer's expiry read, each listener drained. `None` on EINTR.
+    fn wait_once(&self) -> Result<Option<Seen>, IpcError> {
+        use std::os::fd::AsRawFd;
+        let mut events = [libc::epoll_event { events: 0, u64: 0 }; MAX_EVENTS];
+        // SAFETY: our epoll descriptor and an array of MAX_EVENTS events on the stack.
+        let n = unsafe {
+            libc::epoll_wait(
+                self.ctx.epoll.as_raw_fd(),
+                events.as_mut_ptr(),
+                MAX_EVENTS as i32,
+                -1,
+            )
+        };
+        if n < 0 {
+            let e = std::io::Error::last_os_error();
+            if e.raw_os_error() == Some(libc::EINTR) {
+                return Ok(None);
+            }
+            return Err(IpcError::Epoll {
+                op: "epoll_wait",
+                source: e,
+            });
+        }
+        let mut seen = Seen::default();
+        let timer = self.ctx.timer.raw();
+        for ev in &events[..n as usize] {
+            let fd = ev.u64 as i32;
+            if fd == timer {
+                seen.expired |= self.ctx.timer.consume() > 0;
+                continue;
+            }
+            for (listener, _) in self.listeners.iter().filter(|(_, l)| *l == fd) {
+                // iceoryx2's, like every other call into it: what it allocates is its own.
+                let r = nmpc_rt::foreign(|| {
+                    listener.try_wait(|ev| {
+                        if ev.id == EVENT_PUBLISHER_DROPPED || ev.id == EVENT_PUBLISHER_DEAD {
+                            seen.gone = true;
+                        }
+                    })
+                });
+                match r {
+                    Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
+                    Err(e) => return Err(IpcError::ListenerWait(e)),
+                }
+                seen.notified = true;
+            }
+        }
+        Ok(Some(seen))
     }
 
     /// Returns the next sample of `sub`, waiting until `deadline_ns` at most.
@@ -526,5 +662,21 @@ impl Waiter<'_> {
                 outcome => return Ok(SeqRecv { outcome, discarded }),
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod defer_tests {
+    use super::*;
+
+    #[test]
+    fn a_termination_request_during_the_set_up_is_seen_after_it() {
+        capture_termination_signals();
+        let guard = DeferTermination::now();
+        // SAFETY: a signal to this thread; iceoryx2's handler is installed above.
+        unsafe { libc::pthread_kill(libc::pthread_self(), libc::SIGTERM) };
+        assert!(!termination_requested(), "delivered while held back");
+        drop(guard);
+        assert!(termination_requested(), "lost when released");
     }
 }

@@ -9,7 +9,10 @@
 //! The subscribers are drained once before the first wait, and on the plant's `Start` (sent
 //! once every peer is there, ahead of tick 0) the input and output ports set up their
 //! connections, so that tick 0 does not pay for them. No logging inside [`follow`]; no
-//! allocation of its own (iceoryx2's loan and WaitSet make a few small ones per tick).
+//! allocation of its own (the wait is an epoll of `nmpc_msgs`, not iceoryx2's WaitSet, which
+//! allocated on every wake-up). iceoryx2 0.10's sample loan still allocates in each publish:
+//! counted apart ([`nmpc_rt::foreign`]); the summary's `after the warm-up` figures say how
+//! many.
 
 use core::fmt;
 
@@ -141,6 +144,11 @@ pub struct FollowerStats {
     pub connect_ns: u64,
     /// Compute time of the step, ns.
     pub compute: LatencyStats,
+    /// The process's allocations and page faults when the first input of a tick (not a
+    /// warm-up round's) came: the loop after it must add none.
+    pub warm: Option<nmpc_rt::Hygiene>,
+    /// [`FollowerStats::handled`] when [`FollowerStats::warm`] was taken.
+    pub warm_handled: u64,
 }
 
 impl FollowerStats {
@@ -170,6 +178,12 @@ fn handle<In: Message, Out: Message>(
     step: &mut impl FnMut(&In, u64, Option<&Control>) -> Step<Out>,
 ) -> Result<(), IpcError> {
     let received_ns = now_ns();
+    // The warm-up ends at the first run tick after the start (whose connections allocate):
+    // a run tick may overtake the start on another topic.
+    if stats.warm.is_none() && stats.start.is_some() && input.header().is_run_tick() {
+        stats.warm = Some(nmpc_rt::Hygiene::at_warm_up());
+        stats.warm_handled = stats.handled;
+    }
     *last = Some(*input.header());
     match step(input, received_ns, stats.start.as_ref()) {
         Step::Publish {
@@ -286,6 +300,10 @@ pub fn follow_with<In: Message, Out: Message>(
                     started = true;
                     schedule = Some(Schedule::of_start(&c));
                     stats.start = Some(c);
+                    if stats.warm.is_none() && last.is_some_and(|h| h.is_run_tick()) {
+                        stats.warm = Some(nmpc_rt::Hygiene::at_warm_up());
+                        stats.warm_handled = stats.handled;
+                    }
                 }
                 ControlEvent::Stop { n_ticks } => {
                     // Answer every tick the plant completed before leaving: its last input may

@@ -26,6 +26,20 @@ use nmpc_rt::{RtConfig, RtReport};
 /// The project's exit codes (their one home is [`nmpc_core::exit`]).
 pub use nmpc_core::exit::{EXIT_FAILED, EXIT_IO, EXIT_OK, EXIT_UNCHECKED, EXIT_USAGE};
 
+/// The exit code of an error that ended a process's run: 3 when the machine failed it (its
+/// shared memory or ports could not be set up or used: an IPC error, a failed system call,
+/// e.g. out of file descriptors), else 1 (the run failed: a start timeout, a silent peer).
+pub fn run_failure_code(e: &anyhow::Error) -> u8 {
+    let infrastructure = e
+        .chain()
+        .any(|c| c.is::<nmpc_msgs::IpcError>() || c.is::<std::io::Error>());
+    if infrastructure {
+        EXIT_IO
+    } else {
+        EXIT_FAILED
+    }
+}
+
 /// `--flight-recorder-s` (the monitor's, `launch soak`'s): 0 (off) or a finite number of
 /// seconds up to an hour.
 pub fn parse_flight_recorder_s(s: &str) -> Result<f64, String> {
@@ -123,6 +137,11 @@ pub struct NodeArgs {
     /// plant says it applied, the monitor reports the ticks it missed.
     #[arg(long)]
     pub restarted: bool,
+    /// Write the loop's allocations, page faults and system calls after its warm-up to this
+    /// file (JSON, `nmpc_core::report::LoopHygiene`) at its end: what the launcher puts into
+    /// `report.json`'s `rt_hygiene`.
+    #[arg(long)]
+    pub hygiene_out: Option<std::path::PathBuf>,
     /// How the stage waits for its input (see `nmpc_node::pacing`).
     #[command(flatten)]
     pub wake: pacing::WakeArgs,
@@ -135,10 +154,10 @@ impl NodeArgs {
     }
 
     /// The validated scenario (with `--duration` applied).
-    pub fn scenario(&self) -> Result<Scenario, nmpc_core::ScenarioError> {
-        let s = Scenario::load(&self.scenario)?;
+    pub fn scenario(&self) -> Result<Scenario, nmpc_urdf::loop_scenario::LoadError> {
+        let s = nmpc_urdf::loop_scenario::load(&self.scenario)?;
         match self.duration {
-            Some(d) => s.with_duration(d),
+            Some(d) => Ok(s.with_duration(d)?),
             None => Ok(s),
         }
     }
@@ -317,6 +336,141 @@ pub fn burn(extra_ns: u64, mode: DelayMode) {
 /// Nanoseconds of a `Duration`, saturating.
 pub fn ns(d: Duration) -> u64 {
     u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
+}
+
+/// The words a loop process's summary line ends with: its allocations and page faults after
+/// the warm-up, and how many of the allocations were made inside iceoryx2's calls (the
+/// [`nmpc_rt::foreign`] calls of `nmpc_msgs`: a send or a receive that connects to a new peer
+/// allocates the connection; the loaned samples' shared state comes from a pool,
+/// `nmpc_msgs::service`, so a publish after the warm-up allocates nothing):
+/// `after the warm-up: allocations 2 (2 inside iceoryx2), minor faults 0, major faults 0`.
+/// Or that the loop ended before its warm-up did. One phrase for the three processes, so that
+/// a system test (tests/hygiene.rs) reads them all alike.
+pub fn hygiene_words(after_warmup: Option<&nmpc_rt::Hygiene>) -> String {
+    match after_warmup {
+        Some(h) => format!(
+            "{HYGIENE_PREFIX}allocations {} ({} inside iceoryx2), minor faults {}, major faults {}, {}",
+            h.allocations,
+            h.foreign_allocations,
+            h.minor_faults,
+            h.major_faults,
+            syscall_words(&h.syscalls)
+        ),
+        None => format!("{HYGIENE_PREFIX}none (the loop ended in its warm-up)"),
+    }
+}
+
+/// `system calls 30012 (0 outside the design)`, or why they were not counted.
+fn syscall_words(s: &nmpc_rt::SyscallCounts) -> String {
+    if s.available {
+        format!(
+            "system calls {} ({} outside the design)",
+            s.total,
+            s.outside_design()
+        )
+    } else {
+        format!(
+            "system calls not counted ({})",
+            nmpc_rt::SyscallCounts::open_error().unwrap_or_else(|| "no counters".into())
+        )
+    }
+}
+
+/// The figures a loop process writes for the launcher's `report.json` (`rt_hygiene`):
+/// `after_warmup` over `ticks` handled after the warm-up.
+pub fn loop_hygiene(after_warmup: &nmpc_rt::Hygiene, ticks: u64) -> nmpc_core::report::LoopHygiene {
+    let s = &after_warmup.syscalls;
+    let per_tick = |n: u64| {
+        // Two decimals: what a design figure needs, and the same text in every report.
+        let v = if ticks == 0 {
+            0.0
+        } else {
+            n as f64 / ticks as f64
+        };
+        (v * 100.0).round() / 100.0
+    };
+    nmpc_core::report::LoopHygiene {
+        ticks,
+        allocations: after_warmup.allocations,
+        allocations_inside_iceoryx2: after_warmup.foreign_allocations,
+        minor_faults: after_warmup.minor_faults,
+        major_faults: after_warmup.major_faults,
+        syscalls_per_tick: s.available.then(|| per_tick(s.total)),
+        syscalls_per_tick_by_kind: if s.available {
+            nmpc_rt::DESIGN_SYSCALLS
+                .iter()
+                .zip(s.by_kind)
+                .map(|(name, n)| (name.to_string(), per_tick(n)))
+                .collect()
+        } else {
+            Default::default()
+        },
+        syscalls_outside_design: s.available.then(|| s.outside_design()),
+        syscalls_unavailable: (!s.available)
+            .then(|| nmpc_rt::SyscallCounts::open_error().unwrap_or_else(|| "no counters".into())),
+    }
+}
+
+/// Writes `who`'s [`loop_hygiene`] to `path` (the launcher's `--hygiene-out`), when there is
+/// a path and the loop got past its warm-up; a failure is logged (the run's verdict does not
+/// hang on it: the report then says `null`).
+pub fn write_loop_hygiene(
+    who: &str,
+    path: Option<&std::path::Path>,
+    after_warmup: Option<&nmpc_rt::Hygiene>,
+    ticks: u64,
+) {
+    let (Some(path), Some(h)) = (path, after_warmup) else {
+        return;
+    };
+    let figures = loop_hygiene(h, ticks);
+    let written = outputs::write_atomically(path, |w| {
+        serde_json::to_writer(&mut *w, &figures).map_err(std::io::Error::other)
+    });
+    if let Err(e) = written {
+        tracing::error!("{who}: writing the hygiene figures: {e:#}");
+    }
+}
+
+/// Logs the backtrace of the first allocation after the warm-up (outside iceoryx2's calls
+/// with `NMPC_ALLOC_TRAP=1`, any with `NMPC_ALLOC_TRAP=all`), when the trap was armed and an
+/// allocation sprang it ([`nmpc_rt::Hygiene::at_warm_up`]).
+pub fn log_trapped_allocation(who: &str) {
+    if let Some(trace) = nmpc_rt::trapped() {
+        tracing::warn!("{who}: the first allocation after the warm-up (NMPC_ALLOC_TRAP):\n{trace}");
+    }
+}
+
+/// What [`hygiene_words`] starts with.
+pub const HYGIENE_PREFIX: &str = "after the warm-up: ";
+
+#[cfg(test)]
+mod hygiene_tests {
+    use super::*;
+
+    #[test]
+    fn the_summary_words_name_each_count_or_say_there_were_none() {
+        let h = nmpc_rt::Hygiene {
+            allocations: 3,
+            foreign_allocations: 1,
+            minor_faults: 2,
+            major_faults: 0,
+            syscalls: nmpc_rt::SyscallCounts {
+                available: true,
+                total: 25,
+                by_kind: [10, 0, 5, 5, 5, 0, 0, 0],
+            },
+        };
+        assert_eq!(
+            hygiene_words(Some(&h)),
+            "after the warm-up: allocations 3 (1 inside iceoryx2), minor faults 2, major faults 0, system calls 25 (0 outside the design)"
+        );
+        let l = loop_hygiene(&h, 3);
+        assert_eq!(l.syscalls_per_tick, Some(8.33));
+        assert_eq!(l.syscalls_per_tick_by_kind["clock_nanosleep"], 3.33);
+        assert_eq!(l.syscalls_outside_design, Some(0));
+        assert!(hygiene_words(None).starts_with(HYGIENE_PREFIX));
+    }
 }
 
 #[cfg(test)]

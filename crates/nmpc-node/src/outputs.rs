@@ -12,7 +12,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result};
 use nmpc_core::report::RunReport;
-use nmpc_core::{CsvWriter, Row, JOINTS};
+use nmpc_core::{CsvWriter, Row};
+pub use nmpc_fs::OutDir;
 
 /// The trajectory's file name.
 pub const TRAJECTORY: &str = "trajectory.csv";
@@ -35,44 +36,50 @@ pub const PREVIOUS_OUTPUTS: &[&str] = &[
     nmpc_msgs::record::RECORD_FILE,
 ];
 
-/// Creates the output directory.
-pub fn create_dir(dir: &Path) -> Result<()> {
-    std::fs::create_dir_all(dir)
-        .with_context(|| format!("creating output directory {}", dir.display()))
+/// Creates the output directory (0700, or 02750 shared with a group) and checks it
+/// ([`nmpc_fs::OutDir`]: this user's, writable by nobody else, reached through nothing another
+/// user controls) and that a file can be written in it (a read-only mount fails here, before
+/// the run). Every error is the caller's input (exit 2) but for the machine's own
+/// ([`nmpc_fs::DirError::is_infrastructure`]).
+pub fn create_writable_dir(dir: &Path, share: nmpc_fs::Share) -> Result<OutDir, nmpc_fs::DirError> {
+    let out = OutDir::create(dir, share)?;
+    check_writable(&out)?;
+    Ok(out)
 }
 
-/// Creates the output directory and checks that a file can be written in it (a path that is
-/// a file, a read-only mount, a directory of another user fail here, before the run).
-pub fn create_writable_dir(dir: &Path) -> Result<()> {
-    create_dir(dir)?;
-    let probe = dir.join(".nmpc-write-probe");
-    File::create(&probe)
+/// Opens the existing output directory a launcher made, with the same checks (a child
+/// process's start).
+pub fn open_writable_dir(dir: &Path) -> Result<OutDir, nmpc_fs::DirError> {
+    let out = OutDir::open(dir)?;
+    check_writable(&out)?;
+    Ok(out)
+}
+
+fn check_writable(out: &OutDir) -> Result<(), nmpc_fs::DirError> {
+    const PROBE: &str = ".nmpc-write-probe";
+    let r = out
+        .create_file(PROBE)
         .and_then(|mut f| f.write_all(b"probe\n"))
-        .with_context(|| format!("output directory {} is not writable", dir.display()))?;
-    let _ = std::fs::remove_file(&probe);
-    Ok(())
+        .and_then(|()| out.remove(PROBE).map(drop));
+    r.map_err(|source| nmpc_fs::DirError::Io {
+        path: out.path().to_path_buf(),
+        op: "writing a file in",
+        source,
+    })
 }
 
 /// Removes an earlier run's outputs from `dir` ([`PREVIOUS_OUTPUTS`], `*.hgrm`), so that
 /// nothing of it can be read as this run's. Missing files are fine; a file that cannot be
-/// removed is an error. A `.partial` file left by an aborted run is not an output (no
-/// reader takes it for one); it is overwritten when its file is next written.
-pub fn clear_previous(dir: &Path) -> Result<()> {
-    let remove = |p: PathBuf| -> Result<()> {
-        match std::fs::remove_file(&p) {
-            Ok(()) => Ok(()),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
-            Err(e) => Err(e).with_context(|| format!("removing {} of an earlier run", p.display())),
-        }
-    };
+/// removed is an error, with its path. A `.partial` file left by an aborted run is not an
+/// output (no reader takes it for one); it is replaced when its file is next written.
+pub fn clear_previous(dir: &OutDir) -> Result<(), (PathBuf, std::io::Error)> {
+    let remove = |name: &str| dir.remove(name).map(drop).map_err(|e| (dir.join(name), e));
     for name in PREVIOUS_OUTPUTS {
-        remove(dir.join(name))?;
+        remove(name)?;
     }
-    if let Ok(entries) = std::fs::read_dir(dir) {
-        for e in entries.flatten() {
-            if e.file_name().to_string_lossy().ends_with(".hgrm") {
-                remove(e.path())?;
-            }
+    for name in dir.names().map_err(|e| (dir.path().to_path_buf(), e))? {
+        if name.ends_with(".hgrm") {
+            remove(&name)?;
         }
     }
     Ok(())
@@ -91,7 +98,8 @@ pub fn write_atomically(
     write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
 ) -> Result<()> {
     let partial = partial_of(path);
-    let f = File::create(&partial).with_context(|| format!("creating {}", partial.display()))?;
+    let f = nmpc_fs::create_file(&partial)
+        .with_context(|| format!("creating {}", partial.display()))?;
     let mut w = BufWriter::new(f);
     write(&mut w)
         .and_then(|()| w.flush())
@@ -110,14 +118,14 @@ pub struct Trajectory {
 }
 
 impl Trajectory {
-    /// Opens `trajectory.csv.partial` in `dir` for writing, header written (a 1 MiB buffer:
+    /// Opens `trajectory.csv.partial` in `dir` for rows of `n` joints, header written (a 1 MiB buffer:
     /// one write system call per about 3,000 rows).
-    pub fn create(dir: &Path) -> Result<Self> {
+    pub fn create(dir: &Path, n: usize) -> Result<Self> {
         let path = dir.join(TRAJECTORY);
         let partial = partial_of(&path);
-        let file =
-            File::create(&partial).with_context(|| format!("creating {}", partial.display()))?;
-        let csv = CsvWriter::new(BufWriter::with_capacity(1 << 20, file), JOINTS)
+        let file = nmpc_fs::create_file(&partial)
+            .with_context(|| format!("creating {}", partial.display()))?;
+        let csv = CsvWriter::new(BufWriter::with_capacity(1 << 20, file), n)
             .with_context(|| format!("writing {}", partial.display()))?;
         Ok(Self { path, partial, csv })
     }
@@ -129,7 +137,7 @@ impl Trajectory {
 
     /// Appends one row.
     #[inline]
-    pub fn write_row(&mut self, row: &Row<JOINTS>) -> std::io::Result<()> {
+    pub fn write_row<const N: usize>(&mut self, row: &Row<N>) -> std::io::Result<()> {
         self.csv.write_row(row)
     }
 
@@ -172,6 +180,22 @@ pub fn note_stdout(r: std::io::Result<()>) {
     }
 }
 
+/// Counts a stdout that was closed when the process started (`launch faults >&-`) as a
+/// failed write to stdout: Rust's runtime opens /dev/null on a closed descriptor before
+/// `main`, and its `stdout` ignores EBADF, so nothing else would notice. The binary checks
+/// descriptor 1 before the runtime does ([`stdout_closed_now`], from an `.init_array`
+/// constructor) and reports it here.
+pub fn note_stdout_closed_at_start() {
+    STDOUT_FAILED.store(true, Ordering::Relaxed);
+}
+
+/// True when descriptor 1 is not open (for a binary's `.init_array` constructor, which runs
+/// before Rust's runtime replaces a closed descriptor with /dev/null).
+pub fn stdout_closed_now() -> bool {
+    // SAFETY: F_GETFD on a descriptor number only queries it.
+    unsafe { libc::fcntl(1, libc::F_GETFD) == -1 }
+}
+
 /// True when a write to stdout failed other than on a closed pipe (the binaries then say so
 /// and exit with the I/O code).
 pub fn stdout_failed() -> bool {
@@ -204,7 +228,7 @@ macro_rules! outln {
 mod tests {
     use super::*;
 
-    fn row(t: f64) -> Row<JOINTS> {
+    fn row(t: f64) -> Row<{ nmpc_core::JOINTS }> {
         Row::zeros(t)
     }
 
@@ -216,13 +240,13 @@ mod tests {
             std::fs::write(d.join(name), "old").unwrap();
         }
         std::fs::write(d.join("keep.txt"), "mine").unwrap();
-        clear_previous(d).unwrap();
+        clear_previous(&OutDir::open(d).unwrap()).unwrap();
         for name in [REPORT, TRAJECTORY, "angles.png", "loop_latency.hgrm"] {
             assert!(!d.join(name).exists(), "{name}");
         }
         assert!(d.join("keep.txt").exists());
 
-        let mut t = Trajectory::create(d).unwrap();
+        let mut t = Trajectory::create(d, 2).unwrap();
         t.write_row(&row(0.0)).unwrap();
         assert!(
             !d.join(TRAJECTORY).exists(),
@@ -250,11 +274,17 @@ mod tests {
 
     #[test]
     fn a_full_device_fails_the_write_under_its_temporary_name() {
+        // A real small filesystem (a 64 KiB tmpfs; mounting needs root, as the tests have):
+        // the rows fill it and a write fails with ENOSPC.
         let dir = tempfile::tempdir().unwrap();
         let d = dir.path();
-        // /dev/full in place of the temporary file: every write fails with ENOSPC.
-        std::os::unix::fs::symlink("/dev/full", d.join("trajectory.csv.partial")).unwrap();
-        let r = Trajectory::create(d).and_then(|mut t| {
+        let mounted = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", "size=64k", "tmpfs"])
+            .arg(d)
+            .status()
+            .expect("mount (the tests need root)");
+        assert!(mounted.success(), "mounting a tmpfs needs root");
+        let r = Trajectory::create(d, 2).and_then(|mut t| {
             for k in 0..10_000 {
                 t.write_row(&row(k as f64))?;
             }
@@ -265,7 +295,9 @@ mod tests {
             e.contains("trajectory.csv") && e.contains("No space left"),
             "{e}"
         );
-        assert!(!d.join(TRAJECTORY).exists());
+        let gone = !d.join(TRAJECTORY).exists();
+        let _ = std::process::Command::new("umount").arg(d).status();
+        assert!(gone);
     }
 
     #[test]
@@ -283,9 +315,10 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let file = dir.path().join("f");
         std::fs::write(&file, "").unwrap();
-        let e = format!("{:#}", create_writable_dir(&file).unwrap_err());
-        assert!(e.contains("creating output directory"), "{e}");
-        assert!(create_writable_dir(Path::new("/proc/nmpc-out")).is_err());
-        create_writable_dir(&dir.path().join("a/b")).unwrap();
+        let e = create_writable_dir(&file, nmpc_fs::Share::Private).unwrap_err();
+        assert!(e.to_string().ends_with("/f: not a directory"), "{e}");
+        let e = create_writable_dir(Path::new("/proc/nmpc-out"), nmpc_fs::Share::Private);
+        assert!(e.is_err());
+        create_writable_dir(&dir.path().join("a/b"), nmpc_fs::Share::Private).unwrap();
     }
 }

@@ -21,6 +21,13 @@
 //! and integration times). Each task's own faults (delay, drop, corrupt) are applied as the
 //! plan says; a delay spends a model clock. The three tasks are replayed in three streaming
 //! passes, so a record of any length replays in little memory.
+//!
+//! A stretch the record lacks (its monitor stopped or too slow: its buffers overflowed; or
+//! killed) is no difference of the run's: fed past it, a task would differ from the run only
+//! because the replay starved it. So each pass stops its task at the first input the record
+//! lacks that neither a planned fault nor the task's own `missed` explains, and says so
+//! ([`ReplayReport::incomplete`]); an output the record lacks whose inputs it holds is
+//! replayed but not compared ([`ReplayReport::unverified`]).
 
 use std::collections::VecDeque;
 use std::fs::File;
@@ -28,7 +35,7 @@ use std::io::BufReader;
 use std::path::{Path, PathBuf};
 
 use nmpc_core::faults::{read_supervisor_log, FaultPlan, Process, SupervisorEventKind, TickFaults};
-use nmpc_core::{Scenario, ScenarioError};
+use nmpc_core::Scenario;
 use nmpc_msgs::record::{
     Entry, RecordError, RecordReader, SegmentHeader, FLAG_FLIGHT, RECORD_FILE,
 };
@@ -69,7 +76,7 @@ pub enum ReplayError {
         /// The scenario or the fault plan.
         what: &'static str,
         /// Why.
-        source: Box<ScenarioError>,
+        source: Box<nmpc_urdf::loop_scenario::LoadError>,
     },
     /// A record without any segment.
     #[error("{0}: the record holds no segment")]
@@ -184,16 +191,35 @@ pub fn record_path(dir_or_file: &Path) -> PathBuf {
     }
 }
 
-fn reader(path: &Path) -> Result<RecordReader<BufReader<File>>, ReplayError> {
-    let f = File::open(path).map_err(|source| ReplayError::Open {
+/// A reader of the record at `path`, which must be a regular file (a FIFO or a device is
+/// refused unread: one would block the reader, the other need not end). Every pass over a
+/// record (the replay's, `launch export`'s) opens it here.
+pub fn reader(path: &Path) -> Result<RecordReader<BufReader<File>>, ReplayError> {
+    let f = nmpc_fs::open_regular(path).map_err(|e| ReplayError::Open {
         path: path.to_path_buf(),
-        source,
+        source: match e {
+            nmpc_fs::InputError::Io { source, .. } => source,
+            nmpc_fs::InputError::NotRegular { kind, .. } => std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!("not a regular file (a {kind}): refused"),
+            ),
+            other => std::io::Error::other(other.to_string()),
+        },
     })?;
     Ok(RecordReader::new(BufReader::with_capacity(1 << 20, f)))
 }
 
-/// Opens a record: reads its first segment's header and loads its scenario and plan.
+/// Opens a record: reads its first segment's header and loads its scenario and plan, with
+/// the faults ordered by hand that its supervision entries name (a pass over the record).
 pub fn open(dir_or_file: &Path) -> Result<Recorded, ReplayError> {
+    let mut rec = open_header(dir_or_file)?;
+    add_hand_faults(&rec.path, &mut rec.plan, rec.scenario.h)?;
+    Ok(rec)
+}
+
+/// Like [`open`] without the pass for the faults ordered by hand: the plan is the recorded
+/// one alone (for readers that need the scenario, not the plan: `launch export`).
+pub fn open_header(dir_or_file: &Path) -> Result<Recorded, ReplayError> {
     let path = record_path(dir_or_file);
     let mut r = reader(&path)?;
     let header = match r.next_entry() {
@@ -202,12 +228,16 @@ pub fn open(dir_or_file: &Path) -> Result<Recorded, ReplayError> {
         Err(source) => return Err(ReplayError::Record { path, source }),
     };
     let source_name = format!("{} (recorded {})", path.display(), header.scenario_source);
-    let scenario = Scenario::from_record(&header.scenario_toml, &source_name, header.duration_s)
-        .map_err(|source| ReplayError::Scenario {
-            path: path.clone(),
-            what: "scenario",
-            source: Box::new(source),
-        })?;
+    let scenario = nmpc_urdf::loop_scenario::from_record(
+        &header.scenario_toml,
+        &source_name,
+        header.duration_s,
+    )
+    .map_err(|source| ReplayError::Scenario {
+        path: path.clone(),
+        what: "scenario",
+        source: Box::new(source),
+    })?;
     let plan = if header.faults_toml.is_empty() {
         scenario.own_fault_plan()
     } else {
@@ -222,10 +252,8 @@ pub fn open(dir_or_file: &Path) -> Result<Recorded, ReplayError> {
     .map_err(|source| ReplayError::Scenario {
         path: path.clone(),
         what: "fault plan",
-        source: Box::new(source),
+        source: Box::new(source.into()),
     })?;
-    let mut plan = plan;
-    add_hand_faults(&path, &mut plan, scenario.h)?;
     Ok(Recorded {
         path,
         header,
@@ -434,7 +462,9 @@ fn observer_pass(
     let faults = rec.plan.tick_faults(Process::Observer);
     let mut task = ObserverTask::new(s, faults.clone(), false);
     let mut la = Lookahead::new(rec)?;
-    loop {
+    // The plant publishes every tick's measurement but a withheld one (a drop fault).
+    let mut chain = InputChain::new(vec![rec.plan.tick_faults(Process::Plant)]);
+    'estimates: loop {
         la.fill(|q| !q.est.is_empty())?;
         let Some(e) = la.est.pop_front() else { break };
         let k = e.header.seq;
@@ -443,12 +473,23 @@ fn observer_pass(
         let mut clock = ModelClock {
             now_ns: e.measurement_received_ns,
         };
+        // The measurements from here up to `k` the observer never received.
+        let first_unseen = k.saturating_sub(u64::from(e.missed));
         if e.status() == EstimateStatus::Restarted {
             // A respawned observer: it seeded from the measurement before this one.
             task = ObserverTask::new(s, faults.clone(), true);
             report.incarnations += 1;
             drop_below(pending, k.saturating_sub(1));
-            if let Some(seed) = pending.front().filter(|m| m.header.seq < k).copied() {
+            chain.restart_at(k);
+            let seed = pending.front().filter(|m| m.header.seq < k).copied();
+            if seed.is_none() && e.missed == 0 && k > 0 {
+                // It took measurement k - 1 (it missed none), its seed, which the record lacks.
+                report
+                    .incomplete
+                    .push(lacked("observer", "measurement", k - 1));
+                break;
+            }
+            if let Some(seed) = seed {
                 pending.pop_front();
                 let step = task.step(&seed, e.measurement_received_ns, &mut clock);
                 if output(&step).is_some() {
@@ -456,10 +497,13 @@ fn observer_pass(
                 }
             }
         } else {
-            let first_unseen = k.saturating_sub(u64::from(e.missed));
             while let Some(m) = pending.front().filter(|m| m.header.seq < k).copied() {
                 pending.pop_front();
                 if m.header.seq < first_unseen {
+                    if let Some(j) = chain.feed(m.header.seq, m.header.seq) {
+                        report.incomplete.push(lacked("observer", "measurement", j));
+                        break 'estimates;
+                    }
                     let received = m.header.publish_time_ns;
                     let step = task.step(&m, received, &mut clock);
                     if output(&step).is_some() {
@@ -467,6 +511,10 @@ fn observer_pass(
                     }
                 }
             }
+        }
+        if let Some(j) = chain.feed(k, first_unseen) {
+            report.incomplete.push(lacked("observer", "measurement", j));
+            break;
         }
         match pending.front().copied() {
             Some(m) if m.header.seq == k => {
@@ -501,6 +549,65 @@ fn observer_pass(
         ));
     }
     Ok(())
+}
+
+/// What a pass knows of the inputs it fed its task: the seq after the last one, so that a
+/// stretch the record lacks (a monitor stopped or too slow: its buffers overflowed) is found
+/// before the task is fed past it. A gap is the record's only when nothing of the run
+/// explains it: `faulted` ticks (an input withheld or rejected by a planned fault) and the
+/// inputs the task itself never received (the `missed` of the input after the gap) are no
+/// gap of the record's.
+struct InputChain {
+    /// The seq the task takes next when nothing is lost (none before the first input).
+    next: Option<u64>,
+    /// The in-process faults of the processes whose faults can leave an input unpublished
+    /// (any fault of theirs at a tick excuses its input: a gap there is never called the
+    /// record's, so a replay stops early rather than wrongly).
+    faulted: Vec<TickFaults>,
+}
+
+impl InputChain {
+    fn new(faulted: Vec<TickFaults>) -> Self {
+        Self {
+            next: None,
+            faulted,
+        }
+    }
+
+    /// The input `seq` is fed next; the inputs from `unseen_from` up to it the task never
+    /// received. The first seq the record lacks, when there is one before `unseen_from`
+    /// that no fault explains.
+    fn feed(&mut self, seq: u64, unseen_from: u64) -> Option<u64> {
+        let from = self.next.unwrap_or(seq);
+        let lacked =
+            (from..unseen_from.min(seq)).find(|j| self.faulted.iter().all(|f| f.at(*j).is_none()));
+        if lacked.is_none() {
+            self.next = Some(seq + 1);
+        }
+        lacked
+    }
+
+    /// The task starts afresh at `seq` (a respawned process): nothing before it is owed.
+    fn restart_at(&mut self, seq: u64) {
+        self.next = Some(seq);
+    }
+}
+
+/// [`InputChain::feed`] of estimate `e`: a restarted observer's first estimate owes nothing
+/// before it; the measurements the observer never received have no estimate.
+fn feed_estimate(chain: &mut InputChain, e: &Estimate) -> Option<u64> {
+    let k = e.header.seq;
+    if e.status() == EstimateStatus::Restarted {
+        chain.restart_at(k);
+    }
+    chain.feed(k, k.saturating_sub(u64::from(e.missed)))
+}
+
+/// Why `task`'s replay stopped at its input `what` `j`, which the record lacks.
+fn lacked(task: &str, what: &str, j: u64) -> String {
+    format!(
+        "{task}: {what} {j}, an input it took, is not in the record (the monitor lost it: a stretch of the record is missing): replayed up to tick {j}"
+    )
 }
 
 /// Drops the messages of `q` (in seq order) whose seq is below `k`.
@@ -543,7 +650,13 @@ fn controller_pass(
     let mut task = ControllerTask::new(s, faults.clone(), false).with_mode(mode);
     // The newest measurements (a restarted controller's resume reads one of them).
     let mut recent: VecDeque<Measurement> = VecDeque::with_capacity(64);
-    loop {
+    // The observer publishes an estimate of every measurement it received (`missed` says
+    // which it did not) but one withheld or rejected by a fault of its own or the plant's.
+    let mut chain = InputChain::new(vec![
+        rec.plan.tick_faults(Process::Observer),
+        rec.plan.tick_faults(Process::Plant),
+    ]);
+    'commands: loop {
         la.fill(|q| !q.cmd.is_empty())?;
         let Some(c) = la.cmd.pop_front() else { break };
         let k = c.header.seq;
@@ -560,9 +673,14 @@ fn controller_pass(
             task = ControllerTask::new(s, faults.clone(), true).with_mode(mode);
             report.incarnations += 1;
             drop_below(&mut la.est, k);
+            chain.restart_at(k);
         } else {
             while let Some(e) = la.est.front().filter(|e| e.header.seq < k).copied() {
                 la.est.pop_front();
+                if let Some(j) = feed_estimate(&mut chain, &e) {
+                    report.incomplete.push(lacked("controller", "estimate", j));
+                    break 'commands;
+                }
                 let received = e.header.publish_time_ns;
                 let mut clock = ModelClock { now_ns: received };
                 let step = task.step(&e, received, la.start.as_ref(), None, &mut clock);
@@ -578,6 +696,10 @@ fn controller_pass(
             break;
         };
         la.est.pop_front();
+        if let Some(j) = feed_estimate(&mut chain, &e) {
+            report.incomplete.push(lacked("controller", "estimate", j));
+            break;
+        }
         let received = c.estimate_received_ns;
         let start = la.start;
         let run = |t: &mut ControllerTask<'_>, latest: Option<&Measurement>| {
@@ -665,7 +787,7 @@ fn plant_pass(rec: &Recorded, s: &Scenario, report: &mut ReplayReport) -> Result
             integration_ns: 0,
         };
         let tick = plant.finish(k, sample, command, timing, &mut clock);
-        let replayed = wire::truth(k, sample, &tick);
+        let replayed = wire::truth(k, sample, &tick, plant.joints());
         report.compared[TRUTH] += 1;
         if let Some(d) = diff_truth(&t, &replayed) {
             report.differ(d);
@@ -833,40 +955,61 @@ mod tests {
     use nmpc_msgs::record::RecordWriter;
     use nmpc_msgs::{TimingMode, ABI_VERSION};
 
-    /// The chain's messages as a monitor would record them (each at its publish time).
+    /// The chain's messages as a monitor would record them (each at its publish time), but
+    /// those of the `holes` (per topic, [`TOPICS`] order: the seqs a monitor lost).
     struct ToRecord {
         w: Option<RecordWriter<Vec<u8>>>,
+        holes: [std::ops::Range<u64>; 4],
     }
 
     impl ToRecord {
-        fn w(&mut self) -> &mut RecordWriter<Vec<u8>> {
-            self.w.as_mut().expect("open")
+        /// The writer, when the monitor keeps `seq` of `topic`.
+        fn w(&mut self, topic: usize, seq: u64) -> Option<&mut RecordWriter<Vec<u8>>> {
+            let kept = !self.holes[topic].contains(&seq);
+            kept.then(|| self.w.as_mut().expect("open"))
         }
     }
 
     impl ChainSink for ToRecord {
         fn measurement(&mut self, m: &Measurement) {
-            self.w().measurement(m, m.header.publish_time_ns).unwrap();
+            if let Some(w) = self.w(MEAS, m.header.seq) {
+                w.measurement(m, m.header.publish_time_ns).unwrap();
+            }
         }
         fn estimate(&mut self, e: &Estimate) {
-            self.w().estimate(e, e.header.publish_time_ns).unwrap();
+            if let Some(w) = self.w(EST, e.header.seq) {
+                w.estimate(e, e.header.publish_time_ns).unwrap();
+            }
         }
         fn command(&mut self, c: &Command) {
-            self.w().command(c, c.header.publish_time_ns).unwrap();
+            if let Some(w) = self.w(CMD, c.header.seq) {
+                w.command(c, c.header.publish_time_ns).unwrap();
+            }
         }
         fn truth(&mut self, t: &Truth) -> bool {
-            self.w().truth(t, t.wake_ns).unwrap();
+            if let Some(w) = self.w(TRUTH, t.header.seq) {
+                w.truth(t, t.wake_ns).unwrap();
+            }
             true
         }
         fn event(&mut self, e: SupervisorEvent) {
             let line = serde_json::to_string(&e).unwrap();
-            self.w().supervisor(&line, e.t_ns).unwrap();
+            let w = self.w.as_mut().expect("open");
+            w.supervisor(&line, e.t_ns).unwrap();
         }
     }
 
     /// The default scenario for 0.2 s with the plan `faults` (TOML), run by the chain and
     /// recorded into a file in `dir`.
     fn recorded(dir: &Path, faults: &str) -> Recorded {
+        recorded_with_holes(dir, faults, NO_HOLES)
+    }
+
+    const NO_HOLES: [std::ops::Range<u64>; 4] = [0..0, 0..0, 0..0, 0..0];
+
+    /// [`recorded`], by a monitor that lost the seqs `holes` of each topic ([`TOPICS`]
+    /// order), as one whose buffers overflowed while it was stopped.
+    fn recorded_with_holes(dir: &Path, faults: &str, holes: [std::ops::Range<u64>; 4]) -> Recorded {
         let s = Scenario::load("paper-disturbance-integral")
             .unwrap()
             .with_duration(0.2)
@@ -886,7 +1029,7 @@ mod tests {
         let mut w = RecordWriter::begin(Vec::new(), &header).unwrap();
         let start = Control::start(0, TimingMode::Realtime, 0, model.period_ns, s.ticks);
         w.control(&start, 0).unwrap();
-        let mut sink = ToRecord { w: Some(w) };
+        let mut sink = ToRecord { w: Some(w), holes };
         run_chain(&s, &plan, &model, &mut sink);
         let (bytes, _, _) = sink.w.take().unwrap().end(0).unwrap();
         let path = dir.join(RECORD_FILE);
@@ -937,6 +1080,69 @@ mod tests {
         let d = r.difference.expect("a difference");
         assert_eq!((d.tick, d.topic), (0, "command"), "{d:?}");
         assert!(d.field.starts_with('u'), "{d:?}");
+    }
+
+    /// The tasks whose replay stopped (the first word of each `incomplete` line).
+    fn stopped(r: &ReplayReport) -> Vec<&str> {
+        r.incomplete
+            .iter()
+            .map(|s| s.split(':').next().unwrap_or_default())
+            .collect()
+    }
+
+    #[test]
+    fn a_hole_in_every_topic_stops_each_task_at_its_first_missing_input() {
+        let dir = tempfile::tempdir().unwrap();
+        let rec = recorded_with_holes(dir.path(), "", [800..1100, 800..1100, 800..1100, 800..1100]);
+        let r = replay(&rec, &rec.scenario).unwrap();
+        assert!(r.difference.is_none(), "a false difference: {r:#?}");
+        assert!(!r.identical());
+        assert_eq!(stopped(&r), ["observer", "controller", "plant"], "{r:#?}");
+        assert!(r.incomplete[0].contains("measurement 800,"), "{r:#?}");
+        assert!(r.incomplete[1].contains("estimate 800,"), "{r:#?}");
+        assert!(r.incomplete[2].contains("800..1100"), "{r:#?}");
+        assert!(r.incomplete.iter().all(|s| s.contains("not in the record")));
+        assert_eq!(r.ticks, 800, "{r:#?}");
+        assert_eq!(r.compared, [800; 4], "{r:#?}");
+    }
+
+    #[test]
+    fn a_hole_in_one_topic_stops_only_the_task_that_takes_it() {
+        for (topic, stops, lacks) in [
+            (MEAS, "observer", "measurement 800,"),
+            (EST, "controller", "estimate 800,"),
+            (CMD, "plant", "command 800,"),
+            (TRUTH, "plant", "truths 800..1100"),
+        ] {
+            let mut holes = NO_HOLES;
+            holes[topic] = 800..1100;
+            let dir = tempfile::tempdir().unwrap();
+            let rec = recorded_with_holes(dir.path(), "", holes);
+            let r = replay(&rec, &rec.scenario).unwrap();
+            let name = TOPICS[topic];
+            assert!(r.difference.is_none(), "{name}: a false difference: {r:#?}");
+            assert_eq!(stopped(&r), [stops], "{name}: {r:#?}");
+            assert!(r.incomplete[0].contains(lacks), "{name}: {r:#?}");
+            // The outputs the record lacks but the replay made past them are not compared.
+            if topic != TRUTH {
+                assert_eq!(r.unverified[topic], 300, "{name}: {r:#?}");
+            }
+        }
+    }
+
+    #[test]
+    fn planned_gaps_are_no_hole_but_a_hole_after_them_is() {
+        // Estimates withheld by the observer's drop fault (ticks 300..320), measurements by
+        // the plant's (500..510): gaps of the run, replayed; the monitor's hole at 800 is not.
+        let plan = "[[fault]]\nkind = \"drop\"\ntarget = \"observer\"\nstart_s = 0.03\nticks = 20\n[[fault]]\nkind = \"drop\"\ntarget = \"plant\"\nstart_s = 0.05\nticks = 10\n";
+        let dir = tempfile::tempdir().unwrap();
+        let rec = recorded_with_holes(dir.path(), plan, [800..1100, 800..1100, 0..0, 0..0]);
+        let r = replay(&rec, &rec.scenario).unwrap();
+        assert!(r.difference.is_none(), "a false difference: {r:#?}");
+        assert_eq!(stopped(&r), ["observer", "controller"], "{r:#?}");
+        assert!(r.incomplete[0].contains("measurement 800,"), "{r:#?}");
+        assert!(r.incomplete[1].contains("estimate 800,"), "{r:#?}");
+        assert_eq!(r.ticks, 2000, "{r:#?}");
     }
 
     #[test]

@@ -29,7 +29,7 @@ use tracing::{error, info};
 use crate::follower::{self, follow_with, FollowerPorts, FollowerStats};
 use crate::orders::Orders;
 use crate::tasks::FollowerTask;
-use crate::{NodeArgs, EXIT_FAILED, EXIT_USAGE};
+use crate::{NodeArgs, EXIT_USAGE};
 
 /// What every loop process has once its command line is read: the scenario (alive for the
 /// whole process), its own faults, the run id and the real-time setup (kept for the run).
@@ -49,6 +49,7 @@ pub struct Started {
 /// id, then the real-time setup. A bad scenario, plan or run id ends the process with
 /// [`EXIT_USAGE`] (the error named on stderr).
 pub fn start(args: &NodeArgs, process: Process) -> Result<Started, ExitCode> {
+    nmpc_msgs::capture_termination_signals();
     crate::init_logging();
     let who = process.name();
     let scenario: &'static Scenario = Box::leak(Box::new(crate::scenario_or_exit(args, who)));
@@ -70,8 +71,9 @@ pub fn start(args: &NodeArgs, process: Process) -> Result<Started, ExitCode> {
 }
 
 /// Runs the process of task `T`, built by `make(scenario, its faults, restarted)`, and returns
-/// its exit code (docs/processes.md: 0 stopped, aborted or terminated; 1 a run failure, an IPC
-/// error or a plant that vanished without a stop; 2 bad arguments, scenario or fault plan).
+/// its exit code (docs/processes.md: 0 stopped, aborted or terminated; 1 a run failure or a
+/// plant that vanished without a stop; 2 bad arguments, scenario or fault plan; 3 its shared
+/// memory or ports could not be set up or used).
 ///
 /// The scenario lives as long as the process (the task may borrow it).
 pub fn run_follower<T: FollowerTask>(
@@ -88,7 +90,7 @@ pub fn run_follower<T: FollowerTask>(
         Ok(code) => ExitCode::from(code),
         Err(e) => {
             error!("{who}: run failed: {e:#}");
-            ExitCode::from(EXIT_FAILED)
+            ExitCode::from(crate::run_failure_code(&e))
         }
     }
 }
@@ -100,6 +102,8 @@ fn drive<T: FollowerTask>(
     args: &NodeArgs,
 ) -> Result<u8> {
     let who = T::ROLE.name();
+    // A stop during the set-up is seen by the first wait, not as a failed set-up.
+    let setting_up = nmpc_msgs::DeferTermination::now();
     let node = nmpc_msgs::create_node(run_id, who)?;
     let topics = run_id.topics();
     let output = Publisher::<T::Out>::create(&node, &topics)?;
@@ -123,6 +127,7 @@ fn drive<T: FollowerTask>(
     let control = Subscriber::create_for(&node, &topics, T::ROLE)?;
     let ctx = WaitCtx::new()?;
     let waiter = ctx.waiter(&[input.listener(), control.listener()])?;
+    drop(setting_up);
     let ports = FollowerPorts {
         input: &input,
         control: &control,
@@ -173,14 +178,24 @@ fn drive<T: FollowerTask>(
             }
         },
     );
+    let end_hygiene = nmpc_rt::Hygiene::at_loop_end();
+    let after_warmup = stats.warm.map(|w| end_hygiene.since(&w));
     let task = task.into_inner();
-    let loop_allocs = nmpc_rt::allocations() - allocs_before;
+    let loop_allocs = end_hygiene.allocations - allocs_before;
     let code = follower::log_end(who, &end);
     info!(
-        "{who}: summary: {}; {}; {}; allocations in loop {loop_allocs}",
+        "{who}: summary: {}; {}; {}; allocations in loop {loop_allocs}; {}",
         stats.summary(),
         task.summary(),
         orders.summary(),
+        crate::hygiene_words(after_warmup.as_ref()),
+    );
+    crate::log_trapped_allocation(who);
+    crate::write_loop_hygiene(
+        who,
+        args.hygiene_out.as_deref(),
+        after_warmup.as_ref(),
+        stats.handled.saturating_sub(stats.warm_handled),
     );
     Ok(code)
 }

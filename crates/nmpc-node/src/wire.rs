@@ -1,40 +1,43 @@
-//! The pure per-tick adapters between `nmpc-core`'s stage outputs and `nmpc-msgs`' ABI v3
+//! The pure per-tick adapters between `nmpc-core`'s stage outputs and `nmpc-msgs`' ABI v4
 //! messages, and back: what the loop processes (and a monitor) do with a message besides
 //! sending it. No I/O, no clock, no allocation: every function here is a plain value
 //! transformation, unit-tested below (round trips are bit-exact).
 
 use nmpc_core::gate::{Applied, Reject};
-use nmpc_core::observer::ObserverState;
+use nmpc_core::njoint::{CommandOut, JointVector, State};
 use nmpc_core::safe::{PlantMode, SafeOutput};
-use nmpc_core::stages::CommandOut;
-use nmpc_core::{Row, Scenario, Vector, JOINTS};
+use nmpc_core::{Row, Scenario};
 use nmpc_msgs::{
     to_flag, Command, CommandStatus, Control, ControlCommand, Estimate, EstimateStatus, Header,
     HoldReason, JointVec, Measurement, PlantState, TickKind, Truth, MAX_JOINTS, NO_SEQ,
 };
 
 const _: () = assert!(
-    JOINTS <= MAX_JOINTS,
-    "the ABI holds at most MAX_JOINTS joints"
+    nmpc_core::njoint::MAX_JOINTS == MAX_JOINTS,
+    "the model's capacity is the ABI's"
 );
 
-/// The model's joint vector as the ABI's fixed-capacity form.
+/// The first `n` joints of a model's vector (of the capacity) as the ABI's joint vector.
 #[inline]
-pub fn joints(v: &Vector<JOINTS>) -> JointVec {
-    let a: [f64; JOINTS] = (*v).into();
-    JointVec::from(a)
+pub fn joints(v: &JointVector, n: usize) -> JointVec {
+    JointVec::from_slice(&v.as_slice()[..n.min(MAX_JOINTS)]).unwrap_or(JointVec::zeros(0))
 }
 
-/// The ABI's joint vector as the model's, `None` unless it holds exactly [`JOINTS`] joints.
+/// The ABI's joint vector as the model's (entries past `n` zero), `None` unless it holds
+/// exactly `n` joints.
 #[inline]
-pub fn vector(v: &JointVec) -> Option<Vector<JOINTS>> {
-    v.to_array::<JOINTS>().map(Vector::<JOINTS>::from)
+pub fn vector(v: &JointVec, n: usize) -> Option<JointVector> {
+    (v.len() == n).then(|| {
+        let mut x = JointVector::zeros();
+        x.as_mut_slice()[..n].copy_from_slice(v.as_slice());
+        x
+    })
 }
 
 /// Like [`vector`], and `None` as well when an entry is NaN or infinite.
 #[inline]
-pub fn finite_vector(v: &JointVec) -> Option<Vector<JOINTS>> {
-    vector(v).filter(|x| x.iter().all(|e| e.is_finite()))
+pub fn finite_vector(v: &JointVec, n: usize) -> Option<JointVector> {
+    vector(v, n).filter(|x| x.iter().all(|e| e.is_finite()))
 }
 
 /// `round(h * 1e9)`: the period in ns of a scenario (100_000 for 10 kHz).
@@ -47,9 +50,9 @@ pub fn period_ns(h: f64) -> u64 {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AppliedTick {
     /// The torque integrated, N m.
-    pub u: Vector<JOINTS>,
+    pub u: JointVector,
     /// The eta^ that came with it, N m.
-    pub eta: Vector<JOINTS>,
+    pub eta: JointVector,
     /// `seq` of the command whose torque it is ([`NO_SEQ`] before any was applied).
     pub seq: u64,
     /// True when it was a hold rather than command `k` itself.
@@ -64,8 +67,8 @@ impl AppliedTick {
     /// Before tick 0: nothing applied yet (zeros, [`NO_SEQ`], not a hold).
     pub fn none() -> Self {
         Self {
-            u: Vector::zeros(),
-            eta: Vector::zeros(),
+            u: JointVector::zeros(),
+            eta: JointVector::zeros(),
             seq: NO_SEQ,
             held: false,
             mode: PlantMode::Normal,
@@ -75,7 +78,7 @@ impl AppliedTick {
 
     /// What tick `k` applied, from the gate's verdict and the seq applied before it: `k` when
     /// command `k` itself went through, the previous seq on a hold.
-    pub fn after_gate(k: u64, applied: &Applied<JOINTS>, previous_seq: u64) -> Self {
+    pub fn after_gate(k: u64, applied: &Applied<MAX_JOINTS>, previous_seq: u64) -> Self {
         Self {
             u: applied.u,
             eta: applied.eta,
@@ -98,8 +101,8 @@ impl AppliedTick {
     /// torque (the gate's, or the safe torque) and its mode.
     pub fn after_safety(
         k: u64,
-        gate: &Applied<JOINTS>,
-        safe: &SafeOutput<JOINTS>,
+        gate: &Applied<MAX_JOINTS>,
+        safe: &SafeOutput<MAX_JOINTS>,
         previous_seq: u64,
     ) -> Self {
         Self {
@@ -113,7 +116,7 @@ impl AppliedTick {
 
     /// `u + eta^`, the torque the observer's model sees.
     #[inline]
-    pub fn u_eta(&self) -> Vector<JOINTS> {
+    pub fn u_eta(&self) -> JointVector {
         self.u + self.eta
     }
 }
@@ -148,14 +151,15 @@ pub fn plant_state(mode: PlantMode) -> PlantState {
 pub fn measurement(
     k: u64,
     sample_time_ns: u64,
-    y: &Vector<JOINTS>,
+    y: &JointVector,
     prev: &AppliedTick,
+    n: usize,
 ) -> Measurement {
     Measurement {
         header: Header::new(k, sample_time_ns),
-        y: joints(y),
-        applied_u: joints(&prev.u),
-        applied_eta: joints(&prev.eta),
+        y: joints(y, n),
+        applied_u: joints(&prev.u, n),
+        applied_eta: joints(&prev.eta, n),
         applied_seq: prev.seq,
         torque_held: to_flag(prev.held),
         plant_state: plant_state(prev.mode) as u32,
@@ -165,7 +169,7 @@ pub fn measurement(
 /// Why an incoming loop message was not used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Invalid {
-    /// A joint array does not hold exactly [`JOINTS`] joints.
+    /// A joint array does not hold exactly the arm's n joints.
     WrongJointCount,
     /// An entry is NaN or infinite.
     NotFinite,
@@ -177,13 +181,13 @@ pub enum Invalid {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ObserverInput {
     /// `y_k`, rad.
-    pub y: Vector<JOINTS>,
+    pub y: JointVector,
     /// The applied `u + eta^` over `[t_{k-1}, t_k)`, N m.
-    pub u_eta: Vector<JOINTS>,
+    pub u_eta: JointVector,
 }
 
-fn checked(v: &JointVec) -> Result<Vector<JOINTS>, Invalid> {
-    let x = vector(v).ok_or(Invalid::WrongJointCount)?;
+fn checked(v: &JointVec, n: usize) -> Result<JointVector, Invalid> {
+    let x = vector(v, n).ok_or(Invalid::WrongJointCount)?;
     if x.iter().all(|e| e.is_finite()) {
         Ok(x)
     } else {
@@ -193,17 +197,21 @@ fn checked(v: &JointVec) -> Result<Vector<JOINTS>, Invalid> {
 
 /// Validates measurement `k` (joint counts, finite values) and extracts the observer's input.
 #[inline]
-pub fn observer_input(m: &Measurement) -> Result<ObserverInput, Invalid> {
-    let y = checked(&m.y)?;
-    let u = checked(&m.applied_u)?;
-    let eta = checked(&m.applied_eta)?;
+pub fn observer_input(m: &Measurement, n: usize) -> Result<ObserverInput, Invalid> {
+    let y = checked(&m.y, n)?;
+    let u = checked(&m.applied_u, n)?;
+    let eta = checked(&m.applied_eta, n)?;
     Ok(ObserverInput { y, u_eta: u + eta })
 }
 
 /// Like [`observer_input`], and rejects a measured angle beyond `limit_rad` as out of range.
 #[inline]
-pub fn observer_input_within(m: &Measurement, limit_rad: f64) -> Result<ObserverInput, Invalid> {
-    let input = observer_input(m)?;
+pub fn observer_input_within(
+    m: &Measurement,
+    limit_rad: f64,
+    n: usize,
+) -> Result<ObserverInput, Invalid> {
+    let input = observer_input(m, n)?;
     if input.y.iter().any(|y| y.abs() > limit_rad) {
         return Err(Invalid::OutOfRange);
     }
@@ -213,8 +221,8 @@ pub fn observer_input_within(m: &Measurement, limit_rad: f64) -> Result<Observer
 /// The applied `u + eta^` of a measurement, when it is readable (the observer's prediction
 /// input when `y` itself is rejected).
 #[inline]
-pub fn applied_u_eta(m: &Measurement) -> Option<Vector<JOINTS>> {
-    Some(checked(&m.applied_u).ok()? + checked(&m.applied_eta).ok()?)
+pub fn applied_u_eta(m: &Measurement, n: usize) -> Option<JointVector> {
+    Some(checked(&m.applied_u, n).ok()? + checked(&m.applied_eta, n).ok()?)
 }
 
 /// Estimate `k` from the observer state after the update of tick `k` (a normal, corrected
@@ -223,36 +231,38 @@ pub fn applied_u_eta(m: &Measurement) -> Option<Vector<JOINTS>> {
 pub fn estimate(
     k: u64,
     sample_time_ns: u64,
-    x: &ObserverState<JOINTS>,
+    x: &State,
     measurement_received_ns: u64,
     compute_ns: u64,
+    n: usize,
 ) -> Estimate {
     estimate_with(
         k,
         sample_time_ns,
         x,
-        measurement_received_ns,
-        compute_ns,
+        (measurement_received_ns, compute_ns),
         EstimateStatus::Corrected,
         0,
+        n,
     )
 }
 
-/// Estimate `k` with its status and the measurements missing just before it.
+/// Estimate `k` with its status and the measurements missing just before it (times: when
+/// the measurement was received and the compute time, ns).
 #[inline]
 pub fn estimate_with(
     k: u64,
     sample_time_ns: u64,
-    x: &ObserverState<JOINTS>,
-    measurement_received_ns: u64,
-    compute_ns: u64,
+    x: &State,
+    (measurement_received_ns, compute_ns): (u64, u64),
     status: EstimateStatus,
     missed: u32,
+    n: usize,
 ) -> Estimate {
     Estimate {
         header: Header::new(k, sample_time_ns),
-        qhat: joints(&x.q),
-        vhat: joints(&x.v),
+        qhat: joints(&x.q, n),
+        vhat: joints(&x.v, n),
         measurement_received_ns,
         measurement_published_ns: 0,
         compute_ns,
@@ -264,10 +274,10 @@ pub fn estimate_with(
 
 /// Validates estimate `k` and extracts `x^_k`.
 #[inline]
-pub fn observer_state(e: &Estimate) -> Result<ObserverState<JOINTS>, Invalid> {
-    Ok(ObserverState {
-        q: checked(&e.qhat)?,
-        v: checked(&e.vhat)?,
+pub fn observer_state(e: &Estimate, n: usize) -> Result<State, Invalid> {
+    Ok(State {
+        q: checked(&e.qhat, n)?,
+        v: checked(&e.vhat, n)?,
     })
 }
 
@@ -276,20 +286,21 @@ pub fn observer_state(e: &Estimate) -> Result<ObserverState<JOINTS>, Invalid> {
 pub fn command(
     k: u64,
     sample_time_ns: u64,
-    out: &CommandOut<JOINTS>,
+    out: &CommandOut,
     estimate_received_ns: u64,
     compute_ns: u64,
+    n: usize,
 ) -> Command {
     let mut c = Command {
         header: Header::new(k, sample_time_ns),
-        u: joints(&out.torque.u),
-        eta: joints(&out.eta),
+        u: joints(&out.torque.u, n),
+        eta: joints(&out.eta, n),
         clipped_mask: 0,
         status: CommandStatus::Valid as u32,
         estimate_received_ns,
         compute_ns,
     };
-    for (i, &clipped) in out.torque.clipped.iter().enumerate() {
+    for (i, &clipped) in out.torque.clipped.iter().enumerate().take(n) {
         c.set_clipped(i, clipped);
     }
     c
@@ -303,11 +314,12 @@ pub fn rejected_command(
     sample_time_ns: u64,
     status: CommandStatus,
     estimate_received_ns: u64,
+    n: usize,
 ) -> Command {
     Command {
         header: Header::new(k, sample_time_ns),
-        u: joints(&Vector::zeros()),
-        eta: joints(&Vector::zeros()),
+        u: JointVec::zeros(n),
+        eta: JointVec::zeros(n),
         clipped_mask: 0,
         status: status as u32,
         estimate_received_ns,
@@ -325,7 +337,8 @@ pub fn judge_command(
     c: &Command,
     sample_time_ns: u64,
     not_before_ns: u64,
-) -> Result<(Vector<JOINTS>, Vector<JOINTS>), Reject> {
+    n: usize,
+) -> Result<(JointVector, JointVector), Reject> {
     if !c.status().is_valid() {
         return Err(Reject::Rejected);
     }
@@ -336,15 +349,15 @@ pub fn judge_command(
     if c.header.sample_time_ns != sample_time_ns || c.header.publish_time_ns < not_before_ns {
         return Err(Reject::Stale);
     }
-    gate_input(c).ok_or(Reject::NotFinite)
+    gate_input(c, n).ok_or(Reject::NotFinite)
 }
 
 /// The `(u, eta^)` of a command for the plant's [`CommandGate`](nmpc_core::gate::CommandGate).
 /// The gate itself judges finiteness and range; a command with the wrong joint count cannot
 /// be judged and reads as `None` (the gate then holds, as for a missing command).
 #[inline]
-pub fn gate_input(c: &Command) -> Option<(Vector<JOINTS>, Vector<JOINTS>)> {
-    Some((vector(&c.u)?, vector(&c.eta)?))
+pub fn gate_input(c: &Command, n: usize) -> Option<(JointVector, JointVector)> {
+    Some((vector(&c.u, n)?, vector(&c.eta, n)?))
 }
 
 /// The plant's timing of one tick (all `CLOCK_MONOTONIC` ns; see [`Truth`]).
@@ -366,15 +379,15 @@ pub struct TickTiming {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlantTick {
     /// `q(t_k)`: the true angles before integrating tick `k`.
-    pub q: Vector<JOINTS>,
+    pub q: JointVector,
     /// `q'(t_k)`.
-    pub qdot: Vector<JOINTS>,
+    pub qdot: JointVector,
     /// What was applied over `[t_k, t_{k+1})`.
     pub applied: AppliedTick,
     /// Why it was held, if it was.
     pub hold: HoldReason,
     /// `b(t_k)`, held over the same interval.
-    pub disturbance: Vector<JOINTS>,
+    pub disturbance: JointVector,
     /// The plant's timing of the tick.
     pub timing: TickTiming,
 }
@@ -384,7 +397,7 @@ pub struct PlantTick {
 /// skipped tick, whose header says [`TickKind::Skipped`]; an invalid command is a hold with
 /// its own [`HoldReason`]).
 #[inline]
-pub fn truth(k: u64, sample_time_ns: u64, tick: &PlantTick) -> Truth {
+pub fn truth(k: u64, sample_time_ns: u64, tick: &PlantTick, n: usize) -> Truth {
     let timing = &tick.timing;
     let kind = if tick.hold == HoldReason::Skipped {
         TickKind::Skipped
@@ -393,11 +406,11 @@ pub fn truth(k: u64, sample_time_ns: u64, tick: &PlantTick) -> Truth {
     };
     Truth {
         header: Header::of_kind(k, sample_time_ns, kind),
-        q: joints(&tick.q),
-        qdot: joints(&tick.qdot),
-        applied_u: joints(&tick.applied.u),
-        disturbance: joints(&tick.disturbance),
-        applied_eta: joints(&tick.applied.eta),
+        q: joints(&tick.q, n),
+        qdot: joints(&tick.qdot, n),
+        applied_u: joints(&tick.applied.u, n),
+        disturbance: joints(&tick.disturbance, n),
+        applied_eta: joints(&tick.applied.eta, n),
         applied_seq: tick.applied.seq,
         wake_ns: timing.wake_ns,
         wake_lateness_ns: timing.wake_lateness_ns,
@@ -418,23 +431,24 @@ pub fn truth(k: u64, sample_time_ns: u64, tick: &PlantTick) -> Truth {
 /// `t_k = time_of(k)` and the reference at `t_k` from the scenario, `q, q'` and the applied
 /// `u, eta^` from the truth, `q^, v^` from the estimate. `None` when the two are not of the
 /// same tick or a joint array has the wrong count.
-pub fn row(s: &Scenario, truth: &Truth, estimate: &Estimate) -> Option<Row<JOINTS>> {
+pub fn row(s: &Scenario, truth: &Truth, estimate: &Estimate) -> Option<Row<MAX_JOINTS>> {
     let k = truth.header.seq;
     if estimate.header.seq != k {
         return None;
     }
+    let n = s.joints();
     let t = s.time_of(k);
-    let r = s.reference.at(t);
+    let r = s.reference_at(t);
     Some(Row {
         t,
-        q: vector(&truth.q)?,
-        dq: vector(&truth.qdot)?,
-        qhat: vector(&estimate.qhat)?,
-        dqhat: vector(&estimate.vhat)?,
+        q: vector(&truth.q, n)?,
+        dq: vector(&truth.qdot, n)?,
+        qhat: vector(&estimate.qhat, n)?,
+        dqhat: vector(&estimate.vhat, n)?,
         qr: r.q,
         dqr: r.dq,
-        u: vector(&truth.applied_u)?,
-        eta: vector(&truth.applied_eta)?,
+        u: vector(&truth.applied_u, n)?,
+        eta: vector(&truth.applied_eta, n)?,
     })
 }
 
@@ -471,15 +485,17 @@ pub fn control_event(c: &Control) -> ControlEvent {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nmpc_core::controller::Torque;
     use nmpc_core::gate::CommandGate;
-    use nmpc_core::reference::RefPoint;
+    use nmpc_core::njoint::{pad, RefPoint, Torque};
 
-    fn v(a: f64, b: f64) -> Vector<JOINTS> {
-        Vector::<JOINTS>::new(a, b)
+    /// The paper's two joints.
+    const N: usize = 2;
+
+    fn v(a: f64, b: f64) -> JointVector {
+        pad(&nmpc_core::Vector::<2>::new(a, b))
     }
 
-    fn same(a: &Vector<JOINTS>, b: &Vector<JOINTS>) -> bool {
+    fn same(a: &JointVector, b: &JointVector) -> bool {
         a.iter()
             .zip(b.iter())
             .all(|(x, y)| x.to_bits() == y.to_bits())
@@ -492,30 +508,36 @@ mod tests {
             v(-0.0, 5e-324),
             v(f64::MAX, f64::MIN_POSITIVE),
         ] {
-            let j = joints(&x);
-            assert_eq!(j.len(), JOINTS);
-            assert!(same(&vector(&j).unwrap(), &x));
+            let j = joints(&x, N);
+            assert_eq!(j.len(), N);
+            assert!(same(&vector(&j, N).unwrap(), &x));
         }
-        assert_eq!(vector(&JointVec::from([1.0, 2.0, 3.0])), None);
-        assert_eq!(vector(&JointVec::zeros(1)), None);
-        assert_eq!(finite_vector(&JointVec::from([1.0, f64::NAN])), None);
+        assert_eq!(vector(&JointVec::from([1.0, 2.0, 3.0]), N), None);
+        assert_eq!(vector(&JointVec::zeros(1), N), None);
+        assert_eq!(finite_vector(&JointVec::from([1.0, f64::NAN]), N), None);
         assert_eq!(
-            finite_vector(&JointVec::from([1.0, 2.0])),
+            finite_vector(&JointVec::from([1.0, 2.0]), N),
             Some(v(1.0, 2.0))
         );
+        // Seven joints of the capacity, the others 0.
+        let seven = JointVector::from_fn(|i, _| if i < 7 { i as f64 + 0.5 } else { 0.0 });
+        let j = joints(&seven, 7);
+        assert_eq!(j.len(), 7);
+        assert!(same(&vector(&j, 7).unwrap(), &seven));
+        assert_eq!(vector(&j, 6), None);
         assert_eq!(period_ns(1e-4), 100_000);
         assert_eq!(period_ns(250e-6), 250_000);
     }
 
     #[test]
     fn measurement_zero_carries_nothing_applied() {
-        let m = measurement(0, 0, &v(0.0, 0.0), &AppliedTick::none());
+        let m = measurement(0, 0, &v(0.0, 0.0), &AppliedTick::none(), N);
         assert_eq!(m.header.seq, 0);
         assert_eq!(m.applied_seq, NO_SEQ);
         assert!(!m.is_hold());
         assert_eq!(m.applied_u.as_slice(), &[0.0, 0.0]);
         assert_eq!(m.applied_eta.as_slice(), &[0.0, 0.0]);
-        let input = observer_input(&m).unwrap();
+        let input = observer_input(&m, N).unwrap();
         assert_eq!(input.u_eta, v(0.0, 0.0));
     }
 
@@ -530,11 +552,11 @@ mod tests {
             streak: 0,
         };
         let y = v(0.1 + 0.2, -1e-9);
-        let m = measurement(42, 4_200_000, &y, &prev);
+        let m = measurement(42, 4_200_000, &y, &prev, N);
         assert_eq!((m.header.seq, m.header.sample_time_ns), (42, 4_200_000));
         assert_eq!(m.applied_seq, 41);
         assert!(m.is_hold());
-        let input = observer_input(&m).unwrap();
+        let input = observer_input(&m, N).unwrap();
         assert!(same(&input.y, &y));
         // The same additions as the simulation's `u + eta` (bit-exact).
         assert!(same(&input.u_eta, &prev.u_eta()));
@@ -543,32 +565,32 @@ mod tests {
 
     #[test]
     fn invalid_measurements_are_named() {
-        let mut m = measurement(1, 0, &v(0.0, 0.0), &AppliedTick::none());
+        let mut m = measurement(1, 0, &v(0.0, 0.0), &AppliedTick::none(), N);
         m.y[1] = f64::INFINITY;
-        assert_eq!(observer_input(&m), Err(Invalid::NotFinite));
+        assert_eq!(observer_input(&m, N), Err(Invalid::NotFinite));
         m.y = JointVec::from([0.0]);
-        assert_eq!(observer_input(&m), Err(Invalid::WrongJointCount));
-        let mut m = measurement(1, 0, &v(0.0, 0.0), &AppliedTick::none());
+        assert_eq!(observer_input(&m, N), Err(Invalid::WrongJointCount));
+        let mut m = measurement(1, 0, &v(0.0, 0.0), &AppliedTick::none(), N);
         m.applied_eta[0] = f64::NAN;
-        assert_eq!(observer_input(&m), Err(Invalid::NotFinite));
+        assert_eq!(observer_input(&m, N), Err(Invalid::NotFinite));
     }
 
     #[test]
     fn estimate_round_trips() {
-        let x = ObserverState {
+        let x = State {
             q: v(0.1, 0.1),
             v: v(-3.0e3, 1.0 / 3.0),
         };
-        let e = estimate(7, 700_000, &x, 123, 456);
+        let e = estimate(7, 700_000, &x, 123, 456, N);
         assert_eq!((e.header.seq, e.header.sample_time_ns), (7, 700_000));
         assert_eq!((e.measurement_received_ns, e.compute_ns), (123, 456));
-        let back = observer_state(&e).unwrap();
+        let back = observer_state(&e, N).unwrap();
         assert!(same(&back.q, &x.q) && same(&back.v, &x.v));
         let mut bad = e;
         bad.vhat[0] = f64::NAN;
-        assert_eq!(observer_state(&bad), Err(Invalid::NotFinite));
+        assert_eq!(observer_state(&bad, N), Err(Invalid::NotFinite));
         bad.qhat = JointVec::zeros(3);
-        assert_eq!(observer_state(&bad), Err(Invalid::WrongJointCount));
+        assert_eq!(observer_state(&bad, N), Err(Invalid::WrongJointCount));
     }
 
     #[test]
@@ -581,26 +603,26 @@ mod tests {
         let out = CommandOut {
             torque: Torque {
                 u: v(500.0, -12.5),
-                clipped: [true, false],
+                clipped: std::array::from_fn(|i| i == 0),
             },
             eta: v(10.0, 1e-7),
             reference: r,
         };
-        let c = command(3, 300_000, &out, 11, 22);
+        let c = command(3, 300_000, &out, 11, 22, N);
         assert_eq!(c.header.seq, 3);
         assert!(c.is_clipped(0) && !c.is_clipped(1));
         assert_eq!(c.clipped_mask, 1);
         assert_eq!((c.estimate_received_ns, c.compute_ns), (11, 22));
-        let (u, eta) = gate_input(&c).unwrap();
+        let (u, eta) = gate_input(&c, N).unwrap();
         assert!(same(&u, &out.torque.u) && same(&eta, &out.eta));
         let mut bad = c;
         bad.u = JointVec::from([1.0]);
-        assert_eq!(gate_input(&bad), None);
+        assert_eq!(gate_input(&bad, N), None);
     }
 
     #[test]
     fn applied_tick_follows_the_gate() {
-        let mut gate = CommandGate::<JOINTS>::new(1e8, None);
+        let mut gate = CommandGate::<MAX_JOINTS>::new(1e8, None);
         let (u, eta) = (v(1.0, 2.0), v(0.5, 0.25));
         let a0 = gate.apply(Some((&u, &eta)));
         let t0 = AppliedTick::after_gate(0, &a0, NO_SEQ);
@@ -620,7 +642,7 @@ mod tests {
             HoldReason::OutOfRange
         );
         // Nothing applied yet and the first command missing: zeros with NO_SEQ.
-        let mut fresh = CommandGate::<JOINTS>::new(1e8, None);
+        let mut fresh = CommandGate::<MAX_JOINTS>::new(1e8, None);
         let t = AppliedTick::after_gate(0, &fresh.apply(None), NO_SEQ);
         assert_eq!((t.seq, t.held, t.u), (NO_SEQ, true, v(0.0, 0.0)));
     }
@@ -650,7 +672,7 @@ mod tests {
             disturbance: v(10.0, 10.0),
             timing,
         };
-        let t = truth(10, 1_000_000, &tick);
+        let t = truth(10, 1_000_000, &tick, N);
         assert!(t.is_miss());
         assert_eq!(HoldReason::from_u32(t.hold_reason), HoldReason::Missing);
         assert_eq!(t.applied_seq, 9);
@@ -667,7 +689,7 @@ mod tests {
             (HoldReason::OutOfRange, false),
         ] {
             tick.hold = hold;
-            let t = truth(0, 0, &tick);
+            let t = truth(0, 0, &tick, N);
             assert_eq!(t.is_miss(), miss);
             assert_eq!(HoldReason::from_u32(t.hold_reason), hold);
         }
@@ -693,21 +715,21 @@ mod tests {
             disturbance: v(0.0, 0.0),
             timing: TickTiming::default(),
         };
-        let tr = truth(k, k * 100_000, &tick);
-        let x = ObserverState {
+        let tr = truth(k, k * 100_000, &tick, N);
+        let x = State {
             q: v(0.51, 0.61),
             v: v(0.71, 0.81),
         };
-        let est = estimate(k, k * 100_000, &x, 0, 0);
+        let est = estimate(k, k * 100_000, &x, 0, 0, N);
         let row = row(&s, &tr, &est).unwrap();
         let t = s.time_of(k);
         assert_eq!(row.t.to_bits(), t.to_bits());
-        let r = s.reference.at(t);
+        let r = s.reference_at(t);
         assert!(same(&row.qr, &r.q) && same(&row.dqr, &r.dq));
         assert!(same(&row.q, &v(0.5, 0.6)) && same(&row.dq, &v(0.7, 0.8)));
         assert!(same(&row.qhat, &x.q) && same(&row.dqhat, &x.v));
         assert!(same(&row.u, &applied.u) && same(&row.eta, &applied.eta));
-        let other = estimate(k + 1, 0, &x, 0, 0);
+        let other = estimate(k + 1, 0, &x, 0, 0, N);
         assert!(super::row(&s, &tr, &other).is_none());
     }
 

@@ -1,8 +1,7 @@
 //! Rendering into memory and writing the PNG, with the embedded font registered first.
 
-use std::fs;
 use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::OnceLock;
 
 use ab_glyph::{point, Font, FontRef, PxScale, ScaleFont};
@@ -247,10 +246,7 @@ fn fonts_registered() -> bool {
 
 /// Creates `dir` and its parents when missing.
 pub(crate) fn ensure_dir(dir: &Path) -> Result<(), PlotError> {
-    if dir.as_os_str().is_empty() || dir.is_dir() {
-        return Ok(());
-    }
-    fs::create_dir_all(dir).map_err(|source| PlotError::CreateDir {
+    nmpc_fs::ensure_dir(dir).map_err(|source| PlotError::CreateDir {
         path: dir.to_path_buf(),
         source,
     })
@@ -320,22 +316,8 @@ fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(), Plo
         writer.write_image_data(rgb).map_err(enc_err)?;
         writer.finish().map_err(enc_err)?;
     }
-    let tmp = temp_name(path);
-    let result = fs::write(&tmp, &bytes).and_then(|()| fs::rename(&tmp, path));
-    if result.is_err() {
-        let _ = fs::remove_file(&tmp);
-    }
-    result.map_err(|source| PlotError::Io {
+    nmpc_fs::write_file(path, &bytes).map_err(|source| PlotError::Io {
         path: path.to_path_buf(),
         source,
     })
-}
-
-/// `dir/.name.tmp` for `dir/name`.
-fn temp_name(path: &Path) -> PathBuf {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "plot.png".to_string());
-    path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
 }

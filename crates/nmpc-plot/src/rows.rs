@@ -31,11 +31,13 @@ impl PlotRows {
         }
     }
 
-    /// Keeps row `k` if it is one of every `stride`, while there is room (never allocates).
+    /// Keeps row `k` if it is one of every `stride`, while there is room (never allocates):
+    /// its first two joints, which the figures draw (a row of the capacity has the paper's
+    /// arm's two first).
     #[inline]
-    pub fn push(&mut self, k: u64, row: &Row<JOINTS>) {
-        if k.is_multiple_of(self.stride) && self.rows.len() < self.rows.capacity() {
-            self.rows.push(*row);
+    pub fn push<const N: usize>(&mut self, k: u64, row: &Row<N>) {
+        if N >= JOINTS && k.is_multiple_of(self.stride) && self.rows.len() < self.rows.capacity() {
+            self.rows.push(row.head());
         }
     }
 

@@ -10,6 +10,7 @@
 //!   order and returns an [`RtReport`] of what succeeded and what the OS refused.
 //! * [`alloc`]: [`CountingAlloc`], a counting global allocator, so that a loop can show that it
 //!   makes no allocation.
+//! * [`hygiene`]: [`Hygiene`], a loop's allocations and page faults between two snapshots.
 //!
 //! Machine notes that shaped this crate: a `SCHED_FIFO` thread that is busy for more than
 //! `sched_rt_runtime_us` (0.95 s of every second by default) is throttled for the rest of the
@@ -23,16 +24,23 @@
 pub mod alloc;
 pub mod clock;
 pub mod config;
+pub mod hygiene;
 pub mod setup;
+pub mod syscalls;
 
-pub use alloc::{allocations, CountingAlloc};
+pub use alloc::{
+    allocations, arm_trap, arm_trap_all, disarm_trap, foreign, foreign_allocations, trap_requested,
+    trapped, CountingAlloc, TrapRequest,
+};
 pub use clock::{now_ns, sleep_until_ns, sleep_until_ns_interruptible, Interrupted, Pacer, Wake};
 pub use config::{apply, RtConfig, RtReport, RtStep, RtStepKind};
+pub use hygiene::Hygiene;
 pub use setup::{
     current_nice, current_scheduler, lock_memory, pin_to_core, prefault_stack, read_dma_latency_us,
     set_fifo, set_fifo_priority, set_nice, set_normal, set_timer_slack_ns, DmaLatencyGuard,
     RtError, SchedPolicy, DMA_LATENCY_PATH, NICE_MIN,
 };
+pub use syscalls::{SyscallCounts, DESIGN_SYSCALLS};
 
 /// Nanoseconds per second.
 pub const NS_PER_SEC: u64 = 1_000_000_000;

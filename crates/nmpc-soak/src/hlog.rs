@@ -257,7 +257,7 @@ impl HlogWriter {
             path: path.to_path_buf(),
             source,
         };
-        let file = File::create(path).map_err(io)?;
+        let file = nmpc_fs::create_file(path).map_err(io)?;
         let mut serializer = V2DeflateSerializer::new();
         let mut header = Vec::new();
         {
@@ -288,6 +288,29 @@ impl HlogWriter {
         };
         w.emit(&header)?;
         Ok(w)
+    }
+
+    /// Opens the log `path` that a writer of the same `tags` began (a restarted monitor's
+    /// predecessor), to append further intervals to it: its header stays, none is written.
+    /// A missing file is created with the header of [`HlogWriter::create`] at `start_time`.
+    pub fn append(path: &Path, tags: &[&str], start_time: SystemTime) -> Result<Self, HlogError> {
+        if std::fs::symlink_metadata(path).is_err() {
+            return Self::create(path, tags, start_time);
+        }
+        let tags = validate_tags(path, tags)?;
+        let file = nmpc_fs::append_file(path).map_err(|source| HlogError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Ok(Self {
+            file,
+            path: path.to_path_buf(),
+            tags,
+            serializer: V2DeflateSerializer::new(),
+            line: Vec::with_capacity(4096),
+            fsync: HlogOptions::default().fsync,
+            intervals_written: 0,
+        })
     }
 
     /// The log file.
@@ -779,6 +802,39 @@ mod tests {
         assert_eq!(lines.len(), 8);
         assert!(text.ends_with('\n'));
         assert_eq!(w.intervals_written(), 1);
+    }
+
+    #[test]
+    fn a_log_appended_to_by_a_second_writer_reads_as_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.hlog");
+        let tags = [LOOP_LATENCY, WAKE_LATENESS];
+        let (a, b) = (hist(&[20_000]), hist(&[5_000, 6_000]));
+        let one = |w: &mut HlogWriter, i: u64| {
+            w.write_interval(
+                Duration::from_secs(i),
+                Duration::from_secs(1),
+                &[(LOOP_LATENCY, &a), (WAKE_LATENESS, &b)],
+            )
+            .unwrap();
+        };
+        let mut w = HlogWriter::create(&path, &tags, start()).unwrap();
+        one(&mut w, 0);
+        drop(w);
+        let mut w = HlogWriter::append(&path, &tags, start()).unwrap();
+        one(&mut w, 1);
+        one(&mut w, 2);
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert_eq!(text.matches("#[StartTime").count(), 1, "{text}");
+        let log = read_hlog(&path).unwrap();
+        assert_eq!(log.intervals.len(), 3);
+        assert_eq!(log.intervals[2].start_s(), 2.0);
+        // No file yet: created with its header.
+        let fresh = dir.path().join("new.hlog");
+        drop(HlogWriter::append(&fresh, &tags, start()).unwrap());
+        assert!(std::fs::read_to_string(&fresh)
+            .unwrap()
+            .starts_with("#[Histogram"));
     }
 
     #[test]

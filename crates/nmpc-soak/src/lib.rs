@@ -16,6 +16,7 @@
 
 #![warn(missing_docs)]
 
+pub mod chaos;
 pub mod cyclictest;
 pub mod hlog;
 pub mod procstat;

@@ -15,7 +15,7 @@ use hdrhistogram::Histogram;
 use nmpc_plot::{plot_latency, plot_series, LatencySeries, PlotError};
 use serde::{Deserialize, Serialize};
 
-use crate::verdict::{evaluate, IntervalPoint, SoakTargets, SoakVerdicts};
+use crate::verdict::{evaluate, IntervalPoint, Outcome, SoakTargets, SoakVerdicts};
 
 /// File name of the per-interval percentile plot.
 pub const LATENCY_PLOT: &str = "soak_latency.png";
@@ -82,10 +82,17 @@ pub struct IntervalRow {
     pub rss_bytes: BTreeMap<String, u64>,
     /// Open fds per process.
     pub fds: BTreeMap<String, u64>,
+    /// The pid of each process when sampled (a respawn shows as a new pid).
+    #[serde(default)]
+    pub pids: BTreeMap<String, u32>,
     /// Whether every tick of the interval inside the bounds window kept the scenario's bounds
     /// (`None`: no tick of it was in the window).
     #[serde(default)]
     pub bounds_ok: Option<bool>,
+    /// The RSS and fds were sampled after a process had left its loop (the run's last
+    /// interval, or a process exiting): shown, marked `(s)`, but left out of the verdicts.
+    #[serde(default)]
+    pub sampled_after_loop: bool,
 }
 
 fn us(h: &Histogram<u64>, q: f64) -> f64 {
@@ -125,13 +132,27 @@ impl IntervalRow {
             misses,
             rss_bytes,
             fds,
+            pids: BTreeMap::new(),
             bounds_ok: None,
+            sampled_after_loop: false,
         }
     }
 
     /// The same row with the interval's bounds verdict.
     pub fn with_bounds(mut self, bounds_ok: Option<bool>) -> Self {
         self.bounds_ok = bounds_ok;
+        self
+    }
+
+    /// Sets the pids the row's samples were taken of.
+    pub fn with_pids(mut self, pids: BTreeMap<String, u32>) -> Self {
+        self.pids = pids;
+        self
+    }
+
+    /// The same row, its RSS and fds marked as sampled after a process had left its loop.
+    pub fn with_sampled_after_loop(mut self, after_loop: bool) -> Self {
+        self.sampled_after_loop = after_loop;
         self
     }
 
@@ -145,7 +166,9 @@ impl IntervalRow {
             misses: self.misses,
             rss_bytes: self.rss_bytes.clone(),
             fds: self.fds.clone(),
+            pids: self.pids.clone(),
             bounds_ok: self.bounds_ok,
+            sampled_after_loop: self.sampled_after_loop,
         }
     }
 }
@@ -194,6 +217,9 @@ pub struct SoakReport {
     pub intervals: Vec<IntervalRow>,
     /// The verdicts.
     pub verdicts: SoakVerdicts,
+    /// A chaos soak's faults (`launch soak --chaos`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub chaos: Option<crate::chaos::ChaosReport>,
 }
 
 /// The files [`SoakReport::write_all`] wrote.
@@ -280,7 +306,15 @@ impl SoakReport {
             totals,
             intervals: rows,
             verdicts,
+            chaos: None,
         }
+    }
+
+    /// Adds a chaos soak's faults and their verdict (`chaos_recovery`).
+    pub fn with_chaos(mut self, chaos: crate::chaos::ChaosReport) -> Self {
+        self.verdicts.push(chaos.verdict());
+        self.chaos = Some(chaos);
+        self
     }
 
     /// Sets the latency budget drawn on the distribution plot.
@@ -300,14 +334,16 @@ impl SoakReport {
         let t = &self.totals;
         let v = &self.verdicts;
         let failed = v.failures().count();
+        let inconclusive = v.inconclusive().count();
         let mut md = String::new();
         let _ = writeln!(md, "# Soak report: {}\n", self.title);
         let _ = writeln!(
             md,
-            "**Verdict: {}** ({} verdicts, {} failed)\n",
-            if v.pass { "PASS" } else { "FAIL" },
+            "**Verdict: {}** ({} verdicts, {} failed, {} inconclusive)\n",
+            v.outcome.label().to_uppercase(),
             v.verdicts.len(),
-            failed
+            failed,
+            inconclusive
         );
         md.push_str("## Totals\n\n| quantity | value |\n|---|---|\n");
         let _ = writeln!(md, "| duration | {:.1} s |", t.duration_s);
@@ -357,9 +393,16 @@ impl SoakReport {
                 md_cell(&x.name),
                 md_cell(&value),
                 md_cell(&target),
-                if x.pass { "pass" } else { "**FAIL**" },
+                match x.outcome {
+                    Outcome::Fail => "**FAIL**",
+                    o => o.label(),
+                },
                 md_cell(&x.explanation)
             );
+        }
+        if let Some(c) = &self.chaos {
+            md.push('\n');
+            md.push_str(&c.to_markdown());
         }
 
         let procs_rss: Vec<&String> = t.peak_rss_bytes.keys().collect();
@@ -378,10 +421,11 @@ impl SoakReport {
         md.push_str(&"---|".repeat(procs_rss.len() + procs_fds.len()));
         md.push('\n');
         for r in &self.intervals {
-            let warm = if r.index < v.warmup_intervals {
-                " (w)"
-            } else {
-                ""
+            let warm = match (r.index < v.warmup_intervals, r.sampled_after_loop) {
+                (true, true) => " (w, s)",
+                (true, false) => " (w)",
+                (false, true) => " (s)",
+                (false, false) => "",
             };
             let _ = write!(
                 md,
@@ -408,6 +452,12 @@ impl SoakReport {
         }
         if v.warmup_intervals > 0 {
             md.push_str("\n(w): warm-up interval, left out of the RSS, fd and drift verdicts.\n");
+        }
+        if self.intervals.iter().any(|r| r.sampled_after_loop) {
+            md.push_str(
+                "\n(s): RSS and fds sampled after a process had left its loop (the shutdown, \
+                 not the loop), left out of the RSS and fd verdicts.\n",
+            );
         }
         md
     }
@@ -484,7 +534,7 @@ impl SoakReport {
     /// Writes [`JSON_REPORT`], [`MARKDOWN_REPORT`] and the figures into `dir` (created if
     /// missing).
     pub fn write_all(&self, dir: &Path) -> Result<SoakOutputs, ReportError> {
-        std::fs::create_dir_all(dir).map_err(|source| ReportError::Io {
+        nmpc_fs::ensure_dir(dir).map_err(|source| ReportError::Io {
             path: dir.to_path_buf(),
             source,
         })?;
@@ -493,14 +543,16 @@ impl SoakReport {
             path: json.clone(),
             source,
         })?;
-        std::fs::write(&json, text + "\n").map_err(|source| ReportError::Io {
+        nmpc_fs::write_file(&json, (text + "\n").as_bytes()).map_err(|source| ReportError::Io {
             path: json.clone(),
             source,
         })?;
         let markdown = dir.join(MARKDOWN_REPORT);
-        std::fs::write(&markdown, self.to_markdown()).map_err(|source| ReportError::Io {
-            path: markdown.clone(),
-            source,
+        nmpc_fs::write_file(&markdown, self.to_markdown().as_bytes()).map_err(|source| {
+            ReportError::Io {
+                path: markdown.clone(),
+                source,
+            }
         })?;
         let plots = self.write_plots(dir)?;
         Ok(SoakOutputs {
@@ -604,7 +656,7 @@ mod tests {
         let md = report.to_markdown();
         assert!(md.starts_with("# Soak report: run-2\n"));
         assert!(
-            md.contains("**Verdict: FAIL** (7 verdicts, 1 failed)"),
+            md.contains("**Verdict: FAIL** (7 verdicts, 1 failed, 0 inconclusive)"),
             "{md}"
         );
         assert!(
@@ -612,8 +664,8 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("| p99_drift |"));
-        // The |x| comparison is escaped so the table keeps its columns.
-        assert!(md.contains("\\|x\\|<= 20 %"), "{md}");
+        // The drift's target is its confidence interval's lower end.
+        assert!(md.contains("| lower bound <= 20 % | pass |"), "{md}");
         let header = md
             .lines()
             .find(|l| l.starts_with("| # | start [s]"))
@@ -689,6 +741,7 @@ mod tests {
         // An empty report draws nothing and does not fail.
         let report = SoakReport::build("empty", Vec::new(), None, &SoakTargets::default());
         assert!(report.write_plots(dir.path()).unwrap().is_empty());
-        assert!(report.to_markdown().contains("**Verdict: FAIL**"));
+        // Nothing to judge is not a pass, nor a failure: nothing was checked.
+        assert!(report.to_markdown().contains("**Verdict: INCONCLUSIVE**"));
     }
 }

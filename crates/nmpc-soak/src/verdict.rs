@@ -9,11 +9,20 @@
 //! |---|---|---|
 //! | `rss_growth[P]` | RSS growth of process P over the run after warm-up, % of its start, from the least-squares line (slope in bytes/hour in the explanation) | `< 1 %` |
 //! | `fd_growth[P]` | open fds of P, last - first after warm-up | `<= 0` |
-//! | `p99_drift` | change of the interval p99 over the run after warm-up, % of its start, from the Theil-Sen line (the median of the pairwise slopes; the mean p99 of the first and last `drift_window` intervals in the explanation) | `|drift| <= 20 %` |
+//! | `p99_drift` | change of the interval p99 over the run after warm-up, % of its start, from the Theil-Sen line (the median of the pairwise slopes); it fails only when the lower end of the slope's 90 % confidence interval (Sen's, from Kendall's tau: a one-sided 95 % bound) is a rise above the target, so a fall never fails and a rise inside the intervals' own spread passes | lower bound `<= 20 %` |
 //! | `misses_per_million` | deadline misses per million ticks over the whole run | none (informational) unless set |
 //! | `bounds` | intervals in which a tick broke the scenario's bounds (tracking and observer errors; the monitor checks them from the bounds window's start to the soak's end) | `0` |
 //!
-//! A verdict whose value cannot be computed (too few intervals, no data) fails.
+//! Only the /proc samples taken while every process was in its loop count: a sample marked
+//! [`IntervalPoint::sampled_after_loop`] (the run's last interval, written once the loop had
+//! ended, or one taken while a process was exiting) shows the shutdown (a monitor writing its
+//! outputs opens files), not the loop, and is left out of the RSS and fd verdicts.
+//!
+//! Each verdict is [`Outcome::Pass`], [`Outcome::Fail`] or [`Outcome::Inconclusive`]: a value
+//! that cannot be computed from the series (too few intervals, no data; for the drift, fewer
+//! than [`DRIFT_MIN_POINTS`] intervals after warm-up, too few for a confidence interval) is
+//! inconclusive, not a failure: a run too short to tell says so (`launch soak` exits 4, "not
+//! completely checked", when no verdict failed and one is inconclusive).
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -36,10 +45,18 @@ pub struct IntervalPoint {
     pub rss_bytes: BTreeMap<String, u64>,
     /// Open fds per process (name -> count), sampled at the interval's end.
     pub fds: BTreeMap<String, u64>,
+    /// The pid each process had when sampled (name -> pid; empty when not known): a
+    /// respawned process is a new process, its RSS and fds a new series.
+    #[serde(default)]
+    pub pids: BTreeMap<String, u32>,
     /// Whether the interval's ticks in the bounds window kept the bounds (`None`: none was in
     /// the window).
     #[serde(default)]
     pub bounds_ok: Option<bool>,
+    /// The RSS and fd samples were taken when a process had left its loop (or the run was
+    /// ending): they show the shutdown, not the loop, and the RSS and fd verdicts skip them.
+    #[serde(default)]
+    pub sampled_after_loop: bool,
 }
 
 /// The targets of the verdicts and the warm-up rule.
@@ -56,7 +73,8 @@ pub struct SoakTargets {
     /// Intervals averaged at each end for the p99 drift's explanation (default 3; at most half
     /// of the intervals after warm-up); the verdict itself is the Theil-Sen line's.
     pub drift_window: usize,
-    /// |p99 drift| must be at most this, % (default 20).
+    /// The p99 drift's lower confidence bound must be at most this, % (default 20): a rise
+    /// that is surely (one-sided 95 %) beyond it fails; a fall never does.
     pub p99_drift_pct_max: f64,
     /// Misses per million ticks must be at most this; `None` (default) makes the verdict
     /// informational (it always passes).
@@ -89,6 +107,10 @@ pub enum Comparison {
     /// |value| <= target.
     #[serde(rename = "|x|<=")]
     AbsAtMost,
+    /// The value's lower confidence bound <= target (the value is the estimate; the bound is
+    /// in the explanation): only a rise surely beyond the target fails.
+    #[serde(rename = "lower<=")]
+    LowerBoundAtMost,
 }
 
 impl Comparison {
@@ -98,20 +120,58 @@ impl Comparison {
             Self::Below => value < target,
             Self::AtMost => value <= target,
             Self::AbsAtMost => value.abs() <= target,
+            Self::LowerBoundAtMost => value <= target,
         }
     }
 
-    /// The comparison as text: `<`, `<=` or `|x|<=`.
+    /// The comparison as text: `<`, `<=`, `|x|<=` or `lower bound <=`.
     pub fn symbol(self) -> &'static str {
         match self {
             Self::Below => "<",
             Self::AtMost => "<=",
             Self::AbsAtMost => "|x|<=",
+            Self::LowerBoundAtMost => "lower bound <=",
         }
     }
 }
 
-/// One pass/fail verdict.
+/// What a verdict (or the whole soak) concluded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Outcome {
+    /// The target is met.
+    Pass,
+    /// The target is not met.
+    Fail,
+    /// The series cannot tell (too few intervals, no data): not a failure, and not a pass
+    /// either, since a soak too short to tell has not checked what it was asked to.
+    Inconclusive,
+}
+
+impl Outcome {
+    /// `pass`, `FAIL` or `inconclusive`, as the explanations and the report write it.
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::Pass => "pass",
+            Self::Fail => "FAIL",
+            Self::Inconclusive => "inconclusive",
+        }
+    }
+
+    /// The outcome of several: any failure fails, else any inconclusive one makes it
+    /// inconclusive, else it passes (also with none).
+    pub fn combine(outcomes: impl IntoIterator<Item = Outcome>) -> Outcome {
+        outcomes
+            .into_iter()
+            .fold(Outcome::Pass, |acc, o| match (acc, o) {
+                (Self::Fail, _) | (_, Self::Fail) => Self::Fail,
+                (Self::Inconclusive, _) | (_, Self::Inconclusive) => Self::Inconclusive,
+                _ => Self::Pass,
+            })
+    }
+}
+
+/// One verdict: pass, fail or inconclusive.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Verdict {
     /// e.g. `rss_growth[plant-proc]`, `p99_drift`.
@@ -124,9 +184,13 @@ pub struct Verdict {
     pub target: Option<f64>,
     /// How value and target compare.
     pub comparison: Comparison,
-    /// Whether the target is met (an informational verdict passes when it has a value).
+    /// Whether the target is met (an informational verdict passes when it has a value):
+    /// `outcome == Pass`.
     pub pass: bool,
-    /// One sentence: what was measured over what, and against what.
+    /// Pass, fail, or inconclusive when the series could not tell.
+    pub outcome: Outcome,
+    /// One sentence: what was measured over what, against what, and why it passed, failed or
+    /// could not tell.
     pub explanation: String,
 }
 
@@ -173,6 +237,13 @@ pub struct FdTrend {
 /// at the start and three high ones at the end read +49 % where the line over all 54 reads
 /// +8.1 %, and another soak whose p99 did rise over the run +42.1 %), and a least-squares line
 /// is pulled by one interval's spike (a host stall).
+///
+/// The host's own noise is measured by the spread of the pairwise slopes: Sen's confidence
+/// interval on the slope (the pairwise slopes' ranks `(N -+ z sqrt(n (n - 1) (2 n + 5) / 18))
+/// / 2`, from the variance of Kendall's tau; z = [`DRIFT_Z`], a 90 % interval). Only its lower
+/// end counts for the verdict: a p99 that fell as the host got quieter (a 30 s soak on a host
+/// whose p99 went 64.7 -> 36.4 us read -42.7 % and failed `|x| <= 20 %`) is no drift to fail,
+/// and a rise whose lower bound is within the target may be the host's spells.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LatencyDrift {
     /// Intervals averaged at each end.
@@ -190,7 +261,21 @@ pub struct LatencyDrift {
     /// The line's change from the first to the last interval, % of its start (the median p99
     /// when the line starts at or below zero).
     pub drift_pct: f64,
+    /// The change at the lower end of the slope's 90 % interval, % (`None`: too few intervals
+    /// for one, fewer than [`DRIFT_MIN_POINTS`]).
+    pub drift_low_pct: Option<f64>,
+    /// The change at the upper end of the slope's 90 % interval, %.
+    pub drift_high_pct: Option<f64>,
 }
+
+/// z of the p99 drift's confidence interval: 1.645, a two-sided 90 % interval whose lower end
+/// is a one-sided 95 % bound (a soak that is fine fails on noise about once in 20 at worst).
+pub const DRIFT_Z: f64 = 1.645;
+
+/// The fewest intervals after warm-up with which the p99 drift can be told: with 3, Sen's
+/// interval at [`DRIFT_Z`] is wider than the 3 pairwise slopes (no bound); with 4, its lower
+/// end is the second smallest of 6.
+pub const DRIFT_MIN_POINTS: usize = 4;
 
 /// Deadline misses, over the whole run and after warm-up.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -228,10 +313,12 @@ pub struct SoakVerdicts {
     pub latency_drift: Option<LatencyDrift>,
     /// Miss counts.
     pub misses: MissRate,
-    /// The verdicts, in the order rss, fd, drift, misses.
+    /// The verdicts, in the order rss, fd, drift, misses, bounds.
     pub verdicts: Vec<Verdict>,
-    /// Whether every verdict passed.
+    /// Whether every verdict passed (`outcome == Pass`).
     pub pass: bool,
+    /// Fail when one failed, else inconclusive when one was, else pass.
+    pub outcome: Outcome,
 }
 
 impl SoakVerdicts {
@@ -240,9 +327,24 @@ impl SoakVerdicts {
         self.verdicts.iter().find(|v| v.name == name)
     }
 
-    /// The verdicts that failed.
+    /// The verdicts that failed (not the inconclusive ones).
     pub fn failures(&self) -> impl Iterator<Item = &Verdict> {
-        self.verdicts.iter().filter(|v| !v.pass)
+        self.verdicts.iter().filter(|v| v.outcome == Outcome::Fail)
+    }
+
+    /// Adds `v` (a verdict of the soak's own, e.g. its chaos faults') and recombines the
+    /// outcome.
+    pub fn push(&mut self, v: Verdict) {
+        self.verdicts.push(v);
+        self.outcome = Outcome::combine(self.verdicts.iter().map(|v| v.outcome));
+        self.pass = self.outcome == Outcome::Pass;
+    }
+
+    /// The verdicts that could not tell.
+    pub fn inconclusive(&self) -> impl Iterator<Item = &Verdict> {
+        self.verdicts
+            .iter()
+            .filter(|v| v.outcome == Outcome::Inconclusive)
     }
 }
 
@@ -308,28 +410,28 @@ fn median(v: &mut [f64]) -> Option<f64> {
     Some((below_max + m) / 2.0)
 }
 
-/// Theil-Sen line through `points` (x, y): `Some((slope, intercept))` with the slope the
-/// median of the slopes between every two points of different x, the intercept the median
-/// of `y - slope x`; `None` with fewer than 2 finite points or all x equal. Robust to
-/// outliers (up to about 29 % of the points) where [`least_squares`] is not. Non-finite
-/// points are skipped; more than [`THEIL_SEN_MAX_POINTS`] are averaged down to that many.
-pub fn theil_sen(points: &[(f64, f64)]) -> Option<(f64, f64)> {
+/// `points`' finite points, averaged down to [`THEIL_SEN_MAX_POINTS`] bins of consecutive
+/// points when there are more.
+fn binned(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
     let finite = finite_points(points);
-    let pts: Vec<(f64, f64)> = if finite.len() > THEIL_SEN_MAX_POINTS {
-        let n = finite.len();
-        (0..THEIL_SEN_MAX_POINTS)
-            .map(|b| {
-                let bin = &finite[b * n / THEIL_SEN_MAX_POINTS..(b + 1) * n / THEIL_SEN_MAX_POINTS];
-                let k = bin.len() as f64;
-                (
-                    bin.iter().map(|p| p.0).sum::<f64>() / k,
-                    bin.iter().map(|p| p.1).sum::<f64>() / k,
-                )
-            })
-            .collect()
-    } else {
-        finite
-    };
+    if finite.len() <= THEIL_SEN_MAX_POINTS {
+        return finite;
+    }
+    let n = finite.len();
+    (0..THEIL_SEN_MAX_POINTS)
+        .map(|b| {
+            let bin = &finite[b * n / THEIL_SEN_MAX_POINTS..(b + 1) * n / THEIL_SEN_MAX_POINTS];
+            let k = bin.len() as f64;
+            (
+                bin.iter().map(|p| p.0).sum::<f64>() / k,
+                bin.iter().map(|p| p.1).sum::<f64>() / k,
+            )
+        })
+        .collect()
+}
+
+/// The slopes between every two of `pts` of different x.
+fn pairwise_slopes(pts: &[(f64, f64)]) -> Vec<f64> {
     let mut slopes = Vec::with_capacity(pts.len() * pts.len().saturating_sub(1) / 2);
     for (i, a) in pts.iter().enumerate() {
         for b in &pts[i + 1..] {
@@ -339,150 +441,270 @@ pub fn theil_sen(points: &[(f64, f64)]) -> Option<(f64, f64)> {
             }
         }
     }
-    let slope = median(&mut slopes)?;
+    slopes
+}
+
+/// Theil-Sen line through `points` (x, y): `Some((slope, intercept))` with the slope the
+/// median of the slopes between every two points of different x, the intercept the median
+/// of `y - slope x`; `None` with fewer than 2 finite points or all x equal. Robust to
+/// outliers (up to about 29 % of the points) where [`least_squares`] is not. Non-finite
+/// points are skipped; more than [`THEIL_SEN_MAX_POINTS`] are averaged down to that many.
+pub fn theil_sen(points: &[(f64, f64)]) -> Option<(f64, f64)> {
+    let pts = binned(points);
+    let slope = median(&mut pairwise_slopes(&pts))?;
     let mut residuals: Vec<f64> = pts.iter().map(|p| p.1 - slope * p.0).collect();
     Some((slope, median(&mut residuals)?))
+}
+
+/// Sen's confidence interval on the Theil-Sen slope of `points` at `z` (1.645: 90 %):
+/// `Some((low, high))`, the pairwise slopes of ranks `round((N -+ z sigma) / 2)` (0-based, of
+/// the N sorted slopes; sigma^2 = n (n - 1) (2 n + 5) / 18, the variance of Kendall's S for
+/// n points without ties). `None` when the interval is wider than the slopes (`z sigma >=
+/// N`: too few points to bound the slope at all, fewer than 4 at z = 1.645) or with fewer
+/// than 2 points. The spread of the pairwise slopes is the series' own noise: a trend inside
+/// it is not told apart from the noise.
+pub fn theil_sen_interval(points: &[(f64, f64)], z: f64) -> Option<(f64, f64)> {
+    let pts = binned(points);
+    let mut slopes = pairwise_slopes(&pts);
+    let (n, big_n) = (pts.len() as f64, slopes.len());
+    let c = z * (n * (n - 1.0) * (2.0 * n + 5.0) / 18.0).sqrt();
+    if big_n == 0 || !c.is_finite() || c >= big_n as f64 {
+        return None;
+    }
+    slopes.sort_unstable_by(f64::total_cmp);
+    let low = ((big_n as f64 - c) / 2.0).round().max(0.0) as usize;
+    let high = (((big_n as f64 + c) / 2.0).round() as usize).min(big_n - 1);
+    Some((slopes[low], slopes[high]))
 }
 
 fn mib(bytes: f64) -> f64 {
     bytes / (1024.0 * 1024.0)
 }
 
-/// Computes every verdict of the series `points` (in time order) against `targets`.
-pub fn evaluate(points: &[IntervalPoint], targets: &SoakTargets) -> SoakVerdicts {
-    let n = points.len();
-    let warmup = warmup_intervals(n, targets);
-    let after = &points[warmup.min(n)..];
-    let analysis_start_s = after.first().map(|p| p.start_s);
-    let mut verdicts = Vec::new();
+fn pass_or_fail(pass: bool) -> Outcome {
+    if pass {
+        Outcome::Pass
+    } else {
+        Outcome::Fail
+    }
+}
 
-    // RSS per process.
-    let processes: BTreeSet<&String> = points.iter().flat_map(|p| p.rss_bytes.keys()).collect();
-    let mut rss = Vec::new();
-    for proc_name in processes {
-        let samples: Vec<(f64, u64)> = after
+/// A verdict: `pass` follows `outcome`.
+pub(crate) fn verdict(
+    name: String,
+    value: Option<f64>,
+    unit: &str,
+    target: Option<f64>,
+    comparison: Comparison,
+    outcome: Outcome,
+    explanation: String,
+) -> Verdict {
+    Verdict {
+        name,
+        value,
+        unit: unit.into(),
+        target,
+        comparison,
+        pass: outcome == Outcome::Pass,
+        outcome,
+        explanation,
+    }
+}
+
+/// What the explanation of a verdict that could not tell ends with.
+const TOO_SHORT: &str = "inconclusive: the run is too short to tell; not a failure, \
+                         `launch soak` exits 4, not completely checked";
+
+/// The warm-up and the samples after it, as the RSS and fd verdicts see them.
+struct Sampled<'a> {
+    warmup: usize,
+    /// The intervals after warm-up whose samples were taken with every process in its loop.
+    in_loop: Vec<&'a IntervalPoint>,
+    /// Samples left out: taken after a process had left its loop.
+    skipped: usize,
+    /// Of a respawned process: how many lives it had (its series is its longest one's).
+    lives: usize,
+}
+
+impl<'a> Sampled<'a> {
+    /// `proc_name`'s samples of its longest life (the longest run of samples with one pid):
+    /// a respawn starts a new process, whose RSS and fds say nothing of the old one's growth.
+    fn longest_life(&self, proc_name: &str) -> Sampled<'a> {
+        let pid = |p: &IntervalPoint| p.pids.get(proc_name).copied();
+        let mut runs: Vec<Vec<&'a IntervalPoint>> = Vec::new();
+        for &p in self
+            .in_loop
             .iter()
-            .filter_map(|p| p.rss_bytes.get(proc_name).map(|&b| (p.start_s, b)))
-            .collect();
-        let name = format!("rss_growth[{proc_name}]");
-        let xy: Vec<(f64, f64)> = samples.iter().map(|&(t, b)| (t, b as f64)).collect();
-        let fit = least_squares(&xy);
-        let trend = fit.and_then(|(slope, intercept)| {
-            let (t0, b0) = *samples.first()?;
-            let (t1, b1) = *samples.last()?;
-            let fitted_start = slope * t0 + intercept;
-            let base = if fitted_start > 0.0 {
-                fitted_start
-            } else {
-                xy.iter().map(|p| p.1).sum::<f64>() / xy.len() as f64
-            };
-            (base > 0.0).then(|| RssTrend {
-                process: proc_name.clone(),
-                points: samples.len(),
-                first_bytes: b0,
-                last_bytes: b1,
-                slope_bytes_per_hour: slope * 3600.0,
-                fitted_start_bytes: fitted_start,
-                growth_pct: slope * (t1 - t0) / base * 100.0,
-            })
-        });
-        let target = targets.rss_growth_pct_max;
-        verdicts.push(match &trend {
-            Some(t) => {
-                let pass = Comparison::Below.holds(t.growth_pct, target);
-                Verdict {
-                    name,
-                    value: Some(t.growth_pct),
-                    unit: "%".into(),
-                    target: Some(target),
-                    comparison: Comparison::Below,
-                    pass,
-                    explanation: format!(
-                        "{proc_name} RSS {:.2} -> {:.2} MiB over {} samples after {warmup} \
-                         warm-up intervals; least-squares slope {:+.1} KiB/h, fitted growth \
-                         {:+.3} % over the run ({}; target: growth < {target} %)",
-                        mib(t.first_bytes as f64),
-                        mib(t.last_bytes as f64),
-                        t.points,
-                        t.slope_bytes_per_hour / 1024.0,
-                        t.growth_pct,
-                        if pass { "pass" } else { "FAIL" },
-                    ),
-                }
+            .filter(|p| p.fds.contains_key(proc_name) || p.rss_bytes.contains_key(proc_name))
+        {
+            match runs.last_mut() {
+                Some(r) if pid(r[r.len() - 1]) == pid(p) => r.push(p),
+                _ => runs.push(vec![p]),
             }
-            None => Verdict {
-                name,
-                value: None,
-                unit: "%".into(),
-                target: Some(target),
-                comparison: Comparison::Below,
-                pass: false,
-                explanation: format!(
-                    "{proc_name}: {} RSS samples after {warmup} warm-up intervals, at least 2 \
-                     at distinct times needed (FAIL: not enough data)",
-                    samples.len()
-                ),
-            },
-        });
-        if let Some(t) = trend {
-            rss.push(t);
+        }
+        let lives = runs.len();
+        let longest = runs
+            .into_iter()
+            .rev()
+            .max_by_key(Vec::len)
+            .unwrap_or_default();
+        Sampled {
+            warmup: self.warmup,
+            in_loop: longest,
+            skipped: self.skipped,
+            lives,
         }
     }
 
-    // fds per process.
-    let processes: BTreeSet<&String> = points.iter().flat_map(|p| p.fds.keys()).collect();
-    let mut fds = Vec::new();
-    for proc_name in processes {
-        let samples: Vec<u64> = after
-            .iter()
-            .filter_map(|p| p.fds.get(proc_name).copied())
-            .collect();
-        let name = format!("fd_growth[{proc_name}]");
-        let target = targets.fd_growth_max;
-        match (samples.first(), samples.last()) {
-            (Some(&first), Some(&last)) if samples.len() >= 2 => {
-                let growth = last as i64 - first as i64;
-                let max = samples.iter().copied().max().unwrap_or(last);
-                let pass = growth <= target;
-                verdicts.push(Verdict {
-                    name,
-                    value: Some(growth as f64),
-                    unit: "fds".into(),
-                    target: Some(target as f64),
-                    comparison: Comparison::AtMost,
-                    pass,
-                    explanation: format!(
-                        "{proc_name} open fds {first} -> {last} (max {max}) over {} samples \
-                         after {warmup} warm-up intervals ({}; target: growth <= {target})",
-                        samples.len(),
-                        if pass { "pass" } else { "FAIL" },
-                    ),
-                });
-                fds.push(FdTrend {
-                    process: proc_name.clone(),
-                    first,
-                    last,
-                    max,
-                    growth,
-                });
-            }
-            _ => verdicts.push(Verdict {
-                name,
-                value: None,
-                unit: "fds".into(),
-                target: Some(target as f64),
-                comparison: Comparison::AtMost,
-                pass: false,
-                explanation: format!(
-                    "{proc_name}: {} fd samples after {warmup} warm-up intervals, at least 2 \
-                     needed (FAIL: not enough data)",
-                    samples.len()
-                ),
-            }),
-        }
+    /// "N samples after W warm-up intervals (K taken after a process left its loop left
+    /// out)".
+    fn describe(&self, n: usize) -> String {
+        let skipped = match self.skipped {
+            0 => String::new(),
+            k => format!(" ({k} taken after a process had left its loop left out)"),
+        };
+        let lives = match self.lives {
+            0 | 1 => String::new(),
+            k => format!(
+                ", of its longest life of {k} (it was respawned; a new process is a new series)"
+            ),
+        };
+        format!(
+            "{n} samples after {} warm-up intervals{skipped}{lives}",
+            self.warmup
+        )
     }
+}
 
-    // p99 drift.
+/// The RSS verdict and trend of one process.
+fn rss_verdict(proc_name: &str, s: &Sampled, target: f64) -> (Verdict, Option<RssTrend>) {
+    let samples: Vec<(f64, u64)> = s
+        .in_loop
+        .iter()
+        .filter_map(|p| p.rss_bytes.get(proc_name).map(|&b| (p.start_s, b)))
+        .collect();
+    let name = format!("rss_growth[{proc_name}]");
+    let xy: Vec<(f64, f64)> = samples.iter().map(|&(t, b)| (t, b as f64)).collect();
+    let trend = least_squares(&xy).and_then(|(slope, intercept)| {
+        let (t0, b0) = *samples.first()?;
+        let (t1, b1) = *samples.last()?;
+        let fitted_start = slope * t0 + intercept;
+        let base = if fitted_start > 0.0 {
+            fitted_start
+        } else {
+            xy.iter().map(|p| p.1).sum::<f64>() / xy.len() as f64
+        };
+        (base > 0.0).then(|| RssTrend {
+            process: proc_name.to_owned(),
+            points: samples.len(),
+            first_bytes: b0,
+            last_bytes: b1,
+            slope_bytes_per_hour: slope * 3600.0,
+            fitted_start_bytes: fitted_start,
+            growth_pct: slope * (t1 - t0) / base * 100.0,
+        })
+    });
+    let Some(t) = trend else {
+        let v = verdict(
+            name,
+            None,
+            "%",
+            Some(target),
+            Comparison::Below,
+            Outcome::Inconclusive,
+            format!(
+                "{proc_name}: {}, at least 2 at distinct times needed for a growth ({TOO_SHORT})",
+                s.describe(samples.len())
+            ),
+        );
+        return (v, None);
+    };
+    let pass = Comparison::Below.holds(t.growth_pct, target);
+    let why = if pass {
+        "pass: the fitted line grew less than the target"
+    } else {
+        "FAIL: the fitted line grew by the target or more, a leak's signature"
+    };
+    let explanation = format!(
+        "{proc_name} RSS {:.2} -> {:.2} MiB over {}; least-squares slope {:+.1} KiB/h, \
+         fitted growth {:+.3} % over the run ({why}; target: growth < {target} %)",
+        mib(t.first_bytes as f64),
+        mib(t.last_bytes as f64),
+        s.describe(t.points),
+        t.slope_bytes_per_hour / 1024.0,
+        t.growth_pct,
+    );
+    let v = verdict(
+        name,
+        Some(t.growth_pct),
+        "%",
+        Some(target),
+        Comparison::Below,
+        pass_or_fail(pass),
+        explanation,
+    );
+    (v, Some(t))
+}
+
+/// The fd verdict and trend of one process.
+fn fd_verdict(proc_name: &str, s: &Sampled, target: i64) -> (Verdict, Option<FdTrend>) {
+    let samples: Vec<u64> = s
+        .in_loop
+        .iter()
+        .filter_map(|p| p.fds.get(proc_name).copied())
+        .collect();
+    let name = format!("fd_growth[{proc_name}]");
+    let (Some(&first), Some(&last), true) = (samples.first(), samples.last(), samples.len() >= 2)
+    else {
+        let v = verdict(
+            name,
+            None,
+            "fds",
+            Some(target as f64),
+            Comparison::AtMost,
+            Outcome::Inconclusive,
+            format!(
+                "{proc_name}: {}, at least 2 needed for a growth ({TOO_SHORT})",
+                s.describe(samples.len())
+            ),
+        );
+        return (v, None);
+    };
+    let growth = last as i64 - first as i64;
+    let max = samples.iter().copied().max().unwrap_or(last);
+    let pass = growth <= target;
+    let why = if pass {
+        "pass: no more fds open at the end than at the start"
+    } else {
+        "FAIL: more fds open at the end of the loop than at its start, a leak's signature"
+    };
+    let explanation = format!(
+        "{proc_name} open fds {first} -> {last} (max {max}) over {} ({why}; target: growth \
+         <= {target})",
+        s.describe(samples.len()),
+    );
+    let v = verdict(
+        name,
+        Some(growth as f64),
+        "fds",
+        Some(target as f64),
+        Comparison::AtMost,
+        pass_or_fail(pass),
+        explanation,
+    );
+    let trend = FdTrend {
+        process: proc_name.to_owned(),
+        first,
+        last,
+        max,
+        growth,
+    };
+    (v, Some(trend))
+}
+
+/// The p99 drift over `after` (the intervals after warm-up): `None` with fewer than 2
+/// intervals with ticks, or a line that starts at or below zero with a median p99 of zero.
+fn latency_drift(after: &[IntervalPoint], targets: &SoakTargets) -> Option<LatencyDrift> {
     let series: Vec<(f64, f64)> = after
         .iter()
         .filter(|p| p.ticks > 0 && p.p99_us.is_finite() && p.start_s.is_finite())
@@ -490,73 +712,120 @@ pub fn evaluate(points: &[IntervalPoint], targets: &SoakTargets) -> SoakVerdicts
         .collect();
     let p99s: Vec<f64> = series.iter().map(|p| p.1).collect();
     let window = targets.drift_window.max(1).min(p99s.len() / 2);
-    let latency_drift = (window >= 1)
-        .then(|| {
-            let (slope, intercept) = theil_sen(&series)?;
-            let first = p99s[..window].iter().sum::<f64>() / window as f64;
-            let last = p99s[p99s.len() - window..].iter().sum::<f64>() / window as f64;
-            let (t0, t1) = (series.first()?.0, series.last()?.0);
-            let fitted_start = slope * t0 + intercept;
-            let base = if fitted_start > 0.0 {
-                fitted_start
-            } else {
-                median(&mut p99s.clone())?
-            };
-            (base > 0.0).then(|| LatencyDrift {
-                window,
-                first_p99_us: first,
-                last_p99_us: last,
-                points: series.len(),
-                fitted_start_p99_us: fitted_start,
-                slope_us_per_hour: slope * 3600.0,
-                drift_pct: slope * (t1 - t0) / base * 100.0,
-            })
-        })
-        .flatten();
-    let target = targets.p99_drift_pct_max;
-    verdicts.push(match &latency_drift {
-        Some(d) => {
-            let pass = Comparison::AbsAtMost.holds(d.drift_pct, target);
-            Verdict {
-                name: "p99_drift".into(),
-                value: Some(d.drift_pct),
-                unit: "%".into(),
-                target: Some(target),
-                comparison: Comparison::AbsAtMost,
-                pass,
-                explanation: format!(
-                    "loop latency p99 over {} intervals after {warmup} warm-up: Theil-Sen \
-                     slope {:+.1} us/h from {:.2} us, fitted change {:+.1} % over the run ({}; \
-                     target: |drift| <= {target} %); mean of the first {} intervals {:.2} us, \
-                     of the last {} {:.2} us",
-                    d.points,
-                    d.slope_us_per_hour,
-                    d.fitted_start_p99_us,
-                    d.drift_pct,
-                    if pass { "pass" } else { "FAIL" },
-                    d.window,
-                    d.first_p99_us,
-                    d.window,
-                    d.last_p99_us,
-                ),
-            }
-        }
-        None => Verdict {
-            name: "p99_drift".into(),
-            value: None,
-            unit: "%".into(),
-            target: Some(target),
-            comparison: Comparison::AbsAtMost,
-            pass: false,
-            explanation: format!(
-                "{} intervals with ticks and a positive p99 after {warmup} warm-up intervals, \
-                 at least 2 needed (FAIL: not enough data)",
-                p99s.len()
-            ),
-        },
-    });
+    if window == 0 {
+        return None;
+    }
+    let (slope, intercept) = theil_sen(&series)?;
+    let first = p99s[..window].iter().sum::<f64>() / window as f64;
+    let last = p99s[p99s.len() - window..].iter().sum::<f64>() / window as f64;
+    let (t0, t1) = (series.first()?.0, series.last()?.0);
+    let fitted_start = slope * t0 + intercept;
+    let base = if fitted_start > 0.0 {
+        fitted_start
+    } else {
+        median(&mut p99s.clone())?
+    };
+    let pct = |s: f64| s * (t1 - t0) / base * 100.0;
+    let interval = theil_sen_interval(&series, DRIFT_Z);
+    (base > 0.0).then(|| LatencyDrift {
+        window,
+        first_p99_us: first,
+        last_p99_us: last,
+        points: series.len(),
+        fitted_start_p99_us: fitted_start,
+        slope_us_per_hour: slope * 3600.0,
+        drift_pct: pct(slope),
+        drift_low_pct: interval.map(|(lo, _)| pct(lo)),
+        drift_high_pct: interval.map(|(_, hi)| pct(hi)),
+    })
+}
 
-    // Misses.
+/// The p99 drift's verdict: fails only a rise whose lower confidence bound is beyond the
+/// target; a fall, or a rise inside the intervals' spread, passes; too few intervals for a
+/// bound is inconclusive.
+fn drift_verdict(d: Option<&LatencyDrift>, warmup: usize, target: f64) -> Verdict {
+    let v = |value, outcome, explanation| {
+        verdict(
+            "p99_drift".into(),
+            value,
+            "%",
+            Some(target),
+            Comparison::LowerBoundAtMost,
+            outcome,
+            explanation,
+        )
+    };
+    let Some(d) = d else {
+        return v(
+            None,
+            Outcome::Inconclusive,
+            format!(
+                "fewer than 2 intervals with ticks and a positive p99 after {warmup} warm-up \
+                 intervals, no line to fit; at least {DRIFT_MIN_POINTS} needed ({TOO_SHORT})"
+            ),
+        );
+    };
+    let line = format!(
+        "loop latency p99 over {} intervals after {warmup} warm-up: Theil-Sen slope {:+.1} \
+         us/h from {:.2} us, fitted change {:+.1} % over the run (mean of the first {} \
+         intervals {:.2} us, of the last {} {:.2} us)",
+        d.points,
+        d.slope_us_per_hour,
+        d.fitted_start_p99_us,
+        d.drift_pct,
+        d.window,
+        d.first_p99_us,
+        d.window,
+        d.last_p99_us,
+    );
+    let (Some(low), Some(high)) = (d.drift_low_pct, d.drift_high_pct) else {
+        return v(
+            Some(d.drift_pct),
+            Outcome::Inconclusive,
+            format!(
+                "{line}; {} intervals are too few for a confidence interval on the slope, at \
+                 least {DRIFT_MIN_POINTS} needed ({TOO_SHORT})",
+                d.points
+            ),
+        );
+    };
+    let ci = format!("90 % interval of the change [{low:+.1}, {high:+.1}] %");
+    let (outcome, why) = if low > target {
+        (
+            Outcome::Fail,
+            format!(
+                "FAIL: even the interval's lower end rises more than {target} %, a rise beyond \
+                 the intervals' own spread"
+            ),
+        )
+    } else if d.drift_pct <= 0.0 {
+        (
+            Outcome::Pass,
+            "pass: the p99 fell or held; a fall is the host getting quieter, not a drift"
+                .to_owned(),
+        )
+    } else {
+        (
+            Outcome::Pass,
+            format!(
+                "pass: the interval's lower end is within {target} %, the rise is within the \
+                 intervals' own spread (the host's noise)"
+            ),
+        )
+    };
+    v(
+        Some(d.drift_pct),
+        outcome,
+        format!("{line}; {ci} ({why}; target: lower end <= {target} %)"),
+    )
+}
+
+/// The misses' counts and verdict (informational unless the targets set one).
+fn miss_verdict(
+    points: &[IntervalPoint],
+    after: &[IntervalPoint],
+    target: Option<f64>,
+) -> (Verdict, MissRate) {
     let per_million =
         |misses: u64, ticks: u64| (ticks > 0).then(|| misses as f64 / ticks as f64 * 1e6);
     let ticks: u64 = points.iter().map(|p| p.ticks).sum();
@@ -571,37 +840,44 @@ pub fn evaluate(points: &[IntervalPoint], targets: &SoakTargets) -> SoakVerdicts
         misses_after_warmup: misses_after,
         per_million_after_warmup: per_million(misses_after, ticks_after),
     };
-    let target = targets.misses_per_million_max;
-    let pass = match (rate.per_million, target) {
-        (Some(v), Some(t)) => Comparison::AtMost.holds(v, t),
-        (Some(_), None) => true,
-        (None, _) => false,
-    };
     let after_text = rate
         .per_million_after_warmup
         .map_or("n/a".to_owned(), |v| format!("{v:.2}"));
-    verdicts.push(Verdict {
-        name: "misses_per_million".into(),
-        value: rate.per_million,
-        unit: "per million ticks".into(),
+    let (outcome, explanation) = match (rate.per_million, target) {
+        (None, _) => (
+            Outcome::Inconclusive,
+            format!("no ticks in the series, no rate ({TOO_SHORT})"),
+        ),
+        (Some(v), t) => {
+            let pass = t.is_none_or(|t| Comparison::AtMost.holds(v, t));
+            let why = match t {
+                Some(t) if pass => format!("pass: at most the target; target: <= {t}"),
+                Some(t) => format!("FAIL: more than the target; target: <= {t}"),
+                None => "informational: no target, a host's timing is no leak".to_owned(),
+            };
+            (
+                pass_or_fail(pass),
+                format!(
+                    "{misses} misses in {ticks} ticks over the whole run = {v:.2} per million \
+                     ({after_text} after warm-up) ({why})"
+                ),
+            )
+        }
+    };
+    let v = verdict(
+        "misses_per_million".into(),
+        rate.per_million,
+        "per million ticks",
         target,
-        comparison: Comparison::AtMost,
-        pass,
-        explanation: match (rate.per_million, target) {
-            (Some(v), t) => format!(
-                "{misses} misses in {ticks} ticks over the whole run = {v:.2} per million \
-                 ({after_text} after warm-up) ({})",
-                match t {
-                    Some(t) if pass => format!("pass; target: <= {t}"),
-                    Some(t) => format!("FAIL; target: <= {t}"),
-                    None => "informational: no target".to_owned(),
-                }
-            ),
-            (None, _) => "no ticks in the series (FAIL: not enough data)".to_owned(),
-        },
-    });
+        Comparison::AtMost,
+        outcome,
+        explanation,
+    );
+    (v, rate)
+}
 
-    // Bounds: the loop's accuracy over the whole soak, warm-up included.
+/// The bounds' verdict: the loop's accuracy over the whole soak, warm-up included.
+fn bounds_verdict(points: &[IntervalPoint]) -> Verdict {
     let checked = points.iter().filter(|p| p.bounds_ok.is_some()).count();
     let broken: Vec<usize> = points
         .iter()
@@ -609,29 +885,81 @@ pub fn evaluate(points: &[IntervalPoint], targets: &SoakTargets) -> SoakVerdicts
         .filter(|(_, p)| p.bounds_ok == Some(false))
         .map(|(i, _)| i)
         .collect();
-    let pass = checked > 0 && broken.is_empty();
-    verdicts.push(Verdict {
-        name: "bounds".into(),
-        value: (checked > 0).then_some(broken.len() as f64),
-        unit: "intervals".into(),
-        target: Some(0.0),
-        comparison: Comparison::AtMost,
-        pass,
-        explanation: if checked == 0 {
-            "no interval had a tick in the bounds window (FAIL: not enough data)".to_owned()
-        } else if broken.is_empty() {
-            format!("the bounds held in all {checked} intervals checked (pass; target: 0)")
-        } else {
-            let first: Vec<String> = broken.iter().take(10).map(|i| i.to_string()).collect();
+    let (outcome, explanation) = if checked == 0 {
+        (
+            Outcome::Inconclusive,
+            format!("no interval had a tick in the bounds window, nothing checked ({TOO_SHORT})"),
+        )
+    } else if broken.is_empty() {
+        (
+            Outcome::Pass,
             format!(
-                "the bounds were broken in {} of {checked} intervals checked (first: {}) (FAIL; target: 0)",
+                "the bounds held in all {checked} intervals checked (pass: no tick broke them; \
+                 target: 0)"
+            ),
+        )
+    } else {
+        let first: Vec<String> = broken.iter().take(10).map(|i| i.to_string()).collect();
+        (
+            Outcome::Fail,
+            format!(
+                "the bounds were broken in {} of {checked} intervals checked (first: {}) \
+                 (FAIL: a tick left the scenario's bounds; target: 0)",
                 broken.len(),
                 first.join(", ")
-            )
-        },
-    });
+            ),
+        )
+    };
+    verdict(
+        "bounds".into(),
+        (checked > 0).then_some(broken.len() as f64),
+        "intervals",
+        Some(0.0),
+        Comparison::AtMost,
+        outcome,
+        explanation,
+    )
+}
 
-    let pass = verdicts.iter().all(|v| v.pass);
+/// Computes every verdict of the series `points` (in time order) against `targets`.
+pub fn evaluate(points: &[IntervalPoint], targets: &SoakTargets) -> SoakVerdicts {
+    let n = points.len();
+    let warmup = warmup_intervals(n, targets);
+    let after = &points[warmup.min(n)..];
+    let analysis_start_s = after.first().map(|p| p.start_s);
+    let sampled = Sampled {
+        warmup,
+        in_loop: after.iter().filter(|p| !p.sampled_after_loop).collect(),
+        skipped: after.iter().filter(|p| p.sampled_after_loop).count(),
+        lives: 1,
+    };
+    let mut verdicts = Vec::new();
+    let mut rss = Vec::new();
+    let processes: BTreeSet<&String> = points.iter().flat_map(|p| p.rss_bytes.keys()).collect();
+    for proc_name in processes {
+        let life = sampled.longest_life(proc_name);
+        let (v, trend) = rss_verdict(proc_name, &life, targets.rss_growth_pct_max);
+        verdicts.push(v);
+        rss.extend(trend);
+    }
+    let mut fds = Vec::new();
+    let processes: BTreeSet<&String> = points.iter().flat_map(|p| p.fds.keys()).collect();
+    for proc_name in processes {
+        let life = sampled.longest_life(proc_name);
+        let (v, trend) = fd_verdict(proc_name, &life, targets.fd_growth_max);
+        verdicts.push(v);
+        fds.extend(trend);
+    }
+    let drift = latency_drift(after, targets);
+    verdicts.push(drift_verdict(
+        drift.as_ref(),
+        warmup,
+        targets.p99_drift_pct_max,
+    ));
+    let (v, rate) = miss_verdict(points, after, targets.misses_per_million_max);
+    verdicts.push(v);
+    verdicts.push(bounds_verdict(points));
+    let outcome = Outcome::combine(verdicts.iter().map(|v| v.outcome));
     SoakVerdicts {
         intervals: n,
         warmup_intervals: warmup,
@@ -639,10 +967,11 @@ pub fn evaluate(points: &[IntervalPoint], targets: &SoakTargets) -> SoakVerdicts
         targets: targets.clone(),
         rss,
         fds,
-        latency_drift,
+        latency_drift: drift,
         misses: rate,
         verdicts,
-        pass,
+        pass: outcome == Outcome::Pass,
+        outcome,
     }
 }
 
@@ -670,7 +999,9 @@ mod tests {
                     misses: u64::from(i % 10 == 0),
                     rss_bytes: PROCS.iter().map(|p| (p.to_string(), rss(i, t))).collect(),
                     fds: PROCS.iter().map(|p| (p.to_string(), fds(i))).collect(),
+                    pids: BTreeMap::new(),
                     bounds_ok: Some(true),
+                    sampled_after_loop: false,
                 }
             })
             .collect()
@@ -761,6 +1092,41 @@ mod tests {
     }
 
     #[test]
+    fn a_respawned_process_is_judged_over_its_longest_life_not_across_the_respawn() {
+        // The observer is respawned after interval 7: the new process has 3 more fds and
+        // 2 MiB more, flat; each life alone is flat.
+        let mut pts = series(20, |_, _| 100 * MIB, |_| 70, |_| 50.0);
+        for (i, p) in pts.iter_mut().enumerate() {
+            let respawned = i > 7;
+            for name in PROCS {
+                p.pids.insert(name.to_string(), 1);
+            }
+            p.pids
+                .insert("observer".into(), if respawned { 2 } else { 1 });
+            p.fds
+                .insert("observer".into(), if respawned { 73 } else { 70 });
+            let rss = if respawned { 102 } else { 100 };
+            p.rss_bytes.insert("observer".into(), rss * MIB);
+        }
+        let v = evaluate(&pts, &SoakTargets::default());
+        for name in ["fd_growth[observer]", "rss_growth[observer]"] {
+            let x = v.get(name).unwrap();
+            assert_eq!(x.outcome, Outcome::Pass, "{x:?}");
+            assert!(
+                x.explanation.contains("longest life of 2"),
+                "{}",
+                x.explanation
+            );
+        }
+        // Without pids the same samples are one series: the step fails.
+        for p in &mut pts {
+            p.pids.clear();
+        }
+        let v = evaluate(&pts, &SoakTargets::default());
+        assert_eq!(v.get("fd_growth[observer]").unwrap().outcome, Outcome::Fail);
+    }
+
+    #[test]
     fn growth_during_warmup_only_is_excluded() {
         // RSS doubles over the first 2 intervals, then is flat.
         let pts = series(
@@ -818,7 +1184,7 @@ mod tests {
         assert!((drift.drift_pct - (at(39.0) - at(4.0)) / at(4.0) * 100.0).abs() < 1e-9);
         assert!((drift.first_p99_us - at(5.0)).abs() < 1e-9);
         assert!((drift.last_p99_us - at(38.0)).abs() < 1e-9);
-        // A 10 % rise passes; a 30 % fall fails too (|drift|).
+        // A 10 % rise passes; so does a 30 % fall (a fall is no drift).
         let pts = series(
             40,
             |_, _| 20 * MIB,
@@ -838,7 +1204,7 @@ mod tests {
             |i| if i < 20 { 30.0 } else { 21.0 },
         );
         assert!(
-            !evaluate(&pts, &SoakTargets::default())
+            evaluate(&pts, &SoakTargets::default())
                 .get("p99_drift")
                 .unwrap()
                 .pass
@@ -969,5 +1335,174 @@ mod tests {
         let back: SoakVerdicts = serde_json::from_str(&json).unwrap();
         assert_eq!(back, evaluate(&pts[..1], &t));
         assert!(json.contains("\"comparison\":\"<\""));
+    }
+
+    /// The issue's 30 s soak at 5 s intervals: 6 intervals (2 warm-up), the p99 falling as the
+    /// host got quieter, every RSS flat, the monitor's fds 75 with one more in the last
+    /// interval, sampled while it wrote its outputs after the others had left their loops.
+    fn the_issues_short_soak() -> Vec<IntervalPoint> {
+        let p99 = [80.0, 70.0, 64.7, 50.2, 41.0, 36.4];
+        (0..6)
+            .map(|i| {
+                let mut procs: Vec<(&str, u64)> = vec![("monitor", 75)];
+                if i < 5 {
+                    procs.extend(PROCS.iter().map(|p| (*p, 12)));
+                }
+                IntervalPoint {
+                    start_s: 5.0 * i as f64,
+                    ticks: 50_000,
+                    p99_us: p99[i],
+                    max_us: 3.0 * p99[i],
+                    misses: 0,
+                    rss_bytes: procs
+                        .iter()
+                        .map(|(p, _)| (p.to_string(), 20 * MIB))
+                        .collect(),
+                    fds: procs
+                        .iter()
+                        .map(|&(p, f)| (p.to_string(), f + u64::from(i == 5 && p == "monitor")))
+                        .collect(),
+                    pids: BTreeMap::new(),
+                    bounds_ok: Some(true),
+                    sampled_after_loop: i == 5,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_falling_p99_passes_and_says_why() {
+        let v = evaluate(&the_issues_short_soak(), &SoakTargets::default());
+        let d = v.get("p99_drift").unwrap();
+        assert!(d.value.unwrap() < -20.0, "{d:?}");
+        assert_eq!(d.outcome, Outcome::Pass, "{d:?}");
+        assert!(d.explanation.contains("fell"), "{}", d.explanation);
+        assert_eq!(v.outcome, Outcome::Pass, "{:#?}", v.verdicts);
+        // A long, steady fall too.
+        let pts = series(40, |_, _| 20 * MIB, |_| 12, |i| 60.0 - i as f64);
+        let v = evaluate(&pts, &SoakTargets::default());
+        assert_eq!(v.get("p99_drift").unwrap().outcome, Outcome::Pass);
+    }
+
+    #[test]
+    fn a_last_sample_taken_after_a_process_left_its_loop_is_not_used() {
+        let pts = the_issues_short_soak();
+        let v = evaluate(&pts, &SoakTargets::default());
+        let f = v.get("fd_growth[monitor]").unwrap();
+        assert_eq!((f.outcome, f.value), (Outcome::Pass, Some(0.0)), "{f:?}");
+        assert!(f.explanation.contains("3 samples"), "{}", f.explanation);
+        assert!(f.explanation.contains("1 taken after"), "{}", f.explanation);
+        // The processes that had left show no sample there: their verdicts use 3 too.
+        let r = v.get("rss_growth[plant-proc]").unwrap();
+        assert!(r.pass && r.explanation.contains("3 samples"), "{r:?}");
+        // The same sample not marked counts, and fails (the issue's false verdict).
+        let mut unmarked = pts;
+        unmarked[5].sampled_after_loop = false;
+        let v = evaluate(&unmarked, &SoakTargets::default());
+        let f = v.get("fd_growth[monitor]").unwrap();
+        assert_eq!((f.outcome, f.value), (Outcome::Fail, Some(1.0)), "{f:?}");
+        assert_eq!(v.outcome, Outcome::Fail);
+    }
+
+    /// A deterministic noise in [-1, 1): the host's spread.
+    fn noise(i: usize) -> f64 {
+        ((i as u64 * 2_654_435_761 % 1000) as f64 / 500.0) - 1.0
+    }
+
+    #[test]
+    fn a_rise_inside_the_noise_passes() {
+        // 12 intervals of a p99 that scatters +-40 % around a line rising 25 % over the run:
+        // the estimate reads beyond the target (the old |x| <= 20 % failed it), but the
+        // interval's lower end does not, since the scatter could make it.
+        let pts = series(
+            12,
+            |_, _| 20 * MIB,
+            |_| 12,
+            |i| 50.0 * (1.0 + 0.25 * i as f64 / 11.0) * (1.0 + 0.4 * noise(i)),
+        );
+        let v = evaluate(&pts, &SoakTargets::default());
+        let d = v.latency_drift.as_ref().unwrap();
+        let low = d.drift_low_pct.unwrap();
+        assert!(
+            d.drift_pct > 20.0 && low < 20.0 && d.drift_high_pct.unwrap() > d.drift_pct,
+            "{d:?}"
+        );
+        let verdict = v.get("p99_drift").unwrap();
+        assert_eq!(verdict.outcome, Outcome::Pass, "{verdict:?}");
+        assert!(verdict.explanation.contains("spread"), "{verdict:?}");
+    }
+
+    #[test]
+    fn a_clear_rise_fails_even_in_a_short_run() {
+        // 4 intervals after warm-up rising steadily 40 -> 70 us: every pairwise slope rises.
+        let mut pts = the_issues_short_soak();
+        for (p, us) in pts.iter_mut().zip([40.0, 40.0, 40.0, 50.0, 60.0, 70.0]) {
+            p.p99_us = us;
+        }
+        let v = evaluate(&pts, &SoakTargets::default());
+        let d = v.get("p99_drift").unwrap();
+        assert_eq!(d.outcome, Outcome::Fail, "{d:?}");
+        assert!(d
+            .explanation
+            .contains("FAIL: even the interval's lower end"));
+        assert_eq!(v.outcome, Outcome::Fail);
+        // A long run rising 60 % under +-20 % noise.
+        let pts = series(
+            40,
+            |_, _| 20 * MIB,
+            |_| 12,
+            |i| 40.0 * (1.0 + 0.6 * i as f64 / 39.0) * (1.0 + 0.2 * noise(i)),
+        );
+        let v = evaluate(&pts, &SoakTargets::default());
+        let d = v.get("p99_drift").unwrap();
+        assert_eq!(d.outcome, Outcome::Fail, "{d:?}");
+    }
+
+    #[test]
+    fn too_few_intervals_is_inconclusive_not_a_failure() {
+        // 5 intervals: 2 warm-up, 3 left, too few for a confidence interval on the slope.
+        let pts = series(5, |_, _| 20 * MIB, |_| 12, |i| 30.0 + 10.0 * i as f64);
+        let v = evaluate(&pts, &SoakTargets::default());
+        let d = v.get("p99_drift").unwrap();
+        assert_eq!(d.outcome, Outcome::Inconclusive, "{d:?}");
+        assert!(!d.pass && d.value.is_some());
+        assert!(d.explanation.contains("inconclusive") && d.explanation.contains("exits 4"));
+        assert_eq!(v.outcome, Outcome::Inconclusive);
+        assert!(!v.pass);
+        assert_eq!(v.failures().count(), 0);
+        assert_eq!(v.inconclusive().count(), 1);
+        // Fewer still: the growth verdicts cannot tell either, and say so.
+        let v = evaluate(&pts[..1], &SoakTargets::default());
+        let r = v.get("rss_growth[plant-proc]").unwrap();
+        assert_eq!(r.outcome, Outcome::Inconclusive, "{r:?}");
+        assert_eq!(v.outcome, Outcome::Inconclusive);
+        // A failure elsewhere still fails the soak.
+        let mut pts = pts;
+        pts[1].bounds_ok = Some(false);
+        assert_eq!(
+            evaluate(&pts, &SoakTargets::default()).outcome,
+            Outcome::Fail
+        );
+    }
+
+    #[test]
+    fn sens_interval_brackets_the_slope_and_needs_four_points() {
+        let line: Vec<(f64, f64)> = (0..4).map(|i| (i as f64, 2.0 * i as f64)).collect();
+        assert_eq!(theil_sen_interval(&line, DRIFT_Z), Some((2.0, 2.0)));
+        assert_eq!(theil_sen_interval(&line[..3], DRIFT_Z), None);
+        let noisy: Vec<(f64, f64)> = (0..30)
+            .map(|i| (i as f64, i as f64 + 5.0 * noise(i)))
+            .collect();
+        let (lo, hi) = theil_sen_interval(&noisy, DRIFT_Z).unwrap();
+        let (slope, _) = theil_sen(&noisy).unwrap();
+        assert!(lo < slope && slope < hi && lo > 0.0, "{lo} {slope} {hi}");
+        assert_eq!(
+            Outcome::combine([Outcome::Pass, Outcome::Inconclusive]),
+            Outcome::Inconclusive
+        );
+        assert_eq!(
+            Outcome::combine([Outcome::Inconclusive, Outcome::Fail, Outcome::Pass]),
+            Outcome::Fail
+        );
     }
 }

@@ -82,7 +82,9 @@ impl Received {
                     .estimates
                     .get(&k)
                     .unwrap_or_else(|| panic!("no estimate {k}"));
-                nmpc_node::wire::row(s, t, e).expect("truth and estimate of one tick")
+                nmpc_node::wire::row(s, t, e)
+                    .expect("truth and estimate of one tick")
+                    .head()
             })
             .collect()
     }

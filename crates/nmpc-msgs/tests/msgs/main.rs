@@ -4,6 +4,11 @@
 //! needs (iceoryx2's termination flag is process-global); under `cargo test` run it alone
 //! (`cargo test -p nmpc-msgs --test msgs signals::`).
 
+/// Counts the allocations (`hygiene`): each test runs in a process of its own under nextest.
+#[global_allocator]
+static ALLOC: nmpc_rt::CountingAlloc = nmpc_rt::CountingAlloc;
+
+mod hygiene;
 mod ipc;
 mod signals;
 mod trust;

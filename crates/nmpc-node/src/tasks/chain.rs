@@ -444,7 +444,7 @@ pub fn run_chain(
             now_ns: deadline.max(received_ns),
         };
         let tick = plant.finish(k, due, command, timing, &mut clock);
-        let truth = wire::truth(k, due, &tick);
+        let truth = wire::truth(k, due, &tick, plant.joints());
         end.ticks = k + 1;
         if recording && !sink.truth(&truth) {
             end.stopped = true;

@@ -5,9 +5,8 @@
 //! restarted controller from the eta^ the plant last applied.
 
 use nmpc_core::faults::TickFaults;
-use nmpc_core::model::TwoLinkArm;
-use nmpc_core::stages::ControllerStage;
-use nmpc_core::{Scenario, JOINTS};
+use nmpc_core::njoint::{ControllerStage, JointVector, LoopArm, State};
+use nmpc_core::Scenario;
 use nmpc_msgs::{Command, CommandStatus, Control, Estimate, Measurement, TimingMode};
 
 use super::{Clock, Step};
@@ -20,7 +19,9 @@ use nmpc_core::seqs::{Accept, SeqTracker};
 #[derive(Clone)]
 pub struct ControllerTask<'s> {
     scenario: &'s Scenario,
-    stage: ControllerStage<JOINTS, TwoLinkArm>,
+    stage: ControllerStage<LoopArm>,
+    /// The arm's joint count n.
+    n: usize,
     seq: SeqTracker,
     /// Restarted and not yet resumed.
     resume_pending: bool,
@@ -45,7 +46,10 @@ impl<'s> ControllerTask<'s> {
     pub fn new(scenario: &'s Scenario, faults: TickFaults, restarted: bool) -> Self {
         Self {
             scenario,
-            stage: ControllerStage::new(scenario),
+            stage: scenario
+                .controller_stage()
+                .expect("a validated scenario's estimator has a diagonal L"),
+            n: scenario.joints(),
             seq: SeqTracker::unbounded(),
             resume_pending: restarted,
             faults,
@@ -70,17 +74,12 @@ impl<'s> ControllerTask<'s> {
     /// change), answered with a command of the same round.
     fn warm_up(&self, e: &Estimate, received_ns: u64) -> Step<Command> {
         let mut copy = self.stage.clone();
-        let out = match wire::observer_state(e) {
-            Ok(x) => copy.update(0, 0.0, &x),
-            Err(_) => {
-                let zero = nmpc_core::observer::ObserverState {
-                    q: nmpc_core::Vector::zeros(),
-                    v: nmpc_core::Vector::zeros(),
-                };
-                copy.update(0, 0.0, &zero)
-            }
-        };
-        let mut output = wire::command(e.header.seq, 0, &out, received_ns, 0);
+        let x = wire::observer_state(e, self.n).unwrap_or(State {
+            q: JointVector::zeros(),
+            v: JointVector::zeros(),
+        });
+        let out = copy.update(0, 0.0, &x);
+        let mut output = wire::command(e.header.seq, 0, &out, received_ns, 0, self.n);
         output.header.kind = e.header.kind;
         Step::WarmUp(output)
     }
@@ -131,17 +130,19 @@ impl<'s> ControllerTask<'s> {
                 e.header.sample_time_ns,
                 CommandStatus::SkippedTick,
                 received_ns,
+                self.n,
             );
             c.header.kind = e.header.kind;
             return Step::Record(c);
         }
+        let n = self.n;
         let reject = |status: CommandStatus| Step::Publish {
-            output: wire::rejected_command(k, e.header.sample_time_ns, status, received_ns),
+            output: wire::rejected_command(k, e.header.sample_time_ns, status, received_ns, n),
             compute_ns: 0,
             missed,
         };
         let limit = self.scenario.safety.measurement_limit_rad;
-        let x = match wire::observer_state(e) {
+        let x = match wire::observer_state(e, n) {
             Ok(x) if x.q.iter().all(|q| q.abs() <= limit) => x,
             _ => {
                 self.rejected[1] += 1;
@@ -169,8 +170,8 @@ impl<'s> ControllerTask<'s> {
             let applied = latest.and_then(|m| {
                 Some((
                     m.header.seq,
-                    wire::finite_vector(&m.applied_u)?,
-                    wire::finite_vector(&m.applied_eta)?,
+                    wire::finite_vector(&m.applied_u, n)?,
+                    wire::finite_vector(&m.applied_eta, n)?,
                 ))
             });
             if let Some((seq, u, eta)) = applied {
@@ -189,7 +190,7 @@ impl<'s> ControllerTask<'s> {
             self.frozen += 1;
         }
         let out = self.stage.update_after(k, t_k, &x, previous_applied);
-        let mut output = wire::command(k, e.header.sample_time_ns, &out, received_ns, 0);
+        let mut output = wire::command(k, e.header.sample_time_ns, &out, received_ns, 0, n);
         output.status = status as u32;
         let injected = crate::inject(
             &self.faults,
@@ -271,11 +272,13 @@ impl super::FollowerTask for ControllerTask<'_> {
 
 #[cfg(test)]
 mod tests {
+    /// A two-link vector of the capacity.
+    fn v2(a: f64, b: f64) -> nmpc_core::njoint::JointVector {
+        nmpc_core::njoint::pad(&nmpc_core::Vector::<2>::new(a, b))
+    }
     use super::*;
     use crate::wire::AppliedTick;
     use nmpc_core::faults::Process;
-    use nmpc_core::observer::ObserverState;
-    use nmpc_core::Vector;
 
     fn fake_clock() -> impl FnMut() -> u64 {
         let mut t = 0;
@@ -292,10 +295,10 @@ mod tests {
         e
     }
 
-    fn x(a: f64) -> ObserverState<JOINTS> {
-        ObserverState {
-            q: Vector::<JOINTS>::new(0.1 + a, 0.1 - a),
-            v: Vector::<JOINTS>::new(a, 2.0 * a),
+    fn x(a: f64) -> nmpc_core::njoint::State {
+        nmpc_core::njoint::State {
+            q: v2(0.1 + a, 0.1 - a),
+            v: v2(a, 2.0 * a),
         }
     }
 
@@ -303,17 +306,17 @@ mod tests {
     fn steps_like_the_stage_at_t_k_from_the_tick_index() {
         let s = Scenario::load("paper-disturbance-integral").unwrap();
         let mut c = ControllerTask::new(&s, TickFaults::none(), false);
-        let mut reference = ControllerStage::new(&s);
+        let mut reference = s.controller_stage().unwrap();
         for k in 0..4u64 {
             // A header time that disagrees with k h: the controller must not use it.
-            let e = applied(wire::estimate(k, 12_345 + k, &x(1e-3 * k as f64), 9, 0));
+            let e = applied(wire::estimate(k, 12_345 + k, &x(1e-3 * k as f64), 9, 0, 2));
             let Step::Publish { output, missed, .. } =
                 c.step(&e, 77, None, None, &mut fake_clock())
             else {
                 panic!("tick {k} not handled");
             };
             let out = reference.update(k, s.time_of(k), &x(1e-3 * k as f64));
-            let (u, eta) = wire::gate_input(&output).unwrap();
+            let (u, eta) = wire::gate_input(&output, 2).unwrap();
             assert_eq!(u.map(f64::to_bits), out.torque.u.map(f64::to_bits));
             assert_eq!(eta.map(f64::to_bits), out.eta.map(f64::to_bits));
             assert_eq!(output.header.seq, k);
@@ -327,7 +330,7 @@ mod tests {
     fn clip_mask_and_skips() {
         let s = Scenario::load("paper-disturbance-integral").unwrap();
         let mut c = ControllerTask::new(&s, TickFaults::none(), false);
-        let e0 = applied(wire::estimate(0, 0, &x(0.0), 0, 0));
+        let e0 = applied(wire::estimate(0, 0, &x(0.0), 0, 0, 2));
         let Step::Publish { output, .. } = c.step(&e0, 0, None, None, &mut fake_clock()) else {
             panic!("tick 0 not handled");
         };
@@ -352,14 +355,14 @@ mod tests {
         assert_eq!(output.clipped_mask, 0b01, "{output:?}");
         assert_eq!(output.u[0].abs(), 500.0);
         assert_eq!(c.step(&e0, 0, None, None, &mut fake_clock()), Step::Stale);
-        let mut bad = applied(wire::estimate(1, 0, &x(0.0), 0, 0));
+        let mut bad = applied(wire::estimate(1, 0, &x(0.0), 0, 0, 2));
         bad.vhat[1] = f64::INFINITY;
         let Step::Publish { output, .. } = c.step(&bad, 0, None, None, &mut fake_clock()) else {
             panic!("a rejected estimate is answered");
         };
         assert_eq!(output.status(), CommandStatus::InvalidEstimate);
         assert_eq!(output.header.seq, 1);
-        let e3 = applied(wire::estimate(3, 0, &x(0.0), 0, 0));
+        let e3 = applied(wire::estimate(3, 0, &x(0.0), 0, 0, 2));
         assert!(matches!(
             c.step(&e3, 0, None, None, &mut fake_clock()),
             Step::Publish { missed: 1, .. }
@@ -370,7 +373,7 @@ mod tests {
     fn a_controller_that_knows_its_mode_judges_staleness_before_the_start_reaches_it() {
         let s = Scenario::load("paper-disturbance-integral").unwrap();
         let stale = u64::from(s.safety.stale_estimate_ticks);
-        let mut e = applied(wire::estimate(5, 500_000, &x(0.0), 0, 0));
+        let mut e = applied(wire::estimate(5, 500_000, &x(0.0), 0, 0, 2));
         e.measurement_published_ns = 1_000_000;
         let late = 1_000_000 + stale * 100_000 + 1;
         let status =
@@ -395,7 +398,7 @@ mod tests {
     fn a_stale_estimate_is_rejected_and_freezes_the_estimator() {
         let s = Scenario::load("paper-disturbance-integral").unwrap();
         let mut c = ControllerTask::new(&s, TickFaults::none(), false);
-        let mut reference = ControllerStage::new(&s);
+        let mut reference = s.controller_stage().unwrap();
         let start = Control::start(0, TimingMode::Realtime, 1_000_000, 100_000, 100);
         let stale = u64::from(s.safety.stale_estimate_ticks);
         // Estimate 0 on time, estimate 1 too late, estimate 2 on time again (its measurement
@@ -408,7 +411,7 @@ mod tests {
             (1, published(1), late, false),
             (2, caught_up, caught_up + 30_000, true),
         ] {
-            let mut e = applied(wire::estimate(k, k * 100_000, &x(1e-3 * k as f64), 0, 0));
+            let mut e = applied(wire::estimate(k, k * 100_000, &x(1e-3 * k as f64), 0, 0, 2));
             e.measurement_published_ns = m_pub;
             let Step::Publish { output, .. } =
                 c.step(&e, received, Some(&start), None, &mut fake_clock())
@@ -418,7 +421,7 @@ mod tests {
             if valid {
                 let out = reference.update(k, s.time_of(k), &x(1e-3 * k as f64));
                 assert_eq!(output.status(), CommandStatus::Valid);
-                assert_eq!(wire::gate_input(&output).unwrap().1, out.eta, "tick {k}");
+                assert_eq!(wire::gate_input(&output, 2).unwrap().1, out.eta, "tick {k}");
             } else {
                 assert_eq!(output.status(), CommandStatus::StaleEstimate);
                 assert!(output.u.as_slice().iter().all(|u| *u == 0.0));
@@ -427,7 +430,7 @@ mod tests {
         assert_eq!(c.rejected, [1, 0]);
         // Lockstep never calls an estimate stale.
         let lock = Control::start(0, TimingMode::Lockstep, 0, 100_000, 100);
-        let mut e = applied(wire::estimate(3, 0, &x(0.0), 0, 0));
+        let mut e = applied(wire::estimate(3, 0, &x(0.0), 0, 0, 2));
         e.measurement_published_ns = 1;
         let Step::Publish { output, .. } =
             c.step(&e, u64::MAX, Some(&lock), None, &mut fake_clock())
@@ -441,19 +444,19 @@ mod tests {
     fn a_command_the_plant_did_not_apply_is_not_integrated_against() {
         let s = Scenario::load("paper-disturbance-integral").unwrap();
         let mut c = ControllerTask::new(&s, TickFaults::none(), false);
-        let mut reference = ControllerStage::new(&s);
+        let mut reference = s.controller_stage().unwrap();
         let eta = |step: Step<Command>| match step {
-            Step::Publish { output, .. } => wire::gate_input(&output).unwrap().1,
+            Step::Publish { output, .. } => wire::gate_input(&output, 2).unwrap().1,
             other => panic!("{other:?}"),
         };
         for k in 0..3u64 {
-            let e = applied(wire::estimate(k, 0, &x(1e-3), 0, 0));
+            let e = applied(wire::estimate(k, 0, &x(1e-3), 0, 0, 2));
             reference.update(k, s.time_of(k), &x(1e-3));
             eta(c.step(&e, 0, None, None, &mut fake_clock()));
         }
         // Measurement 3 says the plant held command 1's torque over [t_2, t_3) (a miss): the
         // integral state does not take tick 3's error in.
-        let mut e3 = wire::estimate(3, 0, &x(2e-3), 0, 0);
+        let mut e3 = wire::estimate(3, 0, &x(2e-3), 0, 0, 2);
         e3.applied_seq = 1;
         let frozen = reference
             .clone()
@@ -464,7 +467,7 @@ mod tests {
         assert_ne!(got, integrated.eta);
         assert_eq!(c.frozen, 1);
         // A skipped tick's estimate is answered for the record only and changes nothing.
-        let mut e4 = applied(wire::estimate(4, 0, &x(5e-3), 0, 0));
+        let mut e4 = applied(wire::estimate(4, 0, &x(5e-3), 0, 0, 2));
         e4.header.kind = nmpc_msgs::TickKind::Skipped as u32;
         let Step::Record(rec) = c.step(&e4, 0, None, None, &mut fake_clock()) else {
             panic!("a skipped tick is recorded");
@@ -483,7 +486,7 @@ mod tests {
         let s = Scenario::load("paper-disturbance-integral").unwrap();
         let mut c = ControllerTask::new(&s, TickFaults::none(), false);
         let before = c.stage.clone();
-        let mut w = wire::estimate(7, 0, &x(0.0), 0, 0);
+        let mut w = wire::estimate(7, 0, &x(0.0), 0, 0, 2);
         w.header.kind = nmpc_msgs::TickKind::WarmUp as u32;
         let Step::WarmUp(out) = c.step(&w, 0, None, None, &mut fake_clock()) else {
             panic!("a warm-up round is answered");
@@ -491,7 +494,7 @@ mod tests {
         assert!(out.header.is_warm_up() && out.header.seq == 7);
         assert_eq!(c.stage.estimator, before.estimator);
         // Tick 0 comes next as if nothing had happened.
-        let e0 = applied(wire::estimate(0, 0, &x(0.0), 0, 0));
+        let e0 = applied(wire::estimate(0, 0, &x(0.0), 0, 0, 2));
         assert!(matches!(
             c.step(&e0, 0, None, None, &mut fake_clock()),
             Step::Publish { missed: 0, .. }
@@ -506,13 +509,13 @@ mod tests {
         let xs = |k: u64| x(1e-4 * ((k % 7) as f64));
         let mut last = None;
         for k in 0..2000u64 {
-            let e = applied(wire::estimate(k, 0, &xs(k), 0, 0));
+            let e = applied(wire::estimate(k, 0, &xs(k), 0, 0, 2));
             if let Step::Publish { output, .. } = first.step(&e, 0, None, None, &mut fake_clock()) {
                 last = Some(output);
             }
         }
         let last = last.unwrap();
-        let (u, eta) = wire::gate_input(&last).unwrap();
+        let (u, eta) = wire::gate_input(&last, 2).unwrap();
         assert!(
             eta.abs().max() > 1e-3,
             "the integral state is not trivial: {eta}"
@@ -524,10 +527,16 @@ mod tests {
             seq: 1999,
             ..AppliedTick::none()
         };
-        let m = wire::measurement(2000, 0, &nmpc_core::Vector::zeros(), &plant_applied);
+        let m = wire::measurement(
+            2000,
+            0,
+            &nmpc_core::njoint::JointVector::zeros(),
+            &plant_applied,
+            2,
+        );
         let mut restarted = ControllerTask::new(&s, TickFaults::none(), true);
         let mut fresh = ControllerTask::new(&s, TickFaults::none(), false);
-        let e = applied(wire::estimate(2000, 0, &xs(2000), 0, 0));
+        let e = applied(wire::estimate(2000, 0, &xs(2000), 0, 0, 2));
         let Step::Publish { output, .. } = restarted.step(&e, 0, None, Some(&m), &mut fake_clock())
         else {
             panic!()
@@ -539,8 +548,8 @@ mod tests {
             panic!()
         };
         // Resumed: eta^ continues from the applied one; a cold start would begin from 0.
-        let resumed_eta = wire::gate_input(&output).unwrap().1;
-        let cold_eta = wire::gate_input(&cold).unwrap().1;
+        let resumed_eta = wire::gate_input(&output, 2).unwrap().1;
+        let cold_eta = wire::gate_input(&cold, 2).unwrap().1;
         assert!(
             (resumed_eta - eta).abs().max() < 1e-2 * eta.abs().max(),
             "{resumed_eta} vs {eta}"
@@ -566,7 +575,7 @@ mod tests {
         let mut c = ControllerTask::new(&s, plan.tick_faults(Process::Controller), false);
         let mut out = Vec::new();
         for k in 0..4u64 {
-            let e = applied(wire::estimate(k, 0, &x(0.0), 0, 0));
+            let e = applied(wire::estimate(k, 0, &x(0.0), 0, 0, 2));
             out.push(match c.step(&e, 0, None, None, &mut fake_clock()) {
                 Step::Publish { output, .. } => Some(output.u[0].is_nan()),
                 Step::Withheld => None,

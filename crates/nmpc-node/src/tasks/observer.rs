@@ -4,9 +4,8 @@
 //! from two measurements.
 
 use nmpc_core::faults::TickFaults;
-use nmpc_core::model::TwoLinkArm;
-use nmpc_core::stages::ObserverStage;
-use nmpc_core::{Scenario, Vector, JOINTS};
+use nmpc_core::njoint::{JointVector, LoopArm, ObserverStage};
+use nmpc_core::Scenario;
 use nmpc_msgs::{Estimate, EstimateStatus, Measurement};
 
 use super::{Clock, Step};
@@ -21,12 +20,14 @@ pub const MAX_PREDICTED_GAP: u64 = 1000;
 
 /// The observer's per-tick work, a pure function of its state, the measurement and the clock.
 pub struct ObserverTask {
-    stage: ObserverStage<JOINTS, TwoLinkArm>,
+    stage: ObserverStage<LoopArm>,
+    /// The arm's joint count n.
+    n: usize,
     seq: SeqTracker,
     /// The scenario's `safety.measurement_limit_rad`.
     limit_rad: f64,
     /// The last applied `u + eta^` seen (the prediction input when a measurement is lost).
-    u_eta: Vector<JOINTS>,
+    u_eta: JointVector,
     /// Restarting: the first valid measurement (seq, y) of a restarted observer, kept to
     /// seed the velocity from the second.
     restart: Restart,
@@ -48,16 +49,17 @@ enum Restart {
     /// Restarted, no valid measurement yet.
     Waiting,
     /// Restarted; this measurement seeds the velocity.
-    Seeded(u64, Vector<JOINTS>),
+    Seeded(u64, JointVector),
 }
 
 impl ObserverTask {
     pub fn new(s: &Scenario, faults: TickFaults, restarted: bool) -> Self {
         Self {
-            stage: ObserverStage::new(s),
+            stage: s.observer_stage(),
+            n: s.joints(),
             seq: SeqTracker::unbounded(),
             limit_rad: s.safety.measurement_limit_rad,
-            u_eta: Vector::zeros(),
+            u_eta: JointVector::zeros(),
             restart: if restarted {
                 Restart::Waiting
             } else {
@@ -99,7 +101,7 @@ impl ObserverTask {
             _ => return Step::Stale,
         };
         let start = clock.now_ns();
-        let input = wire::observer_input_within(m, self.limit_rad);
+        let input = wire::observer_input_within(m, self.limit_rad, self.n);
         let (x, status) = match (self.restart, input) {
             (Restart::Waiting, Ok(i)) => {
                 self.restart = Restart::Seeded(k, i.y);
@@ -135,7 +137,7 @@ impl ObserverTask {
                 for _ in 0..missed.min(MAX_PREDICTED_GAP) {
                     self.stage.predict(&self.u_eta);
                 }
-                if let Some(u_eta) = wire::applied_u_eta(m) {
+                if let Some(u_eta) = wire::applied_u_eta(m, self.n) {
                     self.u_eta = u_eta;
                 }
                 self.rejected += 1;
@@ -146,10 +148,10 @@ impl ObserverTask {
             k,
             m.header.sample_time_ns,
             &x,
-            received_ns,
-            0,
+            (received_ns, 0),
             status,
             u32::try_from(missed).unwrap_or(u32::MAX),
+            self.n,
         );
         let injected = crate::inject(
             &self.faults,
@@ -188,11 +190,11 @@ impl ObserverTask {
     /// with an estimate of the same round.
     fn warm_up(&self, m: &Measurement, received_ns: u64) -> Step<Estimate> {
         let mut copy = self.stage.clone();
-        let x = match wire::observer_input(m) {
+        let x = match wire::observer_input(m, self.n) {
             Ok(i) => copy.update(&i.y, &i.u_eta),
             Err(_) => copy.x,
         };
-        let mut output = wire::estimate(m.header.seq, 0, &x, received_ns, 0);
+        let mut output = wire::estimate(m.header.seq, 0, &x, received_ns, 0, self.n);
         output.header.kind = m.header.kind;
         output.measurement_published_ns = m.header.publish_time_ns;
         output.applied_seq = m.applied_seq;
@@ -232,10 +234,13 @@ impl super::FollowerTask for ObserverTask {
 
 #[cfg(test)]
 mod tests {
+    /// A two-link vector of the capacity.
+    fn v2(a: f64, b: f64) -> nmpc_core::njoint::JointVector {
+        nmpc_core::njoint::pad(&nmpc_core::Vector::<2>::new(a, b))
+    }
     use super::*;
     use crate::wire::AppliedTick;
     use nmpc_core::faults::Process;
-    use nmpc_core::Vector;
 
     fn scenario() -> Scenario {
         Scenario::load(nmpc_core::DEFAULT_SCENARIO).unwrap()
@@ -253,17 +258,17 @@ mod tests {
     fn steps_like_the_stage_and_stamps_the_estimate() {
         let s = scenario();
         let mut obs = ObserverTask::new(&s, TickFaults::none(), false);
-        let mut reference = ObserverStage::new(&s);
+        let mut reference = s.observer_stage();
         let prev = AppliedTick {
-            u: Vector::<JOINTS>::new(2.7e7, -3.0),
-            eta: Vector::<JOINTS>::new(0.5, 0.25),
+            u: v2(2.7e7, -3.0),
+            eta: v2(0.5, 0.25),
             seq: 0,
             ..AppliedTick::none()
         };
         for k in 0..3u64 {
-            let y = Vector::<JOINTS>::new(1e-3 * k as f64, -2e-3 * k as f64);
+            let y = v2(1e-3 * k as f64, -2e-3 * k as f64);
             let applied = if k == 0 { AppliedTick::none() } else { prev };
-            let m = wire::measurement(k, k * 100_000, &y, &applied);
+            let m = wire::measurement(k, k * 100_000, &y, &applied, 2);
             let Step::Publish {
                 output,
                 compute_ns,
@@ -273,7 +278,7 @@ mod tests {
                 panic!("tick {k} not handled");
             };
             let x = reference.update(&y, &(applied.u + applied.eta));
-            let back = wire::observer_state(&output).unwrap();
+            let back = wire::observer_state(&output, 2).unwrap();
             assert_eq!(back, x);
             assert_eq!(back.q.map(f64::to_bits), x.q.map(f64::to_bits));
             assert_eq!(
@@ -299,9 +304,9 @@ mod tests {
     fn rejects_invalid_measurements_and_predicts_over_them_and_over_gaps() {
         let s = scenario();
         let mut obs = ObserverTask::new(&s, TickFaults::none(), false);
-        let mut reference = ObserverStage::new(&s);
-        let zero = Vector::<JOINTS>::zeros();
-        let m0 = wire::measurement(0, 0, &zero, &AppliedTick::none());
+        let mut reference = s.observer_stage();
+        let zero = nmpc_core::njoint::JointVector::zeros();
+        let m0 = wire::measurement(0, 0, &zero, &AppliedTick::none(), 2);
         let (e0, _) = publish(obs.step(&m0, 0, &mut fake_clock()));
         reference.update(&zero, &zero);
         assert_eq!(e0.status(), EstimateStatus::Corrected);
@@ -312,17 +317,17 @@ mod tests {
             (1e6, "out of range"),
         ] {
             let k = obs.seq.next();
-            let mut m = wire::measurement(k, 0, &zero, &AppliedTick::none());
+            let mut m = wire::measurement(k, 0, &zero, &AppliedTick::none(), 2);
             m.y[0] = bad;
             let (e, _) = publish(obs.step(&m, 0, &mut fake_clock()));
             assert_eq!(e.status(), EstimateStatus::Predicted, "{what}");
             assert_eq!(e.header.seq, k);
             let x = reference.predict(&zero);
-            assert_eq!(wire::observer_state(&e).unwrap(), x, "{what}");
+            assert_eq!(wire::observer_state(&e, 2).unwrap(), x, "{what}");
         }
         // Seq 6 after 3: 4 and 5 are predicted over, then 6 corrects.
-        let y = Vector::<JOINTS>::new(1e-3, 0.0);
-        let m6 = wire::measurement(6, 0, &y, &AppliedTick::none());
+        let y = v2(1e-3, 0.0);
+        let m6 = wire::measurement(6, 0, &y, &AppliedTick::none(), 2);
         let (e6, missed) = publish(obs.step(&m6, 0, &mut fake_clock()));
         assert_eq!(
             (missed, e6.missed, e6.status()),
@@ -331,10 +336,10 @@ mod tests {
         reference.predict(&zero);
         reference.predict(&zero);
         assert_eq!(
-            wire::observer_state(&e6).unwrap(),
+            wire::observer_state(&e6, 2).unwrap(),
             reference.update(&y, &zero)
         );
-        assert!(wire::observer_state(&e6)
+        assert!(wire::observer_state(&e6, 2)
             .unwrap()
             .q
             .iter()
@@ -345,19 +350,19 @@ mod tests {
     fn a_restarted_observer_starts_from_two_measurements() {
         let s = scenario();
         let mut obs = ObserverTask::new(&s, TickFaults::none(), true);
-        let y1 = Vector::<JOINTS>::new(0.5, -0.25);
-        let y2 = Vector::<JOINTS>::new(0.5001, -0.2502);
-        let m1 = wire::measurement(500, 0, &y1, &AppliedTick::none());
+        let y1 = v2(0.5, -0.25);
+        let y2 = v2(0.5001, -0.2502);
+        let m1 = wire::measurement(500, 0, &y1, &AppliedTick::none(), 2);
         assert_eq!(obs.step(&m1, 0, &mut fake_clock()), Step::Withheld);
-        let m2 = wire::measurement(501, 0, &y2, &AppliedTick::none());
+        let m2 = wire::measurement(501, 0, &y2, &AppliedTick::none(), 2);
         let (e, _) = publish(obs.step(&m2, 0, &mut fake_clock()));
         assert_eq!(e.status(), EstimateStatus::Restarted);
-        let x = wire::observer_state(&e).unwrap();
+        let x = wire::observer_state(&e, 2).unwrap();
         assert_eq!(x.q, y2);
         let v = (y2 - y1) / s.h;
         assert!((x.v - v).abs().max() < 1e-9, "{} vs {v}", x.v);
         // Then it runs as usual.
-        let m3 = wire::measurement(502, 0, &y2, &AppliedTick::none());
+        let m3 = wire::measurement(502, 0, &y2, &AppliedTick::none(), 2);
         assert_eq!(
             publish(obs.step(&m3, 0, &mut fake_clock())).0.status(),
             EstimateStatus::Corrected
@@ -377,10 +382,10 @@ mod tests {
         )
         .unwrap();
         let mut obs = ObserverTask::new(&s, plan.tick_faults(Process::Observer), false);
-        let zero = Vector::<JOINTS>::zeros();
+        let zero = nmpc_core::njoint::JointVector::zeros();
         let mut got = Vec::new();
         for k in 0..5u64 {
-            let m = wire::measurement(k, 0, &zero, &AppliedTick::none());
+            let m = wire::measurement(k, 0, &zero, &AppliedTick::none(), 2);
             got.push(match obs.step(&m, 0, &mut fake_clock()) {
                 Step::Publish { output, .. } => Some(output.qhat[0]),
                 Step::Withheld => None,

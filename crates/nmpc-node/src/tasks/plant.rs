@@ -5,10 +5,9 @@
 
 use nmpc_core::faults::TickFaults;
 use nmpc_core::gate::{CommandGate, Reject};
-use nmpc_core::model::TwoLinkArm;
+use nmpc_core::njoint::{JointVector, LoopArm, LoopPlant, SaturationCount, MAX_JOINTS};
 use nmpc_core::safe::SafeSupervisor;
-use nmpc_core::stages::PlantStage;
-use nmpc_core::{Scenario, Vector, JOINTS};
+use nmpc_core::Scenario;
 use nmpc_msgs::{Command, Measurement, TickKind};
 
 use super::Clock;
@@ -65,14 +64,16 @@ pub enum CommandIn<'a> {
 /// only times the integration).
 #[derive(Debug, Clone)]
 pub struct PlantTask {
-    /// The true arm and its disturbance.
-    pub stage: PlantStage<JOINTS, TwoLinkArm>,
+    /// The true arm, its actuators and its disturbance.
+    pub stage: LoopPlant,
+    /// The arm's joint count n.
+    n: usize,
     /// Validates each command and holds the last valid torque.
-    pub gate: CommandGate<JOINTS>,
+    pub gate: CommandGate<MAX_JOINTS>,
     /// Counts ticks without a valid command; the safe state.
-    pub supervisor: SafeSupervisor<JOINTS>,
+    pub supervisor: SafeSupervisor<MAX_JOINTS>,
     /// The nominal model (the safe state's gravity compensation).
-    model: TwoLinkArm,
+    model: LoopArm,
     /// Period h, s (t_k = k h, bit-identical to the simulation).
     h: f64,
     /// The plant's own delay, drop and corrupt faults.
@@ -95,13 +96,17 @@ impl PlantTask {
     /// The plant of a scenario at its initial state, with its own faults.
     pub fn new(s: &Scenario, faults: TickFaults) -> Self {
         Self {
-            stage: PlantStage::new(s),
-            gate: CommandGate::new(s.bounds.divergence_limit, s.controller.torque_limit),
-            supervisor: SafeSupervisor::for_scenario(s),
-            model: s.model,
+            stage: s.plant_stage(),
+            n: s.joints(),
+            gate: CommandGate::new(s.bounds.divergence_limit, s.torque_limit()),
+            supervisor: s.safe_supervisor(),
+            model: s.loop_arm(),
             h: s.h,
             faults,
-            prev: AppliedTick::none(),
+            prev: AppliedTick {
+                u: s.initial_torque(),
+                ..AppliedTick::none()
+            },
             injected: InjectedCounts::default(),
             nonfinite_blocked: 0,
         }
@@ -120,7 +125,7 @@ impl PlantTask {
         clock: &mut impl Clock,
     ) -> (Measurement, Injected) {
         let y = self.stage.measure();
-        let mut msg = wire::measurement(k, sample_time_ns, &y, &self.prev);
+        let mut msg = wire::measurement(k, sample_time_ns, &y, &self.prev, self.n);
         if skipped {
             msg.header.kind = TickKind::Skipped as u32;
         }
@@ -149,21 +154,24 @@ impl PlantTask {
             CommandIn::Got {
                 command,
                 published_after_ns,
-            } => wire::judge_command(command, sample_time_ns, published_after_ns),
+            } => wire::judge_command(command, sample_time_ns, published_after_ns, self.n),
         };
         let verdict = self.gate.apply_checked(judged);
-        let (q, qdot) = (self.stage.arm.q, self.stage.arm.dq);
-        let safe = self.supervisor.step(&self.model, &verdict, &q, &qdot);
+        let (q, qdot) = self.stage.state();
+        let safe = self.supervisor.step(&mut self.model, &verdict, &q, &qdot);
         let mut applied = AppliedTick::after_safety(k, &verdict, &safe, self.prev.seq);
         if !applied.u.iter().all(|x| x.is_finite()) {
             // Unreachable by construction (the gate and the safe torque are finite); a last
             // line of defence: a NaN never reaches the integrator.
             self.nonfinite_blocked += 1;
-            applied.u = Vector::zeros();
+            applied.u = JointVector::zeros();
         }
         let t_k = k as f64 * self.h;
         let integration_start = clock.now_ns();
-        let disturbance = self.stage.advance(t_k, &applied.u);
+        // The actuators give what they can of the torque (the paper's: all of it).
+        let actuated = self.stage.advance(t_k, &applied.u);
+        applied.u = actuated.u;
+        let disturbance = actuated.b;
         timing.integration_ns = clock.now_ns().saturating_sub(integration_start);
         self.prev = applied;
         PlantTick {
@@ -177,7 +185,17 @@ impl PlantTask {
     }
 
     /// The measured angles now (the warm-up rounds' `y`).
-    pub fn angles(&self) -> Vector<JOINTS> {
+    pub fn angles(&self) -> JointVector {
         self.stage.measure()
+    }
+
+    /// The arm's joint count n.
+    pub fn joints(&self) -> usize {
+        self.n
+    }
+
+    /// Ticks each actuator saturated (none for the paper's arm).
+    pub fn saturation(&self) -> SaturationCount {
+        self.stage.saturation()
     }
 }
