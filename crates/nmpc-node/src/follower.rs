@@ -243,6 +243,45 @@ fn finish_inputs<In: Message, Out: Message>(
     Ok(())
 }
 
+/// Takes the control messages at hand: the start (its connections set up, its schedule
+/// kept), or the end a stop or an abort makes.
+fn take_controls<In: Message, Out: Message>(
+    ports: &FollowerPorts<'_, '_, In, Out>,
+    stats: &mut FollowerStats,
+    last: &mut Option<Header>,
+    schedule: &mut Option<Schedule>,
+    step: &mut impl FnMut(&In, u64, Option<&Control>) -> Step<Out>,
+) -> Result<Option<FollowerEnd>, IpcError> {
+    while let Some(c) = ports.control.try_recv()? {
+        match control_event(&c) {
+            ControlEvent::Start => {
+                // Once, before tick 0 (and its warm-up rounds): every peer is there now, so set
+                // up the connections that the first round would pay for.
+                let t = now_ns();
+                ports.input.connect()?;
+                ports.output.connect()?;
+                stats.start_received_ns = t;
+                stats.connect_ns = now_ns().saturating_sub(t);
+                *schedule = Some(Schedule::of_start(&c));
+                stats.start = Some(c);
+                if stats.warm.is_none() && last.is_some_and(|h| h.is_run_tick()) {
+                    stats.warm = Some(nmpc_rt::Hygiene::at_warm_up());
+                    stats.warm_handled = stats.handled;
+                }
+            }
+            ControlEvent::Stop { n_ticks } => {
+                // Answer every tick the plant completed before leaving: its last input may
+                // still be on its way (the stage before this one finishing it too).
+                finish_inputs(ports, stats, last, n_ticks, step)?;
+                return Ok(Some(FollowerEnd::Stopped { n_ticks }));
+            }
+            ControlEvent::Abort { n_ticks } => return Ok(Some(FollowerEnd::Aborted { n_ticks })),
+            ControlEvent::Unknown => stats.unknown_control += 1,
+        }
+    }
+    Ok(None)
+}
+
 /// Runs the follower loop: `step(input, received_ns, start)` for every input sample
 /// (`start`: the plant's `Control::start` once seen), publishing what it returns, until a
 /// stop, an abort, a termination request or a vanished plant.
@@ -286,35 +325,19 @@ pub fn follow_with<In: Message, Out: Message>(
         while let Some(input) = ports.input.try_recv()? {
             started = true;
             handle(ports, stats, &mut last, &input, &mut step)?;
-        }
-        while let Some(c) = ports.control.try_recv()? {
-            match control_event(&c) {
-                ControlEvent::Start => {
-                    // Once, before tick 0 (and its warm-up rounds): every peer is there now,
-                    // so set up the connections that the first round would pay for.
-                    let t = now_ns();
-                    ports.input.connect()?;
-                    ports.output.connect()?;
-                    stats.start_received_ns = t;
-                    stats.connect_ns = now_ns().saturating_sub(t);
-                    started = true;
-                    schedule = Some(Schedule::of_start(&c));
-                    stats.start = Some(c);
-                    if stats.warm.is_none() && last.is_some_and(|h| h.is_run_tick()) {
-                        stats.warm = Some(nmpc_rt::Hygiene::at_warm_up());
-                        stats.warm_handled = stats.handled;
-                    }
+            // Until the start is seen, the control topic after every input: inputs that never
+            // run dry (lockstep, the stages sharing a CPU) would hold it off to the run's end.
+            if stats.start.is_none() {
+                if let Some(end) = take_controls(ports, stats, &mut last, &mut schedule, &mut step)?
+                {
+                    return Ok(end);
                 }
-                ControlEvent::Stop { n_ticks } => {
-                    // Answer every tick the plant completed before leaving: its last input may
-                    // still be on its way (the stage before this one finishing it too).
-                    finish_inputs(ports, stats, &mut last, n_ticks, &mut step)?;
-                    return Ok(FollowerEnd::Stopped { n_ticks });
-                }
-                ControlEvent::Abort { n_ticks } => return Ok(FollowerEnd::Aborted { n_ticks }),
-                ControlEvent::Unknown => stats.unknown_control += 1,
             }
         }
+        if let Some(end) = take_controls(ports, stats, &mut last, &mut schedule, &mut step)? {
+            return Ok(end);
+        }
+        started |= stats.start.is_some();
         between(last.map(|h| h.seq));
         if idle && started && ports.control.publisher_count() == 0 {
             return Ok(FollowerEnd::PublisherGone);
