@@ -24,8 +24,8 @@ use nmpc_stalls::{FaultSpan, MissedTick, Roles, StallReport, Trace};
 use serde_json::json;
 use tracing::{info, warn};
 
-/// Where tracefs is (mounted there by the launcher when it is not).
-pub const TRACEFS: &str = "/sys/kernel/tracing";
+// Where tracefs is (mounted there by the launcher when it is not).
+pub use nmpc_rt::TRACEFS;
 
 /// The file a traced run writes into its directory.
 pub const STALLS_FILE: &str = "stalls.json";
@@ -144,27 +144,13 @@ fn write(path: &Path, text: &str) -> Result<()> {
 
 /// Mounts tracefs at [`TRACEFS`] unless it is there.
 pub fn mount_tracefs() -> Result<()> {
-    if Path::new(TRACEFS).join("instances").is_dir() {
-        return Ok(());
+    match nmpc_rt::mount_tracefs() {
+        Ok(true) => info!("mounted tracefs at {TRACEFS}"),
+        Ok(false) => {}
+        Err(e) => {
+            bail!("mounting tracefs at {TRACEFS} ({e}): tracing needs root (or a mounted tracefs)")
+        }
     }
-    let target = std::ffi::CString::new(TRACEFS).expect("no NUL");
-    let kind = std::ffi::CString::new("tracefs").expect("no NUL");
-    let src = std::ffi::CString::new("nodev").expect("no NUL");
-    // SAFETY: three valid NUL-terminated strings and no data.
-    let rc = unsafe {
-        libc::mount(
-            src.as_ptr(),
-            target.as_ptr(),
-            kind.as_ptr(),
-            0,
-            std::ptr::null(),
-        )
-    };
-    if rc != 0 {
-        let e = std::io::Error::last_os_error();
-        bail!("mounting tracefs at {TRACEFS} ({e}): tracing needs root (or a mounted tracefs)");
-    }
-    info!("mounted tracefs at {TRACEFS}");
     Ok(())
 }
 

@@ -40,7 +40,7 @@ pub use setup::{
     set_fifo, set_fifo_priority, set_nice, set_normal, set_timer_slack_ns, DmaLatencyGuard,
     RtError, SchedPolicy, DMA_LATENCY_PATH, NICE_MIN,
 };
-pub use syscalls::{SyscallCounts, DESIGN_SYSCALLS};
+pub use syscalls::{mount_tracefs, SyscallCounts, DESIGN_SYSCALLS, TRACEFS};
 
 /// Nanoseconds per second.
 pub const NS_PER_SEC: u64 = 1_000_000_000;

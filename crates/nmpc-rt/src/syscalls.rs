@@ -43,7 +43,33 @@ const READ_KIND: usize = 7;
 pub const SNAPSHOT_SYSCALLS: u64 = 2;
 
 /// Where tracefs is.
-const TRACEFS: &str = "/sys/kernel/tracing";
+/// Where tracefs is mounted (and where [`mount_tracefs`] mounts it).
+pub const TRACEFS: &str = "/sys/kernel/tracing";
+
+/// Mounts tracefs at [`TRACEFS`] unless it is there (it gives the tracepoints' ids); true
+/// when this call mounted it. Needs root (CAP_SYS_ADMIN).
+pub fn mount_tracefs() -> std::io::Result<bool> {
+    if std::path::Path::new(TRACEFS).join("instances").is_dir() {
+        return Ok(false);
+    }
+    let target = std::ffi::CString::new(TRACEFS).expect("no NUL");
+    let kind = std::ffi::CString::new("tracefs").expect("no NUL");
+    let src = std::ffi::CString::new("nodev").expect("no NUL");
+    // SAFETY: three valid NUL-terminated strings and no data.
+    let rc = unsafe {
+        libc::mount(
+            src.as_ptr(),
+            target.as_ptr(),
+            kind.as_ptr(),
+            0,
+            std::ptr::null(),
+        )
+    };
+    if rc != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    Ok(true)
+}
 
 /// The system calls of this thread so far, or between two snapshots.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -103,6 +129,8 @@ fn perf_event_open(id: u64, group: i32) -> Result<i32, String> {
 }
 
 fn open_group() -> Result<i32, String> {
+    // A machine just booted has no tracefs mounted: without it there are no ids.
+    mount_tracefs().map_err(|e| format!("mounting tracefs at {TRACEFS}: {e}"))?;
     let leader = perf_event_open(tracepoint_id("raw_syscalls/sys_enter")?, -1)?;
     for name in DESIGN_SYSCALLS {
         let opened = tracepoint_id(&format!("syscalls/sys_enter_{name}"))
