@@ -157,6 +157,58 @@ fn the_panda_in_lockstep_is_byte_identical_to_simulate_within_its_limits() {
     assert_eq!(r["max_torque_n_m"], report(sim.path())["max_torque_n_m"]);
 }
 
+/// A user's arm scenario file (the shipped point-to-point move under another name, its URDF
+/// beside it) run by the four processes with `--urdf`: the same bytes as simulate, and the
+/// record replays identical after both files are gone (the record keeps the file with the
+/// URDF in it).
+#[test]
+fn a_users_arm_file_runs_in_lockstep_and_replays_after_its_files_are_gone() {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let files = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(repo.join("models/panda-point-to-point.toml")).unwrap();
+    let text = text.replacen("name = \"panda-point-to-point\"", "name = \"my-arm\"", 1);
+    let (scenario, urdf) = (
+        files.path().join("my-arm.toml"),
+        files.path().join("arm.urdf"),
+    );
+    std::fs::write(&scenario, text).unwrap();
+    std::fs::copy(repo.join("models/panda.urdf"), &urdf).unwrap();
+    let (scenario, urdf) = (scenario.to_str().unwrap(), urdf.to_str().unwrap());
+    let sim = tempfile::tempdir().unwrap();
+    let dist = tempfile::tempdir().unwrap();
+    let out = launch(&[
+        "simulate",
+        "--scenario",
+        scenario,
+        "--urdf",
+        urdf,
+        "--duration",
+        "1.2",
+        "--no-plots",
+        "--out",
+        sim.path().to_str().unwrap(),
+    ]);
+    assert_exit(&out, 0, "simulate of the user's arm");
+    let (out, _) = run(
+        scenario,
+        "lockstep",
+        Some("1.2"),
+        dist.path(),
+        &["--urdf", urdf],
+    );
+    assert_exit(&out, 0, "lockstep run of the user's arm");
+    let expected = trajectory(sim.path());
+    assert_identical(&trajectory(dist.path()), &expected, "lockstep vs simulate");
+    let r = report(dist.path());
+    assert_eq!(
+        (&r["scenario"], &r["joints"].as_array().map(Vec::len)),
+        (&"my-arm".into(), &Some(7)),
+        "{r:#}"
+    );
+    drop(files);
+    assert_replays_identical(dist.path());
+}
+
 /// A realtime run of 2 s of `paper-disturbance-integral` with `extra` placement arguments
 /// against the simulation: every tick recorded, no sample lost, the trajectory the
 /// simulation's bit for bit up to the first deadline miss (all of it with none). Returns the

@@ -158,6 +158,7 @@ pub fn run_design(
     let _claimed = crate::output::RunDir::claim(dir, nmpc_fs::Share::Private, &holder)?;
     let spec = LaunchSpec {
         scenario: scenario.to_string(),
+        urdf: None,
         duration: Some(secs),
         mode: TimingMode::Realtime,
         plan: plan.clone(),
@@ -279,7 +280,7 @@ fn bench(args: &BenchArgs) -> Result<u8> {
             args.rounds
         );
     }
-    let scenario = nmpc_urdf::loop_scenario::load(&args.scenario)
+    let scenario = nmpc_urdf::loop_scenario::load(&args.scenario, None)
         .and_then(|s| Ok(s.with_duration(secs)?))
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     // The scenario's own fault plan, if it has one (each child reads it from the scenario).

@@ -92,9 +92,13 @@ enum Command {
 /// Arguments shared by the commands that run a scenario.
 #[derive(clap::Args, Debug, Clone)]
 pub struct ScenarioArgs {
-    /// A built-in scenario name or a scenario TOML file.
+    /// A built-in scenario name or a scenario TOML file (the paper's two-link arm, or an
+    /// arm scenario file: one with an `[arm]` table, see `models/*.toml`).
     #[arg(long, default_value = nmpc_core::DEFAULT_SCENARIO)]
     pub scenario: String,
+    /// The arm's URDF, instead of the one the arm scenario file names.
+    #[arg(long, value_name = "FILE")]
+    pub urdf: Option<PathBuf>,
     /// Override the scenario's duration, s.
     #[arg(long)]
     pub duration: Option<f64>,
@@ -151,10 +155,12 @@ fn main() -> ExitCode {
         });
     let code = match command {
         Command::Scenarios => {
+            let arms = nmpc_urdf::scenarios::builtins();
             let width = nmpc_core::scenario::BUILTIN
                 .iter()
-                .chain(nmpc_urdf::scenarios::BUILTIN.iter())
-                .map(|(n, _)| n.len())
+                .map(|(n, _)| *n)
+                .chain(arms.iter().map(|(n, _)| *n))
+                .map(str::len)
                 .max()
                 .unwrap_or(0);
             for (name, text) in nmpc_core::scenario::BUILTIN {
@@ -168,7 +174,7 @@ fn main() -> ExitCode {
                 };
                 nmpc_node::outln!("{name:<width$} {desc}{mark}");
             }
-            for (name, desc) in nmpc_urdf::scenarios::BUILTIN {
+            for (name, desc) in arms {
                 nmpc_node::outln!("{name:<width$} {desc}");
             }
             ExitCode::SUCCESS

@@ -200,6 +200,7 @@ fn supervise(
         .with_context(|| format!("writing {}", dir.join(crate::faults::PLAN_FILE).display()))?;
     let spec = LaunchSpec {
         scenario: args.common.scenario.clone(),
+        urdf: args.common.urdf.clone(),
         duration: args.common.duration,
         mode: args.mode,
         plan: plan.clone(),
@@ -304,6 +305,8 @@ fn print_summary(dir: &Path, source: &crate::placement::Source) {
 pub struct LaunchSpec {
     /// The scenario name or file, as the children are to load it.
     pub scenario: String,
+    /// `--urdf` for an arm scenario, passed on as given.
+    pub urdf: Option<PathBuf>,
     /// `--duration` override, s.
     pub duration: Option<f64>,
     /// Timing mode.
@@ -416,6 +419,9 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
             "--mode".into(),
             mode.into(),
         ];
+        if let Some(u) = &spec.urdf {
+            a.extend(["--urdf".into(), u.display().to_string()]);
+        }
         if let Some(d) = spec.duration {
             a.extend(["--duration".into(), d.to_string()]);
         }

@@ -377,7 +377,7 @@ fn soak(args: &SoakArgs, choose: crate::placement::Chooser) -> Result<u8> {
         );
     }
     let secs = args.duration.as_secs_f64();
-    let scenario = nmpc_urdf::loop_scenario::load(&args.scenario)
+    let scenario = nmpc_urdf::loop_scenario::load(&args.scenario, None)
         .and_then(|s| Ok(s.with_duration(secs)?))
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     if args.interval > args.duration {
@@ -427,6 +427,7 @@ fn soak(args: &SoakArgs, choose: crate::placement::Chooser) -> Result<u8> {
     }
     let spec = LaunchSpec {
         scenario: args.scenario.clone(),
+        urdf: None,
         duration: Some(secs),
         mode: TimingMode::Realtime,
         plan,

@@ -2,7 +2,9 @@
 //! in simulation: the loop's tasks in one process): the 7-joint Panda with its actuators
 //! ends ok, every torque within its limit and every torque step within rate x h
 //! (report.json), the same bytes on every run; what the arm scenarios do not take yet (a
-//! replay's what-if) is refused with exit 2.
+//! replay's what-if) is refused with exit 2. A user's arm scenario file runs the same arm
+//! (its URDF beside it or given with `--urdf`), and bad ones exit 2 naming the key; the
+//! limited twin of the paper's default keeps every torque within its limits.
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -15,15 +17,14 @@ fn launch(args: &[&str]) -> Output {
 }
 
 fn simulate(scenario: &str, duration: &str, out: &Path) -> (Output, serde_json::Value) {
-    let o = launch(&[
-        "simulate",
-        "--scenario",
-        scenario,
-        "--duration",
-        duration,
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    simulate_with(&["--scenario", scenario], duration, out)
+}
+
+fn simulate_with(args: &[&str], duration: &str, out: &Path) -> (Output, serde_json::Value) {
+    let mut all = vec!["simulate", "--no-plots", "--duration", duration, "--out"];
+    all.push(out.to_str().unwrap());
+    all.extend_from_slice(args);
+    let o = launch(&all);
     let text = std::fs::read_to_string(out.join("report.json")).unwrap_or_default();
     let report = serde_json::from_str(&text).unwrap_or(serde_json::Value::Null);
     (o, report)
@@ -109,5 +110,142 @@ fn bad_arm_arguments_and_a_what_if_of_an_arm_are_refused_with_exit_2() {
         err.contains("`launch replay --scenario")
             && err.contains("`launch simulate --scenario panda-tracking` run it"),
         "{err}"
+    );
+}
+
+fn repo_file(name: &str) -> String {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(name);
+    std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+#[test]
+fn a_users_arm_file_runs_the_same_arm_beside_its_urdf_or_with_urdf() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // The shipped file as a user's, with its URDF beside it, and with it elsewhere.
+    std::fs::write(d.join("panda.urdf"), repo_file("models/panda.urdf")).unwrap();
+    std::fs::write(d.join("mine.toml"), repo_file("models/panda-tracking.toml")).unwrap();
+    let other = d.join("elsewhere");
+    std::fs::create_dir(&other).unwrap();
+    std::fs::write(other.join("arm.urdf"), repo_file("models/panda.urdf")).unwrap();
+    let mine = d.join("mine.toml");
+    let mine = mine.to_str().unwrap();
+    let urdf = other.join("arm.urdf");
+    let runs = [
+        vec!["--scenario", "panda-tracking"],
+        vec!["--scenario", mine],
+        vec!["--scenario", mine, "--urdf", urdf.to_str().unwrap()],
+    ];
+    let mut trajectories = Vec::new();
+    for (i, args) in runs.iter().enumerate() {
+        let out = d.join(format!("out{i}"));
+        let (o, r) = simulate_with(args, "1.2", &out);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(0), "{args:?}: {err}\n{r:#}");
+        assert_eq!(r["joints"].as_array().map(Vec::len), Some(7), "{r:#}");
+        trajectories.push(std::fs::read(out.join("trajectory.csv")).unwrap());
+    }
+    assert!(
+        trajectories[0] == trajectories[1],
+        "the user's file ran another arm"
+    );
+    assert!(trajectories[0] == trajectories[2], "--urdf ran another arm");
+    // --urdf with a two-link scenario is refused, naming both.
+    let (o, _) = simulate_with(&["--urdf", urdf.to_str().unwrap()], "1", &d.join("x"));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("--urdf") && err.contains("paper-disturbance-integral"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_bad_arm_file_exits_2_naming_the_file_and_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("panda.urdf"), repo_file("models/panda.urdf")).unwrap();
+    let shipped = repo_file("models/panda-tracking.toml");
+    let cases = [
+        (
+            "amplitude_rad = [0.3, 0.2, 0.3, 0.3, 0.4, 0.3, 0.5]",
+            "amplitude_rad = [0.3, 0.2]",
+            "reference.amplitude_rad",
+        ),
+        (
+            "horizon_s = 0.02",
+            "horizon_s = 0.0",
+            "controller.horizon_s = 0.0",
+        ),
+        (
+            "link = \"panda_hand\"",
+            "link = \"no_hand\"",
+            "payload.link = \"no_hand\"",
+        ),
+        (
+            "pole_per_s = 200.0",
+            "pole_per_s = 200.0\nspeed = 1",
+            "speed",
+        ),
+        (
+            "urdf = \"panda.urdf\"",
+            "urdf = \"missing.urdf\"",
+            "missing.urdf",
+        ),
+    ];
+    for (from, to, named) in cases {
+        assert!(shipped.contains(from), "{from}");
+        let file = d.join("bad.toml");
+        std::fs::write(&file, shipped.replacen(from, to, 1)).unwrap();
+        let (o, _) = simulate(file.to_str().unwrap(), "1", &d.join("out"));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{to}: {err}");
+        assert!(
+            err.contains("bad.toml") || err.contains("missing.urdf"),
+            "{to}: {err}"
+        );
+        assert!(err.contains(named), "{to}: wants {named:?} in {err}");
+        assert!(!d.join("out").join("report.json").exists());
+    }
+}
+
+#[test]
+fn the_limited_twin_of_the_default_keeps_its_torques_within_limits_from_the_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let (o, r) = simulate("paper-integral-limited", "1", dir.path());
+    let err = String::from_utf8_lossy(&o.stderr);
+    // The paper's gains with these limits lose the reference (docs/arms.md): exit 1.
+    assert_eq!(o.status.code(), Some(1), "{err}\n{r:#}");
+    assert_eq!(r["status"], "bounds_violated", "{r:#}");
+    assert_eq!(r["actuators"], "limited", "{r:#}");
+    let (limit, rate) = (
+        numbers(&r["torque_limit_n_m"]),
+        numbers(&r["torque_rate_limit_n_m_s"]),
+    );
+    assert_eq!(limit, [250.0, 50.0]);
+    assert_eq!(rate, [1e5, 1e5]);
+    let (max_u, max_rate) = (
+        numbers(&r["max_torque_n_m"]),
+        numbers(&r["max_torque_rate_n_m_s"]),
+    );
+    for i in 0..2 {
+        assert!(max_u[i] <= limit[i], "joint {i}: {r:#}");
+        assert!(max_rate[i] <= rate[i] * (1.0 + 1e-9), "joint {i}: {r:#}");
+    }
+    // The first tick's torque is within the limits, where the unlimited default's is not.
+    let csv = std::fs::read_to_string(dir.path().join("trajectory.csv")).unwrap();
+    let first: Vec<f64> = csv
+        .lines()
+        .nth(1)
+        .unwrap()
+        .split(',')
+        .map(|x| x.parse().unwrap())
+        .collect();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let u1 = header.iter().position(|h| *h == "u1").unwrap();
+    assert!(
+        first[u1].abs() <= 250.0 && first[u1 + 1].abs() <= 50.0,
+        "{:?}",
+        &first[u1..u1 + 2]
     );
 }

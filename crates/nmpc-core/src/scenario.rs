@@ -536,8 +536,12 @@ impl Scenario {
     }
 
     /// The scenario's file as TOML (what a run record keeps of its scenario);
-    /// [`Scenario::from_record`] reads it back with the run's duration.
+    /// [`Scenario::from_record`] reads it back with the run's duration. An arm's is its arm
+    /// file with the URDF in it ([`TreeArm::record_toml`], read back by nmpc-urdf).
     pub fn to_toml(&self) -> Result<String, toml::ser::Error> {
+        if let Some(tree) = &self.tree {
+            return Ok(tree.record_toml.clone());
+        }
         toml::to_string(&self.file)
     }
 

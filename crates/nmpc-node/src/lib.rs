@@ -109,6 +109,9 @@ pub struct NodeArgs {
     /// A built-in scenario name or a scenario TOML file.
     #[arg(long, default_value = nmpc_core::DEFAULT_SCENARIO)]
     pub scenario: String,
+    /// The arm's URDF, instead of the one the arm scenario file names.
+    #[arg(long, value_name = "FILE")]
+    pub urdf: Option<std::path::PathBuf>,
     /// Override the scenario's duration, s.
     #[arg(long)]
     pub duration: Option<f64>,
@@ -155,7 +158,7 @@ impl NodeArgs {
 
     /// The validated scenario (with `--duration` applied).
     pub fn scenario(&self) -> Result<Scenario, nmpc_urdf::loop_scenario::LoadError> {
-        let s = nmpc_urdf::loop_scenario::load(&self.scenario)?;
+        let s = nmpc_urdf::loop_scenario::load(&self.scenario, self.urdf.as_deref())?;
         match self.duration {
             Some(d) => Ok(s.with_duration(d)?),
             None => Ok(s),

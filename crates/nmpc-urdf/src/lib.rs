@@ -7,7 +7,8 @@
 //! assert_eq!(model.nv(), 7);
 //! ```
 //!
-//! [`scenarios`]: the built-in scenarios of the project's Panda (issue 24 item 7).
+//! [`arm_file`]: an arm scenario file (the paper's controller on any URDF); [`scenarios`]:
+//! the shipped ones (the Panda, the paper's arm with limited actuators).
 
 use std::path::Path;
 
@@ -162,5 +163,6 @@ fn joint(j: &urdf_rs::Joint) -> JointSpec {
 #[cfg(test)]
 mod tests;
 
+pub mod arm_file;
 pub mod loop_scenario;
 pub mod scenarios;

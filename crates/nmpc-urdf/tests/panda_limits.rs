@@ -5,10 +5,12 @@
 //! arm carries a payload the controller's model does not know and a disturbance as in the
 //! paper; the observer starts off the arm and peaks, as the paper's does.
 
-use nmpc_core::njoint::{TorqueMeter, Trajectory, MAX_JOINTS};
-use nmpc_urdf::scenarios::{panda_loop, panda_move, panda_swing, PandaSetup, H, PANDA_RATE_N_M_S};
+use nmpc_core::njoint::{TorqueMeter, MAX_JOINTS};
+use nmpc_urdf::arm_file::{Actuators, ReferenceSection};
+use nmpc_urdf::scenarios::{builtin_file, from_shipped, H};
 
-const RATE: f64 = PANDA_RATE_N_M_S;
+/// The Panda's torque rate, N m/s (`models/panda-tracking.toml`).
+const RATE: f64 = 1000.0;
 
 /// What a run measured.
 #[derive(Debug, Default)]
@@ -33,7 +35,7 @@ struct Outcome {
 
 /// The loop's options.
 struct Setup {
-    reference: Trajectory,
+    reference: ReferenceSection,
     seconds: f64,
     /// The loop stalls over [start, start + 10 ms).
     stall_at: Option<f64>,
@@ -42,18 +44,22 @@ struct Setup {
     limited: bool,
 }
 
-/// Runs the Panda's loop (nmpc_urdf::scenarios::panda_loop: a 1 kg payload unknown to the
-/// model, 2 N m on every joint from 0.5 s) as `setup` says.
+/// Runs the loop of `panda-tracking` (a 1 kg payload unknown to the model, 2 N m on every
+/// joint from 0.5 s) with the reference, actuators and stall `setup` says.
 fn run(setup: &Setup) -> Outcome {
-    let (mut arm, u0) = panda_loop(&PandaSetup {
-        reference: setup.reference,
-        payload_kg: 1.0,
-        disturbance_n_m: 2.0,
-        disturbance_from_s: 0.5,
-        limited: setup.limited,
-        stall_at_s: setup.stall_at,
-    })
-    .unwrap();
+    let mut file = builtin_file("panda-tracking").unwrap().unwrap();
+    file.reference = setup.reference.clone();
+    if !setup.limited {
+        file.arm.actuators = Actuators::Unlimited;
+        file.arm.torque_rate_limit_n_m_s = None;
+    }
+    let scenario = from_shipped(&file, "panda-tracking").unwrap();
+    let (mut arm, u0) = (scenario.arm_loop, scenario.u0);
+    arm.stall = setup.stall_at.map(|s| {
+        let k = (s / H).round() as u64;
+        (k, k + 100)
+    });
+    assert_eq!(RATE, file.arm.torque_rate_limit_n_m_s.unwrap_or(RATE));
     if setup.limited {
         let limit = &arm.plant.actuator.torque_limit.as_slice()[..7];
         assert_eq!(limit, [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0]);
@@ -100,8 +106,15 @@ fn run(setup: &Setup) -> Outcome {
     out
 }
 
-fn swing() -> Trajectory {
-    panda_swing()
+fn swing() -> ReferenceSection {
+    builtin_file("panda-tracking").unwrap().unwrap().reference
+}
+
+fn quintic_move() -> ReferenceSection {
+    builtin_file("panda-point-to-point")
+        .unwrap()
+        .unwrap()
+        .reference
 }
 
 /// Every torque within its limit, every step within rate x h (to the rounding of
@@ -158,7 +171,7 @@ fn the_panda_tracks_smooth_references_within_its_actuators_limits() {
 #[test]
 fn a_quintic_move_with_a_step_disturbance_settles_within_limits() {
     let out = run(&Setup {
-        reference: panda_move(),
+        reference: quintic_move(),
         seconds: 3.0,
         stall_at: None,
         window_s: 0.5,

@@ -361,6 +361,11 @@ impl Estimator {
         }
     }
 
+    /// Whether this is the integral law (36).
+    pub fn is_integral(&self) -> bool {
+        matches!(self.law, EstimatorLaw::Integral { .. })
+    }
+
     /// The update of tick `k` from (q^_k, v^_k) and the reference at t_k (DESIGN.md section
     /// 5 step 4). `frozen[i]` stops joint i's integration this tick (conditional
     /// integration while joint i's actuator saturated, or every joint after a command the

@@ -34,6 +34,9 @@ pub struct TreeArm {
     pub safe_damping: JointVector,
     /// The loop at its start (plant, observer, controller).
     pub arm_loop: ArmLoop<TreeDynamics>,
+    /// The scenario as a run's record keeps it (its file, with the URDF in it):
+    /// [`crate::Scenario::to_toml`] of a tree.
+    pub record_toml: String,
 }
 
 impl TreeArm {
@@ -343,6 +346,7 @@ fn controller_with_arm<A, B>(c: ControllerStage<A>, arm: B) -> ControllerStage<B
         reference: c.reference,
         h: c.h,
         last_clipped: c.last_clipped,
+        last_excess: c.last_excess,
         actuator: c.actuator,
         bounds: c.bounds,
         last_u: c.last_u,

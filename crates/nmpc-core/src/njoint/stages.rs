@@ -126,6 +126,9 @@ pub struct ControllerStage<A> {
     pub h: f64,
     /// Which joints the previous command clipped (the law's limit or the actuators').
     pub last_clipped: [bool; MAX_JOINTS],
+    /// By how much the previous command exceeded what the actuators gave, per joint
+    /// (asked minus given; 0 where not clipped, or not known).
+    pub last_excess: JointVector,
     /// The actuators as the controller knows them: it commands only what they can give.
     pub actuator: Actuator,
     /// The physical set the estimates are saturated to before the law uses them.
@@ -154,6 +157,7 @@ impl ControllerStage<ClosedForm<TwoLinkArm, JOINTS>> {
             reference: Trajectory::Paper(pad_reference(&s.reference)),
             h: s.h,
             last_clipped: [false; MAX_JOINTS],
+            last_excess: JointVector::zeros(),
             actuator: Actuator::unlimited(JOINTS),
             bounds: StateBounds::unbounded(JOINTS),
             last_u: JointVector::zeros(),
@@ -174,6 +178,7 @@ impl<A: Arm> ControllerStage<A> {
             reference,
             h,
             last_clipped: [false; MAX_JOINTS],
+            last_excess: JointVector::zeros(),
             actuator: Actuator::unlimited(n),
             bounds: StateBounds::unbounded(n),
             last_u: JointVector::zeros(),
@@ -197,6 +202,25 @@ impl<A: Arm> ControllerStage<A> {
 }
 
 impl<A: Arm> ControllerStage<A> {
+    /// Which joints' estimators hold this tick (position error `e_q`): every joint after a
+    /// command the plant did not apply; else those the last command clipped. With physical
+    /// actuators and the integral law (36), a clipped joint still integrates where that
+    /// takes its command back towards what the actuator gives (eta^_i = l_i (.. + k1_i
+    /// z_i) and u = .. - eta^: z_i moves by h e_q_i against the excess): holding z_i there
+    /// would keep the actuator saturated for good (wind-up frozen in, not undone).
+    fn frozen(&self, previous_applied: bool, e_q: &JointVector) -> [bool; MAX_JOINTS] {
+        if !previous_applied {
+            return [true; MAX_JOINTS];
+        }
+        let mut frozen = self.last_clipped;
+        if self.actuator.is_limited() && self.estimator.is_integral() {
+            for (i, f) in frozen.iter_mut().enumerate().take(self.actuator.n) {
+                *f &= !(self.last_excess[i] * e_q[i] > 0.0);
+            }
+        }
+        frozen
+    }
+
     /// Steps 3-5 for tick k at t_k = k h with the estimate x^_k.
     #[inline]
     pub fn update(&mut self, k: u64, t_k: f64, x: &State) -> CommandOut {
@@ -215,14 +239,10 @@ impl<A: Arm> ControllerStage<A> {
         previous_applied: bool,
     ) -> CommandOut {
         let r = self.reference.at(t_k);
-        let frozen = if previous_applied {
-            self.last_clipped
-        } else {
-            [true; MAX_JOINTS]
-        };
         // The law and the estimator see the estimate within the physical set: the
         // observer's peaking does not reach the torque (identity when unbounded).
         let x = self.bounds.saturate(x);
+        let frozen = self.frozen(previous_applied, &(x.q - r.q));
         let eta = self
             .estimator
             .update(&mut self.arm, k, self.h, &x, &r, &frozen);
@@ -235,6 +255,7 @@ impl<A: Arm> ControllerStage<A> {
         for (c, l) in torque.clipped.iter_mut().zip(law.clipped) {
             *c |= l;
         }
+        self.last_excess = law.u - torque.u;
         self.last_u = torque.u;
         self.last_clipped = torque.clipped;
         self.saturation.record(&torque.clipped);
@@ -267,6 +288,7 @@ impl<A: Arm> ControllerStage<A> {
         for i in 0..self.actuator.n {
             self.last_clipped[i] |= applied_u[i].abs() >= self.actuator.torque_limit[i];
         }
+        self.last_excess = JointVector::zeros();
         self.last_u = *applied_u;
     }
 }

@@ -118,3 +118,66 @@ pub struct RobotSpec {
     /// Its joints, in the file's order (which orders a link's children).
     pub joints: Vec<JointSpec>,
 }
+
+impl InertialSpec {
+    /// This inertial with a point mass `mass` (kg) at `at` (m, in the link's frame) added:
+    /// the centre of mass moves to the weighted mean, and the inertia about it is the sum
+    /// of both bodies' by the parallel-axis theorem, in the link's axes (rpy 0).
+    pub fn with_point_mass(&self, mass: f64, at: [f64; 3]) -> Self {
+        use super::spatial::{rotation_rpy, Mat3, Vec3};
+        let [xx, xy, xz, yy, yz, zz] = self.inertia;
+        let own = Mat3::new(xx, xy, xz, xy, yy, yz, xz, yz, zz);
+        let r = rotation_rpy(&self.origin.rpy);
+        let own = r * own * r.transpose();
+        let (m0, c0, p) = (self.mass, Vec3::from(self.origin.xyz), Vec3::from(at));
+        let m = m0 + mass;
+        if m <= 0.0 {
+            return *self;
+        }
+        let c = (c0 * m0 + p * mass) / m;
+        let shift = |d: Vec3| Mat3::identity() * d.norm_squared() - d * d.transpose();
+        let i = own + shift(c0 - c) * m0 + shift(p - c) * mass;
+        Self {
+            origin: PoseSpec {
+                xyz: [c.x, c.y, c.z],
+                rpy: [0.0; 3],
+            },
+            mass: m,
+            inertia: [
+                i[(0, 0)],
+                i[(0, 1)],
+                i[(0, 2)],
+                i[(1, 1)],
+                i[(1, 2)],
+                i[(2, 2)],
+            ],
+        }
+    }
+}
+
+#[cfg(test)]
+mod point_mass_tests {
+    use super::*;
+
+    #[test]
+    fn a_point_mass_moves_the_centre_and_adds_its_parallel_axis_inertia() {
+        let body = InertialSpec {
+            origin: PoseSpec {
+                xyz: [0.0, 0.0, 0.0],
+                rpy: [0.0, 0.0, std::f64::consts::FRAC_PI_2],
+            },
+            mass: 1.0,
+            inertia: [2.0, 0.0, 0.0, 1.0, 0.0, 3.0],
+        };
+        let b = body.with_point_mass(1.0, [0.0, 0.0, 2.0]);
+        assert_eq!(b.mass, 2.0);
+        assert!((b.origin.xyz[2] - 1.0).abs() < 1e-15, "{b:?}");
+        // The yaw of 90 degrees swaps ixx and iyy in the link's axes; each mass 1 m off the
+        // new centre on z adds 1 kg m^2 about x and y, none about z.
+        let want = [1.0 + 2.0, 0.0, 0.0, 2.0 + 2.0, 0.0, 3.0];
+        for (got, want) in b.inertia.iter().zip(want) {
+            assert!((got - want).abs() < 1e-12, "{b:?}");
+        }
+        assert_eq!(body.with_point_mass(0.0, [0.0; 3]).mass, 1.0);
+    }
+}
