@@ -68,6 +68,9 @@ pub struct ArmFile {
     pub duration_s: f64,
     /// The arm and its actuators.
     pub arm: ArmSection,
+    /// How the simulated arm (the plant process's truth) is integrated.
+    #[serde(default)]
+    pub plant: PlantSection,
     /// qr(t).
     pub reference: ReferenceSection,
     /// What the true arm carries that the controller's model does not know.
@@ -116,6 +119,27 @@ pub struct ArmSection {
     /// The arm's start pose, rad (default: the reference at t = 0), at rest.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub initial_q_rad: Option<Vec<f64>>,
+}
+
+/// `[plant]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantSection {
+    /// Classical RK4 steps of h / substeps per period (1 to 100).
+    #[serde(default = "default_substeps")]
+    pub substeps: u32,
+}
+
+impl Default for PlantSection {
+    fn default() -> Self {
+        Self {
+            substeps: default_substeps(),
+        }
+    }
+}
+
+fn default_substeps() -> u32 {
+    10
 }
 
 /// The actuators' kind.
@@ -280,7 +304,7 @@ pub enum ArmFileError {
         file: String,
         /// Why.
         #[source]
-        source: UrdfError,
+        source: Box<UrdfError>,
     },
 }
 
@@ -663,6 +687,10 @@ pub fn build(
     u0.as_mut_slice()[..n].copy_from_slice(rbd::gravity(&nominal, &mut data, &q0.as_slice()[..n]));
     let mut plant = PlantStage::new(TreeDynamics::new(truth.clone()), q0, actuator, u0, H);
     plant.friction = friction_from_model(&truth);
+    if !(1..=100).contains(&file.plant.substeps) {
+        return Err(check.invalid("plant.substeps", file.plant.substeps, "must be 1 to 100"));
+    }
+    plant.substeps = file.plant.substeps;
     plant.disturbance = disturbance(&file.disturbance, &nominal, &check)?;
     let observer = observer_stage(&file.observer, &nominal, &q0, &check)?;
     let horizon = check.positive("controller.horizon_s", file.controller.horizon_s)?;
@@ -701,7 +729,7 @@ pub fn build(
 fn wrap(source: &str, e: UrdfError) -> ArmFileError {
     ArmFileError::Urdf {
         file: source.to_string(),
-        source: e,
+        source: Box::new(e),
     }
 }
 

@@ -215,7 +215,10 @@ impl<A: Arm> ControllerStage<A> {
         let mut frozen = self.last_clipped;
         if self.actuator.is_limited() && self.estimator.is_integral() {
             for (i, f) in frozen.iter_mut().enumerate().take(self.actuator.n) {
-                *f &= !(self.last_excess[i] * e_q[i] > 0.0);
+                let unwinds = self.last_excess[i] * e_q[i] > 0.0;
+                if unwinds {
+                    *f = false;
+                }
             }
         }
         frozen
