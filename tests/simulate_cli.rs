@@ -110,13 +110,14 @@ fn scenarios_lists_the_builtins() {
         "step-disturbance-none",
         "panda-tracking",
         "panda-point-to-point",
+        "paper-integral-limited",
     ] {
         assert!(
             s.lines().any(|l| l.split_whitespace().next() == Some(name)),
             "{name} missing from\n{s}"
         );
     }
-    assert_eq!(s.lines().count(), 14, "{s}");
+    assert_eq!(s.lines().count(), 15, "{s}");
     let panda = s.lines().filter(|l| l.contains("7-joint Panda"));
     assert_eq!(panda.count(), 2, "{s}");
 }

@@ -507,6 +507,11 @@ fn warm_up(
         let (got, received_ns) = await_command(plan, ports, stats, TickKind::WarmUp, w, &wait);
         let got = got?;
         stats.warmup += 1;
+        // The start check counts subscribers, and the launcher's own `control` subscriber
+        // can stand in for a follower's not yet made (a follower makes it last): once a round
+        // is answered the follower has it, and connecting delivers the `Start` (the topic's
+        // history) to it now, not with the next publish, the stop at the run's end.
+        ports.control.connect()?;
         match got.outcome {
             Recv::Sample(c) if c.header.seq == w => stats
                 .warmup_latency

@@ -1,7 +1,7 @@
 //! Pure math of the robust NMPC loop of Merabet & Gu (2009), "Robust nonlinear predictive
 //! control based on state estimation for robot manipulator", as restated and fixed by
-//! `shared/DESIGN.md`. Nothing here does I/O beyond reading a scenario file and writing to a
-//! caller's `Write`, and nothing here imports the IPC layer.
+//! `docs/design.md` (cited as DESIGN.md). Nothing here does I/O beyond reading a scenario
+//! file and writing to a caller's `Write`, and nothing here imports the IPC layer.
 
 pub mod assess;
 pub mod controller;

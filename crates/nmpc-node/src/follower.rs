@@ -252,6 +252,12 @@ fn take_controls<In: Message, Out: Message>(
     schedule: &mut Option<Schedule>,
     step: &mut impl FnMut(&In, u64, Option<&Control>) -> Step<Out>,
 ) -> Result<Option<FollowerEnd>, IpcError> {
+    if stats.start.is_none() {
+        // Before the start (the warm-up's, where set-up may allocate): connect to the
+        // plant's control publisher now, not at the next idle wait, which inputs that never
+        // run dry put off to the run's end.
+        ports.control.connect()?;
+    }
     while let Some(c) = ports.control.try_recv()? {
         match control_event(&c) {
             ControlEvent::Start => {
