@@ -378,6 +378,20 @@ impl Check<'_> {
         v.as_mut_slice()[..n].copy_from_slice(x);
         Ok(v)
     }
+
+    /// A value per joint, each above 0.
+    fn positive_joints(
+        &self,
+        key: &str,
+        x: &[f64],
+        model: &Model,
+    ) -> Result<JointVector, ArmFileError> {
+        let v = self.joints(key, x, model)?;
+        match x.iter().find(|x| **x <= 0.0) {
+            Some(bad) => Err(self.invalid(key, bad, "every value must be above 0")),
+            None => Ok(v),
+        }
+    }
 }
 
 /// The true arm: `spec` with the payload (a point mass) added to its link's inertia.
@@ -477,28 +491,14 @@ fn actuators(
     let rates = vec![rate; n];
     let actuator = match &arm.torque_limit_n_m {
         Some(t) => {
-            let t = check.joints("arm.torque_limit_n_m", t, model)?;
-            if let Some(bad) = t.as_slice()[..n].iter().find(|v| **v <= 0.0) {
-                return Err(check.invalid(
-                    "arm.torque_limit_n_m",
-                    bad,
-                    "every limit must be above 0",
-                ));
-            }
+            let t = check.positive_joints("arm.torque_limit_n_m", t, model)?;
             Actuator::new(n, &t.as_slice()[..n], &rates)
         }
         None => Actuator::from_model(model, &rates),
     };
     let mut bounds = StateBounds::from_model(model, 0.0);
     if let Some(v) = &arm.velocity_limit_rad_s {
-        let v = check.joints("arm.velocity_limit_rad_s", v, model)?;
-        if let Some(bad) = v.as_slice()[..n].iter().find(|x| **x <= 0.0) {
-            return Err(check.invalid(
-                "arm.velocity_limit_rad_s",
-                bad,
-                "every limit must be above 0",
-            ));
-        }
+        let v = check.positive_joints("arm.velocity_limit_rad_s", v, model)?;
         bounds.v_max = v;
     }
     Ok((actuator, bounds))
@@ -527,17 +527,7 @@ fn estimator_law(
             rbd::crba(nominal, &mut data, &q0.as_slice()[..n]);
             JointVector::from_fn(|i, _| if i < n { p * data.m[(i, i)] } else { 0.0 })
         }
-        (None, Some(l)) => {
-            let l = check.joints("estimator.l_n_m_s_per_rad", l, nominal)?;
-            if let Some(bad) = l.as_slice()[..n].iter().find(|v| **v <= 0.0) {
-                return Err(check.invalid(
-                    "estimator.l_n_m_s_per_rad",
-                    bad,
-                    "every gain must be above 0",
-                ));
-            }
-            l
-        }
+        (None, Some(l)) => check.positive_joints("estimator.l_n_m_s_per_rad", l, nominal)?,
         _ => {
             return Err(check.invalid(
                 "estimator",
