@@ -206,7 +206,7 @@ fn assert_recovered_from(r: &FaultRun, plan: &str, injected_in: std::ops::Range<
     );
     // Recovered within the run (the 1.5 s after the injection). How soon is a figure of the
     // host (a stall of the follower's CPU puts the plant back in its safe state and restarts
-    // the confirmation): the README's fault table measures it, no test times it.
+    // the confirmation): docs/operations.md's fault table measures it, no test times it.
     assert!(
         fault["recovery_s"].as_f64().is_some(),
         "{plan}: no recovery time: {fault}"

@@ -230,7 +230,7 @@ fn an_injected_kill_in_a_soak_is_analysed_over_its_window_and_in_the_report() {
     // A soak keeps no record of every tick (hours of them): a hand fault is analysed over its
     // own window (0.5 s before to 5 s after it) of a 20 s ring, once the window has passed.
     // The fault tests' scenario, as the run's hand faults above (the default scenario showed
-    // the same non-recovery as this one; see the README).
+    // the same non-recovery as this one; see docs/not-yet.md).
     let live = start_with("injsoak", &["soak", "--duration", "8s", "--interval", "2s"]);
     let ack = inject(&live, &["kill", "controller"]);
     let start_tick = ack["start_tick"].as_u64().unwrap();
@@ -248,8 +248,8 @@ fn an_injected_kill_in_a_soak_is_analysed_over_its_window_and_in_the_report() {
     assert_eq!(f["index"], ack["index"]);
     assert_eq!(f["restarts"], 1, "{f}");
     // Whether the soak's loop recovers is the loop's (a kill early in a soak was not recovered
-    // within its window in 5 of 8 runs here: the plant held its safe state; README, "Not there
-    // yet"); what is checked here is that the window was analysed and reported consistently.
+    // within its window in 5 of 8 runs here: the plant held its safe state; docs/not-yet.md);
+    // what is checked here is that the window was analysed and reported consistently.
     let recovered = f["recovered"].as_bool().expect("recovered is a verdict");
     assert_eq!(faults["passed"], recovered, "{faults:#}");
     assert!(f["detected_by"].is_string(), "{f}");

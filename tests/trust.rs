@@ -223,7 +223,7 @@ fn a_run_ended_with_a_probe_attached_keeps_its_files_until_the_probe_ends() {
     let run = RunId::new(&id).unwrap();
     let node = nmpc_msgs::create_node(&run, "probe").unwrap();
     // On truth, which has spare subscriber slots (control has none: the probe would take the
-    // observer's, see README, "Trust model").
+    // observer's, see docs/security.md, "Trust model").
     let sub = nmpc_msgs::Subscriber::<nmpc_msgs::Truth>::create(
         &node,
         &run.topics(),

@@ -1,7 +1,7 @@
 //! The placement of a host that was never measured, measured at its first run: a short
 //! calibration of a few candidate designs, the best saved for the next runs.
 //!
-//! Why: which wake chain holds its deadlines depends on the host (README, "The wake chain, and
+//! Why: which wake chain holds its deadlines depends on the host (docs/realtime.md, "The wake chain, and
 //! the placement it runs in"). On one host of this machine kind the split designs won; on
 //! another the hypervisor throttled the whole VM for 100 ms whenever both of its CPUs were
 //! busy (a CPU quota below two CPUs), which a design that keeps both CPUs waking at 10 kHz
@@ -26,7 +26,7 @@ use crate::placement::{
     available_cpus, designs, Candidate, Host, Measured, MeasuredBy, RtPlan, SavedPlacement, Source,
 };
 
-/// The candidates: the best design of each host measured so far (README, "Measured figures").
+/// The candidates: the best design of each host measured so far (docs/measured/README.md).
 pub const CANDIDATES: [&str; 2] = ["clock-split-spin", "clock-one-cpu-handoff"];
 
 /// Realtime per candidate, s.

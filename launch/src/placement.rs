@@ -300,7 +300,7 @@ pub fn available_cpus() -> usize {
 }
 
 /// The design `launch run` uses on a host `launch bench` never measured: chosen by
-/// measurement on the slow host of this machine kind (README, "The wake chain"): all three
+/// measurement on the slow host of this machine kind (docs/realtime.md, "The wake chain"): all three
 /// loop processes under SCHED_FIFO, the plant alone on the last CPU polling for its command up
 /// to 50 us after publishing the measurement; on CPU 0 the observer and below it the
 /// controller, both released by the clock 10 us before the tick is due, the observer polling

@@ -31,7 +31,7 @@ pub struct RunArgs {
     #[arg(long)]
     pub rt_config: Option<PathBuf>,
     /// Run this design of `launch bench`'s matrix (e.g. `clock-one-cpu-handoff`; `launch
-    /// bench --help` and the README list them) instead of this host's measured placement.
+    /// bench --help` and docs/realtime.md list them) instead of this host's measured placement.
     #[arg(long, conflicts_with_all = ["rt_config", "no_rt"])]
     pub design: Option<String>,
     /// On a host with no measured placement, do not calibrate one (a few seconds of two

@@ -1,4 +1,4 @@
-//! Dense miss bursts over every built-in scenario (README "Not there yet", issue 9): seeded
+//! Dense miss bursts over every built-in scenario (docs/not-yet.md, issue 9): seeded
 //! pseudo-random patterns of missing commands over a 0.5 s window, the loop run in process
 //! with those fates (`simulate_fates`, bit for bit what the processes compute with them),
 //! counting runs that diverge and runs whose errors are out of the scenario's bounds 0.5 s

@@ -180,7 +180,7 @@ impl Rng {
 }
 
 /// A seeded pseudo-random burst of deadline misses, as a host's stalls come in dense bursts
-/// (README "Not there yet", issue 9): the fate of each tick in `[start, start + len)`, every
+/// (docs/not-yet.md, issue 9): the fate of each tick in `[start, start + len)`, every
 /// other command applied. The same seed gives the same burst on every build.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MissBurst {

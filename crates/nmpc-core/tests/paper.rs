@@ -176,7 +176,7 @@ fn observer_converges() {
 
 /// The paper's literal P = 1e6 I in the Lyapunov estimator diverges: the simulation
 /// stops at the first diverged row and the assessment says so with its time. The time is
-/// pinned (0.094 s, README "Why the Lyapunov scenarios diverge": a real closed-loop pole of
+/// pinned (0.094 s, docs/reproduction.md, "Why the Lyapunov scenarios diverge": a real closed-loop pole of
 /// +31 to +73 /s growing from the start-up transient), so that another bug that also
 /// diverges, sooner or later, does not pass for this one.
 #[test]
