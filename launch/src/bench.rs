@@ -29,9 +29,13 @@ pub struct BenchArgs {
     /// configuration alike (their figures are the medians over the rounds).
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=100))]
     pub rounds: u32,
-    /// The scenario each configuration runs.
+    /// The scenario each configuration runs: a built-in name or a scenario TOML file (the
+    /// paper's two-link arm, or an arm scenario file, see `models/*.toml`).
     #[arg(long, default_value = nmpc_core::DEFAULT_SCENARIO)]
     pub scenario: String,
+    /// The arm's URDF, instead of the one the arm scenario file names.
+    #[arg(long, value_name = "FILE")]
+    pub urdf: Option<PathBuf>,
     /// Output directory (default: runs/bench).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -142,12 +146,21 @@ fn steal_per_million(steal_s: f64, wall_s: f64) -> f64 {
     1e6 * steal_s / (wall_s * available_cpus() as f64).max(1e-9)
 }
 
+/// A scenario as the children take it: a name or file, and the `--urdf` given with it.
+#[derive(Debug, Clone, Copy)]
+pub struct ScenarioRef<'a> {
+    /// A built-in scenario's name or a scenario file.
+    pub name: &'a str,
+    /// The arm's URDF instead of the one an arm scenario file names.
+    pub urdf: Option<&'a Path>,
+}
+
 /// Runs `plan` once in realtime for `secs` of `scenario` into `dir` (the loop alone: no
 /// record, no plots; the children's stdout to nowhere when `quiet`) and reads its figures
 /// from the run's `report.json`.
 pub fn run_design(
     plan: &crate::placement::RtPlan,
-    scenario: &str,
+    scenario: ScenarioRef<'_>,
     secs: f64,
     dir: &Path,
     faults: &nmpc_core::faults::FaultPlan,
@@ -157,8 +170,8 @@ pub fn run_design(
     let holder = crate::output::holder(kind, "a design of the matrix");
     let _claimed = crate::output::RunDir::claim(dir, nmpc_fs::Share::Private, &holder)?;
     let spec = LaunchSpec {
-        scenario: scenario.to_string(),
-        urdf: None,
+        scenario: scenario.name.to_string(),
+        urdf: scenario.urdf.map(Path::to_path_buf),
         duration: Some(secs),
         mode: TimingMode::Realtime,
         plan: plan.clone(),
@@ -280,7 +293,7 @@ fn bench(args: &BenchArgs) -> Result<u8> {
             args.rounds
         );
     }
-    let scenario = nmpc_urdf::loop_scenario::load(&args.scenario, None)
+    let scenario = nmpc_urdf::loop_scenario::load(&args.scenario, args.urdf.as_deref())
         .and_then(|s| Ok(s.with_duration(secs)?))
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     // The scenario's own fault plan, if it has one (each child reads it from the scenario).
@@ -328,7 +341,10 @@ fn bench(args: &BenchArgs) -> Result<u8> {
             let cdir = dir.join(c.name).join(format!("round-{}", round + 1));
             let r = run_design(
                 &c.plan,
-                &args.scenario,
+                ScenarioRef {
+                    name: &args.scenario,
+                    urdf: args.urdf.as_deref(),
+                },
                 secs,
                 &cdir,
                 &faults,

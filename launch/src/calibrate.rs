@@ -96,7 +96,10 @@ fn run_calibration(save_to: &Path) -> Result<(RtPlan, Source)> {
     for d in &cands {
         let r = run_design(
             &d.plan,
-            scenario,
+            crate::bench::ScenarioRef {
+                name: scenario,
+                urdf: None,
+            },
             CALIBRATION_S,
             &tmp.join(d.name),
             &faults,

@@ -50,6 +50,9 @@ pub struct SoakArgs {
     /// the sine is periodic; the duration is replaced by --duration).
     #[arg(long, default_value = nmpc_core::DEFAULT_SCENARIO)]
     pub scenario: String,
+    /// The arm's URDF, instead of the one the arm scenario file names.
+    #[arg(long, value_name = "FILE")]
+    pub urdf: Option<PathBuf>,
     /// How long: a number with a unit, e.g. 8h, 10m, 45s (a bare number is seconds).
     #[arg(long, default_value = "8h", value_parser = parse_duration)]
     pub duration: Duration,
@@ -377,7 +380,7 @@ fn soak(args: &SoakArgs, choose: crate::placement::Chooser) -> Result<u8> {
         );
     }
     let secs = args.duration.as_secs_f64();
-    let scenario = nmpc_urdf::loop_scenario::load(&args.scenario, None)
+    let scenario = nmpc_urdf::loop_scenario::load(&args.scenario, args.urdf.as_deref())
         .and_then(|s| Ok(s.with_duration(secs)?))
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     if args.interval > args.duration {
@@ -427,7 +430,7 @@ fn soak(args: &SoakArgs, choose: crate::placement::Chooser) -> Result<u8> {
     }
     let spec = LaunchSpec {
         scenario: args.scenario.clone(),
-        urdf: None,
+        urdf: args.urdf.clone(),
         duration: Some(secs),
         mode: TimingMode::Realtime,
         plan,

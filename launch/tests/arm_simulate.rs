@@ -249,3 +249,34 @@ fn the_limited_twin_of_the_default_keeps_its_torques_within_limits_from_the_star
         &first[u1..u1 + 2]
     );
 }
+
+/// Soak and bench take `--urdf` as simulate and run do: the arm is built (or refused, exit 2
+/// naming the file) before anything runs.
+#[test]
+fn soak_and_bench_take_urdf_and_refuse_a_missing_one_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("mine.toml"), repo_file("models/panda-tracking.toml")).unwrap();
+    let mine = d.join("mine.toml");
+    let missing = d.join("no-such-arm.urdf");
+    for cmd in [
+        vec!["soak", "--duration", "2s", "--interval", "1s"],
+        vec!["bench", "--duration", "2s", "--rounds", "1"],
+    ] {
+        let mut args = cmd.clone();
+        args.extend([
+            "--scenario",
+            mine.to_str().unwrap(),
+            "--urdf",
+            missing.to_str().unwrap(),
+            "--out",
+        ]);
+        let out = d.join(format!("out-{}", cmd[0]));
+        args.push(out.to_str().unwrap());
+        let o = launch(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{cmd:?}: {err}");
+        assert!(err.contains("no-such-arm.urdf"), "{cmd:?}: {err}");
+        assert!(!out.exists(), "{cmd:?} made its output before refusing");
+    }
+}
