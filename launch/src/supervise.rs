@@ -291,6 +291,39 @@ pub struct Supervisor<'a> {
     later_by: &'static str,
 }
 
+/// Takes a process the launcher is about to kill out of `SCHED_FIFO` and onto the
+/// launcher's own CPUs (off the loop's during a realtime run): its exit unmaps and unlocks
+/// its memory in the dying thread, at its priority, on its CPU, and on this machine kind that
+/// held the plant off for 3 to 6 ms ([`nmpc_rt::leave`]). The kill stands for a crash the
+/// process sees coming (a panic leaves the loop's CPU the same way, `nmpc_node::leave_loop_cpu`);
+/// a SIGKILL from elsewhere (the OOM killer, `kill -9`) still costs the loop that teardown.
+fn leave_loop_cpu_before_kill(p: &mut Proc) {
+    if p.poll().is_some() {
+        return;
+    }
+    let mine = own_cpus();
+    if let Err(e) = nmpc_rt::leave_cpus_of(p.pid() as i32, &mine) {
+        warn!(
+            process = p.role.name(),
+            "could not take it off the loop's CPU before the kill: {e}"
+        );
+    }
+}
+
+/// The CPUs the launcher's thread may run on.
+fn own_cpus() -> Vec<usize> {
+    // SAFETY: sched_getaffinity of this thread into a zeroed set; CPU_ISSET within the set.
+    unsafe {
+        let mut s: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut s) != 0 {
+            return Vec::new();
+        }
+        (0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &s))
+            .collect()
+    }
+}
+
 impl<'a> Supervisor<'a> {
     /// Supervises `procs` (one per role, any order).
     pub fn new(
@@ -706,6 +739,9 @@ impl<'a> Supervisor<'a> {
         // preempted by the loop's FIFO processes would record it late).
         let at_signal = nmpc_rt::now_ns();
         let p = self.proc(f.target);
+        if sig == libc::SIGKILL {
+            leave_loop_cpu_before_kill(p);
+        }
         if p.poll().is_some() || !p.signal(sig) {
             warn!(
                 "fault[{fault}] ({} the {} at {} s) not injected: the {} is not running",

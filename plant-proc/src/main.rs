@@ -281,6 +281,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
     let mut hand = nmpc_node::orders::Orders::new(Process::Plant, scenario.h);
     let result = ticks::run(&plan, &ports, &mut plant, &mut stats, &mut hand);
     let end_hygiene = nmpc_rt::Hygiene::at_loop_end();
+    nmpc_node::leave_loop_cpu("plant");
     let after_warmup = stats.warm.map(|w| end_hygiene.since(&w));
     let safe_entries = plant.supervisor.entries;
     let loop_allocs = end_hygiene.allocations - allocs_before;

@@ -211,6 +211,31 @@ pub fn init_logging() {
     }
 }
 
+/// Takes the calling loop process out of `SCHED_FIFO` and off its CPU ([`nmpc_rt::leave`]):
+/// what it does once out of its loop, and in a panic, so that its teardown and its exit's
+/// unmapping of its locked memory do not hold the stages off on a kernel without preemption.
+/// A process not under `SCHED_FIFO` (lockstep, or a refused set-up) stays as it is.
+pub fn leave_loop_cpu(who: &str) {
+    if !matches!(
+        nmpc_rt::current_scheduler(),
+        Ok(nmpc_rt::SchedPolicy::Fifo(_))
+    ) {
+        return;
+    }
+    if let Err(e) = nmpc_rt::leave_own_cpus() {
+        tracing::warn!("{who}: could not leave the loop's CPU before its exit: {e}");
+    }
+}
+
+/// A panic leaves the loop's CPU ([`leave_loop_cpu`]) before the default hook reports it.
+pub fn leave_loop_cpu_on_panic(who: &'static str) {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        leave_loop_cpu(who);
+        default(info);
+    }));
+}
+
 /// The filter of [`init_logging`] for a `RUST_LOG` value, and why it was refused if it was.
 pub fn log_targets(value: Option<&str>) -> (tracing_subscriber::filter::Targets, Option<String>) {
     use tracing_subscriber::filter::{LevelFilter, Targets};

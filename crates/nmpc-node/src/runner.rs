@@ -52,6 +52,7 @@ pub fn start(args: &NodeArgs, process: Process) -> Result<Started, ExitCode> {
     nmpc_msgs::capture_termination_signals();
     crate::init_logging();
     let who = process.name();
+    crate::leave_loop_cpu_on_panic(who);
     let scenario: &'static Scenario = Box::leak(Box::new(crate::scenario_or_exit(args, who)));
     let faults = crate::tick_faults_or_exit(args, scenario, process);
     let run_id = match args.run_id() {
@@ -179,6 +180,9 @@ fn drive<T: FollowerTask>(
         },
     );
     let end_hygiene = nmpc_rt::Hygiene::at_loop_end();
+    // Out of the loop: the rest (its summary, its ports' and node's teardown, the exit's
+    // unmapping of its locked memory) off the loop's CPU and below the stages' priority.
+    crate::leave_loop_cpu(who);
     let after_warmup = stats.warm.map(|w| end_hygiene.since(&w));
     let task = task.into_inner();
     let loop_allocs = end_hygiene.allocations - allocs_before;

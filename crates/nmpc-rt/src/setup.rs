@@ -57,7 +57,7 @@ pub enum RtError {
 }
 
 impl RtError {
-    fn os(op: impl Into<String>) -> Self {
+    pub(crate) fn os(op: impl Into<String>) -> Self {
         RtError::Os {
             op: op.into(),
             source: std::io::Error::last_os_error(),
