@@ -54,7 +54,9 @@ pub fn launch_command(args: &[&str]) -> Command {
     let mut c = Command::new(bin("launch"));
     c.args(args)
         .env("NMPC_STATE_DIR", no_saved_placement())
-        .env("NMPC_NO_CALIBRATION", "1");
+        .env("NMPC_NO_CALIBRATION", "1")
+        // No cyclictest after each realtime run: the test of the targets asks for one.
+        .env("NMPC_FLOOR_S", "0");
     c
 }
 

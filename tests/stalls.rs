@@ -222,3 +222,89 @@ fn a_stopped_run_removes_its_trace_instance() {
     let s = stalls(&dir);
     assert!(s["summary"]["missed_ticks"].as_u64().is_some(), "{s}");
 }
+
+/// Issue 25's targets, relative to the floor: a realtime run ends with cyclictest for
+/// `--floor-s` on the plant's CPU and judges its four timing targets against it, printed and
+/// in report.json, each limit computed from the floor figure it names (whether a host meets
+/// them is the bench's business, docs/stalls.md; this holds the arithmetic and the wiring).
+#[test]
+fn a_realtime_run_judges_its_targets_against_the_floor_it_measured() {
+    require_loop_binaries();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let id = run_id("targets");
+    let out = launch_command(&[
+        "run",
+        "--duration",
+        "1",
+        "--design",
+        DESIGN,
+        "--no-plots",
+        "--no-record",
+        "--floor-s",
+        "1",
+        "--run-id",
+        &id,
+        "--out",
+        dir.to_str().unwrap(),
+    ])
+    .output()
+    .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("met against this host's floor (cyclictest 1 s after the run"),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r = report(&dir);
+    let t = &r["targets"];
+    let floor = &t["floor"];
+    let p = |k: &str| floor["percentiles_us"][k].as_f64().unwrap();
+    let samples = floor["samples"].as_f64().unwrap();
+    assert!(samples > 5_000.0, "cyclictest ran 1 s at 100 us: {floor}");
+    let late = floor["late_by_a_period"].as_f64().unwrap() * 1e6 / samples;
+    let steal = t["steal_per_million"].as_f64().unwrap();
+    let judged = t["judged"].as_array().unwrap();
+    let names: Vec<&str> = judged.iter().map(|j| j["name"].as_str().unwrap()).collect();
+    assert_eq!(
+        names,
+        [
+            "loop_p50",
+            "loop_p99",
+            "misses_per_million",
+            "max_wake_lateness"
+        ]
+    );
+    let limits: Vec<f64> = judged
+        .iter()
+        .map(|j| j["limit"].as_f64().unwrap())
+        .collect();
+    let expected = [
+        3.0 * p("p50"),
+        p("p99") + 30.0,
+        2.0 * (late + steal) + 50.0,
+        5000.0,
+    ];
+    for (got, want) in limits.iter().zip(expected) {
+        assert!((got - want).abs() <= 1e-9 * want.abs().max(1.0), "{t:#}");
+    }
+    let timing = &r["timing"];
+    let values = [
+        timing["loop_latency_us"]["p50"].as_f64().unwrap(),
+        timing["loop_latency_us"]["p99"].as_f64().unwrap(),
+        timing["deadline_misses"].as_f64().unwrap() * 1e6 / r["ticks_recorded"].as_f64().unwrap(),
+        timing["wake_lateness_us"]["max"].as_f64().unwrap(),
+    ];
+    for (j, v) in judged.iter().zip(values) {
+        assert_eq!(j["value"].as_f64().unwrap(), v, "{j}");
+        let limit = j["limit"].as_f64().unwrap();
+        let met = if j["name"] == "max_wake_lateness" {
+            v < limit
+        } else {
+            v <= limit
+        };
+        assert_eq!(j["met"], met, "{j}");
+        let line = j["text"].as_str().unwrap();
+        assert!(stdout.contains(line), "{line} not printed:\n{stdout}");
+    }
+}

@@ -16,6 +16,7 @@ use tracing::{info, warn};
 use crate::placement::{available_cpus, designs, Host, Measured, SavedPlacement};
 use crate::run::{launch_loop, LaunchSpec};
 use crate::soak::parse_duration;
+use crate::targets::Floor;
 use crate::EXIT_USAGE;
 
 /// `launch bench` arguments.
@@ -128,7 +129,7 @@ impl DesignRun {
 
     /// The share of the machine's CPU time the hypervisor took over the run, per million.
     pub fn steal_per_million(&self) -> f64 {
-        steal_per_million(self.steal_s, self.wall_s)
+        crate::targets::steal_per_million(self.steal_s, self.wall_s)
     }
 }
 
@@ -139,11 +140,6 @@ fn per_million(n: u64, of: u64) -> f64 {
     } else {
         f64::NAN
     }
-}
-
-/// Steal over a run of `wall_s` on this machine's CPUs, per million of their time.
-fn steal_per_million(steal_s: f64, wall_s: f64) -> f64 {
-    1e6 * steal_s / (wall_s * available_cpus() as f64).max(1e-9)
 }
 
 /// A scenario as the children take it: a name or file, and the `--urdf` given with it.
@@ -273,7 +269,7 @@ impl BenchRow {
             deadline_misses: misses,
             skipped: sum(|r| r.skipped),
             misses_per_million: per_million(misses, ticks),
-            steal_per_million: steal_per_million(steal_s, wall_s),
+            steal_per_million: crate::targets::steal_per_million(steal_s, wall_s),
             cpu_percent: cpu_s
                 .into_iter()
                 .map(|(k, v)| (k, 100.0 * v / wall_s.max(1e-9)))
@@ -362,7 +358,7 @@ fn bench(args: &BenchArgs) -> Result<u8> {
             }
         }
         if let Some(prog) = &cyclictest {
-            if let Some(f) = cyclictest_floor(prog, per_round) {
+            if let Some(f) = crate::targets::cyclictest_floor(prog, per_round) {
                 floor_rounds.push(f);
             }
         }
@@ -372,7 +368,7 @@ fn bench(args: &BenchArgs) -> Result<u8> {
         .zip(runs)
         .map(|(c, r)| BenchRow::of_runs(c.name, &c.description, r))
         .collect();
-    let floor = Floor::combine(&floor_rounds);
+    let floor = combine_floors(&floor_rounds);
     write_outputs(&dir, args, &rows, floor.as_ref())?;
     if let Some(b) = best(&rows) {
         let whole = args.only.is_empty() && !args.stress;
@@ -415,69 +411,17 @@ fn bench(args: &BenchArgs) -> Result<u8> {
     Ok(0)
 }
 
-/// cyclictest's figures of one round on the plant's CPU (the last): the timer floor.
-#[derive(Debug, Clone, Serialize)]
-pub struct Floor {
-    /// Percentiles, us (`p50`, `p99`, `p99_9`, `p99_99`, `max`).
-    pub percentiles_us: BTreeMap<String, f64>,
-    /// Wake-ups, and how many of them were a period (100 us) or more late: what a plant with
-    /// nothing else to do would have had to skip.
-    pub samples: u64,
-    /// See [`Floor::samples`].
-    pub late_by_a_period: u64,
-}
-
-impl Floor {
-    /// The medians over the rounds (`max`: the largest), the counts summed.
-    fn combine(rounds: &[Floor]) -> Option<Floor> {
-        if rounds.is_empty() {
-            return None;
-        }
-        let per: Vec<_> = rounds.iter().map(|f| f.percentiles_us.clone()).collect();
-        Some(Floor {
-            percentiles_us: combine(&per),
-            samples: rounds.iter().map(|f| f.samples).sum(),
-            late_by_a_period: rounds.iter().map(|f| f.late_by_a_period).sum(),
-        })
+/// The medians over the rounds of cyclictest's floor (`max`: the largest), the counts summed.
+fn combine_floors(rounds: &[Floor]) -> Option<Floor> {
+    if rounds.is_empty() {
+        return None;
     }
-
-    /// Wake-ups a period or more late per million.
-    pub fn late_per_million(&self) -> f64 {
-        self.late_by_a_period as f64 * 1e6 / self.samples.max(1) as f64
-    }
-}
-
-fn cyclictest_floor(prog: &Path, duration: Duration) -> Option<Floor> {
-    let mut cfg = nmpc_soak::cyclictest::CyclictestConfig::for_duration(duration);
-    cfg.affinity = Some(available_cpus().saturating_sub(1));
-    // Wide enough that the tail is inside it (a stall of the host is milliseconds).
-    cfg.histogram_us = 20_000;
-    info!(
-        seconds = duration.as_secs_f64(),
-        "cyclictest for the timer floor"
-    );
-    match nmpc_soak::cyclictest::run_cyclictest(prog, &cfg) {
-        Ok(run) => {
-            let c = &run.result.combined;
-            let p = &c.percentiles;
-            let late = c.buckets.iter().skip(100).sum::<u64>() + c.overflows;
-            Some(Floor {
-                percentiles_us: BTreeMap::from([
-                    ("p50".to_string(), p.p50_us),
-                    ("p99".to_string(), p.p99_us),
-                    ("p99_9".to_string(), p.p999_us),
-                    ("p99_99".to_string(), p.p9999_us),
-                    ("max".to_string(), p.max_us),
-                ]),
-                samples: c.samples,
-                late_by_a_period: late,
-            })
-        }
-        Err(e) => {
-            warn!("cyclictest failed: {e}");
-            None
-        }
-    }
+    let per: Vec<_> = rounds.iter().map(|f| f.percentiles_us.clone()).collect();
+    Some(Floor {
+        percentiles_us: combine(&per),
+        samples: rounds.iter().map(|f| f.samples).sum(),
+        late_by_a_period: rounds.iter().map(|f| f.late_by_a_period).sum(),
+    })
 }
 
 /// The best configuration: fewest misses per million, then the lowest p99.99.
@@ -648,52 +592,32 @@ fn write_outputs(
     Ok(())
 }
 
-/// The targets for the default design against the same bench's cyclictest, one line
-/// each with its verdict: loop p50 at most 3x cyclictest's p50, loop p99 at most cyclictest's
-/// p99 + 30 us, at most 100 misses per million, wake lateness under 5 ms.
+/// The timing targets ([`crate::targets`]) for design row `d` against the same bench's
+/// cyclictest, a title and one line each with its verdict.
 pub fn targets(d: &BenchRow, fl: &Floor, builtin: bool) -> Vec<String> {
     let get = |m: &BTreeMap<String, f64>, k: &str| m.get(k).copied().unwrap_or(f64::NAN);
-    let (p50, p99) = (
-        get(&d.loop_latency_us, "p50"),
-        get(&d.loop_latency_us, "p99"),
+    let figures = crate::targets::Figures {
+        loop_p50_us: get(&d.loop_latency_us, "p50"),
+        loop_p99_us: get(&d.loop_latency_us, "p99"),
+        misses_per_million: d.misses_per_million,
+        steal_per_million: d.steal_per_million,
+        wake_lateness_max_us: get(&d.wake_lateness_us, "max"),
+    };
+    let mut lines = vec![format!(
+        "\nTargets for {} `{}`:",
+        if builtin {
+            "the built-in default"
+        } else {
+            "this bench's best (this host's default once saved)"
+        },
+        d.name
+    )];
+    lines.extend(
+        crate::targets::judge(&figures, fl)
+            .into_iter()
+            .map(|t| format!("- {}", t.text)),
     );
-    let (c50, c99) = (
-        get(&fl.percentiles_us, "p50"),
-        get(&fl.percentiles_us, "p99"),
-    );
-    let late_max = get(&d.wake_lateness_us, "max");
-    let mark = |ok: bool| if ok { "met" } else { "NOT met" };
-    vec![
-        format!(
-            "\nTargets for {} `{}`:",
-            if builtin {
-                "the built-in default"
-            } else {
-                "this bench's best (this host's default once saved)"
-            },
-            d.name
-        ),
-        format!(
-            "- loop p50 {p50:.1} us <= 3 x cyclictest p50 {c50:.1} us = {:.1} us: {}",
-            3.0 * c50,
-            mark(p50 <= 3.0 * c50)
-        ),
-        format!(
-            "- loop p99 {p99:.1} us <= cyclictest p99 {c99:.1} us + 30 us = {:.1} us: {}",
-            c99 + 30.0,
-            mark(p99 <= c99 + 30.0)
-        ),
-        format!(
-            "- misses {:.0} per million <= 100: {} (cyclictest alone woke a period or more late {:.0} times per million)",
-            d.misses_per_million,
-            mark(d.misses_per_million <= 100.0),
-            fl.late_per_million()
-        ),
-        format!(
-            "- max wake lateness {late_max:.0} us < 5000 us: {}",
-            mark(late_max < 5000.0)
-        ),
-    ]
+    lines
 }
 
 #[cfg(test)]

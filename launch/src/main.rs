@@ -34,6 +34,7 @@ mod simulate;
 mod soak;
 mod stalls;
 mod supervise;
+mod targets;
 mod top;
 mod tui;
 

@@ -67,6 +67,34 @@ pub struct RunArgs {
     /// with a record only. See docs/stalls.md.
     #[arg(long, conflicts_with = "no_record")]
     pub trace_stalls: bool,
+    /// After a realtime run, cyclictest on the plant's CPU for this long, s: the timer floor
+    /// the run's timing targets are judged against, in the same sitting (printed, and
+    /// `targets` in report.json; docs/stalls.md). 0 skips it. Default 5, or the environment
+    /// variable NMPC_FLOOR_S. Needs cyclictest (rt-tests).
+    #[arg(long, value_name = "S", value_parser = parse_floor_s)]
+    pub floor_s: Option<f64>,
+}
+
+/// The environment variable that sets `--floor-s`'s default.
+pub const FLOOR_S_ENV: &str = "NMPC_FLOOR_S";
+
+/// `--floor-s`, else [`FLOOR_S_ENV`], else 5 s; a bad value of the variable is an error.
+fn floor_seconds(args: &RunArgs) -> Result<f64> {
+    if let Some(s) = args.floor_s {
+        return Ok(s);
+    }
+    match std::env::var(FLOOR_S_ENV) {
+        Ok(v) => parse_floor_s(&v).map_err(|e| anyhow::anyhow!("{FLOOR_S_ENV}={e}")),
+        Err(_) => Ok(5.0),
+    }
+}
+
+/// `--floor-s`: a number of seconds from 0 to 600.
+fn parse_floor_s(v: &str) -> Result<f64, String> {
+    match v.trim().parse::<f64>() {
+        Ok(s) if (0.0..=600.0).contains(&s) => Ok(s),
+        _ => Err(format!("{v:?}: seconds from 0 to 600 (0 skips the floor)")),
+    }
 }
 
 /// The first signal that asked the launcher to stop (0: none yet).
@@ -127,6 +155,10 @@ pub fn run(args: &RunArgs, choose: crate::placement::Chooser) -> ExitCode {
         Ok(s) => s,
         Err(e) => return usage(&e),
     };
+    // Checked before anything runs; read again after the run.
+    if let Err(e) = floor_seconds(args) {
+        return usage(&e);
+    }
     let calibrate = !args.no_calibrate && args.mode == TimingMode::Realtime;
     let (plan, source) = match choose(
         args.no_rt,
@@ -249,6 +281,7 @@ fn supervise(
         false => None,
     };
     info!(scenario = %scenario.file.name, ticks = scenario.ticks, "starting the loop");
+    let steal0 = nmpc_soak::procstat::steal_s().unwrap_or(0.0);
     let outcome = launch_loop(&spec, &mut |_| {
         if let Some(t) = tui.as_mut() {
             t.start_once(&spec.run);
@@ -261,7 +294,15 @@ fn supervise(
         t.finish();
     }
     let outcome = outcome?;
+    let steal_s = (nmpc_soak::procstat::steal_s().unwrap_or(steal0) - steal0).max(0.0);
     print_summary(&spec.dir, source);
+    let floor_s = floor_seconds(args).unwrap_or(0.0);
+    if spec.mode == TimingMode::Realtime && floor_s > 0.0 {
+        let steal = crate::targets::steal_per_million(steal_s, outcome.wall.as_secs_f64());
+        if let Err(e) = crate::targets::judge_run(&spec.dir, floor_s, steal) {
+            warn!("the timing targets: {e:#}");
+        }
+    }
     if let Some(mut t) = tracing.take() {
         let stalls = t.read().and_then(|read| {
             drop(t);
