@@ -39,6 +39,6 @@ pub const JOINTS: usize = 2;
 
 pub use assess::{Assessment, Assessor, Status};
 pub use input::ScenarioError;
-pub use row::{csv_header, parse_row, CsvWriter, Row};
+pub use row::{csv_header, parse_row, parse_row_of, CsvWriter, Row};
 pub use scenario::{Scenario, DEFAULT_SCENARIO};
 pub use sim::{simulate, SimOutcome};

@@ -189,6 +189,37 @@ pub fn parse_row<const N: usize>(line: &str) -> Option<Row<N>> {
     })
 }
 
+/// [`parse_row`] of a line of `n <= N` joints (a trajectory of an arm of n joints, into a
+/// row of the capacity `N`, its other entries 0): the inverse of [`CsvWriter::write_row`]
+/// for a writer of `n` joints. `None` when the line is not `1 + 8 n` numbers.
+pub fn parse_row_of<const N: usize>(line: &str, n: usize) -> Option<Row<N>> {
+    if n > N {
+        return None;
+    }
+    let vals: Vec<f64> = line
+        .trim_end()
+        .split(',')
+        .map(|s| s.parse::<f64>().ok())
+        .collect::<Option<Vec<_>>>()?;
+    if vals.len() != 1 + 8 * n {
+        return None;
+    }
+    let v = |block: usize| {
+        Vector::<N>::from_fn(|i, _| if i < n { vals[1 + block * n + i] } else { 0.0 })
+    };
+    Some(Row {
+        t: vals[0],
+        q: v(0),
+        dq: v(1),
+        qhat: v(2),
+        dqhat: v(3),
+        qr: v(4),
+        dqr: v(5),
+        u: v(6),
+        eta: v(7),
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -222,6 +253,34 @@ mod tests {
         for (a, b) in row.values().zip(back.values()) {
             assert_eq!(a.to_bits(), b.to_bits(), "{a} read back as {b}");
         }
+    }
+
+    #[test]
+    fn a_row_of_n_joints_reads_back_into_a_row_of_the_capacity() {
+        let mut row = Row::<4>::zeros(0.25);
+        for (i, v) in [&mut row.q, &mut row.u, &mut row.eta]
+            .into_iter()
+            .enumerate()
+        {
+            v[0] = 1.0 / (i + 3) as f64;
+            v[2] = -7.5e-9 * i as f64;
+        }
+        let mut w = CsvWriter::new(Vec::new(), 3).unwrap();
+        w.write_row(&row).unwrap();
+        let text = String::from_utf8(w.finish().unwrap()).unwrap();
+        let line = text.lines().nth(1).unwrap();
+        let back: Row<4> = parse_row_of(line, 3).unwrap();
+        for (a, b) in row.values().zip(back.values()) {
+            assert_eq!(a.to_bits(), b.to_bits(), "{a} read back as {b}");
+        }
+        assert_eq!(
+            parse_row_of::<4>(line, 2),
+            None,
+            "a line of 3 joints read as 2"
+        );
+        assert_eq!(parse_row_of::<2>(line, 3), None, "3 joints into a row of 2");
+        let two = "0.0,1,2,3,4,5,6,7,8,9,10,11,12,13,14,15,16";
+        assert_eq!(parse_row_of::<2>(two, 2), parse_row::<2>(two));
     }
 
     #[test]

@@ -28,14 +28,19 @@
 //! The launcher's events (kill, exit, respawn, stop, continue) go to the sink as
 //! [`SupervisorEvent`]s at their tick, so the fault analysis reads them as it reads the
 //! launcher's log. Nothing here reads a real clock: the same plan gives the same bytes.
+//!
+//! [`run_chain_fates`] holds fixed what became of each tick's command instead of letting
+//! the model's timing decide it (a replay's what-if of an arm: a recorded run's fates
+//! through another scenario); see [`Fate`] for what each one does to the tasks.
 
 use std::collections::VecDeque;
 
 use nmpc_core::faults::{
     FaultAction, FaultPlan, Process, RestartPolicyKind, SupervisorEvent, SupervisorEventKind,
 };
+use nmpc_core::sim::Fate;
 use nmpc_core::Scenario;
-use nmpc_msgs::{Command, Control, Estimate, Measurement, TimingMode, Truth};
+use nmpc_msgs::{Command, CommandStatus, Control, Estimate, Measurement, TimingMode, Truth};
 
 use super::plant::CommandIn;
 use super::{ControllerTask, ModelClock, ObserverTask, PlantTask, Step};
@@ -185,6 +190,67 @@ pub fn run_chain(
     scenario: &Scenario,
     plan: &FaultPlan,
     model: &ChainModel,
+    sink: &mut impl ChainSink,
+) -> ChainEnd {
+    run(scenario, plan, model, None, sink)
+}
+
+/// [`run_chain`] with what became of each tick's command held fixed: `fate(k)` for command
+/// `k`, whatever the model's timing says (what the processes computed with those fates, as
+/// [`nmpc_core::sim::simulate_fates`] is for the paper's arm in one loop, but through the
+/// tasks, so for any arm):
+/// - [`Fate::Applied`]: command `k` reaches the plant in time (the plant's gate still
+///   judges it);
+/// - [`Fate::Late`]: the controller computes it (its state moves on), it reaches the plant
+///   after the deadline: the plant holds;
+/// - [`Fate::Rejected`]: estimate `k` is not handed to the controller (its state does not
+///   move, as a rejection leaves it) and the command the controller publishes for a stale
+///   estimate reaches the plant, which holds;
+/// - [`Fate::Skipped`]: the plant runs tick `k` without awaiting a command (its measurement
+///   says so, the controller answers with a skipped tick's command), as a stopped plant's.
+pub fn run_chain_fates(
+    scenario: &Scenario,
+    plan: &FaultPlan,
+    model: &ChainModel,
+    mut fate: impl FnMut(u64) -> Fate,
+    sink: &mut impl ChainSink,
+) -> ChainEnd {
+    run(scenario, plan, model, Some(&mut fate), sink)
+}
+
+/// The plant's input for tick `k` from the controller's command `k` (if any, with when it is
+/// at the plant), by the fate held fixed or else by the deadline; counts the late ones.
+fn plant_input<'c>(
+    command_k: &'c Option<(Command, u64)>,
+    skipped: bool,
+    fate: Option<Fate>,
+    deadline: u64,
+    published_ns: u64,
+    end: &mut ChainEnd,
+) -> (CommandIn<'c>, u64) {
+    match command_k {
+        _ if skipped => (CommandIn::Skipped, 0),
+        Some((c, at)) if fate.map_or(*at <= deadline, |f| f != Fate::Late) => (
+            CommandIn::Got {
+                command: c,
+                published_after_ns: published_ns,
+            },
+            *at,
+        ),
+        Some(_) => {
+            end.late_commands += 1;
+            (CommandIn::Missing, 0)
+        }
+        None => (CommandIn::Missing, 0),
+    }
+}
+
+/// The chain: each tick's fate from `fates` when given, else from the timing model.
+fn run(
+    scenario: &Scenario,
+    plan: &FaultPlan,
+    model: &ChainModel,
+    mut fates: Option<&mut dyn FnMut(u64) -> Fate>,
     sink: &mut impl ChainSink,
 ) -> ChainEnd {
     let period = model.period_ns;
@@ -348,6 +414,8 @@ pub fn run_chain(
             }
             None => false,
         };
+        let fate = fates.as_mut().map(|f| f(k));
+        let skipped = skipped || fate == Some(Fate::Skipped);
 
         let recording = sink.recording(k);
 
@@ -390,6 +458,7 @@ pub fn run_chain(
         }
 
         // The controller: its backlog in order, when it runs; command k if it came in time.
+        let deadline = model.deadline_ns(k, published_ns);
         let mut command_k: Option<(Command, u64)> = None;
         if lives.life[Process::Controller.index()].works() {
             while let Some((e_in, at)) = estimates.q.pop_front() {
@@ -399,13 +468,33 @@ pub fn run_chain(
                     .then_some(&m)
                     .filter(|_| published);
                 let mut clock = ModelClock { now_ns: received };
-                let step = controller.step(&e_in, received, Some(&start), latest, &mut clock);
+                let ours = e_in.header.seq == k;
+                let step = if ours && fate == Some(Fate::Rejected) {
+                    let c = wire::rejected_command(
+                        k,
+                        e_in.header.sample_time_ns,
+                        CommandStatus::StaleEstimate,
+                        received,
+                        plant.joints(),
+                    );
+                    Step::Publish {
+                        output: c,
+                        compute_ns: 0,
+                        missed: 0,
+                    }
+                } else {
+                    controller.step(&e_in, received, Some(&start), latest, &mut clock)
+                };
                 let (mut c, counts) = match step {
                     Step::Publish { output, .. } => (output, true),
                     Step::Record(output) => (output, false),
                     _ => continue,
                 };
-                let at_plant = clock.now_ns.saturating_add(model.controller_ns);
+                let mut at_plant = clock.now_ns.saturating_add(model.controller_ns);
+                if ours && fate == Some(Fate::Late) {
+                    // Held late: it reaches the plant after the deadline, as a miss's does.
+                    at_plant = at_plant.max(deadline.saturating_add(1));
+                }
                 c.header.publish_time_ns = at_plant;
                 if recording {
                     sink.command(&c);
@@ -417,22 +506,8 @@ pub fn run_chain(
         }
 
         // The plant ends the tick.
-        let deadline = model.deadline_ns(k, published_ns);
-        let (command, received_ns) = match &command_k {
-            _ if skipped => (CommandIn::Skipped, 0),
-            Some((c, at)) if *at <= deadline => (
-                CommandIn::Got {
-                    command: c,
-                    published_after_ns: published_ns,
-                },
-                *at,
-            ),
-            Some(_) => {
-                end.late_commands += 1;
-                (CommandIn::Missing, 0)
-            }
-            None => (CommandIn::Missing, 0),
-        };
+        let (command, received_ns) =
+            plant_input(&command_k, skipped, fate, deadline, published_ns, &mut end);
         let timing = TickTiming {
             wake_ns: due,
             wake_lateness_ns: 0,
@@ -784,5 +859,141 @@ mod tests {
         };
         assert_eq!(bits(&a), bits(&b));
         assert_eq!(a.events, b.events);
+    }
+
+    /// What became of each command of a logged run, as `launch replay` reads a record's:
+    /// a skipped tick, a command the controller rejected, any other hold (computed, not
+    /// applied), else applied.
+    fn fates_of(log: &Log) -> Vec<Fate> {
+        let rejected: std::collections::HashSet<u64> = log
+            .commands
+            .iter()
+            .filter(|(_, st)| st.is_rejected())
+            .map(|(k, _)| *k)
+            .collect();
+        (0..log.holds.len() as u64)
+            .map(|k| match log.holds[k as usize] {
+                HoldReason::Skipped => Fate::Skipped,
+                _ if rejected.contains(&k) => Fate::Rejected,
+                HoldReason::Applied => Fate::Applied,
+                _ => Fate::Late,
+            })
+            .collect()
+    }
+
+    /// The truths' values, by their bits: the true state, the applied torque and eta^, the
+    /// safe state.
+    fn truth_bits(log: &Log) -> Vec<Vec<u64>> {
+        log.truths
+            .iter()
+            .map(|t| {
+                let mut v: Vec<u64> = [&t.q, &t.qdot, &t.applied_u, &t.applied_eta]
+                    .iter()
+                    .flat_map(|x| x.as_slice().iter().map(|v| v.to_bits()))
+                    .collect();
+                v.push(u64::from(t.plant_state));
+                v
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_faulted_runs_fates_held_fixed_reproduce_it_bit_for_bit_without_the_faults() {
+        let plans = [
+            // Late commands.
+            "[[fault]]\nkind = \"delay\"\ntarget = \"controller\"\nstart_s = 0.01\nticks = 200\nextra_us = 60\n",
+            // Stale estimates rejected, the freshest of the backlog computed too late.
+            "[[fault]]\nkind = \"stop\"\ntarget = \"observer\"\nstart_s = 0.01\nduration_s = 0.05\n",
+            // Skipped ticks.
+            "[[fault]]\nkind = \"stop\"\ntarget = \"plant\"\nstart_s = 0.01\nduration_s = 0.05\n",
+        ];
+        for plan in plans {
+            let (s, _, faulted) = run_plan(plan);
+            let fates = fates_of(&faulted);
+            let kinds = [Fate::Late, Fate::Rejected, Fate::Skipped];
+            assert!(
+                kinds.iter().any(|f| fates.contains(f)),
+                "{plan}: every command applied"
+            );
+            let mut log = Log::default();
+            let end = run_chain_fates(
+                &s,
+                &FaultPlan::empty(),
+                &ChainModel::for_scenario(&s),
+                |k| fates[k as usize],
+                &mut log,
+            );
+            assert_eq!(end.ticks, s.ticks);
+            assert_eq!(fates_of(&log), fates, "{plan}");
+            let (a, b) = (truth_bits(&faulted), truth_bits(&log));
+            assert_eq!(a.len(), b.len());
+            let first = a.iter().zip(&b).position(|(x, y)| x != y);
+            assert_eq!(first, None, "{plan}: truths differ");
+            // Not so without the fates: they are what made the run what it was.
+            let mut plain = Log::default();
+            let model = ChainModel::for_scenario(&s);
+            run_chain(&s, &FaultPlan::empty(), &model, &mut plain);
+            assert!(
+                truth_bits(&plain) != a,
+                "{plan}: the faults changed nothing"
+            );
+        }
+    }
+
+    #[test]
+    fn with_every_command_applied_the_fates_are_the_plain_chain_for_an_arm_too() {
+        let arm = nmpc_urdf::loop_scenario::load("panda-tracking", None)
+            .unwrap()
+            .with_duration(0.02)
+            .unwrap();
+        let plain = short("paper-disturbance-integral", 0.05);
+        for s in [plain, arm] {
+            let model = ChainModel::for_scenario(&s);
+            let (mut a, mut b) = (Log::default(), Log::default());
+            run_chain(&s, &FaultPlan::empty(), &model, &mut a);
+            run_chain_fates(&s, &FaultPlan::empty(), &model, |_| Fate::Applied, &mut b);
+            assert_eq!(a.truths.len() as u64, s.ticks);
+            assert!(truth_bits(&a) == truth_bits(&b), "{}", s.source);
+            assert_eq!(a.commands, b.commands);
+        }
+    }
+
+    #[test]
+    fn a_held_fate_acts_on_its_tick_alone() {
+        let s = short("paper-disturbance-integral", 0.02);
+        let fate = |k: u64| match k {
+            50 => Fate::Late,
+            60 => Fate::Rejected,
+            70 => Fate::Skipped,
+            _ => Fate::Applied,
+        };
+        let mut log = Log::default();
+        let end = run_chain_fates(
+            &s,
+            &FaultPlan::empty(),
+            &ChainModel::for_scenario(&s),
+            fate,
+            &mut log,
+        );
+        assert_eq!(end.late_commands, 1);
+        let holds: Vec<(usize, HoldReason)> = log
+            .holds
+            .iter()
+            .copied()
+            .enumerate()
+            .filter(|(_, h)| *h != HoldReason::Applied)
+            .collect();
+        assert_eq!(
+            holds,
+            [
+                (50, HoldReason::Missing),
+                (60, HoldReason::Rejected),
+                (70, HoldReason::Skipped)
+            ]
+        );
+        let status = |k: u64| log.commands.iter().find(|(j, _)| *j == k).unwrap().1;
+        assert_eq!(status(50), CommandStatus::Valid);
+        assert_eq!(status(60), CommandStatus::StaleEstimate);
+        assert_eq!(status(70), CommandStatus::SkippedTick);
     }
 }
