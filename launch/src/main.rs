@@ -36,6 +36,7 @@ mod stalls;
 mod supervise;
 mod top;
 mod tui;
+mod whatif;
 
 /// Exit code for bad arguments or a bad scenario file.
 pub use nmpc_node::EXIT_USAGE;

@@ -14,24 +14,6 @@ use tracing::warn;
 
 use crate::ScenarioArgs;
 
-/// `Err` with what to do instead when `name` is an arm scenario (a built-in such as
-/// `panda-tracking`, or a file with an `[arm]` table) and `command` runs the paper's
-/// two-link arm only (a replay's what-if, which re-runs the record's timing on the
-/// const-generic simulation).
-pub fn two_link_only(name: &str, command: &str) -> Result<(), String> {
-    let file = std::path::Path::new(name);
-    let arm_file = !nmpc_core::scenario::BUILTIN.iter().any(|(n, _)| *n == name)
-        && file.is_file()
-        && nmpc_urdf::read_regular_file(file, 1 << 20)
-            .is_ok_and(|t| nmpc_urdf::arm_file::is_arm_file(&t));
-    if nmpc_urdf::scenarios::is_builtin(name) || arm_file {
-        return Err(format!(
-            "{name} is an arm scenario: `launch {command}` runs the two-link scenarios only so far; `launch run` and `launch simulate --scenario {name}` run it"
-        ));
-    }
-    Ok(())
-}
-
 /// Loads and validates the scenario (with any `--duration` override), warning about what
 /// the run will do other than asked ([`Scenario::notes`]: a duration rounded to whole
 /// periods, a disturbance or a bounds window past the run's end).

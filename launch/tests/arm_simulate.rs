@@ -1,8 +1,9 @@
 //! `launch simulate --scenario panda-tracking` and `panda-point-to-point` (issue 24 item 7,
 //! in simulation: the loop's tasks in one process): the 7-joint Panda with its actuators
 //! ends ok, every torque within its limit and every torque step within rate x h
-//! (report.json), the same bytes on every run; what the arm scenarios do not take yet (a
-//! replay's what-if) is refused with exit 2. A user's arm scenario file runs the same arm
+//! (report.json), the same bytes on every run; a lockstep record of the Panda replayed as a
+//! what-if with its own scenario gives its trajectory again, with a changed gain says where
+//! it differs, and with the two-link arm is refused with exit 2. A user's arm scenario file runs the same arm
 //! (its URDF beside it or given with `--urdf`), and bad ones exit 2 naming the key; the
 //! limited twin of the paper's default keeps every torque within its limits.
 
@@ -94,22 +95,163 @@ fn an_arm_simulation_gives_the_same_bytes_every_run() {
 }
 
 #[test]
-fn bad_arm_arguments_and_a_what_if_of_an_arm_are_refused_with_exit_2() {
+fn bad_arm_arguments_are_refused_with_exit_2() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("x");
     let (o, _) = simulate("panda-tracking", "0", &out);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("--duration"), "{err}");
-    // An empty directory for the what-if: its scenario is judged before the record is read.
-    let d = dir.path().to_str().unwrap();
-    let o = launch(&["replay", d, "--scenario", "panda-tracking"]);
+}
+
+/// `launch run --mode lockstep` of `scenario` for `duration` s into `out` (the built-in
+/// placement, no calibration, as the system tests run it); its output. Lockstep keeps no
+/// deadline (normal scheduling), so no real-time privilege or lock is needed.
+fn lockstep_record(scenario: &str, duration: &str, out: &Path) -> Output {
+    let id = format!("twhatif{}", std::process::id());
+    let o = Command::new(env!("CARGO_BIN_EXE_launch"))
+        .args(["run", "--scenario", scenario, "--mode", "lockstep"])
+        .args([
+            "--duration",
+            duration,
+            "--no-plots",
+            "--run-id",
+            &id,
+            "--out",
+        ])
+        .arg(out)
+        .env("NMPC_STATE_DIR", out.with_file_name("no-placement"))
+        .env("NMPC_NO_CALIBRATION", "1")
+        .output()
+        .expect("launch runs");
+    let id = nmpc_msgs::RunId::new(&id).unwrap();
+    let left = nmpc_msgs::run_files(&id).unwrap();
+    assert!(left.is_empty(), "shared memory left behind: {left:?}");
+    o
+}
+
+fn what_if(record: &Path, scenario: &str, out: &Path) -> (Output, serde_json::Value) {
+    let o = launch(&[
+        "replay",
+        record.to_str().unwrap(),
+        "--scenario",
+        scenario,
+        "--out",
+        out.to_str().unwrap(),
+        "--no-plots",
+    ]);
+    let text = std::fs::read_to_string(out.join("comparison.json")).unwrap_or_default();
+    (
+        o,
+        serde_json::from_str(&text).unwrap_or(serde_json::Value::Null),
+    )
+}
+
+/// A what-if of an arm's record (`launch replay DIR --scenario`): the record's own scenario
+/// under its own timing gives its trajectory again, bit for bit (lockstep applied every
+/// command); a changed gain runs and says where it differs; the paper's two-link arm is
+/// refused with exit 2, naming both joint counts. (In the `realtime` test group: it starts
+/// the four processes.)
+#[test]
+fn a_lockstep_record_of_the_panda_replays_as_a_what_if_of_its_arm() {
+    let dir = tempfile::tempdir().unwrap();
+    let (d, record) = (dir.path(), dir.path().join("run"));
+    let o = lockstep_record("panda-tracking", "0.3", &record);
+    // 0.3 s is before the bounds window: nothing checked, exit 4 (unchecked).
+    assert_eq!(
+        o.status.code(),
+        Some(4),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let recorded = std::fs::read(record.join("trajectory.csv")).unwrap();
+
+    // (a) Its own scenario: the recorded trajectory, bit for bit.
+    let (o, cmp) = what_if(&record, "panda-tracking", &d.join("same"));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(stdout.contains("replay identical: 3000 ticks"), "{stdout}");
+    assert!(stdout.contains("equals the recorded one"), "{stdout}");
+    assert_eq!(cmp["commands_not_applied"], 0, "{cmp:#}");
+    assert_eq!(
+        cmp["trajectory_first_difference_tick"],
+        serde_json::Value::Null
+    );
+    assert!(cmp["recomputed"]
+        .as_str()
+        .unwrap()
+        .contains("run_chain_fates"));
+    let again = std::fs::read(d.join("same").join("trajectory.csv")).unwrap();
+    assert!(
+        again == recorded,
+        "the what-if's trajectory is not the record's"
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("same/report.json")).unwrap())
+            .unwrap();
+    assert_eq!(report["mode"], "replay-what-if", "{report:#}");
+    assert_eq!(
+        report["joints"].as_array().map(Vec::len),
+        Some(7),
+        "{report:#}"
+    );
+    assert_eq!(report["comparison"], cmp);
+
+    // (b) An arm file with a changed gain (the shipped file, its URDF beside it).
+    std::fs::write(d.join("panda.urdf"), repo_file("models/panda.urdf")).unwrap();
+    let shipped = repo_file("models/panda-tracking.toml");
+    let changed = shipped.replacen("horizon_s = 0.02", "horizon_s = 0.03", 1);
+    assert_ne!(changed, shipped);
+    let file = d.join("longer-horizon.toml");
+    std::fs::write(&file, changed).unwrap();
+    let (o, cmp) = what_if(&record, file.to_str().unwrap(), &d.join("changed"));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        stdout.contains("replay with the changed scenario differs at tick 0: command."),
+        "{stdout}"
+    );
+    let k = cmp["trajectory_first_difference_tick"].as_u64();
+    assert!(k.is_some_and(|k| k < 3000), "{cmp:#}");
+    assert!(
+        stdout.contains(&format!(
+            "first differs from the recorded one at tick {}",
+            k.unwrap()
+        )),
+        "{stdout}"
+    );
+    assert_eq!(cmp["replay_first_difference"]["tick"], 0, "{cmp:#}");
+    assert!(
+        cmp["what_if"]["status"].is_string() && cmp["original"]["status"].is_string(),
+        "{cmp:#}"
+    );
+    let csv = std::fs::read_to_string(d.join("changed").join("trajectory.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 3001);
+    assert!(csv.lines().next().unwrap().ends_with(",eta7"));
+
+    // (c) The paper's two-link arm for the Panda's record: refused, naming both.
+    let (o, _) = what_if(&record, "paper-disturbance-integral", &d.join("two"));
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(
-        err.contains("`launch replay --scenario")
-            && err.contains("`launch simulate --scenario panda-tracking` run it"),
+        err.contains("paper-disturbance-integral")
+            && err.contains("(paper-disturbance-integral, 2 joints)")
+            && err.contains("the arm scenario panda-tracking (7 joints)"),
         "{err}"
+    );
+    assert!(
+        !d.join("two").exists(),
+        "a refused what-if wrote its directory"
     );
 }
 
