@@ -37,6 +37,7 @@ mod supervise;
 mod targets;
 mod top;
 mod tui;
+mod whatif;
 
 /// Exit code for bad arguments or a bad scenario file.
 pub use nmpc_node::EXIT_USAGE;
