@@ -1,8 +1,9 @@
 //! PNG figures for the robust NMPC arm: the run figures of Merabet & Gu (2009) (angles and
-//! tracking errors, torques, observer errors, disturbance estimates), latency percentile
+//! tracking errors, torques, observer errors, disturbance estimates; for the paper's two
+//! joints as in the paper, for an arm of up to 12 one row of panels per joint), latency percentile
 //! distributions in the manner of HdrHistogram's plotter, generic x/y line plots, and
 //! stacked time traces with shaded windows; and the rows a run keeps for its figures
-//! ([`PlotRows`], bounded whatever the duration).
+//! ([`PlotRows`], bounded whatever the duration and the joint count).
 //!
 //! Everything is drawn with plotters into memory and written as an RGB PNG; text uses
 //! DejaVu Sans embedded in the crate (`assets/`, Bitstream Vera license) through plotters'
@@ -24,8 +25,8 @@ mod series;
 use std::path::PathBuf;
 
 pub use latency::plot_latency;
-pub use rows::{PlotRows, PLOT_ROWS_MAX};
-pub use run::{plot_run, plot_scenario_run};
+pub use rows::{AsRunRows, PlotRows, RunRows, PLOT_ROWS_MAX};
+pub use run::{plot_run, plot_run_rows, plot_scenario_run, RunFigures};
 pub use series::{plot_series, plot_traces, plot_xy, TracePanel};
 
 /// A run diverges at the first row with a non-finite value or one beyond this magnitude

@@ -70,7 +70,8 @@ impl Band {
     }
 }
 
-/// A dashed horizontal reference line (a latency budget).
+/// A dashed horizontal reference line (a latency budget, a torque limit); one with an empty
+/// label has no legend entry.
 pub(crate) struct HLine {
     pub(crate) y: f64,
     pub(crate) label: String,
@@ -145,17 +146,18 @@ pub(crate) fn draw_panel(area: &Area<'_>, panel: &Panel<'_>) -> Result<(), DrawE
 
     for hline in panel.hlines {
         let color = hline.color;
-        chart
-            .draw_series(DashedLineSeries::new(
-                vec![(xlo, hline.y), (xhi, hline.y)],
-                10,
-                6,
-                color.stroke_width(2),
-            ))?
-            .label(hline.label.clone())
-            .legend(move |(x, y)| {
+        let series = chart.draw_series(DashedLineSeries::new(
+            vec![(xlo, hline.y), (xhi, hline.y)],
+            10,
+            6,
+            color.stroke_width(2),
+        ))?;
+        // A line without a label has no legend entry (the second of a pair at +-limit).
+        if !hline.label.is_empty() {
+            series.label(hline.label.clone()).legend(move |(x, y)| {
                 DashedPathElement::new(vec![(x, y), (x + 22, y)], 5, 3, color.stroke_width(2))
             });
+        }
     }
 
     let base = area.get_base_pixel();

@@ -4,10 +4,11 @@
 use std::fs::File;
 use std::path::Path;
 
+use nmpc_core::njoint::MAX_JOINTS;
 use nmpc_core::{Row, Vector};
 use nmpc_plot::{
-    plot_latency, plot_run, plot_series, plot_traces, plot_xy, LatencySeries, PlotError,
-    TracePanel, Window,
+    plot_latency, plot_run, plot_run_rows, plot_series, plot_traces, plot_xy, LatencySeries,
+    PlotError, PlotRows, RunFigures, TracePanel, Window,
 };
 
 /// A damped sine tracking run of `n` rows at 10 kHz, with a start-up torque peak of 2.7e7 N m
@@ -205,6 +206,149 @@ fn plot_run_reports_an_unusable_directory() {
     let err = plot_run(&damped_sine(100), "x", &file.join("sub"), &[]).unwrap_err();
     assert!(matches!(err, PlotError::CreateDir { .. }), "{err}");
     assert!(err.to_string().contains("not_a_dir"), "{err}");
+}
+
+/// A 2 s run at 10 kHz of an arm of `n` joints, as the loop hands it over (rows of the
+/// capacity), kept by [`PlotRows`]: each joint swings, its tracking error is a slow 1 mrad
+/// wave (no zoomed twin), its observer starts 0.05 rad and 50 rad/s off and converges in a
+/// millisecond (zoomed twins), its torque stays within 80 % of `limit` (20 N m without
+/// one), and eta steps at 0.5 s.
+fn arm_run(n: usize, limit: &[f64]) -> PlotRows {
+    let ticks = 20_000u64;
+    let mut kept = PlotRows::for_joints(ticks, n, true);
+    for k in 0..ticks {
+        let t = k as f64 * 1e-4;
+        let mut r = Row::<MAX_JOINTS>::zeros(t);
+        for (i, limit) in limit.iter().enumerate().take(n) {
+            let w = 1.0 + 0.1 * i as f64;
+            let qr = 0.3 * (w * t).sin();
+            let obs = (-t / 1e-3).exp();
+            r.qr[i] = qr;
+            r.q[i] = qr + 1e-3 * (3.0 * t).sin();
+            r.qhat[i] = r.q[i] - 0.05 * obs;
+            r.dq[i] = 0.3 * w * (w * t).cos();
+            r.dqhat[i] = r.dq[i] + 50.0 * obs;
+            let amplitude = if limit.is_finite() { 0.8 * limit } else { 20.0 };
+            r.u[i] = amplitude * (2.0 * t + i as f64).sin();
+            r.eta[i] = if t >= 0.5 { 2.0 } else { 0.0 };
+        }
+        kept.push(k, &r);
+    }
+    kept
+}
+
+/// The RGB pixels of a PNG.
+fn pixels(path: &Path) -> Vec<u8> {
+    let mut reader = png::Decoder::new(File::open(path).unwrap())
+        .read_info()
+        .unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    buf.truncate(info.buffer_size());
+    buf
+}
+
+/// The pixels of the dashed torque limits' colour (the only thing drawn in it on
+/// `torques.png`).
+fn limit_pixels(path: &Path) -> usize {
+    pixels(path)
+        .chunks(3)
+        .filter(|p| p == &[214, 39, 40])
+        .count()
+}
+
+#[test]
+fn a_7_joint_run_draws_one_row_of_panels_per_joint_with_its_torque_limits() {
+    let dir = tempfile::tempdir().unwrap();
+    let limit = [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, f64::INFINITY];
+    let rows = arm_run(7, &limit);
+    assert_eq!((rows.rows().len(), rows.rows().joints()), (20_000, 7));
+    let names: Vec<String> = (1..=7).map(|i| format!("panda_joint{i}")).collect();
+    let figures = RunFigures {
+        title: "panda (synthetic)",
+        marks: &marks(),
+        torque_limit: &limit,
+        joint_names: &names,
+    };
+    let out = dir.path().join("arm");
+    let files = plot_run_rows(rows.rows(), &out, &figures).unwrap();
+    let sizes: Vec<(String, (u32, u32))> = files
+        .iter()
+        .map(|f| {
+            (
+                f.file_name().unwrap().to_string_lossy().into(),
+                check_png(f),
+            )
+        })
+        .collect();
+    // 7 rows of 300 px under a 50 px title; 720 px a panel across: the angles and their
+    // errors; the torques over the run and after 10 ms; the observer's angle and velocity
+    // errors, each with its twin after its first millisecond; eta.
+    let h = 50 + 7 * 300;
+    assert_eq!(
+        sizes,
+        [
+            ("angles.png".to_string(), (1440, h)),
+            ("torques.png".to_string(), (1440, h)),
+            ("observer_errors.png".to_string(), (2880, h)),
+            ("eta.png".to_string(), (720, h)),
+        ]
+    );
+    assert!(
+        limit_pixels(&files[1]) > 7 * 2 * 300,
+        "the limits are drawn"
+    );
+    // Without limits (the paper's unlimited actuators): no dashed lines.
+    let unlimited = RunFigures {
+        torque_limit: &[],
+        ..figures
+    };
+    let files = plot_run_rows(rows.rows(), &dir.path().join("unlimited"), &unlimited).unwrap();
+    assert_eq!(limit_pixels(&files[1]), 0);
+}
+
+#[test]
+fn a_12_joint_run_fits_in_4000_px() {
+    let dir = tempfile::tempdir().unwrap();
+    let limit = [50.0; MAX_JOINTS];
+    let rows = arm_run(MAX_JOINTS, &limit);
+    let figures = RunFigures {
+        title: "12 joints",
+        torque_limit: &limit,
+        ..RunFigures::default()
+    };
+    for f in plot_run_rows(rows.rows(), dir.path(), &figures).unwrap() {
+        let (w, h) = check_png(&f);
+        assert_eq!(h, 50 + 12 * 300, "{}", f.display());
+        assert!(w <= 4000, "{}: {w}", f.display());
+    }
+}
+
+#[test]
+fn the_paper_s_two_joints_keep_their_columns_as_flat_rows() {
+    // The same rows through PlotRows (flat, as the binaries keep them) and as a slice give
+    // the same bytes.
+    let dir = tempfile::tempdir().unwrap();
+    let rows = damped_sine(5_000);
+    let mut kept = PlotRows::new(rows.len() as u64, true);
+    for (k, r) in rows.iter().enumerate() {
+        kept.push(k as u64, &r.head::<2>());
+    }
+    let a = plot_run(&rows, "t", &dir.path().join("a"), &marks()).unwrap();
+    let figures = RunFigures {
+        title: "t",
+        marks: &marks(),
+        ..RunFigures::default()
+    };
+    let b = plot_run_rows(kept.rows(), &dir.path().join("b"), &figures).unwrap();
+    for (a, b) in a.iter().zip(&b) {
+        assert_eq!(check_png(a).0, 1440, "a column per joint");
+        assert!(
+            std::fs::read(a).unwrap() == std::fs::read(b).unwrap(),
+            "{}",
+            b.display()
+        );
+    }
 }
 
 fn latency_series(name: &str, base: f64) -> LatencySeries {
