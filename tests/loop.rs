@@ -157,6 +157,46 @@ fn the_panda_in_lockstep_is_byte_identical_to_simulate_within_its_limits() {
     assert_eq!(r["max_torque_n_m"], report(sim.path())["max_torque_n_m"]);
 }
 
+/// The monitor draws an arm's run figures as `launch simulate` does: the Panda in lockstep
+/// writes the four, a row of 300 px panels per joint under the title, beside `latency.png`.
+#[test]
+fn the_panda_in_lockstep_writes_its_run_figures() {
+    require_loop_binaries();
+    let dir = tempfile::tempdir().unwrap();
+    let id = run_id("fig");
+    let out = launch(&[
+        "run",
+        "--scenario",
+        "panda-tracking",
+        "--mode",
+        "lockstep",
+        "--duration",
+        "0.5",
+        "--no-record",
+        "--run-id",
+        &id,
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
+    // 0.5 s is before the bounds window: nothing checked, exit 4 (unchecked).
+    assert_exit(&out, 4, "lockstep run of the Panda with figures");
+    assert!(leftovers(&id).is_empty(), "shared memory left by {id}");
+    for png in [
+        "angles.png",
+        "torques.png",
+        "observer_errors.png",
+        "eta.png",
+        "latency.png",
+    ] {
+        let b = std::fs::read(dir.path().join(png)).unwrap_or_else(|e| panic!("{png}: {e}"));
+        assert!(b.len() > 24 && b[..8] == *b"\x89PNG\r\n\x1a\n", "{png}");
+        let height = u32::from_be_bytes(b[20..24].try_into().unwrap());
+        if png != "latency.png" {
+            assert_eq!(height, 50 + 7 * 300, "{png}");
+        }
+    }
+}
+
 /// A user's arm scenario file (the shipped point-to-point move under another name, its URDF
 /// beside it) run by the four processes with `--urdf`: the same bytes as simulate, and the
 /// record replays identical after both files are gone (the record keeps the file with the

@@ -64,8 +64,6 @@ pub fn run(args: &ScenarioArgs, plots: bool, faults: Option<&str>) -> ExitCode {
             return ExitCode::from(EXIT_USAGE);
         }
     };
-    // The figures draw the paper's two joints.
-    let plots = plots && scenario.tree.is_none();
     // An arm of n joints (a tree) runs through the loop's tasks, as its processes do.
     let result = if plan.faults.is_empty() && scenario.tree.is_none() {
         run_scenario(dir, &scenario, plots)
@@ -199,7 +197,11 @@ impl<'s> Sink<'s> {
         self.out.csv = Trajectory::create(self.dir, self.scenario.joints())?;
         self.out.assessor = self.scenario.assessor(self.scenario.bounds);
         self.out.steady = steady_meter(self.scenario);
-        self.out.rows = PlotRows::new(self.scenario.ticks, self.out.rows.stride() != u64::MAX);
+        self.out.rows = PlotRows::for_joints(
+            self.scenario.ticks,
+            self.scenario.joints(),
+            self.out.rows.stride() != u64::MAX,
+        );
         self.monitor_start = k0;
         Ok(())
     }
@@ -272,7 +274,7 @@ fn run_with_faults(dir: &Path, scenario: &Scenario, plan: &FaultPlan, plots: boo
             csv,
             assessor: scenario.assessor(scenario.bounds),
             steady: steady_meter(scenario),
-            rows: PlotRows::new(scenario.ticks, plots),
+            rows: PlotRows::for_joints(scenario.ticks, scenario.joints(), plots),
             io_error: None,
             diverged_at: None,
             pending: Vec::with_capacity(4),

@@ -249,3 +249,91 @@ fn the_limited_twin_of_the_default_keeps_its_torques_within_limits_from_the_star
         &first[u1..u1 + 2]
     );
 }
+
+/// The four run figures in `dir`, each checked to be a PNG: (name, width, height) from its
+/// header.
+fn run_figures(dir: &Path) -> Vec<(&'static str, u32, u32)> {
+    [
+        "angles.png",
+        "torques.png",
+        "observer_errors.png",
+        "eta.png",
+    ]
+    .into_iter()
+    .map(|name| {
+        let path = dir.join(name);
+        let b = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        assert!(
+            b.len() > 24 && b[..8] == *b"\x89PNG\r\n\x1a\n" && b[12..16] == *b"IHDR",
+            "{} is not a PNG",
+            path.display()
+        );
+        let be = |x: &[u8]| u32::from_be_bytes(x.try_into().unwrap());
+        (name, be(&b[16..20]), be(&b[20..24]))
+    })
+    .collect()
+}
+
+/// With its figures (no `--no-plots`): the Panda's four, a row of panels per joint (7 of
+/// 300 px under the title; its observer's errors and eta^ with their twins after the first
+/// 10 ms, which they dominate), and the paper's default its four as they were, a column per
+/// joint.
+#[test]
+fn an_arm_simulation_draws_the_run_figures_and_the_default_its_own() {
+    let dir = tempfile::tempdir().unwrap();
+    let panda = dir.path().join("panda");
+    let p = panda.to_str().unwrap();
+    let o = launch(&[
+        "simulate",
+        "--scenario",
+        "panda-tracking",
+        "--duration",
+        "1",
+        "--out",
+        p,
+    ]);
+    // 1 s is the bounds window's start: nothing checked, exit 4 (unchecked).
+    assert_eq!(
+        o.status.code(),
+        Some(4),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let h = 50 + 7 * 300;
+    assert_eq!(
+        run_figures(&panda),
+        [
+            ("angles.png", 1440, h),
+            ("torques.png", 1440, h),
+            ("observer_errors.png", 2880, h),
+            ("eta.png", 1440, h),
+        ]
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(panda.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["plot_stride_ticks"], 1, "{report:#}");
+
+    let paper = dir.path().join("paper");
+    let o = launch(&[
+        "simulate",
+        "--duration",
+        "1",
+        "--out",
+        paper.to_str().unwrap(),
+    ]);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(
+        run_figures(&paper),
+        [
+            ("angles.png", 1440, 1040),
+            ("torques.png", 1440, 710),
+            ("observer_errors.png", 1440, 1370),
+            ("eta.png", 1440, 710),
+        ]
+    );
+}

@@ -977,8 +977,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
         let w = Trajectory::create(&cli.out, scenario.joints())?;
         (w.path().to_path_buf(), Some(w))
     };
-    // The figures draw the paper's two joints: none for an arm of n.
-    let keep_rows = !cli.no_plots && soak.is_none() && scenario.tree.is_none();
+    let keep_rows = !cli.no_plots && soak.is_none();
     let sink = RowSink {
         csv,
         csv_path,
@@ -994,7 +993,11 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
             scenario.bounds
         }),
         // Preallocated, bounded (the scenario's count bounds a corrupt start's).
-        rows: PlotRows::new(start.n_ticks.min(scenario.ticks), keep_rows),
+        rows: PlotRows::for_joints(
+            start.n_ticks.min(scenario.ticks),
+            scenario.joints(),
+            keep_rows,
+        ),
     };
     let mut session = Session::new(scenario, plan, &start, cli, sink, soak, live);
     session.first_floor = first_floor;
@@ -1383,11 +1386,6 @@ fn write_outputs(
         }
         if session.soak.is_some() {
             // Soak mode keeps no rows: no run figures.
-        } else if scenario.tree.is_some() {
-            info!(
-                "the run figures draw the paper's two-link arm: none for an arm of {} joints",
-                scenario.joints()
-            );
         } else if session.sink.rows.rows().is_empty() {
             warn!("no rows: no run figures");
         } else {

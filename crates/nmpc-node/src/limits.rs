@@ -2,8 +2,9 @@
 //! would need), so that a long run is refused instead of aborting mid-way.
 //!
 //! Memory does not grow with the duration (the trajectory is streamed, the figures keep at
-//! most `nmpc_plot::PLOT_ROWS_MAX` rows, the monitor's per-tick state is in rings of
-//! fixed size), except for two things that are checked here:
+//! most the values of `nmpc_plot::PLOT_ROWS_MAX` rows of the paper's arm whatever the joint
+//! count, the monitor's per-tick state is in rings of fixed size), except for two things
+//! that are checked here:
 //!
 //! - a run with a fault plan: the monitor keeps one fault record per tick for the analysis
 //!   ([`fault_records`]);
