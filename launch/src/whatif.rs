@@ -271,12 +271,14 @@ struct ArmRows<'s> {
     recorded: RecordedRows<MAX_JOINTS>,
     io_error: Option<std::io::Error>,
     diverged_at: Option<u64>,
+    plot: PlotRows,
 }
 
 impl ArmRows<'_> {
     fn row(&mut self, k: u64, row: &Row<MAX_JOINTS>) {
         self.assessor.push(row);
         self.recorded.compare(row);
+        self.plot.push(k, row);
         if self.io_error.is_none() {
             if let Err(e) = self.csv.write_row(row) {
                 self.io_error = Some(e);
@@ -318,7 +320,13 @@ impl ChainSink for ArmSink<'_> {
 
 /// An arm of n joints with the record's fates, through the loop's tasks
 /// ([`run_chain_fates`], no fault plan).
-fn run_arm(rec: &Recorded, scenario: &Scenario, fates: &[Fate], out: &Path) -> Result<Ran> {
+fn run_arm(
+    rec: &Recorded,
+    scenario: &Scenario,
+    fates: &[Fate],
+    out: &Path,
+    plots: bool,
+) -> Result<Ran> {
     let n = scenario.joints();
     let mut sink = ArmSink {
         asm: Assembler::new(scenario, scenario.ticks),
@@ -333,6 +341,7 @@ fn run_arm(rec: &Recorded, scenario: &Scenario, fates: &[Fate], out: &Path) -> R
             ),
             io_error: None,
             diverged_at: None,
+            plot: PlotRows::for_joints(scenario.ticks, n, plots),
         },
         safe_ticks: 0,
     };
@@ -362,9 +371,7 @@ fn run_arm(rec: &Recorded, scenario: &Scenario, fates: &[Fate], out: &Path) -> R
         unchecked: asm.stats().lost_ticks,
         first_difference,
         original,
-        // The figures draw the paper's two joints (nmpc_plot has no n-joint figures yet):
-        // an arm's what-if writes none, as `launch simulate` of an arm does.
-        rows: PlotRows::new(0, false),
+        rows: rows.plot,
         wall_s: started.elapsed().as_secs_f64(),
         recomputed: "the plant, the observer and the controller of the changed scenario, every tick, through the loop's tasks (nmpc_node::tasks::chain::run_chain_fates): restarts and the processes' own faults are not re-applied",
     })
@@ -402,10 +409,9 @@ pub fn what_if(
     )?;
     let (fates, original_safe) = recorded_fates(rec)?;
     let late = fates.iter().filter(|f| **f != Fate::Applied).count();
-    let plots = plots && scenario.tree.is_none();
     let ran = match scenario.tree {
         None => run_two_link(rec, scenario, &fates, out, plots)?,
-        Some(_) => run_arm(rec, scenario, &fates, out)?,
+        Some(_) => run_arm(rec, scenario, &fates, out, plots)?,
     };
     let mut report = RunReport::new(scenario, "replay-what-if", &ran.assessment, ran.wall_s);
     if ran.unchecked > 0 {
