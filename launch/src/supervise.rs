@@ -735,13 +735,14 @@ impl<'a> Supervisor<'a> {
             FaultAction::Stop { .. } => (libc::SIGSTOP, "SIGSTOP"),
             _ => return,
         };
-        // The moment of the injection: taken right before the signal (after it, a launcher
-        // preempted by the loop's FIFO processes would record it late).
-        let at_signal = nmpc_rt::now_ns();
         let p = self.proc(f.target);
         if sig == libc::SIGKILL {
             leave_loop_cpu_before_kill(p);
         }
+        // The moment of the injection: taken right before the signal (after it, a launcher
+        // preempted by the loop's FIFO processes would record it late), after the victim
+        // left the loop's CPU (until the signal it still runs its ticks).
+        let at_signal = nmpc_rt::now_ns();
         if p.poll().is_some() || !p.signal(sig) {
             warn!(
                 "fault[{fault}] ({} the {} at {} s) not injected: the {} is not running",

@@ -3,7 +3,7 @@
 //!
 //! 1. Waits for `Control::start` (t0, period, N, mode; `control` keeps a history, so a start
 //!    sent before the monitor subscribed still arrives). The loop topics are not read before
-//!    it: their samples wait in the 4096-deep buffers.
+//!    it: their samples wait in the 8192-deep buffers.
 //! 2. Every `--poll-us`: drains control, measurement, estimate, command, truth (in the loop's
 //!    causal order), feeding the sequence accounts, the [`Assembler`] (rows -> CSV,
 //!    [`Assessor`], plot rows) and the [`Timing`] histograms.

@@ -807,7 +807,7 @@ fn soak_rows() -> &'static [Row<JOINTS>] {
 }
 
 /// Publishes ticks `from..to` at twice real time (20 ticks a millisecond), so that the
-/// monitor's 4096-deep buffers never overflow however slow a debug build is.
+/// monitor's 8192-deep buffers never overflow however slow a debug build is.
 fn publish_paced(
     fake: &FakeLoop,
     rows: &[Row<JOINTS>],

@@ -117,15 +117,9 @@ pub const FOLLOWER_BUFFER: usize = 4096;
 /// sequence number.
 pub const LOOP_BUFFER: usize = 4;
 
-/// Depth of the monitor's subscribers: 4096 samples = 0.4 s at 10 kHz, as deep as a
-/// follower's, so that a monitor that runs a few hundred ms late loses nothing. Not deeper:
-/// a publisher's data segment holds its deepest subscriber's buffer for every subscriber,
-/// and every process that reads the topic maps and locks it whole; a plant whose controller
-/// is killed and restarted unmaps the dead one's command segment and maps the new one's in
-/// its loop (with 8192, 7.4 MB each way, 1.3 to 1.5 ms of `munlock`/`mm_populate` at the
-/// plant's priority on the loop's CPU, `perf record -a -C 1 -g` of `--faults
-/// controller-kill`).
-pub const MONITOR_BUFFER: usize = 4096;
+/// Depth of the monitor's subscribers: 8192 samples = 0.8 s at 10 kHz, so a monitor that
+/// runs a few hundred ms late loses nothing.
+pub const MONITOR_BUFFER: usize = 8192;
 
 /// Samples of `control` kept for a late subscriber (and the depth of its subscribers): a
 /// process that subscribes after the `Start` still gets it.

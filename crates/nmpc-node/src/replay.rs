@@ -348,7 +348,7 @@ fn step_name<T>(s: &Step<T>) -> &'static str {
 }
 
 /// Most entries a pass holds ahead of the tick it replays: the monitor drains one topic after
-/// the other, so a topic's entries can come up to a drain's worth (its 4096-sample buffers)
+/// the other, so a topic's entries can come up to a drain's worth (its 8192-sample buffers)
 /// after another's of the same tick; never more than this is kept.
 const LOOKAHEAD_ENTRIES: usize = 4 * 12_000;
 
