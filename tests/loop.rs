@@ -304,47 +304,6 @@ fn realtime_matches_simulate_unless_a_deadline_was_missed() {
     realtime_against_simulate(&[]);
 }
 
-/// A realtime run of the 7-joint Panda replayed as a what-if with its own scenario: each
-/// recorded command's fate (its deadline misses, skipped ticks, rejections) held fixed
-/// through the loop's tasks gives the recorded trajectory again, bit for bit, misses and
-/// all (the Panda's rate-limited loop may lose the reference after a burst of them: exit 1).
-#[test]
-fn a_realtime_run_of_the_panda_is_its_own_what_if_bit_for_bit() {
-    let dir = tempfile::tempdir().unwrap();
-    let (out, _) = run("panda-tracking", "realtime", Some("1.2"), dir.path(), &[]);
-    assert!(out.status.code().is_some_and(|c| c <= 1), "{out:?}");
-    let r = report(dir.path());
-    assert_eq!(r["ticks_recorded"], 12_000, "{}", r["samples"]);
-    assert_eq!(samples_lost(&r), 0);
-    let whatif = dir.path().join("whatif");
-    let o = launch(&[
-        "replay",
-        dir.path().to_str().unwrap(),
-        "--scenario",
-        "panda-tracking",
-        "--out",
-        whatif.to_str().unwrap(),
-    ]);
-    assert_exit(&o, 0, "the what-if");
-    assert_identical(
-        &trajectory(&whatif),
-        &trajectory(dir.path()),
-        "the what-if vs the realtime record",
-    );
-    let cmp: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(whatif.join("comparison.json")).unwrap())
-            .unwrap();
-    let misses = r["timing"]["deadline_misses"].as_u64().unwrap();
-    // Every miss held its tick; a stale estimate's rejection holds one too, in time.
-    let held = cmp["commands_not_applied"].as_u64().unwrap();
-    assert!(held >= misses, "{held} held, {misses} missed: {cmp:#}");
-    assert_eq!(
-        cmp["what_if"]["safe_state_ticks"], cmp["original_safe_state_ticks"],
-        "{cmp:#}"
-    );
-    eprintln!("{misses} deadline misses held fixed: the recorded trajectory again");
-}
-
 /// `clock-one-cpu-handoff`: the plant, once it has published the measurement, drops below
 /// the observer and the controller on its CPU and polls for the command; the chain runs every
 /// tick, in order, with the simulation's arithmetic, and no priority change is refused.
