@@ -167,26 +167,7 @@ impl<W: Write> CsvWriter<W> {
 
 /// Parses one CSV data line back into a row (the inverse of [`CsvWriter::write_row`]).
 pub fn parse_row<const N: usize>(line: &str) -> Option<Row<N>> {
-    let vals: Vec<f64> = line
-        .trim_end()
-        .split(',')
-        .map(|s| s.parse::<f64>().ok())
-        .collect::<Option<Vec<_>>>()?;
-    if vals.len() != 1 + 8 * N {
-        return None;
-    }
-    let v = |block: usize| Vector::<N>::from_fn(|i, _| vals[1 + block * N + i]);
-    Some(Row {
-        t: vals[0],
-        q: v(0),
-        dq: v(1),
-        qhat: v(2),
-        dqhat: v(3),
-        qr: v(4),
-        dqr: v(5),
-        u: v(6),
-        eta: v(7),
-    })
+    parse_row_of(line, N)
 }
 
 /// [`parse_row`] of a line of `n <= N` joints (a trajectory of an arm of n joints, into a
