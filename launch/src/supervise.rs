@@ -301,26 +301,13 @@ fn leave_loop_cpu_before_kill(p: &mut Proc) {
     if p.poll().is_some() {
         return;
     }
-    let mine = own_cpus();
-    if let Err(e) = nmpc_rt::leave_cpus_of(p.pid() as i32, &mine) {
+    let moved =
+        nmpc_rt::allowed_cpus().and_then(|mine| nmpc_rt::leave_cpus_of(p.pid() as i32, &mine));
+    if let Err(e) = moved {
         warn!(
             process = p.role.name(),
             "could not take it off the loop's CPU before the kill: {e}"
         );
-    }
-}
-
-/// The CPUs the launcher's thread may run on.
-fn own_cpus() -> Vec<usize> {
-    // SAFETY: sched_getaffinity of this thread into a zeroed set; CPU_ISSET within the set.
-    unsafe {
-        let mut s: libc::cpu_set_t = std::mem::zeroed();
-        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut s) != 0 {
-            return Vec::new();
-        }
-        (0..libc::CPU_SETSIZE as usize)
-            .filter(|&c| libc::CPU_ISSET(c, &s))
-            .collect()
     }
 }
 

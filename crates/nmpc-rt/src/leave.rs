@@ -43,25 +43,28 @@ pub fn leave_cpus_of(pid: i32, cpus: &[usize]) -> Result<usize, RtError> {
 /// [`leave_cpus_of`] for the calling process, onto every online CPU but those the calling
 /// thread is allowed on now (its pinned CPU); onto all of them when that leaves none.
 pub fn leave_own_cpus() -> Result<usize, RtError> {
-    // SAFETY: sched_getaffinity of this thread into a zeroed set of the size given.
-    let mine = unsafe {
+    let mine = allowed_cpus()?;
+    // SAFETY: plain syscall.
+    let online = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }.max(1) as usize;
+    let all: Vec<usize> = (0..online.min(libc::CPU_SETSIZE as usize)).collect();
+    let others: Vec<usize> = all.iter().copied().filter(|c| !mine.contains(c)).collect();
+    let to = if others.is_empty() { all } else { others };
+    leave_cpus_of(std::process::id() as i32, &to)
+}
+
+/// The CPUs the calling thread may run on now (its affinity mask).
+pub fn allowed_cpus() -> Result<Vec<usize>, RtError> {
+    // SAFETY: sched_getaffinity of this thread into a zeroed set of the size given;
+    // CPU_ISSET within CPU_SETSIZE.
+    unsafe {
         let mut s: libc::cpu_set_t = std::mem::zeroed();
         if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut s) != 0 {
             return Err(RtError::os("sched_getaffinity"));
         }
-        s
-    };
-    // SAFETY: plain syscall.
-    let online = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }.max(1) as usize;
-    let all: Vec<usize> = (0..online.min(libc::CPU_SETSIZE as usize)).collect();
-    // SAFETY: CPU_ISSET on a valid set, within CPU_SETSIZE.
-    let others: Vec<usize> = all
-        .iter()
-        .copied()
-        .filter(|&c| !unsafe { libc::CPU_ISSET(c, &mine) })
-        .collect();
-    let to = if others.is_empty() { all } else { others };
-    leave_cpus_of(std::process::id() as i32, &to)
+        Ok((0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &s))
+            .collect())
+    }
 }
 
 fn cpu_set(cpus: &[usize]) -> Option<libc::cpu_set_t> {
