@@ -56,26 +56,12 @@ pub fn read(dir: &Path) -> Result<RtHygiene> {
 /// Puts the figures of `dir` into `dir/report.json` as `rt_hygiene` and removes their
 /// files (without a report, which the monitor did not write, only removes them).
 pub fn add_to_report(dir: &Path) -> Result<()> {
-    let path = dir.join("report.json");
-    let text = match std::fs::read_to_string(&path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            remove_stale(dir);
-            return Ok(());
-        }
-        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    let Some(report) = crate::report_file::read(dir)? else {
+        remove_stale(dir);
+        return Ok(());
     };
-    let mut report: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
     let hygiene = read(dir)?;
-    let Some(obj) = report.as_object_mut() else {
-        anyhow::bail!("{}: not a JSON object", path.display());
-    };
-    obj.insert("rt_hygiene".into(), serde_json::to_value(&hygiene)?);
-    nmpc_node::outputs::write_atomically(&path, |w| {
-        serde_json::to_writer_pretty(&mut *w, &report).map_err(std::io::Error::other)?;
-        std::io::Write::write_all(w, b"\n")
-    })?;
+    crate::report_file::insert(dir, report, "rt_hygiene", serde_json::to_value(&hygiene)?)?;
     remove_stale(dir);
     Ok(())
 }

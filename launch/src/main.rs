@@ -28,6 +28,7 @@ mod model;
 mod output;
 mod placement;
 mod replay;
+mod report_file;
 mod run;
 mod runs;
 mod simulate;

@@ -367,14 +367,9 @@ pub fn missed_ticks(dir: &Path, budget_ns: u64) -> Result<Vec<MissedTick>> {
 /// the injection to the recovery (to the window's end when it did not recover). None when
 /// the run had no fault plan.
 pub fn fault_spans(dir: &Path) -> Result<Vec<FaultSpan>> {
-    let path = dir.join("report.json");
-    let text = match std::fs::read_to_string(&path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    let Some(r) = crate::report_file::read(dir)? else {
+        return Ok(Vec::new());
     };
-    let r: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
     let entries = r["faults"]["faults"]
         .as_array()
         .cloned()

@@ -169,12 +169,8 @@ pub fn steal_per_million(steal_s: f64, wall_s: f64) -> f64 {
 /// `report.json` judged against it, the lines printed and `targets` added to the report.
 /// Without cyclictest the targets are not judged, and it says so.
 pub fn judge_run(dir: &Path, floor_s: f64, steal_per_million: f64) -> anyhow::Result<()> {
-    use anyhow::Context;
-    let path = dir.join("report.json");
-    let text =
-        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    let mut report: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let report = crate::report_file::read(dir)?
+        .ok_or_else(|| anyhow::anyhow!("{}: no report.json", dir.display()))?;
     let Some(prog) = nmpc_soak::cyclictest::find_cyclictest() else {
         nmpc_node::outln!("targets  not judged: no cyclictest for the floor (Debian: rt-tests)");
         return Ok(());
@@ -205,23 +201,17 @@ pub fn judge_run(dir: &Path, floor_s: f64, steal_per_million: f64) -> anyhow::Re
     for x in &judged {
         nmpc_node::outln!("  - {}", x.text);
     }
-    let Some(obj) = report.as_object_mut() else {
-        anyhow::bail!("{}: not a JSON object", path.display());
-    };
-    obj.insert(
-        "targets".into(),
+    crate::report_file::insert(
+        dir,
+        report,
+        "targets",
         serde_json::json!({
             "floor": floor,
             "floor_s": floor_s,
             "steal_per_million": steal_per_million,
             "judged": judged,
         }),
-    );
-    nmpc_node::outputs::write_atomically(&path, |w| {
-        serde_json::to_writer_pretty(&mut *w, &report).map_err(std::io::Error::other)?;
-        std::io::Write::write_all(w, b"\n")
-    })?;
-    Ok(())
+    )
 }
 
 #[cfg(test)]
