@@ -131,9 +131,11 @@ fn an_injected_kill_of_the_controller_recovers_and_is_in_the_report() {
     assert!(f["detected_by"].is_string(), "{f}");
     assert!(f["detection_latency_ticks"].as_u64().unwrap() <= 2, "{f}");
     assert_eq!(f["recovered"], true, "{f}\n{}", log(&out));
-    // Injected at the tick the launcher sent the signal, never before the start it gave. How
-    // long after is the launcher's time to get a CPU (a normal process, off the loop's CPUs):
-    // not bounded here, but the report must say the tick the log says.
+    // Injected never before the start the launcher gave, and no later than the tick the log
+    // says it sent the signal: the launcher moves its victim off the loop's CPU just before
+    // the SIGKILL, and a victim that went quiet there (its last commands late) has its fault
+    // start at its first quiet tick. How long after the start is the launcher's time to get
+    // a CPU (a normal process, off the loop's CPUs): not bounded here.
     let injected = f["injected_tick"].as_u64().unwrap();
     assert!(injected >= start_tick, "{injected} vs {start_tick}");
     let sup = std::fs::read_to_string(dir.join("supervisor.jsonl")).unwrap();
@@ -143,7 +145,12 @@ fn an_injected_kill_of_the_controller_recovers_and_is_in_the_report() {
         .filter(|e| e["event"]["kind"] == "injected" && e["event"]["signal"] == "SIGKILL")
         .filter_map(|e| e["tick"].as_u64())
         .collect();
-    assert_eq!(sent, [injected], "{sup}");
+    assert_eq!(sent.len(), 1, "one SIGKILL logged: {sup}");
+    assert!(
+        injected <= sent[0],
+        "report's {injected} after the log's {}: {sup}",
+        sent[0]
+    );
     assert!(
         sup.contains("\"ordered\"") && sup.contains("\"by\":\"hand\""),
         "{sup}"
