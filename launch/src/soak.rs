@@ -107,8 +107,9 @@ pub struct SoakArgs {
     #[arg(long)]
     pub run_id: Option<String>,
     /// The flight recorder: the last S seconds of messages, kept in memory (about 16 MB per
-    /// second) and written out as `flight-NN-REASON.nmpcrec` when an interval breaks the
-    /// bounds (the first 8 times) and at the end (0: none).
+    /// second) and written out as `flight-NN-REASON.nmpcrec` a fifth of S after an interval
+    /// first breaks the bounds (the first 8 times: the break and the way back) and at the
+    /// end (0: none).
     #[arg(long, value_name = "S", default_value_t = 5.0, value_parser = nmpc_node::parse_flight_recorder_s)]
     pub flight_recorder_s: f64,
     /// Show the live view (`launch top`) in the foreground; the soak's interval lines and
@@ -637,17 +638,21 @@ fn build_report(
     let hlog = dir.join("latency.hlog");
     let contents =
         nmpc_soak::hlog::read_hlog(&hlog).with_context(|| format!("reading {}", hlog.display()))?;
-    // Per interval: its misses, and whether its ticks in the bounds window kept the bounds.
-    let per_interval: BTreeMap<usize, (u64, Option<bool>)> = follower
+    // Per interval: its misses, whether its ticks in the bounds window kept the bounds, and
+    // whether every one that broke them was in a missed tick's shadow.
+    let per_interval: BTreeMap<usize, (u64, Option<bool>, bool)> = follower
         .intervals
         .iter()
         .filter_map(|v| {
             let checked = v["window_ticks"].as_u64().unwrap_or(0) > 0;
+            let broken = v["bounds_broken_ticks"].as_u64().unwrap_or(0);
+            let after_miss = v["bounds_broken_after_miss_ticks"].as_u64().unwrap_or(0);
             Some((
                 v["index"].as_u64()? as usize,
                 (
                     v["misses"].as_u64().unwrap_or(0),
                     v["bounds_ok"].as_bool().filter(|_| checked),
+                    broken > 0 && after_miss == broken,
                 ),
             ))
         })
@@ -658,10 +663,11 @@ fn build_report(
             continue;
         };
         let s = follower.samples.get(&i).cloned().unwrap_or_default();
-        let (missed, bounds_ok) = per_interval.get(&i).copied().unwrap_or((0, None));
+        let (missed, bounds_ok, after_miss_only) =
+            per_interval.get(&i).copied().unwrap_or((0, None, false));
         rows.push(
             IntervalRow::from_histogram(i, iv.start_s(), iv.length_s(), h, missed, s.rss, s.fds)
-                .with_bounds(bounds_ok)
+                .with_bounds(bounds_ok, after_miss_only)
                 .with_pids(s.pids)
                 .with_sampled_after_loop(s.after_loop.is_some()),
         );

@@ -1011,6 +1011,9 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
     let mut ended_at_ns = None;
     let mut next_gone_check = 0u64;
     let mut out_of_bounds = 0;
+    // A broken bound's flight record is written a little after the break, so that it holds
+    // the seconds before it and the first of the loop's way back.
+    let mut bounds_dump_at: Option<u64> = None;
     let end = loop {
         drain_all(&subs, &mut session, &mut ctl, &mut rec)?;
         session.analyse_hand_faults(false, 0);
@@ -1022,8 +1025,12 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
         if let Some(n) = session.soak.as_ref().map(Soak::out_of_bounds) {
             if n > out_of_bounds {
                 out_of_bounds = n;
-                rec.dump("bounds", false, now_ns());
+                bounds_dump_at.get_or_insert(now_ns() + rec.flight_post_ns());
             }
+        }
+        if bounds_dump_at.is_some_and(|at| now_ns() >= at) {
+            bounds_dump_at = None;
+            rec.dump("bounds", false, now_ns());
         }
         let now = now_ns();
         if let Some((end, n)) = ctl.end {

@@ -6,7 +6,8 @@
 //!   launcher's supervision events at the end. A respawned monitor appends its own segment.
 //! - A soak: a **flight recorder**, the last N seconds in memory (whole entries in 1 MiB
 //!   chunks, the oldest chunk dropped when full), written out as `flight-NN-REASON.nmpcrec`
-//!   when an interval breaks the bounds (the first [`MAX_DUMPS`] times), and at the end of the
+//!   a fifth of N after an interval first breaks the bounds (the first [`MAX_DUMPS`] times:
+//!   the seconds before the break and the first after it), and at the end of the
 //!   run (its stop, a stall, Ctrl-C). Such a record begins mid-run: it can be read, not
 //!   replayed from tick 0.
 //!
@@ -309,6 +310,13 @@ impl RunRecord {
     #[inline]
     pub fn control(&mut self, c: &Control, now_ns: u64) {
         self.put(|w| w.control(c, now_ns));
+    }
+
+    /// How long after a trigger its flight record is written, ns: a fifth of the ring (1 s
+    /// of the default 5 s), so that it holds the seconds before the trigger and the first
+    /// after it; 0 without a flight recorder.
+    pub fn flight_post_ns(&self) -> u64 {
+        self.flight_s.map_or(0, |s| (s * 0.2 * 1e9) as u64)
     }
 
     /// A flight recorder writes out what it holds as `flight-NN-REASON.nmpcrec` (a bounds

@@ -44,6 +44,7 @@ use nmpc_soak::hlog::{
     HlogWriter, IntervalRecorder, HOP_COMMAND_PLANT, HOP_ESTIMATE_CONTROLLER,
     HOP_MEASUREMENT_OBSERVER, LOOP_LATENCY, SOAK_TAGS, WAKE_LATENESS,
 };
+use nmpc_soak::verdict::MISS_SHADOW_S;
 use serde::Serialize;
 use serde_json::{json, Value};
 use tracing::warn;
@@ -60,6 +61,11 @@ pub const JSONL_FILE: &str = "intervals.jsonl";
 /// A fault's window is kept this many ticks after its end for [`Soak::exclude`]'s check
 /// (truths and rows come a little out of order; 1 s at 10 kHz).
 const EXCLUDE_SLACK_TICKS: u64 = 10_000;
+
+/// The most recent missed ticks remembered for [`MISS_SHADOW_S`] (preallocated; when full
+/// the oldest is dropped: at 10 kHz a shadow of 5,000 ticks holds at most this many misses
+/// of a loop that misses one tick in five).
+const MISS_MEMORY: usize = 1024;
 
 /// The interval log tag of a histogram, for the five the soak logs.
 pub fn soak_tag(h: Hist) -> Option<&'static str> {
@@ -133,6 +139,16 @@ impl Grid {
     }
 }
 
+/// Whether the plant held its torque at a tick for the loop's timing (no command in time, a
+/// command of another tick, one the controller rejected for a late estimate, or a tick it
+/// woke too late to ask for), not for a command it could not apply.
+fn held_by_timing(hold: HoldReason) -> bool {
+    matches!(
+        hold,
+        HoldReason::Missing | HoldReason::Stale | HoldReason::Rejected | HoldReason::Skipped
+    )
+}
+
 /// The NaN-propagating max (a NaN error stays visible, as in the assessment).
 #[inline]
 fn nan_max(a: f64, b: f64) -> f64 {
@@ -158,6 +174,12 @@ struct Bucket {
     window_rows: u64,
     fault_window_rows: u64,
     bounds_ok: bool,
+    /// Rows in the bounds window that broke a bound, and of them those in a miss's shadow.
+    broken_rows: u64,
+    broken_after_miss_rows: u64,
+    /// The first row that broke a bound, and the first with no miss in its shadow.
+    first_broken: Option<u64>,
+    first_broken_own: Option<u64>,
     tracking_max: [f64; MAX_JOINTS],
     observer_angle_max: [f64; MAX_JOINTS],
     observer_velocity_max: [f64; MAX_JOINTS],
@@ -179,6 +201,10 @@ impl Bucket {
             window_rows: 0,
             fault_window_rows: 0,
             bounds_ok: true,
+            broken_rows: 0,
+            broken_after_miss_rows: 0,
+            first_broken: None,
+            first_broken_own: None,
             tracking_max: [0.0; MAX_JOINTS],
             observer_angle_max: [0.0; MAX_JOINTS],
             observer_velocity_max: [0.0; MAX_JOINTS],
@@ -199,16 +225,29 @@ impl Bucket {
         self.window_rows = 0;
         self.fault_window_rows = 0;
         self.bounds_ok = true;
+        self.broken_rows = 0;
+        self.broken_after_miss_rows = 0;
+        self.first_broken = None;
+        self.first_broken_own = None;
         self.tracking_max = [0.0; MAX_JOINTS];
         self.observer_angle_max = [0.0; MAX_JOINTS];
         self.observer_velocity_max = [0.0; MAX_JOINTS];
     }
 
-    /// Adds a row: the maxima over every row, the bounds over the rows in the window (the
+    /// Adds row `k`: the maxima over every row, the bounds over the rows in the window (the
     /// assessment's rule: a NaN error or one beyond its bound violates it) but those inside
-    /// a fault's window (`excluded`: the fault's analysis judges them).
+    /// a fault's window (`excluded`: the fault's analysis judges them); a broken row is
+    /// counted as a miss's when `after_miss` (a missed tick within [`MISS_SHADOW_S`]).
+    /// True when this row broke a bound.
     #[inline]
-    fn push_row(&mut self, row: &Row<MAX_JOINTS>, b: &Bounds, excluded: bool) {
+    fn push_row(
+        &mut self,
+        k: u64,
+        row: &Row<MAX_JOINTS>,
+        b: &Bounds,
+        excluded: bool,
+        after_miss: bool,
+    ) -> bool {
         self.rows += 1;
         self.fault_window_rows += u64::from(excluded);
         let in_window = !excluded && row.t >= b.window_start_s && row.t <= b.window_end_s;
@@ -216,6 +255,7 @@ impl Bucket {
         let e = row.tracking_error();
         let eq = row.observer_angle_error();
         let ev = row.observer_velocity_error();
+        let mut broken = false;
         for i in 0..MAX_JOINTS {
             let (ae, aq, av) = (e[i].abs(), eq[i].abs(), ev[i].abs());
             self.tracking_max[i] = nan_max(self.tracking_max[i], ae);
@@ -226,9 +266,20 @@ impl Bucket {
                     && aq <= b.observer_angle_error_rad
                     && av <= b.observer_velocity_error_rad_s)
             {
-                self.bounds_ok = false;
+                broken = true;
             }
         }
+        if broken {
+            self.bounds_ok = false;
+            self.broken_rows += 1;
+            self.first_broken.get_or_insert(k);
+            if after_miss {
+                self.broken_after_miss_rows += 1;
+            } else {
+                self.first_broken_own.get_or_insert(k);
+            }
+        }
+        broken
     }
 }
 
@@ -307,6 +358,15 @@ pub struct IntervalLine {
     pub fault_window_ticks: u64,
     /// True when every row inside the bounds window kept every bound.
     pub bounds_ok: bool,
+    /// Rows inside the bounds window (outside the faults' windows) that broke a bound.
+    pub bounds_broken_ticks: u64,
+    /// Of them, those at most [`MISS_SHADOW_S`] after a tick the loop missed: the miss's.
+    pub bounds_broken_after_miss_ticks: u64,
+    /// The first tick that broke a bound (`null`: none).
+    pub first_broken_tick: Option<u64>,
+    /// The first tick that broke a bound with no missed tick in the shadow before it: the
+    /// controller's own (`null`: none).
+    pub first_broken_own_tick: Option<u64>,
     /// True when the interval was written before it was complete (a topic stalled for a
     /// whole interval); what came later for its ticks is in the next interval.
     pub closed_early: bool,
@@ -389,6 +449,10 @@ impl IntervalLine {
             window_ticks: b.window_rows,
             fault_window_ticks: b.fault_window_rows,
             bounds_ok: b.bounds_ok,
+            bounds_broken_ticks: b.broken_rows,
+            bounds_broken_after_miss_ticks: b.broken_after_miss_rows,
+            first_broken_tick: b.first_broken,
+            first_broken_own_tick: b.first_broken_own,
             closed_early,
             wall_time_ns,
         }
@@ -413,8 +477,14 @@ pub struct Soak {
     line: Vec<u8>,
     written: u64,
     closed_early: u64,
-    /// Intervals closed with a bound broken (inside the bounds window).
+    /// Intervals in which a bound was broken (inside the bounds window), counted at the
+    /// interval's first broken row.
     out_of_bounds: u64,
+    /// The most recent missed ticks (at most [`MISS_MEMORY`], in arrival order), for the
+    /// shadow a miss casts on the bounds.
+    misses_recent: std::collections::VecDeque<u64>,
+    /// [`MISS_SHADOW_S`] in ticks.
+    shadow_ticks: u64,
     error: Option<String>,
     /// The hand faults' windows `[from, to)` not yet passed, in start order: their ticks'
     /// misses and bounds are the faults' (each judged over its window), not the interval's.
@@ -490,6 +560,8 @@ impl Soak {
             written: 0,
             closed_early: 0,
             out_of_bounds: 0,
+            misses_recent: std::collections::VecDeque::with_capacity(MISS_MEMORY),
+            shadow_ticks: (MISS_SHADOW_S * 1e9 / grid.h_ns as f64).round() as u64,
             error: None,
             excluded: Default::default(),
             windows: Vec::new(),
@@ -599,7 +671,26 @@ impl Soak {
         let i = self.slot_of(t.header.seq);
         let b = &mut self.buckets[i];
         b.misses += u64::from(t.is_miss() && !excluded);
-        b.holds[HoldReason::from_u32(t.hold_reason) as usize] += 1;
+        let hold = HoldReason::from_u32(t.hold_reason);
+        b.holds[hold as usize] += 1;
+        if t.is_miss() || held_by_timing(hold) {
+            if self.misses_recent.len() == MISS_MEMORY {
+                self.misses_recent.pop_front();
+            }
+            self.misses_recent.push_back(t.header.seq);
+        }
+    }
+
+    /// Whether a tick the loop missed is at most [`MISS_SHADOW_S`] before tick `k` (or at
+    /// it). Misses older than the shadow of `k` are forgotten (rows come in tick order).
+    #[inline]
+    fn after_miss(&mut self, k: u64) -> bool {
+        let from = k.saturating_sub(self.shadow_ticks);
+        while self.misses_recent.front().is_some_and(|&m| m < from) {
+            self.misses_recent.pop_front();
+        }
+        // Truths come nearly in order: a later miss may precede an earlier one here.
+        self.misses_recent.iter().any(|&m| from <= m && m <= k)
     }
 
     /// Adds row `k` (rows come in tick order; the ticks skipped since the last one were
@@ -612,8 +703,13 @@ impl Soak {
         }
         self.cursor = self.cursor.max(k + 1);
         let excluded = self.excluded(k);
+        let after_miss = self.after_miss(k);
         let i = self.slot_of(k);
-        self.buckets[i].push_row(row, &self.bounds, excluded);
+        let b = &mut self.buckets[i];
+        let first = b.bounds_ok;
+        if b.push_row(k, row, &self.bounds, excluded, after_miss) && first {
+            self.out_of_bounds += 1;
+        }
         excluded
     }
 
@@ -650,8 +746,8 @@ impl Soak {
         self.close_current(false);
     }
 
-    /// Intervals closed so far with a bound broken (a flight recorder writes out on each new
-    /// one).
+    /// Intervals with a bound broken so far, counted at each one's first broken row (a
+    /// flight recorder writes out shortly after each new one, so that it holds the break).
     pub fn out_of_bounds(&self) -> u64 {
         self.out_of_bounds
     }
@@ -674,7 +770,6 @@ impl Soak {
     /// Writes the current interval, makes the next one current and opens the one after.
     fn close_current(&mut self, early: bool) {
         let cur = self.cur;
-        self.out_of_bounds += u64::from(!self.buckets[cur].bounds_ok);
         if self.error.is_none() {
             match self.write(cur, early) {
                 Ok(()) => {
@@ -730,6 +825,7 @@ impl Soak {
             "tags": SOAK_TAGS,
             "intervals_written": self.written,
             "intervals_closed_early": self.closed_early,
+            "bounds_miss_shadow_s": MISS_SHADOW_S,
             "error": self.error,
         })
     }
@@ -982,6 +1078,56 @@ mod tests {
         // Empty intervals have null figures.
         assert!(l[2]["tracking_max_rad"][0].is_null());
         assert!(l[1]["wake_lateness_us"]["max"].is_null());
+    }
+
+    #[test]
+    fn a_break_soon_after_a_missed_tick_is_the_miss_s_and_a_later_one_the_controller_s() {
+        let dir = tempfile::tempdir().unwrap();
+        // Intervals of 0.1 s (1,000 ticks); the shadow of a miss is 0.5 s (5,000 ticks).
+        let g = Grid::new(H, 100_000_000, 12_000).unwrap();
+        let mut s = Soak::create(dir.path(), g, bounds(), SystemTime::now(), false).unwrap();
+        let mut seen = Vec::new();
+        for k in 0..12_000 {
+            let mut t = truth(k, k == 1_500);
+            if k == 3_000 {
+                // A command the controller rejected for a late estimate: the loop's timing.
+                t.hold_reason = HoldReason::Rejected as u32;
+            }
+            if k == 9_000 {
+                // One it could not apply: the controller's own, no shadow.
+                t.hold_reason = HoldReason::NotFinite as u32;
+            }
+            s.on_truth(&t);
+            // Broken: before any miss (200), 100 ticks after the miss (1,600), 0.5 s after
+            // the rejected command (8,000: the shadow's last tick), 0.1 s after a command
+            // that was not finite (9,100), and 0.55 s after the rejected one (8,500).
+            let bad = [200, 1_600, 8_000, 8_500, 9_100].contains(&k);
+            s.on_row(k, &row(k, if bad { 0.01 } else { 1e-4 }));
+            if bad {
+                // Counted at the break, not when its interval closes.
+                seen.push(s.out_of_bounds());
+            }
+            if let Some(e) = s.complete_end(k + 1) {
+                s.close_complete(e);
+            }
+        }
+        s.finish(12_000, 12_000);
+        assert_eq!(seen, [1, 2, 3, 3, 4], "one per interval with a break");
+        let l = lines(dir.path());
+        let of = |i: usize| {
+            (
+                l[i]["bounds_broken_ticks"].as_u64().unwrap(),
+                l[i]["bounds_broken_after_miss_ticks"].as_u64().unwrap(),
+                l[i]["first_broken_tick"].as_u64(),
+                l[i]["first_broken_own_tick"].as_u64(),
+            )
+        };
+        assert_eq!(of(0), (1, 0, Some(200), Some(200)));
+        assert_eq!(of(1), (1, 1, Some(1_600), None));
+        assert_eq!(of(8), (2, 1, Some(8_000), Some(8_500)));
+        assert_eq!(of(9), (1, 0, Some(9_100), Some(9_100)));
+        assert_eq!(of(2), (0, 0, None, None));
+        assert!(l[1]["bounds_ok"] == false && l[2]["bounds_ok"] == true);
     }
 
     #[test]

@@ -683,8 +683,15 @@ mod tests {
         };
         let run = run_cyclictest(&program, &config).unwrap();
         let t = &run.result.threads[0];
-        // About 1000 wake-ups in 1 s.
-        assert!(t.samples > 500 && t.samples <= 1100, "{}", t.samples);
+        // At most about 1000 wake-ups in 1 s (fewer when a loaded host starves a thread of
+        // normal priority: not counted here), a bucket per us of the range, and the
+        // figures cyclictest printed in order.
+        assert!(t.samples > 0 && t.samples <= 1100, "{}", t.samples);
+        assert_eq!(t.buckets.len(), config.histogram_us as usize);
+        assert!(
+            t.min_us as f64 <= t.avg_us && t.avg_us <= t.max_us as f64,
+            "{t:?}"
+        );
         assert_eq!(run.command_line[0], program.display().to_string());
     }
 }

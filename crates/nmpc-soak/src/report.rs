@@ -89,6 +89,10 @@ pub struct IntervalRow {
     /// (`None`: no tick of it was in the window).
     #[serde(default)]
     pub bounds_ok: Option<bool>,
+    /// The interval broke the bounds only within [`crate::verdict::MISS_SHADOW_S`] after a
+    /// tick the loop missed.
+    #[serde(default)]
+    pub bounds_broken_after_miss_only: bool,
     /// The RSS and fds were sampled after a process had left its loop (the run's last
     /// interval, or a process exiting): shown, marked `(s)`, but left out of the verdicts.
     #[serde(default)]
@@ -134,13 +138,16 @@ impl IntervalRow {
             fds,
             pids: BTreeMap::new(),
             bounds_ok: None,
+            bounds_broken_after_miss_only: false,
             sampled_after_loop: false,
         }
     }
 
-    /// The same row with the interval's bounds verdict.
-    pub fn with_bounds(mut self, bounds_ok: Option<bool>) -> Self {
+    /// The same row with the interval's bounds verdict, and whether its breaks were all
+    /// within the shadow of a missed tick.
+    pub fn with_bounds(mut self, bounds_ok: Option<bool>, after_miss_only: bool) -> Self {
         self.bounds_ok = bounds_ok;
+        self.bounds_broken_after_miss_only = after_miss_only && bounds_ok == Some(false);
         self
     }
 
@@ -168,6 +175,7 @@ impl IntervalRow {
             fds: self.fds.clone(),
             pids: self.pids.clone(),
             bounds_ok: self.bounds_ok,
+            bounds_broken_after_miss_only: self.bounds_broken_after_miss_only,
             sampled_after_loop: self.sampled_after_loop,
         }
     }
@@ -598,7 +606,7 @@ mod tests {
                     rss,
                     fds,
                 )
-                .with_bounds(Some(true))
+                .with_bounds(Some(true), false)
             })
             .collect();
         (rows, all)

@@ -53,6 +53,10 @@ pub struct IntervalPoint {
     /// the window).
     #[serde(default)]
     pub bounds_ok: Option<bool>,
+    /// The interval broke the bounds only at ticks at most [`MISS_SHADOW_S`] after a tick the
+    /// loop missed (the miss's, not the controller's own).
+    #[serde(default)]
+    pub bounds_broken_after_miss_only: bool,
     /// The RSS and fd samples were taken when a process had left its loop (or the run was
     /// ending): they show the shutdown, not the loop, and the RSS and fd verdicts skip them.
     #[serde(default)]
@@ -876,21 +880,54 @@ fn miss_verdict(
     (v, rate)
 }
 
-/// The bounds' verdict: the loop's accuracy over the whole soak, warm-up included.
+/// A bound broken at most this long after a tick the loop missed (the plant held its torque
+/// for the loop's timing: no command in time, a stale or rejected one, a tick it woke too
+/// late to ask for) is the miss's: the loop was held off, and is given this long to come
+/// back, the lead a chaos fault's window gives (a 2-10 ms hold of this machine kind comes
+/// back in 1-51 ms: the chaos soaks' delay faults). A break later than this after the last
+/// miss, or with no miss before it, is the controller's own.
+pub const MISS_SHADOW_S: f64 = 0.5;
+
+/// The first intervals of `list`, for an explanation.
+fn first_of(list: &[usize]) -> String {
+    let first: Vec<String> = list.iter().take(10).map(|i| i.to_string()).collect();
+    first.join(", ")
+}
+
+/// The bounds' verdict: the loop's accuracy over the whole soak, warm-up included. An
+/// interval whose breaks all came within [`MISS_SHADOW_S`] after a missed tick is the misses'
+/// (counted by `misses_per_million`, the host's timing or a fault's), shown, not failed.
 fn bounds_verdict(points: &[IntervalPoint]) -> Verdict {
     let checked = points.iter().filter(|p| p.bounds_ok.is_some()).count();
-    let broken: Vec<usize> = points
-        .iter()
-        .enumerate()
-        .filter(|(_, p)| p.bounds_ok == Some(false))
-        .map(|(i, _)| i)
-        .collect();
+    let of = |after_miss: bool| -> Vec<usize> {
+        points
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| {
+                p.bounds_ok == Some(false) && p.bounds_broken_after_miss_only == after_miss
+            })
+            .map(|(i, _)| i)
+            .collect()
+    };
+    let (held, broken) = (of(true), of(false));
+    let shadow = format!("{MISS_SHADOW_S} s");
+    let held_text = if held.is_empty() {
+        String::new()
+    } else {
+        format!(
+            "; in {} (first: {}) they broke only within {shadow} after a tick the loop \
+             missed (the plant held its torque for the loop's timing: see \
+             misses_per_million) and came back within it",
+            held.len(),
+            first_of(&held)
+        )
+    };
     let (outcome, explanation) = if checked == 0 {
         (
             Outcome::Inconclusive,
             format!("no interval had a tick in the bounds window, nothing checked ({TOO_SHORT})"),
         )
-    } else if broken.is_empty() {
+    } else if broken.is_empty() && held.is_empty() {
         (
             Outcome::Pass,
             format!(
@@ -898,15 +935,24 @@ fn bounds_verdict(points: &[IntervalPoint]) -> Verdict {
                  target: 0)"
             ),
         )
+    } else if broken.is_empty() {
+        (
+            Outcome::Pass,
+            format!(
+                "the bounds held in {} of {checked} intervals checked{held_text} (pass: no \
+                 break of the controller's own; target: 0)",
+                checked - held.len()
+            ),
+        )
     } else {
-        let first: Vec<String> = broken.iter().take(10).map(|i| i.to_string()).collect();
         (
             Outcome::Fail,
             format!(
-                "the bounds were broken in {} of {checked} intervals checked (first: {}) \
-                 (FAIL: a tick left the scenario's bounds; target: 0)",
+                "the bounds were broken in {} of {checked} intervals checked with no missed \
+                 tick in the {shadow} before, or over {shadow} after the last (first: {}){held_text} \
+                 (FAIL: the controller left the scenario's bounds on its own; target: 0)",
                 broken.len(),
-                first.join(", ")
+                first_of(&broken)
             ),
         )
     };
@@ -1001,6 +1047,7 @@ mod tests {
                     fds: PROCS.iter().map(|p| (p.to_string(), fds(i))).collect(),
                     pids: BTreeMap::new(),
                     bounds_ok: Some(true),
+                    bounds_broken_after_miss_only: false,
                     sampled_after_loop: false,
                 }
             })
@@ -1305,6 +1352,39 @@ mod tests {
     }
 
     #[test]
+    fn bounds_broken_only_in_a_misses_shadow_pass_named_and_one_of_the_controller_fails() {
+        let flat = || series(20, |_, _| 20 * MIB, |_| 12, |_| 30.0);
+        // Intervals 4 and 11 broke the bounds only just after missed ticks: shown, passed.
+        let mut pts = flat();
+        for i in [4, 11] {
+            pts[i].bounds_ok = Some(false);
+            pts[i].bounds_broken_after_miss_only = true;
+        }
+        let v = evaluate(&pts, &SoakTargets::default());
+        let b = v.get("bounds").unwrap();
+        assert!(b.pass && b.value == Some(0.0), "{b:?}");
+        assert!(
+            b.explanation.contains("held in 18 of 20")
+                && b.explanation.contains("in 2 (first: 4, 11)")
+                && b.explanation.contains("0.5 s after a tick the loop missed"),
+            "{}",
+            b.explanation
+        );
+        // One more, interval 15, broke them on its own: the soak fails on it alone.
+        pts[15].bounds_ok = Some(false);
+        let v = evaluate(&pts, &SoakTargets::default());
+        let b = v.get("bounds").unwrap();
+        assert!(!b.pass && b.value == Some(1.0), "{b:?}");
+        assert!(
+            b.explanation.contains("broken in 1 of 20")
+                && b.explanation.contains("(first: 15)")
+                && b.explanation.contains("in 2 (first: 4, 11)"),
+            "{}",
+            b.explanation
+        );
+    }
+
+    #[test]
     fn miss_target_and_too_little_data() {
         let pts = series(30, |_, _| 20 * MIB, |_| 12, |_| 30.0);
         let t = SoakTargets {
@@ -1364,6 +1444,7 @@ mod tests {
                         .collect(),
                     pids: BTreeMap::new(),
                     bounds_ok: Some(true),
+                    bounds_broken_after_miss_only: false,
                     sampled_after_loop: i == 5,
                 }
             })
