@@ -160,6 +160,41 @@ fn run_with(extra: &[&str]) -> FaultRun {
     }
 }
 
+/// `text` without its terminal colour sequences (`ESC [ ... m`).
+fn without_ansi(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut chars = text.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            for d in chars.by_ref() {
+                if d == 'm' {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// Every start of `who` in the run (`starts`: the first and each respawn) pinned itself to
+/// its CPU of the placement: a respawn, started by a launcher that keeps off the loop's CPUs,
+/// still reaches its own (it sets up where it was started, then joins).
+fn assert_every_start_pinned(r: &FaultRun, who: &str, starts: usize) {
+    let err = without_ansi(&String::from_utf8_lossy(&r.out.stderr));
+    let tag = format!("process=\"{who}\"");
+    let pins: Vec<&str> = err
+        .lines()
+        .filter(|l| l.contains("rt: pin to core") && l.contains(&tag))
+        .collect();
+    assert_eq!(pins.len(), starts, "{who}: {pins:#?}\n{}", r.log());
+    assert!(
+        pins.iter().all(|l| l.contains(" applied")),
+        "{who}: a pin refused: {pins:#?}"
+    );
+}
+
 /// What every recovering plan must show; its fault is planned at 1.5 s (tick 15000).
 fn assert_recovered(r: &FaultRun, plan: &str) {
     // Planned at 1.5 s = tick 15000 on the clock; a signal lands a few ms after it (the
@@ -221,6 +256,7 @@ fn assert_recovered_from(r: &FaultRun, plan: &str, injected_in: std::ops::Range<
 fn controller_kill_and_restart_recovers() {
     let r = run_plan("controller-kill");
     assert_recovered(&r, "controller-kill");
+    assert_every_start_pinned(&r, "controller", 2);
     let fault = r.fault();
     assert_eq!(fault["kind"], "kill");
     assert_eq!(fault["target"], "controller");
@@ -307,6 +343,7 @@ fn a_stopped_plant_skips_what_fell_due_and_is_on_schedule_again_at_once() {
 fn observer_kill_and_restart_recovers() {
     let r = run_plan("observer-kill");
     assert_recovered(&r, "observer-kill");
+    assert_every_start_pinned(&r, "observer", 2);
     let fault = r.fault();
     assert_eq!(r.u(fault, "restarts"), 1, "{fault}");
     assert!(r.u(fault, "safe_state_ticks") > 0, "{fault}");

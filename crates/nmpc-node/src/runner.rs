@@ -43,6 +43,19 @@ pub struct Started {
     /// The real-time setup, applied before any node so that `mlockall` covers its shared
     /// memory; dropping it undoes nothing, keep it for the run.
     pub rt: nmpc_rt::RtReport,
+    /// A restarted process's CPU, left out of [`Started::rt`]: taken once its node and ports
+    /// are set up ([`join_loop_cpu`]), so that the set-up (the segments mapped and locked,
+    /// tens of ms) runs where the launcher started it, off the loop's CPU, yet at its FIFO
+    /// priority (at normal priority, beside the monitor and the launcher busy with the
+    /// respawn, it took 170 ms instead of 35). `None` at a first start (all of it applied).
+    pub join: Option<nmpc_rt::RtConfig>,
+}
+
+/// Takes the CPU a restarted process deferred ([`Started::join`]), logging a refusal.
+pub fn join_loop_cpu(who: &str, join: Option<&nmpc_rt::RtConfig>) {
+    if let Some(cfg) = join {
+        nmpc_rt::apply(cfg).log(who);
+    }
 }
 
 /// The start every loop process shares: logging, the scenario and `process`'s faults, the run
@@ -62,12 +75,25 @@ pub fn start(args: &NodeArgs, process: Process) -> Result<Started, ExitCode> {
             return Err(ExitCode::from(EXIT_USAGE));
         }
     };
-    let rt = args.apply_rt(who);
+    let (rt, join) = if args.restarted && args.cpu.is_some() {
+        let mut early = args.rt_config();
+        let join = nmpc_rt::RtConfig {
+            core: early.core.take(),
+            ..nmpc_rt::RtConfig::default()
+        };
+        let rt = nmpc_rt::apply(&early);
+        rt.log(who);
+        nmpc_msgs::set_spin_yields(args.wake.spin_yields);
+        (rt, Some(join))
+    } else {
+        (args.apply_rt(who), None)
+    };
     Ok(Started {
         scenario,
         faults,
         run_id,
         rt,
+        join,
     })
 }
 
@@ -87,7 +113,7 @@ pub fn run_follower<T: FollowerTask>(
     };
     let who = T::ROLE.name();
     let task = make(started.scenario, started.faults.clone(), args.restarted);
-    match drive(task, started.scenario, &started.run_id, args) {
+    match drive(task, &started, args) {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
             error!("{who}: run failed: {e:#}");
@@ -96,12 +122,8 @@ pub fn run_follower<T: FollowerTask>(
     }
 }
 
-fn drive<T: FollowerTask>(
-    task: T,
-    scenario: &Scenario,
-    run_id: &RunId,
-    args: &NodeArgs,
-) -> Result<u8> {
+fn drive<T: FollowerTask>(task: T, started: &Started, args: &NodeArgs) -> Result<u8> {
+    let (scenario, run_id) = (started.scenario, &started.run_id);
     let who = T::ROLE.name();
     // A stop during the set-up is seen by the first wait, not as a failed set-up.
     let setting_up = nmpc_msgs::DeferTermination::now();
@@ -128,6 +150,11 @@ fn drive<T: FollowerTask>(
     let control = Subscriber::create_for(&node, &topics, T::ROLE)?;
     let ctx = WaitCtx::new()?;
     let waiter = ctx.waiter(&[input.listener(), control.listener()])?;
+    // A restarted process has made its node and ports where the launcher started it; it
+    // joins the loop's CPU now. (Its input's connection is left to its first receive: a
+    // subscriber connected early would fill its buffer with estimates gone stale before its
+    // first tick, and the restarted controller would work through them for good.)
+    join_loop_cpu(who, started.join.as_ref());
     drop(setting_up);
     let ports = FollowerPorts {
         input: &input,

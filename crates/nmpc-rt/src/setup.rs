@@ -195,25 +195,60 @@ pub fn current_scheduler() -> Result<SchedPolicy, RtError> {
     })
 }
 
-/// Pins the calling thread to `core` (with `core_affinity`, i.e. `sched_setaffinity`).
+/// Pins the calling thread to `core` with `sched_setaffinity`.
 ///
-/// Refused with [`RtError::NoSuchCore`] when the core is not in the current affinity mask
-/// (checked first, so the error names the allowed cores).
+/// Any online CPU may be named, whatever the thread's present mask: a process started by a
+/// launcher that keeps itself off the loop's CPUs (and so is allowed only the others, a mask
+/// its children inherit) must still reach the CPU its design gives it. Refused with
+/// [`RtError::NoSuchCore`] when the core is not online (checked first, so the error names
+/// the online cores), and with the system's error when a cpuset forbids it.
 pub fn pin_to_core(core: usize) -> Result<(), RtError> {
-    let available: Vec<usize> = core_affinity::get_core_ids()
-        .unwrap_or_default()
-        .into_iter()
-        .map(|c| c.id)
-        .collect();
+    let available = online_cpus();
     if !available.contains(&core) {
         return Err(RtError::NoSuchCore { core, available });
     }
-    if core_affinity::set_for_current(core_affinity::CoreId { id: core }) {
-        Ok(())
-    } else {
-        // core_affinity returns a bool; sched_setaffinity has just set errno.
-        Err(RtError::os(format!("sched_setaffinity(core {core})")))
+    // SAFETY: a zeroed cpu_set_t is the empty set; `core` is below CPU_SETSIZE (online).
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(core, &mut set);
+        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+            return Err(RtError::os(format!("sched_setaffinity(core {core})")));
+        }
     }
+    Ok(())
+}
+
+/// The online CPUs (`/sys/devices/system/cpu/online`, e.g. `0-1`), else 0 to
+/// `_SC_NPROCESSORS_ONLN - 1`.
+pub fn online_cpus() -> Vec<usize> {
+    if let Ok(text) = std::fs::read_to_string("/sys/devices/system/cpu/online") {
+        if let Some(cpus) = parse_cpu_list(text.trim()) {
+            return cpus;
+        }
+    }
+    // SAFETY: plain sysconf.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }.max(1) as usize;
+    (0..n).collect()
+}
+
+/// A kernel CPU list (`0-3,5,7-8`); `None` when it does not parse or names a CPU at or above
+/// CPU_SETSIZE.
+fn parse_cpu_list(text: &str) -> Option<Vec<usize>> {
+    let mut out = Vec::new();
+    for part in text.split(',').filter(|p| !p.is_empty()) {
+        let (a, b) = match part.split_once('-') {
+            Some((a, b)) => (a.parse::<usize>().ok()?, b.parse::<usize>().ok()?),
+            None => {
+                let a = part.parse::<usize>().ok()?;
+                (a, a)
+            }
+        };
+        if a > b || b >= libc::CPU_SETSIZE as usize {
+            return None;
+        }
+        out.extend(a..=b);
+    }
+    (!out.is_empty()).then_some(out)
 }
 
 /// Locks all current and future pages of the process in RAM: `mlockall(MCL_CURRENT | MCL_FUTURE)`.
@@ -431,6 +466,39 @@ mod tests {
             assert_eq!(child, -5);
             set_nice(3).unwrap();
             assert_eq!(current_nice().unwrap(), 3);
+        })
+        .join()
+        .unwrap();
+    }
+
+    #[test]
+    fn cpu_lists_parse_as_the_kernel_writes_them() {
+        assert_eq!(parse_cpu_list("0-1"), Some(vec![0, 1]));
+        assert_eq!(parse_cpu_list("0,2-4,7"), Some(vec![0, 2, 3, 4, 7]));
+        assert_eq!(parse_cpu_list("3"), Some(vec![3]));
+        for bad in ["", "a", "2-1", "0-", "99999"] {
+            assert_eq!(parse_cpu_list(bad), None, "{bad:?}");
+        }
+    }
+
+    /// A thread allowed only the first CPU (as a child of a launcher off the loop's CPUs
+    /// is) still pins itself to the last online one.
+    #[test]
+    fn pin_reaches_a_core_outside_the_present_mask() {
+        let last = *online_cpus().last().unwrap();
+        std::thread::spawn(move || {
+            // SAFETY: the mask of this thread set to CPU 0 alone.
+            unsafe {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                libc::CPU_SET(0, &mut set);
+                assert_eq!(
+                    libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set),
+                    0
+                );
+            }
+            pin_to_core(last).unwrap();
+            // SAFETY: sched_getcpu.
+            assert_eq!(unsafe { libc::sched_getcpu() }, last as i32);
         })
         .join()
         .unwrap();
