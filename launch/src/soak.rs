@@ -281,6 +281,7 @@ impl Follower {
                             "pid": c.pid,
                             "rss_bytes": s.rss_bytes,
                             "open_fds": s.open_fds,
+                            "flight_dump_fds": s.flight_dump_fds,
                             "cpu_s": s.cpu_total_s(),
                             "voluntary_ctxt_switches": s.voluntary_ctxt_switches,
                             "involuntary_ctxt_switches": s.involuntary_ctxt_switches,

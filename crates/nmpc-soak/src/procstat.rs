@@ -4,7 +4,8 @@
 //! | field | source |
 //! |---|---|
 //! | `rss_bytes` | `/proc/PID/status` `VmRSS` (kB), else `/proc/PID/statm` resident pages |
-//! | `open_fds` | the entries of `/proc/PID/fd` |
+//! | `open_fds` | the entries of `/proc/PID/fd`, but those on a flight dump being written |
+//! | `flight_dump_fds` | the entries of `/proc/PID/fd` on a `flight-NN-*.nmpcrec` (open only while the monitor writes one out: not a leak) |
 //! | `cpu_user_s`, `cpu_system_s` | `/proc/PID/stat` fields 14 and 15 (`utime`, `stime`, all threads), divided by `sysconf(_SC_CLK_TCK)` |
 //! | `minor_faults`, `major_faults` | `/proc/PID/stat` fields 10 and 12 |
 //! | `threads` | `/proc/PID/stat` field 20 |
@@ -79,8 +80,12 @@ pub struct ProcSample {
     pub state: char,
     /// Resident set size, bytes.
     pub rss_bytes: u64,
-    /// Open file descriptors.
+    /// Open file descriptors, but [`ProcSample::flight_dump_fds`].
     pub open_fds: u64,
+    /// Open file descriptors on a flight recorder's dump (`flight-NN-REASON.nmpcrec`): the
+    /// monitor holds one only while it writes the dump out, and a sample that falls then
+    /// would read as one more fd at that interval.
+    pub flight_dump_fds: u64,
     /// CPU time in user mode, s (all threads, live and exited).
     pub cpu_user_s: f64,
     /// CPU time in kernel mode, s (all threads, live and exited).
@@ -95,6 +100,14 @@ pub struct ProcSample {
     pub minor_faults: u64,
     /// Major page faults (all threads).
     pub major_faults: u64,
+}
+
+/// Whether `target` (an fd's link) names a flight recorder's dump, `flight-NN-REASON.nmpcrec`.
+fn is_flight_dump(target: &Path) -> bool {
+    target
+        .file_name()
+        .and_then(|n| n.to_str())
+        .is_some_and(|n| n.starts_with("flight-") && n.ends_with(".nmpcrec"))
 }
 
 impl ProcSample {
@@ -193,16 +206,25 @@ pub fn sample(pid: u32) -> Result<ProcSample, ProcError> {
     let (voluntary, involuntary) = ctxt_switches(pid, &dir, &status, &status_path)?;
 
     let fd_dir = dir.join("fd");
-    let open_fds = match std::fs::read_dir(&fd_dir) {
-        Ok(entries) => entries.filter(|e| e.is_ok()).count() as u64,
+    let (mut open_fds, mut flight_dump_fds) = (0, 0);
+    match std::fs::read_dir(&fd_dir) {
+        Ok(entries) => {
+            for e in entries.flatten() {
+                // An fd closed between the listing and the link reads as a plain one.
+                let dump = std::fs::read_link(e.path()).is_ok_and(|t| is_flight_dump(&t));
+                flight_dump_fds += u64::from(dump);
+                open_fds += u64::from(!dump);
+            }
+        }
         Err(e) => return Err(io_error(pid, &fd_dir, e)),
-    };
+    }
 
     Ok(ProcSample {
         pid,
         state: st.state,
         rss_bytes,
         open_fds,
+        flight_dump_fds,
         cpu_user_s: st.utime as f64 / tck,
         cpu_system_s: st.stime as f64 / tck,
         threads: st.threads,
@@ -396,6 +418,31 @@ mod tests {
             std::thread::sleep(Duration::from_millis(5));
         }
         child
+    }
+
+    #[test]
+    fn a_flight_dump_being_written_is_counted_apart_from_the_open_fds() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path().display();
+        let plain = spawn_sleeper("exec sleep 30");
+        let script =
+            format!("exec sleep 30 7>{d}/flight-03-bounds.nmpcrec 8>{d}/flight-notes.txt 9<{d}");
+        let mut writing = spawn_sleeper(&script);
+        let (p, w) = (sample(plain.id()).unwrap(), sample(writing.id()).unwrap());
+        writing.kill().unwrap();
+        writing.wait().unwrap();
+        let mut plain = plain;
+        plain.kill().unwrap();
+        plain.wait().unwrap();
+        assert_eq!(w.flight_dump_fds, 1, "{w:?}");
+        assert_eq!(p.flight_dump_fds, 0, "{p:?}");
+        // The other file and the directory are fds like any other.
+        assert_eq!(w.open_fds, p.open_fds + 2, "{p:?} {w:?}");
+        assert!(is_flight_dump(Path::new("/run/x/flight-12-stop.nmpcrec")));
+        assert!(!is_flight_dump(Path::new("/run/x/record.nmpcrec")));
+        assert!(!is_flight_dump(Path::new(
+            "/run/x/flight-01-bounds.nmpcrec (deleted)"
+        )));
     }
 
     #[test]
