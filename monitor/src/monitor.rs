@@ -41,7 +41,7 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use clap::Parser;
 use nmpc_core::fault_report::RunSpan;
-use nmpc_core::faults::FaultPlan;
+use nmpc_core::faults::{FaultKind, FaultPlan, Process};
 use nmpc_core::njoint::MAX_JOINTS;
 use nmpc_core::report::RunReport;
 use nmpc_core::{Assessor, Row, Scenario};
@@ -511,6 +511,9 @@ impl<'s> Session<'s> {
                         if let Some(soak) = &mut self.soak {
                             let (from, to) = sf.window_of(&f, self.h);
                             soak.exclude(from, to);
+                            if f.kind == FaultKind::Kill && f.target == Process::Monitor {
+                                soak.note_monitor_kill(f.start_tick);
+                            }
                         }
                     }
                 }
@@ -1368,6 +1371,10 @@ fn write_outputs(
             report.extra.insert(
                 "ticks_lost_in_fault_windows".into(),
                 serde_json::json!(soak.lost_in_fault_windows()),
+            );
+            report.extra.insert(
+                "ticks_lost_with_killed_monitor".into(),
+                serde_json::json!(soak.lost_with_killed_monitor()),
             );
         }
         None => report.mark_unchecked_ticks(asm.lost_ticks + missed + info.ticks_never_run),

@@ -496,6 +496,8 @@ pub struct Soak {
     /// A restarted monitor's first tick ([`Soak::start_at`]): the intervals before its
     /// interval were its predecessor's, checked and written by it.
     resumed_at: Option<u64>,
+    /// The start ticks of the monitor kills ordered ([`Soak::note_monitor_kill`]).
+    monitor_kills: Vec<u64>,
 }
 
 impl std::fmt::Debug for Soak {
@@ -567,6 +569,7 @@ impl Soak {
             windows: Vec::new(),
             lost_in_windows: 0,
             resumed_at: None,
+            monitor_kills: Vec::new(),
         })
     }
 
@@ -582,14 +585,36 @@ impl Soak {
         self.resumed_at = Some(k0);
     }
 
+    /// A kill of the monitor ordered at tick `start`: the checks a killed monitor had made
+    /// since its last written interval die with it, the kill's doing.
+    pub fn note_monitor_kill(&mut self, start: u64) {
+        self.monitor_kills.push(start);
+    }
+
+    /// The ticks a monitor restarted after a monitor kill ([`Soak::note_monitor_kill`])
+    /// starts behind: from the interval its predecessor was in (checked by it, never
+    /// written) to its own first tick. They are the kill's, counted here, not unchecked.
+    /// 0 for a first monitor, or one restarted after no monitor kill (a crash: those ticks
+    /// are unchecked).
+    pub fn lost_with_killed_monitor(&self) -> u64 {
+        match self.resumed_at {
+            Some(k0) if self.monitor_kills.iter().any(|&t| t < k0) => {
+                k0 - self.grid.first_tick(self.grid.interval_of(k0)).min(k0)
+            }
+            _ => 0,
+        }
+    }
+
     /// Of the ticks a restarted monitor missed (`missed`, `[from, to)` ranges) and the
     /// ticks lost (`lost` in all), those nobody checked: not before the interval its
-    /// predecessor was in when it died (the predecessor judged and wrote those), and not
-    /// inside a fault's window (the fault's analysis judges them: a kill's lost samples).
+    /// predecessor was in when it died (the predecessor judged and wrote those), not those
+    /// its killed predecessor had checked unwritten ([`Soak::lost_with_killed_monitor`]),
+    /// and not inside a fault's window (the fault's analysis judges them: a kill's lost
+    /// samples).
     pub fn unchecked(&self, lost: u64, missed: &[[u64; 2]]) -> u64 {
-        let written_before = self
-            .resumed_at
-            .map_or(0, |k0| self.grid.first_tick(self.grid.interval_of(k0)));
+        let written_before = self.resumed_at.map_or(0, |k0| {
+            self.grid.first_tick(self.grid.interval_of(k0)) + self.lost_with_killed_monitor()
+        });
         let missed: u64 = missed
             .iter()
             .map(|&[a, b]| {
@@ -985,6 +1010,19 @@ mod tests {
         assert_eq!(log.intervals.len(), 4);
         // Ticks 0..17 missed: 0..10 were judged by the first monitor; 10..17 by nobody.
         assert_eq!(second.unchecked(0, &[[0, 17]]), 7);
+        assert_eq!(
+            second.lost_with_killed_monitor(),
+            0,
+            "it crashed: no kill ordered"
+        );
+        // Had the first one been killed by a fault at 12, its checks of 10..17 died with it:
+        // the kill's, not unchecked. A kill ordered after the restart explains nothing.
+        let mut later = second;
+        later.note_monitor_kill(30);
+        assert_eq!(later.unchecked(0, &[[0, 17]]), 7);
+        later.note_monitor_kill(12);
+        assert_eq!(later.lost_with_killed_monitor(), 7);
+        assert_eq!(later.unchecked(0, &[[0, 17]]), 0);
     }
 
     #[test]
