@@ -20,7 +20,7 @@ use anyhow::{bail, Context, Result};
 use nmpc_msgs::record::{Entry, RecordReader, RECORD_FILE};
 use nmpc_msgs::{HoldReason, RunId};
 use nmpc_stalls::trace::parse_line;
-use nmpc_stalls::{FaultSpan, MissedTick, Roles, StallReport, Trace};
+use nmpc_stalls::{FaultSpan, MissedTick, Roles, StallReport, Trace, Work, Works};
 use serde_json::json;
 use tracing::{info, warn};
 
@@ -331,16 +331,76 @@ pub struct TraceRead {
     pub bad_lines: u64,
 }
 
+/// What the stall analysis takes from the run's record.
+pub struct RecordFacts {
+    /// The missed ticks.
+    pub misses: Vec<MissedTick>,
+    /// The loop's fixed work of every run tick, as its tasks timed it: the observer's and the
+    /// controller's compute, the plant's integration (the evidence of a vCPU slow under it).
+    pub works: Works,
+}
+
+/// The loop's fixed work of the record, once per stage and tick.
+struct WorkSink {
+    works: Works,
+    kinds: [usize; 3],
+    seen: [std::collections::HashSet<u64>; 3],
+}
+
+impl WorkSink {
+    fn new() -> Self {
+        let mut works = Works::default();
+        let kinds = [
+            works.kind(LOOP_TASKS[0], "integration"),
+            works.kind(LOOP_TASKS[1], "compute"),
+            works.kind(LOOP_TASKS[2], "compute"),
+        ];
+        Self {
+            works,
+            kinds,
+            seen: Default::default(),
+        }
+    }
+
+    /// Stage `i`'s work of the tick of `header`, ended right before its output's publication.
+    fn push(&mut self, i: usize, header: &nmpc_msgs::Header, took_ns: u64) {
+        // A skipped tick's command is computed by nobody (0).
+        if !header.is_run_tick() || took_ns == 0 || !self.seen[i].insert(header.seq) {
+            return;
+        }
+        self.works.works.push(Work {
+            kind: self.kinds[i],
+            tick: header.seq,
+            end_ns: header.publish_time_ns,
+            took_ns,
+        });
+    }
+}
+
 /// The run's missed ticks from its record: every run tick's truth (once per tick), a miss
-/// as the monitor counts one (a skipped tick or a command that missed the budget).
-pub fn missed_ticks(dir: &Path, budget_ns: u64) -> Result<Vec<MissedTick>> {
+/// as the monitor counts one (a skipped tick or a command that missed the budget); and the
+/// loop's fixed work of every run tick.
+pub fn record_facts(dir: &Path, budget_ns: u64) -> Result<RecordFacts> {
     let path = dir.join(RECORD_FILE);
     let f = std::fs::File::open(&path).with_context(|| format!("opening {}", path.display()))?;
     let mut seen = std::collections::HashSet::new();
     let mut out = Vec::new();
+    let mut sink = WorkSink::new();
     for e in RecordReader::new(BufReader::with_capacity(1 << 20, f)) {
         let e = e.with_context(|| format!("reading {}", path.display()))?;
-        let Entry::Truth(t, _) = e else { continue };
+        let t = match e {
+            Entry::Truth(t, _) => t,
+            Entry::Estimate(m, _) => {
+                sink.push(1, &m.header, m.compute_ns);
+                continue;
+            }
+            Entry::Command(c, _) => {
+                sink.push(2, &c.header, c.compute_ns);
+                continue;
+            }
+            _ => continue,
+        };
+        sink.push(0, &t.header, t.integration_ns);
         if !t.header.is_run_tick() || !seen.insert(t.header.seq) {
             continue;
         }
@@ -360,7 +420,10 @@ pub fn missed_ticks(dir: &Path, budget_ns: u64) -> Result<Vec<MissedTick>> {
             to_ns: wait_from.saturating_add(budget_ns),
         });
     }
-    Ok(out)
+    Ok(RecordFacts {
+        misses: out,
+        works: sink.works,
+    })
 }
 
 /// The spans the run's own faults disturbed, from `DIR/report.json`'s fault entries: from
@@ -403,14 +466,21 @@ pub fn write_report(
     read: &TraceRead,
     budget_ns: u64,
 ) -> Result<StallReport> {
-    let misses = missed_ticks(dir, budget_ns)?;
+    let facts = record_facts(dir, budget_ns)?;
     let roles = Roles {
         loop_tasks: LOOP_TASKS.iter().map(|s| s.to_string()).collect(),
         run_tasks: RUN_TASKS.iter().map(|s| s.to_string()).collect(),
     };
     let cfg = nmpc_stalls::Config::for_loop(HEARTBEAT_NS, budget_ns);
     let faults = fault_spans(dir)?;
-    let report = nmpc_stalls::analyse(&read.trace, &misses, &faults, &roles, &cfg);
+    let report = nmpc_stalls::analyse(
+        &read.trace,
+        &facts.misses,
+        &faults,
+        &roles,
+        &cfg,
+        &facts.works,
+    );
     let cpus: Vec<u32> = read.trace.cpus.iter().map(|c| c.cpu).collect();
     let coverage: Vec<_> = read
         .trace
@@ -432,6 +502,7 @@ pub fn write_report(
         "min_cause_share": cfg.min_cause_share,
         "loop_slice_us": cfg.loop_slice_ns as f64 / 1e3,
         "join_ticks": cfg.join_ticks,
+        "slow_work_factor": cfg.slow_work_factor,
         "fault_spans": faults
             .iter()
             .map(|f| json!({"from_tick": f.from_tick, "to_tick": f.to_tick, "what": f.what}))

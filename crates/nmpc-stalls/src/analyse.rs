@@ -20,12 +20,21 @@
 //! when that slice reached [`Config::loop_slice_ns`] (the loop held itself up: a page fault,
 //! its own system call); else the burst is `unexplained` (or `not_traced`, when the trace
 //! does not cover it), counted in the summary like any other.
+//!
+//! A burst that would be the loop's own or unexplained is the vCPU's (`vcpu_slow`) when there
+//! is evidence of it in its window: a stretch of the loop's fixed work (a stage's compute, the
+//! plant's integration: [`crate::work`]) that took [`Config::slow_work_factor`] times its
+//! run's median and [`Config::min_cause_ns`] more, while its task held the CPU through it
+//! (no switch away, interrupts under half of it). The same arithmetic that takes 1.5 us on
+//! most ticks takes 78 us on such a tick only when the CPU ran slowly or was away under it;
+//! the loop's slice is long because the vCPU was, not because of the loop's code.
 
 use std::collections::HashMap;
 
 use serde::Serialize;
 
 use crate::trace::{CpuTrace, Kind, NameId, Task, Trace};
+use crate::work::{slow_works, SlowWork, Works};
 
 /// The analysis' thresholds.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -42,6 +51,9 @@ pub struct Config {
     pub loop_slice_ns: u64,
     /// Missed ticks at most this many ticks apart are one burst.
     pub join_ticks: u64,
+    /// A stretch of the loop's fixed work that took this many times its run's median (and
+    /// `min_cause_ns` more), its task holding the CPU, is the vCPU slow or away under it.
+    pub slow_work_factor: f64,
 }
 
 impl Config {
@@ -56,7 +68,10 @@ impl Config {
     /// - a slice of half the budget of one of the loop's own tasks is the loop holding itself
     ///   up (a stage's work is a fraction of that);
     /// - ticks up to 2 apart are one burst (a stall can let a tick through between two it
-    ///   breaks).
+    ///   breaks);
+    /// - fixed work at 10 times its median is the CPU's, not the work's: the stages' compute
+    ///   and the plant's integration stay within 2-3 times it at the p99 on a quiet CPU, and
+    ///   a fifth of the budget more (the rule above) is what breaks a tick.
     pub fn for_loop(heartbeat_ns: u64, budget_ns: u64) -> Self {
         Self {
             gap_ns: heartbeat_ns * 5 / 2,
@@ -64,6 +79,7 @@ impl Config {
             min_cause_share: 0.1,
             loop_slice_ns: (budget_ns / 2).max(1),
             join_ticks: 2,
+            slow_work_factor: 10.0,
         }
     }
 }
@@ -166,6 +182,9 @@ pub enum Category {
     Kernel,
     /// No task of this machine ran: the vCPU was away.
     VcpuAway,
+    /// The loop's fixed work ran many times its median with its task on the CPU: the vCPU
+    /// ran slowly or was away under it (the hypervisor), though the guest saw no gap.
+    VcpuSlow,
     /// Only the loop's own tasks ran, one in a long slice.
     Loop,
     /// The run's own fault plan (a killed or stopped stage, a delay): not a stall.
@@ -471,23 +490,33 @@ fn fmt_ns(ns: u64) -> String {
 }
 
 /// Cuts the run's missed ticks into bursts and names what held the loop's CPUs in each; the
-/// misses inside a span of the run's own faults are put down to the fault.
+/// misses inside a span of the run's own faults are put down to the fault. `works` is the
+/// loop's fixed work as its tasks timed it (empty: no such evidence).
 pub fn analyse(
     trace: &Trace,
     misses: &[MissedTick],
     faults: &[FaultSpan],
     roles: &Roles,
     cfg: &Config,
+    works: &Works,
 ) -> StallReport {
     let timelines: Vec<(u32, Vec<Segment>)> = trace
         .cpus
         .iter()
         .map(|c| (c.cpu, timeline(c, cfg.gap_ns)))
         .collect();
+    let slow = SlowEvidence::new(trace, works, cfg);
     let bursts: Vec<Burst> = bursts_of(misses, cfg.join_ticks, faults)
         .iter()
         .map(|(b, span)| {
             let mut burst = burst(trace, &timelines, b, roles, cfg);
+            if matches!(burst.category, Category::Loop | Category::Unexplained) {
+                if let Some(s) = slow.find(&timelines, burst.from_ns, burst.to_ns) {
+                    burst.category = Category::VcpuSlow;
+                    burst.cpu = s.cpu;
+                    burst.cause = s.sentence;
+                }
+            }
             if let Some(f) = span.map(|i| &faults[i]) {
                 burst.category = Category::Fault;
                 burst.cause = format!("{}: the run's own fault, not a stall", f.what);
@@ -670,6 +699,116 @@ fn cause_of(
     )
 }
 
+/// The resolution of the trace's stamps (tracefs' text: 1 us), trimmed off each end of a
+/// stretch of work before the trace is asked who held the CPU over it.
+const STAMP_NS: u64 = 1_000;
+
+/// The run's slow fixed work, for the bursts to look up.
+struct SlowEvidence<'a> {
+    works: &'a Works,
+    slow: Vec<SlowWork>,
+    /// Each kind's task in the trace (`None`: it never ran there).
+    task_ids: Vec<Option<NameId>>,
+    /// The longest slow stretch, ns: how far before a window one can start.
+    longest_ns: u64,
+}
+
+/// A slow stretch of fixed work that its task held the CPU through.
+struct SlowFound {
+    cpu: u32,
+    sentence: String,
+}
+
+impl<'a> SlowEvidence<'a> {
+    fn new(trace: &Trace, works: &'a Works, cfg: &Config) -> Self {
+        let slow = slow_works(works, cfg.slow_work_factor, cfg.min_cause_ns);
+        Self {
+            works,
+            longest_ns: slow.iter().map(|s| s.work.took_ns).max().unwrap_or(0),
+            slow,
+            task_ids: works
+                .kinds
+                .iter()
+                .map(|k| trace.names.lookup(&k.task))
+                .collect(),
+        }
+    }
+
+    /// The slowest stretch overlapping `[a, b]` whose task held its CPU through it, as the
+    /// burst's cause.
+    fn find(&self, timelines: &[(u32, Vec<Segment>)], a: u64, b: u64) -> Option<SlowFound> {
+        let start = self
+            .slow
+            .partition_point(|s| s.work.from_ns().saturating_add(self.longest_ns) <= a);
+        let (s, cpu, others) = self.slow[start..]
+            .iter()
+            .take_while(|s| s.work.from_ns() < b)
+            .filter(|s| s.work.end_ns > a)
+            .filter_map(|s| {
+                let task = (*self.task_ids.get(s.work.kind)?)?;
+                let (cpu, others) = held_through(timelines, task, s.work.from_ns(), s.work.end_ns)?;
+                Some((s, cpu, others))
+            })
+            .max_by_key(|(s, _, _)| s.work.took_ns)?;
+        let kind = &self.works.kinds[s.work.kind];
+        let us1 = |ns: u64| format!("{:.1} us", ns as f64 / 1e3);
+        Some(SlowFound {
+            cpu,
+            sentence: format!(
+                "the vCPU ran slowly or was away under the loop's own fixed work: {}'s {} of tick {} took {}, {:.0} times its run's median of {}, while {} held CPU {cpu} throughout (interrupts {} of it): the same arithmetic with the CPU to itself is that slow only when the hypervisor slows or takes the vCPU",
+                kind.task,
+                kind.what,
+                s.work.tick,
+                us1(s.work.took_ns),
+                s.work.took_ns as f64 / s.median_ns.max(1) as f64,
+                us1(s.median_ns),
+                kind.task,
+                fmt_ns(others),
+            ),
+        })
+    }
+}
+
+/// Whether `task` held a CPU through `[from, to]` (less the stamps' resolution at each end):
+/// every stretch there in its context, none with the vCPU away or events lost, the trace
+/// covering nine tenths of it, and its own time (interrupts excluded) at least half of it.
+/// The CPU, and the time interrupts held it there.
+fn held_through(
+    timelines: &[(u32, Vec<Segment>)],
+    task: NameId,
+    from: u64,
+    to: u64,
+) -> Option<(u32, u64)> {
+    let (f, t) = if to.saturating_sub(from) > 4 * STAMP_NS {
+        (from + STAMP_NS, to - STAMP_NS)
+    } else {
+        (from, to)
+    };
+    'cpus: for (cpu, segs) in timelines {
+        let (mut covered, mut own) = (0, 0);
+        let start = segs.partition_point(|s| s.to <= f);
+        for s in segs[start..].iter().take_while(|s| s.from < t) {
+            let (x, y) = (s.from.max(f), s.to.min(t));
+            if y <= x {
+                continue;
+            }
+            let its = s.task.map(|k| k.name) == Some(task);
+            if !its || matches!(s.holder, Holder::Away | Holder::Lost) {
+                continue 'cpus;
+            }
+            covered += y - x;
+            if s.holder == Holder::Task(task) {
+                own += y - x;
+            }
+        }
+        let span = t - f;
+        if covered > 0 && covered * 10 >= span * 9 && own * 2 >= span {
+            return Some((*cpu, covered - own));
+        }
+    }
+    None
+}
+
 fn summarise(bursts: &[Burst]) -> Summary {
     let missed: u64 = bursts.iter().map(|b| b.missed_ticks).sum();
     let of = |f: &dyn Fn(&Burst) -> bool| -> u64 {
@@ -682,6 +821,7 @@ fn summarise(bursts: &[Burst]) -> Summary {
             Category::Unexplained => "unexplained".to_string(),
             Category::NotTraced => "not traced".to_string(),
             Category::VcpuAway => "vCPU away".to_string(),
+            Category::VcpuSlow => "vCPU slow or away".to_string(),
             Category::Fault => "the run's faults".to_string(),
             _ => cause_name(b),
         };
@@ -753,6 +893,7 @@ fn cause_name(b: &Burst) -> String {
 mod tests {
     use super::*;
     use crate::trace::{Event, Names};
+    use crate::work::Work;
 
     const T0: u64 = 1_000_000_000;
     const US: u64 = 1_000;
@@ -861,6 +1002,7 @@ mod tests {
             &[],
             &roles(),
             &Config::for_loop(H, BUDGET),
+            &Works::default(),
         )
     }
 
@@ -1019,6 +1161,7 @@ mod tests {
             &[],
             &roles(),
             &Config::for_loop(H, BUDGET),
+            &Works::default(),
         );
         assert_eq!(
             r.bursts[0].category,
@@ -1055,6 +1198,7 @@ mod tests {
             std::slice::from_ref(&fault),
             &roles(),
             &Config::for_loop(H, BUDGET),
+            &Works::default(),
         );
         assert_eq!(r.bursts.len(), 2);
         assert_eq!((r.bursts[0].first_tick, r.bursts[0].last_tick), (30, 69));
@@ -1080,6 +1224,113 @@ mod tests {
             Category::Unexplained,
             "{:?}",
             r.bursts[0]
+        );
+    }
+
+    /// The plant's integration of every tick of 0..100 (1.5 us, done 21 us into the tick),
+    /// but tick 40's, which took `slow_ns` and ended 83 us into it.
+    fn integrations(slow_ns: u64) -> Works {
+        let mut w = Works::default();
+        let kind = w.kind("plant-proc", "integration");
+        w.works = (0..100)
+            .map(|k| Work {
+                kind,
+                tick: k,
+                end_ns: T0 + (k * 100 + if k == 40 { 83 } else { 21 }) * US,
+                took_ns: if k == 40 { slow_ns } else { 1_500 },
+            })
+            .collect();
+        w
+    }
+
+    fn run_with(b: B, missed: &[MissedTick], works: &Works) -> StallReport {
+        analyse(
+            &b.trace(),
+            missed,
+            &[],
+            &roles(),
+            &Config::for_loop(H, BUDGET),
+            works,
+        )
+    }
+
+    #[test]
+    fn fixed_work_run_slow_with_its_task_on_the_cpu_is_the_vcpu_s() {
+        let build = || {
+            let mut b = B::new(10_000);
+            b.ticks(0..40);
+            // Tick 40: the plant holds CPU 1 for 82 us, a timer interrupt inside.
+            b.timer(4000, "swapper/1");
+            b.switch(4003, "swapper/1", "plant-proc");
+            b.timer(4050, "plant-proc");
+            b.switch(4085, "plant-proc", "swapper/1");
+            b.ticks(41..100);
+            b
+        };
+        // Without the record's times, the loop's own long slice is all there is to go by.
+        let r = run_with(build(), &misses([40]), &Works::default());
+        assert_eq!(r.bursts[0].category, Category::Loop, "{:?}", r.bursts[0]);
+        // With them: its integration took 52 times its median inside that slice.
+        let r = run_with(build(), &misses([40]), &integrations(78_000));
+        let burst = &r.bursts[0];
+        assert_eq!(burst.category, Category::VcpuSlow, "{burst:?}");
+        assert_eq!(burst.cpu, 1);
+        assert_eq!(
+            burst.cause,
+            "the vCPU ran slowly or was away under the loop's own fixed work: plant-proc's integration of tick 40 took 78.0 us, 52 times its run's median of 1.5 us, while plant-proc held CPU 1 throughout (interrupts 2 us of it): the same arithmetic with the CPU to itself is that slow only when the hypervisor slows or takes the vCPU"
+        );
+        assert_eq!(r.summary.causes[0].name, "vCPU slow or away");
+        assert!(r.summary.causes[0].category.explained());
+        // An integration only 8 times its median is not evidence.
+        let r = run_with(build(), &misses([40]), &integrations(12_000));
+        assert_eq!(r.bursts[0].category, Category::Loop, "{:?}", r.bursts[0]);
+    }
+
+    #[test]
+    fn slow_work_is_no_evidence_when_its_task_lost_the_cpu_meanwhile() {
+        let mut b = B::new(10_000);
+        b.ticks(0..40);
+        // Tick 40: a kworker takes the CPU for 10 us in the middle of the plant's work.
+        b.timer(4000, "swapper/1");
+        b.switch(4003, "swapper/1", "plant-proc");
+        b.switch(4030, "plant-proc", "kworker/1:1");
+        b.switch(4040, "kworker/1:1", "plant-proc");
+        b.switch(4100, "plant-proc", "swapper/1");
+        b.ticks(41..100);
+        let r = run_with(b, &misses([40]), &integrations(78_000));
+        let burst = &r.bursts[0];
+        assert_eq!(burst.category, Category::Loop, "{burst:?}");
+        assert!(
+            burst.cause.starts_with("the loop held itself up:"),
+            "{}",
+            burst.cause
+        );
+    }
+
+    #[test]
+    fn an_unexplained_burst_with_slow_work_in_it_is_the_vcpu_s() {
+        let mut b = B::new(10_000);
+        b.ticks(0..40);
+        // Tick 40: the plant's slice is 45 us (under the loop's half budget), its work slow.
+        b.timer(4000, "swapper/1");
+        b.switch(4003, "swapper/1", "plant-proc");
+        b.switch(4048, "plant-proc", "swapper/1");
+        b.ticks(41..100);
+        let mut w = integrations(40_000);
+        w.works[40].end_ns = T0 + 4046 * US;
+        let r = run_with(b, &misses([40]), &w);
+        assert_eq!(
+            r.bursts[0].category,
+            Category::VcpuSlow,
+            "{:?}",
+            r.bursts[0]
+        );
+        assert!(
+            r.bursts[0]
+                .cause
+                .contains("integration of tick 40 took 40.0 us, 27 times"),
+            "{}",
+            r.bursts[0].cause
         );
     }
 

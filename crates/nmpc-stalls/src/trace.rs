@@ -36,6 +36,11 @@ impl Names {
         id
     }
 
+    /// The id of `name`, if it was seen.
+    pub fn lookup(&self, name: &str) -> Option<NameId> {
+        self.ids.get(name).copied()
+    }
+
     /// The name of `id`.
     pub fn name(&self, id: NameId) -> &str {
         &self.names[id.0 as usize]
