@@ -421,6 +421,17 @@ fn combine_floors(rounds: &[Floor]) -> Option<Floor> {
         percentiles_us: combine(&per),
         samples: rounds.iter().map(|f| f.samples).sum(),
         late_by_a_period: rounds.iter().map(|f| f.late_by_a_period).sum(),
+        spin: rounds
+            .iter()
+            .filter_map(|f| f.spin)
+            .reduce(|a, b| nmpc_rt::SpinLoss {
+                fifo: a.fifo && b.fifo,
+                spun_ns: a.spun_ns + b.spun_ns,
+                lost_ns: a.lost_ns + b.lost_ns,
+                holes: a.holes + b.holes,
+                longest_ns: a.longest_ns.max(b.longest_ns),
+                ..a
+            }),
     })
 }
 

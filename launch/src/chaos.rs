@@ -12,7 +12,7 @@
 
 use nmpc_core::faults::{
     CorruptValue, DelayMode, FaultConfig, FaultKind, FaultPlanFile, Process, RestartConfig,
-    RestartPolicyKind, RestartTable,
+    RestartPolicyKind, RestartTable, MAX_HAND_FAULTS,
 };
 
 /// No fault before this time, s: the warm-up and the bounds window's start are behind.
@@ -173,7 +173,10 @@ pub fn schedule(cfg: &ChaosConfig) -> Vec<FaultConfig> {
             0.0
         };
     let mut first_round = true;
-    loop {
+    // Every fault is a hand fault of the run: at most its room for them (the plant's kill
+    // among them).
+    let room = MAX_HAND_FAULTS - usize::from(cfg.kill_plant);
+    while out.len() < room {
         if round.is_empty() {
             round = rng.shuffled(PAIRS.len());
             if first_round {
@@ -348,6 +351,27 @@ mod tests {
                 .count(),
             1
         );
+    }
+
+    #[test]
+    fn an_hours_schedule_fits_the_runs_room_for_hand_faults_and_a_long_one_stops_there() {
+        // An hour: every fault fits (the 32 of old ran out after 15 minutes).
+        let hour = schedule(&cfg(42, 3600.0));
+        assert!(
+            hour.len() > 300 && hour.len() < MAX_HAND_FAULTS,
+            "{} faults",
+            hour.len()
+        );
+        assert!(hour.last().unwrap().start_s > 3500.0);
+        // Eight hours: stopped at the room, the plant's kill still last when asked.
+        assert_eq!(schedule(&cfg(42, 8.0 * 3600.0)).len(), MAX_HAND_FAULTS);
+        let with_plant = schedule(&ChaosConfig {
+            kill_plant: true,
+            ..cfg(42, 8.0 * 3600.0)
+        });
+        assert_eq!(with_plant.len(), MAX_HAND_FAULTS);
+        let last = with_plant.last().unwrap();
+        assert_eq!((last.kind, last.target), (FaultKind::Kill, Process::Plant));
     }
 
     #[test]

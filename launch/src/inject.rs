@@ -381,7 +381,7 @@ through the same paths as a planned one and appears in the report's `faults` wit
 
 Exit codes: 0 ordered; 2 bad input (also a run directory whose config/iceoryx2.toml is no
 run's), no such live run, a run of another user (its files cannot be opened), or refused by
-the launcher (not started, lockstep, target not running, overlaps another fault, 32 hand
+the launcher (not started, lockstep, target not running, overlaps another fault, 1024 hand
 faults already);
 3 the launcher could not be asked or did not answer.")]
 pub struct InjectArgs {

@@ -594,6 +594,14 @@ fn chaos_schedule(
     let path = dir.join(CHAOS_PLAN);
     nmpc_fs::write_file(&path, text.as_bytes())
         .with_context(|| format!("writing {}", path.display()))?;
+    if faults.len() >= nmpc_core::faults::MAX_HAND_FAULTS {
+        let last = faults.last().map_or(0.0, |f| f.start_s);
+        warn!(
+            "--chaos {seed}: the schedule stops at {} faults (the most hand faults a run takes): the soak's last {:.0} s run without chaos",
+            faults.len(),
+            args.duration.as_secs_f64() - last
+        );
+    }
     let kinds: std::collections::BTreeSet<&str> = faults.iter().map(|f| f.kind.name()).collect();
     info!(
         seed,

@@ -1,6 +1,9 @@
 //! The loop's timing targets, relative to this host's floor measured in the same sitting
-//! (docs/stalls.md): cyclictest on the plant's CPU for the timer, `/proc/stat` for the
-//! hypervisor's steal. `launch bench` judges its designs by them, `launch run` its run.
+//! (docs/stalls.md): cyclictest on the plant's CPU for the timer; for the hypervisor's
+//! steal, the larger of `/proc/stat`'s over the run and the time a thread spinning on the
+//! plant's CPU after the run lost ([`nmpc_rt::noise`]: on a KVM guest most of what the
+//! hypervisor takes shows in no guest counter). `launch bench` judges its designs by them,
+//! `launch run` its run.
 //!
 //! - loop p50 <= 3 x cyclictest p50;
 //! - loop p99 <= cyclictest p99 + 30 us;
@@ -25,6 +28,8 @@ pub struct Floor {
     pub samples: u64,
     /// See [`Floor::samples`].
     pub late_by_a_period: u64,
+    /// What a thread spinning on the same CPU lost ([`spin_floor`]; `None`: not measured).
+    pub spin: Option<nmpc_rt::SpinLoss>,
 }
 
 impl Floor {
@@ -35,6 +40,27 @@ impl Floor {
 
     fn p(&self, k: &str) -> f64 {
         self.percentiles_us.get(k).copied().unwrap_or(f64::NAN)
+    }
+
+    /// The spinning thread's lost time per million (0 when not measured).
+    pub fn spin_lost_per_million(&self) -> f64 {
+        self.spin.map_or(0.0, |s| s.lost_per_million())
+    }
+}
+
+/// How long the spinning probe spins after cyclictest (in chunks: [`nmpc_rt::noise::CHUNK`]).
+pub const SPIN_FLOOR: Duration = Duration::from_secs(1);
+
+/// [`nmpc_rt::spin_loss`] on the plant's CPU for [`SPIN_FLOOR`] at SCHED_FIFO 1; `None` (a
+/// warning) when it fails.
+pub fn spin_floor() -> Option<nmpc_rt::SpinLoss> {
+    let cpu = crate::placement::available_cpus().saturating_sub(1);
+    match nmpc_rt::spin_loss(cpu, SPIN_FLOOR, true) {
+        Ok(s) => Some(s),
+        Err(e) => {
+            warn!("the spinning probe failed: {e}");
+            None
+        }
     }
 }
 
@@ -64,6 +90,7 @@ pub fn cyclictest_floor(prog: &Path, duration: Duration) -> Option<Floor> {
                 ]),
                 samples: c.samples,
                 late_by_a_period: late,
+                spin: spin_floor(),
             })
         }
         Err(e) => {
@@ -82,7 +109,8 @@ pub struct Figures {
     pub loop_p99_us: f64,
     /// Deadline misses per million ticks.
     pub misses_per_million: f64,
-    /// The hypervisor's steal over the run, per million of the machine's CPU time.
+    /// The hypervisor's steal over the run by `/proc/stat`, per million of the machine's CPU
+    /// time (the floor's spinning probe gives the larger figure on a KVM guest).
     pub steal_per_million: f64,
     /// The plant's largest wake lateness, us.
     pub wake_lateness_max_us: f64,
@@ -106,7 +134,9 @@ pub struct Target {
 /// The four targets for `f` against `floor`.
 pub fn judge(f: &Figures, floor: &Floor) -> Vec<Target> {
     let (c50, c99, late) = (floor.p("p50"), floor.p("p99"), floor.late_per_million());
-    let misses_limit = 2.0 * (late + f.steal_per_million) + 50.0;
+    let spun = floor.spin_lost_per_million();
+    let steal = f.steal_per_million.max(spun);
+    let misses_limit = 2.0 * (late + steal) + 50.0;
     let t = |name, value: f64, limit: f64, met: bool, text: String| Target {
         name,
         value,
@@ -143,7 +173,7 @@ pub fn judge(f: &Figures, floor: &Floor) -> Vec<Target> {
             misses_limit,
             f.misses_per_million <= misses_limit,
             format!(
-                "misses {:.0} per million <= 2 x (cyclictest late {late:.0} + steal {:.0} per million) + 50 = {misses_limit:.0}",
+                "misses {:.0} per million <= 2 x (cyclictest late {late:.0} + steal {steal:.0} per million) + 50 = {misses_limit:.0} (steal: the larger of /proc/stat's {:.0} and a spinning thread's lost time {spun:.0})",
                 f.misses_per_million, f.steal_per_million
             ),
         ),
@@ -223,6 +253,7 @@ mod tests {
             percentiles_us: BTreeMap::from([("p50".into(), p50), ("p99".into(), p99)]),
             samples,
             late_by_a_period: late,
+            spin: None,
         }
     }
 
@@ -256,6 +287,40 @@ mod tests {
         let t = judge(&worse, &fl);
         assert!(t.iter().all(|x| !x.met), "{t:#?}");
         assert!(t.iter().all(|x| x.text.ends_with("NOT met")));
+    }
+
+    #[test]
+    fn the_steal_is_the_larger_of_proc_stat_and_the_spinning_probe() {
+        // A spinning thread lost 2.9 % of its second (the hypervisor's holes no guest counter
+        // shows); /proc/stat counted 100 per million.
+        let mut fl = floor(10.0, 40.0, 300, 1_000_000);
+        fl.spin = Some(nmpc_rt::SpinLoss {
+            cpu: 1,
+            fifo: true,
+            spun_ns: 1_000_000_000,
+            lost_ns: 29_000_000,
+            holes: 600,
+            longest_ns: 187_000,
+            threshold_ns: 3_000,
+        });
+        let f = Figures {
+            loop_p50_us: 30.0,
+            loop_p99_us: 70.0,
+            misses_per_million: 28_500.0,
+            steal_per_million: 100.0,
+            wake_lateness_max_us: 4999.0,
+        };
+        let t = judge(&f, &fl);
+        assert_eq!(t[2].limit, 2.0 * (300.0 + 29_000.0) + 50.0);
+        assert!(t[2].met, "{:?}", t[2]);
+        assert!(
+            t[2].text.contains("/proc/stat's 100") && t[2].text.contains("lost time 29000"),
+            "{}",
+            t[2].text
+        );
+        // A probe that lost less than /proc/stat counted leaves /proc/stat's figure.
+        fl.spin.as_mut().unwrap().lost_ns = 10_000;
+        assert_eq!(judge(&f, &fl)[2].limit, 2.0 * (300.0 + 100.0) + 50.0);
     }
 
     #[test]

@@ -341,10 +341,11 @@ impl FaultSource {
     }
 }
 
-/// Hand faults a run takes at most (`launch inject`): the capacity that every process
-/// reserves for them before its loop (so that merging one never allocates), and the history
-/// of the `faults` topic (so that a respawned process gets every order it missed).
-pub const MAX_HAND_FAULTS: usize = 32;
+/// Hand faults a run takes at most (`launch inject`, and a chaos soak's schedule, one every
+/// 6 to 9 s: an hour and a half of them): the capacity that every process reserves for
+/// them before its loop (so that merging one never allocates), and the history of the
+/// `faults` topic (so that a respawned process gets every order it missed).
+pub const MAX_HAND_FAULTS: usize = 1024;
 
 /// Why a hand fault was refused.
 #[derive(Debug, thiserror::Error)]
@@ -489,8 +490,9 @@ pub enum TickAction {
 /// does not allocate).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct TickFaults {
-    /// `(first tick, end tick (exclusive), action, fault index)`, not overlapping (the plan's
-    /// sorted, hand faults appended).
+    /// `(first tick, end tick (exclusive), action, fault index)`, not overlapping, sorted by
+    /// first tick (a hand fault is inserted in its place), so that a tick's lookup is a
+    /// binary search whatever the number of faults.
     ranges: Vec<(u64, u64, TickAction, usize)>,
 }
 
@@ -519,17 +521,19 @@ impl TickFaults {
         if self.ranges.len() == self.ranges.capacity() {
             return Err(TickFaultsFull);
         }
-        self.ranges.push(range);
+        // Within the capacity: the insert shifts, it does not allocate.
+        let at = self.ranges.partition_point(|r| r.0 <= range.0);
+        self.ranges.insert(at, range);
         Ok(true)
     }
 
-    /// The action for tick `k` (and the index of its fault), if any.
+    /// The action for tick `k` (and the index of its fault), if any: the last range starting
+    /// at or before `k`, when it holds `k` (the ranges do not overlap).
     #[inline]
     pub fn at(&self, k: u64) -> Option<(TickAction, usize)> {
-        self.ranges
-            .iter()
-            .find(|(from, to, _, _)| (*from..*to).contains(&k))
-            .map(|(_, _, a, i)| (*a, *i))
+        let i = self.ranges.partition_point(|r| r.0 <= k).checked_sub(1)?;
+        let (from, to, a, index) = self.ranges[i];
+        (from..to).contains(&k).then_some((a, index))
     }
 }
 
@@ -901,6 +905,7 @@ impl FaultPlan {
                 .filter(|f| f.target == p)
                 .filter_map(Fault::tick_range),
         );
+        ranges.sort_unstable_by_key(|r| r.0);
         TickFaults { ranges }
     }
 
@@ -1187,6 +1192,39 @@ backoff_ms = 5
             Some((TickAction::Drop, 4))
         );
         assert!(p.tick_faults(Process::Monitor).is_empty());
+    }
+
+    #[test]
+    fn hand_faults_merged_out_of_order_are_found_by_tick_and_never_allocate() {
+        let drop_at = |index: usize, start_tick: u64| Fault {
+            index,
+            kind: FaultKind::Drop,
+            target: Process::Observer,
+            start_s: start_tick as f64 * H,
+            start_tick,
+            action: FaultAction::Drop { ticks: 10 },
+            source: FaultSource::Hand,
+        };
+        let mut t = FaultPlan::empty().tick_faults(Process::Observer);
+        let room = t.ranges.capacity();
+        assert!(room >= MAX_HAND_FAULTS);
+        // A chaos hour's worth and more, in a shuffled order.
+        let starts: Vec<u64> = (0..MAX_HAND_FAULTS as u64)
+            .map(|i| (i * 7919) % 1024)
+            .collect();
+        for (i, &s) in starts.iter().enumerate() {
+            assert_eq!(t.add(&drop_at(i, 1_000 + s * 100)), Ok(true));
+        }
+        assert_eq!(t.ranges.capacity(), room, "merging allocated");
+        assert_eq!(t.add(&drop_at(0, 5)), Ok(false), "known by its index");
+        assert_eq!(t.add(&drop_at(MAX_HAND_FAULTS, 1)), Err(TickFaultsFull));
+        for (i, &s) in starts.iter().enumerate() {
+            let first = 1_000 + s * 100;
+            assert_eq!(t.at(first).map(|a| a.1), Some(i));
+            assert_eq!(t.at(first + 9).map(|a| a.1), Some(i));
+            assert_eq!(t.at(first + 10), None);
+        }
+        assert_eq!(t.at(999), None);
     }
 
     #[test]
