@@ -64,9 +64,11 @@ impl SpinLoss {
         }
     }
 
-    /// Spins until `until_ns`, adding the gaps.
-    fn spin_until(&mut self, until_ns: u64) {
+    /// Spins for `ns` from now (at least: the time spun grows by `ns` or more, so that the
+    /// caller's total is reached), adding the gaps.
+    fn spin_for(&mut self, ns: u64) {
         let start = now_ns();
+        let until_ns = start.saturating_add(ns);
         let mut t = start;
         while t < until_ns {
             let n = now_ns();
@@ -95,7 +97,7 @@ pub fn spin_loss(cpu: usize, spin: Duration, fifo: bool) -> Result<SpinLoss, RtE
             let chunk = u64::try_from(CHUNK.as_nanos()).unwrap_or(u64::MAX);
             while loss.spun_ns < want {
                 let left = want - loss.spun_ns;
-                loss.spin_until(now_ns().saturating_add(left.min(chunk)));
+                loss.spin_for(left.min(chunk));
                 if loss.spun_ns < want {
                     std::thread::sleep(CHUNK);
                 }
@@ -135,7 +137,11 @@ mod tests {
     /// At normal priority (a FIFO spinner would hold CPU 0 from the tests beside it).
     #[test]
     fn the_probe_spins_as_long_as_asked_and_loses_less_than_it_spun() {
+        let t0 = std::time::Instant::now();
         let l = spin_loss(0, CHUNK + Duration::from_millis(50), false).unwrap();
+        // Each chunk spins at least what it is asked: the total is reached, not approached
+        // by ever smaller spins 200 ms of rest apart.
+        assert!(t0.elapsed() < Duration::from_secs(10), "{:?}", t0.elapsed());
         assert!(l.spun_ns >= 250_000_000, "{l:?}");
         // A chunk, a rest, a part chunk: never a whole chunk more.
         assert!(l.spun_ns < 450_000_000, "{l:?}");
