@@ -219,6 +219,46 @@ fn a_healthy_30_s_soak_exits_0_on_every_verdict() {
     assert!(system_tests::leftovers(&id).is_empty());
 }
 
+/// A test-only leak in a real process (`NMPC_TEST_LEAK`: the observer takes 1 MiB more, or
+/// opens one more fd, every second) fails the soak on that process's growth verdict alone:
+/// exit 1, every other growth verdict passing. 12 s in intervals of 2 s, on the healthy
+/// soak's terms (no drift target, bounds no host stall breaks).
+#[test]
+fn a_leaking_observer_fails_its_own_growth_verdict_and_no_other() {
+    require_loop_binaries();
+    let scenario = fault_tests_scenario();
+    for (kind, failing) in [
+        ("rss", "rss_growth[observer]"),
+        ("fds", "fd_growth[observer]"),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let id = run_id(&format!("leak{kind}"));
+        let out = launch_command(&["soak"])
+            .env("NMPC_TEST_LEAK", format!("observer:{kind}"))
+            .args(["--duration", "12s", "--interval", "2s"])
+            .args(["--scenario", scenario.to_str().unwrap()])
+            .args(["--p99-drift-max-pct", "inf", "--flight-recorder-s", "0"])
+            .args(["--run-id", &id, "--out", dir.path().to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert_exit(&out, 1, &format!("a soak with the observer leaking {kind}"));
+        let report: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.path().join("soak_report.json")).unwrap(),
+        )
+        .unwrap();
+        let verdicts = report["verdicts"]["verdicts"].as_array().unwrap();
+        let failed: Vec<&str> = verdicts
+            .iter()
+            .filter(|v| v["outcome"] == "fail")
+            .map(|v| v["name"].as_str().unwrap())
+            .collect();
+        assert_eq!(failed, [failing], "{:#}", report["verdicts"]);
+        let f = verdicts.iter().find(|v| v["name"] == failing).unwrap();
+        assert!(f["explanation"].as_str().unwrap().contains("FAIL"), "{f:#}");
+        assert!(system_tests::leftovers(&id).is_empty());
+    }
+}
+
 /// Issue 28's chaos soak, in CI's 60 s: `launch soak --chaos 2` orders every fault kind of
 /// the plans at the seed's times (each after the previous one's window), each is analysed
 /// over its own window, and on a healthy loop every one recovers: exit 0 with

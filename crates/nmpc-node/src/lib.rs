@@ -12,6 +12,7 @@ pub mod pacing;
 pub mod replay;
 pub mod runner;
 pub mod tasks;
+pub mod test_leak;
 pub mod wire;
 
 use std::time::Duration;

@@ -177,6 +177,7 @@ fn drive<T: FollowerTask>(task: T, started: &Started, args: &NodeArgs) -> Result
     let mut latest: Option<Measurement> = None;
     let mut stats = FollowerStats::default();
     let mut orders = Orders::new(T::PROCESS, scenario.h);
+    let mut leak = crate::test_leak::TestLeak::from_env(who, scenario.h);
     // The step and the order poll both reach the task; never at once (a flag check).
     let task = RefCell::new(task);
     let allocs_before = nmpc_rt::allocations();
@@ -197,6 +198,9 @@ fn drive<T: FollowerTask>(task: T, started: &Started, args: &NodeArgs) -> Result
             task.step(x, received_ns, start, latest.as_ref(), &mut nmpc_rt::now_ns)
         },
         |seq| {
+            if let (Some(l), Some(s)) = (&mut leak, seq) {
+                l.after(s);
+            }
             // Once every 100 ticks, after the tick's output: the hand faults' orders.
             if orders.due(seq) {
                 let mut task = task.borrow_mut();
