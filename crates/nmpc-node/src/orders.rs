@@ -190,7 +190,7 @@ mod tests {
                 order(
                     &format!(
                         "[[fault]]\nkind = \"drop\"\ntarget = \"plant\"\nstart_s = {}\nticks = 2\n",
-                        0.01 * (i + 1) as f64
+                        0.001 * (i + 1) as f64
                     ),
                     i,
                     i as u64,
