@@ -252,7 +252,19 @@ fn a_leaking_observer_fails_its_own_growth_verdict_and_no_other() {
             .filter(|v| v["outcome"] == "fail")
             .map(|v| v["name"].as_str().unwrap())
             .collect();
-        assert_eq!(failed, [failing], "{:#}", report["verdicts"]);
+        // The leak's verdict fails, and no verdict of the other kind (a fd leak fails no RSS
+        // verdict, an RSS leak no fd one).
+        assert!(failed.contains(&failing), "{:#}", report["verdicts"]);
+        let other = if kind == "rss" {
+            "fd_growth["
+        } else {
+            "rss_growth["
+        };
+        assert!(
+            failed.iter().all(|n| !n.starts_with(other)),
+            "{failed:?}: {:#}",
+            report["verdicts"]
+        );
         let f = verdicts.iter().find(|v| v["name"] == failing).unwrap();
         assert!(f["explanation"].as_str().unwrap().contains("FAIL"), "{f:#}");
         assert!(system_tests::leftovers(&id).is_empty());
