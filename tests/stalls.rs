@@ -263,7 +263,13 @@ fn a_realtime_run_judges_its_targets_against_the_floor_it_measured() {
     let samples = floor["samples"].as_f64().unwrap();
     assert!(samples > 5_000.0, "cyclictest ran 1 s at 100 us: {floor}");
     let late = floor["late_by_a_period"].as_f64().unwrap() * 1e6 / samples;
-    let steal = t["steal_per_million"].as_f64().unwrap();
+    // The steal: the larger of /proc/stat's over the run and the spinning probe's lost time
+    // on the plant's CPU after it (1 s at FIFO 1).
+    let spin = &floor["spin"];
+    assert!(spin["spun_ns"].as_f64().unwrap() >= 1e9, "{floor}");
+    assert_eq!(spin["fifo"], true, "{floor}");
+    let spun = spin["lost_ns"].as_f64().unwrap() * 1e6 / spin["spun_ns"].as_f64().unwrap();
+    let steal = t["steal_per_million"].as_f64().unwrap().max(spun);
     let judged = t["judged"].as_array().unwrap();
     let names: Vec<&str> = judged.iter().map(|j| j["name"].as_str().unwrap()).collect();
     assert_eq!(
