@@ -424,14 +424,7 @@ fn combine_floors(rounds: &[Floor]) -> Option<Floor> {
         spin: rounds
             .iter()
             .filter_map(|f| f.spin)
-            .reduce(|a, b| nmpc_rt::SpinLoss {
-                fifo: a.fifo && b.fifo,
-                spun_ns: a.spun_ns + b.spun_ns,
-                lost_ns: a.lost_ns + b.lost_ns,
-                holes: a.holes + b.holes,
-                longest_ns: a.longest_ns.max(b.longest_ns),
-                ..a
-            }),
+            .reduce(nmpc_rt::SpinLoss::merge),
     })
 }
 

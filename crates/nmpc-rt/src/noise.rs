@@ -54,6 +54,19 @@ impl SpinLoss {
         self.lost_ns as f64 * 1e6 / self.spun_ns.max(1) as f64
     }
 
+    /// Two probes as one: their times and holes summed, the longest hole of either; at FIFO
+    /// only if both were. (`cpu` and `threshold_ns` are `self`'s.)
+    pub fn merge(self, other: SpinLoss) -> SpinLoss {
+        SpinLoss {
+            fifo: self.fifo && other.fifo,
+            spun_ns: self.spun_ns + other.spun_ns,
+            lost_ns: self.lost_ns + other.lost_ns,
+            holes: self.holes + other.holes,
+            longest_ns: self.longest_ns.max(other.longest_ns),
+            ..self
+        }
+    }
+
     /// Adds the gap `gap_ns` between two reads.
     #[inline]
     fn push(&mut self, gap_ns: u64) {
@@ -132,6 +145,42 @@ mod tests {
         }
         assert_eq!((l.holes, l.lost_ns, l.longest_ns), (2, 53_001, 50_000));
         assert!((l.lost_per_million() - 53_001.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn two_probes_merge_into_their_sums_and_the_longer_hole() {
+        let a = SpinLoss {
+            cpu: 1,
+            fifo: true,
+            spun_ns: 100,
+            lost_ns: 10,
+            holes: 2,
+            longest_ns: 7,
+            threshold_ns: 3,
+        };
+        let b = SpinLoss {
+            cpu: 0,
+            fifo: false,
+            spun_ns: 50,
+            lost_ns: 5,
+            holes: 1,
+            longest_ns: 9,
+            threshold_ns: 4,
+        };
+        let m = a.merge(b);
+        assert_eq!(
+            (
+                m.cpu,
+                m.fifo,
+                m.spun_ns,
+                m.lost_ns,
+                m.holes,
+                m.longest_ns,
+                m.threshold_ns
+            ),
+            (1, false, 150, 15, 3, 9, 3)
+        );
+        assert!(a.merge(a).fifo);
     }
 
     /// At normal priority (a FIFO spinner would hold CPU 0 from the tests beside it).
