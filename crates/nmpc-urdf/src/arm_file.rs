@@ -49,7 +49,6 @@ use nmpc_core::scenario::Bounds;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::scenarios::ArmScenario;
 use crate::UrdfError;
 
 /// The control period of an arm's loop, s (10 kHz).
@@ -623,6 +622,31 @@ fn disturbance(
         });
     }
     Ok(Disturbance { pulses })
+}
+
+/// An arm scenario, ready to run: what [`build`] makes of a file and its URDF.
+#[derive(Debug, Clone)]
+pub struct ArmScenario {
+    /// Its name.
+    pub name: String,
+    /// One line on what it shows.
+    pub description: String,
+    /// The model file it loads.
+    pub model_file: String,
+    /// The joints' names, in the loop's order.
+    pub joints: Vec<String>,
+    /// Length of the run, s.
+    pub duration_s: f64,
+    /// Period h, s.
+    pub h: f64,
+    /// The bounds a run is held to.
+    pub bounds: Bounds,
+    /// The torque the actuators hold at the start.
+    pub u0: JointVector,
+    /// The loop at its start.
+    pub arm_loop: ArmLoop<TreeDynamics>,
+    /// The scenario file with its URDF in it: what a run's record keeps.
+    pub record_toml: String,
 }
 
 /// Builds the scenario of `file` (read from `source`) on the URDF `urdf_text` (read from

@@ -2,10 +2,9 @@
 //! `models/` beside the URDF they run, built into the binaries so that a name runs them
 //! from anywhere. Each file's comments say why its numbers are what they are.
 
-use nmpc_core::njoint::{ArmLoop, JointVector, TreeDynamics};
-use nmpc_core::scenario::Bounds;
-
 use crate::arm_file::{self, ArmFile, ArmFileError};
+
+pub use crate::arm_file::ArmScenario;
 
 pub use crate::arm_file::H;
 
@@ -51,31 +50,6 @@ const SHIPPED: [Shipped; 3] = [
         urdf: TWO_LINK_URDF,
     },
 ];
-
-/// An arm scenario, ready to run.
-#[derive(Debug, Clone)]
-pub struct ArmScenario {
-    /// Its name.
-    pub name: String,
-    /// One line on what it shows.
-    pub description: String,
-    /// The model file it loads.
-    pub model_file: String,
-    /// The joints' names, in the loop's order.
-    pub joints: Vec<String>,
-    /// Length of the run, s.
-    pub duration_s: f64,
-    /// Period h, s.
-    pub h: f64,
-    /// The bounds a run is held to.
-    pub bounds: Bounds,
-    /// The torque the actuators hold at the start.
-    pub u0: JointVector,
-    /// The loop at its start.
-    pub arm_loop: ArmLoop<TreeDynamics>,
-    /// The scenario file with its URDF in it: what a run's record keeps.
-    pub record_toml: String,
-}
 
 fn shipped(name: &str) -> Option<&'static Shipped> {
     SHIPPED.iter().find(|s| s.name == name)
