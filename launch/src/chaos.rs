@@ -3,7 +3,7 @@
 //! [`schedule`] is pure: the same seed, duration and period give the same faults, whatever
 //! the host. The soak's launcher orders them one by one as hand faults (the path of
 //! `launch inject`, so the soak's monitor analyses each over its own window:
-//! `monitor::faults::SoakFaults`), and [`plan_file`] writes the same schedule as a fault plan
+//! `nmpc_analysis::faults::SoakFaults`), and [`plan_file`] writes the same schedule as a fault plan
 //! that `launch simulate --faults` and `launch run --faults` run.
 //!
 //! Spacing: a fault starts only once the previous one's analysis window (from

@@ -6,7 +6,7 @@
 //!   SIGCONT that ends a stop) at `t0 + start_tick * period`, and respawns after a backoff;
 //! - restart decisions, exit-status wording, and the supervision log (`supervisor.jsonl`).
 //!
-//! Everything here but [`SupervisorLog`] is pure, so that it can be tested without processes.
+//! Everything here but [`SupervisorWriter`] is pure, so that it can be tested without processes.
 
 use nmpc_msgs::TimingMode;
 use std::fmt;
@@ -282,12 +282,12 @@ pub enum Due {
 
 /// The launcher's pending actions, by due time (CLOCK_MONOTONIC ns).
 #[derive(Debug, Clone, Default, PartialEq)]
-pub struct Schedule {
+pub struct Agenda {
     /// Sorted by due time; equal times keep their insertion order.
     items: Vec<(u64, Due)>,
 }
 
-impl Schedule {
+impl Agenda {
     /// Adds `due` at `at_ns`.
     pub fn push(&mut self, at_ns: u64, due: Due) {
         let i = self.items.partition_point(|(t, _)| *t <= at_ns);
@@ -494,16 +494,17 @@ pub fn describe(e: &SupervisorEvent) -> String {
     format!("supervisor: {at}{what}")
 }
 
-/// The supervision log, `<out>/supervisor.jsonl`: one JSON object per line, each written and
+/// The writer of the supervision log, `<out>/supervisor.jsonl` (read back as
+/// `nmpc_analysis::faults::SupervisorLog`): one JSON object per line, each written and
 /// flushed as it happens (the monitor reads the file at its end). A write error is reported
 /// once and the run goes on.
 #[derive(Debug)]
-pub struct SupervisorLog {
+pub struct SupervisorWriter {
     path: PathBuf,
     file: Option<File>,
 }
 
-impl SupervisorLog {
+impl SupervisorWriter {
     /// Creates (truncates) the log in `dir`.
     pub fn create(dir: &Path) -> std::io::Result<Self> {
         let path = dir.join(SUPERVISOR_LOG);
@@ -673,13 +674,13 @@ mod tests {
             period_ns: 100_000,
             realtime: true,
         };
-        let mut sch = Schedule::default();
+        let mut sch = Agenda::default();
         sch.push_injections(&plan, &start);
         assert_eq!(sch.next_due(), Some(1_000_000_000 + 15_000 * 100_000));
         assert_eq!(start.tick_at(sch.next_due().unwrap()), Some(15_000));
         assert_eq!(start.tick_at(0), Some(0));
         // In-process faults are the processes' own.
-        let mut none = Schedule::default();
+        let mut none = Agenda::default();
         let delay = resolve(Some("controller-delay"), &s, TimingMode::Realtime)
             .unwrap()
             .plan;
@@ -694,7 +695,7 @@ mod tests {
 
     #[test]
     fn the_schedule_pops_in_due_order() {
-        let mut s = Schedule::default();
+        let mut s = Agenda::default();
         s.push(30, Due::Continue { fault: 0 });
         s.push(10, Due::Inject { fault: 0 });
         s.push(
@@ -851,7 +852,7 @@ mod tests {
     fn the_log_is_one_json_object_per_line() {
         let dir = std::env::temp_dir().join(format!("launch-suplog-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let mut log = SupervisorLog::create(&dir).unwrap();
+        let mut log = SupervisorWriter::create(&dir).unwrap();
         let e = SupervisorEvent {
             t_ns: 7,
             tick: Some(3),
@@ -869,7 +870,7 @@ mod tests {
         assert_eq!((back, bad), (vec![e.clone(), e], 0));
         // A new run truncates it.
         drop(log);
-        SupervisorLog::create(&dir).unwrap();
+        SupervisorWriter::create(&dir).unwrap();
         assert_eq!(
             std::fs::read_to_string(dir.join(SUPERVISOR_LOG)).unwrap(),
             ""

@@ -11,7 +11,7 @@ use nmpc_core::faults::{FaultPlan, Process};
 use nmpc_msgs::RunId;
 use tracing::{error, info, warn};
 
-use crate::faults::{RunFaults, SupervisorLog};
+use crate::faults::{RunFaults, SupervisorWriter};
 use crate::output::{check_disk, load_scenario, out_dir};
 use crate::placement::{available_cpus, ProcessRt, RtPlan};
 use crate::supervise::{remove_stale_restart_files, ChildInfo, Proc, Supervisor};
@@ -426,7 +426,7 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
         started_unix_ms: crate::runs::unix_ms(),
     });
     write_iox2_config(dir, run)?;
-    let log = SupervisorLog::create(dir).with_context(|| {
+    let log = SupervisorWriter::create(dir).with_context(|| {
         format!(
             "creating {}",
             dir.join(nmpc_core::faults::SUPERVISOR_LOG).display()

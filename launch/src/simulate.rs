@@ -10,8 +10,8 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use monitor::assemble::Assembler;
-use monitor::faults::{FaultsReport, Recorder, SupervisorLog};
+use nmpc_analysis::assemble::Assembler;
+use nmpc_analysis::faults::{FaultsReport, Recorder, SupervisorLog};
 use nmpc_core::assess::SteadyMeter;
 use nmpc_core::fault_report::RunSpan;
 use nmpc_core::faults::{FaultPlan, Process, SupervisorEvent, SupervisorEventKind};

@@ -1,6 +1,6 @@
 //! Supervision of a run's four processes: polling them, injecting the plan's signal faults on
 //! time, respawning the ones that crash, and the end of the run. Every event goes to the
-//! supervision log ([`SupervisorLog`]) and to the console.
+//! supervision log ([`SupervisorWriter`]) and to the console.
 //!
 //! The launcher is not real-time: it sleeps (`clock_nanosleep` to an absolute time) until the
 //! next due action or 2 ms while anything is pending, 10 ms otherwise; nothing here blocks
@@ -21,7 +21,7 @@ use nmpc_msgs::{
 };
 use tracing::{debug, error, info, warn};
 
-use crate::faults::{decide, status_text, wake_at, Decision, Due, Schedule, Start, SupervisorLog};
+use crate::faults::{decide, status_text, wake_at, Agenda, Decision, Due, Start, SupervisorWriter};
 
 /// Where the process binaries are: beside this one.
 pub fn binary(name: &str) -> Result<PathBuf> {
@@ -274,8 +274,8 @@ pub struct Supervisor<'a> {
     n_ticks: u64,
     dir: &'a Path,
     run: &'a RunId,
-    log: SupervisorLog,
-    schedule: Schedule,
+    log: SupervisorWriter,
+    schedule: Agenda,
     start: Option<Start>,
     control: Option<ControlWatch>,
     control_failed: bool,
@@ -318,7 +318,7 @@ impl<'a> Supervisor<'a> {
         plan: &'a FaultPlan,
         dir: &'a Path,
         run: &'a RunId,
-        log: SupervisorLog,
+        log: SupervisorWriter,
     ) -> Self {
         procs.sort_by_key(|p| p.role.index());
         debug_assert!(procs.iter().map(|p| p.role).eq(Process::ALL));
@@ -331,7 +331,7 @@ impl<'a> Supervisor<'a> {
             dir,
             run,
             log,
-            schedule: Schedule::default(),
+            schedule: Agenda::default(),
             start: None,
             control: None,
             control_failed: false,

@@ -15,7 +15,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use monitor::assemble::Assembler;
+use nmpc_analysis::assemble::Assembler;
 use nmpc_core::assess::{Assessment, Assessor};
 use nmpc_core::faults::{FaultPlan, SupervisorEvent};
 use nmpc_core::njoint::MAX_JOINTS;

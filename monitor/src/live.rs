@@ -30,7 +30,8 @@ use nmpc_msgs::status::{
 use nmpc_msgs::{HoldReason, NodeLiveness, PlantState, RunId, Svc, TickKind, Truth};
 use tracing::warn;
 
-use crate::timing::{Hist, TickValues, Timing};
+use crate::timing::Timing;
+use nmpc_analysis::hist::{Hist, TickValues};
 
 /// How often the status is published, ns (10 Hz).
 pub const PUBLISH_EVERY_NS: u64 = 100_000_000;

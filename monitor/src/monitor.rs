@@ -56,17 +56,18 @@ use nmpc_plot::PlotRows;
 use nmpc_rt::now_ns;
 use tracing::{error, info, warn};
 
-use crate::assemble::Assembler;
-use crate::faults::{
-    plot_faults, FaultsReport, Recorder, SoakFaults, SoakFaultsReport, SoakRun, SupervisorLog,
-    Taps, SOAK_RING_S,
-};
 use crate::hgrm;
 use crate::live::{Live, Snapshot};
 use crate::record::{RecordSummary, RunRecord};
-use crate::report::{exit_code, fault_exit_code, samples_section, timing_table, End, RunInfo};
+use crate::report::{exit_code, fault_exit_code, samples_section, timing_table, RunEnd, RunInfo};
 use crate::soak::{Grid, Soak};
-use crate::timing::{Hist, Timing};
+use crate::timing::Timing;
+use nmpc_analysis::assemble::Assembler;
+use nmpc_analysis::faults::{
+    plot_faults, FaultsReport, Recorder, SoakFaults, SoakFaultsReport, SoakRun, SupervisorLog,
+    Taps, SOAK_RING_S,
+};
+use nmpc_analysis::hist::Hist;
 use nmpc_core::seqs::{Accept, SeqTracker};
 use nmpc_msgs::status::RunPhase;
 
@@ -308,7 +309,7 @@ impl Subs {
 /// Where rows go: the CSV (streamed through a 1 MiB buffer; none in soak mode), the
 /// assessment, and the rows kept for the figures (bounded, [`PlotRows`]; none in soak mode
 /// or with `--no-plots`).
-struct RowSink {
+struct MonitorRows {
     csv: Option<Trajectory>,
     csv_path: PathBuf,
     io_error: Option<std::io::Error>,
@@ -316,7 +317,7 @@ struct RowSink {
     rows: PlotRows,
 }
 
-impl RowSink {
+impl MonitorRows {
     #[inline]
     fn push(&mut self, k: u64, row: &Row<MAX_JOINTS>, soak: &mut Option<Soak>) {
         // A soak's row inside a hand fault's window is the fault's to judge.
@@ -357,7 +358,7 @@ struct Session<'s> {
     seqs: [SeqTracker; 4],
     assembler: Assembler<'s>,
     timing: Timing,
-    sink: RowSink,
+    sink: MonitorRows,
     /// Soak mode's intervals.
     soak: Option<Soak>,
     /// `now_ns()` after the last poll that found a loop sample.
@@ -395,7 +396,7 @@ impl<'s> Session<'s> {
         plan: &'s FaultPlan,
         start: &Control,
         cli: &Cli,
-        sink: RowSink,
+        sink: MonitorRows,
         soak: Option<Soak>,
         mut live: Live,
     ) -> Self {
@@ -783,7 +784,7 @@ struct ControlState {
     /// history did not come), not received.
     start_derived: bool,
     /// Stop or abort, with its tick count.
-    end: Option<(End, u64)>,
+    end: Option<(RunEnd, u64)>,
 }
 
 impl ControlState {
@@ -798,10 +799,10 @@ impl ControlState {
                 }
             }
             Ok(ControlCommand::Stop) if self.end.is_none() => {
-                self.end = Some((End::Stop, c.n_ticks));
+                self.end = Some((RunEnd::Stop, c.n_ticks));
             }
             Ok(ControlCommand::Abort) if self.end.is_none() => {
-                self.end = Some((End::Abort, c.n_ticks));
+                self.end = Some((RunEnd::Abort, c.n_ticks));
             }
             Ok(_) => {}
             Err(raw) => warn!(command = raw, "unknown control command ignored"),
@@ -916,7 +917,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
             break Some(end);
         }
         if termination_requested {
-            break Some(End::Terminated);
+            break Some(RunEnd::Terminated);
         }
         if cli.node.restarted && now_ns() - waiting_since > RESTARTED_START_WAIT_MS * 1_000_000 {
             // iceoryx2 hands a late subscriber the control history only when the publisher
@@ -937,7 +938,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
         }
         if cli.start_timeout_ms > 0 && now_ns() - waiting_since > cli.start_timeout_ms * 1_000_000 {
             warn!(timeout_ms = cli.start_timeout_ms, "no start from the plant");
-            break Some(End::NoStart);
+            break Some(RunEnd::NoStart);
         }
         live.maybe_publish(
             now_ns(),
@@ -981,7 +982,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
         (w.path().to_path_buf(), Some(w))
     };
     let keep_rows = !cli.no_plots && soak.is_none();
-    let sink = RowSink {
+    let sink = MonitorRows {
         csv,
         csv_path,
         io_error: None,
@@ -1046,10 +1047,10 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
             if now >= deadline {
                 if session.truths_seen() && plant_vanished(&subs.truth, run) {
                     warn!("terminated, and the plant vanished without a stop");
-                    break End::PlantGone;
+                    break RunEnd::PlantGone;
                 }
                 warn!("terminated, and no stop from the plant within the drain time");
-                break End::Terminated;
+                break RunEnd::Terminated;
             }
         } else {
             let quiet = now.saturating_sub(session.last_sample_ns);
@@ -1063,7 +1064,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
                         quiet_ms = quiet / 1_000_000,
                         "the plant vanished without a stop: ending the run"
                     );
-                    break End::PlantGone;
+                    break RunEnd::PlantGone;
                 }
             }
             if quiet > stall_ns {
@@ -1071,14 +1072,14 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
                     stall_ms = stall_ns / 1_000_000,
                     "no sample for the stall timeout: ending the run"
                 );
-                break End::Stalled;
+                break RunEnd::Stalled;
             }
         }
         if sleep(&node, poll) {
             if termination_requested {
                 // A second signal: stop waiting.
                 drain_all(&subs, &mut session, &mut ctl, &mut rec)?;
-                break ctl.end.map_or(End::Terminated, |(e, _)| e);
+                break ctl.end.map_or(RunEnd::Terminated, |(e, _)| e);
             }
             termination_requested = true;
             info!("termination requested: draining, then writing the outputs");
@@ -1092,7 +1093,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
     if launcher_gone() {
         return Ok(cut_short(cli, completed));
     }
-    if matches!(ctl.end, Some((End::Stop, n)) if n != completed) {
+    if matches!(ctl.end, Some((RunEnd::Stop, n)) if n != completed) {
         warn!(
             stop_n_ticks = announced,
             truths = completed,
@@ -1112,7 +1113,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
     // A plant whose death the launcher logged, without its stop, is gone whatever the
     // monitor saw of its ports.
     let end = match end {
-        End::Terminated | End::Stalled if log.plant_exit().is_some() => End::PlantGone,
+        RunEnd::Terminated | RunEnd::Stalled if log.plant_exit().is_some() => RunEnd::PlantGone,
         e => e,
     };
     let wall_s = ended_at_ns.saturating_sub(start.t0_ns) as f64 / 1e9;
@@ -1224,7 +1225,7 @@ fn without_start(
     plan: &FaultPlan,
     run: &RunId,
     ctl: &ControlState,
-    end: End,
+    end: RunEnd,
     termination_requested: bool,
 ) -> Result<u8> {
     if launcher_gone() {
@@ -1241,7 +1242,7 @@ fn without_start(
         let w = Trajectory::create(&cli.out, scenario.joints())?;
         (w.path().to_path_buf(), Some(w))
     };
-    let sink = RowSink {
+    let sink = MonitorRows {
         csv,
         csv_path,
         io_error: None,
@@ -1321,7 +1322,7 @@ fn write_outputs(
                 monitor_start: session.first_tick.unwrap_or(info.n_ticks_completed),
                 t0_ns: info.t0_ns,
             },
-            info.end == End::PlantGone,
+            info.end == RunEnd::PlantGone,
         );
         match soak_faults {
             Some(sk) => report.with_soak(sk),

@@ -4,14 +4,15 @@
 use serde::Serialize;
 use serde_json::{json, Value};
 
-use crate::assemble::AssemblyStats;
-use crate::timing::{Hist, Timing};
+use crate::timing::Timing;
+use nmpc_analysis::assemble::AssemblyStats;
+use nmpc_analysis::hist::Hist;
 use nmpc_core::seqs::TopicStats;
 
 /// How the run ended, as the monitor saw it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
-pub enum End {
+pub enum RunEnd {
     /// The plant's `Control::stop`: a clean end (possibly before the planned ticks).
     Stop,
     /// The plant's `Control::abort` (dead peer, start timeout, ...).
@@ -27,23 +28,23 @@ pub enum End {
     PlantGone,
 }
 
-impl End {
+impl RunEnd {
     /// Its name in the report (`stop`, `abort`, `terminated`, `stalled`, `no_start`,
     /// `plant_gone`).
     pub fn name(self) -> &'static str {
         match self {
-            End::Stop => "stop",
-            End::Abort => "abort",
-            End::Terminated => "terminated",
-            End::Stalled => "stalled",
-            End::NoStart => "no_start",
-            End::PlantGone => "plant_gone",
+            RunEnd::Stop => "stop",
+            RunEnd::Abort => "abort",
+            RunEnd::Terminated => "terminated",
+            RunEnd::Stalled => "stalled",
+            RunEnd::NoStart => "no_start",
+            RunEnd::PlantGone => "plant_gone",
         }
     }
 
     /// True for every end but the plant's stop.
     pub fn is_abort(self) -> bool {
-        self != End::Stop
+        self != RunEnd::Stop
     }
 }
 
@@ -61,7 +62,7 @@ pub struct RunInfo {
     /// Ticks the plant completed (its stop's count, or the last truth seen).
     pub n_ticks_completed: u64,
     /// How the run ended.
-    pub end: End,
+    pub end: RunEnd,
     /// True unless the run ended with the plant's stop.
     pub aborted: bool,
     /// True when the monitor itself got SIGINT/SIGTERM.
@@ -91,8 +92,8 @@ pub struct RunInfo {
 impl RunInfo {
     /// [`RunInfo::stop_requested`] for a run that ended `end`, with the signal the launcher
     /// logged (`signal`): a stop somebody asked for, not an abort.
-    pub fn stop_was_requested(end: End, signal: Option<&str>) -> bool {
-        signal.is_some() || end == End::Stop
+    pub fn stop_was_requested(end: RunEnd, signal: Option<&str>) -> bool {
+        signal.is_some() || end == RunEnd::Stop
     }
 
     /// [`RunInfo::stopped`] for a run that completed `completed` of `planned` ticks and
@@ -101,7 +102,7 @@ impl RunInfo {
     pub fn stopped_text(
         completed: u64,
         planned: u64,
-        end: End,
+        end: RunEnd,
         signal: Option<&str>,
     ) -> Option<String> {
         if completed >= planned {
@@ -114,7 +115,7 @@ impl RunInfo {
         };
         Some(match (end, signal) {
             (_, Some(sig)) => format!("stopped {at} by {sig} (to the launcher)"),
-            (End::Stop, None) => format!("stopped {at} by a termination request to the plant"),
+            (RunEnd::Stop, None) => format!("stopped {at} by a termination request to the plant"),
             (e, None) => format!("ended {at} ({})", e.name()),
         })
     }
@@ -155,7 +156,7 @@ pub fn samples_section(
 /// the run was aborted; 4 when the bounds held where checked but ticks were not checked
 /// (`status` [`Unchecked`](nmpc_core::Status::Unchecked) or
 /// [`Incomplete`](nmpc_core::Status::Incomplete), e.g. a tick without a row).
-pub fn exit_code(status: nmpc_core::Status, end: End) -> u8 {
+pub fn exit_code(status: nmpc_core::Status, end: RunEnd) -> u8 {
     if end.is_abort() {
         nmpc_core::assess::EXIT_FAILED
     } else {
@@ -168,7 +169,7 @@ pub fn exit_code(status: nmpc_core::Status, end: End) -> u8 {
 /// applied: [`nmpc_core::fault_report::FaultAnalysis::passed`]) and the run ended with the
 /// plant's stop; else 1. The bounds and the lost ticks inside the faults are expected: the
 /// plain [`exit_code`] does not apply.
-pub fn fault_exit_code(passed: bool, end: End) -> u8 {
+pub fn fault_exit_code(passed: bool, end: RunEnd) -> u8 {
     if passed && !end.is_abort() {
         nmpc_core::exit::EXIT_OK
     } else {
@@ -326,7 +327,7 @@ mod tests {
             period_ns: Some(100_000),
             n_ticks_planned: Some(10),
             n_ticks_completed: 10,
-            end: End::Stop,
+            end: RunEnd::Stop,
             aborted: false,
             termination_requested: false,
             poll_us: 1000,
@@ -348,25 +349,25 @@ mod tests {
         }
         assert_eq!(v["monitor_restarted"], true);
         assert_eq!(v["missed_ticks"], json!([[0, 4]]));
-        assert_eq!(fault_exit_code(true, End::Stop), 0);
-        assert_eq!(fault_exit_code(false, End::Stop), 1);
-        assert_eq!(fault_exit_code(true, End::PlantGone), 1);
-        assert_eq!(fault_exit_code(true, End::Terminated), 1);
+        assert_eq!(fault_exit_code(true, RunEnd::Stop), 0);
+        assert_eq!(fault_exit_code(false, RunEnd::Stop), 1);
+        assert_eq!(fault_exit_code(true, RunEnd::PlantGone), 1);
+        assert_eq!(fault_exit_code(true, RunEnd::Terminated), 1);
         use nmpc_core::Status;
-        assert_eq!(exit_code(Status::Ok, End::Stop), 0);
-        assert_eq!(exit_code(Status::BoundsViolated, End::Stop), 1);
-        assert_eq!(exit_code(Status::Diverged, End::Stop), 1);
-        assert_eq!(exit_code(Status::Ok, End::Terminated), 1);
-        assert_eq!(exit_code(Status::Incomplete, End::Stop), 4);
-        assert_eq!(exit_code(Status::Unchecked, End::Stop), 4);
-        assert_eq!(exit_code(Status::Incomplete, End::Abort), 1);
+        assert_eq!(exit_code(Status::Ok, RunEnd::Stop), 0);
+        assert_eq!(exit_code(Status::BoundsViolated, RunEnd::Stop), 1);
+        assert_eq!(exit_code(Status::Diverged, RunEnd::Stop), 1);
+        assert_eq!(exit_code(Status::Ok, RunEnd::Terminated), 1);
+        assert_eq!(exit_code(Status::Incomplete, RunEnd::Stop), 4);
+        assert_eq!(exit_code(Status::Unchecked, RunEnd::Stop), 4);
+        assert_eq!(exit_code(Status::Incomplete, RunEnd::Abort), 1);
         for e in [
-            End::Stop,
-            End::Abort,
-            End::Terminated,
-            End::Stalled,
-            End::NoStart,
-            End::PlantGone,
+            RunEnd::Stop,
+            RunEnd::Abort,
+            RunEnd::Terminated,
+            RunEnd::Stalled,
+            RunEnd::NoStart,
+            RunEnd::PlantGone,
         ] {
             assert_eq!(serde_json::to_value(e).unwrap(), json!(e.name()));
         }

@@ -51,7 +51,8 @@ use tracing::warn;
 
 #[cfg(doc)]
 use crate::timing::Timing;
-use crate::timing::{Hist, TickValues, HIGHEST_NS, SIGFIG};
+use crate::timing::{HIGHEST_NS, SIGFIG};
+use nmpc_analysis::hist::{Hist, TickValues};
 
 /// The interval log, in the output directory.
 pub const HLOG_FILE: &str = "latency.hlog";

@@ -8,9 +8,9 @@
 
 use std::time::SystemTime;
 
-use monitor::assemble::Assembler;
 use monitor::soak::{Grid, Soak};
 use monitor::timing::Timing;
+use nmpc_analysis::assemble::Assembler;
 use nmpc_core::njoint::MAX_JOINTS;
 use nmpc_core::{Assessor, Scenario};
 use nmpc_msgs::{Command, Estimate, Header, HoldReason, JointVec, Measurement, Truth};

@@ -37,7 +37,7 @@ use nmpc_rt::now_ns;
 use tracing::{error, info, warn};
 
 use crate::startup::StartWait;
-use crate::ticks::{End, Plan, PlantStats, Ports};
+use crate::ticks::{LoopEnd, Plan, PlantStats, Ports};
 
 #[global_allocator]
 static ALLOC: nmpc_rt::CountingAlloc = nmpc_rt::CountingAlloc;
@@ -298,16 +298,16 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
         }
     };
     let code = match end {
-        End::Completed => {
+        LoopEnd::Completed => {
             publish_end(&control, ControlCommand::Stop, completed)?;
             ExitCode::SUCCESS
         }
-        End::Terminated => {
+        LoopEnd::Terminated => {
             info!("plant: termination requested: stopped after {completed} ticks");
             publish_end(&control, ControlCommand::Stop, completed)?;
             ExitCode::SUCCESS
         }
-        End::Failed(f) => {
+        LoopEnd::Failed(f) => {
             error!(
                 "plant: {}",
                 diagnose::explain(&f, args.watchdog_ms, run_id, &estimate, &command)

@@ -231,7 +231,7 @@ pub struct Failure {
 /// How the loop ended (a failure by value, with its command: the loop never allocates).
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[allow(clippy::large_enum_variant)]
-pub enum End {
+pub enum LoopEnd {
     /// All `N` ticks ran.
     Completed,
     /// A termination request; the tick in progress was finished.
@@ -550,9 +550,9 @@ pub fn run(
     plant: &mut PlantTask,
     stats: &mut PlantStats,
     orders: &mut nmpc_node::orders::Orders,
-) -> Result<(u64, End), IpcError> {
+) -> Result<(u64, LoopEnd), IpcError> {
     if !warm_up(plan, ports, (&plant.angles(), plant.joints()), stats)? {
-        return Ok((0, End::Terminated));
+        return Ok((0, LoopEnd::Terminated));
     }
     stats.warm = Some(nmpc_rt::Hygiene::at_warm_up());
     let mut pacer = Pacer::new(plan.t0_ns, plan.period_ns);
@@ -626,7 +626,7 @@ pub fn run(
                     waited_ns: received_ns.saturating_sub(published.publish_time_ns),
                     measurement_delivered: published.delivered,
                 };
-                return Ok((k, End::Failed(failure)));
+                return Ok((k, LoopEnd::Failed(failure)));
             }
         }
 
@@ -680,10 +680,10 @@ pub fn run(
             terminate = true;
         }
         if terminate {
-            return Ok((k + 1, End::Terminated));
+            return Ok((k + 1, LoopEnd::Terminated));
         }
     }
-    Ok((plan.n_ticks, End::Completed))
+    Ok((plan.n_ticks, LoopEnd::Completed))
 }
 
 #[cfg(test)]

@@ -19,7 +19,7 @@ use nmpc_msgs::{Command, Estimate, HoldReason, Measurement, PlantState, Truth};
 use serde::Serialize;
 use serde_json::{json, Value};
 
-use crate::timing::{Hist, TickValues};
+use crate::hist::{Hist, TickValues};
 
 /// The per-tick records of a run: one per tick of the whole run, or (a soak, hours long) a
 /// ring of the last [`SOAK_RING_S`] seconds; none when off.
@@ -401,7 +401,7 @@ fn join_note(a: &str, b: &str) -> String {
     }
 }
 
-/// The values the [`crate::timing::Timing`] records go to the soak's intervals and the loop
+/// The values the monitor's timing records go to the soak's intervals and the loop
 /// latency of each tick to its record.
 pub struct Taps<'a, T: TickValues> {
     /// Soak mode's intervals (or nothing).
@@ -905,7 +905,6 @@ pub fn plot_faults(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::timing::Timing;
     use nmpc_core::{Vector, DEFAULT_SCENARIO};
     use nmpc_msgs::{CommandStatus, EstimateStatus, Header, JointVec};
 
@@ -1252,21 +1251,13 @@ mod tests {
         let r0 = rec.records()[0];
         assert!(!r0.errors_known() && Topic::LOOP.iter().all(|&t| !r0.arrived(t)));
 
-        // The loop latency comes through the timing's tap.
-        let mut timing = Timing::new(80_000, 100_000);
+        // The loop latency comes through the tap.
         let mut none = ();
-        timing.on_truth_with(
-            &Truth {
-                header: Header::new(2, 0),
-                measurement_published_ns: 1_000,
-                command_received_ns: 31_000,
-                ..Truth::default()
-            },
-            &mut Taps {
-                soak: &mut none,
-                records: &mut rec,
-            },
-        );
+        Taps {
+            soak: &mut none,
+            records: &mut rec,
+        }
+        .value(Hist::Loop, 2, 30_000);
         assert!((rec.records()[2].loop_latency_us - 30.0).abs() < 0.05);
         assert!(!Recorder::off().is_on());
     }
