@@ -190,7 +190,11 @@ pub fn run(args: &RunArgs, choose: crate::placement::Chooser) -> ExitCode {
         },
     };
     if !faults.plan.faults.is_empty() {
-        if let Err(e) = nmpc_node::limits::fault_run_records(scenario.ticks, scenario.h) {
+        if let Err(e) = nmpc_node::limits::fault_run_records(
+            scenario.ticks,
+            scenario.h,
+            nmpc_analysis::fault_report::TickRecord::BYTES,
+        ) {
             return usage(&format!("refused before the start: {e}"));
         }
     }

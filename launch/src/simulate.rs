@@ -11,9 +11,9 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use nmpc_analysis::assemble::Assembler;
+use nmpc_analysis::fault_report::RunSpan;
 use nmpc_analysis::faults::{FaultsReport, Recorder, SupervisorLog};
 use nmpc_core::assess::SteadyMeter;
-use nmpc_core::fault_report::RunSpan;
 use nmpc_core::faults::{FaultPlan, Process, SupervisorEvent, SupervisorEventKind};
 use nmpc_core::njoint::MAX_JOINTS;
 use nmpc_core::report::RunReport;

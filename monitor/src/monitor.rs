@@ -19,7 +19,7 @@
 //! the run ends as `plant_gone`.
 //!
 //! Faults (the run's plan, `--faults FILE` or the scenario's own; a bad plan exits 2 before
-//! subscribing): the monitor keeps one [`TickRecord`](nmpc_core::fault_report::TickRecord)
+//! subscribing): the monitor keeps one [`TickRecord`](nmpc_analysis::fault_report::TickRecord)
 //! per tick, reads the launcher's `supervisor.jsonl` at the end, and adds the `faults`
 //! section ([`FaultsReport`]), the fault table, the fault windows in the figures and
 //! `faults.png`; the exit code is then [`fault_exit_code`]'s.
@@ -40,7 +40,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use nmpc_core::fault_report::RunSpan;
+use nmpc_analysis::fault_report::RunSpan;
 use nmpc_core::faults::{FaultKind, FaultPlan, Process};
 use nmpc_core::njoint::MAX_JOINTS;
 use nmpc_core::report::RunReport;
@@ -199,7 +199,11 @@ pub fn main_with_args() -> u8 {
         }
     }
     if !plan.faults.is_empty() && cli.soak_interval_s.is_none() {
-        if let Err(e) = nmpc_node::limits::fault_run_records(scenario.ticks, scenario.h) {
+        if let Err(e) = nmpc_node::limits::fault_run_records(
+            scenario.ticks,
+            scenario.h,
+            nmpc_analysis::fault_report::TickRecord::BYTES,
+        ) {
             eprintln!("monitor: error: refused before the start: {e}");
             return EXIT_USAGE;
         }
@@ -401,7 +405,12 @@ impl<'s> Session<'s> {
         mut live: Live,
     ) -> Self {
         let n = start.n_ticks;
-        let fits = nmpc_node::limits::fault_run_records(scenario.ticks, scenario.h).is_ok();
+        let fits = nmpc_node::limits::fault_run_records(
+            scenario.ticks,
+            scenario.h,
+            nmpc_analysis::fault_report::TickRecord::BYTES,
+        )
+        .is_ok();
         let ring_ticks = (SOAK_RING_S / scenario.h).round() as u64;
         let soak_faults = soak.is_some().then(|| {
             SoakFaults::new(ring_ticks, scenario.h).with_log(&cli.out, cli.node.restarted)

@@ -166,7 +166,7 @@ pub fn exit_code(status: nmpc_core::Status, end: RunEnd) -> u8 {
 
 /// The exit code of a run with a fault plan: 0 when the faults passed (every fault
 /// recovered, the bounds held outside them, no unexplained gap, no non-finite torque
-/// applied: [`nmpc_core::fault_report::FaultAnalysis::passed`]) and the run ended with the
+/// applied: [`nmpc_analysis::fault_report::FaultAnalysis::passed`]) and the run ended with the
 /// plant's stop; else 1. The bounds and the lost ticks inside the faults are expected: the
 /// plain [`exit_code`] does not apply.
 pub fn fault_exit_code(passed: bool, end: RunEnd) -> u8 {

@@ -1,19 +1,20 @@
 //! The monitor's side of fault injection: one [`TickRecord`] per tick (filled from the loop
 //! topics and the assembled rows, preallocated), the launcher's supervision log read at the
-//! end, and from them (by [`nmpc_core::fault_report::analyze`]) the `faults` section of
+//! end, and from them (by [`crate::fault_report::analyze`]) the `faults` section of
 //! `report.json`, the printed fault table, the fault windows of the figures and
 //! `faults.png`.
 
 use std::path::Path;
 
-use nmpc_core::fault_report::{
-    analyze, analyze_window, FaultAnalysis, FaultEntry, RunSpan, TickRecord, Topic,
+use crate::fault_report::{
+    analyze, analyze_window, FaultAnalysis, FaultEntry, RunSpan, TickRecord,
 };
 use nmpc_core::faults::{
     read_supervisor_log, Fault, FaultPlan, Process, SupervisorEvent, SupervisorEventKind,
     SUPERVISOR_LOG,
 };
 use nmpc_core::njoint::MAX_JOINTS;
+use nmpc_core::topology::Topic;
 use nmpc_core::{Row, Scenario};
 use nmpc_msgs::{Command, Estimate, HoldReason, Measurement, PlantState, Truth};
 use serde::Serialize;

@@ -8,7 +8,6 @@ pub mod controller;
 pub mod disturbance;
 pub mod estimator;
 pub mod exit;
-pub mod fault_report;
 pub mod faults;
 pub mod gate;
 pub mod input;

@@ -4,7 +4,7 @@
 //!
 //! One home for each: the ABI (`nmpc_msgs`) carries them as `u32` fields (`status as u32`; the
 //! discriminants below are the wire values) and re-exports these types; the fault analysis
-//! ([`crate::fault_report`]) reads them as they are.
+//! (`nmpc_analysis::fault_report`) reads them as they are.
 
 /// What the plant applies over `[t_k, t_{k+1})` (`Truth::plant_state`, `Measurement::plant_state`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

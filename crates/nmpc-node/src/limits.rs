@@ -92,11 +92,11 @@ pub fn fault_records(ticks: u64, record_bytes: u64, h: f64, limit: u64) -> Resul
     })
 }
 
-/// Checks that a fault run of `ticks` ticks of `h` s keeps its per-tick fault records
-/// ([`nmpc_core::fault_report::TickRecord`]) within [`fault_records_limit`] on this machine.
-pub fn fault_run_records(ticks: u64, h: f64) -> Result<(), LimitError> {
-    let record = std::mem::size_of::<nmpc_core::fault_report::TickRecord>() as u64;
-    fault_records(ticks, record, h, fault_records_limit())
+/// Checks that a fault run of `ticks` ticks of `h` s keeps its per-tick fault records of
+/// `record_bytes` each (`nmpc_analysis::fault_report::TickRecord`) within
+/// [`fault_records_limit`] on this machine.
+pub fn fault_run_records(ticks: u64, h: f64, record_bytes: u64) -> Result<(), LimitError> {
+    fault_records(ticks, record_bytes, h, fault_records_limit())
 }
 
 /// Free bytes for an unprivileged writer on the filesystem of `dir` (`None` if unknown).

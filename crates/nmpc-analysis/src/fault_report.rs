@@ -66,14 +66,14 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::faults::{
+use nmpc_core::faults::{
     Fault, FaultAction, FaultKind, FaultOutcome, FaultPlan, Process, SamplesLost, SupervisorEvent,
     SupervisorEventKind,
 };
-use crate::row::Row;
-use crate::scenario::Bounds;
-pub use crate::status::{CommandStatus, EstimateStatus, HoldReason, PlantState};
-pub use crate::topology::Topic;
+use nmpc_core::row::Row;
+use nmpc_core::scenario::Bounds;
+pub use nmpc_core::status::{CommandStatus, EstimateStatus, HoldReason, PlantState};
+use nmpc_core::topology::Topic;
 
 /// A recovery counts once at least this many ticks with known errors (or the rest of the
 /// window, if shorter) confirm it: 0.1 s at 10 kHz.
@@ -140,6 +140,9 @@ fn max_abs(v: impl Iterator<Item = f64>) -> f32 {
 }
 
 impl TickRecord {
+    /// The bytes of one record (what a fault run's memory limit counts).
+    pub const BYTES: u64 = std::mem::size_of::<TickRecord>() as u64;
+
     /// Nothing known.
     pub const UNKNOWN: Self = Self {
         arrived: 0,
@@ -949,7 +952,7 @@ fn recovery(run: &Run<'_>, from: u64, b: u64, notes: &mut Vec<String>) -> Option
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::faults::FaultPlan;
+    use nmpc_core::faults::FaultPlan;
 
     const H: f64 = 1e-4;
     const N: u64 = 20_000;
@@ -1603,7 +1606,7 @@ mod tests {
 
     #[test]
     fn the_record_s_errors_come_from_the_row() {
-        use crate::Vector;
+        use nmpc_core::Vector;
         let row = Row::<2> {
             t: 0.0,
             q: Vector::<2>::new(1.0, 2.0),
