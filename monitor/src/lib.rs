@@ -11,6 +11,7 @@
 //! * [`soak`]: soak mode (`--soak-interval-s`): per-interval HdrHistogram log and JSON lines,
 //!   in bounded memory.
 //! * [`record`]: the run record (`record.nmpcrec`), every message received, for `launch replay`.
+//! * `session`: what the monitor keeps while the run goes, one handler for the loop topics.
 //! * [`monitor`]: the process itself: the polling loop over iceoryx2 and the outputs.
 
 #![warn(missing_docs)]
@@ -20,5 +21,6 @@ pub mod live;
 pub mod monitor;
 pub mod record;
 pub mod report;
+mod session;
 pub mod soak;
 pub mod timing;

@@ -41,15 +41,11 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use clap::Parser;
 use nmpc_analysis::fault_report::RunSpan;
-use nmpc_core::faults::{FaultKind, FaultPlan, Process};
-use nmpc_core::njoint::MAX_JOINTS;
+use nmpc_core::faults::FaultPlan;
 use nmpc_core::report::RunReport;
-use nmpc_core::{Assessor, Row, Scenario};
+use nmpc_core::Scenario;
 use nmpc_msgs::iceoryx2::node::{Node, NodeWaitFailure};
-use nmpc_msgs::{
-    create_node, Command, Control, ControlCommand, Estimate, FaultOrder, Measurement, NodeLiveness,
-    Role, RunId, Subscriber, Svc, TimingMode, Truth,
-};
+use nmpc_msgs::{create_node, Control, NodeLiveness, RunId, Subscriber, Svc, TimingMode, Truth};
 use nmpc_node::outputs::Trajectory;
 use nmpc_node::{outputs, NodeArgs, EXIT_IO, EXIT_UNCHECKED, EXIT_USAGE};
 use nmpc_plot::PlotRows;
@@ -60,15 +56,13 @@ use crate::hgrm;
 use crate::live::{Live, Snapshot};
 use crate::record::{RecordSummary, RunRecord};
 use crate::report::{exit_code, fault_exit_code, samples_section, timing_table, RunEnd, RunInfo};
+use crate::session::{
+    drain_all, ControlState, MonitorRows, Session, SessionArgs, Subs, TOPIC_NAMES,
+};
 use crate::soak::{Grid, Soak};
 use crate::timing::Timing;
-use nmpc_analysis::assemble::Assembler;
-use nmpc_analysis::faults::{
-    plot_faults, FaultsReport, Recorder, SoakFaults, SoakFaultsReport, SoakRun, SupervisorLog,
-    Taps, SOAK_RING_S,
-};
+use nmpc_analysis::faults::{plot_faults, FaultsReport, SoakFaultsReport, SupervisorLog};
 use nmpc_analysis::hist::Hist;
-use nmpc_core::seqs::{Accept, SeqTracker};
 use nmpc_msgs::status::RunPhase;
 
 /// The monitor's command line: the shared [`NodeArgs`] plus its own options.
@@ -274,548 +268,12 @@ fn cut_short(cli: &Cli, completed: u64) -> u8 {
     EXIT_UNCHECKED
 }
 
-/// The five subscribers.
-struct Subs {
-    measurement: Subscriber<Measurement>,
-    estimate: Subscriber<Estimate>,
-    command: Subscriber<Command>,
-    truth: Subscriber<Truth>,
-    control: Subscriber<Control>,
-    /// The faults ordered by hand (`launch inject`): appended to the plan.
-    orders: Subscriber<FaultOrder>,
-}
-
-impl Subs {
-    /// Subscribes against the loop's causal order (`nmpc_core::topology::ports_of`), measurement last: every sample of a
-    /// tick published after its measurement reached the monitor is delivered (what a
-    /// restarted monitor relies on).
-    fn create(node: &Node<Svc>, run: &RunId) -> Result<Self> {
-        let t = run.topics();
-        let me = Role::Monitor;
-        let orders = Subscriber::create_for(node, &t, me).context("subscribing to faults")?;
-        let control = Subscriber::create_for(node, &t, me).context("subscribing to control")?;
-        let truth = Subscriber::create_for(node, &t, me).context("subscribing to truth")?;
-        let command = Subscriber::create_for(node, &t, me).context("subscribing to command")?;
-        let estimate = Subscriber::create_for(node, &t, me).context("subscribing to estimate")?;
-        let measurement =
-            Subscriber::create_for(node, &t, me).context("subscribing to measurement")?;
-        Ok(Self {
-            measurement,
-            estimate,
-            command,
-            truth,
-            control,
-            orders,
-        })
-    }
-}
-
-/// Where rows go: the CSV (streamed through a 1 MiB buffer; none in soak mode), the
-/// assessment, and the rows kept for the figures (bounded, [`PlotRows`]; none in soak mode
-/// or with `--no-plots`).
-struct MonitorRows {
-    csv: Option<Trajectory>,
-    csv_path: PathBuf,
-    io_error: Option<std::io::Error>,
-    assessor: Assessor<MAX_JOINTS>,
-    rows: PlotRows,
-}
-
-impl MonitorRows {
-    #[inline]
-    fn push(&mut self, k: u64, row: &Row<MAX_JOINTS>, soak: &mut Option<Soak>) {
-        // A soak's row inside a hand fault's window is the fault's to judge.
-        let in_fault_window = soak.as_mut().is_some_and(|s| s.on_row(k, row));
-        if !in_fault_window {
-            self.assessor.push(row);
-        }
-        self.rows.push(k, row);
-        if let Some(csv) = &mut self.csv {
-            if let Err(e) = csv.write_row(row) {
-                self.io_error = Some(e);
-                self.csv = None;
-            }
-        }
-    }
-
-    fn finish(&mut self) -> Result<()> {
-        if let Some(e) = self.io_error.take() {
-            return Err(e).with_context(|| format!("writing {}", self.csv_path.display()));
-        }
-        if let Some(csv) = self.csv.take() {
-            csv.finish()?;
-        }
-        Ok(())
-    }
-}
-
-/// Topic indices of [`Session::seqs`].
-const MEAS: usize = 0;
-const EST: usize = 1;
-const CMD: usize = 2;
-const TRUTH: usize = 3;
-/// Names of the loop topics, in [`Session::seqs`] order.
-const TOPIC_NAMES: [&str; 4] = ["measurement", "estimate", "command", "truth"];
-
-/// Everything the monitor accumulates once the run has started.
-struct Session<'s> {
-    seqs: [SeqTracker; 4],
-    assembler: Assembler<'s>,
-    timing: Timing,
-    sink: MonitorRows,
-    /// Soak mode's intervals.
-    soak: Option<Soak>,
-    /// `now_ns()` after the last poll that found a loop sample.
-    last_sample_ns: u64,
-    /// The run's fault plan, and the faults ordered by hand appended to it.
-    plan: FaultPlan,
-    /// The period, s.
-    h: f64,
-    /// One record per tick (not in soak mode; not when a run's records would not fit and
-    /// its plan is empty), so that a fault ordered by hand can be analysed too.
-    records: Recorder,
-    /// The first tick this monitor sees: 0, or a restarted monitor's first measurement
-    /// (`None` until it came; the other loop topics are not read before).
-    first_tick: Option<u64>,
-    /// A restarted monitor's first tick is at least this (the tick after the truth its
-    /// start was derived from).
-    first_floor: u64,
-    /// Samples of the warm-up rounds before tick 0 (not ticks of the run: ignored).
-    warmup_samples: u64,
-    /// The live status for viewers.
-    live: Live,
-    /// A soak's faults ordered by hand, analysed each over its window of the record ring.
-    soak_faults: Option<SoakFaults>,
-    /// The scenario (its bounds and period, for the soak's fault analysis).
-    scenario: &'s Scenario,
-    /// `CLOCK_MONOTONIC` ns at which tick 0 was due.
-    t0_ns: u64,
-    /// The run's directory (the launcher's supervision log).
-    out: std::path::PathBuf,
-}
-
-impl<'s> Session<'s> {
-    fn new(
-        scenario: &'s Scenario,
-        plan: &'s FaultPlan,
-        start: &Control,
-        cli: &Cli,
-        sink: MonitorRows,
-        soak: Option<Soak>,
-        mut live: Live,
-    ) -> Self {
-        let n = start.n_ticks;
-        let fits = nmpc_node::limits::fault_run_records(
-            scenario.ticks,
-            scenario.h,
-            nmpc_analysis::fault_report::TickRecord::BYTES,
-        )
-        .is_ok();
-        let ring_ticks = (SOAK_RING_S / scenario.h).round() as u64;
-        let soak_faults = soak.is_some().then(|| {
-            SoakFaults::new(ring_ticks, scenario.h).with_log(&cli.out, cli.node.restarted)
-        });
-        let records = if soak.is_some() {
-            // Hours of ticks: the last seconds, for the faults ordered by hand.
-            Recorder::ring(ring_ticks)
-        } else if !fits {
-            warn!("the run's per-tick records would not fit: a fault ordered by hand is logged, not analysed");
-            Recorder::off()
-        } else {
-            // Preallocated for the whole run (the scenario's count bounds a corrupt start's).
-            Recorder::new(n.min(scenario.ticks))
-        };
-        live.on_start(start.t0_ns, start.period_ns, n, start.mode);
-        Self {
-            seqs: std::array::from_fn(|_| SeqTracker::new(n)),
-            assembler: Assembler::new(scenario, n),
-            timing: Timing::new(cli.budget_us * 1000, start.period_ns),
-            sink,
-            soak,
-            last_sample_ns: now_ns(),
-            plan: plan.clone(),
-            h: scenario.h,
-            records,
-            first_tick: (!cli.node.restarted).then_some(0),
-            first_floor: 0,
-            warmup_samples: 0,
-            live,
-            soak_faults,
-            scenario,
-            t0_ns: start.t0_ns,
-            out: cli.out.clone(),
-        }
-    }
-
-    /// A soak: analyses the hand faults whose window has passed (every pending one when
-    /// `ended`, the window cut at `completed`). Outside the tick path: once per poll, and
-    /// nothing is done while none is pending.
-    fn analyse_hand_faults(&mut self, ended: bool, completed: u64) {
-        let Some(sf) = &mut self.soak_faults else {
-            return;
-        };
-        if sf.pending() == 0 {
-            return;
-        }
-        let settled = if ended {
-            completed
-        } else {
-            self.assembler.next_tick()
-        };
-        let before = sf.entries.len();
-        let span = RunSpan {
-            h: self.scenario.h,
-            n_ticks: settled,
-            monitor_start: self.first_tick.unwrap_or(settled),
-            t0_ns: Some(self.t0_ns),
-        };
-        let run = SoakRun {
-            records: &self.records,
-            plan: &self.plan,
-            scenario: self.scenario,
-            span,
-            dir: &self.out,
-        };
-        sf.analyse_due(&run, settled, ended);
-        for e in &sf.entries[before..] {
-            info!(
-                "monitor: hand fault {} ({} {}) analysed: {}",
-                e.index,
-                e.kind,
-                e.target,
-                match e.recovery_s {
-                    Some(r) if e.recovered => format!("recovered {:.1} ms after it ended", r * 1e3),
-                    _ => "not recovered".to_string(),
-                }
-            );
-        }
-    }
-
-    /// Publishes the live status if one is due.
-    fn publish_live(&mut self, phase: RunPhase) {
-        let lost = self.seqs.iter().map(SeqTracker::lost).sum();
-        let snap = Snapshot {
-            phase,
-            timing: Some(&self.timing),
-            misses: self.timing.misses(),
-            lost,
-        };
-        self.live.maybe_publish(now_ns(), &snap);
-    }
-
-    /// A fault ordered by hand: appended to the plan (kill and stop too), so that the
-    /// end-of-run analysis covers it.
-    fn on_order(&mut self, o: &FaultOrder) {
-        match o.fault(self.h) {
-            Ok(f) => match self.plan.push_hand(f, self.h) {
-                Ok(f) => {
-                    info!(
-                        "monitor: fault {} ordered by hand: {} the {} at tick {}",
-                        f.index,
-                        f.kind.name(),
-                        f.target.name(),
-                        f.start_tick
-                    );
-                    if let Some(sf) = &mut self.soak_faults {
-                        sf.order(f);
-                        if let Some(soak) = &mut self.soak {
-                            let (from, to) = sf.window_of(&f, self.h);
-                            soak.exclude(from, to);
-                            if f.kind == FaultKind::Kill && f.target == Process::Monitor {
-                                soak.note_monitor_kill(f.start_tick);
-                            }
-                        }
-                    }
-                }
-                Err(e) => warn!("monitor: a hand fault's order is not taken: {e}"),
-            },
-            Err(e) => warn!("monitor: {e}"),
-        }
-    }
-
-    /// A restarted monitor's first tick `k0`: the accounts begin there.
-    fn begin_at(&mut self, k0: u64) {
-        for s in &mut self.seqs {
-            s.start_at(k0);
-        }
-        self.assembler.start_at(k0);
-        if let Some(soak) = &mut self.soak {
-            soak.start_at(k0);
-        }
-        self.first_tick = Some(k0);
-        info!(
-            first_tick = k0,
-            "restarted monitor: the ticks before were missed"
-        );
-    }
-
-    /// The ticks a restarted monitor missed, as `[from, to)` ranges, for a run of
-    /// `completed` ticks.
-    fn missed_ticks(&self, completed: u64) -> Vec<[u64; 2]> {
-        let k0 = self.first_tick.unwrap_or(completed);
-        if k0 > 0 {
-            vec![[0, k0]]
-        } else {
-            Vec::new()
-        }
-    }
-
-    /// True once a truth arrived.
-    fn truths_seen(&self) -> bool {
-        self.seqs[TRUTH].received() > 0
-    }
-
-    #[inline]
-    fn accept(&mut self, topic: usize, seq: u64) -> bool {
-        matches!(self.seqs[topic].accept(seq), Accept::New { .. })
-    }
-
-    fn on_measurement(&mut self, m: &Measurement) {
-        if !m.header.is_run_tick() {
-            // A warm-up round's message (or an unknown kind): not a tick of the run.
-            self.warmup_samples += 1;
-            return;
-        }
-        if self.first_tick.is_none() {
-            self.begin_at(m.header.seq.max(self.first_floor));
-        }
-        if self.accept(MEAS, m.header.seq) {
-            let Self {
-                timing,
-                soak,
-                records,
-                live,
-                ..
-            } = self;
-            timing.on_measurement_with(
-                m,
-                &mut Taps {
-                    soak: &mut (soak, live),
-                    records,
-                },
-            );
-            records.on_measurement(m);
-        }
-    }
-
-    fn on_estimate(&mut self, e: &Estimate) {
-        if !e.header.is_run_tick() {
-            // A warm-up round's message (or an unknown kind): not a tick of the run.
-            self.warmup_samples += 1;
-            return;
-        }
-        if self.accept(EST, e.header.seq) {
-            let Self {
-                assembler,
-                timing,
-                sink,
-                soak,
-                records,
-                live,
-                ..
-            } = self;
-            timing.on_estimate_with(
-                e,
-                &mut Taps {
-                    soak: &mut (&mut *soak, &mut *live),
-                    records,
-                },
-            );
-            records.on_estimate(e);
-            assembler.push_estimate(e, &mut |k, row| {
-                sink.push(k, row, soak);
-                records.on_row(k, row);
-                live.on_row(row);
-            });
-        }
-    }
-
-    fn on_command(&mut self, c: &Command) {
-        if !c.header.is_run_tick() {
-            // A warm-up round's message (or an unknown kind): not a tick of the run.
-            self.warmup_samples += 1;
-            return;
-        }
-        if self.accept(CMD, c.header.seq) {
-            let Self {
-                timing,
-                soak,
-                records,
-                live,
-                ..
-            } = self;
-            timing.on_command_with(
-                c,
-                &mut Taps {
-                    soak: &mut (soak, live),
-                    records,
-                },
-            );
-            records.on_command(c);
-        }
-    }
-
-    fn on_truth(&mut self, t: &Truth) {
-        if !t.header.is_run_tick() {
-            // A warm-up round's message (or an unknown kind): not a tick of the run.
-            self.warmup_samples += 1;
-            return;
-        }
-        if self.accept(TRUTH, t.header.seq) {
-            let Self {
-                assembler,
-                timing,
-                sink,
-                soak,
-                records,
-                live,
-                ..
-            } = self;
-            timing.on_truth_with(
-                t,
-                &mut Taps {
-                    soak: &mut (&mut *soak, &mut *live),
-                    records,
-                },
-            );
-            records.on_truth(t);
-            live.on_truth(t);
-            if let Some(s) = soak {
-                s.on_truth(t);
-            }
-            assembler.push_truth(t, &mut |k, row| {
-                sink.push(k, row, soak);
-                records.on_row(k, row);
-                live.on_row(row);
-            });
-        }
-    }
-
-    /// Soak mode: writes every interval that became complete (all its ticks settled by the
-    /// assembler, every loop topic past its end).
-    fn write_complete_intervals(&mut self) {
-        let Some(soak) = &mut self.soak else {
-            return;
-        };
-        let settled = self
-            .seqs
-            .iter()
-            .map(SeqTracker::next)
-            .fold(self.assembler.next_tick(), u64::min);
-        while let Some(end) = soak.complete_end(settled) {
-            // Command seqs are past `end`: no command can resolve these misses any more.
-            self.timing.resolve_misses_before(end, soak);
-            soak.close_complete(end);
-        }
-    }
-
-    /// True when every loop topic has delivered (or proven lost) seqs `0..expected`.
-    fn has_all(&self, expected: u64) -> bool {
-        self.seqs.iter().all(|s| s.has_all(expected))
-    }
-
-    /// Ticks completed: the plant's count, or more if truths beyond it were seen.
-    fn completed(&self, announced: u64) -> u64 {
-        announced.max(self.seqs[TRUTH].next())
-    }
-
-    fn finish(&mut self, completed: u64) {
-        let Self {
-            assembler,
-            sink,
-            soak,
-            records,
-            timing,
-            live,
-            ..
-        } = self;
-        assembler.finish(completed, &mut |k, row| {
-            sink.push(k, row, soak);
-            records.on_row(k, row);
-            live.on_row(row);
-        });
-        timing.finish_with(&mut Taps {
-            soak: &mut (&mut *soak, &mut *live),
-            records,
-        });
-        for s in &mut self.seqs {
-            s.finish(completed);
-        }
-        if let Some(soak) = &mut self.soak {
-            soak.finish(completed, self.assembler.next_tick());
-        }
-    }
-}
-
-/// Drains every subscriber once: control first, then the loop topics in causal order.
-/// Drains every subscriber once, recording each message with the time it was taken.
-fn drain_all(
-    subs: &Subs,
-    session: &mut Session<'_>,
-    ctl: &mut ControlState,
-    rec: &mut RunRecord,
-) -> Result<()> {
-    subs.control.drain(|c| {
-        rec.control(c, now_ns());
-        ctl.on_control(c)
-    })?;
-    subs.orders.drain(|o| session.on_order(o))?;
-    let mut n = subs.measurement.drain(|m| {
-        rec.measurement(m, now_ns());
-        session.on_measurement(m)
-    })?;
-    // A restarted monitor reads the other topics once it knows its first tick.
-    if session.first_tick.is_some() {
-        n += subs.estimate.drain(|e| {
-            rec.estimate(e, now_ns());
-            session.on_estimate(e)
-        })? + subs.command.drain(|c| {
-            rec.command(c, now_ns());
-            session.on_command(c)
-        })? + subs.truth.drain(|t| {
-            rec.truth(t, now_ns());
-            session.on_truth(t)
-        })?;
-    }
-    if n > 0 {
-        session.last_sample_ns = now_ns();
-        session.write_complete_intervals();
-    }
-    Ok(())
-}
-
-/// What the control topic said.
-#[derive(Debug, Default)]
-struct ControlState {
-    received: u64,
-    start: Option<Control>,
-    /// True when `start` was derived from a truth (a restarted monitor whose control
-    /// history did not come), not received.
-    start_derived: bool,
-    /// Stop or abort, with its tick count.
-    end: Option<(RunEnd, u64)>,
-}
-
-impl ControlState {
-    fn on_control(&mut self, c: &Control) {
-        self.received += 1;
-        match c.command() {
-            Ok(ControlCommand::Start) => {
-                if self.start.is_none() {
-                    self.start = Some(*c);
-                } else if !self.start_derived {
-                    warn!(seq = c.header.seq, "a second start is ignored");
-                }
-            }
-            Ok(ControlCommand::Stop) if self.end.is_none() => {
-                self.end = Some((RunEnd::Stop, c.n_ticks));
-            }
-            Ok(ControlCommand::Abort) if self.end.is_none() => {
-                self.end = Some((RunEnd::Abort, c.n_ticks));
-            }
-            Ok(_) => {}
-            Err(raw) => warn!(command = raw, "unknown control command ignored"),
-        }
+/// What the session takes of the command line.
+fn session_args(cli: &Cli) -> SessionArgs<'_> {
+    SessionArgs {
+        out: &cli.out,
+        restarted: cli.node.restarted,
+        budget_ns: cli.budget_us * 1000,
     }
 }
 
@@ -1012,7 +470,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
             keep_rows,
         ),
     };
-    let mut session = Session::new(scenario, plan, &start, cli, sink, soak, live);
+    let mut session = Session::new(scenario, plan, &start, session_args(cli), sink, soak, live);
     session.first_floor = first_floor;
     let drain_ns = cli.drain_ms * 1_000_000;
     let stall_ns = if cli.stall_timeout_ms == 0 {
@@ -1260,7 +718,15 @@ fn without_start(
     };
     let placeholder = Control::start(0, cli.node.mode, 0, 0, 0);
     let live = Live::off(scenario.bounds);
-    let mut session = Session::new(scenario, plan, &placeholder, cli, sink, soak, live);
+    let mut session = Session::new(
+        scenario,
+        plan,
+        &placeholder,
+        session_args(cli),
+        sink,
+        soak,
+        live,
+    );
     session.finish(0);
     session.sink.finish()?;
     let log = SupervisorLog::read(&cli.out);
