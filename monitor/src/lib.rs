@@ -12,6 +12,7 @@
 //!   in bounded memory.
 //! * [`record`]: the run record (`record.nmpcrec`), every message received, for `launch replay`.
 //! * `session`: what the monitor keeps while the run goes, one handler for the loop topics.
+//! * `outputs`: the run's outputs at its end, the summary and the exit code.
 //! * [`monitor`]: the process itself: the polling loop over iceoryx2 and the outputs.
 
 #![warn(missing_docs)]
@@ -19,6 +20,7 @@
 pub mod hgrm;
 pub mod live;
 pub mod monitor;
+mod outputs;
 pub mod record;
 pub mod report;
 mod session;

@@ -35,14 +35,12 @@
 //! interval of S s of sample time is written when complete to `latency.hlog` and
 //! `intervals.jsonl` ([`crate::soak`]), so a killed soak leaves both readable.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use nmpc_analysis::fault_report::RunSpan;
 use nmpc_core::faults::FaultPlan;
-use nmpc_core::report::RunReport;
 use nmpc_core::Scenario;
 use nmpc_msgs::iceoryx2::node::{Node, NodeWaitFailure};
 use nmpc_msgs::{create_node, Control, NodeLiveness, RunId, Subscriber, Svc, TimingMode, Truth};
@@ -50,19 +48,15 @@ use nmpc_node::outputs::Trajectory;
 use nmpc_node::{outputs, NodeArgs, EXIT_IO, EXIT_UNCHECKED, EXIT_USAGE};
 use nmpc_plot::PlotRows;
 use nmpc_rt::now_ns;
-use tracing::{error, info, warn};
+use tracing::{info, warn};
 
-use crate::hgrm;
 use crate::live::{Live, Snapshot};
+use crate::outputs::{write_outputs, Ending, OutputArgs};
 use crate::record::{RecordSummary, RunRecord};
-use crate::report::{exit_code, fault_exit_code, samples_section, timing_table, RunEnd, RunInfo};
-use crate::session::{
-    drain_all, ControlState, MonitorRows, Session, SessionArgs, Subs, TOPIC_NAMES,
-};
+use crate::report::{RunEnd, RunInfo};
+use crate::session::{drain_all, ControlState, MonitorRows, Session, SessionArgs, Subs};
 use crate::soak::{Grid, Soak};
-use crate::timing::Timing;
-use nmpc_analysis::faults::{plot_faults, FaultsReport, SoakFaultsReport, SupervisorLog};
-use nmpc_analysis::hist::Hist;
+use nmpc_analysis::faults::SupervisorLog;
 use nmpc_msgs::status::RunPhase;
 
 /// The monitor's command line: the shared [`NodeArgs`] plus its own options.
@@ -335,6 +329,20 @@ fn plant_vanished(truth: &Subscriber<Truth>, run: &RunId) -> bool {
     }
 }
 
+/// What the monitor's phases share: the command line, its node and subscribers, the run
+/// record, what the control topic said, and whether a termination was requested.
+struct Monitor<'a> {
+    cli: &'a Cli,
+    scenario: &'a Scenario,
+    run: &'a RunId,
+    node: Node<Svc>,
+    subs: Subs,
+    rec: RunRecord,
+    ctl: ControlState,
+    poll: Duration,
+    termination_requested: bool,
+}
+
 fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) -> Result<u8> {
     let _rt = cli.node.apply_rt("monitor");
     // A stop during the set-up is seen by the first poll, not as a failed set-up.
@@ -342,86 +350,41 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
     let node = create_node(run, "monitor").context("creating the monitor's node")?;
     let subs = Subs::create(&node, run)?;
     drop(setting_up);
-    let mut termination_requested = sleep(&node, Duration::ZERO);
-    let mut rec =
-        if cli.no_record || (cli.soak_interval_s.is_some() && cli.flight_recorder_s == 0.0) {
-            RunRecord::off()
-        } else if cli.soak_interval_s.is_some() {
-            RunRecord::flight(&cli.out, run, scenario, cli.flight_recorder_s, now_ns())?
-        } else {
-            RunRecord::create(
-                &cli.out,
-                run,
-                scenario,
-                cli.node.faults.as_deref(),
-                cli.node.restarted,
-                now_ns(),
-            )?
-        };
-    let poll = Duration::from_micros(cli.poll_us);
+    let termination_requested = sleep(&node, Duration::ZERO);
+    let mut m = Monitor {
+        cli,
+        scenario,
+        run,
+        rec: open_record(cli, run, scenario)?,
+        node,
+        subs,
+        ctl: ControlState::default(),
+        poll: Duration::from_micros(cli.poll_us),
+        termination_requested,
+    };
     let mut live_bounds = scenario.bounds;
     if cli.soak_interval_s.is_some() {
         // A soak checks its bounds to its end, not to the scenario's.
         live_bounds.window_end_s = f64::INFINITY;
     }
-    let mut live = Live::new(&node, run, live_bounds, plan.faults.len(), &cli.out);
+    let mut live = Live::new(&m.node, run, live_bounds, plan.faults.len(), &cli.out);
     info!(run = run.as_str(), out = %cli.out.display(), "monitor ready, waiting for the start");
 
     // 1. The start.
-    let mut ctl = ControlState::default();
-    let waiting_since = now_ns();
-    // A restarted monitor that derives its start from truth k sees the ticks after k only.
-    let mut first_floor = 0;
-    let no_start_end = loop {
-        subs.control.drain(|c| {
-            rec.control(c, now_ns());
-            ctl.on_control(c)
-        })?;
-        if ctl.start.is_some() {
-            break None;
+    let (start, first_floor) = match m.wait_for_start(&mut live)? {
+        Ok(s) => s,
+        Err(end) => {
+            return without_start(
+                cli,
+                scenario,
+                plan,
+                run,
+                &m.ctl,
+                end,
+                m.termination_requested,
+            )
         }
-        if let Some((end, _)) = ctl.end {
-            break Some(end);
-        }
-        if termination_requested {
-            break Some(RunEnd::Terminated);
-        }
-        if cli.node.restarted && now_ns() - waiting_since > RESTARTED_START_WAIT_MS * 1_000_000 {
-            // iceoryx2 hands a late subscriber the control history only when the publisher
-            // next updates its connections (the plant's next control message: the stop). A
-            // running loop says when tick k was due: the start is derived from its truth.
-            if let Some(t) = subs.truth.try_recv()? {
-                rec.truth(&t, now_ns());
-                warn!(
-                    tick = t.header.seq,
-                    "restarted monitor: no start from the control history yet; derived from the truth of tick {}",
-                    t.header.seq
-                );
-                ctl.start = Some(start_from_truth(&t, scenario, cli));
-                ctl.start_derived = true;
-                first_floor = t.header.seq + 1;
-                break None;
-            }
-        }
-        if cli.start_timeout_ms > 0 && now_ns() - waiting_since > cli.start_timeout_ms * 1_000_000 {
-            warn!(timeout_ms = cli.start_timeout_ms, "no start from the plant");
-            break Some(RunEnd::NoStart);
-        }
-        live.maybe_publish(
-            now_ns(),
-            &Snapshot {
-                phase: RunPhase::Waiting,
-                timing: None,
-                misses: 0,
-                lost: 0,
-            },
-        );
-        termination_requested = sleep(&node, poll);
     };
-    if let Some(end) = no_start_end {
-        return without_start(cli, scenario, plan, run, &ctl, end, termination_requested);
-    }
-    let start = ctl.start.expect("the loop ends with a start");
     check_start(&start, scenario, cli);
     info!(
         t0_ns = start.t0_ns,
@@ -442,20 +405,50 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
         )?),
         None => None,
     };
-    let (csv_path, csv) = if soak.is_some() {
+    let sink = row_sink(cli, scenario, &start, soak.is_some())?;
+    let mut session = Session::new(scenario, plan, &start, session_args(cli), sink, soak, live);
+    session.first_floor = first_floor;
+    let (end, ended_at_ns) = m.poll_until_end(&mut session, &start)?;
+
+    m.conclude(session, &start, end, ended_at_ns)
+}
+
+/// The run record the command line asks for: none, a soak's flight recorder, or the whole
+/// run's.
+fn open_record(cli: &Cli, run: &RunId, scenario: &Scenario) -> Result<RunRecord> {
+    Ok(
+        if cli.no_record || (cli.soak_interval_s.is_some() && cli.flight_recorder_s == 0.0) {
+            RunRecord::off()
+        } else if cli.soak_interval_s.is_some() {
+            RunRecord::flight(&cli.out, run, scenario, cli.flight_recorder_s, now_ns())?
+        } else {
+            RunRecord::create(
+                &cli.out,
+                run,
+                scenario,
+                cli.node.faults.as_deref(),
+                cli.node.restarted,
+                now_ns(),
+            )?
+        },
+    )
+}
+
+/// Where the rows go: the CSV (none in a soak), the assessment (a soak's to its own end, not
+/// the scenario's: its intervals check so too), the rows for the figures.
+fn row_sink(cli: &Cli, scenario: &Scenario, start: &Control, soak: bool) -> Result<MonitorRows> {
+    let (csv_path, csv) = if soak {
         (cli.out.join(outputs::TRAJECTORY), None)
     } else {
         let w = Trajectory::create(&cli.out, scenario.joints())?;
         (w.path().to_path_buf(), Some(w))
     };
-    let keep_rows = !cli.no_plots && soak.is_none();
-    let sink = MonitorRows {
+    let keep_rows = !cli.no_plots && !soak;
+    Ok(MonitorRows {
         csv,
         csv_path,
         io_error: None,
-        // A soak checks the bounds to its own end (the scenario's window ends with the
-        // scenario's duration, which the soak outlasts), as its intervals do.
-        assessor: scenario.assessor(if soak.is_some() {
+        assessor: scenario.assessor(if soak {
             nmpc_core::scenario::Bounds {
                 window_end_s: f64::INFINITY,
                 ..scenario.bounds
@@ -469,163 +462,237 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
             scenario.joints(),
             keep_rows,
         ),
-    };
-    let mut session = Session::new(scenario, plan, &start, session_args(cli), sink, soak, live);
-    session.first_floor = first_floor;
-    let drain_ns = cli.drain_ms * 1_000_000;
-    let stall_ns = if cli.stall_timeout_ms == 0 {
-        u64::MAX
-    } else {
-        (cli.stall_timeout_ms * 1_000_000).max(2 * start.watchdog_ns + 1_000_000_000)
-    };
-    let mut drain_deadline: Option<u64> = termination_requested.then(|| now_ns() + drain_ns);
-    let mut ended_at_ns = None;
-    let mut next_gone_check = 0u64;
-    let mut out_of_bounds = 0;
-    // A broken bound's flight record is written a little after the break, so that it holds
-    // the seconds before it and the first of the loop's way back.
-    let mut bounds_dump_at: Option<u64> = None;
-    let end = loop {
-        drain_all(&subs, &mut session, &mut ctl, &mut rec)?;
-        session.analyse_hand_faults(false, 0);
-        session.publish_live(if ctl.end.is_some() {
-            RunPhase::Ending
-        } else {
-            RunPhase::Running
-        });
-        if let Some(n) = session.soak.as_ref().map(Soak::out_of_bounds) {
-            if n > out_of_bounds {
-                out_of_bounds = n;
-                bounds_dump_at.get_or_insert(now_ns() + rec.flight_post_ns());
-            }
-        }
-        if bounds_dump_at.is_some_and(|at| now_ns() >= at) {
-            bounds_dump_at = None;
-            rec.dump("bounds", false, now_ns());
-        }
-        let now = now_ns();
-        if let Some((end, n)) = ctl.end {
-            ended_at_ns.get_or_insert(now);
-            let deadline = *drain_deadline.get_or_insert(now + drain_ns);
-            if session.has_all(session.completed(n)) || now >= deadline {
-                break end;
-            }
-        } else if let Some(deadline) = drain_deadline {
-            if now >= deadline {
-                if session.truths_seen() && plant_vanished(&subs.truth, run) {
-                    warn!("terminated, and the plant vanished without a stop");
-                    break RunEnd::PlantGone;
-                }
-                warn!("terminated, and no stop from the plant within the drain time");
-                break RunEnd::Terminated;
-            }
-        } else {
-            let quiet = now.saturating_sub(session.last_sample_ns);
-            if quiet > PLANT_GONE_QUIET_MS * 1_000_000
-                && now >= next_gone_check
-                && session.truths_seen()
-            {
-                next_gone_check = now + PLANT_GONE_CHECK_MS * 1_000_000;
-                if plant_vanished(&subs.truth, run) {
-                    warn!(
-                        quiet_ms = quiet / 1_000_000,
-                        "the plant vanished without a stop: ending the run"
-                    );
-                    break RunEnd::PlantGone;
-                }
-            }
-            if quiet > stall_ns {
-                warn!(
-                    stall_ms = stall_ns / 1_000_000,
-                    "no sample for the stall timeout: ending the run"
-                );
-                break RunEnd::Stalled;
-            }
-        }
-        if sleep(&node, poll) {
-            if termination_requested {
-                // A second signal: stop waiting.
-                drain_all(&subs, &mut session, &mut ctl, &mut rec)?;
-                break ctl.end.map_or(RunEnd::Terminated, |(e, _)| e);
-            }
-            termination_requested = true;
-            info!("termination requested: draining, then writing the outputs");
-            let t = now_ns();
-            drain_deadline = Some(drain_deadline.map_or(t + drain_ns, |d| d.min(t + drain_ns)));
-        }
-    };
-    let ended_at_ns = ended_at_ns.unwrap_or_else(now_ns);
-    let announced = ctl.end.map_or(0, |(_, n)| n);
-    let completed = session.completed(announced);
-    if launcher_gone() {
-        return Ok(cut_short(cli, completed));
-    }
-    if matches!(ctl.end, Some((RunEnd::Stop, n)) if n != completed) {
-        warn!(
-            stop_n_ticks = announced,
-            truths = completed,
-            "the plant's stop count disagrees with the truths received"
-        );
-    }
-    session.finish(completed);
-    session.analyse_hand_faults(true, completed);
-    session.sink.finish()?;
-    let log = SupervisorLog::read(&cli.out);
-    let supervisor_lines = std::fs::read_to_string(cli.out.join(nmpc_core::faults::SUPERVISOR_LOG))
-        .unwrap_or_default();
-    let record = rec.finish(&supervisor_lines, end.name(), now_ns());
-    if let Some(RecordSummary { error: Some(e), .. }) = &record {
-        warn!("the run record is incomplete: {e}");
-    }
-    // A plant whose death the launcher logged, without its stop, is gone whatever the
-    // monitor saw of its ports.
-    let end = match end {
-        RunEnd::Terminated | RunEnd::Stalled if log.plant_exit().is_some() => RunEnd::PlantGone,
-        e => e,
-    };
-    let wall_s = ended_at_ns.saturating_sub(start.t0_ns) as f64 / 1e9;
-    let planned = start.n_ticks;
-    let info = RunInfo {
-        ticks_never_run: planned.saturating_sub(completed),
-        stopped: RunInfo::stopped_text(completed, planned, end, log.stop_signal()),
-        stop_requested: RunInfo::stop_was_requested(end, log.stop_signal()),
-        id: run.as_str().to_string(),
-        t0_ns: Some(start.t0_ns),
-        period_ns: Some(start.period_ns),
-        n_ticks_planned: Some(start.n_ticks),
-        n_ticks_completed: completed,
-        end,
-        aborted: end.is_abort(),
-        termination_requested,
-        poll_us: cli.poll_us,
-        monitor_restarted: cli.node.restarted,
-        missed_ticks: session.missed_ticks(completed),
-        start_derived: ctl.start_derived,
-    };
-    write_outputs(
-        cli,
-        scenario,
-        &session,
-        &ctl,
-        Ending {
-            info,
-            mode: mode_name(Some(&start), cli),
-            wall_s,
-            log,
-            record,
-        },
-    )
+    })
 }
 
-/// How the run ended, for [`write_outputs`].
-struct Ending<'a> {
-    info: RunInfo,
-    mode: &'a str,
-    wall_s: f64,
-    /// The launcher's supervision log, read at the end.
-    log: SupervisorLog,
-    /// What the run record holds (`None`: not recorded).
-    record: Option<RecordSummary>,
+impl Monitor<'_> {
+    /// The run's end: the session finished, the record closed, the launcher's log read, and
+    /// every output written ([`write_outputs`]); returns the exit code.
+    fn conclude(
+        self,
+        mut session: Session<'_>,
+        start: &Control,
+        end: RunEnd,
+        ended_at_ns: u64,
+    ) -> Result<u8> {
+        let (cli, scenario, run) = (self.cli, self.scenario, self.run);
+        let announced = self.ctl.end.map_or(0, |(_, n)| n);
+        let completed = session.completed(announced);
+        if launcher_gone() {
+            return Ok(cut_short(cli, completed));
+        }
+        if matches!(self.ctl.end, Some((RunEnd::Stop, n)) if n != completed) {
+            warn!(
+                stop_n_ticks = announced,
+                truths = completed,
+                "the plant's stop count disagrees with the truths received"
+            );
+        }
+        session.finish(completed);
+        session.analyse_hand_faults(true, completed);
+        session.sink.finish()?;
+        let log = SupervisorLog::read(&cli.out);
+        let supervisor_lines =
+            std::fs::read_to_string(cli.out.join(nmpc_core::faults::SUPERVISOR_LOG))
+                .unwrap_or_default();
+        let record = self.rec.finish(&supervisor_lines, end.name(), now_ns());
+        if let Some(RecordSummary { error: Some(e), .. }) = &record {
+            warn!("the run record is incomplete: {e}");
+        }
+        // A plant whose death the launcher logged, without its stop, is gone whatever the
+        // monitor saw of its ports.
+        let end = match end {
+            RunEnd::Terminated | RunEnd::Stalled if log.plant_exit().is_some() => RunEnd::PlantGone,
+            e => e,
+        };
+        let wall_s = ended_at_ns.saturating_sub(start.t0_ns) as f64 / 1e9;
+        let planned = start.n_ticks;
+        let info = RunInfo {
+            ticks_never_run: planned.saturating_sub(completed),
+            stopped: RunInfo::stopped_text(completed, planned, end, log.stop_signal()),
+            stop_requested: RunInfo::stop_was_requested(end, log.stop_signal()),
+            id: run.as_str().to_string(),
+            t0_ns: Some(start.t0_ns),
+            period_ns: Some(start.period_ns),
+            n_ticks_planned: Some(start.n_ticks),
+            n_ticks_completed: completed,
+            end,
+            aborted: end.is_abort(),
+            termination_requested: self.termination_requested,
+            poll_us: cli.poll_us,
+            monitor_restarted: cli.node.restarted,
+            missed_ticks: session.missed_ticks(completed),
+            start_derived: self.ctl.start_derived,
+        };
+        write_outputs(
+            OutputArgs {
+                dir: &cli.out,
+                no_plots: cli.no_plots,
+            },
+            scenario,
+            &session,
+            &self.ctl,
+            Ending {
+                info,
+                mode: mode_name(Some(start), cli),
+                wall_s,
+                log,
+                record,
+            },
+        )
+    }
+
+    /// Waits for the plant's start: `Ok((start, first tick floor))`, or the end of a run
+    /// that never started (a stop or an abort first, a termination, the start timeout). A
+    /// restarted monitor whose control history does not come derives the start from a truth.
+    fn wait_for_start(&mut self, live: &mut Live) -> Result<Result<(Control, u64), RunEnd>> {
+        let cli = self.cli;
+        let waiting_since = now_ns();
+        loop {
+            let (rec, ctl) = (&mut self.rec, &mut self.ctl);
+            self.subs.control.drain(|c| {
+                rec.control(c, now_ns());
+                ctl.on_control(c)
+            })?;
+            if let Some(start) = self.ctl.start {
+                return Ok(Ok((start, 0)));
+            }
+            if let Some((end, _)) = self.ctl.end {
+                return Ok(Err(end));
+            }
+            if self.termination_requested {
+                return Ok(Err(RunEnd::Terminated));
+            }
+            let waited = now_ns() - waiting_since;
+            if cli.node.restarted && waited > RESTARTED_START_WAIT_MS * 1_000_000 {
+                // iceoryx2 hands a late subscriber the control history only when the
+                // publisher next updates its connections (the plant's next control message:
+                // the stop). A running loop says when tick k was due: the start is derived
+                // from its truth, and the ticks after k are this monitor's.
+                if let Some(t) = self.subs.truth.try_recv()? {
+                    self.rec.truth(&t, now_ns());
+                    warn!(
+                        tick = t.header.seq,
+                        "restarted monitor: no start from the control history yet; derived from the truth of tick {}",
+                        t.header.seq
+                    );
+                    let start = start_from_truth(&t, self.scenario, cli);
+                    self.ctl.start = Some(start);
+                    self.ctl.start_derived = true;
+                    return Ok(Ok((start, t.header.seq + 1)));
+                }
+            }
+            if cli.start_timeout_ms > 0 && waited > cli.start_timeout_ms * 1_000_000 {
+                warn!(timeout_ms = cli.start_timeout_ms, "no start from the plant");
+                return Ok(Err(RunEnd::NoStart));
+            }
+            live.maybe_publish(
+                now_ns(),
+                &Snapshot {
+                    phase: RunPhase::Waiting,
+                    timing: None,
+                    misses: 0,
+                    lost: 0,
+                },
+            );
+            self.termination_requested = sleep(&self.node, self.poll);
+        }
+    }
+
+    /// Polls every topic until the run ends: the plant's stop or abort with every expected
+    /// sample in (or the drain time passed), a termination and the drain time, a plant that
+    /// vanished, a stall. Returns the end and when the end was seen.
+    fn poll_until_end(
+        &mut self,
+        session: &mut Session<'_>,
+        start: &Control,
+    ) -> Result<(RunEnd, u64)> {
+        let cli = self.cli;
+        let drain_ns = cli.drain_ms * 1_000_000;
+        let stall_ns = if cli.stall_timeout_ms == 0 {
+            u64::MAX
+        } else {
+            (cli.stall_timeout_ms * 1_000_000).max(2 * start.watchdog_ns + 1_000_000_000)
+        };
+        let mut drain_deadline: Option<u64> =
+            self.termination_requested.then(|| now_ns() + drain_ns);
+        let mut ended_at_ns = None;
+        let mut next_gone_check = 0u64;
+        let mut out_of_bounds = 0;
+        // A broken bound's flight record is written a little after the break, so that it
+        // holds the seconds before it and the first of the loop's way back.
+        let mut bounds_dump_at: Option<u64> = None;
+        let end = loop {
+            drain_all(&self.subs, session, &mut self.ctl, &mut self.rec)?;
+            session.analyse_hand_faults(false, 0);
+            session.publish_live(if self.ctl.end.is_some() {
+                RunPhase::Ending
+            } else {
+                RunPhase::Running
+            });
+            if let Some(n) = session.soak.as_ref().map(Soak::out_of_bounds) {
+                if n > out_of_bounds {
+                    out_of_bounds = n;
+                    bounds_dump_at.get_or_insert(now_ns() + self.rec.flight_post_ns());
+                }
+            }
+            if bounds_dump_at.is_some_and(|at| now_ns() >= at) {
+                bounds_dump_at = None;
+                self.rec.dump("bounds", false, now_ns());
+            }
+            let now = now_ns();
+            if let Some((end, n)) = self.ctl.end {
+                ended_at_ns.get_or_insert(now);
+                let deadline = *drain_deadline.get_or_insert(now + drain_ns);
+                if session.has_all(session.completed(n)) || now >= deadline {
+                    break end;
+                }
+            } else if let Some(deadline) = drain_deadline {
+                if now >= deadline {
+                    if session.truths_seen() && plant_vanished(&self.subs.truth, self.run) {
+                        warn!("terminated, and the plant vanished without a stop");
+                        break RunEnd::PlantGone;
+                    }
+                    warn!("terminated, and no stop from the plant within the drain time");
+                    break RunEnd::Terminated;
+                }
+            } else {
+                let quiet = now.saturating_sub(session.last_sample_ns);
+                if quiet > PLANT_GONE_QUIET_MS * 1_000_000
+                    && now >= next_gone_check
+                    && session.truths_seen()
+                {
+                    next_gone_check = now + PLANT_GONE_CHECK_MS * 1_000_000;
+                    if plant_vanished(&self.subs.truth, self.run) {
+                        warn!(
+                            quiet_ms = quiet / 1_000_000,
+                            "the plant vanished without a stop: ending the run"
+                        );
+                        break RunEnd::PlantGone;
+                    }
+                }
+                if quiet > stall_ns {
+                    warn!(
+                        stall_ms = stall_ns / 1_000_000,
+                        "no sample for the stall timeout: ending the run"
+                    );
+                    break RunEnd::Stalled;
+                }
+            }
+            if sleep(&self.node, self.poll) {
+                if self.termination_requested {
+                    // A second signal: stop waiting.
+                    drain_all(&self.subs, session, &mut self.ctl, &mut self.rec)?;
+                    break self.ctl.end.map_or(RunEnd::Terminated, |(e, _)| e);
+                }
+                self.termination_requested = true;
+                info!("termination requested: draining, then writing the outputs");
+                let t = now_ns();
+                drain_deadline = Some(drain_deadline.map_or(t + drain_ns, |d| d.min(t + drain_ns)));
+            }
+        };
+        Ok((end, ended_at_ns.unwrap_or_else(now_ns)))
+    }
 }
 
 /// Soak mode's files and intervals for `n_ticks` ticks from `t0_ns` (CLOCK_MONOTONIC), by
@@ -749,7 +816,10 @@ fn without_start(
     };
     warn!(end = ?end, "the run never started");
     write_outputs(
-        cli,
+        OutputArgs {
+            dir: &cli.out,
+            no_plots: cli.no_plots,
+        },
         scenario,
         &session,
         ctl,
@@ -761,270 +831,4 @@ fn without_start(
             record: None,
         },
     )
-}
-
-/// Writes every output and prints the summary; returns the exit code.
-fn write_outputs(
-    cli: &Cli,
-    scenario: &Scenario,
-    session: &Session<'_>,
-    ctl: &ControlState,
-    ending: Ending<'_>,
-) -> Result<u8> {
-    let Ending {
-        info,
-        mode,
-        wall_s,
-        log,
-        record,
-    } = ending;
-    let info = &info;
-    let dir = &cli.out;
-    if let Some(e) = &log.error {
-        warn!("{e}");
-    }
-    let plan = session.plan.sorted();
-    let soak_faults = session.soak_faults.as_ref().map(SoakFaultsReport::of);
-    let faults = (!plan.faults.is_empty()).then(|| {
-        let report = FaultsReport::new(
-            &plan,
-            scenario,
-            &session.records,
-            log,
-            RunSpan {
-                h: scenario.h,
-                n_ticks: info.n_ticks_completed,
-                monitor_start: session.first_tick.unwrap_or(info.n_ticks_completed),
-                t0_ns: info.t0_ns,
-            },
-            info.end == RunEnd::PlantGone,
-        );
-        match soak_faults {
-            Some(sk) => report.with_soak(sk),
-            None => report,
-        }
-    });
-    let assessment = session.sink.assessor.finish();
-    let topics: Vec<(&str, _)> = TOPIC_NAMES
-        .iter()
-        .zip(&session.seqs)
-        .map(|(name, s)| (*name, s.stats()))
-        .collect();
-    let asm = session.assembler.stats();
-    let samples = samples_section(&topics, ctl.received, asm);
-    let mut report = RunReport::new(scenario, mode, &assessment, wall_s);
-    report
-        .extra
-        .insert("timing".into(), session.timing.section());
-    report.extra.insert("samples".into(), samples.clone());
-    report.extra.insert(
-        "run".into(),
-        serde_json::to_value(info).context("serializing the run section")?,
-    );
-    if let Some(soak) = &session.soak {
-        report.extra.insert("soak".into(), soak.section());
-    }
-    report.extra.insert(
-        "record".into(),
-        serde_json::to_value(&record).context("serializing the record section")?,
-    );
-    report.extra.insert(
-        "faults".into(),
-        faults
-            .as_ref()
-            .map_or(serde_json::Value::Null, FaultsReport::section),
-    );
-    // Ticks nobody checked (lost, or before a restarted monitor's first) make an ok run
-    // incomplete.
-    let missed: u64 = info.missed_ticks.iter().map(|[a, b]| b - a).sum();
-    match &session.soak {
-        // A soak's hand faults are judged each over its window, their lost samples with
-        // them; a respawned monitor's predecessor judged the intervals before its own.
-        Some(soak) => {
-            report.mark_unchecked_ticks(
-                soak.unchecked(asm.lost_ticks, &info.missed_ticks) + info.ticks_never_run,
-            );
-            report.extra.insert(
-                "ticks_lost_in_fault_windows".into(),
-                serde_json::json!(soak.lost_in_fault_windows()),
-            );
-            report.extra.insert(
-                "ticks_lost_with_killed_monitor".into(),
-                serde_json::json!(soak.lost_with_killed_monitor()),
-            );
-        }
-        None => report.mark_unchecked_ticks(asm.lost_ticks + missed + info.ticks_never_run),
-    }
-    if let Some(s) = &info.stopped {
-        report.extra.insert("stopped".into(), serde_json::json!(s));
-    }
-    if session.sink.rows.stride() != u64::MAX {
-        report.extra.insert(
-            "plot_stride_ticks".into(),
-            serde_json::json!(session.sink.rows.stride()),
-        );
-    }
-    for h in Hist::ALL {
-        write_hgrm(dir, &session.timing, h)?;
-    }
-    // A figure that cannot be written (a full disk) is an I/O failure of the run: the report
-    // names it and the code is 3.
-    let mut figures_errors = Vec::new();
-    if !cli.no_plots {
-        if let Err(e) = plot_latency(dir, &session.timing, scenario, mode, info) {
-            figures_errors.push(e);
-        }
-        if session.soak.is_some() {
-            // Soak mode keeps no rows: no run figures.
-        } else if session.sink.rows.rows().is_empty() {
-            warn!("no rows: no run figures");
-        } else {
-            let windows = faults.as_ref().map_or_else(Vec::new, FaultsReport::windows);
-            if let Err(e) = nmpc_plot::plot_scenario_run(
-                dir,
-                scenario,
-                session.sink.rows.rows(),
-                mode,
-                &windows,
-            ) {
-                figures_errors.push(format!("run figures: {e:#}"));
-            }
-            if faults.as_ref().is_some_and(|f| f.analysis.is_some()) {
-                let title = format!(
-                    "{} ({mode}): faults of plan {:?}",
-                    scenario.file.name, session.plan.name
-                );
-                if let Err(e) = plot_faults(
-                    &dir.join("faults.png"),
-                    &title,
-                    session.records.records(),
-                    scenario,
-                    &windows,
-                ) {
-                    figures_errors.push(format!("faults.png: {e}"));
-                }
-            }
-        }
-    }
-    for e in &figures_errors {
-        error!("{e}");
-    }
-    if !figures_errors.is_empty() {
-        report
-            .extra
-            .insert("figures_errors".into(), serde_json::json!(figures_errors));
-    }
-    // Last: a report.json is there only when every other output is.
-    outputs::write_report(dir, &report)?;
-    nmpc_node::out!("{}", report.summary());
-    nmpc_node::out!(
-        "{}",
-        timing_table(&session.timing, &samples, info.n_ticks_completed)
-    );
-    if let Some(f) = &faults {
-        nmpc_node::out!("{}", f.table());
-    }
-    nmpc_node::outln!(
-        "run      {} (end: {}{}), {} of {} ticks completed",
-        info.id,
-        info.end.name(),
-        if info.termination_requested {
-            ", termination requested"
-        } else {
-            ""
-        },
-        info.n_ticks_completed,
-        info.n_ticks_planned.unwrap_or(0)
-    );
-    if let Some(s) = &info.stopped {
-        nmpc_node::outln!(
-            "stopped  {s}: {} planned ticks never ran",
-            info.ticks_never_run
-        );
-    }
-    let mut code = match faults.as_ref().and_then(FaultsReport::passed) {
-        // A plan whose run was stopped early passed only the part that ran; a recovery the
-        // stop cut short is unknown, not failed.
-        Some(true) if info.ticks_never_run > 0 => EXIT_UNCHECKED,
-        Some(false)
-            if info.stopped.is_some()
-                && info.stop_requested
-                && faults
-                    .as_ref()
-                    .and_then(|f| f.analysis.as_ref())
-                    .is_some_and(|a| a.passed_but_recoveries()) =>
-        {
-            EXIT_UNCHECKED
-        }
-        Some(passed) => fault_exit_code(passed, info.end),
-        // Stopped by a signal to the launcher: what ran is judged, what never ran is
-        // unchecked (4), even before the first tick (the plant's end is then no abort).
-        None if info.stopped.is_some() && info.stop_requested => report
-            .status
-            .with_unchecked_ticks(info.ticks_never_run.max(1))
-            .exit_code(),
-        None => exit_code(report.status, info.end),
-    };
-    if let Some(soak) = &session.soak {
-        nmpc_node::outln!(
-            "soak     {} intervals of {} s in {} and {}{}",
-            soak.intervals_written(),
-            soak.grid().interval_ns as f64 / 1e9,
-            crate::soak::HLOG_FILE,
-            crate::soak::JSONL_FILE,
-            soak.error()
-                .map_or(String::new(), |e| format!(" (write error: {e})"))
-        );
-        if soak.error().is_some() {
-            code = EXIT_IO;
-        }
-    }
-    nmpc_node::outln!("output   {}", dir.display());
-    if !figures_errors.is_empty() {
-        code = EXIT_IO;
-    }
-    Ok(code)
-}
-
-fn write_hgrm(dir: &Path, timing: &Timing, h: Hist) -> Result<()> {
-    let path = dir.join(format!("{}.hgrm", h.stem()));
-    outputs::write_atomically(&path, |w| {
-        hgrm::write_distribution(
-            timing.hist(h),
-            hgrm::TICKS_PER_HALF_DISTANCE,
-            hgrm::NS_PER_US,
-            w,
-        )
-    })
-}
-
-/// `latency.png`: the loop latency and the hops as percentile distributions, the period as
-/// the budget line. A failure is returned (the run's code is then the I/O failure's).
-fn plot_latency(
-    dir: &Path,
-    timing: &Timing,
-    scenario: &Scenario,
-    mode: &str,
-    info: &RunInfo,
-) -> Result<(), String> {
-    let series: Vec<nmpc_plot::LatencySeries> = Hist::LATENCIES
-        .iter()
-        .map(|&h| nmpc_plot::LatencySeries {
-            name: h.label().to_string(),
-            percentiles: hgrm::percentile_series(timing.hist(h), hgrm::NS_PER_US),
-        })
-        .collect();
-    if series.iter().all(|s| s.percentiles.is_empty()) {
-        warn!("no latencies recorded: no latency.png");
-        return Ok(());
-    }
-    let period_us = info
-        .period_ns
-        .map_or(scenario.h * 1e6, |ns| ns as f64 / 1e3);
-    let title = format!(
-        "{} ({mode}): latency by percentile, {} ticks",
-        scenario.file.name, info.n_ticks_completed
-    );
-    nmpc_plot::plot_latency(&series, &title, Some(period_us), &dir.join("latency.png"))
-        .map_err(|e| format!("latency.png: {e}"))
 }
