@@ -141,8 +141,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
 
     let period_ns = wire::period_ns(scenario.h);
     let mode = args.node.mode;
-    let budget_ns = args.budget_us * 1_000;
-    if mode == TimingMode::Realtime && budget_ns > period_ns {
+    if mode == TimingMode::Realtime && args.budget_us * 1_000 > period_ns {
         warn!(
             "plant: --budget-us {} is above the period ({} us): a slow command delays the next ticks",
             args.budget_us,
@@ -168,19 +167,120 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
         mode.name(),
         args.start_timeout_ms
     );
-    match startup::wait_for_peers(&node, Duration::from_millis(args.start_timeout_ms), counts) {
+    let connect = || -> Result<()> {
+        measurement.connect()?;
+        truth.connect()?;
+        control.connect()?;
+        command.connect()?;
+        Ok(())
+    };
+    if let Some(code) = await_peers(&node, args, counts, connect, &control)? {
+        return Ok(code);
+    }
+
+    let mut plant = PlantTask::new(scenario, faults.clone());
+    let mut stats = PlantStats::default();
+    let plan = plan_of(args, scenario.ticks, period_ns);
+    let ports = Ports {
+        measurement: &measurement,
+        truth: &truth,
+        control: &control,
+        command: &command,
+        orders: &orders,
+        waiter: &waiter,
+        grace: &grace,
+    };
+    control
+        .publish(&start_of(&plan))
+        .context("publishing Control::start")?;
+    info!(
+        "plant: started {} ticks after {} warm-up round(s) ({}, budget {} us, catch up fewer than {} periods late, else skip; watchdog {} ms, command wait: {}{})",
+        plan.n_ticks,
+        plan.warmup_ticks,
+        mode.name(),
+        args.budget_us,
+        plan.catch_up_ticks,
+        args.watchdog_ms,
+        plan.command_wait,
+        match &plan.handoff {
+            Some(h) => format!(", at SCHED_FIFO {} (handing the CPU to the stages above it)", h.wait_priority),
+            None => String::new(),
+        },
+    );
+
+    let allocs_before = nmpc_rt::allocations();
+    let mut hand = nmpc_node::orders::Orders::new(Process::Plant, scenario.h);
+    let result = ticks::run(&plan, &ports, &mut plant, &mut stats, &mut hand);
+    let end_hygiene = nmpc_rt::Hygiene::at_loop_end();
+    nmpc_node::leave_loop_cpu("plant");
+    let after_warmup = stats.warm.map(|w| end_hygiene.since(&w));
+    let safe_entries = plant.supervisor.entries;
+    let loop_allocs = end_hygiene.allocations - allocs_before;
+    let summary = |stats: &PlantStats| {
+        stats.log_summary(&plant, &plan, loop_allocs, after_warmup, safe_entries);
+        nmpc_node::log_trapped_allocation("plant");
+        info!("plant: {}", hand.summary());
+    };
+
+    let (completed, end) = match result {
+        Ok(r) => r,
+        Err(e) => {
+            error!("plant: IPC failure in tick {}: {e}", stats.ticks);
+            publish_end(&control, ControlCommand::Abort, stats.ticks)?;
+            summary(&stats);
+            return Ok(ExitCode::FAILURE);
+        }
+    };
+    let code = match end {
+        LoopEnd::Completed => {
+            publish_end(&control, ControlCommand::Stop, completed)?;
+            ExitCode::SUCCESS
+        }
+        LoopEnd::Terminated => {
+            info!("plant: termination requested: stopped after {completed} ticks");
+            publish_end(&control, ControlCommand::Stop, completed)?;
+            ExitCode::SUCCESS
+        }
+        LoopEnd::Failed(f) => {
+            error!(
+                "plant: {}",
+                diagnose::explain(&f, args.watchdog_ms, run_id, &estimate, &command)
+            );
+            publish_end(&control, ControlCommand::Abort, completed)?;
+            ExitCode::FAILURE
+        }
+    };
+    summary(&stats);
+    // The warm-up rounds come before tick 0: every tick run is after them.
+    nmpc_node::write_loop_hygiene(
+        "plant",
+        args.node.hygiene_out.as_deref(),
+        after_warmup.as_ref(),
+        stats.ticks,
+    );
+    Ok(code)
+}
+
+/// Waits for every peer and sets up the connections (now, not in tick 0); `Some(code)` when
+/// the run ends before its start: the peers did not come (an abort), or a termination came
+/// first (a stop).
+fn await_peers(
+    node: &nmpc_msgs::iceoryx2::node::Node<nmpc_msgs::Svc>,
+    args: &Args,
+    counts: impl Fn() -> [PortCounts; 6],
+    connect: impl FnOnce() -> Result<()>,
+    control: &Publisher<Control>,
+) -> Result<Option<ExitCode>> {
+    match startup::wait_for_peers(node, Duration::from_millis(args.start_timeout_ms), counts) {
         StartWait::Ready { waited } => {
-            // Set up every connection now rather than in tick 0.
             let t = now_ns();
-            measurement.connect()?;
-            truth.connect()?;
-            control.connect()?;
-            command.connect()?;
+            connect()?;
             info!(
                 "plant: every peer connected after {} ms (connections set up in {} us)",
                 waited.as_millis(),
                 (now_ns() - t) / 1_000
             );
+            Ok(None)
         }
         StartWait::TimedOut(now) => {
             for line in startup::describe_missing(&now) {
@@ -190,18 +290,22 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
                 "plant: the peers did not connect within {} ms; aborting",
                 args.start_timeout_ms
             );
-            publish_end(&control, ControlCommand::Abort, 0)?;
-            return Ok(ExitCode::FAILURE);
+            publish_end(control, ControlCommand::Abort, 0)?;
+            Ok(Some(ExitCode::FAILURE))
         }
         StartWait::Terminated => {
             info!("plant: termination requested before the start");
-            publish_end(&control, ControlCommand::Stop, 0)?;
-            return Ok(ExitCode::SUCCESS);
+            publish_end(control, ControlCommand::Stop, 0)?;
+            Ok(Some(ExitCode::SUCCESS))
         }
     }
+}
 
-    let mut plant = PlantTask::new(scenario, faults.clone());
-    let mut stats = PlantStats::default();
+/// The loop's plan from the command line, for `n_ticks` ticks of `period_ns`: tick 0 due a
+/// lead and the warm-up rounds from now (lockstep: now), the command wait, and the hand-off
+/// of the CPU while waiting when the plant runs at the FIFO priority it asked for.
+fn plan_of(args: &Args, n_ticks: u64, period_ns: u64) -> Plan {
+    let mode = args.node.mode;
     let warmup_ns = args.warmup_ticks.saturating_mul(period_ns);
     let t0_ns = match mode {
         TimingMode::Realtime => now_ns() + START_LEAD_NS + warmup_ns,
@@ -233,100 +337,28 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
         }
         _ => None,
     };
-    let plan = Plan {
+    Plan {
         mode,
         handoff,
-        n_ticks: scenario.ticks,
+        n_ticks,
         period_ns,
         t0_ns,
-        budget_ns,
+        budget_ns: args.budget_us * 1_000,
         watchdog_ns: args.watchdog_ms * 1_000_000,
         command_wait,
         warmup_ticks: args.warmup_ticks,
         catch_up_ticks: args.catch_up_ticks,
-    };
-    let mut start = Control::start(0, mode, t0_ns, period_ns, plan.n_ticks);
+    }
+}
+
+/// The `Control::start` of `plan` (a lockstep run's carries its watchdog).
+fn start_of(plan: &Plan) -> Control {
+    let mut start = Control::start(0, plan.mode, plan.t0_ns, plan.period_ns, plan.n_ticks);
     start.warmup_ticks = plan.warmup_ticks;
-    if mode == TimingMode::Lockstep {
+    if plan.mode == TimingMode::Lockstep {
         start.watchdog_ns = plan.watchdog_ns;
     }
-    let ports = Ports {
-        measurement: &measurement,
-        truth: &truth,
-        control: &control,
-        command: &command,
-        orders: &orders,
-        waiter: &waiter,
-        grace: &grace,
-    };
-    control
-        .publish(&start)
-        .context("publishing Control::start")?;
-    info!(
-        "plant: started {} ticks after {} warm-up round(s) ({}, budget {} us, catch up fewer than {} periods late, else skip; watchdog {} ms, command wait: {}{})",
-        plan.n_ticks,
-        plan.warmup_ticks,
-        mode.name(),
-        args.budget_us,
-        plan.catch_up_ticks,
-        args.watchdog_ms,
-        command_wait,
-        match &plan.handoff {
-            Some(h) => format!(", at SCHED_FIFO {} (handing the CPU to the stages above it)", h.wait_priority),
-            None => String::new(),
-        },
-    );
-
-    let allocs_before = nmpc_rt::allocations();
-    let mut hand = nmpc_node::orders::Orders::new(Process::Plant, scenario.h);
-    let result = ticks::run(&plan, &ports, &mut plant, &mut stats, &mut hand);
-    let end_hygiene = nmpc_rt::Hygiene::at_loop_end();
-    nmpc_node::leave_loop_cpu("plant");
-    let after_warmup = stats.warm.map(|w| end_hygiene.since(&w));
-    let safe_entries = plant.supervisor.entries;
-    let loop_allocs = end_hygiene.allocations - allocs_before;
-
-    let (completed, end) = match result {
-        Ok(r) => r,
-        Err(e) => {
-            error!("plant: IPC failure in tick {}: {e}", stats.ticks);
-            publish_end(&control, ControlCommand::Abort, stats.ticks)?;
-            stats.log_summary(&plant, &plan, loop_allocs, after_warmup, safe_entries);
-            nmpc_node::log_trapped_allocation("plant");
-            info!("plant: {}", hand.summary());
-            return Ok(ExitCode::FAILURE);
-        }
-    };
-    let code = match end {
-        LoopEnd::Completed => {
-            publish_end(&control, ControlCommand::Stop, completed)?;
-            ExitCode::SUCCESS
-        }
-        LoopEnd::Terminated => {
-            info!("plant: termination requested: stopped after {completed} ticks");
-            publish_end(&control, ControlCommand::Stop, completed)?;
-            ExitCode::SUCCESS
-        }
-        LoopEnd::Failed(f) => {
-            error!(
-                "plant: {}",
-                diagnose::explain(&f, args.watchdog_ms, run_id, &estimate, &command)
-            );
-            publish_end(&control, ControlCommand::Abort, completed)?;
-            ExitCode::FAILURE
-        }
-    };
-    stats.log_summary(&plant, &plan, loop_allocs, after_warmup, safe_entries);
-    nmpc_node::log_trapped_allocation("plant");
-    info!("plant: {}", hand.summary());
-    // The warm-up rounds come before tick 0: every tick run is after them.
-    nmpc_node::write_loop_hygiene(
-        "plant",
-        args.node.hygiene_out.as_deref(),
-        after_warmup.as_ref(),
-        stats.ticks,
-    );
-    Ok(code)
+    start
 }
 
 /// Publishes `Stop`/`Abort` with the ticks completed.

@@ -507,6 +507,8 @@ fn warm_up(
         let (got, received_ns) = await_command(plan, ports, stats, TickKind::WarmUp, w, &wait);
         let got = got?;
         stats.warmup += 1;
+        // The first answered round has connected the plant to its peers.
+        nmpc_node::relax_peer_locks("plant");
         // The start check counts subscribers, and the launcher's own `control` subscriber
         // can stand in for a follower's not yet made (a follower makes it last): once a round
         // is answered the follower has it, and connecting delivers the `Start` (the topic's
@@ -554,6 +556,7 @@ pub fn run(
     if !warm_up(plan, ports, (&plant.angles(), plant.joints()), stats)? {
         return Ok((0, LoopEnd::Terminated));
     }
+    nmpc_node::relax_peer_locks("plant");
     stats.warm = Some(nmpc_rt::Hygiene::at_warm_up());
     let mut pacer = Pacer::new(plan.t0_ns, plan.period_ns);
     let mut control_subscribers = ports.control.subscriber_count();
@@ -589,46 +592,24 @@ pub fn run(
         };
 
         // Wait for command k (not for a skipped tick).
-        let mut terminate = false;
-        let mut received_ns = now_ns();
-        let mut incoming = Incoming::Timeout;
-        if !skipped {
-            let deadline = plan.command_deadline(k, published.publish_time_ns);
-            let wait = plan.command_wait.plan(published.publish_time_ns, deadline);
-            let (first, taken_ns) = await_command(plan, ports, stats, TickKind::Tick, k, &wait);
-            received_ns = taken_ns;
-            let first = first?;
-            let mut discarded = first.discarded;
-            let mut got: SeqRecv<Command> = first;
-            if matches!(first.outcome, Recv::TerminationRequested) {
-                // Finish this tick: wait for its command as usual (the signal-blind waiter),
-                // then stop after it.
-                terminate = true;
-                got = recv_command(
-                    ports,
-                    ports.grace,
-                    TickKind::Tick,
-                    k,
-                    &WaitPlan::event(deadline),
-                )?;
-                discarded += got.discarded;
-                received_ns = now_ns();
-            }
-            stats.discarded += u64::from(discarded);
-            incoming = Incoming::classify(&got.outcome, k);
-            if let Incoming::Unexpected { .. } = incoming {
-                stats.unexpected += 1;
-            }
-            if plan.mode == TimingMode::Lockstep && !terminate && incoming.command().is_none() {
+        let (incoming, received_ns, mut terminate) = if skipped {
+            (Incoming::Timeout, now_ns(), false)
+        } else {
+            let taken = take_command(plan, ports, stats, k, published.publish_time_ns)?;
+            if plan.mode == TimingMode::Lockstep
+                && !taken.terminate
+                && taken.incoming.command().is_none()
+            {
                 let failure = Failure {
                     tick: k,
-                    incoming,
-                    waited_ns: received_ns.saturating_sub(published.publish_time_ns),
+                    incoming: taken.incoming,
+                    waited_ns: taken.received_ns.saturating_sub(published.publish_time_ns),
                     measurement_delivered: published.delivered,
                 };
                 return Ok((k, LoopEnd::Failed(failure)));
             }
-        }
+            (taken.incoming, taken.received_ns, taken.terminate)
+        };
 
         // The gate, the safe state and step 6 (the task's), then truth k.
         let command = match (skipped, incoming.command()) {
@@ -655,24 +636,7 @@ pub fn run(
             .truth
             .publish(&wire::truth(k, sample_time_ns, &tick, plant.joints()))?;
         stats.record(&tick, plan.period_ns, plan.mode);
-        // Every 100 ticks, after the tick's work: a new control subscriber (a restarted
-        // observer, controller or monitor) gets its connection, and with it the history that
-        // holds the Start. Reading the count is a shared-memory load; connecting happens once
-        // per restart (tens of us, at the end of a tick, not while a command is awaited).
-        // Every 100 ticks (half a period from the connect check), after the tick's work: the
-        // hand faults' orders (a shared-memory look; a merge copies one range).
-        if k % nmpc_node::orders::POLL_EVERY == 49 {
-            while let Some(o) = ports.orders.try_recv()? {
-                orders.merge(&o, plant.faults_mut(), k);
-            }
-        }
-        if k % 100 == 99 {
-            let n = ports.control.subscriber_count();
-            if n != control_subscribers {
-                control_subscribers = n;
-                ports.control.connect()?;
-            }
-        }
+        between_ticks(k, ports, plant, orders, &mut control_subscribers)?;
         // A SIGTERM that came while the command was taken by spinning (no wait saw it):
         // looked at every 10 ticks (an uncontended lock and a swap), so that a stop ends the
         // run within a millisecond whatever the wait plan.
@@ -684,6 +648,85 @@ pub fn run(
         }
     }
     Ok((plan.n_ticks, LoopEnd::Completed))
+}
+
+/// Command `k` as the plant took it: what came, when, and whether a termination came with
+/// it (the tick is finished, then the run stops).
+struct Taken {
+    incoming: Incoming,
+    received_ns: u64,
+    terminate: bool,
+}
+
+/// Waits for command `k` of the measurement published at `published_ns`, by the plan's
+/// wait. A termination request in the wait finishes the tick: its command is awaited as
+/// usual with the signal-blind waiter, then the run stops after it.
+#[inline]
+fn take_command(
+    plan: &Plan,
+    ports: &Ports<'_, '_>,
+    stats: &mut PlantStats,
+    k: u64,
+    published_ns: u64,
+) -> Result<Taken, IpcError> {
+    let deadline = plan.command_deadline(k, published_ns);
+    let wait = plan.command_wait.plan(published_ns, deadline);
+    let (first, taken_ns) = await_command(plan, ports, stats, TickKind::Tick, k, &wait);
+    let mut received_ns = taken_ns;
+    let first = first?;
+    let mut discarded = first.discarded;
+    let mut got: SeqRecv<Command> = first;
+    let mut terminate = false;
+    if matches!(first.outcome, Recv::TerminationRequested) {
+        terminate = true;
+        got = recv_command(
+            ports,
+            ports.grace,
+            TickKind::Tick,
+            k,
+            &WaitPlan::event(deadline),
+        )?;
+        discarded += got.discarded;
+        received_ns = now_ns();
+    }
+    stats.discarded += u64::from(discarded);
+    let incoming = Incoming::classify(&got.outcome, k);
+    if let Incoming::Unexpected { .. } = incoming {
+        stats.unexpected += 1;
+    }
+    Ok(Taken {
+        incoming,
+        received_ns,
+        terminate,
+    })
+}
+
+/// After tick `k`'s work: every 100 ticks the hand faults' orders (a shared-memory look; a
+/// merge copies one range), and, half a period of that apart, a new control subscriber (a
+/// restarted observer, controller or monitor) gets its connection, and with it the history
+/// that holds the Start. Reading the count is a shared-memory load; connecting happens once
+/// per restart (tens of us, at the end of a tick, not while a command is awaited).
+#[inline]
+fn between_ticks(
+    k: u64,
+    ports: &Ports<'_, '_>,
+    plant: &mut PlantTask,
+    orders: &mut nmpc_node::orders::Orders,
+    control_subscribers: &mut usize,
+) -> Result<(), IpcError> {
+    if k % nmpc_node::orders::POLL_EVERY == 49 {
+        while let Some(o) = ports.orders.try_recv()? {
+            orders.merge(&o, plant.faults_mut(), k);
+        }
+    }
+    if k % 100 == 99 {
+        let n = ports.control.subscriber_count();
+        if n != *control_subscribers {
+            *control_subscribers = n;
+            ports.control.connect()?;
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
