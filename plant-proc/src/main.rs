@@ -193,20 +193,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
     control
         .publish(&start_of(&plan))
         .context("publishing Control::start")?;
-    info!(
-        "plant: started {} ticks after {} warm-up round(s) ({}, budget {} us, catch up fewer than {} periods late, else skip; watchdog {} ms, command wait: {}{})",
-        plan.n_ticks,
-        plan.warmup_ticks,
-        mode.name(),
-        args.budget_us,
-        plan.catch_up_ticks,
-        args.watchdog_ms,
-        plan.command_wait,
-        match &plan.handoff {
-            Some(h) => format!(", at SCHED_FIFO {} (handing the CPU to the stages above it)", h.wait_priority),
-            None => String::new(),
-        },
-    );
+    log_start(&plan, args);
 
     let allocs_before = nmpc_rt::allocations();
     let mut hand = nmpc_node::orders::Orders::new(Process::Plant, scenario.h);
@@ -231,25 +218,14 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
             return Ok(ExitCode::FAILURE);
         }
     };
-    let code = match end {
-        LoopEnd::Completed => {
-            publish_end(&control, ControlCommand::Stop, completed)?;
-            ExitCode::SUCCESS
-        }
-        LoopEnd::Terminated => {
-            info!("plant: termination requested: stopped after {completed} ticks");
-            publish_end(&control, ControlCommand::Stop, completed)?;
-            ExitCode::SUCCESS
-        }
-        LoopEnd::Failed(f) => {
-            error!(
-                "plant: {}",
-                diagnose::explain(&f, args.watchdog_ms, run_id, &estimate, &command)
-            );
-            publish_end(&control, ControlCommand::Abort, completed)?;
-            ExitCode::FAILURE
-        }
-    };
+    let code = publish_loop_end(
+        end,
+        completed,
+        &control,
+        args,
+        run_id,
+        (&estimate, &command),
+    )?;
     summary(&stats);
     // The warm-up rounds come before tick 0: every tick run is after them.
     nmpc_node::write_loop_hygiene(
@@ -359,6 +335,55 @@ fn start_of(plan: &Plan) -> Control {
         start.watchdog_ns = plan.watchdog_ns;
     }
     start
+}
+
+/// The start's line: the ticks, the warm-up, the budget, the catch-up, the wait.
+fn log_start(plan: &Plan, args: &Args) {
+    info!(
+        "plant: started {} ticks after {} warm-up round(s) ({}, budget {} us, catch up fewer than {} periods late, else skip; watchdog {} ms, command wait: {}{})",
+        plan.n_ticks,
+        plan.warmup_ticks,
+        plan.mode.name(),
+        args.budget_us,
+        plan.catch_up_ticks,
+        args.watchdog_ms,
+        plan.command_wait,
+        match &plan.handoff {
+            Some(h) => format!(", at SCHED_FIFO {} (handing the CPU to the stages above it)", h.wait_priority),
+            None => String::new(),
+        },
+    );
+}
+
+/// Tells the peers how the loop ended (a stop after the ticks completed, or an abort, with a
+/// failure explained) and returns the plant's exit code.
+fn publish_loop_end(
+    end: LoopEnd,
+    completed: u64,
+    control: &Publisher<Control>,
+    args: &Args,
+    run_id: &RunId,
+    (estimate, command): (&TopicWatch<Estimate>, &Subscriber<Command>),
+) -> Result<ExitCode> {
+    Ok(match end {
+        LoopEnd::Completed => {
+            publish_end(control, ControlCommand::Stop, completed)?;
+            ExitCode::SUCCESS
+        }
+        LoopEnd::Terminated => {
+            info!("plant: termination requested: stopped after {completed} ticks");
+            publish_end(control, ControlCommand::Stop, completed)?;
+            ExitCode::SUCCESS
+        }
+        LoopEnd::Failed(f) => {
+            error!(
+                "plant: {}",
+                diagnose::explain(&f, args.watchdog_ms, run_id, estimate, command)
+            );
+            publish_end(control, ControlCommand::Abort, completed)?;
+            ExitCode::FAILURE
+        }
+    })
 }
 
 /// Publishes `Stop`/`Abort` with the ticks completed.
