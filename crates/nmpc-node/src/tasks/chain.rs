@@ -37,6 +37,7 @@ use std::collections::VecDeque;
 
 use nmpc_core::faults::{
     FaultAction, FaultPlan, Process, RestartPolicyKind, SupervisorEvent, SupervisorEventKind,
+    TickFaults,
 };
 use nmpc_core::sim::Fate;
 use nmpc_core::Scenario;
@@ -245,6 +246,26 @@ fn plant_input<'c>(
     }
 }
 
+/// The chain's state between ticks: the three tasks, what the model's launcher knows of
+/// each process, the plant's stop, and the followers' inboxes.
+struct Chain<'a> {
+    scenario: &'a Scenario,
+    plan: &'a FaultPlan,
+    model: &'a ChainModel,
+    plant: PlantTask,
+    observer: ObserverTask,
+    controller: ControllerTask<'a>,
+    observer_faults: TickFaults,
+    controller_faults: TickFaults,
+    start: Control,
+    lives: Lives,
+    /// The plant's stop: until which tick, by which fault.
+    plant_stopped_until: Option<(u64, usize)>,
+    measurements: Inbox<Measurement>,
+    estimates: Inbox<Estimate>,
+    end: ChainEnd,
+}
+
 /// The chain: each tick's fate from `fates` when given, else from the timing model.
 fn run(
     scenario: &Scenario,
@@ -253,176 +274,201 @@ fn run(
     mut fates: Option<&mut dyn FnMut(u64) -> Fate>,
     sink: &mut impl ChainSink,
 ) -> ChainEnd {
-    let period = model.period_ns;
-    let mut plant = PlantTask::new(scenario, plan.tick_faults(Process::Plant));
-    let observer_faults = plan.tick_faults(Process::Observer);
-    let controller_faults = plan.tick_faults(Process::Controller);
-    let mut observer = ObserverTask::new(scenario, observer_faults.clone(), false);
-    let mut controller = ControllerTask::new(scenario, controller_faults.clone(), false)
-        .with_mode(TimingMode::Realtime);
-    let start = Control::start(0, TimingMode::Realtime, 0, period, scenario.ticks);
-    let mut lives = Lives {
-        life: [Life::Up; 4],
-        restarts: [0; 4],
-    };
-    // The plant's stop: until which tick, by which fault.
-    let mut plant_stopped_until: Option<(u64, usize)> = None;
-    let mut measurements: Inbox<Measurement> = Inbox::new();
-    let mut estimates: Inbox<Estimate> = Inbox::new();
-    let mut end = ChainEnd {
-        ticks: 0,
-        plant_gone: false,
-        stopped: false,
-        late_commands: 0,
-    };
+    let mut chain = Chain::new(scenario, plan, model);
     for k in 0..scenario.ticks {
         // The launcher's side: faults due at k, respawns and SIGCONTs due at k.
-        for f in plan.signal_faults().filter(|f| f.start_tick == k) {
+        if chain.launcher_faults(k, sink) {
+            return chain.end;
+        }
+        chain.respawns(k, sink);
+        let skipped = chain.plant_stopped(k, sink);
+        let fate = fates.as_mut().map(|f| f(k));
+        if !chain.tick(k, skipped || fate == Some(Fate::Skipped), fate, sink) {
+            return chain.end;
+        }
+    }
+    chain.end
+}
+
+impl<'a> Chain<'a> {
+    fn new(scenario: &'a Scenario, plan: &'a FaultPlan, model: &'a ChainModel) -> Self {
+        let observer_faults = plan.tick_faults(Process::Observer);
+        let controller_faults = plan.tick_faults(Process::Controller);
+        Self {
+            scenario,
+            plan,
+            model,
+            plant: PlantTask::new(scenario, plan.tick_faults(Process::Plant)),
+            observer: ObserverTask::new(scenario, observer_faults.clone(), false),
+            controller: ControllerTask::new(scenario, controller_faults.clone(), false)
+                .with_mode(TimingMode::Realtime),
+            observer_faults,
+            controller_faults,
+            start: Control::start(0, TimingMode::Realtime, 0, model.period_ns, scenario.ticks),
+            lives: Lives {
+                life: [Life::Up; 4],
+                restarts: [0; 4],
+            },
+            plant_stopped_until: None,
+            measurements: Inbox::new(),
+            estimates: Inbox::new(),
+            end: ChainEnd {
+                ticks: 0,
+                plant_gone: false,
+                stopped: false,
+                late_commands: 0,
+            },
+        }
+    }
+
+    /// The kills and stops due at tick `k`, as the launcher would send them; `true` when the
+    /// plant was killed (the run ends there).
+    fn launcher_faults(&mut self, k: u64, sink: &mut impl ChainSink) -> bool {
+        let period = self.model.period_ns;
+        for f in self.plan.signal_faults().filter(|f| f.start_tick == k) {
             let p = f.target;
-            let i = p.index();
             match f.action {
                 FaultAction::Kill => {
-                    emit(
-                        sink,
-                        period,
-                        k,
-                        p,
-                        SupervisorEventKind::Injected {
-                            fault: f.index,
-                            signal: "SIGKILL".into(),
-                        },
-                    );
-                    emit(
-                        sink,
-                        period,
-                        k,
-                        p,
-                        SupervisorEventKind::Exited {
-                            status: "signal 9 (SIGKILL)".into(),
-                            expected: false,
-                        },
-                    );
+                    let signal = "SIGKILL".into();
+                    let injected = SupervisorEventKind::Injected {
+                        fault: f.index,
+                        signal,
+                    };
+                    emit(sink, period, k, p, injected);
+                    let exited = SupervisorEventKind::Exited {
+                        status: "signal 9 (SIGKILL)".into(),
+                        expected: false,
+                    };
+                    emit(sink, period, k, p, exited);
                     if p == Process::Plant {
-                        end.plant_gone = true;
-                        end.ticks = k;
-                        return end;
+                        self.end.plant_gone = true;
+                        self.end.ticks = k;
+                        return true;
                     }
-                    let policy = plan.restart.of(p);
-                    let back = (policy.policy == RestartPolicyKind::OnCrash
-                        && lives.restarts[i] < policy.max_restarts)
-                        .then(|| {
-                            let backoff_ns = policy
-                                .backoff_ms
-                                .saturating_mul(1_000_000)
-                                .saturating_mul(1 << lives.restarts[i].min(20));
-                            k + model
-                                .ticks(backoff_ns.saturating_add(model.respawn_ns))
-                                .max(1)
-                        });
-                    if back.is_none() {
-                        emit(
-                            sink,
-                            period,
-                            k,
-                            p,
-                            SupervisorEventKind::NotRestarted {
-                                reason: if policy.policy == RestartPolicyKind::Never {
-                                    "policy never".into()
-                                } else {
-                                    "no restarts left".into()
-                                },
-                            },
-                        );
-                    }
-                    lives.life[i] = Life::Down(back);
-                    match p {
-                        Process::Observer => measurements.q.clear(),
-                        Process::Controller => estimates.q.clear(),
-                        _ => {}
-                    }
+                    self.killed(k, p, sink);
                 }
                 FaultAction::Stop { .. } => {
-                    emit(
-                        sink,
-                        period,
-                        k,
-                        p,
-                        SupervisorEventKind::Injected {
-                            fault: f.index,
-                            signal: "SIGSTOP".into(),
-                        },
-                    );
-                    let until = k + f.active_ticks(scenario.h);
+                    let injected = SupervisorEventKind::Injected {
+                        fault: f.index,
+                        signal: "SIGSTOP".into(),
+                    };
+                    emit(sink, period, k, p, injected);
+                    let until = k + f.active_ticks(self.scenario.h);
                     if p == Process::Plant {
-                        plant_stopped_until = Some((until, f.index));
+                        self.plant_stopped_until = Some((until, f.index));
                     } else {
-                        lives.life[i] = Life::Stopped(until, f.index);
+                        self.lives.life[p.index()] = Life::Stopped(until, f.index);
                     }
                 }
                 _ => {}
             }
         }
+        false
+    }
+
+    /// Follower `p` killed at tick `k`: down until its respawn by its restart policy (the
+    /// backoff doubling with each restart, then the model's respawn time), or for good; its
+    /// inbox is gone with it.
+    fn killed(&mut self, k: u64, p: Process, sink: &mut impl ChainSink) {
+        let i = p.index();
+        let policy = self.plan.restart.of(p);
+        let restarts = self.lives.restarts[i];
+        let back = (policy.policy == RestartPolicyKind::OnCrash && restarts < policy.max_restarts)
+            .then(|| {
+                let backoff_ns = policy
+                    .backoff_ms
+                    .saturating_mul(1_000_000)
+                    .saturating_mul(1 << restarts.min(20));
+                k + self
+                    .model
+                    .ticks(backoff_ns.saturating_add(self.model.respawn_ns))
+                    .max(1)
+            });
+        if back.is_none() {
+            let reason = if policy.policy == RestartPolicyKind::Never {
+                "policy never".into()
+            } else {
+                "no restarts left".into()
+            };
+            let kind = SupervisorEventKind::NotRestarted { reason };
+            emit(sink, self.model.period_ns, k, p, kind);
+        }
+        self.lives.life[i] = Life::Down(back);
+        match p {
+            Process::Observer => self.measurements.q.clear(),
+            Process::Controller => self.estimates.q.clear(),
+            _ => {}
+        }
+    }
+
+    /// The respawns and SIGCONTs due at tick `k`: a respawned follower is a new task.
+    fn respawns(&mut self, k: u64, sink: &mut impl ChainSink) {
+        let period = self.model.period_ns;
         for p in Process::ALL {
             let i = p.index();
-            match lives.life[i] {
+            match self.lives.life[i] {
                 Life::Down(Some(back)) if back == k => {
-                    lives.restarts[i] += 1;
-                    emit(
-                        sink,
-                        period,
-                        k,
-                        p,
-                        SupervisorEventKind::Restarted {
-                            attempt: lives.restarts[i],
-                            pid: 0,
-                        },
-                    );
+                    self.lives.restarts[i] += 1;
+                    let kind = SupervisorEventKind::Restarted {
+                        attempt: self.lives.restarts[i],
+                        pid: 0,
+                    };
+                    emit(sink, period, k, p, kind);
+                    let scenario = self.scenario;
                     match p {
                         Process::Observer => {
-                            observer = ObserverTask::new(scenario, observer_faults.clone(), true)
+                            self.observer =
+                                ObserverTask::new(scenario, self.observer_faults.clone(), true)
                         }
                         Process::Controller => {
-                            controller =
-                                ControllerTask::new(scenario, controller_faults.clone(), true)
+                            self.controller =
+                                ControllerTask::new(scenario, self.controller_faults.clone(), true)
                                     .with_mode(TimingMode::Realtime)
                         }
                         _ => {}
                     }
-                    lives.life[i] = Life::Up;
+                    self.lives.life[i] = Life::Up;
                 }
                 Life::Stopped(until, fault) if until == k => {
                     emit(sink, period, k, p, SupervisorEventKind::Continued { fault });
-                    lives.life[i] = Life::Up;
+                    self.lives.life[i] = Life::Up;
                 }
                 _ => {}
             }
         }
-        let skipped = match plant_stopped_until {
+    }
+
+    /// Whether the plant is stopped at tick `k` (its tick then runs as skipped); its SIGCONT
+    /// when the stop ends there.
+    fn plant_stopped(&mut self, k: u64, sink: &mut impl ChainSink) -> bool {
+        match self.plant_stopped_until {
             Some((until, _)) if k < until => true,
             Some((until, fault)) => {
                 if k == until {
-                    emit(
-                        sink,
-                        period,
-                        k,
-                        Process::Plant,
-                        SupervisorEventKind::Continued { fault },
-                    );
+                    let kind = SupervisorEventKind::Continued { fault };
+                    emit(sink, self.model.period_ns, k, Process::Plant, kind);
                 }
-                plant_stopped_until = None;
+                self.plant_stopped_until = None;
                 false
             }
             None => false,
-        };
-        let fate = fates.as_mut().map(|f| f(k));
-        let skipped = skipped || fate == Some(Fate::Skipped);
+        }
+    }
 
+    /// Tick `k` through the chain: the plant measures, the followers work through their
+    /// backlogs, the plant ends the tick. `false` when the sink wants no more.
+    fn tick(
+        &mut self,
+        k: u64,
+        skipped: bool,
+        fate: Option<Fate>,
+        sink: &mut impl ChainSink,
+    ) -> bool {
         let recording = sink.recording(k);
-
+        let due = k.saturating_mul(self.model.period_ns);
         // Step 1: the plant measures.
-        let due = k.saturating_mul(period);
         let mut clock = ModelClock { now_ns: due };
-        let (mut m, injected) = plant.measure(k, due, skipped, &mut clock);
+        let (mut m, injected) = self.plant.measure(k, due, skipped, &mut clock);
         let published_ns = clock.now_ns;
         m.header.publish_time_ns = published_ns;
         let published = injected == Injected::Publish;
@@ -430,84 +476,24 @@ fn run(
             if recording {
                 sink.measurement(&m);
             }
-            if lives.life[Process::Observer.index()].hears() {
-                measurements.push(m, published_ns);
+            if self.lives.life[Process::Observer.index()].hears() {
+                self.measurements.push(m, published_ns);
             }
         }
-
-        // The observer: its backlog in order, when it runs.
-        if lives.life[Process::Observer.index()].works() {
-            while let Some((m_in, at)) = measurements.q.pop_front() {
-                let received = at.max(due);
-                let mut clock = ModelClock { now_ns: received };
-                let step = observer.step(&m_in, received, &mut clock);
-                let out = match step {
-                    Step::Publish { output, .. } | Step::Record(output) => output,
-                    _ => continue,
-                };
-                let mut e = out;
-                let out_ns = clock.now_ns.saturating_add(model.observer_ns);
-                e.header.publish_time_ns = out_ns;
-                if recording {
-                    sink.estimate(&e);
-                }
-                if lives.life[Process::Controller.index()].hears() {
-                    estimates.push(e, out_ns);
-                }
-            }
-        }
-
-        // The controller: its backlog in order, when it runs; command k if it came in time.
-        let deadline = model.deadline_ns(k, published_ns);
-        let mut command_k: Option<(Command, u64)> = None;
-        if lives.life[Process::Controller.index()].works() {
-            while let Some((e_in, at)) = estimates.q.pop_front() {
-                let received = at.max(due);
-                let latest = controller
-                    .wants_applied()
-                    .then_some(&m)
-                    .filter(|_| published);
-                let mut clock = ModelClock { now_ns: received };
-                let ours = e_in.header.seq == k;
-                let step = if ours && fate == Some(Fate::Rejected) {
-                    let c = wire::rejected_command(
-                        k,
-                        e_in.header.sample_time_ns,
-                        CommandStatus::StaleEstimate,
-                        received,
-                        plant.joints(),
-                    );
-                    Step::Publish {
-                        output: c,
-                        compute_ns: 0,
-                        missed: 0,
-                    }
-                } else {
-                    controller.step(&e_in, received, Some(&start), latest, &mut clock)
-                };
-                let (mut c, counts) = match step {
-                    Step::Publish { output, .. } => (output, true),
-                    Step::Record(output) => (output, false),
-                    _ => continue,
-                };
-                let mut at_plant = clock.now_ns.saturating_add(model.controller_ns);
-                if ours && fate == Some(Fate::Late) {
-                    // Held late: it reaches the plant after the deadline, as a miss's does.
-                    at_plant = at_plant.max(deadline.saturating_add(1));
-                }
-                c.header.publish_time_ns = at_plant;
-                if recording {
-                    sink.command(&c);
-                }
-                if counts && c.header.seq == k && !skipped {
-                    command_k = Some((c, at_plant));
-                }
-            }
-        }
+        self.observe(due, recording, sink);
+        let deadline = self.model.deadline_ns(k, published_ns);
+        let latest = published.then_some(&m);
+        let command_k = self.control(k, due, (skipped, fate, deadline), latest, recording, sink);
 
         // The plant ends the tick.
-        let (command, received_ns) =
-            plant_input(&command_k, skipped, fate, deadline, published_ns, &mut end);
+        let (command, received_ns) = plant_input(
+            &command_k,
+            skipped,
+            fate,
+            deadline,
+            published_ns,
+            &mut self.end,
+        );
         let timing = TickTiming {
             wake_ns: due,
             wake_lateness_ns: 0,
@@ -518,15 +504,99 @@ fn run(
         let mut clock = ModelClock {
             now_ns: deadline.max(received_ns),
         };
-        let tick = plant.finish(k, due, command, timing, &mut clock);
-        let truth = wire::truth(k, due, &tick, plant.joints());
-        end.ticks = k + 1;
+        let tick = self.plant.finish(k, due, command, timing, &mut clock);
+        let truth = wire::truth(k, due, &tick, self.plant.joints());
+        self.end.ticks = k + 1;
         if recording && !sink.truth(&truth) {
-            end.stopped = true;
-            return end;
+            self.end.stopped = true;
+            return false;
+        }
+        true
+    }
+
+    /// The observer: its backlog in order, when it runs.
+    fn observe(&mut self, due: u64, recording: bool, sink: &mut impl ChainSink) {
+        if !self.lives.life[Process::Observer.index()].works() {
+            return;
+        }
+        while let Some((m_in, at)) = self.measurements.q.pop_front() {
+            let received = at.max(due);
+            let mut clock = ModelClock { now_ns: received };
+            let mut e = match self.observer.step(&m_in, received, &mut clock) {
+                Step::Publish { output, .. } | Step::Record(output) => output,
+                _ => continue,
+            };
+            let out_ns = clock.now_ns.saturating_add(self.model.observer_ns);
+            e.header.publish_time_ns = out_ns;
+            if recording {
+                sink.estimate(&e);
+            }
+            if self.lives.life[Process::Controller.index()].hears() {
+                self.estimates.push(e, out_ns);
+            }
         }
     }
-    end
+
+    /// The controller: its backlog in order, when it runs (a restarted one given `latest`,
+    /// the measurement of the tick, when it asks for what was applied); returns command `k`
+    /// and when it is at the plant, if it counts for the tick (`fate` rejects estimate `k` or
+    /// holds its command late).
+    fn control(
+        &mut self,
+        k: u64,
+        due: u64,
+        (skipped, fate, deadline): (bool, Option<Fate>, u64),
+        latest: Option<&Measurement>,
+        recording: bool,
+        sink: &mut impl ChainSink,
+    ) -> Option<(Command, u64)> {
+        let mut command_k = None;
+        if !self.lives.life[Process::Controller.index()].works() {
+            return command_k;
+        }
+        while let Some((e_in, at)) = self.estimates.q.pop_front() {
+            let received = at.max(due);
+            let latest = latest.filter(|_| self.controller.wants_applied());
+            let mut clock = ModelClock { now_ns: received };
+            let ours = e_in.header.seq == k;
+            let step = if ours && fate == Some(Fate::Rejected) {
+                let c = wire::rejected_command(
+                    k,
+                    e_in.header.sample_time_ns,
+                    CommandStatus::StaleEstimate,
+                    received,
+                    self.plant.joints(),
+                );
+                Step::Publish {
+                    output: c,
+                    compute_ns: 0,
+                    missed: 0,
+                }
+            } else {
+                let start = Some(&self.start);
+                self.controller
+                    .step(&e_in, received, start, latest, &mut clock)
+            };
+            let (mut c, counts) = match step {
+                Step::Publish { output, .. } => (output, true),
+                Step::Record(output) => (output, false),
+                _ => continue,
+            };
+            let mut at_plant = clock.now_ns.saturating_add(self.model.controller_ns);
+            if ours && fate == Some(Fate::Late) {
+                // Held late: it reaches the plant after the deadline, as a miss's does.
+                at_plant = at_plant.max(deadline.saturating_add(1));
+            }
+            c.header.publish_time_ns = at_plant;
+            if recording {
+                sink.command(&c);
+            }
+            if counts && c.header.seq == k && !skipped {
+                command_k = Some((c, at_plant));
+            }
+        }
+        command_k
+    }
 }
 
 #[cfg(test)]
