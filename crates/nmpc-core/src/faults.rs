@@ -687,26 +687,11 @@ impl FaultPlan {
         })
     }
 
-    /// Validates one `[[fault]]` entry (`label` names it in errors, e.g. `fault[2]`) against
-    /// the run's `h` and duration: the checks of a plan's every fault, also those of a fault
-    /// ordered by hand. Its `index` is left 0.
-    pub fn validate_fault(
+    /// Each optional key of a `[[fault]]` is given only with the kinds it applies to.
+    fn fault_keys(
         f: &FaultConfig,
-        label: &str,
-        source: &str,
-        h: f64,
-        duration_s: f64,
-    ) -> Result<Fault, ScenarioError> {
-        let key = |k: &str| format!("{label}.{k}");
-        let err =
-            |k: &str, v: &dyn std::fmt::Display, why: &str| plan_error(source, key(k), v, why);
-        if !f.start_s.is_finite() || f.start_s < 0.0 || f.start_s >= duration_s {
-            return Err(err(
-                "start_s",
-                &f.start_s,
-                &format!("must be in [0, {duration_s}) s, inside the run"),
-            ));
-        }
+        err: &dyn Fn(&str, &dyn std::fmt::Display, &str) -> ScenarioError,
+    ) -> Result<(), ScenarioError> {
         let kind = f.kind.name();
         let only = |k: &str, present: bool, kinds: &str| -> Result<(), ScenarioError> {
             if present {
@@ -744,6 +729,31 @@ impl FaultPlan {
             f.value.is_some() && f.kind != FaultKind::Corrupt,
             "\"corrupt\"",
         )?;
+        Ok(())
+    }
+
+    /// Validates one `[[fault]]` entry (`label` names it in errors, e.g. `fault[2]`) against
+    /// the run's `h` and duration: the checks of a plan's every fault, also those of a fault
+    /// ordered by hand. Its `index` is left 0.
+    pub fn validate_fault(
+        f: &FaultConfig,
+        label: &str,
+        source: &str,
+        h: f64,
+        duration_s: f64,
+    ) -> Result<Fault, ScenarioError> {
+        let key = |k: &str| format!("{label}.{k}");
+        let err =
+            |k: &str, v: &dyn std::fmt::Display, why: &str| plan_error(source, key(k), v, why);
+        if !f.start_s.is_finite() || f.start_s < 0.0 || f.start_s >= duration_s {
+            return Err(err(
+                "start_s",
+                &f.start_s,
+                &format!("must be in [0, {duration_s}) s, inside the run"),
+            ));
+        }
+        Self::fault_keys(f, &err)?;
+        let kind = f.kind.name();
         let ticks = || -> Result<u64, ScenarioError> {
             match f.ticks {
                 Some(0) => Err(err("ticks", &0, "must be 1 or more")),

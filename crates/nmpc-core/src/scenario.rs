@@ -624,44 +624,9 @@ impl Scenario {
         duration_override: Option<f64>,
     ) -> Result<Self, ScenarioError> {
         let v = Validator { source_name };
-        v.positive("duration_s", file.duration_s)?;
-        let duration_s = match duration_override {
-            Some(d) => {
-                if !(d.is_finite() && d > 0.0) {
-                    return Err(v.invalid(
-                        "--duration",
-                        d,
-                        "must be a number of seconds greater than 0",
-                    ));
-                }
-                d
-            }
-            None => file.duration_s,
-        };
-        v.positive("period_us", file.period_us)?;
-        // Division, not multiplication by 1e-6: 100 us gives h = 1e-4 exactly as an f64.
-        let h = file.period_us / 1e6;
-        let ticks = (duration_s / h).round();
-        if !(1.0..=1e12).contains(&ticks) {
-            return Err(v.invalid(
-                "duration_s",
-                duration_s,
-                format!(
-                    "gives {ticks} ticks of {} us; need 1 to 1e12",
-                    file.period_us
-                ),
-            ));
-        }
-        let ticks = ticks as u64;
-        let run_end_s = ticks as f64 * h;
         let mut notes = Vec::new();
-        let exact = duration_s / h;
-        if (exact - exact.round()).abs() > 1e-6 {
-            notes.push(format!(
-                "the duration {duration_s} s is not a whole number of {} us periods: the run has {ticks} ticks, {run_end_s} s",
-                file.period_us
-            ));
-        }
+        let (h, ticks) = v.ticks(&file, duration_override, &mut notes)?;
+        let run_end_s = ticks as f64 * h;
 
         let model = v.arm("model", &file.model)?;
         let p = &file.plant.payload;
@@ -685,77 +650,9 @@ impl Scenario {
             )?,
         };
 
-        let mut pulses = Vec::new();
-        for (i, p) in file.disturbance.iter().enumerate() {
-            let key = |k: &str| format!("disturbance[{i}].{k}");
-            let torque = v.vector(&key("torque_n_m"), &p.torque_n_m, Sign::Any)?;
-            v.finite(&key("start_s"), p.start_s)?;
-            v.finite(&key("end_s"), p.end_s)?;
-            if p.end_s <= p.start_s {
-                return Err(v.invalid(&key("end_s"), p.end_s, "must be after start_s"));
-            }
-            if p.start_s >= file.duration_s {
-                return Err(v.invalid(
-                    &key("start_s"),
-                    p.start_s,
-                    format!(
-                        "must be before the scenario's end, duration_s = {} s: it would never act",
-                        file.duration_s
-                    ),
-                ));
-            }
-            if p.start_s >= run_end_s {
-                notes.push(format!(
-                    "disturbance[{i}] starts at {} s, at or after the run's end ({run_end_s} s): it never acts in this run",
-                    p.start_s
-                ));
-            }
-            pulses.push(Pulse {
-                torque,
-                start: p.start_s,
-                end: p.end_s,
-            });
-        }
+        let pulses = v.pulses(&file.disturbance, file.duration_s, run_end_s, &mut notes)?;
 
-        let r = &file.reference;
-        let amplitude = v.vector("reference.amplitude_rad", &r.amplitude_rad, Sign::Any)?;
-        let reference = match r.kind {
-            ReferenceKind::Sine => {
-                v.only_for(
-                    "reference.rise_time_s",
-                    r.rise_time_s.is_some(),
-                    "kind = \"step\"",
-                )?;
-                let omega = r.omega_rad_s.ok_or_else(|| {
-                    v.invalid(
-                        "reference.omega_rad_s",
-                        "(missing)",
-                        "required for kind = \"sine\"",
-                    )
-                })?;
-                v.finite("reference.omega_rad_s", omega)?;
-                Reference::Sine { amplitude, omega }
-            }
-            ReferenceKind::Step => {
-                v.only_for(
-                    "reference.omega_rad_s",
-                    r.omega_rad_s.is_some(),
-                    "kind = \"sine\"",
-                )?;
-                let rise = r.rise_time_s.ok_or_else(|| {
-                    v.invalid(
-                        "reference.rise_time_s",
-                        "(missing)",
-                        "required for kind = \"step\"",
-                    )
-                })?;
-                v.positive("reference.rise_time_s", rise)?;
-                Reference::Step {
-                    amplitude,
-                    rise_time: rise,
-                }
-            }
-        };
+        let reference = v.reference(&file.reference)?;
 
         let c = &file.controller;
         v.positive("controller.horizon_s", c.horizon_s)?;
@@ -783,62 +680,11 @@ impl Scenario {
         let q0 = v.vector("initial.q_rad", &file.initial.q_rad, Sign::Any)?;
         let dq0 = v.vector("initial.dq_rad_s", &file.initial.dq_rad_s, Sign::Any)?;
 
-        let b = &file.bounds;
-        let file_end = file.duration_s;
-        v.finite("bounds.window_start_s", b.window_start_s)?;
-        if b.window_start_s < 0.0 || b.window_start_s >= file_end {
-            return Err(v.invalid(
-                "bounds.window_start_s",
-                b.window_start_s,
-                format!("must be in [0, {file_end}) s, the scenario's duration_s"),
-            ));
-        }
-        let window_end_s = match b.window_end_s {
-            None => file_end,
-            Some(end) => {
-                v.finite("bounds.window_end_s", end)?;
-                if end <= b.window_start_s {
-                    return Err(v.invalid(
-                        "bounds.window_end_s",
-                        end,
-                        "must be after window_start_s",
-                    ));
-                }
-                end
-            }
-        };
-        // A shorter run (--duration) clips the window; it may then be empty.
-        let window_end_s = window_end_s.min(run_end_s);
-        // The last tick is at (ticks - 1) h.
-        let last_tick_s = (ticks - 1) as f64 * h;
-        if b.window_start_s > last_tick_s {
-            notes.push(format!(
-                "the bounds window starts at {} s, after the run's last tick ({last_tick_s:.4} s): no tick is checked against the bounds (status unchecked)",
-                b.window_start_s
-            ));
-        }
-        v.positive("bounds.tracking_error_rad", b.tracking_error_rad)?;
-        v.positive(
-            "bounds.observer_angle_error_rad",
-            b.observer_angle_error_rad,
-        )?;
-        v.positive(
-            "bounds.observer_velocity_error_rad_s",
-            b.observer_velocity_error_rad_s,
-        )?;
-        v.positive("bounds.divergence_limit", b.divergence_limit)?;
-        let bounds = Bounds {
-            window_start_s: b.window_start_s,
-            window_end_s,
-            tracking_error_rad: b.tracking_error_rad,
-            observer_angle_error_rad: b.observer_angle_error_rad,
-            observer_velocity_error_rad_s: b.observer_velocity_error_rad_s,
-            divergence_limit: b.divergence_limit,
-        };
+        let bounds = v.bounds(&file.bounds, file.duration_s, (ticks, h), &mut notes)?;
 
         let steady = match &file.steady {
             None => None,
-            Some(st) => Some(v.steady(st, file_end, h)?),
+            Some(st) => Some(v.steady(st, file.duration_s, h)?),
         };
 
         let safety = Safety::validate(&file.safety, h, &v)?;
@@ -893,6 +739,208 @@ enum KeyOwner {
 
 /// The scenario's own checks (the generic ones are in [`crate::input`]).
 impl Validator<'_> {
+    /// The period h (s) and the run's ticks: the file's duration, or `duration_override`
+    /// (`--duration`), in whole periods (one that is not is noted), 1 to 1e12 of them.
+    fn ticks(
+        &self,
+        file: &ScenarioFile,
+        duration_override: Option<f64>,
+        notes: &mut Vec<String>,
+    ) -> Result<(f64, u64), ScenarioError> {
+        let v = self;
+        v.positive("duration_s", file.duration_s)?;
+        let duration_s = match duration_override {
+            Some(d) => {
+                if !(d.is_finite() && d > 0.0) {
+                    return Err(v.invalid(
+                        "--duration",
+                        d,
+                        "must be a number of seconds greater than 0",
+                    ));
+                }
+                d
+            }
+            None => file.duration_s,
+        };
+        v.positive("period_us", file.period_us)?;
+        // Division, not multiplication by 1e-6: 100 us gives h = 1e-4 exactly as an f64.
+        let h = file.period_us / 1e6;
+        let ticks = (duration_s / h).round();
+        if !(1.0..=1e12).contains(&ticks) {
+            return Err(v.invalid(
+                "duration_s",
+                duration_s,
+                format!(
+                    "gives {ticks} ticks of {} us; need 1 to 1e12",
+                    file.period_us
+                ),
+            ));
+        }
+        let ticks = ticks as u64;
+        let run_end_s = ticks as f64 * h;
+        let exact = duration_s / h;
+        if (exact - exact.round()).abs() > 1e-6 {
+            notes.push(format!(
+                "the duration {duration_s} s is not a whole number of {} us periods: the run has {ticks} ticks, {run_end_s} s",
+                file.period_us
+            ));
+        }
+        Ok((h, ticks))
+    }
+
+    /// The disturbance pulses (`[[disturbance]]`), each acting before the scenario's end
+    /// (`file_end` s); one that starts at or after the run's end (`run_end_s`) is noted.
+    fn pulses(
+        &self,
+        pulses: &[PulseConfig],
+        file_end: f64,
+        run_end_s: f64,
+        notes: &mut Vec<String>,
+    ) -> Result<Vec<Pulse<JOINTS>>, ScenarioError> {
+        let v = self;
+        let mut out = Vec::new();
+        for (i, p) in pulses.iter().enumerate() {
+            let key = |k: &str| format!("disturbance[{i}].{k}");
+            let torque = v.vector(&key("torque_n_m"), &p.torque_n_m, Sign::Any)?;
+            v.finite(&key("start_s"), p.start_s)?;
+            v.finite(&key("end_s"), p.end_s)?;
+            if p.end_s <= p.start_s {
+                return Err(v.invalid(&key("end_s"), p.end_s, "must be after start_s"));
+            }
+            if p.start_s >= file_end {
+                return Err(v.invalid(
+                    &key("start_s"),
+                    p.start_s,
+                    format!(
+                        "must be before the scenario's end, duration_s = {} s: it would never act",
+                        file_end
+                    ),
+                ));
+            }
+            if p.start_s >= run_end_s {
+                notes.push(format!(
+                    "disturbance[{i}] starts at {} s, at or after the run's end ({run_end_s} s): it never acts in this run",
+                    p.start_s
+                ));
+            }
+            out.push(Pulse {
+                torque,
+                start: p.start_s,
+                end: p.end_s,
+            });
+        }
+
+        Ok(out)
+    }
+
+    /// The reference (`[reference]`): a sine needs its frequency, a step its rise time, and
+    /// neither takes the other's key.
+    fn reference(&self, r: &ReferenceConfig) -> Result<Reference<JOINTS>, ScenarioError> {
+        let v = self;
+        let amplitude = v.vector("reference.amplitude_rad", &r.amplitude_rad, Sign::Any)?;
+        Ok(match r.kind {
+            ReferenceKind::Sine => {
+                v.only_for(
+                    "reference.rise_time_s",
+                    r.rise_time_s.is_some(),
+                    "kind = \"step\"",
+                )?;
+                let omega = r.omega_rad_s.ok_or_else(|| {
+                    v.invalid(
+                        "reference.omega_rad_s",
+                        "(missing)",
+                        "required for kind = \"sine\"",
+                    )
+                })?;
+                v.finite("reference.omega_rad_s", omega)?;
+                Reference::Sine { amplitude, omega }
+            }
+            ReferenceKind::Step => {
+                v.only_for(
+                    "reference.omega_rad_s",
+                    r.omega_rad_s.is_some(),
+                    "kind = \"sine\"",
+                )?;
+                let rise = r.rise_time_s.ok_or_else(|| {
+                    v.invalid(
+                        "reference.rise_time_s",
+                        "(missing)",
+                        "required for kind = \"step\"",
+                    )
+                })?;
+                v.positive("reference.rise_time_s", rise)?;
+                Reference::Step {
+                    amplitude,
+                    rise_time: rise,
+                }
+            }
+        })
+    }
+
+    /// The bounds (`[bounds]`): the window within the scenario's duration (`file_end` s) and
+    /// clipped to the run of `ticks` ticks of `h` s (a window after the last tick is noted:
+    /// no tick is checked), every bound positive.
+    fn bounds(
+        &self,
+        b: &BoundsConfig,
+        file_end: f64,
+        (ticks, h): (u64, f64),
+        notes: &mut Vec<String>,
+    ) -> Result<Bounds, ScenarioError> {
+        let v = self;
+        let run_end_s = ticks as f64 * h;
+        v.finite("bounds.window_start_s", b.window_start_s)?;
+        if b.window_start_s < 0.0 || b.window_start_s >= file_end {
+            return Err(v.invalid(
+                "bounds.window_start_s",
+                b.window_start_s,
+                format!("must be in [0, {file_end}) s, the scenario's duration_s"),
+            ));
+        }
+        let window_end_s = match b.window_end_s {
+            None => file_end,
+            Some(end) => {
+                v.finite("bounds.window_end_s", end)?;
+                if end <= b.window_start_s {
+                    return Err(v.invalid(
+                        "bounds.window_end_s",
+                        end,
+                        "must be after window_start_s",
+                    ));
+                }
+                end
+            }
+        };
+        // A shorter run (--duration) clips the window; it may then be empty.
+        let window_end_s = window_end_s.min(run_end_s);
+        // The last tick is at (ticks - 1) h.
+        let last_tick_s = (ticks - 1) as f64 * h;
+        if b.window_start_s > last_tick_s {
+            notes.push(format!(
+                "the bounds window starts at {} s, after the run's last tick ({last_tick_s:.4} s): no tick is checked against the bounds (status unchecked)",
+                b.window_start_s
+            ));
+        }
+        v.positive("bounds.tracking_error_rad", b.tracking_error_rad)?;
+        v.positive(
+            "bounds.observer_angle_error_rad",
+            b.observer_angle_error_rad,
+        )?;
+        v.positive(
+            "bounds.observer_velocity_error_rad_s",
+            b.observer_velocity_error_rad_s,
+        )?;
+        v.positive("bounds.divergence_limit", b.divergence_limit)?;
+        Ok(Bounds {
+            window_start_s: b.window_start_s,
+            window_end_s,
+            tracking_error_rad: b.tracking_error_rad,
+            observer_angle_error_rad: b.observer_angle_error_rad,
+            observer_velocity_error_rad_s: b.observer_velocity_error_rad_s,
+            divergence_limit: b.divergence_limit,
+        })
+    }
+
     /// The `[steady]` table: a window inside [0, duration_s] and a time in it.
     fn steady(&self, st: &SteadyConfig, duration_s: f64, h: f64) -> Result<Steady, ScenarioError> {
         let in_run = |key: &str, x: f64| {
@@ -925,13 +973,9 @@ impl Validator<'_> {
         })
     }
 
-    /// The estimator law of `[estimator]`: every key checked against `kind` and, for the
-    /// Lyapunov estimator (35), against `p_source`, each refusal naming the key and its value.
-    fn estimator(
-        &self,
-        e: &EstimatorConfig,
-        gains: &NmpcGains,
-    ) -> Result<EstimatorLaw<JOINTS>, ScenarioError> {
+    /// Each optional `[estimator]` key is given only with the kind (and, for the Lyapunov
+    /// estimator, the `p_source`) it belongs to.
+    fn estimator_keys(&self, e: &EstimatorConfig) -> Result<(), ScenarioError> {
         let lyapunov = "kind = \"lyapunov\"";
         // Each optional key belongs to one kind (and, for lyapunov, one p_source).
         use KeyOwner::{Kind, Source};
@@ -988,6 +1032,18 @@ impl Validator<'_> {
                 }
             }
         }
+        Ok(())
+    }
+
+    /// The estimator law of `[estimator]`: every key checked against `kind` and, for the
+    /// Lyapunov estimator (35), against `p_source`, each refusal naming the key and its value.
+    fn estimator(
+        &self,
+        e: &EstimatorConfig,
+        gains: &NmpcGains,
+    ) -> Result<EstimatorLaw<JOINTS>, ScenarioError> {
+        self.estimator_keys(e)?;
+        let lyapunov = "kind = \"lyapunov\"";
         let required = |key: &str, value: &Option<Vec<f64>>, len: usize, source: PSource| {
             let value = value.as_deref().ok_or_else(|| {
                 self.invalid(
