@@ -17,7 +17,7 @@ use crate::placement::{available_cpus, designs, Host, Measured, SavedPlacement};
 use crate::run::{launch_loop, LaunchSpec};
 use crate::soak::parse_duration;
 use crate::targets::Floor;
-use crate::EXIT_USAGE;
+use nmpc_node::EXIT_USAGE;
 
 /// `launch bench` arguments.
 #[derive(clap::Args, Debug, Clone)]

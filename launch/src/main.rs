@@ -11,11 +11,11 @@
 //! - `launch inject`: a fault ordered by hand into a live run.
 //! - `launch model FILE`: an arm's kinematic tree from its URDF, and its dynamics at states.
 
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod args;
 mod bench;
 mod calibrate;
 mod chaos;
@@ -41,7 +41,7 @@ mod tui;
 mod whatif;
 
 /// Exit code for bad arguments or a bad scenario file.
-pub use nmpc_node::EXIT_USAGE;
+use args::ScenarioArgs;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -90,31 +90,6 @@ enum Command {
     /// Remove what dead runs left in /dev/shm and /tmp/iceoryx2 (every run, soak and bench
     /// does it at its start too); `--dry-run` only lists.
     Clean(clean::CleanArgs),
-}
-
-/// Arguments shared by the commands that run a scenario.
-#[derive(clap::Args, Debug, Clone)]
-pub struct ScenarioArgs {
-    /// A built-in scenario name or a scenario TOML file (the paper's two-link arm, or an
-    /// arm scenario file: one with an `[arm]` table, see `models/*.toml`).
-    #[arg(long, default_value = nmpc_core::DEFAULT_SCENARIO)]
-    pub scenario: String,
-    /// The arm's URDF, instead of the one the arm scenario file names.
-    #[arg(long, value_name = "FILE")]
-    pub urdf: Option<PathBuf>,
-    /// Override the scenario's duration, s.
-    #[arg(long)]
-    pub duration: Option<f64>,
-    /// Output directory (default: `runs/<scenario>/<mode>/<run id>/`, with
-    /// `runs/<scenario>/<mode>/latest` pointing at it). It must be this user's and writable
-    /// by nobody else, reached through directories only this user or root can change; one
-    /// run at a time writes into it.
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// Let the members of GROUP read the run's outputs (directories 02750, files 0640);
-    /// without it they are this user's alone (0700, 0600).
-    #[arg(long, value_name = "GROUP")]
-    pub share_with: Option<String>,
 }
 
 #[derive(clap::Args, Debug)]

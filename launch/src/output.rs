@@ -12,7 +12,7 @@ use nmpc_core::Scenario;
 use nmpc_fs::{DirLock, OutDir, Share};
 use tracing::warn;
 
-use crate::ScenarioArgs;
+use crate::args::ScenarioArgs;
 
 /// Loads and validates the scenario (with any `--duration` override), warning about what
 /// the run will do other than asked ([`Scenario::notes`]: a duration rounded to whole

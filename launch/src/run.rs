@@ -11,11 +11,12 @@ use nmpc_core::faults::{FaultPlan, Process};
 use nmpc_msgs::RunId;
 use tracing::{error, info, warn};
 
+use crate::args::ScenarioArgs;
 use crate::faults::{RunFaults, SupervisorWriter};
 use crate::output::{check_disk, load_scenario, out_dir};
 use crate::placement::{available_cpus, ProcessRt, RtPlan};
 use crate::supervise::{remove_stale_restart_files, ChildInfo, Proc, Supervisor};
-use crate::{ScenarioArgs, EXIT_USAGE};
+use nmpc_node::EXIT_USAGE;
 
 /// `launch run` arguments.
 #[derive(clap::Args, Debug, Clone)]

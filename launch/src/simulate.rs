@@ -24,8 +24,9 @@ use nmpc_node::tasks::chain::{run_chain, ChainModel, ChainSink};
 use nmpc_node::EXIT_IO;
 use nmpc_plot::{plot_scenario_run, PlotRows};
 
+use crate::args::ScenarioArgs;
 use crate::output::{check_disk, load_scenario, out_dir};
-use crate::{ScenarioArgs, EXIT_USAGE};
+use nmpc_node::EXIT_USAGE;
 
 /// Runs the command; prints the summary and returns 0 (bounds held), 1 (violated or
 /// diverged), 2 (bad scenario or output directory, or a run that would not fit), 3 (an

@@ -18,7 +18,7 @@ use tracing::{info, warn};
 use crate::placement::available_cpus;
 use crate::run::{launch_loop, LaunchSpec};
 use crate::supervise::ChildInfo;
-use crate::EXIT_USAGE;
+use nmpc_node::EXIT_USAGE;
 
 /// What `launch soak --help` ends with: the verdicts' outcomes and the exit codes.
 const SOAK_AFTER_HELP: &str = "\

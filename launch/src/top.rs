@@ -100,7 +100,7 @@ pub fn run(args: &TopArgs) -> ExitCode {
                 Some(nmpc_msgs::IpcError::NotPermitted { .. })
             );
             ExitCode::from(if theirs {
-                crate::EXIT_USAGE
+                nmpc_node::EXIT_USAGE
             } else {
                 nmpc_node::EXIT_IO
             })
