@@ -38,7 +38,9 @@ respawned process is a new series of RSS and fds (its longest life is judged), a
 warm-up lasts until each respawned role was killed once: a survivor's fds change once when
 a peer is first respawned (measured: +3 at the plant), not with every respawn.
 
-Exit codes: 0 every verdict passed; 1 one failed (or the run failed); 2 bad input; 3 an I/O
+Exit codes: 0 every verdict passed; 1 one failed (or the run failed: a run whose bounds
+broke only within 0.5 s after a missed tick, which the bounds verdict passes, has not); 2
+bad input; 3 an I/O
 or infrastructure failure; 4 not completely checked: a verdict inconclusive (none failed),
 or ticks left unchecked, or the soak stopped by SIGINT/SIGTERM.";
 
@@ -503,8 +505,46 @@ fn soak(args: &SoakArgs, choose: crate::placement::Chooser) -> Result<u8> {
         Err(e) => return Ok(infrastructure_failure(&e)),
     };
     nmpc_node::out!("{}", report.to_markdown());
+    let run_status = run_status(&dir);
+    let run_code = run_code_for_soak(
+        outcome.code,
+        run_status.as_deref(),
+        report.verdicts.get("bounds"),
+    );
+    if run_code != outcome.code {
+        nmpc_node::outln!(
+            "run      status {}: every break of the bounds came within {} s after a tick the loop missed (the bounds verdict above): the soak's to judge, not a failure",
+            run_status.as_deref().unwrap_or("-"),
+            nmpc_soak::verdict::MISS_SHADOW_S
+        );
+    }
     nmpc_node::outln!("output   {}", dir.display());
-    Ok(soak_code(outcome.code, report.verdicts.outcome))
+    Ok(soak_code(run_code, report.verdicts.outcome))
+}
+
+/// The run's status in its `report.json` (`None` when there is none to read).
+fn run_status(dir: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(dir.join("report.json")).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    v.get("status")?.as_str().map(str::to_string)
+}
+
+/// The run's code as the soak counts it. The monitor judges the bounds on every row; the
+/// soak judges them per interval, and a break within a missed tick's shadow (the plant held
+/// its torque while the host held the loop off) is a timing hold, not the controller's: a
+/// run that failed on its bounds alone (`bounds_violated`), every break of which the bounds
+/// verdict passed that way, has passed. Any other failure (a divergence, a crash) stands.
+fn run_code_for_soak(
+    run_code: u8,
+    run_status: Option<&str>,
+    bounds: Option<&nmpc_soak::verdict::Verdict>,
+) -> u8 {
+    let bounds_held = bounds.is_some_and(|b| b.outcome == Outcome::Pass && b.value.is_some());
+    if run_code == nmpc_node::EXIT_FAILED && run_status == Some("bounds_violated") && bounds_held {
+        nmpc_node::EXIT_OK
+    } else {
+        run_code
+    }
 }
 
 /// The soak's exit code from the run's (`launch run`'s codes) and the soak's verdicts: an I/O
@@ -694,10 +734,53 @@ fn build_report(
 
 #[cfg(test)]
 mod tests {
-    use super::{last_interval, not_in_loop, parse_drift_pct, parse_duration, soak_code};
+    use super::{
+        last_interval, not_in_loop, parse_drift_pct, parse_duration, run_code_for_soak, soak_code,
+    };
     use crate::supervise::ChildInfo;
     use nmpc_soak::verdict::Outcome;
     use std::time::Duration;
+
+    #[test]
+    fn a_run_failed_on_bounds_the_bounds_verdict_passed_is_the_soaks_to_judge() {
+        let bounds = |outcome: Outcome, value: Option<f64>| nmpc_soak::verdict::Verdict {
+            name: "bounds".into(),
+            value,
+            unit: "intervals".into(),
+            target: Some(0.0),
+            comparison: nmpc_soak::verdict::Comparison::AtMost,
+            pass: outcome == Outcome::Pass,
+            outcome,
+            explanation: String::new(),
+        };
+        let held = bounds(Outcome::Pass, Some(0.0));
+        assert_eq!(
+            run_code_for_soak(1, Some("bounds_violated"), Some(&held)),
+            0
+        );
+        // A divergence, or a failure of another kind, stands.
+        assert_eq!(run_code_for_soak(1, Some("diverged"), Some(&held)), 1);
+        assert_eq!(run_code_for_soak(1, Some("ok"), Some(&held)), 1);
+        assert_eq!(run_code_for_soak(1, None, Some(&held)), 1);
+        // A bounds verdict that failed, or could not tell (no interval checked), does not.
+        let broke = bounds(Outcome::Fail, Some(2.0));
+        assert_eq!(
+            run_code_for_soak(1, Some("bounds_violated"), Some(&broke)),
+            1
+        );
+        let none = bounds(Outcome::Pass, None);
+        assert_eq!(
+            run_code_for_soak(1, Some("bounds_violated"), Some(&none)),
+            1
+        );
+        assert_eq!(run_code_for_soak(1, Some("bounds_violated"), None), 1);
+        // Other codes pass through.
+        assert_eq!(
+            run_code_for_soak(3, Some("bounds_violated"), Some(&held)),
+            3
+        );
+        assert_eq!(run_code_for_soak(0, Some("ok"), Some(&held)), 0);
+    }
 
     #[test]
     fn exit_codes_keep_io_and_unchecked_apart_from_the_verdicts() {
