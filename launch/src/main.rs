@@ -24,6 +24,7 @@ mod export;
 mod faults;
 mod hygiene;
 mod inject;
+mod keeper;
 mod model;
 mod output;
 mod placement;
