@@ -24,7 +24,6 @@ mod export;
 mod faults;
 mod hygiene;
 mod inject;
-mod keeper;
 mod model;
 mod output;
 mod placement;

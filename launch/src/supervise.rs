@@ -289,8 +289,6 @@ pub struct Supervisor<'a> {
     /// first; and who orders them.
     later: std::collections::VecDeque<FaultConfig>,
     later_by: &'static str,
-    /// The run's data segments, held so that a dead process's pages are freed here.
-    keeper: crate::keeper::SegmentKeeper,
 }
 
 /// Takes a process the launcher is about to kill out of `SCHED_FIFO` and onto the
@@ -342,7 +340,6 @@ impl<'a> Supervisor<'a> {
             failure: None,
             later: Default::default(),
             later_by: "",
-            keeper: crate::keeper::SegmentKeeper::new(run),
         }
     }
 
@@ -542,13 +539,6 @@ impl<'a> Supervisor<'a> {
             if let Some(s) = self.proc(Process::Plant).status {
                 return s;
             }
-            let loop_pids: Vec<u32> = self
-                .procs
-                .iter_mut()
-                .filter(|p| p.role.in_loop())
-                .filter_map(|p| p.poll().is_none().then(|| p.pid()))
-                .collect();
-            self.keeper.poll(nmpc_rt::now_ns(), &loop_pids);
             let infos = self.infos();
             hook(&infos);
             // Something is or may become due: wake every 2 ms at least (a killed process's

@@ -507,8 +507,6 @@ fn warm_up(
         let (got, received_ns) = await_command(plan, ports, stats, TickKind::WarmUp, w, &wait);
         let got = got?;
         stats.warmup += 1;
-        // The first answered round has connected the plant to its peers.
-        nmpc_node::relax_peer_locks("plant");
         // The start check counts subscribers, and the launcher's own `control` subscriber
         // can stand in for a follower's not yet made (a follower makes it last): once a round
         // is answered the follower has it, and connecting delivers the `Start` (the topic's
@@ -556,7 +554,6 @@ pub fn run(
     if !warm_up(plan, ports, (&plant.angles(), plant.joints()), stats)? {
         return Ok((0, LoopEnd::Terminated));
     }
-    nmpc_node::relax_peer_locks("plant");
     stats.warm = Some(nmpc_rt::Hygiene::at_warm_up());
     let mut pacer = Pacer::new(plan.t0_ns, plan.period_ns);
     let mut control_subscribers = ports.control.subscriber_count();

@@ -181,7 +181,6 @@ fn handle<In: Message, Out: Message>(
     // The warm-up ends at the first run tick after the start (whose connections allocate):
     // a run tick may overtake the start on another topic.
     if stats.warm.is_none() && stats.start.is_some() && input.header().is_run_tick() {
-        crate::relax_peer_locks(Out::TOPIC.link().publisher.name());
         stats.warm = Some(nmpc_rt::Hygiene::at_warm_up());
         stats.warm_handled = stats.handled;
     }
@@ -267,7 +266,6 @@ fn take_controls<In: Message, Out: Message>(
                 let t = now_ns();
                 ports.input.connect()?;
                 ports.output.connect()?;
-                crate::relax_peer_locks(Out::TOPIC.link().publisher.name());
                 stats.start_received_ns = t;
                 stats.connect_ns = now_ns().saturating_sub(t);
                 *schedule = Some(Schedule::of_start(&c));

@@ -228,28 +228,6 @@ pub fn leave_loop_cpu(who: &str) {
     }
 }
 
-/// Once per process, when its first connections are made and before its warm-up ends:
-/// unlocks its peers' segments and makes later mappings lock on fault
-/// ([`nmpc_rt::relax_peer_locks`]), so that a restarted peer's segment is unmapped and mapped
-/// in the loop without a walk of its megabytes. Later calls do nothing; a refusal is logged
-/// and the process goes on with everything locked.
-pub fn relax_peer_locks(who: &str) {
-    static DONE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-    if DONE.swap(true, std::sync::atomic::Ordering::Relaxed) {
-        return;
-    }
-    match nmpc_rt::relax_peer_locks() {
-        Ok(u) if u.mappings > 0 => tracing::info!(
-            process = who,
-            "rt: {} peer segments ({} KiB) unlocked, later mappings lock on fault",
-            u.mappings,
-            u.bytes / 1024
-        ),
-        Ok(_) => {}
-        Err(e) => tracing::warn!(process = who, "rt: peers' segments stay locked: {e}"),
-    }
-}
-
 /// A panic leaves the loop's CPU ([`leave_loop_cpu`]) before the default hook reports it.
 pub fn leave_loop_cpu_on_panic(who: &'static str) {
     let default = std::panic::take_hook();

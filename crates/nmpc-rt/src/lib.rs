@@ -27,7 +27,6 @@ pub mod config;
 pub mod hygiene;
 pub mod leave;
 pub mod noise;
-pub mod peers;
 pub mod setup;
 pub mod syscalls;
 
@@ -40,7 +39,6 @@ pub use config::{apply, RtConfig, RtReport, RtStep, RtStepKind};
 pub use hygiene::Hygiene;
 pub use leave::{allowed_cpus, leave_cpus_of, leave_own_cpus};
 pub use noise::{spin_loss, SpinLoss};
-pub use peers::{relax_peer_locks, PeerUnlock};
 pub use setup::{
     current_nice, current_scheduler, lock_memory, pin_to_core, prefault_stack, read_dma_latency_us,
     set_fifo, set_fifo_priority, set_nice, set_normal, set_timer_slack_ns, DmaLatencyGuard,
