@@ -540,7 +540,8 @@ fn run_code_for_soak(
     bounds: Option<&nmpc_soak::verdict::Verdict>,
 ) -> u8 {
     let bounds_held = bounds.is_some_and(|b| b.outcome == Outcome::Pass && b.value.is_some());
-    if run_code == nmpc_node::EXIT_FAILED && run_status == Some("bounds_violated") && bounds_held {
+    let bounds_violated = nmpc_core::Status::BoundsViolated.name();
+    if run_code == nmpc_node::EXIT_FAILED && run_status == Some(bounds_violated) && bounds_held {
         nmpc_node::EXIT_OK
     } else {
         run_code

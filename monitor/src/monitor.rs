@@ -271,6 +271,14 @@ fn session_args(cli: &Cli) -> SessionArgs<'_> {
     }
 }
 
+/// Where the outputs go, from the command line.
+fn output_args(cli: &Cli) -> OutputArgs<'_> {
+    OutputArgs {
+        dir: &cli.out,
+        no_plots: cli.no_plots,
+    }
+}
+
 /// Sleeps one poll interval; `true` when a termination signal was reported.
 fn sleep(node: &Node<Svc>, poll: Duration) -> bool {
     match node.wait(poll) {
@@ -525,10 +533,7 @@ impl Monitor<'_> {
             start_derived: self.ctl.start_derived,
         };
         write_outputs(
-            OutputArgs {
-                dir: &cli.out,
-                no_plots: cli.no_plots,
-            },
+            output_args(cli),
             scenario,
             &session,
             &self.ctl,
@@ -816,10 +821,7 @@ fn without_start(
     };
     warn!(end = ?end, "the run never started");
     write_outputs(
-        OutputArgs {
-            dir: &cli.out,
-            no_plots: cli.no_plots,
-        },
+        output_args(cli),
         scenario,
         &session,
         ctl,
