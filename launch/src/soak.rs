@@ -27,8 +27,9 @@ explanation says why. RSS and fd growth count only the /proc samples taken while
 process was in its loop (the run's last interval, written once the loop had ended, and any
 sample taken while a process was exiting are shown marked (s) and left out). p99_drift fails
 only a rise: the lower end of a 90 % confidence interval on the Theil-Sen slope of the
-intervals' p99 (the intervals' own spread, the host's noise) above --p99-drift-max-pct; a
-fall never fails. A verdict the run is too short to tell (too few intervals after the
+intervals' p99 (the intervals' own spread, the host's noise; widened by Hamed and Rao's
+factor when neighbouring intervals follow each other, as the host's spells make them) above
+--p99-drift-max-pct; a fall never fails. A verdict the run is too short to tell (too few intervals after the
 warm-up: at least 4 for p99_drift, 2 in-loop samples for a growth) is inconclusive.
 
 --chaos SEED: the faults of the seed's schedule (chaos-plan.toml) are ordered as hand faults,

@@ -575,6 +575,33 @@ impl SoakReport {
 mod tests {
     use super::*;
 
+    /// The three healthy hours on the AMD EPYC host kept in docs/measured (memory flat, bounds
+    /// held, the loop unchanged), re-judged: their p99 went -29 %, +34 % and -27 % with the
+    /// host's spells, and the drift verdict passes each (the second failed on Sen's plain
+    /// interval, [+21.7, +47.0] %: the spells' serial correlation widens it).
+    #[test]
+    fn the_recorded_healthy_hours_pass_the_drift_verdict() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/measured");
+        for (run, factor_min) in [
+            ("soak-1h-epyc", 1.5),
+            ("soak-1h-epyc-2", 3.0),
+            ("soak-chaos-1h-epyc", 1.0),
+        ] {
+            let path = root.join(run).join("soak_report.json");
+            let text = std::fs::read_to_string(&path).unwrap();
+            let old: SoakReport = serde_json::from_str(&text).unwrap();
+            let points: Vec<_> = old.intervals.iter().map(IntervalRow::point).collect();
+            let mut targets = old.verdicts.targets.clone();
+            targets.warmup_min_intervals = old.verdicts.warmup_intervals;
+            let v = crate::verdict::evaluate(&points, &targets);
+            let d = v.get("p99_drift").unwrap();
+            assert!(d.pass, "{run}: {d:?}");
+            let drift = v.latency_drift.unwrap();
+            assert!(drift.serial_factor >= factor_min, "{run}: {drift:?}");
+            assert_eq!(drift.points, 324, "{run}");
+        }
+    }
+
     fn rows(n: usize, leak_fds: bool) -> (Vec<IntervalRow>, Histogram<u64>) {
         let mut all = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).unwrap();
         let rows = (0..n)

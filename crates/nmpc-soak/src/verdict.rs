@@ -9,7 +9,7 @@
 //! |---|---|---|
 //! | `rss_growth[P]` | RSS growth of process P over the run after warm-up, % of its start, from the least-squares line (slope in bytes/hour in the explanation) | `< 1 %` |
 //! | `fd_growth[P]` | open fds of P, last - first after warm-up | `<= 0` |
-//! | `p99_drift` | change of the interval p99 over the run after warm-up, % of its start, from the Theil-Sen line (the median of the pairwise slopes); it fails only when the lower end of the slope's 90 % confidence interval (Sen's, from Kendall's tau: a one-sided 95 % bound) is a rise above the target, so a fall never fails and a rise inside the intervals' own spread passes | lower bound `<= 20 %` |
+//! | `p99_drift` | change of the interval p99 over the run after warm-up, % of its start, from the Theil-Sen line (the median of the pairwise slopes); it fails only when the lower end of the slope's 90 % confidence interval (Sen's, from Kendall's tau: a one-sided 95 % bound; its variance widened by Hamed and Rao's factor when neighbouring intervals follow each other, the host's spells) is a rise above the target, so a fall never fails and a rise inside the intervals' own spread passes | lower bound `<= 20 %` |
 //! | `misses_per_million` | deadline misses per million ticks over the whole run | none (informational) unless set |
 //! | `bounds` | intervals in which a tick broke the scenario's bounds (tracking and observer errors; the monitor checks them from the bounds window's start to the soak's end) | `0` |
 //!
@@ -270,6 +270,14 @@ pub struct LatencyDrift {
     pub drift_low_pct: Option<f64>,
     /// The change at the upper end of the slope's 90 % interval, %.
     pub drift_high_pct: Option<f64>,
+    /// Hamed and Rao's variance factor `n / n*` the interval was widened by (1: the intervals
+    /// are independent; see [`theil_sen_interval_serial`]).
+    #[serde(default = "one")]
+    pub serial_factor: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 /// z of the p99 drift's confidence interval: 1.645, a two-sided 90 % interval whose lower end
@@ -466,12 +474,33 @@ pub fn theil_sen(points: &[(f64, f64)]) -> Option<(f64, f64)> {
 /// n points without ties). `None` when the interval is wider than the slopes (`z sigma >=
 /// N`: too few points to bound the slope at all, fewer than 4 at z = 1.645) or with fewer
 /// than 2 points. The spread of the pairwise slopes is the series' own noise: a trend inside
-/// it is not told apart from the noise.
+/// it is not told apart from the noise. It holds for independent points; for a series whose
+/// neighbours follow each other see [`theil_sen_interval_serial`].
 pub fn theil_sen_interval(points: &[(f64, f64)], z: f64) -> Option<(f64, f64)> {
+    sen_interval(&binned(points), z, 1.0)
+}
+
+/// [`theil_sen_interval`] for a series whose points are serially correlated, with the
+/// variance of Kendall's S widened by Hamed and Rao's factor `n / n*` (1998, "A modified
+/// Mann-Kendall trend test for autocorrelated data", J. Hydrology 204; see
+/// [`serial_correlation_factor`]): `Some(((low, high), factor))`.
+///
+/// A loop's interval p99 on a shared host comes in spells of minutes (the hypervisor's load
+/// changing), so ten-second intervals are far from independent; Sen's plain interval then
+/// takes a spell that starts late in the run for a trend (two healthy default hours on one
+/// host: -29 % and +34 % with plain intervals of [-38, -21] and [+22, +47] %). The factor
+/// counts the spells as the independent pieces they are.
+pub fn theil_sen_interval_serial(points: &[(f64, f64)], z: f64) -> Option<((f64, f64), f64)> {
     let pts = binned(points);
-    let mut slopes = pairwise_slopes(&pts);
+    let factor = serial_correlation_factor(&pts);
+    Some((sen_interval(&pts, z, factor)?, factor))
+}
+
+/// Sen's interval with Kendall's variance times `variance_factor`.
+fn sen_interval(pts: &[(f64, f64)], z: f64, variance_factor: f64) -> Option<(f64, f64)> {
+    let mut slopes = pairwise_slopes(pts);
     let (n, big_n) = (pts.len() as f64, slopes.len());
-    let c = z * (n * (n - 1.0) * (2.0 * n + 5.0) / 18.0).sqrt();
+    let c = z * (variance_factor * n * (n - 1.0) * (2.0 * n + 5.0) / 18.0).sqrt();
     if big_n == 0 || !c.is_finite() || c >= big_n as f64 {
         return None;
     }
@@ -479,6 +508,43 @@ pub fn theil_sen_interval(points: &[(f64, f64)], z: f64) -> Option<(f64, f64)> {
     let low = ((big_n as f64 - c) / 2.0).round().max(0.0) as usize;
     let high = (((big_n as f64 + c) / 2.0).round() as usize).min(big_n - 1);
     Some((slopes[low], slopes[high]))
+}
+
+/// Hamed and Rao's variance factor `n / n*` for the points (in x order): the ranks of the
+/// residuals from the Theil-Sen line, their autocorrelation `rho_k` at every lag `k` that is
+/// significant at 5 % (outside `(-1 -+ 1.96 sqrt(n - k - 1)) / (n - k)`), and
+/// `n / n* = 1 + 2 / (n (n - 1) (n - 2)) sum_k (n - k) (n - k - 1) (n - k - 2) rho_k`. At
+/// least 1: a series is never taken for more independent than it has points. 1 with fewer
+/// than 3 points or constant residuals.
+pub fn serial_correlation_factor(pts: &[(f64, f64)]) -> f64 {
+    let n = pts.len();
+    let Some((slope, _)) = theil_sen(pts) else {
+        return 1.0;
+    };
+    if n < 3 {
+        return 1.0;
+    }
+    let residuals: Vec<f64> = pts.iter().map(|p| p.1 - slope * p.0).collect();
+    let r = ranks(&residuals);
+    let mean = (n as f64 + 1.0) / 2.0;
+    let den: f64 = r.iter().map(|x| (x - mean) * (x - mean)).sum();
+    if den <= 0.0 {
+        return 1.0;
+    }
+    let nf = n as f64;
+    let mut sum = 0.0;
+    for k in 1..n - 2 {
+        let rho = (0..n - k)
+            .map(|i| (r[i] - mean) * (r[i + k] - mean))
+            .sum::<f64>()
+            / den;
+        let m = (n - k) as f64;
+        let half = 1.96 * (m - 1.0).sqrt();
+        if rho < (-1.0 - half) / m || rho > (-1.0 + half) / m {
+            sum += m * (m - 1.0) * (m - 2.0) * rho;
+        }
+    }
+    (1.0 + 2.0 * sum / (nf * (nf - 1.0) * (nf - 2.0))).max(1.0)
 }
 
 fn mib(bytes: f64) -> f64 {
@@ -730,7 +796,10 @@ fn latency_drift(after: &[IntervalPoint], targets: &SoakTargets) -> Option<Laten
         median(&mut p99s.clone())?
     };
     let pct = |s: f64| s * (t1 - t0) / base * 100.0;
-    let interval = theil_sen_interval(&series, DRIFT_Z);
+    let (interval, serial_factor) = match theil_sen_interval_serial(&series, DRIFT_Z) {
+        Some((i, f)) => (Some(i), f),
+        None => (None, serial_correlation_factor(&binned(&series))),
+    };
     (base > 0.0).then(|| LatencyDrift {
         window,
         first_p99_us: first,
@@ -741,7 +810,28 @@ fn latency_drift(after: &[IntervalPoint], targets: &SoakTargets) -> Option<Laten
         drift_pct: pct(slope),
         drift_low_pct: interval.map(|(lo, _)| pct(lo)),
         drift_high_pct: interval.map(|(_, hi)| pct(hi)),
+        serial_factor,
     })
+}
+
+/// The ranks of `v` (1-based, ties averaged).
+fn ranks(v: &[f64]) -> Vec<f64> {
+    let mut order: Vec<usize> = (0..v.len()).collect();
+    order.sort_by(|&a, &b| v[a].total_cmp(&v[b]));
+    let mut r = vec![0.0; v.len()];
+    let mut i = 0;
+    while i < order.len() {
+        let mut j = i;
+        while j + 1 < order.len() && v[order[j + 1]] == v[order[i]] {
+            j += 1;
+        }
+        let rank = (i + j) as f64 / 2.0 + 1.0;
+        for &k in &order[i..=j] {
+            r[k] = rank;
+        }
+        i = j + 1;
+    }
+    r
 }
 
 /// The p99 drift's verdict: fails only a rise whose lower confidence bound is beyond the
@@ -793,8 +883,34 @@ fn drift_verdict(d: Option<&LatencyDrift>, warmup: usize, target: f64) -> Verdic
             ),
         );
     };
-    let ci = format!("90 % interval of the change [{low:+.1}, {high:+.1}] %");
-    let (outcome, why) = if low > target {
+    let (outcome, why) = drift_outcome(low, d.drift_pct, target);
+    v(
+        Some(d.drift_pct),
+        outcome,
+        format!(
+            "{line}; 90 % interval of the change [{low:+.1}, {high:+.1}] %{} ({why}; target: \
+             lower end <= {target} %)",
+            serial_note(d.serial_factor, d.points)
+        ),
+    )
+}
+
+/// What the serial correlation did to the interval, for the explanation.
+fn serial_note(factor: f64, points: usize) -> String {
+    if factor > 1.0 {
+        format!(
+            ", widened for the intervals' serial correlation (the host's spells: Hamed and \
+             Rao's variance factor {factor:.2}, as if {:.0} independent intervals)",
+            points as f64 / factor
+        )
+    } else {
+        String::new()
+    }
+}
+
+/// Fail when the interval's lower end `low` is beyond `target`, else pass, with the reason.
+fn drift_outcome(low: f64, estimate: f64, target: f64) -> (Outcome, String) {
+    if low > target {
         (
             Outcome::Fail,
             format!(
@@ -802,7 +918,7 @@ fn drift_verdict(d: Option<&LatencyDrift>, warmup: usize, target: f64) -> Verdic
                  the intervals' own spread"
             ),
         )
-    } else if d.drift_pct <= 0.0 {
+    } else if estimate <= 0.0 {
         (
             Outcome::Pass,
             "pass: the p99 fell or held; a fall is the host getting quieter, not a drift"
@@ -816,12 +932,7 @@ fn drift_verdict(d: Option<&LatencyDrift>, warmup: usize, target: f64) -> Verdic
                  intervals' own spread (the host's noise)"
             ),
         )
-    };
-    v(
-        Some(d.drift_pct),
-        outcome,
-        format!("{line}; {ci} ({why}; target: lower end <= {target} %)"),
-    )
+    }
 }
 
 /// The misses' counts and verdict (informational unless the targets set one).
@@ -1055,6 +1166,104 @@ mod tests {
     }
 
     const MIB: u64 = 1 << 20;
+
+    /// Deterministic noise in [-1, 1): a linear congruential generator's draws.
+    fn lcg(n: usize, seed: u64) -> Vec<f64> {
+        let mut x = seed;
+        (0..n)
+            .map(|_| {
+                x = x
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (x >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    /// Spells of two levels (1 and `high`), switching with probability 1/20 per interval:
+    /// a host's load coming and going. The first and last `ends` intervals are low and high.
+    fn spells(n: usize, high: f64, ends: usize, seed: u64) -> Vec<f64> {
+        let (draws, noise) = (lcg(n, seed), lcg(n, seed + 1));
+        let mut on = false;
+        (0..n)
+            .map(|i| {
+                if draws[i] > 0.9 {
+                    on = !on;
+                }
+                let level = match (i < ends, i >= n - ends) {
+                    (true, _) => 1.0,
+                    (_, true) => high,
+                    _ if on => high,
+                    _ => 1.0,
+                };
+                level * (1.0 + 0.1 * noise[i])
+            })
+            .collect()
+    }
+
+    #[test]
+    fn spells_widen_the_interval_and_independent_noise_does_not() {
+        let noise = lcg(300, 7);
+        let independent: Vec<(f64, f64)> = (0..300)
+            .map(|i| (i as f64, 100.0 + 20.0 * noise[i]))
+            .collect();
+        let f = serial_correlation_factor(&independent);
+        assert!((1.0..2.0).contains(&f), "{f}");
+        let level = spells(300, 1.6, 40, 3);
+        let spelled: Vec<(f64, f64)> = (0..300)
+            .map(|i| (i as f64 * 10.0, 110.0 * level[i]))
+            .collect();
+        let f = serial_correlation_factor(&spelled);
+        assert!(f > 3.0, "{f}");
+        let (plain_lo, _) = theil_sen_interval(&spelled, DRIFT_Z).unwrap();
+        let ((lo, hi), g) = theil_sen_interval_serial(&spelled, DRIFT_Z).unwrap();
+        assert_eq!(f, g);
+        assert!(lo < plain_lo && hi > lo, "{lo} {hi} {plain_lo}");
+        // A line has no residual to correlate.
+        let line: Vec<(f64, f64)> = (0..50).map(|i| (i as f64, 2.0 * i as f64)).collect();
+        assert_eq!(serial_correlation_factor(&line), 1.0);
+        assert_eq!(serial_correlation_factor(&line[..2]), 1.0);
+    }
+
+    #[test]
+    fn a_soak_of_spells_passes_and_a_drift_under_spells_fails() {
+        // Low at the start, high at the end, spells between (the second default hour on the
+        // AMD EPYC host: +34 %, Sen's plain interval [+22, +47] %).
+        let level = spells(360, 1.6, 90, 5);
+        let pts = series(360, |_, _| 20 * MIB, |_| 12, |i| 110.0 * level[i]);
+        let v = evaluate(&pts, &SoakTargets::default());
+        let d = v.get("p99_drift").unwrap();
+        let drift = v.latency_drift.as_ref().unwrap();
+        assert_eq!(d.outcome, Outcome::Pass, "{d:?}");
+        assert!(d.explanation.contains("Hamed and Rao"), "{}", d.explanation);
+        assert!(drift.serial_factor > 3.0, "{drift:?}");
+        // Without the widening the same series would fail.
+        let after: Vec<(f64, f64)> = pts[v.warmup_intervals..]
+            .iter()
+            .map(|p| (p.start_s, p.p99_us))
+            .collect();
+        let (lo, _) = theil_sen_interval(&after, DRIFT_Z).unwrap();
+        let span = after.last().unwrap().0 - after[0].0;
+        assert!(
+            lo * span / drift.fitted_start_p99_us * 100.0 > 20.0,
+            "{drift:?}"
+        );
+        // The same spells on a loop that doubles its p99 over the run: a drift, failed.
+        let pts = series(
+            360,
+            |_, _| 20 * MIB,
+            |_| 12,
+            |i| 110.0 * level[i] * (1.0 + i as f64 / 359.0),
+        );
+        let d = evaluate(&pts, &SoakTargets::default());
+        assert_eq!(d.get("p99_drift").unwrap().outcome, Outcome::Fail, "{d:?}");
+    }
+
+    #[test]
+    fn ranks_average_ties() {
+        assert_eq!(ranks(&[3.0, 1.0, 3.0, 2.0]), vec![3.5, 1.0, 3.5, 2.0]);
+        assert_eq!(ranks(&[]), Vec::<f64>::new());
+    }
 
     #[test]
     fn least_squares_is_exact_on_a_line() {
