@@ -11,9 +11,10 @@
 //! [`JITTER_S`], so that each fault recovers, and is judged, alone.
 
 use nmpc_core::faults::{
-    CorruptValue, DelayMode, FaultConfig, FaultKind, FaultPlanFile, Process, RestartConfig,
+    CorruptValue, DelayMode, FaultConfig, FaultKind, FaultPlanFile, RestartConfig,
     RestartPolicyKind, RestartTable, MAX_HAND_FAULTS,
 };
+use nmpc_core::Role;
 
 /// No fault before this time, s: the warm-up and the bounds window's start are behind.
 pub const LEAD_IN_S: f64 = 2.0;
@@ -41,9 +42,9 @@ pub struct ChaosConfig {
 }
 
 /// Every (kind, target) pair the plans allow, but the plant's kill.
-pub const PAIRS: [(FaultKind, Process); 16] = {
+pub const PAIRS: [(FaultKind, Role); 16] = {
     use FaultKind::*;
-    use Process::*;
+    use Role::*;
     [
         (Kill, Observer),
         (Kill, Controller),
@@ -102,7 +103,7 @@ impl Rng {
 /// One fault of `kind` to `target` at `start_s`, its parameters drawn from `rng` within what
 /// a healthy loop recovers from: stops of 20-200 ms, 5-100 ticks of 50-400 us delay (sleep or
 /// spin), 1-20 ticks dropped, 1-10 ticks corrupt (NaN, inf or out of range).
-fn fault(rng: &mut Rng, kind: FaultKind, target: Process, start_s: f64, h: f64) -> FaultConfig {
+fn fault(rng: &mut Rng, kind: FaultKind, target: Role, start_s: f64, h: f64) -> FaultConfig {
     let mut f = FaultConfig {
         kind,
         target,
@@ -202,7 +203,7 @@ pub fn schedule(cfg: &ChaosConfig) -> Vec<FaultConfig> {
             out.push(fault(
                 &mut rng,
                 FaultKind::Kill,
-                Process::Plant,
+                Role::Plant,
                 start_s,
                 cfg.h,
             ));
@@ -214,7 +215,7 @@ pub fn schedule(cfg: &ChaosConfig) -> Vec<FaultConfig> {
 /// When the soak's fd and RSS series may begin, s: the end of the window of the last of the
 /// first kills of each respawned role (0 with none; see [`schedule`]).
 pub fn settled_s(faults: &[FaultConfig], h: f64) -> f64 {
-    [Process::Observer, Process::Controller, Process::Monitor]
+    [Role::Observer, Role::Controller, Role::Monitor]
         .iter()
         .filter_map(|&p| {
             faults
@@ -229,7 +230,7 @@ pub fn settled_s(faults: &[FaultConfig], h: f64) -> f64 {
 /// 10 ms, doubled only for deaths within a second of a respawn), as often as it is killed.
 pub fn restarts(faults: &[FaultConfig]) -> RestartTable {
     let mut table = RestartTable::default();
-    for p in [Process::Observer, Process::Controller, Process::Monitor] {
+    for p in [Role::Observer, Role::Controller, Role::Monitor] {
         let kills = faults
             .iter()
             .filter(|f| f.kind == FaultKind::Kill && f.target == p)
@@ -244,8 +245,8 @@ pub fn restarts(faults: &[FaultConfig]) -> RestartTable {
             ..RestartConfig::default()
         };
         match p {
-            Process::Observer => table.observer = cfg,
-            Process::Controller => table.controller = cfg,
+            Role::Observer => table.observer = cfg,
+            Role::Controller => table.controller = cfg,
             _ => table.monitor = cfg,
         }
     }
@@ -315,7 +316,7 @@ mod tests {
             assert!(last.start_s + active_s(last, c.h) + POST_S < c.duration_s);
             assert!(faults
                 .iter()
-                .all(|f| f.target != Process::Plant || f.kind != FaultKind::Kill));
+                .all(|f| f.target != Role::Plant || f.kind != FaultKind::Kill));
             // The kills of the three respawned roles come first; the series settle after them.
             assert!(
                 faults[..3].iter().all(|f| f.kind == FaultKind::Kill),
@@ -343,11 +344,11 @@ mod tests {
             .collect();
         assert_eq!(pairs.len(), PAIRS.len() + 1, "{pairs:?}");
         let last = faults.last().unwrap();
-        assert_eq!((last.kind, last.target), (FaultKind::Kill, Process::Plant));
+        assert_eq!((last.kind, last.target), (FaultKind::Kill, Role::Plant));
         assert_eq!(
             faults
                 .iter()
-                .filter(|f| f.target == Process::Plant && f.kind == FaultKind::Kill)
+                .filter(|f| f.target == Role::Plant && f.kind == FaultKind::Kill)
                 .count(),
             1
         );
@@ -371,7 +372,7 @@ mod tests {
         });
         assert_eq!(with_plant.len(), MAX_HAND_FAULTS);
         let last = with_plant.last().unwrap();
-        assert_eq!((last.kind, last.target), (FaultKind::Kill, Process::Plant));
+        assert_eq!((last.kind, last.target), (FaultKind::Kill, Role::Plant));
     }
 
     #[test]
@@ -385,7 +386,7 @@ mod tests {
         let plan = FaultPlan::validate(&back, "chaos-42.toml", "chaos-42", c.h, c.duration_s)
             .expect("the chaos plan validates");
         assert_eq!(plan.faults.len(), faults.len());
-        for p in [Process::Observer, Process::Controller, Process::Monitor] {
+        for p in [Role::Observer, Role::Controller, Role::Monitor] {
             let kills = faults
                 .iter()
                 .filter(|f| f.kind == FaultKind::Kill && f.target == p)

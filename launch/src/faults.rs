@@ -17,9 +17,10 @@ use std::path::{Path, PathBuf};
 use std::process::ExitStatus;
 
 use nmpc_core::faults::{
-    FaultKind, FaultPlan, FaultPlanFile, Process, RestartConfig, RestartPolicyKind,
-    SupervisorEvent, SupervisorEventKind, SUPERVISOR_LOG,
+    FaultKind, FaultPlan, FaultPlanFile, RestartConfig, RestartPolicyKind, SupervisorEvent,
+    SupervisorEventKind, SUPERVISOR_LOG,
 };
+use nmpc_core::Role;
 use nmpc_core::{Scenario, ScenarioError};
 use tracing::{info, warn};
 
@@ -104,7 +105,7 @@ pub enum FaultsError {
         /// Its kind.
         kind: FaultKind,
         /// Its target.
-        target: Process,
+        target: Role,
         /// Its start, s.
         start_s: f64,
     },
@@ -274,7 +275,7 @@ pub enum Due {
     /// Respawn `process` (its `attempt`-th restart).
     Restart {
         /// Whom.
-        process: Process,
+        process: Role,
         /// 1 for the first restart.
         attempt: u32,
     },
@@ -371,7 +372,7 @@ pub enum Decision {
 /// `backoff_reset_s` in between (the backoff's doubling counts these), while the run was
 /// still going (`run_ended` false) or not.
 pub fn decide(
-    process: Process,
+    process: Role,
     cfg: &RestartConfig,
     restarts_done: u32,
     streak: u32,
@@ -379,7 +380,7 @@ pub fn decide(
     clean: bool,
 ) -> Decision {
     let not = |why: String| Decision::NotRestarted(why);
-    if process == Process::Plant {
+    if process == Role::Plant {
         return not(
             "the plant holds the true arm's state: it is never restarted, and the run ends".into(),
         );
@@ -701,7 +702,7 @@ mod tests {
         s.push(
             20,
             Due::Restart {
-                process: Process::Controller,
+                process: Role::Controller,
                 attempt: 1,
             },
         );
@@ -717,7 +718,7 @@ mod tests {
             Some((
                 20,
                 Due::Restart {
-                    process: Process::Controller,
+                    process: Role::Controller,
                     attempt: 1
                 }
             ))
@@ -767,7 +768,7 @@ mod tests {
             backoff_reset_s: None,
         };
         let never = RestartConfig::default();
-        let c = Process::Controller;
+        let c = Role::Controller;
         assert_eq!(
             decide(c, &on, 0, 0, false, false),
             Decision::Restart {
@@ -790,7 +791,7 @@ mod tests {
         assert!(reason(decide(c, &never, 0, 0, false, false)).contains("\"never\""));
         assert!(reason(decide(c, &on, 0, 0, true, false)).contains("run has ended"));
         assert!(reason(decide(c, &on, 0, 0, false, true)).contains("status 0"));
-        assert!(reason(decide(Process::Plant, &on, 0, 0, false, false)).contains("never restarted"));
+        assert!(reason(decide(Role::Plant, &on, 0, 0, false, false)).contains("never restarted"));
         // A process that ran long enough since its last respawn starts its backoff over.
         assert_eq!(
             decide(c, &on, 1, 0, false, false),
@@ -823,7 +824,7 @@ mod tests {
         let e = SupervisorEvent {
             t_ns: 1,
             tick: Some(15_000),
-            process: Process::Controller,
+            process: Role::Controller,
             event: SupervisorEventKind::Injected {
                 fault: 0,
                 signal: "SIGKILL".into(),
@@ -836,7 +837,7 @@ mod tests {
         let e = SupervisorEvent {
             t_ns: 1,
             tick: None,
-            process: Process::Monitor,
+            process: Role::Monitor,
             event: SupervisorEventKind::Exited {
                 status: "signal 9 (SIGKILL)".into(),
                 expected: false,
@@ -856,7 +857,7 @@ mod tests {
         let e = SupervisorEvent {
             t_ns: 7,
             tick: Some(3),
-            process: Process::Observer,
+            process: Role::Observer,
             event: SupervisorEventKind::Cleaned {
                 dead_nodes: 1,
                 took_ns: 400_000,

@@ -15,9 +15,9 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use nmpc_core::faults::{
-    CorruptValue, DelayMode, FaultConfig, FaultKind, FaultPlan, Process, RestartConfig,
-    RestartPolicyKind,
+    CorruptValue, DelayMode, FaultConfig, FaultKind, FaultPlan, RestartConfig, RestartPolicyKind,
 };
+use nmpc_core::Role;
 use nmpc_core::ScenarioError;
 use nmpc_msgs::faultorder::{kind_code, kind_of};
 use nmpc_msgs::{InjectClient, InjectRequest, InjectStatus, RunId};
@@ -53,7 +53,7 @@ pub struct InjectSpec {
     /// What.
     pub kind: FaultKind,
     /// To whom.
-    pub target: Process,
+    pub target: Role,
     /// Delay, drop, corrupt: ticks.
     pub ticks: Option<u64>,
     /// Stop: s.
@@ -68,7 +68,7 @@ pub struct InjectSpec {
 
 impl InjectSpec {
     /// A fault of `kind` to `target` with no option.
-    pub fn new(kind: FaultKind, target: Process) -> Self {
+    pub fn new(kind: FaultKind, target: Role) -> Self {
         Self {
             kind,
             target,
@@ -157,7 +157,7 @@ pub fn spec_of_request(r: &InjectRequest) -> Result<InjectSpec, InjectError> {
         });
     }
     let kind = kind_of(r.kind).ok_or(bad("KIND", r.kind))?;
-    let target = *Process::ALL
+    let target = *Role::PROCESSES
         .get(r.target as usize)
         .ok_or(bad("TARGET", r.target))?;
     Ok(InjectSpec {
@@ -441,7 +441,7 @@ pub fn parse(args: &InjectArgs) -> Result<(Option<String>, InjectSpec), InjectEr
             ))
         }
     };
-    let target = Process::from_name(target).ok_or_else(|| {
+    let target = Role::from_name(target).ok_or_else(|| {
         invalid(
             "TARGET",
             target,
@@ -530,7 +530,7 @@ mod tests {
     fn the_words_give_the_run_kind_and_target() {
         let (run, spec) = parse(&args(&["kill", "controller"])).unwrap();
         assert_eq!(run, None);
-        assert_eq!(spec, InjectSpec::new(FaultKind::Kill, Process::Controller));
+        assert_eq!(spec, InjectSpec::new(FaultKind::Kill, Role::Controller));
         let mut a = args(&["inj07", "delay", "observer"]);
         a.ticks = Some(20);
         a.delay_us = Some(150.0);
@@ -592,11 +592,11 @@ mod tests {
 
     #[test]
     fn a_request_round_trips_to_the_same_spec() {
-        let mut spec = InjectSpec::new(FaultKind::Corrupt, Process::Plant);
+        let mut spec = InjectSpec::new(FaultKind::Corrupt, Role::Plant);
         spec.ticks = Some(5);
         spec.value = Some(CorruptValue::OutOfRange);
         assert_eq!(spec_of_request(&spec.request()).unwrap(), spec);
-        let mut spec = InjectSpec::new(FaultKind::Delay, Process::Observer);
+        let mut spec = InjectSpec::new(FaultKind::Delay, Role::Observer);
         spec.ticks = Some(9);
         spec.extra_us = Some(12.5);
         spec.mode = Some(DelayMode::Spin);

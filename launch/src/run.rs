@@ -7,7 +7,8 @@ use std::sync::atomic::{AtomicI32, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use nmpc_core::faults::{FaultPlan, Process};
+use nmpc_core::faults::FaultPlan;
+use nmpc_core::Role;
 use nmpc_msgs::RunId;
 use tracing::{error, info, warn};
 
@@ -541,30 +542,20 @@ pub fn launch_loop(spec: &LaunchSpec, hook: &mut dyn FnMut(&[ChildInfo])) -> Res
     let mut procs = Vec::new();
     let quiet = spec.quiet_stdout;
     let spawned = (|| -> Result<()> {
+        procs.push(Proc::start(Role::Monitor, "monitor", monitor_args, quiet)?);
         procs.push(Proc::start(
-            Process::Monitor,
-            "monitor",
-            monitor_args,
-            quiet,
-        )?);
-        procs.push(Proc::start(
-            Process::Controller,
+            Role::Controller,
             "controller-proc",
             loop_args(&plan.controller, "controller"),
             quiet,
         )?);
         procs.push(Proc::start(
-            Process::Observer,
+            Role::Observer,
             "observer-proc",
             loop_args(&plan.observer, "observer"),
             quiet,
         )?);
-        procs.push(Proc::start(
-            Process::Plant,
-            "plant-proc",
-            plant_args,
-            quiet,
-        )?);
+        procs.push(Proc::start(Role::Plant, "plant-proc", plant_args, quiet)?);
         Ok(())
     })();
     if let Err(e) = spawned {

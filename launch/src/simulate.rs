@@ -14,9 +14,10 @@ use nmpc_analysis::assemble::Assembler;
 use nmpc_analysis::fault_report::RunSpan;
 use nmpc_analysis::faults::{FaultsReport, Recorder, SupervisorLog};
 use nmpc_core::assess::SteadyMeter;
-use nmpc_core::faults::{FaultPlan, Process, SupervisorEvent, SupervisorEventKind};
+use nmpc_core::faults::{FaultPlan, SupervisorEvent, SupervisorEventKind};
 use nmpc_core::njoint::MAX_JOINTS;
 use nmpc_core::report::RunReport;
+use nmpc_core::Role;
 use nmpc_core::{simulate, Assessor, Row, Scenario, JOINTS};
 use nmpc_msgs::{Command, Estimate, Measurement, Truth};
 use nmpc_node::outputs::{write_report, Trajectory};
@@ -237,7 +238,7 @@ impl ChainSink for Sink<'_> {
     }
 
     fn event(&mut self, e: SupervisorEvent) {
-        if e.process == Process::Monitor {
+        if e.process == Role::Monitor {
             match e.event {
                 SupervisorEventKind::Exited { .. } => self.monitor_down = true,
                 SupervisorEventKind::Restarted { .. } => {

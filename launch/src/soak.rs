@@ -501,12 +501,22 @@ fn soak(args: &SoakArgs, choose: crate::placement::Chooser) -> Result<u8> {
         targets.warmup_min_intervals = targets.warmup_min_intervals.max(intervals);
     }
     let chaos = chaos.map(|(seed, file)| (seed, file.fault, scenario.h));
-    let report = match build_report(&dir, &scenario.file.name, &follower, &targets, chaos) {
+    let run_report = run_report(&dir);
+    let report = match build_report(
+        &dir,
+        &scenario.file.name,
+        &follower,
+        &targets,
+        chaos,
+        run_report.as_ref(),
+    ) {
         Ok(r) => r,
         Err(e) => return Ok(infrastructure_failure(&e)),
     };
     nmpc_node::out!("{}", report.to_markdown());
-    let run_status = run_status(&dir);
+    let run_status = run_report
+        .as_ref()
+        .and_then(|r| r.get("status")?.as_str().map(str::to_string));
     let run_code = run_code_for_soak(
         outcome.code,
         run_status.as_deref(),
@@ -523,11 +533,11 @@ fn soak(args: &SoakArgs, choose: crate::placement::Chooser) -> Result<u8> {
     Ok(soak_code(run_code, report.verdicts.outcome))
 }
 
-/// The run's status in its `report.json` (`None` when there is none to read).
-fn run_status(dir: &Path) -> Option<String> {
+/// The run's `report.json`, read once for the chaos section and the run's status (`None`
+/// when there is none to read: a monitor that died before writing it).
+fn run_report(dir: &Path) -> Option<serde_json::Value> {
     let text = std::fs::read_to_string(dir.join("report.json")).ok()?;
-    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
-    v.get("status")?.as_str().map(str::to_string)
+    serde_json::from_str(&text).ok()
 }
 
 /// The run's code as the soak counts it. The monitor judges the bounds on every row; the
@@ -660,12 +670,9 @@ pub const CHAOS_PLAN: &str = "chaos-plan.toml";
 
 /// The chaos section: the schedule joined with the monitor's fault entries in report.json.
 fn chaos_report(
-    dir: &Path,
+    run_report: Option<&serde_json::Value>,
     (seed, faults, h): (u64, Vec<nmpc_core::faults::FaultConfig>, f64),
 ) -> nmpc_soak::chaos::ChaosReport {
-    let report: Option<serde_json::Value> = std::fs::read_to_string(dir.join("report.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok());
     let scheduled: Vec<nmpc_soak::chaos::Scheduled> = faults
         .iter()
         .map(|f| nmpc_soak::chaos::Scheduled {
@@ -674,7 +681,7 @@ fn chaos_report(
             target: f.target.name().to_string(),
         })
         .collect();
-    nmpc_soak::chaos::ChaosReport::build(seed, &scheduled, report.as_ref().map(|r| &r["faults"]), h)
+    nmpc_soak::chaos::ChaosReport::build(seed, &scheduled, run_report.map(|r| &r["faults"]), h)
 }
 
 /// Builds the soak report from the logs the run left (also after an interrupted run), with
@@ -685,6 +692,7 @@ fn build_report(
     follower: &Follower,
     targets: &SoakTargets,
     chaos: Option<(u64, Vec<nmpc_core::faults::FaultConfig>, f64)>,
+    run_report: Option<&serde_json::Value>,
 ) -> Result<SoakReport> {
     let hlog = dir.join("latency.hlog");
     let contents =
@@ -726,7 +734,7 @@ fn build_report(
     let merged = contents.merged(nmpc_soak::hlog::LOOP_LATENCY);
     let mut report = SoakReport::build(title, rows, merged.as_ref(), targets).with_budget_us(100.0);
     if let Some(c) = chaos {
-        report = report.with_chaos(chaos_report(dir, c));
+        report = report.with_chaos(chaos_report(run_report, c));
     }
     report
         .write_all(dir)

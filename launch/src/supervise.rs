@@ -12,12 +12,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use nmpc_core::faults::{
-    FaultAction, FaultConfig, FaultPlan, FaultSource, Process, SupervisorEvent, SupervisorEventKind,
+    FaultAction, FaultConfig, FaultPlan, FaultSource, SupervisorEvent, SupervisorEventKind,
 };
+use nmpc_core::Role;
 use nmpc_msgs::iceoryx2::prelude::Node;
 use nmpc_msgs::{
     Control, ControlCommand, FaultOrder, InjectRequest, InjectResponse, InjectServer, InjectStatus,
-    Publisher, Role, RunId, Subscriber, Svc, TimingMode,
+    Publisher, RunId, Subscriber, Svc, TimingMode,
 };
 use tracing::{debug, error, info, warn};
 
@@ -85,7 +86,7 @@ fn spawn_child(bin: &str, argv: &[String], quiet: bool) -> Result<Child> {
 /// One process of the run (the current one of its role, after any respawn).
 pub struct Proc {
     /// Its role.
-    pub role: Process,
+    pub role: Role,
     bin: &'static str,
     /// Its arguments as first started (a respawn adds `--restarted`).
     argv: Vec<String>,
@@ -113,7 +114,7 @@ pub struct Proc {
 impl Proc {
     /// Starts `bin` with `argv` (its stdout to nowhere when `quiet`; its log still goes to
     /// stderr).
-    pub fn start(role: Process, bin: &'static str, argv: Vec<String>, quiet: bool) -> Result<Self> {
+    pub fn start(role: Role, bin: &'static str, argv: Vec<String>, quiet: bool) -> Result<Self> {
         let child = spawn_child(bin, &argv, quiet)?;
         Ok(Self {
             role,
@@ -262,7 +263,7 @@ pub struct ChildInfo {
 
 /// What the supervision does for one run.
 pub struct Supervisor<'a> {
-    /// Indexed by [`Process::index`].
+    /// Indexed by [`Role::index`].
     procs: Vec<Proc>,
     /// The run's plan, and the faults ordered by hand appended to it.
     plan: FaultPlan,
@@ -321,7 +322,7 @@ impl<'a> Supervisor<'a> {
         log: SupervisorWriter,
     ) -> Self {
         procs.sort_by_key(|p| p.role.index());
-        debug_assert!(procs.iter().map(|p| p.role).eq(Process::ALL));
+        debug_assert!(procs.iter().map(|p| p.role).eq(Role::PROCESSES));
         Self {
             procs,
             plan: plan.clone(),
@@ -390,7 +391,7 @@ impl<'a> Supervisor<'a> {
         }
     }
 
-    fn proc(&mut self, p: Process) -> &mut Proc {
+    fn proc(&mut self, p: Role) -> &mut Proc {
         &mut self.procs[p.index()]
     }
 
@@ -475,11 +476,11 @@ impl<'a> Supervisor<'a> {
         }
     }
 
-    fn record(&mut self, process: Process, event: SupervisorEventKind) {
+    fn record(&mut self, process: Role, event: SupervisorEventKind) {
         self.record_at(nmpc_rt::now_ns(), process, event);
     }
 
-    fn record_at(&mut self, t_ns: u64, process: Process, event: SupervisorEventKind) {
+    fn record_at(&mut self, t_ns: u64, process: Role, event: SupervisorEventKind) {
         let tick = self.start.and_then(|s| s.tick_at(t_ns));
         self.log.record(&SupervisorEvent {
             t_ns,
@@ -510,33 +511,30 @@ impl<'a> Supervisor<'a> {
                 let signal = crate::faults::signal_name(sig).to_string();
                 info!("{signal}: ending the run after the current tick");
                 self.stop_requested = true;
-                self.record(
-                    Process::Plant,
-                    SupervisorEventKind::StopRequested { signal },
-                );
+                self.record(Role::Plant, SupervisorEventKind::StopRequested { signal });
                 self.drop_pending("a stop was requested");
                 self.continue_all();
-                self.proc(Process::Plant).signal(libc::SIGTERM);
+                self.proc(Role::Plant).signal(libc::SIGTERM);
                 if self.start.is_none() {
                     // No tick ran: a monitor still waiting for the start would wait for its
                     // timeout (the plant's stop may come before the monitor subscribes).
-                    self.proc(Process::Monitor).signal(libc::SIGTERM);
+                    self.proc(Role::Monitor).signal(libc::SIGTERM);
                 }
             }
             let now = nmpc_rt::now_ns();
             while let Some((at, due)) = self.schedule.pop_due(now) {
                 self.execute(at, due);
             }
-            if self.proc(Process::Plant).poll().is_some() {
+            if self.proc(Role::Plant).poll().is_some() {
                 self.run_ended = true;
             }
-            for p in Process::ALL {
+            for p in Role::PROCESSES {
                 let proc = self.proc(p);
                 if proc.poll().is_some() && !proc.exit_logged {
                     self.on_exit(p);
                 }
             }
-            if let Some(s) = self.proc(Process::Plant).status {
+            if let Some(s) = self.proc(Role::Plant).status {
                 return s;
             }
             let infos = self.infos();
@@ -647,11 +645,13 @@ impl<'a> Supervisor<'a> {
         };
         debug_assert_eq!(fault.source, FaultSource::Hand);
         let i = fault.index;
-        if fault.kind == nmpc_core::faults::FaultKind::Kill && target != Process::Plant {
+        if fault.kind == nmpc_core::faults::FaultKind::Kill && target != Role::Plant {
             let r = self.plan.restart.of(target);
             if r.policy == nmpc_core::faults::RestartPolicyKind::Never {
                 let default = crate::inject::hand_kill_restart();
-                *restart_mut(&mut self.plan.restart, target) = default;
+                if let Some(slot) = self.plan.restart.of_mut(target) {
+                    *slot = default;
+                }
                 info!(
                     "inject: the {} has no restart policy: a hand kill respawns it (on-crash, backoff {} ms, at most {} restarts)",
                     target.name(),
@@ -763,7 +763,7 @@ impl<'a> Supervisor<'a> {
     }
 
     /// A process exited: log it, then end the run (the plant) or decide on a respawn.
-    fn on_exit(&mut self, p: Process) {
+    fn on_exit(&mut self, p: Role) {
         // A Stop the plant published just before this exit decides whether it was expected.
         self.poll_control();
         let ended = self.run_ended || self.stop_requested;
@@ -787,7 +787,7 @@ impl<'a> Supervisor<'a> {
         if let Some(fault) = proc.stopped_by.take() {
             self.schedule.remove(|d| *d == Due::Continue { fault });
         }
-        let expected = by_launcher || (ends_normally(p, status) && (ended || p == Process::Plant));
+        let expected = by_launcher || (ends_normally(p, status) && (ended || p == Role::Plant));
         self.record(
             p,
             SupervisorEventKind::Exited {
@@ -795,7 +795,7 @@ impl<'a> Supervisor<'a> {
                 expected,
             },
         );
-        if p == Process::Plant {
+        if p == Role::Plant {
             if !status.success() {
                 let at = self.tick_now().map_or_else(
                     || "before the start".to_string(),
@@ -851,7 +851,7 @@ impl<'a> Supervisor<'a> {
     }
 
     /// Removes the stale resources of the run's dead nodes.
-    fn clean(&mut self, p: Process) {
+    fn clean(&mut self, p: Role) {
         let t = nmpc_rt::now_ns();
         match nmpc_msgs::cleanup_dead_nodes(self.run) {
             Ok(r) => {
@@ -877,7 +877,7 @@ impl<'a> Supervisor<'a> {
         }
     }
 
-    fn respawn(&mut self, p: Process, attempt: u32) {
+    fn respawn(&mut self, p: Role, attempt: u32) {
         if self.run_ended || self.stop_requested {
             self.record(
                 p,
@@ -899,7 +899,7 @@ impl<'a> Supervisor<'a> {
             );
             return;
         }
-        if p == Process::Monitor {
+        if p == Role::Monitor {
             keep_trajectory(self.dir, attempt);
         }
         self.check_node_id_source(p);
@@ -934,7 +934,7 @@ impl<'a> Supervisor<'a> {
     /// Before a respawn: the new process needs a node id from the run's node id source; one
     /// that was written over, opened to others or replaced by another user's is replaced
     /// with a fresh private one (and said loudly: nothing of this run does that).
-    fn check_node_id_source(&mut self, p: Process) {
+    fn check_node_id_source(&mut self, p: Role) {
         let problem = match nmpc_msgs::inspect_node_id_source(self.run) {
             Ok(nmpc_msgs::NodeIdSourceState::Problem(problem)) => problem,
             Ok(_) => return,
@@ -987,7 +987,7 @@ impl<'a> Supervisor<'a> {
     /// process would not act on SIGTERM).
     fn continue_all(&mut self) {
         self.schedule.remove(|d| matches!(d, Due::Continue { .. }));
-        for p in Process::ALL {
+        for p in Role::PROCESSES {
             let proc = self.proc(p);
             if let Some(fault) = proc.stopped_by.take() {
                 if proc.signal(libc::SIGCONT) {
@@ -999,7 +999,7 @@ impl<'a> Supervisor<'a> {
 
     /// Logs the exits of the end of the run.
     fn poll_end(&mut self) {
-        for p in Process::ALL {
+        for p in Role::PROCESSES {
             let proc = self.proc(p);
             if proc.poll().is_some() && !proc.exit_logged {
                 self.on_exit(p);
@@ -1020,12 +1020,12 @@ impl<'a> Supervisor<'a> {
         let until = Instant::now() + grace;
         loop {
             self.poll_end();
-            if self.proc(Process::Monitor).status.is_some() || Instant::now() >= until {
+            if self.proc(Role::Monitor).status.is_some() || Instant::now() >= until {
                 break;
             }
             std::thread::sleep(Duration::from_millis(5));
         }
-        if self.proc(Process::Monitor).status.is_none() {
+        if self.proc(Role::Monitor).status.is_none() {
             if plant.success() {
                 warn!(
                     "the monitor has not finished {} s after the plant: telling it to (SIGTERM)",
@@ -1037,13 +1037,13 @@ impl<'a> Supervisor<'a> {
                     grace.as_secs()
                 );
             }
-            self.proc(Process::Monitor).stop(Duration::from_secs(60));
+            self.proc(Role::Monitor).stop(Duration::from_secs(60));
         }
-        for p in [Process::Controller, Process::Observer] {
+        for p in [Role::Controller, Role::Observer] {
             self.proc(p).stop(Duration::from_secs(2));
         }
         self.poll_end();
-        self.proc(Process::Monitor).status
+        self.proc(Role::Monitor).status
     }
 
     /// Releases the launcher's iceoryx2 node (before the run's shared memory is removed).
@@ -1052,25 +1052,13 @@ impl<'a> Supervisor<'a> {
     }
 }
 
-fn restart_mut(
-    t: &mut nmpc_core::faults::RestartTable,
-    p: Process,
-) -> &mut nmpc_core::faults::RestartConfig {
-    match p {
-        Process::Plant => &mut t.plant,
-        Process::Observer => &mut t.observer,
-        Process::Controller => &mut t.controller,
-        Process::Monitor => &mut t.monitor,
-    }
-}
-
 /// True when `status` is a normal end of `p`'s run: exit status 0, or for the monitor 0, 1
 /// or 4 (its verdict: bounds held, not held, not completely checked). Before the run ends,
 /// a normal end is still unexpected.
-pub fn ends_normally(p: Process, status: ExitStatus) -> bool {
+pub fn ends_normally(p: Role, status: ExitStatus) -> bool {
     matches!(
         (p, status.code()),
-        (Process::Monitor, Some(0 | 1 | 4)) | (_, Some(0))
+        (Role::Monitor, Some(0 | 1 | 4)) | (_, Some(0))
     )
 }
 
@@ -1130,15 +1118,15 @@ mod tests {
     fn a_monitor_verdict_is_a_normal_end_a_signal_never() {
         let code = |c: i32| ExitStatus::from_raw(c << 8);
         let sig = ExitStatus::from_raw;
-        assert!(ends_normally(Process::Monitor, code(1)));
-        assert!(ends_normally(Process::Monitor, code(0)));
-        assert!(ends_normally(Process::Monitor, code(4)));
-        assert!(!ends_normally(Process::Monitor, code(3)));
-        assert!(!ends_normally(Process::Monitor, code(2)));
-        assert!(!ends_normally(Process::Controller, code(1)));
-        assert!(ends_normally(Process::Observer, code(0)));
-        assert!(!ends_normally(Process::Plant, sig(libc::SIGKILL)));
-        assert!(!ends_normally(Process::Monitor, sig(libc::SIGTERM)));
+        assert!(ends_normally(Role::Monitor, code(1)));
+        assert!(ends_normally(Role::Monitor, code(0)));
+        assert!(ends_normally(Role::Monitor, code(4)));
+        assert!(!ends_normally(Role::Monitor, code(3)));
+        assert!(!ends_normally(Role::Monitor, code(2)));
+        assert!(!ends_normally(Role::Controller, code(1)));
+        assert!(ends_normally(Role::Observer, code(0)));
+        assert!(!ends_normally(Role::Plant, sig(libc::SIGKILL)));
+        assert!(!ends_normally(Role::Monitor, sig(libc::SIGTERM)));
     }
 
     #[test]

@@ -12,7 +12,7 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use nmpc_core::faults::Process;
+use nmpc_core::Role;
 use nmpc_msgs::iceoryx2::prelude::*;
 use nmpc_msgs::status::{
     EventKind, Percentiles, ProcState, RunPhase, Status, StatusSubscriber, NONE,
@@ -338,13 +338,13 @@ fn per_million(misses: u64, ticks: u64) -> f64 {
 /// ([`crate::inject::request`]), the launcher's answer shown on the last line.
 #[derive(Debug, Clone, Copy)]
 pub struct Keys {
-    target: Process,
+    target: Role,
 }
 
 impl Default for Keys {
     fn default() -> Self {
         Self {
-            target: Process::Controller,
+            target: Role::Controller,
         }
     }
 }
@@ -381,7 +381,7 @@ impl Keys {
     fn on_key(&mut self, code: KeyCode, found: &Found) -> Option<String> {
         let KeyCode::Char(c) = code else { return None };
         if let Some(i) = c.to_digit(10).filter(|i| (1..=3).contains(i)) {
-            self.target = Process::ALL[(i - 1) as usize];
+            self.target = Role::PROCESSES[(i - 1) as usize];
             return Some(format!("target: {}", self.target.name()));
         }
         let spec = self.spec(c)?;
@@ -439,7 +439,7 @@ fn latency_rows(s: &Status) -> [(&'static str, Percentiles, Percentiles); 5] {
 }
 
 fn event_text(s: &Status, e: &nmpc_msgs::status::EventRow) -> String {
-    let who = Process::ALL
+    let who = Role::PROCESSES
         .get(e.process as usize)
         .map_or("?", |p| p.name());
     let when = if e.tick == NONE {
@@ -579,7 +579,7 @@ fn draw(f: &mut Frame, s: &Status, h: &History, found: &Found, gone: bool, keys:
     spark(f, spark2, "misses per second", &h.misses);
     let [procs, events] =
         Layout::horizontal([Constraint::Percentage(50), Constraint::Percentage(50)]).areas(bottom);
-    let proc_rows = Process::ALL.map(|p| {
+    let proc_rows = Role::PROCESSES.map(|p| {
         let r = s.processes[p.index()];
         let state = ProcState::from_u32(r.state);
         let color = match state {
@@ -705,7 +705,7 @@ pub fn status_text(s: &Status, found: &Found) -> String {
             s.errors_last[i] / s.bounds[i]
         ));
     }
-    for p in Process::ALL {
+    for p in Role::PROCESSES {
         let r = s.processes[p.index()];
         out.push_str(&format!(
             "{:<11} pid {:<7} {:<8} CPU {:.1} % RSS {:.1} MiB restarts {}\n",
@@ -759,14 +759,14 @@ pub fn status_json(s: &Status, found: &Found) -> serde_json::Value {
             "name": n, "run": s.errors_run[i], "last_second": s.errors_last[i], "bound": s.bounds[i]
         })).collect::<Vec<_>>(),
         "bounds_ok": s.bounds_ok == 1,
-        "processes": Process::ALL.iter().map(|p| {
+        "processes": Role::PROCESSES.iter().map(|p| {
             let r = s.processes[p.index()];
             json!({"name": p.name(), "pid": r.pid, "state": ProcState::from_u32(r.state).name(),
                 "cpu_percent": r.cpu_permille as f64 / 10.0, "rss_bytes": r.rss_bytes, "restarts": r.restarts})
         }).collect::<Vec<_>>(),
         "events": s.events().iter().map(|e| json!({
             "tick": (e.tick != NONE).then_some(e.tick),
-            "process": Process::ALL.get(e.process as usize).map(|p| p.name()),
+            "process": Role::PROCESSES.get(e.process as usize).map(|p| p.name()),
             "kind": EventKind::from_u32(e.kind).name(),
             "fault": (e.fault != NONE).then_some(e.fault),
         })).collect::<Vec<_>>(),
@@ -793,13 +793,13 @@ mod tests {
         };
         s.loop_run.p50_ns = 21_300;
         s.header.sample_time_ns = 3_000_000_000;
-        s.processes[Process::Controller.index()].restarts = 1;
-        s.processes[Process::Controller.index()].state = ProcState::Running as u32;
+        s.processes[Role::Controller.index()].restarts = 1;
+        s.processes[Role::Controller.index()].state = ProcState::Running as u32;
         s.push_event(nmpc_msgs::status::EventRow {
             tick: 15_000,
             fault: 0,
             kind: EventKind::Injected as u32,
-            process: Process::Controller.index() as u32,
+            process: Role::Controller.index() as u32,
         });
         s
     }
@@ -850,7 +850,7 @@ mod tests {
             }
         }
         assert!(keys.spec('q').is_none());
-        assert_eq!(keys.target, Process::Controller);
+        assert_eq!(keys.target, Role::Controller);
     }
 
     #[test]

@@ -18,9 +18,10 @@ use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 use hdrhistogram::Histogram;
-use nmpc_core::faults::{Process, SupervisorEvent, SupervisorEventKind, SUPERVISOR_LOG};
+use nmpc_core::faults::{SupervisorEvent, SupervisorEventKind, SUPERVISOR_LOG};
 use nmpc_core::njoint::MAX_JOINTS;
 use nmpc_core::scenario::Bounds;
+use nmpc_core::Role;
 use nmpc_core::Row;
 use nmpc_msgs::iceoryx2::node::Node;
 use nmpc_msgs::status::{
@@ -180,7 +181,7 @@ impl Processes {
         let Ok(nodes) = nmpc_msgs::list_nodes(&self.run) else {
             return;
         };
-        for p in Process::ALL {
+        for p in Role::PROCESSES {
             let i = p.index();
             let alive = nodes
                 .iter()
@@ -627,7 +628,7 @@ mod tests {
         let ev = |tick| SupervisorEvent {
             t_ns: 1,
             tick: Some(tick),
-            process: Process::Controller,
+            process: Role::Controller,
             event: SupervisorEventKind::Restarted { attempt: 1, pid: 9 },
         };
         let line = |e: &SupervisorEvent| serde_json::to_string(e).unwrap() + "\n";
@@ -640,7 +641,7 @@ mod tests {
         assert_eq!(tail.read_new(), vec![ev(7)]);
         let row = event_row(&ev(7));
         assert_eq!(EventKind::from_u32(row.kind), EventKind::Restarted);
-        assert_eq!(row.process, Process::Controller.index() as u32);
+        assert_eq!(row.process, Role::Controller.index() as u32);
     }
 
     #[test]

@@ -10,14 +10,15 @@ use nmpc_analysis::assemble::Assembler;
 use nmpc_analysis::fault_report::RunSpan;
 use nmpc_analysis::faults::{Recorder, SoakFaults, SoakRun, Taps, SOAK_RING_S};
 use nmpc_analysis::hist::TickValues;
-use nmpc_core::faults::{FaultKind, FaultPlan, Process};
+use nmpc_core::faults::{FaultKind, FaultPlan};
 use nmpc_core::njoint::MAX_JOINTS;
 use nmpc_core::seqs::{Accept, SeqTracker};
+use nmpc_core::Role;
 use nmpc_core::{Assessor, Row, Scenario};
 use nmpc_msgs::iceoryx2::node::Node;
 use nmpc_msgs::status::RunPhase;
 use nmpc_msgs::{
-    Command, Control, ControlCommand, Estimate, FaultOrder, Measurement, Message, Role, RunId,
+    Command, Control, ControlCommand, Estimate, FaultOrder, Measurement, Message, RunId,
     Subscriber, Svc, Truth,
 };
 use nmpc_node::outputs::Trajectory;
@@ -288,7 +289,7 @@ impl<'s> Session<'s> {
                         if let Some(soak) = &mut self.soak {
                             let (from, to) = sf.window_of(&f, self.h);
                             soak.exclude(from, to);
-                            if f.kind == FaultKind::Kill && f.target == Process::Monitor {
+                            if f.kind == FaultKind::Kill && f.target == Role::Monitor {
                                 soak.note_monitor_kill(f.start_tick);
                             }
                         }

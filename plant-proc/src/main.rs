@@ -24,12 +24,13 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use nmpc_core::faults::{Process, TickFaults};
+use nmpc_core::faults::TickFaults;
+use nmpc_core::Role;
 use nmpc_core::Scenario;
 use nmpc_msgs::iceoryx2::prelude::SignalHandlingMode;
 use nmpc_msgs::{
     Command, Control, ControlCommand, Estimate, FaultOrder, Measurement, PortCounts, Publisher,
-    Role, RunId, Subscriber, TimingMode, TopicWatch, Truth, WaitCtx,
+    RunId, Subscriber, TimingMode, TopicWatch, Truth, WaitCtx,
 };
 use nmpc_node::tasks::PlantTask;
 use nmpc_node::{wire, NodeArgs, EXIT_USAGE};
@@ -90,7 +91,7 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    let started = match nmpc_node::runner::start(&args.node, Process::Plant) {
+    let started = match nmpc_node::runner::start(&args.node, Role::Plant) {
         Ok(s) => s,
         Err(code) => return code,
     };
@@ -196,7 +197,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
     log_start(&plan, args);
 
     let allocs_before = nmpc_rt::allocations();
-    let mut hand = nmpc_node::orders::Orders::new(Process::Plant, scenario.h);
+    let mut hand = nmpc_node::orders::Orders::new(Role::Plant, scenario.h);
     let result = ticks::run(&plan, &ports, &mut plant, &mut stats, &mut hand);
     let end_hygiene = nmpc_rt::Hygiene::at_loop_end();
     nmpc_node::leave_loop_cpu("plant");

@@ -1,4 +1,4 @@
-//! Row assembly: joins truth k and estimate k into the row of tick k (DESIGN.md section 5),
+//! Row assembly: joins truth k and estimate k into the row of tick k (docs/design.md section 5),
 //! in tick order, whatever order the two topics deliver in. Pure: no IPC, no clock, no I/O.
 //!
 //! Row k = { t: `scenario.time_of(k)`, q, dq: truth k's `q`, `qdot` (the state at t_k);

@@ -67,13 +67,14 @@
 use serde::{Deserialize, Serialize};
 
 use nmpc_core::faults::{
-    Fault, FaultAction, FaultKind, FaultOutcome, FaultPlan, Process, SamplesLost, SupervisorEvent,
+    Fault, FaultAction, FaultKind, FaultOutcome, FaultPlan, SamplesLost, SupervisorEvent,
     SupervisorEventKind,
 };
 use nmpc_core::row::Row;
 use nmpc_core::scenario::Bounds;
 pub use nmpc_core::status::{CommandStatus, EstimateStatus, HoldReason, PlantState};
 use nmpc_core::topology::Topic;
+use nmpc_core::Role;
 
 /// A recovery counts once at least this many ticks with known errors (or the rest of the
 /// window, if shorter) confirm it: 0.1 s at 10 kHz.
@@ -331,13 +332,14 @@ impl FaultAnalysis {
     }
 }
 
-/// The topic a process publishes its output on (`None`: the monitor publishes nothing).
-fn output_topic(p: Process) -> Option<Topic> {
+/// The loop topic a process publishes its output on (`None`: the monitor and the launcher
+/// publish none).
+fn output_topic(p: Role) -> Option<Topic> {
     match p {
-        Process::Plant => Some(Topic::Truth),
-        Process::Observer => Some(Topic::Estimate),
-        Process::Controller => Some(Topic::Command),
-        Process::Monitor => None,
+        Role::Plant => Some(Topic::Truth),
+        Role::Observer => Some(Topic::Estimate),
+        Role::Controller => Some(Topic::Command),
+        Role::Monitor | Role::Launcher => None,
     }
 }
 
@@ -453,7 +455,7 @@ impl Run<'_> {
     /// The events of process `p` at ticks in `[a, b)` ([`Run::tick_of`]).
     fn events_of(
         &self,
-        p: Process,
+        p: Role,
         a: u64,
         b: u64,
     ) -> impl Iterator<Item = (u64, &SupervisorEventKind)> + '_ {
@@ -475,10 +477,10 @@ impl Run<'_> {
             let r = self.rec(k);
             let plant_missed = r.arrived(Topic::Truth) && r.deadline_miss;
             match f.target {
-                Process::Observer => !r.arrived(Topic::Estimate) || plant_missed,
-                Process::Controller => !r.arrived(Topic::Command) || plant_missed,
-                Process::Plant => !r.arrived(Topic::Truth),
-                Process::Monitor => false,
+                Role::Observer => !r.arrived(Topic::Estimate) || plant_missed,
+                Role::Controller => !r.arrived(Topic::Command) || plant_missed,
+                Role::Plant => !r.arrived(Topic::Truth),
+                Role::Monitor | Role::Launcher => false,
             }
         };
         let mut t = recorded.min(self.n);
@@ -732,7 +734,7 @@ fn outcome(run: &Run<'_>, f: &Fault, w: &Window) -> FaultOutcome {
             "never injected: the run ended at tick {} before it",
             run.n
         ));
-    } else if inj >= run.n && f.target != Process::Plant {
+    } else if inj >= run.n && f.target != Role::Plant {
         notes.push(format!(
             "injected at tick {inj}, when the run had ended (tick {})",
             run.n
@@ -756,7 +758,7 @@ fn outcome(run: &Run<'_>, f: &Fault, w: &Window) -> FaultOutcome {
         },
         FaultAction::Kill => back_after_kill(run, f, w),
     };
-    if f.kind == FaultKind::Kill && f.target != Process::Plant && ended.is_none() {
+    if f.kind == FaultKind::Kill && f.target != Role::Plant && ended.is_none() {
         let why = run
             .events_of(f.target, a, events_end)
             .find_map(|(_, e)| match e {
@@ -836,7 +838,7 @@ fn outcome(run: &Run<'_>, f: &Fault, w: &Window) -> FaultOutcome {
         .count() as u32;
 
     // Recovered.
-    let recovered_tick = if f.kind == FaultKind::Kill && f.target == Process::Plant {
+    let recovered_tick = if f.kind == FaultKind::Kill && f.target == Role::Plant {
         notes.push(format!("the plant died: the run ended at tick {}", run.n));
         None
     } else {
@@ -886,14 +888,14 @@ fn back_after_kill(run: &Run<'_>, f: &Fault, w: &Window) -> Option<u64> {
         // The monitor: back when the launcher respawned it, or when this monitor started.
         return restarted_event.or((run.monitor_start > a).then_some(run.monitor_start));
     };
-    if f.target == Process::Plant {
+    if f.target == Role::Plant {
         return None;
     }
     let marked = (a + 1..b).find(|&k| {
         let r = run.rec(k);
         r.arrived(topic)
             && match f.target {
-                Process::Observer => r.estimate == EstimateStatus::Restarted,
+                Role::Observer => r.estimate == EstimateStatus::Restarted,
                 _ => r.command == CommandStatus::Resumed,
             }
     });
@@ -989,7 +991,7 @@ mod tests {
         vec![good(); N as usize]
     }
 
-    fn ev(tick: u64, process: Process, event: SupervisorEventKind) -> SupervisorEvent {
+    fn ev(tick: u64, process: Role, event: SupervisorEventKind) -> SupervisorEvent {
         SupervisorEvent {
             t_ns: tick * 100_000,
             tick: Some(tick),
@@ -1181,7 +1183,7 @@ mod tests {
         let events = [
             ev(
                 5001,
-                Process::Observer,
+                Role::Observer,
                 SupervisorEventKind::Injected {
                     fault: 0,
                     signal: "SIGSTOP".into(),
@@ -1189,7 +1191,7 @@ mod tests {
             ),
             ev(
                 5101,
-                Process::Observer,
+                Role::Observer,
                 SupervisorEventKind::Continued { fault: 0 },
             ),
         ];
@@ -1263,7 +1265,7 @@ mod tests {
         let ev = |tick: u64, event| SupervisorEvent {
             t_ns: 0,
             tick: Some(tick),
-            process: Process::Controller,
+            process: Role::Controller,
             event,
         };
         let events = [ev(
@@ -1386,7 +1388,7 @@ mod tests {
         let events = [
             ev(
                 5000,
-                Process::Controller,
+                Role::Controller,
                 SupervisorEventKind::Injected {
                     fault: 0,
                     signal: "SIGKILL".into(),
@@ -1394,7 +1396,7 @@ mod tests {
             ),
             ev(
                 5003,
-                Process::Controller,
+                Role::Controller,
                 SupervisorEventKind::Exited {
                     status: "signal 9 (SIGKILL)".into(),
                     expected: false,
@@ -1402,7 +1404,7 @@ mod tests {
             ),
             ev(
                 5150,
-                Process::Controller,
+                Role::Controller,
                 SupervisorEventKind::Restarted { attempt: 1, pid: 7 },
             ),
         ];
@@ -1436,7 +1438,7 @@ mod tests {
             events[1].clone(),
             ev(
                 5003,
-                Process::Controller,
+                Role::Controller,
                 SupervisorEventKind::NotRestarted {
                     reason: "policy never".into(),
                 },
@@ -1483,7 +1485,7 @@ mod tests {
         lose(&mut rs, 5004, N, Topic::Estimate);
         let events = [ev(
             5002,
-            Process::Observer,
+            Role::Observer,
             SupervisorEventKind::Exited {
                 status: "signal 9 (SIGKILL)".into(),
                 expected: false,
@@ -1503,7 +1505,7 @@ mod tests {
         let events = [
             ev(
                 5000,
-                Process::Plant,
+                Role::Plant,
                 SupervisorEventKind::Injected {
                     fault: 0,
                     signal: "SIGKILL".into(),
@@ -1511,7 +1513,7 @@ mod tests {
             ),
             ev(
                 5001,
-                Process::Plant,
+                Role::Plant,
                 SupervisorEventKind::Exited {
                     status: "signal 9 (SIGKILL)".into(),
                     expected: false,
@@ -1554,7 +1556,7 @@ mod tests {
         let events = [
             ev(
                 5000,
-                Process::Monitor,
+                Role::Monitor,
                 SupervisorEventKind::Injected {
                     fault: 0,
                     signal: "SIGKILL".into(),
@@ -1562,7 +1564,7 @@ mod tests {
             ),
             ev(
                 5001,
-                Process::Monitor,
+                Role::Monitor,
                 SupervisorEventKind::Exited {
                     status: "signal 9 (SIGKILL)".into(),
                     expected: false,
@@ -1570,7 +1572,7 @@ mod tests {
             ),
             ev(
                 5100,
-                Process::Monitor,
+                Role::Monitor,
                 SupervisorEventKind::Restarted { attempt: 1, pid: 9 },
             ),
         ];

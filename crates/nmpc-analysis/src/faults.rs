@@ -10,11 +10,11 @@ use crate::fault_report::{
     analyze, analyze_window, FaultAnalysis, FaultEntry, RunSpan, TickRecord,
 };
 use nmpc_core::faults::{
-    read_supervisor_log, Fault, FaultPlan, Process, SupervisorEvent, SupervisorEventKind,
-    SUPERVISOR_LOG,
+    read_supervisor_log, Fault, FaultPlan, SupervisorEvent, SupervisorEventKind, SUPERVISOR_LOG,
 };
 use nmpc_core::njoint::MAX_JOINTS;
 use nmpc_core::topology::Topic;
+use nmpc_core::Role;
 use nmpc_core::{Row, Scenario};
 use nmpc_msgs::{Command, Estimate, HoldReason, Measurement, PlantState, Truth};
 use serde::Serialize;
@@ -470,7 +470,7 @@ impl SupervisorLog {
     /// The launcher's record of the plant's unexpected exit, if any.
     pub fn plant_exit(&self) -> Option<&SupervisorEvent> {
         self.events.iter().find(|e| {
-            e.process == Process::Plant
+            e.process == Role::Plant
                 && matches!(
                     e.event,
                     SupervisorEventKind::Exited {
@@ -1373,7 +1373,7 @@ mod tests {
         let line = |e: SupervisorEventKind| SupervisorEvent {
             t_ns: 0,
             tick: Some(1001),
-            process: Process::Plant,
+            process: Role::Plant,
             event: e,
         };
         let log = SupervisorLog {
@@ -1435,7 +1435,7 @@ mod tests {
         let e = SupervisorEvent {
             t_ns: 7,
             tick: Some(3),
-            process: Process::Observer,
+            process: Role::Observer,
             event: SupervisorEventKind::Continued { fault: 0 },
         };
         let text = format!("{}\n{{\"t_ns\": 1", serde_json::to_string(&e).unwrap());

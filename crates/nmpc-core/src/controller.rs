@@ -132,7 +132,7 @@ mod tests {
     #[test]
     fn first_torque_is_k1_times_the_observer_error() {
         // u_0 = D0(q^) (-k1 0.1 + k2 qr') + G0(q^): about -6.3e6 N m on joint 1 and -1.9e6 on
-        // joint 2 (DESIGN.md's "first torque about 2.7e7 N m" is u_1, the peak, after the
+        // joint 2 (docs/design.md's "first torque about 2.7e7 N m" is u_1, the peak, after the
         // observer's first step; tests/paper.rs checks both on the simulation).
         let model = TwoLinkArm::paper_nominal();
         let c = Nmpc::<2> {

@@ -1,5 +1,5 @@
 //! The disturbance estimators eta^: none, the Lyapunov estimator (22)/(35) and the integral
-//! estimator (28)/(36), in the discrete form of DESIGN.md section 5 step 4.
+//! estimator (28)/(36), in the discrete form of docs/design.md section 5 step 4.
 
 use nalgebra::DMatrix;
 

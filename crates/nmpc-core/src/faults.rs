@@ -22,60 +22,12 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::input::{read_input_file, ScenarioError};
+use crate::role::Role;
 
 /// A soak's hand fault is analysed over its own window: from this long before its start ...
 pub const SOAK_PRE_S: f64 = 0.5;
 /// ... to this long after its end (a restart and the confirmation of the recovery fit).
 pub const SOAK_POST_S: f64 = 5.0;
-
-/// A process of the loop, as a fault target or a restart-policy key.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Process {
-    /// `plant-proc`.
-    Plant,
-    /// `observer-proc`.
-    Observer,
-    /// `controller-proc`.
-    Controller,
-    /// `monitor`.
-    Monitor,
-}
-
-impl Process {
-    /// Every process, in [`Process::index`] order.
-    pub const ALL: [Process; 4] = [
-        Process::Plant,
-        Process::Observer,
-        Process::Controller,
-        Process::Monitor,
-    ];
-
-    /// The name used in files, logs and reports.
-    pub fn name(self) -> &'static str {
-        match self {
-            Process::Plant => "plant",
-            Process::Observer => "observer",
-            Process::Controller => "controller",
-            Process::Monitor => "monitor",
-        }
-    }
-
-    /// Index into per-process arrays.
-    pub fn index(self) -> usize {
-        self as usize
-    }
-
-    /// The process of a name.
-    pub fn from_name(name: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|p| p.name() == name)
-    }
-
-    /// True for the three processes of the loop (they can delay, drop and corrupt).
-    pub fn in_loop(self) -> bool {
-        self != Process::Monitor
-    }
-}
 
 /// What a fault does.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -148,7 +100,7 @@ pub struct FaultConfig {
     /// What to do.
     pub kind: FaultKind,
     /// To whom.
-    pub target: Process,
+    pub target: Role,
     /// When, s of sample time (t_k = k h).
     pub start_s: f64,
     /// `stop`: how long the target stays stopped, s.
@@ -208,6 +160,16 @@ fn default_max_restarts() -> u32 {
     3
 }
 
+impl RestartConfig {
+    /// Never restarted (the default policy; the launcher's own, which nobody restarts).
+    pub const NEVER: RestartConfig = RestartConfig {
+        policy: RestartPolicyKind::Never,
+        backoff_ms: 10,
+        max_restarts: 3,
+        backoff_reset_s: None,
+    };
+}
+
 impl Default for RestartConfig {
     fn default() -> Self {
         Self {
@@ -239,12 +201,24 @@ pub struct RestartTable {
 
 impl RestartTable {
     /// The policy of `p`.
-    pub fn of(&self, p: Process) -> &RestartConfig {
+    pub fn of(&self, p: Role) -> &RestartConfig {
         match p {
-            Process::Plant => &self.plant,
-            Process::Observer => &self.observer,
-            Process::Controller => &self.controller,
-            Process::Monitor => &self.monitor,
+            Role::Plant => &self.plant,
+            Role::Observer => &self.observer,
+            Role::Controller => &self.controller,
+            Role::Monitor => &self.monitor,
+            Role::Launcher => &RestartConfig::NEVER,
+        }
+    }
+
+    /// The policy of `p` to change (`None` for the launcher, which nobody restarts).
+    pub fn of_mut(&mut self, p: Role) -> Option<&mut RestartConfig> {
+        match p {
+            Role::Plant => Some(&mut self.plant),
+            Role::Observer => Some(&mut self.observer),
+            Role::Controller => Some(&mut self.controller),
+            Role::Monitor => Some(&mut self.monitor),
+            Role::Launcher => None,
         }
     }
 }
@@ -308,7 +282,7 @@ pub struct Fault {
     /// The kind.
     pub kind: FaultKind,
     /// The target.
-    pub target: Process,
+    pub target: Role,
     /// Planned start, s.
     pub start_s: f64,
     /// Planned first tick: `round(start_s / h)`.
@@ -637,10 +611,10 @@ impl FaultPlan {
         for (i, f) in faults.iter_mut().enumerate() {
             f.index = i;
         }
-        for p in Process::ALL {
+        for p in Role::PROCESSES {
             let r = file.restart.of(p);
             let key = |k: &str| format!("restart.{}.{k}", p.name());
-            if p == Process::Plant && r.policy != RestartPolicyKind::Never {
+            if p == Role::Plant && r.policy != RestartPolicyKind::Never {
                 return Err(plan_error(
                     source,
                     key("policy"),
@@ -750,6 +724,14 @@ impl FaultPlan {
                 "start_s",
                 &f.start_s,
                 &format!("must be in [0, {duration_s}) s, inside the run"),
+            ));
+        }
+        if !f.target.is_process() {
+            return Err(err(
+                "target",
+                &format!("{:?}", f.target.name()),
+                "the launcher orders the faults and is no target of one: plant, observer, \
+                 controller or monitor",
             ));
         }
         Self::fault_keys(f, &err)?;
@@ -906,7 +888,7 @@ impl FaultPlan {
     }
 
     /// The in-process faults that `p` injects itself.
-    pub fn tick_faults(&self, p: Process) -> TickFaults {
+    pub fn tick_faults(&self, p: Role) -> TickFaults {
         // Room for the hand faults a run may be ordered: merging one never allocates.
         let mut ranges = Vec::with_capacity(self.faults.len() + MAX_HAND_FAULTS);
         ranges.extend(
@@ -933,7 +915,7 @@ pub struct SupervisorEvent {
     /// The tick due at `t_ns`: `(t_ns - t0) / h` (none before the start is known).
     pub tick: Option<u64>,
     /// The process concerned.
-    pub process: Process,
+    pub process: Role,
     /// What happened.
     pub event: SupervisorEventKind,
 }
@@ -1120,6 +1102,18 @@ mod tests {
     }
 
     #[test]
+    fn the_launcher_is_no_fault_target() {
+        let e = err(
+            "name = \"x\"\n[[fault]]\nkind = \"kill\"\ntarget = \"launcher\"\nstart_s = 1.0\n",
+        );
+        assert!(e.contains("plan.toml"), "{e}");
+        assert!(e.contains("target") && e.contains("\"launcher\""), "{e}");
+        assert!(e.contains("plant, observer, controller or monitor"), "{e}");
+        let e = err("name = \"x\"\n[restart.launcher]\npolicy = \"on-crash\"\n");
+        assert!(e.contains("launcher"), "{e}");
+    }
+
+    #[test]
     fn every_kind_parses_and_sorts() {
         let p = plan(
             r#"
@@ -1177,7 +1171,7 @@ backoff_ms = 5
         assert_eq!(p.restart.observer.policy, RestartPolicyKind::Never);
         assert_eq!(p.signal_faults().count(), 2);
 
-        let obs = p.tick_faults(Process::Observer);
+        let obs = p.tick_faults(Role::Observer);
         assert_eq!(obs.at(24_999), None);
         assert_eq!(
             obs.at(25_000),
@@ -1191,17 +1185,17 @@ backoff_ms = 5
         );
         assert_eq!(obs.at(25_099).map(|a| a.1), Some(2));
         assert_eq!(obs.at(25_100), None);
-        let ctl = p.tick_faults(Process::Controller);
+        let ctl = p.tick_faults(Role::Controller);
         match ctl.at(30_004) {
             Some((TickAction::Corrupt(v), 3)) => assert_eq!(v, f64::INFINITY),
             other => panic!("{other:?}"),
         }
         assert_eq!(ctl.at(30_005), None);
         assert_eq!(
-            p.tick_faults(Process::Plant).at(40_000),
+            p.tick_faults(Role::Plant).at(40_000),
             Some((TickAction::Drop, 4))
         );
-        assert!(p.tick_faults(Process::Monitor).is_empty());
+        assert!(p.tick_faults(Role::Monitor).is_empty());
     }
 
     #[test]
@@ -1209,13 +1203,13 @@ backoff_ms = 5
         let drop_at = |index: usize, start_tick: u64| Fault {
             index,
             kind: FaultKind::Drop,
-            target: Process::Observer,
+            target: Role::Observer,
             start_s: start_tick as f64 * H,
             start_tick,
             action: FaultAction::Drop { ticks: 10 },
             source: FaultSource::Hand,
         };
-        let mut t = FaultPlan::empty().tick_faults(Process::Observer);
+        let mut t = FaultPlan::empty().tick_faults(Role::Observer);
         let room = t.ranges.capacity();
         assert!(room >= MAX_HAND_FAULTS);
         // A chaos hour's worth and more, in a shuffled order.
@@ -1273,7 +1267,7 @@ backoff_ms = 5
             SupervisorEvent {
                 t_ns: 5,
                 tick: Some(1),
-                process: Process::Controller,
+                process: Role::Controller,
                 event: SupervisorEventKind::Injected {
                     fault: 0,
                     signal: "SIGKILL".into(),
@@ -1282,7 +1276,7 @@ backoff_ms = 5
             SupervisorEvent {
                 t_ns: 9,
                 tick: None,
-                process: Process::Controller,
+                process: Role::Controller,
                 event: SupervisorEventKind::Restarted {
                     attempt: 1,
                     pid: 42,

@@ -1,6 +1,6 @@
 //! The plant's command gate: what a plant integrates when a command arrives late, invalid
 //! or not at all. The plant never integrates a torque that is not finite or beyond its
-//! limits; it holds the last applied torque instead (DESIGN.md section 6, realtime mode).
+//! limits; it holds the last applied torque instead (docs/design.md section 6, realtime mode).
 
 use crate::Vector;
 

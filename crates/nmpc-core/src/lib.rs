@@ -1,6 +1,6 @@
 //! Pure math of the robust NMPC loop of Merabet & Gu (2009), "Robust nonlinear predictive
 //! control based on state estimation for robot manipulator", as restated and fixed by
-//! `docs/design.md` (cited as DESIGN.md). Nothing here does I/O beyond reading a scenario
+//! `docs/design.md`. Nothing here does I/O beyond reading a scenario
 //! file and writing to a caller's `Write`, and nothing here imports the IPC layer.
 
 pub mod assess;
@@ -19,6 +19,7 @@ pub mod plant;
 pub mod rbd;
 pub mod reference;
 pub mod report;
+pub mod role;
 pub mod row;
 pub mod safe;
 pub mod safety;
@@ -38,6 +39,7 @@ pub const JOINTS: usize = 2;
 
 pub use assess::{Assessment, Assessor, Status};
 pub use input::ScenarioError;
+pub use role::Role;
 pub use row::{csv_header, parse_row, parse_row_of, CsvWriter, Row};
 pub use scenario::{Scenario, DEFAULT_SCENARIO};
 pub use sim::{simulate, SimOutcome};

@@ -65,7 +65,7 @@ mod tests {
 
     #[test]
     fn literal_paper_p_does_not_satisfy_18() {
-        // DESIGN.md: P = 1e6 I is not a solution for any Q > 0 with A1 from the paper gains.
+        // docs/design.md: P = 1e6 I is not a solution for any Q > 0 with A1 from the paper gains.
         let a1 = NmpcGains::from_horizon(1e-3).a1(2);
         let p = DMatrix::<f64>::identity(4, 4) * 1e6;
         let minus_q = a1.transpose() * &p + &p * &a1;

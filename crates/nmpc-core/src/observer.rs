@@ -1,5 +1,5 @@
 //! The high-gain nonlinear state observer (29)-(31) and its RK4 integration
-//! (DESIGN.md section 4 and section 5 step 2).
+//! (docs/design.md section 4 and section 5 step 2).
 
 use crate::model::{solve, ArmModel};
 use crate::Vector;

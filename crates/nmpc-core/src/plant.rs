@@ -1,4 +1,4 @@
-//! The true arm (12) and its integrator (DESIGN.md section 5 step 6).
+//! The true arm (12) and its integrator (docs/design.md section 5 step 6).
 
 use crate::model::{solve, ArmModel, Friction};
 use crate::Vector;

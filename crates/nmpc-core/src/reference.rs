@@ -13,7 +13,7 @@ pub struct RefPoint<const N: usize> {
     pub ddq: Vector<N>,
 }
 
-/// The reference trajectories of DESIGN.md section 5.
+/// The reference trajectories of docs/design.md section 5.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Reference<const N: usize> {
     /// qr_i(t) = a_i sin(w t).

@@ -1,4 +1,4 @@
-//! The row recorded for every tick (DESIGN.md section 5) and its CSV form.
+//! The row recorded for every tick (docs/design.md section 5) and its CSV form.
 
 use std::io::{self, Write};
 
@@ -79,7 +79,8 @@ impl<const N: usize> Row<N> {
         std::iter::once(self.t).chain(self.vectors().into_iter().flat_map(|v| v.iter().copied()))
     }
 
-    /// True when any value is non-finite or exceeds `limit` in magnitude (DESIGN.md section 5).
+    /// True when any value is non-finite or exceeds `limit` in magnitude (docs/design.md
+    /// section 5).
     pub fn diverged(&self, limit: f64) -> bool {
         self.values().any(|x| !x.is_finite() || x.abs() > limit)
     }

@@ -145,7 +145,7 @@ pub struct PlantConfig {
     /// Friction Fr = Fc sign(q') + Fv q' (default: none).
     #[serde(default)]
     pub friction: FrictionConfig,
-    /// RK4 substeps per period (DESIGN.md: 10).
+    /// RK4 substeps per period (docs/design.md: 10).
     #[serde(default = "default_substeps")]
     pub substeps: u32,
 }
@@ -570,7 +570,7 @@ impl Scenario {
         Duration::from_secs_f64(self.h)
     }
 
-    /// t_k = k h (DESIGN.md section 5: computed as `k as f64 * h`).
+    /// t_k = k h (docs/design.md section 5: computed as `k as f64 * h`).
     #[inline]
     pub fn time_of(&self, k: u64) -> f64 {
         k as f64 * self.h

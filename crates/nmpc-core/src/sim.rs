@@ -1,4 +1,4 @@
-//! The whole algorithm of DESIGN.md section 5 in one process, with no IPC: the reference
+//! The whole algorithm of docs/design.md section 5 in one process, with no IPC: the reference
 //! that the distributed modes are held against.
 
 use crate::row::Row;

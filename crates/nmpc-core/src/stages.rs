@@ -1,5 +1,5 @@
 //! The three stages of the loop, each a pure state machine that one process (or the
-//! in-process simulation) drives in the order of DESIGN.md section 5.
+//! in-process simulation) drives in the order of docs/design.md section 5.
 
 use crate::controller::{clip, Nmpc, Torque};
 use crate::disturbance::Disturbance;

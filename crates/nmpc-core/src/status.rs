@@ -1,4 +1,4 @@
-//! The statuses a loop message carries (DESIGN.md section 6): what the plant applied
+//! The statuses a loop message carries (docs/design.md section 6): what the plant applied
 //! ([`PlantState`]) and why it held ([`HoldReason`]), how the observer made an estimate
 //! ([`EstimateStatus`]) and what the controller made of it ([`CommandStatus`]).
 //!

@@ -1,4 +1,4 @@
-//! The run's topology, declared once (DESIGN.md section 6): the six topics, who publishes
+//! The run's topology, declared once (docs/design.md section 6): the six topics, who publishes
 //! each, who subscribes and how deep, the history a topic keeps, and the order in which a
 //! process creates its ports. Every process reads its subscribers' depths from here
 //! (`nmpc_msgs::SubscriberOptions::of`), the services' limits are sized from it
@@ -13,6 +13,8 @@
 //! sample of a tick published after that tick's measurement reached it is delivered (what a
 //! restarted monitor relies on). The plant's start check waits for every port it needs on
 //! every topic, so neither order can start a run early.
+
+use crate::role::Role;
 
 /// The six topics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -71,34 +73,6 @@ impl Topic {
 impl core::fmt::Display for Topic {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.write_str(self.name())
-    }
-}
-
-/// Who holds a port.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Role {
-    /// `plant-proc`.
-    Plant,
-    /// `observer-proc`.
-    Observer,
-    /// `controller-proc`.
-    Controller,
-    /// `monitor`.
-    Monitor,
-    /// `launch` (it watches the control topic to place its events on the loop's ticks).
-    Launcher,
-}
-
-impl Role {
-    /// Its name in logs and reports.
-    pub const fn name(self) -> &'static str {
-        match self {
-            Role::Plant => "plant",
-            Role::Observer => "observer",
-            Role::Controller => "controller",
-            Role::Monitor => "monitor",
-            Role::Launcher => "launcher",
-        }
     }
 }
 

@@ -1,5 +1,5 @@
 //! The paper's claims, and the closed loop's predicted behaviour, as tests on the built-in
-//! scenarios (DESIGN.md section 5, "what the model predicts").
+//! scenarios (docs/design.md section 5, "what the model predicts").
 
 use nmpc_core::model::ArmModel;
 use nmpc_core::observer::ObserverState;
@@ -345,7 +345,7 @@ fn both_lyapunov_readings_reduce_the_error_under_mismatch() {
     }
 }
 
-/// The first torques (DESIGN.md's "about 2.7e7 N m" is the peak, not the first one): at
+/// The first torques (docs/design.md's "about 2.7e7 N m" is the peak, not the first one): at
 /// t = 0 the observer is 0.1 rad off, so u_0 = D0(q^) (-k1 0.1 + k2 qr'(0)) + G0(q^), about
 /// -6.3e6 N m on joint 1 (-1.9e6 on joint 2). The observer's first step pulls q^ to about
 /// 0.01 rad and v^ to about -570 rad/s, so u_1 is about D0 k2 570, 2.7e7 N m on joint 1

@@ -422,7 +422,7 @@ impl TryFrom<u32> for ControlCommand {
     }
 }
 
-/// Timing mode of a run (DESIGN.md section 6): the one mode enum of the project, on the
+/// Timing mode of a run (docs/design.md section 6): the one mode enum of the project, on the
 /// command line (`--mode`), in the plant's `Start` and in the reports.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u32)]

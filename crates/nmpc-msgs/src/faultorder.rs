@@ -12,9 +12,8 @@
 //! as `u32` codes and are decoded with a check.
 
 use iceoryx2::prelude::*;
-use nmpc_core::faults::{
-    CorruptValue, DelayMode, Fault, FaultAction, FaultKind, FaultSource, Process,
-};
+use nmpc_core::faults::{CorruptValue, DelayMode, Fault, FaultAction, FaultKind, FaultSource};
+use nmpc_core::Role;
 
 use crate::abi::Header;
 use crate::error::IpcError;
@@ -44,8 +43,8 @@ pub fn kind_of(code: u32) -> Option<FaultKind> {
     .copied()
 }
 
-fn process_of(code: u32) -> Option<Process> {
-    Process::ALL.get(code as usize).copied()
+fn process_of(code: u32) -> Option<Role> {
+    Role::PROCESSES.get(code as usize).copied()
 }
 
 fn mode_code(m: DelayMode) -> u32 {
@@ -91,7 +90,7 @@ pub struct FaultOrder {
     pub index: u32,
     /// A [`FaultKind`] ([`kind_code`]).
     pub kind: u32,
-    /// A [`Process`] ([`Process::index`]).
+    /// A [`Role`] ([`Role::index`]).
     pub target: u32,
     /// Delay: 0 sleep, 1 spin.
     pub mode: u32,
@@ -204,7 +203,7 @@ pub struct InjectRequest {
     pub abi_version: u32,
     /// A [`FaultKind`] ([`kind_code`]).
     pub kind: u32,
-    /// A [`Process`] ([`Process::index`]).
+    /// A [`Role`] ([`Role::index`]).
     pub target: u32,
     /// 1 when `ticks` was given.
     pub has_ticks: u32,

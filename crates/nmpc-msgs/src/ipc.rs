@@ -13,7 +13,7 @@ use iceoryx2::prelude::*;
 use crate::error::IpcError;
 use crate::topics::{run_config, RunId, Svc, Topic, Topics};
 use crate::Message;
-use nmpc_core::topology::Role;
+use nmpc_core::Role;
 
 /// The publish-subscribe service of a topic carrying `M`.
 type PubSubFactory<M> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, M, ()>;

@@ -94,7 +94,6 @@ pub use ipc::{
 pub use leftovers::{
     leftover_runs, remove_dead_runs, remove_if_unused, Cleaned, RunOnDisk, Verdict, RUN_PREFIX,
 };
-pub use nmpc_core::topology::Role;
 pub use topics::{
     run_config, type_name_of_topic, RunId, Svc, Topic, Topics, MAX_RUN_ID_LEN, ROOT_ENV,
 };

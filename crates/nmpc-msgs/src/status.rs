@@ -20,7 +20,7 @@ use crate::topics::{RunId, Svc};
 /// The status service's last path element: `<run>/status`.
 pub const STATUS_SERVICE: &str = "status";
 
-/// Processes in [`Status::processes`], in this order (`nmpc_core::faults::Process::ALL`).
+/// Processes in [`Status::processes`], in this order (`nmpc_core::Role::PROCESSES`).
 pub const STATUS_PROCESSES: usize = 4;
 
 /// Newest supervision events kept in [`Status::events`].
@@ -163,7 +163,7 @@ pub struct EventRow {
     pub fault: u64,
     /// An [`EventKind`] as `u32`.
     pub kind: u32,
-    /// The process, its index in `Process::ALL`.
+    /// The process, its index in `Role::PROCESSES`.
     pub process: u32,
 }
 
@@ -261,7 +261,7 @@ pub struct Status {
     pub errors_last: [f64; 3],
     /// Their bounds (rad, rad, rad/s).
     pub bounds: [f64; 3],
-    /// The loop's processes and the monitor, in `Process::ALL` order.
+    /// The loop's processes and the monitor, in `Role::PROCESSES` order.
     pub processes: [ProcessRow; STATUS_PROCESSES],
     /// The newest supervision events, oldest first; `events_total` of them so far.
     pub events: [EventRow; STATUS_EVENTS],

@@ -19,7 +19,8 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Args;
-use nmpc_core::faults::{DelayMode, FaultPlan, Process, TickFaults};
+use nmpc_core::faults::{DelayMode, FaultPlan, TickFaults};
+use nmpc_core::Role;
 use nmpc_core::Scenario;
 use nmpc_msgs::{RunId, TimingMode};
 use nmpc_rt::{RtConfig, RtReport};
@@ -277,7 +278,7 @@ pub fn scenario_or_exit(args: &NodeArgs, who: &str) -> Scenario {
 
 /// The in-process faults of `who` (its delay, drop and corrupt entries) or exits with
 /// [`EXIT_USAGE`] and a message naming the file, key and value.
-pub fn tick_faults_or_exit(args: &NodeArgs, s: &Scenario, who: Process) -> TickFaults {
+pub fn tick_faults_or_exit(args: &NodeArgs, s: &Scenario, who: Role) -> TickFaults {
     match args.fault_plan(s) {
         Ok(plan) => plan.tick_faults(who),
         Err(e) => {

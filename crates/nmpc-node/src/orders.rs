@@ -4,7 +4,8 @@
 //! room is reserved before the loop). Kill and stop orders are the launcher's to carry out,
 //! and other processes' orders are not this one's: both are skipped.
 
-use nmpc_core::faults::{Process, TickFaults};
+use nmpc_core::faults::TickFaults;
+use nmpc_core::Role;
 use nmpc_msgs::FaultOrder;
 
 /// Ticks between two looks at the `faults` topic: 10 ms at 10 kHz, a fifth of the 50 ms by
@@ -25,7 +26,7 @@ pub enum Merged {
 /// The orders a process has seen.
 #[derive(Debug, Clone, Copy)]
 pub struct Orders {
-    process: Process,
+    process: Role,
     h: f64,
     /// The next tick at which to look.
     next: u64,
@@ -41,7 +42,7 @@ pub struct Orders {
 
 impl Orders {
     /// The orders of `process`, a run of period `h` s.
-    pub fn new(process: Process, h: f64) -> Self {
+    pub fn new(process: Role, h: f64) -> Self {
         Self {
             process,
             h,
@@ -120,7 +121,7 @@ mod tests {
 
     #[test]
     fn polls_once_every_100_ticks() {
-        let mut o = Orders::new(Process::Controller, H);
+        let mut o = Orders::new(Role::Controller, H);
         assert!(o.due(None));
         assert!(!o.due(Some(0)));
         assert!(!o.due(Some(99)));
@@ -140,8 +141,8 @@ mod tests {
             6.0,
         )
         .unwrap();
-        let mut faults = plan.tick_faults(Process::Controller);
-        let mut o = Orders::new(Process::Controller, H);
+        let mut faults = plan.tick_faults(Role::Controller);
+        let mut o = Orders::new(Role::Controller, H);
         let delay = order(
             "[[fault]]\nkind = \"delay\"\ntarget = \"controller\"\nstart_s = 0.2\nticks = 10\nextra_us = 50\n",
             1,
@@ -183,8 +184,8 @@ mod tests {
 
     #[test]
     fn merging_stops_at_the_reserved_room_instead_of_growing() {
-        let mut faults = FaultPlan::empty().tick_faults(Process::Plant);
-        let mut o = Orders::new(Process::Plant, H);
+        let mut faults = FaultPlan::empty().tick_faults(Role::Plant);
+        let mut o = Orders::new(Role::Plant, H);
         let orders: Vec<FaultOrder> = (0..MAX_HAND_FAULTS + 1)
             .map(|i| {
                 order(

@@ -1,4 +1,4 @@
-//! How a loop stage is woken for its input (DESIGN.md section 6 leaves it to the
+//! How a loop stage is woken for its input (docs/design.md section 6 leaves it to the
 //! implementation, measured on the host at hand), and the run's schedule it is woken by.
 //!
 //! - [`Wake::Event`]: block on the input's event until it is notified (a system call and a

@@ -34,7 +34,8 @@ use std::fs::File;
 use std::io::BufReader;
 use std::path::{Path, PathBuf};
 
-use nmpc_core::faults::{read_supervisor_log, FaultPlan, Process, SupervisorEventKind, TickFaults};
+use nmpc_core::faults::{read_supervisor_log, FaultPlan, SupervisorEventKind, TickFaults};
+use nmpc_core::Role;
 use nmpc_core::Scenario;
 use nmpc_msgs::record::{
     Entry, RecordError, RecordReader, SegmentHeader, FLAG_FLIGHT, RECORD_FILE,
@@ -429,7 +430,7 @@ impl Lookahead {
                     .iter()
                     .filter(|e| {
                         matches!(e.event, SupervisorEventKind::Restarted { .. })
-                            && matches!(e.process, Process::Observer | Process::Controller)
+                            && matches!(e.process, Role::Observer | Role::Controller)
                     })
                     .count() as u32;
             }
@@ -459,11 +460,11 @@ fn observer_pass(
     s: &Scenario,
     report: &mut ReplayReport,
 ) -> Result<(), RecordError> {
-    let faults = rec.plan.tick_faults(Process::Observer);
+    let faults = rec.plan.tick_faults(Role::Observer);
     let mut task = ObserverTask::new(s, faults.clone(), false);
     let mut la = Lookahead::new(rec)?;
     // The plant publishes every tick's measurement but a withheld one (a drop fault).
-    let mut chain = InputChain::new(vec![rec.plan.tick_faults(Process::Plant)]);
+    let mut chain = InputChain::new(vec![rec.plan.tick_faults(Role::Plant)]);
     'estimates: loop {
         la.fill(|q| !q.est.is_empty())?;
         let Some(e) = la.est.pop_front() else { break };
@@ -639,7 +640,7 @@ fn controller_pass(
     s: &Scenario,
     report: &mut ReplayReport,
 ) -> Result<(), RecordError> {
-    let faults = rec.plan.tick_faults(Process::Controller);
+    let faults = rec.plan.tick_faults(Role::Controller);
     let mut la = Lookahead::new(rec)?;
     // The run's mode, from its recorded `Start` (a controller process knows it from `--mode`).
     la.fill(|q| q.start.is_some() || q.held() > 0)?;
@@ -653,8 +654,8 @@ fn controller_pass(
     // The observer publishes an estimate of every measurement it received (`missed` says
     // which it did not) but one withheld or rejected by a fault of its own or the plant's.
     let mut chain = InputChain::new(vec![
-        rec.plan.tick_faults(Process::Observer),
-        rec.plan.tick_faults(Process::Plant),
+        rec.plan.tick_faults(Role::Observer),
+        rec.plan.tick_faults(Role::Plant),
     ]);
     'commands: loop {
         la.fill(|q| !q.cmd.is_empty())?;
@@ -723,7 +724,7 @@ fn controller_pass(
 }
 
 fn plant_pass(rec: &Recorded, s: &Scenario, report: &mut ReplayReport) -> Result<(), RecordError> {
-    let faults: TickFaults = rec.plan.tick_faults(Process::Plant);
+    let faults: TickFaults = rec.plan.tick_faults(Role::Plant);
     let mut plant = PlantTask::new(s, faults);
     let mut la = Lookahead::new(rec)?;
     let mut next_k = 0u64;

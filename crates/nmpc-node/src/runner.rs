@@ -18,8 +18,9 @@ use std::cell::RefCell;
 use std::process::ExitCode;
 
 use anyhow::Result;
-use nmpc_core::faults::{Process, TickFaults};
+use nmpc_core::faults::TickFaults;
 use nmpc_core::topology::When;
+use nmpc_core::Role;
 use nmpc_core::Scenario;
 use nmpc_msgs::{
     FaultOrder, Measurement, Message, Publisher, RunId, Subscriber, SubscriberOptions, WaitCtx,
@@ -61,7 +62,7 @@ pub fn join_loop_cpu(who: &str, join: Option<&nmpc_rt::RtConfig>) {
 /// The start every loop process shares: logging, the scenario and `process`'s faults, the run
 /// id, then the real-time setup. A bad scenario, plan or run id ends the process with
 /// [`EXIT_USAGE`] (the error named on stderr).
-pub fn start(args: &NodeArgs, process: Process) -> Result<Started, ExitCode> {
+pub fn start(args: &NodeArgs, process: Role) -> Result<Started, ExitCode> {
     nmpc_msgs::capture_termination_signals();
     crate::init_logging();
     let who = process.name();
@@ -107,7 +108,7 @@ pub fn run_follower<T: FollowerTask>(
     args: &NodeArgs,
     make: impl FnOnce(&'static Scenario, TickFaults, bool) -> T,
 ) -> ExitCode {
-    let started = match start(args, T::PROCESS) {
+    let started = match start(args, T::ROLE) {
         Ok(s) => s,
         Err(code) => return code,
     };
@@ -176,7 +177,7 @@ fn drive<T: FollowerTask>(task: T, started: &Started, args: &NodeArgs) -> Result
 
     let mut latest: Option<Measurement> = None;
     let mut stats = FollowerStats::default();
-    let mut orders = Orders::new(T::PROCESS, scenario.h);
+    let mut orders = Orders::new(T::ROLE, scenario.h);
     let mut leak = crate::test_leak::TestLeak::from_env(who, scenario.h);
     // The step and the order poll both reach the task; never at once (a flag check).
     let task = RefCell::new(task);

@@ -427,7 +427,7 @@ pub fn truth(k: u64, sample_time_ns: u64, tick: &PlantTick, n: usize) -> Truth {
     }
 }
 
-/// The recorded row of tick `k` (DESIGN.md section 5) from truth `k` and estimate `k`:
+/// The recorded row of tick `k` (docs/design.md section 5) from truth `k` and estimate `k`:
 /// `t_k = time_of(k)` and the reference at `t_k` from the scenario, `q, q'` and the applied
 /// `u, eta^` from the truth, `q^, v^` from the estimate. `None` when the two are not of the
 /// same tick or a joint array has the wrong count.

@@ -30,7 +30,7 @@ pub use run::{plot_run, plot_run_rows, plot_scenario_run, RunFigures};
 pub use series::{plot_series, plot_traces, plot_xy, TracePanel};
 
 /// A run diverges at the first row with a non-finite value or one beyond this magnitude
-/// (DESIGN.md section 5); [`plot_run`] takes its axis ranges from the rows before.
+/// (docs/design.md section 5); [`plot_run`] takes its axis ranges from the rows before.
 pub const DIVERGENCE_LIMIT: f64 = 1e8;
 
 /// [`plot_run`] repeats a panel over t >= t0 + this (s) when the first moments dominate it

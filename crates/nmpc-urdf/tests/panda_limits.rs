@@ -1,7 +1,7 @@
 //! The paper's method on the 7-joint Panda of `models/panda.urdf` with actuators as real as
 //! the Panda's (issue 24 item 6): 87 N m on joints 1-4, 12 N m on 5-7 (the URDF's effort),
 //! 1000 N m/s on every joint. In-process, pure math: nmpc-core's n-joint plant, observer
-//! and controller stages (`njoint`) in the order of DESIGN.md section 5 at 10 kHz; the true
+//! and controller stages (`njoint`) in the order of docs/design.md section 5 at 10 kHz; the true
 //! arm carries a payload the controller's model does not know and a disturbance as in the
 //! paper; the observer starts off the arm and peaks, as the paper's does.
 

@@ -1,6 +1,6 @@
 //! The paper's method on the 7-joint Panda of `models/panda.urdf` (fingers locked), in
 //! simulation and as pure math: nmpc-core's n-joint observer and controller stages
-//! (`njoint`), the loop of DESIGN.md section 5 at 10 kHz with the paper's gains, the true
+//! (`njoint`), the loop of docs/design.md section 5 at 10 kHz with the paper's gains, the true
 //! arm integrated by RK4 (10 substeps of h/10) on the tree's forward dynamics. No torque
 //! limits (issue 24 item 6 adds them): this checks the math for n = 7, not an actuator.
 

@@ -14,7 +14,8 @@ use std::collections::BTreeMap;
 use std::io::{BufWriter, Write};
 use std::path::Path;
 
-use nmpc_core::faults::{Process, SUPERVISOR_LOG};
+use nmpc_core::faults::SUPERVISOR_LOG;
+use nmpc_core::Role;
 use nmpc_msgs::record::Entry;
 use nmpc_msgs::{ControlCommand, JointVec, NO_SEQ};
 use serde_json::{json, Value};
@@ -363,7 +364,7 @@ fn props(fields: &[(&str, &str, &str)]) -> Value {
 }
 
 fn supervisor_schema() -> Value {
-    let processes = Process::ALL.map(|p| p.name()).join(", ");
+    let processes = Role::PROCESSES.map(|p| p.name()).join(", ");
     let event = props(&[
         ("kind", "string", "ordered, injected, continued, exited, cleaned, restarted, not-restarted, stop-requested"),
         ("fault", "integer", "the fault's index in the plan"),

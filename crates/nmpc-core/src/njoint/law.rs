@@ -1,5 +1,5 @@
 //! The NMPC law (34), the high-gain observer (29)-(31) and the estimators (35)/(36) for n
-//! joints, gains per joint (DESIGN.md sections 2-5 with n for 2).
+//! joints, gains per joint (docs/design.md sections 2-5 with n for 2).
 
 use nalgebra::DMatrix;
 
@@ -231,7 +231,7 @@ impl Observer {
 
     /// One classical RK4 step of size `h` from t_{k-1} to t_k with `u_eta` held and y
     /// linearly interpolated from `y_prev` to `y_now` (the stages see y at fractions
-    /// 0, 1/2, 1/2, 1): DESIGN.md section 5 step 2.
+    /// 0, 1/2, 1/2, 1): docs/design.md section 5 step 2.
     #[inline]
     pub fn step<A: Arm>(
         &self,
@@ -309,7 +309,7 @@ impl EstimatorLaw {
     }
 
     /// The law of the const-generic code for its `N` joints. `None` for an integral law
-    /// whose L is not diagonal (DESIGN.md's L = l I is; per joint it is diag(l_i)).
+    /// whose L is not diagonal (docs/design.md's L = l I is; per joint it is diag(l_i)).
     pub fn from_fixed<const N: usize>(law: &FixedEstimatorLaw<N>) -> Option<Self> {
         Some(match *law {
             FixedEstimatorLaw::None => Self::None,
@@ -366,7 +366,7 @@ impl Estimator {
         matches!(self.law, EstimatorLaw::Integral { .. })
     }
 
-    /// The update of tick `k` from (q^_k, v^_k) and the reference at t_k (DESIGN.md section
+    /// The update of tick `k` from (q^_k, v^_k) and the reference at t_k (docs/design.md section
     /// 5 step 4). `frozen[i]` stops joint i's integration this tick (conditional
     /// integration while joint i's actuator saturated, or every joint after a command the
     /// plant did not apply): the integral law (36) holds z_i. The Lyapunov law (35) couples

@@ -1,7 +1,7 @@
 //! The paper's method for an n-joint manipulator, with the joint count known at run time:
-//! the analytic NMPC law (34), the high-gain observer (29)-(31) integrated as DESIGN.md
+//! the analytic NMPC law (34), the high-gain observer (29)-(31) integrated as docs/design.md
 //! section 5 step 2 says, and the disturbance estimators (35) (Lyapunov) and (36)
-//! (integral) in the discrete form of step 4. DESIGN.md writes them for the paper's two
+//! (integral) in the discrete form of step 4. docs/design.md writes them for the paper's two
 //! joints with one gain for all; here every gain is per joint.
 //!
 //! Every vector and matrix is a stack array of the capacity [`MAX_JOINTS`] (a
@@ -9,7 +9,7 @@
 //! stay 0: nothing allocates, so that the loop can run them. The arm is an [`Arm`]: the
 //! paper's closed form ([`ClosedForm`], any [`ArmModel`]) or any kinematic tree
 //! ([`TreeDynamics`], an arm from its URDF). [`ObserverStage`] and [`ControllerStage`] are
-//! DESIGN.md section 5 steps 2-5 as the processes run them (update, predict, restart,
+//! docs/design.md section 5 steps 2-5 as the processes run them (update, predict, restart,
 //! resume), as [`crate::stages`] has them for the const-generic code; [`PlantStage`] is
 //! the simulated true arm of n joints (steps 1 and 6).
 //!

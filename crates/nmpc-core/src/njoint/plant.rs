@@ -1,4 +1,4 @@
-//! The simulated true arm of n joints (12) and its actuators: DESIGN.md section 5 steps 1
+//! The simulated true arm of n joints (12) and its actuators: docs/design.md section 5 steps 1
 //! and 6 for any [`Arm`], with the actuator model of issue 24 item 6 between the command
 //! and the arm.
 

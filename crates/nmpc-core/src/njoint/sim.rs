@@ -1,4 +1,4 @@
-//! The closed loop of n joints in one process: DESIGN.md section 5's steps 1-6 on the
+//! The closed loop of n joints in one process: docs/design.md section 5's steps 1-6 on the
 //! n-joint plant, observer and controller stages, tick by tick, as
 //! [`crate::simulate`] runs the const-generic stages for the paper's arm. Optionally the
 //! loop stalls for a span of ticks (no observer, no controller; the plant holds its

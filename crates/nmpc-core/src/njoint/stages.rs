@@ -1,4 +1,4 @@
-//! The observer and controller stages of the loop for n joints: DESIGN.md section 5 steps
+//! The observer and controller stages of the loop for n joints: docs/design.md section 5 steps
 //! 2 to 5 as state machines, as [`crate::stages`] has them for the const-generic code
 //! (the plant stays there: it is the simulated arm, not the paper's method).
 

@@ -35,7 +35,7 @@ fn head2(v: &JointVector) -> Vector<2> {
 /// Ticks of the side-by-side runs: 0.7 s, past the paper's disturbance step at 0.5 s.
 const TICKS: u64 = 7000;
 
-/// A scenario's loop (DESIGN.md section 5) run by both codes side by side on one plant
+/// A scenario's loop (docs/design.md section 5) run by both codes side by side on one plant
 /// (the scenario's, driven by the const-generic code's torque plus the scenario's
 /// disturbance): every estimate, eta^, z, torque and clip flag equal, tick after tick, until
 /// the end or until the run diverges (|value| > 1e8, as the assessor says).

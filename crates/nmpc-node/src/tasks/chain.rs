@@ -36,10 +36,10 @@
 use std::collections::VecDeque;
 
 use nmpc_core::faults::{
-    FaultAction, FaultPlan, Process, RestartPolicyKind, SupervisorEvent, SupervisorEventKind,
-    TickFaults,
+    FaultAction, FaultPlan, RestartPolicyKind, SupervisorEvent, SupervisorEventKind, TickFaults,
 };
 use nmpc_core::sim::Fate;
+use nmpc_core::Role;
 use nmpc_core::Scenario;
 use nmpc_msgs::{Command, CommandStatus, Control, Estimate, Measurement, TimingMode, Truth};
 
@@ -177,7 +177,7 @@ struct Lives {
 }
 
 /// Hands `sink` the launcher's event `e` about `p` at tick `k`.
-fn emit(sink: &mut impl ChainSink, period_ns: u64, k: u64, p: Process, e: SupervisorEventKind) {
+fn emit(sink: &mut impl ChainSink, period_ns: u64, k: u64, p: Role, e: SupervisorEventKind) {
     sink.event(SupervisorEvent {
         t_ns: k.saturating_mul(period_ns),
         tick: Some(k),
@@ -292,13 +292,13 @@ fn run(
 
 impl<'a> Chain<'a> {
     fn new(scenario: &'a Scenario, plan: &'a FaultPlan, model: &'a ChainModel) -> Self {
-        let observer_faults = plan.tick_faults(Process::Observer);
-        let controller_faults = plan.tick_faults(Process::Controller);
+        let observer_faults = plan.tick_faults(Role::Observer);
+        let controller_faults = plan.tick_faults(Role::Controller);
         Self {
             scenario,
             plan,
             model,
-            plant: PlantTask::new(scenario, plan.tick_faults(Process::Plant)),
+            plant: PlantTask::new(scenario, plan.tick_faults(Role::Plant)),
             observer: ObserverTask::new(scenario, observer_faults.clone(), false),
             controller: ControllerTask::new(scenario, controller_faults.clone(), false)
                 .with_mode(TimingMode::Realtime),
@@ -340,7 +340,7 @@ impl<'a> Chain<'a> {
                         expected: false,
                     };
                     emit(sink, period, k, p, exited);
-                    if p == Process::Plant {
+                    if p == Role::Plant {
                         self.end.plant_gone = true;
                         self.end.ticks = k;
                         return true;
@@ -354,7 +354,7 @@ impl<'a> Chain<'a> {
                     };
                     emit(sink, period, k, p, injected);
                     let until = k + f.active_ticks(self.scenario.h);
-                    if p == Process::Plant {
+                    if p == Role::Plant {
                         self.plant_stopped_until = Some((until, f.index));
                     } else {
                         self.lives.life[p.index()] = Life::Stopped(until, f.index);
@@ -369,7 +369,7 @@ impl<'a> Chain<'a> {
     /// Follower `p` killed at tick `k`: down until its respawn by its restart policy (the
     /// backoff doubling with each restart, then the model's respawn time), or for good; its
     /// inbox is gone with it.
-    fn killed(&mut self, k: u64, p: Process, sink: &mut impl ChainSink) {
+    fn killed(&mut self, k: u64, p: Role, sink: &mut impl ChainSink) {
         let i = p.index();
         let policy = self.plan.restart.of(p);
         let restarts = self.lives.restarts[i];
@@ -395,8 +395,8 @@ impl<'a> Chain<'a> {
         }
         self.lives.life[i] = Life::Down(back);
         match p {
-            Process::Observer => self.measurements.q.clear(),
-            Process::Controller => self.estimates.q.clear(),
+            Role::Observer => self.measurements.q.clear(),
+            Role::Controller => self.estimates.q.clear(),
             _ => {}
         }
     }
@@ -404,7 +404,7 @@ impl<'a> Chain<'a> {
     /// The respawns and SIGCONTs due at tick `k`: a respawned follower is a new task.
     fn respawns(&mut self, k: u64, sink: &mut impl ChainSink) {
         let period = self.model.period_ns;
-        for p in Process::ALL {
+        for p in Role::PROCESSES {
             let i = p.index();
             match self.lives.life[i] {
                 Life::Down(Some(back)) if back == k => {
@@ -416,11 +416,11 @@ impl<'a> Chain<'a> {
                     emit(sink, period, k, p, kind);
                     let scenario = self.scenario;
                     match p {
-                        Process::Observer => {
+                        Role::Observer => {
                             self.observer =
                                 ObserverTask::new(scenario, self.observer_faults.clone(), true)
                         }
-                        Process::Controller => {
+                        Role::Controller => {
                             self.controller =
                                 ControllerTask::new(scenario, self.controller_faults.clone(), true)
                                     .with_mode(TimingMode::Realtime)
@@ -446,7 +446,7 @@ impl<'a> Chain<'a> {
             Some((until, fault)) => {
                 if k == until {
                     let kind = SupervisorEventKind::Continued { fault };
-                    emit(sink, self.model.period_ns, k, Process::Plant, kind);
+                    emit(sink, self.model.period_ns, k, Role::Plant, kind);
                 }
                 self.plant_stopped_until = None;
                 false
@@ -476,7 +476,7 @@ impl<'a> Chain<'a> {
             if recording {
                 sink.measurement(&m);
             }
-            if self.lives.life[Process::Observer.index()].hears() {
+            if self.lives.life[Role::Observer.index()].hears() {
                 self.measurements.push(m, published_ns);
             }
         }
@@ -516,7 +516,7 @@ impl<'a> Chain<'a> {
 
     /// The observer: its backlog in order, when it runs.
     fn observe(&mut self, due: u64, recording: bool, sink: &mut impl ChainSink) {
-        if !self.lives.life[Process::Observer.index()].works() {
+        if !self.lives.life[Role::Observer.index()].works() {
             return;
         }
         while let Some((m_in, at)) = self.measurements.q.pop_front() {
@@ -531,7 +531,7 @@ impl<'a> Chain<'a> {
             if recording {
                 sink.estimate(&e);
             }
-            if self.lives.life[Process::Controller.index()].hears() {
+            if self.lives.life[Role::Controller.index()].hears() {
                 self.estimates.push(e, out_ns);
             }
         }
@@ -551,7 +551,7 @@ impl<'a> Chain<'a> {
         sink: &mut impl ChainSink,
     ) -> Option<(Command, u64)> {
         let mut command_k = None;
-        if !self.lives.life[Process::Controller.index()].works() {
+        if !self.lives.life[Role::Controller.index()].works() {
             return command_k;
         }
         while let Some((e_in, at)) = self.estimates.q.pop_front() {

@@ -239,8 +239,7 @@ impl ControllerTask<'_> {
 impl super::FollowerTask for ControllerTask<'_> {
     type In = Estimate;
     type Out = Command;
-    const ROLE: nmpc_core::topology::Role = nmpc_core::topology::Role::Controller;
-    const PROCESS: nmpc_core::faults::Process = nmpc_core::faults::Process::Controller;
+    const ROLE: nmpc_core::Role = nmpc_core::Role::Controller;
 
     fn step(
         &mut self,
@@ -278,7 +277,7 @@ mod tests {
     }
     use super::*;
     use crate::wire::AppliedTick;
-    use nmpc_core::faults::Process;
+    use nmpc_core::Role;
 
     fn fake_clock() -> impl FnMut() -> u64 {
         let mut t = 0;
@@ -572,7 +571,7 @@ mod tests {
             1.0,
         )
         .unwrap();
-        let mut c = ControllerTask::new(&s, plan.tick_faults(Process::Controller), false);
+        let mut c = ControllerTask::new(&s, plan.tick_faults(Role::Controller), false);
         let mut out = Vec::new();
         for k in 0..4u64 {
             let e = applied(wire::estimate(k, 0, &x(0.0), 0, 0, 2));

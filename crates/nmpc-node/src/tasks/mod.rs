@@ -12,8 +12,8 @@ pub mod controller;
 pub mod observer;
 pub mod plant;
 
-use nmpc_core::faults::{DelayMode, Process};
-use nmpc_core::topology::Role;
+use nmpc_core::faults::DelayMode;
+use nmpc_core::Role;
 use nmpc_msgs::{Control, Measurement, Message};
 
 pub use controller::ControllerTask;
@@ -56,10 +56,8 @@ pub trait FollowerTask {
     type In: Message;
     /// The output message (estimate, command).
     type Out: Message;
-    /// Its role in the topology (its ports are that role's).
+    /// Its role: its ports in the topology, its faults in a plan.
     const ROLE: Role;
-    /// Its process in a fault plan.
-    const PROCESS: Process;
 
     /// One input: `received_ns` when it was taken, `start` the plant's `Start` once seen,
     /// `applied` the newest measurement when [`FollowerTask::wants_applied`] asked for it.

@@ -205,8 +205,7 @@ impl ObserverTask {
 impl super::FollowerTask for ObserverTask {
     type In = Measurement;
     type Out = Estimate;
-    const ROLE: nmpc_core::topology::Role = nmpc_core::topology::Role::Observer;
-    const PROCESS: nmpc_core::faults::Process = nmpc_core::faults::Process::Observer;
+    const ROLE: nmpc_core::Role = nmpc_core::Role::Observer;
 
     fn step(
         &mut self,
@@ -240,7 +239,7 @@ mod tests {
     }
     use super::*;
     use crate::wire::AppliedTick;
-    use nmpc_core::faults::Process;
+    use nmpc_core::Role;
 
     fn scenario() -> Scenario {
         Scenario::load(nmpc_core::DEFAULT_SCENARIO).unwrap()
@@ -381,7 +380,7 @@ mod tests {
             1.0,
         )
         .unwrap();
-        let mut obs = ObserverTask::new(&s, plan.tick_faults(Process::Observer), false);
+        let mut obs = ObserverTask::new(&s, plan.tick_faults(Role::Observer), false);
         let zero = nmpc_core::njoint::JointVector::zeros();
         let mut got = Vec::new();
         for k in 0..5u64 {

@@ -1,4 +1,4 @@
-//! The plant's task (docs/processes.md step 4, DESIGN.md section 5 steps 1 and 6): the true
+//! The plant's task (docs/processes.md step 4, docs/design.md section 5 steps 1 and 6): the true
 //! arm, the gate that judges each command, the safe state over ticks without a valid one,
 //! and the plant's own delay, drop and corrupt faults. The plant's loop (its pacing, waits,
 //! skipping and ports) is the process's; what a tick does with what it got is here.
