@@ -298,84 +298,106 @@ pub fn parse_histogram_output(
     text: &str,
     histogram_us: Option<u32>,
 ) -> Result<CyclictestResult, CyclictestError> {
-    let mut rows: Vec<(usize, Vec<u64>)> = Vec::new();
-    let mut total: Option<Vec<u64>> = None;
-    let mut min: Option<Vec<u64>> = None;
-    let mut avg: Option<Vec<f64>> = None;
-    let mut max: Option<Vec<u64>> = None;
-    let mut overflows: Option<Vec<u64>> = None;
-    let mut thread_lines = 0usize;
-
-    for (n, line) in text.lines().enumerate() {
-        let n = n + 1;
-        let err = |what: &str| CyclictestError::Parse {
-            line: n,
-            text: line.chars().take(120).collect(),
-            what: what.to_owned(),
-        };
-        let ints = |rest: &str| -> Result<Vec<u64>, CyclictestError> {
-            rest.split_whitespace()
-                .map(|v| v.parse::<u64>().map_err(|_| err("not an integer")))
-                .collect()
-        };
-        let t = line.trim();
-        if let Some(rest) = t.strip_prefix("# Total:") {
-            total = Some(ints(rest)?);
-        } else if let Some(rest) = t.strip_prefix("# Min Latencies:") {
-            min = Some(ints(rest)?);
-        } else if let Some(rest) = t.strip_prefix("# Avg Latencies:") {
-            avg = Some(
-                rest.split_whitespace()
-                    .map(|v| v.parse::<f64>().unwrap_or(f64::NAN))
-                    .collect(),
-            );
-        } else if let Some(rest) = t.strip_prefix("# Max Latencies:") {
-            max = Some(ints(rest)?);
-        } else if let Some(rest) = t.strip_prefix("# Histogram Overflows:") {
-            overflows = Some(ints(rest)?);
-        } else if t.starts_with("# Thread ") {
-            thread_lines += 1;
-        } else if t.starts_with(|c: char| c.is_ascii_digit()) {
-            let mut fields = t.split_whitespace();
-            let bucket = fields
-                .next()
-                .and_then(|b| b.parse::<usize>().ok())
-                .ok_or_else(|| err("bad bucket number"))?;
-            let counts = fields
-                .map(|v| v.parse::<u64>().map_err(|_| err("bad bucket count")))
-                .collect::<Result<Vec<u64>, _>>()?;
-            if counts.is_empty() {
-                return Err(err("bucket line without counts"));
-            }
-            rows.push((bucket, counts));
-        }
-        // Anything else (comments, `T: 0 (...)` status lines, blank lines) is ignored.
-    }
-    if rows.is_empty() {
+    let p = Lines::parse(text)?;
+    if p.rows.is_empty() {
         return Err(CyclictestError::NoHistogram);
     }
-    let columns = rows.iter().map(|(_, c)| c.len()).min().unwrap_or(0);
-    let nthreads = min
+    let columns = p.rows.iter().map(|(_, c)| c.len()).min().unwrap_or(0);
+    let nthreads = p
+        .min
         .as_ref()
         .map(Vec::len)
         .filter(|&n| n > 0)
-        .or((thread_lines > 0).then_some(thread_lines))
+        .or((p.thread_lines > 0).then_some(p.thread_lines))
         .unwrap_or(columns)
         .min(columns)
         .max(1);
-    let highest = rows.iter().map(|(b, _)| *b).max().unwrap_or(0);
+    let highest = p.rows.iter().map(|(b, _)| *b).max().unwrap_or(0);
     let range_us = histogram_us
         .unwrap_or(highest as u32 + 1)
         .max(highest as u32 + 1);
+    let threads = (0..nthreads)
+        .map(|j| p.thread(j, range_us))
+        .collect::<Result<Vec<_>, _>>()?;
+    let combined = combined(&threads, range_us);
+    Ok(CyclictestResult {
+        histogram_us: range_us,
+        threads,
+        combined,
+    })
+}
 
-    let mut threads = Vec::with_capacity(nthreads);
-    for j in 0..nthreads {
+/// What the lines of cyclictest's `-h` output say: the bucket rows and the summary lines.
+#[derive(Default)]
+struct Lines {
+    rows: Vec<(usize, Vec<u64>)>,
+    total: Option<Vec<u64>>,
+    min: Option<Vec<u64>>,
+    avg: Option<Vec<f64>>,
+    max: Option<Vec<u64>>,
+    overflows: Option<Vec<u64>>,
+    thread_lines: usize,
+}
+
+impl Lines {
+    fn parse(text: &str) -> Result<Self, CyclictestError> {
+        let mut p = Lines::default();
+        for (n, line) in text.lines().enumerate() {
+            let n = n + 1;
+            let err = |what: &str| CyclictestError::Parse {
+                line: n,
+                text: line.chars().take(120).collect(),
+                what: what.to_owned(),
+            };
+            let ints = |rest: &str| -> Result<Vec<u64>, CyclictestError> {
+                rest.split_whitespace()
+                    .map(|v| v.parse::<u64>().map_err(|_| err("not an integer")))
+                    .collect()
+            };
+            let t = line.trim();
+            if let Some(rest) = t.strip_prefix("# Total:") {
+                p.total = Some(ints(rest)?);
+            } else if let Some(rest) = t.strip_prefix("# Min Latencies:") {
+                p.min = Some(ints(rest)?);
+            } else if let Some(rest) = t.strip_prefix("# Avg Latencies:") {
+                p.avg = Some(
+                    rest.split_whitespace()
+                        .map(|v| v.parse::<f64>().unwrap_or(f64::NAN))
+                        .collect(),
+                );
+            } else if let Some(rest) = t.strip_prefix("# Max Latencies:") {
+                p.max = Some(ints(rest)?);
+            } else if let Some(rest) = t.strip_prefix("# Histogram Overflows:") {
+                p.overflows = Some(ints(rest)?);
+            } else if t.starts_with("# Thread ") {
+                p.thread_lines += 1;
+            } else if t.starts_with(|c: char| c.is_ascii_digit()) {
+                let mut fields = t.split_whitespace();
+                let bucket = fields
+                    .next()
+                    .and_then(|b| b.parse::<usize>().ok())
+                    .ok_or_else(|| err("bad bucket number"))?;
+                let counts = fields
+                    .map(|v| v.parse::<u64>().map_err(|_| err("bad bucket count")))
+                    .collect::<Result<Vec<u64>, _>>()?;
+                if counts.is_empty() {
+                    return Err(err("bucket line without counts"));
+                }
+                p.rows.push((bucket, counts));
+            }
+            // Anything else (comments, `T: 0 (...)` status lines, blank lines) is ignored.
+        }
+        Ok(p)
+    }
+
+    /// Thread `j`'s latencies, its buckets `0..range_us`.
+    fn thread(&self, j: usize, range_us: u32) -> Result<ThreadLatency, CyclictestError> {
         let mut buckets = vec![0u64; range_us as usize];
-        for (b, counts) in &rows {
+        for (b, counts) in &self.rows {
             buckets[*b] += counts[j];
         }
         let sum: u64 = buckets.iter().sum();
-        if let Some(&t) = total.as_ref().and_then(|t| t.get(j)) {
+        if let Some(&t) = self.total.as_ref().and_then(|t| t.get(j)) {
             if t != sum {
                 return Err(CyclictestError::Inconsistent {
                     thread: j,
@@ -385,12 +407,14 @@ pub fn parse_histogram_output(
             }
         }
         let highest_nonempty = buckets.iter().rposition(|&c| c > 0).unwrap_or(0) as u64;
-        let of = overflows
+        let of = self
+            .overflows
             .as_ref()
             .and_then(|o| o.get(j))
             .copied()
             .unwrap_or(0);
-        let mx = max
+        let mx = self
+            .max
             .as_ref()
             .and_then(|m| m.get(j))
             .copied()
@@ -400,28 +424,33 @@ pub fn parse_histogram_output(
                 highest_nonempty
             });
         let lowest_nonempty = buckets.iter().position(|&c| c > 0).unwrap_or(0) as u64;
-        threads.push(ThreadLatency {
+        Ok(ThreadLatency {
             thread: Some(j),
             percentiles: percentiles(&buckets, of, range_us, mx),
             samples: sum + of,
             overflows: of,
-            min_us: min
+            min_us: self
+                .min
                 .as_ref()
                 .and_then(|m| m.get(j))
                 .copied()
                 .unwrap_or(lowest_nonempty),
-            avg_us: avg
+            avg_us: self
+                .avg
                 .as_ref()
                 .and_then(|a| a.get(j))
                 .copied()
                 .unwrap_or(f64::NAN),
             max_us: mx,
             buckets,
-        });
+        })
     }
+}
 
+/// The threads' latencies as one: buckets and samples summed, the average weighted.
+fn combined(threads: &[ThreadLatency], range_us: u32) -> ThreadLatency {
     let mut buckets = vec![0u64; range_us as usize];
-    for t in &threads {
+    for t in threads {
         for (b, c) in buckets.iter_mut().zip(&t.buckets) {
             *b += c;
         }
@@ -438,7 +467,7 @@ pub fn parse_histogram_output(
     } else {
         f64::NAN
     };
-    let combined = ThreadLatency {
+    ThreadLatency {
         thread: None,
         percentiles: percentiles(&buckets, of, range_us, mx),
         samples,
@@ -447,12 +476,7 @@ pub fn parse_histogram_output(
         avg_us,
         max_us: mx,
         buckets,
-    };
-    Ok(CyclictestResult {
-        histogram_us: range_us,
-        threads,
-        combined,
-    })
+    }
 }
 
 /// A finished cyclictest run.

@@ -339,7 +339,6 @@ impl SoakReport {
     /// The report as Markdown: the overall verdict, the totals, the verdicts table and the
     /// per-interval table.
     pub fn to_markdown(&self) -> String {
-        let t = &self.totals;
         let v = &self.verdicts;
         let failed = v.failures().count();
         let inconclusive = v.inconclusive().count();
@@ -353,6 +352,19 @@ impl SoakReport {
             failed,
             inconclusive
         );
+        self.totals_md(&mut md);
+        self.verdicts_md(&mut md);
+        if let Some(c) = &self.chaos {
+            md.push('\n');
+            md.push_str(&c.to_markdown());
+        }
+        self.intervals_md(&mut md);
+        md
+    }
+
+    /// The report's totals table.
+    fn totals_md(&self, md: &mut String) {
+        let (t, v) = (&self.totals, &self.verdicts);
         md.push_str("## Totals\n\n| quantity | value |\n|---|---|\n");
         let _ = writeln!(md, "| duration | {:.1} s |", t.duration_s);
         let _ = writeln!(
@@ -383,12 +395,15 @@ impl SoakReport {
         for (p, &f) in &t.final_fds {
             let _ = writeln!(md, "| final open fds {} | {f} |", md_cell(p));
         }
+    }
 
+    /// The verdicts table.
+    fn verdicts_md(&self, md: &mut String) {
         md.push_str(
             "\n## Verdicts\n\n| verdict | value | target | result | explanation |\n\
              |---|---|---|---|---|\n",
         );
-        for x in &v.verdicts {
+        for x in &self.verdicts.verdicts {
             let value = x
                 .value
                 .map_or("n/a".to_owned(), |val| format!("{val:.3} {}", x.unit));
@@ -408,11 +423,11 @@ impl SoakReport {
                 md_cell(&x.explanation)
             );
         }
-        if let Some(c) = &self.chaos {
-            md.push('\n');
-            md.push_str(&c.to_markdown());
-        }
+    }
 
+    /// The per-interval table and its notes.
+    fn intervals_md(&self, md: &mut String) {
+        let (t, v) = (&self.totals, &self.verdicts);
         let procs_rss: Vec<&String> = t.peak_rss_bytes.keys().collect();
         let procs_fds: Vec<&String> = t.final_fds.keys().collect();
         md.push_str(
@@ -467,7 +482,6 @@ impl SoakReport {
                  not the loop), left out of the RSS and fd verdicts.\n",
             );
         }
-        md
     }
 
     /// Draws the figures into `dir` (created if missing): [`LATENCY_PLOT`] and [`RSS_PLOT`]
@@ -575,8 +589,8 @@ impl SoakReport {
 mod tests {
     use super::*;
 
-    /// The three healthy hours on the AMD EPYC host kept in docs/measured (memory flat, bounds
-    /// held, the loop unchanged), re-judged: their p99 went -29 %, +34 % and -27 % with the
+    /// The healthy hours on the AMD EPYC host kept in docs/measured (memory flat, bounds held,
+    /// the loop unchanged), re-judged: their p99 went -29 %, +34 %, -27 % and -5 % with the
     /// host's spells, and the drift verdict passes each (the second failed on Sen's plain
     /// interval, [+21.7, +47.0] %: the spells' serial correlation widens it).
     #[test]
@@ -586,6 +600,7 @@ mod tests {
             ("soak-1h-epyc", 1.5),
             ("soak-1h-epyc-2", 3.0),
             ("soak-chaos-1h-epyc", 1.0),
+            ("soak-1h-epyc-3", 3.0),
         ] {
             let path = root.join(run).join("soak_report.json");
             let text = std::fs::read_to_string(&path).unwrap();
