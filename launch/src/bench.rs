@@ -13,8 +13,8 @@ use nmpc_msgs::RunId;
 use serde::Serialize;
 use tracing::{info, warn};
 
-use crate::placement::{available_cpus, designs, Host, Measured, SavedPlacement};
-use crate::run::{launch_loop, LaunchSpec};
+use crate::engine::{launch_loop, LaunchSpec};
+use crate::placement::{available_cpus, designs, Design, Host, Measured, SavedPlacement};
 use crate::soak::parse_duration;
 use crate::targets::Floor;
 use nmpc_node::EXIT_USAGE;
@@ -87,7 +87,7 @@ pub struct BenchRow {
 
 /// Runs the command.
 pub fn run(args: &BenchArgs) -> ExitCode {
-    crate::run::install_signal_handlers();
+    crate::engine::install_signal_handlers();
     match bench(args) {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
@@ -348,7 +348,7 @@ fn bench(args: &BenchArgs) -> Result<u8> {
                 false,
             )?;
             done.push((r, cdir));
-            if let Some(sig) = crate::run::stop_signal() {
+            if let Some(sig) = crate::engine::stop_signal() {
                 eprintln!(
                     "stopped by {} in round {}: the bench is incomplete; nothing is written or saved",
                     crate::faults::signal_name(sig),
@@ -371,44 +371,51 @@ fn bench(args: &BenchArgs) -> Result<u8> {
     let floor = combine_floors(&floor_rounds);
     write_outputs(&dir, args, &rows, floor.as_ref())?;
     if let Some(b) = best(&rows) {
-        let whole = args.only.is_empty() && !args.stress;
-        match (whole, args.no_save, crate::placement::saved_placement_path()) {
-            (true, false, Some(path)) => {
-                let plan = configs
-                    .iter()
-                    .find(|c| c.name == b.name)
-                    .map(|c| c.plan.clone())
-                    .context("the best design is in the matrix")?;
-                let saved = SavedPlacement {
-                    host: Host::this(),
-                    measured: Measured {
-                        design: b.name.clone(),
-                        unix_time_s: std::time::SystemTime::now()
-                            .duration_since(std::time::UNIX_EPOCH)
-                            .map_or(0, |d| d.as_secs()),
-                        duration_s: args.duration.as_secs_f64(),
-                        misses_per_million: b.misses_per_million,
-                        loop_p50_us: b.loop_latency_us.get("p50").copied().unwrap_or(f64::NAN),
-                        loop_p99_us: b.loop_latency_us.get("p99").copied().unwrap_or(f64::NAN),
-                        by: crate::placement::MeasuredBy::Bench,
-                        candidates: Vec::new(),
-                    },
-                    plan,
-                };
-                saved.write(&path)?;
-                nmpc_node::outln!(
-                    "saved    {} as this host's placement for `launch run`: {}",
-                    b.name,
-                    path.display()
-                );
-            }
-            (true, false, None) => warn!("no home directory: the best design is not saved"),
-            _ => nmpc_node::outln!(
-                "not saved as this host's placement (only a whole matrix without --stress is; --no-save skips it)"
-            ),
-        }
+        save_best(args, &configs, b)?;
     }
-    Ok(0)
+    Ok(nmpc_node::EXIT_OK)
+}
+
+/// Saves the best design `b` as this host's placement for `launch run`, when the bench ran
+/// the whole matrix without --stress and not --no-save; says what it did.
+fn save_best(args: &BenchArgs, configs: &[Design], b: &BenchRow) -> Result<()> {
+    let whole = args.only.is_empty() && !args.stress;
+    match (whole, args.no_save, crate::placement::saved_placement_path()) {
+        (true, false, Some(path)) => {
+            let plan = configs
+                .iter()
+                .find(|c| c.name == b.name)
+                .map(|c| c.plan.clone())
+                .context("the best design is in the matrix")?;
+            let saved = SavedPlacement {
+                host: Host::this(),
+                measured: Measured {
+                    design: b.name.clone(),
+                    unix_time_s: std::time::SystemTime::now()
+                        .duration_since(std::time::UNIX_EPOCH)
+                        .map_or(0, |d| d.as_secs()),
+                    duration_s: args.duration.as_secs_f64(),
+                    misses_per_million: b.misses_per_million,
+                    loop_p50_us: b.loop_latency_us.get("p50").copied().unwrap_or(f64::NAN),
+                    loop_p99_us: b.loop_latency_us.get("p99").copied().unwrap_or(f64::NAN),
+                    by: crate::placement::MeasuredBy::Bench,
+                    candidates: Vec::new(),
+                },
+                plan,
+            };
+            saved.write(&path)?;
+            nmpc_node::outln!(
+                "saved    {} as this host's placement for `launch run`: {}",
+                b.name,
+                path.display()
+            );
+        }
+        (true, false, None) => warn!("no home directory: the best design is not saved"),
+        _ => nmpc_node::outln!(
+            "not saved as this host's placement (only a whole matrix without --stress is; --no-save skips it)"
+        ),
+    }
+    Ok(())
 }
 
 /// The medians over the rounds of cyclictest's floor (`max`: the largest), the counts summed.
@@ -452,10 +459,40 @@ fn write_outputs(
     rows: &[BenchRow],
     floor: Option<&Floor>,
 ) -> Result<()> {
+    let host = Host::this();
+    let md = bench_markdown(&host, args, rows, floor);
+    nmpc_fs::write_file(&dir.join("bench.md"), md.as_bytes())
+        .with_context(|| format!("writing {}/bench.md", dir.display()))?;
+    let json = serde_json::json!({
+        "host": host,
+        "duration_s": args.duration.as_secs_f64(),
+        "rounds": args.rounds,
+        "configurations": rows,
+        "cyclictest": floor,
+        "best": best(rows).map(|b| &b.name),
+    });
+    nmpc_fs::write_file(
+        &dir.join("bench.json"),
+        serde_json::to_string_pretty(&json)?.as_bytes(),
+    )
+    .with_context(|| format!("writing {}/bench.json", dir.display()))?;
+    plot_bench(dir, rows, floor)?;
+    nmpc_node::out!("{md}");
+    nmpc_node::outln!("output   {}", dir.display());
+    Ok(())
+}
+
+/// `bench.md`: the host, a row per design and the floor's, the designs, the best, and the
+/// timing targets of the built-in default and the best.
+fn bench_markdown(
+    host: &Host,
+    args: &BenchArgs,
+    rows: &[BenchRow],
+    floor: Option<&Floor>,
+) -> String {
     let f = |m: &BTreeMap<String, f64>, k: &str| {
         m.get(k).map_or("-".to_string(), |v| format!("{v:.1}"))
     };
-    let host = Host::this();
     let mut md = String::new();
     let _ = writeln!(
         md,
@@ -539,21 +576,11 @@ fn write_outputs(
             }
         }
     }
-    nmpc_fs::write_file(&dir.join("bench.md"), md.as_bytes())
-        .with_context(|| format!("writing {}/bench.md", dir.display()))?;
-    let json = serde_json::json!({
-        "host": host,
-        "duration_s": args.duration.as_secs_f64(),
-        "rounds": args.rounds,
-        "configurations": rows,
-        "cyclictest": floor,
-        "best": best(rows).map(|b| &b.name),
-    });
-    nmpc_fs::write_file(
-        &dir.join("bench.json"),
-        serde_json::to_string_pretty(&json)?.as_bytes(),
-    )
-    .with_context(|| format!("writing {}/bench.json", dir.display()))?;
+    md
+}
+
+/// `bench_latency.png`: each design's loop latency by percentile, and cyclictest's.
+fn plot_bench(dir: &Path, rows: &[BenchRow], floor: Option<&Floor>) -> Result<()> {
     let pct = [
         ("p50", 50.0),
         ("p90", 90.0),
@@ -591,8 +618,6 @@ fn write_outputs(
         )
         .context("plotting bench_latency.png")?;
     }
-    nmpc_node::out!("{md}");
-    nmpc_node::outln!("output   {}", dir.display());
     Ok(())
 }
 

@@ -124,7 +124,7 @@ fn run_calibration(save_to: &Path) -> Result<(RtPlan, Source)> {
         runs.push(r);
     }
     drop(tmp_dir);
-    if let Some(sig) = crate::run::stop_signal() {
+    if let Some(sig) = crate::engine::stop_signal() {
         anyhow::bail!(
             "calibrating: stopped by {}: nothing measured, nothing saved",
             crate::faults::signal_name(sig)

@@ -20,6 +20,7 @@ mod bench;
 mod calibrate;
 mod chaos;
 mod clean;
+mod engine;
 mod export;
 mod faults;
 mod hygiene;

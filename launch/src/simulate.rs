@@ -110,7 +110,12 @@ fn run_scenario(dir: &Path, scenario: &Scenario, plots: bool) -> Result<u8> {
     }
     csv.finish()?;
     let assessment = assessor.finish();
-    let mut report = RunReport::new(scenario, "simulate", &assessment, wall);
+    let mut report = RunReport::new(
+        scenario,
+        nmpc_core::report::RunMode::Simulate,
+        &assessment,
+        wall,
+    );
     report.steady = steady.map(|m| m.finish());
     report.extra.insert(
         "ticks_per_second".into(),
@@ -336,7 +341,12 @@ fn run_with_faults(dir: &Path, scenario: &Scenario, plan: &FaultPlan, plots: boo
         end.plant_gone,
     );
     let assessment = assessor.finish();
-    let mut report = RunReport::new(scenario, "simulate", &assessment, wall);
+    let mut report = RunReport::new(
+        scenario,
+        nmpc_core::report::RunMode::Simulate,
+        &assessment,
+        wall,
+    );
     report.steady = steady.map(|m| m.finish());
     report.extra.insert(
         "ticks_per_second".into(),

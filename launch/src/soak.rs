@@ -15,8 +15,8 @@ use nmpc_soak::report::{IntervalRow, SoakReport};
 use nmpc_soak::verdict::{Outcome, SoakTargets};
 use tracing::{info, warn};
 
+use crate::engine::{launch_loop, LaunchSpec};
 use crate::placement::available_cpus;
-use crate::run::{launch_loop, LaunchSpec};
 use crate::supervise::ChildInfo;
 use nmpc_node::EXIT_USAGE;
 
@@ -182,7 +182,7 @@ fn not_in_loop(index: usize, last_index: usize, children: &[ChildInfo]) -> Optio
             "interval {index} is the run's last, written once the loop had ended"
         ));
     }
-    if let Some(sig) = crate::run::stop_signal() {
+    if let Some(sig) = crate::engine::stop_signal() {
         return Some(format!("the soak is stopping (signal {sig})"));
     }
     let gone: Vec<&str> = children
@@ -367,7 +367,7 @@ impl Follower {
 
 /// Runs the command.
 pub fn run(args: &SoakArgs, choose: crate::placement::Chooser) -> ExitCode {
-    crate::run::install_signal_handlers();
+    crate::engine::install_signal_handlers();
     match soak(args, choose) {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
@@ -401,8 +401,8 @@ fn soak(args: &SoakArgs, choose: crate::placement::Chooser) -> Result<u8> {
         args.design.as_deref(),
         !args.no_calibrate,
     )?;
-    if let Some(sig) = crate::run::stop_signal() {
-        crate::run::stopped_before_start(sig);
+    if let Some(sig) = crate::engine::stop_signal() {
+        crate::engine::stopped_before_start(sig);
         return Ok(nmpc_node::EXIT_UNCHECKED);
     }
     let run = match &args.run_id {
@@ -490,6 +490,19 @@ fn soak(args: &SoakArgs, choose: crate::placement::Chooser) -> Result<u8> {
         eprintln!();
     }
     drop(stress);
+    Ok(judge(args, &dir, &scenario, &follower, chaos, outcome.code))
+}
+
+/// The soak's verdicts over what the run left, its report and its exit code (the run's
+/// `run_code` as the soak counts it, with the verdicts').
+fn judge(
+    args: &SoakArgs,
+    dir: &Path,
+    scenario: &nmpc_core::Scenario,
+    follower: &Follower,
+    chaos: Option<(u64, nmpc_core::faults::FaultPlanFile)>,
+    outcome_code: u8,
+) -> u8 {
     let mut targets = SoakTargets {
         p99_drift_pct_max: args.p99_drift_max_pct,
         ..SoakTargets::default()
@@ -501,28 +514,28 @@ fn soak(args: &SoakArgs, choose: crate::placement::Chooser) -> Result<u8> {
         targets.warmup_min_intervals = targets.warmup_min_intervals.max(intervals);
     }
     let chaos = chaos.map(|(seed, file)| (seed, file.fault, scenario.h));
-    let run_report = run_report(&dir);
+    let run_report = run_report(dir);
     let report = match build_report(
-        &dir,
+        dir,
         &scenario.file.name,
-        &follower,
+        follower,
         &targets,
         chaos,
         run_report.as_ref(),
     ) {
         Ok(r) => r,
-        Err(e) => return Ok(infrastructure_failure(&e)),
+        Err(e) => return infrastructure_failure(&e),
     };
     nmpc_node::out!("{}", report.to_markdown());
     let run_status = run_report
         .as_ref()
         .and_then(|r| r.get("status")?.as_str().map(str::to_string));
     let run_code = run_code_for_soak(
-        outcome.code,
+        outcome_code,
         run_status.as_deref(),
         report.verdicts.get("bounds"),
     );
-    if run_code != outcome.code {
+    if run_code != outcome_code {
         nmpc_node::outln!(
             "run      status {}: every break of the bounds came within {} s after a tick the loop missed (the bounds verdict above): the soak's to judge, not a failure",
             run_status.as_deref().unwrap_or("-"),
@@ -530,7 +543,7 @@ fn soak(args: &SoakArgs, choose: crate::placement::Chooser) -> Result<u8> {
         );
     }
     nmpc_node::outln!("output   {}", dir.display());
-    Ok(soak_code(run_code, report.verdicts.outcome))
+    soak_code(run_code, report.verdicts.outcome)
 }
 
 /// The run's `report.json`, read once for the chaos section and the run's status (`None`

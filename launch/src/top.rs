@@ -18,6 +18,7 @@ use nmpc_msgs::status::{
     EventKind, Percentiles, ProcState, RunPhase, Status, StatusSubscriber, NONE,
 };
 use nmpc_msgs::{RunId, Svc};
+use nmpc_node::{EXIT_FAILED, EXIT_OK};
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
@@ -152,9 +153,9 @@ fn view(args: &TopArgs, found: &Found) -> Result<u8> {
         let p = probe(&viewer, Duration::from_secs_f64(secs.max(0.0)))?;
         nmpc_node::outln!("{}", p);
         return Ok(if p["received"].as_u64() > Some(0) {
-            0
+            EXIT_OK
         } else {
-            1
+            EXIT_FAILED
         });
     }
     let deadline = Instant::now() + Duration::from_millis(args.wait_ms);
@@ -172,7 +173,7 @@ fn view(args: &TopArgs, found: &Found) -> Result<u8> {
             "error: no status from run {} within {} ms (is its monitor running? a run of another host needs the tunnel)",
             found.run, args.wait_ms
         );
-        return Ok(1);
+        return Ok(EXIT_FAILED);
     };
     if args.once {
         let text = if args.json {
@@ -181,7 +182,7 @@ fn view(args: &TopArgs, found: &Found) -> Result<u8> {
             status_text(&first, found)
         };
         nmpc_node::outln!("{text}");
-        return Ok(0);
+        return Ok(EXIT_OK);
     }
     interactive(&viewer, found, first, args.ctrl_c_stops)
 }
@@ -282,7 +283,7 @@ fn interactive(
             terminal.draw(|f| draw(f, &status, &history, found, gone, &help))?;
             // The run ended: its monitor is gone for a second.
             if gone_since.is_some_and(|t| t.elapsed() > Duration::from_secs(1)) {
-                return Ok(0);
+                return Ok(EXIT_OK);
             }
             if event::poll(Duration::from_millis(100))? {
                 if let Event::Key(k) = event::read()? {
@@ -299,11 +300,11 @@ fn interactive(
                             // SAFETY: a signal to the launcher that started this view.
                             unsafe { libc::kill(pid, libc::SIGINT) };
                         }
-                        (true, None) => return Ok(0),
+                        (true, None) => return Ok(EXIT_OK),
                         _ => {}
                     }
                     if matches!(k.code, KeyCode::Char('q') | KeyCode::Esc) {
-                        return Ok(0);
+                        return Ok(EXIT_OK);
                     }
                 }
             }
@@ -471,6 +472,21 @@ fn draw(f: &mut Frame, s: &Status, h: &History, found: &Found, gone: bool, keys:
         Constraint::Length(1),
     ])
     .areas(f.area());
+    draw_head(f, head, s, found, gone);
+    draw_gauge(f, gauge, s);
+    let [left, right] =
+        Layout::horizontal([Constraint::Percentage(60), Constraint::Percentage(40)]).areas(body);
+    draw_latency(f, left, s);
+    draw_errors(f, right, s, h);
+    let [procs, events] =
+        Layout::horizontal([Constraint::Percentage(50), Constraint::Percentage(50)]).areas(bottom);
+    draw_processes(f, procs, s);
+    draw_events(f, events, s);
+    f.render_widget(Paragraph::new(keys.to_string()), help);
+}
+
+/// The run's name, phase, where it writes, its counts and the plant's state.
+fn draw_head(f: &mut Frame, head: Rect, s: &Status, found: &Found, gone: bool) {
     let phase = if gone {
         "ended (monitor gone)".to_string()
     } else {
@@ -496,6 +512,10 @@ fn draw(f: &mut Frame, s: &Status, h: &History, found: &Found, gone: bool, keys:
         ]),
         head,
     );
+}
+
+/// The run's progress.
+fn draw_gauge(f: &mut Frame, gauge: Rect, s: &Status) {
     let ratio = if s.ticks_planned > 0 {
         (s.ticks_done as f64 / s.ticks_planned as f64).clamp(0.0, 1.0)
     } else {
@@ -514,8 +534,10 @@ fn draw(f: &mut Frame, s: &Status, h: &History, found: &Found, gone: bool, keys:
             )),
         gauge,
     );
-    let [left, right] =
-        Layout::horizontal([Constraint::Percentage(60), Constraint::Percentage(40)]).areas(body);
+}
+
+/// The latency table, over the run and the last second.
+fn draw_latency(f: &mut Frame, left: Rect, s: &Status) {
     let lat_rows = latency_rows(s).map(|(name, run, last)| {
         Row::new(vec![
             Cell::from(name),
@@ -539,6 +561,10 @@ fn draw(f: &mut Frame, s: &Status, h: &History, found: &Found, gone: bool, keys:
         ),
         left,
     );
+}
+
+/// The errors against their bounds and the per-second sparklines.
+fn draw_errors(f: &mut Frame, right: Rect, s: &Status, h: &History) {
     let err_lines: Vec<Line> = (0..3)
         .map(|i| {
             let run = s.errors_run[i] / s.bounds[i];
@@ -577,8 +603,10 @@ fn draw(f: &mut Frame, s: &Status, h: &History, found: &Found, gone: bool, keys:
     );
     spark(f, spark1, "loop p99 per second, us", &h.loop_p99_us);
     spark(f, spark2, "misses per second", &h.misses);
-    let [procs, events] =
-        Layout::horizontal([Constraint::Percentage(50), Constraint::Percentage(50)]).areas(bottom);
+}
+
+/// The processes' table.
+fn draw_processes(f: &mut Frame, procs: Rect, s: &Status) {
     let proc_rows = Role::PROCESSES.map(|p| {
         let r = s.processes[p.index()];
         let state = ProcState::from_u32(r.state);
@@ -606,6 +634,10 @@ fn draw(f: &mut Frame, s: &Status, h: &History, found: &Found, gone: bool, keys:
         ),
         procs,
     );
+}
+
+/// The newest supervision events and faults.
+fn draw_events(f: &mut Frame, events: Rect, s: &Status) {
     let ev: Vec<Line> = s
         .events()
         .iter()
@@ -620,7 +652,6 @@ fn draw(f: &mut Frame, s: &Status, h: &History, found: &Found, gone: bool, keys:
         ))),
         events,
     );
-    f.render_widget(Paragraph::new(keys.to_string()), help);
 }
 
 /// A bordered table with a bold header and fixed column widths.

@@ -413,7 +413,12 @@ pub fn what_if(
         None => run_two_link(rec, scenario, &fates, out, plots)?,
         Some(_) => run_arm(rec, scenario, &fates, out, plots)?,
     };
-    let mut report = RunReport::new(scenario, "replay-what-if", &ran.assessment, ran.wall_s);
+    let mut report = RunReport::new(
+        scenario,
+        nmpc_core::report::RunMode::ReplayWhatIf,
+        &ran.assessment,
+        ran.wall_s,
+    );
     if ran.unchecked > 0 {
         report.mark_unchecked_ticks(ran.unchecked);
     }

@@ -41,9 +41,10 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use clap::Parser;
 use nmpc_core::faults::FaultPlan;
+use nmpc_core::report::RunMode;
 use nmpc_core::Scenario;
 use nmpc_msgs::iceoryx2::node::{Node, NodeWaitFailure};
-use nmpc_msgs::{create_node, Control, NodeLiveness, RunId, Subscriber, Svc, TimingMode, Truth};
+use nmpc_msgs::{create_node, Control, NodeLiveness, RunId, Subscriber, Svc, Truth};
 use nmpc_node::outputs::Trajectory;
 use nmpc_node::{outputs, NodeArgs, EXIT_IO, EXIT_UNCHECKED, EXIT_USAGE};
 use nmpc_plot::PlotRows;
@@ -148,11 +149,6 @@ impl Cli {
     }
 }
 
-/// The scenario's period, ns.
-fn period_ns(scenario: &Scenario) -> u64 {
-    (scenario.h * 1e9).round() as u64
-}
-
 /// Parses the command line and runs the monitor; returns the process exit code: 0 (bounds
 /// held, run complete), 1 (violated, diverged or aborted), 2 (bad arguments or scenario, a
 /// soak interval shorter than the period, an output directory that cannot be written, or a
@@ -177,7 +173,7 @@ pub fn main_with_args() -> u8 {
         }
     };
     if let Some(s_ns) = cli.soak_interval_ns() {
-        if Grid::new(period_ns(&scenario), s_ns, scenario.ticks).is_none() {
+        if Grid::new(scenario.period_ns(), s_ns, scenario.ticks).is_none() {
             eprintln!(
                 "monitor: error: --soak-interval-s {} is shorter than the scenario's period ({} s)",
                 cli.soak_interval_s.unwrap_or_default(),
@@ -289,11 +285,11 @@ fn sleep(node: &Node<Svc>, poll: Duration) -> bool {
     }
 }
 
-fn mode_name(start: Option<&Control>, cli: &Cli) -> &'static str {
+/// The run's mode: the plant's `Start`'s, else `--mode`.
+fn run_mode(start: Option<&Control>, cli: &Cli) -> RunMode {
     match start.map(Control::mode) {
-        Some(Ok(TimingMode::Realtime)) => "realtime",
-        Some(Ok(TimingMode::Lockstep)) => "lockstep",
-        _ => cli.node.mode.name(),
+        Some(Ok(m)) => m.into(),
+        _ => cli.node.mode.into(),
     }
 }
 
@@ -309,7 +305,7 @@ fn start_from_truth(t: &Truth, scenario: &Scenario, cli: &Cli) -> Control {
         .wake_ns
         .saturating_sub(t.wake_lateness_ns)
         .saturating_sub(t.header.sample_time_ns);
-    Control::start(0, cli.node.mode, t0, period_ns(scenario), scenario.ticks)
+    Control::start(0, cli.node.mode, t0, scenario.period_ns(), scenario.ticks)
 }
 
 /// After the first truth: how long without any sample before the monitor checks whether
@@ -398,7 +394,7 @@ fn run_monitor(cli: &Cli, scenario: &Scenario, plan: &FaultPlan, run: &RunId) ->
         t0_ns = start.t0_ns,
         period_ns = start.period_ns,
         n_ticks = start.n_ticks,
-        mode = mode_name(Some(&start), cli),
+        mode = run_mode(Some(&start), cli).name(),
         "run started"
     );
 
@@ -539,7 +535,7 @@ impl Monitor<'_> {
             &self.ctl,
             Ending {
                 info,
-                mode: mode_name(Some(start), cli),
+                mode: run_mode(Some(start), cli),
                 wall_s,
                 log,
                 record,
@@ -709,7 +705,7 @@ fn create_soak(
     n_ticks: u64,
     t0_ns: u64,
 ) -> Result<Soak> {
-    let grid = Grid::new(period_ns(scenario), interval_ns, n_ticks)
+    let grid = Grid::new(scenario.period_ns(), interval_ns, n_ticks)
         .context("the soak interval is shorter than the period")?
         .with_joints(scenario.joints());
     // A soak checks the bounds from the window's start to its own end: the scenario's window
@@ -732,7 +728,7 @@ fn create_soak(
 
 /// Warns when the plant's start disagrees with the scenario the monitor loaded.
 fn check_start(start: &Control, scenario: &Scenario, cli: &Cli) {
-    let h_ns = (scenario.h * 1e9).round() as u64;
+    let h_ns = scenario.period_ns();
     if start.period_ns != h_ns {
         warn!(
             plant_ns = start.period_ns,
@@ -747,10 +743,10 @@ fn check_start(start: &Control, scenario: &Scenario, cli: &Cli) {
             "the plant's tick count differs from the scenario's"
         );
     }
-    let mode = mode_name(Some(start), cli);
-    if mode != cli.node.mode.name() {
+    let mode = run_mode(Some(start), cli);
+    if mode != cli.node.mode.into() {
         warn!(
-            plant = mode,
+            plant = mode.name(),
             monitor = cli.node.mode.name(),
             "the plant runs another mode than --mode"
         );
@@ -827,7 +823,7 @@ fn without_start(
         ctl,
         Ending {
             info,
-            mode: mode_name(None, cli),
+            mode: run_mode(None, cli),
             wall_s: 0.0,
             log,
             record: None,

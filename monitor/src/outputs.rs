@@ -9,7 +9,7 @@ use nmpc_analysis::fault_report::RunSpan;
 use nmpc_analysis::faults::{plot_faults, FaultsReport, SoakFaultsReport, SupervisorLog};
 use nmpc_analysis::hist::Hist;
 use nmpc_core::faults::FaultPlan;
-use nmpc_core::report::RunReport;
+use nmpc_core::report::{RunMode, RunReport};
 use nmpc_core::Scenario;
 use nmpc_node::{outputs, EXIT_IO, EXIT_UNCHECKED};
 use serde_json::Value;
@@ -30,9 +30,9 @@ pub(crate) struct OutputArgs<'a> {
 }
 
 /// How the run ended, for [`write_outputs`].
-pub(crate) struct Ending<'a> {
+pub(crate) struct Ending {
     pub(crate) info: RunInfo,
-    pub(crate) mode: &'a str,
+    pub(crate) mode: RunMode,
     pub(crate) wall_s: f64,
     /// The launcher's supervision log, read at the end.
     pub(crate) log: SupervisorLog,
@@ -46,7 +46,7 @@ pub(crate) fn write_outputs(
     scenario: &Scenario,
     session: &Session<'_>,
     ctl: &ControlState,
-    ending: Ending<'_>,
+    ending: Ending,
 ) -> Result<u8> {
     let Ending {
         info,
@@ -223,7 +223,7 @@ fn write_figures(
     dir: &Path,
     scenario: &Scenario,
     session: &Session<'_>,
-    mode: &str,
+    mode: RunMode,
     info: &RunInfo,
     faults: Option<&FaultsReport>,
 ) -> Vec<String> {
@@ -240,9 +240,13 @@ fn write_figures(
         return errors;
     }
     let windows = faults.map_or_else(Vec::new, FaultsReport::windows);
-    if let Err(e) =
-        nmpc_plot::plot_scenario_run(dir, scenario, session.sink.rows.rows(), mode, &windows)
-    {
+    if let Err(e) = nmpc_plot::plot_scenario_run(
+        dir,
+        scenario,
+        session.sink.rows.rows(),
+        mode.name(),
+        &windows,
+    ) {
         errors.push(format!("run figures: {e:#}"));
     }
     if faults.is_some_and(|f| f.analysis.is_some()) {
@@ -344,7 +348,7 @@ fn plot_latency(
     dir: &Path,
     timing: &Timing,
     scenario: &Scenario,
-    mode: &str,
+    mode: RunMode,
     info: &RunInfo,
 ) -> Result<(), String> {
     let series: Vec<nmpc_plot::LatencySeries> = Hist::LATENCIES

@@ -33,7 +33,7 @@ use nmpc_msgs::{
     RunId, Subscriber, TimingMode, TopicWatch, Truth, WaitCtx,
 };
 use nmpc_node::tasks::PlantTask;
-use nmpc_node::{wire, NodeArgs, EXIT_USAGE};
+use nmpc_node::{NodeArgs, EXIT_USAGE};
 use nmpc_rt::now_ns;
 use tracing::{error, info, warn};
 
@@ -140,7 +140,7 @@ fn run(args: &Args, scenario: &Scenario, run_id: &RunId, faults: &TickFaults) ->
     let grace = grace_ctx.waiter(&[command.listener()])?;
     drop(setting_up);
 
-    let period_ns = wire::period_ns(scenario.h);
+    let period_ns = scenario.period_ns();
     let mode = args.node.mode;
     if mode == TimingMode::Realtime && args.budget_us * 1_000 > period_ns {
         warn!(

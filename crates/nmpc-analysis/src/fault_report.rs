@@ -208,7 +208,7 @@ impl TickRecord {
     /// it gets it), then the controller (a rejected estimate `k`: possibly much later, a stale
     /// estimate is late by definition, so it never outranks the plant's miss of the same tick).
     /// A hold because the controller rejected command `k` is the controller's finding.
-    fn reported_by(&self) -> Option<&'static str> {
+    fn reported_by(&self) -> Option<Role> {
         if self.arrived(Topic::Truth)
             && (self.deadline_miss
                 || matches!(
@@ -220,20 +220,20 @@ impl TickRecord {
                         | HoldReason::Stale
                 ))
         {
-            return Some("plant");
+            return Some(Role::Plant);
         }
         if self.arrived(Topic::Estimate)
             && (self.estimate == EstimateStatus::Predicted || self.measurements_missed > 0)
         {
-            return Some("observer");
+            return Some(Role::Observer);
         }
         if self.arrived(Topic::Command) && self.command.is_rejected() {
-            return Some("controller");
+            return Some(Role::Controller);
         }
         if self.arrived(Topic::Truth)
             && (self.hold != HoldReason::Applied || self.plant_state != PlantState::Normal)
         {
-            return Some("plant");
+            return Some(Role::Plant);
         }
         None
     }
@@ -426,7 +426,7 @@ impl Run<'_> {
         let (Some(t0), Some(due)) = (self.t0_ns, e.tick) else {
             return e.tick;
         };
-        let h_ns = (self.h * 1e9).round() as u64;
+        let h_ns = nmpc_core::scenario::period_ns(self.h);
         if h_ns == 0 || e.t_ns < t0 {
             return e.tick;
         }
@@ -562,6 +562,21 @@ pub fn analyze_window(
         t0_ns: span.t0_ns,
         stall_safe: stall_safe(records),
     };
+    let (faults, spans) = fault_entries(&run, plan);
+    let out = outside_faults(&run, bounds, &spans);
+    FaultAnalysis {
+        all_recovered: faults.iter().all(|o| o.recovered),
+        faults,
+        unexplained_gaps: out.gaps,
+        nonfinite_applied: out.nonfinite,
+        safe_state_ticks: out.safe,
+        bounds_outside_faults: out.bounds,
+    }
+}
+
+/// Each fault's entry over its window (from its injection to the next one's), and the span
+/// of ticks each one answers for (to its recovery, else its window's end).
+fn fault_entries(run: &Run<'_>, plan: &FaultPlan) -> (Vec<FaultEntry>, Vec<(u64, u64)>) {
     let injected: Vec<(u64, bool)> = plan
         .faults
         .iter()
@@ -590,7 +605,7 @@ pub fn analyze_window(
             events_end: injected.get(i + 1).map_or(u64::MAX, |&(t, _)| t),
         };
         let b = w.b;
-        let o = outcome(&run, f, &w);
+        let o = outcome(run, f, &w);
         spans.push((a, o.recovered_tick.unwrap_or(b)));
         let safe_entered_tick = (a..b).find(|&k| run.rec(k).safe());
         let safe_left_tick = safe_entered_tick.and_then(|e| {
@@ -605,6 +620,19 @@ pub fn analyze_window(
             safe_left_tick,
         });
     }
+    (faults, spans)
+}
+
+/// What the ticks outside every fault's span show.
+struct Outside {
+    gaps: UnexplainedGaps,
+    bounds: BoundsOutsideFaults,
+    nonfinite: u64,
+    safe: u64,
+}
+
+/// The gaps, bounds, non-finite torques and safe-state ticks outside the faults' `spans`.
+fn outside_faults(run: &Run<'_>, bounds: &Bounds, spans: &[(u64, u64)]) -> Outside {
     let in_span = |k: u64| spans.iter().any(|&(a, e)| k >= a && k < e);
 
     let mut gaps = UnexplainedGaps {
@@ -664,13 +692,11 @@ pub fn analyze_window(
             }
         }
     }
-    FaultAnalysis {
-        all_recovered: faults.iter().all(|o| o.recovered),
-        faults,
-        unexplained_gaps: gaps,
-        nonfinite_applied: nonfinite,
-        safe_state_ticks: safe,
-        bounds_outside_faults: bounds_out,
+    Outside {
+        gaps,
+        bounds: bounds_out,
+        nonfinite,
+        safe,
     }
 }
 
@@ -771,67 +797,9 @@ fn outcome(run: &Run<'_>, f: &Fault, w: &Window) -> FaultOutcome {
         });
     }
 
-    // Detected.
-    let mut detected: Option<(u64, &'static str)> = None;
-    for k in a..b {
-        let r = run.rec(k);
-        if let Some(who) = r.reported_by() {
-            detected = Some((k, who));
-            break;
-        }
-        if k >= run.monitor_start && Topic::LOOP.iter().any(|&t| !r.arrived(t)) {
-            detected = Some((k, "monitor"));
-            break;
-        }
-    }
-    let launcher = run
-        .events_of(f.target, a, events_end)
-        .find_map(|(t, e)| match e {
-            SupervisorEventKind::Exited {
-                expected: false, ..
-            } => Some(t),
-            _ => None,
-        });
-    if let Some(t) = launcher {
-        // Ties go to the loop's processes; the monitor's own finding only when earlier.
-        match detected {
-            Some((k, who)) if k < t || (k == t && who != "monitor") => {}
-            _ => detected = Some((t, "launcher")),
-        }
-    }
+    let detected = detection(run, f, w);
 
-    // Window counts.
-    let (mut tr, mut oq, mut ov) = (f64::NAN, f64::NAN, f64::NAN);
-    let (mut misses, mut invalid, mut safe, mut predicted, mut rejected) = (0, 0, 0, 0, 0);
-    let mut lost = SamplesLost::default();
-    let mut late = f32::NAN;
-    for k in a..b {
-        let r = run.rec(k);
-        tr = worst(tr, r.tracking_error);
-        oq = worst(oq, r.observer_angle_error);
-        ov = worst(ov, r.observer_velocity_error);
-        if r.arrived(Topic::Truth) {
-            // `max` ignores an unknown (NaN) lateness.
-            late = late.max(r.wake_lateness_us);
-            misses += u64::from(r.deadline_miss);
-            invalid += u64::from(r.hold.is_invalid_command());
-            safe += u64::from(r.plant_state == PlantState::Safe);
-        }
-        if r.arrived(Topic::Estimate) {
-            predicted += u64::from(r.estimate == EstimateStatus::Predicted)
-                + u64::from(r.measurements_missed);
-        }
-        if r.arrived(Topic::Command) {
-            rejected += u64::from(r.command.is_rejected());
-        }
-        if k >= run.monitor_start {
-            for t in Topic::LOOP {
-                if !r.arrived(t) {
-                    *lost_of(&mut lost, t) += 1;
-                }
-            }
-        }
-    }
+    let c = WindowCounts::over(run, a, b);
     let restarts = run
         .events_of(f.target, a, events_end)
         .filter(|(_, e)| matches!(e, SupervisorEventKind::Restarted { .. }))
@@ -850,31 +818,133 @@ fn outcome(run: &Run<'_>, f: &Fault, w: &Window) -> FaultOutcome {
     FaultOutcome {
         index: f.index,
         source: f.source,
-        kind: f.kind.name().to_string(),
-        target: f.target.name().to_string(),
+        kind: f.kind,
+        target: f.target,
         start_s: f.start_s,
         injected_tick: inj,
         ended_tick: ended,
         detected_tick: detected.map(|(k, _)| k),
-        detected_by: detected.map(|(_, who)| who.to_string()),
+        detected_by: detected.map(|(_, who)| who),
         detection_latency_ticks: latency,
         recovered_tick,
         recovery_ticks,
         recovery_s: recovery_ticks.map(|t| t as f64 * run.h),
         recovered: recovered_tick.is_some(),
-        max_tracking_error_rad: tr,
-        max_observer_angle_error_rad: oq,
-        max_observer_velocity_error_rad_s: ov,
-        deadline_misses: misses,
-        max_plant_lateness_us: late.is_finite().then_some(f64::from(late)),
-        invalid_commands: invalid,
-        safe_state_ticks: safe,
-        observer_predicted_ticks: predicted,
-        controller_rejected_ticks: rejected,
-        samples_lost: lost,
+        max_tracking_error_rad: c.tracking,
+        max_observer_angle_error_rad: c.observer_angle,
+        max_observer_velocity_error_rad_s: c.observer_velocity,
+        deadline_misses: c.misses,
+        max_plant_lateness_us: c
+            .lateness_us
+            .is_finite()
+            .then_some(f64::from(c.lateness_us)),
+        invalid_commands: c.invalid,
+        safe_state_ticks: c.safe,
+        observer_predicted_ticks: c.predicted,
+        controller_rejected_ticks: c.rejected,
+        samples_lost: c.lost,
         restarts,
         window_end_tick: b,
         note: notes.join("; "),
+    }
+}
+
+/// Who first saw fault `f` in its window `w`, and at which tick: the first report of a loop
+/// process, or the monitor's own finding of a missing sample, or the launcher seeing the
+/// target die (ties go to the loop's processes; the monitor's only when earlier).
+fn detection(run: &Run<'_>, f: &Fault, w: &Window) -> Option<(u64, Role)> {
+    let (a, b, events_end) = (w.a, w.b, w.events_end);
+    let mut detected: Option<(u64, Role)> = None;
+    for k in a..b {
+        let r = run.rec(k);
+        if let Some(who) = r.reported_by() {
+            detected = Some((k, who));
+            break;
+        }
+        if k >= run.monitor_start && Topic::LOOP.iter().any(|&t| !r.arrived(t)) {
+            detected = Some((k, Role::Monitor));
+            break;
+        }
+    }
+    let launcher = run
+        .events_of(f.target, a, events_end)
+        .find_map(|(t, e)| match e {
+            SupervisorEventKind::Exited {
+                expected: false, ..
+            } => Some(t),
+            _ => None,
+        });
+    if let Some(t) = launcher {
+        // Ties go to the loop's processes; the monitor's own finding only when earlier.
+        match detected {
+            Some((k, who)) if k < t || (k == t && who != Role::Monitor) => {}
+            _ => detected = Some((t, Role::Launcher)),
+        }
+    }
+    detected
+}
+
+/// What a fault's window counted.
+struct WindowCounts {
+    tracking: f64,
+    observer_angle: f64,
+    observer_velocity: f64,
+    misses: u64,
+    invalid: u64,
+    safe: u64,
+    predicted: u64,
+    rejected: u64,
+    lost: SamplesLost,
+    /// The plant's largest wake lateness, us (NaN: none known).
+    lateness_us: f32,
+}
+
+impl WindowCounts {
+    /// The counts over ticks `[a, b)`.
+    fn over(run: &Run<'_>, a: u64, b: u64) -> Self {
+        let (mut tr, mut oq, mut ov) = (f64::NAN, f64::NAN, f64::NAN);
+        let (mut misses, mut invalid, mut safe, mut predicted, mut rejected) = (0, 0, 0, 0, 0);
+        let mut lost = SamplesLost::default();
+        let mut late = f32::NAN;
+        for k in a..b {
+            let r = run.rec(k);
+            tr = worst(tr, r.tracking_error);
+            oq = worst(oq, r.observer_angle_error);
+            ov = worst(ov, r.observer_velocity_error);
+            if r.arrived(Topic::Truth) {
+                // `max` ignores an unknown (NaN) lateness.
+                late = late.max(r.wake_lateness_us);
+                misses += u64::from(r.deadline_miss);
+                invalid += u64::from(r.hold.is_invalid_command());
+                safe += u64::from(r.plant_state == PlantState::Safe);
+            }
+            if r.arrived(Topic::Estimate) {
+                predicted += u64::from(r.estimate == EstimateStatus::Predicted)
+                    + u64::from(r.measurements_missed);
+            }
+            if r.arrived(Topic::Command) {
+                rejected += u64::from(r.command.is_rejected());
+            }
+            if k >= run.monitor_start {
+                for t in Topic::LOOP {
+                    if !r.arrived(t) {
+                        *lost_of(&mut lost, t) += 1;
+                    }
+                }
+            }
+        }
+        Self {
+            tracking: tr,
+            observer_angle: oq,
+            observer_velocity: ov,
+            misses,
+            invalid,
+            safe,
+            predicted,
+            rejected,
+            lost,
+            lateness_us: late,
+        }
     }
 }
 
@@ -1081,11 +1151,11 @@ mod tests {
         off(&mut rs, 5020, 5300, 3.0);
         let a = run(&rs, &p, &[]);
         let o = &a.faults[0];
-        assert_eq!((o.kind.as_str(), o.target.as_str()), ("drop", "observer"));
+        assert_eq!((o.kind, o.target), (FaultKind::Drop, Role::Observer));
         assert_eq!(o.injected_tick, 5000);
         assert_eq!(o.ended_tick, Some(5020));
         assert_eq!(o.detected_tick, Some(5000));
-        assert_eq!(o.detected_by.as_deref(), Some("plant"));
+        assert_eq!(o.detected_by, Some(Role::Plant));
         assert_eq!(o.detection_latency_ticks, Some(0));
         assert_eq!(o.recovered_tick, Some(5300));
         assert_eq!(o.recovery_ticks, Some(300));
@@ -1121,7 +1191,7 @@ mod tests {
         off(&mut rs, 5003, 5010, 1.5);
         let a = run(&rs, &p, &[]);
         let o = &a.faults[0];
-        assert_eq!(o.detected_by.as_deref(), Some("observer"));
+        assert_eq!(o.detected_by, Some(Role::Observer));
         assert_eq!(o.detected_tick, Some(5000));
         assert_eq!(o.observer_predicted_ticks, 5);
         assert_eq!(o.ended_tick, Some(5005));
@@ -1143,7 +1213,7 @@ mod tests {
         plant_holds(&mut rs, 5000, 5003, HoldReason::Rejected, 10);
         let a = run(&rs, &p, &[]);
         let o = &a.faults[0];
-        assert_eq!(o.detected_by.as_deref(), Some("controller"));
+        assert_eq!(o.detected_by, Some(Role::Controller));
         assert_eq!(o.controller_rejected_ticks, 3);
         assert_eq!(o.invalid_commands, 3);
         assert_eq!(o.deadline_misses, 0);
@@ -1203,7 +1273,7 @@ mod tests {
         // The monitor sees estimate 5002 missing in the same tick as the plant's miss: the
         // plant, a process, wins the tie.
         assert_eq!(o.detected_tick, Some(5002));
-        assert_eq!(o.detected_by.as_deref(), Some("plant"));
+        assert_eq!(o.detected_by, Some(Role::Plant));
         assert_eq!(o.detection_latency_ticks, Some(1));
         assert_eq!(o.recovered_tick, Some(6001));
         assert_eq!(o.safe_state_ticks, 104 - 10);
@@ -1296,7 +1366,7 @@ mod tests {
             r.command = CommandStatus::StaleEstimate;
         }
         let a = run(&rs, &p, &[]);
-        assert_eq!(a.faults[0].detected_by.as_deref(), Some("plant"));
+        assert_eq!(a.faults[0].detected_by, Some(Role::Plant));
         assert_eq!(a.faults[0].detection_latency_ticks, Some(0));
     }
 
@@ -1417,7 +1487,7 @@ mod tests {
         let a = run(&rs, &p, &events);
         let o = &a.faults[0];
         assert_eq!(o.ended_tick, Some(5400));
-        assert_eq!(o.detected_by.as_deref(), Some("plant"));
+        assert_eq!(o.detected_by, Some(Role::Plant));
         assert_eq!(o.detected_tick, Some(5001));
         assert_eq!(o.restarts, 1);
         assert_eq!(o.recovered_tick, Some(5600));
@@ -1492,7 +1562,7 @@ mod tests {
             },
         )];
         let o = &run(&rs, &p, &events).faults[0];
-        assert_eq!(o.detected_by.as_deref(), Some("launcher"));
+        assert_eq!(o.detected_by, Some(Role::Launcher));
         assert_eq!(o.detected_tick, Some(5002));
         assert_eq!(o.detection_latency_ticks, Some(2));
         assert!(o.note.contains("never came back"), "{}", o.note);
@@ -1530,12 +1600,12 @@ mod tests {
         let a = analyze(&rs, &p, &events, &bounds(), &span(5000, 0));
         let o = &a.faults[0];
         assert_eq!((o.injected_tick, o.window_end_tick), (5000, 5000));
-        assert_eq!(o.detected_by.as_deref(), Some("launcher"));
+        assert_eq!(o.detected_by, Some(Role::Launcher));
         assert_eq!(o.note, "the plant died: the run ended at tick 5000");
         let a = analyze(&rs, &p, &events, &bounds(), &span(5001, 0));
         let o = &a.faults[0];
         assert_eq!(o.ended_tick, None);
-        assert_eq!(o.detected_by.as_deref(), Some("launcher"));
+        assert_eq!(o.detected_by, Some(Role::Launcher));
         assert!(
             o.note
                 .contains("the plant died: the run ended at tick 5001"),
@@ -1579,7 +1649,7 @@ mod tests {
         let a = analyze(&rs, &p, &events, &bounds(), &span(N, 5600));
         let o = &a.faults[0];
         assert_eq!(o.ended_tick, Some(5100));
-        assert_eq!(o.detected_by.as_deref(), Some("launcher"));
+        assert_eq!(o.detected_by, Some(Role::Launcher));
         assert_eq!(o.samples_lost.total(), 0);
         // The first tick with known errors.
         assert_eq!(o.recovered_tick, Some(5600));

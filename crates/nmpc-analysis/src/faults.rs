@@ -817,7 +817,7 @@ fn fault_rows(s: &mut String, faults: &[FaultEntry]) {
             o.index,
             format!("{} {}", o.kind, o.target),
             o.injected_tick,
-            o.detected_by.as_deref().unwrap_or("-"),
+            o.detected_by.map_or("-", Role::name),
             o.detection_latency_ticks
                 .map_or_else(|| "-".to_string(), |t| t.to_string()),
             o.recovery_s

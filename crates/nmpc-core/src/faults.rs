@@ -58,6 +58,12 @@ impl FaultKind {
     }
 }
 
+impl core::fmt::Display for FaultKind {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// How a delay burns its extra time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -1008,9 +1014,9 @@ pub struct FaultOutcome {
     #[serde(default)]
     pub source: FaultSource,
     /// kill, stop, delay, drop, corrupt.
-    pub kind: String,
+    pub kind: FaultKind,
     /// The target process.
-    pub target: String,
+    pub target: Role,
     /// Planned start, s.
     pub start_s: f64,
     /// Tick at which it was injected (the launcher's record for signals, the plan's for
@@ -1024,7 +1030,7 @@ pub struct FaultOutcome {
     /// Who: `plant` (missing or invalid command), `observer` (invalid or missing
     /// measurement), `controller` (stale or invalid estimate), `launcher` (a process died),
     /// `monitor`.
-    pub detected_by: Option<String>,
+    pub detected_by: Option<Role>,
     /// `detected_tick - injected_tick`.
     pub detection_latency_ticks: Option<u64>,
     /// First tick from which, to the end of the fault's window, the plant was out of its
@@ -1103,9 +1109,8 @@ mod tests {
 
     #[test]
     fn the_launcher_is_no_fault_target() {
-        let e = err(
-            "name = \"x\"\n[[fault]]\nkind = \"kill\"\ntarget = \"launcher\"\nstart_s = 1.0\n",
-        );
+        let e =
+            err("name = \"x\"\n[[fault]]\nkind = \"kill\"\ntarget = \"launcher\"\nstart_s = 1.0\n");
         assert!(e.contains("plan.toml"), "{e}");
         assert!(e.contains("target") && e.contains("\"launcher\""), "{e}");
         assert!(e.contains("plant, observer, controller or monitor"), "{e}");

@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 use std::io::Write;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::assess::{Assessment, Status, SteadyFigures, Violation, ViolationCounts};
 use crate::njoint::Actuator;
@@ -135,6 +135,38 @@ pub struct ObserverError {
     pub max_velocity_rad_s: Vec<f64>,
 }
 
+/// How a report's run ran.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RunMode {
+    /// In one process, no IPC (`launch simulate`).
+    Simulate,
+    /// The processes, the plant waiting for each command (`--mode lockstep`).
+    Lockstep,
+    /// The processes on the clock (`--mode realtime`).
+    Realtime,
+    /// A recorded run re-executed with changed settings (`launch replay --what-if`).
+    ReplayWhatIf,
+}
+
+impl RunMode {
+    /// Its name in reports, figures and logs.
+    pub const fn name(self) -> &'static str {
+        match self {
+            RunMode::Simulate => "simulate",
+            RunMode::Lockstep => "lockstep",
+            RunMode::Realtime => "realtime",
+            RunMode::ReplayWhatIf => "replay-what-if",
+        }
+    }
+}
+
+impl core::fmt::Display for RunMode {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// The report of one run.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RunReport {
@@ -142,8 +174,8 @@ pub struct RunReport {
     pub scenario: String,
     /// Where the scenario came from (`builtin:NAME` or a path).
     pub scenario_source: String,
-    /// `simulate`, `lockstep` or `realtime`.
-    pub mode: String,
+    /// How it ran.
+    pub mode: RunMode,
     /// Ticks the run was to have (N = round(duration / h)).
     pub ticks: u64,
     /// Rows recorded and assessed.
@@ -188,11 +220,11 @@ pub struct RunReport {
 
 impl RunReport {
     /// A report of `assessment` for a run of `scenario` in `mode`.
-    pub fn new(scenario: &Scenario, mode: &str, a: &Assessment, wall_time_s: f64) -> Self {
+    pub fn new(scenario: &Scenario, mode: RunMode, a: &Assessment, wall_time_s: f64) -> Self {
         let mut r = Self {
             scenario: scenario.file.name.clone(),
             scenario_source: scenario.source.clone(),
-            mode: mode.to_string(),
+            mode,
             ticks: scenario.ticks,
             ticks_recorded: a.ticks,
             period_us: scenario.file.period_us,

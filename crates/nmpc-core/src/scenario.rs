@@ -498,7 +498,20 @@ pub struct Scenario {
     pub tree: Option<std::sync::Arc<crate::njoint::TreeArm>>,
 }
 
+/// `round(h * 1e9)`: the period `h` (s) in ns (100_000 for 10 kHz), converted here once for
+/// every process, the chain and the analysis.
+#[inline]
+pub fn period_ns(h: f64) -> u64 {
+    (h * 1e9).round() as u64
+}
+
 impl Scenario {
+    /// Its period in ns ([`period_ns`] of `h`).
+    #[inline]
+    pub fn period_ns(&self) -> u64 {
+        period_ns(self.h)
+    }
+
     /// A built-in scenario by name, or a TOML file by path.
     pub fn load(name_or_path: &str) -> Result<Self, ScenarioError> {
         if let Some((name, text)) = BUILTIN.iter().find(|(n, _)| *n == name_or_path) {
@@ -1144,6 +1157,16 @@ impl Validator<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_period_converts_to_whole_ns() {
+        assert_eq!(period_ns(1e-4), 100_000);
+        assert_eq!(period_ns(250e-6), 250_000);
+        assert_eq!(
+            Scenario::load(DEFAULT_SCENARIO).unwrap().period_ns(),
+            100_000
+        );
+    }
 
     #[test]
     fn every_builtin_reads_back_from_its_toml_bit_for_bit() {

@@ -433,6 +433,15 @@ pub enum TimingMode {
     Lockstep = 2,
 }
 
+impl From<TimingMode> for nmpc_core::report::RunMode {
+    fn from(m: TimingMode) -> Self {
+        match m {
+            TimingMode::Realtime => Self::Realtime,
+            TimingMode::Lockstep => Self::Lockstep,
+        }
+    }
+}
+
 impl TimingMode {
     /// Both modes.
     pub const ALL: [TimingMode; 2] = [TimingMode::Realtime, TimingMode::Lockstep];

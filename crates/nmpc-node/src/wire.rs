@@ -40,12 +40,6 @@ pub fn finite_vector(v: &JointVec, n: usize) -> Option<JointVector> {
     vector(v, n).filter(|x| x.iter().all(|e| e.is_finite()))
 }
 
-/// `round(h * 1e9)`: the period in ns of a scenario (100_000 for 10 kHz).
-#[inline]
-pub fn period_ns(h: f64) -> u64 {
-    (h * 1e9).round() as u64
-}
-
 /// What the plant applied over one period: the input of the next measurement.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AppliedTick {
@@ -525,8 +519,6 @@ mod tests {
         assert_eq!(j.len(), 7);
         assert!(same(&vector(&j, 7).unwrap(), &seven));
         assert_eq!(vector(&j, 6), None);
-        assert_eq!(period_ns(1e-4), 100_000);
-        assert_eq!(period_ns(250e-6), 250_000);
     }
 
     #[test]

@@ -78,7 +78,7 @@ impl ChainModel {
 
     /// The model for a scenario with the plant's default budget (the period).
     pub fn for_scenario(s: &Scenario) -> Self {
-        let period_ns = (s.h * 1e9).round() as u64;
+        let period_ns = s.period_ns();
         Self {
             period_ns,
             observer_ns: Self::OBSERVER_NS,

@@ -156,7 +156,7 @@ impl<'s> ControllerTask<'s> {
         if realtime && e.measurement_published_ns != 0 {
             // The age of the estimate's input: since the plant published measurement k (not
             // since t0 + k h, which a plant catching up after a late wake-up is behind too).
-            let period = start.map_or_else(|| wire::period_ns(self.scenario.h), |c| c.period_ns);
+            let period = start.map_or_else(|| self.scenario.period_ns(), |c| c.period_ns);
             let limit = u64::from(self.scenario.safety.stale_estimate_ticks).saturating_mul(period);
             if received_ns.saturating_sub(e.measurement_published_ns) > limit {
                 self.rejected[0] += 1;
