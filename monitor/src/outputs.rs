@@ -339,7 +339,8 @@ fn write_hgrm(dir: &Path, timing: &Timing, h: Hist) -> Result<()> {
             hgrm::NS_PER_US,
             w,
         )
-    })
+    })?;
+    Ok(())
 }
 
 /// `latency.png`: the loop latency and the hops as percentile distributions, the period as

@@ -118,7 +118,7 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             error!("plant: run failed: {e:#}");
-            ExitCode::from(nmpc_node::run_failure_code(&e))
+            ExitCode::from(nmpc_node::run_failure_code(e.as_ref()))
         }
     }
 }

@@ -17,7 +17,6 @@ pub mod wire;
 
 use std::time::Duration;
 
-use anyhow::{Context, Result};
 use clap::Args;
 use nmpc_core::faults::{DelayMode, FaultPlan, TickFaults};
 use nmpc_core::Role;
@@ -31,15 +30,22 @@ pub use nmpc_core::exit::{EXIT_FAILED, EXIT_IO, EXIT_OK, EXIT_UNCHECKED, EXIT_US
 /// The exit code of an error that ended a process's run: 3 when the machine failed it (its
 /// shared memory or ports could not be set up or used: an IPC error, a failed system call,
 /// e.g. out of file descriptors), else 1 (the run failed: a start timeout, a silent peer).
-pub fn run_failure_code(e: &anyhow::Error) -> u8 {
-    let infrastructure = e
-        .chain()
+pub fn run_failure_code(e: &(dyn std::error::Error + 'static)) -> u8 {
+    let infrastructure = std::iter::successors(Some(e), |c| c.source())
         .any(|c| c.is::<nmpc_msgs::IpcError>() || c.is::<std::io::Error>());
     if infrastructure {
         EXIT_IO
     } else {
         EXIT_FAILED
     }
+}
+
+/// An error and its sources, `: `-joined (what anyhow's `{:#}` prints).
+pub fn chain_text(e: &(dyn std::error::Error + 'static)) -> String {
+    std::iter::successors(Some(e), |c| c.source())
+        .map(ToString::to_string)
+        .collect::<Vec<_>>()
+        .join(": ")
 }
 
 /// `--flight-recorder-s` (the monitor's, `launch soak`'s): 0 (off) or a finite number of
@@ -152,10 +158,24 @@ pub struct NodeArgs {
     pub wake: pacing::WakeArgs,
 }
 
+/// `--run` that is no run id.
+#[derive(Debug, thiserror::Error)]
+#[error("--run {run:?}")]
+pub struct BadRunId {
+    /// What was given.
+    pub run: String,
+    /// Why it is none.
+    #[source]
+    pub source: nmpc_msgs::IpcError,
+}
+
 impl NodeArgs {
     /// The run id.
-    pub fn run_id(&self) -> Result<RunId> {
-        RunId::new(&self.run).with_context(|| format!("--run {:?}", self.run))
+    pub fn run_id(&self) -> Result<RunId, BadRunId> {
+        RunId::new(&self.run).map_err(|source| BadRunId {
+            run: self.run.clone(),
+            source,
+        })
     }
 
     /// The validated scenario (with `--duration` applied).
@@ -458,7 +478,7 @@ pub fn write_loop_hygiene(
         serde_json::to_writer(&mut *w, &figures).map_err(std::io::Error::other)
     });
     if let Err(e) = written {
-        tracing::error!("{who}: writing the hygiene figures: {e:#}");
+        tracing::error!("{who}: writing the hygiene figures: {}", chain_text(&e));
     }
 }
 

@@ -10,10 +10,33 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use anyhow::{Context, Result};
 use nmpc_core::report::RunReport;
 use nmpc_core::{CsvWriter, Row};
 pub use nmpc_fs::OutDir;
+
+/// A run's output file that could not be written: what was being done, to which file, and
+/// the system's reason (its source).
+#[derive(Debug, thiserror::Error)]
+#[error("{op} {}", path.display())]
+pub struct OutputError {
+    /// `creating`, `writing`, or `renaming <partial> to`.
+    pub op: String,
+    /// The file.
+    pub path: PathBuf,
+    /// Why.
+    #[source]
+    pub source: std::io::Error,
+}
+
+impl OutputError {
+    fn new(op: impl Into<String>, path: &Path, source: std::io::Error) -> Self {
+        Self {
+            op: op.into(),
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+}
 
 /// The trajectory's file name.
 pub const TRAJECTORY: &str = "trajectory.csv";
@@ -96,17 +119,17 @@ pub fn partial_of(path: &Path) -> PathBuf {
 pub fn write_atomically(
     path: &Path,
     write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
-) -> Result<()> {
+) -> Result<(), OutputError> {
     let partial = partial_of(path);
-    let f = nmpc_fs::create_file(&partial)
-        .with_context(|| format!("creating {}", partial.display()))?;
+    let f =
+        nmpc_fs::create_file(&partial).map_err(|e| OutputError::new("creating", &partial, e))?;
     let mut w = BufWriter::new(f);
     write(&mut w)
         .and_then(|()| w.flush())
-        .with_context(|| format!("writing {}", path.display()))?;
+        .map_err(|e| OutputError::new("writing", path, e))?;
     drop(w);
     std::fs::rename(&partial, path)
-        .with_context(|| format!("renaming {} to {}", partial.display(), path.display()))
+        .map_err(|e| OutputError::new(format!("renaming {} to", partial.display()), path, e))
 }
 
 /// `trajectory.csv` being written: rows go to `trajectory.csv.partial`, which
@@ -120,13 +143,13 @@ pub struct Trajectory {
 impl Trajectory {
     /// Opens `trajectory.csv.partial` in `dir` for rows of `n` joints, header written (a 1 MiB buffer:
     /// one write system call per about 3,000 rows).
-    pub fn create(dir: &Path, n: usize) -> Result<Self> {
+    pub fn create(dir: &Path, n: usize) -> Result<Self, OutputError> {
         let path = dir.join(TRAJECTORY);
         let partial = partial_of(&path);
         let file = nmpc_fs::create_file(&partial)
-            .with_context(|| format!("creating {}", partial.display()))?;
+            .map_err(|e| OutputError::new("creating", &partial, e))?;
         let csv = CsvWriter::new(BufWriter::with_capacity(1 << 20, file), n)
-            .with_context(|| format!("writing {}", partial.display()))?;
+            .map_err(|e| OutputError::new("writing", &partial, e))?;
         Ok(Self { path, partial, csv })
     }
 
@@ -142,15 +165,15 @@ impl Trajectory {
     }
 
     /// Flushes and renames the file into place.
-    pub fn finish(self) -> Result<PathBuf> {
+    pub fn finish(self) -> Result<PathBuf, OutputError> {
         self.csv
             .finish()
-            .with_context(|| format!("writing {}", self.partial.display()))?;
-        std::fs::rename(&self.partial, &self.path).with_context(|| {
-            format!(
-                "renaming {} to {}",
-                self.partial.display(),
-                self.path.display()
+            .map_err(|e| OutputError::new("writing", &self.partial, e))?;
+        std::fs::rename(&self.partial, &self.path).map_err(|e| {
+            OutputError::new(
+                format!("renaming {} to", self.partial.display()),
+                &self.path,
+                e,
             )
         })?;
         Ok(self.path)
@@ -158,7 +181,7 @@ impl Trajectory {
 }
 
 /// Writes `report.json` into `dir` (through `report.json.partial` and a rename).
-pub fn write_report(dir: &Path, report: &RunReport) -> Result<PathBuf> {
+pub fn write_report(dir: &Path, report: &RunReport) -> Result<PathBuf, OutputError> {
     let path = dir.join(REPORT);
     write_atomically(&path, |w| {
         report.write_json(&mut *w).map_err(std::io::Error::from)
@@ -286,11 +309,12 @@ mod tests {
         assert!(mounted.success(), "mounting a tmpfs needs root");
         let r = Trajectory::create(d, 2).and_then(|mut t| {
             for k in 0..10_000 {
-                t.write_row(&row(k as f64))?;
+                t.write_row(&row(k as f64))
+                    .map_err(|e| OutputError::new("writing", &d.join(TRAJECTORY), e))?;
             }
             t.finish()
         });
-        let e = format!("{:#}", r.unwrap_err());
+        let e = crate::chain_text(&r.unwrap_err());
         assert!(
             e.contains("trajectory.csv") && e.contains("No space left"),
             "{e}"

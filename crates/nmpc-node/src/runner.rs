@@ -17,7 +17,6 @@
 use std::cell::RefCell;
 use std::process::ExitCode;
 
-use anyhow::Result;
 use nmpc_core::faults::TickFaults;
 use nmpc_core::topology::When;
 use nmpc_core::Role;
@@ -117,13 +116,21 @@ pub fn run_follower<T: FollowerTask>(
     match drive(task, &started, args) {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
-            error!("{who}: run failed: {e:#}");
+            error!("{who}: run failed: {}", crate::chain_text(&e));
             ExitCode::from(crate::run_failure_code(&e))
         }
     }
 }
 
-fn drive<T: FollowerTask>(task: T, started: &Started, args: &NodeArgs) -> Result<u8> {
+/// What ended a follower's run early: its shared memory or ports (3, the machine's).
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// A node, port or wait could not be set up or used.
+    #[error(transparent)]
+    Ipc(#[from] nmpc_msgs::IpcError),
+}
+
+fn drive<T: FollowerTask>(task: T, started: &Started, args: &NodeArgs) -> Result<u8, RunError> {
     let (scenario, run_id) = (started.scenario, &started.run_id);
     let who = T::ROLE.name();
     // A stop during the set-up is seen by the first wait, not as a failed set-up.
