@@ -441,13 +441,15 @@ pub fn parse(args: &InjectArgs) -> Result<(Option<String>, InjectSpec), InjectEr
             ))
         }
     };
-    let target = Role::from_name(target).ok_or_else(|| {
-        invalid(
-            "TARGET",
-            target,
-            "must be plant, observer, controller or monitor",
-        )
-    })?;
+    let target = Role::from_name(target)
+        .filter(|r| r.is_process())
+        .ok_or_else(|| {
+            invalid(
+                "TARGET",
+                target,
+                "must be plant, observer, controller or monitor",
+            )
+        })?;
     let mut spec = InjectSpec::new(kind, target);
     spec.ticks = args.ticks;
     spec.duration_s = args.duration_ms.map(|ms| ms * 1e-3);
@@ -550,6 +552,9 @@ mod tests {
         assert_eq!((o.as_str(), v.as_str()), ("KIND", "explode"));
         let (o, v, _) = invalid(parse(&args(&["kill", "arm"])).unwrap_err());
         assert_eq!((o.as_str(), v.as_str()), ("TARGET", "arm"));
+        // The launcher is a role of the run but no target of a fault.
+        let (o, v, _) = invalid(parse(&args(&["kill", "launcher"])).unwrap_err());
+        assert_eq!((o.as_str(), v.as_str()), ("TARGET", "launcher"));
         // The plan's own validation, in the options' words.
         let (o, v, r) = invalid(parse(&args(&["delay", "controller"])).unwrap_err());
         assert_eq!(o, "--delay-us", "{r}");

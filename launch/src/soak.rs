@@ -29,8 +29,9 @@ sample taken while a process was exiting are shown marked (s) and left out). p99
 only a rise: the lower end of a 90 % confidence interval on the Theil-Sen slope of the
 intervals' p99 (the intervals' own spread, the host's noise; widened by Hamed and Rao's
 factor when neighbouring intervals follow each other, as the host's spells make them) above
---p99-drift-max-pct; a fall never fails. A verdict the run is too short to tell (too few intervals after the
-warm-up: at least 4 for p99_drift, 2 in-loop samples for a growth) is inconclusive.
+--p99-drift-max-pct; a fall never fails. A verdict the run is too short to tell (too few
+intervals after the warm-up: at least 4 for p99_drift, 2 in-loop samples for a growth) is
+inconclusive.
 
 --chaos SEED: the faults of the seed's schedule (chaos-plan.toml) are ordered as hand faults,
 each judged over its own window (0.5 s before it to 5 s after its end), whose ticks the

@@ -158,11 +158,11 @@ pub struct RestartConfig {
     pub backoff_reset_s: Option<f64>,
 }
 
-fn default_backoff_ms() -> u64 {
+const fn default_backoff_ms() -> u64 {
     10
 }
 
-fn default_max_restarts() -> u32 {
+const fn default_max_restarts() -> u32 {
     3
 }
 
@@ -170,20 +170,15 @@ impl RestartConfig {
     /// Never restarted (the default policy; the launcher's own, which nobody restarts).
     pub const NEVER: RestartConfig = RestartConfig {
         policy: RestartPolicyKind::Never,
-        backoff_ms: 10,
-        max_restarts: 3,
+        backoff_ms: default_backoff_ms(),
+        max_restarts: default_max_restarts(),
         backoff_reset_s: None,
     };
 }
 
 impl Default for RestartConfig {
     fn default() -> Self {
-        Self {
-            policy: RestartPolicyKind::Never,
-            backoff_ms: default_backoff_ms(),
-            max_restarts: default_max_restarts(),
-            backoff_reset_s: None,
-        }
+        Self::NEVER
     }
 }
 

@@ -31,8 +31,8 @@ pub use nmpc_core::exit::{EXIT_FAILED, EXIT_IO, EXIT_OK, EXIT_UNCHECKED, EXIT_US
 /// shared memory or ports could not be set up or used: an IPC error, a failed system call,
 /// e.g. out of file descriptors), else 1 (the run failed: a start timeout, a silent peer).
 pub fn run_failure_code(e: &(dyn std::error::Error + 'static)) -> u8 {
-    let infrastructure = std::iter::successors(Some(e), |c| c.source())
-        .any(|c| c.is::<nmpc_msgs::IpcError>() || c.is::<std::io::Error>());
+    let infrastructure =
+        sources(e).any(|c| c.is::<nmpc_msgs::IpcError>() || c.is::<std::io::Error>());
     if infrastructure {
         EXIT_IO
     } else {
@@ -40,9 +40,16 @@ pub fn run_failure_code(e: &(dyn std::error::Error + 'static)) -> u8 {
     }
 }
 
+/// An error, then its source, its source's source, ...
+fn sources<'e>(
+    e: &'e (dyn std::error::Error + 'static),
+) -> impl Iterator<Item = &'e (dyn std::error::Error + 'static)> {
+    std::iter::successors(Some(e), |c| c.source())
+}
+
 /// An error and its sources, `: `-joined (what anyhow's `{:#}` prints).
 pub fn chain_text(e: &(dyn std::error::Error + 'static)) -> String {
-    std::iter::successors(Some(e), |c| c.source())
+    sources(e)
         .map(ToString::to_string)
         .collect::<Vec<_>>()
         .join(": ")

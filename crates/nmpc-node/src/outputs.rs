@@ -307,14 +307,14 @@ mod tests {
             .status()
             .expect("mount (the tests need root)");
         assert!(mounted.success(), "mounting a tmpfs needs root");
-        let r = Trajectory::create(d, 2).and_then(|mut t| {
+        let r = (|| -> Result<PathBuf, Box<dyn std::error::Error>> {
+            let mut t = Trajectory::create(d, 2)?;
             for k in 0..10_000 {
-                t.write_row(&row(k as f64))
-                    .map_err(|e| OutputError::new("writing", &d.join(TRAJECTORY), e))?;
+                t.write_row(&row(k as f64))?;
             }
-            t.finish()
-        });
-        let e = crate::chain_text(&r.unwrap_err());
+            Ok(t.finish()?)
+        })();
+        let e = crate::chain_text(r.unwrap_err().as_ref());
         assert!(
             e.contains("trajectory.csv") && e.contains("No space left"),
             "{e}"

@@ -483,17 +483,18 @@ pub fn theil_sen_interval(points: &[(f64, f64)], z: f64) -> Option<(f64, f64)> {
 /// [`theil_sen_interval`] for a series whose points are serially correlated, with the
 /// variance of Kendall's S widened by Hamed and Rao's factor `n / n*` (1998, "A modified
 /// Mann-Kendall trend test for autocorrelated data", J. Hydrology 204; see
-/// [`serial_correlation_factor`]): `Some(((low, high), factor))`.
+/// [`serial_correlation_factor`]): `(interval, factor)`, the factor also when the interval is
+/// `None` (too few points to bound the slope).
 ///
 /// A loop's interval p99 on a shared host comes in spells of minutes (the hypervisor's load
 /// changing), so ten-second intervals are far from independent; Sen's plain interval then
 /// takes a spell that starts late in the run for a trend (two healthy default hours on one
 /// host: -29 % and +34 % with plain intervals of [-38, -21] and [+22, +47] %). The factor
 /// counts the spells as the independent pieces they are.
-pub fn theil_sen_interval_serial(points: &[(f64, f64)], z: f64) -> Option<((f64, f64), f64)> {
+pub fn theil_sen_interval_serial(points: &[(f64, f64)], z: f64) -> (Option<(f64, f64)>, f64) {
     let pts = binned(points);
     let factor = serial_correlation_factor(&pts);
-    Some((sen_interval(&pts, z, factor)?, factor))
+    (sen_interval(&pts, z, factor), factor)
 }
 
 /// Sen's interval with Kendall's variance times `variance_factor`.
@@ -518,12 +519,12 @@ fn sen_interval(pts: &[(f64, f64)], z: f64, variance_factor: f64) -> Option<(f64
 /// than 3 points or constant residuals.
 pub fn serial_correlation_factor(pts: &[(f64, f64)]) -> f64 {
     let n = pts.len();
-    let Some((slope, _)) = theil_sen(pts) else {
-        return 1.0;
-    };
     if n < 3 {
         return 1.0;
     }
+    let Some((slope, _)) = theil_sen(pts) else {
+        return 1.0;
+    };
     let residuals: Vec<f64> = pts.iter().map(|p| p.1 - slope * p.0).collect();
     let r = ranks(&residuals);
     let mean = (n as f64 + 1.0) / 2.0;
@@ -796,10 +797,7 @@ fn latency_drift(after: &[IntervalPoint], targets: &SoakTargets) -> Option<Laten
         median(&mut p99s.clone())?
     };
     let pct = |s: f64| s * (t1 - t0) / base * 100.0;
-    let (interval, serial_factor) = match theil_sen_interval_serial(&series, DRIFT_Z) {
-        Some((i, f)) => (Some(i), f),
-        None => (None, serial_correlation_factor(&binned(&series))),
-    };
+    let (interval, serial_factor) = theil_sen_interval_serial(&series, DRIFT_Z);
     (base > 0.0).then(|| LatencyDrift {
         window,
         first_p99_us: first,
@@ -1216,7 +1214,8 @@ mod tests {
         let f = serial_correlation_factor(&spelled);
         assert!(f > 3.0, "{f}");
         let (plain_lo, _) = theil_sen_interval(&spelled, DRIFT_Z).unwrap();
-        let ((lo, hi), g) = theil_sen_interval_serial(&spelled, DRIFT_Z).unwrap();
+        let (interval, g) = theil_sen_interval_serial(&spelled, DRIFT_Z);
+        let (lo, hi) = interval.unwrap();
         assert_eq!(f, g);
         assert!(lo < plain_lo && hi > lo, "{lo} {hi} {plain_lo}");
         // A line has no residual to correlate.
